@@ -1,0 +1,107 @@
+"""Physical parameters of the flexible arm.
+
+`ArmParameters` is a frozen dataclass holding the eleven numbers of the seed report's
+parameter table (masses, link lengths, centre-of-mass distances, inertias about the
+centres of mass, gravity and viscous joint friction). `ArmParameters.from_set(n)` gives
+the three sets of the table; the project uses set 3, which is also the default of
+`ArmParameters()`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+# The seed report's Table 1 (Figure 1.2), in SI units.
+_PARAMETER_SETS = {
+    1: dict(m1=1.0, m2=1.0, l1=1.0, l2=1.0, r1=0.5, r2=0.5, I1=0.33, I2=0.33),
+    2: dict(m1=2.0, m2=2.0, l1=1.5, l2=1.5, r1=0.75, r2=0.75, I1=1.5, I2=1.5),
+    3: dict(m1=1.5, m2=1.5, l1=2.0, l2=2.0, r1=1.0, r2=1.0, I1=2.0, I2=2.0),
+}
+_COMMON = dict(g=9.81, f1=0.1, f2=0.1)
+
+DEFAULT_PARAMETER_SET = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmParameters:
+    """Parameters of the two-link arm (SI units; the defaults are the seed's set 3).
+
+    Attributes
+    ----------
+    m1, m2 : float
+        Link masses [kg].
+    l1, l2 : float
+        Link lengths [m].
+    r1, r2 : float
+        Distance from each link's joint to its centre of mass [m], 0 <= r_i <= l_i.
+    I1, I2 : float
+        Moment of inertia of each link about its centre of mass [kg m^2].
+    g : float
+        Gravitational acceleration [m/s^2].
+    f1, f2 : float
+        Viscous friction coefficient of each joint [N m s/rad].
+
+    Raises
+    ------
+    ValueError
+        If a value is not a finite real number, a mass, length, inertia or gravity is
+        not positive, a friction coefficient or centre-of-mass distance is negative, or
+        r_i > l_i. The message names the field.
+    """
+
+    m1: float = 1.5
+    m2: float = 1.5
+    l1: float = 2.0
+    l2: float = 2.0
+    r1: float = 1.0
+    r2: float = 1.0
+    I1: float = 2.0
+    I2: float = 2.0
+    g: float = 9.81
+    f1: float = 0.1
+    f2: float = 0.1
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(
+                    f"ArmParameters.{field.name} must be a real number; got {value!r}"
+                )
+            if not math.isfinite(value):
+                raise ValueError(f"ArmParameters.{field.name} must be finite; got {value!r}")
+            object.__setattr__(self, field.name, float(value))
+        for name in ("m1", "m2", "l1", "l2", "I1", "I2", "g"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(
+                    f"ArmParameters.{name} must be positive; got {getattr(self, name)!r}"
+                )
+        for name in ("f1", "f2", "r1", "r2"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(
+                    f"ArmParameters.{name} must be non-negative; got {getattr(self, name)!r}"
+                )
+        for r, l in (("r1", "l1"), ("r2", "l2")):
+            if getattr(self, r) > getattr(self, l):
+                raise ValueError(
+                    f"ArmParameters.{r} must not exceed {l} (the centre of mass lies on "
+                    f"the link); got {r}={getattr(self, r)!r} > {l}={getattr(self, l)!r}"
+                )
+
+    @classmethod
+    def from_set(cls, n: int) -> ArmParameters:
+        """Return parameter set ``n`` (1, 2 or 3) of the seed report's table."""
+        if isinstance(n, bool) or n not in _PARAMETER_SETS:
+            raise ValueError(
+                f"parameter set must be one of {sorted(_PARAMETER_SETS)}; got {n!r}"
+            )
+        return cls(**_PARAMETER_SETS[n], **_COMMON)
+
+    def replace(self, **changes) -> ArmParameters:
+        """Return a copy with some fields changed (validated like the constructor)."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, float]:
+        """Return the parameters as a plain dict of floats (for saving and reports)."""
+        return dataclasses.asdict(self)
