@@ -1,0 +1,62 @@
+"""Atomic file output: every result is written to a temporary file beside its target,
+flushed, then renamed over it, so a reader never sees a half-written file.
+
+Arrays are saved as ``.npz`` of plain numeric or string arrays (loaded with
+``allow_pickle=False``); settings travel as a JSON string inside the archive.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def write_bytes_atomic(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file + rename); return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+    return path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path, data) -> Path:
+    """Write ``data`` as indented JSON to ``path`` atomically."""
+    return write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def save_npz_atomic(path, **arrays) -> Path:
+    """Save arrays to a compressed ``.npz`` at ``path`` atomically."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return write_bytes_atomic(path, buffer.getvalue())
+
+
+def save_figure_atomic(figure, path, **savefig_kwargs) -> Path:
+    """Render a matplotlib figure to ``path`` (format from the suffix) atomically."""
+    path = Path(path)
+    buffer = io.BytesIO()
+    savefig_kwargs.setdefault("dpi", 120)
+    savefig_kwargs.setdefault("bbox_inches", "tight")
+    figure.savefig(buffer, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
+    return write_bytes_atomic(path, buffer.getvalue())

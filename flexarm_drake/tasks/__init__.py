@@ -1,0 +1,34 @@
+"""The study's tasks (seed report, Tasks 0-5), each a module with a ``run`` function.
+
+Every task module exposes ``run(out_dir, *, params, quick=False) -> TaskResult`` and
+writes its files under ``out_dir/<task name>/``. `TASKS` lists them in study order;
+the CLI (`flexarm run ...`) and the benchmarks call them through `run_task`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from pathlib import Path
+
+from flexarm_drake.params import ArmParameters
+from flexarm_drake.tasks.common import TaskResult
+
+# Task name -> module implementing it, in the order `flexarm run all` runs them.
+TASKS = {
+    "task0": "flexarm_drake.tasks.task0",
+}
+
+
+def run_task(name: str, out_dir, *, params: ArmParameters | None = None,
+             quick: bool = False) -> TaskResult:
+    """Run the task called ``name`` and return its result (wall time filled in)."""
+    if name not in TASKS:
+        raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
+    module = importlib.import_module(TASKS[name])
+    start = time.perf_counter()
+    result = module.run(Path(out_dir), params=params or ArmParameters(), quick=quick)
+    return result.with_wall_time(time.perf_counter() - start)
+
+
+__all__ = ["TASKS", "TaskResult", "run_task"]

@@ -1,0 +1,37 @@
+"""What a task returns to the CLI: its status, one headline metric and its files."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskResult:
+    """Outcome of one task of the study.
+
+    Attributes
+    ----------
+    name : str
+        Task name, e.g. "task2".
+    ok : bool
+        True when the task did what it set out to do (e.g. Newton converged).
+    status : str
+        A reason in words ("converged in 5 iterations", "iteration limit reached").
+    key_metric : str
+        One headline figure for the summary table.
+    files : tuple of Path
+        Files the task wrote.
+    wall_time_s : float
+        Wall time of the task [s] (filled in by `run_task`).
+    """
+
+    name: str
+    ok: bool
+    status: str
+    key_metric: str = ""
+    files: tuple[Path, ...] = ()
+    wall_time_s: float = 0.0
+
+    def with_wall_time(self, seconds: float) -> TaskResult:
+        return dataclasses.replace(self, wall_time_s=float(seconds))
