@@ -1,6 +1,6 @@
 """The arm driven by a given input signal, with its state logged: Task 0's diagram.
 
-    input source (constant or piecewise-constant samples) -> FlexibleArm -> VectorLogSink
+input source (constant or piecewise-constant samples) -> FlexibleArm -> VectorLogSink
 """
 
 from __future__ import annotations
@@ -24,9 +24,14 @@ class OpenLoopLog:
     x: np.ndarray
 
 
-def build_open_loop_diagram(torque, *, params: ArmParameters | None = None,
-                            time_step: float = 1e-3, method: str = "euler",
-                            sample_period: float | None = None):
+def build_open_loop_diagram(
+    torque,
+    *,
+    params: ArmParameters | None = None,
+    time_step: float = 1e-3,
+    method: str = "euler",
+    sample_period: float | None = None,
+):
     """Wire a constant torque source, the FlexibleArm and a state logger.
 
     Parameters
@@ -60,9 +65,16 @@ def build_open_loop_diagram(torque, *, params: ArmParameters | None = None,
     return builder.Build(), arm, logger
 
 
-def simulate_open_loop(x0, torque, duration: float, *, params: ArmParameters | None = None,
-                       time_step: float = 1e-3, method: str = "euler",
-                       sample_period: float | None = None) -> OpenLoopLog:
+def simulate_open_loop(
+    x0,
+    torque,
+    duration: float,
+    *,
+    params: ArmParameters | None = None,
+    time_step: float = 1e-3,
+    method: str = "euler",
+    sample_period: float | None = None,
+) -> OpenLoopLog:
     """Simulate the arm from ``x0`` under a constant torque for ``duration`` seconds.
 
     Returns

@@ -1,7 +1,7 @@
 """The ``flexarm`` command line: run the study's tasks, print what is used.
 
-    flexarm run [all|task0|...] [--out DIR] [--params-set N] [--quick]
-    flexarm info
+flexarm run [all|task0|...] [--out DIR] [--params-set N] [--quick]
+flexarm info
 """
 
 from __future__ import annotations
@@ -22,19 +22,28 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run one task of the study, or all of them")
     run.add_argument(
-        "task", nargs="?", default="all", choices=["all", *TASKS],
+        "task",
+        nargs="?",
+        default="all",
+        choices=["all", *TASKS],
         help="which task to run (default: all, in order)",
     )
     run.add_argument(
-        "--out", type=Path, default=Path("outputs"),
+        "--out",
+        type=Path,
+        default=Path("outputs"),
         help="folder that receives the results (default: outputs)",
     )
     run.add_argument(
-        "--params-set", type=int, default=DEFAULT_PARAMETER_SET, choices=[1, 2, 3],
+        "--params-set",
+        type=int,
+        default=DEFAULT_PARAMETER_SET,
+        choices=[1, 2, 3],
         help="parameter set of the seed report's table (default: 3)",
     )
     run.add_argument(
-        "--quick", action="store_true",
+        "--quick",
+        action="store_true",
         help="a reduced configuration (shorter runs, fewer scenarios) for smoke tests",
     )
     commands.add_parser("info", help="print the parameters, equilibria and versions used")

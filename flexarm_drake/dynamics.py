@@ -92,19 +92,12 @@ def discrete_step_generic(x, u, p: ArmParameters, dt: float, method: str, sin, c
     if method == "euler":
         return tuple(xi + dt * ki for xi, ki in zip(x, k1))
     half = 0.5 * dt
-    k2 = state_derivative_generic(
-        tuple(xi + half * ki for xi, ki in zip(x, k1)), u, p, sin, cos
-    )
-    k3 = state_derivative_generic(
-        tuple(xi + half * ki for xi, ki in zip(x, k2)), u, p, sin, cos
-    )
-    k4 = state_derivative_generic(
-        tuple(xi + dt * ki for xi, ki in zip(x, k3)), u, p, sin, cos
-    )
+    k2 = state_derivative_generic(tuple(xi + half * ki for xi, ki in zip(x, k1)), u, p, sin, cos)
+    k3 = state_derivative_generic(tuple(xi + half * ki for xi, ki in zip(x, k2)), u, p, sin, cos)
+    k4 = state_derivative_generic(tuple(xi + dt * ki for xi, ki in zip(x, k3)), u, p, sin, cos)
     sixth = dt / 6.0
     return tuple(
-        xi + sixth * (a + 2.0 * b + 2.0 * c + d)
-        for xi, a, b, c, d in zip(x, k1, k2, k3, k4)
+        xi + sixth * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)
     )
 
 
@@ -430,8 +423,9 @@ def _discrete_jacobians_batch(x: np.ndarray, u: np.ndarray, p, dt: float, method
     return A, B
 
 
-def rollout(x0, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT,
-            method: str = "euler") -> np.ndarray:
+def rollout(
+    x0, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+) -> np.ndarray:
     """Simulate the discrete map from ``x0`` under the input sequence ``u``.
 
     Parameters

@@ -159,15 +159,23 @@ def solve_equilibrium(
             # d residual / d (theta2, u) = [[g2 c12, -1], [g2 c12, 0]]
             c12 = math.cos(theta1 + theta2)
             if abs(g2 * c12) < 1e-14:
-                return _failed(theta1, theta2, u, p, branch, iteration,
-                               "singular Jacobian (second link horizontal)")
+                return _failed(
+                    theta1,
+                    theta2,
+                    u,
+                    p,
+                    branch,
+                    iteration,
+                    "singular Jacobian (second link horizontal)",
+                )
             step_theta2 = residual[1] / (g2 * c12)
             step_u = g2 * c12 * step_theta2 - residual[0]
             theta2 -= step_theta2
             u -= step_u
-            if max(abs(step_theta2), abs(step_u)) < 1e-15 or _residual(
-                theta1, theta2, u, p
-            ) < tolerance:
+            if (
+                max(abs(step_theta2), abs(step_u)) < 1e-15
+                or _residual(theta1, theta2, u, p) < tolerance
+            ):
                 break
     else:
         torque = _check_angle(torque, "torque")
@@ -175,10 +183,16 @@ def solve_equilibrium(
         # be balanced by the first term alone: |u| <= g (m1 r1 + m2 l1).
         if abs(torque) > g1:
             return EquilibriumResult(
-                x=np.full(4, np.nan), u=np.array([torque]), converged=False,
-                status=(f"no equilibrium: |torque| = {abs(torque):.6g} N m exceeds the largest "
-                        f"gravity torque g (m1 r1 + m2 l1) = {g1:.6g} N m"),
-                iterations=0, residual=math.inf, branch=branch,
+                x=np.full(4, np.nan),
+                u=np.array([torque]),
+                converged=False,
+                status=(
+                    f"no equilibrium: |torque| = {abs(torque):.6g} N m exceeds the largest "
+                    f"gravity torque g (m1 r1 + m2 l1) = {g1:.6g} N m"
+                ),
+                iterations=0,
+                residual=math.inf,
+                branch=branch,
             )
         u = torque
         theta1 = 0.5 * math.asin(torque / g1)  # a guess, refined below
@@ -192,8 +206,15 @@ def solve_equilibrium(
             j11, j12, j22 = g1 * c1 + g2 * c12, g2 * c12, g2 * c12
             det = j11 * j22 - j12 * j12
             if abs(det) < 1e-14:
-                return _failed(theta1, theta2, u, p, branch, iteration,
-                               "singular Jacobian (first link horizontal)")
+                return _failed(
+                    theta1,
+                    theta2,
+                    u,
+                    p,
+                    branch,
+                    iteration,
+                    "singular Jacobian (first link horizontal)",
+                )
             d1 = (j22 * r1 - j12 * r2) / det
             d2 = (j11 * r2 - j12 * r1) / det
             theta1 -= d1
@@ -215,8 +236,15 @@ def solve_equilibrium(
     else:
         status = f"converged in {iteration} iterations (residual {residual:.3g} N m)"
         converged = True
-    return EquilibriumResult(x=x, u=np.array([u]), converged=converged, status=status,
-                             iterations=iteration, residual=residual, branch=branch)
+    return EquilibriumResult(
+        x=x,
+        u=np.array([u]),
+        converged=converged,
+        status=status,
+        iterations=iteration,
+        residual=residual,
+        branch=branch,
+    )
 
 
 def _residual(theta1: float, theta2: float, u: float, p: ArmParameters) -> float:
@@ -226,8 +254,12 @@ def _residual(theta1: float, theta2: float, u: float, p: ArmParameters) -> float
 
 def _failed(theta1, theta2, u, p, branch, iteration, reason) -> EquilibriumResult:
     return EquilibriumResult(
-        x=np.array([theta1, theta2, 0.0, 0.0]), u=np.array([u]), converged=False,
-        status=reason, iterations=iteration, residual=_residual(theta1, theta2, u, p),
+        x=np.array([theta1, theta2, 0.0, 0.0]),
+        u=np.array([u]),
+        converged=False,
+        status=reason,
+        iterations=iteration,
+        residual=_residual(theta1, theta2, u, p),
         branch=branch,
     )
 
@@ -251,7 +283,10 @@ class StabilityReport:
 
 
 def linearization_stability(
-    x_eq, u_eq, params: ArmParameters | None = None, dt: float = DEFAULT_DT,
+    x_eq,
+    u_eq,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
     method: str = "euler",
 ) -> StabilityReport:
     """Eigenvalues and stability of the discrete linearization at (x_eq, u_eq)."""

@@ -106,16 +106,21 @@ def arm_urdf(
 """
 
 
-def add_arm(plant: MultibodyPlant, params: ArmParameters | None = None, *,
-            name: str = "flexible_arm", rgba=DEFAULT_RGBA):
+def add_arm(
+    plant: MultibodyPlant,
+    params: ArmParameters | None = None,
+    *,
+    name: str = "flexible_arm",
+    rgba=DEFAULT_RGBA,
+):
     """Add the arm to ``plant`` (not finalized) and return its ModelInstanceIndex."""
-    (instance,) = Parser(plant).AddModelsFromString(arm_urdf(params, name=name, rgba=rgba),
-                                                    "urdf")
+    (instance,) = Parser(plant).AddModelsFromString(arm_urdf(params, name=name, rgba=rgba), "urdf")
     return instance
 
 
-def build_multibody_plant(params: ArmParameters | None = None,
-                          time_step: float = 0.0) -> MultibodyPlant:
+def build_multibody_plant(
+    params: ArmParameters | None = None, time_step: float = 0.0
+) -> MultibodyPlant:
     """Return a finalized MultibodyPlant holding just the arm (no SceneGraph)."""
     plant = MultibodyPlant(time_step)
     add_arm(plant, params)
@@ -123,8 +128,9 @@ def build_multibody_plant(params: ArmParameters | None = None,
     return plant
 
 
-def add_arm_with_scene_graph(builder: DiagramBuilder, params: ArmParameters | None = None,
-                             time_step: float = 0.0):
+def add_arm_with_scene_graph(
+    builder: DiagramBuilder, params: ArmParameters | None = None, time_step: float = 0.0
+):
     """Add a MultibodyPlant of the arm and a SceneGraph to ``builder``.
 
     Returns

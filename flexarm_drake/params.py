@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 # The seed report's Table 1 (Figure 1.2), in SI units.
 _PARAMETER_SETS = {
@@ -92,10 +93,8 @@ class ArmParameters:
     @classmethod
     def from_set(cls, n: int) -> ArmParameters:
         """Return parameter set ``n`` (1, 2 or 3) of the seed report's table."""
-        if isinstance(n, bool) or n not in _PARAMETER_SETS:
-            raise ValueError(
-                f"parameter set must be one of {sorted(_PARAMETER_SETS)}; got {n!r}"
-            )
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n not in _PARAMETER_SETS:
+            raise ValueError(f"parameter set must be one of {sorted(_PARAMETER_SETS)}; got {n!r}")
         return cls(**_PARAMETER_SETS[n], **_COMMON)
 
     def replace(self, **changes) -> ArmParameters:

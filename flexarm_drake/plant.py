@@ -66,8 +66,7 @@ def FlexibleArm_(T):
             params that are not ArmParameters.
         """
 
-        def _construct(self, params=None, time_step=DEFAULT_DT, method="euler",
-                       converter=None):
+        def _construct(self, params=None, time_step=DEFAULT_DT, method="euler", converter=None):
             LeafSystem_[T].__init__(self, converter)
             if params is None:
                 params = ArmParameters()
@@ -92,8 +91,7 @@ def FlexibleArm_(T):
             self.DeclareStateOutputPort("state", state_index)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.params, other.time_step, other.method,
-                            converter=converter)
+            Impl._construct(self, other.params, other.time_step, other.method, converter=converter)
 
         @property
         def is_discrete(self) -> bool:
@@ -115,8 +113,13 @@ def FlexibleArm_(T):
                 )
             else:
                 x_next = discrete_step_generic(
-                    list(x), u, self.params, self.time_step, self.method,
-                    drake_math.sin, drake_math.cos,
+                    list(x),
+                    u,
+                    self.params,
+                    self.time_step,
+                    self.method,
+                    drake_math.sin,
+                    drake_math.cos,
                 )
             discrete_state.get_mutable_vector().SetFromVector(np.array(x_next))
 
@@ -124,11 +127,13 @@ def FlexibleArm_(T):
             x = context.get_continuous_state_vector().CopyToVector()
             u = self.get_input_port(0).Eval(context)[0]
             if self._is_float:
-                xdot = state_derivative_generic(x.tolist(), float(u), self.params,
-                                                math.sin, math.cos)
+                xdot = state_derivative_generic(
+                    x.tolist(), float(u), self.params, math.sin, math.cos
+                )
             else:
-                xdot = state_derivative_generic(list(x), u, self.params,
-                                                drake_math.sin, drake_math.cos)
+                xdot = state_derivative_generic(
+                    list(x), u, self.params, drake_math.sin, drake_math.cos
+                )
             derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
 
         def set_state(self, context, x) -> None:

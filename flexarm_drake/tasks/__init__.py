@@ -20,8 +20,9 @@ TASKS = {
 }
 
 
-def run_task(name: str, out_dir, *, params: ArmParameters | None = None,
-             quick: bool = False) -> TaskResult:
+def run_task(
+    name: str, out_dir, *, params: ArmParameters | None = None, quick: bool = False
+) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in)."""
     if name not in TASKS:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")

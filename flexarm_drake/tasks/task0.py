@@ -4,9 +4,9 @@ The arm starts from the equilibrium at theta1 = 30 deg (second link hanging down
 perturbed by +10 deg on the second joint, and is held by the equilibrium torque while
 a Drake Simulator runs the discrete plant (forward Euler, the seed's model) and the
 continuous plant (Drake's integrator) side by side for 10 s. The figure shows both
-responses oscillating about the equilibrium (the joint friction is light); the JSON summary gives the equilibrium, the
-eigenvalues of the discrete linearization there and the distance between the two
-responses (the discretization error of forward Euler).
+responses oscillating about the equilibrium (the joint friction is light); the JSON
+summary gives the equilibrium, the eigenvalues of the discrete linearization there and
+the distance between the two responses (the discretization error of forward Euler).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from diagrams.open_loop import simulate_open_loop
 from flexarm_drake.equilibria import equilibrium, linearization_stability
 from flexarm_drake.io import save_figure_atomic, write_json_atomic
 from flexarm_drake.params import ArmParameters
-from diagrams.open_loop import simulate_open_loop
 from flexarm_drake.tasks.common import TaskResult
 
 THETA1_DEG = 30.0
@@ -38,16 +38,21 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False) -> TaskRes
     x_eq, u_eq = equilibrium(math.radians(THETA1_DEG), params)
     x0 = x_eq + np.array([0.0, math.radians(THETA2_PERTURBATION_DEG), 0.0, 0.0])
     discrete = simulate_open_loop(x0, u_eq, duration, params=params, time_step=1e-3)
-    continuous = simulate_open_loop(x0, u_eq, duration, params=params, time_step=0.0,
-                                    sample_period=1e-3)
+    continuous = simulate_open_loop(
+        x0, u_eq, duration, params=params, time_step=0.0, sample_period=1e-3
+    )
     stability = linearization_stability(x_eq, u_eq, params)
 
     figure, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for index, label in enumerate([r"$\theta_1$", r"$\theta_2$"]):
         axis = axes[index]
         axis.plot(discrete.t, np.degrees(discrete.x[index]), label="discrete (forward Euler)")
-        axis.plot(continuous.t, np.degrees(continuous.x[index]), "--",
-                  label="continuous (Drake integrator)")
+        axis.plot(
+            continuous.t,
+            np.degrees(continuous.x[index]),
+            "--",
+            label="continuous (Drake integrator)",
+        )
         axis.axhline(np.degrees(x_eq[index]), color="gray", lw=0.8, label="equilibrium")
         axis.set_ylabel(f"{label} [deg]")
         axis.grid(True, alpha=0.3)
@@ -82,6 +87,6 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False) -> TaskRes
         ok=finite,
         status="simulated" if finite else "simulation produced non-finite states",
         key_metric=f"spectral radius {stability.spectral_radius:.7f}, "
-                   f"Euler vs continuous gap {math.degrees(gap):.3f} deg",
+        f"Euler vs continuous gap {math.degrees(gap):.3f} deg",
         files=(figure_path, summary_path),
     )
