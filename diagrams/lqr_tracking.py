@@ -1,0 +1,150 @@
+"""Task 3: time-varying LQR tracking of a reference trajectory, as a Drake diagram.
+
+`build_lqr_tracking_diagram` computes the TVLQR gains along the reference
+(`flexarm_drake.lqr.tvlqr_gains`) and wires a `TimeVaryingLqrController` into the
+shared tracking diagram (`diagrams.tracking`): reference sources, the FlexibleArm,
+the measurement noise, the controller, an optional saturation, and the loggers.
+`run` adds the seed's disturbances (initial-state perturbation, sensor noise) and
+simulates it, returning a `TrackingLog`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from diagrams.tracking import TrackingDiagram, build_tracking_diagram, simulate_tracking
+from flexarm_drake.controllers import TimeVaryingLqrController
+from flexarm_drake.lqr import tvlqr_gains
+from flexarm_drake.noise import (
+    DEFAULT_SEED,
+    check_noise_level,
+    check_seed,
+    initial_state_perturbation,
+    measurement_noise_samples,
+)
+from flexarm_drake.tracking import TrackingLog, as_tracking_reference
+
+
+@dataclasses.dataclass(frozen=True)
+class LqrGains:
+    """TVLQR gains along a reference: K (TT, 1, 4) of u = u_ref + K dx, P (TT, 4, 4)."""
+
+    K: object
+    P: object
+
+
+def compute_gains(reference, *, Q=None, R=None, QT=None) -> LqrGains:
+    """TVLQR gains along ``reference`` for its own model (see `tvlqr_gains`)."""
+    reference = as_tracking_reference(reference)
+    K, P = tvlqr_gains(
+        reference.x_ref,
+        reference.u_ref,
+        Q,
+        R,
+        QT,
+        params=reference.params,
+        dt=reference.dt,
+        method=reference.method,
+    )
+    return LqrGains(K=K, P=P)
+
+
+def build_lqr_tracking_diagram(
+    reference,
+    *,
+    gains: LqrGains | None = None,
+    Q=None,
+    R=None,
+    QT=None,
+    plant=None,
+    noise_samples=None,
+    u_bounds=None,
+) -> TrackingDiagram:
+    """Build the TVLQR tracking diagram.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    gains : LqrGains, optional
+        Precomputed gains (reused across scenarios); None computes them from Q, R, QT.
+    Q, R, QT
+        Weights for `tvlqr_gains` (None: the seed's Q and R, the DARE terminal weight).
+    plant, noise_samples, u_bounds
+        As for `diagrams.tracking.build_tracking_diagram`.
+
+    Returns
+    -------
+    TrackingDiagram
+    """
+    reference = as_tracking_reference(reference)
+    if gains is None:
+        gains = compute_gains(reference, Q=Q, R=R, QT=QT)
+    controller = TimeVaryingLqrController(gains.K, reference.x_ref, reference.u_ref, reference.dt)
+    return build_tracking_diagram(
+        reference, controller, plant=plant, noise_samples=noise_samples, u_bounds=u_bounds
+    )
+
+
+def run(
+    reference,
+    *,
+    x0_noise_level: float = 0.0,
+    measurement_noise: float = 0.0,
+    seed: int = DEFAULT_SEED,
+    plant=None,
+    Q=None,
+    R=None,
+    QT=None,
+    u_bounds=None,
+    gains: LqrGains | None = None,
+) -> TrackingLog:
+    """Simulate TVLQR tracking of ``reference`` over its whole duration.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+        x_ref (4, TT), u_ref (1, TT), t (TT,), e.g. the Task 2 result.
+    x0_noise_level : float
+        Level of the seed's initial-state perturbation (0, 0.2, 0.4 in the report);
+        x0 = x_ref[:, 0] + `initial_state_perturbation`.
+    measurement_noise : float
+        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
+    seed : int
+        Seed of both random streams (see `flexarm_drake.noise`).
+    plant : FlexibleArm, optional
+        A fresh plant overriding the model (other parameters, or time_step=0 for a
+        continuous plant); None simulates the reference's own discrete model.
+    Q, R, QT
+        Weights of the gains (None: the seed's, with the DARE terminal weight).
+    u_bounds : (float, float), optional
+        Torque limits applied by a Saturation block [N m].
+    gains : LqrGains, optional
+        Precomputed gains; overrides Q, R, QT.
+
+    Returns
+    -------
+    TrackingLog
+
+    Raises
+    ------
+    ValueError
+        On a bad reference, weights, noise level, seed, plant or bounds.
+    """
+    reference = as_tracking_reference(reference)
+    x0_noise_level = check_noise_level(x0_noise_level, "x0_noise_level")
+    measurement_noise = check_noise_level(measurement_noise, "measurement_noise")
+    seed = check_seed(seed)
+    tracking = build_lqr_tracking_diagram(
+        reference,
+        gains=gains,
+        Q=Q,
+        R=R,
+        QT=QT,
+        plant=plant,
+        noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
+        u_bounds=u_bounds,
+    )
+    x0 = reference.x_ref[:, 0] + initial_state_perturbation(
+        reference.x_ref, x0_noise_level, seed=seed
+    )
+    return simulate_tracking(tracking, x0)

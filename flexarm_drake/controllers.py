@@ -1,0 +1,98 @@
+"""Feedback controllers of the tracking study as Drake LeafSystems.
+
+Every controller here has the same interface, so the tracking diagrams can swap them:
+an input port "measured_state" (size 4) and an output port "torque" (size 1).
+
+`TimeVaryingLqrController` applies the time-varying LQR law
+u = u_ref[k] + K[k] (x_meas - x_ref[k]) with the gains of `flexarm_drake.lqr.tvlqr_gains`.
+Its data are sampled every dt and held: at time t it uses the sample
+k = round(t / dt), clamped to the last sample after the end of the reference. Rounding
+(rather than flooring) makes the index robust to the floating-point times at which
+Drake evaluates the system, which are k dt up to rounding. The torque is a
+direct-feedthrough output without state of its own; in the diagrams it is evaluated at
+the plant's periodic update at t_k, so the plant steps with the torque computed from
+the state at t_k, as the discrete model x[k+1] = f(x[k], u[k]) prescribes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, check_dt
+from flexarm_drake.lqr import check_reference
+
+
+class TimeVaryingLqrController(LeafSystem):
+    """Time-varying LQR tracking law u = u_ref + K (x_meas - x_ref), sampled every dt.
+
+    Parameters
+    ----------
+    K : array_like, shape (TT, 1, 4)
+        Gains, as returned by `tvlqr_gains` (sign convention u = u_ref + K dx).
+    x_ref : array_like, shape (4, TT)
+        Reference states.
+    u_ref : array_like, shape (1, TT) or (TT,)
+        Reference torques [N m].
+    dt : float
+        Sample period [s].
+
+    Raises
+    ------
+    ValueError
+        If the shapes disagree, a value is not finite, or dt is not positive.
+
+    Notes
+    -----
+    Ports: input "measured_state" (4), output "torque" (1, direct feedthrough).
+    """
+
+    def __init__(self, K, x_ref, u_ref, dt: float):
+        LeafSystem.__init__(self)
+        x_ref, u_ref = check_reference(x_ref, u_ref)
+        K = np.asarray(K, dtype=float)
+        steps = x_ref.shape[1]
+        if K.shape != (steps, NUM_INPUTS, NUM_STATES):
+            raise ValueError(
+                f"K must have shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; got {K.shape}"
+            )
+        if not np.all(np.isfinite(K)):
+            raise ValueError("K must be finite; it contains NaN or inf")
+        self._dt = check_dt(dt)
+        self._num_samples = steps
+        # Contiguous per-sample rows, read-only: the output callback only indexes them.
+        self._gains = np.ascontiguousarray(K[:, 0, :])
+        self._x_ref = np.ascontiguousarray(x_ref.T)
+        self._u_ref = np.ascontiguousarray(u_ref[0])
+        for array in (self._gains, self._x_ref, self._u_ref):
+            array.setflags(write=False)
+        self._rate = 1.0 / self._dt
+        self.set_name("tvlqr_controller")
+        self._measured_state = self.DeclareVectorInputPort(
+            "measured_state", BasicVector(NUM_STATES)
+        )
+        self.DeclareVectorOutputPort("torque", BasicVector(NUM_INPUTS), self._calc_torque)
+
+    @property
+    def dt(self) -> float:
+        """Sample period [s]."""
+        return self._dt
+
+    @property
+    def gains(self) -> np.ndarray:
+        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
+        return self._gains
+
+    def get_measured_state_input_port(self):
+        return self._measured_state
+
+    def get_torque_output_port(self):
+        return self.get_output_port(0)
+
+    def _calc_torque(self, context, output):
+        # k = round(t / dt) clamped to the last sample (see flexarm_drake.signals).
+        k = int(context.get_time() * self._rate + 0.5)
+        if k >= self._num_samples:
+            k = self._num_samples - 1
+        x = self._measured_state.Eval(context)
+        output.SetAtIndex(0, self._u_ref[k] + self._gains[k].dot(x - self._x_ref[k]))
