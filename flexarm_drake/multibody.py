@@ -2,7 +2,8 @@
 
 This is the project's independent check of the hand-written equations in
 `flexarm_drake.dynamics` and the geometry that Meshcat shows. Both joints are revolute
-about +y (the arm moves in the x-z plane, gravity along -z); each link hangs along -z
+about -y (the arm moves in the x-z plane, gravity along -z, and a positive angle swings
+the link toward +x, to the right in a side view from -y); each link hangs along -z
 of its joint frame, with its centre of mass r_i below the joint, inertia I_i about the
 centre of mass, and viscous joint damping f_i. The first joint carries the only
 actuator, so the plant's actuation input is the seed's torque u.
@@ -87,14 +88,14 @@ def arm_urdf(
   <joint name="joint1" type="continuous">
     <parent link="world"/>
     <child link="link1"/>
-    <axis xyz="0 1 0"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="{p.f1!r}"/>
   </joint>
   <joint name="joint2" type="continuous">
     <parent link="link1"/>
     <child link="link2"/>
     <origin xyz="0 0 {-p.l1!r}"/>
-    <axis xyz="0 1 0"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="{p.f2!r}"/>
   </joint>
   <transmission name="joint1_transmission" type="SimpleTransmission">
