@@ -1,7 +1,9 @@
 """The study's tasks (seed report, Tasks 0-5), each a module with a ``run`` function.
 
-Every task module exposes ``run(out_dir, *, params, quick=False) -> TaskResult`` and
-writes its files under ``out_dir/<task name>/``. `TASKS` lists them in study order;
+Every task module exposes ``run(out_dir, *, params, quick=False, settings=None) ->
+TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
+task's section of the study configuration (a mapping overriding the module's
+``DEFAULT_SETTINGS``, the seed's values); None means the defaults. `TASKS` lists them in study order;
 the CLI (`flexarm run ...`) and the benchmarks call them through `run_task`.
 """
 
@@ -17,18 +19,30 @@ from flexarm_drake.tasks.common import TaskResult
 # Task name -> module implementing it, in the order `flexarm run all` runs them.
 TASKS = {
     "task0": "flexarm_drake.tasks.task0",
+    "task1": "flexarm_drake.tasks.task1",
+    "task2": "flexarm_drake.tasks.task2",
+    "task3": "flexarm_drake.tasks.task3",
+    "task4": "flexarm_drake.tasks.task4",
+    "task5": "flexarm_drake.tasks.task5",
 }
 
 
 def run_task(
-    name: str, out_dir, *, params: ArmParameters | None = None, quick: bool = False
+    name: str,
+    out_dir,
+    *,
+    params: ArmParameters | None = None,
+    quick: bool = False,
+    settings=None,
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in)."""
     if name not in TASKS:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
     module = importlib.import_module(TASKS[name])
     start = time.perf_counter()
-    result = module.run(Path(out_dir), params=params or ArmParameters(), quick=quick)
+    result = module.run(
+        Path(out_dir), params=params or ArmParameters(), quick=quick, settings=settings
+    )
     return result.with_wall_time(time.perf_counter() - start)
 
 

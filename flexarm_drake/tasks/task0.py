@@ -27,16 +27,28 @@ THETA2_PERTURBATION_DEG = 10.0
 DURATION_S = 10.0
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False) -> TaskResult:
+DEFAULT_SETTINGS = {
+    "theta1_deg": THETA1_DEG,
+    "theta2_perturbation_deg": THETA2_PERTURBATION_DEG,
+    "duration_s": DURATION_S,
+}
+
+
+def run(
+    out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None
+) -> TaskResult:
     """Simulate the perturbed equilibrium and write ``task0/free_response.png``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    duration = 2.0 if quick else DURATION_S
-    x_eq, u_eq = equilibrium(math.radians(THETA1_DEG), params)
-    x0 = x_eq + np.array([0.0, math.radians(THETA2_PERTURBATION_DEG), 0.0, 0.0])
+    config = {**DEFAULT_SETTINGS, **(settings or {})}
+    theta1_deg = float(config["theta1_deg"])
+    perturbation_deg = float(config["theta2_perturbation_deg"])
+    duration = min(2.0, config["duration_s"]) if quick else float(config["duration_s"])
+    x_eq, u_eq = equilibrium(math.radians(theta1_deg), params)
+    x0 = x_eq + np.array([0.0, math.radians(perturbation_deg), 0.0, 0.0])
     discrete = simulate_open_loop(x0, u_eq, duration, params=params, time_step=1e-3)
     continuous = simulate_open_loop(
         x0, u_eq, duration, params=params, time_step=0.0, sample_period=1e-3
@@ -59,8 +71,8 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False) -> TaskRes
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(
-        f"Free response from the equilibrium at θ1 = {THETA1_DEG:g}° with θ2 perturbed by "
-        f"{THETA2_PERTURBATION_DEG:g}°, u = {u_eq[0]:.2f} N·m held"
+        f"Free response from the equilibrium at θ1 = {theta1_deg:g}° with θ2 perturbed by "
+        f"{perturbation_deg:g}°, u = {u_eq[0]:.2f} N·m held"
     )
     task_dir = out_dir / "task0"
     figure_path = save_figure_atomic(figure, task_dir / "free_response.png")
