@@ -1,0 +1,404 @@
+"""Task 5: animations of a tracking run, as Meshcat HTML and a lightweight preview.
+
+`record_animation` replays logged states through a small diagram
+
+    TrajectorySource(x) ----------> add_arm_visualization -> SceneGraph -> MeshcatVisualizer
+    TrajectorySource(x_ref) -(ghost)-^
+
+records Meshcat's animation at a chosen frame rate of simulation time (not one frame
+per 1 ms step) and saves `Meshcat.StaticHtml()`: one self-contained page that plays
+offline with Meshcat's animation controls. Replaying the log, rather than re-running
+the controller, keeps the animation exactly the motion that was logged and costs only
+one visualizer publish per frame.
+
+`write_preview` draws the same motion with matplotlib: a short GIF and a still PNG of
+three frames (the seed report's figures 6.1-6.3). `animate_log` does both for a
+TrackingLog-like object (anything with arrays ``t``, ``x`` and ``x_ref``), falling back
+to the preview alone, and saying so, when Meshcat cannot start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import math
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from flexarm_drake.io import save_figure_atomic, write_bytes_atomic, write_text_atomic
+from flexarm_drake.params import ArmParameters
+from flexarm_drake.visualization import (
+    MeshcatUnavailableError,
+    add_arm_visualization,
+    draw_tip_path,
+    open_meshcat,
+    set_side_view,
+    tip_positions,
+)
+
+DEFAULT_FPS = 50.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordingSummary:
+    """What `record_animation` wrote.
+
+    Attributes
+    ----------
+    path : Path
+        The HTML file.
+    frames : int
+        Number of recorded animation frames.
+    fps : float
+        Frames per second of simulation time.
+    duration_s : float
+        Simulated time covered [s].
+    bytes : int
+        Size of the HTML file.
+    """
+
+    path: Path
+    frames: int
+    fps: float
+    duration_s: float
+    bytes: int
+
+
+@dataclasses.dataclass(frozen=True)
+class AnimationOutputs:
+    """Files written by `animate_log`; ``html`` is None when Meshcat was unavailable,
+    and ``note`` then says why."""
+
+    html: RecordingSummary | None
+    gif: Path
+    frames_png: Path
+    note: str
+
+
+def _check_log_arrays(t, x, x_ref):
+    t = np.asarray(t, dtype=float).reshape(-1)
+    x = np.asarray(x, dtype=float)
+    if t.size < 2 or np.any(np.diff(t) <= 0.0):
+        raise ValueError("t must hold at least two strictly increasing times")
+    if x.shape != (4, t.size):
+        raise ValueError(f"x must have shape (4, {t.size}) to match t; got {x.shape}")
+    if x_ref is not None:
+        x_ref = np.asarray(x_ref, dtype=float)
+        if x_ref.shape != x.shape:
+            raise ValueError(f"x_ref must have the shape of x, {x.shape}; got {x_ref.shape}")
+    if not np.all(np.isfinite(x)) or (x_ref is not None and not np.all(np.isfinite(x_ref))):
+        raise ValueError("x and x_ref must be finite")
+    return t, x, x_ref
+
+
+def expected_frame_count(duration_s: float, fps: float) -> int:
+    """Frames Meshcat records for ``duration_s`` at ``fps``: one at t = 0 and one per period."""
+    return int(math.floor(duration_s * fps + 1e-9)) + 1
+
+
+def frame_time(frame: int, fps: float) -> float:
+    """The smallest time t >= frame / fps that Meshcat files under ``frame``."""
+    time = frame / fps
+    while math.floor(time * fps) < frame:
+        time = math.nextafter(time, math.inf)
+    return time
+
+
+def record_animation(
+    t,
+    x,
+    x_ref=None,
+    *,
+    html_path,
+    params: ArmParameters | None = None,
+    fps: float = DEFAULT_FPS,
+    show_tip_path: bool = True,
+    port: int | None = None,
+) -> RecordingSummary:
+    """Record the logged motion in Meshcat and save it as self-contained HTML.
+
+    Parameters
+    ----------
+    t : array_like, shape (TT,)
+        Sample times of the log [s], increasing.
+    x : array_like, shape (4, TT)
+        Logged states of the arm.
+    x_ref : array_like, shape (4, TT), optional
+        Reference states, drawn as the translucent ghost arm.
+    html_path : path
+        Where the HTML goes (written atomically).
+    params : ArmParameters, optional
+        Geometry; None means set 3.
+    fps : float
+        Frames per second of simulation time.
+    show_tip_path : bool
+        Draw the path of the arm's tip (and of the reference's) as lines.
+    port : int, optional
+        Meshcat port; None takes the first free one from 7000.
+
+    Returns
+    -------
+    RecordingSummary
+
+    Raises
+    ------
+    MeshcatUnavailableError
+        If Meshcat's server cannot start.
+    ValueError
+        On arrays of the wrong shape or non-increasing times.
+    """
+    t, x, x_ref = _check_log_arrays(t, x, x_ref)
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise ValueError(f"fps must be a positive frame rate; got {fps!r}")
+    html, frames = _record_html(t, x, x_ref, params, fps, show_tip_path, port)
+    # Everything that referenced the Meshcat server is gone: the server shuts down now,
+    # so no port stays open after the run.
+    gc.collect()
+    path = write_text_atomic(html_path, html)
+    return RecordingSummary(
+        path=path,
+        frames=frames,
+        fps=float(fps),
+        duration_s=float(t[-1] - t[0]),
+        bytes=path.stat().st_size,
+    )
+
+
+def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
+    meshcat = open_meshcat(port)
+    builder = DiagramBuilder()
+    # First-order hold: at a frame time between two samples, the state between them.
+    arm_source = builder.AddNamedSystem(
+        "logged_state", TrajectorySource(PiecewisePolynomial.FirstOrderHold(t - t[0], x))
+    )
+    reference_port = None
+    if x_ref is not None:
+        reference_source = builder.AddNamedSystem(
+            "reference_state",
+            TrajectorySource(PiecewisePolynomial.FirstOrderHold(t - t[0], x_ref)),
+        )
+        reference_port = reference_source.get_output_port()
+    visualization = add_arm_visualization(
+        builder,
+        meshcat,
+        arm_source.get_output_port(),
+        reference_port,
+        params=params,
+        publish_period=1.0 / fps,
+    )
+    diagram = builder.Build()
+    set_side_view(meshcat, params)
+    if show_tip_path:
+        draw_tip_path(meshcat, x, params, path="tip_path/arm")
+        if x_ref is not None:
+            draw_tip_path(
+                meshcat, x_ref, params, path="tip_path/reference", rgba=(0.95, 0.55, 0.1, 0.8)
+            )
+    # One forced publish per frame, at a time whose frame index Meshcat computes as k:
+    # Meshcat files a pose under frame floor(t * fps), and k / fps in floating point can
+    # fall just below k / fps exactly (periodic publishing then drops frames). Nudging
+    # the time up by ulps keeps the recorded pose equal to the state at k / fps to ~1e-16.
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    context = simulator.get_mutable_context()
+    frames = expected_frame_count(float(t[-1] - t[0]), fps)
+    visualization.visualizer.StartRecording(set_transforms_while_recording=False)
+    for frame in range(frames):
+        context.SetTime(frame_time(frame, fps))
+        diagram.ForcedPublish(context)
+    visualization.visualizer.StopRecording()
+    visualization.visualizer.PublishRecording()
+    html = meshcat.StaticHtml()
+    return html, frames
+
+
+def write_preview(
+    t,
+    x,
+    x_ref=None,
+    *,
+    gif_path,
+    frames_png_path,
+    params: ArmParameters | None = None,
+    preview_fps: float = 15.0,
+    speedup: float = 2.0,
+    still_times=None,
+    title: str = "",
+) -> tuple[Path, Path]:
+    """Draw the motion with matplotlib: a GIF and a still PNG of three frames.
+
+    Parameters
+    ----------
+    t, x, x_ref
+        As for `record_animation`.
+    gif_path, frames_png_path : path
+        Output files (written atomically).
+    params : ArmParameters, optional
+    preview_fps : float
+        Frames per second of the GIF.
+    speedup : float
+        Playback speed of the GIF relative to simulated time.
+    still_times : sequence of 3 floats, optional
+        Times [s] of the three stills; default: early, middle and late in the run.
+    title : str
+        Title drawn above the stills and the GIF.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    t, x, x_ref = _check_log_arrays(t, x, x_ref)
+    p = params or ArmParameters()
+    reach = 1.1 * (p.l1 + p.l2)
+    duration = t[-1] - t[0]
+
+    def arm_points(state):
+        theta1, absolute2 = state[0], state[0] + state[1]
+        elbow = (p.l1 * math.sin(theta1), -p.l1 * math.cos(theta1))
+        tip = (elbow[0] + p.l2 * math.sin(absolute2), elbow[1] - p.l2 * math.cos(absolute2))
+        return [0.0, elbow[0], tip[0]], [0.0, elbow[1], tip[1]]
+
+    def state_at(signal, time):
+        return np.array([np.interp(time, t, row) for row in signal])
+
+    def setup_axis(axis):
+        axis.set_xlim(-reach, reach)
+        axis.set_ylim(-reach, reach)
+        axis.set_aspect("equal")
+        axis.set_xlabel("x [m]")
+        axis.set_ylabel("z [m]")
+        axis.grid(True, alpha=0.3)
+
+    tip = tip_positions(x, p)
+
+    # Three stills.
+    if still_times is None:
+        still_times = [t[0] + fraction * duration for fraction in (0.05, 0.45, 0.85)]
+    figure, axes = plt.subplots(1, 3, figsize=(12, 4.4))
+    for axis, time in zip(axes, still_times):
+        setup_axis(axis)
+        seen = t <= time
+        axis.plot(tip[0, seen], tip[2, seen], color="tab:green", lw=0.8, label="tip path")
+        if x_ref is not None:
+            axis.plot(
+                *arm_points(state_at(x_ref, time)),
+                "-o",
+                color="tab:orange",
+                alpha=0.4,
+                lw=6,
+                label="reference",
+            )
+        axis.plot(*arm_points(state_at(x, time)), "-o", color="tab:blue", lw=4, label="arm")
+        axis.set_title(f"t = {time - t[0]:.2f} s")
+    axes[0].legend(loc="upper left", fontsize=8)
+    if title:
+        figure.suptitle(title)
+    frames_png = save_figure_atomic(figure, frames_png_path)
+    plt.close(figure)
+
+    # GIF.
+    frame_times = np.arange(0.0, duration + 1e-9, speedup / preview_fps) + t[0]
+    figure, axis = plt.subplots(figsize=(4.2, 4.2))
+    setup_axis(axis)
+    (path_line,) = axis.plot([], [], color="tab:green", lw=0.8)
+    reference_line = None
+    if x_ref is not None:
+        (reference_line,) = axis.plot([], [], "-o", color="tab:orange", alpha=0.4, lw=6)
+    (arm_line,) = axis.plot([], [], "-o", color="tab:blue", lw=4)
+    label = axis.set_title("")
+
+    def draw(index):
+        time = frame_times[index]
+        seen = t <= time
+        path_line.set_data(tip[0, seen], tip[2, seen])
+        if reference_line is not None:
+            reference_line.set_data(*arm_points(state_at(x_ref, time)))
+        arm_line.set_data(*arm_points(state_at(x, time)))
+        clock = f"t = {time - t[0]:5.2f} s"
+        label.set_text(f"{title}  {clock}" if title else clock)
+        return arm_line, path_line
+
+    animation = FuncAnimation(figure, draw, frames=len(frame_times), blit=False)
+    # PillowWriter needs a real file name; render into a temporary one beside the target,
+    # then move the bytes atomically.
+    gif_path = Path(gif_path)
+    gif_path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = gif_path.with_name(f".{gif_path.name}.rendering.gif")
+    try:
+        animation.save(temporary, writer=PillowWriter(fps=preview_fps), dpi=70)
+        data = temporary.read_bytes()
+    finally:
+        temporary.unlink(missing_ok=True)
+        plt.close(figure)
+    return write_bytes_atomic(gif_path, data), frames_png
+
+
+def animate_log(
+    log,
+    out_dir,
+    name: str,
+    *,
+    params: ArmParameters | None = None,
+    fps: float = DEFAULT_FPS,
+    title: str = "",
+    port: int | None = None,
+    preview: bool = True,
+) -> AnimationOutputs:
+    """Write ``{name}.html`` (Meshcat) and the preview ``{name}.gif``, ``{name}_frames.png``.
+
+    Parameters
+    ----------
+    log
+        A TrackingLog, or any object with arrays ``t`` (TT,), ``x`` (4, TT) and
+        ``x_ref`` (4, TT).
+    out_dir : path
+        Folder for the files.
+    name : str
+        Base name of the files.
+    params, fps, port
+        As for `record_animation`.
+    title : str
+        Title of the preview.
+    preview : bool
+        Also write the matplotlib preview.
+
+    Returns
+    -------
+    AnimationOutputs
+        When Meshcat cannot start, ``html`` is None and ``note`` says why; the preview
+        is still written.
+    """
+    out_dir = Path(out_dir)
+    note = ""
+    try:
+        html = record_animation(
+            log.t,
+            log.x,
+            log.x_ref,
+            html_path=out_dir / f"{name}.html",
+            params=params,
+            fps=fps,
+            port=port,
+        )
+    except MeshcatUnavailableError as error:
+        html = None
+        note = f"{error}; wrote the matplotlib preview only"
+    gif = frames_png = None
+    if preview or html is None:
+        gif, frames_png = write_preview(
+            log.t,
+            log.x,
+            log.x_ref,
+            gif_path=out_dir / f"{name}.gif",
+            frames_png_path=out_dir / f"{name}_frames.png",
+            params=params,
+            title=title,
+        )
+    return AnimationOutputs(html=html, gif=gif, frames_png=frames_png, note=note)
