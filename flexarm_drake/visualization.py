@@ -162,8 +162,10 @@ def set_side_view(meshcat: Meshcat, params: ArmParameters | None = None) -> None
     """Orthographic side view along the joint axis, framing the arm's full reach."""
     p = params or ArmParameters()
     reach = 1.1 * (p.l1 + p.l2)
-    # Camera on -y looking along +y: world x to the right, z up (Drake's 2d mode).
-    camera_pose = RigidTransform(RotationMatrix(), [0.0, -5.0, 0.0])
+    # Drake's 2d mode looks along the camera's +y axis and draws its -x axis to the right.
+    # A camera on +y turned half a turn about z looks along -y with world +x to the
+    # right and z up, so a positive joint angle (about -y) swings the arm to the right.
+    camera_pose = RigidTransform(RotationMatrix.MakeZRotation(math.pi), [0.0, 5.0, 0.0])
     meshcat.Set2dRenderMode(X_WC=camera_pose, xmin=-reach, xmax=reach, ymin=-reach, ymax=reach)
 
 

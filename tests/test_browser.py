@@ -1,0 +1,138 @@
+"""The recorded Meshcat HTML plays in a real browser: headless Chromium loads it from a
+file URL, renders a non-blank canvas and reports no console errors.
+
+Chromium is Debian's `chromium` package. When it is missing, the fixture installs it
+with apt-get (as root, as on CI); where that is impossible the tests are skipped with
+the reason. Set FLEXARM_NO_BROWSER_INSTALL=1 to never install.
+"""
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import types
+
+import numpy as np
+import pytest
+
+from diagrams.animation import record_animation
+from flexarm_drake.dynamics import rollout
+
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--window-size=900,700",
+    "--virtual-time-budget=5000",
+]
+
+# Injected first into <head>: collects uncaught errors, rejected promises and
+# console.error calls, and after the page has run a while writes them into the DOM,
+# where --dump-dom shows them.
+ERROR_CAPTURE = """<script>
+window.__flexarmErrors = [];
+window.addEventListener("error", (e) => window.__flexarmErrors.push("error: " + e.message));
+window.addEventListener("unhandledrejection",
+  (e) => window.__flexarmErrors.push("unhandled rejection: " + e.reason));
+const __flexarmConsoleError = console.error;
+console.error = (...args) => {
+  window.__flexarmErrors.push("console.error: " + args.join(" "));
+  __flexarmConsoleError(...args);
+};
+setTimeout(() => {
+  const report = document.createElement("pre");
+  report.id = "flexarm-console-errors";
+  report.textContent = JSON.stringify(window.__flexarmErrors);
+  document.body.appendChild(report);
+}, 3000);
+</script>"""
+
+
+def _install_chromium() -> str | None:
+    """Install Debian's chromium with apt-get; return why not, or None on success."""
+    if os.environ.get("FLEXARM_NO_BROWSER_INSTALL"):
+        return "FLEXARM_NO_BROWSER_INSTALL is set"
+    if shutil.which("apt-get") is None:
+        return "apt-get is not available to install Debian's chromium"
+    if os.geteuid() != 0:
+        return "not root: install Debian's chromium (apt-get install chromium) to run it"
+    environment = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    for command in (
+        ["apt-get", "install", "-y", "--no-install-recommends", "chromium"],
+        ["apt-get", "update"],
+        ["apt-get", "install", "-y", "--no-install-recommends", "chromium"],
+    ):
+        done = subprocess.run(command, env=environment, capture_output=True, timeout=1200)
+        if done.returncode == 0 and command[1] == "install":
+            return None
+    tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [""]
+    return f"apt-get install chromium failed: {tail[0]}"
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    path = shutil.which("chromium")
+    if path is None:
+        reason = _install_chromium()
+        path = shutil.which("chromium")
+        if path is None:
+            pytest.skip(f"Chromium unavailable: {reason}")
+    return path
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory):
+    dt = 1e-3
+    t = np.arange(0.0, 2.0 + dt / 2, dt)
+    u = (25.0 * np.sin(3.0 * t))[None, :]
+    x = rollout(np.array([0.4, -0.2, 0.0, 0.0]), u)
+    x_ref = rollout(np.array([0.2, -0.2, 0.0, 0.0]), u)
+    directory = tmp_path_factory.mktemp("browser")
+    summary = record_animation(t, x, x_ref, html_path=directory / "arm.html", fps=30.0)
+    return types.SimpleNamespace(path=summary.path, directory=directory)
+
+
+def run_chromium(chromium, directory, *arguments):
+    profile = directory / f"profile-{len(list(directory.iterdir()))}"
+    profile.mkdir()
+    return subprocess.run(
+        [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *arguments],
+        capture_output=True,
+        timeout=120,
+    )
+
+
+def test_page_renders_a_non_blank_canvas(chromium, page):
+    import matplotlib.image
+
+    screenshot = page.directory / "screenshot.png"
+    done = run_chromium(chromium, page.directory, f"--screenshot={screenshot}", page.path.as_uri())
+    assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
+    pixels = matplotlib.image.imread(screenshot)[..., :3]
+    assert pixels.shape[:2] == (700, 900)
+    colours = np.unique(pixels.reshape(-1, 3), axis=0)
+    # A blank page is one colour; the arm, its ghost, the tip paths and the control
+    # panel give many (shading and anti-aliasing).
+    assert len(colours) > 50
+    # The arm is dark blue on a white background: some pixels are strongly blue.
+    blue = (pixels[..., 2] > 0.35) & (pixels[..., 0] < 0.25) & (pixels[..., 1] < 0.35)
+    assert blue.sum() > 500
+
+
+def test_page_has_no_console_errors(chromium, page):
+    html = page.path.read_text()
+    instrumented = page.directory / "instrumented.html"
+    instrumented.write_text(html.replace("<head>", "<head>\n" + ERROR_CAPTURE, 1))
+    done = run_chromium(chromium, page.directory, "--dump-dom", instrumented.as_uri())
+    assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
+    dom = done.stdout.decode(errors="replace")
+    match = re.search(r'<pre id="flexarm-console-errors">(.*?)</pre>', dom, re.S)
+    assert match, "the page did not run its scripts to the end"
+    errors = json.loads(match.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    assert errors == []
