@@ -3,8 +3,9 @@
 Every task module exposes ``run(out_dir, *, params, quick=False, settings=None) ->
 TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
 task's section of the study configuration (a mapping overriding the module's
-``DEFAULT_SETTINGS``, the seed's values); None means the defaults. `TASKS` lists them in study order;
-the CLI (`flexarm run ...`) and the benchmarks call them through `run_task`.
+``DEFAULT_SETTINGS``, the seed's values); None means the defaults. `TASKS` lists them
+in study order; the CLI (`flexarm run ...`) and the benchmarks call them through
+`run_task`.
 """
 
 from __future__ import annotations

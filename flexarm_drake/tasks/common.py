@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 
 
@@ -35,3 +36,23 @@ class TaskResult:
 
     def with_wall_time(self, seconds: float) -> TaskResult:
         return dataclasses.replace(self, wall_time_s=float(seconds))
+
+
+def merge_settings(defaults, settings, task: str) -> dict:
+    """``defaults`` overridden by ``settings`` (a mapping or None).
+
+    Raises
+    ------
+    ValueError
+        If ``settings`` is not a mapping or names a key ``defaults`` does not have.
+    """
+    if settings is None:
+        return dict(defaults)
+    if not isinstance(settings, Mapping):
+        raise ValueError(f"{task} settings must be a mapping; got {type(settings).__name__}")
+    unknown = sorted(set(settings) - set(defaults))
+    if unknown:
+        raise ValueError(
+            f"unknown {task} setting(s) {unknown}; expected some of {sorted(defaults)}"
+        )
+    return {**defaults, **settings}
