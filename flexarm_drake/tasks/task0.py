@@ -34,9 +34,7 @@ DEFAULT_SETTINGS = {
 }
 
 
-def run(
-    out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None
-) -> TaskResult:
+def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
     """Simulate the perturbed equilibrium and write ``task0/free_response.png``."""
     import matplotlib
 
