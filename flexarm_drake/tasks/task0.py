@@ -20,7 +20,7 @@ from diagrams.open_loop import simulate_open_loop
 from flexarm_drake.equilibria import equilibrium, linearization_stability
 from flexarm_drake.io import save_figure_atomic, write_json_atomic
 from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks.common import TaskResult
+from flexarm_drake.tasks.common import TaskResult, merge_settings
 
 THETA1_DEG = 30.0
 THETA2_PERTURBATION_DEG = 10.0
@@ -41,7 +41,7 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    config = {**DEFAULT_SETTINGS, **(settings or {})}
+    config = merge_settings(DEFAULT_SETTINGS, settings, "task0")
     theta1_deg = float(config["theta1_deg"])
     perturbation_deg = float(config["theta2_perturbation_deg"])
     duration = min(2.0, config["duration_s"]) if quick else float(config["duration_s"])
