@@ -1,17 +1,24 @@
 """The ``flexarm`` command line: run the study's tasks, print what is used.
 
-flexarm run [all|task0|...] [--out DIR] [--params-set N] [--quick]
-flexarm info
+flexarm run [all|task0|...|task5] [--config FILE] [--out DIR] [--params-set N] [--quick]
+flexarm info [--params-set N]
+
+Exit codes: 0 success; 1 a task failed (previous outputs untouched); 2 bad arguments or
+configuration. A failure prints one line, "flexarm: <reason>", on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
+from flexarm_drake import progress
+from flexarm_drake.config import load_config
 from flexarm_drake.params import DEFAULT_PARAMETER_SET, ArmParameters
-from flexarm_drake.tasks import TASKS, run_task
+from flexarm_drake.study import run_study
+from flexarm_drake.tasks import TASKS
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -20,72 +27,101 @@ def _parser() -> argparse.ArgumentParser:
         description="Optimal control study of the flexible two-link arm, in Drake.",
     )
     commands = parser.add_subparsers(dest="command", required=True)
-    run = commands.add_parser("run", help="run one task of the study, or all of them")
+    run = commands.add_parser(
+        "run",
+        help="run one task of the study, or all of them",
+        description=(
+            "Run tasks of the study into an output folder. The outputs are replaced only "
+            "when every task succeeds; `run all` also writes report.html and metrics.json."
+        ),
+    )
     run.add_argument(
         "task",
         nargs="?",
         default="all",
         choices=["all", *TASKS],
-        help="which task to run (default: all, in order)",
+        help="which task to run (default: all, in order: " + ", ".join(TASKS) + ")",
+    )
+    run.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help=(
+            "TOML file overriding any subset of the study configuration (the shipped "
+            "flexarm_drake/default_study.toml holds the seed's values)"
+        ),
     )
     run.add_argument(
         "--out",
         type=Path,
         default=Path("outputs"),
+        metavar="DIR",
         help="folder that receives the results (default: outputs)",
     )
     run.add_argument(
         "--params-set",
         type=int,
-        default=DEFAULT_PARAMETER_SET,
+        default=None,
         choices=[1, 2, 3],
-        help="parameter set of the seed report's table (default: 3)",
+        help="parameter set of the seed report's table (default: the configuration's, 3)",
     )
     run.add_argument(
         "--quick",
         action="store_true",
         help="a reduced configuration (shorter runs, fewer scenarios) for smoke tests",
     )
-    commands.add_parser("info", help="print the parameters, equilibria and versions used")
+    info = commands.add_parser("info", help="print the parameters, equilibria and versions used")
+    info.add_argument(
+        "--params-set",
+        type=int,
+        default=DEFAULT_PARAMETER_SET,
+        choices=[1, 2, 3],
+        help="parameter set to describe (default: 3)",
+    )
     return parser
 
 
-def _info() -> int:
+def _info(args) -> int:
     import pydrake
 
     from flexarm_drake import __version__
     from flexarm_drake.equilibria import equilibrium
 
-    params = ArmParameters()
+    params = ArmParameters.from_set(args.params_set)
     print(f"flexarm-drake {__version__}, Drake {getattr(pydrake, '__version__', 'unknown')}")
-    print(f"parameters (set {DEFAULT_PARAMETER_SET}):")
+    print(f"parameters (set {args.params_set}):")
     for name, value in params.as_dict().items():
         print(f"  {name:>3} = {value:g}")
     print("equilibria with the second link hanging down (theta2 = -theta1):")
     for degrees in (-60, -30, 0, 45, 60, 90):
-        _, u_eq = equilibrium(degrees * 3.141592653589793 / 180.0, params)
+        _, u_eq = equilibrium(math.radians(degrees), params)
         print(f"  theta1 = {degrees:>4} deg: u = {u_eq[0]:+9.4f} N m")
     return 0
 
 
 def _run(args) -> int:
-    params = ArmParameters.from_set(args.params_set)
+    config = load_config(args.config)
+    if args.params_set is not None:
+        config["study"]["params_set"] = args.params_set
     names = list(TASKS) if args.task == "all" else [args.task]
-    results = []
-    for name in names:
-        print(f"[{name}] running", flush=True)
-        result = run_task(name, args.out, params=params, quick=args.quick)
-        results.append(result)
-        print(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)", flush=True)
+    with progress.use(progress.for_stream(sys.stderr)):
+        outcome = run_study(names, args.out, config, quick=args.quick)
     print()
-    print(f"{'task':<8} {'status':<6} {'wall [s]':>9}  key metric")
-    for result in results:
+    print(f"{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")
+    for result in outcome.results:
         flag = "ok" if result.ok else "FAILED"
-        print(f"{result.name:<8} {flag:<6} {result.wall_time_s:>9.2f}  {result.key_metric}")
-    failed = [r for r in results if not r.ok]
-    if failed:
-        print(f"flexarm: {failed[0].name} failed: {failed[0].status}", file=sys.stderr)
+        print(f"{result.name:<8} {flag:<7} {result.wall_time_s:>9.2f}  {result.key_metric}")
+    print(f"{'total':<8} {'':<7} {outcome.wall_time_s:>9.2f}")
+    failure = outcome.failure
+    if failure is not None:
+        print(
+            f"flexarm: {failure.name} failed: {failure.status}; {args.out} left unchanged",
+            file=sys.stderr,
+        )
         return 1
+    if outcome.report is not None:
+        print(f"report: {outcome.report}")
     return 0
 
 
@@ -94,7 +130,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "info":
-            return _info()
+            return _info(args)
         return _run(args)
     except ValueError as error:
         print(f"flexarm: {error}", file=sys.stderr)

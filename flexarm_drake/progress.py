@@ -1,0 +1,132 @@
+"""Progress of long work: bars on a terminal, plain log lines elsewhere (CI, files).
+
+Library code reports through `current()`, which is silent unless the caller (the CLI)
+installed a reporter with `use`:
+
+    with progress.use(Progress(sys.stderr)):
+        ...
+        with progress.current().bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
+            bar.update(12.0)   # done so far
+
+On a terminal a bar redraws in place (at most 10 times a second); otherwise a bar
+prints one line when it starts and one when it ends, with its wall time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+
+
+class Bar:
+    """One unit of long work with a known total; use as a context manager."""
+
+    def __init__(self, reporter: Progress, label: str, total: float, unit: str):
+        self._reporter = reporter
+        self.label = label
+        self.total = float(total)
+        self.unit = unit
+        self.done = 0.0
+        self._start = time.perf_counter()
+        self._last_draw = 0.0
+
+    def __enter__(self) -> Bar:
+        self._start = time.perf_counter()
+        self._reporter._bar_started(self)
+        return self
+
+    def __exit__(self, kind, error, traceback) -> None:
+        self._reporter._bar_finished(self, failed=kind is not None)
+
+    @property
+    def elapsed_s(self) -> float:
+        return time.perf_counter() - self._start
+
+    def update(self, done: float) -> None:
+        """Set the amount done so far (in the bar's unit)."""
+        self.done = min(float(done), self.total)
+        now = time.perf_counter()
+        if now - self._last_draw >= 0.1 or self.done >= self.total:
+            self._last_draw = now
+            self._reporter._bar_updated(self)
+
+
+class Progress:
+    """A reporter writing to ``stream``.
+
+    Parameters
+    ----------
+    stream : text stream or None
+        Where to write; None is silent.
+    interactive : bool, optional
+        Draw bars in place; None means "if ``stream`` is a terminal".
+    """
+
+    WIDTH = 28
+
+    def __init__(self, stream=None, interactive: bool | None = None):
+        self.stream = stream
+        if interactive is None:
+            interactive = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
+        self.interactive = interactive
+
+    def log(self, message: str) -> None:
+        """One line of log."""
+        if self.stream is not None:
+            self.stream.write(f"{message}\n")
+            self.stream.flush()
+
+    def bar(self, label: str, total: float, unit: str = "") -> Bar:
+        """A bar for ``total`` units of work (e.g. seconds of simulated time)."""
+        return Bar(self, label, total, unit)
+
+    def _bar_started(self, bar: Bar) -> None:
+        if self.stream is not None and not self.interactive:
+            self.log(f"  {bar.label} ...")
+
+    def _bar_updated(self, bar: Bar) -> None:
+        if self.stream is None or not self.interactive:
+            return
+        fraction = bar.done / bar.total if bar.total > 0 else 1.0
+        filled = int(round(fraction * self.WIDTH))
+        line = (
+            f"\r  {bar.label:<40.40} [{'#' * filled}{'.' * (self.WIDTH - filled)}] "
+            f"{bar.done:8.2f}/{bar.total:g} {bar.unit} {bar.elapsed_s:6.1f} s"
+        )
+        self.stream.write(line)
+        self.stream.flush()
+
+    def _bar_finished(self, bar: Bar, failed: bool) -> None:
+        if self.stream is None:
+            return
+        outcome = "failed" if failed else "done"
+        if self.interactive:
+            self.stream.write("\r\x1b[2K")
+        self.log(f"  {bar.label}: {outcome} in {bar.elapsed_s:.2f} s")
+
+
+_SILENT = Progress(None)
+_current = _SILENT
+
+
+def current() -> Progress:
+    """The reporter installed by `use`, or a silent one."""
+    return _current
+
+
+@contextlib.contextmanager
+def use(reporter: Progress):
+    """Install ``reporter`` as `current()` for the duration of the block."""
+    global _current
+    previous = _current
+    _current = reporter
+    try:
+        yield reporter
+    finally:
+        _current = previous
+
+
+def for_stream(stream=sys.stderr) -> Progress:
+    """A reporter for ``stream``: bars on a terminal, log lines otherwise."""
+    return Progress(stream)
