@@ -52,21 +52,22 @@ class Interval:
 RANGES = {
     "params_set": Interval(1, 3, "a parameter set of the seed's table, 1 to 3"),
     "seed": Interval(0, 2**32 - 1, "a seed, 0 to 2**32 - 1"),
-    "dt": Interval(1e-6, 0.1, "a time step of 1e-6 to 0.1 s"),
+    "dt_s": Interval(1e-6, 0.1, "a time step of 1e-6 to 0.1 s"),
     "fps": Interval(1.0, 240.0, "a frame rate of 1 to 240 frames per second"),
     "tolerance": Interval(0.0, None, "a positive tolerance", low_open=True),
     "max_iterations": Interval(1, 10_000, "1 to 10000 iterations"),
-    "max_trials": Interval(1, 100, "1 to 100 line-search trials"),
+    "armijo_max_trials": Interval(1, 100, "1 to 100 line-search trials"),
     "armijo_c": Interval(0.0, 1.0, "strictly between 0 and 1", True, True),
     "armijo_beta": Interval(0.0, 1.0, "strictly between 0 and 1", True, True),
-    "initial_step": Interval(0.0, 1.0, "in (0, 1]", low_open=True),
+    "armijo_initial_step": Interval(0.0, 1.0, "in (0, 1]", low_open=True),
+    "input_weight": Interval(0.0, None, "positive (R positive definite)", low_open=True),
     "horizon_steps": Interval(1, 100_000, "at least 1 step"),
     "mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),
     "quick_mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),
 }
 # Other keys: a name containing one of these words must not be negative; a name with
 # one of these suffixes must be positive.
-NON_NEGATIVE_WORDS = ("noise", "level", "fraction", "gain", "error")
+NON_NEGATIVE_WORDS = ("noise", "level", "fraction", "gain", "error", "weight", "relative")
 POSITIVE_SUFFIXES = ("_s", "_hz")
 
 
@@ -147,8 +148,10 @@ def check_value(name: str, value, default):
         if not math.isfinite(number):
             raise ValueError(f"{name} must be finite; got {value!r}")
         _check_range(name, key, number)
-    if key.endswith("bounds_nm") and isinstance(value, list) and len(value) == 2:
-        if not value[0] < value[1]:
+    if key.endswith("bounds_nm") and isinstance(value, list):
+        if isinstance(default, list) and len(value) != len(default):
+            raise ValueError(f"{name} must have {len(default)} entries; got {value!r}")
+        if len(value) == 2 and not value[0] < value[1]:
             raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {value!r}")
     return value
 
