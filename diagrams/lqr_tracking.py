@@ -16,6 +16,7 @@ from diagrams.tracking import TrackingDiagram, build_tracking_diagram, simulate_
 from flexarm_drake.controllers import TimeVaryingLqrController
 from flexarm_drake.lqr import tvlqr_gains
 from flexarm_drake.noise import (
+    DEFAULT_PERTURBATION_GAIN,
     DEFAULT_SEED,
     check_noise_level,
     check_seed,
@@ -97,6 +98,7 @@ def run(
     QT=None,
     u_bounds=None,
     gains: LqrGains | None = None,
+    x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
 ) -> TrackingLog:
     """Simulate TVLQR tracking of ``reference`` over its whole duration.
 
@@ -120,6 +122,8 @@ def run(
         Torque limits applied by a Saturation block [N m].
     gains : LqrGains, optional
         Precomputed gains; overrides Q, R, QT.
+    x0_noise_gain : float
+        The extra factor of the initial-state perturbation (the seed's 2).
 
     Returns
     -------
@@ -145,6 +149,6 @@ def run(
         u_bounds=u_bounds,
     )
     x0 = reference.x_ref[:, 0] + initial_state_perturbation(
-        reference.x_ref, x0_noise_level, seed=seed
+        reference.x_ref, x0_noise_level, seed=seed, gain=x0_noise_gain
     )
     return simulate_tracking(tracking, x0)

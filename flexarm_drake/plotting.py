@@ -32,6 +32,9 @@ _STATE_LABELS = (
     (r"$\dot\theta_2$", "deg/s"),
 )
 
+_LINE_STYLES = ("-", "--", "-.", ":")
+_ERROR_DECADES = 8
+
 
 def _new_figure(width: float, height: float):
     # A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak.
@@ -138,7 +141,8 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -
     """Plot ||x - x_ref|| of every scenario on a log scale and save it to ``path``.
 
     Samples where the error is exactly zero cannot be drawn on a log axis; a run that
-    tracks exactly throughout is noted in its legend entry instead.
+    tracks exactly throughout is noted in its legend entry instead. The axis spans at
+    most 8 decades below the largest error.
 
     Parameters
     ----------
@@ -161,13 +165,26 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -
     logs = _check_logs(logs)
     figure = _new_figure(10.0, 5.0)
     axis = figure.add_subplot(1, 1, 1)
+    smallest, largest = math.inf, 0.0
     for index, (name, log) in enumerate(logs.items()):
         norm = error_norm(log)
         positive = norm > 0.0
         legend = name if np.any(positive) else f"{name} (error exactly 0)"
+        if np.any(positive):
+            smallest = min(smallest, float(np.min(norm[positive])))
+            largest = max(largest, float(np.max(norm)))
         axis.semilogy(
-            log.t, np.where(positive, norm, np.nan), color=f"C{index % 10}", lw=1.1, label=legend
+            log.t,
+            np.where(positive, norm, np.nan),
+            color=f"C{index % 10}",
+            ls=_LINE_STYLES[index % len(_LINE_STYLES)],
+            lw=1.1,
+            label=legend,
         )
+    if largest > 0.0:
+        # Rounding-level errors (a run that leaves the reference only later) would
+        # stretch the axis over many empty decades; show at most _ERROR_DECADES.
+        axis.set_ylim(bottom=max(smallest, largest * 10.0**-_ERROR_DECADES) / 2.0)
     axis.set_xlabel("time [s]")
     axis.set_ylabel(r"$\|x - x_{ref}\|$ [rad, rad/s]")
     axis.grid(True, which="both", alpha=0.3)
