@@ -215,7 +215,7 @@ class NewtonResult:
     iterates : tuple of Iterate
         Every iterate (empty when ``keep_iterates`` is False).
     wall_time_s : float
-        Wall time of the solve [s].
+        Wall time of the solve [s], without the optional line-search curve samples.
     """
 
     x: np.ndarray
@@ -368,6 +368,73 @@ def trajectory_cost(x, u, x_des, u_des, Q, R, QT) -> float:
     )
     terminal = ex[-1] @ np.asarray(QT, dtype=float) @ ex[-1]
     return float(0.5 * (stage + terminal))
+
+
+def cost_and_gradient(
+    u,
+    x_des,
+    u_des,
+    Q,
+    R,
+    QT,
+    *,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
+    x0=None,
+):
+    """J(u) and its gradient by the costate equation, at any input sequence.
+
+    The rollout and the adjoint pass of `solve_trajectory` at one point (for checks
+    against finite differences and for inspection).
+
+    Parameters
+    ----------
+    u : array_like, shape (1, TT)
+        Inputs [N m]; u[:, -1] drives no step and has no cost.
+    x_des, u_des, Q, R, QT, params, dt, method, x0
+        As for `solve_trajectory` (QT is required here).
+
+    Returns
+    -------
+    cost : float
+    gradient : numpy.ndarray, shape (1, TT)
+        dJ/du_t (last entry 0).
+    x : numpy.ndarray, shape (4, TT)
+        The rollout of u from x0.
+
+    Raises
+    ------
+    ValueError
+        On bad arguments, or when the rollout is not finite.
+    """
+    params = params if params is not None else ArmParameters()
+    if not isinstance(params, ArmParameters):
+        raise ValueError(f"params must be an ArmParameters or None; got {type(params).__name__}")
+    dt = check_dt(dt)
+    method = check_method(method)
+    x_des = _check_signal(x_des, "x_des", NUM_STATES, None)
+    n = x_des.shape[1]
+    u_des = _check_signal(u_des, "u_des", NUM_INPUTS, n)
+    u = np.ascontiguousarray(_check_signal(u, "u", NUM_INPUTS, n))
+    Q_stack = _check_weight(Q, "Q", NUM_STATES, n, definite=False)
+    R_stack = _check_weight(R, "R", NUM_INPUTS, n, definite=True)
+    QT = _check_weight(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
+    x0 = x_des[:, 0].copy() if x0 is None else _as_finite_array(x0, "x0")
+    if x0.shape != (NUM_STATES,):
+        raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    constants = newton_kernels.model_constants(params)
+    code = newton_kernels.METHOD_CODES[method]
+    weights = (x_des, u_des, Q_stack, np.ascontiguousarray(R_stack[:, 0, 0]), QT)
+    x = np.empty((NUM_STATES, n))
+    cost = newton_kernels.rollout_cost(x0, u, constants, dt, code, *weights, x)
+    if not math.isfinite(cost):
+        raise ValueError("the rollout of u is not finite")
+    A, B = discrete_jacobians(x, u, params, dt, method)
+    gradient = newton_kernels.backward_pass(
+        A, np.ascontiguousarray(B[:, :, 0]), x, u, *weights, False, constants, dt, code
+    )[0]
+    return float(cost), gradient[None, :], x
 
 
 def solve_trajectory(
@@ -542,6 +609,7 @@ def solve_trajectory(
     K = np.zeros((n, NUM_STATES))
     iteration = 0
     pending = None  # the regularized backward pass of an accepted trial, reused
+    plot_time = 0.0  # spent sampling J(gamma) for plots, not part of the solve
     if not math.isfinite(cost):
         status = "non-finite values: the initial guess diverges in the rollout"
         grad_norms.append(math.nan)
@@ -607,8 +675,10 @@ def solve_trajectory(
                     pending = trial_lin
                     break
             step *= line_search.beta
+        curve_start = time.perf_counter()
         curve_steps = np.linspace(0.0, line_search.initial_step, line_search_curve_samples)
         curve_costs = np.array([closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
+        plot_time += time.perf_counter() - curve_start
         line_searches.append(
             LineSearchRecord(
                 iteration=iteration,
@@ -657,5 +727,5 @@ def solve_trajectory(
         hessians=tuple(hessians_used),
         line_searches=tuple(line_searches),
         iterates=tuple(iterates),
-        wall_time_s=time.perf_counter() - start_time,
+        wall_time_s=time.perf_counter() - start_time - plot_time,
     )

@@ -237,6 +237,9 @@ def build_problem(settings: dict):
 def solve_problem(settings: dict) -> tuple[newton.NewtonResult, references.Reference]:
     """Build and solve the problem described by ``settings`` (see `problem_settings`)."""
     reference, arguments = build_problem(settings)
+    # A few steps first, so that the recorded wall time is the solve's, not the
+    # one-time loading (or compiling) of the numba kernels and python-control.
+    newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
     result = newton.solve_trajectory(reference.x, reference.u, **arguments)
     return result, reference
 
