@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import control
 import numpy as np
+from numba import njit
 
 from flexarm_drake.dynamics import (
     DEFAULT_DT,
@@ -151,32 +152,91 @@ def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
         and the last gain uses P_{TT-1} = QT in place of P_{t+1}.
     P : numpy.ndarray, shape (TT, n, n)
         Cost-to-go, P_{TT-1} = QT and P_t = Q + A_t' P_{t+1} A_t + A_t' P_{t+1} B_t K_t.
+
+    Notes
+    -----
+    A single input (this arm) runs a numba-compiled loop, cached on disk: the first
+    call in a fresh checkout compiles it (a few seconds), later ones take ~3 ms for
+    26,000 steps. Several inputs run the same recursion as numpy calls.
     """
-    steps = A.shape[0]
-    n = A.shape[1]
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float)
+    Q = np.ascontiguousarray(Q, dtype=float)
+    R = np.ascontiguousarray(R, dtype=float)
+    QT = np.ascontiguousarray(QT, dtype=float)
+    if B.shape[2] == 1:
+        return _single_input_riccati(A, np.ascontiguousarray(B[:, :, 0]), Q, R[0, 0], QT)
+    return _multi_input_riccati(A, B, Q, R, QT)
+
+
+@njit(cache=True)
+def _single_input_riccati(A, b, Q, r, QT):
+    # Explicit loops, compiled: 26,000 steps cost a few ms here against ~0.3 s as numpy
+    # calls on 4x4 arrays (and they compile in about a second).
+    steps, n, _ = A.shape
+    K = np.empty((steps, 1, n))
+    P = np.empty((steps, n, n))
+    P[steps - 1] = QT
+    P_next = QT.copy()
+    PA = np.empty((n, n))
+    Pb = np.empty(n)
+    bPA = np.empty(n)
+    for t in range(steps - 1, -1, -1):
+        A_t = A[t]
+        b_t = b[t]
+        for i in range(n):
+            total = 0.0
+            for l in range(n):
+                total += P_next[i, l] * b_t[l]
+            Pb[i] = total
+            for j in range(n):
+                total = 0.0
+                for l in range(n):
+                    total += P_next[i, l] * A_t[l, j]
+                PA[i, j] = total
+        denominator = r
+        for i in range(n):
+            denominator += b_t[i] * Pb[i]
+        for j in range(n):
+            total = 0.0
+            for i in range(n):
+                total += Pb[i] * A_t[i, j]  # b' P A, P symmetric
+            bPA[j] = total
+            K[t, 0, j] = -total / denominator
+        if t == steps - 1:
+            continue  # the last gain comes from QT; P_{TT-1} = QT stays
+        P_t = P[t]
+        for i in range(n):
+            for j in range(n):
+                total = Q[i, j] + bPA[i] * K[t, 0, j]
+                for l in range(n):
+                    total += A_t[l, i] * PA[l, j]
+                P_t[i, j] = total
+        for i in range(n):
+            for j in range(i + 1, n):
+                mean = 0.5 * (P_t[i, j] + P_t[j, i])
+                P_t[i, j] = mean
+                P_t[j, i] = mean
+        P_next = P_t
+    return K, P
+
+
+def _multi_input_riccati(A, B, Q, R, QT):
+    steps, n, _ = A.shape
     m = B.shape[2]
     K = np.empty((steps, m, n))
     P = np.empty((steps, n, n))
     P[-1] = QT
     P_next = QT
-    single_input = m == 1
     for t in range(steps - 1, -1, -1):
-        A_t = A[t]
-        B_t = B[t]
-        PA = P_next @ A_t
-        BtP = B_t.T @ P_next
-        BtPA = BtP @ A_t
-        if single_input:
-            gain = BtPA / -(R[0, 0] + (BtP @ B_t)[0, 0])  # a scalar solve, much cheaper
-        else:
-            gain = -np.linalg.solve(R + BtP @ B_t, BtPA)
-        K[t] = gain
+        BtP = B[t].T @ P_next
+        BtPA = BtP @ A[t]
+        K[t] = -np.linalg.solve(R + BtP @ B[t], BtPA)
         if t == steps - 1:
-            continue  # the last gain comes from QT; P_{TT-1} = QT stays
-        P_t = Q + A_t.T @ PA + BtPA.T @ gain
-        P_t = 0.5 * (P_t + P_t.T)
-        P[t] = P_t
-        P_next = P_t
+            continue
+        P_t = Q + A[t].T @ P_next @ A[t] + BtPA.T @ K[t]
+        P[t] = 0.5 * (P_t + P_t.T)
+        P_next = P[t]
     return K, P
 
 

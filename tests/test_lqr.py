@@ -180,3 +180,30 @@ def test_weight_checks_accept_scalars_and_symmetrize():
     assert check_input_weight(0.5).shape == (1, 1)
     Q = check_state_weight(np.diag([1.0, 2.0, 3.0, 0.0]))
     assert np.array_equal(Q, np.diag([1.0, 2.0, 3.0, 0.0]))
+
+
+def test_multi_input_recursion_agrees_with_dare_and_the_single_input_kernel(short_reference):
+    rng = np.random.default_rng(4)
+    A = np.eye(4) + 0.01 * rng.standard_normal((4, 4))
+    B = rng.standard_normal((4, 2))
+    Q = np.diag([1.0, 2.0, 3.0, 4.0])
+    R = np.diag([0.5, 2.0])
+    P_dare, _, K_dare = control.dare(A, B, Q, R)
+    K, P = riccati_recursion(
+        np.broadcast_to(A, (20, 4, 4)), np.broadcast_to(B, (20, 4, 2)), Q, R, P_dare
+    )
+    assert K.shape == (20, 2, 4)
+    assert _relative(P[0], np.asarray(P_dare)) < 1e-9
+    assert _relative(K[0], -np.asarray(K_dare)) < 1e-9
+    # The single-input path (compiled loops) and a two-input system whose second input
+    # is useless (zero column) give the same gains for the first input.
+    A_seq, B_seq = discrete_jacobians(short_reference.x_ref, short_reference.u_ref)
+    R1 = default_input_weight()
+    K1, P1 = riccati_recursion(A_seq, B_seq, default_state_weight(), R1, QT_EXPLICIT)
+    B2 = np.concatenate([B_seq, np.zeros_like(B_seq)], axis=2)
+    K2, P2 = riccati_recursion(
+        A_seq, B2, default_state_weight(), np.diag([R1[0, 0], 1.0]), QT_EXPLICIT
+    )
+    assert _relative(K2[:, :1, :], K1) < 1e-12
+    assert np.array_equal(K2[:, 1, :], np.zeros_like(K1[:, 0, :]))
+    assert _relative(P2, P1) < 1e-12
