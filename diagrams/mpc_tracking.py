@@ -1,0 +1,158 @@
+"""Task 4: MPC tracking of a reference trajectory, as a Drake diagram.
+
+`build_mpc_tracking_diagram` wires an `MpcController` (condensed LTV QP solved by OSQP
+through Drake's MathematicalProgram, see `flexarm_drake.mpc`) into the shared tracking
+diagram (`diagrams.tracking`): reference sources, the FlexibleArm, the measurement
+noise, the controller and the loggers. The input bounds are constraints of the QP, not
+a Saturation block: the torque the plant receives is the controller's own output, so
+the logs show whether the MPC keeps the bounds. `run` adds the seed's disturbances
+(initial-state perturbation, sensor noise), simulates it and returns a `TrackingLog`
+whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
+"""
+
+from __future__ import annotations
+
+from diagrams.tracking import TrackingDiagram, build_tracking_diagram, simulate_tracking
+from flexarm_drake.mpc import (
+    DEFAULT_HORIZON,
+    CondensedTrackingQp,
+    MpcController,
+)
+from flexarm_drake.noise import (
+    DEFAULT_SEED,
+    check_noise_level,
+    check_seed,
+    initial_state_perturbation,
+    measurement_noise_samples,
+)
+from flexarm_drake.tracking import TrackingLog, as_tracking_reference
+
+
+def build_mpc_tracking_diagram(
+    reference,
+    *,
+    horizon: int = DEFAULT_HORIZON,
+    u_bounds=None,
+    x_bounds=None,
+    Q=None,
+    R=None,
+    terminal="lqr",
+    move_blocks=None,
+    control_period=None,
+    condensed: CondensedTrackingQp | None = None,
+    solver_options=None,
+    plant=None,
+    noise_samples=None,
+) -> TrackingDiagram:
+    """Build the MPC tracking diagram.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    horizon, Q, R, terminal, move_blocks, u_bounds, x_bounds, control_period,
+    condensed, solver_options
+        As for `flexarm_drake.mpc.MpcController` (``condensed`` reuses precomputed QP
+        data across scenarios; it must belong to ``reference``).
+    plant, noise_samples
+        As for `diagrams.tracking.build_tracking_diagram`.
+
+    Returns
+    -------
+    TrackingDiagram
+        Its ``u_bounds`` is None (no Saturation block); the controller holds the bounds.
+    """
+    reference = as_tracking_reference(reference)
+    if condensed is not None and condensed.reference is not reference:
+        # Same data under another object is fine; different data is not.
+        other = condensed.reference
+        if other.x_ref.shape != reference.x_ref.shape or not (
+            (other.x_ref == reference.x_ref).all() and (other.u_ref == reference.u_ref).all()
+        ):
+            raise ValueError("condensed was computed for another reference")
+    controller = MpcController(
+        reference,
+        horizon=horizon,
+        Q=Q,
+        R=R,
+        terminal=terminal,
+        move_blocks=move_blocks,
+        u_bounds=u_bounds,
+        x_bounds=x_bounds,
+        control_period=control_period,
+        condensed=condensed,
+        solver_options=solver_options,
+    )
+    return build_tracking_diagram(reference, controller, plant=plant, noise_samples=noise_samples)
+
+
+def _records(tracking: TrackingDiagram, context):
+    return tracking.controller.solve_records().as_mapping()
+
+
+def run(
+    reference,
+    *,
+    horizon: int = DEFAULT_HORIZON,
+    u_bounds=None,
+    x0_noise_level: float = 0.0,
+    measurement_noise: float = 0.0,
+    seed: int = DEFAULT_SEED,
+    plant=None,
+    Q=None,
+    R=None,
+    terminal="lqr",
+    move_blocks=None,
+    x_bounds=None,
+    control_period=None,
+    condensed: CondensedTrackingQp | None = None,
+    solver_options=None,
+) -> TrackingLog:
+    """Simulate MPC tracking of ``reference`` over its whole duration.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+        x_ref (4, TT), u_ref (1, TT), t (TT,), e.g. the Task 2 result.
+    horizon : int
+        Prediction steps (the seed's 400).
+    u_bounds : (float, float), optional
+        Torque limits [N m], constraints of the QP.
+    x0_noise_level, measurement_noise, seed, plant
+        As for `diagrams.lqr_tracking.run`.
+    Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
+        As for `flexarm_drake.mpc.MpcController` (None weights: the seed's MPC weights
+        Q = diag(16, 16, 6, 6), R = 1e-4).
+
+    Returns
+    -------
+    TrackingLog
+        ``extras`` holds the `MpcSolveRecords` arrays by name and their ``summary``.
+
+    Raises
+    ------
+    ValueError
+        On a bad reference, weights, horizon, bounds, noise level, seed or plant.
+    """
+    reference = as_tracking_reference(reference)
+    x0_noise_level = check_noise_level(x0_noise_level, "x0_noise_level")
+    measurement_noise = check_noise_level(measurement_noise, "measurement_noise")
+    seed = check_seed(seed)
+    tracking = build_mpc_tracking_diagram(
+        reference,
+        horizon=horizon,
+        u_bounds=u_bounds,
+        x_bounds=x_bounds,
+        Q=Q,
+        R=R,
+        terminal=terminal,
+        move_blocks=move_blocks,
+        control_period=control_period,
+        condensed=condensed,
+        solver_options=solver_options,
+        plant=plant,
+        noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
+    )
+    x0 = reference.x_ref[:, 0] + initial_state_perturbation(
+        reference.x_ref, x0_noise_level, seed=seed
+    )
+    return simulate_tracking(tracking, x0, extras=_records)

@@ -1,0 +1,944 @@
+"""Linear time-varying MPC tracking of a reference, solved by OSQP through Drake.
+
+At every control sample k the `MpcController` measures x and solves, over a horizon of
+N steps along the linearization (A_t, B_t) of the discrete model about the reference
+(`flexarm_drake.dynamics.discrete_jacobians`),
+
+    min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
+    s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
+          du_j = v_b for every step j of move block b            (move blocking)
+          u_min <= u_ref[k+j] + du_j <= u_max    for j = 0 .. N-1 (optional)
+          x_min <= x_ref[k+j] + dx_j <= x_max    at the block ends j (optional)
+
+and applies u = u_ref[k] + du_0 (projected onto the input bounds, which OSQP meets to its
+tolerance; the residual violation is recorded). Indices beyond the last sample TT - 1
+are clamped to it: the horizon is served by holding the final sample, an equilibrium
+for the references of this study. The terminal weight P_T is by default the TVLQR
+cost-to-go P_{k+N} of the same Q and R (`flexarm_drake.lqr.tvlqr_gains`, DARE solution
+at the final point, held beyond the end), so that without active constraints and
+without move blocking the MPC law is exactly the TVLQR law; ``terminal="Q"`` uses the
+stage weight Q instead (the seed's choice), or a 4x4 matrix may be given.
+
+How it is made fast (the seed's cvxpy MPC took about 45 ms per solve):
+
+- *Condensing.* The states are eliminated: dx_j is an affine function of dx_0 and the
+  block inputs v, so the QP has only the nb block inputs as variables,
+  ``min 0.5 v' H_k v + (F_k dx_0)' v`` with box bounds.
+- *Move blocking.* The N inputs are grouped into nb blocks that are short near the
+  start of the horizon and grow geometrically towards its end (`geometric_move_blocks`;
+  16 blocks for the seed's N = 400). The input bounds of a block are the intersection
+  of those of its steps, so the bounds hold at every step of the horizon exactly.
+  Without blocking (one block per step) the problem above is solved as stated.
+- *Precomputation.* H_k and F_k depend only on the fixed reference; `condense_tracking_qp`
+  computes them for every start index k at once in a compiled kernel (forward
+  sensitivities plus an adjoint sweep per k, O(N nb) work) and the controller only
+  selects them. Per period the controller updates the coefficients of the costs and
+  bounds of a `MathematicalProgram` built once (`UpdateCoefficients`, `set_bounds`) and
+  calls `OsqpSolver`, warm-started (`initial_guess`, which Drake's OSQP wrapper passes
+  to OSQP) with the previous plan shifted by one sample.
+- *Scaling.* The QP variables are the block inputs divided by 1 / sqrt(H_k,bb), so that
+  the Hessian handed to OSQP has a unit diagonal: with R = 1e-4 the raw Hessian's
+  entries span several decades and OSQP otherwise stalls or misreads the problem as
+  dual infeasible.
+- OSQP options (`default_solver_options`): eps_abs = eps_rel = 1e-6, polishing off
+  (OSQP 1.0 prints a line per solve otherwise), verbose off, max_iter 4000.
+
+If a solve fails (infeasible state bounds, iteration limit, anything but a solution
+found) the controller applies the previous plan's input for the current sample (u_ref
+where no plan covers it), clipped to the input bounds, counts the event and keeps the
+plan; it never outputs NaN. Every solve is recorded (`MpcSolveRecords`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import types
+
+import numpy as np
+from numba import njit
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
+from flexarm_drake.lqr import check_input_weight, check_state_weight, tvlqr_gains
+from flexarm_drake.signals import sample_index
+from flexarm_drake.tracking import TrackingReference, as_tracking_reference
+
+# The seed's MPC (report, Task 4): Q = diag(16, 16, 6, 6), R = 1e-4, 400 steps at 1 kHz.
+DEFAULT_Q_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
+DEFAULT_R = 1e-4
+DEFAULT_HORIZON = 400
+# Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
+DEFAULT_NUM_BLOCKS = 16
+TERMINAL_CHOICES = ("lqr", "Q")
+
+# OSQP's status_val of a solved problem (osqp/include/constants.h).
+OSQP_SOLVED = 1
+
+
+def default_state_weight() -> np.ndarray:
+    """The seed's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
+    return np.diag(DEFAULT_Q_DIAGONAL)
+
+
+def default_input_weight() -> np.ndarray:
+    """The seed's MPC input weight R = 1e-4, a fresh (1, 1) array."""
+    return np.array([[DEFAULT_R]])
+
+
+def default_solver_options() -> SolverOptions:
+    """OSQP options of the controller (see the module docstring)."""
+    options = SolverOptions()
+    solver_id = OsqpSolver.id()
+    options.SetOption(solver_id, "eps_abs", 1e-6)
+    options.SetOption(solver_id, "eps_rel", 1e-6)
+    # Polishing off: OSQP 1.0 prints a line whenever it finds nothing to polish (no
+    # active bound), whatever "verbose" says; the tolerances above give the accuracy.
+    options.SetOption(solver_id, "polishing", 0)
+    options.SetOption(solver_id, "verbose", 0)
+    options.SetOption(solver_id, "max_iter", 4000)
+    return options
+
+
+# ----------------------------------------------------------------------------------
+# Move blocking
+# ----------------------------------------------------------------------------------
+
+
+def check_horizon(horizon) -> int:
+    """Return ``horizon`` as an int >= 1, or raise ValueError."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ValueError(f"horizon must be an integer number of steps >= 1; got {horizon!r}")
+    return int(horizon)
+
+
+def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
+    """Block lengths 1, ~r, ~r^2, ... summing to ``horizon``: dense near the start.
+
+    The ratio r >= 1 is the one for which ``num_blocks`` geometric lengths starting at 1
+    fill the horizon; the lengths are rounded to whole steps (at least one each) and
+    stay non-decreasing. ``num_blocks >= horizon`` gives one block per step.
+
+    Raises
+    ------
+    ValueError
+        If horizon or num_blocks is not an integer >= 1.
+    """
+    horizon = check_horizon(horizon)
+    if isinstance(num_blocks, bool) or not isinstance(num_blocks, (int, np.integer)):
+        raise ValueError(f"num_blocks must be an integer >= 1; got {num_blocks!r}")
+    if num_blocks < 1:
+        raise ValueError(f"num_blocks must be an integer >= 1; got {num_blocks!r}")
+    if num_blocks >= horizon:
+        return (1,) * horizon
+    if num_blocks == 1:
+        return (horizon,)
+
+    def filled(ratio: float) -> float:  # steps covered by num_blocks blocks
+        if abs(ratio - 1.0) < 1e-12:
+            return float(num_blocks)
+        return (ratio**num_blocks - 1.0) / (ratio - 1.0)
+
+    low, high = 1.0, 2.0
+    while filled(high) < horizon:
+        high *= 2.0
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if filled(middle) < horizon else (low, middle)
+    ratio = 0.5 * (low + high)
+    # Whole steps: the floors of the ideal lengths (at least 1), the steps left over
+    # handed out one by one from the last (longest) block backwards, which keeps the
+    # lengths non-decreasing.
+    lengths = [max(1, math.floor(ratio**index + 1e-9)) for index in range(num_blocks)]
+    index = num_blocks - 1
+    while sum(lengths) != horizon:
+        step = 1 if sum(lengths) < horizon else -1
+        if step > 0 or lengths[index] > 1:
+            lengths[index] += step
+        index = index - 1 if index > 0 else num_blocks - 1
+    return tuple(lengths)
+
+
+def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
+    """Interpret ``move_blocks`` for a horizon of ``horizon`` steps.
+
+    Parameters
+    ----------
+    move_blocks : None, int or sequence of int
+        None: `geometric_move_blocks` with `DEFAULT_NUM_BLOCKS` blocks; an int: that
+        many geometric blocks (``horizon`` or more means no blocking); a sequence:
+        the block lengths, positive integers summing to ``horizon``.
+
+    Raises
+    ------
+    ValueError
+        If the value has none of these forms.
+    """
+    if move_blocks is None:
+        return geometric_move_blocks(horizon, DEFAULT_NUM_BLOCKS)
+    if isinstance(move_blocks, (int, np.integer)) and not isinstance(move_blocks, bool):
+        if move_blocks < 1:
+            raise ValueError(f"move_blocks must be >= 1 blocks; got {move_blocks!r}")
+        return geometric_move_blocks(horizon, int(move_blocks))
+    try:
+        lengths = tuple(int(length) for length in move_blocks)
+        exact = all(float(a) == b for a, b in zip(move_blocks, lengths))
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"move_blocks must be None, a number of blocks or a sequence of block lengths; "
+            f"got {move_blocks!r}"
+        ) from None
+    if not exact or not lengths or min(lengths) < 1 or sum(lengths) != horizon:
+        raise ValueError(
+            f"move_blocks as block lengths must be positive integers summing to the horizon "
+            f"{horizon}; got {move_blocks!r}"
+        )
+    return lengths
+
+
+# ----------------------------------------------------------------------------------
+# Compiled kernels
+# ----------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blocks, N, T):
+    """Condensed Hessians H (T, nb, nb) and linear maps F (T, nb, 4) for every start k.
+
+    For start k, z = [dx_0; v] and dx_j = M_j z with M_0 = [I 0],
+    M_{j+1} = A_{k+j} M_j + B_{k+j} e_{b(j)}'. The cost is z' S z + v' Rb v with
+    S = sum_j M_j' Q_j M_j (Q_N = terminal[k]); its rows for v are accumulated by the
+    adjoint sweep Lambda_N = Q_N M_N, Lambda_j = Q M_j + A_{k+j}' Lambda_{j+1}, using
+    sum_j M_j' Q_j M_j = M_0' Lambda_0 + sum_j e_{b(j)} B_{k+j}' Lambda_{j+1}.
+    Returns H = 2 (S_vv + Rb) and F = 2 S_vx: the cost is 0.5 v' H v + (F dx_0)' v + c.
+    """
+    nz = 4 + num_blocks
+    H = np.empty((T, num_blocks, num_blocks))
+    F = np.empty((T, num_blocks, 4))
+    # First step of each block; block b's column of M_j is zero for j <= start_b.
+    block_start = np.zeros(num_blocks, dtype=np.int64)
+    for b in range(1, num_blocks):
+        block_start[b] = block_start[b - 1] + np.int64(block_lengths[b - 1])
+    M = np.zeros((N + 1, 4, nz))
+    S = np.zeros((num_blocks, nz))
+    lam = np.zeros((4, nz))
+    lam_next = np.zeros((4, nz))
+    for k in range(T):
+        M[0, :, :] = 0.0
+        for i in range(4):
+            M[0, i, i] = 1.0
+        active = 4  # columns of M that may be nonzero
+        for j in range(N):
+            a = A[k + j]
+            bj = B[k + j]
+            col = 4 + block_of_step[j]
+            if col + 1 > active:
+                active = col + 1
+            for r in range(4):
+                for c in range(active):
+                    M[j + 1, r, c] = (
+                        a[r, 0] * M[j, 0, c]
+                        + a[r, 1] * M[j, 1, c]
+                        + a[r, 2] * M[j, 2, c]
+                        + a[r, 3] * M[j, 3, c]
+                    )
+                for c in range(active, nz):
+                    M[j + 1, r, c] = 0.0
+                M[j + 1, r, col] += bj[r]
+        Pt = terminal[k]
+        for r in range(4):
+            for c in range(nz):
+                lam[r, c] = (
+                    Pt[r, 0] * M[N, 0, c]
+                    + Pt[r, 1] * M[N, 1, c]
+                    + Pt[r, 2] * M[N, 2, c]
+                    + Pt[r, 3] * M[N, 3, c]
+                )
+        S[:, :] = 0.0
+        for j in range(N - 1, -1, -1):
+            a = A[k + j]
+            bj = B[k + j]
+            row = block_of_step[j]
+            for c in range(nz):
+                S[row, c] += (
+                    bj[0] * lam[0, c] + bj[1] * lam[1, c] + bj[2] * lam[2, c] + (bj[3] * lam[3, c])
+                )
+            if j == 0:
+                break  # Lambda_0 only feeds rows of dx_0, which are not needed
+            for r in range(4):
+                for c in range(nz):
+                    lam_next[r, c] = (
+                        Q[r, 0] * M[j, 0, c]
+                        + Q[r, 1] * M[j, 1, c]
+                        + Q[r, 2] * M[j, 2, c]
+                        + Q[r, 3] * M[j, 3, c]
+                        + a[0, r] * lam[0, c]
+                        + a[1, r] * lam[1, c]
+                        + a[2, r] * lam[2, c]
+                        + a[3, r] * lam[3, c]
+                    )
+            for r in range(4):
+                for c in range(nz):
+                    lam[r, c] = lam_next[r, c]
+        for p in range(num_blocks):
+            for q in range(num_blocks):
+                H[k, p, q] = S[p, 4 + q] + S[q, 4 + p]  # 2 S_vv, symmetrized
+            H[k, p, p] += 2.0 * R * block_lengths[p]
+            for q in range(4):
+                F[k, p, q] = 2.0 * S[p, q]
+    return H, F
+
+
+@njit(cache=True)
+def _block_end_maps_kernel(A, B, k, block_of_step, block_lengths, num_blocks, N):
+    """Predicted deviations at the block ends for start k: dx = Phi dx_0 + G v.
+
+    Returns Phi (nb, 4, 4) and G (nb, 4, nb), the rows of M_j at j = end of each block.
+    """
+    nz = 4 + num_blocks
+    current = np.zeros((4, nz))
+    following = np.zeros((4, nz))
+    for i in range(4):
+        current[i, i] = 1.0
+    Phi = np.empty((num_blocks, 4, 4))
+    G = np.empty((num_blocks, 4, num_blocks))
+    end = 0
+    block = 0
+    for j in range(N):
+        a = A[k + j]
+        bj = B[k + j]
+        for r in range(4):
+            for c in range(nz):
+                following[r, c] = (
+                    a[r, 0] * current[0, c]
+                    + a[r, 1] * current[1, c]
+                    + a[r, 2] * current[2, c]
+                    + a[r, 3] * current[3, c]
+                )
+            following[r, 4 + block_of_step[j]] += bj[r]
+        for r in range(4):
+            for c in range(nz):
+                current[r, c] = following[r, c]
+        if j + 1 == end + np.int64(block_lengths[block]):
+            end = j + 1
+            for r in range(4):
+                for c in range(4):
+                    Phi[block, r, c] = current[r, c]
+                for c in range(num_blocks):
+                    G[block, r, c] = current[r, 4 + c]
+            block += 1
+    return Phi, G
+
+
+@njit(cache=True)
+def _block_input_bounds_kernel(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T):
+    """Box of the block inputs for every start k: the intersection over each block of
+    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
+    lower = np.full((T, num_blocks), -np.inf)
+    upper = np.full((T, num_blocks), np.inf)
+    for k in range(T):
+        for j in range(N):
+            b = block_of_step[j]
+            low = u_min - u_ref_ext[k + j]
+            high = u_max - u_ref_ext[k + j]
+            if low > lower[k, b]:
+                lower[k, b] = low
+            if high < upper[k, b]:
+                upper[k, b] = high
+    return lower, upper
+
+
+# ----------------------------------------------------------------------------------
+# The condensed problem along a reference
+# ----------------------------------------------------------------------------------
+
+
+def _extend(values: np.ndarray, extra: int) -> np.ndarray:
+    """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
+    tail = np.repeat(values[-1:], extra, axis=0)
+    return np.ascontiguousarray(np.concatenate([values, tail], axis=0))
+
+
+@dataclasses.dataclass(frozen=True)
+class CondensedTrackingQp:
+    """The MPC's QP data along a reference, for every start sample k (read-only arrays).
+
+    Attributes
+    ----------
+    reference : TrackingReference
+    horizon : int
+        N, prediction steps.
+    block_lengths : tuple of int
+        Move blocks (sum N); nb = len(block_lengths).
+    block_of_step : numpy.ndarray, shape (N,)
+        Block index of each prediction step.
+    hessians : numpy.ndarray, shape (TT, nb, nb)
+        D_k H_k D_k: the Hessian of the cost 0.5 w' (D H D) w + (D F dx_0)' w in the
+        scaled variables w = v / d_k (unit diagonal).
+    linear_maps : numpy.ndarray, shape (TT, nb, 4)
+        D_k F_k.
+    variable_scales : numpy.ndarray, shape (TT, nb)
+        d_k = 1 / sqrt(diag H_k): v = d_k * w.
+    Q, R : numpy.ndarray
+        Stage weights (4, 4) and (1, 1).
+    terminal : str
+        "lqr", "Q" or "matrix".
+    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
+        P_T used for the horizon starting at k.
+    A, B : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4)
+        The linearization along the reference, the last sample repeated N times.
+    u_ref_extended : numpy.ndarray, shape (TT + N,)
+        u_ref with the last sample repeated N times.
+    tvlqr_gains : numpy.ndarray or None, shape (TT, 1, 4)
+        The TVLQR gains of the same weights when terminal is "lqr" (for comparisons).
+    """
+
+    reference: TrackingReference
+    horizon: int
+    block_lengths: tuple[int, ...]
+    block_of_step: np.ndarray
+    hessians: np.ndarray
+    linear_maps: np.ndarray
+    variable_scales: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    terminal: str
+    terminal_weights: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    u_ref_extended: np.ndarray
+    tvlqr_gains: np.ndarray | None = None
+
+    @property
+    def num_blocks(self) -> int:
+        """nb, the number of QP variables."""
+        return len(self.block_lengths)
+
+    @property
+    def block_starts(self) -> np.ndarray:
+        """First prediction step of each block, shape (nb,)."""
+        return np.concatenate([[0], np.cumsum(self.block_lengths)[:-1]]).astype(np.int64)
+
+
+def _check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
+    if isinstance(terminal, str):
+        if terminal not in TERMINAL_CHOICES:
+            raise ValueError(
+                f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
+            )
+        return terminal, (Q.copy() if terminal == "Q" else None)
+    return "matrix", check_state_weight(terminal, "terminal")
+
+
+def condense_tracking_qp(
+    reference,
+    *,
+    horizon: int = DEFAULT_HORIZON,
+    Q=None,
+    R=None,
+    terminal="lqr",
+    move_blocks=None,
+) -> CondensedTrackingQp:
+    """Precompute the condensed MPC problem for every start sample of ``reference``.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    horizon : int
+        N >= 1 prediction steps.
+    Q : array_like (4, 4), optional
+        Symmetric PSD stage weight; None means the seed's diag(16, 16, 6, 6).
+    R : float or array_like (1, 1), optional
+        Positive input weight; None means the seed's 1e-4.
+    terminal : {"lqr", "Q"} or array_like (4, 4)
+        "lqr": the TVLQR cost-to-go of the same Q, R at the horizon's end; "Q": Q; or a
+        symmetric PSD matrix.
+    move_blocks : None, int or sequence of int
+        See `check_move_blocks`.
+
+    Returns
+    -------
+    CondensedTrackingQp
+
+    Raises
+    ------
+    ValueError
+        On a bad reference, horizon, weights, terminal or move blocks.
+    """
+    reference = as_tracking_reference(reference)
+    horizon = check_horizon(horizon)
+    Q = default_state_weight() if Q is None else check_state_weight(Q, "Q")
+    R = default_input_weight() if R is None else check_input_weight(R, "R")
+    terminal_name, terminal_matrix = _check_terminal(terminal, Q)
+    lengths = check_move_blocks(move_blocks, horizon)
+    block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)
+    steps = reference.num_steps
+
+    A, B = discrete_jacobians(
+        reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
+    )
+    gains = None
+    if terminal_name == "lqr":
+        gains, P = tvlqr_gains(
+            reference.x_ref,
+            reference.u_ref,
+            Q,
+            R,
+            params=reference.params,
+            dt=reference.dt,
+            method=reference.method,
+        )
+        # P_{k+N}, with the final cost-to-go (the DARE solution) held beyond the end.
+        terminal_weights = _extend(P, horizon)[horizon:]
+    else:
+        terminal_weights = np.broadcast_to(terminal_matrix, (steps, NUM_STATES, NUM_STATES))
+    terminal_weights = np.ascontiguousarray(terminal_weights)
+    A_ext = _extend(A, horizon)
+    B_ext = _extend(B[:, :, 0], horizon)
+    hessians, linear_maps = _condense_kernel(
+        A_ext,
+        B_ext,
+        np.ascontiguousarray(Q),
+        terminal_weights,
+        float(R[0, 0]),
+        block_of_step,
+        np.asarray(lengths, dtype=float),
+        len(lengths),
+        horizon,
+        steps,
+    )
+    scales = 1.0 / np.sqrt(np.einsum("kii->ki", hessians))
+    hessians *= scales[:, :, None]
+    hessians *= scales[:, None, :]
+    linear_maps *= scales[:, :, None]
+    arrays = [hessians, linear_maps, scales, terminal_weights, A_ext, B_ext, block_of_step]
+    u_ref_extended = _extend(np.asarray(reference.u_ref[0]), horizon)
+    arrays.append(u_ref_extended)
+    if gains is not None:
+        arrays.append(gains)
+    for array in arrays:
+        array.setflags(write=False)
+    return CondensedTrackingQp(
+        reference=reference,
+        horizon=horizon,
+        block_lengths=lengths,
+        block_of_step=block_of_step,
+        hessians=hessians,
+        linear_maps=linear_maps,
+        variable_scales=scales,
+        Q=Q,
+        R=R,
+        terminal=terminal_name,
+        terminal_weights=terminal_weights,
+        A=A_ext,
+        B=B_ext,
+        u_ref_extended=u_ref_extended,
+        tvlqr_gains=gains,
+    )
+
+
+# ----------------------------------------------------------------------------------
+# Records of the solves
+# ----------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcSolveRecords:
+    """What the controller recorded, one entry per control sample k (arrays of length TT).
+
+    Attributes
+    ----------
+    solved : numpy.ndarray of bool
+        Whether a QP was solved at sample k (every sample when the control period is dt).
+    solve_time_s : numpy.ndarray
+        Wall time of the coefficient update and `OsqpSolver.Solve` [s]; NaN if not solved.
+    osqp_run_time_s : numpy.ndarray
+        OSQP's own run time (setup, solve, polish) from `OsqpSolverDetails` [s].
+    iterations : numpy.ndarray of int
+        OSQP iterations; -1 if not solved.
+    status : numpy.ndarray of int
+        OSQP's status_val (1 solved, 2 solved inaccurate, -2 iteration limit, -3 primal
+        infeasible, ...); 0 if not solved.
+    fallback : numpy.ndarray of bool
+        Whether the fallback input was applied.
+    bound_violation : numpy.ndarray
+        By how much the QP's first input u_ref[k] + du_0 left the input bounds [N m]
+        (0 inside, NaN when not solved or unbounded); the controller applies its
+        projection onto the bounds.
+    u_command : numpy.ndarray
+        Torque the controller output at sample k [N m].
+    """
+
+    solved: np.ndarray
+    solve_time_s: np.ndarray
+    osqp_run_time_s: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    bound_violation: np.ndarray
+    u_command: np.ndarray
+
+    @property
+    def num_solves(self) -> int:
+        return int(np.count_nonzero(self.solved))
+
+    @property
+    def fallback_count(self) -> int:
+        return int(np.count_nonzero(self.fallback))
+
+    def summary(self) -> dict:
+        """Counts and solve-time statistics as plain numbers (for JSON)."""
+        times = self.solve_time_s[self.solved]
+        iterations = self.iterations[self.solved]
+        if times.size == 0:
+            return {"num_solves": 0, "fallback_count": self.fallback_count}
+        return {
+            "num_solves": int(times.size),
+            "fallback_count": self.fallback_count,
+            "solve_time_median_ms": float(np.median(times) * 1e3),
+            "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
+            "solve_time_max_ms": float(np.max(times) * 1e3),
+            "osqp_run_time_median_ms": float(np.median(self.osqp_run_time_s[self.solved]) * 1e3),
+            "iterations_median": float(np.median(iterations)),
+            "bound_violation_max": float(np.nanmax(self.bound_violation))
+            if np.any(np.isfinite(self.bound_violation))
+            else 0.0,
+            "iterations_max": int(np.max(iterations)),
+            "status_counts": {
+                str(int(value)): int(count)
+                for value, count in zip(*np.unique(self.status[self.solved], return_counts=True))
+            },
+        }
+
+    def as_mapping(self) -> types.MappingProxyType:
+        """The arrays by field name, plus the summary (for `TrackingLog.extras`)."""
+        fields = {field.name: getattr(self, field.name) for field in dataclasses.fields(self)}
+        return types.MappingProxyType({**fields, "summary": self.summary()})
+
+
+# ----------------------------------------------------------------------------------
+# The controller block
+# ----------------------------------------------------------------------------------
+
+
+def check_bounds_pair(bounds, name: str, size: int):
+    """Return (lower, upper) float arrays of shape (size,), or None for no bounds.
+
+    Raises
+    ------
+    ValueError
+        Unless ``bounds`` is None or a pair of arrays (or numbers) of the right size
+        with lower < upper elementwise (either may be infinite, neither NaN).
+    """
+    if bounds is None:
+        return None
+    try:
+        lower, upper = bounds
+        lower = np.broadcast_to(np.asarray(lower, dtype=float), (size,)).copy()
+        upper = np.broadcast_to(np.asarray(upper, dtype=float), (size,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} must be None or a pair (lower, upper) of {size} numbers each; got {bounds!r}"
+        ) from None
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or not np.all(lower < upper):
+        raise ValueError(f"{name} must satisfy lower < upper elementwise; got {bounds!r}")
+    return lower, upper
+
+
+class MpcController(LeafSystem):
+    """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+        Ignored when ``condensed`` is given (its reference is used).
+    horizon, Q, R, terminal, move_blocks
+        As for `condense_tracking_qp`.
+    u_bounds : (float, float), optional
+        Torque limits (u_min, u_max) [N m], u_min < u_max; either may be infinite.
+    x_bounds : (array_like (4,), array_like (4,)), optional
+        State limits (x_min, x_max), imposed on the predicted states at the block ends.
+    control_period : float, optional
+        Period of the solves [s], a whole multiple of the reference's dt; None means dt.
+        Between solves the plan's inputs are applied open loop.
+    condensed : CondensedTrackingQp, optional
+        Precomputed data (shared between controllers of the same reference and
+        weights); then reference, horizon, Q, R, terminal and move_blocks are ignored.
+    solver_options : pydrake.solvers.SolverOptions, optional
+        OSQP options; None means `default_solver_options()`.
+
+    Raises
+    ------
+    ValueError
+        If u_min >= u_max, x bounds are malformed, the horizon < 1, the weights have
+        the wrong shape or are not PSD (Q, terminal) / PD (R), the control period is
+        not a multiple of dt, or the input bounds cannot be met by a block of the
+        horizon (u_ref varies by more than u_max - u_min within a block).
+
+    Notes
+    -----
+    Ports: input "measured_state" (4), output "torque" (1, direct feedthrough). Like
+    `TimeVaryingLqrController` the torque at time t is computed from the measurement
+    at t for the sample k = round(t / dt); Drake caches the output, so there is one
+    solve per sample. The previous plan (warm start, fallback) and the records live in
+    the controller object: simulate a controller once (build a fresh one per run).
+    """
+
+    def __init__(
+        self,
+        reference=None,
+        *,
+        horizon: int = DEFAULT_HORIZON,
+        Q=None,
+        R=None,
+        terminal="lqr",
+        move_blocks=None,
+        u_bounds=None,
+        x_bounds=None,
+        control_period: float | None = None,
+        condensed: CondensedTrackingQp | None = None,
+        solver_options: SolverOptions | None = None,
+    ):
+        LeafSystem.__init__(self)
+        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
+        self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
+        if condensed is None:
+            if reference is None:
+                raise ValueError("MpcController needs a reference or condensed data")
+            condensed = condense_tracking_qp(
+                reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
+            )
+        elif not isinstance(condensed, CondensedTrackingQp):
+            raise ValueError(
+                f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
+            )
+        self._data = condensed
+        reference = condensed.reference
+        self._dt = reference.dt
+        self._num_samples = reference.num_steps
+        if control_period is None:
+            self._samples_per_solve = 1
+        else:
+            ratio = float(control_period) / self._dt
+            if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
+                ratio - round(ratio)
+            ) > 1e-9 * max(1.0, ratio):
+                raise ValueError(
+                    f"control_period must be a positive whole multiple of dt = "
+                    f"{self._dt:g} s; got {control_period!r}"
+                )
+            self._samples_per_solve = int(round(ratio))
+        self._x_ref = np.ascontiguousarray(reference.x_ref.T)
+        self._u_ref = np.ascontiguousarray(reference.u_ref[0])
+        horizon = condensed.horizon
+        num_blocks = condensed.num_blocks
+
+        if bounds is None:
+            self._u_bounds = None
+            self._block_lower = self._block_upper = None
+        else:
+            self._u_bounds = (float(bounds[0][0]), float(bounds[1][0]))
+            lower, upper = _block_input_bounds_kernel(
+                condensed.u_ref_extended,
+                self._u_bounds[0],
+                self._u_bounds[1],
+                condensed.block_of_step,
+                num_blocks,
+                horizon,
+                self._num_samples,
+            )
+            empty = np.nonzero(np.any(lower > upper, axis=1))[0]
+            if empty.size:
+                raise ValueError(
+                    f"u_bounds {self._u_bounds} cannot be met by a move block of the horizon "
+                    f"starting at sample {empty[0]}: u_ref varies by more than "
+                    "u_max - u_min within the block (use shorter blocks or wider bounds)"
+                )
+            # In the scaled variables w = v / d.
+            self._block_lower = lower / condensed.variable_scales
+            self._block_upper = upper / condensed.variable_scales
+
+        # The QP, built once; each period only its coefficients change.
+        self._prog = MathematicalProgram()
+        self._v = self._prog.NewContinuousVariables(num_blocks, "v")
+        self._cost = self._prog.AddQuadraticCost(
+            condensed.hessians[0], np.zeros(num_blocks), self._v, is_convex=True
+        ).evaluator()
+        self._box = None
+        if bounds is not None:
+            self._box = self._prog.AddBoundingBoxConstraint(
+                self._block_lower[0], self._block_upper[0], self._v
+            ).evaluator()
+        self._state_constraint = None
+        if self._x_bounds is not None:
+            rows = NUM_STATES * num_blocks
+            self._state_constraint = self._prog.AddLinearConstraint(
+                np.zeros((rows, num_blocks)),
+                -np.inf * np.ones(rows),
+                np.inf * np.ones(rows),
+                self._v,
+            ).evaluator()
+            ends = condensed.block_starts + np.asarray(condensed.block_lengths)
+            self._block_end_steps = ends
+        self._solver = OsqpSolver()
+        self._solver_options = (
+            default_solver_options() if solver_options is None else (solver_options)
+        )
+        starts = condensed.block_starts
+        self._block_starts = starts
+        self._block_lengths = np.asarray(condensed.block_lengths)
+
+        # Memory of the last plan (per-step deviations du_j from sample plan_k) and records.
+        self._plan_k = -1
+        self._plan = np.zeros(horizon)
+        self._last_key = None
+        self._last_u = 0.0
+        self._records = _empty_records(self._num_samples)
+
+        self.set_name("mpc_controller")
+        self._measured_state = self.DeclareVectorInputPort(
+            "measured_state", BasicVector(NUM_STATES)
+        )
+        self.DeclareVectorOutputPort(
+            "torque",
+            BasicVector(NUM_INPUTS),
+            self._calc_torque,
+            prerequisites_of_calc={
+                self.time_ticket(),
+                self.input_port_ticket(self._measured_state.get_index()),
+            },
+        )
+
+    # -- accessors ------------------------------------------------------------------
+
+    @property
+    def condensed(self) -> CondensedTrackingQp:
+        """The precomputed QP data."""
+        return self._data
+
+    @property
+    def u_bounds(self) -> tuple[float, float] | None:
+        return self._u_bounds
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    def get_measured_state_input_port(self):
+        return self._measured_state
+
+    def get_torque_output_port(self):
+        return self.get_output_port(0)
+
+    def solve_records(self) -> MpcSolveRecords:
+        """Copies of the records of the run so far."""
+        return MpcSolveRecords(**{name: array.copy() for name, array in self._records.items()})
+
+    # -- the law ----------------------------------------------------------------------
+
+    def _clip(self, u: float) -> float:
+        if self._u_bounds is None:
+            return u
+        return min(max(u, self._u_bounds[0]), self._u_bounds[1])
+
+    def _planned_deviation(self, k: int) -> float:
+        """du of the last plan for sample k (0, i.e. u_ref, where no plan covers it)."""
+        offset = k - self._plan_k
+        if self._plan_k < 0 or offset < 0 or offset >= self._plan.size:
+            return 0.0
+        return float(self._plan[offset])
+
+    def _initial_guess(self, k: int) -> np.ndarray | None:
+        """The last plan shifted to start at k, at the block starts, in scaled variables."""
+        if self._plan_k < 0:
+            return None
+        offsets = np.minimum(k - self._plan_k + self._block_starts, self._plan.size - 1)
+        return self._plan[offsets] / self._data.variable_scales[k]
+
+    def _solve(self, k: int, x: np.ndarray) -> float:
+        data = self._data
+        records = self._records
+        dx = x - self._x_ref[k]
+        start = time.perf_counter()
+        self._cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
+        if self._box is not None:
+            self._box.set_bounds(self._block_lower[k], self._block_upper[k])
+        if self._state_constraint is not None:
+            self._update_state_constraint(k, dx)
+        result = self._solver.Solve(self._prog, self._initial_guess(k), self._solver_options)
+        elapsed = time.perf_counter() - start
+        details = result.get_solver_details()
+        solution = result.GetSolution(self._v) * data.variable_scales[k]
+        records["solved"][k] = True
+        records["solve_time_s"][k] = elapsed
+        records["osqp_run_time_s"][k] = details.run_time
+        records["iterations"][k] = details.iter
+        records["status"][k] = details.status_val
+        if result.is_success() and np.all(np.isfinite(solution)):
+            self._plan = np.repeat(solution, self._block_lengths)
+            self._plan_k = k
+            u = float(self._u_ref[k] + solution[0])
+            if self._u_bounds is not None:
+                # OSQP meets the bounds to its tolerance; record by how much it missed
+                # them and apply the projection onto them.
+                records["bound_violation"][k] = max(
+                    u - self._u_bounds[1], self._u_bounds[0] - u, 0.0
+                )
+            return self._clip(u)
+        records["fallback"][k] = True
+        return self._clip(float(self._u_ref[k]) + self._planned_deviation(k))
+
+    def _update_state_constraint(self, k: int, dx: np.ndarray) -> None:
+        data = self._data
+        Phi, G = _block_end_maps_kernel(
+            data.A,
+            data.B,
+            k,
+            data.block_of_step,
+            self._block_lengths.astype(float),
+            data.num_blocks,
+            data.horizon,
+        )
+        steps = np.minimum(k + self._block_end_steps, self._num_samples - 1)
+        x_ref_ends = self._x_ref[steps]  # (nb, 4)
+        free = Phi @ dx  # (nb, 4)
+        x_min, x_max = self._x_bounds
+        lower = (x_min - x_ref_ends - free).reshape(-1)
+        upper = (x_max - x_ref_ends - free).reshape(-1)
+        G = G.reshape(-1, data.num_blocks) * data.variable_scales[k]
+        self._state_constraint.UpdateCoefficients(G, lower, upper)
+
+    def _calc_torque(self, context, output):
+        k = sample_index(context.get_time(), self._dt, self._num_samples)
+        x = np.asarray(self._measured_state.Eval(context), dtype=float)
+        key = (k, x.tobytes())
+        if key == self._last_key:
+            output.SetAtIndex(0, self._last_u)
+            return
+        if not np.all(np.isfinite(x)):
+            # A non-finite measurement cannot be fed to the QP: fall back.
+            self._records["fallback"][k] = True
+            u = self._clip(float(self._u_ref[k]) + self._planned_deviation(k))
+        elif k % self._samples_per_solve == 0 or self._plan_k < 0:
+            u = self._solve(k, x)
+        else:
+            u = self._clip(float(self._u_ref[k]) + self._planned_deviation(k))
+        self._records["u_command"][k] = u
+        self._last_key = key
+        self._last_u = u
+        output.SetAtIndex(0, u)
+
+
+def _empty_records(steps: int) -> dict:
+    return {
+        "solved": np.zeros(steps, dtype=bool),
+        "solve_time_s": np.full(steps, np.nan),
+        "osqp_run_time_s": np.full(steps, np.nan),
+        "iterations": np.full(steps, -1, dtype=np.int64),
+        "status": np.zeros(steps, dtype=np.int64),
+        "fallback": np.zeros(steps, dtype=bool),
+        "bound_violation": np.full(steps, np.nan),
+        "u_command": np.full(steps, np.nan),
+    }
