@@ -23,6 +23,11 @@ STATE_LABELS = (
 )
 
 
+def _stride(count: int) -> slice:
+    # Lines of a few thousand points look the same and draw much faster.
+    return slice(None, None, max(1, count // 4000))
+
+
 def _save(figure, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -88,11 +93,12 @@ def plot_states_and_input(stored, directory: Path) -> list[Path]:
     """Desired and optimal states (one panel each) and input."""
     import matplotlib.pyplot as plt
 
-    t = stored.t
+    every = _stride(stored.t.size)
+    t = stored.t[every]
     figure, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
     for index, (axis, (label, unit)) in enumerate(zip(axes, STATE_LABELS)):
-        axis.plot(t, np.degrees(stored.x_des[index]), "--", color="C1", label="desired")
-        axis.plot(t, np.degrees(stored.x[index]), color="C0", label="optimal")
+        axis.plot(t, np.degrees(stored.x_des[index, every]), "--", color="C1", label="desired")
+        axis.plot(t, np.degrees(stored.x[index, every]), color="C0", label="optimal")
         axis.set_ylabel(f"{label} [{unit}]")
         axis.grid(True, alpha=0.3)
     axes[0].legend(loc="best")
@@ -101,8 +107,8 @@ def plot_states_and_input(stored, directory: Path) -> list[Path]:
     paths = [_save(figure, directory / "states.png")]
 
     figure, axis = plt.subplots(figsize=(9, 3.8))
-    axis.plot(t, stored.u_des[0], "--", color="C1", label="desired (equilibrium torque)")
-    axis.plot(t, stored.u[0], color="C0", label="optimal")
+    axis.plot(t, stored.u_des[0, every], "--", color="C1", label="desired (equilibrium torque)")
+    axis.plot(t, stored.u[0, every], color="C0", label="optimal")
     axis.set_xlabel("time [s]")
     axis.set_ylabel("torque u [N·m]")
     axis.set_title("Desired and optimal input")
@@ -120,12 +126,15 @@ def plot_intermediate(stored, directory: Path) -> list[Path]:
     us = stored.history["iterate_u"]
     index = stored.history["iterate_index"]
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(index), 1)))
-    t = stored.t
+    every = _stride(stored.t.size)
+    t = stored.t[every]
     figure, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
     for row, (axis, (label, unit)) in enumerate(zip(axes, STATE_LABELS)):
-        axis.plot(t, np.degrees(stored.x_des[row]), "--", color="C3", lw=1.2, label="desired")
+        axis.plot(
+            t, np.degrees(stored.x_des[row, every]), "--", color="C3", lw=1.2, label="desired"
+        )
         for k, x, colour in zip(index, xs, colours):
-            axis.plot(t, np.degrees(x[row]), color=colour, lw=0.9, label=f"iteration {k}")
+            axis.plot(t, np.degrees(x[row, every]), color=colour, lw=0.9, label=f"iteration {k}")
         axis.set_ylabel(f"{label} [{unit}]")
         axis.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=7, ncol=2)
@@ -134,9 +143,9 @@ def plot_intermediate(stored, directory: Path) -> list[Path]:
     paths = [_save(figure, directory / "intermediate_states.png")]
 
     figure, axis = plt.subplots(figsize=(9, 4))
-    axis.plot(t, stored.u_des[0], "--", color="C3", lw=1.2, label="desired")
+    axis.plot(t, stored.u_des[0, every], "--", color="C3", lw=1.2, label="desired")
     for k, u, colour in zip(index, us, colours):
-        axis.plot(t, u[0], color=colour, lw=0.9, label=f"iteration {k}")
+        axis.plot(t, u[0, every], color=colour, lw=0.9, label=f"iteration {k}")
     axis.set_xlabel("time [s]")
     axis.set_ylabel("torque u [N·m]")
     axis.set_title("Intermediate iterates of the input")
