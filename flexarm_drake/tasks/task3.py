@@ -27,14 +27,16 @@ from pathlib import Path
 import numpy as np
 
 from diagrams import lqr_tracking
+from diagrams.tracking import check_input_bounds
+from flexarm_drake import progress
 from flexarm_drake.io import (
     save_npz_atomic,
     write_bytes_atomic,
     write_json_atomic,
     write_text_atomic,
 )
-from flexarm_drake.lqr import check_state_weight
-from flexarm_drake.noise import measurement_noise_samples
+from flexarm_drake.lqr import check_input_weight, check_state_weight
+from flexarm_drake.noise import check_noise_level, check_seed, measurement_noise_samples
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.plotting import (
@@ -87,7 +89,7 @@ def _scenario_title(name: str, spec: dict) -> str:
 
 
 def _check_settings(config: dict) -> dict:
-    """Validate the merged settings; return the values run() uses."""
+    """Validate the merged settings before any work; return the values run() uses."""
     try:
         q_diagonal = [float(value) for value in config["Q_diagonal"]]
     except (TypeError, ValueError):
@@ -118,17 +120,20 @@ def _check_settings(config: dict) -> dict:
     mass_error = float(config["mass_error_fraction"])
     if not (math.isfinite(mass_error) and mass_error > -1.0):
         raise ValueError(f"task3 setting mass_error_fraction must be > -1; got {mass_error}")
+    bounds = check_input_bounds(config["u_bounds_nm"])
     return {
         "Q": Q,
-        "R": config["R"],
+        "R": check_input_weight(config["R"], "R"),
         "QT": QT,
         "levels": levels,
-        "gain": config["x0_noise_gain"],
-        "seed": config["seed"],
-        "noise": config["measurement_noise_fraction"],
+        "gain": check_noise_level(config["x0_noise_gain"], "x0_noise_gain"),
+        "seed": check_seed(config["seed"]),
+        "noise": check_noise_level(
+            config["measurement_noise_fraction"], "measurement_noise_fraction"
+        ),
         "mass_error": mass_error,
         "continuous": bool(config["continuous_plant"]),
-        "u_bounds": None if config["u_bounds_nm"] is None else list(config["u_bounds_nm"]),
+        "u_bounds": None if bounds is None else list(bounds),
     }
 
 
@@ -209,7 +214,8 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     out_dir = Path(out_dir)
     task_dir = out_dir / "task3"
 
-    stored = load_or_compute("task2", out_dir, params=params)
+    reporter = progress.current()
+    stored = load_or_compute("task2", out_dir, params=params, log=reporter.log)
     reference = as_tracking_reference(stored)
     start = time.perf_counter()
     gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"], QT=values["QT"])
@@ -224,17 +230,20 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     logs = {}
     failures = {}
     for name, spec in scenarios.items():
+        bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
         try:
-            logs[name] = lqr_tracking.run(
-                reference,
-                x0_noise_level=spec["x0_noise_level"],
-                measurement_noise=spec["measurement_noise"],
-                seed=values["seed"],
-                plant=_plant(spec, reference),
-                u_bounds=spec.get("u_bounds"),
-                gains=gains,
-                x0_noise_gain=values["gain"],
-            )
+            with bar:
+                logs[name] = lqr_tracking.run(
+                    reference,
+                    x0_noise_level=spec["x0_noise_level"],
+                    measurement_noise=spec["measurement_noise"],
+                    seed=values["seed"],
+                    plant=_plant(spec, reference),
+                    u_bounds=spec.get("u_bounds"),
+                    gains=gains,
+                    x0_noise_gain=values["gain"],
+                )
+                bar.update(reference.duration)
         except FloatingPointError as error:  # a diverged closed loop is a result
             failures[name] = str(error)
 
