@@ -16,6 +16,14 @@ u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, x+ rolled out through the nonline
 dynamics, so every iterate is dynamically feasible. It stops when the 2-norm of the
 gradient over all input samples falls below the tolerance.
 
+Two choices go beyond the seed, both options: ``hessian="exact"`` adds the dynamics'
+second derivatives weighted by the costate to the LQ problem wherever that keeps it
+convex, which is Newton's method proper and converges quadratically (the seed's
+regularized Hessian, the default, converges linearly); and the Armijo search accepts
+a full step that lowers ||grad J|| when the decrease it predicts is below the
+round-off of J itself (`ArmijoSettings`), without which no line search can reach
+||grad J|| ~ 1e-6 on the study's 16,000- and 26,000-step problems.
+
 The sequential passes run in `flexarm_drake.newton_kernels` (numba, compiled once and
 cached on disk); the Jacobians along the trajectory come vectorized from
 `flexarm_drake.dynamics.discrete_jacobians`. Failures (no decrease found, iteration
@@ -185,8 +193,9 @@ class NewtonResult:
     Attributes
     ----------
     x : numpy.ndarray, shape (4, TT)
-        Final state trajectory, recomputed by `flexarm_drake.dynamics.rollout` from u,
-        so x[:, t+1] = discrete_dynamics(x[:, t], u[:, t]) holds exactly.
+        Final state trajectory, the rollout of u from x0 by the compiled kernel, which
+        is bit-identical to `flexarm_drake.dynamics.rollout`: x[:, t+1] =
+        discrete_dynamics(x[:, t], u[:, t]) holds exactly.
     u : numpy.ndarray, shape (1, TT)
         Final inputs [N m]; u[:, -1] = u_des[:, -1] (the terminal equilibrium input for
         the study's references; it drives no step and has no cost).
