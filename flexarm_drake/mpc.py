@@ -832,6 +832,12 @@ class MpcController(LeafSystem):
     def get_torque_output_port(self):
         return self.get_output_port(0)
 
+    def last_plan(self) -> tuple[int, np.ndarray] | None:
+        """(k, du) of the last successful solve: du (N,) the planned u - u_ref[k + j]."""
+        if self._plan_k < 0:
+            return None
+        return self._plan_k, self._plan.copy()
+
     def solve_records(self) -> MpcSolveRecords:
         """Copies of the records of the run so far."""
         return MpcSolveRecords(**{name: array.copy() for name, array in self._records.items()})

@@ -1,0 +1,246 @@
+"""Tests of the MPC block: the condensed QP against an independent sparse formulation,
+the TVLQR equivalence of its unconstrained law, the move blocks, the fallback and the
+argument checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
+
+from flexarm_drake.dynamics import discrete_jacobians
+from flexarm_drake.mpc import (
+    MpcController,
+    check_move_blocks,
+    condense_tracking_qp,
+    default_input_weight,
+    default_state_weight,
+    geometric_move_blocks,
+)
+from flexarm_drake.tracking import equilibrium_transition_reference
+
+OSQP_PRIMAL_INFEASIBLE = 3
+
+
+@pytest.fixture(scope="module")
+def reference():
+    # A short swing, an exact trajectory of the discrete model.
+    return equilibrium_transition_reference(
+        math.radians(-60.0), math.radians(60.0), duration=1.5, rest_before=0.3, rest_after=0.3
+    )
+
+
+def torque_at(controller, k, x):
+    """Evaluate the controller's output at sample k for the measurement x."""
+    context = controller.CreateDefaultContext()
+    context.SetTime(k * controller.dt)
+    controller.get_measured_state_input_port().FixValue(context, np.asarray(x, dtype=float))
+    return float(controller.get_torque_output_port().Eval(context)[0])
+
+
+def sparse_qp_first_input(reference, k, dx0, horizon, lengths, P_T, u_bounds=None):
+    """Solve the MPC problem with the states as variables (Clarabel); return du_0.
+
+    An independent formulation of the documented problem: dynamics as equality
+    constraints, move blocking as equalities between the inputs of a block, the input
+    bounds on every step; indices beyond the end held at the last sample.
+    """
+    A, B = discrete_jacobians(
+        reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
+    )
+    last = reference.num_steps - 1
+    Q = default_state_weight()
+    R = default_input_weight()
+    prog = MathematicalProgram()
+    dx = prog.NewContinuousVariables(4, horizon + 1, "dx")
+    du = prog.NewContinuousVariables(horizon, "du")
+    prog.AddLinearEqualityConstraint(np.eye(4), dx0, dx[:, 0])
+    for j in range(horizon):
+        t = min(k + j, last)
+        # dx_{j+1} - A dx_j - B du_j = 0
+        prog.AddLinearEqualityConstraint(
+            np.hstack([np.eye(4), -A[t], -B[t]]),
+            np.zeros(4),
+            np.concatenate([dx[:, j + 1], dx[:, j], [du[j]]]),
+        )
+        prog.AddQuadraticCost(2.0 * Q, np.zeros(4), dx[:, j], is_convex=True)
+        prog.AddQuadraticCost(2.0 * R, np.zeros(1), [du[j]], is_convex=True)
+        if u_bounds is not None:
+            u_ref = reference.u_ref[0, t]
+            prog.AddBoundingBoxConstraint(u_bounds[0] - u_ref, u_bounds[1] - u_ref, du[j])
+    prog.AddQuadraticCost(2.0 * P_T, np.zeros(4), dx[:, horizon], is_convex=True)
+    start = 0
+    for length in lengths:
+        for j in range(start + 1, start + length):
+            prog.AddLinearEqualityConstraint(np.array([[1.0, -1.0]]), [0.0], [du[j], du[start]])
+        start += length
+    result = ClarabelSolver().Solve(prog)
+    assert result.is_success()
+    return float(result.GetSolution(du[0]))
+
+
+# ----------------------------------------------------------------------------------
+# Move blocks
+# ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("horizon, blocks", [(400, 16), (50, 16), (400, 12), (17, 16), (9, 3)])
+def test_geometric_move_blocks_cover_the_horizon_densely_first(horizon, blocks):
+    lengths = geometric_move_blocks(horizon, blocks)
+    assert sum(lengths) == horizon
+    assert len(lengths) == blocks
+    assert lengths[0] == 1
+    assert all(a <= b for a, b in zip(lengths, lengths[1:]))
+
+
+def test_move_blocks_forms():
+    assert check_move_blocks(50, 50) == (1,) * 50  # no blocking
+    assert check_move_blocks(80, 50) == (1,) * 50
+    assert check_move_blocks([1, 2, 7], 10) == (1, 2, 7)
+    assert len(check_move_blocks(None, 400)) == 16
+    for bad in ([1, 2], [0, 10], [1.5, 8.5], "abc", 0):
+        with pytest.raises(ValueError, match="move_blocks"):
+            check_move_blocks(bad, 10)
+
+
+# ----------------------------------------------------------------------------------
+# The condensed QP
+# ----------------------------------------------------------------------------------
+
+
+def test_unblocked_unconstrained_law_is_the_tvlqr_law(reference):
+    condensed = condense_tracking_qp(reference, horizon=30, move_blocks=30)
+    rng = np.random.default_rng(5)
+    for k in (0, 400, reference.num_steps - 10, reference.num_steps - 1):
+        dx0 = rng.normal(size=4) * [0.05, 0.1, 0.2, 0.2]
+        # The unscaled optimum of 0.5 w'Hw + (F dx0)'w, v = d w.
+        w = -np.linalg.solve(condensed.hessians[k], condensed.linear_maps[k] @ dx0)
+        du0 = condensed.variable_scales[k, 0] * w[0]
+        expected = condensed.tvlqr_gains[k, 0] @ dx0
+        assert du0 == pytest.approx(expected, rel=1e-9, abs=1e-9 * abs(expected))
+
+
+@pytest.mark.parametrize("terminal", ["lqr", "Q"])
+def test_condensed_blocked_qp_matches_sparse_formulation(reference, terminal):
+    horizon, lengths = 24, (1, 1, 2, 4, 16)
+    condensed = condense_tracking_qp(
+        reference, horizon=horizon, move_blocks=lengths, terminal=terminal
+    )
+    rng = np.random.default_rng(11)
+    # k near the end exercises the hold of the final sample.
+    for k in (0, 700, reference.num_steps - 5):
+        dx0 = rng.normal(size=4) * [0.05, 0.1, 0.2, 0.2]
+        w = -np.linalg.solve(condensed.hessians[k], condensed.linear_maps[k] @ dx0)
+        du0 = condensed.variable_scales[k, 0] * w[0]
+        P_T = condensed.terminal_weights[k]
+        expected = sparse_qp_first_input(reference, k, dx0, horizon, lengths, P_T)
+        assert du0 == pytest.approx(expected, rel=1e-6, abs=1e-6)
+
+
+def test_terminal_weight_choices(reference):
+    condensed = condense_tracking_qp(reference, horizon=10, terminal="Q")
+    assert np.array_equal(condensed.terminal_weights[3], default_state_weight())
+    lqr = condense_tracking_qp(reference, horizon=10)
+    steps = reference.num_steps
+    # P_{k+N}, the final cost-to-go held beyond the end.
+    assert np.array_equal(lqr.terminal_weights[steps - 1], lqr.terminal_weights[steps - 10])
+    assert not np.array_equal(lqr.terminal_weights[0], lqr.terminal_weights[steps - 1])
+
+
+# ----------------------------------------------------------------------------------
+# The controller block (OSQP through MathematicalProgram)
+# ----------------------------------------------------------------------------------
+
+
+def test_controller_solves_the_bounded_problem(reference):
+    horizon, lengths = 24, (1, 1, 2, 4, 16)
+    u_bounds = (-45.0, 45.0)
+    condensed = condense_tracking_qp(reference, horizon=horizon, move_blocks=lengths)
+    rng = np.random.default_rng(3)
+    active = 0
+    for k in (0, 500, 900):
+        controller = MpcController(condensed=condensed, u_bounds=u_bounds)
+        dx0 = rng.normal(size=4) * [0.05, 0.2, 0.3, 0.3]
+        u = torque_at(controller, k, reference.x_ref[:, k] + dx0)
+        expected = sparse_qp_first_input(
+            reference, k, dx0, horizon, lengths, condensed.terminal_weights[k], u_bounds
+        )
+        u_expected = reference.u_ref[0, k] + expected
+        assert u == pytest.approx(u_expected, abs=1e-3)
+        assert u_bounds[0] <= u <= u_bounds[1]
+        active += abs(u_expected) > 45.0 - 1e-3
+        records = controller.solve_records()
+        assert records.num_solves == 1 and records.fallback_count == 0
+        assert records.status[k] == 1 and records.iterations[k] > 0
+    assert active >= 1  # the bound binds in at least one case, so it was tested
+
+
+def test_failed_solve_falls_back_to_previous_plan(reference):
+    # theta1 <= -0.9 rad on the predicted states: feasible at the start of the reference
+    # (theta1 = -60 deg), infeasible for a measurement at theta1 = -0.5 rad, since the
+    # next theta1 does not depend on the input (forward Euler).
+    x_bounds = ([-np.inf] * 4, [-0.9, np.inf, np.inf, np.inf])
+    u_bounds = (-40.0, 40.0)
+    controller = MpcController(
+        reference, horizon=20, move_blocks=(1, 1, 2, 16), u_bounds=u_bounds, x_bounds=x_bounds
+    )
+    context = controller.CreateDefaultContext()
+    port = controller.get_measured_state_input_port()
+    output = controller.get_torque_output_port()
+    x = reference.x_ref[:, 0] + np.array([0.0, 0.05, 0.0, 0.0])
+    port.FixValue(context, x)
+    u0 = float(output.Eval(context)[0])
+    plan_k, plan = controller.last_plan()
+    assert plan_k == 0 and np.isfinite(u0)
+
+    context.SetTime(controller.dt)
+    port.FixValue(context, np.array([-0.5, 1.0, 0.0, 0.0]))
+    u1 = float(output.Eval(context)[0])
+    records = controller.solve_records()
+    assert records.fallback[1] and records.fallback_count == 1
+    assert records.status[1] == OSQP_PRIMAL_INFEASIBLE
+    expected = np.clip(reference.u_ref[0, 1] + plan[1], *u_bounds)
+    assert u1 == pytest.approx(expected, rel=0, abs=1e-12)
+    assert controller.last_plan()[0] == 0  # the failed solve did not replace the plan
+
+
+def test_non_finite_measurement_falls_back(reference):
+    controller = MpcController(reference, horizon=10, u_bounds=(-40.0, 40.0))
+    u = torque_at(controller, 5, [np.nan, 0.0, 0.0, 0.0])
+    assert u == pytest.approx(np.clip(reference.u_ref[0, 5], -40.0, 40.0))
+    assert controller.solve_records().fallback_count == 1
+
+
+# ----------------------------------------------------------------------------------
+# Configurations that cannot work
+# ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"u_bounds": (10.0, 10.0)}, "u_bounds"),
+        ({"u_bounds": (20.0, -20.0)}, "u_bounds"),
+        ({"u_bounds": (np.nan, 1.0)}, "u_bounds"),
+        ({"horizon": 0}, "horizon"),
+        ({"horizon": 2.5}, "horizon"),
+        ({"Q": np.eye(3)}, "Q"),
+        ({"Q": np.diag([1.0, -1.0, 1.0, 1.0])}, "Q"),
+        ({"R": 0.0}, "R"),
+        ({"R": -1e-4}, "R"),
+        ({"R": np.eye(2)}, "R"),
+        ({"terminal": "dare"}, "terminal"),
+        ({"terminal": -np.eye(4)}, "terminal"),
+        ({"x_bounds": ([0.0] * 4, [0.0] * 4)}, "x_bounds"),
+        ({"x_bounds": ([0.0] * 3, [1.0] * 3)}, "x_bounds"),
+        ({"control_period": 1.5e-3}, "control_period"),
+        ({"move_blocks": [1, 2]}, "move_blocks"),
+        # the reference varies by more than 1 N m within the last (long) block
+        ({"u_bounds": (0.0, 1.0), "horizon": 400}, "u_bounds"),
+    ],
+)
+def test_bad_configuration_raises(reference, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MpcController(reference, **{"horizon": 10, **kwargs})
