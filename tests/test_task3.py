@@ -87,7 +87,7 @@ def test_saturated_scenario_respects_the_bounds(quick_result, out_dir):
         "measurement_noise_fraction": 0.0,
         "mass_error_fraction": 0.0,
         "continuous_plant": False,
-        "u_bounds_nm": [-60.0, 60.0],
+        "saturated_case": True,
     }
     result = task3.run(out_dir, params=ArmParameters(), settings=settings)
     assert result.ok, result.status
@@ -111,6 +111,8 @@ def test_saturated_scenario_respects_the_bounds(quick_result, out_dir):
         ({"measurement_noise_fraction": -0.1}, "measurement_noise"),
         ({"mass_error_fraction": -1.5}, "mass_error_fraction"),
         ({"u_bounds_nm": [10.0, -10.0]}, "u_bounds"),
+        ({"u_bounds_nm": None}, "u_bounds_nm"),
+        ({"saturated_case": "yes"}, "saturated_case"),
     ],
 )
 def test_bad_settings_raise(tmp_path, settings, match):

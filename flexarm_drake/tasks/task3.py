@@ -1,19 +1,19 @@
 """Task 3: tracking the Task 2 optimal trajectory with time-varying LQR, as a Drake diagram.
 
 The Task 2 optimal trajectory (`flexarm_drake.trajectories.load_or_compute`, computed
-once and cached) is the reference. TVLQR gains along it come from the Riccati
-difference equation of the discrete model with the seed's weights Q = diag(16, 16, 6,
-6), R = 0.001 and the DARE solution at the final point as terminal weight. The
-closed-loop diagram (`diagrams.lqr_tracking`) is simulated by Drake in the seed's
-scenarios (no disturbance, the 0.2 and 0.4 initial-state perturbations, measurement
-noise) and in two robustness cases the seed did not run (a plant whose link masses are
-10 % heavier than the model's, and the continuous-time plant integrated by Drake
-behind a zero-order hold); with ``u_bounds_nm`` set, a last scenario applies the
-biggest perturbation under that torque saturation. Files under ``task3/``: one figure
-of states and torque per scenario, the tracking error of all scenarios on a log scale,
-a metrics table (``metrics.md``, ``metrics.json``), the logged runs (``runs.npz``),
-the diagram's Graphviz graph (``lqr_diagram.dot``, and ``.svg`` when the Graphviz
-``dot`` program is installed) and ``summary.json``.
+once and cached) is the reference. TVLQR gains along it come from the Riccati difference
+equation of the discrete model with the seed's weights Q = diag(16, 16, 6, 6), R = 0.001
+and the DARE solution at the final point as terminal weight. The closed-loop diagram
+(`diagrams.lqr_tracking`) is simulated by Drake in the seed's scenarios (no disturbance,
+the 0.2 and 0.4 initial-state perturbations, measurement noise) and in two robustness
+cases the seed did not run (a plant whose link masses are 10 % heavier than the model's,
+and the continuous-time plant integrated by Drake behind a zero-order hold); with
+``saturated_case`` set, a last scenario applies the biggest perturbation under the
+torque saturation ``u_bounds_nm``. Files under ``task3/``: one figure of states and
+torque per scenario, the tracking error of all scenarios on a log scale, a metrics table
+(``metrics.md``, ``metrics.json``), the logged runs (``runs.npz``), the diagram's
+Graphviz graph (``lqr_diagram.dot``, and ``.svg`` when the Graphviz ``dot`` program is
+installed) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -59,8 +59,11 @@ DEFAULT_SETTINGS = {
     "measurement_noise_fraction": 0.002,
     "mass_error_fraction": 0.10,
     "continuous_plant": True,
-    # None, or [u_min, u_max]: adds a saturated run with the biggest perturbation.
-    "u_bounds_nm": None,
+    # True adds a run with the biggest perturbation under the torque bounds u_bounds_nm
+    # (Drake's Saturation block); the bounds contain the reference input and bind only
+    # while the perturbation is large.
+    "saturated_case": False,
+    "u_bounds_nm": [-60.0, 60.0],
 }
 
 
@@ -120,6 +123,12 @@ def _check_settings(config: dict) -> dict:
     mass_error = float(config["mass_error_fraction"])
     if not (math.isfinite(mass_error) and mass_error > -1.0):
         raise ValueError(f"task3 setting mass_error_fraction must be > -1; got {mass_error}")
+    if not isinstance(config["saturated_case"], bool):
+        raise ValueError(
+            f"task3 setting saturated_case must be true or false; got {config['saturated_case']!r}"
+        )
+    if config["u_bounds_nm"] is None:
+        raise ValueError("task3 setting u_bounds_nm must be [u_min, u_max] in N m; got None")
     bounds = check_input_bounds(config["u_bounds_nm"])
     return {
         "Q": Q,
@@ -133,7 +142,7 @@ def _check_settings(config: dict) -> dict:
         ),
         "mass_error": mass_error,
         "continuous": bool(config["continuous_plant"]),
-        "u_bounds": None if bounds is None else list(bounds),
+        "u_bounds": list(bounds) if config["saturated_case"] else None,
     }
 
 
