@@ -64,7 +64,13 @@ class TimeVaryingLqrController(LeafSystem):
         self._gains = np.ascontiguousarray(K[:, 0, :])
         self._x_ref = np.ascontiguousarray(x_ref.T)
         self._u_ref = np.ascontiguousarray(u_ref[0])
-        for array in (self._gains, self._x_ref, self._u_ref):
+        # K[k] x_ref[k] once per sample, with the same dot product the callback uses:
+        # u = u_ref + (K x - K x_ref) saves an array per step, and when x equals x_ref
+        # bitwise the bracket is exactly 0, so an exact trajectory is tracked exactly.
+        self._gain_times_x_ref = np.array(
+            [gain.dot(x) for gain, x in zip(self._gains, self._x_ref)], dtype=float
+        )
+        for array in (self._gains, self._x_ref, self._u_ref, self._gain_times_x_ref):
             array.setflags(write=False)
         self._rate = 1.0 / self._dt
         self.set_name("tvlqr_controller")
@@ -95,4 +101,4 @@ class TimeVaryingLqrController(LeafSystem):
         if k >= self._num_samples:
             k = self._num_samples - 1
         x = self._measured_state.Eval(context)
-        output.SetAtIndex(0, self._u_ref[k] + self._gains[k].dot(x - self._x_ref[k]))
+        output.SetAtIndex(0, self._u_ref[k] + (self._gains[k].dot(x) - self._gain_times_x_ref[k]))
