@@ -464,6 +464,7 @@ def solve_trajectory(
     line_search_curve_samples: int = 0,
     keep_iterates: bool = True,
     hessian: str = "regularized",
+    callback=None,
 ) -> NewtonResult:
     """Optimal trajectory tracking a desired curve, by the Newton's-like method.
 
@@ -513,6 +514,9 @@ def solve_trajectory(
         `flexarm_drake.newton_kernels`), which is Newton's method on J(u) and
         converges quadratically; at iterates where that LQ problem is not convex
         (far from the optimum) the regularized step is taken instead.
+    callback : callable(iteration, cost, grad_norm), optional
+        Called once per iteration with the iterate's cost and gradient norm (for
+        progress reports); its return value is ignored.
 
     Returns
     -------
@@ -638,6 +642,8 @@ def solve_trajectory(
         pending = None
         grad_norm = float(np.linalg.norm(gradient))
         grad_norms.append(grad_norm)
+        if callback is not None:
+            callback(iteration, cost, grad_norm)
         if keep_iterates:
             iterates.append(Iterate(iteration, x.copy(), u.copy(), cost, grad_norm))
         if not (math.isfinite(grad_norm) and math.isfinite(slope)):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake import newton, references
+from flexarm_drake import newton, progress, references
 from flexarm_drake.io import save_npz_atomic
 from flexarm_drake.params import ArmParameters
 
@@ -240,7 +240,14 @@ def solve_problem(settings: dict) -> tuple[newton.NewtonResult, references.Refer
     # A few steps first, so that the recorded wall time is the solve's, not the
     # one-time loading (or compiling) of the numba kernels and python-control.
     newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
-    result = newton.solve_trajectory(reference.x, reference.u, **arguments)
+    report = progress.current().log
+
+    def iteration_done(iteration, cost, grad_norm):
+        report(f"  Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
+
+    result = newton.solve_trajectory(
+        reference.x, reference.u, **arguments, callback=iteration_done
+    )
     return result, reference
 
 
@@ -414,7 +421,12 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     """
     requested = problem_settings(name, params, settings)
     path = Path(out_dir) / "trajectories" / f"{name}.npz"
-    say = log or (lambda message: None)
+
+    def say(message):
+        progress.current().log(f"  {message}")
+        if log is not None:
+            log(message)
+
     reason = None
     if not path.exists():
         reason = f"{path} does not exist"
