@@ -19,6 +19,7 @@ from flexarm_drake.mpc import (
     MpcController,
 )
 from flexarm_drake.noise import (
+    DEFAULT_PERTURBATION_GAIN,
     DEFAULT_SEED,
     check_noise_level,
     check_seed,
@@ -106,6 +107,7 @@ def run(
     control_period=None,
     condensed: CondensedTrackingQp | None = None,
     solver_options=None,
+    x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
 ) -> TrackingLog:
     """Simulate MPC tracking of ``reference`` over its whole duration.
 
@@ -117,7 +119,7 @@ def run(
         Prediction steps (the seed's 400).
     u_bounds : (float, float), optional
         Torque limits [N m], constraints of the QP.
-    x0_noise_level, measurement_noise, seed, plant
+    x0_noise_level, measurement_noise, seed, plant, x0_noise_gain
         As for `diagrams.lqr_tracking.run`.
     Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
         As for `flexarm_drake.mpc.MpcController` (None weights: the seed's MPC weights
@@ -153,6 +155,9 @@ def run(
         noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
     )
     x0 = reference.x_ref[:, 0] + initial_state_perturbation(
-        reference.x_ref, x0_noise_level, seed=seed
+        reference.x_ref,
+        x0_noise_level,
+        seed=seed,
+        gain=check_noise_level(x0_noise_gain, "x0_noise_gain"),
     )
     return simulate_tracking(tracking, x0, extras=_records)

@@ -1,0 +1,487 @@
+"""Task 4: tracking the Task 2 optimal trajectory with MPC (OSQP through Drake).
+
+The Task 2 optimal trajectory (`flexarm_drake.trajectories.load_or_compute`) is the
+reference. The MPC (`flexarm_drake.mpc`, diagram `diagrams.mpc_tracking`) solves at every
+1 ms control period the condensed, move-blocked linear time-varying tracking QP over a
+400-step horizon with the seed's weights Q = diag(16, 16, 6, 6), R = 1e-4 and the TVLQR
+cost-to-go as terminal weight; the QP data of all start samples are computed once and
+shared by the scenarios. The seed's scenarios are run: no disturbance, the 0.2 and 0.4
+initial-state perturbations, each with input saturation, measurement noise, and
+saturation with measurement noise. TVLQR with the same weights, its input clipped to
+the same bounds by a Saturation block, runs every scenario for comparison.
+
+Input bounds: the Task 2 reference input spans about [-20.7, 46.3] N m (its maximum at
+t = 0, where the arm starts held against gravity); the default bounds [-30, 60] N m
+contain it everywhere with a margin of more than 9 N m, so the undisturbed run never
+touches them, while the disturbed transients, which ask for several hundred N m at
+first, saturate. `summary.json` reports the reference's range and margins, and the
+comparison table how long each run sat at a bound.
+
+Files under ``task4/``: ``tracking_<scenario>.png`` (MPC states and input against the
+reference, bounds drawn), ``tracking_errors.png`` (MPC error norms), ``mpc_vs_lqr_
+errors.png`` and ``mpc_vs_lqr_input.png`` (the saturated bigger disturbance),
+``solve_times.png`` (distribution of the per-solve wall times), ``comparison.md`` and
+``comparison.json`` (LQR vs MPC in every scenario: errors, input effort, time at the
+bound, solve-time median and p99, fallbacks), ``runs.npz`` and ``summary.json``.
+
+quick=True (the test suite's run) tracks the first ``quick_duration_s`` (6 s) of the
+reference with a ``quick_horizon_steps`` (50) step horizon in two scenarios, no
+disturbance and the saturated bigger disturbance, and writes every kind of file.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from diagrams import lqr_tracking, mpc_tracking
+from diagrams.tracking import check_input_bounds
+from flexarm_drake import progress
+from flexarm_drake.io import (
+    save_figure_atomic,
+    save_npz_atomic,
+    write_json_atomic,
+    write_text_atomic,
+)
+from flexarm_drake.lqr import check_input_weight, check_state_weight
+from flexarm_drake.mpc import check_horizon, check_move_blocks, condense_tracking_qp
+from flexarm_drake.noise import check_noise_level, check_seed
+from flexarm_drake.params import ArmParameters
+from flexarm_drake.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
+from flexarm_drake.tasks.common import TaskResult, merge_settings
+from flexarm_drake.tracking import TrackingReference, as_tracking_reference
+
+DEFAULT_SETTINGS = {
+    "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
+    "R": 1e-4,
+    "horizon_steps": 400,
+    # Number of geometric move blocks (horizon_steps or more: no blocking).
+    "move_blocks": 16,
+    # "lqr": the TVLQR cost-to-go at the horizon's end; "Q": the stage weight.
+    "terminal": "lqr",
+    "u_bounds_nm": [-30.0, 60.0],
+    "x0_noise_levels": [0.0, 0.2, 0.4],
+    "x0_noise_gain": 2.0,
+    "seed": 2828,
+    "measurement_noise_fraction": 0.002,
+    "quick_duration_s": 6.0,
+    "quick_horizon_steps": 50,
+}
+
+# A sample counts as "at the bound" within this distance of it [N m].
+AT_BOUND_TOLERANCE = 1e-6
+# Per-solve targets of the issue (benchmark figures; drawn on the histogram) [ms].
+SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
+
+
+def _check_settings(config: dict) -> dict:
+    try:
+        q_diagonal = [float(value) for value in config["Q_diagonal"]]
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"task4 setting Q_diagonal must be 4 numbers; got {config['Q_diagonal']!r}"
+        ) from None
+    if len(q_diagonal) != 4:
+        raise ValueError(f"task4 setting Q_diagonal must be 4 numbers; got {q_diagonal}")
+    terminal = config["terminal"]
+    if terminal not in ("lqr", "Q"):
+        raise ValueError(f"task4 setting terminal must be 'lqr' or 'Q'; got {terminal!r}")
+    horizon = check_horizon(config["horizon_steps"])
+    quick_horizon = check_horizon(config["quick_horizon_steps"])
+    check_move_blocks(config["move_blocks"], horizon)
+    levels = config["x0_noise_levels"]
+    if isinstance(levels, (str, bytes)) or not hasattr(levels, "__iter__"):
+        raise ValueError(f"task4 setting x0_noise_levels must be a list; got {levels!r}")
+    levels = [check_noise_level(level, "x0_noise_levels") for level in levels]
+    duration = float(config["quick_duration_s"])
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f"task4 setting quick_duration_s must be > 0; got {duration!r}")
+    bounds = check_input_bounds(config["u_bounds_nm"])
+    if bounds is None:
+        raise ValueError("task4 setting u_bounds_nm must be [u_min, u_max]")
+    return {
+        "Q": check_state_weight(np.diag(q_diagonal), "Q_diagonal"),
+        "R": check_input_weight(config["R"], "R"),
+        "horizon": horizon,
+        "quick_horizon": quick_horizon,
+        "move_blocks": config["move_blocks"],
+        "terminal": terminal,
+        "u_bounds": bounds,
+        "levels": levels,
+        "gain": check_noise_level(config["x0_noise_gain"], "x0_noise_gain"),
+        "seed": check_seed(config["seed"]),
+        "noise": check_noise_level(
+            config["measurement_noise_fraction"], "measurement_noise_fraction"
+        ),
+        "quick_duration": duration,
+    }
+
+
+def _scenarios(values: dict) -> dict[str, dict]:
+    """Scenario name -> (x0 level, measurement noise fraction, bounded)."""
+    scenarios = {}
+    for saturated in (False, True):
+        for level in values["levels"]:
+            name = "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
+            name = f"saturated_{name}" if saturated else name
+            scenarios[name] = {"level": level, "noise": 0.0, "saturated": saturated}
+    if values["noise"] > 0.0:
+        scenarios["measurement_noise"] = {
+            "level": 0.0,
+            "noise": values["noise"],
+            "saturated": False,
+        }
+        scenarios["saturated_measurement_noise"] = {
+            "level": 0.0,
+            "noise": values["noise"],
+            "saturated": True,
+        }
+    return scenarios
+
+
+def _title(controller: str, spec: dict, u_bounds) -> str:
+    parts = []
+    if spec["level"] > 0.0:
+        parts.append(f"initial perturbation {spec['level']:g}")
+    if spec["noise"] > 0.0:
+        parts.append(f"measurement noise {spec['noise']:g}")
+    if spec["saturated"]:
+        parts.append(f"u in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m")
+    return f"{controller} tracking of the Task 2 trajectory: " + (
+        ", ".join(parts) if parts else "no disturbance"
+    )
+
+
+def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
+    """How often and how long the input ``u`` (TT,) sat at a bound (within 1e-6 N m)."""
+    if u_bounds is None:
+        return {
+            "time_at_bound_s": 0.0,
+            "fraction_at_bound": 0.0,
+            "intervals_at_bound": 0,
+            "longest_interval_at_bound_s": 0.0,
+            "last_time_at_bound_s": None,
+        }
+    at = (u <= u_bounds[0] + AT_BOUND_TOLERANCE) | (u >= u_bounds[1] - AT_BOUND_TOLERANCE)
+    edges = np.diff(np.concatenate([[0], at.astype(np.int8), [0]]))
+    starts = np.nonzero(edges == 1)[0]
+    ends = np.nonzero(edges == -1)[0]
+    lengths = ends - starts
+    return {
+        "time_at_bound_s": float(np.count_nonzero(at) * dt),
+        "fraction_at_bound": float(np.mean(at)),
+        "intervals_at_bound": int(starts.size),
+        "longest_interval_at_bound_s": float(lengths.max() * dt) if lengths.size else 0.0,
+        "last_time_at_bound_s": float((ends[-1] - 1) * dt) if ends.size else None,
+    }
+
+
+def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds) -> dict:
+    """One row of the LQR vs MPC table."""
+    m = log.metrics
+    error_deg = np.degrees(m.state_max_error)
+    rms_deg = np.degrees(m.state_rms_error)
+    row = {
+        "scenario": scenario,
+        "controller": controller,
+        "initial_error_norm": m.initial_error_norm,
+        "max_error_norm": m.max_error_norm,
+        "final_error_norm": m.final_error_norm,
+        "rms_error_theta1_deg": float(rms_deg[0]),
+        "rms_error_theta2_deg": float(rms_deg[1]),
+        "max_error_theta2_deg": float(error_deg[1]),
+        "input_rms_nm": float(np.sqrt(np.mean(log.u**2))),
+        "input_rms_error_nm": m.input_rms_error,
+        "input_max_abs_nm": m.input_max_abs,
+        **bound_statistics(log.u[0], dt, u_bounds),
+        "simulation_wall_time_s": float(log.wall_time_s),
+    }
+    summary = log.extras.get("summary")
+    if summary is not None:
+        row |= {
+            "solve_time_median_ms": summary.get("solve_time_median_ms"),
+            "solve_time_p99_ms": summary.get("solve_time_p99_ms"),
+            "solve_time_max_ms": summary.get("solve_time_max_ms"),
+            "iterations_median": summary.get("iterations_median"),
+            "fallback_count": summary.get("fallback_count"),
+        }
+    return row
+
+
+def _markdown(rows: list[dict]) -> str:
+    columns = (
+        "scenario", "controller", "max_error_norm", "final_error_norm",
+        "rms_error_theta1_deg", "rms_error_theta2_deg", "input_rms_nm", "input_max_abs_nm",
+        "time_at_bound_s", "intervals_at_bound", "solve_time_median_ms", "solve_time_p99_ms",
+        "fallback_count", "simulation_wall_time_s",
+    )  # fmt: skip
+    compact = [{key: row.get(key, "") for key in columns} for row in rows]
+    return metrics_markdown(compact)
+
+
+def _plot_solve_times(logs: dict, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(9.0, 5.0))
+    FigureCanvasAgg(figure)
+    axis = figure.add_subplot(1, 1, 1)
+    everything = np.concatenate(
+        [log.extras["solve_time_s"][log.extras["solved"]] for log in logs.values()]
+    )
+    bins = np.logspace(
+        np.log10(max(everything.min(), 1e-6) * 1e3), np.log10(everything.max() * 1e3), 60
+    )
+    for name, log in logs.items():
+        times_ms = log.extras["solve_time_s"][log.extras["solved"]] * 1e3
+        axis.hist(times_ms, bins=bins, histtype="step", lw=1.1, label=name)
+    for label, value in SOLVE_TIME_TARGETS_MS.items():
+        axis.axvline(value, color="C3", ls="--" if label == "median" else ":", lw=1.0,
+                     label=f"target {label} {value:g} ms")  # fmt: skip
+    median = np.median(everything) * 1e3
+    p99 = np.percentile(everything, 99) * 1e3
+    axis.set_xscale("log")
+    axis.set_yscale("log")
+    axis.set_xlabel("wall time per solve (coefficient update + OsqpSolver.Solve) [ms]")
+    axis.set_ylabel("solves per bin")
+    axis.set_title(
+        f"MPC solve times, all scenarios: median {median:.3f} ms, p99 {p99:.3f} ms "
+        f"({everything.size} solves)"
+    )
+    axis.grid(True, which="both", alpha=0.3)
+    axis.legend(loc="upper right", fontsize="x-small")
+    return save_figure_atomic(figure, path)
+
+
+def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10.0, 6.0))
+    FigureCanvasAgg(figure)
+    top, bottom = figure.subplots(2, 1, sharex=True)
+    t = mpc_log.t
+    window = t <= min(t[-1], 3.0)  # the saturated transient
+    top.plot(t[window], lqr_log.u[0, window], color="C2", lw=1.2, label="LQR (clipped)")
+    top.plot(t[window], mpc_log.u[0, window], color="C0", lw=1.2, label="MPC")
+    top.plot(t[window], mpc_log.u_ref[0, window], "--", color="C1", lw=1.0, label="reference")
+    for number, value in enumerate(u_bounds):
+        top.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0,
+                    label="input bounds" if number == 0 else None)  # fmt: skip
+    top.set_ylabel("u [N m]")
+    top.set_title("torque over the first 3 s")
+    top.grid(True, alpha=0.3)
+    top.legend(loc="best", fontsize="small")
+    for name, log, color in (("LQR (clipped)", lqr_log, "C2"), ("MPC", mpc_log, "C0")):
+        bottom.semilogy(t, np.maximum(np.linalg.norm(log.error, axis=0), 1e-12), color=color,
+                        lw=1.2, label=name)  # fmt: skip
+    bottom.set_xlabel("time [s]")
+    bottom.set_ylabel("||x - x_ref||")
+    bottom.grid(True, which="both", alpha=0.3)
+    bottom.legend(loc="best", fontsize="small")
+    figure.suptitle(title)
+    return save_figure_atomic(figure, path)
+
+
+def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+    """Track the Task 2 trajectory with MPC and LQR in every scenario; write ``task4/``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from flexarm_drake.trajectories import load_or_compute
+
+    config = merge_settings(DEFAULT_SETTINGS, settings, "task4")
+    values = _check_settings(config)
+    out_dir = Path(out_dir)
+    task_dir = out_dir / "task4"
+    reporter = progress.current()
+    stored = load_or_compute("task2", out_dir, params=params, log=reporter.log)
+    reference = as_tracking_reference(stored)
+    full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
+    horizon = values["horizon"]
+    scenarios = _scenarios(values)
+    if quick:
+        steps = min(reference.num_steps, round(values["quick_duration"] / reference.dt))
+        reference = TrackingReference.from_arrays(
+            reference.x_ref[:, :steps],
+            reference.u_ref[:, :steps],
+            reference.t[:steps],
+            params=reference.params,
+            method=reference.method,
+        )
+        horizon = values["quick_horizon"]
+        biggest = max(values["levels"], default=0.0)
+        keep = {"no_disturbance", f"saturated_x0_perturbation_{biggest:g}"}
+        scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
+    u_bounds = values["u_bounds"]
+    margins = (full_range[0] - u_bounds[0], u_bounds[1] - full_range[1])
+
+    start = time.perf_counter()
+    condensed = condense_tracking_qp(
+        reference,
+        horizon=horizon,
+        Q=values["Q"],
+        R=values["R"],
+        terminal=values["terminal"],
+        move_blocks=values["move_blocks"],
+    )
+    condense_time = time.perf_counter() - start
+    gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"])
+
+    mpc_logs, lqr_logs, failures = {}, {}, {}
+    for name, spec in scenarios.items():
+        bounds = u_bounds if spec["saturated"] else None
+        common = {
+            "x0_noise_level": spec["level"],
+            "measurement_noise": spec["noise"],
+            "seed": values["seed"],
+            "u_bounds": bounds,
+        }
+        bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
+        try:
+            with bar:
+                mpc_logs[name] = mpc_tracking.run(
+                    reference, condensed=condensed, x0_noise_gain=values["gain"], **common
+                )
+                bar.update(reference.duration)
+        except FloatingPointError as error:
+            failures[f"MPC {name}"] = str(error)
+        try:
+            lqr_logs[name] = lqr_tracking.run(
+                reference, gains=gains, x0_noise_gain=values["gain"], **common
+            )
+        except FloatingPointError as error:
+            failures[f"LQR {name}"] = str(error)
+
+    files = []
+    for name, log in mpc_logs.items():
+        spec = scenarios[name]
+        files.append(
+            plot_tracking(
+                log,
+                task_dir / f"tracking_{name}.png",
+                title=_title(f"MPC ({horizon} steps)", spec, u_bounds),
+                u_bounds=u_bounds if spec["saturated"] else None,
+                label="MPC",
+            )
+        )
+    if mpc_logs:
+        files.append(
+            plot_tracking_errors(
+                mpc_logs,
+                task_dir / "tracking_errors.png",
+                title=f"MPC ({horizon}-step horizon) tracking error per scenario",
+            )
+        )
+        files.append(_plot_solve_times(mpc_logs, task_dir / "solve_times.png"))
+    saturated = [name for name in mpc_logs if name.startswith("saturated_x0") and name in lqr_logs]
+    if saturated:
+        name = saturated[-1]  # the biggest saturated disturbance
+        files.append(
+            _plot_input_comparison(
+                mpc_logs[name],
+                lqr_logs[name],
+                u_bounds,
+                task_dir / "mpc_vs_lqr_input.png",
+                title=f"MPC vs LQR, {_title('', scenarios[name], u_bounds).split(': ')[1]}",
+            )
+        )
+        files.append(
+            plot_tracking_errors(
+                {f"MPC {n}": mpc_logs[n] for n in saturated}
+                | {f"LQR {n}": lqr_logs[n] for n in saturated},
+                task_dir / "mpc_vs_lqr_errors.png",
+                title="Tracking error under input saturation: MPC vs LQR (clipped)",
+            )
+        )
+
+    rows = []
+    for name, spec in scenarios.items():
+        bounds = u_bounds if spec["saturated"] else None
+        for controller, logs in (("LQR", lqr_logs), ("MPC", mpc_logs)):
+            if name in logs:
+                rows.append(comparison_row(name, controller, logs[name], reference.dt, bounds))
+    if rows:
+        files.append(write_text_atomic(task_dir / "comparison.md", _markdown(rows)))
+    files.append(
+        write_json_atomic(task_dir / "comparison.json", {"rows": rows, "failed": failures})
+    )
+    runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
+    for name, log in mpc_logs.items():
+        runs[f"mpc_x_{name}"] = log.x
+        runs[f"mpc_u_{name}"] = log.u
+        runs[f"mpc_solve_time_s_{name}"] = log.extras["solve_time_s"]
+    for name, log in lqr_logs.items():
+        runs[f"lqr_x_{name}"] = log.x
+        runs[f"lqr_u_{name}"] = log.u
+    files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
+
+    # Verdict: every run finished, the saturated MPC runs kept the bounds, no fallbacks,
+    # and the bounds contain the reference input.
+    problems = [f"{name}: {reason}" for name, reason in failures.items()]
+    for name, log in mpc_logs.items():
+        summary = log.extras["summary"]
+        if summary["fallback_count"]:
+            problems.append(f"MPC {name}: {summary['fallback_count']} fallback inputs")
+        if scenarios[name]["saturated"] and (
+            log.u.min() < u_bounds[0] or log.u.max() > u_bounds[1]
+        ):
+            problems.append(f"MPC {name} left the input bounds")
+    if min(margins) <= 0.0:
+        problems.append(
+            f"u_bounds_nm {list(u_bounds)} do not contain the reference input {full_range}"
+        )
+    ok = not problems and bool(mpc_logs)
+    all_times = (
+        np.concatenate(
+            [log.extras["solve_time_s"][log.extras["solved"]] for log in mpc_logs.values()]
+        )
+        if mpc_logs
+        else np.array([np.nan])
+    )
+    median_ms = float(np.median(all_times) * 1e3)
+    p99_ms = float(np.percentile(all_times, 99) * 1e3)
+    status = "; ".join(problems) if problems else f"tracked in {len(mpc_logs)} scenarios"
+    key_metric = f"solve median {median_ms:.3f} ms, p99 {p99_ms:.3f} ms"
+    biggest_saturated = saturated[-1] if saturated else None
+    if biggest_saturated is not None:
+        m = mpc_logs[biggest_saturated].metrics
+        key_metric += (
+            f"; saturated {scenarios[biggest_saturated]['level']:g} perturbation error "
+            f"{m.initial_error_norm:.3g} -> {m.final_error_norm:.3g}"
+        )
+    summary = {
+        "settings": config,
+        "quick": quick,
+        "params": params.as_dict(),
+        "reference": {
+            "source": "task2",
+            "dt_s": reference.dt,
+            "num_steps": reference.num_steps,
+            "duration_s": reference.duration,
+            "u_ref_range_nm": list(full_range),
+            "u_bounds_nm": list(u_bounds),
+            "u_bounds_margins_nm": list(margins),
+            "final_state": reference.x_ref[:, -1].tolist(),
+        },
+        "mpc": {
+            "horizon_steps": horizon,
+            "block_lengths": list(condensed.block_lengths),
+            "terminal": values["terminal"],
+            "condense_time_s": condense_time,
+            "solve_time_median_ms": median_ms,
+            "solve_time_p99_ms": p99_ms,
+            "solve_time_targets_ms": SOLVE_TIME_TARGETS_MS,
+            "scenarios": {name: log.extras["summary"] for name, log in mpc_logs.items()},
+        },
+        "failed": failures,
+        "ok": ok,
+        "status": status,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    return TaskResult(
+        name="task4", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
+    )

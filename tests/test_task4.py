@@ -1,0 +1,92 @@
+"""Task 4 end to end (quick) on the real Task 2 trajectory: files, bounds, comparison."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from flexarm_drake.params import ArmParameters
+from flexarm_drake.tasks import task4
+
+QUICK_FILES = (
+    "tracking_no_disturbance.png",
+    "tracking_saturated_x0_perturbation_0.4.png",
+    "tracking_errors.png",
+    "solve_times.png",
+    "mpc_vs_lqr_input.png",
+    "mpc_vs_lqr_errors.png",
+    "comparison.md",
+    "comparison.json",
+    "runs.npz",
+    "summary.json",
+)
+
+
+@pytest.fixture(scope="module")
+def out_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("study")
+
+
+@pytest.fixture(scope="module")
+def quick_result(out_dir):
+    return task4.run(out_dir, params=ArmParameters(), quick=True)
+
+
+def test_quick_run_writes_every_kind_of_file(quick_result, out_dir):
+    assert quick_result.ok, quick_result.status
+    assert quick_result.name == "task4"
+    for name in QUICK_FILES:
+        assert (out_dir / "task4" / name).is_file(), name
+    assert "solve median" in quick_result.key_metric
+
+
+def test_quick_comparison_and_bounds(quick_result, out_dir):
+    summary = json.loads((out_dir / "task4" / "summary.json").read_text())
+    low, high = summary["reference"]["u_bounds_nm"]
+    u_min, u_max = summary["reference"]["u_ref_range_nm"]
+    assert low < u_min and u_max < high  # the bounds contain the reference input
+    rows = json.loads((out_dir / "task4" / "comparison.json").read_text())["rows"]
+    assert {(row["scenario"], row["controller"]) for row in rows} == {
+        (scenario, controller)
+        for scenario in ("no_disturbance", "saturated_x0_perturbation_0.4")
+        for controller in ("LQR", "MPC")
+    }
+    by_key = {(row["scenario"], row["controller"]): row for row in rows}
+    undisturbed = by_key[("no_disturbance", "MPC")]
+    assert undisturbed["max_error_norm"] < 1e-6 and undisturbed["time_at_bound_s"] == 0.0
+    saturated = by_key[("saturated_x0_perturbation_0.4", "MPC")]
+    assert saturated["time_at_bound_s"] > 0.0  # the bounds bind in the transient
+    assert saturated["fallback_count"] == 0
+    assert saturated["final_error_norm"] < saturated["initial_error_norm"]
+    runs = np.load(out_dir / "task4" / "runs.npz")
+    u = runs["mpc_u_saturated_x0_perturbation_0.4"]
+    assert np.all(u >= low) and np.all(u <= high)
+    assert summary["mpc"]["horizon_steps"] == task4.DEFAULT_SETTINGS["quick_horizon_steps"]
+
+
+def test_bound_statistics_counts_intervals():
+    u = np.array([0.0, 5.0, 5.0, 0.0, -5.0, 0.0, 5.0])
+    stats = task4.bound_statistics(u, 0.1, (-5.0, 5.0))
+    assert stats["intervals_at_bound"] == 3
+    assert stats["time_at_bound_s"] == pytest.approx(0.4)
+    assert stats["longest_interval_at_bound_s"] == pytest.approx(0.2)
+    assert stats["last_time_at_bound_s"] == pytest.approx(0.6)
+
+
+@pytest.mark.parametrize(
+    "settings, match",
+    [
+        ({"horizon": 10}, "unknown"),
+        ({"horizon_steps": 0}, "horizon"),
+        ({"u_bounds_nm": [10.0, -10.0]}, "u_bounds"),
+        ({"terminal": "dare"}, "terminal"),
+        ({"R": 0.0}, "R"),
+        ({"move_blocks": [1, 2]}, "move_blocks"),
+        ({"x0_noise_levels": [-0.1]}, "x0_noise_levels"),
+    ],
+)
+def test_bad_settings_raise(tmp_path, settings, match):
+    with pytest.raises(ValueError, match=match):
+        task4.run(tmp_path, params=ArmParameters(), quick=True, settings=settings)
