@@ -75,6 +75,8 @@ DEFAULT_SETTINGS = {
 AT_BOUND_TOLERANCE = 1e-6
 # Per-solve targets of the issue (benchmark figures; drawn on the histogram) [ms].
 SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
+# Span of the torque plot of the saturated transient [s].
+TRANSIENT_WINDOW_S = 0.5
 
 
 def _check_settings(config: dict) -> dict:
@@ -260,11 +262,11 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(10.0, 6.0))
+    figure = Figure(figsize=(10.0, 6.5), layout="constrained")
     FigureCanvasAgg(figure)
-    top, bottom = figure.subplots(2, 1, sharex=True)
+    top, bottom = figure.subplots(2, 1)
     t = mpc_log.t
-    window = t <= min(t[-1], 3.0)  # the saturated transient
+    window = t <= min(t[-1], TRANSIENT_WINDOW_S)  # the saturated transient
     top.plot(t[window], lqr_log.u[0, window], color="C2", lw=1.2, label="LQR (clipped)")
     top.plot(t[window], mpc_log.u[0, window], color="C0", lw=1.2, label="MPC")
     top.plot(t[window], mpc_log.u_ref[0, window], "--", color="C1", lw=1.0, label="reference")
@@ -272,7 +274,8 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
         top.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0,
                     label="input bounds" if number == 0 else None)  # fmt: skip
     top.set_ylabel("u [N m]")
-    top.set_title("torque over the first 3 s")
+    top.set_xlabel("time [s]")
+    top.set_title(f"torque over the first {TRANSIENT_WINDOW_S:g} s")
     top.grid(True, alpha=0.3)
     top.legend(loc="best", fontsize="small")
     for name, log, color in (("LQR (clipped)", lqr_log, "C2"), ("MPC", mpc_log, "C0")):
@@ -280,6 +283,7 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
                         lw=1.2, label=name)  # fmt: skip
     bottom.set_xlabel("time [s]")
     bottom.set_ylabel("||x - x_ref||")
+    bottom.set_title("tracking error norm over the run")
     bottom.grid(True, which="both", alpha=0.3)
     bottom.legend(loc="best", fontsize="small")
     figure.suptitle(title)
