@@ -64,10 +64,18 @@ RANGES = {
     "horizon_steps": Interval(1, 100_000, "at least 1 step"),
     "mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),
     "quick_mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),
+    "quick_horizon_steps": Interval(1, 100_000, "at least 1 step"),
+    "move_blocks": Interval(1, 100_000, "at least 1 block"),
+    "mpc_move_blocks": Interval(1, 100_000, "at least 1 block"),
+    "R": Interval(0.0, None, "positive (R positive definite)", low_open=True),
+    "mpc_R": Interval(0.0, None, "positive (R positive definite)", low_open=True),
+    "Q_diagonal": Interval(0.0, None, "non-negative (Q positive semidefinite)"),
+    "mpc_Q_diagonal": Interval(0.0, None, "non-negative (Q positive semidefinite)"),
+    "mass_error_fraction": Interval(-0.9, 10.0, "a relative mass error of -0.9 to 10"),
 }
 # Other keys: a name containing one of these words must not be negative; a name with
 # one of these suffixes must be positive.
-NON_NEGATIVE_WORDS = ("noise", "level", "fraction", "gain", "error", "weight", "relative")
+NON_NEGATIVE_WORDS = ("noise", "level", "fraction", "gain", "weight", "relative")
 POSITIVE_SUFFIXES = ("_s", "_hz")
 
 

@@ -1,0 +1,135 @@
+"""Task 5: animations of the arm tracking the Task 2 trajectory, recorded in Meshcat.
+
+Two runs are animated, each as a self-contained Meshcat HTML page (the arm, a
+translucent ghost of the reference and the tip paths, recorded at ``fps`` frames per
+second of simulated time) and a matplotlib preview (a GIF and a still of three frames):
+
+- ``task5/lqr_tracking.*``: TVLQR from the bigger initial disturbance (level 0.4);
+- ``task5/mpc_tracking.*``: MPC with input saturation from the same disturbance, with
+  Task 4's bounds and horizon.
+
+When Meshcat cannot start, the task writes the previews only and says so in its status.
+quick=True animates the first ``quick_duration_s`` seconds with a short MPC horizon.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake import progress
+from flexarm_drake.io import write_json_atomic
+from flexarm_drake.params import ArmParameters
+from flexarm_drake.tasks import task4
+from flexarm_drake.tasks.common import TaskResult, merge_settings
+
+# The MPC run's weights, horizon, blocking and bounds are Task 4's defaults.
+DEFAULT_SETTINGS = {
+    "fps": 50.0,
+    "x0_noise_level": 0.4,
+    "x0_noise_gain": task4.DEFAULT_SETTINGS["x0_noise_gain"],
+    "seed": 2828,
+    "mpc_Q_diagonal": list(task4.DEFAULT_SETTINGS["Q_diagonal"]),
+    "mpc_R": task4.DEFAULT_SETTINGS["R"],
+    "mpc_horizon_steps": task4.DEFAULT_SETTINGS["horizon_steps"],
+    "mpc_move_blocks": task4.DEFAULT_SETTINGS["move_blocks"],
+    "mpc_u_bounds_nm": list(task4.DEFAULT_SETTINGS["u_bounds_nm"]),
+    "quick_duration_s": 3.0,
+    "quick_mpc_horizon_steps": 50,
+}
+
+
+def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+    """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
+    from diagrams import lqr_tracking, mpc_tracking
+    from diagrams.animation import animate_log
+    from flexarm_drake.tracking import TrackingReference, as_tracking_reference
+    from flexarm_drake.trajectories import load_or_compute
+
+    config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
+    fps = float(config["fps"])
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
+    task_dir = Path(out_dir) / "task5"
+    stored = load_or_compute("task2", out_dir, params=params)
+    reference = as_tracking_reference(stored)
+    horizon = int(config["mpc_horizon_steps"])
+    if quick:
+        steps = min(reference.num_steps, round(float(config["quick_duration_s"]) / reference.dt))
+        reference = TrackingReference.from_arrays(
+            reference.x_ref[:, :steps],
+            reference.u_ref[:, :steps],
+            reference.t[:steps],
+            params=reference.params,
+            method=reference.method,
+        )
+        horizon = int(config["quick_mpc_horizon_steps"])
+    u_bounds = tuple(float(bound) for bound in config["mpc_u_bounds_nm"])
+    level = float(config["x0_noise_level"])
+    seed = int(config["seed"])
+
+    gain = float(config["x0_noise_gain"])
+    progress.current().log(f"  LQR run, initial disturbance {level:g}")
+    lqr_log = lqr_tracking.run(reference, x0_noise_level=level, x0_noise_gain=gain, seed=seed)
+    progress.current().log(f"  MPC run ({horizon} steps, bounds {list(u_bounds)} N m)")
+    mpc_log = mpc_tracking.run(
+        reference,
+        horizon=horizon,
+        move_blocks=int(config["mpc_move_blocks"]),
+        Q=np.diag([float(q) for q in config["mpc_Q_diagonal"]]),
+        R=np.array([[float(config["mpc_R"])]]),
+        u_bounds=u_bounds,
+        x0_noise_level=level,
+        x0_noise_gain=gain,
+        seed=seed,
+    )
+    runs = {
+        "lqr_tracking": (lqr_log, f"TVLQR, initial disturbance {level:g}"),
+        "mpc_tracking": (
+            mpc_log,
+            f"MPC ({horizon} steps), |u| in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m, "
+            f"initial disturbance {level:g}",
+        ),
+    }
+    files = []
+    notes = []
+    animations = {}
+    for name, (log, title) in runs.items():
+        outputs = animate_log(log, task_dir, name, params=params, fps=fps, title=title)
+        files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
+        entry = {"title": title, "gif": outputs.gif.name, "frames_png": outputs.frames_png.name}
+        if outputs.html is not None:
+            files.append(outputs.html.path)
+            entry |= {
+                "html": outputs.html.path.name,
+                "frames": outputs.html.frames,
+                "fps": outputs.html.fps,
+                "duration_s": outputs.html.duration_s,
+                "html_bytes": outputs.html.bytes,
+            }
+        else:
+            notes.append(outputs.note)
+            entry["note"] = outputs.note
+        animations[name] = entry
+    summary = {
+        "quick": quick,
+        "settings": config,
+        "trajectory": {"reused": stored.reused, "path": str(stored.path)},
+        "animations": animations,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    recorded = [entry for entry in animations.values() if "html" in entry]
+    if notes:
+        status = "previews only: " + "; ".join(notes)
+    else:
+        status = f"recorded {len(recorded)} Meshcat animations at {fps:g} fps"
+    frames = sum(entry["frames"] for entry in recorded)
+    return TaskResult(
+        name="task5",
+        ok=not notes,
+        status=status,
+        key_metric=f"{frames} frames in {len(recorded)} HTML files",
+        files=tuple(files),
+    )

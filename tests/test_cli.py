@@ -1,0 +1,109 @@
+"""`flexarm run all --quick` reproduces the whole (reduced) study with its report; bad
+configurations and failed tasks leave the previous outputs as they were."""
+
+import hashlib
+import json
+import re
+
+import pytest
+
+from flexarm_drake.cli import main
+from flexarm_drake.tasks import TASKS
+
+EXPECTED_FILES = [
+    "report.html",
+    "metrics.json",
+    "trajectories/task1.npz",
+    "trajectories/task2.npz",
+    "task0/free_response.png",
+    "task3/metrics.md",
+    "task3/metrics.json",
+    "task3/lqr_diagram.dot",
+    "task4/comparison.md",
+    "task4/comparison.json",
+    "task5/lqr_tracking.html",
+    "task5/mpc_tracking.html",
+    "task5/lqr_tracking.gif",
+    "task5/mpc_tracking.gif",
+    "task5/lqr_tracking_frames.png",
+    "task5/mpc_tracking_frames.png",
+]
+
+
+def snapshot(folder):
+    """{relative path: sha256} of every file under ``folder``."""
+    return {
+        str(path.relative_to(folder)): hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in sorted(folder.rglob("*"))
+        if path.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "outputs"
+    code = main(["run", "all", "--quick", "--out", str(out)])
+    return code, out
+
+
+def test_run_all_quick_writes_every_expected_file(study):
+    code, out = study
+    assert code == 0
+    missing = [name for name in EXPECTED_FILES if not (out / name).is_file()]
+    assert not missing
+    for task in TASKS:
+        assert any((out / task).glob("*.png")), f"{task} wrote no figure"
+    assert not list(out.parent.glob(".outputs.staging-*")), "staging folder left behind"
+
+
+def test_report_shows_every_figure_and_links_the_animations(study):
+    _, out = study
+    page = (out / "report.html").read_text()
+    shown = set(re.findall(r'<img src="([^"]+)"', page))
+    figures = {str(path.relative_to(out)) for path in out.glob("task*/*") if path.suffix == ".png"}
+    assert figures and figures <= shown
+    assert 'href="task5/lqr_tracking.html"' in page and 'href="task5/mpc_tracking.html"' in page
+    assert "Configuration used" in page and "params_set = 3" in page
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["tasks"]) == set(TASKS)
+    assert all(task["ok"] for task in metrics["tasks"].values())
+    assert metrics["versions"]["drake"] not in ("", "not installed")
+
+
+def test_bad_configuration_is_rejected_with_exit_code_2(tmp_path, capsys):
+    config = tmp_path / "bad.toml"
+    config.write_text("[task3]\nnot_a_setting = 1\n")
+    out = tmp_path / "outputs"
+    assert main(["run", "task0", "--config", str(config), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "task3.not_a_setting" in error[0]
+    assert not out.exists()
+
+
+def test_failed_task_leaves_previous_outputs_untouched(study, tmp_path, capsys):
+    _, out = study
+    before = snapshot(out)
+    config = tmp_path / "one_iteration.toml"
+    config.write_text("[task2]\nmax_iterations = 1\n")
+    code = main(["run", "all", "--quick", "--config", str(config), "--out", str(out)])
+    assert code == 1
+    error = capsys.readouterr().err
+    assert "task2 failed" in error and "left unchanged" in error
+    assert snapshot(out) == before
+    assert not list(out.parent.glob(".outputs.staging-*"))
+
+
+def test_second_run_reuses_the_task2_trajectory(study, capsys):
+    _, out = study
+    assert main(["run", "task3", "--quick", "--out", str(out)]) == 0
+    log = capsys.readouterr().err
+    assert re.search(r"reus", log, re.I), log
+
+
+def test_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--config", "--out", "--params-set", "--quick", "task5"):
+        assert option in text
