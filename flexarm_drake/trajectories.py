@@ -422,8 +422,11 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     requested = problem_settings(name, params, settings)
     path = Path(out_dir) / "trajectories" / f"{name}.npz"
 
+    reporter_log = progress.current().log
+
     def say(message):
-        progress.current().log(f"  {message}")
+        if log != reporter_log:  # the caller may pass the reporter itself
+            reporter_log(f"  {message}")
         if log is not None:
             log(message)
 
