@@ -37,6 +37,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from flexarm_drake import progress
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.noise import MeasurementNoise
 from flexarm_drake.plant import FlexibleArm
@@ -48,6 +49,8 @@ from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metr
 # integration well below that of forward Euler, the model the controller uses.
 CONTINUOUS_INTEGRATOR = "runge_kutta3"
 CONTINUOUS_ACCURACY = 1e-8
+# Simulated time between progress reports [s].
+PROGRESS_CHUNK_S = 1.0
 
 
 def check_input_bounds(u_bounds) -> tuple[float, float] | None:
@@ -244,7 +247,13 @@ def simulate_tracking(tracking: TrackingDiagram, x0, *, extras=None) -> Tracking
         integrator.set_target_accuracy(CONTINUOUS_ACCURACY)
     start = time.perf_counter()
     simulator.Initialize()
-    simulator.AdvanceTo(reference.duration)
+    # Advance in whole seconds of simulated time (sample times, so the run is the same
+    # as one AdvanceTo) to move the progress bar of the scenario, if one is open.
+    reporter = progress.current()
+    chunks = math.ceil(reference.duration / PROGRESS_CHUNK_S)
+    for chunk in range(1, chunks + 1):
+        simulator.AdvanceTo(min(chunk * PROGRESS_CHUNK_S, reference.duration))
+        reporter.update_active(context.get_time())
     wall_time = time.perf_counter() - start
 
     logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}

@@ -8,6 +8,9 @@ installed a reporter with `use`:
         with progress.current().bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
             bar.update(12.0)   # done so far
 
+Code running inside a bar someone else opened (a simulation inside a task's scenario)
+advances it with ``current().update_active(done)``.
+
 On a terminal a bar redraws in place (at most 10 times a second); otherwise a bar
 prints one line when it starts and one when it ends, with its wall time.
 """
@@ -33,10 +36,12 @@ class Bar:
 
     def __enter__(self) -> Bar:
         self._start = time.perf_counter()
+        self._reporter._open_bars.append(self)
         self._reporter._bar_started(self)
         return self
 
     def __exit__(self, kind, error, traceback) -> None:
+        self._reporter._open_bars.remove(self)
         self._reporter._bar_finished(self, failed=kind is not None)
 
     @property
@@ -70,6 +75,13 @@ class Progress:
         if interactive is None:
             interactive = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
         self.interactive = interactive
+        self._open_bars = []
+
+    def update_active(self, done: float) -> None:
+        """Update the innermost open bar, if any (for code that runs inside a bar it did
+        not open, such as a simulation inside a task's scenario)."""
+        if self._open_bars:
+            self._open_bars[-1].update(done)
 
     def log(self, message: str) -> None:
         """One line of log."""

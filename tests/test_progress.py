@@ -1,0 +1,65 @@
+"""Progress reports: log lines when not on a terminal, bars redrawn in place on one, and
+simulations that advance the bar of the scenario they run in."""
+
+import io
+
+import pytest
+
+from diagrams import lqr_tracking
+from flexarm_drake import progress
+from flexarm_drake.tracking import equilibrium_transition_reference
+
+
+def test_plain_stream_gets_one_line_per_start_and_end():
+    stream = io.StringIO()
+    reporter = progress.Progress(stream)
+    assert not reporter.interactive
+    with reporter.bar("scenario A", total=10.0, unit="s") as bar:
+        bar.update(5.0)
+        bar.update(10.0)
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "  scenario A ..."
+    assert lines[1].startswith("  scenario A: done in ")
+    assert len(lines) == 2 and "\r" not in stream.getvalue()
+
+
+def test_terminal_redraws_the_bar_in_place():
+    stream = io.StringIO()
+    reporter = progress.Progress(stream, interactive=True)
+    with reporter.bar("scenario B", total=4.0, unit="s") as bar:
+        bar.update(4.0)
+    text = stream.getvalue()
+    assert "\r  scenario B" in text and "#" * progress.Progress.WIDTH in text
+    assert text.rstrip().endswith("s") and "scenario B: done" in text
+
+
+def test_failed_work_is_reported_as_failed():
+    stream = io.StringIO()
+    reporter = progress.Progress(stream)
+    with pytest.raises(RuntimeError), reporter.bar("scenario C", total=1.0):
+        raise RuntimeError("boom")
+    assert "scenario C: failed" in stream.getvalue()
+
+
+def test_default_reporter_is_silent_and_use_restores_it():
+    assert progress.current().stream is None
+    reporter = progress.Progress(io.StringIO())
+    with progress.use(reporter):
+        assert progress.current() is reporter
+    assert progress.current().stream is None
+
+
+def test_a_simulation_advances_the_open_bar():
+    reference = equilibrium_transition_reference(duration=3.0, rest_before=1.0, rest_after=1.0)
+    reporter = progress.Progress(io.StringIO(), interactive=True)
+    seen = []
+    with progress.use(reporter), reporter.bar("LQR", total=reference.duration) as bar:
+        original = bar.update
+
+        def record(done):
+            seen.append(done)
+            original(done)
+
+        bar.update = record
+        lqr_tracking.run(reference)
+    assert seen == pytest.approx([1.0, 2.0, reference.duration])
