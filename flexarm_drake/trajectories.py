@@ -432,15 +432,15 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
 
     reason = None
     if not path.exists():
-        reason = f"{path} does not exist"
+        reason = f"there is no stored trajectories/{path.name}"
     else:
         try:
             stored = load_trajectory(path)
         except (ValueError, OSError, KeyError) as error:
-            reason = f"{path} could not be read ({error})"
+            reason = f"trajectories/{path.name} could not be read ({error})"
         else:
             if stored.settings == requested:
-                say(f"reusing {path} (settings match; {stored.status})")
+                say(f"reusing trajectories/{path.name} (settings match; {stored.status})")
                 return stored
             reason = f"its settings differ ({_difference(stored.settings, requested)})"
     say(f"recomputing {name} because {reason}")

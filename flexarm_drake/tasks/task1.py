@@ -66,7 +66,7 @@ def run_trajectory_task(
         "armijo_rules": [str(r) for r in stored.history["armijo_rule"]],
         "solve_wall_time_s": stored.wall_time_s,
         "reused_stored_trajectory": stored.reused,
-        "trajectory_file": str(stored.path),
+        "trajectory_file": stored.path.relative_to(out_dir).as_posix(),
         "log": messages,
         "settings": stored.settings,
         "quick": quick,

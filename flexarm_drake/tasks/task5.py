@@ -116,7 +116,10 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     summary = {
         "quick": quick,
         "settings": config,
-        "trajectory": {"reused": stored.reused, "path": str(stored.path)},
+        "trajectory": {
+            "reused": stored.reused,
+            "path": stored.path.relative_to(out_dir).as_posix(),
+        },
         "animations": animations,
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
