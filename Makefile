@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench clean
+.PHONY: run test lint format bench gallery clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,15 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
+
+# Refresh the README's gallery (docs/gallery/) from the last `make run`.
+GALLERY := task0/free_response.png task1/armijo_iteration_2.png task2/states.png \
+	task2/input.png task2/grad_norm.png task3/tracking_x0_perturbation_0.4.png \
+	task3/tracking_errors.png task4/tracking_saturated_x0_perturbation_0.4.png \
+	task4/solve_times.png task5/lqr_tracking.gif task5/lqr_tracking_frames.png
+gallery:
+	mkdir -p docs/gallery
+	for file in $(GALLERY); do cp outputs/$$file docs/gallery/$$(echo $$file | tr / _) || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
