@@ -99,6 +99,7 @@ def run(
     u_bounds=None,
     gains: LqrGains | None = None,
     x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
+    on_progress=None,
 ) -> TrackingLog:
     """Simulate TVLQR tracking of ``reference`` over its whole duration.
 
@@ -124,6 +125,8 @@ def run(
         Precomputed gains; overrides Q, R, QT.
     x0_noise_gain : float
         The extra factor of the initial-state perturbation (the seed's 2).
+    on_progress : callable(t), optional
+        Called with the simulated time every simulated second (for progress bars).
 
     Returns
     -------
@@ -151,4 +154,4 @@ def run(
     x0 = reference.x_ref[:, 0] + initial_state_perturbation(
         reference.x_ref, x0_noise_level, seed=seed, gain=x0_noise_gain
     )
-    return simulate_tracking(tracking, x0)
+    return simulate_tracking(tracking, x0, on_progress=on_progress)

@@ -108,6 +108,7 @@ def run(
     condensed: CondensedTrackingQp | None = None,
     solver_options=None,
     x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
+    on_progress=None,
 ) -> TrackingLog:
     """Simulate MPC tracking of ``reference`` over its whole duration.
 
@@ -119,7 +120,7 @@ def run(
         Prediction steps (the seed's 400).
     u_bounds : (float, float), optional
         Torque limits [N m], constraints of the QP.
-    x0_noise_level, measurement_noise, seed, plant, x0_noise_gain
+    x0_noise_level, measurement_noise, seed, plant, x0_noise_gain, on_progress
         As for `diagrams.lqr_tracking.run`.
     Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
         As for `flexarm_drake.mpc.MpcController` (None weights: the seed's MPC weights
@@ -160,4 +161,4 @@ def run(
         seed=seed,
         gain=check_noise_level(x0_noise_gain, "x0_noise_gain"),
     )
-    return simulate_tracking(tracking, x0, extras=_records)
+    return simulate_tracking(tracking, x0, extras=_records, on_progress=on_progress)

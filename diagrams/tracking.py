@@ -37,7 +37,6 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from flexarm_drake import progress
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.noise import MeasurementNoise
 from flexarm_drake.plant import FlexibleArm
@@ -213,7 +212,9 @@ def build_tracking_diagram(
     )
 
 
-def simulate_tracking(tracking: TrackingDiagram, x0, *, extras=None) -> TrackingLog:
+def simulate_tracking(
+    tracking: TrackingDiagram, x0, *, extras=None, on_progress=None
+) -> TrackingLog:
     """Simulate a tracking diagram from ``x0`` over the reference's duration.
 
     Parameters
@@ -225,6 +226,8 @@ def simulate_tracking(tracking: TrackingDiagram, x0, *, extras=None) -> Tracking
     extras : callable, optional
         Called with (tracking, root context) after the run; its mapping is stored in
         `TrackingLog.extras` (for controller-specific records).
+    on_progress : callable(t), optional
+        Called with the simulated time after every second of it (for progress bars).
 
     Returns
     -------
@@ -248,12 +251,12 @@ def simulate_tracking(tracking: TrackingDiagram, x0, *, extras=None) -> Tracking
     start = time.perf_counter()
     simulator.Initialize()
     # Advance in whole seconds of simulated time (sample times, so the run is the same
-    # as one AdvanceTo) to move the progress bar of the scenario, if one is open.
-    reporter = progress.current()
+    # as one AdvanceTo) to report progress.
     chunks = math.ceil(reference.duration / PROGRESS_CHUNK_S)
     for chunk in range(1, chunks + 1):
         simulator.AdvanceTo(min(chunk * PROGRESS_CHUNK_S, reference.duration))
-        reporter.update_active(context.get_time())
+        if on_progress is not None:
+            on_progress(context.get_time())
     wall_time = time.perf_counter() - start
 
     logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}

@@ -83,13 +83,13 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _info(args) -> int:
-    import pydrake
+    from importlib import metadata
 
     from flexarm_drake import __version__
     from flexarm_drake.equilibria import equilibrium
 
     params = ArmParameters.from_set(args.params_set)
-    print(f"flexarm-drake {__version__}, Drake {getattr(pydrake, '__version__', 'unknown')}")
+    print(f"flexarm-drake {__version__}, Drake {metadata.version('drake')}")
     print(f"parameters (set {args.params_set}):")
     for name, value in params.as_dict().items():
         print(f"  {name:>3} = {value:g}")
@@ -105,8 +105,8 @@ def _run(args) -> int:
     if args.params_set is not None:
         config["study"]["params_set"] = args.params_set
     names = list(TASKS) if args.task == "all" else [args.task]
-    with progress.use(progress.for_stream(sys.stderr)):
-        outcome = run_study(names, args.out, config, quick=args.quick)
+    reporter = progress.for_stream(sys.stderr)
+    outcome = run_study(names, args.out, config, quick=args.quick, reporter=reporter)
     print()
     print(f"{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")
     for result in outcome.results:

@@ -19,11 +19,10 @@ import copy
 import dataclasses
 import importlib
 import math
+import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-
-import tomllib
 
 from flexarm_drake.tasks import TASKS
 

@@ -1,15 +1,12 @@
 """Progress of long work: bars on a terminal, plain log lines elsewhere (CI, files).
 
-Library code reports through `current()`, which is silent unless the caller (the CLI)
-installed a reporter with `use`:
+The reporter is passed explicitly, from the CLI down to the tasks; the numerical code
+never sees it, it only takes callbacks (a simulation's ``on_progress(t)``, a Newton
+solve's ``callback``):
 
-    with progress.use(Progress(sys.stderr)):
-        ...
-        with progress.current().bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
-            bar.update(12.0)   # done so far
-
-Code running inside a bar someone else opened (a simulation inside a task's scenario)
-advances it with ``current().update_active(done)``.
+    reporter = Progress(sys.stderr)
+    with reporter.bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
+        lqr_tracking.run(reference, x0_noise_level=0.4, on_progress=bar.update)
 
 On a terminal a bar redraws in place (at most 10 times a second); otherwise a bar
 prints one line when it starts and one when it ends, with its wall time.
@@ -17,7 +14,6 @@ prints one line when it starts and one when it ends, with its wall time.
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import time
 
@@ -36,12 +32,10 @@ class Bar:
 
     def __enter__(self) -> Bar:
         self._start = time.perf_counter()
-        self._reporter._open_bars.append(self)
         self._reporter._bar_started(self)
         return self
 
     def __exit__(self, kind, error, traceback) -> None:
-        self._reporter._open_bars.remove(self)
         self._reporter._bar_finished(self, failed=kind is not None)
 
     @property
@@ -75,13 +69,6 @@ class Progress:
         if interactive is None:
             interactive = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
         self.interactive = interactive
-        self._open_bars = []
-
-    def update_active(self, done: float) -> None:
-        """Update the innermost open bar, if any (for code that runs inside a bar it did
-        not open, such as a simulation inside a task's scenario)."""
-        if self._open_bars:
-            self._open_bars[-1].update(done)
 
     def log(self, message: str) -> None:
         """One line of log."""
@@ -118,27 +105,11 @@ class Progress:
         self.log(f"  {bar.label}: {outcome} in {bar.elapsed_s:.2f} s")
 
 
-_SILENT = Progress(None)
-_current = _SILENT
-
-
-def current() -> Progress:
-    """The reporter installed by `use`, or a silent one."""
-    return _current
-
-
-@contextlib.contextmanager
-def use(reporter: Progress):
-    """Install ``reporter`` as `current()` for the duration of the block."""
-    global _current
-    previous = _current
-    _current = reporter
-    try:
-        yield reporter
-    finally:
-        _current = previous
-
-
 def for_stream(stream=sys.stderr) -> Progress:
     """A reporter for ``stream``: bars on a terminal, log lines otherwise."""
     return Progress(stream)
+
+
+def silent() -> Progress:
+    """A reporter that writes nothing."""
+    return Progress(None)

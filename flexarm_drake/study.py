@@ -51,7 +51,15 @@ class StudyOutcome:
         return next((result for result in self.results if not result.ok), None)
 
 
-def run_study(names, out_dir, config, *, quick: bool = False, whole: bool | None = None):
+def run_study(
+    names,
+    out_dir,
+    config,
+    *,
+    quick: bool = False,
+    whole: bool | None = None,
+    reporter: progress.Progress | None = None,
+):
     """Run the tasks ``names`` (in study order) and publish their outputs on success.
 
     Parameters
@@ -66,6 +74,8 @@ def run_study(names, out_dir, config, *, quick: bool = False, whole: bool | None
         The reduced configuration of each task.
     whole : bool, optional
         Write the report; None means "when every task of the study runs".
+    reporter : Progress, optional
+        Receives progress (None: silent).
 
     Returns
     -------
@@ -79,7 +89,7 @@ def run_study(names, out_dir, config, *, quick: bool = False, whole: bool | None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     params = ArmParameters.from_set(config["study"]["params_set"])
-    reporter = progress.current()
+    reporter = reporter or progress.silent()
     start = time.perf_counter()
     staging = out_dir.parent / f".{out_dir.name}.staging-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
@@ -91,7 +101,7 @@ def run_study(names, out_dir, config, *, quick: bool = False, whole: bool | None
         results = []
         for name in names:
             reporter.log(f"[{name}] running")
-            result = _run_one(name, staging, params, quick, config.get(name))
+            result = _run_one(name, staging, params, quick, config, reporter)
             results.append(result)
             reporter.log(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)")
             if not result.ok:
@@ -107,10 +117,18 @@ def run_study(names, out_dir, config, *, quick: bool = False, whole: bool | None
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def _run_one(name, staging, params, quick, settings) -> TaskResult:
+def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
     started = time.perf_counter()
     try:
-        return run_task(name, staging, params=params, quick=quick, settings=settings)
+        return run_task(
+            name,
+            staging,
+            params=params,
+            quick=quick,
+            settings=config.get(name),
+            trajectory_settings=config.get("task2"),
+            reporter=reporter,
+        )
     except ValueError as error:
         status = f"invalid configuration: {error}"
     except Exception as error:  # A task's crash is a failed task, reported with its reason.

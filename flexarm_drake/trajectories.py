@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake import newton, progress, references
+from flexarm_drake import newton, references
 from flexarm_drake.io import save_npz_atomic
 from flexarm_drake.params import ArmParameters
 
@@ -234,16 +234,17 @@ def build_problem(settings: dict):
     return reference, arguments
 
 
-def solve_problem(settings: dict) -> tuple[newton.NewtonResult, references.Reference]:
-    """Build and solve the problem described by ``settings`` (see `problem_settings`)."""
+def solve_problem(settings: dict, log=None) -> tuple[newton.NewtonResult, references.Reference]:
+    """Build and solve the problem described by ``settings`` (see `problem_settings`);
+    ``log`` (a callable(str), optional) is told each Newton iteration."""
     reference, arguments = build_problem(settings)
     # A few steps first, so that the recorded wall time is the solve's, not the
     # one-time loading (or compiling) of the numba kernels and python-control.
     newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
-    report = progress.current().log
 
     def iteration_done(iteration, cost, grad_norm):
-        report(f"  Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
+        if log is not None:
+            log(f"Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
 
     result = newton.solve_trajectory(
         reference.x, reference.u, **arguments, callback=iteration_done
@@ -406,7 +407,8 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
         Overrides of the task's ``DEFAULT_SETTINGS`` (figure-only keys are ignored);
         None means the defaults, which is what Tasks 3-5 use.
     log : callable(str), optional
-        Told "reusing ..." or "recomputing ... because ..."; None is silent.
+        Told "reusing ..." or "recomputing ... because ...", then each Newton
+        iteration of a solve; None is silent.
 
     Returns
     -------
@@ -422,11 +424,7 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     requested = problem_settings(name, params, settings)
     path = Path(out_dir) / "trajectories" / f"{name}.npz"
 
-    reporter_log = progress.current().log
-
     def say(message):
-        if log != reporter_log:  # the caller may pass the reporter itself
-            reporter_log(f"  {message}")
         if log is not None:
             log(message)
 
@@ -444,7 +442,7 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
                 return stored
             reason = f"its settings differ ({_difference(stored.settings, requested)})"
     say(f"recomputing {name} because {reason}")
-    result, reference = solve_problem(requested)
+    result, reference = solve_problem(requested, log=log)
     save_trajectory(path, result, reference, requested)
     return dataclasses.replace(load_trajectory(path), reused=False)
 

@@ -107,3 +107,21 @@ def test_help_explains_every_option(capsys):
     text = capsys.readouterr().out
     for option in ("--config", "--out", "--params-set", "--quick", "task5"):
         assert option in text
+
+
+def test_tracking_tasks_track_the_configured_task2_problem(study, tmp_path, capsys):
+    import shutil
+
+    import numpy as np
+
+    _, out = study
+    copy = tmp_path / "outputs"
+    shutil.copytree(out, copy)
+    config = tmp_path / "tight.toml"
+    config.write_text("[task2]\ntolerance = 1e-07\n")
+    assert main(["run", "task3", "--quick", "--config", str(config), "--out", str(copy)]) == 0
+    assert "recomputing task2 because its settings differ" in capsys.readouterr().err
+    with np.load(copy / "trajectories" / "task2.npz", allow_pickle=False) as stored:
+        assert json.loads(str(stored["settings_json"]))["tolerance"] == 1e-7
+    assert main(["run", "task4", "--quick", "--config", str(config), "--out", str(copy)]) == 0
+    assert "reusing trajectories/task2.npz" in capsys.readouterr().err

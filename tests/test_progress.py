@@ -1,5 +1,5 @@
 """Progress reports: log lines when not on a terminal, bars redrawn in place on one, and
-simulations that advance the bar of the scenario they run in."""
+simulations that report their simulated time to a bar."""
 
 import io
 
@@ -41,25 +41,25 @@ def test_failed_work_is_reported_as_failed():
     assert "scenario C: failed" in stream.getvalue()
 
 
-def test_default_reporter_is_silent_and_use_restores_it():
-    assert progress.current().stream is None
-    reporter = progress.Progress(io.StringIO())
-    with progress.use(reporter):
-        assert progress.current() is reporter
-    assert progress.current().stream is None
+def test_silent_reporter_writes_nothing():
+    reporter = progress.silent()
+    assert reporter.stream is None and not reporter.interactive
+    with reporter.bar("quiet", total=1.0) as bar:
+        bar.update(1.0)
+    reporter.log("nothing")
 
 
-def test_a_simulation_advances_the_open_bar():
+def test_a_simulation_reports_its_progress_to_the_bar():
     reference = equilibrium_transition_reference(duration=3.0, rest_before=1.0, rest_after=1.0)
-    reporter = progress.Progress(io.StringIO(), interactive=True)
+    stream = io.StringIO()
+    reporter = progress.Progress(stream, interactive=True)
     seen = []
-    with progress.use(reporter), reporter.bar("LQR", total=reference.duration) as bar:
-        original = bar.update
+    with reporter.bar("LQR", total=reference.duration, unit="s") as bar:
 
         def record(done):
             seen.append(done)
-            original(done)
+            bar.update(done)
 
-        bar.update = record
-        lqr_tracking.run(reference)
+        lqr_tracking.run(reference, on_progress=record)
     assert seen == pytest.approx([1.0, 2.0, reference.duration])
+    assert f"{reference.duration:8.2f}/{reference.duration:g} s" in stream.getvalue()

@@ -14,5 +14,7 @@ def test_task0_from_the_command_line(tmp_path, capsys):
 
 def test_info(capsys):
     assert main(["info"]) == 0
+    from importlib import metadata
+
     out = capsys.readouterr().out
-    assert "Drake" in out and "m1 = 1.5" in out
+    assert f"Drake {metadata.version('drake')}" in out and "m1 = 1.5" in out

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from flexarm_drake.params import ArmParameters
+from flexarm_drake.progress import Progress
 from flexarm_drake.tasks.common import TaskResult
 
 # Task name -> module implementing it, in the order `flexarm run all` runs them.
@@ -28,6 +29,11 @@ TASKS = {
 }
 
 
+# Tasks that track the Task 2 trajectory: they take the Task 2 settings too, so a
+# configured [task2] problem is the one they load (or solve) and track.
+TRACKING_TASKS = ("task3", "task4", "task5")
+
+
 def run_task(
     name: str,
     out_dir,
@@ -35,16 +41,23 @@ def run_task(
     params: ArmParameters | None = None,
     quick: bool = False,
     settings=None,
+    trajectory_settings=None,
+    reporter: Progress | None = None,
 ) -> TaskResult:
-    """Run the task called ``name`` and return its result (wall time filled in)."""
+    """Run the task called ``name`` and return its result (wall time filled in).
+
+    ``settings`` overrides the task's defaults; ``trajectory_settings`` (Tasks 3-5 only)
+    the Task 2 problem they track; ``reporter`` receives progress (None: silent).
+    """
     if name not in TASKS:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
     module = importlib.import_module(TASKS[name])
+    arguments = {"params": params or ArmParameters(), "quick": quick, "settings": settings}
+    if name in TRACKING_TASKS:
+        arguments["trajectory_settings"] = trajectory_settings
     start = time.perf_counter()
-    result = module.run(
-        Path(out_dir), params=params or ArmParameters(), quick=quick, settings=settings
-    )
+    result = module.run(Path(out_dir), reporter=reporter, **arguments)
     return result.with_wall_time(time.perf_counter() - start)
 
 
-__all__ = ["TASKS", "TaskResult", "run_task"]
+__all__ = ["TASKS", "TRACKING_TASKS", "TaskResult", "run_task"]

@@ -20,6 +20,7 @@ from diagrams.open_loop import simulate_open_loop
 from flexarm_drake.equilibria import equilibrium, linearization_stability
 from flexarm_drake.io import save_figure_atomic, write_json_atomic
 from flexarm_drake.params import ArmParameters
+from flexarm_drake.progress import Progress
 from flexarm_drake.tasks.common import TaskResult, merge_settings
 
 THETA1_DEG = 30.0
@@ -34,7 +35,14 @@ DEFAULT_SETTINGS = {
 }
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
     """Simulate the perturbed equilibrium and write ``task0/free_response.png``."""
     import matplotlib
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.params import ArmParameters
+from flexarm_drake.progress import Progress
 from flexarm_drake.tasks.common import TaskResult
 from flexarm_drake.trajectories import PROBLEM_DEFAULTS, load_or_compute, ratios
 
@@ -33,7 +34,14 @@ DEFAULT_SETTINGS = {
 
 
 def run_trajectory_task(
-    name: str, defaults: dict, out_dir: Path, *, params: ArmParameters, quick: bool, settings
+    name: str,
+    defaults: dict,
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool,
+    settings,
+    reporter: Progress | None = None,
 ) -> TaskResult:
     """Shared body of Tasks 1 and 2: solve or reuse, plot, summarize."""
     import matplotlib
@@ -47,9 +55,15 @@ def run_trajectory_task(
             raise ValueError(f"unknown {name} setting {key!r}; expected one of {sorted(defaults)}")
     config = {**defaults, **overrides}
     messages = []
+
+    def log(message):
+        messages.append(message)
+        if reporter is not None:
+            reporter.log(f"  {message}")
+
     # quick mode changes nothing in the problem (it solves in well under a second),
     # so the stored trajectory is shared with the full run and with Tasks 3-5.
-    stored = load_or_compute(name, out_dir, params=params, settings=overrides, log=messages.append)
+    stored = load_or_compute(name, out_dir, params=params, settings=overrides, log=log)
     task_dir = Path(out_dir) / name
     files = list(newton_plots.write_figures(stored, task_dir, config["armijo_plot_iterations"]))
     grad_norms = [float(g) for g in stored.grad_norms]
@@ -83,10 +97,23 @@ def run_trajectory_task(
     )
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
     """Solve (or reuse) the Task 1 trajectory and write its figures and summary."""
     return run_trajectory_task(
-        "task1", DEFAULT_SETTINGS, out_dir, params=params, quick=quick, settings=settings
+        "task1",
+        DEFAULT_SETTINGS,
+        out_dir,
+        params=params,
+        quick=quick,
+        settings=settings,
+        reporter=reporter,
     )
 
 

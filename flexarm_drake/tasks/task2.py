@@ -17,6 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from flexarm_drake.params import ArmParameters
+from flexarm_drake.progress import Progress
 from flexarm_drake.tasks.common import TaskResult
 from flexarm_drake.tasks.task1 import run_trajectory_task
 from flexarm_drake.trajectories import PROBLEM_DEFAULTS
@@ -29,10 +30,23 @@ DEFAULT_SETTINGS = {
 }
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
     """Solve (or reuse) the Task 2 trajectory and write its figures and summary."""
     return run_trajectory_task(
-        "task2", DEFAULT_SETTINGS, out_dir, params=params, quick=quick, settings=settings
+        "task2",
+        DEFAULT_SETTINGS,
+        out_dir,
+        params=params,
+        quick=quick,
+        settings=settings,
+        reporter=reporter,
     )
 
 

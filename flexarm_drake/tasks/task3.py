@@ -28,7 +28,6 @@ import numpy as np
 
 from diagrams import lqr_tracking
 from diagrams.tracking import check_input_bounds
-from flexarm_drake import progress
 from flexarm_drake.io import (
     save_npz_atomic,
     write_bytes_atomic,
@@ -45,6 +44,7 @@ from flexarm_drake.plotting import (
     plot_tracking,
     plot_tracking_errors,
 )
+from flexarm_drake.progress import Progress, silent
 from flexarm_drake.tasks.common import TaskResult, merge_settings
 from flexarm_drake.tracking import as_tracking_reference
 
@@ -211,7 +211,15 @@ def _write_diagram_graph(task_dir: Path, reference, gains, values: dict) -> list
     return files
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    trajectory_settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
     """Track the Task 2 trajectory with TVLQR in every scenario and write ``task3/``."""
     import matplotlib
 
@@ -223,8 +231,10 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     out_dir = Path(out_dir)
     task_dir = out_dir / "task3"
 
-    reporter = progress.current()
-    stored = load_or_compute("task2", out_dir, params=params, log=reporter.log)
+    reporter = reporter or silent()
+    stored = load_or_compute(
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.log
+    )
     reference = as_tracking_reference(stored)
     start = time.perf_counter()
     gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"], QT=values["QT"])
@@ -251,8 +261,8 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
                     u_bounds=spec.get("u_bounds"),
                     gains=gains,
                     x0_noise_gain=values["gain"],
+                    on_progress=bar.update,
                 )
-                bar.update(reference.duration)
         except FloatingPointError as error:  # a diverged closed loop is a result
             failures[name] = str(error)
 

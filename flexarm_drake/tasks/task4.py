@@ -39,7 +39,6 @@ import numpy as np
 
 from diagrams import lqr_tracking, mpc_tracking
 from diagrams.tracking import check_input_bounds
-from flexarm_drake import progress
 from flexarm_drake.io import (
     save_figure_atomic,
     save_npz_atomic,
@@ -51,6 +50,7 @@ from flexarm_drake.mpc import check_horizon, check_move_blocks, condense_trackin
 from flexarm_drake.noise import check_noise_level, check_seed
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
+from flexarm_drake.progress import Progress, silent
 from flexarm_drake.tasks.common import TaskResult, merge_settings
 from flexarm_drake.tracking import TrackingReference, as_tracking_reference
 
@@ -290,7 +290,15 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
     return save_figure_atomic(figure, path)
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    trajectory_settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
     """Track the Task 2 trajectory with MPC and LQR in every scenario; write ``task4/``."""
     import matplotlib
 
@@ -301,8 +309,10 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     values = _check_settings(config)
     out_dir = Path(out_dir)
     task_dir = out_dir / "task4"
-    reporter = progress.current()
-    stored = load_or_compute("task2", out_dir, params=params, log=reporter.log)
+    reporter = reporter or silent()
+    stored = load_or_compute(
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.log
+    )
     reference = as_tracking_reference(stored)
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
     horizon = values["horizon"]
@@ -348,9 +358,12 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
         try:
             with bar:
                 mpc_logs[name] = mpc_tracking.run(
-                    reference, condensed=condensed, x0_noise_gain=values["gain"], **common
+                    reference,
+                    condensed=condensed,
+                    x0_noise_gain=values["gain"],
+                    on_progress=bar.update,
+                    **common,
                 )
-                bar.update(reference.duration)
         except FloatingPointError as error:
             failures[f"MPC {name}"] = str(error)
         try:

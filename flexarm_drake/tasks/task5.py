@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake import progress
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.params import ArmParameters
+from flexarm_drake.progress import Progress, silent
 from flexarm_drake.tasks import task4
 from flexarm_drake.tasks.common import TaskResult, merge_settings
 
@@ -41,7 +41,15 @@ DEFAULT_SETTINGS = {
 }
 
 
-def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=None) -> TaskResult:
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    trajectory_settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
     from diagrams import lqr_tracking, mpc_tracking
     from diagrams.animation import animate_log
@@ -53,7 +61,10 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     if not (math.isfinite(fps) and fps > 0.0):
         raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
     task_dir = Path(out_dir) / "task5"
-    stored = load_or_compute("task2", out_dir, params=params)
+    reporter = reporter or silent()
+    stored = load_or_compute(
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.log
+    )
     reference = as_tracking_reference(stored)
     horizon = int(config["mpc_horizon_steps"])
     if quick:
@@ -71,20 +82,28 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     seed = int(config["seed"])
 
     gain = float(config["x0_noise_gain"])
-    progress.current().log(f"  LQR run, initial disturbance {level:g}")
-    lqr_log = lqr_tracking.run(reference, x0_noise_level=level, x0_noise_gain=gain, seed=seed)
-    progress.current().log(f"  MPC run ({horizon} steps, bounds {list(u_bounds)} N m)")
-    mpc_log = mpc_tracking.run(
-        reference,
-        horizon=horizon,
-        move_blocks=int(config["mpc_move_blocks"]),
-        Q=np.diag([float(q) for q in config["mpc_Q_diagonal"]]),
-        R=np.array([[float(config["mpc_R"])]]),
-        u_bounds=u_bounds,
-        x0_noise_level=level,
-        x0_noise_gain=gain,
-        seed=seed,
-    )
+    with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
+        lqr_log = lqr_tracking.run(
+            reference,
+            x0_noise_level=level,
+            x0_noise_gain=gain,
+            seed=seed,
+            on_progress=bar.update,
+        )
+    mpc_label = f"MPC ({horizon} steps, u in {list(u_bounds)} N m)"
+    with reporter.bar(mpc_label, reference.duration, "s") as bar:
+        mpc_log = mpc_tracking.run(
+            reference,
+            horizon=horizon,
+            move_blocks=int(config["mpc_move_blocks"]),
+            Q=np.diag([float(q) for q in config["mpc_Q_diagonal"]]),
+            R=np.array([[float(config["mpc_R"])]]),
+            u_bounds=u_bounds,
+            x0_noise_level=level,
+            x0_noise_gain=gain,
+            seed=seed,
+            on_progress=bar.update,
+        )
     runs = {
         "lqr_tracking": (lqr_log, f"TVLQR, initial disturbance {level:g}"),
         "mpc_tracking": (
@@ -97,6 +116,7 @@ def run(out_dir: Path, *, params: ArmParameters, quick: bool = False, settings=N
     notes = []
     animations = {}
     for name, (log, title) in runs.items():
+        reporter.log(f"  recording {name}.html at {fps:g} fps and its preview")
         outputs = animate_log(log, task_dir, name, params=params, fps=fps, title=title)
         files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
         entry = {"title": title, "gif": outputs.gif.name, "frames_png": outputs.frames_png.name}
