@@ -7,7 +7,8 @@ subset; it is checked key by key against the defaults:
 
 - a table or key the study does not have is rejected;
 - a value must have the type of the default (a float setting takes an integer too;
-  a list takes a list of the same length and element types, a matrix a list of rows);
+  a list of numbers or words takes any number of them; `LIST_ALTERNATIVES` names the
+  word settings that also take a list);
 - numbers must be finite and within the key's range (`RANGES`).
 
 Every error is a ValueError that names the offending key as ``table.key``.
@@ -70,7 +71,13 @@ RANGES = {
     "mpc_R": Interval(0.0, None, "positive (R positive definite)", low_open=True),
     "Q_diagonal": Interval(0.0, None, "non-negative (Q positive semidefinite)"),
     "mpc_Q_diagonal": Interval(0.0, None, "non-negative (Q positive semidefinite)"),
+    "QT": Interval(0.0, None, "non-negative (QT positive semidefinite)"),
     "mass_error_fraction": Interval(-0.9, 10.0, "a relative mass error of -0.9 to 10"),
+}
+# Keys whose default is a word but that also take a list (like this one).
+LIST_ALTERNATIVES = {
+    "QT": [0.0, 0.0, 0.0, 0.0],  # the diagonal of the terminal weight instead of "dare"
+    "curve_types": ["exponential"],  # one segment shape per segment
 }
 # Other keys: a name containing one of these words must not be negative; a name with
 # one of these suffixes must be positive.
@@ -149,8 +156,10 @@ def load_config(path=None, *, defaults: Mapping | None = None) -> dict:
 
 def check_value(name: str, value, default):
     """``value`` checked against the type of ``default`` and the range of its key."""
-    value = _check_type(name, value, default)
     key = name.rsplit(".", 1)[-1]
+    if isinstance(value, list) and key in LIST_ALTERNATIVES:
+        default = LIST_ALTERNATIVES[key]
+    value = _check_type(name, value, default)
     for number in _numbers(value):
         if not math.isfinite(number):
             raise ValueError(f"{name} must be finite; got {value!r}")

@@ -83,6 +83,17 @@ def test_bad_files_are_rejected_naming_the_key(tmp_path, text, message):
         load_config(write(tmp_path, text), defaults=DEFAULTS)
 
 
+def test_word_settings_that_take_lists(tmp_path):
+    path = write(tmp_path, "[task3]\nQT = [100, 100, 10, 10]\n[task2]\ncurve_types = ['cubic']\n")
+    config = load_config(path)
+    assert config["task3"]["QT"] == [100.0, 100.0, 10.0, 10.0]
+    assert config["task2"]["curve_types"] == ["cubic"]
+    with pytest.raises(ValueError, match=r"task3\.QT\[1\] must be a number"):
+        load_config(write(tmp_path, "[task3]\nQT = [1.0, 'a']\n"))
+    with pytest.raises(ValueError, match=r"task3\.QT must be non-negative"):
+        load_config(write(tmp_path, "[task3]\nQT = [1.0, -1.0, 1.0, 1.0]\n"))
+
+
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         load_config(tmp_path / "nope.toml")

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.open_loop import simulate_open_loop
+from flexarm_drake.dynamics import check_dt, check_method
 from flexarm_drake.equilibria import equilibrium, linearization_stability
 from flexarm_drake.io import save_figure_atomic, write_json_atomic
 from flexarm_drake.params import ArmParameters
@@ -32,6 +33,8 @@ DEFAULT_SETTINGS = {
     "theta1_deg": THETA1_DEG,
     "theta2_perturbation_deg": THETA2_PERTURBATION_DEG,
     "duration_s": DURATION_S,
+    "dt_s": 1e-3,
+    "method": "euler",
 }
 
 
@@ -53,18 +56,20 @@ def run(
     theta1_deg = float(config["theta1_deg"])
     perturbation_deg = float(config["theta2_perturbation_deg"])
     duration = min(2.0, config["duration_s"]) if quick else float(config["duration_s"])
+    dt = check_dt(config["dt_s"])
+    method = check_method(config["method"])
     x_eq, u_eq = equilibrium(math.radians(theta1_deg), params)
     x0 = x_eq + np.array([0.0, math.radians(perturbation_deg), 0.0, 0.0])
-    discrete = simulate_open_loop(x0, u_eq, duration, params=params, time_step=1e-3)
+    discrete = simulate_open_loop(x0, u_eq, duration, params=params, time_step=dt, method=method)
     continuous = simulate_open_loop(
-        x0, u_eq, duration, params=params, time_step=0.0, sample_period=1e-3
+        x0, u_eq, duration, params=params, time_step=0.0, sample_period=dt
     )
     stability = linearization_stability(x_eq, u_eq, params)
 
     figure, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for index, label in enumerate([r"$\theta_1$", r"$\theta_2$"]):
         axis = axes[index]
-        axis.plot(discrete.t, np.degrees(discrete.x[index]), label="discrete (forward Euler)")
+        axis.plot(discrete.t, np.degrees(discrete.x[index]), label=f"discrete ({method})")
         axis.plot(
             continuous.t,
             np.degrees(continuous.x[index]),
