@@ -11,8 +11,14 @@ offline with Meshcat's animation controls. Replaying the log, rather than re-run
 the controller, keeps the animation exactly the motion that was logged and costs only
 one visualizer publish per frame.
 
+`record_tracking_run` records instead while a tracking diagram simulates: the arm in
+Meshcat is posed from the simulated FlexibleArm's "state" output, the ghost from the
+diagram's reference source (`diagrams.tracking.build_tracking_diagram` with a Meshcat);
+`animate_tracking_run` adds the preview. (Task 5 uses `animate_log`: see the caveat in
+`record_tracking_run`.)
+
 `write_preview` draws the same motion with matplotlib: a short GIF and a still PNG of
-three frames (the seed report's figures 6.1-6.3). `animate_log` does both for a
+three frames (the seed report's figures 6.1-6.3). `animate_log` records and previews a
 TrackingLog-like object (anything with arrays ``t``, ``x`` and ``x_ref``), falling back
 to the preview alone, and saying so, when Meshcat cannot start.
 """
@@ -32,6 +38,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from flexarm_drake.io import save_figure_atomic, write_bytes_atomic, write_text_atomic
 from flexarm_drake.params import ArmParameters
+from flexarm_drake.tracking import as_tracking_reference
 from flexarm_drake.visualization import (
     MeshcatUnavailableError,
     add_arm_visualization,
@@ -42,6 +49,10 @@ from flexarm_drake.visualization import (
 )
 
 DEFAULT_FPS = 50.0
+# Frame rate of a recording made while a diagram simulates: a power of two (see
+# `record_tracking_run`).
+LIVE_FPS = 32.0
+GHOST_PATH_RGBA = (0.95, 0.55, 0.1, 0.8)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,9 +207,7 @@ def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
     if show_tip_path:
         draw_tip_path(meshcat, x, params, path="tip_path/arm")
         if x_ref is not None:
-            draw_tip_path(
-                meshcat, x_ref, params, path="tip_path/reference", rgba=(0.95, 0.55, 0.1, 0.8)
-            )
+            draw_tip_path(meshcat, x_ref, params, path="tip_path/reference", rgba=GHOST_PATH_RGBA)
     # One forced publish per frame, at a time whose frame index Meshcat computes as k:
     # Meshcat files a pose under frame floor(t * fps), and k / fps in floating point can
     # fall just below k / fps exactly (periodic publishing then drops frames). Nudging
@@ -402,3 +411,130 @@ def animate_log(
             title=title,
         )
     return AnimationOutputs(html=html, gif=gif, frames_png=frames_png, note=note)
+
+
+def record_tracking_run(
+    run,
+    reference,
+    *,
+    html_path,
+    fps: float = LIVE_FPS,
+    show_tip_path: bool = True,
+    port: int | None = None,
+    **run_arguments,
+):
+    """Simulate a tracking diagram with Meshcat in it, recording, and save the HTML.
+
+    The arm in Meshcat is posed from the simulated FlexibleArm's "state" output and the
+    ghost from the reference source of the same diagram (see
+    `diagrams.tracking.build_tracking_diagram`); Meshcat records every publish.
+
+    Caveat: pydrake never frees a Diagram that holds Python-implemented systems (the
+    plant and the controllers here; drake#22515, still seen with Drake 1.51), so the
+    Meshcat server inside it, and its port, live until the process exits. Task 5 and
+    `animate_log` therefore replay the logged run in a diagram of C++ systems only, whose
+    server closes as soon as the recording is saved.
+
+    Parameters
+    ----------
+    run : callable
+        `diagrams.lqr_tracking.run` or `diagrams.mpc_tracking.run`.
+    reference
+        The reference to track (anything `as_tracking_reference` accepts).
+    html_path : path
+        Where the HTML goes (written atomically).
+    fps : float
+        Frames per second of simulated time; a power of two (16, 32, 64): Meshcat files
+        a publish at t under frame floor(t * fps), and only a binary period makes every
+        publish time k / fps exact, so that no frame is lost.
+    show_tip_path : bool
+        Draw the paths of the arm's and the reference's tips.
+    port : int, optional
+        Meshcat port; None takes the first free one from 7000.
+    **run_arguments
+        Passed to ``run`` (x0_noise_level, u_bounds, horizon, ...).
+
+    Returns
+    -------
+    log : TrackingLog
+    summary : RecordingSummary
+
+    Raises
+    ------
+    MeshcatUnavailableError
+        If Meshcat's server cannot start.
+    ValueError
+        If ``fps`` is not a power of two, or on bad run arguments.
+    """
+    if not (math.isfinite(fps) and fps > 0.0 and math.frexp(fps)[0] == 0.5):
+        raise ValueError(f"fps must be a power of two (e.g. 32) for a live recording; got {fps!r}")
+    reference = as_tracking_reference(reference)
+    meshcat = open_meshcat(port)
+    set_side_view(meshcat, reference.params)
+    log = run(reference, meshcat=meshcat, visualization_period=1.0 / fps, **run_arguments)
+    if show_tip_path:
+        draw_tip_path(meshcat, log.x, reference.params, path="tip_path/arm")
+        draw_tip_path(
+            meshcat, log.x_ref, reference.params, path="tip_path/reference", rgba=GHOST_PATH_RGBA
+        )
+    html = meshcat.StaticHtml()
+    path = write_text_atomic(html_path, html)
+    duration = float(log.t[-1] - log.t[0])
+    summary = RecordingSummary(
+        path=path,
+        frames=expected_frame_count(duration, fps),
+        fps=float(fps),
+        duration_s=duration,
+        bytes=path.stat().st_size,
+    )
+    return log, summary
+
+
+def animate_tracking_run(
+    run,
+    reference,
+    out_dir,
+    name: str,
+    *,
+    fps: float = LIVE_FPS,
+    title: str = "",
+    port: int | None = None,
+    **run_arguments,
+):
+    """Run a tracking diagram recorded in Meshcat; write ``{name}.html`` and the preview.
+
+    Like `animate_log`, but the recording is made while the diagram simulates (see
+    `record_tracking_run`). When Meshcat cannot start, the run is simulated without it
+    and only the preview is written; ``note`` says so.
+
+    Returns
+    -------
+    log : TrackingLog
+    outputs : AnimationOutputs
+    """
+    out_dir = Path(out_dir)
+    reference = as_tracking_reference(reference)
+    note = ""
+    try:
+        log, html = record_tracking_run(
+            run,
+            reference,
+            html_path=out_dir / f"{name}.html",
+            fps=fps,
+            port=port,
+            **run_arguments,
+        )
+    except MeshcatUnavailableError as error:
+        html = None
+        note = f"{error}; wrote the matplotlib preview only"
+        log = run(reference, **run_arguments)
+    gif, frames_png = write_preview(
+        log.t,
+        log.x,
+        log.x_ref,
+        gif_path=out_dir / f"{name}.gif",
+        frames_png_path=out_dir / f"{name}_frames.png",
+        params=reference.params,
+        title=title,
+    )
+    return log, AnimationOutputs(html=html, gif=gif, frames_png=frames_png, note=note)

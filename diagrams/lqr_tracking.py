@@ -12,7 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 
-from diagrams.tracking import TrackingDiagram, build_tracking_diagram, simulate_tracking
+from diagrams.tracking import (
+    DEFAULT_VISUALIZATION_PERIOD,
+    TrackingDiagram,
+    build_tracking_diagram,
+    simulate_tracking,
+)
 from flexarm_drake.controllers import TimeVaryingLqrController
 from flexarm_drake.lqr import tvlqr_gains
 from flexarm_drake.noise import (
@@ -60,6 +65,8 @@ def build_lqr_tracking_diagram(
     plant=None,
     noise_samples=None,
     u_bounds=None,
+    meshcat=None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
     """Build the TVLQR tracking diagram.
 
@@ -70,7 +77,7 @@ def build_lqr_tracking_diagram(
         Precomputed gains (reused across scenarios); None computes them from Q, R, QT.
     Q, R, QT
         Weights for `tvlqr_gains` (None: the seed's Q and R, the DARE terminal weight).
-    plant, noise_samples, u_bounds
+    plant, noise_samples, u_bounds, meshcat, visualization_period
         As for `diagrams.tracking.build_tracking_diagram`.
 
     Returns
@@ -82,7 +89,13 @@ def build_lqr_tracking_diagram(
         gains = compute_gains(reference, Q=Q, R=R, QT=QT)
     controller = TimeVaryingLqrController(gains.K, reference.x_ref, reference.u_ref, reference.dt)
     return build_tracking_diagram(
-        reference, controller, plant=plant, noise_samples=noise_samples, u_bounds=u_bounds
+        reference,
+        controller,
+        plant=plant,
+        noise_samples=noise_samples,
+        u_bounds=u_bounds,
+        meshcat=meshcat,
+        visualization_period=visualization_period,
     )
 
 
@@ -100,6 +113,8 @@ def run(
     gains: LqrGains | None = None,
     x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
     on_progress=None,
+    meshcat=None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingLog:
     """Simulate TVLQR tracking of ``reference`` over its whole duration.
 
@@ -127,6 +142,9 @@ def run(
         The extra factor of the initial-state perturbation (the seed's 2).
     on_progress : callable(t), optional
         Called with the simulated time every simulated second (for progress bars).
+    meshcat, visualization_period
+        Show and record the run in Meshcat, as for
+        `diagrams.tracking.build_tracking_diagram` (None: no visualization).
 
     Returns
     -------
@@ -150,6 +168,8 @@ def run(
         plant=plant,
         noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
         u_bounds=u_bounds,
+        meshcat=meshcat,
+        visualization_period=visualization_period,
     )
     x0 = reference.x_ref[:, 0] + initial_state_perturbation(
         reference.x_ref, x0_noise_level, seed=seed, gain=x0_noise_gain

@@ -12,7 +12,12 @@ whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
 
 from __future__ import annotations
 
-from diagrams.tracking import TrackingDiagram, build_tracking_diagram, simulate_tracking
+from diagrams.tracking import (
+    DEFAULT_VISUALIZATION_PERIOD,
+    TrackingDiagram,
+    build_tracking_diagram,
+    simulate_tracking,
+)
 from flexarm_drake.mpc import (
     DEFAULT_HORIZON,
     CondensedTrackingQp,
@@ -44,6 +49,8 @@ def build_mpc_tracking_diagram(
     solver_options=None,
     plant=None,
     noise_samples=None,
+    meshcat=None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
     """Build the MPC tracking diagram.
 
@@ -54,7 +61,7 @@ def build_mpc_tracking_diagram(
     condensed, solver_options
         As for `flexarm_drake.mpc.MpcController` (``condensed`` reuses precomputed QP
         data across scenarios; it must belong to ``reference``).
-    plant, noise_samples
+    plant, noise_samples, meshcat, visualization_period
         As for `diagrams.tracking.build_tracking_diagram`.
 
     Returns
@@ -83,7 +90,14 @@ def build_mpc_tracking_diagram(
         condensed=condensed,
         solver_options=solver_options,
     )
-    return build_tracking_diagram(reference, controller, plant=plant, noise_samples=noise_samples)
+    return build_tracking_diagram(
+        reference,
+        controller,
+        plant=plant,
+        noise_samples=noise_samples,
+        meshcat=meshcat,
+        visualization_period=visualization_period,
+    )
 
 
 def _records(tracking: TrackingDiagram, context):
@@ -109,6 +123,8 @@ def run(
     solver_options=None,
     x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
     on_progress=None,
+    meshcat=None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingLog:
     """Simulate MPC tracking of ``reference`` over its whole duration.
 
@@ -120,7 +136,8 @@ def run(
         Prediction steps (the seed's 400).
     u_bounds : (float, float), optional
         Torque limits [N m], constraints of the QP.
-    x0_noise_level, measurement_noise, seed, plant, x0_noise_gain, on_progress
+    x0_noise_level, measurement_noise, seed, plant, x0_noise_gain, on_progress, meshcat,
+    visualization_period
         As for `diagrams.lqr_tracking.run`.
     Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
         As for `flexarm_drake.mpc.MpcController` (None weights: the seed's MPC weights
@@ -154,6 +171,8 @@ def run(
         solver_options=solver_options,
         plant=plant,
         noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
+        meshcat=meshcat,
+        visualization_period=visualization_period,
     )
     x0 = reference.x_ref[:, 0] + initial_state_perturbation(
         reference.x_ref,

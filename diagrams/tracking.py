@@ -1,4 +1,5 @@
-"""The closed-loop tracking diagram shared by the LQR and MPC studies.
+"""The closed-loop tracking diagram shared by the LQR and MPC studies (optionally shown
+and recorded in Meshcat).
 
     x_ref, u_ref TrajectorySources ----------------------------> reference loggers
     FlexibleArm "state" -> MeasurementNoise -> controller -> [Saturation] -> [ZeroOrderHold]
@@ -42,12 +43,16 @@ from flexarm_drake.noise import MeasurementNoise
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.signals import centered_hold_trajectory
 from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metrics
+from flexarm_drake.visualization import ArmVisualization, add_arm_visualization
 
 # Integrator of a continuous plant: error-controlled third-order Runge-Kutta. Its steps
 # are cut at every control sample (1 ms) anyway; the accuracy keeps the error of the
 # integration well below that of forward Euler, the model the controller uses.
 CONTINUOUS_INTEGRATOR = "runge_kutta3"
 CONTINUOUS_ACCURACY = 1e-8
+# Meshcat's period for a live view [s]: an exact binary fraction, so that every publish
+# time k / 32 files under frame k of a recording (Meshcat takes floor(t * fps)).
+DEFAULT_VISUALIZATION_PERIOD = 1.0 / 32.0
 # Simulated time between progress reports [s].
 PROGRESS_CHUNK_S = 1.0
 
@@ -89,6 +94,9 @@ class TrackingDiagram:
         VectorLogSinks by signal name: "x", "x_meas", "u", "x_ref", "u_ref".
     reference : TrackingReference
     u_bounds : tuple of float or None
+    visualization : ArmVisualization or None
+        The Meshcat visualization of the plant and of the reference ghost, when the
+        diagram was built with a Meshcat.
     """
 
     diagram: object
@@ -98,6 +106,7 @@ class TrackingDiagram:
     loggers: types.MappingProxyType
     reference: TrackingReference
     u_bounds: tuple[float, float] | None
+    visualization: ArmVisualization | None = None
 
 
 def default_plant(reference: TrackingReference):
@@ -112,6 +121,8 @@ def build_tracking_diagram(
     plant=None,
     noise_samples=None,
     u_bounds=None,
+    meshcat=None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
     """Wire the tracking diagram around ``controller``.
 
@@ -128,6 +139,11 @@ def build_tracking_diagram(
         Measurement noise per sample; None means none (zeros).
     u_bounds : (float, float), optional
         Torque limits (u_min, u_max) [N m], applied by a Saturation block.
+    meshcat : pydrake.geometry.Meshcat, optional
+        Show the arm (posed from the plant's "state" output) and a ghost of the
+        reference in Meshcat while simulating; `simulate_tracking` records it.
+    visualization_period : float
+        Meshcat's publish period [s] (1 / frame rate of the recording).
 
     Returns
     -------
@@ -199,6 +215,16 @@ def build_tracking_diagram(
         logger = LogVectorOutput(port, builder, dt)
         logger.set_name(f"log_{name}")
         loggers[name] = logger
+    visualization = None
+    if meshcat is not None:
+        visualization = add_arm_visualization(
+            builder,
+            meshcat,
+            plant.get_state_output_port(),
+            x_ref_source.get_output_port(),
+            params=reference.params,
+            publish_period=visualization_period,
+        )
     diagram = builder.Build()
     diagram.set_name("tracking")
     return TrackingDiagram(
@@ -209,6 +235,7 @@ def build_tracking_diagram(
         loggers=types.MappingProxyType(loggers),
         reference=reference,
         u_bounds=bounds,
+        visualization=visualization,
     )
 
 
@@ -248,6 +275,9 @@ def simulate_tracking(
     if not tracking.plant.is_discrete:
         integrator = ResetIntegratorFromFlags(simulator, CONTINUOUS_INTEGRATOR, reference.dt)
         integrator.set_target_accuracy(CONTINUOUS_ACCURACY)
+    if tracking.visualization is not None:
+        # A live view, recorded too: the recording is what `Meshcat.StaticHtml` saves.
+        tracking.visualization.visualizer.StartRecording()
     start = time.perf_counter()
     simulator.Initialize()
     # Advance in whole seconds of simulated time (sample times, so the run is the same
@@ -258,6 +288,9 @@ def simulate_tracking(
         if on_progress is not None:
             on_progress(context.get_time())
     wall_time = time.perf_counter() - start
+    if tracking.visualization is not None:
+        tracking.visualization.visualizer.StopRecording()
+        tracking.visualization.visualizer.PublishRecording()
 
     logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}
     t = logs["x"].sample_times().copy()

@@ -53,7 +53,7 @@ RANGES = {
     "params_set": Interval(1, 3, "a parameter set of the seed's table, 1 to 3"),
     "seed": Interval(0, 2**32 - 1, "a seed, 0 to 2**32 - 1"),
     "dt_s": Interval(1e-6, 0.1, "a time step of 1e-6 to 0.1 s"),
-    "fps": Interval(1.0, 240.0, "a frame rate of 1 to 240 frames per second"),
+    "fps": Interval(1.0, 256.0, "a frame rate of 1 to 256 frames per second"),
     "tolerance": Interval(0.0, None, "a positive tolerance", low_open=True),
     "max_iterations": Interval(1, 10_000, "1 to 10000 iterations"),
     "armijo_max_trials": Interval(1, 100, "1 to 100 line-search trials"),

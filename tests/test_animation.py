@@ -135,3 +135,47 @@ def test_bad_logs_are_rejected(short_log, tmp_path):
         record_animation(short_log.t, short_log.x[:, :-1], html_path=tmp_path / "a.html")
     with pytest.raises(ValueError, match="fps"):
         record_animation(short_log.t, short_log.x, html_path=tmp_path / "a.html", fps=0.0)
+
+
+@pytest.fixture(scope="module")
+def live_recording(tmp_path_factory):
+    from diagrams import lqr_tracking
+    from diagrams.animation import record_tracking_run
+    from flexarm_drake.tracking import equilibrium_transition_reference
+
+    reference = equilibrium_transition_reference(duration=3.0, rest_before=0.5, rest_after=0.5)
+    path = tmp_path_factory.mktemp("live") / "lqr.html"
+    log, summary = record_tracking_run(
+        lqr_tracking.run, reference, html_path=path, x0_noise_level=0.4
+    )
+    return log, summary, path.read_text()
+
+
+def test_live_recording_poses_the_arm_from_the_simulated_plant(live_recording):
+    """Recorded while the LQR diagram simulates: the arm's poses are the forward
+    kinematics of the plant's state at each publish time k / 32 s (the discrete plant's
+    state over (t_{n-1}, t_n] is x[n]), the ghost's those of the reference source (a
+    hold centred on each sample)."""
+    log, summary, html = live_recording
+    assert summary.fps == 32.0 and summary.frames == expected_frame_count(2.999, 32.0) == 96
+    tracks = recorded_tracks(html)
+    samples = log.t.size
+    for which, signal, index_of in (
+        ("flexible_arm", log.x, lambda steps: np.ceil(steps - 1e-9)),
+        (GHOST_NAME, log.x_ref, lambda steps: np.floor(steps + 0.5)),
+    ):
+        for link in (0, 1):
+            frames, positions = tracks[f"/drake/visualizer/{which}/link{link + 1}"]["position"]
+            np.testing.assert_array_equal(frames, np.arange(summary.frames))
+            steps = frames / summary.fps / 1e-3
+            index = np.minimum(index_of(steps).astype(int), samples - 1)
+            expected, _ = link_poses(signal[:, index])
+            np.testing.assert_allclose(positions, expected[:, link], atol=1e-9)
+
+
+def test_live_recording_rejects_a_frame_rate_that_would_lose_frames(short_log, tmp_path):
+    from diagrams import lqr_tracking
+    from diagrams.animation import record_tracking_run
+
+    with pytest.raises(ValueError, match="power of two"):
+        record_tracking_run(lqr_tracking.run, short_log, html_path=tmp_path / "a.html", fps=50.0)
