@@ -286,6 +286,17 @@ def test_seed_line_search_and_failure_statuses(window):
         x_des, u_des, Q2, R, line_search=newton.ArmijoSettings.seed(), max_iterations=30
     )
     assert seed.line_searches[0].c == 0.5
+    assert seed.converged, seed.status
+    # The seed's method (regularized Hessian, c = 0.5) reaches the same optimum.
+    exact = newton.solve_trajectory(x_des, u_des, Q2, R, hessian="exact")
+    assert seed.costs[-1] == pytest.approx(exact.costs[-1], rel=1e-9)
+    # A sufficient decrease no step can give (c close to 1, one trial) far from the
+    # optimum: the search fails, and the status says so.
+    strict = newton.ArmijoSettings(c=0.999999, max_trials=1)
+    stuck = newton.solve_trajectory(x_des, u_des, Q2, R, line_search=strict)
+    assert not stuck.converged and stuck.iterations == 0
+    assert stuck.status.startswith("no decrease found"), stuck.status
+    assert np.all(np.isfinite(stuck.x)) and np.all(np.isfinite(stuck.u))
     limited = newton.solve_trajectory(x_des, u_des, Q2, R, max_iterations=1)
     assert not limited.converged
     assert limited.status.startswith("iteration limit")
