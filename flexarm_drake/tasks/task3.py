@@ -69,7 +69,7 @@ DEFAULT_SETTINGS = {
 
 # What an undisturbed run of the discrete model may deviate from a reference that is an
 # exact trajectory of that model (Newton's closed-loop rollout): rounding only.
-EXACT_TRACKING_TOLERANCE = 1e-6
+EXACT_TRACKING_TOLERANCE = 1e-9
 
 
 def _scenario_name(level: float) -> str:
