@@ -135,6 +135,9 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"flexarm: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # an output folder that cannot be written, a full disk
+        print(f"flexarm: {error}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -125,3 +125,11 @@ def test_tracking_tasks_track_the_configured_task2_problem(study, tmp_path, caps
         assert json.loads(str(stored["settings_json"]))["tolerance"] == 1e-7
     assert main(["run", "task4", "--quick", "--config", str(config), "--out", str(copy)]) == 0
     assert "reusing trajectories/task2.npz" in capsys.readouterr().err
+
+
+def test_unwritable_output_folder_is_a_one_line_error(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["run", "task0", "--quick", "--out", str(blocker / "outputs")]) == 1
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and error[0].startswith("flexarm: ")
