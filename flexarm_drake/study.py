@@ -5,7 +5,8 @@ task writes into a fresh staging folder beside the output folder; the Task 2
 trajectory cache (``trajectories/``) of the previous run is copied in first, so later
 tasks reuse it when its settings match. Only when every task succeeded are the staged
 entries moved into the output folder, each replacing its previous version (a whole
-run also writes ``report.html`` and ``metrics.json`` there, last). A failed run
+run also writes ``report.html`` and ``metrics.json`` there, last; a partial run removes
+those of an earlier whole run, which no longer describe the folder). A failed run
 removes its staging folder and leaves the previous outputs untouched.
 """
 
@@ -24,6 +25,7 @@ from flexarm_drake.report import write_report
 from flexarm_drake.tasks import TASKS, TaskResult, run_task
 
 CACHE_FOLDERS = ("trajectories",)
+REPORT_FILES = ("report.html", "metrics.json")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +114,8 @@ def run_study(
             report, _ = write_report(staging, results, config, wall_time_s=wall_time, quick=quick)
             report = out_dir / report.name
         _publish(staging, out_dir)
+        if not whole:
+            _retire_stale_report(out_dir, reporter)
         return StudyOutcome(True, tuple(results), report, time.perf_counter() - start)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -137,12 +141,25 @@ def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
     return TaskResult(name, False, status, wall_time_s=time.perf_counter() - started)
 
 
+def _retire_stale_report(out_dir: Path, reporter) -> None:
+    """Remove a report of an earlier whole run: some of its tasks were just replaced,
+    so it no longer describes the folder."""
+    stale = [out_dir / name for name in REPORT_FILES if (out_dir / name).exists()]
+    for path in stale:
+        path.unlink()
+    if stale:
+        reporter.log(
+            "removed report.html and metrics.json of the previous whole run (they no "
+            "longer match the outputs); `flexarm run all` writes new ones"
+        )
+
+
 def _publish(staging: Path, out_dir: Path) -> None:
     """Move every entry of ``staging`` into ``out_dir``, replacing what was there.
 
     The report goes last, so a report is never newer than the results it shows.
     """
-    entries = sorted(staging.iterdir(), key=lambda p: p.name in ("report.html", "metrics.json"))
+    entries = sorted(staging.iterdir(), key=lambda p: p.name in REPORT_FILES)
     for entry in entries:
         target = out_dir / entry.name
         retired = out_dir / f".{entry.name}.retired-{os.getpid()}"

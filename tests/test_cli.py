@@ -93,11 +93,18 @@ def test_failed_task_leaves_previous_outputs_untouched(study, tmp_path, capsys):
     assert not list(out.parent.glob(".outputs.staging-*"))
 
 
-def test_second_run_reuses_the_task2_trajectory(study, capsys):
+def test_second_run_reuses_the_task2_trajectory(study, tmp_path, capsys):
+    import shutil
+
     _, out = study
-    assert main(["run", "task3", "--quick", "--out", str(out)]) == 0
+    copy = tmp_path / "outputs"
+    shutil.copytree(out, copy)
+    assert main(["run", "task3", "--quick", "--out", str(copy)]) == 0
     log = capsys.readouterr().err
-    assert re.search(r"reus", log, re.I), log
+    assert "reusing trajectories/task2.npz" in log
+    # The whole run's report no longer describes the folder: it is gone, and said so.
+    assert not (copy / "report.html").exists() and not (copy / "metrics.json").exists()
+    assert "removed report.html" in log
 
 
 def test_help_explains_every_option(capsys):
