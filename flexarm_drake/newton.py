@@ -215,6 +215,9 @@ class NewtonResult:
         Number of Newton steps taken.
     costs, grad_norms : numpy.ndarray, shape (iterations + 1,)
         J and ||grad J|| at every iterate, the initial guess first.
+    descent_norms : numpy.ndarray, shape (iterations + 1,)
+        ||delta u||, the 2-norm of the descent direction computed at every iterate
+        (the seed's figures 2.10 and 3.9); NaN where none was computed.
     step_sizes : numpy.ndarray, shape (iterations,)
         Accepted step size of each iteration.
     hessians : tuple of str
@@ -237,6 +240,7 @@ class NewtonResult:
     iterations: int
     costs: np.ndarray
     grad_norms: np.ndarray
+    descent_norms: np.ndarray
     step_sizes: np.ndarray
     hessians: tuple[str, ...]
     line_searches: tuple[LineSearchRecord, ...]
@@ -612,6 +616,7 @@ def solve_trajectory(
     cost = newton_kernels.rollout_cost(x0, u, constants, dt, method_code, *weights, x)
     costs = [cost]
     grad_norms = []
+    descent_norms = []
     step_sizes = []
     hessians_used = []
     line_searches = []
@@ -642,6 +647,7 @@ def solve_trajectory(
         pending = None
         grad_norm = float(np.linalg.norm(gradient))
         grad_norms.append(grad_norm)
+        descent_norms.append(float(np.linalg.norm(delta_u)))
         if callback is not None:
             callback(iteration, cost, grad_norm)
         if keep_iterates:
@@ -727,6 +733,8 @@ def solve_trajectory(
         K = linearize(x, u, False)[1]
     while len(grad_norms) < len(costs):
         grad_norms.append(math.nan)
+    while len(descent_norms) < len(costs):
+        descent_norms.append(math.nan)
     return NewtonResult(
         x=x,
         u=u,
@@ -738,6 +746,7 @@ def solve_trajectory(
         iterations=iteration,
         costs=np.array(costs),
         grad_norms=np.array(grad_norms),
+        descent_norms=np.array(descent_norms),
         step_sizes=np.array(step_sizes),
         hessians=tuple(hessians_used),
         line_searches=tuple(line_searches),

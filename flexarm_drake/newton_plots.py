@@ -156,7 +156,7 @@ def plot_intermediate(stored, directory: Path) -> list[Path]:
 
 
 def plot_convergence(stored, directory: Path) -> list[Path]:
-    """Cost and ||grad J|| per iteration, log scales."""
+    """Cost, ||grad J|| and ||delta u|| per iteration, log scales."""
     import matplotlib.pyplot as plt
 
     k = np.arange(len(stored.costs))
@@ -175,12 +175,13 @@ def plot_convergence(stored, directory: Path) -> list[Path]:
 
     figure, axis = plt.subplots(figsize=(7, 4))
     axis.semilogy(k, stored.grad_norms, "o-", label=r"$\|\nabla J(u^k)\|_2$")
+    axis.semilogy(k, stored.descent_norms, "s--", label=r"$\|\Delta u^k\|_2$ (descent direction)")
     tolerance = stored.settings.get("tolerance")
     if tolerance:
         axis.axhline(tolerance, color="gray", ls="--", label=f"tolerance {tolerance:g}")
     axis.set_xlabel("iteration k")
-    axis.set_ylabel(r"$\|\nabla J\|$ [-]")
-    axis.set_title("Gradient norm per iteration")
+    axis.set_ylabel(r"$\|\nabla J\|$ [-], $\|\Delta u\|$ [N m]")
+    axis.set_title("Gradient and descent-direction norms per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")
     paths.append(_save(figure, directory / "grad_norm.png"))

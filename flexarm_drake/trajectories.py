@@ -95,8 +95,8 @@ class StoredTrajectory:
         Discretization ("euler" or "rk4").
     dt : float
         Time step [s].
-    costs, grad_norms, step_sizes : numpy.ndarray
-        Per iteration (costs and grad_norms include the initial guess).
+    costs, grad_norms, descent_norms, step_sizes : numpy.ndarray
+        Per iteration (all but step_sizes include the initial guess).
     hessians : tuple of str
         The LQ Hessian each step used.
     wall_time_s : float
@@ -123,6 +123,7 @@ class StoredTrajectory:
     dt: float
     costs: np.ndarray
     grad_norms: np.ndarray
+    descent_norms: np.ndarray
     step_sizes: np.ndarray
     hessians: tuple[str, ...]
     wall_time_s: float
@@ -317,6 +318,7 @@ def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict
         iterations=np.array(result.iterations, dtype=np.int64),
         costs=result.costs,
         grad_norms=result.grad_norms,
+        descent_norms=result.descent_norms,
         step_sizes=result.step_sizes,
         hessians=np.array(result.hessians, dtype="U16"),
         wall_time_s=np.array(result.wall_time_s),
@@ -330,7 +332,8 @@ def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict
 
 _MAIN_KEYS = (
     "x", "u", "t", "x_des", "u_des", "K", "settings_json", "converged", "status",
-    "iterations", "costs", "grad_norms", "step_sizes", "hessians", "wall_time_s",
+    "iterations", "costs", "grad_norms", "descent_norms", "step_sizes", "hessians",
+    "wall_time_s",
 )  # fmt: skip
 
 
@@ -376,6 +379,7 @@ def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
         dt=float(settings.get("dt_s", data["t"][1] - data["t"][0])),
         costs=data["costs"],
         grad_norms=data["grad_norms"],
+        descent_norms=data["descent_norms"],
         step_sizes=data["step_sizes"],
         hessians=tuple(str(h) for h in data["hessians"]),
         wall_time_s=float(data["wall_time_s"]),

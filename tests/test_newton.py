@@ -368,3 +368,12 @@ def test_equilibrium_reference_is_already_optimal():
     )
     assert result.converged and result.iterations == 0
     assert result.cost < 1e-20
+
+
+def test_descent_norms_are_recorded_and_vanish_at_the_optimum(task2):
+    """||delta u|| per iterate (the seed's figures 2.10 and 3.9): one per iterate,
+    shrinking with the gradient to the optimum."""
+    _, result = task2
+    assert result.descent_norms.shape == result.grad_norms.shape
+    assert np.all(np.isfinite(result.descent_norms))
+    assert result.descent_norms[-1] < 1e-6 * result.descent_norms[0]

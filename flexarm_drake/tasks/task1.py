@@ -75,6 +75,7 @@ def run_trajectory_task(
         "costs": [float(c) for c in stored.costs],
         "grad_norms": grad_norms,
         "grad_norm_ratios": ratios(grad_norms),
+        "descent_norms": [float(d) for d in stored.descent_norms],
         "step_sizes": [float(s) for s in stored.step_sizes],
         "hessians": list(stored.hessians),
         "armijo_rules": [str(r) for r in stored.history["armijo_rule"]],
