@@ -35,6 +35,7 @@ table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 tr.failed td { background: #fdd; }
+td.text { text-align: left; }
 figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption { font-size: 0.85em; color: #555; }
 pre { background: #f6f6f6; padding: 1em; overflow-x: auto; font-size: 0.85em; }
@@ -146,7 +147,7 @@ def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -
     }
     rows = "".join(
         f'<tr class="{"" if r.ok else "failed"}"><td><a href="#{r.name}">{r.name}</a></td>'
-        f"<td>{'ok' if r.ok else 'FAILED'}</td><td>{html.escape(r.key_metric)}</td>"
+        f'<td>{"ok" if r.ok else "FAILED"}</td><td class="text">{html.escape(r.key_metric)}</td>'
         f"<td>{r.wall_time_s:.2f}</td></tr>"
         for r in results
     )
