@@ -20,12 +20,16 @@ import copy
 import dataclasses
 import importlib
 import math
-import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 
 from flexarm_drake.tasks import TASKS
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser, packaged as tomli
+    import tomli as tomllib
 
 DEFAULT_STUDY_FILE = "default_study.toml"
 STUDY_DEFAULTS = {"params_set": 3}

@@ -33,7 +33,7 @@ def test_shipped_file_equals_the_task_modules_defaults():
 
 
 def test_shipped_file_round_trips_through_to_toml():
-    import tomllib
+    from flexarm_drake.config import tomllib
 
     assert tomllib.loads(to_toml(shipped_defaults())) == shipped_defaults()
 
