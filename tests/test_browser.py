@@ -10,6 +10,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import types
 
@@ -98,14 +99,27 @@ def page(tmp_path_factory):
     return types.SimpleNamespace(path=summary.path, directory=directory)
 
 
-def run_chromium(chromium, directory, *arguments):
-    profile = directory / f"profile-{len(list(directory.iterdir()))}"
-    profile.mkdir()
-    return subprocess.run(
-        [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *arguments],
-        capture_output=True,
-        timeout=120,
-    )
+def run_chromium(chromium, directory, *arguments, attempts=3, timeout=60):
+    """Run headless Chromium on a fresh profile; return the CompletedProcess.
+
+    Headless Chromium occasionally hangs at start-up on a loaded machine: a run that
+    exceeds ``timeout`` is killed with all its child processes and tried again.
+    """
+    for _ in range(attempts):
+        profile = directory / f"profile-{len(list(directory.iterdir()))}"
+        profile.mkdir()
+        command = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *arguments]
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+        )
+        try:
+            stdout, stderr = process.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
+            continue
+        return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
+    pytest.fail(f"headless Chromium did not finish within {timeout} s in {attempts} attempts")
 
 
 def test_page_renders_a_non_blank_canvas(chromium, page):
