@@ -64,6 +64,7 @@ RANGES = {
     "armijo_c": Interval(0.0, 1.0, "strictly between 0 and 1", True, True),
     "armijo_beta": Interval(0.0, 1.0, "strictly between 0 and 1", True, True),
     "armijo_initial_step": Interval(0.0, 1.0, "in (0, 1]", low_open=True),
+    "fixed_step": Interval(0.0, 1.0, "0 (Armijo's rule) or a fixed step in (0, 1]"),
     "input_weight": Interval(0.0, None, "positive (R positive definite)", low_open=True),
     "horizon_steps": Interval(1, 100_000, "at least 1 step"),
     "mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),

@@ -134,6 +134,28 @@ class ArmijoSettings:
 
 
 @dataclasses.dataclass(frozen=True)
+class FixedStep:
+    """A fixed step size instead of a line search (the seed's ``fixedStepsize``).
+
+    Every iteration takes u+ = u + K (x+ - x) + step sigma with no decrease test, so the
+    cost need not fall; a step whose rollout is not finite ends the solve with a status.
+
+    Attributes
+    ----------
+    step : float
+        The step size, 0 < step <= 1.
+    """
+
+    step: float
+
+    def __post_init__(self):
+        if isinstance(self.step, bool) or not (
+            isinstance(self.step, (int, float)) and 0.0 < self.step <= 1.0
+        ):
+            raise ValueError(f"FixedStep.step must be in (0, 1]; got {self.step!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class LineSearchRecord:
     """The Armijo line search of one iteration.
 
@@ -146,7 +168,7 @@ class LineSearchRecord:
     slope : float
         Directional derivative of J along the descent direction at step 0 (< 0).
     c : float
-        Sufficient-decrease constant used.
+        Sufficient-decrease constant used (0 for a fixed step).
     step_sizes : numpy.ndarray
         Step sizes tried, in order.
     costs : numpy.ndarray
@@ -157,7 +179,8 @@ class LineSearchRecord:
     accepted : bool
         True when the last trial was accepted.
     rule : str
-        "armijo", "round-off" (see `ArmijoSettings`) or "" when nothing was accepted.
+        "armijo", "round-off" (see `ArmijoSettings`), "fixed" (a `FixedStep`) or ""
+        when nothing was accepted.
     curve_step_sizes, curve_costs : numpy.ndarray
         Extra samples of J(gamma) on a grid, for plots (empty unless requested).
     """
@@ -464,7 +487,7 @@ def solve_trajectory(
     u_init=None,
     max_iterations: int = 50,
     tolerance: float = 1e-6,
-    line_search: ArmijoSettings | None = None,
+    line_search: ArmijoSettings | FixedStep | None = None,
     line_search_curve_samples: int = 0,
     keep_iterates: bool = True,
     hessian: str = "regularized",
@@ -502,9 +525,10 @@ def solve_trajectory(
         Largest number of Newton steps.
     tolerance : float
         Stop when ||grad J|| (2-norm over all input samples) < tolerance.
-    line_search : ArmijoSettings, optional
+    line_search : ArmijoSettings or FixedStep, optional
         None means ``ArmijoSettings()`` (c = 1e-4, beta = 0.7, 20 trials, first step
-        1); ``ArmijoSettings.seed()`` gives the seed's c = 0.5.
+        1); ``ArmijoSettings.seed()`` gives the seed's c = 0.5; ``FixedStep(step)`` the
+        seed's fixed step size, with no decrease test.
     line_search_curve_samples : int
         When > 0, also evaluate J on that many step sizes in [0, initial_step] at every
         iteration (for the Armijo plots; costs one rollout each).
@@ -571,9 +595,10 @@ def solve_trajectory(
         raise ValueError(f"tolerance must be a positive number; got {tolerance!r}")
     if line_search is None:
         line_search = ArmijoSettings()
-    if not isinstance(line_search, ArmijoSettings):
+    if not isinstance(line_search, (ArmijoSettings, FixedStep)):
         raise ValueError(
-            f"line_search must be an ArmijoSettings or None; got {type(line_search).__name__}"
+            "line_search must be an ArmijoSettings, a FixedStep or None; got "
+            f"{type(line_search).__name__}"
         )
     if hessian not in HESSIANS:
         raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
@@ -669,16 +694,24 @@ def solve_trajectory(
             )
             break
         hessians_used.append(used)
-        # Below this size a change of J is round-off of the rollout and its sum, so the
-        # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
-        noise = line_search.cost_noise_relative * max(abs(cost), 1.0)
         trial_steps = []
         trial_costs = []
         trial_changes = []
         accepted = None
         rule = ""
-        step = line_search.initial_step
-        for trial in range(line_search.max_trials):
+        if isinstance(line_search, FixedStep):
+            trial_cost, change, x_trial, u_trial = closed_loop(x, u, K, sigma, line_search.step)
+            trial_steps.append(line_search.step)
+            trial_costs.append(trial_cost)
+            trial_changes.append(change)
+            if math.isfinite(trial_cost):
+                accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
+        # Below this size a change of J is round-off of the rollout and its sum, so the
+        # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
+        armijo = isinstance(line_search, ArmijoSettings)
+        noise = line_search.cost_noise_relative * max(abs(cost), 1.0) if armijo else 0.0
+        step = line_search.initial_step if armijo else 1.0
+        for trial in range(line_search.max_trials if armijo else 0):
             trial_cost, change, x_trial, u_trial = closed_loop(x, u, K, sigma, step)
             trial_steps.append(step)
             trial_costs.append(trial_cost)
@@ -697,7 +730,8 @@ def solve_trajectory(
                     break
             step *= line_search.beta
         curve_start = time.perf_counter()
-        curve_steps = np.linspace(0.0, line_search.initial_step, line_search_curve_samples)
+        curve_end = line_search.initial_step if armijo else line_search.step
+        curve_steps = np.linspace(0.0, curve_end, line_search_curve_samples)
         curve_costs = np.array([closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
         plot_time += time.perf_counter() - curve_start
         line_searches.append(
@@ -705,7 +739,7 @@ def solve_trajectory(
                 iteration=iteration,
                 cost=cost,
                 slope=slope,
-                c=line_search.c,
+                c=line_search.c if armijo else 0.0,
                 step_sizes=np.array(trial_steps),
                 costs=np.array(trial_costs),
                 changes=np.array(trial_changes),
@@ -715,6 +749,12 @@ def solve_trajectory(
                 curve_costs=curve_costs,
             )
         )
+        if accepted is None and not armijo:
+            status = (
+                f"non-finite values: the fixed step {line_search.step:g} diverged at "
+                f"iteration {iteration}"
+            )
+            break
         if accepted is None:
             diverged = sum(not math.isfinite(c) for c in trial_costs)
             status = (

@@ -45,6 +45,8 @@ _COMMON_PROBLEM = {
     "armijo_max_trials": 20,
     "armijo_initial_step": 1.0,
     "armijo_cost_noise_relative": 1e-13,
+    # 0: Armijo's rule; a step in (0, 1]: that fixed step (the seed's fixedStepsize).
+    "fixed_step": 0.0,
 }
 
 # What determines each trajectory (the seed's values, except the Armijo constant
@@ -213,13 +215,16 @@ def build_problem(settings: dict):
         dt=settings["dt_s"],
         velocities="zero" if zero else "derivative",
     )
-    line_search = newton.ArmijoSettings(
-        c=settings["armijo_c"],
-        beta=settings["armijo_beta"],
-        max_trials=settings["armijo_max_trials"],
-        initial_step=settings["armijo_initial_step"],
-        cost_noise_relative=settings["armijo_cost_noise_relative"],
-    )
+    if settings["fixed_step"]:
+        line_search = newton.FixedStep(settings["fixed_step"])
+    else:
+        line_search = newton.ArmijoSettings(
+            c=settings["armijo_c"],
+            beta=settings["armijo_beta"],
+            max_trials=settings["armijo_max_trials"],
+            initial_step=settings["armijo_initial_step"],
+            cost_noise_relative=settings["armijo_cost_noise_relative"],
+        )
     arguments = dict(
         Q=np.diag(weights),
         R=np.array([[float(input_weight)]]),

@@ -377,3 +377,30 @@ def test_descent_norms_are_recorded_and_vanish_at_the_optimum(task2):
     assert result.descent_norms.shape == result.grad_norms.shape
     assert np.all(np.isfinite(result.descent_norms))
     assert result.descent_norms[-1] < 1e-6 * result.descent_norms[0]
+
+
+def test_fixed_step_takes_that_step_every_iteration(window):
+    """The seed's fixedStepsize: no decrease test, the same step each iteration. Full
+    exact-Newton steps from the optimum's neighbourhood converge; half steps converge
+    linearly (||grad J|| halves at best each time); both are recorded as "fixed"."""
+    x_des, u_des = window
+    full = newton.solve_trajectory(
+        x_des, u_des, Q2, R, hessian="exact", line_search=newton.FixedStep(1.0)
+    )
+    assert full.converged, full.status
+    assert all(record.rule == "fixed" and record.c == 0.0 for record in full.line_searches)
+    assert np.all(full.step_sizes == 1.0)
+    half = newton.solve_trajectory(
+        x_des, u_des, Q2, R, line_search=newton.FixedStep(0.5), max_iterations=8
+    )
+    assert np.all(half.step_sizes == 0.5)
+    ratios = half.grad_norms[1:] / half.grad_norms[:-1]
+    assert np.all(ratios[-3:] > 0.3), ratios
+    optimum = newton.solve_trajectory(x_des, u_des, Q2, R, hessian="exact")
+    assert full.costs[-1] == pytest.approx(optimum.costs[-1], rel=1e-9)
+
+
+@pytest.mark.parametrize("step", [0.0, -0.5, 1.5, True])
+def test_bad_fixed_step_raises(step):
+    with pytest.raises(ValueError, match="FixedStep.step"):
+        newton.FixedStep(step)

@@ -137,3 +137,12 @@ def test_stored_trajectory_is_a_tracking_reference(stored_dir):
     np.testing.assert_array_equal(reference.u_ref, first.u)
     assert reference.dt == pytest.approx(1e-3) and reference.method == "euler"
     assert reference.params == PARAMS
+
+
+def test_fixed_step_setting_solves_with_that_step(tmp_path):
+    stored = trajectories.load_or_compute(
+        "task2", tmp_path, params=ArmParameters(), settings={"fixed_step": 1.0}
+    )
+    assert stored.settings["fixed_step"] == 1.0
+    assert stored.converged, stored.status
+    assert np.all(stored.step_sizes == 1.0)
