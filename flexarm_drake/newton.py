@@ -359,18 +359,16 @@ def terminal_weight_from_dare(
     ValueError
         When the DARE has no stabilizing solution for these weights.
     """
-    import control
+    from flexarm_drake import lqr  # here: python-control takes about 1 s to import
 
     A, B = discrete_jacobians(x_final, u_final, params, dt, method)
     try:
-        P, _, _ = control.dare(A, B, Q, R)
-    except Exception as error:  # python-control raises several types here
+        return lqr.terminal_weight_from_dare(A, B, Q, R)
+    except ValueError as error:
         raise ValueError(
             f"QT=None needs the DARE at the final desired point, which failed ({error}); "
             "pass QT explicitly"
         ) from None
-    P = np.asarray(P, dtype=float)
-    return 0.5 * (P + P.T)
 
 
 # ----------------------------------------------------------------------------------
