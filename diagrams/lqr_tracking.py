@@ -16,18 +16,12 @@ from diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
+    scenario_disturbances,
     simulate_tracking,
 )
 from flexarm_drake.controllers import TimeVaryingLqrController
 from flexarm_drake.lqr import tvlqr_gains
-from flexarm_drake.noise import (
-    DEFAULT_PERTURBATION_GAIN,
-    DEFAULT_SEED,
-    check_noise_level,
-    check_seed,
-    initial_state_perturbation,
-    measurement_noise_samples,
-)
+from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 from flexarm_drake.tracking import TrackingLog, as_tracking_reference
 
 
@@ -156,9 +150,13 @@ def run(
         On a bad reference, weights, noise level, seed, plant or bounds.
     """
     reference = as_tracking_reference(reference)
-    x0_noise_level = check_noise_level(x0_noise_level, "x0_noise_level")
-    measurement_noise = check_noise_level(measurement_noise, "measurement_noise")
-    seed = check_seed(seed)
+    x0, noise_samples = scenario_disturbances(
+        reference,
+        x0_noise_level=x0_noise_level,
+        measurement_noise=measurement_noise,
+        seed=seed,
+        x0_noise_gain=x0_noise_gain,
+    )
     tracking = build_lqr_tracking_diagram(
         reference,
         gains=gains,
@@ -166,12 +164,9 @@ def run(
         R=R,
         QT=QT,
         plant=plant,
-        noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
+        noise_samples=noise_samples,
         u_bounds=u_bounds,
         meshcat=meshcat,
         visualization_period=visualization_period,
-    )
-    x0 = reference.x_ref[:, 0] + initial_state_perturbation(
-        reference.x_ref, x0_noise_level, seed=seed, gain=x0_noise_gain
     )
     return simulate_tracking(tracking, x0, on_progress=on_progress)

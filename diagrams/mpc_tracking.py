@@ -16,6 +16,7 @@ from diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
+    scenario_disturbances,
     simulate_tracking,
 )
 from flexarm_drake.mpc import (
@@ -23,14 +24,7 @@ from flexarm_drake.mpc import (
     CondensedTrackingQp,
     MpcController,
 )
-from flexarm_drake.noise import (
-    DEFAULT_PERTURBATION_GAIN,
-    DEFAULT_SEED,
-    check_noise_level,
-    check_seed,
-    initial_state_perturbation,
-    measurement_noise_samples,
-)
+from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 from flexarm_drake.tracking import TrackingLog, as_tracking_reference
 
 
@@ -154,9 +148,13 @@ def run(
         On a bad reference, weights, horizon, bounds, noise level, seed or plant.
     """
     reference = as_tracking_reference(reference)
-    x0_noise_level = check_noise_level(x0_noise_level, "x0_noise_level")
-    measurement_noise = check_noise_level(measurement_noise, "measurement_noise")
-    seed = check_seed(seed)
+    x0, noise_samples = scenario_disturbances(
+        reference,
+        x0_noise_level=x0_noise_level,
+        measurement_noise=measurement_noise,
+        seed=seed,
+        x0_noise_gain=x0_noise_gain,
+    )
     tracking = build_mpc_tracking_diagram(
         reference,
         horizon=horizon,
@@ -170,14 +168,8 @@ def run(
         condensed=condensed,
         solver_options=solver_options,
         plant=plant,
-        noise_samples=measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed),
+        noise_samples=noise_samples,
         meshcat=meshcat,
         visualization_period=visualization_period,
-    )
-    x0 = reference.x_ref[:, 0] + initial_state_perturbation(
-        reference.x_ref,
-        x0_noise_level,
-        seed=seed,
-        gain=check_noise_level(x0_noise_gain, "x0_noise_gain"),
     )
     return simulate_tracking(tracking, x0, extras=_records, on_progress=on_progress)

@@ -39,7 +39,13 @@ from pydrake.systems.primitives import (
 )
 
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES
-from flexarm_drake.noise import MeasurementNoise
+from flexarm_drake.noise import (
+    MeasurementNoise,
+    check_noise_level,
+    check_seed,
+    initial_state_perturbation,
+    measurement_noise_samples,
+)
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.signals import centered_hold_trajectory
 from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metrics
@@ -237,6 +243,48 @@ def build_tracking_diagram(
         u_bounds=bounds,
         visualization=visualization,
     )
+
+
+def scenario_disturbances(
+    reference: TrackingReference,
+    *,
+    x0_noise_level: float,
+    measurement_noise: float,
+    seed: int,
+    x0_noise_gain: float,
+):
+    """The seed's disturbances of one run: its initial state and its sensor noise.
+
+    Parameters
+    ----------
+    reference : TrackingReference
+    x0_noise_level, x0_noise_gain : float
+        Level and gain of `flexarm_drake.noise.initial_state_perturbation`.
+    measurement_noise : float
+        Fraction of `flexarm_drake.noise.measurement_noise_samples`; 0 for none.
+    seed : int
+        Seed of both random streams.
+
+    Returns
+    -------
+    x0 : numpy.ndarray, shape (4,)
+        x_ref[:, 0] plus the perturbation.
+    noise_samples : numpy.ndarray, shape (4, TT)
+
+    Raises
+    ------
+    ValueError
+        On a negative or non-finite level, fraction or gain, or a bad seed (naming it).
+    """
+    x0_noise_level = check_noise_level(x0_noise_level, "x0_noise_level")
+    measurement_noise = check_noise_level(measurement_noise, "measurement_noise")
+    x0_noise_gain = check_noise_level(x0_noise_gain, "x0_noise_gain")
+    seed = check_seed(seed)
+    x0 = reference.x_ref[:, 0] + initial_state_perturbation(
+        reference.x_ref, x0_noise_level, seed=seed, gain=x0_noise_gain
+    )
+    noise_samples = measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed)
+    return x0, noise_samples
 
 
 def simulate_tracking(
