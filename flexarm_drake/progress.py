@@ -76,6 +76,10 @@ class Progress:
             self.stream.write(f"{message}\n")
             self.stream.flush()
 
+    def detail(self, message: str) -> None:
+        """One indented line of log: a step inside a task."""
+        self.log(f"  {message}")
+
     def bar(self, label: str, total: float, unit: str = "") -> Bar:
         """A bar for ``total`` units of work (e.g. seconds of simulated time)."""
         return Bar(self, label, total, unit)

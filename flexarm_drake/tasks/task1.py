@@ -59,7 +59,7 @@ def run_trajectory_task(
     def log(message):
         messages.append(message)
         if reporter is not None:
-            reporter.log(f"  {message}")
+            reporter.detail(message)
 
     # quick mode changes nothing in the problem (it solves in well under a second),
     # so the stored trajectory is shared with the full run and with Tasks 3-5.

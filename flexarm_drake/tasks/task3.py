@@ -233,7 +233,7 @@ def run(
 
     reporter = reporter or silent()
     stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.log
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
     )
     reference = as_tracking_reference(stored)
     start = time.perf_counter()

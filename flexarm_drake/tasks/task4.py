@@ -311,7 +311,7 @@ def run(
     task_dir = out_dir / "task4"
     reporter = reporter or silent()
     stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.log
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
     )
     reference = as_tracking_reference(stored)
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))

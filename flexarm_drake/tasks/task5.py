@@ -63,7 +63,7 @@ def run(
     task_dir = Path(out_dir) / "task5"
     reporter = reporter or silent()
     stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.log
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
     )
     reference = as_tracking_reference(stored)
     horizon = int(config["mpc_horizon_steps"])
@@ -116,7 +116,7 @@ def run(
     notes = []
     animations = {}
     for name, (log, title) in runs.items():
-        reporter.log(f"  recording {name}.html at {fps:g} fps and its preview")
+        reporter.detail(f"recording {name}.html at {fps:g} fps and its preview")
         outputs = animate_log(log, task_dir, name, params=params, fps=fps, title=title)
         files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
         entry = {"title": title, "gif": outputs.gif.name, "frames_png": outputs.frames_png.name}
