@@ -85,6 +85,17 @@ class TrackingReference:
         """Time of the last sample, (TT - 1) dt [s]."""
         return float(self.t[-1])
 
+    def truncated(self, duration_s: float) -> TrackingReference:
+        """The first ``duration_s`` seconds of this reference (at least one sample)."""
+        steps = max(1, min(self.num_steps, round(duration_s / self.dt)))
+        return TrackingReference.from_arrays(
+            self.x_ref[:, :steps],
+            self.u_ref[:, :steps],
+            self.t[:steps],
+            params=self.params,
+            method=self.method,
+        )
+
     @classmethod
     def from_arrays(
         cls,

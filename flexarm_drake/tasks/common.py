@@ -56,3 +56,21 @@ def merge_settings(defaults, settings, task: str) -> dict:
             f"unknown {task} setting(s) {unknown}; expected some of {sorted(defaults)}"
         )
     return {**defaults, **settings}
+
+
+def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
+    """The Task 2 trajectory that Tasks 3-5 track, stored or solved, and as a reference.
+
+    Returns
+    -------
+    stored : flexarm_drake.trajectories.StoredTrajectory
+    reference : flexarm_drake.tracking.TrackingReference
+    """
+    # Imported here: the trajectory solver's kernels are not needed to list the tasks.
+    from flexarm_drake.tracking import as_tracking_reference
+    from flexarm_drake.trajectories import load_or_compute
+
+    stored = load_or_compute(
+        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
+    )
+    return stored, as_tracking_reference(stored)

@@ -45,8 +45,7 @@ from flexarm_drake.plotting import (
     plot_tracking_errors,
 )
 from flexarm_drake.progress import Progress, silent
-from flexarm_drake.tasks.common import TaskResult, merge_settings
-from flexarm_drake.tracking import as_tracking_reference
+from flexarm_drake.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
 
 DEFAULT_SETTINGS = {
     "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
@@ -224,7 +223,6 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from flexarm_drake.trajectories import load_or_compute
 
     config = merge_settings(DEFAULT_SETTINGS, settings, "task3")
     values = _check_settings(config)
@@ -232,10 +230,9 @@ def run(
     task_dir = out_dir / "task3"
 
     reporter = reporter or silent()
-    stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
+    _, reference = load_tracked_trajectory(
+        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    reference = as_tracking_reference(stored)
     start = time.perf_counter()
     gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"], QT=values["QT"])
     gains_time = time.perf_counter() - start

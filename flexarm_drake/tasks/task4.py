@@ -51,8 +51,7 @@ from flexarm_drake.noise import check_noise_level, check_seed
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
 from flexarm_drake.progress import Progress, silent
-from flexarm_drake.tasks.common import TaskResult, merge_settings
-from flexarm_drake.tracking import TrackingReference, as_tracking_reference
+from flexarm_drake.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
 
 DEFAULT_SETTINGS = {
     "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
@@ -303,29 +302,20 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from flexarm_drake.trajectories import load_or_compute
 
     config = merge_settings(DEFAULT_SETTINGS, settings, "task4")
     values = _check_settings(config)
     out_dir = Path(out_dir)
     task_dir = out_dir / "task4"
     reporter = reporter or silent()
-    stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
+    _, reference = load_tracked_trajectory(
+        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    reference = as_tracking_reference(stored)
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
     horizon = values["horizon"]
     scenarios = _scenarios(values)
     if quick:
-        steps = min(reference.num_steps, round(values["quick_duration"] / reference.dt))
-        reference = TrackingReference.from_arrays(
-            reference.x_ref[:, :steps],
-            reference.u_ref[:, :steps],
-            reference.t[:steps],
-            params=reference.params,
-            method=reference.method,
-        )
+        reference = reference.truncated(values["quick_duration"])
         horizon = values["quick_horizon"]
         biggest = max(values["levels"], default=0.0)
         keep = {"no_disturbance", f"saturated_x0_perturbation_{biggest:g}"}

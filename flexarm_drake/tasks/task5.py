@@ -23,7 +23,7 @@ from flexarm_drake.io import write_json_atomic
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.progress import Progress, silent
 from flexarm_drake.tasks import task4
-from flexarm_drake.tasks.common import TaskResult, merge_settings
+from flexarm_drake.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
 
 # The MPC run's weights, horizon, blocking and bounds are Task 4's defaults.
 DEFAULT_SETTINGS = {
@@ -53,8 +53,6 @@ def run(
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
     from diagrams import lqr_tracking, mpc_tracking
     from diagrams.animation import animate_log
-    from flexarm_drake.tracking import TrackingReference, as_tracking_reference
-    from flexarm_drake.trajectories import load_or_compute
 
     config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
     fps = float(config["fps"])
@@ -62,20 +60,12 @@ def run(
         raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
     task_dir = Path(out_dir) / "task5"
     reporter = reporter or silent()
-    stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
+    stored, reference = load_tracked_trajectory(
+        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    reference = as_tracking_reference(stored)
     horizon = int(config["mpc_horizon_steps"])
     if quick:
-        steps = min(reference.num_steps, round(float(config["quick_duration_s"]) / reference.dt))
-        reference = TrackingReference.from_arrays(
-            reference.x_ref[:, :steps],
-            reference.u_ref[:, :steps],
-            reference.t[:steps],
-            params=reference.params,
-            method=reference.method,
-        )
+        reference = reference.truncated(float(config["quick_duration_s"]))
         horizon = int(config["quick_mpc_horizon_steps"])
     u_bounds = tuple(float(bound) for bound in config["mpc_u_bounds_nm"])
     level = float(config["x0_noise_level"])
