@@ -75,15 +75,22 @@ class DrawRunner:
         # so one diagram is built per run (see the README's Known limitations).
         if controller == "lqr":
             tracking = lqr_tracking.build_lqr_tracking_diagram(
-                reference, gains=self._gains, plant=plant, noise_samples=noise,
+                reference,
+                gains=self._gains,
+                plant=plant,
+                noise_samples=noise,
                 u_bounds=draw.u_bounds,
-            )  # fmt: skip
+            )
             return simulate_tracking(tracking, draw.x0)
         if controller == "mpc":
             tracking = mpc_tracking.build_mpc_tracking_diagram(
-                reference, horizon=spec.mpc_horizon_steps, condensed=self._mpc_data(),
-                u_bounds=draw.u_bounds, plant=plant, noise_samples=noise,
-            )  # fmt: skip
+                reference,
+                horizon=spec.mpc_horizon_steps,
+                condensed=self._mpc_data(),
+                u_bounds=draw.u_bounds,
+                plant=plant,
+                noise_samples=noise,
+            )
             return simulate_tracking(tracking, draw.x0, extras=mpc_tracking._records)
         raise ValueError(f"controller must be 'lqr' or 'mpc'; got {controller!r}")
 

@@ -253,7 +253,9 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
 
 def draw_noise_samples(spec: CampaignSpec, draw: Draw) -> np.ndarray:
     """The sensor noise of a draw, (4, TT)."""
-    return measurement_noise_samples(spec.reference.x_ref, draw.noise_fraction, seed=draw.noise_seed)
+    return measurement_noise_samples(
+        spec.reference.x_ref, draw.noise_fraction, seed=draw.noise_seed
+    )
 
 
 # ----------------------------------------------------------------------------------
@@ -304,8 +306,9 @@ def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criter
     at_bound = (u[0] <= u_bounds[0] + 1e-6) | (u[0] >= u_bounds[1] - 1e-6)
     diverged = max_error > criterion.divergence_error_norm
     if diverged:
-        status, reason = "diverged", (
-            f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"
+        status, reason = (
+            "diverged",
+            (f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"),
         )
     else:
         status, reason = "ok", ""

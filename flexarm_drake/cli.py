@@ -1,6 +1,7 @@
 """The ``flexarm`` command line: run the study's tasks, print what is used.
 
-flexarm run [all|task0|...|task5] [--config FILE] [--out DIR] [--params-set N] [--quick]
+flexarm run [all|task0|...|task6] [--config FILE] [--out DIR] [--params-set N] [--quick]
+            [--scheduler tcp://HOST:PORT]
 flexarm info [--params-set N]
 
 Exit codes: 0 success; 1 a task failed (previous outputs untouched); 2 bad arguments or
@@ -18,7 +19,7 @@ from flexarm_drake import progress
 from flexarm_drake.config import load_config
 from flexarm_drake.params import DEFAULT_PARAMETER_SET, ArmParameters
 from flexarm_drake.study import run_study
-from flexarm_drake.tasks import TASKS
+from flexarm_drake.tasks import TASKS, check_task_settings
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -71,6 +72,15 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="a reduced configuration (shorter runs, fewer scenarios) for smoke tests",
     )
+    run.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help=(
+            "run Task 6's draws on the existing Dask cluster of this scheduler (sets "
+            "task6.scheduler; default: a local cluster, one worker process per core)"
+        ),
+    )
     info = commands.add_parser("info", help="print the parameters, equilibria and versions used")
     info.add_argument(
         "--params-set",
@@ -104,7 +114,10 @@ def _run(args) -> int:
     config = load_config(args.config)
     if args.params_set is not None:
         config["study"]["params_set"] = args.params_set
+    if args.scheduler is not None:
+        config["task6"]["scheduler"] = args.scheduler
     names = list(TASKS) if args.task == "all" else [args.task]
+    check_task_settings(config, names)  # bad settings exit 2 before any task runs
     reporter = progress.for_stream(sys.stderr)
     outcome = run_study(names, args.out, config, quick=args.quick, reporter=reporter)
     print()

@@ -26,6 +26,7 @@ TASK_TITLES = {
     "task3": "Task 3: tracking with time-varying LQR",
     "task4": "Task 4: tracking with MPC (OSQP)",
     "task5": "Task 5: animations (Meshcat)",
+    "task6": "Task 6: robustness campaign, TVLQR against MPC (Monte Carlo on Dask)",
 }
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px;

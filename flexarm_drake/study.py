@@ -103,7 +103,7 @@ def run_study(
         results = []
         for name in names:
             reporter.log(f"[{name}] running")
-            result = _run_one(name, staging, params, quick, config, reporter)
+            result = _run_one(name, staging, out_dir, params, quick, config, reporter)
             results.append(result)
             reporter.log(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)")
             if not result.ok:
@@ -121,7 +121,7 @@ def run_study(
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
+def _run_one(name, staging, out_dir, params, quick, config, reporter) -> TaskResult:
     started = time.perf_counter()
     try:
         return run_task(
@@ -131,6 +131,9 @@ def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
             quick=quick,
             settings=config.get(name),
             trajectory_settings=config.get("task2"),
+            # Work in progress survives a failed or interrupted run: it is kept in the
+            # output folder itself, and replaced with the task's folder on success.
+            resume_dir=out_dir / name,
             reporter=reporter,
         )
     except ValueError as error:

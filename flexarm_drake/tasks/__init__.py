@@ -1,4 +1,5 @@
-"""The study's tasks (seed report, Tasks 0-5), each a module with a ``run`` function.
+"""The study's tasks (the seed report's Tasks 0-5 and the robustness campaign, Task 6),
+each a module with a ``run`` function.
 
 Every task module exposes ``run(out_dir, *, params, quick=False, settings=None) ->
 TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
@@ -26,12 +27,26 @@ TASKS = {
     "task3": "flexarm_drake.tasks.task3",
     "task4": "flexarm_drake.tasks.task4",
     "task5": "flexarm_drake.tasks.task5",
+    "task6": "flexarm_drake.tasks.task6",
 }
 
 
 # Tasks that track the Task 2 trajectory: they take the Task 2 settings too, so a
 # configured [task2] problem is the one they load (or solve) and track.
-TRACKING_TASKS = ("task3", "task4", "task5")
+TRACKING_TASKS = ("task3", "task4", "task5", "task6")
+# Tasks that keep work in progress outside the staging folder (``resume_dir``), so an
+# interrupted run resumes from it.
+RESUMABLE_TASKS = ("task6",)
+
+
+def check_task_settings(config, names) -> None:
+    """Check the settings of the tasks ``names`` that define ``check_settings``, before
+    any task runs (ValueError naming ``task.key``)."""
+    for name in names:
+        module = importlib.import_module(TASKS[name])
+        check = getattr(module, "check_settings", None)
+        if check is not None:
+            check(config.get(name))
 
 
 def run_task(
@@ -42,12 +57,15 @@ def run_task(
     quick: bool = False,
     settings=None,
     trajectory_settings=None,
+    resume_dir=None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in).
 
-    ``settings`` overrides the task's defaults; ``trajectory_settings`` (Tasks 3-5 only)
-    the Task 2 problem they track; ``reporter`` receives progress (None: silent).
+    ``settings`` overrides the task's defaults; ``trajectory_settings`` (Tasks 3-6 only)
+    the Task 2 problem they track; ``resume_dir`` (Task 6 only) where its work in
+    progress is kept (None: inside ``out_dir``); ``reporter`` receives progress (None:
+    silent).
     """
     if name not in TASKS:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
@@ -55,9 +73,18 @@ def run_task(
     arguments = {"params": params or ArmParameters(), "quick": quick, "settings": settings}
     if name in TRACKING_TASKS:
         arguments["trajectory_settings"] = trajectory_settings
+    if name in RESUMABLE_TASKS:
+        arguments["resume_dir"] = resume_dir
     start = time.perf_counter()
     result = module.run(Path(out_dir), reporter=reporter, **arguments)
     return result.with_wall_time(time.perf_counter() - start)
 
 
-__all__ = ["TASKS", "TRACKING_TASKS", "TaskResult", "run_task"]
+__all__ = [
+    "RESUMABLE_TASKS",
+    "TASKS",
+    "TRACKING_TASKS",
+    "TaskResult",
+    "check_task_settings",
+    "run_task",
+]

@@ -175,8 +175,9 @@ def run_batch(plugin_name: str, indices) -> dict:
     records, busy = _run_indices(worker.plugins[plugin_name], indices)
     return {
         "records": records,
-        "report": BatchReport(tuple(indices), busy, worker.address, os.getpid(), _rss_bytes(),
-                              time.time()),  # fmt: skip
+        "report": BatchReport(
+            tuple(indices), busy, worker.address, os.getpid(), _rss_bytes(), time.time()
+        ),
     }
 
 
@@ -272,10 +273,10 @@ def dask_client(engine: EngineSettings):
     if engine.kind == "remote":
         try:
             client = Client(engine.address, timeout=engine.timeout_s)
-        except (OSError, TimeoutError) as error:
+        except (OSError, TimeoutError):
             raise OSError(
                 f"cannot reach the Dask scheduler at {engine.address} within "
-                f"{engine.timeout_s:g} s ({type(error).__name__})"
+                f"{engine.timeout_s:g} s (is `dask scheduler` running there?)"
             ) from None
         with client:
             yield client
@@ -361,7 +362,7 @@ def run_campaign(
     try:
         if engine.kind == "serial" or not batches:
             startup = 0.0
-            workers = 1
+            workers = 1 if batches else 0
             plugin = CampaignPlugin(spec)
             compute_start = time.perf_counter()
             for batch in batches:
@@ -388,9 +389,13 @@ def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, recor
 
     futures = [
         client.submit(
-            run_batch, plugin_name, batch, key=f"task6-{spec.key}-draws-{batch[0]}-{batch[-1]}",
-            pure=False, retries=1,
-        )  # fmt: skip
+            run_batch,
+            plugin_name,
+            batch,
+            key=f"task6-{spec.key}-draws-{batch[0]}-{batch[-1]}",
+            pure=False,
+            retries=1,
+        )
         for batch in batches
     ]
     try:
