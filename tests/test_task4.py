@@ -50,7 +50,11 @@ def test_quick_comparison_and_bounds(quick_result, out_dir):
     rows = json.loads((out_dir / "task4" / "comparison.json").read_text())["rows"]
     assert {(row["scenario"], row["controller"]) for row in rows} == {
         (scenario, controller)
-        for scenario in ("no_disturbance", "saturated_x0_perturbation_0.4")
+        for scenario in (
+            "no_disturbance",
+            "saturated_x0_perturbation_0.4",
+            "tight_bounds_x0_perturbation_0.4",
+        )
         for controller in ("LQR", "MPC")
     }
     by_key = {(row["scenario"], row["controller"]): row for row in rows}
@@ -60,6 +64,13 @@ def test_quick_comparison_and_bounds(quick_result, out_dir):
     assert saturated["time_at_bound_s"] > 0.0  # the bounds bind in the transient
     assert saturated["fallback_count"] == 0
     assert saturated["final_error_norm"] < saturated["initial_error_norm"]
+    # Bounds that cut into the reference torque bind longer (seconds over the whole
+    # reference; within the quick run's 6 s, longer than the wide bounds), and hold.
+    tight = by_key[("tight_bounds_x0_perturbation_0.4", "MPC")]
+    assert tight["time_at_bound_s"] > saturated["time_at_bound_s"]
+    low_tight, high_tight = task4.DEFAULT_SETTINGS["tight_u_bounds_nm"]
+    u_tight = np.load(out_dir / "task4" / "runs.npz")["mpc_u_tight_bounds_x0_perturbation_0.4"]
+    assert np.all(u_tight >= low_tight) and np.all(u_tight <= high_tight)
     runs = np.load(out_dir / "task4" / "runs.npz")
     u = runs["mpc_u_saturated_x0_perturbation_0.4"]
     assert np.all(u >= low) and np.all(u <= high)

@@ -15,7 +15,11 @@ t = 0, where the arm starts held against gravity); the default bounds [-30, 60] 
 contain it everywhere with a margin of more than 9 N m, so the undisturbed run never
 touches them, while the disturbed transients, which ask for several hundred N m at
 first, saturate. `summary.json` reports the reference's range and margins, and the
-comparison table how long each run sat at a bound.
+comparison table how long each run sat at a bound. One more scenario,
+``tight_bounds_x0_perturbation_<biggest level>``, uses ``tight_u_bounds_nm`` ([-15, 40]
+N m by default), which cut into the reference torque (its 46.3 N m peak holds the arm
+at 60 deg): there the bounds bind for seconds rather than tenths of a second, which is
+where the MPC's knowledge of them matters.
 
 Files under ``task4/``: ``tracking_<scenario>.png`` (MPC states and input against the
 reference, bounds drawn), ``tracking_errors.png`` (MPC error norms), ``mpc_vs_lqr_
@@ -62,6 +66,8 @@ DEFAULT_SETTINGS = {
     # "lqr": the TVLQR cost-to-go at the horizon's end; "Q": the stage weight.
     "terminal": "lqr",
     "u_bounds_nm": [-30.0, 60.0],
+    # Bounds tighter than the reference torque, for the scenario where they bind for seconds.
+    "tight_u_bounds_nm": [-15.0, 40.0],
     "x0_noise_levels": [0.0, 0.2, 0.4],
     "x0_noise_gain": 2.0,
     "seed": 2828,
@@ -103,6 +109,9 @@ def _check_settings(config: dict) -> dict:
     bounds = check_input_bounds(config["u_bounds_nm"])
     if bounds is None:
         raise ValueError("task4 setting u_bounds_nm must be [u_min, u_max]")
+    tight_bounds = check_input_bounds(config["tight_u_bounds_nm"])
+    if tight_bounds is None:
+        raise ValueError("task4 setting tight_u_bounds_nm must be [u_min, u_max]")
     return {
         "Q": check_state_weight(np.diag(q_diagonal), "Q_diagonal"),
         "R": check_input_weight(config["R"], "R"),
@@ -111,6 +120,7 @@ def _check_settings(config: dict) -> dict:
         "move_blocks": config["move_blocks"],
         "terminal": terminal,
         "u_bounds": bounds,
+        "tight_u_bounds": tight_bounds,
         "levels": levels,
         "gain": check_noise_level(config["x0_noise_gain"], "x0_noise_gain"),
         "seed": check_seed(config["seed"]),
@@ -140,7 +150,19 @@ def _scenarios(values: dict) -> dict[str, dict]:
             "noise": values["noise"],
             "saturated": True,
         }
+    biggest = max(values["levels"], default=0.0)
+    scenarios[f"tight_bounds_x0_perturbation_{biggest:g}"] = {
+        "level": biggest,
+        "noise": 0.0,
+        "saturated": True,
+        "u_bounds": values["tight_u_bounds"],
+    }
     return scenarios
+
+
+def _scenario_bounds(spec: dict, u_bounds):
+    """The input bounds of a scenario: its own, the task's, or None (unsaturated)."""
+    return spec.get("u_bounds", u_bounds) if spec["saturated"] else None
 
 
 def _title(controller: str, spec: dict, u_bounds) -> str:
@@ -150,7 +172,8 @@ def _title(controller: str, spec: dict, u_bounds) -> str:
     if spec["noise"] > 0.0:
         parts.append(f"measurement noise {spec['noise']:g}")
     if spec["saturated"]:
-        parts.append(f"u in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m")
+        bounds = _scenario_bounds(spec, u_bounds)
+        parts.append(f"u in [{bounds[0]:g}, {bounds[1]:g}] N·m")
     return f"{controller} tracking of the Task 2 trajectory: " + (
         ", ".join(parts) if parts else "no disturbance"
     )
@@ -318,7 +341,11 @@ def run(
         reference = reference.truncated(values["quick_duration"])
         horizon = values["quick_horizon"]
         biggest = max(values["levels"], default=0.0)
-        keep = {"no_disturbance", f"saturated_x0_perturbation_{biggest:g}"}
+        keep = {
+            "no_disturbance",
+            f"saturated_x0_perturbation_{biggest:g}",
+            f"tight_bounds_x0_perturbation_{biggest:g}",
+        }
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
     u_bounds = values["u_bounds"]
     margins = (full_range[0] - u_bounds[0], u_bounds[1] - full_range[1])
@@ -337,7 +364,7 @@ def run(
 
     mpc_logs, lqr_logs, failures = {}, {}, {}
     for name, spec in scenarios.items():
-        bounds = u_bounds if spec["saturated"] else None
+        bounds = _scenario_bounds(spec, u_bounds)
         common = {
             "x0_noise_level": spec["level"],
             "measurement_noise": spec["noise"],
@@ -371,7 +398,7 @@ def run(
                 log,
                 task_dir / f"tracking_{name}.png",
                 title=_title(f"MPC ({horizon} steps)", spec, u_bounds),
-                u_bounds=u_bounds if spec["saturated"] else None,
+                u_bounds=_scenario_bounds(spec, u_bounds),
                 label="MPC",
             )
         )
@@ -407,7 +434,7 @@ def run(
 
     rows = []
     for name, spec in scenarios.items():
-        bounds = u_bounds if spec["saturated"] else None
+        bounds = _scenario_bounds(spec, u_bounds)
         for controller, logs in (("LQR", lqr_logs), ("MPC", mpc_logs)):
             if name in logs:
                 rows.append(comparison_row(name, controller, logs[name], reference.dt, bounds))
@@ -433,9 +460,8 @@ def run(
         summary = log.extras["summary"]
         if summary["fallback_count"]:
             problems.append(f"MPC {name}: {summary['fallback_count']} fallback inputs")
-        if scenarios[name]["saturated"] and (
-            log.u.min() < u_bounds[0] or log.u.max() > u_bounds[1]
-        ):
+        bounds = _scenario_bounds(scenarios[name], u_bounds)
+        if bounds is not None and (log.u.min() < bounds[0] or log.u.max() > bounds[1]):
             problems.append(f"MPC {name} left the input bounds")
     if min(margins) <= 0.0:
         problems.append(
