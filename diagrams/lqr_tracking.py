@@ -3,9 +3,11 @@
 `build_lqr_tracking_diagram` computes the TVLQR gains along the reference
 (`flexarm_drake.lqr.tvlqr_gains`) and wires a `TimeVaryingLqrController` into the
 shared tracking diagram (`diagrams.tracking`): reference sources, the FlexibleArm,
-the measurement noise, the controller, an optional saturation, and the loggers.
-`run` adds the seed's disturbances (initial-state perturbation, sensor noise) and
-simulates it, returning a `TrackingLog`.
+the measurement noise, the controller (its torque clipped to the input bounds of its
+Context), and the loggers. Build it once and run it with
+`diagrams.tracking.simulate_tracking` for every scenario; `run` is the one-run
+shortcut: it builds the diagram and simulates it under the seed's disturbances
+(initial-state perturbation, sensor noise), returning a `TrackingLog`.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
-    scenario_disturbances,
+    perturbed_initial_state,
     simulate_tracking,
 )
 from flexarm_drake.controllers import TimeVaryingLqrController
@@ -57,7 +59,6 @@ def build_lqr_tracking_diagram(
     R=None,
     QT=None,
     plant=None,
-    noise_samples=None,
     u_bounds=None,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
@@ -71,7 +72,9 @@ def build_lqr_tracking_diagram(
         Precomputed gains (reused across scenarios); None computes them from Q, R, QT.
     Q, R, QT
         Weights for `tvlqr_gains` (None: the seed's Q and R, the DARE terminal weight).
-    plant, noise_samples, u_bounds, meshcat, visualization_period
+    u_bounds : (float, float), optional
+        The controller's default torque limits [N m] (a run may set others).
+    plant, meshcat, visualization_period
         As for `diagrams.tracking.build_tracking_diagram`.
 
     Returns
@@ -81,13 +84,13 @@ def build_lqr_tracking_diagram(
     reference = as_tracking_reference(reference)
     if gains is None:
         gains = compute_gains(reference, Q=Q, R=R, QT=QT)
-    controller = TimeVaryingLqrController(gains.K, reference.x_ref, reference.u_ref, reference.dt)
+    controller = TimeVaryingLqrController(
+        gains.K, reference.x_ref, reference.u_ref, reference.dt, u_bounds=u_bounds
+    )
     return build_tracking_diagram(
         reference,
         controller,
         plant=plant,
-        noise_samples=noise_samples,
-        u_bounds=u_bounds,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )
@@ -100,6 +103,7 @@ def run(
     measurement_noise: float = 0.0,
     seed: int = DEFAULT_SEED,
     plant=None,
+    plant_params=None,
     Q=None,
     R=None,
     QT=None,
@@ -124,12 +128,14 @@ def run(
     seed : int
         Seed of both random streams (see `flexarm_drake.noise`).
     plant : FlexibleArm, optional
-        A fresh plant overriding the model (other parameters, or time_step=0 for a
-        continuous plant); None simulates the reference's own discrete model.
+        A fresh plant overriding the model (time_step=0 for a continuous plant); None
+        simulates the reference's own discrete model.
+    plant_params : ArmParameters, optional
+        The simulated plant's parameters (a model mismatch); None: the plant's own.
     Q, R, QT
         Weights of the gains (None: the seed's, with the DARE terminal weight).
     u_bounds : (float, float), optional
-        Torque limits applied by a Saturation block [N m].
+        Torque limits [N m] the controller's output is clipped to.
     gains : LqrGains, optional
         Precomputed gains; overrides Q, R, QT.
     x0_noise_gain : float
@@ -150,13 +156,7 @@ def run(
         On a bad reference, weights, noise level, seed, plant or bounds.
     """
     reference = as_tracking_reference(reference)
-    x0, noise_samples = scenario_disturbances(
-        reference,
-        x0_noise_level=x0_noise_level,
-        measurement_noise=measurement_noise,
-        seed=seed,
-        x0_noise_gain=x0_noise_gain,
-    )
+    x0 = perturbed_initial_state(reference, x0_noise_level, seed=seed, gain=x0_noise_gain)
     tracking = build_lqr_tracking_diagram(
         reference,
         gains=gains,
@@ -164,9 +164,15 @@ def run(
         R=R,
         QT=QT,
         plant=plant,
-        noise_samples=noise_samples,
         u_bounds=u_bounds,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )
-    return simulate_tracking(tracking, x0, on_progress=on_progress)
+    return simulate_tracking(
+        tracking,
+        x0,
+        measurement_noise=measurement_noise,
+        noise_seed=seed,
+        plant_params=plant_params,
+        on_progress=on_progress,
+    )

@@ -5,24 +5,29 @@ through Drake's MathematicalProgram, see `flexarm_drake.mpc`) into the shared tr
 diagram (`diagrams.tracking`): reference sources, the FlexibleArm, the measurement
 noise, the controller and the loggers. The input bounds are constraints of the QP, not
 a Saturation block: the torque the plant receives is the controller's own output, so
-the logs show whether the MPC keeps the bounds. `run` adds the seed's disturbances
-(initial-state perturbation, sensor noise), simulates it and returns a `TrackingLog`
-whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
+the logs show whether the MPC keeps the bounds. The controller's "solve_record"
+output is logged with the other signals; `mpc_run_log` turns a run's log into a
+`TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
+Build the diagram once and run it with `simulate_mpc_tracking` for every scenario;
+`run` is the one-run shortcut under the seed's disturbances.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 from diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
-    scenario_disturbances,
+    perturbed_initial_state,
     simulate_tracking,
 )
 from flexarm_drake.mpc import (
     DEFAULT_HORIZON,
     CondensedTrackingQp,
     MpcController,
+    records_from_log,
 )
 from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 from flexarm_drake.tracking import TrackingLog, as_tracking_reference
@@ -42,7 +47,6 @@ def build_mpc_tracking_diagram(
     condensed: CondensedTrackingQp | None = None,
     solver_options=None,
     plant=None,
-    noise_samples=None,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
@@ -55,13 +59,12 @@ def build_mpc_tracking_diagram(
     condensed, solver_options
         As for `flexarm_drake.mpc.MpcController` (``condensed`` reuses precomputed QP
         data across scenarios; it must belong to ``reference``).
-    plant, noise_samples, meshcat, visualization_period
+    plant, meshcat, visualization_period
         As for `diagrams.tracking.build_tracking_diagram`.
 
     Returns
     -------
     TrackingDiagram
-        Its ``u_bounds`` is None (no Saturation block); the controller holds the bounds.
     """
     reference = as_tracking_reference(reference)
     if condensed is not None and condensed.reference is not reference:
@@ -88,14 +91,20 @@ def build_mpc_tracking_diagram(
         reference,
         controller,
         plant=plant,
-        noise_samples=noise_samples,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )
 
 
-def _records(tracking: TrackingDiagram, context):
-    return tracking.controller.solve_records().as_mapping()
+def mpc_run_log(log: TrackingLog) -> TrackingLog:
+    """``log`` with its logged "solve_record" replaced by the `MpcSolveRecords` mapping."""
+    records = records_from_log(log.extras["solve_record"])
+    return dataclasses.replace(log, extras=records.as_mapping())
+
+
+def simulate_mpc_tracking(tracking: TrackingDiagram, x0, **conditions) -> TrackingLog:
+    """`diagrams.tracking.simulate_tracking` of an MPC diagram, records in ``extras``."""
+    return mpc_run_log(simulate_tracking(tracking, x0, **conditions))
 
 
 def run(
@@ -107,6 +116,7 @@ def run(
     measurement_noise: float = 0.0,
     seed: int = DEFAULT_SEED,
     plant=None,
+    plant_params=None,
     Q=None,
     R=None,
     terminal="lqr",
@@ -130,8 +140,8 @@ def run(
         Prediction steps (the seed's 400).
     u_bounds : (float, float), optional
         Torque limits [N m], constraints of the QP.
-    x0_noise_level, measurement_noise, seed, plant, x0_noise_gain, on_progress, meshcat,
-    visualization_period
+    x0_noise_level, measurement_noise, seed, plant, plant_params, x0_noise_gain,
+    on_progress, meshcat, visualization_period
         As for `diagrams.lqr_tracking.run`.
     Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
         As for `flexarm_drake.mpc.MpcController` (None weights: the seed's MPC weights
@@ -148,13 +158,7 @@ def run(
         On a bad reference, weights, horizon, bounds, noise level, seed or plant.
     """
     reference = as_tracking_reference(reference)
-    x0, noise_samples = scenario_disturbances(
-        reference,
-        x0_noise_level=x0_noise_level,
-        measurement_noise=measurement_noise,
-        seed=seed,
-        x0_noise_gain=x0_noise_gain,
-    )
+    x0 = perturbed_initial_state(reference, x0_noise_level, seed=seed, gain=x0_noise_gain)
     tracking = build_mpc_tracking_diagram(
         reference,
         horizon=horizon,
@@ -168,8 +172,14 @@ def run(
         condensed=condensed,
         solver_options=solver_options,
         plant=plant,
-        noise_samples=noise_samples,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )
-    return simulate_tracking(tracking, x0, extras=_records, on_progress=on_progress)
+    return simulate_mpc_tracking(
+        tracking,
+        x0,
+        measurement_noise=measurement_noise,
+        noise_seed=seed,
+        plant_params=plant_params,
+        on_progress=on_progress,
+    )

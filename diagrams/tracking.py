@@ -1,17 +1,22 @@
 """The closed-loop tracking diagram shared by the LQR and MPC studies (optionally shown
 and recorded in Meshcat).
 
-    x_ref, u_ref TrajectorySources ----------------------------> reference loggers
-    FlexibleArm "state" -> MeasurementNoise -> controller -> [Saturation] -> [ZeroOrderHold]
-          ^                                                                       |
-          +------------------------------ "torque" -------------------------------+
+    x_ref, u_ref TrajectorySources -------------------------------> reference loggers
+    FlexibleArm "state" -> MeasurementNoise -> controller -> [ZeroOrderHold]
+          ^                                                        |
+          +------------------------ "torque" ----------------------+
 
-`build_tracking_diagram` wires any controller with an input port "measured_state" and
-an output port "torque" (the TVLQR block, the MPC block) to the plant, the sensor
-noise, an optional input saturation, and `VectorLogSink`s of the true state, the
-measured state, the applied torque and the reference, all sampled at the reference's
-t_k = k dt. `simulate_tracking` runs it from a given initial state and returns a
-`TrackingLog`.
+`build_tracking_diagram` wires any controller with an input port "measured_state", an
+output port "torque" and input bounds in its Context (the TVLQR block, the MPC block)
+to the plant, the sensor noise, and `VectorLogSink`s of the true state, the measured
+state, the applied torque, the reference and every other output of the controller
+(the MPC's solve records), all sampled at the reference's t_k = k dt.
+
+A built diagram is run any number of times: everything a run changes is Context data.
+`set_run_conditions` writes one run's initial state, sensor noise (level and seed),
+plant parameters (a model mismatch) and input bounds into a Context;
+`simulate_tracking` does that in a new `Simulator` and returns a `TrackingLog`; two
+Simulators of one diagram are independent.
 
 Timing. A discrete plant updates at t_k (offset 0) with the torque evaluated at t_k
 from its state x[k], so x[k+1] = f(x[k], u[k]) exactly as the discrete model. The
@@ -31,21 +36,18 @@ import types
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import (
-    LogVectorOutput,
-    Saturation,
-    TrajectorySource,
-    ZeroOrderHold,
-)
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, ZeroOrderHold
 
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.noise import (
+    DEFAULT_PERTURBATION_GAIN,
+    DEFAULT_SEED,
     MeasurementNoise,
-    check_noise_level,
     check_seed,
     initial_state_perturbation,
     measurement_noise_samples,
 )
+from flexarm_drake.params import ArmParameters
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.signals import centered_hold_trajectory
 from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metrics
@@ -63,28 +65,6 @@ DEFAULT_VISUALIZATION_PERIOD = 1.0 / 32.0
 PROGRESS_CHUNK_S = 1.0
 
 
-def check_input_bounds(u_bounds) -> tuple[float, float] | None:
-    """Return ``u_bounds`` as (u_min, u_max) floats, or None for no bounds.
-
-    Raises
-    ------
-    ValueError
-        Unless ``u_bounds`` is None or a pair of numbers with u_min < u_max (either may
-        be infinite).
-    """
-    if u_bounds is None:
-        return None
-    try:
-        u_min, u_max = (float(value) for value in u_bounds)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"u_bounds must be None or a pair (u_min, u_max) in N m; got {u_bounds!r}"
-        ) from None
-    if math.isnan(u_min) or math.isnan(u_max) or not u_min < u_max:
-        raise ValueError(f"u_bounds must satisfy u_min < u_max; got {u_bounds!r}")
-    return u_min, u_max
-
-
 @dataclasses.dataclass(frozen=True)
 class TrackingDiagram:
     """A built tracking diagram and handles to the systems a run needs.
@@ -94,12 +74,12 @@ class TrackingDiagram:
     diagram : pydrake.systems.framework.Diagram
     plant : FlexibleArm
     controller : LeafSystem
-        The feedback block ("measured_state" -> "torque").
+        The feedback block ("measured_state" -> "torque", bounds in its Context).
     noise : MeasurementNoise
     loggers : Mapping
-        VectorLogSinks by signal name: "x", "x_meas", "u", "x_ref", "u_ref".
+        VectorLogSinks by signal name: "x", "x_meas", "u", "x_ref", "u_ref", and one
+        per other output port of the controller, under the port's name.
     reference : TrackingReference
-    u_bounds : tuple of float or None
     visualization : ArmVisualization or None
         The Meshcat visualization of the plant and of the reference ghost, when the
         diagram was built with a Meshcat.
@@ -111,8 +91,12 @@ class TrackingDiagram:
     noise: object
     loggers: types.MappingProxyType
     reference: TrackingReference
-    u_bounds: tuple[float, float] | None
     visualization: ArmVisualization | None = None
+
+    @property
+    def u_bounds(self) -> tuple[float, float] | None:
+        """The controller's default input bounds (those of a new Context), or None."""
+        return self.controller.u_bounds
 
 
 def default_plant(reference: TrackingReference):
@@ -125,8 +109,6 @@ def build_tracking_diagram(
     controller,
     *,
     plant=None,
-    noise_samples=None,
-    u_bounds=None,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
@@ -136,15 +118,12 @@ def build_tracking_diagram(
     ----------
     reference : TrackingReference
     controller : LeafSystem
-        A fresh system with input port "measured_state" (4) and output "torque" (1).
+        A fresh system with input port "measured_state" (4), output "torque" (1) and
+        the methods ``set_input_bounds(context, bounds)`` and ``validate_context``.
     plant : FlexibleArm, optional
         The simulated plant (a fresh instance: a Drake system belongs to one diagram).
         None means `default_plant(reference)`. A discrete plant must step at the
         reference's dt; time_step 0 gives a continuous plant behind a zero-order hold.
-    noise_samples : array_like, shape (4, TT), optional
-        Measurement noise per sample; None means none (zeros).
-    u_bounds : (float, float), optional
-        Torque limits (u_min, u_max) [N m], applied by a Saturation block.
     meshcat : pydrake.geometry.Meshcat, optional
         Show the arm (posed from the plant's "state" output) and a ghost of the
         reference in Meshcat while simulating; `simulate_tracking` records it.
@@ -158,10 +137,8 @@ def build_tracking_diagram(
     Raises
     ------
     ValueError
-        On a plant that is not a FlexibleArm or steps at another rate, noise samples of
-        the wrong shape, or invalid bounds.
+        On a plant that is not a FlexibleArm or steps at another rate.
     """
-    bounds = check_input_bounds(u_bounds)
     if plant is None:
         plant = default_plant(reference)
     if not isinstance(plant, FlexibleArm):
@@ -171,12 +148,6 @@ def build_tracking_diagram(
             f"a discrete plant must step at the reference's dt = {reference.dt:g} s; got "
             f"time_step = {plant.time_step:g} s (use time_step=0 for a continuous plant)"
         )
-    shape = (NUM_STATES, reference.num_steps)
-    if noise_samples is None:
-        noise_samples = np.zeros(shape)
-    noise_samples = np.asarray(noise_samples, dtype=float)
-    if noise_samples.shape != shape:
-        raise ValueError(f"noise_samples must have shape {shape}; got {noise_samples.shape}")
 
     dt = reference.dt
     builder = DiagramBuilder()
@@ -187,19 +158,13 @@ def build_tracking_diagram(
     u_ref_source = builder.AddNamedSystem(
         "u_ref", TrajectorySource(centered_hold_trajectory(reference.u_ref, dt))
     )
-    noise = builder.AddSystem(MeasurementNoise(noise_samples, dt))
+    noise = builder.AddSystem(MeasurementNoise(NUM_STATES, reference.num_steps, dt))
     builder.AddSystem(controller)
     builder.Connect(plant.get_state_output_port(), noise.GetInputPort("state"))
     builder.Connect(
         noise.GetOutputPort("measured_state"), controller.GetInputPort("measured_state")
     )
     torque = controller.GetOutputPort("torque")
-    if bounds is not None:
-        saturation = builder.AddNamedSystem(
-            "saturation", Saturation(np.array([bounds[0]]), np.array([bounds[1]]))
-        )
-        builder.Connect(torque, saturation.get_input_port())
-        torque = saturation.get_output_port()
     applied = torque
     if not plant.is_discrete:
         hold = builder.AddNamedSystem("zero_order_hold", ZeroOrderHold(dt, NUM_INPUTS))
@@ -216,6 +181,10 @@ def build_tracking_diagram(
         "x_ref": x_ref_source.get_output_port(),
         "u_ref": u_ref_source.get_output_port(),
     }
+    for index in range(controller.num_output_ports()):
+        port = controller.get_output_port(index)
+        if port.get_name() != "torque":
+            logged_ports[port.get_name()] = port
     loggers = {}
     for name, port in logged_ports.items():
         logger = LogVectorOutput(port, builder, dt)
@@ -240,67 +209,168 @@ def build_tracking_diagram(
         noise=noise,
         loggers=types.MappingProxyType(loggers),
         reference=reference,
-        u_bounds=bounds,
         visualization=visualization,
     )
 
 
-def scenario_disturbances(
+def perturbed_initial_state(
     reference: TrackingReference,
-    *,
     x0_noise_level: float,
-    measurement_noise: float,
-    seed: int,
-    x0_noise_gain: float,
-):
-    """The seed's disturbances of one run: its initial state and its sensor noise.
-
-    Parameters
-    ----------
-    reference : TrackingReference
-    x0_noise_level, x0_noise_gain : float
-        Level and gain of `flexarm_drake.noise.initial_state_perturbation`.
-    measurement_noise : float
-        Fraction of `flexarm_drake.noise.measurement_noise_samples`; 0 for none.
-    seed : int
-        Seed of both random streams.
-
-    Returns
-    -------
-    x0 : numpy.ndarray, shape (4,)
-        x_ref[:, 0] plus the perturbation.
-    noise_samples : numpy.ndarray, shape (4, TT)
+    *,
+    seed: int = DEFAULT_SEED,
+    gain: float = DEFAULT_PERTURBATION_GAIN,
+) -> np.ndarray:
+    """The seed's perturbed initial state x_ref[:, 0] + `initial_state_perturbation`.
 
     Raises
     ------
     ValueError
-        On a negative or non-finite level, fraction or gain, or a bad seed (naming it).
+        On a negative or non-finite level or gain, or a bad seed (naming it).
     """
-    x0_noise_level = check_noise_level(x0_noise_level, "x0_noise_level")
-    measurement_noise = check_noise_level(measurement_noise, "measurement_noise")
-    x0_noise_gain = check_noise_level(x0_noise_gain, "x0_noise_gain")
-    seed = check_seed(seed)
-    x0 = reference.x_ref[:, 0] + initial_state_perturbation(
-        reference.x_ref, x0_noise_level, seed=seed, gain=x0_noise_gain
+    return reference.x_ref[:, 0] + initial_state_perturbation(
+        reference.x_ref, x0_noise_level, seed=seed, gain=gain
     )
-    noise_samples = measurement_noise_samples(reference.x_ref, measurement_noise, seed=seed)
-    return x0, noise_samples
 
 
-def simulate_tracking(
-    tracking: TrackingDiagram, x0, *, extras=None, on_progress=None
-) -> TrackingLog:
-    """Simulate a tracking diagram from ``x0`` over the reference's duration.
+def set_run_conditions(
+    tracking: TrackingDiagram,
+    context,
+    x0,
+    *,
+    measurement_noise: float = 0.0,
+    noise_seed: int = DEFAULT_SEED,
+    plant_params: ArmParameters | None = None,
+    u_bounds=None,
+) -> None:
+    """Write one run's conditions into ``context``, a root context of the diagram.
 
     Parameters
     ----------
     tracking : TrackingDiagram
-        A diagram from `build_tracking_diagram` (simulated once; build a new one per run).
+    context : pydrake.systems.framework.Context
+        A context of ``tracking.diagram`` (e.g. ``Simulator.get_mutable_context()``).
     x0 : array_like, shape (4,)
         Initial state of the plant.
-    extras : callable, optional
-        Called with (tracking, root context) after the run; its mapping is stored in
-        `TrackingLog.extras` (for controller-specific records).
+    measurement_noise : float
+        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
+    noise_seed : int
+        Seed of the noise stream (`flexarm_drake.noise.measurement_noise_samples`).
+    plant_params : ArmParameters, optional
+        The simulated plant's parameters (the controllers keep their nominal model);
+        None means the plant's construction-time parameters.
+    u_bounds : (float, float), optional
+        Input bounds of this run [N m]; None means the controller's defaults, and
+        (-inf, inf) none.
+
+    Raises
+    ------
+    ValueError
+        On any bad value, naming it, before anything is changed in ``context``.
+    """
+    reference = tracking.reference
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be a finite vector of shape (4,); got {x0!r}")
+    noise_seed = check_seed(noise_seed)
+    samples = measurement_noise_samples(reference.x_ref, measurement_noise, seed=noise_seed)
+    if plant_params is None:
+        plant_params = tracking.plant.params
+    if not isinstance(plant_params, ArmParameters):
+        raise ValueError(
+            f"plant_params must be an ArmParameters or None; got {type(plant_params).__name__}"
+        )
+    controller = tracking.controller
+    controller_context = controller.GetMyMutableContextFromRoot(context)
+    bounds = controller.u_bounds if u_bounds is None else u_bounds
+    # Checked on a scratch context first, so that a bad value changes nothing.
+    controller.set_input_bounds(controller.CreateDefaultContext(), bounds)
+
+    controller.set_input_bounds(controller_context, bounds)
+    plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
+    tracking.plant.set_parameters(plant_context, plant_params)
+    tracking.plant.set_state(plant_context, x0)
+    tracking.noise.set_samples(tracking.noise.GetMyMutableContextFromRoot(context), samples)
+
+
+def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
+    """Raise ValueError if ``context`` holds values no run may start from.
+
+    Checks the plant's parameters (a negative mass, NaN, ... set directly in the
+    Context), the controller's bounds and the plant's state.
+    """
+    tracking.plant.validate_parameters(tracking.plant.GetMyContextFromRoot(context))
+    tracking.controller.validate_context(tracking.controller.GetMyContextFromRoot(context))
+    plant_context = tracking.plant.GetMyContextFromRoot(context)
+    state = (
+        plant_context.get_discrete_state_vector()
+        if tracking.plant.is_discrete
+        else plant_context.get_continuous_state_vector()
+    ).CopyToVector()
+    if not np.all(np.isfinite(state)):
+        raise ValueError(f"the plant's initial state must be finite; got {state!r}")
+
+
+def read_tracking_log(tracking: TrackingDiagram, context, *, wall_time_s: float = 0.0):
+    """The `TrackingLog` of the run recorded in ``context`` (after the simulation).
+
+    Controller outputs other than the torque are in ``extras`` by port name, as
+    (n, TT) arrays.
+
+    Raises
+    ------
+    RuntimeError
+        If the loggers did not record one sample per reference sample.
+    FloatingPointError
+        If the state became non-finite.
+    """
+    reference = tracking.reference
+    logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}
+    t = logs["x"].sample_times().copy()
+    if t.shape != (reference.num_steps,):
+        raise RuntimeError(f"expected {reference.num_steps} logged samples, got {t.shape[0]}")
+    signals = {name: log.data().copy() for name, log in logs.items()}
+    if not np.all(np.isfinite(signals["x"])):
+        raise FloatingPointError("the closed loop diverged to a non-finite state")
+    metrics = tracking_metrics(signals["x"], signals["u"], reference.x_ref, reference.u_ref)
+    main = ("x", "x_meas", "u", "x_ref", "u_ref")
+    extras = {name: data for name, data in signals.items() if name not in main}
+    return TrackingLog(
+        t=t,
+        x=signals["x"],
+        x_meas=signals["x_meas"],
+        u=signals["u"],
+        x_ref=signals["x_ref"],
+        u_ref=signals["u_ref"],
+        metrics=metrics,
+        x0=signals["x"][:, 0].copy(),
+        wall_time_s=wall_time_s,
+        extras=types.MappingProxyType(extras),
+    )
+
+
+def simulate_tracking(
+    tracking: TrackingDiagram,
+    x0,
+    *,
+    measurement_noise: float = 0.0,
+    noise_seed: int = DEFAULT_SEED,
+    plant_params: ArmParameters | None = None,
+    u_bounds=None,
+    on_progress=None,
+) -> TrackingLog:
+    """Simulate a tracking diagram from ``x0`` over the reference's duration.
+
+    The diagram may be simulated any number of times; each call uses a new
+    `Simulator` and Context (see `set_run_conditions` for the arguments).
+
+    Parameters
+    ----------
+    tracking : TrackingDiagram
+        A diagram from `build_tracking_diagram`.
+    x0 : array_like, shape (4,)
+        Initial state of the plant.
+    measurement_noise, noise_seed, plant_params, u_bounds
+        As for `set_run_conditions`.
     on_progress : callable(t), optional
         Called with the simulated time after every second of it (for progress bars).
 
@@ -311,6 +381,8 @@ def simulate_tracking(
 
     Raises
     ------
+    ValueError
+        On bad run conditions, before anything is simulated.
     RuntimeError
         If the loggers did not record one sample per reference sample.
     FloatingPointError
@@ -319,7 +391,16 @@ def simulate_tracking(
     reference = tracking.reference
     simulator = Simulator(tracking.diagram)
     context = simulator.get_mutable_context()
-    tracking.plant.set_state(tracking.plant.GetMyContextFromRoot(context), x0)
+    set_run_conditions(
+        tracking,
+        context,
+        x0,
+        measurement_noise=measurement_noise,
+        noise_seed=noise_seed,
+        plant_params=plant_params,
+        u_bounds=u_bounds,
+    )
+    validate_run_conditions(tracking, context)
     if not tracking.plant.is_discrete:
         integrator = ResetIntegratorFromFlags(simulator, CONTINUOUS_INTEGRATOR, reference.dt)
         integrator.set_target_accuracy(CONTINUOUS_ACCURACY)
@@ -339,25 +420,4 @@ def simulate_tracking(
     if tracking.visualization is not None:
         tracking.visualization.visualizer.StopRecording()
         tracking.visualization.visualizer.PublishRecording()
-
-    logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}
-    t = logs["x"].sample_times().copy()
-    if t.shape != (reference.num_steps,):
-        raise RuntimeError(f"expected {reference.num_steps} logged samples, got {t.shape[0]}")
-    signals = {name: log.data().copy() for name, log in logs.items()}
-    if not np.all(np.isfinite(signals["x"])):
-        raise FloatingPointError("the closed loop diverged to a non-finite state")
-    metrics = tracking_metrics(signals["x"], signals["u"], reference.x_ref, reference.u_ref)
-    records = {} if extras is None else dict(extras(tracking, context))
-    return TrackingLog(
-        t=t,
-        x=signals["x"],
-        x_meas=signals["x_meas"],
-        u=signals["u"],
-        x_ref=signals["x_ref"],
-        u_ref=signals["u_ref"],
-        metrics=metrics,
-        x0=np.array(x0, dtype=float).reshape(NUM_STATES),
-        wall_time_s=wall_time,
-        extras=types.MappingProxyType(records),
-    )
+    return read_tracking_log(tracking, context, wall_time_s=wall_time)

@@ -1,7 +1,10 @@
 """Feedback controllers of the tracking study as Drake LeafSystems.
 
-Every controller here has the same interface, so the tracking diagrams can swap them:
-an input port "measured_state" (size 4) and an output port "torque" (size 1).
+The tracking controllers (this TVLQR block and `flexarm_drake.mpc.MpcController`)
+share one interface, so the tracking diagrams can swap them: an input port
+"measured_state" (size 4), an output port "torque" (size 1), and input bounds that are
+a numeric parameter of the Context (`set_input_bounds`), so one built diagram runs
+bounded and unbounded scenarios.
 
 `TimeVaryingLqrController` applies the time-varying LQR law
 u = u_ref[k] + K[k] (x_meas - x_ref[k]) with the gains of `flexarm_drake.lqr.tvlqr_gains`.
@@ -11,7 +14,8 @@ k = round(t / dt), clamped to the last sample after the end of the reference. Ro
 Drake evaluates the system, which are k dt up to rounding. The torque is a
 direct-feedthrough output without state of its own; in the diagrams it is evaluated at
 the plant's periodic update at t_k, so the plant steps with the torque computed from
-the state at t_k, as the discrete model x[k+1] = f(x[k], u[k]) prescribes.
+the state at t_k, as the discrete model x[k+1] = f(x[k], u[k]) prescribes. The torque
+is clipped to the Context's bounds: the TVLQR law behind an actuator limit.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, check_dt
 from flexarm_drake.lqr import check_reference
+from flexarm_drake.signals import check_input_bounds
 
 
 class TimeVaryingLqrController(LeafSystem):
@@ -36,18 +41,22 @@ class TimeVaryingLqrController(LeafSystem):
         Reference torques [N m].
     dt : float
         Sample period [s].
+    u_bounds : (float, float), optional
+        Default torque limits (u_min, u_max) [N m] the output is clipped to; None
+        means none. A numeric parameter of the Context (`set_input_bounds`).
 
     Raises
     ------
     ValueError
-        If the shapes disagree, a value is not finite, or dt is not positive.
+        If the shapes disagree, a value is not finite, dt is not positive, or the
+        bounds are malformed.
 
     Notes
     -----
     Ports: input "measured_state" (4), output "torque" (1, direct feedthrough).
     """
 
-    def __init__(self, K, x_ref, u_ref, dt: float):
+    def __init__(self, K, x_ref, u_ref, dt: float, *, u_bounds=None):
         LeafSystem.__init__(self)
         x_ref, u_ref = check_reference(x_ref, u_ref)
         K = np.asarray(K, dtype=float)
@@ -73,7 +82,10 @@ class TimeVaryingLqrController(LeafSystem):
         for array in (self._gains, self._x_ref, self._u_ref, self._gain_times_x_ref):
             array.setflags(write=False)
         self._rate = 1.0 / self._dt
+        self._u_bounds = check_input_bounds(u_bounds)
+        default_bounds = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
         self.set_name("tvlqr_controller")
+        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default_bounds)))
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
         )
@@ -89,6 +101,34 @@ class TimeVaryingLqrController(LeafSystem):
         """K as a (TT, 4) array (the single input's row of each gain), read-only."""
         return self._gains
 
+    @property
+    def u_bounds(self) -> tuple[float, float] | None:
+        """The default input bounds (those of a new Context), or None."""
+        return self._u_bounds
+
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
+        values = context.get_numeric_parameter(self._bounds_index).value()
+        return float(values[0]), float(values[1])
+
+    def set_input_bounds(self, context, u_bounds) -> None:
+        """Set the input bounds of ``context``; None removes them.
+
+        Raises
+        ------
+        ValueError
+            Unless u_bounds is None or a pair with u_min < u_max.
+        """
+        bounds = check_input_bounds(u_bounds)
+        values = (-np.inf, np.inf) if bounds is None else bounds
+        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
+            np.array(values, dtype=float)
+        )
+
+    def validate_context(self, context) -> None:
+        """Raise ValueError if the bounds ``context`` holds are unusable."""
+        check_input_bounds(self.input_bounds(context))
+
     def get_measured_state_input_port(self):
         return self._measured_state
 
@@ -101,4 +141,6 @@ class TimeVaryingLqrController(LeafSystem):
         if k >= self._num_samples:
             k = self._num_samples - 1
         x = self._measured_state.Eval(context)
-        output.SetAtIndex(0, self._u_ref[k] + (self._gains[k].dot(x) - self._gain_times_x_ref[k]))
+        u = self._u_ref[k] + (self._gains[k].dot(x) - self._gain_times_x_ref[k])
+        u_min, u_max = context.get_numeric_parameter(self._bounds_index).value()
+        output.SetAtIndex(0, min(max(u, u_min), u_max))

@@ -46,7 +46,8 @@ How it is made fast (the seed's cvxpy MPC took about 45 ms per solve):
 If a solve fails (infeasible state bounds, iteration limit, anything but a solution
 found) the controller applies the previous plan's input for the current sample (u_ref
 where no plan covers it), clipped to the input bounds, counts the event and keeps the
-plan; it never outputs NaN. Every solve is recorded (`MpcSolveRecords`).
+plan; it never outputs NaN. Every solve is recorded: the "solve_record" output port,
+logged like any signal and read back with `records_from_log` (`MpcSolveRecords`).
 """
 
 from __future__ import annotations
@@ -58,8 +59,9 @@ import types
 
 import numpy as np
 from numba import njit
+from pydrake.common.value import AbstractValue
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
 from flexarm_drake.lqr import check_input_weight, check_state_weight, tvlqr_gains
@@ -330,24 +332,6 @@ def _block_end_maps_kernel(A, B, k, block_of_step, block_lengths, num_blocks, N)
                     G[block, r, c] = current[r, 4 + c]
             block += 1
     return Phi, G
-
-
-@njit(cache=True)
-def _block_input_bounds_kernel(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T):
-    """Box of the block inputs for every start k: the intersection over each block of
-    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
-    lower = np.full((T, num_blocks), -np.inf)
-    upper = np.full((T, num_blocks), np.inf)
-    for k in range(T):
-        for j in range(N):
-            b = block_of_step[j]
-            low = u_min - u_ref_ext[k + j]
-            high = u_max - u_ref_ext[k + j]
-            if low > lower[k, b]:
-                lower[k, b] = low
-            if high < upper[k, b]:
-                upper[k, b] = high
-    return lower, upper
 
 
 # ----------------------------------------------------------------------------------
@@ -647,6 +631,74 @@ def check_bounds_pair(bounds, name: str, size: int):
     return lower, upper
 
 
+# Layout of the "solve_record" output port (one entry per control sample).
+RECORD_FIELDS = (
+    "solved",
+    "solve_time_s",
+    "osqp_run_time_s",
+    "iterations",
+    "status",
+    "fallback",
+    "bound_violation",
+    "u_command",
+)
+
+
+def records_from_log(data) -> MpcSolveRecords:
+    """`MpcSolveRecords` from the logged "solve_record" port, data (8, TT)."""
+    data = np.asarray(data, dtype=float)
+    if data.ndim != 2 or data.shape[0] != len(RECORD_FIELDS):
+        raise ValueError(
+            f"solve record data must have shape ({len(RECORD_FIELDS)}, TT); got {data.shape}"
+        )
+    rows = dict(zip(RECORD_FIELDS, data))
+    return MpcSolveRecords(
+        solved=rows["solved"] > 0.5,
+        solve_time_s=rows["solve_time_s"].copy(),
+        osqp_run_time_s=rows["osqp_run_time_s"].copy(),
+        iterations=rows["iterations"].astype(np.int64),
+        status=rows["status"].astype(np.int64),
+        fallback=rows["fallback"] > 0.5,
+        bound_violation=rows["bound_violation"].copy(),
+        u_command=rows["u_command"].copy(),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcStep:
+    """What the controller does at one sample, a pure function of the Context.
+
+    Attributes
+    ----------
+    u : float
+        The torque [N m].
+    plan : numpy.ndarray or None
+        The new discrete state [k, v_0 .. v_{nb-1}] after a successful solve (the block
+        deviations v of the plan from sample k); None keeps the stored plan.
+    record : numpy.ndarray, shape (8,)
+        The "solve_record" output, in `RECORD_FIELDS` order.
+    """
+
+    u: float
+    plan: np.ndarray | None
+    record: np.ndarray
+
+
+def _block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps):
+    """max and min of u_ref[k + j] over the steps j of each block, for every start k.
+
+    Returns two arrays of shape (TT, nb): the input bounds of block b at start k are
+    u_min - max <= v_b <= u_max - min.
+    """
+    highest = np.empty((steps, len(block_lengths)))
+    lowest = np.empty((steps, len(block_lengths)))
+    for b, (start, length) in enumerate(zip(block_starts, block_lengths)):
+        windows = np.lib.stride_tricks.sliding_window_view(u_ref_extended, int(length))
+        highest[:, b] = windows[start : start + steps].max(axis=1)
+        lowest[:, b] = windows[start : start + steps].min(axis=1)
+    return highest, lowest
+
+
 class MpcController(LeafSystem):
     """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
 
@@ -657,7 +709,8 @@ class MpcController(LeafSystem):
     horizon, Q, R, terminal, move_blocks
         As for `condense_tracking_qp`.
     u_bounds : (float, float), optional
-        Torque limits (u_min, u_max) [N m], u_min < u_max; either may be infinite.
+        Default torque limits (u_min, u_max) [N m], u_min < u_max; either may be
+        infinite. They are a numeric parameter of the Context (`set_input_bounds`).
     x_bounds : (array_like (4,), array_like (4,)), optional
         State limits (x_min, x_max), imposed on the predicted states at the block ends.
     control_period : float, optional
@@ -679,11 +732,17 @@ class MpcController(LeafSystem):
 
     Notes
     -----
-    Ports: input "measured_state" (4), output "torque" (1, direct feedthrough). Like
-    `TimeVaryingLqrController` the torque at time t is computed from the measurement
-    at t for the sample k = round(t / dt); Drake caches the output, so there is one
-    solve per sample. The previous plan (warm start, fallback) and the records live in
-    the controller object: simulate a controller once (build a fresh one per run).
+    Ports: input "measured_state" (4); outputs "torque" (1, direct feedthrough) and
+    "solve_record" (8, `RECORD_FIELDS`: what the solve of the current sample did).
+
+    Everything that changes during a run is in the Context. The discrete state is the
+    last successful plan, [k, v_0 .. v_{nb-1}] (k = -1: none yet): the warm start and
+    the fallback. The input bounds are a numeric parameter. At time t the controller
+    computes, for the sample k = round(t / dt), one `MpcStep` from the time, the
+    measurement, the plan and the bounds (a cache entry, so the plant's update, the
+    torque logger and the record logger share one solve); a periodic discrete update
+    every dt stores the step's new plan. The plant's update at t_k and this update see
+    the same Context, so the torque applied at t_k is the solution for x[k].
     """
 
     def __init__(
@@ -704,112 +763,135 @@ class MpcController(LeafSystem):
         LeafSystem.__init__(self)
         bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
         self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
-        if condensed is None:
-            if reference is None:
-                raise ValueError("MpcController needs a reference or condensed data")
-            condensed = condense_tracking_qp(
-                reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
-            )
-        elif not isinstance(condensed, CondensedTrackingQp):
-            raise ValueError(
-                f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
-            )
-        self._data = condensed
-        reference = condensed.reference
+        self._data = self._condensed_data(
+            condensed, reference, horizon, Q, R, terminal, move_blocks
+        )
+        reference = self._data.reference
         self._dt = reference.dt
         self._num_samples = reference.num_steps
-        if control_period is None:
-            self._samples_per_solve = 1
-        else:
-            ratio = float(control_period) / self._dt
-            if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
-                ratio - round(ratio)
-            ) > 1e-9 * max(1.0, ratio):
-                raise ValueError(
-                    f"control_period must be a positive whole multiple of dt = "
-                    f"{self._dt:g} s; got {control_period!r}"
-                )
-            self._samples_per_solve = int(round(ratio))
+        self._samples_per_solve = self._check_control_period(control_period)
         self._x_ref = np.ascontiguousarray(reference.x_ref.T)
         self._u_ref = np.ascontiguousarray(reference.u_ref[0])
-        horizon = condensed.horizon
-        num_blocks = condensed.num_blocks
-
-        if bounds is None:
-            self._u_bounds = None
-            self._block_lower = self._block_upper = None
-        else:
-            self._u_bounds = (float(bounds[0][0]), float(bounds[1][0]))
-            lower, upper = _block_input_bounds_kernel(
-                condensed.u_ref_extended,
-                self._u_bounds[0],
-                self._u_bounds[1],
-                condensed.block_of_step,
-                num_blocks,
-                horizon,
-                self._num_samples,
-            )
-            empty = np.nonzero(np.any(lower > upper, axis=1))[0]
-            if empty.size:
-                raise ValueError(
-                    f"u_bounds {self._u_bounds} cannot be met by a move block of the horizon "
-                    f"starting at sample {empty[0]}: u_ref varies by more than "
-                    "u_max - u_min within the block (use shorter blocks or wider bounds)"
-                )
-            # In the scaled variables w = v / d.
-            self._block_lower = lower / condensed.variable_scales
-            self._block_upper = upper / condensed.variable_scales
-
-        # The QP, built once; each period only its coefficients change.
-        self._prog = MathematicalProgram()
-        self._v = self._prog.NewContinuousVariables(num_blocks, "v")
-        self._cost = self._prog.AddQuadraticCost(
-            condensed.hessians[0], np.zeros(num_blocks), self._v, is_convex=True
-        ).evaluator()
-        self._box = None
-        if bounds is not None:
-            self._box = self._prog.AddBoundingBoxConstraint(
-                self._block_lower[0], self._block_upper[0], self._v
-            ).evaluator()
-        self._state_constraint = None
-        if self._x_bounds is not None:
-            rows = NUM_STATES * num_blocks
-            self._state_constraint = self._prog.AddLinearConstraint(
-                np.zeros((rows, num_blocks)),
-                -np.inf * np.ones(rows),
-                np.inf * np.ones(rows),
-                self._v,
-            ).evaluator()
-            ends = condensed.block_starts + np.asarray(condensed.block_lengths)
-            self._block_end_steps = ends
+        self._block_lengths = np.asarray(self._data.block_lengths)
+        self._block_starts = self._data.block_starts
+        self._block_end_steps = self._block_starts + self._block_lengths
+        self._block_u_ref_max, self._block_u_ref_min = _block_reference_extrema(
+            self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
+        )
+        self._u_bounds = None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
+        default_bounds = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
+        self._check_reachable(default_bounds)
         self._solver = OsqpSolver()
         self._solver_options = (
-            default_solver_options() if solver_options is None else (solver_options)
+            default_solver_options() if solver_options is None else solver_options
         )
-        starts = condensed.block_starts
-        self._block_starts = starts
-        self._block_lengths = np.asarray(condensed.block_lengths)
-
-        # Memory of the last plan (per-step deviations du_j from sample plan_k) and records.
-        self._plan_k = -1
-        self._plan = np.zeros(horizon)
-        self._last_key = None
-        self._last_u = 0.0
-        self._records = _empty_records(self._num_samples)
+        self._build_programs()
 
         self.set_name("mpc_controller")
+        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default_bounds)))
+        num_blocks = self._data.num_blocks
+        self._plan_index = self.DeclareDiscreteState(
+            np.concatenate([[-1.0], np.zeros(num_blocks)])
+        )
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
         )
-        self.DeclareVectorOutputPort(
-            "torque",
-            BasicVector(NUM_INPUTS),
-            self._calc_torque,
+        self._step = self.DeclareCacheEntry(
+            description="mpc step",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_step
+            ),
             prerequisites_of_calc={
                 self.time_ticket(),
                 self.input_port_ticket(self._measured_state.get_index()),
+                self.xd_ticket(),
+                self.pn_ticket(),
             },
         )
+        step_ticket = {self._step.ticket()}
+        self.DeclareVectorOutputPort(
+            "torque", BasicVector(NUM_INPUTS), self._calc_torque, prerequisites_of_calc=step_ticket
+        )
+        self.DeclareVectorOutputPort(
+            "solve_record",
+            BasicVector(len(RECORD_FIELDS)),
+            self._calc_record,
+            prerequisites_of_calc=step_ticket,
+        )
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self._dt, offset_sec=0.0, update=self._store_plan
+        )
+
+    # -- construction helpers ---------------------------------------------------------
+
+    @staticmethod
+    def _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks):
+        if condensed is None:
+            if reference is None:
+                raise ValueError("MpcController needs a reference or condensed data")
+            return condense_tracking_qp(
+                reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
+            )
+        if not isinstance(condensed, CondensedTrackingQp):
+            raise ValueError(
+                f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
+            )
+        return condensed
+
+    def _check_control_period(self, control_period) -> int:
+        """Samples per solve for ``control_period`` (None: 1)."""
+        if control_period is None:
+            return 1
+        ratio = float(control_period) / self._dt
+        if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
+            ratio - round(ratio)
+        ) > 1e-9 * max(1.0, ratio):
+            raise ValueError(
+                f"control_period must be a positive whole multiple of dt = "
+                f"{self._dt:g} s; got {control_period!r}"
+            )
+        return int(round(ratio))
+
+    def _check_reachable(self, bounds) -> None:
+        """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
+        u_min, u_max = bounds
+        if not (u_min < u_max):
+            raise ValueError(f"u_bounds must satisfy u_min < u_max; got {bounds!r}")
+        empty = np.nonzero(
+            np.any(u_min - self._block_u_ref_max > u_max - self._block_u_ref_min, axis=1)
+        )[0]
+        if empty.size:
+            raise ValueError(
+                f"u_bounds {tuple(bounds)} cannot be met by a move block of the horizon "
+                f"starting at sample {empty[0]}: u_ref varies by more than "
+                "u_max - u_min within the block (use shorter blocks or wider bounds)"
+            )
+
+    def _build_programs(self) -> None:
+        """The QPs, built once: without and with the input box; solves only update them."""
+        num_blocks = self._data.num_blocks
+        self._programs = {}
+        for boxed in (False, True):
+            prog = MathematicalProgram()
+            v = prog.NewContinuousVariables(num_blocks, "v")
+            cost = prog.AddQuadraticCost(
+                self._data.hessians[0], np.zeros(num_blocks), v, is_convex=True
+            ).evaluator()
+            box = None
+            if boxed:
+                box = prog.AddBoundingBoxConstraint(
+                    -np.inf * np.ones(num_blocks), np.inf * np.ones(num_blocks), v
+                ).evaluator()
+            state_constraint = None
+            if self._x_bounds is not None:
+                rows = NUM_STATES * num_blocks
+                state_constraint = prog.AddLinearConstraint(
+                    np.zeros((rows, num_blocks)),
+                    -np.inf * np.ones(rows),
+                    np.inf * np.ones(rows),
+                    v,
+                ).evaluator()
+            self._programs[boxed] = _Program(prog, v, cost, box, state_constraint)
 
     # -- accessors ------------------------------------------------------------------
 
@@ -820,6 +902,7 @@ class MpcController(LeafSystem):
 
     @property
     def u_bounds(self) -> tuple[float, float] | None:
+        """The default input bounds (those of a new Context), or None."""
         return self._u_bounds
 
     @property
@@ -830,73 +913,114 @@ class MpcController(LeafSystem):
         return self._measured_state
 
     def get_torque_output_port(self):
-        return self.get_output_port(0)
+        return self.GetOutputPort("torque")
 
-    def last_plan(self) -> tuple[int, np.ndarray] | None:
-        """(k, du) of the last successful solve: du (N,) the planned u - u_ref[k + j]."""
-        if self._plan_k < 0:
+    def get_solve_record_output_port(self):
+        return self.GetOutputPort("solve_record")
+
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
+        values = context.get_numeric_parameter(self._bounds_index).value()
+        return float(values[0]), float(values[1])
+
+    def set_input_bounds(self, context, u_bounds) -> None:
+        """Set the input bounds of ``context``; None removes them.
+
+        Raises
+        ------
+        ValueError
+            On malformed bounds, or bounds a move block cannot meet.
+        """
+        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
+        values = (-np.inf, np.inf) if bounds is None else (bounds[0][0], bounds[1][0])
+        self._check_reachable(values)
+        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
+            np.array(values, dtype=float)
+        )
+
+    def validate_context(self, context) -> None:
+        """Raise ValueError if the bounds ``context`` holds are unusable."""
+        self._check_reachable(self.input_bounds(context))
+
+    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+        """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""
+        state = context.get_discrete_state(self._plan_index).value()
+        if state[0] < 0:
             return None
-        return self._plan_k, self._plan.copy()
-
-    def solve_records(self) -> MpcSolveRecords:
-        """Copies of the records of the run so far."""
-        return MpcSolveRecords(**{name: array.copy() for name, array in self._records.items()})
+        return int(state[0]), np.repeat(state[1:], self._block_lengths)
 
     # -- the law ----------------------------------------------------------------------
 
-    def _clip(self, u: float) -> float:
-        if self._u_bounds is None:
-            return u
-        return min(max(u, self._u_bounds[0]), self._u_bounds[1])
-
-    def _planned_deviation(self, k: int) -> float:
-        """du of the last plan for sample k (0, i.e. u_ref, where no plan covers it)."""
-        offset = k - self._plan_k
-        if self._plan_k < 0 or offset < 0 or offset >= self._plan.size:
+    def _planned_deviation(self, plan: np.ndarray, k: int) -> float:
+        """du of the stored plan for sample k (0, i.e. u_ref, where no plan covers it)."""
+        offset = k - int(plan[0])
+        if plan[0] < 0 or offset < 0 or offset >= self._data.horizon:
             return 0.0
-        return float(self._plan[offset])
+        return float(plan[1 + self._data.block_of_step[offset]])
 
-    def _initial_guess(self, k: int) -> np.ndarray | None:
-        """The last plan shifted to start at k, at the block starts, in scaled variables."""
-        if self._plan_k < 0:
+    def _initial_guess(self, plan: np.ndarray, k: int) -> np.ndarray | None:
+        """The stored plan shifted to start at k, at the block starts, scaled."""
+        if plan[0] < 0:
             return None
-        offsets = np.minimum(k - self._plan_k + self._block_starts, self._plan.size - 1)
-        return self._plan[offsets] / self._data.variable_scales[k]
+        offsets = np.minimum(k - int(plan[0]) + self._block_starts, self._data.horizon - 1)
+        return plan[1:][self._data.block_of_step[offsets]] / self._data.variable_scales[k]
 
-    def _solve(self, k: int, x: np.ndarray) -> float:
+    def _calc_step(self, context, value) -> None:
+        k = sample_index(context.get_time(), self._dt, self._num_samples)
+        x = np.asarray(self._measured_state.Eval(context), dtype=float)
+        plan = context.get_discrete_state(self._plan_index).value()
+        u_min, u_max = self.input_bounds(context)
+        record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
+        new_plan = None
+        if not np.all(np.isfinite(x)):
+            # A non-finite measurement cannot be fed to the QP: fall back.
+            record[5] = 1.0
+            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
+        elif k % self._samples_per_solve == 0 or plan[0] < 0:
+            u, new_plan = self._solve(k, x, plan, (u_min, u_max), record)
+        else:
+            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
+        u = min(max(u, u_min), u_max)
+        record[7] = u
+        value.set_value(MpcStep(u=u, plan=new_plan, record=record))
+
+    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: np.ndarray):
+        """Solve the QP of sample k; returns (u before clipping, new plan or None)."""
         data = self._data
-        records = self._records
+        u_min, u_max = bounds
+        bounded = math.isfinite(u_min) or math.isfinite(u_max)
+        program = self._programs[bounded]
         dx = x - self._x_ref[k]
         start = time.perf_counter()
-        self._cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
-        if self._box is not None:
-            self._box.set_bounds(self._block_lower[k], self._block_upper[k])
-        if self._state_constraint is not None:
-            self._update_state_constraint(k, dx)
-        result = self._solver.Solve(self._prog, self._initial_guess(k), self._solver_options)
+        program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
+        if bounded:
+            # The box of each block: the intersection over its steps j of
+            # u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j].
+            window = data.u_ref_extended[k : k + data.horizon]
+            lower = np.maximum.reduceat(u_min - window, self._block_starts)
+            upper = np.minimum.reduceat(u_max - window, self._block_starts)
+            scales = data.variable_scales[k]
+            program.box.set_bounds(lower / scales, upper / scales)
+        if program.state_constraint is not None:
+            self._update_state_constraint(program, k, dx)
+        result = self._solver.Solve(
+            program.prog, self._initial_guess(plan, k), self._solver_options
+        )
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
-        solution = result.GetSolution(self._v) * data.variable_scales[k]
-        records["solved"][k] = True
-        records["solve_time_s"][k] = elapsed
-        records["osqp_run_time_s"][k] = details.run_time
-        records["iterations"][k] = details.iter
-        records["status"][k] = details.status_val
+        solution = result.GetSolution(program.v) * data.variable_scales[k]
+        record[0:5] = (1.0, elapsed, details.run_time, details.iter, details.status_val)
         if result.is_success() and np.all(np.isfinite(solution)):
-            self._plan = np.repeat(solution, self._block_lengths)
-            self._plan_k = k
             u = float(self._u_ref[k] + solution[0])
-            if self._u_bounds is not None:
+            if bounded:
                 # OSQP meets the bounds to its tolerance; record by how much it missed
-                # them and apply the projection onto them.
-                records["bound_violation"][k] = max(
-                    u - self._u_bounds[1], self._u_bounds[0] - u, 0.0
-                )
-            return self._clip(u)
-        records["fallback"][k] = True
-        return self._clip(float(self._u_ref[k]) + self._planned_deviation(k))
+                # them (the output is their projection).
+                record[6] = max(u - u_max, u_min - u, 0.0)
+            return u, np.concatenate([[float(k)], solution])
+        record[5] = 1.0
+        return float(self._u_ref[k]) + self._planned_deviation(plan, k), None
 
-    def _update_state_constraint(self, k: int, dx: np.ndarray) -> None:
+    def _update_state_constraint(self, program, k: int, dx: np.ndarray) -> None:
         data = self._data
         Phi, G = _block_end_maps_kernel(
             data.A,
@@ -914,37 +1038,26 @@ class MpcController(LeafSystem):
         lower = (x_min - x_ref_ends - free).reshape(-1)
         upper = (x_max - x_ref_ends - free).reshape(-1)
         G = G.reshape(-1, data.num_blocks) * data.variable_scales[k]
-        self._state_constraint.UpdateCoefficients(G, lower, upper)
+        program.state_constraint.UpdateCoefficients(G, lower, upper)
 
-    def _calc_torque(self, context, output):
-        k = sample_index(context.get_time(), self._dt, self._num_samples)
-        x = np.asarray(self._measured_state.Eval(context), dtype=float)
-        key = (k, x.tobytes())
-        if key == self._last_key:
-            output.SetAtIndex(0, self._last_u)
-            return
-        if not np.all(np.isfinite(x)):
-            # A non-finite measurement cannot be fed to the QP: fall back.
-            self._records["fallback"][k] = True
-            u = self._clip(float(self._u_ref[k]) + self._planned_deviation(k))
-        elif k % self._samples_per_solve == 0 or self._plan_k < 0:
-            u = self._solve(k, x)
-        else:
-            u = self._clip(float(self._u_ref[k]) + self._planned_deviation(k))
-        self._records["u_command"][k] = u
-        self._last_key = key
-        self._last_u = u
-        output.SetAtIndex(0, u)
+    def _calc_torque(self, context, output) -> None:
+        output.SetAtIndex(0, self._step.Eval(context).u)
+
+    def _calc_record(self, context, output) -> None:
+        output.SetFromVector(self._step.Eval(context).record)
+
+    def _store_plan(self, context, discrete_state) -> None:
+        plan = self._step.Eval(context).plan
+        if plan is not None:
+            discrete_state.get_mutable_vector(self._plan_index).SetFromVector(plan)
 
 
-def _empty_records(steps: int) -> dict:
-    return {
-        "solved": np.zeros(steps, dtype=bool),
-        "solve_time_s": np.full(steps, np.nan),
-        "osqp_run_time_s": np.full(steps, np.nan),
-        "iterations": np.full(steps, -1, dtype=np.int64),
-        "status": np.zeros(steps, dtype=np.int64),
-        "fallback": np.zeros(steps, dtype=bool),
-        "bound_violation": np.full(steps, np.nan),
-        "u_command": np.full(steps, np.nan),
-    }
+@dataclasses.dataclass(frozen=True)
+class _Program:
+    """One QP of the controller and the handles its solves update."""
+
+    prog: MathematicalProgram
+    v: np.ndarray
+    cost: object
+    box: object
+    state_constraint: object

@@ -9,9 +9,14 @@
   independent stream ``default_rng([seed, 1])``, so that the perturbation of a given
   seed does not depend on whether noise is drawn.
 - `MeasurementNoise` is the Drake system that adds those samples to the state it
-  receives: a Diagram of a `TrajectorySource` of the samples (held per step, see
-  `flexarm_drake.signals`) and an `Adder`, both C++ blocks, so the sensor costs no Python
-  per step and a run is bit-reproducible.
+  receives: a Diagram of a `SampledNoise` source, whose samples are a parameter of the
+  Context (so one built diagram runs any noise level and seed), and an `Adder`. A run
+  is bit-reproducible.
+
+(Drake's `RandomSource` keeps its stream in the Context too, but it draws by an
+unrestricted update every step, which the simulator applies with a copy of the whole
+state and added about 40 % to a TVLQR run here; and it would not reproduce the numpy
+stream above.)
 """
 
 from __future__ import annotations
@@ -19,10 +24,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, TrajectorySource
-
-from flexarm_drake.signals import centered_hold_trajectory
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Adder
 
 DEFAULT_SEED = 2828
 DEFAULT_PERTURBATION_GAIN = 2.0
@@ -122,42 +126,99 @@ def measurement_noise_samples(x_ref, fraction: float, *, seed: int = DEFAULT_SEE
     return rng.standard_normal(x_ref.shape) * scale[:, None]
 
 
+class SampledNoise(LeafSystem):
+    """A source playing a run's noise samples, which are a parameter of the Context.
+
+    Output port "noise" (size n): at time t the samples' column k = round(t / dt)
+    (clamped to the last one). The samples, an (n, TT) array, are an abstract
+    parameter, zeros by default; `set_samples` replaces them in one Context.
+    """
+
+    def __init__(self, size: int, num_samples: int, dt: float):
+        LeafSystem.__init__(self)
+        self._size = int(size)
+        self._num_samples = int(num_samples)
+        self._dt = float(dt)
+        self._rate = 1.0 / self._dt
+        # Rows per sample (TT, n), so that the output copies one contiguous row.
+        self._samples_index = self.DeclareAbstractParameter(
+            AbstractValue.Make(np.zeros((self._num_samples, self._size)))
+        )
+        self.DeclareVectorOutputPort(
+            "noise",
+            BasicVector(self._size),
+            self._calc_noise,
+            prerequisites_of_calc={self.time_ticket(), self.pa_ticket()},
+        )
+
+    def set_samples(self, context, samples) -> None:
+        """Make ``samples`` (n, TT), finite, the noise of ``context``."""
+        samples = np.asarray(samples, dtype=float)
+        shape = (self._size, self._num_samples)
+        if samples.shape != shape or not np.all(np.isfinite(samples)):
+            raise ValueError(
+                f"samples must be a finite array of shape {shape}; got shape {samples.shape}"
+            )
+        rows = np.ascontiguousarray(samples.T)
+        rows.setflags(write=False)
+        context.get_mutable_abstract_parameter(self._samples_index).set_value(rows)
+
+    def samples(self, context) -> np.ndarray:
+        """The noise samples (n, TT) of ``context``."""
+        return context.get_abstract_parameter(self._samples_index).get_value().T.copy()
+
+    def _calc_noise(self, context, output) -> None:
+        k = int(context.get_time() * self._rate + 0.5)  # see flexarm_drake.signals
+        if k >= self._num_samples:
+            k = self._num_samples - 1
+        output.SetFromVector(context.get_abstract_parameter(self._samples_index).get_value()[k])
+
+
 class MeasurementNoise(Diagram):
     """A sensor: measured_state = state + n[:, k] at t_k (k = round(t / dt)).
 
-    Input port "state" and output port "measured_state", both of size n. The noise
-    is a precomputed sample sequence played by a `TrajectorySource` and added by an
-    `Adder`; it has no state of its own and no Python in the simulation loop.
+    Input port "state" and output port "measured_state", both of size n; output
+    "noise" gives n[:, k]. The samples are Context data (`set_samples`: a parameter of
+    a `SampledNoise` source, zeros by default), so one built diagram runs any noise;
+    an `Adder` (C++) adds them.
 
     Parameters
     ----------
-    samples : array_like, shape (n, TT)
-        Noise samples (see `measurement_noise_samples`).
+    size : int
+        n, the size of the state.
+    num_samples : int
+        TT, the number of samples of a run.
     dt : float
         Sample period [s].
     """
 
-    def __init__(self, samples, dt: float):
+    def __init__(self, size: int, num_samples: int, dt: float):
         Diagram.__init__(self)
-        samples = np.asarray(samples, dtype=float)
-        if samples.ndim != 2 or not np.all(np.isfinite(samples)):
-            raise ValueError(f"samples must be a finite (n, TT) array; got shape {samples.shape}")
-        size = samples.shape[0]
+        for name, value in (("size", size), ("num_samples", num_samples)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
         builder = DiagramBuilder()
-        source = builder.AddNamedSystem(
-            "noise_samples", TrajectorySource(centered_hold_trajectory(samples, dt))
-        )
-        adder = builder.AddNamedSystem("add_noise", Adder(2, size))
-        builder.Connect(source.get_output_port(), adder.get_input_port(1))
+        self._source = builder.AddNamedSystem("noise_samples", SampledNoise(size, num_samples, dt))
+        adder = builder.AddNamedSystem("add_noise", Adder(2, int(size)))
+        builder.Connect(self._source.get_output_port(), adder.get_input_port(1))
         builder.ExportInput(adder.get_input_port(0), "state")
         builder.ExportOutput(adder.get_output_port(), "measured_state")
-        builder.ExportOutput(source.get_output_port(), "noise")
+        builder.ExportOutput(self._source.get_output_port(), "noise")
         builder.BuildInto(self)
         self.set_name("measurement_noise")
-        self._samples = samples.copy()
-        self._samples.setflags(write=False)
 
-    @property
-    def samples(self) -> np.ndarray:
-        """The noise samples (n, TT), read-only."""
-        return self._samples
+    def set_samples(self, context, samples) -> None:
+        """Make ``samples`` (n, TT) the noise of ``context``, this system's context.
+
+        Raises
+        ------
+        ValueError
+            Unless samples is a finite array of shape (n, TT).
+        """
+        self._source.set_samples(self.GetMutableSubsystemContext(self._source, context), samples)
+
+    def samples(self, context) -> np.ndarray:
+        """The noise samples (n, TT) of ``context``, this system's context."""
+        return self._source.samples(self.GetSubsystemContext(self._source, context))

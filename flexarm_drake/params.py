@@ -9,6 +9,7 @@ the three sets of the table; the project uses set 3, which is also the default o
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import numbers
@@ -22,6 +23,16 @@ _PARAMETER_SETS = {
 _COMMON = dict(g=9.81, f1=0.1, f2=0.1)
 
 DEFAULT_PARAMETER_SET = 3
+
+# The field order of ArmParameters: the layout of the plant's numeric parameter vector.
+PARAMETER_NAMES = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "g", "f1", "f2")
+
+ParameterValues = collections.namedtuple("ParameterValues", PARAMETER_NAMES)
+ParameterValues.__doc__ = """The parameters as plain values of any scalar type, unchecked.
+
+What the dynamics read on the simulation's hot path (the fields of `ArmParameters`):
+the Drake plant builds one from its Context's parameter vector every step.
+"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +111,27 @@ class ArmParameters:
     def replace(self, **changes) -> ArmParameters:
         """Return a copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
+
+    def as_vector(self) -> tuple[float, ...]:
+        """The values in `PARAMETER_NAMES` order (the plant's numeric parameter)."""
+        return tuple(getattr(self, name) for name in PARAMETER_NAMES)
+
+    @classmethod
+    def from_vector(cls, values) -> ArmParameters:
+        """The parameters from values in `PARAMETER_NAMES` order, validated.
+
+        Raises
+        ------
+        ValueError
+            If there are not eleven values or one is out of range (naming it).
+        """
+        values = [float(value) for value in values]
+        if len(values) != len(PARAMETER_NAMES):
+            raise ValueError(
+                f"expected {len(PARAMETER_NAMES)} parameter values {PARAMETER_NAMES}; "
+                f"got {len(values)}"
+            )
+        return cls(**dict(zip(PARAMETER_NAMES, values)))
 
     def as_dict(self) -> dict[str, float]:
         """Return the parameters as a plain dict of floats (for saving and reports)."""

@@ -7,6 +7,12 @@ arithmetic of `flexarm_drake.dynamics.discrete_dynamics` (forward Euler or RK4),
 Drake simulation reproduces the discrete model; with ``time_step == 0`` the state is
 continuous and Drake's integrators integrate `continuous_dynamics`.
 
+The eleven physical parameters (`ArmParameters`, in its field order) are a Drake
+numeric parameter of the Context: the construction-time ``params`` are only the
+default, and ``set_parameters(context, params)`` changes the plant of one Context (a
+model-mismatch run) without building a new diagram. `validate_parameters` checks the
+values a Context holds; `diagrams.tracking.simulate_tracking` calls it before it runs.
+
 The system is a `TemplateSystem` defined for float, AutoDiffXd and symbolic
 Expression, so Drake's scalar conversion works and tools such as `Linearize`,
 `FirstOrderTaylorApproximation` and `FiniteHorizonLinearQuadraticRegulator` apply to it
@@ -29,7 +35,7 @@ from flexarm_drake.dynamics import (
     discrete_step_generic,
     state_derivative_generic,
 )
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.params import ArmParameters, ParameterValues
 
 
 def _check_time_step(time_step) -> float:
@@ -80,6 +86,12 @@ def FlexibleArm_(T):
             # Floats take the math-module fast path (the arithmetic of
             # discrete_dynamics); Drake scalars go through pydrake.math.
             self._is_float = T is float
+            defaults = params.as_vector()
+            if T is not float:
+                defaults = [T(value) for value in defaults]
+            self._parameter_index = self.DeclareNumericParameter(
+                BasicVector_[T](np.array(defaults))
+            )
             self.DeclareVectorInputPort("torque", BasicVector_[T](1))
             if self.time_step > 0.0:
                 state_index = self.DeclareDiscreteState(4)
@@ -104,18 +116,25 @@ def FlexibleArm_(T):
         def get_state_output_port(self):
             return self.get_output_port(0)
 
+        def _parameter_values(self, context) -> ParameterValues:
+            parameter = context.get_numeric_parameter(self._parameter_index)
+            if self._is_float:
+                return ParameterValues(*parameter.value().tolist())
+            return ParameterValues(*parameter.CopyToVector())
+
         def _discrete_update(self, context, discrete_state):
             x = context.get_discrete_state_vector().CopyToVector()
             u = self.get_input_port(0).Eval(context)[0]
+            params = self._parameter_values(context)
             if self._is_float:
                 x_next = discrete_dynamics_unchecked(
-                    x.tolist(), float(u), self.params, self.time_step, self.method
+                    x.tolist(), float(u), params, self.time_step, self.method
                 )
             else:
                 x_next = discrete_step_generic(
                     list(x),
                     u,
-                    self.params,
+                    params,
                     self.time_step,
                     self.method,
                     drake_math.sin,
@@ -126,15 +145,35 @@ def FlexibleArm_(T):
         def DoCalcTimeDerivatives(self, context, derivatives):
             x = context.get_continuous_state_vector().CopyToVector()
             u = self.get_input_port(0).Eval(context)[0]
+            params = self._parameter_values(context)
             if self._is_float:
-                xdot = state_derivative_generic(
-                    x.tolist(), float(u), self.params, math.sin, math.cos
-                )
+                xdot = state_derivative_generic(x.tolist(), float(u), params, math.sin, math.cos)
             else:
-                xdot = state_derivative_generic(
-                    list(x), u, self.params, drake_math.sin, drake_math.cos
-                )
+                xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
             derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
+
+        def get_parameters(self, context) -> ArmParameters:
+            """The physical parameters ``context`` holds (float plants only).
+
+            Raises
+            ------
+            ValueError
+                If a value in the Context is out of its valid range (naming it).
+            """
+            values = context.get_numeric_parameter(self._parameter_index).value()
+            return ArmParameters.from_vector(values)
+
+        def set_parameters(self, context, params: ArmParameters) -> None:
+            """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
+            if not isinstance(params, ArmParameters):
+                raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+            context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
+                np.array(params.as_vector())
+            )
+
+        def validate_parameters(self, context) -> None:
+            """Raise ValueError naming the first parameter of ``context`` out of range."""
+            self.get_parameters(context)
 
         def set_state(self, context, x) -> None:
             """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
