@@ -49,7 +49,7 @@ from flexarm_drake.noise import (
 )
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plant import FlexibleArm
-from flexarm_drake.signals import centered_hold_trajectory
+from flexarm_drake.signals import centered_hold_trajectory, check_input_bounds
 from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metrics
 from flexarm_drake.visualization import ArmVisualization, add_arm_visualization
 
@@ -63,6 +63,21 @@ CONTINUOUS_ACCURACY = 1e-8
 DEFAULT_VISUALIZATION_PERIOD = 1.0 / 32.0
 # Simulated time between progress reports [s].
 PROGRESS_CHUNK_S = 1.0
+# The u_bounds of a run without input bounds.
+NO_BOUNDS = (-math.inf, math.inf)
+
+__all__ = [
+    "NO_BOUNDS",
+    "TrackingDiagram",
+    "build_tracking_diagram",
+    "check_input_bounds",
+    "default_plant",
+    "perturbed_initial_state",
+    "read_tracking_log",
+    "set_run_conditions",
+    "simulate_tracking",
+    "validate_run_conditions",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -244,6 +259,9 @@ def set_run_conditions(
 ) -> None:
     """Write one run's conditions into ``context``, a root context of the diagram.
 
+    The context is first reset (time 0, every system's default state and parameters,
+    empty logs), so a context may be reused for any number of runs.
+
     Parameters
     ----------
     tracking : TrackingDiagram
@@ -285,6 +303,11 @@ def set_run_conditions(
     # Checked on a scratch context first, so that a bad value changes nothing.
     controller.set_input_bounds(controller.CreateDefaultContext(), bounds)
 
+    # From a clean slate: the defaults of every system, empty logs, time 0.
+    context.SetTime(0.0)
+    tracking.diagram.SetDefaultContext(context)
+    for logger in tracking.loggers.values():
+        logger.FindMutableLog(context).Clear()
     controller.set_input_bounds(controller_context, bounds)
     plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
     tracking.plant.set_parameters(plant_context, plant_params)

@@ -688,7 +688,7 @@ def _block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps)
     """max and min of u_ref[k + j] over the steps j of each block, for every start k.
 
     Returns two arrays of shape (TT, nb): the input bounds of block b at start k are
-    u_min - max <= v_b <= u_max - min.
+    u_min - min <= v_b <= u_max - max, empty where max - min > u_max - u_min.
     """
     highest = np.empty((steps, len(block_lengths)))
     lowest = np.empty((steps, len(block_lengths)))
@@ -858,7 +858,7 @@ class MpcController(LeafSystem):
         if not (u_min < u_max):
             raise ValueError(f"u_bounds must satisfy u_min < u_max; got {bounds!r}")
         empty = np.nonzero(
-            np.any(u_min - self._block_u_ref_max > u_max - self._block_u_ref_min, axis=1)
+            np.any(u_min - self._block_u_ref_min > u_max - self._block_u_ref_max, axis=1)
         )[0]
         if empty.size:
             raise ValueError(

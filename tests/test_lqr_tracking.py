@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from diagrams import lqr_tracking
-from diagrams.tracking import build_tracking_diagram
+from diagrams.tracking import build_tracking_diagram, simulate_tracking
 from flexarm_drake.controllers import TimeVaryingLqrController
 from flexarm_drake.dynamics import discrete_dynamics
 from flexarm_drake.noise import initial_state_perturbation, measurement_noise_samples
@@ -194,6 +194,11 @@ def test_bad_references_raise(short_reference):
         lqr_tracking.run({"x": x, "u": u, "t": t[:-1]})
     with pytest.raises(ValueError, match="K must have shape"):
         TimeVaryingLqrController(np.zeros((5, 1, 4)), x, u, 1e-3)
-    with pytest.raises(ValueError, match="noise_samples"):
-        controller = TimeVaryingLqrController(np.zeros((x.shape[1], 1, 4)), x, u, 1e-3)
-        build_tracking_diagram(short_reference, controller, noise_samples=np.zeros((4, 3)))
+    controller = TimeVaryingLqrController(np.zeros((x.shape[1], 1, 4)), x, u, 1e-3)
+    tracking = build_tracking_diagram(short_reference, controller)
+    with pytest.raises(ValueError, match="measurement_noise"):
+        simulate_tracking(tracking, x[:, 0], measurement_noise=-0.1)
+    with pytest.raises(ValueError, match="x0"):
+        simulate_tracking(tracking, x[:3, 0])
+    with pytest.raises(ValueError, match="u_bounds"):
+        simulate_tracking(tracking, x[:, 0], u_bounds=(5.0, -5.0))

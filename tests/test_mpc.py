@@ -12,6 +12,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from flexarm_drake.dynamics import discrete_jacobians
 from flexarm_drake.mpc import (
+    RECORD_FIELDS,
     MpcController,
     check_move_blocks,
     condense_tracking_qp,
@@ -32,12 +33,28 @@ def reference():
     )
 
 
-def torque_at(controller, k, x):
-    """Evaluate the controller's output at sample k for the measurement x."""
+def context_at(controller, k, x):
+    """A new context of the controller at sample k with the measurement x."""
     context = controller.CreateDefaultContext()
     context.SetTime(k * controller.dt)
     controller.get_measured_state_input_port().FixValue(context, np.asarray(x, dtype=float))
-    return float(controller.get_torque_output_port().Eval(context)[0])
+    return context
+
+
+def torque_at(controller, k, x):
+    """Evaluate the controller's output at sample k for the measurement x."""
+    return float(controller.get_torque_output_port().Eval(context_at(controller, k, x))[0])
+
+
+def record_of(controller, context) -> dict:
+    """The "solve_record" output of ``context`` by field name."""
+    values = controller.get_solve_record_output_port().Eval(context)
+    return dict(zip(RECORD_FIELDS, values))
+
+
+def store_plan(controller, context) -> None:
+    """Apply the controller's periodic discrete update (the plan store) to ``context``."""
+    context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context).value())
 
 
 def sparse_qp_first_input(reference, k, dx0, horizon, lengths, P_T, u_bounds=None):
@@ -163,7 +180,8 @@ def test_controller_solves_the_bounded_problem(reference):
     for k in (0, 500, 900):
         controller = MpcController(condensed=condensed, u_bounds=u_bounds)
         dx0 = rng.normal(size=4) * [0.05, 0.2, 0.3, 0.3]
-        u = torque_at(controller, k, reference.x_ref[:, k] + dx0)
+        context = context_at(controller, k, reference.x_ref[:, k] + dx0)
+        u = float(controller.get_torque_output_port().Eval(context)[0])
         expected = sparse_qp_first_input(
             reference, k, dx0, horizon, lengths, condensed.terminal_weights[k], u_bounds
         )
@@ -171,9 +189,10 @@ def test_controller_solves_the_bounded_problem(reference):
         assert u == pytest.approx(u_expected, abs=1e-3)
         assert u_bounds[0] <= u <= u_bounds[1]
         active += abs(u_expected) > 45.0 - 1e-3
-        records = controller.solve_records()
-        assert records.num_solves == 1 and records.fallback_count == 0
-        assert records.status[k] == 1 and records.iterations[k] > 0
+        record = record_of(controller, context)
+        assert record["solved"] == 1.0 and record["fallback"] == 0.0
+        assert record["status"] == 1 and record["iterations"] > 0
+        assert record["u_command"] == u
     assert active >= 1  # the bound binds in at least one case, so it was tested
 
 
@@ -192,25 +211,30 @@ def test_failed_solve_falls_back_to_previous_plan(reference):
     x = reference.x_ref[:, 0] + np.array([0.0, 0.05, 0.0, 0.0])
     port.FixValue(context, x)
     u0 = float(output.Eval(context)[0])
-    plan_k, plan = controller.last_plan()
+    assert controller.last_plan(context) is None  # stored only by the discrete update
+    store_plan(controller, context)
+    plan_k, plan = controller.last_plan(context)
     assert plan_k == 0 and np.isfinite(u0)
 
     context.SetTime(controller.dt)
     port.FixValue(context, np.array([-0.5, 1.0, 0.0, 0.0]))
     u1 = float(output.Eval(context)[0])
-    records = controller.solve_records()
-    assert records.fallback[1] and records.fallback_count == 1
-    assert records.status[1] == OSQP_PRIMAL_INFEASIBLE
+    record = record_of(controller, context)
+    assert record["fallback"] == 1.0 and record["solved"] == 1.0
+    assert record["status"] == OSQP_PRIMAL_INFEASIBLE
     expected = np.clip(reference.u_ref[0, 1] + plan[1], *u_bounds)
     assert u1 == pytest.approx(expected, rel=0, abs=1e-12)
-    assert controller.last_plan()[0] == 0  # the failed solve did not replace the plan
+    store_plan(controller, context)
+    assert controller.last_plan(context)[0] == 0  # the failed solve kept the plan
 
 
 def test_non_finite_measurement_falls_back(reference):
     controller = MpcController(reference, horizon=10, u_bounds=(-40.0, 40.0))
-    u = torque_at(controller, 5, [np.nan, 0.0, 0.0, 0.0])
+    context = context_at(controller, 5, [np.nan, 0.0, 0.0, 0.0])
+    u = float(controller.get_torque_output_port().Eval(context)[0])
     assert u == pytest.approx(np.clip(reference.u_ref[0, 5], -40.0, 40.0))
-    assert controller.solve_records().fallback_count == 1
+    record = record_of(controller, context)
+    assert record["fallback"] == 1.0 and record["solved"] == 0.0
 
 
 # ----------------------------------------------------------------------------------

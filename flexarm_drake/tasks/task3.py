@@ -27,7 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from diagrams import lqr_tracking
-from diagrams.tracking import check_input_bounds
+from diagrams.tracking import (
+    NO_BOUNDS,
+    check_input_bounds,
+    perturbed_initial_state,
+    simulate_tracking,
+)
 from flexarm_drake.io import (
     save_npz_atomic,
     write_bytes_atomic,
@@ -35,7 +40,7 @@ from flexarm_drake.io import (
     write_text_atomic,
 )
 from flexarm_drake.lqr import check_input_weight, check_state_weight
-from flexarm_drake.noise import check_noise_level, check_seed, measurement_noise_samples
+from flexarm_drake.noise import check_noise_level, check_seed
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.plotting import (
@@ -180,24 +185,46 @@ def _scenarios(values: dict, params: ArmParameters) -> dict[str, dict]:
     return scenarios
 
 
-def _plant(spec: dict, reference):
-    if "plant_params" in spec:
-        return FlexibleArm(spec["plant_params"], reference.dt, reference.method)
-    if "plant_time_step" in spec:
-        return FlexibleArm(reference.params, spec["plant_time_step"], reference.method)
-    return None
+class _TrackingDiagrams:
+    """The TVLQR tracking diagrams of the task, each built once and reused.
+
+    One diagram with the discrete plant runs every scenario but the continuous-plant
+    one (mass errors and bounds are Context data); that one gets its own diagram.
+    """
+
+    def __init__(self, reference, gains):
+        self._reference = reference
+        self._gains = gains
+        self._built = {}
+
+    def for_scenario(self, spec: dict):
+        time_step = spec.get("plant_time_step", self._reference.dt)
+        if time_step not in self._built:
+            plant = FlexibleArm(self._reference.params, time_step, self._reference.method)
+            self._built[time_step] = lqr_tracking.build_lqr_tracking_diagram(
+                self._reference, gains=self._gains, plant=plant
+            )
+        return self._built[time_step]
 
 
-def _write_diagram_graph(task_dir: Path, reference, gains, values: dict) -> list[Path]:
-    """The diagram of the measurement-noise scenario (saturated if bounds are set)."""
-    tracking = lqr_tracking.build_lqr_tracking_diagram(
-        reference,
-        gains=gains,
-        noise_samples=measurement_noise_samples(
-            reference.x_ref, values["noise"], seed=values["seed"]
-        ),
-        u_bounds=values["u_bounds"],
+def _simulate(tracking, reference, spec: dict, values: dict, on_progress):
+    """One scenario on a built diagram."""
+    x0 = perturbed_initial_state(
+        reference, spec["x0_noise_level"], seed=values["seed"], gain=values["gain"]
     )
+    return simulate_tracking(
+        tracking,
+        x0,
+        measurement_noise=spec["measurement_noise"],
+        noise_seed=values["seed"],
+        plant_params=spec.get("plant_params"),
+        u_bounds=spec.get("u_bounds") or NO_BOUNDS,
+        on_progress=on_progress,
+    )
+
+
+def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
+    """The tracking diagram of the task (the same for every discrete-plant scenario)."""
     dot_text = tracking.diagram.GetGraphvizString(max_depth=2)
     files = [write_text_atomic(task_dir / "lqr_diagram.dot", dot_text)]
     dot = shutil.which("dot")
@@ -243,23 +270,15 @@ def run(
         # every kind of file is still written.
         keep = {"no_disturbance", _scenario_name(max(values["levels"], default=0.0))}
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
+    built = _TrackingDiagrams(reference, gains)
     logs = {}
     failures = {}
     for name, spec in scenarios.items():
         bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
         try:
             with bar:
-                logs[name] = lqr_tracking.run(
-                    reference,
-                    x0_noise_level=spec["x0_noise_level"],
-                    measurement_noise=spec["measurement_noise"],
-                    seed=values["seed"],
-                    plant=_plant(spec, reference),
-                    u_bounds=spec.get("u_bounds"),
-                    gains=gains,
-                    x0_noise_gain=values["gain"],
-                    on_progress=bar.update,
-                )
+                tracking = built.for_scenario(spec)
+                logs[name] = _simulate(tracking, reference, spec, values, bar.update)
         except FloatingPointError as error:  # a diverged closed loop is a result
             failures[name] = str(error)
 
@@ -296,7 +315,7 @@ def run(
         runs[f"x_{name}"] = log.x
         runs[f"u_{name}"] = log.u
     files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
-    files.extend(_write_diagram_graph(task_dir, reference, gains, values))
+    files.extend(_write_diagram_graph(task_dir, built.for_scenario({})))
 
     undisturbed = logs.get("no_disturbance")
     exact = undisturbed is not None and (

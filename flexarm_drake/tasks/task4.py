@@ -38,7 +38,12 @@ from pathlib import Path
 import numpy as np
 
 from diagrams import lqr_tracking, mpc_tracking
-from diagrams.tracking import check_input_bounds
+from diagrams.tracking import (
+    NO_BOUNDS,
+    check_input_bounds,
+    perturbed_initial_state,
+    simulate_tracking,
+)
 from flexarm_drake.io import (
     save_figure_atomic,
     save_npz_atomic,
@@ -335,31 +340,30 @@ def run(
     condense_time = time.perf_counter() - start
     gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"])
 
+    # One diagram per controller, reused by every scenario (bounds, initial state and
+    # noise are Context data).
+    mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
+    lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     mpc_logs, lqr_logs, failures = {}, {}, {}
     for name, spec in scenarios.items():
-        bounds = u_bounds if spec["saturated"] else None
+        x0 = perturbed_initial_state(
+            reference, spec["level"], seed=values["seed"], gain=values["gain"]
+        )
         common = {
-            "x0_noise_level": spec["level"],
             "measurement_noise": spec["noise"],
-            "seed": values["seed"],
-            "u_bounds": bounds,
+            "noise_seed": values["seed"],
+            "u_bounds": u_bounds if spec["saturated"] else NO_BOUNDS,
         }
         bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
             with bar:
-                mpc_logs[name] = mpc_tracking.run(
-                    reference,
-                    condensed=condensed,
-                    x0_noise_gain=values["gain"],
-                    on_progress=bar.update,
-                    **common,
+                mpc_logs[name] = mpc_tracking.simulate_mpc_tracking(
+                    mpc_diagram, x0, on_progress=bar.update, **common
                 )
         except FloatingPointError as error:
             failures[f"MPC {name}"] = str(error)
         try:
-            lqr_logs[name] = lqr_tracking.run(
-                reference, gains=gains, x0_noise_gain=values["gain"], **common
-            )
+            lqr_logs[name] = simulate_tracking(lqr_diagram, x0, **common)
         except FloatingPointError as error:
             failures[f"LQR {name}"] = str(error)
 
