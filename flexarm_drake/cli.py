@@ -4,13 +4,16 @@ flexarm run [all|task0|...|task5] [--config FILE] [--out DIR] [--params-set N] [
 flexarm info [--params-set N]
 
 Exit codes: 0 success; 1 a task failed (previous outputs untouched); 2 bad arguments or
-configuration. A failure prints one line, "flexarm: <reason>", on stderr.
+configuration; 130 / 143 interrupted by SIGINT (Ctrl-C) / SIGTERM (previous outputs
+untouched, nothing left behind). A failure prints one line, "flexarm: <reason>", on
+stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -125,19 +128,36 @@ def _run(args) -> int:
     return 0
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised like KeyboardInterrupt so that clean-up code runs."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None) -> int:
     """Entry point of the ``flexarm`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         if args.command == "info":
             return _info(args)
         return _run(args)
+    except KeyboardInterrupt:
+        print("flexarm: interrupted (SIGINT); outputs left unchanged", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Terminated:
+        print("flexarm: terminated (SIGTERM); outputs left unchanged", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except ValueError as error:
         print(f"flexarm: {error}", file=sys.stderr)
         return 2
     except OSError as error:  # an output folder that cannot be written, a full disk
         print(f"flexarm: {error}", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -1,30 +1,29 @@
 """Running the study: tasks in order into a staging folder, published only on success.
 
-`run_study` runs the chosen tasks with their sections of the configuration. Every
-task writes into a fresh staging folder beside the output folder; the Task 2
-trajectory cache (``trajectories/``) of the previous run is copied in first, so later
-tasks reuse it when its settings match. Only when every task succeeded are the staged
-entries moved into the output folder, each replacing its previous version (a whole
-run also writes ``report.html`` and ``metrics.json`` there, last; a partial run removes
-those of an earlier whole run, which no longer describe the folder). A failed run
-removes its staging folder and leaves the previous outputs untouched.
+`run_study` runs the chosen tasks with their sections of the configuration. The tasks
+write into a staging folder beside the output folder (`flexarm_drake.publish`) that
+already holds everything the new tree keeps of the current one: the folders of the
+tasks not run, the trajectory cache (so later tasks reuse it when its settings match)
+and every file flexarm did not write. Only when every task succeeded does one atomic
+swap make it the output folder. A whole run also writes ``report.html`` and
+``metrics.json``; a partial run drops those of an earlier whole run (they would no
+longer describe the folder). A failed or interrupted run removes its staging folder
+and leaves the output folder as it was.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import shutil
 import time
 import traceback
 from pathlib import Path
 
-from flexarm_drake import progress
+from flexarm_drake import progress, publish
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.report import write_report
 from flexarm_drake.tasks import TASKS, TaskResult, run_task
 
-CACHE_FOLDERS = ("trajectories",)
 REPORT_FILES = ("report.html", "metrics.json")
 
 
@@ -89,21 +88,28 @@ def run_study(
     names = [name for name in TASKS if name in names]
     whole = set(names) == set(TASKS) if whole is None else whole
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.is_symlink():  # the folder it names is the one swapped
+        out_dir = out_dir.resolve()
+    if os.path.lexists(out_dir) and not out_dir.is_dir():
+        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
     params = ArmParameters.from_set(config["study"]["params_set"])
     reporter = reporter or progress.silent()
     start = time.perf_counter()
-    staging = out_dir.parent / f".{out_dir.name}.staging-{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir()
+    dropped_report = []
+
+    def replaced(relative: str) -> bool:
+        if relative in REPORT_FILES:
+            dropped_report.append(relative)
+            return True
+        return relative.split("/", 1)[0] in names
+
+    staging = publish.prepare(out_dir, replaced=replaced, log=reporter.log)
     try:
-        for folder in CACHE_FOLDERS:
-            if (out_dir / folder).is_dir():
-                shutil.copytree(out_dir / folder, staging / folder)
         results = []
         for name in names:
             reporter.log(f"[{name}] running")
-            result = _run_one(name, staging, params, quick, config, reporter)
+            result = _run_one(name, staging.path, params, quick, config, reporter)
             results.append(result)
             reporter.log(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)")
             if not result.ok:
@@ -111,14 +117,19 @@ def run_study(
         report = None
         wall_time = time.perf_counter() - start
         if whole:
-            report, _ = write_report(staging, results, config, wall_time_s=wall_time, quick=quick)
+            report, _ = write_report(
+                staging.path, results, config, wall_time_s=wall_time, quick=quick
+            )
             report = out_dir / report.name
-        _publish(staging, out_dir)
-        if not whole:
-            _retire_stale_report(out_dir, reporter)
+        publish.publish(staging)
+        if dropped_report and not whole:
+            reporter.log(
+                "removed report.html and metrics.json of the previous whole run (they no "
+                "longer match the outputs); `flexarm run all` writes new ones"
+            )
         return StudyOutcome(True, tuple(results), report, time.perf_counter() - start)
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        publish.discard(staging)
 
 
 def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
@@ -139,34 +150,3 @@ def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
         last = traceback.extract_tb(error.__traceback__)[-1]
         status = f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})"
     return TaskResult(name, False, status, wall_time_s=time.perf_counter() - started)
-
-
-def _retire_stale_report(out_dir: Path, reporter) -> None:
-    """Remove a report of an earlier whole run: some of its tasks were just replaced,
-    so it no longer describes the folder."""
-    stale = [out_dir / name for name in REPORT_FILES if (out_dir / name).exists()]
-    for path in stale:
-        path.unlink()
-    if stale:
-        reporter.log(
-            "removed report.html and metrics.json of the previous whole run (they no "
-            "longer match the outputs); `flexarm run all` writes new ones"
-        )
-
-
-def _publish(staging: Path, out_dir: Path) -> None:
-    """Move every entry of ``staging`` into ``out_dir``, replacing what was there.
-
-    The report goes last, so a report is never newer than the results it shows.
-    """
-    entries = sorted(staging.iterdir(), key=lambda p: p.name in REPORT_FILES)
-    for entry in entries:
-        target = out_dir / entry.name
-        retired = out_dir / f".{entry.name}.retired-{os.getpid()}"
-        if target.exists():
-            os.replace(target, retired)
-        os.replace(entry, target)
-        if retired.is_dir():
-            shutil.rmtree(retired)
-        elif retired.exists():
-            retired.unlink()

@@ -1,0 +1,407 @@
+"""Atomic publication of the output folder; flexarm deletes only files it wrote.
+
+A run builds its complete new output tree in a staging folder beside the output
+folder, ``.<name>.staging-<pid>``: first the entries it keeps from the current folder
+(the tasks it does not run, the trajectory cache, files flexarm did not write), as
+hard links, then the files its tasks write. The new tree's manifest
+(``.flexarm-manifest.json``) lists every file flexarm wrote, with its size and SHA-256.
+A single ``renameat2(RENAME_EXCHANGE)`` swaps the two folders, so at every instant the
+output folder is either the previous tree or the new one. The previous tree, now at
+the staging path, is then emptied of the files its manifest proves flexarm wrote and
+of second links of files now in the output folder; anything else stays there, and the
+log says so.
+
+A file flexarm did not write is never deleted or overwritten: if a task writes a file
+at its path, the user's file is kept beside it as ``<name>.not-flexarm`` (the log says
+so). Staging folders of runs that died (SIGKILL, power loss) are emptied the same way
+at the start of the next run into the same folder.
+
+Tests inject faults through the environment variable ``FLEXARM_TEST_FAULT``:
+``kill:N`` (SIGKILL before the N-th change to the file system, counting from 1),
+``oserror:N`` (an OSError there instead) or ``count:FILE`` (write the number of
+changes and the index of the swap to FILE as JSON).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import errno
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import stat
+from collections.abc import Callable
+from pathlib import Path
+
+from flexarm_drake import __version__
+from flexarm_drake.io import write_json_atomic
+
+MANIFEST = ".flexarm-manifest.json"
+# Present in a staging folder while its run is building it: everything in it is flexarm's.
+BUILDING_MARKER = ".flexarm-building"
+FOREIGN_SUFFIX = ".not-flexarm"
+FAULT_VARIABLE = "FLEXARM_TEST_FAULT"
+# Folders flexarm writes into; a non-folder at one of these names is set aside.
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def staging_pattern(out_dir: Path) -> re.Pattern:
+    """Names of staging folders of ``out_dir`` (the pid of their run in group 1)."""
+    return re.compile(re.escape(f".{out_dir.name}.staging-") + r"(\d+)")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def file_digest(path: Path) -> dict:
+    """{"size": bytes, "sha256": hex} of the regular file at ``path`` (not followed)."""
+    digest = hashlib.sha256()
+    descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    with os.fdopen(descriptor, "rb") as stream:
+        if not stat.S_ISREG(os.fstat(stream.fileno()).st_mode):
+            raise OSError(errno.EINVAL, "not a regular file", str(path))
+        size = 0
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+            size += len(block)
+    return {"size": size, "sha256": digest.hexdigest()}
+
+
+def read_manifest(folder: Path) -> dict:
+    """{relative path: {"size", "sha256"}} of ``folder``'s manifest; {} if none or unreadable."""
+    path = folder / MANIFEST
+    try:
+        if not stat.S_ISREG(path.lstat().st_mode):
+            return {}
+        data = json.loads(path.read_text())
+        files = data["files"]
+        return {str(key): dict(value) for key, value in files.items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return {}
+
+
+def proven_flexarm_file(folder: Path, relative: str, manifest: dict) -> bool:
+    """True if ``folder/relative`` is a regular file the manifest lists with this content."""
+    entry = manifest.get(relative)
+    if entry is None:
+        return False
+    try:
+        return file_digest(folder / relative) == {
+            "size": entry.get("size"),
+            "sha256": entry.get("sha256"),
+        }
+    except OSError:
+        return False
+
+
+def _walk(folder: Path):
+    """Relative paths of every non-folder entry under ``folder`` (links not followed)."""
+    for root, dirs, files in os.walk(folder, followlinks=False):
+        base = Path(root)
+        for name in files + [d for d in dirs if (base / d).is_symlink()]:
+            yield (base / name).relative_to(folder).as_posix()
+
+
+class FaultInjector:
+    """Counts the changes publication makes to the file system (see the module doc)."""
+
+    def __init__(self, enabled: bool = True):
+        spec = os.environ.get(FAULT_VARIABLE, "") if enabled else ""
+        kind, _, value = spec.partition(":")
+        self.kind = kind
+        self.at = int(value) if kind in ("kill", "oserror") and value.isdigit() else None
+        self.count_file = value if kind == "count" else None
+        self.steps = 0
+        self.swap_step = None
+
+    def step(self, what: str) -> None:
+        self.steps += 1
+        if self.at == self.steps:
+            if self.kind == "kill":
+                os.kill(os.getpid(), signal.SIGKILL)
+            raise OSError(errno.EIO, f"injected fault at step {self.steps} ({what})")
+
+    def report(self) -> None:
+        if self.count_file:
+            Path(self.count_file).write_text(
+                json.dumps({"steps": self.steps, "swap": self.swap_step})
+            )
+
+
+@dataclasses.dataclass
+class Staging:
+    """A new output tree being built beside ``out_dir`` (see `prepare`)."""
+
+    out_dir: Path
+    path: Path
+    log: Callable[[str], None]
+    faults: FaultInjector
+    own: dict = dataclasses.field(default_factory=dict)  # carried flexarm files
+    foreign: dict = dataclasses.field(default_factory=dict)  # rel -> stat of the original
+    swapped: bool = False
+
+
+def _exchange(first: Path, second: Path) -> bool:
+    """Swap two folders atomically (Linux renameat2); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    result = renameat2(
+        _AT_FDCWD, os.fsencode(first), _AT_FDCWD, os.fsencode(second), _RENAME_EXCHANGE
+    )
+    if result == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP):
+        return False
+    raise OSError(code, os.strerror(code), str(first), None, str(second))
+
+
+def _fsync_folder(folder: Path) -> None:
+    descriptor = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
+    """Empty the staging folders of dead runs into ``out_dir`` (what they prove is flexarm's).
+
+    A run killed in the middle of the two-rename swap (where RENAME_EXCHANGE is
+    missing) left the previous tree as ``<staging>.old`` and no output folder: it is
+    renamed back first.
+    """
+    pattern = re.compile(staging_pattern(out_dir).pattern + r"(\.old)?")
+    if not out_dir.parent.is_dir():
+        return
+    for entry in sorted(out_dir.parent.iterdir()):
+        match = pattern.fullmatch(entry.name)
+        if match is None or int(match.group(1)) == os.getpid() or _alive(int(match.group(1))):
+            continue
+        if not entry.is_dir() or entry.is_symlink():
+            continue
+        if match.group(2) and not os.path.lexists(out_dir):
+            faults.step(f"restore {entry.name}")
+            os.rename(entry, out_dir)
+            log(f"restored {out_dir.name} from {entry.name}, left by an interrupted run")
+        elif _empty_folder(entry, out_dir, faults, log):
+            log(f"removed {entry.name}, left by an interrupted run")
+
+
+def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
+    """Delete what flexarm can prove it wrote in ``folder``; True if the folder is gone.
+
+    A file is flexarm's if the folder is still being built (its marker is there), if
+    the folder's manifest lists it with this content, or if it is a second link of the
+    file at the same place in the live output folder ``live``.
+    """
+    building = (folder / BUILDING_MARKER).exists()
+    manifest = read_manifest(folder)
+    kept = []
+    for relative in sorted(_walk(folder)):
+        if relative in (MANIFEST, BUILDING_MARKER):
+            continue
+        path = folder / relative
+        ours = building or proven_flexarm_file(folder, relative, manifest)
+        if not ours:
+            with contextlib.suppress(OSError):
+                ours = os.path.samestat(path.lstat(), (live / relative).lstat())
+        if ours:
+            faults.step(f"unlink {relative}")
+            path.unlink()
+        else:
+            kept.append(relative)
+    for name in (MANIFEST, BUILDING_MARKER):
+        if (folder / name).exists() and not kept:
+            faults.step(f"unlink {name}")
+            (folder / name).unlink()
+    for root, _, _ in sorted(os.walk(folder), key=lambda item: -len(item[0])):
+        with contextlib.suppress(OSError):  # not empty: it holds a kept file
+            faults.step(f"rmdir {root}")
+            os.rmdir(root)
+    if kept:
+        log(
+            f"kept {folder} because it holds files flexarm did not write: "
+            + ", ".join(kept[:5])
+            + (f" and {len(kept) - 5} more" if len(kept) > 5 else "")
+        )
+    return not folder.exists()
+
+
+def prepare(out_dir: Path, *, replaced: Callable[[str], bool], log) -> Staging:
+    """Create the staging folder of ``out_dir`` holding what the new tree keeps.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The output folder (need not exist).
+    replaced : callable(str) -> bool
+        True for the relative paths of flexarm's files that this run rewrites or
+        drops (the folders of the tasks it runs, the report); they are not carried over.
+    log : callable(str)
+
+    Returns
+    -------
+    Staging
+    """
+    faults = FaultInjector()
+    clean_stale(out_dir, faults, log)
+    path = out_dir.parent / f".{out_dir.name}.staging-{os.getpid()}"
+    staging = Staging(out_dir, path, log, faults)
+    faults.step("mkdir staging")
+    path.mkdir()
+    try:
+        (path / BUILDING_MARKER).touch()
+        if out_dir.is_dir():
+            with contextlib.suppress(OSError):
+                os.chmod(path, stat.S_IMODE(out_dir.stat().st_mode))
+            _carry_over(staging, replaced)
+    except BaseException:
+        discard(staging)
+        raise
+    return staging
+
+
+def _carry_over(staging: Staging, replaced) -> None:
+    out_dir, path = staging.out_dir, staging.path
+    manifest = read_manifest(out_dir)
+    for root, dirs, files in os.walk(out_dir, followlinks=False):
+        base = Path(root)
+        relative_root = base.relative_to(out_dir)
+        (path / relative_root).mkdir(exist_ok=True)
+        for name in files + [d for d in dirs if (base / d).is_symlink()]:
+            relative = (relative_root / name).as_posix()
+            if relative == MANIFEST:
+                continue
+            ours = proven_flexarm_file(out_dir, relative, manifest)
+            if ours and replaced(relative):
+                continue
+            target = relative
+            if not ours and relative.count("/") == 0 and _is_flexarm_folder_name(name):
+                # A link or file where flexarm writes a folder: keep it, out of the way.
+                target = _free_name(path, relative)
+                log_note = f"kept {relative} (not written by flexarm) as {target}"
+                staging.log(log_note)
+            staging.faults.step(f"link {relative}")
+            _link_or_copy(base / name, path / target)
+            if ours:
+                staging.own[relative] = manifest[relative]
+            else:
+                staging.foreign[target] = (base / name).lstat()
+
+
+def _is_flexarm_folder_name(name: str) -> bool:
+    return name == "trajectories" or re.fullmatch(r"task\d", name) is not None
+
+
+def _free_name(folder: Path, relative: str) -> str:
+    candidate = relative + FOREIGN_SUFFIX
+    number = 2
+    while os.path.lexists(folder / candidate):
+        candidate = f"{relative}{FOREIGN_SUFFIX}-{number}"
+        number += 1
+    return candidate
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(source, target, follow_symlinks=False)
+    except OSError:  # a file system without hard links
+        if source.is_symlink():
+            os.symlink(os.readlink(source), target)
+        elif source.is_file():
+            shutil.copy2(source, target, follow_symlinks=False)
+
+
+def publish(staging: Staging) -> None:
+    """Write the manifest and swap the staging folder into place, then empty the old tree.
+
+    SIGINT and SIGTERM wait until the swap and the clean-up are done.
+    """
+    faults = staging.faults
+    _keep_overwritten_foreign_files(staging)
+    files = {}
+    for relative in sorted(_walk(staging.path)):
+        if relative in (MANIFEST, BUILDING_MARKER) or relative in staging.foreign:
+            continue
+        entry = staging.own.get(relative)
+        files[relative] = entry if entry is not None else file_digest(staging.path / relative)
+    faults.step("write manifest")
+    write_json_atomic(
+        staging.path / MANIFEST, {"written_by": f"flexarm-drake {__version__}", "files": files}
+    )
+    for root, _, _ in os.walk(staging.path):
+        _fsync_folder(Path(root))
+    faults.step("remove building marker")
+    (staging.path / BUILDING_MARKER).unlink()
+    blocked = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
+    try:
+        out_dir = staging.out_dir
+        faults.swap_step = faults.steps + 1
+        faults.step("swap")
+        if not os.path.lexists(out_dir):
+            os.rename(staging.path, out_dir)
+        elif not _exchange(staging.path, out_dir):
+            _swap_by_two_renames(staging.path, out_dir)
+        staging.swapped = True
+        _fsync_folder(out_dir.parent)
+        try:
+            _empty_folder(staging.path, out_dir, faults, staging.log)
+        except OSError as error:  # published; the next run finishes the clean-up
+            staging.log(f"could not empty {staging.path.name} yet ({error})")
+        faults.report()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _swap_by_two_renames(staging_path: Path, out_dir: Path) -> None:
+    """Where RENAME_EXCHANGE is missing: not atomic (a moment without ``out_dir``)."""
+    retired = staging_path.with_name(staging_path.name + ".old")
+    os.rename(out_dir, retired)
+    os.rename(staging_path, out_dir)
+    os.rename(retired, staging_path)
+
+
+def _keep_overwritten_foreign_files(staging: Staging) -> None:
+    """A task wrote where the user had a file: keep the user's as ``<name>.not-flexarm``."""
+    for relative, original in list(staging.foreign.items()):
+        path = staging.path / relative
+        try:
+            same = os.path.samestat(path.lstat(), original)
+        except FileNotFoundError:
+            same = False
+        if same:
+            continue
+        source = staging.out_dir / relative
+        target = _free_name(staging.path, relative)
+        staging.faults.step(f"keep {relative}")
+        _link_or_copy(source, staging.path / target)
+        del staging.foreign[relative]
+        staging.foreign[target] = original
+        staging.log(f"kept {relative} (not written by flexarm) as {target}")
+
+
+def discard(staging: Staging) -> None:
+    """Remove the staging folder of a run that will not publish."""
+    if staging.path.exists():
+        if not staging.swapped:  # everything in it is this run's
+            (staging.path / BUILDING_MARKER).touch()
+        _empty_folder(staging.path, staging.out_dir, FaultInjector(enabled=False), staging.log)
