@@ -9,24 +9,35 @@ the result: parameters, time step, discretization, knots, weights, tolerances, l
 search constants, reference options) and otherwise solves again and overwrites it.
 
 The archive holds plain numeric and string arrays only (loaded with
-``allow_pickle=False``); the settings travel as one JSON string.
+``allow_pickle=False``); the settings travel as one JSON string and include the
+package's version, and a SHA-256 checksum of every stored array is kept with them. A
+stored file that cannot be read, is not a regular file (a link, a device), is too big,
+has the wrong shapes, non-finite numbers, a checksum that does not match or settings of
+another version is recomputed, and the log says why; it is never an error. A solve that
+did not converge is not written over a converged trajectory.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib
+import io
 import json
 import math
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake import newton, references
+from flexarm_drake import __version__, newton, references
 from flexarm_drake.io import save_npz_atomic
 from flexarm_drake.params import ArmParameters
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# A stored trajectory bigger than this is not read (the default Task 2 file is ~20 MB).
+MAX_STORED_BYTES = 1 << 30
 
 # J(gamma) sampled on this many step sizes per iteration for the Armijo figures.
 LINE_SEARCH_CURVE_SAMPLES = 41
@@ -172,6 +183,7 @@ def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
     chosen["exponential_shape"] = references.EXPONENTIAL_SHAPE
     chosen["sigmoid_steepness"] = references.SIGMOID_STEEPNESS
     chosen["format_version"] = FORMAT_VERSION
+    chosen["code_version"] = __version__
     try:
         # A JSON round trip normalizes tuples to lists and numpy scalars to floats.
         return json.loads(json.dumps(chosen))
@@ -296,8 +308,8 @@ def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict
 
     Parameters
     ----------
-    path : path-like
-        Target file; written atomically.
+    path : path-like or io.BytesIO
+        Target file, written atomically (or a buffer, then None is returned).
     result : NewtonResult
     reference : flexarm_drake.references.Reference (anything with x, u, t)
     settings : dict
@@ -332,7 +344,23 @@ def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict
         iterate_u=np.array([it.u for it in iterates]).reshape(-1, *result.u.shape),
         **_line_search_arrays(result),
     )
+    arrays["checksum"] = np.array(arrays_checksum(arrays))
+    if isinstance(path, io.BytesIO):
+        np.savez_compressed(path, **arrays)
+        return None
     return save_npz_atomic(path, **arrays)
+
+
+def arrays_checksum(arrays: dict) -> str:
+    """SHA-256 (hex) of the named arrays (names, dtypes, shapes and bytes), ``checksum`` aside."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        if name == "checksum":
+            continue
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}:{array.dtype.str}:{array.shape};".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 _MAIN_KEYS = (
@@ -342,25 +370,58 @@ _MAIN_KEYS = (
 )  # fmt: skip
 
 
+def _read_regular_file(path: Path) -> bytes:
+    """The bytes of ``path`` if it is a regular file no bigger than MAX_STORED_BYTES."""
+    descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(descriptor, "rb") as stream:
+        info = os.fstat(stream.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError("it is not a regular file")
+        if info.st_size > MAX_STORED_BYTES:
+            raise ValueError(f"it is bigger than {MAX_STORED_BYTES} bytes")
+        return stream.read()
+
+
 def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
-    """Load a trajectory saved by `save_trajectory` (no pickle).
+    """Load a trajectory saved by `save_trajectory` (no pickle, links not followed).
 
     Raises
     ------
     ValueError
-        If the file is missing keys or its settings are not valid JSON.
+        If the file is not a regular file, cannot be decoded, misses keys, has the
+        wrong shapes or non-finite values, or its checksum does not match; the
+        message says which.
     """
     path = Path(path)
-    with np.load(path, allow_pickle=False) as archive:
-        data = {key: archive[key] for key in archive.files}
-    missing = [key for key in _MAIN_KEYS if key not in data]
+    try:
+        raw = _read_regular_file(path)
+    except OSError as error:
+        raise ValueError(f"it cannot be opened ({error.strerror or error})") from None
+    return _decode(raw, path, reused)
+
+
+def _decode(raw: bytes, path: Path | None, reused: bool) -> StoredTrajectory:
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as archive:
+            data = {key: archive[key] for key in archive.files}
+    except Exception as error:  # BadZipFile, EOFError, zlib.error, ValueError, ...
+        raise ValueError(f"it is not a readable .npz ({type(error).__name__})") from None
+    missing = [key for key in (*_MAIN_KEYS, "checksum") if key not in data]
     if missing:
-        raise ValueError(f"{path} is not a saved trajectory; missing {missing}")
+        raise ValueError(f"it is not a saved trajectory; missing {missing}")
+    if str(data["checksum"]) != arrays_checksum(data):
+        raise ValueError("its checksum does not match its arrays")
+    _check_shapes(data)
     try:
         settings = json.loads(str(data["settings_json"]))
     except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: settings are not valid JSON ({error})") from None
-    params = ArmParameters(**settings["params"]) if "params" in settings else ArmParameters()
+        raise ValueError(f"its settings are not valid JSON ({error})") from None
+    if not isinstance(settings, dict):
+        raise ValueError("its settings are not a JSON object")
+    try:
+        params = ArmParameters(**settings["params"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"its parameters are not valid ({error})") from None
     history = {
         key: value
         for key, value in data.items()
@@ -390,6 +451,23 @@ def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
         wall_time_s=float(data["wall_time_s"]),
         history=history,
     )
+
+
+def _check_shapes(data: dict) -> None:
+    x, t = data["x"], data["t"]
+    if x.ndim != 2 or x.shape[0] != 4 or x.shape[1] < 2:
+        raise ValueError(f"its x has shape {x.shape}, not (4, TT)")
+    steps = x.shape[1]
+    expected = {"u": (1, steps), "t": (steps,), "x_des": (4, steps), "u_des": (1, steps),
+                "K": (steps, 1, 4)}  # fmt: skip
+    for key, shape in expected.items():
+        if data[key].shape != shape:
+            raise ValueError(f"its {key} has shape {data[key].shape}, not {shape}")
+    for key in ("x", "u", "t", "x_des", "u_des", "K"):
+        if data[key].dtype.kind != "f" or not np.all(np.isfinite(data[key])):
+            raise ValueError(f"its {key} is not all finite numbers")
+    if not np.all(np.diff(t) > 0.0):
+        raise ValueError("its times do not increase")
 
 
 def _difference(stored: dict, requested: dict) -> str:
@@ -437,13 +515,21 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
         if log is not None:
             log(message)
 
-    reason = None
-    if not path.exists():
+    trajectories_dir = path.parent
+    if trajectories_dir.is_symlink() or (
+        os.path.lexists(trajectories_dir) and not trajectories_dir.is_dir()
+    ):
+        raise ValueError(
+            f"{trajectories_dir} is not a folder (a link or a file); flexarm does not "
+            "write through it"
+        )
+    stored = None
+    if not os.path.lexists(path):
         reason = f"there is no stored trajectories/{path.name}"
     else:
         try:
             stored = load_trajectory(path)
-        except (ValueError, OSError, KeyError) as error:
+        except ValueError as error:
             reason = f"trajectories/{path.name} could not be read ({error})"
         else:
             if stored.settings == requested:
@@ -452,6 +538,12 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
             reason = f"its settings differ ({_difference(stored.settings, requested)})"
     say(f"recomputing {name} because {reason}")
     result, reference = solve_problem(requested, log=log)
+    if not result.converged and stored is not None and stored.converged:
+        # Keep the good trajectory on disk; this one lives in memory only.
+        say(f"not storing the unconverged {name} over the converged trajectories/{path.name}")
+        buffer = io.BytesIO()
+        save_trajectory(buffer, result, reference, requested)
+        return _decode(buffer.getvalue(), None, reused=False)
     save_trajectory(path, result, reference, requested)
     return dataclasses.replace(load_trajectory(path), reused=False)
 

@@ -81,7 +81,9 @@ def run_trajectory_task(
         "armijo_rules": [str(r) for r in stored.history["armijo_rule"]],
         "solve_wall_time_s": stored.wall_time_s,
         "reused_stored_trajectory": stored.reused,
-        "trajectory_file": stored.path.relative_to(out_dir).as_posix(),
+        "trajectory_file": (
+            stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
+        ),
         "log": messages,
         "settings": stored.settings,
         "quick": quick,

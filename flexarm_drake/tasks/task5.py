@@ -128,7 +128,9 @@ def run(
         "settings": config,
         "trajectory": {
             "reused": stored.reused,
-            "path": stored.path.relative_to(out_dir).as_posix(),
+            "path": (
+                stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
+            ),
         },
         "animations": animations,
     }
