@@ -293,15 +293,29 @@ def discrete_dynamics(
     Raises
     ------
     ValueError
-        On wrong shapes, non-finite values, dt <= 0 or an unknown method.
+        On wrong shapes, non-finite values, dt <= 0, an unknown method, or a step
+        that overflows to a non-finite state (a huge input or velocity).
     """
     p = _check_params(params)
     x, u = _check_state_and_input(x, u)
     dt = check_dt(dt)
     method = check_method(method)
-    if x.ndim == 1:
-        return np.array(discrete_dynamics_unchecked(x.tolist(), float(u[0]), p, dt, method))
-    return np.array(discrete_step_generic(x, u[0], p, dt, method, np.sin, np.cos))
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            if x.ndim == 1:
+                x_next = np.array(
+                    discrete_dynamics_unchecked(x.tolist(), float(u[0]), p, dt, method)
+                )
+            else:
+                x_next = np.array(discrete_step_generic(x, u[0], p, dt, method, np.sin, np.cos))
+        except (OverflowError, ValueError):  # math.sin of an overflowed angle (RK4 stages)
+            x_next = np.full(x.shape, np.inf)
+    if not np.all(np.isfinite(x_next)):
+        raise ValueError(
+            "x and u must keep the next state finite: the step overflows (|u| up to "
+            f"{float(np.max(np.abs(u))):.3g} N m, |x| up to {float(np.max(np.abs(x))):.3g})"
+        )
+    return x_next
 
 
 def _continuous_derivative_and_jacobians(x: np.ndarray, u: np.ndarray, p: ArmParameters):
@@ -442,6 +456,13 @@ def rollout(
     numpy.ndarray, shape (4, TT)
         x[:, 0] = x0 and x[:, t + 1] = discrete_dynamics(x[:, t], u[:, t]); the last
         input sample only matters as the terminal input (it drives no further step).
+
+    Raises
+    ------
+    ValueError
+        On wrong shapes, non-finite values, dt <= 0 or an unknown method.
+    FloatingPointError
+        If the simulated state overflows (the message gives the step).
     """
     p = _check_params(params)
     x0 = _check_signal(x0, "x0", NUM_STATES)
@@ -458,8 +479,14 @@ def rollout(
     x[:, 0] = state
     inputs = u[0].tolist()
     for t in range(n - 1):
-        state = discrete_dynamics_unchecked(state, inputs[t], p, dt, method)
+        try:
+            state = discrete_dynamics_unchecked(state, inputs[t], p, dt, method)
+        except (OverflowError, ValueError):  # math.sin of an angle that overflowed
+            raise FloatingPointError(
+                f"rollout diverged to a non-finite state by step {t + 1}"
+            ) from None
         x[:, t + 1] = state
     if not np.all(np.isfinite(x)):
-        raise FloatingPointError("rollout diverged to a non-finite state")
+        bad = int(np.argmax(~np.all(np.isfinite(x), axis=0)))
+        raise FloatingPointError(f"rollout diverged to a non-finite state at step {bad}")
     return x

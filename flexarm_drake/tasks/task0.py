@@ -64,7 +64,8 @@ def run(
     continuous = simulate_open_loop(
         x0, u_eq, duration, params=params, time_step=0.0, sample_period=dt
     )
-    stability = linearization_stability(x_eq, u_eq, params)
+    # The discrete plant simulated above: its own time step and integration method.
+    stability = linearization_stability(x_eq, u_eq, params, dt=dt, method=method)
 
     figure, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for index, label in enumerate([r"$\theta_1$", r"$\theta_2$"]):
@@ -101,14 +102,26 @@ def run(
         "eigenvalues_imag": stability.eigenvalues.imag.tolist(),
         "spectral_radius": stability.spectral_radius,
         "linearization_stable": stability.stable,
+        "linearization_dt_s": dt,
+        "linearization_method": method,
         "max_discrete_continuous_gap": gap,
     }
     summary_path = write_json_atomic(task_dir / "summary.json", summary)
     finite = bool(np.all(np.isfinite(discrete.x)) and np.all(np.isfinite(continuous.x)))
+    if not finite:
+        status = "simulation produced non-finite states"
+    elif not stability.stable:
+        # The task shows a free response about the equilibrium; at this dt it diverges.
+        status = (
+            f"the discrete plant ({method}, dt {dt:g} s) is unstable at the equilibrium: "
+            f"spectral radius {stability.spectral_radius:.7f} >= 1"
+        )
+    else:
+        status = "simulated"
     return TaskResult(
         name="task0",
-        ok=finite,
-        status="simulated" if finite else "simulation produced non-finite states",
+        ok=finite and stability.stable,
+        status=status,
         key_metric=f"spectral radius {stability.spectral_radius:.7f}, "
         f"Euler vs continuous gap {math.degrees(gap):.3f} deg",
         files=(figure_path, summary_path),
