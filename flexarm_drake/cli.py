@@ -104,9 +104,7 @@ def _info(args) -> int:
 
 
 def _run(args) -> int:
-    config = load_config(args.config)
-    if args.params_set is not None:
-        config["study"]["params_set"] = args.params_set
+    config = load_config(args.config, params_set=args.params_set)
     names = list(TASKS) if args.task == "all" else [args.task]
     reporter = progress.for_stream(sys.stderr)
     outcome = run_study(names, args.out, config, quick=args.quick, reporter=reporter)

@@ -1,15 +1,18 @@
-"""The study's configuration: every number of Tasks 0-5 in one TOML file.
+"""The study's configuration: every number of Tasks 0-5 in one TOML file, checked up front.
 
 The shipped `default_study.toml` holds the seed's values: a ``[study]`` table (the
 parameter set) and one table per task whose keys are that task module's
-``DEFAULT_SETTINGS``. A user's file (``flexarm run --config FILE``) overrides any
-subset; it is checked key by key against the defaults:
+``DEFAULT_SETTINGS`` (the single source of the defaults). `SCHEMA` gives every key of
+every table an explicit `Setting`: its type, unit, allowed range or words and list
+length; nothing is guessed from a key's name. A user's file (``flexarm run --config
+FILE``) overrides any subset, and `load_config` checks the whole configuration before
+any task runs:
 
 - a table or key the study does not have is rejected;
-- a value must have the type of the default (a float setting takes an integer too;
-  a list of numbers or words takes any number of them; `LIST_ALTERNATIVES` names the
-  word settings that also take a list);
-- numbers must be finite and within the key's range (`RANGES`).
+- every value must match its `Setting` (a float setting takes an integer too);
+- `check_study` then checks what involves several keys or the model: knots and
+  times, the number of time steps (`MAX_TIME_STEPS`), input bounds that must contain
+  the reference torque, the memory of the MPC's precomputed QP data.
 
 Every error is a ValueError that names the offending key as ``table.key``.
 """
@@ -34,60 +37,225 @@ except ModuleNotFoundError:  # Python 3.10: the same parser, packaged as tomli
 DEFAULT_STUDY_FILE = "default_study.toml"
 STUDY_DEFAULTS = {"params_set": 3}
 
+# Documented upper limits (README, "Configuration"): what a run may ask for.
+MAX_TIME_STEPS = 200_000  # per simulation or trajectory (26,000 by default)
+MAX_DURATION_S = 120.0  # of a trajectory, a free response or a quick run
+MAX_HORIZON_STEPS = 2_000  # MPC horizon (400 by default)
+MAX_MPC_PRECOMPUTE_BYTES = 2 * 1024**3  # TT x blocks^2 doubles of condensed Hessians
+
+
+def _format(number, integer: bool) -> str:
+    return str(int(number)) if integer else f"{number:g}"
+
 
 @dataclasses.dataclass(frozen=True)
-class Interval:
-    """Allowed values of a number: low <= x <= high (or < where the end is open)."""
+class Setting:
+    """What one configuration key accepts.
 
-    low: float | None
-    high: float | None
-    what: str
+    Attributes
+    ----------
+    kind : {"float", "int", "bool", "word"}
+        Type of the value, or of each entry when ``list`` is True.
+    low, high : float, optional
+        Range of the number(s); ``low_open`` / ``high_open`` exclude the ends.
+    unit : str
+        Shown in messages ("s", "deg", "N m").
+    words : tuple of str
+        The allowed words of a "word" setting.
+    list : bool
+        A list of ``kind`` values, of exactly ``length`` entries when given, else of
+        at least ``min_length``.
+    alternative : Setting, optional
+        A second form the value may take (``QT``: "dare" or 4 numbers).
+    """
+
+    kind: str
+    low: float | None = None
+    high: float | None = None
     low_open: bool = False
     high_open: bool = False
+    unit: str = ""
+    words: tuple[str, ...] = ()
+    list: bool = False
+    length: int | None = None
+    min_length: int = 0
+    alternative: Setting | None = None
 
-    def contains(self, number: float) -> bool:
-        if self.low is not None and (number <= self.low if self.low_open else number < self.low):
-            return False
-        return self.high is None or (number < self.high if self.high_open else number <= self.high)
+    def describe(self) -> str:
+        """The accepted values in words."""
+        if self.kind == "bool":
+            text = "true or false"
+        elif self.kind == "word":
+            text = "one of " + ", ".join(f'"{word}"' for word in self.words)
+        else:
+            integer = self.kind == "int"
+            text = "an integer" if integer else "a number"
+            unit = f" {self.unit}" if self.unit else ""
+            if self.low is not None and self.high is not None:
+                left = "(" if self.low_open else "["
+                right = ")" if self.high_open else "]"
+                text += (
+                    f" in {left}{_format(self.low, integer)}, {_format(self.high, integer)}"
+                    f"{right}{unit}"
+                )
+            elif self.low is not None:
+                text += f" {'>' if self.low_open else '>='} {_format(self.low, integer)}{unit}"
+        if self.list:
+            count = f"{self.length}" if self.length else f"at least {self.min_length}"
+            text = f"a list of {count} entries, each {text}"
+        if self.alternative is not None:
+            text += f", or {self.alternative.describe()}"
+        return text
+
+    def check(self, name: str, value):
+        """``value`` if it is acceptable (a float setting's integers become floats)."""
+        try:
+            return self._check(name, value)
+        except ValueError:
+            if self.alternative is None:
+                raise
+            try:
+                return self.alternative._check(name, value)
+            except ValueError:
+                raise ValueError(f"{name} must be {self.describe()}; got {value!r}") from None
+
+    def _check(self, name: str, value):
+        if not self.list:
+            return self._check_scalar(name, value)
+        if not isinstance(value, list):
+            raise ValueError(f"{name} must be {self.describe()}; got {value!r}")
+        if (self.length is not None and len(value) != self.length) or len(value) < self.min_length:
+            raise ValueError(f"{name} must be {self.describe()}; got {value!r}")
+        return [self._check_scalar(f"{name}[{i}]", item) for i, item in enumerate(value)]
+
+    def _check_scalar(self, name: str, value):
+        scalar = dataclasses.replace(self, list=False, alternative=None)
+        wrong = ValueError(f"{name} must be {scalar.describe()}; got {value!r}")
+        if self.kind == "bool":
+            if not isinstance(value, bool):
+                raise wrong
+            return value
+        if self.kind == "word":
+            if not isinstance(value, str) or value not in self.words:
+                raise wrong
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise wrong
+        if self.kind == "int" and not isinstance(value, int):
+            raise wrong
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite; got {value!r}")
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            raise wrong
+        if self.high is not None and (value >= self.high if self.high_open else value > self.high):
+            raise wrong
+        return int(value) if self.kind == "int" else float(value)
 
 
-# Key name -> the interval its value (or every number in it) must lie in. Keys of every
-# table share one meaning.
-RANGES = {
-    "params_set": Interval(1, 3, "a parameter set of the seed's table, 1 to 3"),
-    "seed": Interval(0, 2**32 - 1, "a seed, 0 to 2**32 - 1"),
-    "dt_s": Interval(1e-6, 0.1, "a time step of 1e-6 to 0.1 s"),
-    "fps": Interval(1.0, 256.0, "a frame rate of 1 to 256 frames per second"),
-    "tolerance": Interval(0.0, None, "a positive tolerance", low_open=True),
-    "max_iterations": Interval(1, 10_000, "1 to 10000 iterations"),
-    "armijo_max_trials": Interval(1, 100, "1 to 100 line-search trials"),
-    "armijo_c": Interval(0.0, 1.0, "strictly between 0 and 1", True, True),
-    "armijo_beta": Interval(0.0, 1.0, "strictly between 0 and 1", True, True),
-    "armijo_initial_step": Interval(0.0, 1.0, "in (0, 1]", low_open=True),
-    "fixed_step": Interval(0.0, 1.0, "0 (Armijo's rule) or a fixed step in (0, 1]"),
-    "input_weight": Interval(0.0, None, "positive (R positive definite)", low_open=True),
-    "horizon_steps": Interval(1, 100_000, "at least 1 step"),
-    "mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),
-    "quick_mpc_horizon_steps": Interval(1, 100_000, "at least 1 step"),
-    "quick_horizon_steps": Interval(1, 100_000, "at least 1 step"),
-    "move_blocks": Interval(1, 100_000, "at least 1 block"),
-    "mpc_move_blocks": Interval(1, 100_000, "at least 1 block"),
-    "R": Interval(0.0, None, "positive (R positive definite)", low_open=True),
-    "mpc_R": Interval(0.0, None, "positive (R positive definite)", low_open=True),
-    "Q_diagonal": Interval(0.0, None, "non-negative (Q positive semidefinite)"),
-    "mpc_Q_diagonal": Interval(0.0, None, "non-negative (Q positive semidefinite)"),
-    "QT": Interval(0.0, None, "non-negative (QT positive semidefinite)"),
-    "mass_error_fraction": Interval(-0.9, 10.0, "a relative mass error of -0.9 to 10"),
+def _number(low=None, high=None, unit="", **options) -> Setting:
+    return Setting("float", low, high, unit=unit, **options)
+
+
+def _integer(low, high, unit="") -> Setting:
+    return Setting("int", low, high, unit=unit)
+
+
+def _numbers(low=None, high=None, unit="", **options) -> Setting:
+    return Setting("float", low, high, unit=unit, list=True, **options)
+
+
+FLAG = Setting("bool")
+METHOD = Setting("word", words=("euler", "rk4"))
+DT = _number(1e-6, 0.1, "s")
+SEED = _integer(0, 2**32 - 1)
+ANGLE = _number(-180.0, 180.0, "deg")
+WEIGHTS = _numbers(0.0, 1e9, length=4)
+POSITIVE_WEIGHT = _number(0.0, 1e9, low_open=True)
+BOUNDS = _numbers(-1e6, 1e6, "N m", length=2)
+NOISE_LEVEL = _number(0.0, 10.0)
+NOISE_LEVELS = _numbers(0.0, 10.0, min_length=1)
+HORIZON = _integer(1, MAX_HORIZON_STEPS, "steps")
+QUICK_DURATION = _number(0.0, MAX_DURATION_S, "s", low_open=True)
+_CURVE_TYPES = ("sigmoid", "cubic", "exponential")
+
+_TRAJECTORY = {
+    "theta1_knots_deg": Setting("float", -180.0, 180.0, unit="deg", list=True, min_length=2),
+    "knot_times_s": _numbers(0.0, MAX_DURATION_S, "s", min_length=2),
+    "state_weights": WEIGHTS,
+    "input_weight": POSITIVE_WEIGHT,
+    "curve_types": Setting(
+        "word",
+        words=_CURVE_TYPES,
+        alternative=Setting("word", words=_CURVE_TYPES, list=True, min_length=1),
+    ),
+    "zero_desired_velocities": FLAG,
+    "dt_s": DT,
+    "method": METHOD,
+    "hessian": Setting("word", words=("exact", "regularized")),
+    "max_iterations": _integer(1, 1000, "iterations"),
+    "tolerance": _number(0.0, 1e3, low_open=True),
+    "armijo_c": _number(0.0, 1.0, low_open=True, high_open=True),
+    "armijo_beta": _number(0.0, 1.0, low_open=True, high_open=True),
+    "armijo_max_trials": _integer(1, 100, "trials"),
+    "armijo_initial_step": _number(0.0, 1.0, low_open=True),
+    "armijo_cost_noise_relative": _number(0.0, 1e-3),
+    "fixed_step": _number(0.0, 1.0),
+    "armijo_plot_iterations": Setting("int", 0, 1000, list=True),
 }
-# Keys whose default is a word but that also take a list (like this one).
-LIST_ALTERNATIVES = {
-    "QT": [0.0, 0.0, 0.0, 0.0],  # the diagonal of the terminal weight instead of "dare"
-    "curve_types": ["exponential"],  # one segment shape per segment
+
+# Table -> key -> Setting: every key of every table of the configuration.
+SCHEMA = {
+    "study": {"params_set": _integer(1, 3)},
+    "task0": {
+        "theta1_deg": ANGLE,
+        "theta2_perturbation_deg": ANGLE,
+        "duration_s": _number(0.0, MAX_DURATION_S, "s", low_open=True),
+        "dt_s": DT,
+        "method": METHOD,
+    },
+    "task1": dict(_TRAJECTORY),
+    "task2": {**_TRAJECTORY, "track_unconverged": FLAG},
+    "task3": {
+        "Q_diagonal": WEIGHTS,
+        "R": POSITIVE_WEIGHT,
+        "QT": Setting("word", words=("dare",), alternative=WEIGHTS),
+        "x0_noise_levels": NOISE_LEVELS,
+        "x0_noise_gain": _number(0.0, 100.0),
+        "seed": SEED,
+        "measurement_noise_fraction": _number(0.0, 1.0),
+        "mass_error_fraction": _number(-0.9, 10.0),
+        "continuous_plant": FLAG,
+        "saturated_case": FLAG,
+        "u_bounds_nm": BOUNDS,
+    },
+    "task4": {
+        "Q_diagonal": WEIGHTS,
+        "R": POSITIVE_WEIGHT,
+        "horizon_steps": HORIZON,
+        "move_blocks": _integer(1, MAX_HORIZON_STEPS, "blocks"),
+        "terminal": Setting("word", words=("lqr", "Q")),
+        "u_bounds_nm": BOUNDS,
+        "x0_noise_levels": NOISE_LEVELS,
+        "x0_noise_gain": _number(0.0, 100.0),
+        "seed": SEED,
+        "measurement_noise_fraction": _number(0.0, 1.0),
+        "quick_duration_s": QUICK_DURATION,
+        "quick_horizon_steps": HORIZON,
+    },
+    "task5": {
+        "fps": _number(1.0, 256.0, "frames per second"),
+        "x0_noise_level": NOISE_LEVEL,
+        "x0_noise_gain": _number(0.0, 100.0),
+        "seed": SEED,
+        "mpc_Q_diagonal": WEIGHTS,
+        "mpc_R": POSITIVE_WEIGHT,
+        "mpc_horizon_steps": HORIZON,
+        "mpc_move_blocks": _integer(1, MAX_HORIZON_STEPS, "blocks"),
+        "mpc_u_bounds_nm": BOUNDS,
+        "quick_duration_s": QUICK_DURATION,
+        "quick_mpc_horizon_steps": HORIZON,
+    },
 }
-# Other keys: a name containing one of these words must not be negative; a name with
-# one of these suffixes must be positive.
-NON_NEGATIVE_WORDS = ("noise", "level", "fraction", "gain", "weight", "relative")
-POSITIVE_SUFFIXES = ("_s", "_hz")
 
 
 def task_defaults() -> dict:
@@ -117,31 +285,30 @@ def shipped_defaults() -> dict:
     return tomllib.loads(text)
 
 
-def load_config(path=None, *, defaults: Mapping | None = None) -> dict:
+def load_config(path=None, *, params_set: int | None = None) -> dict:
     """The study configuration: the shipped defaults overridden by the file at ``path``.
 
     Parameters
     ----------
     path : path, optional
         A user's TOML file; None means the defaults alone.
-    defaults : mapping, optional
-        The defaults to check against (None: the shipped file).
+    params_set : int, optional
+        Overrides ``study.params_set`` (the command line's ``--params-set``).
 
     Returns
     -------
     dict
-        {"study": {...}, "task0": {...}, ..., "task5": {...}}, every key present.
+        {"study": {...}, "task0": {...}, ..., "task5": {...}}, every key present and
+        checked (`SCHEMA`, `check_study`).
 
     Raises
     ------
     ValueError
-        Naming the file or the ``table.key`` that is unknown, of the wrong type or out
-        of range.
+        Naming the file or the ``table.key`` that is unknown, of the wrong type, out
+        of range or inconsistent with other keys.
     """
-    config = copy.deepcopy(dict(defaults)) if defaults is not None else shipped_defaults()
-    if path is None:
-        return config
-    overrides = read_toml(path)
+    config = shipped_defaults()
+    overrides = read_toml(path) if path is not None else {}
     for table, values in overrides.items():
         if table not in config:
             raise ValueError(
@@ -154,82 +321,141 @@ def load_config(path=None, *, defaults: Mapping | None = None) -> dict:
                 raise ValueError(
                     f"unknown key {table}.{key} in {path}; [{table}] has {sorted(config[table])}"
                 )
-            name = f"{table}.{key}"
-            config[table][key] = check_value(name, value, config[table][key])
-    return config
+            config[table][key] = value
+    if params_set is not None:
+        config["study"]["params_set"] = params_set
+    return check_config(config)
 
 
-def check_value(name: str, value, default):
-    """``value`` checked against the type of ``default`` and the range of its key."""
-    key = name.rsplit(".", 1)[-1]
-    if isinstance(value, list) and key in LIST_ALTERNATIVES:
-        default = LIST_ALTERNATIVES[key]
-    value = _check_type(name, value, default)
-    for number in _numbers(value):
-        if not math.isfinite(number):
-            raise ValueError(f"{name} must be finite; got {value!r}")
-        _check_range(name, key, number)
-    if key.endswith("bounds_nm") and isinstance(value, list):
-        if isinstance(default, list) and len(value) != len(default):
-            raise ValueError(f"{name} must have {len(default)} entries; got {value!r}")
-        if len(value) == 2 and not value[0] < value[1]:
-            raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {value!r}")
-    return value
+def check_config(config: Mapping) -> dict:
+    """Every key of ``config`` checked against `SCHEMA`, then `check_study`; a checked copy."""
+    checked = {}
+    for table, settings in SCHEMA.items():
+        values = config.get(table, {})
+        missing = sorted(set(settings) - set(values))
+        if missing:
+            raise ValueError(f"[{table}] misses {missing}")
+        unknown = sorted(set(values) - set(settings))
+        if unknown:
+            raise ValueError(f"unknown key {table}.{unknown[0]}; [{table}] has {sorted(settings)}")
+        checked[table] = {
+            key: settings[key].check(f"{table}.{key}", copy.deepcopy(value))
+            for key, value in values.items()
+        }
+    unknown = sorted(set(config) - set(SCHEMA))
+    if unknown:
+        raise ValueError(f"unknown table [{unknown[0]}]; expected some of {sorted(SCHEMA)}")
+    check_study(checked)
+    return checked
 
 
-def _check_type(name: str, value, default):
-    if default is None:
-        return value
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ValueError(f"{name} must be true or false; got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{name} must be an integer; got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{name} must be a number; got {value!r}")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"{name} must be a string; got {value!r}")
-        return value
-    if isinstance(default, list):
-        if not isinstance(value, list):
-            raise ValueError(f"{name} must be a list like {default!r}; got {value!r}")
-        if default and len(set(map(type, default))) == 1 and not isinstance(default[0], list):
-            # A list of like scalars (levels, angles): any length, each like the first.
-            return [_check_type(f"{name}[{i}]", item, default[0]) for i, item in enumerate(value)]
-        if len(value) != len(default):
-            raise ValueError(f"{name} must have {len(default)} entries; got {value!r}")
-        return [
-            _check_type(f"{name}[{i}]", item, like)
-            for i, (item, like) in enumerate(zip(value, default))
-        ]
-    return value
+def check_value(name: str, value):
+    """``value`` checked against the `Setting` of ``name`` ("table.key")."""
+    table, _, key = name.partition(".")
+    if key not in SCHEMA.get(table, {}):
+        raise ValueError(f"unknown key {name}")
+    return SCHEMA[table][key].check(name, value)
 
 
-def _numbers(value):
-    if isinstance(value, bool):
+# ----------------------------------------------------------------------------------
+# Checks across keys
+# ----------------------------------------------------------------------------------
+
+
+def _time_steps(duration_s: float, dt_s: float) -> int:
+    return round(duration_s / dt_s)
+
+
+def _check_trajectory(table: str, values: dict) -> None:
+    angles, times = values["theta1_knots_deg"], values["knot_times_s"]
+    if len(times) != len(angles):
+        raise ValueError(
+            f"{table}.knot_times_s must have one time per angle of {table}.theta1_knots_deg "
+            f"({len(angles)}); got {len(times)}"
+        )
+    if times[0] != 0.0 or any(b <= a for a, b in zip(times[:-1], times[1:])):
+        raise ValueError(f"{table}.knot_times_s must start at 0 and increase; got {times}")
+    steps = _time_steps(times[-1], values["dt_s"])
+    if steps > MAX_TIME_STEPS:
+        raise ValueError(
+            f"{table}.knot_times_s and {table}.dt_s give {steps} time steps; at most "
+            f"{MAX_TIME_STEPS} are allowed"
+        )
+    curve_types = values["curve_types"]
+    if isinstance(curve_types, list) and len(curve_types) != len(times) - 1:
+        raise ValueError(
+            f"{table}.curve_types must be one word or {len(times) - 1} (one per segment); "
+            f"got {len(curve_types)}"
+        )
+
+
+def reference_torque_range(config: Mapping) -> tuple[float, float]:
+    """The range [N m] of the Task 2 reference's desired torque (equilibria along theta1)."""
+    from flexarm_drake.equilibria import equilibrium
+    from flexarm_drake.params import ArmParameters
+
+    params = ArmParameters.from_set(config["study"]["params_set"])
+    torques = [
+        float(equilibrium(math.radians(angle), params)[1][0])
+        for angle in config["task2"]["theta1_knots_deg"]
+    ]
+    return min(torques), max(torques)
+
+
+def _check_bounds(name: str, bounds, torque_range) -> None:
+    """Bounds in order that contain ``torque_range`` (None: order only)."""
+    if not bounds[0] < bounds[1]:
+        raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {bounds}")
+    if torque_range is None:
         return
-    if isinstance(value, (int, float)):
-        yield float(value)
-    elif isinstance(value, list):
-        for item in value:
-            yield from _numbers(item)
+    if not bounds[0] < torque_range[0] or not torque_range[1] < bounds[1]:
+        raise ValueError(
+            f"{name} {bounds} must contain the reference torque of the Task 2 trajectory "
+            f"({torque_range[0]:.1f} to {torque_range[1]:.1f} N m at its knots)"
+        )
 
 
-def _check_range(name: str, key: str, number: float) -> None:
-    interval = RANGES.get(key)
-    if interval is not None:
-        if not interval.contains(number):
-            raise ValueError(f"{name} must be {interval.what}; got {number!r}")
-    elif any(word in key for word in NON_NEGATIVE_WORDS) and number < 0.0:
-        raise ValueError(f"{name} must not be negative; got {number!r}")
-    elif key.endswith(POSITIVE_SUFFIXES) and number <= 0.0:
-        raise ValueError(f"{name} must be positive; got {number!r}")
+def _check_mpc(table: str, prefix: str, values: dict, duration_s: float, dt_s: float):
+    for horizon_key, duration in (
+        (f"{prefix}horizon_steps", duration_s),
+        (f"quick_{prefix}horizon_steps", min(duration_s, values["quick_duration_s"])),
+    ):
+        horizon = values[horizon_key]
+        steps = _time_steps(duration, dt_s)
+        blocks = min(values[f"{prefix}move_blocks"], horizon)
+        size = steps * blocks**2 * 8
+        if size > MAX_MPC_PRECOMPUTE_BYTES:
+            raise ValueError(
+                f"{table}.{prefix}move_blocks ({blocks} blocks of {table}.{horizon_key}) "
+                f"over {steps} steps needs {size / 1024**3:.1f} GB of QP data; at most "
+                f"{MAX_MPC_PRECOMPUTE_BYTES / 1024**3:g} GB are allowed"
+            )
+
+
+def check_study(config: Mapping) -> None:
+    """Checks that involve several keys (see the module docstring); ValueError naming one."""
+    task0 = config["task0"]
+    steps = _time_steps(task0["duration_s"], task0["dt_s"])
+    if steps > MAX_TIME_STEPS:
+        raise ValueError(
+            f"task0.duration_s / task0.dt_s is {steps} time steps; at most {MAX_TIME_STEPS}"
+        )
+    for table in ("task1", "task2"):
+        _check_trajectory(table, config[table])
+    torque_range = reference_torque_range(config)
+    duration = config["task2"]["knot_times_s"][-1]
+    dt = config["task2"]["dt_s"]
+    task3 = config["task3"]
+    # Task 3 uses its bounds only in the saturated case.
+    _check_bounds(
+        "task3.u_bounds_nm",
+        task3["u_bounds_nm"],
+        torque_range if task3["saturated_case"] else None,
+    )
+    _check_bounds("task4.u_bounds_nm", config["task4"]["u_bounds_nm"], torque_range)
+    _check_bounds("task5.mpc_u_bounds_nm", config["task5"]["mpc_u_bounds_nm"], torque_range)
+    _check_mpc("task4", "", config["task4"], duration, dt)
+    _check_mpc("task5", "mpc_", config["task5"], duration, dt)
 
 
 def to_toml(config: Mapping) -> str:

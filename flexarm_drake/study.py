@@ -23,6 +23,7 @@ from flexarm_drake import progress, publish
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.report import write_report
 from flexarm_drake.tasks import TASKS, TaskResult, run_task
+from flexarm_drake.tasks.common import UnconvergedTrajectoryError
 
 REPORT_FILES = ("report.html", "metrics.json")
 
@@ -146,6 +147,8 @@ def _run_one(name, staging, params, quick, config, reporter) -> TaskResult:
         )
     except ValueError as error:
         status = f"invalid configuration: {error}"
+    except UnconvergedTrajectoryError as error:
+        status = str(error)
     except Exception as error:  # A task's crash is a failed task, reported with its reason.
         last = traceback.extract_tb(error.__traceback__)[-1]
         status = f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})"

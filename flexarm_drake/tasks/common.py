@@ -65,6 +65,12 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     -------
     stored : flexarm_drake.trajectories.StoredTrajectory
     reference : flexarm_drake.tracking.TrackingReference
+
+    Raises
+    ------
+    UnconvergedTrajectoryError
+        If the trajectory did not converge and ``trajectory_settings`` does not set
+        ``track_unconverged``.
     """
     # Imported here: the trajectory solver's kernels are not needed to list the tasks.
     from flexarm_drake.tracking import as_tracking_reference
@@ -73,4 +79,13 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     stored = load_or_compute(
         "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
     )
+    if not stored.converged and not (trajectory_settings or {}).get("track_unconverged", False):
+        raise UnconvergedTrajectoryError(
+            f"the Task 2 trajectory did not converge ({stored.status}); set "
+            "task2.track_unconverged = true to track it anyway"
+        )
     return stored, as_tracking_reference(stored)
+
+
+class UnconvergedTrajectoryError(RuntimeError):
+    """A tracking task was given a Task 2 trajectory that did not converge."""

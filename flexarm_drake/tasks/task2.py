@@ -27,6 +27,8 @@ DEFAULT_SETTINGS = {
     # Figures only (not part of the stored trajectory's settings): the iterations
     # whose Armijo search is plotted (the seed shows k = 2, 3, 4).
     "armijo_plot_iterations": [1, 2, 3],
+    # Tasks 3-5 refuse a Task 2 trajectory that did not converge unless this is true.
+    "track_unconverged": False,
 }
 
 
