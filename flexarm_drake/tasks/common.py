@@ -58,6 +58,25 @@ def merge_settings(defaults, settings, task: str) -> dict:
     return {**defaults, **settings}
 
 
+# A closed loop that ends farther from the reference than it started, and farther than
+# this (norm of the state error, rad and rad/s), did not track: it diverged.
+DIVERGENCE_FLOOR = 1.0
+
+
+def diverged_runs(logs: Mapping) -> dict[str, str]:
+    """{scenario: reason} of the tracking runs whose final error grew past the floor.
+
+    ``logs`` maps scenario names to logs with ``metrics.initial_error_norm`` and
+    ``metrics.final_error_norm``.
+    """
+    diverged = {}
+    for name, log in logs.items():
+        start, end = log.metrics.initial_error_norm, log.metrics.final_error_norm
+        if not end <= max(start, DIVERGENCE_FLOOR):  # NaN counts as diverged too
+            diverged[name] = f"final error norm {end:.3g} > initial {start:.3g}"
+    return diverged
+
+
 def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     """The Task 2 trajectory that Tasks 3-5 track, stored or solved, and as a reference.
 

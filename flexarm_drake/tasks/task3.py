@@ -45,7 +45,12 @@ from flexarm_drake.plotting import (
     plot_tracking_errors,
 )
 from flexarm_drake.progress import Progress, silent
-from flexarm_drake.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
+from flexarm_drake.tasks.common import (
+    TaskResult,
+    diverged_runs,
+    load_tracked_trajectory,
+    merge_settings,
+)
 
 DEFAULT_SETTINGS = {
     "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
@@ -262,6 +267,7 @@ def run(
                 )
         except FloatingPointError as error:  # a diverged closed loop is a result
             failures[name] = str(error)
+    failures |= diverged_runs(logs)
 
     files = []
     for name, log in logs.items():
