@@ -192,7 +192,9 @@ def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
         return
     for entry in sorted(out_dir.parent.iterdir()):
         match = pattern.fullmatch(entry.name)
-        if match is None or int(match.group(1)) == os.getpid() or _alive(int(match.group(1))):
+        # This process's own can only be a leftover: its new staging comes after this.
+        pid = int(match.group(1)) if match is not None else None
+        if match is None or (pid != os.getpid() and _alive(pid)):
             continue
         if not entry.is_dir() or entry.is_symlink():
             continue

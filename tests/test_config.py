@@ -1,25 +1,21 @@
-"""The study configuration: the shipped TOML holds the tasks' defaults, and a user's
-file is checked key by key."""
+"""The study configuration: one explicit `Setting` per key, the shipped TOML equal to the
+tasks' defaults, and every bad value rejected with its key named before any task runs."""
 
 import math
 
 import pytest
 
-from flexarm_drake.config import check_value, load_config, shipped_defaults, task_defaults, to_toml
-
-DEFAULTS = {
-    "study": {"params_set": 3},
-    "task9": {
-        "duration_s": 10.0,
-        "seed": 2828,
-        "noise_levels": [0.0, 0.2, 0.4],
-        "u_bounds_nm": [-25.0, 25.0],
-        "Q_diag": [16.0, 16.0, 6.0, 6.0],
-        "method": "euler",
-        "enabled": True,
-        "horizon_steps": 400,
-    },
-}
+from flexarm_drake.cli import main
+from flexarm_drake.config import (
+    MAX_TIME_STEPS,
+    SCHEMA,
+    Setting,
+    check_value,
+    load_config,
+    shipped_defaults,
+    task_defaults,
+    to_toml,
+)
 
 
 def write(tmp_path, text):
@@ -32,65 +28,109 @@ def test_shipped_file_equals_the_task_modules_defaults():
     assert shipped_defaults() == task_defaults()
 
 
+def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
+    defaults = shipped_defaults()
+    assert set(SCHEMA) == set(defaults)
+    for table, values in defaults.items():
+        assert set(SCHEMA[table]) == set(values), table
+    assert load_config(None) == defaults
+
+
 def test_shipped_file_round_trips_through_to_toml():
     from flexarm_drake.config import tomllib
 
     assert tomllib.loads(to_toml(shipped_defaults())) == shipped_defaults()
 
 
-def test_no_file_gives_the_defaults():
-    assert load_config(None) == shipped_defaults()
-    assert load_config(None, defaults=DEFAULTS) == DEFAULTS
-
-
 def test_a_file_overrides_a_subset(tmp_path):
-    path = write(tmp_path, "[task9]\nduration_s = 3\nnoise_levels = [0.1]\n")
-    config = load_config(path, defaults=DEFAULTS)
-    duration = config["task9"]["duration_s"]
+    path = write(tmp_path, "[task0]\nduration_s = 3\n[task3]\nx0_noise_levels = [0.1]\n")
+    config = load_config(path)
+    duration = config["task0"]["duration_s"]
     assert duration == 3.0 and isinstance(duration, float)
-    assert config["task9"]["noise_levels"] == [0.1]
-    assert config["task9"]["seed"] == 2828
-    assert config["study"] == {"params_set": 3}
-    assert DEFAULTS["task9"]["noise_levels"] == [0.0, 0.2, 0.4], "defaults not modified"
+    assert config["task3"]["x0_noise_levels"] == [0.1]
+    assert config["task3"]["seed"] == 2828
+
+
+def test_knot_times_accept_their_default(tmp_path):
+    path = write(tmp_path, "[task1]\nknot_times_s = [0.0, 5.0, 11.0, 16.0]\n")
+    assert load_config(path)["task1"]["knot_times_s"] == [0.0, 5.0, 11.0, 16.0]
+
+
+def _bad_value(setting: Setting):
+    """A value the setting refuses: out of range where it has one, else the wrong type."""
+    if setting.alternative is not None:
+        return True
+    if setting.list:
+        return [] if setting.min_length or setting.length else ["a word"]
+    if setting.kind in ("float", "int") and setting.high is not None:
+        return setting.high * 2 + 1 if setting.kind == "int" else setting.high * 2.0 + 1.0
+    if setting.kind == "word":
+        return "no-such-word"
+    return "a word"
+
+
+KEYS = [(table, key) for table, settings in SCHEMA.items() for key in settings]
+
+
+@pytest.mark.parametrize(("table", "key"), KEYS, ids=[f"{t}.{k}" for t, k in KEYS])
+def test_every_key_with_a_bad_value_exits_2_before_any_task(tmp_path, capsys, table, key):
+    value = _bad_value(SCHEMA[table][key])
+    config = write(tmp_path, to_toml({table: {key: value}}))
+    out = tmp_path / "outputs"
+    assert main(["run", "all", "--quick", "--config", str(config), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    error = captured.err.strip().splitlines()
+    assert len(error) == 1 and f"{table}.{key}" in error[0], error
+    assert "running" not in captured.err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(
     ("text", "message"),
     [
         ("[task7]\nx = 1\n", r"unknown table \[task7\]"),
-        ("[task9]\nhorizon = 1\n", r"unknown key task9\.horizon"),
-        ("[task9]\nseed = 1.5\n", r"task9\.seed must be an integer"),
-        ("[task9]\nseed = true\n", r"task9\.seed must be an integer"),
-        ("[task9]\nseed = -1\n", r"task9\.seed must be a seed"),
-        ("[task9]\nduration_s = '3'\n", r"task9\.duration_s must be a number"),
-        ("[task9]\nduration_s = 0.0\n", r"task9\.duration_s must be positive"),
-        ("[task9]\nduration_s = nan\n", r"task9\.duration_s must be finite"),
-        ("[task9]\nnoise_levels = [0.2, -0.1]\n", r"task9\.noise_levels must not be negative"),
-        ("[task9]\nnoise_levels = 0.2\n", r"task9\.noise_levels must be a list"),
-        ("[task9]\nu_bounds_nm = [5.0]\n", r"task9\.u_bounds_nm must have 2 entries"),
-        ("[task9]\nu_bounds_nm = [5.0, -5.0]\n", r"u_min < u_max"),
-        ("[task9]\nQ_diag = [1.0, 2.0, 'a']\n", r"task9\.Q_diag\[2\] must be a number"),
-        ("[task9]\nmethod = 4\n", r"task9\.method must be a string"),
-        ("[task9]\nenabled = 1\n", r"task9\.enabled must be true or false"),
-        ("[task9]\nhorizon_steps = 0\n", r"task9\.horizon_steps must be at least 1 step"),
-        ("[study]\nparams_set = 4\n", r"study\.params_set must be a parameter set"),
-        ("task9 = 3\n", r"task9 .* must be a table"),
-        ("[task9\n", r"not valid TOML"),
+        ("[task4]\nhorizon = 1\n", r"unknown key task4\.horizon"),
+        ("[task3]\nseed = 1.5\n", r"task3\.seed must be an integer in \[0, 4294967295\]"),
+        ("[task3]\nseed = true\n", r"task3\.seed must be an integer"),
+        ("[task0]\nduration_s = '3'\n", r"task0\.duration_s must be a number"),
+        ("[task0]\nduration_s = nan\n", r"task0\.duration_s must be finite"),
+        ("[task3]\nx0_noise_levels = [0.2, -0.1]\n", r"task3\.x0_noise_levels\[1\]"),
+        ("[task3]\nx0_noise_levels = []\n", r"task3\.x0_noise_levels must be a list of at least 1"),
+        ("[task3]\nQ_diagonal = [1.0, 2.0]\n", r"task3\.Q_diagonal must be a list of 4"),
+        ("[task3]\nQT = 'lqr'\n", r"task3\.QT must be one of \"dare\""),
+        ("[task0]\nmethod = 'rk5'\n", r"task0\.method must be one of \"euler\", \"rk4\""),
+        ("[task2]\nhessian = 'newton'\n", r"task2\.hessian"),
+        ("[task4]\nterminal = 'lqrr'\n", r"task4\.terminal"),
+        ("[task2]\ncurve_types = ['cubic']\n", r"task2\.curve_types must be one word or 6"),
+        ("[task4]\nu_bounds_nm = [5.0, -5.0]\n", r"u_min < u_max"),
+        ("[task4]\nu_bounds_nm = [-30.0, 10.0]\n", r"task4\.u_bounds_nm .* reference torque"),
+        ("[task5]\nmpc_u_bounds_nm = [0.0, 60.0]\n", r"task5\.mpc_u_bounds_nm"),
+        ("[task3]\nsaturated_case = true\nu_bounds_nm = [-5.0, 5.0]\n", r"task3\.u_bounds_nm"),
+        ("[task4]\nhorizon_steps = 5000\n", r"task4\.horizon_steps must be an integer in"),
+        ("[task4]\nmove_blocks = 400\n", r"task4\.move_blocks .* GB"),
+        ("[task2]\ndt_s = 1e-6\n", rf"task2\.knot_times_s and task2\.dt_s .* {MAX_TIME_STEPS}"),
+        ("[task1]\nknot_times_s = [0.0, 5.0, 4.0, 16.0]\n", r"task1\.knot_times_s must start"),
+        ("[task1]\nknot_times_s = [0.0, 16.0]\n", r"task1\.knot_times_s must have one time"),
+        ("[task0]\nduration_s = 100.0\ndt_s = 1e-4\n", r"task0\.duration_s / task0\.dt_s"),
+        ("[study]\nparams_set = 4\n", r"study\.params_set must be an integer in \[1, 3\]"),
+        ("task0 = 3\n", r"task0 .* must be a table"),
+        ("[task0\n", r"not valid TOML"),
     ],
 )
 def test_bad_files_are_rejected_naming_the_key(tmp_path, text, message):
     with pytest.raises(ValueError, match=message):
-        load_config(write(tmp_path, text), defaults=DEFAULTS)
+        load_config(write(tmp_path, text))
 
 
 def test_word_settings_that_take_lists(tmp_path):
-    path = write(tmp_path, "[task3]\nQT = [100, 100, 10, 10]\n[task2]\ncurve_types = ['cubic']\n")
+    path = write(
+        tmp_path,
+        "[task3]\nQT = [100, 100, 10, 10]\n[task1]\ncurve_types = ['cubic', 'sigmoid', 'cubic']\n",
+    )
     config = load_config(path)
     assert config["task3"]["QT"] == [100.0, 100.0, 10.0, 10.0]
-    assert config["task2"]["curve_types"] == ["cubic"]
-    with pytest.raises(ValueError, match=r"task3\.QT\[1\] must be a number"):
-        load_config(write(tmp_path, "[task3]\nQT = [1.0, 'a']\n"))
-    with pytest.raises(ValueError, match=r"task3\.QT must be non-negative"):
+    assert config["task1"]["curve_types"] == ["cubic", "sigmoid", "cubic"]
+    with pytest.raises(ValueError, match=r"task3\.QT must be"):
         load_config(write(tmp_path, "[task3]\nQT = [1.0, -1.0, 1.0, 1.0]\n"))
 
 
@@ -99,10 +139,12 @@ def test_missing_file_is_a_clear_error(tmp_path):
         load_config(tmp_path / "nope.toml")
 
 
-def test_check_value_keeps_good_values():
-    assert check_value("t.fps", 30, 50.0) == 30.0
-    assert check_value("t.armijo_c", 1e-4, 0.5) == 1e-4
-    with pytest.raises(ValueError, match="strictly between 0 and 1"):
-        check_value("t.armijo_c", 1.0, 0.5)
+def test_check_value_keeps_good_values_and_prints_integer_limits_as_integers():
+    assert check_value("task5.fps", 30) == 30.0
+    assert check_value("task1.armijo_c", 1e-4) == 1e-4
+    with pytest.raises(ValueError, match=r"in \(0, 1\)"):
+        check_value("task1.armijo_c", 1.0)
     with pytest.raises(ValueError, match="finite"):
-        check_value("t.gain", math.inf, 2.0)
+        check_value("task3.x0_noise_gain", math.inf)
+    with pytest.raises(ValueError, match=r"in \[1, 1000\] iterations; got 0$"):
+        check_value("task2.max_iterations", 0)
