@@ -1,11 +1,11 @@
 """`flexarm run all --quick` reproduces the whole (reduced) study with its report; bad
 configurations and failed tasks leave the previous outputs as they were."""
 
-import hashlib
 import json
 import re
 
 import pytest
+from conftest import snapshot
 
 from flexarm_drake.cli import main
 from flexarm_drake.tasks import TASKS
@@ -30,20 +30,9 @@ EXPECTED_FILES = [
 ]
 
 
-def snapshot(folder):
-    """{relative path: sha256} of every file under ``folder``."""
-    return {
-        str(path.relative_to(folder)): hashlib.sha256(path.read_bytes()).hexdigest()
-        for path in sorted(folder.rglob("*"))
-        if path.is_file()
-    }
-
-
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study") / "outputs"
-    code = main(["run", "all", "--quick", "--out", str(out)])
-    return code, out
+def study(quick_study):
+    return quick_study
 
 
 def test_run_all_quick_writes_every_expected_file(study):

@@ -95,7 +95,10 @@ def test_every_key_with_a_bad_value_exits_2_before_any_task(tmp_path, capsys, ta
         ("[task0]\nduration_s = '3'\n", r"task0\.duration_s must be a number"),
         ("[task0]\nduration_s = nan\n", r"task0\.duration_s must be finite"),
         ("[task3]\nx0_noise_levels = [0.2, -0.1]\n", r"task3\.x0_noise_levels\[1\]"),
-        ("[task3]\nx0_noise_levels = []\n", r"task3\.x0_noise_levels must be a list of at least 1"),
+        (
+            "[task3]\nx0_noise_levels = []\n",
+            r"task3\.x0_noise_levels must be a list of at least 1",
+        ),
         ("[task3]\nQ_diagonal = [1.0, 2.0]\n", r"task3\.Q_diagonal must be a list of 4"),
         ("[task3]\nQT = 'lqr'\n", r"task3\.QT must be one of \"dare\""),
         ("[task0]\nmethod = 'rk5'\n", r"task0\.method must be one of \"euler\", \"rk4\""),
