@@ -8,8 +8,8 @@ hard links, then the files its tasks write. The new tree's manifest
 A single ``renameat2(RENAME_EXCHANGE)`` swaps the two folders, so at every instant the
 output folder is either the previous tree or the new one. The previous tree, now at
 the staging path, is then emptied of the files its manifest proves flexarm wrote and
-of second links of files now in the output folder; anything else stays there, and the
-log says so.
+of second links of files still in the output folder; anything else stays there, and
+the log says so.
 
 A file flexarm did not write is never deleted or overwritten: if a task writes a file
 at its path, the user's file is kept beside it as ``<name>.not-flexarm`` (the log says
@@ -209,12 +209,18 @@ def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
 def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
     """Delete what flexarm can prove it wrote in ``folder``; True if the folder is gone.
 
-    A file is flexarm's if the folder is still being built (its marker is there), if
-    the folder's manifest lists it with this content, or if it is a second link of the
-    file at the same place in the live output folder ``live``.
+    A file is flexarm's to remove if the folder is still being built (its marker is
+    there), if the folder's manifest lists it with this content, or if it is a second
+    link of a file in the live output folder ``live`` (which keeps it).
     """
     building = (folder / BUILDING_MARKER).exists()
     manifest = read_manifest(folder)
+    live_files = set()
+    if live.is_dir() and not live.is_symlink():
+        for relative in _walk(live):
+            with contextlib.suppress(OSError):
+                info = (live / relative).lstat()
+                live_files.add((info.st_dev, info.st_ino))
     kept = []
     for relative in sorted(_walk(folder)):
         if relative in (MANIFEST, BUILDING_MARKER):
@@ -223,7 +229,8 @@ def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
         ours = building or proven_flexarm_file(folder, relative, manifest)
         if not ours:
             with contextlib.suppress(OSError):
-                ours = os.path.samestat(path.lstat(), (live / relative).lstat())
+                info = path.lstat()
+                ours = (info.st_dev, info.st_ino) in live_files
         if ours:
             faults.step(f"unlink {relative}")
             path.unlink()
