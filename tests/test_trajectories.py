@@ -4,6 +4,7 @@ recomputation, the settings that key them, and their use as tracking references.
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -146,3 +147,115 @@ def test_fixed_step_setting_solves_with_that_step(tmp_path):
     assert stored.settings["fixed_step"] == 1.0
     assert stored.converged, stored.status
     assert np.all(stored.step_sizes == 1.0)
+
+
+@pytest.fixture(scope="module")
+def task1_archive(tmp_path_factory):
+    """The bytes of a good stored Task 1 trajectory."""
+    directory = tmp_path_factory.mktemp("task1")
+    stored = trajectories.load_or_compute("task1", directory, params=PARAMS)
+    assert stored.converged
+    return stored.path.read_bytes()
+
+
+def _rewrite(raw: bytes, change, *, fix_checksum: bool) -> bytes:
+    """The archive with ``change(arrays)`` applied, its checksum recomputed or kept."""
+    import io
+
+    with np.load(io.BytesIO(raw), allow_pickle=False) as archive:
+        arrays = {key: archive[key] for key in archive.files}
+    change(arrays)
+    if fix_checksum:
+        arrays["checksum"] = np.array(trajectories.arrays_checksum(arrays))
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def _other_version(arrays):
+    settings = json.loads(str(arrays["settings_json"]))
+    settings["code_version"] = "0.0.1"
+    arrays["settings_json"] = np.array(json.dumps(settings, sort_keys=True))
+
+
+def _set(key, value):
+    def change(arrays):
+        arrays[key] = value(arrays[key])
+
+    return change
+
+
+DAMAGES = {
+    "truncated": (lambda raw: raw[: len(raw) // 2], "not a readable .npz"),
+    "random bytes": (
+        lambda raw: np.random.default_rng(1).bytes(len(raw)),
+        "not a readable .npz",
+    ),
+    "empty": (lambda raw: b"", "not a readable .npz"),
+    "wrong shapes": (
+        lambda raw: _rewrite(raw, _set("K", lambda K: K[:, :, :3]), fix_checksum=True),
+        "its K has shape",
+    ),
+    "NaN": (
+        lambda raw: _rewrite(
+            raw,
+            _set("u", lambda u: np.where(np.arange(u.size) == 7, np.nan, u)),
+            fix_checksum=True,
+        ),
+        "its u is not all finite",
+    ),
+    "changed numbers": (
+        lambda raw: _rewrite(raw, _set("u", lambda u: u * 1.01), fix_checksum=False),
+        "checksum does not match",
+    ),
+    "other code version": (
+        lambda raw: _rewrite(raw, _other_version, fix_checksum=True),
+        "code_version: '0.0.1'",
+    ),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_a_damaged_cache_is_recomputed_saying_why(task1_archive, tmp_path, damage):
+    make, reason = DAMAGES[damage]
+    path = tmp_path / "trajectories" / "task1.npz"
+    path.parent.mkdir()
+    path.write_bytes(make(task1_archive))
+    messages = []
+    stored = trajectories.load_or_compute("task1", tmp_path, params=PARAMS, log=messages.append)
+    assert not stored.reused and stored.converged
+    assert messages[0].startswith("recomputing task1 because") and reason in messages[0]
+    assert trajectories.load_trajectory(path).reused  # healed: the next call reuses it
+
+
+def test_links_and_devices_are_not_followed(task1_archive, tmp_path):
+    outside = tmp_path / "outside.npz"
+    outside.write_bytes(task1_archive)
+    out = tmp_path / "out"
+    (out / "trajectories").mkdir(parents=True)
+    path = out / "trajectories" / "task1.npz"
+    path.symlink_to(outside)
+    messages = []
+    stored = trajectories.load_or_compute("task1", out, params=PARAMS, log=messages.append)
+    assert not stored.reused and "cannot be opened" in messages[0]
+    assert outside.read_bytes() == task1_archive and not path.is_symlink()
+    path.unlink()
+    os.mkfifo(path)  # reading it would block forever
+    stored = trajectories.load_or_compute("task1", out, params=PARAMS, log=messages.append)
+    assert not stored.reused and any("not a regular file" in line for line in messages)
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    (linked / "trajectories").symlink_to(out / "trajectories")
+    with pytest.raises(ValueError, match="does not write through it"):
+        trajectories.load_or_compute("task1", linked, params=PARAMS)
+
+
+def test_an_unconverged_solve_does_not_replace_a_converged_trajectory(task1_archive, tmp_path):
+    path = tmp_path / "trajectories" / "task1.npz"
+    path.parent.mkdir()
+    path.write_bytes(task1_archive)
+    stored = trajectories.load_or_compute(
+        "task1", tmp_path, params=PARAMS, settings={"max_iterations": 1}
+    )
+    assert not stored.converged and stored.path is None
+    assert path.read_bytes() == task1_archive
