@@ -58,6 +58,25 @@ def merge_settings(defaults, settings, task: str) -> dict:
     return {**defaults, **settings}
 
 
+# A closed loop that ends farther from the reference than it started, and farther than
+# this (norm of the state error, rad and rad/s), did not track: it diverged.
+DIVERGENCE_FLOOR = 1.0
+
+
+def diverged_runs(logs: Mapping) -> dict[str, str]:
+    """{scenario: reason} of the tracking runs whose final error grew past the floor.
+
+    ``logs`` maps scenario names to logs with ``metrics.initial_error_norm`` and
+    ``metrics.final_error_norm``.
+    """
+    diverged = {}
+    for name, log in logs.items():
+        start, end = log.metrics.initial_error_norm, log.metrics.final_error_norm
+        if not end <= max(start, DIVERGENCE_FLOOR):  # NaN counts as diverged too
+            diverged[name] = f"final error norm {end:.3g} > initial {start:.3g}"
+    return diverged
+
+
 def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     """The Task 2 trajectory that Tasks 3-5 track, stored or solved, and as a reference.
 
@@ -65,6 +84,12 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     -------
     stored : flexarm_drake.trajectories.StoredTrajectory
     reference : flexarm_drake.tracking.TrackingReference
+
+    Raises
+    ------
+    UnconvergedTrajectoryError
+        If the trajectory did not converge and ``trajectory_settings`` does not set
+        ``track_unconverged``.
     """
     # Imported here: the trajectory solver's kernels are not needed to list the tasks.
     from flexarm_drake.tracking import as_tracking_reference
@@ -73,4 +98,13 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     stored = load_or_compute(
         "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
     )
+    if not stored.converged and not (trajectory_settings or {}).get("track_unconverged", False):
+        raise UnconvergedTrajectoryError(
+            f"the Task 2 trajectory did not converge ({stored.status}); set "
+            "task2.track_unconverged = true to track it anyway"
+        )
     return stored, as_tracking_reference(stored)
+
+
+class UnconvergedTrajectoryError(RuntimeError):
+    """A tracking task was given a Task 2 trajectory that did not converge."""
