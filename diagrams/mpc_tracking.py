@@ -3,9 +3,10 @@
 `build_mpc_tracking_diagram` wires an `MpcController` (condensed LTV QP solved by OSQP
 through Drake's MathematicalProgram, see `flexarm_drake.mpc`) into the shared tracking
 diagram (`diagrams.tracking`): reference sources, the FlexibleArm, the measurement
-noise, the controller and the loggers. The input bounds are constraints of the QP, not
-a Saturation block: the torque the plant receives is the controller's own output, so
-the logs show whether the MPC keeps the bounds. The controller's "solve_record"
+noise, the controller and the loggers. The input bounds (a parameter of the controller's
+Context) are constraints of the QP: the torque the plant receives is the controller's
+own output, projected onto the bounds, and the records show by how much OSQP missed
+them. The controller's "solve_record"
 output is logged with the other signals; `mpc_run_log` turns a run's log into a
 `TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
 Build the diagram once and run it with `simulate_mpc_tracking` for every scenario;

@@ -69,7 +69,7 @@ DEFAULT_SETTINGS = {
     "mass_error_fraction": 0.10,
     "continuous_plant": True,
     # True adds a run with the biggest perturbation under the torque bounds u_bounds_nm
-    # (Drake's Saturation block); the bounds contain the reference input and bind only
+    # (the controller's output clipped); the bounds contain the reference input and bind only
     # while the perturbation is large.
     "saturated_case": False,
     "u_bounds_nm": [-60.0, 60.0],

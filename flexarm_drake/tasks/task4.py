@@ -8,7 +8,8 @@ cost-to-go as terminal weight; the QP data of all start samples are computed onc
 shared by the scenarios. The seed's scenarios are run: no disturbance, the 0.2 and 0.4
 initial-state perturbations, each with input saturation, measurement noise, and
 saturation with measurement noise. TVLQR with the same weights, its input clipped to
-the same bounds by a Saturation block, runs every scenario for comparison.
+the same bounds, runs every scenario for comparison. One diagram per controller
+serves every scenario: bounds, initial state and noise are Context data.
 
 Input bounds: the Task 2 reference input spans about [-20.7, 46.3] N m (its maximum at
 t = 0, where the arm starts held against gravity); the default bounds [-30, 60] N m
