@@ -1,10 +1,10 @@
 """Closed-loop runs of a robustness campaign's draws (`flexarm_drake.campaign`).
 
 A `DrawRunner` is made once per process (a Dask worker, or the main process of a serial
-campaign) and runs every draw given to it: the TVLQR gains and the MPC's condensed QP
-data depend only on the reference and the weights, so they are computed once and
-shared by all draws. `DrawRunner.simulate` is the one place that turns a draw into a
-simulation; everything else (outcome, row) is independent of how the diagram is built.
+campaign) and runs every draw given to it on the same two diagrams: the TVLQR gains and
+the MPC's condensed QP data depend only on the reference and the weights, and what a
+draw changes (plant parameters, bounds, noise, initial state) is set in the Context of
+each run. `DrawRunner.simulate` is the one place that turns a draw into a simulation.
 """
 
 from __future__ import annotations
@@ -14,20 +14,24 @@ import numpy as np
 from diagrams import lqr_tracking, mpc_tracking
 from diagrams.tracking import simulate_tracking
 from flexarm_drake.campaign import (
+    CONTROLLERS,
     CampaignSpec,
     Draw,
-    draw_noise_samples,
     draw_scenario,
     failed_outcome,
     run_outcome,
 )
 from flexarm_drake.mpc import condense_tracking_qp
-from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.tracking import TrackingLog
 
 
 class DrawRunner:
     """Runs the draws of one campaign, reusing what every draw shares.
+
+    The TVLQR and MPC tracking diagrams are built once (the MPC's on its first draw)
+    and simulated for every draw: the plant's parameters, the input bounds, the sensor
+    noise and the MPC's plan are Context data. Building a diagram per draw would leak
+    it (pydrake never frees Python LeafSystems, drake#22515).
 
     Parameters
     ----------
@@ -37,15 +41,16 @@ class DrawRunner:
     def __init__(self, spec: CampaignSpec):
         self.spec = spec
         reference = spec.reference
-        self._gains = lqr_tracking.compute_gains(
+        gains = lqr_tracking.compute_gains(
             reference, Q=np.diag(spec.lqr_Q_diagonal), R=np.array([[spec.lqr_R]])
         )
-        self._condensed = None  # computed on the first MPC draw: many workers run none
+        self._diagrams = {"lqr": lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)}
 
-    def _mpc_data(self):
-        if self._condensed is None:
+    def _diagram(self, controller: str):
+        if controller == "mpc" and "mpc" not in self._diagrams:
+            # Built on the first MPC draw: most workers of a campaign run none.
             spec = self.spec
-            self._condensed = condense_tracking_qp(
+            condensed = condense_tracking_qp(
                 spec.reference,
                 horizon=spec.mpc_horizon_steps,
                 Q=np.diag(spec.mpc_Q_diagonal),
@@ -53,7 +58,12 @@ class DrawRunner:
                 terminal="lqr",
                 move_blocks=spec.mpc_move_blocks,
             )
-        return self._condensed
+            self._diagrams["mpc"] = mpc_tracking.build_mpc_tracking_diagram(
+                spec.reference, horizon=spec.mpc_horizon_steps, condensed=condensed
+            )
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}; got {controller!r}")
+        return self._diagrams[controller]
 
     def simulate(self, controller: str, draw: Draw) -> TrackingLog:
         """Simulate ``controller`` ("lqr" or "mpc") on ``draw``.
@@ -65,34 +75,16 @@ class DrawRunner:
         FloatingPointError
             If the closed loop diverged to a non-finite state.
         """
-        spec = self.spec
-        reference = spec.reference
-        plant = FlexibleArm(
-            draw.plant_parameters(reference.params), reference.dt, reference.method
-        )
-        noise = draw_noise_samples(spec, draw)
-        # Today's diagrams hold the plant, noise and bounds as construction arguments,
-        # so one diagram is built per run (see the README's Known limitations).
-        if controller == "lqr":
-            tracking = lqr_tracking.build_lqr_tracking_diagram(
-                reference,
-                gains=self._gains,
-                plant=plant,
-                noise_samples=noise,
-                u_bounds=draw.u_bounds,
-            )
-            return simulate_tracking(tracking, draw.x0)
+        tracking = self._diagram(controller)
+        conditions = {
+            "measurement_noise": draw.noise_fraction,
+            "noise_seed": draw.noise_seed,
+            "plant_params": draw.plant_parameters(self.spec.reference.params),
+            "u_bounds": draw.u_bounds,
+        }
         if controller == "mpc":
-            tracking = mpc_tracking.build_mpc_tracking_diagram(
-                reference,
-                horizon=spec.mpc_horizon_steps,
-                condensed=self._mpc_data(),
-                u_bounds=draw.u_bounds,
-                plant=plant,
-                noise_samples=noise,
-            )
-            return simulate_tracking(tracking, draw.x0, extras=mpc_tracking._records)
-        raise ValueError(f"controller must be 'lqr' or 'mpc'; got {controller!r}")
+            return mpc_tracking.simulate_mpc_tracking(tracking, draw.x0, **conditions)
+        return simulate_tracking(tracking, draw.x0, **conditions)
 
     def outcome(self, controller: str, draw: Draw) -> tuple[dict, TrackingLog | None]:
         """The outcome columns of one run and its log (None when it raised).

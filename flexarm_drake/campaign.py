@@ -29,10 +29,10 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 
 import numpy as np
 
-from flexarm_drake.noise import measurement_noise_samples
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.tracking import TrackingReference
 
@@ -251,11 +251,51 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
     )
 
 
-def draw_noise_samples(spec: CampaignSpec, draw: Draw) -> np.ndarray:
-    """The sensor noise of a draw, (4, TT)."""
-    return measurement_noise_samples(
-        spec.reference.x_ref, draw.noise_fraction, seed=draw.noise_seed
-    )
+# ----------------------------------------------------------------------------------
+# Where the draws run
+# ----------------------------------------------------------------------------------
+
+ENGINES = ("serial", "local", "remote")
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineSettings:
+    """Where a campaign's draws run (`flexarm_drake.tasks.campaign_engine`).
+
+    Attributes
+    ----------
+    kind : {"serial", "local", "remote"}
+        This process; a new Dask LocalCluster; an existing cluster.
+    workers : int
+        Worker processes of a local cluster (0: one per core).
+    address : str
+        The scheduler of a remote cluster, "tcp://HOST:PORT".
+    timeout_s : float
+        How long to try reaching a remote scheduler [s].
+    """
+
+    kind: str = "local"
+    workers: int = 0
+    address: str = ""
+    timeout_s: float = 5.0
+
+    def __post_init__(self):
+        if self.kind not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}; got {self.kind!r}")
+        if self.kind == "remote":
+            check_scheduler_address(self.address)
+
+    @property
+    def local_workers(self) -> int:
+        return self.workers or os.cpu_count() or 1
+
+
+def check_scheduler_address(address: str) -> str:
+    """Return ``address`` if it reads "tcp://HOST:PORT", else raise ValueError."""
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    if not (address.startswith("tcp://") and host and port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"scheduler must be an address tcp://HOST:PORT; got {address!r}")
+    return address
 
 
 # ----------------------------------------------------------------------------------

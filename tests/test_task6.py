@@ -19,6 +19,7 @@ import pytest
 from flexarm_drake.campaign import (
     PERTURBED_PARAMETERS,
     CampaignSpec,
+    EngineSettings,
     draw_scenario,
     success_rate,
     wilson_interval,
@@ -26,7 +27,6 @@ from flexarm_drake.campaign import (
 from flexarm_drake.cli import main
 from flexarm_drake.tasks import task6
 from flexarm_drake.tasks.campaign_engine import (
-    EngineSettings,
     partial_path,
     read_partial,
     run_campaign,

@@ -39,16 +39,6 @@ TRACKING_TASKS = ("task3", "task4", "task5", "task6")
 RESUMABLE_TASKS = ("task6",)
 
 
-def check_task_settings(config, names) -> None:
-    """Check the settings of the tasks ``names`` that define ``check_settings``, before
-    any task runs (ValueError naming ``task.key``)."""
-    for name in names:
-        module = importlib.import_module(TASKS[name])
-        check = getattr(module, "check_settings", None)
-        if check is not None:
-            check(config.get(name))
-
-
 def run_task(
     name: str,
     out_dir,
@@ -85,6 +75,5 @@ __all__ = [
     "TASKS",
     "TRACKING_TASKS",
     "TaskResult",
-    "check_task_settings",
     "run_task",
 ]

@@ -34,48 +34,7 @@ from pathlib import Path
 
 from distributed import WorkerPlugin
 
-from flexarm_drake.campaign import CONTROLLERS, CampaignSpec
-
-ENGINES = ("serial", "local", "remote")
-
-
-@dataclasses.dataclass(frozen=True)
-class EngineSettings:
-    """Where the draws run.
-
-    Attributes
-    ----------
-    kind : {"serial", "local", "remote"}
-    workers : int
-        Worker processes of a local cluster (0: one per core).
-    address : str
-        The scheduler of a remote cluster, "tcp://HOST:PORT".
-    timeout_s : float
-        How long to try reaching a remote scheduler [s].
-    """
-
-    kind: str = "local"
-    workers: int = 0
-    address: str = ""
-    timeout_s: float = 5.0
-
-    def __post_init__(self):
-        if self.kind not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}; got {self.kind!r}")
-        if self.kind == "remote":
-            check_scheduler_address(self.address)
-
-    @property
-    def local_workers(self) -> int:
-        return self.workers or os.cpu_count() or 1
-
-
-def check_scheduler_address(address: str) -> str:
-    """Return ``address`` if it reads "tcp://HOST:PORT", else raise ValueError."""
-    host, _, port = address.removeprefix("tcp://").rpartition(":")
-    if not (address.startswith("tcp://") and host and port.isdigit() and 0 < int(port) < 65536):
-        raise ValueError(f"scheduler must be an address tcp://HOST:PORT; got {address!r}")
-    return address
+from flexarm_drake.campaign import CONTROLLERS, CampaignSpec, EngineSettings
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,8 @@ cost-to-go as terminal weight; the QP data of all start samples are computed onc
 shared by the scenarios. The seed's scenarios are run: no disturbance, the 0.2 and 0.4
 initial-state perturbations, each with input saturation, measurement noise, and
 saturation with measurement noise. TVLQR with the same weights, its input clipped to
-the same bounds by a Saturation block, runs every scenario for comparison.
+the same bounds, runs every scenario for comparison. One diagram per controller
+serves every scenario: bounds, initial state and noise are Context data.
 
 Input bounds: the Task 2 reference input spans about [-20.7, 46.3] N m (its maximum at
 t = 0, where the arm starts held against gravity); the default bounds [-30, 60] N m
@@ -42,7 +43,12 @@ from pathlib import Path
 import numpy as np
 
 from diagrams import lqr_tracking, mpc_tracking
-from diagrams.tracking import check_input_bounds
+from diagrams.tracking import (
+    NO_BOUNDS,
+    check_input_bounds,
+    perturbed_initial_state,
+    simulate_tracking,
+)
 from flexarm_drake.io import (
     save_figure_atomic,
     save_npz_atomic,
@@ -362,31 +368,31 @@ def run(
     condense_time = time.perf_counter() - start
     gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"])
 
+    # One diagram per controller, reused by every scenario (bounds, initial state and
+    # noise are Context data).
+    mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
+    lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     mpc_logs, lqr_logs, failures = {}, {}, {}
     for name, spec in scenarios.items():
+        x0 = perturbed_initial_state(
+            reference, spec["level"], seed=values["seed"], gain=values["gain"]
+        )
         bounds = _scenario_bounds(spec, u_bounds)
         common = {
-            "x0_noise_level": spec["level"],
             "measurement_noise": spec["noise"],
-            "seed": values["seed"],
-            "u_bounds": bounds,
+            "noise_seed": values["seed"],
+            "u_bounds": NO_BOUNDS if bounds is None else bounds,
         }
         bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
             with bar:
-                mpc_logs[name] = mpc_tracking.run(
-                    reference,
-                    condensed=condensed,
-                    x0_noise_gain=values["gain"],
-                    on_progress=bar.update,
-                    **common,
+                mpc_logs[name] = mpc_tracking.simulate_mpc_tracking(
+                    mpc_diagram, x0, on_progress=bar.update, **common
                 )
         except FloatingPointError as error:
             failures[f"MPC {name}"] = str(error)
         try:
-            lqr_logs[name] = lqr_tracking.run(
-                reference, gains=gains, x0_noise_gain=values["gain"], **common
-            )
+            lqr_logs[name] = simulate_tracking(lqr_diagram, x0, **common)
         except FloatingPointError as error:
             failures[f"LQR {name}"] = str(error)
 

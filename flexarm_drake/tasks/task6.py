@@ -104,10 +104,9 @@ def check_settings(settings) -> Task6Settings:
         fractions outside [0, 1), margins that would exclude the reference torque,
         an unknown engine, a malformed scheduler address, bad weights or horizons.
     """
-    from flexarm_drake.campaign import check_fraction
+    from flexarm_drake.campaign import ENGINES, EngineSettings, check_fraction
     from flexarm_drake.lqr import check_input_weight, check_state_weight
     from flexarm_drake.mpc import check_horizon, check_move_blocks
-    from flexarm_drake.tasks.campaign_engine import ENGINES, EngineSettings
 
     config = merge_settings(DEFAULT_SETTINGS, settings, "task6")
 
