@@ -324,3 +324,21 @@ def test_malformed_scheduler_address_exits_2(tmp_path, capsys):
     assert main(["run", "task6", "--scheduler", "localhost", "--out", str(out)]) == 2
     assert "task6.scheduler" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_quick_study_writes_the_campaign_and_keeps_no_partial_file(quick_study):
+    code, out = quick_study
+    assert code == 0
+    frame = pd.read_parquet(out / "task6" / "draws.parquet")
+    settings = task6.DEFAULT_SETTINGS
+    assert sorted(set(frame["draw"])) == list(range(settings["quick_draws"]))
+    assert (frame["controller"] == "mpc").sum() == settings["quick_mpc_draws"]
+    summary = json.loads((out / "task6" / "summary.json").read_text())
+    for controller in ("lqr", "mpc"):
+        entry = summary["controllers"][controller]
+        low, high = entry["ci95"]
+        assert low <= entry["success_rate"] <= high
+        assert summary["worst"][controller]["replay_equals_table"]
+    assert not (out.parent / f".{out.name}.task6-partial").exists()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "success_rate" in metrics["metrics"]["task6"]["summary"]["controllers"]["lqr"]

@@ -13,10 +13,10 @@ run that raised is recorded "failed" with its reason.
 The draws run on Dask (`flexarm_drake.tasks.campaign_engine`): a LocalCluster of one
 process per core by default, or an existing cluster (``scheduler``, or the CLI's
 ``--scheduler tcp://HOST:PORT``); ``engine = "serial"`` runs them in this process.
-Completed draws are appended to ``<out>/task6/draws-<key>.partial.jsonl`` as they arrive
-(``<out>`` the real output folder, not the staging one), so an interrupted campaign
-resumes from them when its settings match; publishing the finished task replaces the
-folder, partial file included.
+Completed draws are appended to ``.<out>.task6-partial/draws-<key>.partial.jsonl``
+beside the output folder ``<out>`` (outside the published tree, so a failed or
+interrupted run keeps it) as they arrive; a run with the same settings resumes from
+them. A completed campaign removes that file (and the folder, when empty).
 
 Files under ``task6/``: ``draws.parquet`` (one row per draw and controller, sorted),
 ``summary.json`` and ``summary.md`` (success rates with 95 % Wilson intervals, error
@@ -391,8 +391,8 @@ def run(
 ) -> TaskResult:
     """Run the campaign and write ``task6/``.
 
-    ``resume_dir`` holds the partial file of completed draws (the real output folder's
-    ``task6/`` when run by the study; None: ``out_dir/task6``).
+    ``resume_dir`` holds the partial file of completed draws (the study passes a folder
+    beside the output folder; None: ``out_dir/task6``).
     """
     import matplotlib
 
@@ -510,6 +510,7 @@ def run(
     files.append(write_json_atomic(task_dir / "summary.json", summary))
     files.append(write_text_atomic(task_dir / "summary.md", _summary_markdown(summary)))
 
+    _retire_partial(partial)
     failed = int((frame["status"] == "failed").sum())
     ok = failed < len(frame)
     lqr = summary["controllers"]["lqr"]
@@ -532,6 +533,16 @@ def run(
     return TaskResult(
         name="task6", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
     )
+
+
+def _retire_partial(partial: Path) -> None:
+    """Remove the finished campaign's partial file, and its folder if nothing else is
+    in it (flexarm deletes only what it wrote)."""
+    partial.unlink(missing_ok=True)
+    try:
+        partial.parent.rmdir()
+    except OSError:  # not empty (other campaigns' files, a user's), or already gone
+        pass
 
 
 def _engine_summary(campaign, engine) -> dict:
