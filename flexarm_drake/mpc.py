@@ -742,7 +742,10 @@ class MpcController(LeafSystem):
     measurement, the plan and the bounds (a cache entry, so the plant's update, the
     torque logger and the record logger share one solve); a periodic discrete update
     every dt stores the step's new plan. The plant's update at t_k and this update see
-    the same Context, so the torque applied at t_k is the solution for x[k].
+    the same Context, so the torque applied at t_k is the solution for x[k]. The
+    `MathematicalProgram`s are scratch space: every solve first overwrites all their
+    coefficients and bounds, so results depend on the Context alone (one thread at a
+    time per controller, as for any pydrake Python system).
     """
 
     def __init__(

@@ -69,16 +69,28 @@ def test_measurement_noise_system_adds_the_sample_of_each_step():
     state = np.array([1.0, -2.0, 0.5, 0.25])
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantVectorSource(state))
-    noise = builder.AddSystem(MeasurementNoise(samples, dt))
+    noise = builder.AddSystem(MeasurementNoise(4, steps, dt))
     builder.Connect(source.get_output_port(), noise.GetInputPort("state"))
     logger = LogVectorOutput(noise.GetOutputPort("measured_state"), builder, dt)
     diagram = builder.Build()
-    simulator = Simulator(diagram)
-    simulator.AdvanceTo((steps - 1) * dt)
-    log = logger.FindLog(simulator.get_context())
-    assert log.data().shape == (4, steps)
-    assert np.array_equal(log.data(), state[:, None] + samples)
-    assert np.array_equal(noise.samples, samples)
+    # Two Simulators of one diagram: the samples are Context data, so each run has its own.
+    runs = []
+    for run_samples in (samples, 2.0 * samples[:, ::-1]):
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        noise.set_samples(noise.GetMyMutableContextFromRoot(context), run_samples)
+        runs.append((simulator, run_samples))
+    for simulator, _ in runs:
+        simulator.AdvanceTo((steps - 1) * dt)
+    for simulator, run_samples in runs:
+        log = logger.FindLog(simulator.get_context())
+        assert log.data().shape == (4, steps)
+        assert np.array_equal(log.data(), state[:, None] + run_samples)
+        noise_context = noise.GetMyContextFromRoot(simulator.get_context())
+        assert np.array_equal(noise.samples(noise_context), run_samples)
+    # A new Context has no noise.
+    fresh = noise.CreateDefaultContext()
+    assert np.array_equal(noise.samples(fresh), np.zeros((4, steps)))
 
 
 def test_centered_hold_reads_each_sample_at_floating_point_times():
@@ -135,5 +147,10 @@ def test_bad_signals_raise(x_ref):
         centered_hold_trajectory(np.zeros(5), 1e-3)
     with pytest.raises(ValueError, match="dt"):
         centered_hold_trajectory(np.zeros((1, 5)), 0.0)
+    noise = MeasurementNoise(4, 3, 1e-3)
     with pytest.raises(ValueError, match="samples"):
-        MeasurementNoise(np.full((4, 3), np.nan), 1e-3)
+        noise.set_samples(noise.CreateDefaultContext(), np.full((4, 3), np.nan))
+    with pytest.raises(ValueError, match="samples"):
+        noise.set_samples(noise.CreateDefaultContext(), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="num_samples"):
+        MeasurementNoise(4, 0, 1e-3)
