@@ -334,6 +334,24 @@ def _block_end_maps_kernel(A, B, k, block_of_step, block_lengths, num_blocks, N)
     return Phi, G
 
 
+@njit(cache=True)
+def _block_input_bounds_kernel(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T):
+    """Box of the block inputs for every start k: the intersection over each block of
+    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
+    lower = np.full((T, num_blocks), -np.inf)
+    upper = np.full((T, num_blocks), np.inf)
+    for k in range(T):
+        for j in range(N):
+            b = block_of_step[j]
+            low = u_min - u_ref_ext[k + j]
+            high = u_max - u_ref_ext[k + j]
+            if low > lower[k, b]:
+                lower[k, b] = low
+            if high < upper[k, b]:
+                upper[k, b] = high
+    return lower, upper
+
+
 # ----------------------------------------------------------------------------------
 # The condensed problem along a reference
 # ----------------------------------------------------------------------------------
@@ -811,6 +829,13 @@ class MpcController(LeafSystem):
                 self.pn_ticket(),
             },
         )
+        self._block_box = self.DeclareCacheEntry(
+            description="mpc block input bounds",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_block_box
+            ),
+            prerequisites_of_calc={self.pn_ticket()},
+        )
         step_ticket = {self._step.ticket()}
         self.DeclareVectorOutputPort(
             "torque", BasicVector(NUM_INPUTS), self._calc_torque, prerequisites_of_calc=step_ticket
@@ -975,35 +1000,59 @@ class MpcController(LeafSystem):
         u_min, u_max = self.input_bounds(context)
         record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
         new_plan = None
-        if not np.all(np.isfinite(x)):
+        if not (
+            math.isfinite(x[0])
+            and math.isfinite(x[1])
+            and math.isfinite(x[2])
+            and math.isfinite(x[3])
+        ):
             # A non-finite measurement cannot be fed to the QP: fall back.
             record[5] = 1.0
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         elif k % self._samples_per_solve == 0 or plan[0] < 0:
-            u, new_plan = self._solve(k, x, plan, (u_min, u_max), record)
+            box = self._block_box.Eval(context)
+            u, new_plan = self._solve(k, x, plan, (u_min, u_max), record, box)
         else:
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         u = min(max(u, u_min), u_max)
         record[7] = u
         value.set_value(MpcStep(u=u, plan=new_plan, record=record))
 
-    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: np.ndarray):
+    def _calc_block_box(self, context, value) -> None:
+        """The box of the scaled block inputs for every start k, for the Context's bounds.
+
+        A cache entry of the bounds parameter: computed once per bounds, not per solve.
+        Block b's box is the intersection over its steps j of
+        u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j]; None when unbounded.
+        """
+        u_min, u_max = self.input_bounds(context)
+        if not (math.isfinite(u_min) or math.isfinite(u_max)):
+            value.set_value(None)
+            return
+        data = self._data
+        lower, upper = _block_input_bounds_kernel(
+            data.u_ref_extended,
+            u_min,
+            u_max,
+            data.block_of_step,
+            data.num_blocks,
+            data.horizon,
+            self._num_samples,
+        )
+        value.set_value((lower / data.variable_scales, upper / data.variable_scales))
+
+    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: np.ndarray, box):
         """Solve the QP of sample k; returns (u before clipping, new plan or None)."""
         data = self._data
         u_min, u_max = bounds
-        bounded = math.isfinite(u_min) or math.isfinite(u_max)
+        bounded = box is not None
         program = self._programs[bounded]
         dx = x - self._x_ref[k]
         start = time.perf_counter()
         program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
         if bounded:
-            # The box of each block: the intersection over its steps j of
-            # u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j].
-            window = data.u_ref_extended[k : k + data.horizon]
-            lower = np.maximum.reduceat(u_min - window, self._block_starts)
-            upper = np.minimum.reduceat(u_max - window, self._block_starts)
-            scales = data.variable_scales[k]
-            program.box.set_bounds(lower / scales, upper / scales)
+            lower, upper = box
+            program.box.set_bounds(lower[k], upper[k])
         if program.state_constraint is not None:
             self._update_state_constraint(program, k, dx)
         result = self._solver.Solve(
@@ -1011,7 +1060,8 @@ class MpcController(LeafSystem):
         )
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
-        solution = result.GetSolution(program.v) * data.variable_scales[k]
+        # The block inputs are the program's only decision variables, in order.
+        solution = result.get_x_val() * data.variable_scales[k]
         record[0:5] = (1.0, elapsed, details.run_time, details.iter, details.status_val)
         if result.is_success() and np.all(np.isfinite(solution)):
             u = float(self._u_ref[k] + solution[0])
