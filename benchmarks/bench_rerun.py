@@ -23,12 +23,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_mpc import load_reference  # this folder is on sys.path when run as a script
 
 from diagrams import lqr_tracking, mpc_tracking
 from diagrams.tracking import perturbed_initial_state, simulate_tracking
 from flexarm_drake.mpc import condense_tracking_qp
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tracking import as_tracking_reference, equilibrium_transition_reference
 
 LEVEL = 0.4
 NOISE = 0.002
@@ -41,17 +40,6 @@ def resident_mb() -> float:
     with open("/proc/self/statm") as statm:
         pages = int(statm.read().split()[1])
     return pages * 4096 / 1e6
-
-
-def load_reference(out_dir: Path):
-    try:
-        from flexarm_drake.trajectories import load_or_compute
-
-        stored = load_or_compute("task2", out_dir, params=ArmParameters())
-        return as_tracking_reference(stored), "Task 2 trajectory"
-    except Exception as error:  # noqa: BLE001 - the benchmark still runs on the fallback
-        print(f"Task 2 trajectory unavailable ({error}); using the equilibrium transition")
-        return equilibrium_transition_reference(), "equilibrium transition"
 
 
 def timed(run) -> float:

@@ -28,7 +28,57 @@ from flexarm_drake.lqr import check_reference
 from flexarm_drake.signals import check_input_bounds
 
 
-class TimeVaryingLqrController(LeafSystem):
+class TorqueBoundsParameter:
+    """Torque limits (u_min, u_max) as a numeric parameter of a LeafSystem's Context.
+
+    A mixin of the tracking controllers: call ``_declare_torque_bounds`` in
+    ``__init__``; a controller with conditions of its own on the bounds overrides
+    ``_check_torque_bounds``. Unbounded is (-inf, inf).
+    """
+
+    def _declare_torque_bounds(self, u_bounds) -> None:
+        self._u_bounds = check_input_bounds(u_bounds)
+        default = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
+        self._check_torque_bounds(default)
+        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default)))
+
+    def _check_torque_bounds(self, bounds: tuple[float, float]) -> None:
+        """Raise ValueError if this controller cannot work with ``bounds``."""
+
+    @property
+    def u_bounds(self) -> tuple[float, float] | None:
+        """The default input bounds (those of a new Context), or None."""
+        return self._u_bounds
+
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
+        values = context.get_numeric_parameter(self._bounds_index).value()
+        return float(values[0]), float(values[1])
+
+    def set_input_bounds(self, context, u_bounds) -> None:
+        """Set the input bounds of ``context``; None removes them.
+
+        Raises
+        ------
+        ValueError
+            Unless u_bounds is None or a pair with u_min < u_max that this controller
+            can work with.
+        """
+        bounds = check_input_bounds(u_bounds)
+        values = (-np.inf, np.inf) if bounds is None else bounds
+        self._check_torque_bounds(values)
+        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
+            np.array(values, dtype=float)
+        )
+
+    def validate_context(self, context) -> None:
+        """Raise ValueError if the bounds ``context`` holds are unusable."""
+        bounds = self.input_bounds(context)
+        check_input_bounds(bounds)
+        self._check_torque_bounds(bounds)
+
+
+class TimeVaryingLqrController(TorqueBoundsParameter, LeafSystem):
     """Time-varying LQR tracking law u = u_ref + K (x_meas - x_ref), sampled every dt.
 
     Parameters
@@ -82,10 +132,8 @@ class TimeVaryingLqrController(LeafSystem):
         for array in (self._gains, self._x_ref, self._u_ref, self._gain_times_x_ref):
             array.setflags(write=False)
         self._rate = 1.0 / self._dt
-        self._u_bounds = check_input_bounds(u_bounds)
-        default_bounds = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
         self.set_name("tvlqr_controller")
-        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default_bounds)))
+        self._declare_torque_bounds(u_bounds)
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
         )
@@ -100,34 +148,6 @@ class TimeVaryingLqrController(LeafSystem):
     def gains(self) -> np.ndarray:
         """K as a (TT, 4) array (the single input's row of each gain), read-only."""
         return self._gains
-
-    @property
-    def u_bounds(self) -> tuple[float, float] | None:
-        """The default input bounds (those of a new Context), or None."""
-        return self._u_bounds
-
-    def input_bounds(self, context) -> tuple[float, float]:
-        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
-        values = context.get_numeric_parameter(self._bounds_index).value()
-        return float(values[0]), float(values[1])
-
-    def set_input_bounds(self, context, u_bounds) -> None:
-        """Set the input bounds of ``context``; None removes them.
-
-        Raises
-        ------
-        ValueError
-            Unless u_bounds is None or a pair with u_min < u_max.
-        """
-        bounds = check_input_bounds(u_bounds)
-        values = (-np.inf, np.inf) if bounds is None else bounds
-        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
-            np.array(values, dtype=float)
-        )
-
-    def validate_context(self, context) -> None:
-        """Raise ValueError if the bounds ``context`` holds are unusable."""
-        check_input_bounds(self.input_bounds(context))
 
     def get_measured_state_input_port(self):
         return self._measured_state

@@ -63,6 +63,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from flexarm_drake.controllers import TorqueBoundsParameter
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
 from flexarm_drake.lqr import check_input_weight, check_state_weight, tvlqr_gains
 from flexarm_drake.signals import sample_index
@@ -717,7 +718,7 @@ def _block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps)
     return highest, lowest
 
 
-class MpcController(LeafSystem):
+class MpcController(TorqueBoundsParameter, LeafSystem):
     """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
 
     Parameters
@@ -799,9 +800,6 @@ class MpcController(LeafSystem):
         self._block_u_ref_max, self._block_u_ref_min = _block_reference_extrema(
             self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
         )
-        self._u_bounds = None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
-        default_bounds = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
-        self._check_reachable(default_bounds)
         self._solver = OsqpSolver()
         self._solver_options = (
             default_solver_options() if solver_options is None else solver_options
@@ -809,7 +807,9 @@ class MpcController(LeafSystem):
         self._build_programs()
 
         self.set_name("mpc_controller")
-        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default_bounds)))
+        self._declare_torque_bounds(
+            None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
+        )
         num_blocks = self._data.num_blocks
         self._plan_index = self.DeclareDiscreteState(
             np.concatenate([[-1.0], np.zeros(num_blocks)])
@@ -880,7 +880,7 @@ class MpcController(LeafSystem):
             )
         return int(round(ratio))
 
-    def _check_reachable(self, bounds) -> None:
+    def _check_torque_bounds(self, bounds) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
         u_min, u_max = bounds
         if not (u_min < u_max):
@@ -929,11 +929,6 @@ class MpcController(LeafSystem):
         return self._data
 
     @property
-    def u_bounds(self) -> tuple[float, float] | None:
-        """The default input bounds (those of a new Context), or None."""
-        return self._u_bounds
-
-    @property
     def dt(self) -> float:
         return self._dt
 
@@ -945,30 +940,6 @@ class MpcController(LeafSystem):
 
     def get_solve_record_output_port(self):
         return self.GetOutputPort("solve_record")
-
-    def input_bounds(self, context) -> tuple[float, float]:
-        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
-        values = context.get_numeric_parameter(self._bounds_index).value()
-        return float(values[0]), float(values[1])
-
-    def set_input_bounds(self, context, u_bounds) -> None:
-        """Set the input bounds of ``context``; None removes them.
-
-        Raises
-        ------
-        ValueError
-            On malformed bounds, or bounds a move block cannot meet.
-        """
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
-        values = (-np.inf, np.inf) if bounds is None else (bounds[0][0], bounds[1][0])
-        self._check_reachable(values)
-        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
-            np.array(values, dtype=float)
-        )
-
-    def validate_context(self, context) -> None:
-        """Raise ValueError if the bounds ``context`` holds are unusable."""
-        self._check_reachable(self.input_bounds(context))
 
     def last_plan(self, context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""
