@@ -63,6 +63,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from flexarm_drake.controllers import TorqueBoundsParameter
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
 from flexarm_drake.lqr import check_input_weight, check_state_weight, tvlqr_gains
 from flexarm_drake.signals import sample_index
@@ -332,6 +333,24 @@ def _block_end_maps_kernel(A, B, k, block_of_step, block_lengths, num_blocks, N)
                     G[block, r, c] = current[r, 4 + c]
             block += 1
     return Phi, G
+
+
+@njit(cache=True)
+def _block_input_bounds_kernel(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T):
+    """Box of the block inputs for every start k: the intersection over each block of
+    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
+    lower = np.full((T, num_blocks), -np.inf)
+    upper = np.full((T, num_blocks), np.inf)
+    for k in range(T):
+        for j in range(N):
+            b = block_of_step[j]
+            low = u_min - u_ref_ext[k + j]
+            high = u_max - u_ref_ext[k + j]
+            if low > lower[k, b]:
+                lower[k, b] = low
+            if high < upper[k, b]:
+                upper[k, b] = high
+    return lower, upper
 
 
 # ----------------------------------------------------------------------------------
@@ -699,7 +718,7 @@ def _block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps)
     return highest, lowest
 
 
-class MpcController(LeafSystem):
+class MpcController(TorqueBoundsParameter, LeafSystem):
     """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
 
     Parameters
@@ -742,7 +761,10 @@ class MpcController(LeafSystem):
     measurement, the plan and the bounds (a cache entry, so the plant's update, the
     torque logger and the record logger share one solve); a periodic discrete update
     every dt stores the step's new plan. The plant's update at t_k and this update see
-    the same Context, so the torque applied at t_k is the solution for x[k].
+    the same Context, so the torque applied at t_k is the solution for x[k]. The
+    `MathematicalProgram`s are scratch space: every solve first overwrites all their
+    coefficients and bounds, so results depend on the Context alone (one thread at a
+    time per controller, as for any pydrake Python system).
     """
 
     def __init__(
@@ -778,9 +800,6 @@ class MpcController(LeafSystem):
         self._block_u_ref_max, self._block_u_ref_min = _block_reference_extrema(
             self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
         )
-        self._u_bounds = None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
-        default_bounds = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
-        self._check_reachable(default_bounds)
         self._solver = OsqpSolver()
         self._solver_options = (
             default_solver_options() if solver_options is None else solver_options
@@ -788,7 +807,9 @@ class MpcController(LeafSystem):
         self._build_programs()
 
         self.set_name("mpc_controller")
-        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default_bounds)))
+        self._declare_torque_bounds(
+            None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
+        )
         num_blocks = self._data.num_blocks
         self._plan_index = self.DeclareDiscreteState(
             np.concatenate([[-1.0], np.zeros(num_blocks)])
@@ -807,6 +828,13 @@ class MpcController(LeafSystem):
                 self.xd_ticket(),
                 self.pn_ticket(),
             },
+        )
+        self._block_box = self.DeclareCacheEntry(
+            description="mpc block input bounds",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_block_box
+            ),
+            prerequisites_of_calc={self.pn_ticket()},
         )
         step_ticket = {self._step.ticket()}
         self.DeclareVectorOutputPort(
@@ -852,7 +880,7 @@ class MpcController(LeafSystem):
             )
         return int(round(ratio))
 
-    def _check_reachable(self, bounds) -> None:
+    def _check_torque_bounds(self, bounds) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
         u_min, u_max = bounds
         if not (u_min < u_max):
@@ -901,11 +929,6 @@ class MpcController(LeafSystem):
         return self._data
 
     @property
-    def u_bounds(self) -> tuple[float, float] | None:
-        """The default input bounds (those of a new Context), or None."""
-        return self._u_bounds
-
-    @property
     def dt(self) -> float:
         return self._dt
 
@@ -917,30 +940,6 @@ class MpcController(LeafSystem):
 
     def get_solve_record_output_port(self):
         return self.GetOutputPort("solve_record")
-
-    def input_bounds(self, context) -> tuple[float, float]:
-        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
-        values = context.get_numeric_parameter(self._bounds_index).value()
-        return float(values[0]), float(values[1])
-
-    def set_input_bounds(self, context, u_bounds) -> None:
-        """Set the input bounds of ``context``; None removes them.
-
-        Raises
-        ------
-        ValueError
-            On malformed bounds, or bounds a move block cannot meet.
-        """
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
-        values = (-np.inf, np.inf) if bounds is None else (bounds[0][0], bounds[1][0])
-        self._check_reachable(values)
-        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
-            np.array(values, dtype=float)
-        )
-
-    def validate_context(self, context) -> None:
-        """Raise ValueError if the bounds ``context`` holds are unusable."""
-        self._check_reachable(self.input_bounds(context))
 
     def last_plan(self, context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""
@@ -972,35 +971,59 @@ class MpcController(LeafSystem):
         u_min, u_max = self.input_bounds(context)
         record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
         new_plan = None
-        if not np.all(np.isfinite(x)):
+        if not (
+            math.isfinite(x[0])
+            and math.isfinite(x[1])
+            and math.isfinite(x[2])
+            and math.isfinite(x[3])
+        ):
             # A non-finite measurement cannot be fed to the QP: fall back.
             record[5] = 1.0
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         elif k % self._samples_per_solve == 0 or plan[0] < 0:
-            u, new_plan = self._solve(k, x, plan, (u_min, u_max), record)
+            box = self._block_box.Eval(context)
+            u, new_plan = self._solve(k, x, plan, (u_min, u_max), record, box)
         else:
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         u = min(max(u, u_min), u_max)
         record[7] = u
         value.set_value(MpcStep(u=u, plan=new_plan, record=record))
 
-    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: np.ndarray):
+    def _calc_block_box(self, context, value) -> None:
+        """The box of the scaled block inputs for every start k, for the Context's bounds.
+
+        A cache entry of the bounds parameter: computed once per bounds, not per solve.
+        Block b's box is the intersection over its steps j of
+        u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j]; None when unbounded.
+        """
+        u_min, u_max = self.input_bounds(context)
+        if not (math.isfinite(u_min) or math.isfinite(u_max)):
+            value.set_value(None)
+            return
+        data = self._data
+        lower, upper = _block_input_bounds_kernel(
+            data.u_ref_extended,
+            u_min,
+            u_max,
+            data.block_of_step,
+            data.num_blocks,
+            data.horizon,
+            self._num_samples,
+        )
+        value.set_value((lower / data.variable_scales, upper / data.variable_scales))
+
+    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: np.ndarray, box):
         """Solve the QP of sample k; returns (u before clipping, new plan or None)."""
         data = self._data
         u_min, u_max = bounds
-        bounded = math.isfinite(u_min) or math.isfinite(u_max)
+        bounded = box is not None
         program = self._programs[bounded]
         dx = x - self._x_ref[k]
         start = time.perf_counter()
         program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
         if bounded:
-            # The box of each block: the intersection over its steps j of
-            # u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j].
-            window = data.u_ref_extended[k : k + data.horizon]
-            lower = np.maximum.reduceat(u_min - window, self._block_starts)
-            upper = np.minimum.reduceat(u_max - window, self._block_starts)
-            scales = data.variable_scales[k]
-            program.box.set_bounds(lower / scales, upper / scales)
+            lower, upper = box
+            program.box.set_bounds(lower[k], upper[k])
         if program.state_constraint is not None:
             self._update_state_constraint(program, k, dx)
         result = self._solver.Solve(
@@ -1008,7 +1031,8 @@ class MpcController(LeafSystem):
         )
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
-        solution = result.GetSolution(program.v) * data.variable_scales[k]
+        # The block inputs are the program's only decision variables, in order.
+        solution = result.get_x_val() * data.variable_scales[k]
         record[0:5] = (1.0, elapsed, details.run_time, details.iter, details.status_val)
         if result.is_success() and np.all(np.isfinite(solution)):
             u = float(self._u_ref[k] + solution[0])
