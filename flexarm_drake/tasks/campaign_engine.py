@@ -229,6 +229,9 @@ def dask_client(engine: EngineSettings):
     """
     from distributed import Client, LocalCluster
 
+    # pydrake routes Python logging to the terminal at INFO; the scheduler's and the
+    # client's INFO lines (connections, plugins) would drown the progress lines.
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     if engine.kind == "remote":
         try:
             client = Client(engine.address, timeout=engine.timeout_s)
