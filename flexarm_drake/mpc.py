@@ -56,6 +56,7 @@ import dataclasses
 import math
 import time
 import types
+import typing
 
 import numpy as np
 from numba import njit
@@ -683,8 +684,7 @@ def records_from_log(data) -> MpcSolveRecords:
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class MpcStep:
+class MpcStep(typing.NamedTuple):
     """What the controller does at one sample, a pure function of the Context.
 
     Attributes
@@ -987,7 +987,7 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         u = min(max(u, u_min), u_max)
         record[7] = u
-        value.set_value(MpcStep(u=u, plan=new_plan, record=record))
+        value.set_value(MpcStep(u, new_plan, record))
 
     def _calc_block_box(self, context, value) -> None:
         """The box of the scaled block inputs for every start k, for the Context's bounds.
@@ -1034,7 +1034,7 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
         # The block inputs are the program's only decision variables, in order.
         solution = result.get_x_val() * data.variable_scales[k]
         record[0:5] = (1.0, elapsed, details.run_time, details.iter, details.status_val)
-        if result.is_success() and np.all(np.isfinite(solution)):
+        if result.is_success() and np.isfinite(solution).all():
             u = float(self._u_ref[k] + solution[0])
             if bounded:
                 # OSQP meets the bounds to its tolerance; record by how much it missed
