@@ -99,11 +99,12 @@ def page(tmp_path_factory):
     return types.SimpleNamespace(path=summary.path, directory=directory)
 
 
-def run_chromium(chromium, directory, *arguments, attempts=3, timeout=60):
+def run_chromium(chromium, directory, *arguments, attempts=6, timeout=45):
     """Run headless Chromium on a fresh profile; return the CompletedProcess.
 
-    Headless Chromium occasionally hangs at start-up on a loaded machine: a run that
-    exceeds ``timeout`` is killed with all its child processes and tried again.
+    Headless Chromium occasionally hangs (seen here on about half of the screenshot
+    runs on a slow machine, whatever the timeout): a run that exceeds ``timeout`` is
+    killed with all its child processes and tried again; a good run takes under 30 s.
     """
     for _ in range(attempts):
         profile = directory / f"profile-{len(list(directory.iterdir()))}"
