@@ -17,7 +17,7 @@ import numpy as np
 
 from diagrams import lqr_tracking
 from diagrams.tracking import simulate_tracking
-from flexarm_drake.noise import initial_state_perturbation, measurement_noise_samples
+from flexarm_drake.noise import initial_state_perturbation
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.tracking import equilibrium_transition_reference
 
@@ -57,11 +57,10 @@ def main() -> None:
                 reference,
                 gains=gains,
                 plant=plant,
-                noise_samples=measurement_noise_samples(reference.x_ref, case["noise"]),
             )
             built = time.perf_counter()
             x0 = reference.x_ref[:, 0] + initial_state_perturbation(reference.x_ref, case["level"])
-            log = simulate_tracking(tracking, x0)
+            log = simulate_tracking(tracking, x0, measurement_noise=case["noise"])
             total_times.append(time.perf_counter() - start)
             build_times.append(built - start)
             simulation_times.append(log.wall_time_s)
