@@ -21,7 +21,7 @@ from diagrams.tracking import (
     perturbed_initial_state,
     simulate_tracking,
 )
-from flexarm_drake.controllers import TimeVaryingLqrController
+from flexarm_drake.controllers import AffineTvlqrController, TimeVaryingLqrController
 from flexarm_drake.lqr import tvlqr_gains
 from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 from flexarm_drake.tracking import TrackingLog, as_tracking_reference
@@ -84,7 +84,14 @@ def build_lqr_tracking_diagram(
     reference = as_tracking_reference(reference)
     if gains is None:
         gains = compute_gains(reference, Q=Q, R=R, QT=QT)
-    controller = TimeVaryingLqrController(
+    # Drake's C++ law, except beside a continuous plant: Drake asks every block of a
+    # continuous diagram for time derivatives, which the stateless SymbolicVectorSystem
+    # holding its bounds cannot give (it fails a check), so that diagram keeps the
+    # Python block.
+    controller_type = AffineTvlqrController
+    if plant is not None and not plant.is_discrete:
+        controller_type = TimeVaryingLqrController
+    controller = controller_type(
         gains.K, reference.x_ref, reference.u_ref, reference.dt, u_bounds=u_bounds
     )
     return build_tracking_diagram(

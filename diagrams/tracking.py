@@ -1,16 +1,23 @@
 """The closed-loop tracking diagram shared by the LQR and MPC studies (optionally shown
 and recorded in Meshcat).
 
-    x_ref, u_ref TrajectorySources -------------------------------> reference loggers
-    FlexibleArm "state" -> MeasurementNoise -> controller -> [ZeroOrderHold]
-          ^                                                        |
-          +------------------------ "torque" ----------------------+
+    plant "state" -> GaussianMeasurementNoise -> controller -> [ZeroOrderHold]
+      ^                                             |               |
+      +--------------------- "torque" --------------|---------------+
+    Multiplexer [x; x_meas; u] -> VectorLogSink "signals"
 
 `build_tracking_diagram` wires any controller with an input port "measured_state", an
 output port "torque" and input bounds in its Context (the TVLQR block, the MPC block)
 to the plant, the sensor noise, and `VectorLogSink`s of the true state, the measured
-state, the applied torque, the reference and every other output of the controller
-(the MPC's solve records), all sampled at the reference's t_k = k dt.
+state and the applied torque, and of every other output of the controller (the MPC's
+solve records), all sampled at the reference's t_k = k dt.
+
+Per step, the default diagram runs no Python but the controller's: the plant is
+`SymbolicFlexibleArm` (the model's own equations in Drake's C++ expression
+evaluator), the noise Drake's `RandomSource`, the TVLQR law Drake's
+`TrajectoryAffineSystem` (`flexarm_drake.controllers.AffineTvlqrController`). The
+Python `FlexibleArm` may be passed as the plant (Runge-Kutta, continuous time, or
+for comparison); the two give the same run to rounding.
 
 A built diagram is run any number of times: everything a run changes is Context data.
 `set_run_conditions` writes one run's initial state, sensor noise (level and seed),
@@ -36,19 +43,24 @@ import types
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, ZeroOrderHold
+from pydrake.systems.primitives import (
+    LogVectorOutput,
+    Multiplexer,
+    TrajectorySource,
+    ZeroOrderHold,
+)
 
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.noise import (
     DEFAULT_PERTURBATION_GAIN,
     DEFAULT_SEED,
-    MeasurementNoise,
+    GaussianMeasurementNoise,
     check_seed,
     initial_state_perturbation,
-    measurement_noise_samples,
+    measurement_noise_scale,
 )
 from flexarm_drake.params import ArmParameters
-from flexarm_drake.plant import FlexibleArm
+from flexarm_drake.plant import FlexibleArm, SymbolicFlexibleArm
 from flexarm_drake.signals import centered_hold_trajectory, check_input_bounds
 from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metrics
 from flexarm_drake.visualization import ArmVisualization, add_arm_visualization
@@ -87,13 +99,14 @@ class TrackingDiagram:
     Attributes
     ----------
     diagram : pydrake.systems.framework.Diagram
-    plant : FlexibleArm
-    controller : LeafSystem
+    plant : SymbolicFlexibleArm or FlexibleArm
+    controller : System
         The feedback block ("measured_state" -> "torque", bounds in its Context).
-    noise : MeasurementNoise
+    noise : GaussianMeasurementNoise
     loggers : Mapping
-        VectorLogSinks by signal name: "x", "x_meas", "u", "x_ref", "u_ref", and one
-        per other output port of the controller, under the port's name.
+        VectorLogSinks: "signals" logs [x; x_meas; u] (a `Multiplexer` of the true
+        state, the measured state and the applied torque), and one per other output
+        port of the controller, under the port's name.
     reference : TrackingReference
     visualization : ArmVisualization or None
         The Meshcat visualization of the plant and of the reference ghost, when the
@@ -115,7 +128,13 @@ class TrackingDiagram:
 
 
 def default_plant(reference: TrackingReference):
-    """The plant the reference is an exact trajectory of: the discrete model itself."""
+    """The plant the reference is a trajectory of: the discrete model itself.
+
+    A `SymbolicFlexibleArm` (the model in Drake's C++ expression evaluator) for the
+    seed's forward Euler, a `FlexibleArm` for Runge-Kutta.
+    """
+    if reference.method == "euler":
+        return SymbolicFlexibleArm(reference.params, reference.dt, reference.method)
     return FlexibleArm(reference.params, reference.dt, reference.method)
 
 
@@ -156,8 +175,11 @@ def build_tracking_diagram(
     """
     if plant is None:
         plant = default_plant(reference)
-    if not isinstance(plant, FlexibleArm):
-        raise ValueError(f"plant must be a FlexibleArm or None; got {type(plant).__name__}")
+    if not isinstance(plant, (FlexibleArm, SymbolicFlexibleArm)):
+        raise ValueError(
+            "plant must be a FlexibleArm, a SymbolicFlexibleArm or None; got "
+            f"{type(plant).__name__}"
+        )
     if plant.is_discrete and not math.isclose(plant.time_step, reference.dt, rel_tol=1e-12):
         raise ValueError(
             f"a discrete plant must step at the reference's dt = {reference.dt:g} s; got "
@@ -167,13 +189,7 @@ def build_tracking_diagram(
     dt = reference.dt
     builder = DiagramBuilder()
     builder.AddNamedSystem("arm", plant)
-    x_ref_source = builder.AddNamedSystem(
-        "x_ref", TrajectorySource(centered_hold_trajectory(reference.x_ref, dt))
-    )
-    u_ref_source = builder.AddNamedSystem(
-        "u_ref", TrajectorySource(centered_hold_trajectory(reference.u_ref, dt))
-    )
-    noise = builder.AddSystem(MeasurementNoise(NUM_STATES, reference.num_steps, dt))
+    noise = builder.AddSystem(GaussianMeasurementNoise(NUM_STATES, dt))
     builder.AddSystem(controller)
     builder.Connect(plant.get_state_output_port(), noise.GetInputPort("state"))
     builder.Connect(
@@ -187,15 +203,18 @@ def build_tracking_diagram(
         applied = hold.get_output_port()
     builder.Connect(applied, plant.get_torque_input_port())
 
-    # The torque is logged before the hold: at t_k that is the value applied over
-    # [t_k, t_{k+1}) (the hold's own output at t_k still shows the previous sample).
-    logged_ports = {
-        "x": plant.get_state_output_port(),
-        "x_meas": noise.GetOutputPort("measured_state"),
-        "u": torque,
-        "x_ref": x_ref_source.get_output_port(),
-        "u_ref": u_ref_source.get_output_port(),
-    }
+    # One logger for the loop's signals (a logger per signal costs a publish each per
+    # step). The torque is logged before the hold: at t_k that is the value applied
+    # over [t_k, t_{k+1}) (the hold's own output at t_k still shows the previous
+    # sample). The reference is not logged: at t_k the sources give x_ref[:, k] and
+    # u_ref[:, k] exactly (`read_tracking_log` takes them from the reference).
+    signals = builder.AddNamedSystem(
+        "loop_signals", Multiplexer([NUM_STATES, NUM_STATES, NUM_INPUTS])
+    )
+    builder.Connect(plant.get_state_output_port(), signals.get_input_port(0))
+    builder.Connect(noise.GetOutputPort("measured_state"), signals.get_input_port(1))
+    builder.Connect(torque, signals.get_input_port(2))
+    logged_ports = {"signals": signals.get_output_port()}
     for index in range(controller.num_output_ports()):
         port = controller.get_output_port(index)
         if port.get_name() != "torque":
@@ -207,6 +226,10 @@ def build_tracking_diagram(
         loggers[name] = logger
     visualization = None
     if meshcat is not None:
+        # The reference ghost's pose.
+        x_ref_source = builder.AddNamedSystem(
+            "x_ref", TrajectorySource(centered_hold_trajectory(reference.x_ref, dt))
+        )
         visualization = add_arm_visualization(
             builder,
             meshcat,
@@ -272,7 +295,8 @@ def set_run_conditions(
     measurement_noise : float
         Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
     noise_seed : int
-        Seed of the noise stream (`flexarm_drake.noise.measurement_noise_samples`).
+        Seed of the noise stream (Drake's `RandomSource`, see
+        `flexarm_drake.noise.GaussianMeasurementNoise`), in [0, 2**32).
     plant_params : ArmParameters, optional
         The simulated plant's parameters (the controllers keep their nominal model);
         None means the plant's construction-time parameters.
@@ -290,7 +314,9 @@ def set_run_conditions(
     if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must be a finite vector of shape (4,); got {x0!r}")
     noise_seed = check_seed(noise_seed)
-    samples = measurement_noise_samples(reference.x_ref, measurement_noise, seed=noise_seed)
+    if noise_seed >= 2**32:
+        raise ValueError(f"noise_seed must be < 2**32; got {noise_seed}")
+    sigma = measurement_noise_scale(reference.x_ref, measurement_noise)
     if plant_params is None:
         plant_params = tracking.plant.params
     if not isinstance(plant_params, ArmParameters):
@@ -312,7 +338,9 @@ def set_run_conditions(
     plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
     tracking.plant.set_parameters(plant_context, plant_params)
     tracking.plant.set_state(plant_context, x0)
-    tracking.noise.set_samples(tracking.noise.GetMyMutableContextFromRoot(context), samples)
+    tracking.noise.set_noise(
+        tracking.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed
+    )
 
 
 def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
@@ -348,24 +376,28 @@ def read_tracking_log(tracking: TrackingDiagram, context, *, wall_time_s: float 
     """
     reference = tracking.reference
     logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}
-    t = logs["x"].sample_times().copy()
+    t = logs["signals"].sample_times().copy()
     if t.shape != (reference.num_steps,):
         raise RuntimeError(f"expected {reference.num_steps} logged samples, got {t.shape[0]}")
-    signals = {name: log.data().copy() for name, log in logs.items()}
-    if not np.all(np.isfinite(signals["x"])):
+    loop = logs["signals"].data()
+    x = loop[:NUM_STATES].copy()
+    x_meas = loop[NUM_STATES : 2 * NUM_STATES].copy()
+    u = loop[2 * NUM_STATES :].copy()
+    if not np.all(np.isfinite(x)):
         raise FloatingPointError("the closed loop diverged to a non-finite state")
-    metrics = tracking_metrics(signals["x"], signals["u"], reference.x_ref, reference.u_ref)
-    main = ("x", "x_meas", "u", "x_ref", "u_ref")
-    extras = {name: data for name, data in signals.items() if name not in main}
+    x_ref = reference.x_ref.copy()
+    u_ref = reference.u_ref.copy()
+    metrics = tracking_metrics(x, u, x_ref, u_ref)
+    extras = {name: log.data().copy() for name, log in logs.items() if name != "signals"}
     return TrackingLog(
         t=t,
-        x=signals["x"],
-        x_meas=signals["x_meas"],
-        u=signals["u"],
-        x_ref=signals["x_ref"],
-        u_ref=signals["u_ref"],
+        x=x,
+        x_meas=x_meas,
+        u=u,
+        x_ref=x_ref,
+        u_ref=u_ref,
         metrics=metrics,
-        x0=signals["x"][:, 0].copy(),
+        x0=x[:, 0].copy(),
         wall_time_s=wall_time_s,
         extras=types.MappingProxyType(extras),
     )

@@ -24,6 +24,7 @@ evaluates for those scalars, so the model is written exactly once.
 from __future__ import annotations
 
 import math
+import typing
 
 import numpy as np
 
@@ -40,36 +41,93 @@ DEFAULT_DT = 1e-3
 # ----------------------------------------------------------------------------------
 
 
+class ModelCoefficients(typing.NamedTuple):
+    """The seven numbers the equations of motion depend on (any scalar type).
+
+    M = [[a + 2 b cos t2, d + b cos t2], [d + b cos t2, d]], the gravity torques
+    gravity1 sin t1 + gravity2 sin(t1 + t2) and gravity2 sin(t1 + t2), and the joint
+    frictions f1, f2. Physical parameters with the same coefficients give the same arm;
+    `model_coefficients` computes them from `ArmParameters`.
+    """
+
+    a: float
+    b: float
+    d: float
+    gravity1: float
+    gravity2: float
+    f1: float
+    f2: float
+
+
+def model_coefficients(p: ArmParameters) -> ModelCoefficients:
+    """The `ModelCoefficients` of the parameters ``p`` (any scalar type, unchecked)."""
+    return ModelCoefficients(
+        a=p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2),
+        b=p.m2 * p.l1 * p.r2,
+        d=p.I2 + p.m2 * p.r2**2,
+        gravity1=p.g * (p.m1 * p.r1 + p.m2 * p.l1),
+        gravity2=p.g * p.m2 * p.r2,
+        f1=p.f1,
+        f2=p.f2,
+    )
+
+
 def _inertia_constants(p: ArmParameters):
     """Return the constants (a, b, d) of M = [[a + 2 b cos t2, d + b cos t2], [., d]]."""
-    a = p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2)
-    b = p.m2 * p.l1 * p.r2
-    d = p.I2 + p.m2 * p.r2**2
-    return a, b, d
+    c = model_coefficients(p)
+    return c.a, c.b, c.d
 
 
-def _accelerations(theta1, theta2, w1, w2, u, p: ArmParameters, sin, cos):
+def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
     """Joint accelerations from the seed's equations, for any scalar type.
 
     The arguments may be floats, numpy arrays (one entry per time step) or Drake
     scalars; ``sin`` and ``cos`` are the matching functions.
     """
-    a, b, d = _inertia_constants(p)
     s2 = sin(theta2)
     c2 = cos(theta2)
     s1 = sin(theta1)
     s12 = sin(theta1 + theta2)
-    m11 = a + 2.0 * b * c2
-    m12 = d + b * c2
-    m22 = d
-    gravity1 = p.g * (p.m1 * p.r1 + p.m2 * p.l1) * s1 + p.g * p.m2 * p.r2 * s12
-    gravity2 = p.g * p.m2 * p.r2 * s12
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - p.f1 * w1 - gravity1
-    tau2 = -b * s2 * w1 * w1 - p.f2 * w2 - gravity2
+    m11 = c.a + 2.0 * c.b * c2
+    m12 = c.d + c.b * c2
+    m22 = c.d
+    gravity1 = c.gravity1 * s1 + c.gravity2 * s12
+    gravity2 = c.gravity2 * s12
+    tau1 = u + c.b * s2 * w2 * (w2 + 2.0 * w1) - c.f1 * w1 - gravity1
+    tau2 = -c.b * s2 * w1 * w1 - c.f2 * w2 - gravity2
     det = m11 * m22 - m12 * m12
     acc1 = (m22 * tau1 - m12 * tau2) / det
     acc2 = (m11 * tau2 - m12 * tau1) / det
     return acc1, acc2
+
+
+def coefficient_state_derivative(x, u, c: ModelCoefficients, sin, cos):
+    """xdot = f(x, u) from the `ModelCoefficients` ``c``, for any scalar type."""
+    acc1, acc2 = _accelerations(x[0], x[1], x[2], x[3], u, c, sin, cos)
+    return (x[2], x[3], acc1, acc2)
+
+
+def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str, sin, cos):
+    """One step of the discrete map from the `ModelCoefficients` ``c`` (any scalar type).
+
+    ``method`` is "euler" (x + dt f(x, u)) or "rk4" (classical Runge-Kutta with u held
+    over the step). No argument checking is done here.
+    """
+    k1 = coefficient_state_derivative(x, u, c, sin, cos)
+    if method == "euler":
+        return tuple(xi + dt * ki for xi, ki in zip(x, k1))
+    half = 0.5 * dt
+    k2 = coefficient_state_derivative(
+        tuple(xi + half * ki for xi, ki in zip(x, k1)), u, c, sin, cos
+    )
+    k3 = coefficient_state_derivative(
+        tuple(xi + half * ki for xi, ki in zip(x, k2)), u, c, sin, cos
+    )
+    k4 = coefficient_state_derivative(tuple(xi + dt * ki for xi, ki in zip(x, k3)), u, c, sin, cos)
+    sixth = dt / 6.0
+    return tuple(
+        xi + sixth * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)
+    )
 
 
 def state_derivative_generic(x, u, p: ArmParameters, sin, cos):
@@ -78,8 +136,7 @@ def state_derivative_generic(x, u, p: ArmParameters, sin, cos):
     ``x`` is any sequence of four components and ``u`` one component (floats, arrays
     over time, AutoDiffXd or Expression); no argument checking is done here.
     """
-    acc1, acc2 = _accelerations(x[0], x[1], x[2], x[3], u, p, sin, cos)
-    return (x[2], x[3], acc1, acc2)
+    return coefficient_state_derivative(x, u, model_coefficients(p), sin, cos)
 
 
 def discrete_step_generic(x, u, p: ArmParameters, dt: float, method: str, sin, cos):
@@ -88,17 +145,7 @@ def discrete_step_generic(x, u, p: ArmParameters, dt: float, method: str, sin, c
     ``method`` is "euler" (x + dt f(x, u)) or "rk4" (classical Runge-Kutta with u held
     over the step). Works on any scalar type; no argument checking is done here.
     """
-    k1 = state_derivative_generic(x, u, p, sin, cos)
-    if method == "euler":
-        return tuple(xi + dt * ki for xi, ki in zip(x, k1))
-    half = 0.5 * dt
-    k2 = state_derivative_generic(tuple(xi + half * ki for xi, ki in zip(x, k1)), u, p, sin, cos)
-    k3 = state_derivative_generic(tuple(xi + half * ki for xi, ki in zip(x, k2)), u, p, sin, cos)
-    k4 = state_derivative_generic(tuple(xi + dt * ki for xi, ki in zip(x, k3)), u, p, sin, cos)
-    sixth = dt / 6.0
-    return tuple(
-        xi + sixth * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)
-    )
+    return coefficient_discrete_step(x, u, model_coefficients(p), dt, method, sin, cos)
 
 
 # ----------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
+from flexarm_drake.dynamics import model_coefficients
 from flexarm_drake.params import ArmParameters
 
 EULER = 0
@@ -31,18 +32,12 @@ METHOD_CODES = {"euler": EULER, "rk4": RK4}
 
 
 def model_constants(params: ArmParameters) -> np.ndarray:
-    """Pack the constants of the equations the way `flexarm_drake.dynamics` forms them.
+    """`flexarm_drake.dynamics.model_coefficients` packed as the kernels' array.
 
     Returns [a, b, d, g1, g2, f1, f2] with M = [[a + 2 b cos t2, d + b cos t2], [., d]],
-    g1 = g (m1 r1 + m2 l1) and g2 = g m2 r2 (same operation order as `dynamics`).
+    g1 = g (m1 r1 + m2 l1) and g2 = g m2 r2.
     """
-    p = params
-    a = p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2)
-    b = p.m2 * p.l1 * p.r2
-    d = p.I2 + p.m2 * p.r2**2
-    g1 = p.g * (p.m1 * p.r1 + p.m2 * p.l1)
-    g2 = p.g * p.m2 * p.r2
-    return np.array([a, b, d, g1, g2, p.f1, p.f2])
+    return np.array(model_coefficients(params), dtype=float)
 
 
 @njit(cache=True)

@@ -24,9 +24,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Adder
+from pydrake.systems.primitives import (
+    Adder,
+    ConstantVectorSource,
+    LinearTransformDensity,
+    RandomSource,
+    ZeroOrderHold,
+)
 
 DEFAULT_SEED = 2828
 DEFAULT_PERTURBATION_GAIN = 2.0
@@ -222,3 +229,104 @@ class MeasurementNoise(Diagram):
     def samples(self, context) -> np.ndarray:
         """The noise samples (n, TT) of ``context``, this system's context."""
         return self._source.samples(self.GetSubsystemContext(self._source, context))
+
+
+def measurement_noise_scale(x_ref, fraction: float) -> np.ndarray:
+    """The standard deviation of each state's sensor noise, fraction * max_t |x_ref,i|.
+
+    Raises
+    ------
+    ValueError
+        On a negative or non-finite fraction.
+    """
+    fraction = check_noise_level(fraction, "measurement_noise")
+    return fraction * np.max(np.abs(_check_signal(x_ref)), axis=1)
+
+
+class GaussianMeasurementNoise(Diagram):
+    """A sensor in Drake's C++ blocks: measured_state = state + diag(sigma) w[k].
+
+    w[k] ~ N(0, I) is drawn by Drake's `RandomSource` (its stream is Context state,
+    seeded with `set_noise`; w[0] is the sample seeding gives), held for one sample by
+    a `ZeroOrderHold`, and scaled and
+    added by a `LinearTransformDensity` whose scale matrix comes from a
+    `ConstantVectorSource` (a Context parameter). No Python runs per step.
+
+    Timing. Drake applies the source's unrestricted update at t_k before the discrete
+    updates of t_k, so the hold (a discrete update, like the plant's) makes the sample
+    that the plant's update at t_k sees the same one the loggers record at t_k.
+
+    Unlike `MeasurementNoise` the samples are not numpy's stream: a run is reproducible
+    from its seed, and two Contexts with the same seed give the same noise.
+
+    Input port "state" and output port "measured_state", both of size n.
+
+    Parameters
+    ----------
+    size : int
+        n, the size of the state.
+    dt : float
+        Sample period [s].
+    """
+
+    def __init__(self, size: int, dt: float):
+        Diagram.__init__(self)
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+            raise ValueError(f"size must be a positive integer; got {size!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
+        self._size = int(size)
+        builder = DiagramBuilder()
+        self._source = builder.AddNamedSystem(
+            "standard_normal", RandomSource(RandomDistribution.kGaussian, self._size, dt)
+        )
+        self._hold = builder.AddNamedSystem("hold", ZeroOrderHold(dt, self._size))
+        self._scale = builder.AddNamedSystem(
+            "scale", ConstantVectorSource(np.zeros(self._size * self._size))
+        )
+        add = builder.AddNamedSystem(
+            "add_noise",
+            LinearTransformDensity(RandomDistribution.kGaussian, self._size, self._size),
+        )
+        builder.Connect(self._source.get_output_port(), self._hold.get_input_port())
+        builder.Connect(self._hold.get_output_port(), add.get_input_port_w_in())
+        builder.Connect(self._scale.get_output_port(), add.get_input_port_A())
+        builder.ExportInput(add.get_input_port_b(), "state")
+        builder.ExportOutput(add.get_output_port_w_out(), "measured_state")
+        builder.BuildInto(self)
+        self.set_name("measurement_noise")
+
+    def set_noise(self, context, sigma, seed: int) -> None:
+        """Give ``context`` (this system's) the noise standard deviations and stream seed.
+
+        Parameters
+        ----------
+        sigma : array_like, shape (n,)
+            Standard deviation of each component's noise, finite and >= 0.
+        seed : int
+            Seed of the stream, an integer in [0, 2**32).
+
+        Raises
+        ------
+        ValueError
+            On a bad sigma or seed.
+        """
+        sigma = np.asarray(sigma, dtype=float).reshape(-1)
+        if sigma.shape != (self._size,) or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
+            raise ValueError(f"sigma must be {self._size} finite values >= 0; got {sigma!r}")
+        seed = check_seed(seed)
+        if seed >= 2**32:
+            raise ValueError(f"seed must be < 2**32 for Drake's RandomGenerator; got {seed}")
+        scale = self.GetMutableSubsystemContext(self._scale, context)
+        self._scale.get_mutable_source_value(scale).SetFromVector(np.diag(sigma).reshape(-1))
+        source = self.GetMutableSubsystemContext(self._source, context)
+        self._source.SetRandomContext(source, RandomGenerator(seed))
+        # The first sample is applied at t_0: the hold starts with it.
+        first = self._source.get_output_port().Eval(source)
+        self.GetMutableSubsystemContext(self._hold, context).SetDiscreteState(first)
+
+    def sigma(self, context) -> np.ndarray:
+        """The noise standard deviations (n,) of ``context``, this system's context."""
+        scale = self.GetSubsystemContext(self._scale, context)
+        matrix = self._scale.get_source_value(scale).value().reshape(self._size, self._size)
+        return np.diag(matrix).copy()

@@ -25,17 +25,25 @@ import math
 
 import numpy as np
 import pydrake.math as drake_math
+from pydrake import symbolic
 from pydrake.systems.framework import BasicVector_, LeafSystem_
+from pydrake.systems.primitives import SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexarm_drake.dynamics import (
     DEFAULT_DT,
+    ModelCoefficients,
     check_method,
+    coefficient_discrete_step,
     discrete_dynamics_unchecked,
     discrete_step_generic,
+    model_coefficients,
     state_derivative_generic,
 )
 from flexarm_drake.params import ArmParameters, ParameterValues
+
+# The names of the state's components (the symbolic plant's variables).
+STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
 
 def _check_time_step(time_step) -> float:
@@ -189,3 +197,152 @@ def FlexibleArm_(T):
 
 
 FlexibleArm = FlexibleArm_[None]
+
+
+def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler"):
+    """The plant's discrete update as symbolic expressions of its state, input and coefficients.
+
+    The expressions come from `flexarm_drake.dynamics.coefficient_discrete_step`, the
+    function `FlexibleArm` evaluates, applied to `pydrake.symbolic` variables.
+
+    Returns
+    -------
+    state : list of pydrake.symbolic.Variable
+        theta1, theta2, theta1_dot, theta2_dot.
+    torque : pydrake.symbolic.Variable
+    coefficients : list of pydrake.symbolic.Variable
+        One per field of `ModelCoefficients`, in its order.
+    next_state : list of pydrake.symbolic.Expression
+        x[k+1] as functions of the variables above.
+    """
+    state = [symbolic.Variable(name) for name in STATE_NAMES]
+    torque = symbolic.Variable("torque")
+    coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
+    next_state = coefficient_discrete_step(
+        state,
+        torque,
+        ModelCoefficients(*coefficients),
+        _check_time_step(time_step),
+        check_method(method),
+        symbolic.sin,
+        symbolic.cos,
+    )
+    return state, torque, coefficients, list(next_state)
+
+
+class SymbolicFlexibleArm(SymbolicVectorSystem):
+    """The discrete `FlexibleArm` as Drake's C++ `SymbolicVectorSystem`: no Python per step.
+
+    The same equations (`symbolic_discrete_update`: the function `FlexibleArm` evaluates,
+    applied to symbolic variables), evaluated by Drake in C++; a run agrees with
+    `FlexibleArm`'s to rounding (about 1e-15). Input port 0 is the torque (size 1),
+    output port 0 the state (size 4); `get_torque_input_port` and
+    `get_state_output_port` name them as on `FlexibleArm`.
+
+    Its numeric parameter is the seven `ModelCoefficients` of the arm (the numbers the
+    equations depend on), not the eleven `ArmParameters`: `set_parameters(context,
+    params)` writes ``model_coefficients(params)``. Drake gives a new Context of a
+    `SymbolicVectorSystem` NaN parameters, so a Context must be given its parameters
+    before a run (`diagrams.tracking.set_run_conditions` always does);
+    `validate_parameters` refuses a Context that holds none.
+
+    Parameters
+    ----------
+    params : ArmParameters, optional
+        The parameters `set_parameters` writes by default (``self.params``); None
+        means set 3.
+    time_step : float
+        Period of the discrete update [s], > 0 (a continuous plant is `FlexibleArm`'s).
+    method : {"euler"}
+        Forward Euler, the seed's discretization. Classical Runge-Kutta nests four
+        evaluations of the equations, which Drake's expression evaluator repeats
+        without sharing (about 40 times the work of Euler): use `FlexibleArm` for it.
+
+    Raises
+    ------
+    ValueError
+        On params that are not ArmParameters, a time_step that is not positive and
+        finite, or a method other than "euler".
+    """
+
+    def __init__(self, params=None, time_step=DEFAULT_DT, method="euler"):
+        if params is None:
+            params = ArmParameters()
+        if not isinstance(params, ArmParameters):
+            raise ValueError(
+                f"params must be an ArmParameters or None; got {type(params).__name__}"
+            )
+        time_step = _check_time_step(time_step)
+        if time_step == 0.0:
+            raise ValueError("time_step must be > 0 for SymbolicFlexibleArm (use FlexibleArm)")
+        if check_method(method) != "euler":
+            raise ValueError(
+                f"method must be 'euler' for SymbolicFlexibleArm; got {method!r} (use FlexibleArm)"
+            )
+        state, torque, coefficients, next_state = symbolic_discrete_update(time_step, method)
+        SymbolicVectorSystem.__init__(
+            self,
+            state=state,
+            input=[torque],
+            parameter=coefficients,
+            dynamics=next_state,
+            output=state,
+            time_period=time_step,
+        )
+        self.set_name("arm")
+        self.params = params
+        self.time_step = time_step
+        self.method = "euler"
+
+    @property
+    def is_discrete(self) -> bool:
+        """True: the symbolic plant is always discrete."""
+        return True
+
+    def get_torque_input_port(self):
+        return self.get_input_port(0)
+
+    def get_state_output_port(self):
+        return self.get_output_port(0)
+
+    def set_parameters(self, context, params: ArmParameters | None = None) -> None:
+        """Make the plant of ``context`` the arm with ``params`` (None: ``self.params``)."""
+        if params is None:
+            params = self.params
+        if not isinstance(params, ArmParameters):
+            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+        context.get_mutable_numeric_parameter(0).SetFromVector(
+            np.array(model_coefficients(params), dtype=float)
+        )
+
+    def get_coefficients(self, context) -> ModelCoefficients:
+        """The `ModelCoefficients` ``context`` holds."""
+        return ModelCoefficients(*context.get_numeric_parameter(0).value().tolist())
+
+    def validate_parameters(self, context) -> None:
+        """Raise ValueError unless ``context`` holds coefficients of a physical arm.
+
+        Finite values, a mass matrix positive definite at every angle (d > 0 and
+        a d - d^2 - b^2 > 0), and frictions >= 0.
+        """
+        c = self.get_coefficients(context)
+        if not all(math.isfinite(value) for value in c):
+            raise ValueError(
+                "the plant's model coefficients must be finite; got "
+                f"{dict(c._asdict())} (a new Context of SymbolicFlexibleArm holds NaN: "
+                "call set_parameters(context, params))"
+            )
+        if not (c.d > 0.0 and c.a * c.d - c.d * c.d - c.b * c.b > 0.0):
+            raise ValueError(
+                "the plant's model coefficients must give a positive definite mass matrix "
+                f"(d > 0, a d - d^2 - b^2 > 0); got a={c.a!r}, b={c.b!r}, d={c.d!r}"
+            )
+        if c.f1 < 0.0 or c.f2 < 0.0:
+            raise ValueError(f"the joint frictions must be >= 0; got f1={c.f1!r}, f2={c.f2!r}")
+
+    def set_state(self, context, x) -> None:
+        """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (4,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
+        context.SetDiscreteState(x)
