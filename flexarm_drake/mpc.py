@@ -797,6 +797,12 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
         self._block_lengths = np.asarray(self._data.block_lengths)
         self._block_starts = self._data.block_starts
         self._block_end_steps = self._block_starts + self._block_lengths
+        # _shifted_blocks[s, b]: the block of a plan made s samples ago that covers the
+        # start of block b now (the last block beyond the plan's horizon).
+        shifts = np.arange(self._data.horizon + 1)[:, None]
+        self._shifted_blocks = self._data.block_of_step[
+            np.minimum(shifts + self._block_starts[None, :], self._data.horizon - 1)
+        ]
         self._block_u_ref_max, self._block_u_ref_min = _block_reference_extrema(
             self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
         )
@@ -961,8 +967,8 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
         """The stored plan shifted to start at k, at the block starts, scaled."""
         if plan[0] < 0:
             return None
-        offsets = np.minimum(k - int(plan[0]) + self._block_starts, self._data.horizon - 1)
-        return plan[1:][self._data.block_of_step[offsets]] / self._data.variable_scales[k]
+        shift = min(max(k - int(plan[0]), 0), self._data.horizon)
+        return plan[1:][self._shifted_blocks[shift]] / self._data.variable_scales[k]
 
     def _calc_step(self, context, value) -> None:
         k = sample_index(context.get_time(), self._dt, self._num_samples)
