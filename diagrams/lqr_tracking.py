@@ -24,6 +24,7 @@ from diagrams.tracking import (
 from flexarm_drake.controllers import AffineTvlqrController, TimeVaryingLqrController
 from flexarm_drake.lqr import tvlqr_gains
 from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
+from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.tracking import TrackingLog, as_tracking_reference
 
 
@@ -89,7 +90,7 @@ def build_lqr_tracking_diagram(
     # holding its bounds cannot give (it fails a check), so that diagram keeps the
     # Python block.
     controller_type = AffineTvlqrController
-    if plant is not None and not plant.is_discrete:
+    if isinstance(plant, FlexibleArm) and not plant.is_discrete:
         controller_type = TimeVaryingLqrController
     controller = controller_type(
         gains.K, reference.x_ref, reference.u_ref, reference.dt, u_bounds=u_bounds

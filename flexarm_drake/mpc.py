@@ -56,13 +56,19 @@ import dataclasses
 import math
 import time
 import types
-import typing
 
 import numpy as np
 from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    ValueProducer,
+)
+from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
 
 from flexarm_drake.controllers import TorqueBoundsParameter
 from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
@@ -684,25 +690,6 @@ def records_from_log(data) -> MpcSolveRecords:
     )
 
 
-class MpcStep(typing.NamedTuple):
-    """What the controller does at one sample, a pure function of the Context.
-
-    Attributes
-    ----------
-    u : float
-        The torque [N m].
-    plan : numpy.ndarray or None
-        The new discrete state [k, v_0 .. v_{nb-1}] after a successful solve (the block
-        deviations v of the plan from sample k); None keeps the stored plan.
-    record : numpy.ndarray, shape (8,)
-        The "solve_record" output, in `RECORD_FIELDS` order.
-    """
-
-    u: float
-    plan: np.ndarray | None
-    record: np.ndarray
-
-
 def _block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps):
     """max and min of u_ref[k + j] over the steps j of each block, for every start k.
 
@@ -718,53 +705,13 @@ def _block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps)
     return highest, lowest
 
 
-class MpcController(TorqueBoundsParameter, LeafSystem):
-    """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
+class MpcLaw(TorqueBoundsParameter, LeafSystem):
+    """The MPC law without memory: one solve from the measurement and the last plan.
 
-    Parameters
-    ----------
-    reference : TrackingReference or anything `as_tracking_reference` accepts
-        Ignored when ``condensed`` is given (its reference is used).
-    horizon, Q, R, terminal, move_blocks
-        As for `condense_tracking_qp`.
-    u_bounds : (float, float), optional
-        Default torque limits (u_min, u_max) [N m], u_min < u_max; either may be
-        infinite. They are a numeric parameter of the Context (`set_input_bounds`).
-    x_bounds : (array_like (4,), array_like (4,)), optional
-        State limits (x_min, x_max), imposed on the predicted states at the block ends.
-    control_period : float, optional
-        Period of the solves [s], a whole multiple of the reference's dt; None means dt.
-        Between solves the plan's inputs are applied open loop.
-    condensed : CondensedTrackingQp, optional
-        Precomputed data (shared between controllers of the same reference and
-        weights); then reference, horizon, Q, R, terminal and move_blocks are ignored.
-    solver_options : pydrake.solvers.SolverOptions, optional
-        OSQP options; None means `default_solver_options()`.
-
-    Raises
-    ------
-    ValueError
-        If u_min >= u_max, x bounds are malformed, the horizon < 1, the weights have
-        the wrong shape or are not PSD (Q, terminal) / PD (R), the control period is
-        not a multiple of dt, or the input bounds cannot be met by a block of the
-        horizon (u_ref varies by more than u_max - u_min within a block).
-
-    Notes
-    -----
-    Ports: input "measured_state" (4); outputs "torque" (1, direct feedthrough) and
-    "solve_record" (8, `RECORD_FIELDS`: what the solve of the current sample did).
-
-    Everything that changes during a run is in the Context. The discrete state is the
-    last successful plan, [k, v_0 .. v_{nb-1}] (k = -1: none yet): the warm start and
-    the fallback. The input bounds are a numeric parameter. At time t the controller
-    computes, for the sample k = round(t / dt), one `MpcStep` from the time, the
-    measurement, the plan and the bounds (a cache entry, so the plant's update, the
-    torque logger and the record logger share one solve); a periodic discrete update
-    every dt stores the step's new plan. The plant's update at t_k and this update see
-    the same Context, so the torque applied at t_k is the solution for x[k]. The
-    `MathematicalProgram`s are scratch space: every solve first overwrites all their
-    coefficients and bounds, so results depend on the Context alone (one thread at a
-    time per controller, as for any pydrake Python system).
+    The Python part of `MpcController` (see there); use that. Ports: inputs
+    "measured_state" (4) and "plan" (1 + nb: the last plan, as `MpcController` holds
+    it); output "step" (1 + 8 + 1 + nb): [u, the solve record (`RECORD_FIELDS`), the
+    plan to hold next]. The input bounds are a numeric parameter.
     """
 
     def __init__(
@@ -817,24 +764,10 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
             None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
         )
         num_blocks = self._data.num_blocks
-        self._plan_index = self.DeclareDiscreteState(
-            np.concatenate([[-1.0], np.zeros(num_blocks)])
-        )
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
         )
-        self._step = self.DeclareCacheEntry(
-            description="mpc step",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(None), calc=self._calc_step
-            ),
-            prerequisites_of_calc={
-                self.time_ticket(),
-                self.input_port_ticket(self._measured_state.get_index()),
-                self.xd_ticket(),
-                self.pn_ticket(),
-            },
-        )
+        self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
         self._block_box = self.DeclareCacheEntry(
             description="mpc block input bounds",
             value_producer=ValueProducer(
@@ -842,18 +775,16 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
             ),
             prerequisites_of_calc={self.pn_ticket()},
         )
-        step_ticket = {self._step.ticket()}
         self.DeclareVectorOutputPort(
-            "torque", BasicVector(NUM_INPUTS), self._calc_torque, prerequisites_of_calc=step_ticket
-        )
-        self.DeclareVectorOutputPort(
-            "solve_record",
-            BasicVector(len(RECORD_FIELDS)),
-            self._calc_record,
-            prerequisites_of_calc=step_ticket,
-        )
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=self._dt, offset_sec=0.0, update=self._store_plan
+            "step",
+            BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks),
+            self._calc_step,
+            prerequisites_of_calc={
+                self.time_ticket(),
+                self.input_port_ticket(self._measured_state.get_index()),
+                self.input_port_ticket(self._plan.get_index()),
+                self.pn_ticket(),
+            },
         )
 
     # -- construction helpers ---------------------------------------------------------
@@ -938,45 +869,29 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
     def dt(self) -> float:
         return self._dt
 
-    def get_measured_state_input_port(self):
-        return self._measured_state
-
-    def get_torque_output_port(self):
-        return self.GetOutputPort("torque")
-
-    def get_solve_record_output_port(self):
-        return self.GetOutputPort("solve_record")
-
-    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
-        """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""
-        state = context.get_discrete_state(self._plan_index).value()
-        if state[0] < 0:
-            return None
-        return int(state[0]), np.repeat(state[1:], self._block_lengths)
-
     # -- the law ----------------------------------------------------------------------
 
     def _planned_deviation(self, plan: np.ndarray, k: int) -> float:
-        """du of the stored plan for sample k (0, i.e. u_ref, where no plan covers it)."""
-        offset = k - int(plan[0])
-        if plan[0] < 0 or offset < 0 or offset >= self._data.horizon:
+        """du of the held plan for sample k (0, i.e. u_ref, where no plan covers it)."""
+        offset = k - (int(plan[0]) - 1)
+        if plan[0] < 1 or offset < 0 or offset >= self._data.horizon:
             return 0.0
         return float(plan[1 + self._data.block_of_step[offset]])
 
     def _initial_guess(self, plan: np.ndarray, k: int) -> np.ndarray | None:
-        """The stored plan shifted to start at k, at the block starts, scaled."""
-        if plan[0] < 0:
+        """The held plan shifted to start at k, at the block starts, scaled."""
+        if plan[0] < 1:
             return None
-        shift = min(max(k - int(plan[0]), 0), self._data.horizon)
+        shift = min(max(k - (int(plan[0]) - 1), 0), self._data.horizon)
         return plan[1:][self._shifted_blocks[shift]] / self._data.variable_scales[k]
 
-    def _calc_step(self, context, value) -> None:
+    def _calc_step(self, context, output) -> None:
         k = sample_index(context.get_time(), self._dt, self._num_samples)
-        x = np.asarray(self._measured_state.Eval(context), dtype=float)
-        plan = context.get_discrete_state(self._plan_index).value()
+        x = self._measured_state.Eval(context)
+        plan = self._plan.Eval(context)
         u_min, u_max = self.input_bounds(context)
-        record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
-        new_plan = None
+        record = [0.0, math.nan, math.nan, -1.0, 0.0, 0.0, math.nan, math.nan]
+        new_plan = plan
         if not (
             math.isfinite(x[0])
             and math.isfinite(x[1])
@@ -986,14 +901,16 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
             # A non-finite measurement cannot be fed to the QP: fall back.
             record[5] = 1.0
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
-        elif k % self._samples_per_solve == 0 or plan[0] < 0:
+        elif k % self._samples_per_solve == 0 or plan[0] < 1:
             box = self._block_box.Eval(context)
-            u, new_plan = self._solve(k, x, plan, (u_min, u_max), record, box)
+            u, solution = self._solve(k, x, plan, (u_min, u_max), record, box)
+            if solution is not None:
+                new_plan = np.concatenate([[k + 1.0], solution])
         else:
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         u = min(max(u, u_min), u_max)
         record[7] = u
-        value.set_value(MpcStep(u, new_plan, record))
+        output.SetFromVector(np.concatenate([[u], record, new_plan]))
 
     def _calc_block_box(self, context, value) -> None:
         """The box of the scaled block inputs for every start k, for the Context's bounds.
@@ -1018,8 +935,8 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
         )
         value.set_value((lower / data.variable_scales, upper / data.variable_scales))
 
-    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: np.ndarray, box):
-        """Solve the QP of sample k; returns (u before clipping, new plan or None)."""
+    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: list, box):
+        """Solve the QP of sample k; returns (u before clipping, the block inputs or None)."""
         data = self._data
         u_min, u_max = bounds
         bounded = box is not None
@@ -1046,7 +963,7 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
                 # OSQP meets the bounds to its tolerance; record by how much it missed
                 # them (the output is their projection).
                 record[6] = max(u - u_max, u_min - u, 0.0)
-            return u, np.concatenate([[float(k)], solution])
+            return u, solution
         record[5] = 1.0
         return float(self._u_ref[k]) + self._planned_deviation(plan, k), None
 
@@ -1070,16 +987,158 @@ class MpcController(TorqueBoundsParameter, LeafSystem):
         G = G.reshape(-1, data.num_blocks) * data.variable_scales[k]
         program.state_constraint.UpdateCoefficients(G, lower, upper)
 
-    def _calc_torque(self, context, output) -> None:
-        output.SetAtIndex(0, self._step.Eval(context).u)
 
-    def _calc_record(self, context, output) -> None:
-        output.SetFromVector(self._step.Eval(context).record)
+class MpcController(Diagram):
+    """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
 
-    def _store_plan(self, context, discrete_state) -> None:
-        plan = self._step.Eval(context).plan
-        if plan is not None:
-            discrete_state.get_mutable_vector(self._plan_index).SetFromVector(plan)
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+        Ignored when ``condensed`` is given (its reference is used).
+    horizon, Q, R, terminal, move_blocks
+        As for `condense_tracking_qp`.
+    u_bounds : (float, float), optional
+        Default torque limits (u_min, u_max) [N m], u_min < u_max; either may be
+        infinite. They are a numeric parameter of the Context (`set_input_bounds`).
+    x_bounds : (array_like (4,), array_like (4,)), optional
+        State limits (x_min, x_max), imposed on the predicted states at the block ends.
+    control_period : float, optional
+        Period of the solves [s], a whole multiple of the reference's dt; None means dt.
+        Between solves the plan's inputs are applied open loop.
+    condensed : CondensedTrackingQp, optional
+        Precomputed data (shared between controllers of the same reference and
+        weights); then reference, horizon, Q, R, terminal and move_blocks are ignored.
+    solver_options : pydrake.solvers.SolverOptions, optional
+        OSQP options; None means `default_solver_options()`.
+
+    Raises
+    ------
+    ValueError
+        If u_min >= u_max, x bounds are malformed, the horizon < 1, the weights have
+        the wrong shape or are not PSD (Q, terminal) / PD (R), the control period is
+        not a multiple of dt, or the input bounds cannot be met by a block of the
+        horizon (u_ref varies by more than u_max - u_min within a block).
+
+    Notes
+    -----
+    Ports: input "measured_state" (4); outputs "torque" (1, direct feedthrough) and
+    "solve_record" (8, `RECORD_FIELDS`: what the solve of the current sample did).
+
+    Everything that changes during a run is in the Context, and one Python call per
+    sample does the work. The diagram holds an `MpcLaw` (Python, no memory: its output
+    "step" is [u, record, next plan], computed for the sample k = round(t / dt) from
+    the time, the measurement, the held plan and the bounds), a `Demultiplexer` that
+    splits that output into the ports above, and a `ZeroOrderHold` of period dt that
+    holds the plan, [k + 1, v_0 .. v_{nb-1}] (0 first: none yet), and feeds it back:
+    the warm start and the fallback. The hold samples at t_k like the plant, so both
+    see the same step, and the torque applied at t_k is the solution for x[k]. The
+    input bounds are a numeric parameter of the law. Its `MathematicalProgram`s are
+    scratch space: every solve first overwrites all their coefficients and bounds, so
+    results depend on the Context alone (one thread at a time per controller, as for
+    any pydrake Python system).
+    """
+
+    def __init__(
+        self,
+        reference=None,
+        *,
+        horizon: int = DEFAULT_HORIZON,
+        Q=None,
+        R=None,
+        terminal="lqr",
+        move_blocks=None,
+        u_bounds=None,
+        x_bounds=None,
+        control_period: float | None = None,
+        condensed: CondensedTrackingQp | None = None,
+        solver_options: SolverOptions | None = None,
+    ):
+        Diagram.__init__(self)
+        law = MpcLaw(
+            reference,
+            horizon=horizon,
+            Q=Q,
+            R=R,
+            terminal=terminal,
+            move_blocks=move_blocks,
+            u_bounds=u_bounds,
+            x_bounds=x_bounds,
+            control_period=control_period,
+            condensed=condensed,
+            solver_options=solver_options,
+        )
+        builder = DiagramBuilder()
+        self._law = builder.AddNamedSystem("mpc_law", law)
+        num_blocks = self._law.condensed.num_blocks
+        split = builder.AddNamedSystem(
+            "mpc_step", Demultiplexer([1, len(RECORD_FIELDS), 1 + num_blocks])
+        )
+        self._plan_hold = builder.AddNamedSystem(
+            "plan_hold", ZeroOrderHold(self._law.dt, 1 + num_blocks)
+        )
+        builder.Connect(self._law.GetOutputPort("step"), split.get_input_port())
+        builder.Connect(split.get_output_port(2), self._plan_hold.get_input_port())
+        builder.Connect(self._plan_hold.get_output_port(), self._law.GetInputPort("plan"))
+        builder.ExportInput(self._law.GetInputPort("measured_state"), "measured_state")
+        builder.ExportOutput(split.get_output_port(0), "torque")
+        builder.ExportOutput(split.get_output_port(1), "solve_record")
+        builder.BuildInto(self)
+        self.set_name("mpc_controller")
+
+    @property
+    def law(self) -> MpcLaw:
+        """The Python system that solves the QPs."""
+        return self._law
+
+    @property
+    def condensed(self) -> CondensedTrackingQp:
+        """The precomputed QP data."""
+        return self._law.condensed
+
+    @property
+    def dt(self) -> float:
+        return self._law.dt
+
+    @property
+    def u_bounds(self) -> tuple[float, float] | None:
+        """The default input bounds (those of a new Context), or None."""
+        return self._law.u_bounds
+
+    def get_measured_state_input_port(self):
+        return self.GetInputPort("measured_state")
+
+    def get_torque_output_port(self):
+        return self.GetOutputPort("torque")
+
+    def get_solve_record_output_port(self):
+        return self.GetOutputPort("solve_record")
+
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) of ``context``, this system's context."""
+        return self._law.input_bounds(self.GetSubsystemContext(self._law, context))
+
+    def set_input_bounds(self, context, u_bounds) -> None:
+        """Set the input bounds of ``context``, this system's context; None removes them.
+
+        Raises
+        ------
+        ValueError
+            Unless u_bounds is None or a pair u_min < u_max that every move block of
+            the horizon can meet.
+        """
+        self._law.set_input_bounds(self.GetMutableSubsystemContext(self._law, context), u_bounds)
+
+    def validate_context(self, context) -> None:
+        """Raise ValueError if the bounds ``context`` holds are unusable."""
+        self._law.validate_context(self.GetSubsystemContext(self._law, context))
+
+    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+        """(k, du) of the plan held in ``context``: du (N,) the planned u - u_ref[k + j]."""
+        hold = self.GetSubsystemContext(self._plan_hold, context)
+        state = hold.get_discrete_state_vector().value()
+        if state[0] < 1:
+            return None
+        return int(state[0]) - 1, np.repeat(state[1:], np.asarray(self.condensed.block_lengths))
 
 
 @dataclasses.dataclass(frozen=True)

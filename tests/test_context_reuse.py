@@ -25,7 +25,7 @@ from diagrams.tracking import (
     simulate_tracking,
     validate_run_conditions,
 )
-from flexarm_drake.dynamics import discrete_jacobians
+from flexarm_drake.dynamics import ModelCoefficients, discrete_jacobians
 from flexarm_drake.mpc import RECORD_FIELDS, records_from_log
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plant import FlexibleArm
@@ -176,7 +176,7 @@ def test_logged_solve_records_equal_what_the_solver_returned(reference):
         reference, horizon=HORIZON, u_bounds=(-60.0, 60.0), x_bounds=x_bounds
     )
     returned = []
-    solver = tracking.controller._solver
+    solver = tracking.controller.law._solver
 
     class RecordingSolver:  # the real OsqpSolver, its answers noted
         def Solve(self, *args):
@@ -185,11 +185,11 @@ def test_logged_solve_records_equal_what_the_solver_returned(reference):
             returned.append((details.iter, details.status_val, result.is_success()))
             return result
 
-    tracking.controller._solver = RecordingSolver()
+    tracking.controller.law._solver = RecordingSolver()
     try:
         log = simulate_tracking(tracking, reference.x_ref[:, 0])
     finally:
-        tracking.controller._solver = solver
+        tracking.controller.law._solver = solver
     records = records_from_log(log.extras["solve_record"])
     assert records.num_solves == reference.num_steps == len(returned)
     iterations, status, success = (np.array(column) for column in zip(*returned))
@@ -212,7 +212,8 @@ def test_solve_record_port_layout():
 def test_out_of_range_parameters_in_a_context_are_refused_before_simulating(
     reference, gains, name, value
 ):
-    tracking = build("lqr", reference, gains)
+    plant = FlexibleArm(reference.params, reference.dt, reference.method)
+    tracking = build("lqr", reference, gains, plant=plant)
     simulator = Simulator(tracking.diagram)
     context = simulator.get_mutable_context()
     set_run_conditions(tracking, context, reference.x_ref[:, 0])
@@ -227,6 +228,30 @@ def test_out_of_range_parameters_in_a_context_are_refused_before_simulating(
         simulate_tracking(
             tracking, reference.x_ref[:, 0], plant_params=ArmParameters().replace(m1=-1.0)
         )
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "match"),
+    [
+        ("d", 0.0, "positive definite"),
+        ("b", 10.0, "positive definite"),
+        ("f2", -0.1, "frictions"),
+        ("gravity1", float("nan"), "finite"),
+    ],
+)
+def test_out_of_range_coefficients_of_the_symbolic_plant_are_refused(
+    reference, gains, name, value, match
+):
+    tracking = build("lqr", reference, gains)  # the default plant: SymbolicFlexibleArm
+    simulator = Simulator(tracking.diagram)
+    context = simulator.get_mutable_context()
+    set_run_conditions(tracking, context, reference.x_ref[:, 0])
+    validate_run_conditions(tracking, context)
+    plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
+    index = ModelCoefficients._fields.index(name)
+    plant_context.get_mutable_numeric_parameter(0).SetAtIndex(index, value)
+    with pytest.raises(ValueError, match=match):
+        validate_run_conditions(tracking, context)
 
 
 def test_drake_tools_see_the_parameters_in_the_context(reference):

@@ -11,7 +11,7 @@ from diagrams import lqr_tracking
 from diagrams.tracking import build_tracking_diagram, simulate_tracking
 from flexarm_drake.controllers import TimeVaryingLqrController
 from flexarm_drake.dynamics import discrete_dynamics
-from flexarm_drake.noise import initial_state_perturbation, measurement_noise_samples
+from flexarm_drake.noise import initial_state_perturbation, measurement_noise_scale
 from flexarm_drake.plant import FlexibleArm
 from flexarm_drake.tracking import equilibrium_transition_reference
 
@@ -68,10 +68,18 @@ def test_the_biggest_perturbation_decays_fifty_fold(reference, gains):
     assert log.metrics.final_error_norm * 50.0 <= log.metrics.initial_error_norm
 
 
-def test_perturbation_with_measurement_noise_stays_bounded(reference, perturbed_noisy_log):
+def test_perturbation_with_measurement_noise_stays_bounded(reference, gains, perturbed_noisy_log):
     log = perturbed_noisy_log
-    noise = measurement_noise_samples(reference.x_ref, 0.002)
-    assert np.allclose(log.x_meas - log.x, noise, rtol=0.0, atol=1e-12)
+    noise = log.x_meas - log.x
+    sigma = measurement_noise_scale(reference.x_ref, 0.002)
+    # Zero-mean Gaussian noise of the documented size, independent between samples.
+    np.testing.assert_allclose(noise.std(axis=1), sigma, rtol=0.03)
+    assert np.all(np.abs(noise.mean(axis=1)) < 0.03 * sigma)
+    assert abs(np.corrcoef(noise[0, :-1], noise[0, 1:])[0, 1]) < 0.03
+    # The logged measurement is the one the law used: u = u_ref + K (x_meas - x_ref).
+    K = gains.K[:, 0, :]
+    expected = reference.u_ref[0] + np.einsum("ki,ik->k", K, log.x_meas - reference.x_ref)
+    np.testing.assert_allclose(log.u[0], expected, rtol=0.0, atol=1e-9)
     assert np.all(np.isfinite(log.x))
     assert log.metrics.max_error_norm < 3.0 * log.metrics.initial_error_norm
     assert log.metrics.final_error_norm * 50.0 <= log.metrics.initial_error_norm

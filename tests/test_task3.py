@@ -76,7 +76,7 @@ def test_quick_metrics_show_exact_tracking_and_recovery(quick_result, out_dir):
 def test_diagram_graph_shows_the_wiring(quick_result, out_dir):
     dot = (out_dir / "task3" / "lqr_diagram.dot").read_text()
     assert dot.startswith("digraph")
-    for name in ("tvlqr_controller", "measurement_noise", "name=arm", "x_ref", "log_x_meas"):
+    for name in ("tvlqr_controller", "measurement_noise", "name=arm", "log_signals"):
         assert name in dot, name
     assert "measured_state" in dot and "torque" in dot
 
