@@ -9,7 +9,7 @@ is the same whichever process computes it, in whatever order. For every draw:
   a ~ U(0, x0_level_max), the seed's gain g, and the direction d uniform on the sphere of
   radius 2 = sqrt(4) (the RMS length of the seed's N(0, I) perturbation);
 - sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state
-  (`flexarm_drake.noise.measurement_noise_samples`), with a seed drawn from the stream;
+  (`flexarm_drake.noise.GaussianMeasurementNoise`), with a seed drawn from the stream;
 - plant parameters: each of m1, m2, l1, l2, r1, r2, I1, I2, f1, f2 is multiplied by
   1 + s F u_j with u_j ~ U(-1, 1) independent, F = parameter_error_fraction and the
   draw's scale s ~ U(0, 1) (so the mismatch size, max_j |s F u_j|, spreads over [0, F));

@@ -4,19 +4,12 @@
   report, Task 3, generateInitialStateNoise): for each state i,
   dx0_i = z_i * level * std_t(x_ref,i) * gain with z ~ N(0, 1) drawn from
   ``numpy.random.default_rng(seed)``; the seed's seed 2828, gain 2, levels 0, 0.2, 0.4.
-- `measurement_noise_samples` draws the sensor noise of every step,
-  n_t,i = N(0, 1) * fraction * max_t |x_ref,i(t)| (the seed's fraction 0.002), from an
-  independent stream ``default_rng([seed, 1])``, so that the perturbation of a given
-  seed does not depend on whether noise is drawn.
-- `MeasurementNoise` is the Drake system that adds those samples to the state it
-  receives: a Diagram of a `SampledNoise` source, whose samples are a parameter of the
-  Context (so one built diagram runs any noise level and seed), and an `Adder`. A run
-  is bit-reproducible.
-
-(Drake's `RandomSource` keeps its stream in the Context too, but it draws by an
-unrestricted update every step, which the simulator applies with a copy of the whole
-state and added about 40 % to a TVLQR run here; and it would not reproduce the numpy
-stream above.)
+- The sensor noise of every step is n_t,i = N(0, 1) * fraction * max_t |x_ref,i(t)|
+  (the seed's fraction 0.002; `measurement_noise_scale` gives the standard deviations).
+  `GaussianMeasurementNoise` is the Drake system that adds it to the state it receives,
+  in Drake's C++ blocks: a `RandomSource` whose stream is Context state, seeded per run,
+  so one built diagram runs any noise level and seed, bit-reproducibly, without a
+  Python call per step.
 """
 
 from __future__ import annotations
@@ -25,10 +18,8 @@ import math
 
 import numpy as np
 from pydrake.common import RandomDistribution, RandomGenerator
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
-    Adder,
     ConstantVectorSource,
     LinearTransformDensity,
     RandomSource,
@@ -39,9 +30,6 @@ DEFAULT_SEED = 2828
 DEFAULT_PERTURBATION_GAIN = 2.0
 INITIAL_PERTURBATION_LEVELS = (0.0, 0.2, 0.4)
 DEFAULT_MEASUREMENT_NOISE_FRACTION = 0.002
-
-# The stream of the measurement noise: default_rng([seed, MEASUREMENT_STREAM]).
-_MEASUREMENT_STREAM = 1
 
 
 def check_noise_level(value, name: str) -> float:
@@ -101,136 +89,6 @@ def initial_state_perturbation(
     return z * (level * gain) * np.std(x_ref, axis=1)
 
 
-def measurement_noise_samples(x_ref, fraction: float, *, seed: int = DEFAULT_SEED) -> np.ndarray:
-    """Sensor noise for every sample of a run.
-
-    Parameters
-    ----------
-    x_ref : array_like, shape (n, TT)
-        Reference states; max_t |x_ref,i| scales the noise of state i.
-    fraction : float
-        The noise standard deviation as a fraction of that maximum (the seed's 0.002).
-    seed : int
-        Seeds the stream ``numpy.random.default_rng([seed, 1])``.
-
-    Returns
-    -------
-    numpy.ndarray, shape (n, TT)
-        n[:, k] is added to the measurement at t_k; all zeros when fraction is 0.
-
-    Raises
-    ------
-    ValueError
-        On a negative or non-finite fraction or a bad seed.
-    """
-    fraction = check_noise_level(fraction, "measurement_noise")
-    seed = check_seed(seed)
-    x_ref = _check_signal(x_ref)
-    if fraction == 0.0:
-        return np.zeros(x_ref.shape)
-    scale = fraction * np.max(np.abs(x_ref), axis=1)
-    rng = np.random.default_rng([seed, _MEASUREMENT_STREAM])
-    return rng.standard_normal(x_ref.shape) * scale[:, None]
-
-
-class SampledNoise(LeafSystem):
-    """A source playing a run's noise samples, which are a parameter of the Context.
-
-    Output port "noise" (size n): at time t the samples' column k = round(t / dt)
-    (clamped to the last one). The samples, an (n, TT) array, are an abstract
-    parameter, zeros by default; `set_samples` replaces them in one Context.
-    """
-
-    def __init__(self, size: int, num_samples: int, dt: float):
-        LeafSystem.__init__(self)
-        self._size = int(size)
-        self._num_samples = int(num_samples)
-        self._dt = float(dt)
-        self._rate = 1.0 / self._dt
-        # Rows per sample (TT, n), so that the output copies one contiguous row.
-        self._samples_index = self.DeclareAbstractParameter(
-            AbstractValue.Make(np.zeros((self._num_samples, self._size)))
-        )
-        self.DeclareVectorOutputPort(
-            "noise",
-            BasicVector(self._size),
-            self._calc_noise,
-            prerequisites_of_calc={self.time_ticket(), self.pa_ticket()},
-        )
-
-    def set_samples(self, context, samples) -> None:
-        """Make ``samples`` (n, TT), finite, the noise of ``context``."""
-        samples = np.asarray(samples, dtype=float)
-        shape = (self._size, self._num_samples)
-        if samples.shape != shape or not np.all(np.isfinite(samples)):
-            raise ValueError(
-                f"samples must be a finite array of shape {shape}; got shape {samples.shape}"
-            )
-        rows = np.ascontiguousarray(samples.T)
-        rows.setflags(write=False)
-        context.get_mutable_abstract_parameter(self._samples_index).set_value(rows)
-
-    def samples(self, context) -> np.ndarray:
-        """The noise samples (n, TT) of ``context``."""
-        return context.get_abstract_parameter(self._samples_index).get_value().T.copy()
-
-    def _calc_noise(self, context, output) -> None:
-        k = int(context.get_time() * self._rate + 0.5)  # see flexarm_drake.signals
-        if k >= self._num_samples:
-            k = self._num_samples - 1
-        output.SetFromVector(context.get_abstract_parameter(self._samples_index).get_value()[k])
-
-
-class MeasurementNoise(Diagram):
-    """A sensor: measured_state = state + n[:, k] at t_k (k = round(t / dt)).
-
-    Input port "state" and output port "measured_state", both of size n; output
-    "noise" gives n[:, k]. The samples are Context data (`set_samples`: a parameter of
-    a `SampledNoise` source, zeros by default), so one built diagram runs any noise;
-    an `Adder` (C++) adds them.
-
-    Parameters
-    ----------
-    size : int
-        n, the size of the state.
-    num_samples : int
-        TT, the number of samples of a run.
-    dt : float
-        Sample period [s].
-    """
-
-    def __init__(self, size: int, num_samples: int, dt: float):
-        Diagram.__init__(self)
-        for name, value in (("size", size), ("num_samples", num_samples)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be a positive integer; got {value!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
-        builder = DiagramBuilder()
-        self._source = builder.AddNamedSystem("noise_samples", SampledNoise(size, num_samples, dt))
-        adder = builder.AddNamedSystem("add_noise", Adder(2, int(size)))
-        builder.Connect(self._source.get_output_port(), adder.get_input_port(1))
-        builder.ExportInput(adder.get_input_port(0), "state")
-        builder.ExportOutput(adder.get_output_port(), "measured_state")
-        builder.ExportOutput(self._source.get_output_port(), "noise")
-        builder.BuildInto(self)
-        self.set_name("measurement_noise")
-
-    def set_samples(self, context, samples) -> None:
-        """Make ``samples`` (n, TT) the noise of ``context``, this system's context.
-
-        Raises
-        ------
-        ValueError
-            Unless samples is a finite array of shape (n, TT).
-        """
-        self._source.set_samples(self.GetMutableSubsystemContext(self._source, context), samples)
-
-    def samples(self, context) -> np.ndarray:
-        """The noise samples (n, TT) of ``context``, this system's context."""
-        return self._source.samples(self.GetSubsystemContext(self._source, context))
-
-
 def measurement_noise_scale(x_ref, fraction: float) -> np.ndarray:
     """The standard deviation of each state's sensor noise, fraction * max_t |x_ref,i|.
 
@@ -256,8 +114,8 @@ class GaussianMeasurementNoise(Diagram):
     updates of t_k, so the hold (a discrete update, like the plant's) makes the sample
     that the plant's update at t_k sees the same one the loggers record at t_k.
 
-    Unlike `MeasurementNoise` the samples are not numpy's stream: a run is reproducible
-    from its seed, and two Contexts with the same seed give the same noise.
+    A run is reproducible from its seed: two Contexts with the same seed give the same
+    noise, whatever else they hold.
 
     Input port "state" and output port "measured_state", both of size n.
 

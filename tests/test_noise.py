@@ -1,5 +1,5 @@
-"""The seed's disturbances: initial-state perturbation, measurement noise samples, the
-MeasurementNoise Drake system, and the centred sample-and-hold trajectories."""
+"""The seed's disturbances: initial-state perturbation, the sensor noise (the
+GaussianMeasurementNoise Drake system), and the centred sample-and-hold trajectories."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Tr
 
 from flexarm_drake.noise import (
     DEFAULT_SEED,
-    MeasurementNoise,
+    GaussianMeasurementNoise,
     check_noise_level,
     initial_state_perturbation,
-    measurement_noise_samples,
+    measurement_noise_scale,
 )
 from flexarm_drake.signals import centered_hold_trajectory, sample_index
 
@@ -46,51 +46,49 @@ def test_perturbation_is_reproducible_and_depends_on_the_seed(x_ref):
     assert not np.array_equal(a, c)
 
 
-def test_measurement_noise_scale_and_reproducibility(x_ref):
-    samples = measurement_noise_samples(x_ref, 0.002)
-    assert samples.shape == x_ref.shape
-    scale = 0.002 * np.max(np.abs(x_ref), axis=1)
-    # 5000 normal samples per state: the sample std is within 5% of the target.
-    assert np.allclose(np.std(samples, axis=1), scale, rtol=0.05)
-    assert np.all(np.abs(np.mean(samples, axis=1)) < 0.1 * scale)
-    assert np.array_equal(samples, measurement_noise_samples(x_ref, 0.002))
-    assert not np.array_equal(samples, measurement_noise_samples(x_ref, 0.002, seed=1))
-    assert np.array_equal(measurement_noise_samples(x_ref, 0.0), np.zeros(x_ref.shape))
-    # An independent stream: the perturbation of a seed does not use the noise draws.
-    assert not np.allclose(
-        samples[:, 0] / scale, np.random.default_rng(DEFAULT_SEED).standard_normal(4)
-    )
+def test_measurement_noise_scale_is_the_seed_formula(x_ref):
+    expected = 0.002 * np.max(np.abs(x_ref), axis=1)
+    np.testing.assert_array_equal(measurement_noise_scale(x_ref, 0.002), expected)
+    np.testing.assert_array_equal(measurement_noise_scale(x_ref, 0.0), np.zeros(4))
 
 
-def test_measurement_noise_system_adds_the_sample_of_each_step():
-    dt = 1e-3
-    steps = 400
-    samples = np.random.default_rng(3).standard_normal((4, steps))
+def noise_runs(sigma, seeds, steps=5000, dt=1e-3):
+    """measured_state - state of one noise diagram, simulated once per seed."""
     state = np.array([1.0, -2.0, 0.5, 0.25])
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantVectorSource(state))
-    noise = builder.AddSystem(MeasurementNoise(4, steps, dt))
+    noise = builder.AddSystem(GaussianMeasurementNoise(4, dt))
     builder.Connect(source.get_output_port(), noise.GetInputPort("state"))
     logger = LogVectorOutput(noise.GetOutputPort("measured_state"), builder, dt)
     diagram = builder.Build()
-    # Two Simulators of one diagram: the samples are Context data, so each run has its own.
-    runs = []
-    for run_samples in (samples, 2.0 * samples[:, ::-1]):
+    # Two Simulators of one diagram at a time: the stream is Context data.
+    simulators = []
+    for seed in seeds:
         simulator = Simulator(diagram)
-        context = simulator.get_mutable_context()
-        noise.set_samples(noise.GetMyMutableContextFromRoot(context), run_samples)
-        runs.append((simulator, run_samples))
-    for simulator, _ in runs:
+        context = noise.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        noise.set_noise(context, sigma, seed)
+        simulators.append(simulator)
+    for simulator in simulators:
         simulator.AdvanceTo((steps - 1) * dt)
-    for simulator, run_samples in runs:
-        log = logger.FindLog(simulator.get_context())
-        assert log.data().shape == (4, steps)
-        assert np.array_equal(log.data(), state[:, None] + run_samples)
-        noise_context = noise.GetMyContextFromRoot(simulator.get_context())
-        assert np.array_equal(noise.samples(noise_context), run_samples)
-    # A new Context has no noise.
-    fresh = noise.CreateDefaultContext()
-    assert np.array_equal(noise.samples(fresh), np.zeros((4, steps)))
+    return [logger.FindLog(sim.get_context()).data() - state[:, None] for sim in simulators]
+
+
+def test_measurement_noise_system_adds_gaussian_samples_of_each_step():
+    sigma = np.array([0.01, 0.02, 0.0, 0.5])
+    first, same, other = noise_runs(sigma, [4, 4, 5])
+    assert first.shape == (4, 5000)
+    assert np.array_equal(first, same)
+    assert not np.array_equal(first[[0, 1, 3]], other[[0, 1, 3]])
+    assert np.array_equal(first[2], np.zeros(5000))  # sigma 0: no noise
+    active = [0, 1, 3]
+    # 5000 normal samples per state: the sample std is within 5% of sigma.
+    np.testing.assert_allclose(first[active].std(axis=1), sigma[active], rtol=0.05)
+    assert np.all(np.abs(first[active].mean(axis=1)) < 0.05 * sigma[active])
+    # A new sample every step, independent of the previous one.
+    assert np.all(first[active, 1:] != first[active, :-1])
+    assert abs(np.corrcoef(first[0, 1:], first[0, :-1])[0, 1]) < 0.05
+    # Independent between components.
+    assert abs(np.corrcoef(first[0], first[1])[0, 1]) < 0.05
 
 
 def test_centered_hold_reads_each_sample_at_floating_point_times():
@@ -125,7 +123,7 @@ def test_bad_noise_levels_raise(x_ref, level):
     with pytest.raises(ValueError, match="x0_noise_level"):
         initial_state_perturbation(x_ref, level)
     with pytest.raises(ValueError, match="measurement_noise"):
-        measurement_noise_samples(x_ref, level)
+        measurement_noise_scale(x_ref, level)
     with pytest.raises(ValueError, match="level"):
         check_noise_level(level, "level")
 
@@ -134,8 +132,9 @@ def test_bad_noise_levels_raise(x_ref, level):
 def test_bad_seeds_raise(x_ref, seed):
     with pytest.raises(ValueError, match="seed"):
         initial_state_perturbation(x_ref, 0.2, seed=seed)
+    noise = GaussianMeasurementNoise(4, 1e-3)
     with pytest.raises(ValueError, match="seed"):
-        measurement_noise_samples(x_ref, 0.002, seed=seed)
+        noise.set_noise(noise.CreateDefaultContext(), np.zeros(4), seed)
 
 
 def test_bad_signals_raise(x_ref):
@@ -147,10 +146,8 @@ def test_bad_signals_raise(x_ref):
         centered_hold_trajectory(np.zeros(5), 1e-3)
     with pytest.raises(ValueError, match="dt"):
         centered_hold_trajectory(np.zeros((1, 5)), 0.0)
-    noise = MeasurementNoise(4, 3, 1e-3)
-    with pytest.raises(ValueError, match="samples"):
-        noise.set_samples(noise.CreateDefaultContext(), np.full((4, 3), np.nan))
-    with pytest.raises(ValueError, match="samples"):
-        noise.set_samples(noise.CreateDefaultContext(), np.zeros((4, 2)))
-    with pytest.raises(ValueError, match="num_samples"):
-        MeasurementNoise(4, 0, 1e-3)
+    noise = GaussianMeasurementNoise(4, 1e-3)
+    with pytest.raises(ValueError, match="sigma"):
+        noise.set_noise(noise.CreateDefaultContext(), np.full(4, np.nan), 1)
+    with pytest.raises(ValueError, match="x_ref"):
+        measurement_noise_scale(np.zeros(4), 0.002)
