@@ -11,18 +11,30 @@ output is logged with the other signals; `mpc_run_log` turns a run's log into a
 `TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
 Build the diagram once and run it with `simulate_mpc_tracking` for every scenario;
 `run` is the one-run shortcut under the seed's disturbances.
+
+`build_exact_mpc_tracking_diagram` wires the exact, unblocked MPC
+(`flexarm_drake.mpc_exact.ExactMpcController`, the sparse QP solved by Clarabel) into
+the same diagram; its records have the same layout. Exact solves cost milliseconds, so
+`simulate_mpc_window` runs a diagram over the first samples of its reference only (the
+controller still sees the whole reference, so the law is the one of the full run).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
 
 from diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
     perturbed_initial_state,
+    set_run_conditions,
     simulate_tracking,
+    validate_run_conditions,
 )
 from flexarm_drake.mpc import (
     DEFAULT_HORIZON,
@@ -30,6 +42,7 @@ from flexarm_drake.mpc import (
     MpcController,
     records_from_log,
 )
+from flexarm_drake.mpc_exact import ExactMpcController, ExactTrackingQp
 from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 from flexarm_drake.tracking import TrackingLog, as_tracking_reference
 
@@ -94,6 +107,147 @@ def build_mpc_tracking_diagram(
         plant=plant,
         meshcat=meshcat,
         visualization_period=visualization_period,
+    )
+
+
+def build_exact_mpc_tracking_diagram(
+    reference,
+    *,
+    horizon: int = DEFAULT_HORIZON,
+    u_bounds=None,
+    x_bounds=None,
+    Q=None,
+    R=None,
+    terminal="lqr",
+    control_period=None,
+    qp: ExactTrackingQp | None = None,
+    solver_options=None,
+    unconstrained_first: bool = True,
+    plant=None,
+) -> TrackingDiagram:
+    """Build the tracking diagram of the exact (unblocked) MPC.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    horizon, u_bounds, x_bounds, Q, R, terminal, control_period, qp, solver_options,
+    unconstrained_first
+        As for `flexarm_drake.mpc_exact.ExactMpcController` (``qp`` reuses a built
+        problem; it must belong to ``reference``).
+    plant
+        As for `diagrams.tracking.build_tracking_diagram`.
+
+    Returns
+    -------
+    TrackingDiagram
+
+    Raises
+    ------
+    ValueError
+        If ``qp`` belongs to another reference, or on any bad argument of the controller.
+    """
+    reference = as_tracking_reference(reference)
+    if qp is not None and qp.reference is not reference:
+        other = qp.reference
+        if other.x_ref.shape != reference.x_ref.shape or not (
+            (other.x_ref == reference.x_ref).all() and (other.u_ref == reference.u_ref).all()
+        ):
+            raise ValueError("qp was built for another reference")
+    controller = ExactMpcController(
+        reference,
+        horizon=horizon,
+        Q=Q,
+        R=R,
+        terminal=terminal,
+        u_bounds=u_bounds,
+        x_bounds=x_bounds,
+        control_period=control_period,
+        solver_options=solver_options,
+        unconstrained_first=unconstrained_first,
+        qp=qp,
+    )
+    return build_tracking_diagram(reference, controller, plant=plant)
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowLog:
+    """The first samples of a closed-loop run (`simulate_mpc_window`).
+
+    Attributes
+    ----------
+    t : numpy.ndarray, shape (K,)
+    x, u, x_ref, u_ref : numpy.ndarray, shapes (4, K), (1, K), (4, K), (1, K)
+        As in `flexarm_drake.tracking.TrackingLog`, for samples k = 0 .. K - 1.
+    records : MpcSolveRecords
+        The controller's solve records of those samples.
+    wall_time_s : float
+        Wall time of the simulation [s].
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    records: object
+    wall_time_s: float
+
+
+def simulate_mpc_window(tracking: TrackingDiagram, x0, num_samples: int, **conditions):
+    """Simulate an MPC tracking diagram over its first ``num_samples`` samples only.
+
+    Parameters
+    ----------
+    tracking : TrackingDiagram
+        An MPC diagram (blocked or exact); its controller plans along the whole
+        reference, so the samples are those of a full run.
+    x0 : array_like, shape (4,)
+    num_samples : int
+        K, 1 <= K <= TT: samples k = 0 .. K - 1 are simulated and returned.
+    **conditions
+        ``measurement_noise``, ``noise_seed``, ``plant_params``, ``u_bounds`` as for
+        `diagrams.tracking.set_run_conditions`.
+
+    Returns
+    -------
+    WindowLog
+
+    Raises
+    ------
+    ValueError
+        On a bad ``num_samples`` or run condition.
+    FloatingPointError
+        If the state became non-finite.
+    """
+    steps = tracking.reference.num_steps
+    if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)):
+        raise ValueError(f"num_samples must be an integer in [1, {steps}]; got {num_samples!r}")
+    if not 1 <= num_samples <= steps:
+        raise ValueError(f"num_samples must be in [1, {steps}]; got {num_samples}")
+    simulator = Simulator(tracking.diagram)
+    context = simulator.get_mutable_context()
+    set_run_conditions(tracking, context, x0, **conditions)
+    validate_run_conditions(tracking, context)
+    start = time.perf_counter()
+    simulator.Initialize()
+    simulator.AdvanceTo(tracking.reference.t[num_samples - 1])
+    wall_time = time.perf_counter() - start
+    data = {
+        name: logger.FindLog(context).data()[:, :num_samples].copy()
+        for name, logger in tracking.loggers.items()
+    }
+    if data["x"].shape[1] != num_samples:
+        raise RuntimeError(f"expected {num_samples} logged samples, got {data['x'].shape[1]}")
+    if not np.all(np.isfinite(data["x"])):
+        raise FloatingPointError("the closed loop diverged to a non-finite state")
+    return WindowLog(
+        t=tracking.reference.t[:num_samples].copy(),
+        x=data["x"],
+        u=data["u"],
+        x_ref=data["x_ref"],
+        u_ref=data["u_ref"],
+        records=records_from_log(data["solve_record"]),
+        wall_time_s=wall_time,
     )
 
 
