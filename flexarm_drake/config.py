@@ -250,6 +250,10 @@ SCHEMA = {
         "measurement_noise_fraction": _number(0.0, 1.0),
         "quick_duration_s": QUICK_DURATION,
         "quick_horizon_steps": HORIZON,
+        "exact_comparison_levels": _numbers(0.0, 10.0),
+        "exact_comparison_window_s": _number(0.0, MAX_DURATION_S, "s", low_open=True),
+        "exact_comparison_move_blocks": Setting("int", 1, MAX_HORIZON_STEPS, "blocks", list=True),
+        "blocking_cost_tolerance_percent": _number(0.0, 100.0, "%"),
     },
     "task5": {
         "fps": _number(1.0, 256.0, "frames per second"),
@@ -457,18 +461,23 @@ def _check_bounds(name: str, bounds, torque_range) -> None:
         )
 
 
-def _check_mpc(table: str, prefix: str, values: dict, duration_s: float, dt_s: float):
+def _check_mpc(
+    table: str, prefix: str, values: dict, duration_s: float, dt_s: float, blocks_key=None
+):
+    """The condensed QP data of ``values[blocks_key]`` move blocks (default: the
+    table's ``move_blocks``) fit in `MAX_MPC_PRECOMPUTE_BYTES`."""
+    blocks_key = blocks_key or f"{prefix}move_blocks"
     for horizon_key, duration in (
         (f"{prefix}horizon_steps", duration_s),
         (f"quick_{prefix}horizon_steps", min(duration_s, values["quick_duration_s"])),
     ):
         horizon = values[horizon_key]
         steps = _time_steps(duration, dt_s)
-        blocks = min(values[f"{prefix}move_blocks"], horizon)
+        blocks = min(values[blocks_key], horizon)
         size = steps * blocks**2 * 8
         if size > MAX_MPC_PRECOMPUTE_BYTES:
             raise ValueError(
-                f"{table}.{prefix}move_blocks ({blocks} blocks of {table}.{horizon_key}) "
+                f"{table}.{blocks_key} ({blocks} blocks of {table}.{horizon_key}) "
                 f"over {steps} steps needs {size / 1024**3:.1f} GB of QP data; at most "
                 f"{MAX_MPC_PRECOMPUTE_BYTES / 1024**3:g} GB are allowed"
             )
@@ -499,6 +508,10 @@ def check_study(config: Mapping) -> None:
     # Task 4's tight bounds cut into the reference torque on purpose.
     _check_bounds("task4.tight_u_bounds_nm", config["task4"]["tight_u_bounds_nm"], None)
     _check_mpc("task4", "", config["task4"], duration, dt)
+    # Each blocking compared with the exact MPC is condensed over the whole reference too.
+    for blocks in config["task4"]["exact_comparison_move_blocks"]:
+        values = {**config["task4"], "exact_comparison_move_blocks": blocks}
+        _check_mpc("task4", "", values, duration, dt, "exact_comparison_move_blocks")
     _check_mpc("task5", "mpc_", config["task5"], duration, dt)
     _check_mpc("task6", "mpc_", config["task6"], duration, dt)
     # The campaign's own cross-key checks (draw counts, margins, the scheduler address).

@@ -141,13 +141,14 @@ def _unconstrained_plan(A, b, Q, r, P_T, k, N, dx0):
         scale = r + bj[0] * Pb[0] + bj[1] * Pb[1] + bj[2] * Pb[2] + bj[3] * Pb[3]
         for i in range(4):
             for c in range(4):
-                PA[i, c] = P[i, 0] * a[0, c] + P[i, 1] * a[1, c] + P[i, 2] * a[2, c] + (
-                    P[i, 3] * a[3, c]
+                PA[i, c] = (
+                    P[i, 0] * a[0, c] + P[i, 1] * a[1, c] + P[i, 2] * a[2, c] + (P[i, 3] * a[3, c])
                 )
         for c in range(4):  # K = -(b' P A) / scale
-            gains[j, c] = -(bj[0] * PA[0, c] + bj[1] * PA[1, c] + bj[2] * PA[2, c] + (
-                bj[3] * PA[3, c]
-            )) / scale
+            gains[j, c] = (
+                -(bj[0] * PA[0, c] + bj[1] * PA[1, c] + bj[2] * PA[2, c] + (bj[3] * PA[3, c]))
+                / scale
+            )
         # P <- Q + A' P (A + b K), symmetrized
         for i in range(4):
             for c in range(4):
@@ -274,7 +275,9 @@ class ExactTrackingQp:
         self._terminal, terminal_matrix = _check_terminal(terminal, self._Q)
         self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
         if not isinstance(unconstrained_first, bool):
-            raise ValueError(f"unconstrained_first must be True or False; got {unconstrained_first!r}")
+            raise ValueError(
+                f"unconstrained_first must be True or False; got {unconstrained_first!r}"
+            )
         self._unconstrained_first = unconstrained_first
         self._solver = ClarabelSolver()
         self._solver_options = (
@@ -557,8 +560,10 @@ class ExactTrackingQp:
         reason = str(details.status)
         status = STATUS_CODES.get(reason, STATUS_OTHER)
         if result.is_success():
-            du = result.GetSolution(self._du_vars)
-            dx = result.GetSolution(self._dx_vars).reshape(N + 1, n)
+            # dx and du are the program's only variables, in this order.
+            values = result.get_x_val()
+            dx = values[: n * (N + 1)].reshape(N + 1, n)
+            du = values[n * (N + 1) :]
             if np.all(np.isfinite(du)) and np.all(np.isfinite(dx)):
                 return ExactSolution(
                     True,

@@ -26,8 +26,18 @@ Files under ``task4/``: ``tracking_<scenario>.png`` (MPC states and input agains
 reference, bounds drawn), ``tracking_errors.png`` (MPC error norms), ``mpc_vs_lqr_
 errors.png`` and ``mpc_vs_lqr_input.png`` (the saturated bigger disturbance),
 ``solve_times.png`` (distribution of the per-solve wall times), ``comparison.md`` and
-``comparison.json`` (LQR vs MPC in every scenario: errors, input effort, time at the
-bound, solve-time median and p99, fallbacks), ``runs.npz`` and ``summary.json``.
+``comparison.json`` (LQR vs MPC in every scenario: errors, tracking cost, input effort,
+time at the bound, solve-time median and p99, fallbacks), ``runs.npz`` and
+``summary.json``.
+
+The price of move blocking (`flexarm_drake.tasks.exact_comparison`): on the first
+``exact_comparison_window_s`` (2 s) of the saturated 0.2 and 0.4 scenarios the exact,
+unblocked MPC (`flexarm_drake.mpc_exact`, Clarabel) runs in closed loop beside the
+blocked one (and beside ``exact_comparison_move_blocks`` other blockings):
+``exact_vs_blocked.md`` / ``.json`` (max |Δu| of the applied torques, tracking costs and
+their difference in percent, the exact solves' times, and whether the blocking stays
+within ``blocking_cost_tolerance_percent``), ``exact_vs_blocked_input.png``;
+``summary.json`` holds the same under "exact_mpc".
 
 quick=True (the test suite's run) tracks the first ``quick_duration_s`` (6 s) of the
 reference with a ``quick_horizon_steps`` (50) step horizon in two scenarios, no
@@ -62,6 +72,11 @@ from flexarm_drake.params import ArmParameters
 from flexarm_drake.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
 from flexarm_drake.progress import Progress, silent
 from flexarm_drake.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
+from flexarm_drake.tasks.exact_comparison import (
+    EXACT,
+    compare_exact_and_blocked,
+    quadratic_tracking_cost,
+)
 
 DEFAULT_SETTINGS = {
     "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
@@ -80,6 +95,15 @@ DEFAULT_SETTINGS = {
     "measurement_noise_fraction": 0.002,
     "quick_duration_s": 6.0,
     "quick_horizon_steps": 50,
+    # The exact (unblocked) MPC beside the blocked one on the saturated transients
+    # (`flexarm_drake.tasks.exact_comparison`): the first window_s seconds of the
+    # saturated scenarios of these perturbation levels ([] for none).
+    "exact_comparison_levels": [0.2, 0.4],
+    "exact_comparison_window_s": 2.0,
+    # Other numbers of geometric move blocks to compare with the exact MPC there.
+    "exact_comparison_move_blocks": [4],
+    # Blocking "costs too much" above this difference of the tracking cost [%].
+    "blocking_cost_tolerance_percent": 1.0,
 }
 
 # A sample counts as "at the bound" within this distance of it [N m].
@@ -118,7 +142,9 @@ def _check_settings(config: dict) -> dict:
     tight_bounds = check_input_bounds(config["tight_u_bounds_nm"])
     if tight_bounds is None:
         raise ValueError("task4 setting tight_u_bounds_nm must be [u_min, u_max]")
+    exact = _check_exact_comparison(config, horizon)
     return {
+        **exact,
         "Q": check_state_weight(np.diag(q_diagonal), "Q_diagonal"),
         "R": check_input_weight(config["R"], "R"),
         "horizon": horizon,
@@ -134,6 +160,48 @@ def _check_settings(config: dict) -> dict:
             config["measurement_noise_fraction"], "measurement_noise_fraction"
         ),
         "quick_duration": duration,
+    }
+
+
+def _check_exact_comparison(config: dict, horizon: int) -> dict:
+    """The checked ``exact_comparison_*`` and ``blocking_cost_tolerance_percent`` settings."""
+    levels = config["exact_comparison_levels"]
+    if isinstance(levels, (str, bytes)) or not hasattr(levels, "__iter__"):
+        raise ValueError(f"task4 setting exact_comparison_levels must be a list; got {levels!r}")
+    levels = [check_noise_level(level, "exact_comparison_levels") for level in levels]
+    window = config["exact_comparison_window_s"]
+    if (
+        isinstance(window, bool)
+        or not isinstance(window, (int, float))
+        or not (math.isfinite(window) and window > 0.0)
+    ):
+        raise ValueError(f"task4 setting exact_comparison_window_s must be > 0; got {window!r}")
+    blocks = config["exact_comparison_move_blocks"]
+    if isinstance(blocks, (str, bytes)) or not hasattr(blocks, "__iter__"):
+        raise ValueError(
+            f"task4 setting exact_comparison_move_blocks must be a list; got {blocks!r}"
+        )
+    for value in blocks:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(
+                "task4 setting exact_comparison_move_blocks must hold numbers of blocks >= 1; "
+                f"got {blocks!r}"
+            )
+        check_move_blocks(value, horizon)
+    tolerance = config["blocking_cost_tolerance_percent"]
+    if (
+        isinstance(tolerance, bool)
+        or not isinstance(tolerance, (int, float))
+        or not (0.0 <= tolerance <= 100.0)
+    ):
+        raise ValueError(
+            f"task4 setting blocking_cost_tolerance_percent must be in [0, 100]; got {tolerance!r}"
+        )
+    return {
+        "exact_levels": levels,
+        "exact_window": float(window),
+        "exact_move_blocks": [int(value) for value in blocks],
+        "blocking_tolerance": float(tolerance),
     }
 
 
@@ -209,8 +277,14 @@ def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
     }
 
 
-def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds) -> dict:
-    """One row of the LQR vs MPC table."""
+def comparison_row(
+    scenario: str, controller: str, log, dt: float, u_bounds, *, weights=None
+) -> dict:
+    """One row of the LQR vs MPC table.
+
+    ``weights`` (Q, R) adds ``tracking_cost``, `quadratic_tracking_cost` of the run:
+    sum over the samples of dx' Q dx + du' R du.
+    """
     m = log.metrics
     error_deg = np.degrees(m.state_max_error)
     rms_deg = np.degrees(m.state_rms_error)
@@ -229,6 +303,10 @@ def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds) -> 
         **bound_statistics(log.u[0], dt, u_bounds),
         "simulation_wall_time_s": float(log.wall_time_s),
     }
+    if weights is not None:
+        row["tracking_cost"] = quadratic_tracking_cost(
+            log.x, log.u, log.x_ref, log.u_ref, *weights
+        )
     summary = log.extras.get("summary")
     if summary is not None:
         row |= {
@@ -244,12 +322,66 @@ def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds) -> 
 def _markdown(rows: list[dict]) -> str:
     columns = (
         "scenario", "controller", "max_error_norm", "final_error_norm",
-        "rms_error_theta1_deg", "rms_error_theta2_deg", "input_rms_nm", "input_max_abs_nm",
+        "rms_error_theta1_deg", "rms_error_theta2_deg", "tracking_cost", "input_rms_nm",
+        "input_max_abs_nm",
         "time_at_bound_s", "intervals_at_bound", "solve_time_median_ms", "solve_time_p99_ms",
         "fallback_count", "simulation_wall_time_s",
     )  # fmt: skip
     compact = [{key: row.get(key, "") for key in columns} for row in rows]
     return metrics_markdown(compact)
+
+
+def _exact_markdown(comparison: dict) -> str:
+    """The exact-vs-blocked table, with a paragraph on what it shows."""
+    columns = (
+        "scenario", "controller", "tracking_cost", "cost_increase_percent", "max_abs_du_nm",
+        "time_of_max_du_s", "rms_du_nm", "qp_solves", "solve_time_median_ms",
+        "solve_time_p99_ms", "iterations_median", "simulation_wall_time_s",
+    )  # fmt: skip
+    rows = []
+    for row in comparison["rows"]:
+        extra = comparison["exact"].get(row["scenario"], {}) if row["controller"] == EXACT else {}
+        merged = row | extra
+        rows.append({key: merged.get(key, "") for key in columns})
+    lead = (
+        f"Exact (unblocked, {comparison['horizon_steps']}-step, Clarabel) MPC against move "
+        f"blocking, closed loop over the first {comparison['window_s']:g} s of the saturated "
+        "transients. tracking_cost: sum of dx' Q dx + du' R du over the window plus the "
+        "TVLQR cost-to-go of the final state; cost_increase_percent: against the exact MPC; "
+        "max_abs_du_nm: largest difference of the applied torques. "
+        + comparison["verdict"]["text"]
+        + "."
+    )
+    return lead + "\n\n" + metrics_markdown(rows)
+
+
+def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
+    """Torques of the exact and blocked MPCs over the window, and their differences."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10.0, 3.2 * len(inputs) + 0.6), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(len(inputs), 2, squeeze=False)
+    for (name, torques), (left, right) in zip(inputs.items(), axes):
+        exact = torques[EXACT]
+        t = np.arange(exact.size) * dt
+        for number, (controller, u) in enumerate(torques.items()):
+            left.plot(t, u, lw=1.2, color=f"C{number}", label=controller)
+            if controller != EXACT:
+                right.plot(t, u - exact, lw=1.0, color=f"C{number}", label=controller)
+        for value in u_bounds:
+            left.axhline(value, ls=(0, (4, 3)), color="C3", lw=0.8)
+        left.set_title(f"{name}: applied torque")
+        left.set_ylabel("u [N m]")
+        right.set_title("blocked minus exact")
+        right.set_ylabel("Δu [N m]")
+        for axis in (left, right):
+            axis.set_xlabel("time [s]")
+            axis.grid(True, alpha=0.3)
+            axis.legend(loc="best", fontsize="x-small")
+    figure.suptitle("The price of move blocking: exact (unblocked) vs blocked MPC")
+    return save_figure_atomic(figure, path)
 
 
 def _plot_solve_times(logs: dict, path: Path) -> Path:
@@ -443,12 +575,40 @@ def run(
         bounds = _scenario_bounds(spec, u_bounds)
         for controller, logs in (("LQR", lqr_logs), ("MPC", mpc_logs)):
             if name in logs:
-                rows.append(comparison_row(name, controller, logs[name], reference.dt, bounds))
+                rows.append(
+                    comparison_row(
+                        name,
+                        controller,
+                        logs[name],
+                        reference.dt,
+                        bounds,
+                        weights=(values["Q"], values["R"]),
+                    )
+                )
     if rows:
         files.append(write_text_atomic(task_dir / "comparison.md", _markdown(rows)))
     files.append(
         write_json_atomic(task_dir / "comparison.json", {"rows": rows, "failed": failures})
     )
+
+    start = time.perf_counter()
+    exact_inputs = {}
+    try:
+        exact, exact_inputs = compare_exact_and_blocked(
+            reference, values, scenarios, mpc_logs, gains.P, horizon, reporter
+        )
+    except FloatingPointError as error:
+        failures["exact MPC comparison"] = str(error)
+        exact = {"rows": [], "exact": {}, "verdict": {"text": f"failed: {error}"}}
+    exact["wall_time_s"] = time.perf_counter() - start
+    if exact["rows"]:
+        files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))
+        files.append(
+            _plot_exact_inputs(
+                exact_inputs, reference.dt, u_bounds, task_dir / "exact_vs_blocked_input.png"
+            )
+        )
+    files.append(write_json_atomic(task_dir / "exact_vs_blocked.json", exact))
     runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
     for name, log in mpc_logs.items():
         runs[f"mpc_x_{name}"] = log.x
@@ -457,6 +617,8 @@ def run(
     for name, log in lqr_logs.items():
         runs[f"lqr_x_{name}"] = log.x
         runs[f"lqr_u_{name}"] = log.u
+    for name, torques in exact_inputs.items():
+        runs[f"exact_mpc_u_{name}"] = torques[EXACT]
     files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
 
     # Verdict: every run finished, the saturated MPC runs kept the bounds, no fallbacks,
@@ -469,6 +631,11 @@ def run(
         bounds = _scenario_bounds(scenarios[name], u_bounds)
         if bounds is not None and (log.u.min() < bounds[0] or log.u.max() > bounds[1]):
             problems.append(f"MPC {name} left the input bounds")
+    for name, stats in exact["exact"].items():
+        if stats["fallback_count"]:
+            problems.append(f"exact MPC {name}: {stats['fallback_count']} fallback inputs")
+        if not stats["bounds_held"]:
+            problems.append(f"exact MPC {name} left the input bounds")
     if min(margins) <= 0.0:
         problems.append(
             f"u_bounds_nm {list(u_bounds)} do not contain the reference input {full_range}"
@@ -491,6 +658,14 @@ def run(
         key_metric += (
             f"; saturated {scenarios[biggest_saturated]['level']:g} perturbation error "
             f"{m.initial_error_norm:.3g} -> {m.final_error_norm:.3g}"
+        )
+    if exact["rows"]:
+        task_rows = [row for row in exact["rows"] if row["controller"].endswith("(Task 4)")]
+        key_metric += (
+            f"; {values['move_blocks']} blocks vs exact: cost "
+            f"{max((row['cost_increase_percent'] for row in task_rows), key=abs):+.2g} %, "
+            "max |Δu| "
+            f"{max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"
         )
     summary = {
         "settings": config,
@@ -516,6 +691,7 @@ def run(
             "solve_time_targets_ms": SOLVE_TIME_TARGETS_MS,
             "scenarios": {name: log.extras["summary"] for name, log in mpc_logs.items()},
         },
+        "exact_mpc": exact,
         "failed": failures,
         "ok": ok,
         "status": status,
