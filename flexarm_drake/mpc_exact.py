@@ -93,7 +93,9 @@ def default_solver_options() -> SolverOptions:
     to the objective, some 1e5 in a saturated transient, while with R = 1e-4 the cost
     is nearly flat along the inputs, so the default leaves the first input off by up
     to 0.2 N m (measured on the 0.4 transient; 1e-11 brings that below 1e-3 N m for
-    one or two more iterations, 9-11 in all).
+    one or two more iterations, 9-12 in all). Iterative refinement of the KKT solves is
+    off: it took about 60 % of the solve time here (7-10 ms per solve instead of 17-19
+    ms, 400 steps, measured under load), and the first input it changes by 5e-12 N m.
     """
     options = SolverOptions()
     solver_id = ClarabelSolver.id()
@@ -101,6 +103,7 @@ def default_solver_options() -> SolverOptions:
     options.SetOption(solver_id, "max_iter", 100)
     options.SetOption(solver_id, "tol_gap_abs", GAP_TOLERANCE)
     options.SetOption(solver_id, "tol_gap_rel", GAP_TOLERANCE)
+    options.SetOption(solver_id, "iterative_refinement_enable", False)
     return options
 
 
@@ -559,7 +562,9 @@ class ExactTrackingQp:
         details = result.get_solver_details()
         reason = str(details.status)
         status = STATUS_CODES.get(reason, STATUS_OTHER)
-        if result.is_success():
+        # Only "Solved": Drake counts Clarabel's "AlmostSolved" as a success too, and
+        # here that status came with plans of 1e10 N m on an infeasible problem.
+        if result.is_success() and reason == "Solved":
             # dx and du are the program's only variables, in this order.
             values = result.get_x_val()
             dx = values[: n * (N + 1)].reshape(N + 1, n)
