@@ -24,7 +24,7 @@ TASK_TITLES = {
     "task1": "Task 1: optimal transition between two equilibria (Newton's-like method)",
     "task2": "Task 2: optimal trajectory through five equilibria",
     "task3": "Task 3: tracking with time-varying LQR",
-    "task4": "Task 4: tracking with MPC (OSQP)",
+    "task4": "Task 4: tracking with MPC (OSQP; the exact unblocked MPC by Clarabel)",
     "task5": "Task 5: animations (Meshcat)",
     "task6": "Task 6: robustness campaign, TVLQR against MPC (Monte Carlo on Dask)",
 }

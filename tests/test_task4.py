@@ -19,6 +19,9 @@ QUICK_FILES = (
     "mpc_vs_lqr_errors.png",
     "comparison.md",
     "comparison.json",
+    "exact_vs_blocked.md",
+    "exact_vs_blocked.json",
+    "exact_vs_blocked_input.png",
     "runs.npz",
     "summary.json",
 )
@@ -77,6 +80,40 @@ def test_quick_comparison_and_bounds(quick_result, out_dir):
     assert summary["mpc"]["horizon_steps"] == task4.DEFAULT_SETTINGS["quick_horizon_steps"]
 
 
+def test_quick_exact_versus_blocked_comparison(quick_result, out_dir):
+    task_dir = out_dir / "task4"
+    comparison = json.loads((task_dir / "exact_vs_blocked.json").read_text())
+    summary = json.loads((task_dir / "summary.json").read_text())
+    assert summary["exact_mpc"]["rows"] == comparison["rows"]
+    name = "saturated_x0_perturbation_0.4"  # the quick run's saturated perturbation
+    assert comparison["scenarios"] == [name]
+    by_controller = {row["controller"]: row for row in comparison["rows"]}
+    blocks = task4.DEFAULT_SETTINGS["move_blocks"]
+    assert set(by_controller) == {"exact MPC", f"MPC {blocks} blocks (Task 4)"} | {
+        f"MPC {other} blocks" for other in task4.DEFAULT_SETTINGS["exact_comparison_move_blocks"]
+    }
+    exact = comparison["exact"][name]
+    # The bounds bind in the transient, so Clarabel ran; afterwards the certificate did.
+    assert exact["qp_solves"] > 0 and exact["unconstrained_certified"] > 0
+    assert exact["fallback_count"] == 0 and exact["bounds_held"]
+    blocked = by_controller[f"MPC {blocks} blocks (Task 4)"]
+    assert blocked["max_abs_du_nm"] > 0.0  # two different laws
+    ratio = blocked["tracking_cost"] / by_controller["exact MPC"]["tracking_cost"]
+    assert 100.0 * (ratio - 1.0) == pytest.approx(blocked["cost_increase_percent"], rel=1e-9)
+    # The blocked run's torques over the window are those of Task 4's own run.
+    runs = np.load(task_dir / "runs.npz")
+    u_exact = runs[f"exact_mpc_u_{name}"]
+    u_blocked = runs[f"mpc_u_{name}"][0, : u_exact.size]
+    assert np.max(np.abs(u_blocked - u_exact)) == pytest.approx(blocked["max_abs_du_nm"])
+    verdict = comparison["verdict"]
+    within = abs(blocked["cost_increase_percent"]) <= comparison["tolerance_percent"]
+    assert verdict["task_blocking_within_tolerance"] == within
+    assert "exact MPC" in (task_dir / "exact_vs_blocked.md").read_text()
+    rows = json.loads((task_dir / "comparison.json").read_text())["rows"]
+    assert all(row["tracking_cost"] >= 0.0 for row in rows)
+    assert "blocks vs exact" in quick_result.key_metric
+
+
 def test_bound_statistics_counts_intervals():
     u = np.array([0.0, 5.0, 5.0, 0.0, -5.0, 0.0, 5.0])
     stats = task4.bound_statistics(u, 0.1, (-5.0, 5.0))
@@ -96,6 +133,10 @@ def test_bound_statistics_counts_intervals():
         ({"R": 0.0}, "R"),
         ({"move_blocks": [1, 2]}, "move_blocks"),
         ({"x0_noise_levels": [-0.1]}, "x0_noise_levels"),
+        ({"exact_comparison_levels": 0.4}, "exact_comparison_levels"),
+        ({"exact_comparison_window_s": 0.0}, "exact_comparison_window_s"),
+        ({"exact_comparison_move_blocks": [0]}, "exact_comparison_move_blocks"),
+        ({"blocking_cost_tolerance_percent": -1.0}, "blocking_cost_tolerance_percent"),
     ],
 )
 def test_bad_settings_raise(tmp_path, settings, match):
