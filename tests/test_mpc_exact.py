@@ -10,16 +10,18 @@ import numpy as np
 import pytest
 
 from diagrams import mpc_tracking
+from diagrams.tracking import perturbed_initial_state
 from flexarm_drake.dynamics import discrete_jacobians
 from flexarm_drake.lqr import tvlqr_gains
-from flexarm_drake.mpc import MpcController, records_from_log
+from flexarm_drake.mpc import MpcController, condense_tracking_qp, records_from_log
 from flexarm_drake.mpc_exact import (
     STATUS_CODES,
     STATUS_UNCONSTRAINED,
     ExactMpcController,
     ExactTrackingQp,
 )
-from flexarm_drake.tasks.exact_comparison import quadratic_tracking_cost
+from flexarm_drake.progress import silent
+from flexarm_drake.tasks.exact_comparison import compare_exact_and_blocked, quadratic_tracking_cost
 from flexarm_drake.tracking import equilibrium_transition_reference
 
 HORIZON = 24
@@ -229,3 +231,47 @@ def test_bad_window_raises(reference, qp):
     for samples in (0, reference.num_steps + 1, 2.0):
         with pytest.raises(ValueError, match="num_samples"):
             mpc_tracking.simulate_mpc_window(tracking, reference.x_ref[:, 0], samples)
+
+
+def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(reference):
+    # Task 4's comparison on a short horizon: the task's blocking (3 blocks) and, as
+    # blockings to compare, one block per step, the condensed form of the very problem
+    # the exact MPC solves, which must agree with it in closed loop too.
+    values = {
+        "Q": np.diag([16.0, 16.0, 6.0, 6.0]),
+        "R": np.array([[1e-4]]),
+        "terminal": "lqr",
+        "u_bounds": U_BOUNDS,
+        "seed": 2828,
+        "gain": 2.0,
+        "move_blocks": 3,
+        "exact_levels": [0.4],
+        "exact_window": 0.4,
+        "exact_move_blocks": [HORIZON],
+        "blocking_tolerance": 1.0,
+    }
+    name = "saturated_x0_perturbation_0.4"
+    scenarios = {name: {"level": 0.4, "noise": 0.0, "saturated": True}}
+    condensed = condense_tracking_qp(reference, horizon=HORIZON, move_blocks=3)
+    tracking = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
+    x0 = perturbed_initial_state(reference, 0.4, seed=2828, gain=2.0)
+    logs = {name: mpc_tracking.simulate_mpc_tracking(tracking, x0, u_bounds=U_BOUNDS)}
+    _, P = tvlqr_gains(reference.x_ref, reference.u_ref, values["Q"], values["R"])
+    summary, inputs = compare_exact_and_blocked(
+        reference, values, scenarios, logs, P, HORIZON, silent()
+    )
+    rows = {row["controller"]: row for row in summary["rows"]}
+    assert set(rows) == {"exact MPC", "MPC 3 blocks (Task 4)", f"MPC {HORIZON} blocks"}
+    assert summary["exact"][name]["qp_solves"] > 0  # the bounds bind
+    unblocked = rows[f"MPC {HORIZON} blocks"]
+    assert unblocked["max_abs_du_nm"] < 5e-3
+    assert abs(unblocked["cost_increase_percent"]) < 1e-4
+    blocked = rows["MPC 3 blocks (Task 4)"]
+    assert blocked["max_abs_du_nm"] > 10.0 * unblocked["max_abs_du_nm"]
+    np.testing.assert_array_equal(
+        inputs[name]["MPC 3 blocks (Task 4)"], logs[name].u[0, : inputs[name]["exact MPC"].size]
+    )
+    verdict = summary["verdict"]
+    assert verdict["coarsest_blocking_within_tolerance"] == (
+        3 if abs(blocked["cost_increase_percent"]) <= 1.0 else HORIZON
+    )

@@ -18,6 +18,14 @@ What is compared, per scenario and blocking:
   cheaper by leaving its error for after the window; and its difference relative to
   the exact MPC's, in percent.
 
+Measured (Task 2 reference, N = 400, bounds [-30, 60] N m, 2 s window): the 16-block
+default changes the tracking cost by -3e-4 % (0.2) and +4e-4 % (0.4), the applied
+torques by at most 0.10 and 0.13 N m, at the end of the saturated stretch; 8 blocks
+(1e-5 %) and 4 blocks (0.012 %, up to 3.5 N m) are within 1 % too, 2 blocks are not
+(3.5 %; with the cost-to-go left out). So blocking costs nothing measurable here and the
+default need not change. ``exact_comparison_move_blocks`` is empty by default: each
+blocking compared costs a condensing over the whole reference (~1.5 s) besides its run.
+
 Why closed loop over the window is affordable: the exact controller first certifies
 the unconstrained optimum (a Riccati sweep, ~0.1 ms) and calls Clarabel (~12-25 ms)
 only while a bound would be active within the horizon, which in these transients is

@@ -101,7 +101,7 @@ DEFAULT_SETTINGS = {
     "exact_comparison_levels": [0.2, 0.4],
     "exact_comparison_window_s": 2.0,
     # Other numbers of geometric move blocks to compare with the exact MPC there.
-    "exact_comparison_move_blocks": [4],
+    "exact_comparison_move_blocks": [],
     # Blocking "costs too much" above this difference of the tracking cost [%].
     "blocking_cost_tolerance_percent": 1.0,
 }
