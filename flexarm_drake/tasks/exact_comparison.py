@@ -20,9 +20,11 @@ What is compared, per scenario and blocking:
 
 Measured (Task 2 reference, N = 400, bounds [-30, 60] N m, 2 s window): the 16-block
 default changes the tracking cost by -3e-4 % (0.2) and +4e-4 % (0.4), the applied
-torques by at most 0.10 and 0.13 N m, at the end of the saturated stretch; 8 blocks
-(1e-5 %) and 4 blocks (0.012 %, up to 3.5 N m) are within 1 % too, 2 blocks are not
-(3.5 %; with the cost-to-go left out). So blocking costs nothing measurable here and the
+torques by at most 0.10 and 0.13 N m, at the end of the saturated stretch; 24 blocks
+change it by 1e-4 %, 8 blocks by 0.003 %, 4 blocks by 0.012 % (up to 3.5 N m), all
+within 1 %; 2 blocks by -0.9 % and -1.5 % (up to 15 N m): a lower cost than the exact
+MPC's (a receding-horizon law is not optimal in closed loop), the second outside the
+tolerance. So blocking costs nothing measurable here and the
 default need not change. ``exact_comparison_move_blocks`` is empty by default: each
 blocking compared costs a condensing over the whole reference (~1.5 s) besides its run.
 
