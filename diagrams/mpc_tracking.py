@@ -36,6 +36,7 @@ from diagrams.tracking import (
     simulate_tracking,
     validate_run_conditions,
 )
+from flexarm_drake.dynamics import NUM_STATES
 from flexarm_drake.mpc import (
     DEFAULT_HORIZON,
     CondensedTrackingQp,
@@ -236,16 +237,18 @@ def simulate_mpc_window(tracking: TrackingDiagram, x0, num_samples: int, **condi
         name: logger.FindLog(context).data()[:, :num_samples].copy()
         for name, logger in tracking.loggers.items()
     }
-    if data["x"].shape[1] != num_samples:
-        raise RuntimeError(f"expected {num_samples} logged samples, got {data['x'].shape[1]}")
-    if not np.all(np.isfinite(data["x"])):
+    signals = data["signals"]  # [x; x_meas; u], see build_tracking_diagram
+    if signals.shape[1] != num_samples:
+        raise RuntimeError(f"expected {num_samples} logged samples, got {signals.shape[1]}")
+    x = signals[:NUM_STATES]
+    if not np.all(np.isfinite(x)):
         raise FloatingPointError("the closed loop diverged to a non-finite state")
     return WindowLog(
         t=tracking.reference.t[:num_samples].copy(),
-        x=data["x"],
-        u=data["u"],
-        x_ref=data["x_ref"],
-        u_ref=data["u_ref"],
+        x=x,
+        u=signals[2 * NUM_STATES :],
+        x_ref=tracking.reference.x_ref[:, :num_samples].copy(),
+        u_ref=tracking.reference.u_ref[:, :num_samples].copy(),
         records=records_from_log(data["solve_record"]),
         wall_time_s=wall_time,
     )

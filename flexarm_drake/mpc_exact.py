@@ -57,7 +57,6 @@ from flexarm_drake.mpc import (
     DEFAULT_HORIZON,
     RECORD_FIELDS,
     TERMINAL_CHOICES,
-    MpcStep,
     check_bounds_pair,
     check_horizon,
     default_input_weight,
@@ -599,6 +598,25 @@ class ExactTrackingQp:
 # ----------------------------------------------------------------------------------
 # The controller block
 # ----------------------------------------------------------------------------------
+
+
+class MpcStep(typing.NamedTuple):
+    """What `ExactMpcController` does at one sample, a pure function of the Context.
+
+    Attributes
+    ----------
+    u : float
+        The torque [N m].
+    plan : numpy.ndarray or None
+        The new discrete state [k, v_0 .. v_{nb-1}] after a successful solve (the block
+        deviations v of the plan from sample k); None keeps the stored plan.
+    record : numpy.ndarray, shape (8,)
+        The "solve_record" output, in `RECORD_FIELDS` order.
+    """
+
+    u: float
+    plan: np.ndarray | None
+    record: np.ndarray
 
 
 class ExactMpcController(TorqueBoundsParameter, LeafSystem):
