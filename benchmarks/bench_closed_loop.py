@@ -6,11 +6,11 @@ median solve <= 0.07 ms and no fallback.
 
 The same measurement runs in a child process on this tree and on a git worktree of
 the baseline (default aa62cbd, main before issue 13), the two alternating, so both
-see the same machine. Reference: the exact equilibrium transition of
-`flexarm_drake.tracking` (26 s at 1 kHz, no Task 2 run needed). Each child builds a
-diagram once and simulates it ``--repeats`` times after one warm-up run; printed are
-the medians of the whole `simulate_tracking` call (run conditions, Initialize,
-AdvanceTo, reading the log).
+see the same machine. Reference: the Task 2 trajectory (26 s at 1 kHz, computed once
+per tree into a scratch folder; its torque stays within the bounds). Each child
+builds a diagram once and simulates it ``--repeats`` times after one warm-up run;
+printed are the medians of the whole `simulate_tracking` call (run conditions,
+Initialize, AdvanceTo, reading the log).
 
 Run: .venv/bin/python benchmarks/bench_closed_loop.py [--baseline REV] [--repeats 3]
 """
@@ -38,10 +38,12 @@ import flexarm_drake
 from diagrams import lqr_tracking, mpc_tracking
 from diagrams.tracking import perturbed_initial_state, simulate_tracking
 from flexarm_drake.mpc import condense_tracking_qp
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.params import ArmParameters
+from flexarm_drake.tracking import as_tracking_reference
+from flexarm_drake.trajectories import load_or_compute
 
-repeats = int(sys.argv[1])
-reference = equilibrium_transition_reference()
+repeats, scratch = int(sys.argv[1]), sys.argv[2]
+reference = as_tracking_reference(load_or_compute("task2", scratch, params=ArmParameters()))
 x0 = perturbed_initial_state(reference, 0.4)
 results = {"package": flexarm_drake.__file__}
 
@@ -74,11 +76,12 @@ print(json.dumps(results))
 """
 
 
-def measure(tree: Path, repeats: int) -> dict:
+def measure(tree: Path, repeats: int, scratch: Path) -> dict:
     """Run the measurement on ``tree`` in a child process; return its figures."""
     environment = dict(os.environ, PYTHONPATH=str(tree))
+    scratch.mkdir(parents=True, exist_ok=True)
     completed = subprocess.run(
-        [sys.executable, "-c", CHILD, str(repeats)],
+        [sys.executable, "-c", CHILD, str(repeats), str(scratch)],
         cwd=tree,
         env=environment,
         capture_output=True,
@@ -121,8 +124,12 @@ def main() -> None:
         try:
             runs = {"baseline": [], "this tree": []}
             for _ in range(args.rounds):
-                runs["baseline"].append(measure(baseline, args.repeats))
-                runs["this tree"].append(measure(REPOSITORY, args.repeats))
+                runs["baseline"].append(
+                    measure(baseline, args.repeats, Path(scratch) / "baseline-out")
+                )
+                runs["this tree"].append(
+                    measure(REPOSITORY, args.repeats, Path(scratch) / "this-tree-out")
+                )
         finally:
             subprocess.run(
                 ["git", "-C", str(REPOSITORY), "worktree", "remove", "--force", str(baseline)],

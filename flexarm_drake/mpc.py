@@ -40,6 +40,10 @@ How it is made fast (the seed's cvxpy MPC took about 45 ms per solve):
   the Hessian handed to OSQP has a unit diagonal: with R = 1e-4 the raw Hessian's
   entries span several decades and OSQP otherwise stalls or misreads the problem as
   dual infeasible.
+- *The unconstrained minimizer first.* Without state bounds, each solve first forms
+  the minimizer of the QP without bounds, w* = -H_k^-1 F_k dx_0 (a gain per k,
+  precomputed): when it meets the input box it is the QP's solution, exactly, and OSQP
+  is not called. OSQP runs only while a bound would bind somewhere in the horizon.
 - OSQP options (`default_solver_options`): eps_abs = eps_rel = 1e-6, polishing off
   (OSQP 1.0 prints a line per solve otherwise), verbose off, max_iter 4000.
 
@@ -86,6 +90,9 @@ TERMINAL_CHOICES = ("lqr", "Q")
 
 # OSQP's status_val of a solved problem (osqp/include/constants.h).
 OSQP_SOLVED = 1
+# The status recorded when the QP's unconstrained minimizer met the input bounds, so it
+# is the solution and OSQP was not called (OSQP's own codes are -10 .. 4).
+UNCONSTRAINED_OPTIMUM = 10
 
 
 def default_state_weight() -> np.ndarray:
@@ -389,6 +396,9 @@ class CondensedTrackingQp:
         scaled variables w = v / d_k (unit diagonal).
     linear_maps : numpy.ndarray, shape (TT, nb, 4)
         D_k F_k.
+    unconstrained_gains : numpy.ndarray, shape (TT, nb, 4)
+        -(D_k H_k D_k)^-1 D_k F_k: the scaled minimizer w* of the QP without bounds is
+        unconstrained_gains[k] @ dx_0.
     variable_scales : numpy.ndarray, shape (TT, nb)
         d_k = 1 / sqrt(diag H_k): v = d_k * w.
     Q, R : numpy.ndarray
@@ -411,6 +421,7 @@ class CondensedTrackingQp:
     block_of_step: np.ndarray
     hessians: np.ndarray
     linear_maps: np.ndarray
+    unconstrained_gains: np.ndarray
     variable_scales: np.ndarray
     Q: np.ndarray
     R: np.ndarray
@@ -523,7 +534,18 @@ def condense_tracking_qp(
     hessians *= scales[:, :, None]
     hessians *= scales[:, None, :]
     linear_maps *= scales[:, :, None]
-    arrays = [hessians, linear_maps, scales, terminal_weights, A_ext, B_ext, block_of_step]
+    # The minimizer of the unconstrained QP, w* = -H^-1 F dx_0, as a gain per start k.
+    unconstrained_gains = -np.linalg.solve(hessians, linear_maps)
+    arrays = [
+        hessians,
+        linear_maps,
+        unconstrained_gains,
+        scales,
+        terminal_weights,
+        A_ext,
+        B_ext,
+        block_of_step,
+    ]
     u_ref_extended = _extend(np.asarray(reference.u_ref[0]), horizon)
     arrays.append(u_ref_extended)
     if gains is not None:
@@ -537,6 +559,7 @@ def condense_tracking_qp(
         block_of_step=block_of_step,
         hessians=hessians,
         linear_maps=linear_maps,
+        unconstrained_gains=unconstrained_gains,
         variable_scales=scales,
         Q=Q,
         R=R,
@@ -570,7 +593,9 @@ class MpcSolveRecords:
         OSQP iterations; -1 if not solved.
     status : numpy.ndarray of int
         OSQP's status_val (1 solved, 2 solved inaccurate, -2 iteration limit, -3 primal
-        infeasible, ...); 0 if not solved.
+        infeasible, ...); `UNCONSTRAINED_OPTIMUM` (10) when the minimizer without bounds
+        met them and OSQP was not called (0 iterations, OSQP run time 0); 0 if not
+        solved.
     fallback : numpy.ndarray of bool
         Whether the fallback input was applied.
     bound_violation : numpy.ndarray
@@ -604,8 +629,14 @@ class MpcSolveRecords:
         iterations = self.iterations[self.solved]
         if times.size == 0:
             return {"num_solves": 0, "fallback_count": self.fallback_count}
+        osqp = self.solved & (self.status != UNCONSTRAINED_OPTIMUM)
+        osqp_times = self.solve_time_s[osqp]
         return {
             "num_solves": int(times.size),
+            "osqp_solve_count": int(osqp_times.size),
+            "osqp_solve_time_median_ms": float(np.median(osqp_times) * 1e3)
+            if osqp_times.size
+            else 0.0,
             "fallback_count": self.fallback_count,
             "solve_time_median_ms": float(np.median(times) * 1e3),
             "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
@@ -936,13 +967,28 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
         value.set_value((lower / data.variable_scales, upper / data.variable_scales))
 
     def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: list, box):
-        """Solve the QP of sample k; returns (u before clipping, the block inputs or None)."""
+        """Solve the QP of sample k; returns (u before clipping, the block inputs or None).
+
+        Without state bounds, the minimizer of the QP without bounds is tried first: when
+        it meets the input box it is the solution (the QP is convex), exactly, and OSQP
+        is not called (status `UNCONSTRAINED_OPTIMUM`). Otherwise OSQP solves the QP.
+        """
         data = self._data
         u_min, u_max = bounds
         bounded = box is not None
         program = self._programs[bounded]
         dx = x - self._x_ref[k]
         start = time.perf_counter()
+        if program.state_constraint is None:
+            free = data.unconstrained_gains[k] @ dx
+            if not bounded or ((box[0][k] <= free).all() and (free <= box[1][k]).all()):
+                solution = free * data.variable_scales[k]
+                elapsed = time.perf_counter() - start
+                record[0:5] = (1.0, elapsed, 0.0, 0.0, float(UNCONSTRAINED_OPTIMUM))
+                u = float(self._u_ref[k] + solution[0])
+                if bounded:
+                    record[6] = max(u - u_max, u_min - u, 0.0)
+                return u, solution
         program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
         if bounded:
             lower, upper = box

@@ -13,6 +13,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from flexarm_drake.dynamics import discrete_jacobians
 from flexarm_drake.mpc import (
     RECORD_FIELDS,
+    UNCONSTRAINED_OPTIMUM,
     MpcController,
     check_move_blocks,
     condense_tracking_qp,
@@ -194,6 +195,33 @@ def test_controller_solves_the_bounded_problem(reference):
         assert record["status"] == 1 and record["iterations"] > 0
         assert record["u_command"] == u
     assert active >= 1  # the bound binds in at least one case, so it was tested
+
+
+def test_unconstrained_minimizer_is_osqps_solution_where_the_bounds_do_not_bind(reference):
+    horizon, lengths = 24, (1, 1, 2, 4, 16)
+    u_bounds = (-200.0, 200.0)
+    condensed = condense_tracking_qp(reference, horizon=horizon, move_blocks=lengths)
+    shortcut = MpcController(condensed=condensed, u_bounds=u_bounds)
+    # State bounds far away: never active, but they make every solve go to OSQP.
+    far = ([-1e6] * 4, [1e6] * 4)
+    osqp = MpcController(condensed=condensed, u_bounds=u_bounds, x_bounds=far)
+    rng = np.random.default_rng(7)
+    for k in (0, 300, 700):
+        x = reference.x_ref[:, k] + rng.normal(size=4) * [0.02, 0.05, 0.1, 0.1]
+        first = context_at(shortcut, k, x)
+        second = context_at(osqp, k, x)
+        u_first = float(shortcut.get_torque_output_port().Eval(first)[0])
+        u_second = float(osqp.get_torque_output_port().Eval(second)[0])
+        assert record_of(shortcut, first)["status"] == UNCONSTRAINED_OPTIMUM
+        assert record_of(shortcut, first)["iterations"] == 0
+        assert record_of(osqp, second)["status"] == 1
+        assert u_first == pytest.approx(u_second, abs=1e-4)
+    # Where a bound binds, OSQP solves.
+    tight = MpcController(condensed=condensed, u_bounds=(-45.0, 45.0))
+    x = reference.x_ref[:, 0] + np.array([0.3, -0.3, 1.0, 0.0])
+    context = context_at(tight, 0, x)
+    u = float(tight.get_torque_output_port().Eval(context)[0])
+    assert record_of(tight, context)["status"] == 1 and abs(u) == pytest.approx(45.0)
 
 
 def test_failed_solve_falls_back_to_previous_plan(reference):

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from diagrams import lqr_tracking, mpc_tracking
-from flexarm_drake.mpc import condense_tracking_qp, default_input_weight, default_state_weight
+from flexarm_drake.mpc import (
+    UNCONSTRAINED_OPTIMUM,
+    condense_tracking_qp,
+    default_input_weight,
+    default_state_weight,
+)
 from flexarm_drake.tracking import equilibrium_transition_reference
 
 # Input bounds of these tests: the reference input (within +-38.3 N m) with a 10 N m
@@ -63,7 +68,11 @@ def test_logs_have_one_solve_per_sample(short_reference):
     np.testing.assert_allclose(log.t, short_reference.t, rtol=0, atol=1e-12)
     assert log.extras["solved"].all() and log.extras["summary"]["num_solves"] == steps
     np.testing.assert_array_equal(log.extras["u_command"], log.u[0])
-    assert np.all(log.extras["iterations"] > 0) and np.all(np.isfinite(log.extras["solve_time_s"]))
+    assert np.all(np.isfinite(log.extras["solve_time_s"]))
+    # Unbounded: every solution is the QP's unconstrained minimizer, OSQP never runs.
+    assert np.all(log.extras["status"] == UNCONSTRAINED_OPTIMUM)
+    assert np.all(log.extras["iterations"] == 0)
+    assert log.extras["summary"]["osqp_solve_count"] == 0
 
 
 def test_bounded_runs_never_leave_the_bounds(short_reference):
@@ -117,9 +126,16 @@ def test_iteration_limit_falls_back(short_reference):
     options.SetOption(OsqpSolver.id(), "max_iter", 1)
     options.SetOption(OsqpSolver.id(), "verbose", 0)
     options.SetOption(OsqpSolver.id(), "polishing", 0)
-    log = mpc_tracking.run(short_reference, horizon=20, x0_noise_level=0.2, solver_options=options)
+    # Bounds that bind after the big disturbance, so OSQP is called (and stopped).
+    log = mpc_tracking.run(
+        short_reference,
+        horizon=20,
+        x0_noise_level=0.4,
+        u_bounds=bounds_of(short_reference),
+        solver_options=options,
+    )
     summary = log.extras["summary"]
-    assert summary["fallback_count"] > 0
+    assert summary["osqp_solve_count"] > 0 and summary["fallback_count"] > 0
     assert np.all(np.isfinite(log.u)) and np.all(np.isfinite(log.x))
 
 
