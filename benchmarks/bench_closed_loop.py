@@ -70,6 +70,10 @@ wall, log = timed(lambda: mpc_tracking.simulate_mpc_tracking(mpc, x0))
 solved = log.extras["solved"]
 results["mpc_s"] = wall
 results["mpc_solve_ms"] = float(np.median(log.extras["solve_time_s"][solved]) * 1e3)
+# The baseline calls OSQP at every sample; this tree only where a bound binds.
+osqp = solved & (log.extras["iterations"] > 0)
+results["mpc_osqp_solves"] = int(np.count_nonzero(osqp))
+results["mpc_osqp_solve_ms"] = float(np.median(log.extras["solve_time_s"][osqp]) * 1e3)
 results["mpc_fallbacks"] = int(log.extras["summary"]["fallback_count"])
 results["mpc_final_error"] = float(log.metrics.final_error_norm)
 print(json.dumps(results))
@@ -146,6 +150,8 @@ def main() -> None:
         ("TVLQR run, 0.4 + noise [s]", "tvlqr_s", f"<= {TVLQR_TARGET_S}"),
         ("MPC run, bounds, 0.4 [s]", "mpc_s", f"<= {MPC_TARGET_S}"),
         ("MPC median solve [ms]", "mpc_solve_ms", f"<= {SOLVE_TARGET_MS}"),
+        ("MPC OSQP solves", "mpc_osqp_solves", ""),
+        ("MPC median OSQP solve [ms]", "mpc_osqp_solve_ms", ""),
         ("MPC fallbacks", "mpc_fallbacks", "0"),
         ("TVLQR final error norm", "tvlqr_final_error", ""),
         ("MPC final error norm", "mpc_final_error", ""),

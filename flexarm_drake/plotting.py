@@ -34,6 +34,42 @@ _STATE_LABELS = (
 
 _LINE_STYLES = ("-", "--", "-.", ":")
 _ERROR_DECADES = 8
+# A line of more samples than 4 x this is drawn from its envelope over this many
+# buckets (a few buckets per pixel at the figures' width and dpi).
+ENVELOPE_BUCKETS = 1500
+
+
+def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
+    """The samples of the line (t, y) that a plot of it shows, for long signals.
+
+    Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
+    largest and the last (in time order; NaN samples are kept as gaps only when a whole
+    run is NaN). A 26,000-sample signal drawn from its envelope looks the same at the
+    figures' resolution and costs matplotlib a fraction of the time (the legend's
+    placement and the tight bounding box visit every vertex). Signals of at most
+    4 x ``buckets`` samples are returned unchanged.
+    """
+    t = np.asarray(t)
+    y = np.asarray(y, dtype=float)
+    count = y.shape[-1]
+    if count <= 4 * buckets:
+        return t, y
+    size = -(-count // buckets)
+    pad = size * buckets - count
+    missing = np.isnan(y)
+    low = np.pad(np.where(missing, np.inf, y), (0, pad), constant_values=np.inf)
+    high = np.pad(np.where(missing, -np.inf, y), (0, pad), constant_values=-np.inf)
+    starts = np.arange(buckets) * size
+    picks = np.concatenate(
+        [
+            starts,
+            starts + low.reshape(buckets, size).argmin(axis=1),
+            starts + high.reshape(buckets, size).argmax(axis=1),
+            starts + size - 1,
+        ]
+    )
+    picks = np.unique(np.minimum(picks, count - 1))
+    return t[picks], y[picks]
 
 
 def _new_figure(width: float, height: float):
@@ -102,22 +138,27 @@ def plot_tracking(
         axis = figure.add_subplot(grid[index // 2, index % 2])
         if noisy:
             axis.plot(
-                t,
-                np.degrees(log.x_meas[index]),
+                *envelope(t, np.degrees(log.x_meas[index])),
                 color="0.6",
                 lw=0.5,
                 alpha=0.7,
                 label="measured",
             )
-        axis.plot(t, np.degrees(log.x[index]), color="C0", lw=1.3, label=label)
-        axis.plot(t, np.degrees(log.x_ref[index]), "--", color="C1", lw=1.1, label="reference")
+        axis.plot(*envelope(t, np.degrees(log.x[index])), color="C0", lw=1.3, label=label)
+        axis.plot(
+            *envelope(t, np.degrees(log.x_ref[index])),
+            "--",
+            color="C1",
+            lw=1.1,
+            label="reference",
+        )
         axis.set_ylabel(f"{symbol} [{unit}]")
         axis.grid(True, alpha=0.3)
         if index == 0:
             axis.legend(loc="best", fontsize="small")
     axis = figure.add_subplot(grid[2, :])
-    axis.plot(t, log.u[0], color="C0", lw=1.3, label=f"{label} torque")
-    axis.plot(t, log.u_ref[0], "--", color="C1", lw=1.1, label="reference torque")
+    axis.plot(*envelope(t, log.u[0]), color="C0", lw=1.3, label=f"{label} torque")
+    axis.plot(*envelope(t, log.u_ref[0]), "--", color="C1", lw=1.1, label="reference torque")
     if u_bounds is not None:
         u_min, u_max = (float(value) for value in u_bounds)
         finite = [value for value in (u_min, u_max) if math.isfinite(value)]
@@ -174,8 +215,7 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -
             smallest = min(smallest, float(np.min(norm[positive])))
             largest = max(largest, float(np.max(norm)))
         axis.semilogy(
-            log.t,
-            np.where(positive, norm, np.nan),
+            *envelope(log.t, np.where(positive, norm, np.nan)),
             color=f"C{index % 10}",
             ls=_LINE_STYLES[index % len(_LINE_STYLES)],
             lw=1.1,

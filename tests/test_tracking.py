@@ -15,6 +15,7 @@ from flexarm_drake.equilibria import equilibrium
 from flexarm_drake.io import save_npz_atomic
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.plotting import (
+    envelope,
     error_norm,
     metrics_markdown,
     metrics_rows,
@@ -183,3 +184,25 @@ def test_metrics_rows_and_markdown(reference):
     assert "3.25" in lines[3]
     with pytest.raises(ValueError, match="rows"):
         metrics_markdown([])
+
+
+def test_envelope_keeps_what_a_plot_of_the_whole_signal_shows():
+    rng = np.random.default_rng(1)
+    t = np.arange(26_000) * 1e-3
+    y = np.cumsum(rng.normal(size=t.size))
+    y[5000:5003] = np.nan
+    y[12_345] = 1e3  # a one-sample spike
+    t_kept, y_kept = envelope(t, y, buckets=500)
+    assert t_kept.size <= 4 * 500 and np.all(np.diff(t_kept) > 0)
+    assert t_kept[0] == t[0] and t_kept[-1] == t[-1]
+    assert np.nanmax(y_kept) == 1e3 and np.nanmin(y_kept) == np.nanmin(y)
+    # Every bucket's extremes are kept, at their own times.
+    size = 52  # ceil(26000 / 500)
+    for start in range(0, t.size, size):
+        chunk = y[start : start + size]
+        for value in (np.nanmin(chunk), np.nanmax(chunk)):
+            time = t[start + int(np.flatnonzero(chunk == value)[0])]
+            assert time in t_kept and y_kept[np.searchsorted(t_kept, time)] == value
+    short_t, short_y = envelope(t[:2000], y[:2000], buckets=500)
+    assert np.array_equal(short_t, t[:2000])
+    assert np.array_equal(short_y, y[:2000], equal_nan=True)
