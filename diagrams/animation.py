@@ -18,7 +18,11 @@ diagram's reference source (`diagrams.tracking.build_tracking_diagram` with a Me
 `record_tracking_run`.)
 
 `write_preview` draws the same motion with matplotlib: a short GIF and a still PNG of
-three frames (the seed report's figures 6.1-6.3). `animate_log` records and previews a
+three frames (the seed report's figures 6.1-6.3). The GIF plays at a preview frame
+rate (10 fps by default, twice as fast as the simulation: `preview_frame_times`), well
+below the HTML's; its frames are blitted (only the moving lines and the clock are
+drawn per frame on a copy of the axes) and share one palette, so that a 26 s run takes
+well under a second to encode. `animate_log` records and previews a
 TrackingLog-like object (anything with arrays ``t``, ``x`` and ``x_ref``), falling back
 to the preview alone, and saying so, when Meshcat cannot start.
 """
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import io
 import math
 from pathlib import Path
 
@@ -49,6 +54,12 @@ from flexarm_drake.visualization import (
 )
 
 DEFAULT_FPS = 50.0
+# The GIF preview: frames per second (100 / n: GIF delays are whole centiseconds), its
+# playback speed relative to simulated time, and its size.
+DEFAULT_PREVIEW_FPS = 10.0
+DEFAULT_PREVIEW_SPEEDUP = 2.0
+GIF_SIZE_PX = 294
+GIF_DPI = 70
 # Frame rate of a recording made while a diagram simulates: a power of two (see
 # `record_tracking_run`).
 LIVE_FPS = 32.0
@@ -226,6 +237,71 @@ def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
     return html, frames
 
 
+def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:
+    """Simulated times [s] of the GIF preview's frames for sample times ``t``.
+
+    One frame every ``speedup / preview_fps`` seconds of simulated time from ``t[0]``,
+    up to ``t[-1]``, so that the GIF, played at ``preview_fps``, runs ``speedup``
+    times faster than the simulation.
+    """
+    t = np.asarray(t, dtype=float).reshape(-1)
+    step = speedup / preview_fps
+    count = int(math.floor((t[-1] - t[0]) / step + 1e-9)) + 1
+    return t[0] + step * np.arange(count)
+
+
+def gif_frame_delay_cs(preview_fps: float) -> int:
+    """The GIF frame delay [1/100 s] that plays at ``preview_fps`` frames per second.
+
+    GIF89a stores frame delays in whole centiseconds, so only 100 / n frames per second
+    (n = 2, 3, 4, ...: 50, 33.3, 25, 20, 12.5, 10, ...) play at the rate asked for;
+    browsers show delays under 2 cs as 10 cs.
+
+    Raises
+    ------
+    ValueError
+        If 100 / ``preview_fps`` is not a whole number of at least 2.
+    """
+    delay = 100.0 / preview_fps if math.isfinite(preview_fps) and preview_fps > 0.0 else 0.0
+    if round(delay) < 2 or abs(delay - round(delay)) > 1e-9 * delay:
+        raise ValueError(
+            "preview_fps must be 100 / n frames per second for a whole n >= 2 (GIF delays "
+            f"are whole centiseconds: 50, 25, 20, 12.5, 10, ...); got {preview_fps!r}"
+        )
+    return round(delay)
+
+
+def _check_preview_rate(preview_fps: float, speedup: float) -> int:
+    delay = gif_frame_delay_cs(preview_fps)
+    if not (math.isfinite(speedup) and speedup > 0.0):
+        raise ValueError(f"speedup must be a positive playback speed; got {speedup!r}")
+    return delay
+
+
+def _arm_points(states, p: ArmParameters):
+    """x and z [m] of the shoulder, elbow and tip for states (4,) or (4, N): (2, 3[, N])."""
+    theta1, absolute2 = states[0], states[0] + states[1]
+    elbow_x, elbow_z = p.l1 * np.sin(theta1), -p.l1 * np.cos(theta1)
+    tip_x, tip_z = elbow_x + p.l2 * np.sin(absolute2), elbow_z - p.l2 * np.cos(absolute2)
+    zero = np.zeros_like(elbow_x)
+    return np.array([[zero, elbow_x, tip_x], [zero, elbow_z, tip_z]])
+
+
+def _states_at(signal, t, times) -> np.ndarray:
+    """Linear interpolation of ``signal`` (4, TT) at ``times``: (4, len(times))."""
+    return np.array([np.interp(times, t, row) for row in signal])
+
+
+def _setup_preview_axis(axis, p: ArmParameters) -> None:
+    reach = 1.1 * (p.l1 + p.l2)
+    axis.set_xlim(-reach, reach)
+    axis.set_ylim(-reach, reach)
+    axis.set_aspect("equal")
+    axis.set_xlabel("x [m]")
+    axis.set_ylabel("z [m]")
+    axis.grid(True, alpha=0.3)
+
+
 def write_preview(
     t,
     x,
@@ -234,8 +310,8 @@ def write_preview(
     gif_path,
     frames_png_path,
     params: ArmParameters | None = None,
-    preview_fps: float = 15.0,
-    speedup: float = 2.0,
+    preview_fps: float = DEFAULT_PREVIEW_FPS,
+    speedup: float = DEFAULT_PREVIEW_SPEEDUP,
     still_times=None,
     title: str = "",
 ) -> tuple[Path, Path]:
@@ -249,104 +325,184 @@ def write_preview(
         Output files (written atomically).
     params : ArmParameters, optional
     preview_fps : float
-        Frames per second of the GIF.
+        Frames per second of the GIF: 100 / n for a whole n >= 2 (see
+        `gif_frame_delay_cs`).
     speedup : float
         Playback speed of the GIF relative to simulated time.
     still_times : sequence of 3 floats, optional
         Times [s] of the three stills; default: early, middle and late in the run.
     title : str
         Title drawn above the stills and the GIF.
+
+    Returns
+    -------
+    gif, frames_png : Path
+
+    Raises
+    ------
+    ValueError
+        On bad arrays (as `record_animation`), frame rate or speedup.
+    """
+    frames_png = write_preview_still(
+        t, x, x_ref, path=frames_png_path, params=params, still_times=still_times, title=title
+    )
+    gif = write_preview_gif(
+        t,
+        x,
+        x_ref,
+        path=gif_path,
+        params=params,
+        preview_fps=preview_fps,
+        speedup=speedup,
+        title=title,
+    )
+    return gif, frames_png
+
+
+def write_preview_still(
+    t, x, x_ref=None, *, path, params=None, still_times=None, title: str = ""
+) -> Path:
+    """Three stills of the arm, its tip path so far and the reference ghost, in one PNG.
+
+    Parameters are those of `write_preview` (``path`` is the PNG); returns the path.
     """
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.figure import Figure
 
     t, x, x_ref = _check_log_arrays(t, x, x_ref)
     p = params or ArmParameters()
-    reach = 1.1 * (p.l1 + p.l2)
-    duration = t[-1] - t[0]
-
-    def arm_points(state):
-        theta1, absolute2 = state[0], state[0] + state[1]
-        elbow = (p.l1 * math.sin(theta1), -p.l1 * math.cos(theta1))
-        tip = (elbow[0] + p.l2 * math.sin(absolute2), elbow[1] - p.l2 * math.cos(absolute2))
-        return [0.0, elbow[0], tip[0]], [0.0, elbow[1], tip[1]]
-
-    def state_at(signal, time):
-        return np.array([np.interp(time, t, row) for row in signal])
-
-    def setup_axis(axis):
-        axis.set_xlim(-reach, reach)
-        axis.set_ylim(-reach, reach)
-        axis.set_aspect("equal")
-        axis.set_xlabel("x [m]")
-        axis.set_ylabel("z [m]")
-        axis.grid(True, alpha=0.3)
-
-    tip = tip_positions(x, p)
-
-    # Three stills.
     if still_times is None:
-        still_times = [t[0] + fraction * duration for fraction in (0.05, 0.45, 0.85)]
-    figure, axes = plt.subplots(1, 3, figsize=(12, 4.4))
-    for axis, time in zip(axes, still_times):
-        setup_axis(axis)
-        seen = t <= time
-        axis.plot(tip[0, seen], tip[2, seen], color="tab:green", lw=0.8, label="tip path")
-        if x_ref is not None:
+        still_times = [t[0] + fraction * (t[-1] - t[0]) for fraction in (0.05, 0.45, 0.85)]
+    still_times = np.asarray(still_times, dtype=float)
+    tip = tip_positions(x, p)
+    arms = _arm_points(_states_at(x, t, still_times), p)
+    ghosts = _arm_points(_states_at(x_ref, t, still_times), p) if x_ref is not None else None
+    figure = Figure(figsize=(12, 4.4))
+    axes = figure.subplots(1, 3)
+    for index, (axis, time) in enumerate(zip(axes, still_times)):
+        _setup_preview_axis(axis, p)
+        seen = int(np.searchsorted(t, time, side="right"))
+        axis.plot(tip[0, :seen], tip[2, :seen], color="tab:green", lw=0.8, label="tip path")
+        if ghosts is not None:
             axis.plot(
-                *arm_points(state_at(x_ref, time)),
+                *ghosts[..., index],
                 "-o",
                 color="tab:orange",
                 alpha=0.4,
                 lw=6,
                 label="reference",
             )
-        axis.plot(*arm_points(state_at(x, time)), "-o", color="tab:blue", lw=4, label="arm")
+        axis.plot(*arms[..., index], "-o", color="tab:blue", lw=4, label="arm")
         axis.set_title(f"t = {time - t[0]:.2f} s")
     axes[0].legend(loc="upper left", fontsize=8)
     if title:
         figure.suptitle(title)
-    frames_png = save_figure_atomic(figure, frames_png_path)
-    plt.close(figure)
+    return save_figure_atomic(figure, path)
 
-    # GIF.
-    frame_times = np.arange(0.0, duration + 1e-9, speedup / preview_fps) + t[0]
-    figure, axis = plt.subplots(figsize=(4.2, 4.2))
-    setup_axis(axis)
-    (path_line,) = axis.plot([], [], color="tab:green", lw=0.8)
-    reference_line = None
+
+def write_preview_gif(
+    t,
+    x,
+    x_ref=None,
+    *,
+    path,
+    params: ArmParameters | None = None,
+    preview_fps: float = DEFAULT_PREVIEW_FPS,
+    speedup: float = DEFAULT_PREVIEW_SPEEDUP,
+    title: str = "",
+) -> Path:
+    """A looping GIF of the arm, its tip path and the reference ghost.
+
+    One frame per `preview_frame_times` (``speedup / preview_fps`` s of simulated time
+    apart), each showing the clock; GIF_SIZE_PX pixels square. Only what moves is drawn
+    per frame: the axes, grid and title are rendered once and restored from a copy
+    (matplotlib's blitting), and every frame maps to one palette taken from a sample
+    of the frames.
+
+    Parameters are those of `write_preview` (``path`` is the GIF); returns the path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    t, x, x_ref = _check_log_arrays(t, x, x_ref)
+    delay_cs = _check_preview_rate(preview_fps, speedup)
+    p = params or ArmParameters()
+    frame_times = preview_frame_times(t, preview_fps, speedup)
+    frames = _render_gif_frames(t, x, x_ref, frame_times, p, title)
+    return write_bytes_atomic(path, _encode_gif(frames, delay_cs))
+
+
+def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
+    """The GIF's frames as RGB PIL images, drawn by blitting on an Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    figure = Figure(figsize=(GIF_SIZE_PX / GIF_DPI, GIF_SIZE_PX / GIF_DPI), dpi=GIF_DPI)
+    canvas = FigureCanvasAgg(figure)
+    axis = figure.subplots()
+    _setup_preview_axis(axis, p)
+    if title:
+        axis.set_title(title, loc="left", fontsize=8)
+    # Animated artists are left out of canvas.draw(): that draw is the background.
+    (path_line,) = axis.plot([], [], color="tab:green", lw=0.8, animated=True)
+    moving = []
     if x_ref is not None:
-        (reference_line,) = axis.plot([], [], "-o", color="tab:orange", alpha=0.4, lw=6)
-    (arm_line,) = axis.plot([], [], "-o", color="tab:blue", lw=4)
-    label = axis.set_title("")
+        (ghost,) = axis.plot([], [], "-o", color="tab:orange", alpha=0.4, lw=6, animated=True)
+        moving.append((ghost, _arm_points(_states_at(x_ref, t, frame_times), p)))
+    (arm,) = axis.plot([], [], "-o", color="tab:blue", lw=4, animated=True)
+    moving.append((arm, _arm_points(_states_at(x, t, frame_times), p)))
+    clock = axis.text(
+        0.98, 0.97, "", transform=axis.transAxes, ha="right", va="top", animated=True
+    )
+    figure.tight_layout()
+    canvas.draw()
+    background = canvas.copy_from_bbox(figure.bbox)
+    tip = tip_positions(x, p)
+    seen = np.searchsorted(t, frame_times, side="right")
+    frames = []
+    for index, time in enumerate(frame_times):
+        canvas.restore_region(background)
+        path_line.set_data(tip[0, : seen[index]], tip[2, : seen[index]])
+        axis.draw_artist(path_line)
+        for line, points in moving:
+            line.set_data(points[0, :, index], points[1, :, index])
+            axis.draw_artist(line)
+        clock.set_text(f"t = {time - t[0]:5.2f} s")
+        axis.draw_artist(clock)
+        width, height = canvas.get_width_height()
+        rgba = Image.frombuffer("RGBA", (width, height), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        frames.append(rgba.convert("RGB"))
+    return frames
 
-    def draw(index):
-        time = frame_times[index]
-        seen = t <= time
-        path_line.set_data(tip[0, seen], tip[2, seen])
-        if reference_line is not None:
-            reference_line.set_data(*arm_points(state_at(x_ref, time)))
-        arm_line.set_data(*arm_points(state_at(x, time)))
-        clock = f"t = {time - t[0]:5.2f} s"
-        label.set_text(f"{title}  {clock}" if title else clock)
-        return arm_line, path_line
 
-    animation = FuncAnimation(figure, draw, frames=len(frame_times), blit=False)
-    # PillowWriter needs a real file name; render into a temporary one beside the target,
-    # then move the bytes atomically.
-    gif_path = Path(gif_path)
-    gif_path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = gif_path.with_name(f".{gif_path.name}.rendering.gif")
-    try:
-        animation.save(temporary, writer=PillowWriter(fps=preview_fps), dpi=70)
-        data = temporary.read_bytes()
-    finally:
-        temporary.unlink(missing_ok=True)
-        plt.close(figure)
-    return write_bytes_atomic(gif_path, data), frames_png
+def _encode_gif(frames, delay_cs: int) -> bytes:
+    """GIF bytes of RGB PIL images, one shared palette, ``delay_cs`` per frame, looping."""
+    from PIL import Image
+
+    # One palette for all frames, from a sample across the run: the background and the
+    # colours of the arm, the ghost and the path are in every frame.
+    sample = frames[:: max(1, len(frames) // 8)]
+    strip = Image.new("RGB", (sample[0].width, sample[0].height * len(sample)))
+    for row, frame in enumerate(sample):
+        strip.paste(frame, (0, row * frame.height))
+    palette = strip.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    indexed = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in frames]
+    buffer = io.BytesIO()
+    # Pillow merges a frame equal to the one before into it; the clock differs in every
+    # frame, so the GIF keeps one image per frame time.
+    indexed[0].save(
+        buffer,
+        format="GIF",
+        save_all=True,
+        append_images=indexed[1:],
+        duration=10 * delay_cs,
+        loop=0,
+    )
+    return buffer.getvalue()
 
 
 def animate_log(
@@ -359,6 +515,8 @@ def animate_log(
     title: str = "",
     port: int | None = None,
     preview: bool = True,
+    preview_fps: float = DEFAULT_PREVIEW_FPS,
+    preview_speedup: float = DEFAULT_PREVIEW_SPEEDUP,
 ) -> AnimationOutputs:
     """Write ``{name}.html`` (Meshcat) and the preview ``{name}.gif``, ``{name}_frames.png``.
 
@@ -377,6 +535,8 @@ def animate_log(
         Title of the preview.
     preview : bool
         Also write the matplotlib preview.
+    preview_fps, preview_speedup : float
+        Frame rate and playback speed of the GIF (see `write_preview`).
 
     Returns
     -------
@@ -385,6 +545,8 @@ def animate_log(
         is still written.
     """
     out_dir = Path(out_dir)
+    if preview:
+        _check_preview_rate(preview_fps, preview_speedup)
     note = ""
     try:
         html = record_animation(
@@ -408,6 +570,8 @@ def animate_log(
             gif_path=out_dir / f"{name}.gif",
             frames_png_path=out_dir / f"{name}_frames.png",
             params=params,
+            preview_fps=preview_fps,
+            speedup=preview_speedup,
             title=title,
         )
     return AnimationOutputs(html=html, gif=gif, frames_png=frames_png, note=note)

@@ -263,6 +263,9 @@ SCHEMA = {
         "mpc_u_bounds_nm": BOUNDS,
         "quick_duration_s": QUICK_DURATION,
         "quick_mpc_horizon_steps": HORIZON,
+        # 100 / n frames per second: checked by `check_study`.
+        "preview_fps": _number(1.0, 50.0, "frames per second"),
+        "preview_speedup": _number(0.1, 100.0),
     },
     "task6": {
         "draws": _integer(1, MAX_DRAWS, "draws"),
@@ -474,6 +477,17 @@ def _check_mpc(table: str, prefix: str, values: dict, duration_s: float, dt_s: f
             )
 
 
+def _check_gif_frame_rate(name: str, fps: float) -> None:
+    # GIF89a stores frame delays in whole centiseconds (diagrams.animation.gif_frame_delay_cs,
+    # not imported here: it needs pydrake); the schema bounds fps to [1, 50].
+    delay = 100.0 / fps
+    if abs(delay - round(delay)) > 1e-9 * delay:
+        raise ValueError(
+            f"{name} must be 100 / n frames per second for a whole n (GIF delays are whole "
+            f"centiseconds: 50, 25, 20, 12.5, 10, ...); got {fps:g}"
+        )
+
+
 def check_study(config: Mapping) -> None:
     """Checks that involve several keys (see the module docstring); ValueError naming one."""
     task0 = config["task0"]
@@ -500,6 +514,7 @@ def check_study(config: Mapping) -> None:
     _check_bounds("task4.tight_u_bounds_nm", config["task4"]["tight_u_bounds_nm"], None)
     _check_mpc("task4", "", config["task4"], duration, dt)
     _check_mpc("task5", "mpc_", config["task5"], duration, dt)
+    _check_gif_frame_rate("task5.preview_fps", config["task5"]["preview_fps"])
     _check_mpc("task6", "mpc_", config["task6"], duration, dt)
     # The campaign's own cross-key checks (draw counts, margins, the scheduler address).
     from flexarm_drake.tasks.task6 import check_settings as check_task6

@@ -2,7 +2,9 @@
 
 Two runs are animated, each as a self-contained Meshcat HTML page (the arm, a
 translucent ghost of the reference and the tip paths, recorded at ``fps`` frames per
-second of simulated time) and a matplotlib preview (a GIF and a still of three frames):
+second of simulated time, every frame of the run) and a matplotlib preview (a GIF at
+``preview_fps`` frames per second, playing ``preview_speedup`` times faster than the
+simulation, and a still of three frames):
 
 - ``task5/lqr_tracking.*``: TVLQR from the bigger initial disturbance (level 0.4);
 - ``task5/mpc_tracking.*``: MPC with input saturation from the same disturbance, with
@@ -38,6 +40,10 @@ DEFAULT_SETTINGS = {
     "mpc_u_bounds_nm": list(task4.DEFAULT_SETTINGS["u_bounds_nm"]),
     "quick_duration_s": 3.0,
     "quick_mpc_horizon_steps": 50,
+    # The GIF previews: frames per second (100 / n, GIF delays being whole centiseconds)
+    # and playback speed relative to simulated time. The HTML keeps every frame at fps.
+    "preview_fps": 10.0,
+    "preview_speedup": 2.0,
 }
 
 
@@ -52,12 +58,22 @@ def run(
 ) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
     from diagrams import lqr_tracking, mpc_tracking
-    from diagrams.animation import animate_log
+    from diagrams.animation import animate_log, gif_frame_delay_cs, preview_frame_times
 
     config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
     fps = float(config["fps"])
     if not (math.isfinite(fps) and fps > 0.0):
         raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
+    preview_fps = float(config["preview_fps"])
+    preview_speedup = float(config["preview_speedup"])
+    try:
+        gif_frame_delay_cs(preview_fps)
+    except ValueError as error:
+        raise ValueError(f"task5.{error}") from None
+    if not (math.isfinite(preview_speedup) and preview_speedup > 0.0):
+        raise ValueError(
+            f"task5.preview_speedup must be a positive playback speed; got {preview_speedup!r}"
+        )
     task_dir = Path(out_dir) / "task5"
     reporter = reporter or silent()
     stored, reference = load_tracked_trajectory(
@@ -107,9 +123,24 @@ def run(
     animations = {}
     for name, (log, title) in runs.items():
         reporter.detail(f"recording {name}.html at {fps:g} fps and its preview")
-        outputs = animate_log(log, task_dir, name, params=params, fps=fps, title=title)
+        outputs = animate_log(
+            log,
+            task_dir,
+            name,
+            params=params,
+            fps=fps,
+            title=title,
+            preview_fps=preview_fps,
+            preview_speedup=preview_speedup,
+        )
         files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
-        entry = {"title": title, "gif": outputs.gif.name, "frames_png": outputs.frames_png.name}
+        entry = {
+            "title": title,
+            "gif": outputs.gif.name,
+            "gif_frames": int(preview_frame_times(log.t, preview_fps, preview_speedup).size),
+            "gif_fps": preview_fps,
+            "frames_png": outputs.frames_png.name,
+        }
         if outputs.html is not None:
             files.append(outputs.html.path)
             entry |= {
