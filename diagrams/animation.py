@@ -60,6 +60,7 @@ DEFAULT_PREVIEW_FPS = 10.0
 DEFAULT_PREVIEW_SPEEDUP = 2.0
 GIF_SIZE_PX = 294
 GIF_DPI = 70
+PREVIEW_PATH_POINTS = 2000
 # Frame rate of a recording made while a diagram simulates: a power of two (see
 # `record_tracking_run`).
 LIVE_FPS = 32.0
@@ -192,18 +193,25 @@ def record_animation(
 
 
 def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
+    duration = float(t[-1] - t[0])
+    frames = expected_frame_count(duration, fps)
+    # The log interpolated linearly at the frame times k / fps (and at its end), held
+    # to first order between them: Meshcat's poses are those of the log at k / fps, and
+    # the trajectories have a knot per frame rather than per 1 ms sample.
+    knots = np.arange(frames) / fps
+    if knots[-1] < duration:
+        knots = np.append(knots, duration)
+
+    def source(signal):
+        values = _states_at(signal, t - t[0], knots)
+        return TrajectorySource(PiecewisePolynomial.FirstOrderHold(knots, values))
+
     meshcat = open_meshcat(port)
     builder = DiagramBuilder()
-    # First-order hold: at a frame time between two samples, the state between them.
-    arm_source = builder.AddNamedSystem(
-        "logged_state", TrajectorySource(PiecewisePolynomial.FirstOrderHold(t - t[0], x))
-    )
+    arm_source = builder.AddNamedSystem("logged_state", source(x))
     reference_port = None
     if x_ref is not None:
-        reference_source = builder.AddNamedSystem(
-            "reference_state",
-            TrajectorySource(PiecewisePolynomial.FirstOrderHold(t - t[0], x_ref)),
-        )
+        reference_source = builder.AddNamedSystem("reference_state", source(x_ref))
         reference_port = reference_source.get_output_port()
     visualization = add_arm_visualization(
         builder,
@@ -226,7 +234,6 @@ def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
     simulator = Simulator(diagram)
     simulator.Initialize()
     context = simulator.get_mutable_context()
-    frames = expected_frame_count(float(t[-1] - t[0]), fps)
     visualization.visualizer.StartRecording(set_transforms_while_recording=False)
     for frame in range(frames):
         context.SetTime(frame_time(frame, fps))
@@ -399,7 +406,9 @@ def write_preview_still(
     axes[0].legend(loc="upper left", fontsize=8)
     if title:
         figure.suptitle(title)
-    return save_figure_atomic(figure, path)
+    # One tight layout, then one draw: bbox_inches="tight" would draw the figure twice.
+    figure.tight_layout()
+    return save_figure_atomic(figure, path, bbox_inches=None)
 
 
 def write_preview_gif(
@@ -461,8 +470,11 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     figure.tight_layout()
     canvas.draw()
     background = canvas.copy_from_bbox(figure.bbox)
-    tip = tip_positions(x, p)
-    seen = np.searchsorted(t, frame_times, side="right")
+    # The tip path at most PREVIEW_PATH_POINTS samples (a 294 px image shows no more),
+    # up to each frame's time.
+    stride = max(1, math.ceil(t.size / PREVIEW_PATH_POINTS))
+    tip = tip_positions(x[:, ::stride], p)
+    seen = np.searchsorted(t[::stride], frame_times, side="right")
     frames = []
     for index, time in enumerate(frame_times):
         canvas.restore_region(background)
@@ -501,6 +513,8 @@ def _encode_gif(frames, delay_cs: int) -> bytes:
         append_images=indexed[1:],
         duration=10 * delay_cs,
         loop=0,
+        # Pillow's per-frame palette optimisation saves a quarter of the file, at twice the time.
+        optimize=False,
     )
     return buffer.getvalue()
 
