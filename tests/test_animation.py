@@ -9,8 +9,17 @@ import types
 import msgpack
 import numpy as np
 import pytest
+from PIL import Image
 
-from diagrams.animation import animate_log, expected_frame_count, record_animation
+from diagrams.animation import (
+    GIF_SIZE_PX,
+    animate_log,
+    expected_frame_count,
+    gif_frame_delay_cs,
+    preview_frame_times,
+    record_animation,
+    write_preview_gif,
+)
 from flexarm_drake.dynamics import rollout
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.visualization import (
@@ -18,6 +27,7 @@ from flexarm_drake.visualization import (
     MeshcatUnavailableError,
     link_poses,
     open_meshcat,
+    tip_positions,
 )
 
 DT = 1e-3
@@ -128,6 +138,89 @@ def test_busy_port_gives_a_clear_error_and_preview_fallback(short_log, tmp_path)
     assert outputs.html is None and "preview only" in outputs.note
     assert outputs.gif.stat().st_size > 1000 and outputs.frames_png.stat().st_size > 1000
     assert not (tmp_path / "fallback.html").exists()
+
+
+@pytest.mark.parametrize(("preview_fps", "speedup", "frames"), [(10.0, 2.0, 11), (25.0, 0.5, 101)])
+def test_gif_has_one_image_per_preview_frame(short_log, tmp_path, preview_fps, speedup, frames):
+    """A 2 s log: a frame every speedup / preview_fps s of it, each shown 1 / preview_fps s."""
+    times = preview_frame_times(short_log.t, preview_fps, speedup)
+    assert times.size == frames
+    np.testing.assert_allclose(np.diff(times), speedup / preview_fps, rtol=1e-12)
+    path = write_preview_gif(
+        short_log.t,
+        short_log.x,
+        short_log.x_ref,
+        path=tmp_path / "arm.gif",
+        preview_fps=preview_fps,
+        speedup=speedup,
+        title="a title",
+    )
+    with Image.open(path) as gif:
+        assert gif.n_frames == frames and gif.size == (GIF_SIZE_PX, GIF_SIZE_PX)
+        for index in range(frames):
+            gif.seek(index)
+            assert gif.info["duration"] == 1000.0 / preview_fps
+
+
+def test_gif_frames_are_full_redraws(short_log, tmp_path):
+    """Blitting draws only what moves onto a copy of the axes: each GIF frame must match
+    a frame drawn from scratch with matplotlib (the arm, the ghost and the tip path at
+    that time, with the clock), up to the GIF's palette."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from diagrams.animation import _render_gif_frames
+
+    params = ArmParameters()
+    times = preview_frame_times(short_log.t, 10.0, 2.0)
+    blitted = _render_gif_frames(short_log.t, short_log.x, short_log.x_ref, times, params, "")
+    index = len(times) // 2
+    figure = Figure(figsize=(GIF_SIZE_PX / 70, GIF_SIZE_PX / 70), dpi=70)
+    canvas = FigureCanvasAgg(figure)
+    axis = figure.subplots()
+    reach = 1.1 * (params.l1 + params.l2)
+    axis.set_xlim(-reach, reach)
+    axis.set_ylim(-reach, reach)
+    axis.set_aspect("equal")
+    axis.set_xlabel("x [m]")
+    axis.set_ylabel("z [m]")
+    axis.grid(True, alpha=0.3)
+    seen = short_log.t <= times[index]
+    tip = tip_positions(short_log.x[:, seen], params)
+    axis.plot(tip[0], tip[2], color="tab:green", lw=0.8)
+    for signal, style in (
+        (short_log.x_ref, dict(color="tab:orange", alpha=0.4, lw=6)),
+        (short_log.x, dict(color="tab:blue", lw=4)),
+    ):
+        state = np.array([np.interp(times[index], short_log.t, row) for row in signal])
+        positions, _ = link_poses(state, params)
+        end = tip_positions(state, params)[:, 0]
+        axis.plot([0.0, positions[1, 0], end[0]], [0.0, positions[1, 2], end[2]], "-o", **style)
+    axis.text(
+        0.98, 0.97, f"t = {times[index]:5.2f} s", transform=axis.transAxes, ha="right", va="top"
+    )
+    figure.tight_layout()
+    canvas.draw()
+    drawn = np.asarray(canvas.buffer_rgba())[..., :3].astype(int)
+    frame = np.asarray(blitted[index]).astype(int)
+    assert frame.shape == drawn.shape
+    # The GIF draws the tip path through every few samples: allow a few edge pixels.
+    differs = np.abs(frame - drawn).max(axis=2) > 24
+    assert differs.mean() < 2e-3, f"{differs.sum()} pixels differ"
+    assert np.abs(frame - np.asarray(blitted[0]).astype(int)).max() > 100, "the arm moves"
+
+
+def test_bad_preview_rates_are_rejected(short_log, tmp_path):
+    with pytest.raises(ValueError, match="preview_fps must be 100 / n"):
+        write_preview_gif(short_log.t, short_log.x, path=tmp_path / "a.gif", preview_fps=15.0)
+    with pytest.raises(ValueError, match="speedup"):
+        write_preview_gif(short_log.t, short_log.x, path=tmp_path / "a.gif", speedup=0.0)
+    assert gif_frame_delay_cs(12.5) == 8 and gif_frame_delay_cs(50.0) == 2
+    with pytest.raises(ValueError, match="preview_fps"):
+        gif_frame_delay_cs(100.0)  # 1 cs: browsers show it as 10 cs
 
 
 def test_bad_logs_are_rejected(short_log, tmp_path):

@@ -1,23 +1,40 @@
 """Task 5 writes both Meshcat animations (LQR and saturated MPC) with their previews."""
 
 import json
+import math
 
+import numpy as np
 import pytest
+from PIL import Image
 
 from diagrams.animation import expected_frame_count
+from flexarm_drake.config import load_config
 from flexarm_drake.params import ArmParameters
 from flexarm_drake.tasks import task5
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
+    """The quick Task 5, with the MPC run's arguments and log kept for inspection."""
+    from diagrams import mpc_tracking
+
     out = tmp_path_factory.mktemp("task5")
-    result = task5.run(out, params=ArmParameters(), quick=True)
-    return result, out
+    mpc_runs = []
+    simulate = mpc_tracking.run
+
+    def kept(reference, **arguments):
+        log = simulate(reference, **arguments)
+        mpc_runs.append((arguments, log))
+        return log
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(mpc_tracking, "run", kept)
+        result = task5.run(out, params=ArmParameters(), quick=True)
+    return result, out, mpc_runs
 
 
 def test_quick_run_writes_both_animations_and_previews(quick_run):
-    result, out = quick_run
+    result, out, _ = quick_run
     assert result.ok, result.status
     for name in ("lqr_tracking", "mpc_tracking"):
         for suffix in (".html", ".gif", "_frames.png"):
@@ -32,10 +49,67 @@ def test_quick_run_writes_both_animations_and_previews(quick_run):
         assert entry["fps"] == fps
 
 
-def test_mpc_animation_uses_task4_bounds_by_default():
-    from flexarm_drake.tasks import task4
+def test_html_holds_every_frame_and_gif_every_preview_frame(quick_run):
+    """Read back from the files: the HTML's animation has a key per frame at fps over the
+    whole run, and the GIF one image per preview frame, each shown 1 / preview_fps s."""
+    from test_animation import recorded_tracks
 
-    assert task5.DEFAULT_SETTINGS["mpc_u_bounds_nm"] == task4.DEFAULT_SETTINGS["u_bounds_nm"]
+    _, out, _ = quick_run
+    summary = json.loads((out / "task5" / "summary.json").read_text())
+    settings = summary["settings"]
+    duration = settings["quick_duration_s"] - 1e-3  # the last sample is at T - dt
+    for name, entry in summary["animations"].items():
+        tracks = recorded_tracks((out / "task5" / entry["html"]).read_text())
+        assert len(tracks) == 4  # two links of the arm, two of the ghost
+        for track in tracks.values():
+            frames, _ = track["position"]
+            assert track["fps"] == settings["fps"]
+            np.testing.assert_array_equal(
+                frames, np.arange(expected_frame_count(duration, settings["fps"]))
+            )
+        step = settings["preview_speedup"] / settings["preview_fps"]
+        expected_gif_frames = math.floor(duration / step + 1e-9) + 1
+        assert entry["gif_frames"] == expected_gif_frames
+        with Image.open(out / "task5" / entry["gif"]) as gif:
+            assert gif.n_frames == expected_gif_frames, name
+            for index in range(gif.n_frames):
+                gif.seek(index)
+                assert gif.info["duration"] == 1000.0 / settings["preview_fps"]
+
+
+def test_mpc_run_has_the_configured_bounds(quick_run):
+    """The MPC run got Task 5's bounds (by default Task 4's) and its torque stays inside
+    them, reaching them in the transient of the 0.4 disturbance."""
+    _, _, mpc_runs = quick_run
+    ((arguments, log),) = mpc_runs
+    bounds = task5.DEFAULT_SETTINGS["mpc_u_bounds_nm"]
+    assert list(arguments["u_bounds"]) == bounds
+    assert np.all(log.u >= bounds[0] - 1e-9) and np.all(log.u <= bounds[1] + 1e-9)
+    assert np.isclose(log.u.min(), bounds[0]) or np.isclose(log.u.max(), bounds[1])
+
+
+def test_shipped_mpc_settings_are_task4s():
+    config = load_config()
+    for key, task4_key in (
+        ("mpc_Q_diagonal", "Q_diagonal"),
+        ("mpc_R", "R"),
+        ("mpc_horizon_steps", "horizon_steps"),
+        ("mpc_move_blocks", "move_blocks"),
+        ("mpc_u_bounds_nm", "u_bounds_nm"),
+    ):
+        assert config["task5"][key] == config["task4"][task4_key], key
+
+
+@pytest.mark.parametrize("preview_fps", [15.0, 30.0])
+def test_gif_frame_rate_must_be_whole_centiseconds(tmp_path, preview_fps):
+    with pytest.raises(ValueError, match="task5.preview_fps must be 100 / n"):
+        task5.run(
+            tmp_path, params=ArmParameters(), quick=True, settings={"preview_fps": preview_fps}
+        )
+    config = tmp_path / "study.toml"
+    config.write_text(f"[task5]\npreview_fps = {preview_fps}\n")
+    with pytest.raises(ValueError, match="task5.preview_fps must be 100 / n"):
+        load_config(config)
 
 
 def test_unknown_setting_is_rejected(tmp_path):
