@@ -33,6 +33,7 @@ import dataclasses
 import gc
 import io
 import math
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -178,10 +179,15 @@ def record_animation(
     t, x, x_ref = _check_log_arrays(t, x, x_ref)
     if not (math.isfinite(fps) and fps > 0.0):
         raise ValueError(f"fps must be a positive frame rate; got {fps!r}")
-    html, frames = _record_html(t, x, x_ref, params, fps, show_tip_path, port)
-    # Everything that referenced the Meshcat server is gone: the server shuts down now,
-    # so no port stays open after the run.
-    gc.collect()
+    html, frames, server = _record_html(t, x, x_ref, params, fps, show_tip_path, port)
+    # Nothing outside refers to the Meshcat server now, but the diagram's systems and
+    # ports hold reference cycles (pydrake's keep-alive links): collecting them shuts
+    # the server down, so that no port stays open after the run. They are young, and a
+    # collection of the youngest generation takes milliseconds where a full one takes
+    # 0.15 s in a study's process; the full one is the fallback.
+    gc.collect(0)
+    if server() is not None:
+        gc.collect()
     path = write_text_atomic(html_path, html)
     return RecordingSummary(
         path=path,
@@ -241,7 +247,7 @@ def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
     visualization.visualizer.StopRecording()
     visualization.visualizer.PublishRecording()
     html = meshcat.StaticHtml()
-    return html, frames
+    return html, frames, weakref.ref(meshcat)
 
 
 def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:

@@ -122,9 +122,17 @@ def test_recorded_poses_are_the_forward_kinematics(recording, short_log, which):
         np.testing.assert_allclose(quaternions * signs, expected, atol=1e-9)
 
 
-def test_no_port_left_open(recording):
-    for port in range(7000, 7010):
-        assert not port_is_open(port), f"Meshcat port {port} still open after the run"
+def test_no_port_left_open(short_log, tmp_path):
+    """The recording's Meshcat server shuts down once the page is saved. It is given a
+    free port of its own, so that other Meshcat servers on the machine do not matter."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    summary = record_animation(
+        short_log.t, short_log.x, short_log.x_ref, html_path=tmp_path / "a.html", port=port
+    )
+    assert summary.frames == expected_frame_count(2.0, 50.0)
+    assert not port_is_open(port), f"Meshcat port {port} still open after the run"
 
 
 def test_busy_port_gives_a_clear_error_and_preview_fallback(short_log, tmp_path):
