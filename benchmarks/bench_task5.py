@@ -18,7 +18,11 @@ the functions that do them, so that the same names serve both trees:
 - gif: encoding the preview GIF (``FuncAnimation.save`` before, ``write_preview_gif``
   now);
 - still: the three-frame still PNG;
-- task: ``task5.run`` as a whole, and the child's wall time including imports.
+- task: ``task5.run`` as a whole (what ``flexarm run task5`` reports), and process:
+  the child's wall time including imports.
+
+Wall and CPU seconds are printed: with other work on the two cores, the CPU figures
+are the steadier comparison.
 
 Run: .venv/bin/python benchmarks/bench_task5.py [--repeats 3] [--baseline aa62cbd]
 """
@@ -74,18 +78,18 @@ def _wrap(totals, part, owner, name):
     original = getattr(owner, name)
 
     def timed(*args, **kwargs):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         try:
             return original(*args, **kwargs)
         finally:
-            totals[part] += time.perf_counter() - start
+            totals[part] += time.perf_counter() - wall
+            totals[f"{part} cpu"] += time.process_time() - cpu
 
     setattr(owner, name, timed)
 
 
 def _child(out_dir: Path) -> None:
-    """Run Task 5 with the parts wrapped; print the seconds per part as JSON."""
-    started = time.perf_counter()
+    """Run Task 5 with the parts wrapped; print wall and CPU seconds per part as JSON."""
     totals = defaultdict(float)
     for part, candidates in WRAPPED:
         for module_name, attribute in candidates:
@@ -99,14 +103,14 @@ def _child(out_dir: Path) -> None:
     from flexarm_drake.params import ArmParameters
     from flexarm_drake.tasks import task5
 
-    start = time.perf_counter()
+    _wrap(totals, "task", task5, "run")
     result = task5.run(out_dir, params=ArmParameters())
-    totals["task"] = time.perf_counter() - start
     if not result.ok:
         raise SystemExit(f"task5 failed: {result.status}")
     # record_animation contains StaticHtml and the page's writing: keep the rest.
     totals["recording"] -= totals["html"]
-    totals["process"] = time.perf_counter() - started
+    totals["recording cpu"] -= totals["html cpu"]
+    totals["process cpu"] = time.process_time()
     print("BENCH " + json.dumps(dict(totals) | {"status": result.status}))
 
 
@@ -177,22 +181,32 @@ def main() -> int:
         for repeat in range(args.repeats):
             for label, tree in trees.items():
                 figures = _run_child(tree, cache, scratch)
-                for part in PARTS:
-                    samples[label][part].append(figures.get(part, 0.0))
+                for key, value in figures.items():
+                    if key != "status":
+                        samples[label][key].append(value)
                 print(
                     f"  run {repeat + 1}/{args.repeats} {label:>8}: task {figures['task']:.2f} s, "
                     f"process {figures['process']:.2f} s",
                     flush=True,
                 )
-    header = f"{'part [s]':<12}" + "".join(f"{label:>12}" for label in trees)
     print(f"Task 5, medians of {args.repeats} runs (both animations together)")
-    print(header)
+    print(
+        f"{'part':<12}" + "".join(f"{label + ' wall':>14}{label + ' cpu':>14}" for label in trees)
+    )
     for part in PARTS:
-        row = "".join(f"{np.median(samples[label][part]):12.2f}" for label in trees)
+        row = "".join(
+            f"{np.median(samples[label][part]):14.2f}"
+            + f"{np.median(samples[label].get(part + ' cpu', [np.nan])):14.2f}"
+            for label in trees
+        )
         print(f"{part:<12}{row}")
-    task_now = float(np.median(samples["now"]["process"]))
+    task_now = float(np.median(samples["now"]["task"]))
+    process_now = float(np.median(samples["now"]["process"]))
     verdict = "met" if task_now <= TARGET_S else "NOT met"
-    print(f"target: Task 5 process <= {TARGET_S:g} s wall: {verdict} ({task_now:.2f} s)")
+    print(
+        f"target: task5.run (the wall time flexarm run reports) <= {TARGET_S:g} s: {verdict} "
+        f"({task_now:.2f} s; the whole process, imports included, {process_now:.2f} s)"
+    )
     return 0
 
 

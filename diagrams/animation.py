@@ -412,8 +412,10 @@ def write_preview_still(
     axes[0].legend(loc="upper left", fontsize=8)
     if title:
         figure.suptitle(title)
-    # One tight layout, then one draw: bbox_inches="tight" would draw the figure twice.
-    figure.tight_layout()
+    # Fixed margins and one draw: a tight layout or bbox_inches="tight" costs a draw more.
+    figure.subplots_adjust(
+        left=0.05, right=0.99, bottom=0.11, top=0.85 if title else 0.92, wspace=0.22
+    )
     return save_figure_atomic(figure, path, bbox_inches=None)
 
 
@@ -461,7 +463,7 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     axis = figure.subplots()
     _setup_preview_axis(axis, p)
     if title:
-        axis.set_title(title, loc="left", fontsize=8)
+        figure.text(0.02, 0.985, title, ha="left", va="top", fontsize=8)
     # Animated artists are left out of canvas.draw(): that draw is the background.
     (path_line,) = axis.plot([], [], color="tab:green", lw=0.8, animated=True)
     moving = []
@@ -473,7 +475,7 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     clock = axis.text(
         0.98, 0.97, "", transform=axis.transAxes, ha="right", va="top", animated=True
     )
-    figure.tight_layout()
+    figure.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.92)
     canvas.draw()
     background = canvas.copy_from_bbox(figure.bbox)
     # The tip path at most PREVIEW_PATH_POINTS samples (a 294 px image shows no more),

@@ -210,7 +210,7 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     axis.text(
         0.98, 0.97, f"t = {times[index]:5.2f} s", transform=axis.transAxes, ha="right", va="top"
     )
-    figure.tight_layout()
+    figure.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.92)
     canvas.draw()
     drawn = np.asarray(canvas.buffer_rgba())[..., :3].astype(int)
     frame = np.asarray(blitted[index]).astype(int)
