@@ -62,6 +62,8 @@ DEFAULT_PREVIEW_SPEEDUP = 2.0
 GIF_SIZE_PX = 294
 GIF_DPI = 70
 PREVIEW_PATH_POINTS = 2000
+CLOCK_POINTS = 10.0
+CLOCK_INSET_PX = 4
 # Frame rate of a recording made while a diagram simulates: a power of two (see
 # `record_tracking_run`).
 LIVE_FPS = 32.0
@@ -454,9 +456,10 @@ def write_preview_gif(
 
 def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     """The GIF's frames as RGB PIL images, drawn by blitting on an Agg canvas."""
+    from matplotlib import font_manager
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from PIL import Image
+    from PIL import Image, ImageDraw, ImageFont
 
     figure = Figure(figsize=(GIF_SIZE_PX / GIF_DPI, GIF_SIZE_PX / GIF_DPI), dpi=GIF_DPI)
     canvas = FigureCanvasAgg(figure)
@@ -472,12 +475,17 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
         moving.append((ghost, _arm_points(_states_at(x_ref, t, frame_times), p)))
     (arm,) = axis.plot([], [], "-o", color="tab:blue", lw=4, animated=True)
     moving.append((arm, _arm_points(_states_at(x, t, frame_times), p)))
-    clock = axis.text(
-        0.98, 0.97, "", transform=axis.transAxes, ha="right", va="top", animated=True
-    )
     figure.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.92)
     canvas.draw()
     background = canvas.copy_from_bbox(figure.bbox)
+    width, height = canvas.get_width_height()
+    # The clock is written by Pillow in matplotlib's font, in the axes' top right corner:
+    # matplotlib's text layout would take half of each frame's time.
+    font = ImageFont.truetype(
+        font_manager.findfont(font_manager.FontProperties()), round(CLOCK_POINTS * GIF_DPI / 72)
+    )
+    box = axis.get_window_extent()
+    clock_anchor = (box.x1 - CLOCK_INSET_PX, height - box.y1 + CLOCK_INSET_PX)
     # The tip path at most PREVIEW_PATH_POINTS samples (a 294 px image shows no more),
     # up to each frame's time.
     stride = max(1, math.ceil(t.size / PREVIEW_PATH_POINTS))
@@ -491,12 +499,18 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
         for line, points in moving:
             line.set_data(points[0, :, index], points[1, :, index])
             axis.draw_artist(line)
-        clock.set_text(f"t = {time - t[0]:5.2f} s")
-        axis.draw_artist(clock)
-        width, height = canvas.get_width_height()
         rgba = Image.frombuffer("RGBA", (width, height), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-        frames.append(rgba.convert("RGB"))
+        frame = rgba.convert("RGB")
+        ImageDraw.Draw(frame).text(
+            clock_anchor, clock_label(time - t[0]), fill=(0, 0, 0), font=font, anchor="ra"
+        )
+        frames.append(frame)
     return frames
+
+
+def clock_label(time: float) -> str:
+    """The clock shown on a GIF frame at ``time`` [s] from the start of the run."""
+    return f"t = {time:5.2f} s"
 
 
 def _encode_gif(frames, delay_cs: int) -> bytes:

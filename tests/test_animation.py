@@ -171,9 +171,9 @@ def test_gif_has_one_image_per_preview_frame(short_log, tmp_path, preview_fps, s
 
 
 def test_gif_frames_are_full_redraws(short_log, tmp_path):
-    """Blitting draws only what moves onto a copy of the axes: each GIF frame must match
-    a frame drawn from scratch with matplotlib (the arm, the ghost and the tip path at
-    that time, with the clock), up to the GIF's palette."""
+    """Blitting draws only what moves onto a copy of the axes: a GIF frame must match a
+    frame drawn from scratch with matplotlib (the arm, the ghost and the tip path at
+    that time) everywhere but in the clock's corner, where the time is written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -207,17 +207,22 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
         positions, _ = link_poses(state, params)
         end = tip_positions(state, params)[:, 0]
         axis.plot([0.0, positions[1, 0], end[0]], [0.0, positions[1, 2], end[2]], "-o", **style)
-    axis.text(
-        0.98, 0.97, f"t = {times[index]:5.2f} s", transform=axis.transAxes, ha="right", va="top"
-    )
     figure.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.92)
     canvas.draw()
     drawn = np.asarray(canvas.buffer_rgba())[..., :3].astype(int)
     frame = np.asarray(blitted[index]).astype(int)
     assert frame.shape == drawn.shape
+    # The clock's corner: 20 px below the axes' top, 90 px left of their right edge.
+    box = axis.get_window_extent()
+    clock = np.zeros(drawn.shape[:2], dtype=bool)
+    top, right = GIF_SIZE_PX - round(box.y1), round(box.x1)
+    clock[top : top + 20, right - 90 : right] = True
     # The GIF draws the tip path through every few samples: allow a few edge pixels.
     differs = np.abs(frame - drawn).max(axis=2) > 24
-    assert differs.mean() < 2e-3, f"{differs.sum()} pixels differ"
+    assert differs[~clock].mean() < 2e-3, f"{differs[~clock].sum()} pixels differ"
+    assert (frame[clock] < 60).all(axis=1).sum() > 20, "dark text in the clock's corner"
+    previous = np.asarray(blitted[index - 1]).astype(int)
+    assert np.abs(frame[clock] - previous[clock]).max() > 100, "the clock runs"
     assert np.abs(frame - np.asarray(blitted[0]).astype(int)).max() > 100, "the arm moves"
 
 
