@@ -20,9 +20,9 @@ diagram's reference source (`diagrams.tracking.build_tracking_diagram` with a Me
 `write_preview` draws the same motion with matplotlib: a short GIF and a still PNG of
 three frames (the seed report's figures 6.1-6.3). The GIF plays at a preview frame
 rate (10 fps by default, twice as fast as the simulation: `preview_frame_times`), well
-below the HTML's; its frames are blitted (only the moving lines and the clock are
-drawn per frame on a copy of the axes) and share one palette, so that a 26 s run takes
-well under a second to encode. `animate_log` records and previews a
+below the HTML's; its frames are blitted (only the moving lines are drawn per frame,
+on a copy of the axes) and share one palette, so that a 26 s run takes well under a
+second to encode. `animate_log` records and previews a
 TrackingLog-like object (anything with arrays ``t``, ``x`` and ``x_ref``), falling back
 to the preview alone, and saying so, when Meshcat cannot start.
 """
@@ -381,9 +381,7 @@ def write_preview_still(
 
     Parameters are those of `write_preview` (``path`` is the PNG); returns the path.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
+    # A Figure of its own canvas, not pyplot's: no global backend or figure state.
     from matplotlib.figure import Figure
 
     t, x, x_ref = _check_log_arrays(t, x, x_ref)
@@ -435,17 +433,13 @@ def write_preview_gif(
     """A looping GIF of the arm, its tip path and the reference ghost.
 
     One frame per `preview_frame_times` (``speedup / preview_fps`` s of simulated time
-    apart), each showing the clock; GIF_SIZE_PX pixels square. Only what moves is drawn
-    per frame: the axes, grid and title are rendered once and restored from a copy
-    (matplotlib's blitting), and every frame maps to one palette taken from a sample
-    of the frames.
+    apart), each showing the clock; ``GIF_SIZE_PX`` (294) pixels square. Only what
+    moves is drawn per frame: the axes, grid and title are rendered once and restored
+    from a copy (matplotlib's blitting), the clock is written by Pillow, and every frame
+    maps to one palette taken from a sample of the frames.
 
     Parameters are those of `write_preview` (``path`` is the GIF); returns the path.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-
     t, x, x_ref = _check_log_arrays(t, x, x_ref)
     delay_cs = _check_preview_rate(preview_fps, speedup)
     p = params or ArmParameters()
