@@ -17,7 +17,8 @@ the functions that do them, so that the same names serve both trees:
 - html: ``Meshcat.StaticHtml`` and writing the page;
 - gif: encoding the preview GIF (``FuncAnimation.save`` before, ``write_preview_gif``
   now);
-- still: the three-frame still PNG;
+- still: the three-frame still PNG (``write_preview_still`` now; before, its
+  ``savefig`` alone, the plotting commands before it being a few milliseconds);
 - task: ``task5.run`` as a whole (what ``flexarm run task5`` reports), and process:
   the child's wall time including imports.
 
