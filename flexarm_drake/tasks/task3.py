@@ -205,7 +205,9 @@ class _TrackingDiagrams:
     def for_scenario(self, spec: dict):
         time_step = spec.get("plant_time_step", self._reference.dt)
         if time_step not in self._built:
-            plant = FlexibleArm(self._reference.params, time_step, self._reference.method)
+            plant = None  # the reference's own discrete model, in Drake's C++ blocks
+            if time_step != self._reference.dt:
+                plant = FlexibleArm(self._reference.params, time_step, self._reference.method)
             self._built[time_step] = lqr_tracking.build_lqr_tracking_diagram(
                 self._reference, gains=self._gains, plant=plant
             )
