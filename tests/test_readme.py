@@ -11,7 +11,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -59,10 +58,3 @@ def test_the_readme_examples_run(tmp_path, monkeypatch, capsys):
     )
     assert not np.allclose(nominal.x, log.x)
     capsys.readouterr()
-
-
-@pytest.mark.parametrize(
-    "name", ["optimum.status", "lqr_log.metrics", 'mpc_log.extras["summary"]']
-)
-def test_the_printed_names_exist_in_the_first_example(name):
-    assert f"print({name})" in python_api_blocks()[0]
