@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import typing
 
 import numpy as np
 
@@ -471,6 +472,292 @@ def cost_and_gradient(
     return float(cost), gradient[None, :], x
 
 
+class BackwardPass(typing.NamedTuple):
+    """What `newton_kernels.backward_pass` returns, by name (see there for the shapes)."""
+
+    gradient: np.ndarray
+    K: np.ndarray
+    sigma: np.ndarray
+    delta_u: np.ndarray
+    slope: float
+    convex: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class _Problem:
+    """The checked inputs of `solve_trajectory`."""
+
+    x_des: np.ndarray
+    u_des: np.ndarray
+    Q: np.ndarray  # (TT, 4, 4)
+    R: np.ndarray  # (TT, 1, 1)
+    QT: np.ndarray
+    x0: np.ndarray
+    u_init: np.ndarray
+    params: ArmParameters
+    dt: float
+    method: str
+    max_iterations: int
+    tolerance: float
+    line_search: ArmijoSettings | FixedStep
+    line_search_curve_samples: int
+    hessian: str
+
+
+def _check_problem(
+    x_des,
+    u_des,
+    Q,
+    R,
+    QT,
+    params,
+    dt,
+    method,
+    x0,
+    u_init,
+    max_iterations,
+    tolerance,
+    line_search,
+    line_search_curve_samples,
+    hessian,
+) -> _Problem:
+    """The arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
+    if params is None:
+        params = ArmParameters()
+    if not isinstance(params, ArmParameters):
+        raise ValueError(f"params must be an ArmParameters or None; got {type(params).__name__}")
+    dt = check_dt(dt)
+    method = check_method(method)
+    x_des = _check_signal(x_des, "x_des", NUM_STATES, None)
+    n = x_des.shape[1]
+    if n < 2:
+        raise ValueError(f"x_des must have at least 2 time steps; got shape {x_des.shape}")
+    u_des = _check_signal(u_des, "u_des", NUM_INPUTS, n)
+    Q_stack = _check_weight(Q, "Q", NUM_STATES, n, definite=False)
+    R_stack = _check_weight(R, "R", NUM_INPUTS, n, definite=True)
+    if QT is None:
+        QT = terminal_weight_from_dare(
+            x_des[:, -1], u_des[:, -1], Q_stack[-1], R_stack[-1], params, dt, method
+        )
+    QT = _check_weight(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
+    if x0 is None:
+        x0 = x_des[:, 0].copy()
+    else:
+        x0 = _as_finite_array(x0, "x0")
+        if x0.shape != (NUM_STATES,):
+            raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    if u_init is None:
+        u = np.full((1, n), u_des[0, 0])
+    else:
+        u = _check_signal(u_init, "u_init", NUM_INPUTS, n).copy()
+    u[:, -1] = u_des[:, -1]
+    max_iterations = _check_positive_int(max_iterations, "max_iterations")
+    if isinstance(tolerance, bool) or not (
+        isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance > 0.0
+    ):
+        raise ValueError(f"tolerance must be a positive number; got {tolerance!r}")
+    if line_search is None:
+        line_search = ArmijoSettings()
+    if not isinstance(line_search, (ArmijoSettings, FixedStep)):
+        raise ValueError(
+            "line_search must be an ArmijoSettings, a FixedStep or None; got "
+            f"{type(line_search).__name__}"
+        )
+    if hessian not in HESSIANS:
+        raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
+    if isinstance(line_search_curve_samples, bool) or not (
+        isinstance(line_search_curve_samples, int) and line_search_curve_samples >= 0
+    ):
+        raise ValueError(
+            "line_search_curve_samples must be a non-negative integer; got "
+            f"{line_search_curve_samples!r}"
+        )
+    return _Problem(
+        x_des=x_des,
+        u_des=u_des,
+        Q=Q_stack,
+        R=R_stack,
+        QT=QT,
+        x0=x0,
+        u_init=u,
+        params=params,
+        dt=dt,
+        method=method,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+        line_search=line_search,
+        line_search_curve_samples=line_search_curve_samples,
+        hessian=hessian,
+    )
+
+
+class _Kernels:
+    """The compiled passes of the method on one problem: rollouts and backward passes."""
+
+    def __init__(self, problem: _Problem):
+        self._problem = problem
+        self._constants = newton_kernels.model_constants(problem.params)
+        self._method_code = newton_kernels.METHOD_CODES[problem.method]
+        R_scalars = np.ascontiguousarray(problem.R[:, 0, 0])
+        self._weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)
+
+    def rollout(self, x0, u):
+        """(J, x) of the open-loop rollout of u from x0."""
+        x = np.empty((NUM_STATES, u.shape[1]))
+        cost = newton_kernels.rollout_cost(
+            x0, u, self._constants, self._problem.dt, self._method_code, *self._weights, x
+        )
+        return cost, x
+
+    def closed_loop(self, x, u, K, sigma, step):
+        """(J, J - J(x, u), x_new, u_new) of the seed's closed-loop update of size step."""
+        x_new = np.empty_like(x)
+        u_new = np.empty_like(u)
+        cost, change = newton_kernels.closed_loop_cost(
+            x,
+            u,
+            K,
+            sigma,
+            step,
+            self._constants,
+            self._problem.dt,
+            self._method_code,
+            *self._weights,
+            x_new,
+            u_new,
+        )
+        return cost, change, x_new, u_new
+
+    def linearize(self, x, u, second_order: bool) -> BackwardPass:
+        """The backward pass at (x, u), with the exact Hessian when second_order."""
+        problem = self._problem
+        A, B = discrete_jacobians(x, u, problem.params, problem.dt, problem.method)
+        return BackwardPass(
+            *newton_kernels.backward_pass(
+                A,
+                np.ascontiguousarray(B[:, :, 0]),
+                x,
+                u,
+                *self._weights,
+                second_order,
+                self._constants,
+                problem.dt,
+                self._method_code,
+            )
+        )
+
+
+def _descent_direction(kernels: _Kernels, x, u, hessian: str, pending: BackwardPass | None):
+    """(backward pass, Hessian used) of the iterate (x, u).
+
+    Newton's step where the exact LQ problem is convex (every pivot R + B^T P B > 0 means
+    the reduced Hessian is positive definite); the regularized step elsewhere (far from
+    the optimum), reusing ``pending`` (the regularized pass of an accepted trial) if any.
+    """
+    if hessian == "exact":
+        exact = kernels.linearize(x, u, True)
+        if exact.convex and exact.slope < 0.0:
+            return exact, "exact"
+    return (pending if pending is not None else kernels.linearize(x, u, False)), "regularized"
+
+
+@dataclasses.dataclass
+class _LineSearchOutcome:
+    """What one line search found: its record, the accepted iterate, timing."""
+
+    record: LineSearchRecord
+    accepted: tuple | None  # (cost, x, u) of the accepted trial
+    pending: BackwardPass | None  # the regularized pass computed for a round-off step
+    plot_time_s: float  # spent sampling J(gamma) for plots, not part of the solve
+
+
+def _line_search(
+    kernels: _Kernels,
+    x,
+    u,
+    direction: BackwardPass,
+    cost: float,
+    grad_norm: float,
+    iteration: int,
+    line_search: ArmijoSettings | FixedStep,
+    curve_samples: int,
+) -> _LineSearchOutcome:
+    """Search along the closed-loop update of ``direction`` (fixed step or Armijo)."""
+    K, sigma, slope = direction.K, direction.sigma, direction.slope
+    trial_steps = []
+    trial_costs = []
+    trial_changes = []
+    accepted = None
+    pending = None
+    rule = ""
+    if isinstance(line_search, FixedStep):
+        trial_cost, change, x_trial, u_trial = kernels.closed_loop(
+            x, u, K, sigma, line_search.step
+        )
+        trial_steps.append(line_search.step)
+        trial_costs.append(trial_cost)
+        trial_changes.append(change)
+        if math.isfinite(trial_cost):
+            accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
+    # Below this size a change of J is round-off of the rollout and its sum, so the
+    # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
+    armijo = isinstance(line_search, ArmijoSettings)
+    noise = line_search.cost_noise_relative * max(abs(cost), 1.0) if armijo else 0.0
+    step = line_search.initial_step if armijo else 1.0
+    for trial in range(line_search.max_trials if armijo else 0):
+        trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, step)
+        trial_steps.append(step)
+        trial_costs.append(trial_cost)
+        trial_changes.append(change)
+        if not math.isfinite(trial_cost):
+            step *= line_search.beta
+            continue
+        if change <= line_search.c * step * slope:
+            accepted, rule = (trial_cost, x_trial, u_trial), "armijo"
+            break
+        if trial == 0 and -slope * step <= noise and change <= noise:
+            trial_lin = kernels.linearize(x_trial, u_trial, False)
+            if float(np.linalg.norm(trial_lin.gradient)) < grad_norm:
+                accepted, rule = (trial_cost, x_trial, u_trial), "round-off"
+                pending = trial_lin
+                break
+        step *= line_search.beta
+    curve_start = time.perf_counter()
+    curve_end = line_search.initial_step if armijo else line_search.step
+    curve_steps = np.linspace(0.0, curve_end, curve_samples)
+    curve_costs = np.array([kernels.closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
+    plot_time = time.perf_counter() - curve_start
+    record = LineSearchRecord(
+        iteration=iteration,
+        cost=cost,
+        slope=slope,
+        c=line_search.c if armijo else 0.0,
+        step_sizes=np.array(trial_steps),
+        costs=np.array(trial_costs),
+        changes=np.array(trial_changes),
+        accepted=accepted is not None,
+        rule=rule,
+        curve_step_sizes=curve_steps,
+        curve_costs=curve_costs,
+    )
+    return _LineSearchOutcome(record, accepted, pending, plot_time)
+
+
+def _failed_search_status(record: LineSearchRecord, line_search, iteration: int) -> str:
+    """The status of a run whose line search accepted no step."""
+    if isinstance(line_search, FixedStep):
+        return (
+            f"non-finite values: the fixed step {line_search.step:g} diverged at "
+            f"iteration {iteration}"
+        )
+    diverged = sum(not math.isfinite(c) for c in record.costs)
+    return (
+        f"no decrease found: the Armijo search rejected {len(record.step_sizes)} step "
+        f"sizes down to {record.step_sizes[-1]:.3g} at iteration {iteration}"
+        + (f" ({diverged} of them diverged)" if diverged else "")
+    )
+
+
 def solve_trajectory(
     x_des,
     u_des,
@@ -557,86 +844,27 @@ def solve_trajectory(
         positive definite, data are not finite, or a setting is out of range.
     """
     start_time = time.perf_counter()
-    if params is None:
-        params = ArmParameters()
-    if not isinstance(params, ArmParameters):
-        raise ValueError(f"params must be an ArmParameters or None; got {type(params).__name__}")
-    dt = check_dt(dt)
-    method = check_method(method)
-    x_des = _check_signal(x_des, "x_des", NUM_STATES, None)
-    n = x_des.shape[1]
-    if n < 2:
-        raise ValueError(f"x_des must have at least 2 time steps; got shape {x_des.shape}")
-    u_des = _check_signal(u_des, "u_des", NUM_INPUTS, n)
-    Q_stack = _check_weight(Q, "Q", NUM_STATES, n, definite=False)
-    R_stack = _check_weight(R, "R", NUM_INPUTS, n, definite=True)
-    if QT is None:
-        QT = terminal_weight_from_dare(
-            x_des[:, -1], u_des[:, -1], Q_stack[-1], R_stack[-1], params, dt, method
-        )
-    QT = _check_weight(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
-    if x0 is None:
-        x0 = x_des[:, 0].copy()
-    else:
-        x0 = _as_finite_array(x0, "x0")
-        if x0.shape != (NUM_STATES,):
-            raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
-    if u_init is None:
-        u = np.full((1, n), u_des[0, 0])
-    else:
-        u = _check_signal(u_init, "u_init", NUM_INPUTS, n).copy()
-    u[:, -1] = u_des[:, -1]
-    max_iterations = _check_positive_int(max_iterations, "max_iterations")
-    if isinstance(tolerance, bool) or not (
-        isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance > 0.0
-    ):
-        raise ValueError(f"tolerance must be a positive number; got {tolerance!r}")
-    if line_search is None:
-        line_search = ArmijoSettings()
-    if not isinstance(line_search, (ArmijoSettings, FixedStep)):
-        raise ValueError(
-            "line_search must be an ArmijoSettings, a FixedStep or None; got "
-            f"{type(line_search).__name__}"
-        )
-    if hessian not in HESSIANS:
-        raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
-    if isinstance(line_search_curve_samples, bool) or not (
-        isinstance(line_search_curve_samples, int) and line_search_curve_samples >= 0
-    ):
-        raise ValueError(
-            "line_search_curve_samples must be a non-negative integer; got "
-            f"{line_search_curve_samples!r}"
-        )
-
-    constants = newton_kernels.model_constants(params)
-    method_code = newton_kernels.METHOD_CODES[method]
-    R_scalars = np.ascontiguousarray(R_stack[:, 0, 0])
-    weights = (x_des, u_des, Q_stack, R_scalars, QT)
-
-    def closed_loop(x, u, K, sigma, step):
-        x_new = np.empty_like(x)
-        u_new = np.empty_like(u)
-        cost, change = newton_kernels.closed_loop_cost(
-            x, u, K, sigma, step, constants, dt, method_code, *weights, x_new, u_new
-        )
-        return cost, change, x_new, u_new
-
-    def linearize(x, u, second_order):
-        A, B = discrete_jacobians(x, u, params, dt, method)
-        return newton_kernels.backward_pass(
-            A,
-            np.ascontiguousarray(B[:, :, 0]),
-            x,
-            u,
-            *weights,
-            second_order,
-            constants,
-            dt,
-            method_code,
-        )
-
-    x = np.empty((NUM_STATES, n))
-    cost = newton_kernels.rollout_cost(x0, u, constants, dt, method_code, *weights, x)
+    problem = _check_problem(
+        x_des,
+        u_des,
+        Q,
+        R,
+        QT,
+        params,
+        dt,
+        method,
+        x0,
+        u_init,
+        max_iterations,
+        tolerance,
+        line_search,
+        line_search_curve_samples,
+        hessian,
+    )
+    kernels = _Kernels(problem)
+    n = problem.x_des.shape[1]
+    u = problem.u_init
+    cost, x = kernels.rollout(problem.x0, u)
     costs = [cost]
     grad_norms = []
     descent_norms = []
@@ -655,120 +883,58 @@ def solve_trajectory(
         status = "non-finite values: the initial guess diverges in the rollout"
         grad_norms.append(math.nan)
     while not status:
-        used = "regularized"
-        if hessian == "exact":
-            exact = linearize(x, u, True)
-            # Newton's step where the exact LQ problem is convex (every pivot
-            # R + B^T P B > 0 means the reduced Hessian is positive definite); the
-            # regularized step elsewhere (far from the optimum).
-            if exact[5] and exact[4] < 0.0:
-                gradient, K, sigma, delta_u, slope, _ = exact
-                used = "exact"
-        if used == "regularized":
-            lin = pending if pending is not None else linearize(x, u, False)
-            gradient, K, sigma, delta_u, slope, _ = lin
+        direction, used = _descent_direction(kernels, x, u, problem.hessian, pending)
+        gradient, K = direction.gradient, direction.K
         pending = None
         grad_norm = float(np.linalg.norm(gradient))
         grad_norms.append(grad_norm)
-        descent_norms.append(float(np.linalg.norm(delta_u)))
+        descent_norms.append(float(np.linalg.norm(direction.delta_u)))
         if callback is not None:
             callback(iteration, cost, grad_norm)
         if keep_iterates:
             iterates.append(Iterate(iteration, x.copy(), u.copy(), cost, grad_norm))
-        if not (math.isfinite(grad_norm) and math.isfinite(slope)):
+        if not (math.isfinite(grad_norm) and math.isfinite(direction.slope)):
             status = f"non-finite values: gradient or descent direction at iteration {iteration}"
             break
-        if grad_norm < tolerance:
+        if grad_norm < problem.tolerance:
             converged = True
             status = (
                 f"converged in {iteration} iterations: ||grad J|| = {grad_norm:.3g} < "
-                f"{tolerance:.3g}"
+                f"{problem.tolerance:.3g}"
             )
             break
-        if iteration >= max_iterations:
+        if iteration >= problem.max_iterations:
             status = (
-                f"iteration limit: {max_iterations} iterations without ||grad J|| < "
-                f"{tolerance:.3g} (last {grad_norm:.3g})"
+                f"iteration limit: {problem.max_iterations} iterations without ||grad J|| < "
+                f"{problem.tolerance:.3g} (last {grad_norm:.3g})"
             )
             break
         hessians_used.append(used)
-        trial_steps = []
-        trial_costs = []
-        trial_changes = []
-        accepted = None
-        rule = ""
-        if isinstance(line_search, FixedStep):
-            trial_cost, change, x_trial, u_trial = closed_loop(x, u, K, sigma, line_search.step)
-            trial_steps.append(line_search.step)
-            trial_costs.append(trial_cost)
-            trial_changes.append(change)
-            if math.isfinite(trial_cost):
-                accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
-        # Below this size a change of J is round-off of the rollout and its sum, so the
-        # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
-        armijo = isinstance(line_search, ArmijoSettings)
-        noise = line_search.cost_noise_relative * max(abs(cost), 1.0) if armijo else 0.0
-        step = line_search.initial_step if armijo else 1.0
-        for trial in range(line_search.max_trials if armijo else 0):
-            trial_cost, change, x_trial, u_trial = closed_loop(x, u, K, sigma, step)
-            trial_steps.append(step)
-            trial_costs.append(trial_cost)
-            trial_changes.append(change)
-            if not math.isfinite(trial_cost):
-                step *= line_search.beta
-                continue
-            if change <= line_search.c * step * slope:
-                accepted, rule = (trial_cost, x_trial, u_trial), "armijo"
-                break
-            if trial == 0 and -slope * step <= noise and change <= noise:
-                trial_lin = linearize(x_trial, u_trial, False)
-                if float(np.linalg.norm(trial_lin[0])) < grad_norm:
-                    accepted, rule = (trial_cost, x_trial, u_trial), "round-off"
-                    pending = trial_lin
-                    break
-            step *= line_search.beta
-        curve_start = time.perf_counter()
-        curve_end = line_search.initial_step if armijo else line_search.step
-        curve_steps = np.linspace(0.0, curve_end, line_search_curve_samples)
-        curve_costs = np.array([closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
-        plot_time += time.perf_counter() - curve_start
-        line_searches.append(
-            LineSearchRecord(
-                iteration=iteration,
-                cost=cost,
-                slope=slope,
-                c=line_search.c if armijo else 0.0,
-                step_sizes=np.array(trial_steps),
-                costs=np.array(trial_costs),
-                changes=np.array(trial_changes),
-                accepted=accepted is not None,
-                rule=rule,
-                curve_step_sizes=curve_steps,
-                curve_costs=curve_costs,
-            )
+        outcome = _line_search(
+            kernels,
+            x,
+            u,
+            direction,
+            cost,
+            grad_norm,
+            iteration,
+            problem.line_search,
+            problem.line_search_curve_samples,
         )
-        if accepted is None and not armijo:
-            status = (
-                f"non-finite values: the fixed step {line_search.step:g} diverged at "
-                f"iteration {iteration}"
-            )
+        plot_time += outcome.plot_time_s
+        line_searches.append(outcome.record)
+        if outcome.accepted is None:
+            status = _failed_search_status(outcome.record, problem.line_search, iteration)
             break
-        if accepted is None:
-            diverged = sum(not math.isfinite(c) for c in trial_costs)
-            status = (
-                f"no decrease found: the Armijo search rejected {len(trial_steps)} step "
-                f"sizes down to {trial_steps[-1]:.3g} at iteration {iteration}"
-                + (f" ({diverged} of them diverged)" if diverged else "")
-            )
-            break
-        cost, x, u = accepted
+        pending = outcome.pending
+        cost, x, u = outcome.accepted
         costs.append(cost)
-        step_sizes.append(trial_steps[-1])
+        step_sizes.append(float(outcome.record.step_sizes[-1]))
         iteration += 1
 
-    if hessian == "exact" and math.isfinite(cost):
+    if problem.hessian == "exact" and math.isfinite(cost):
         # Report the regularized gains (the tracking LQR of Q, R, QT) in either mode.
-        K = linearize(x, u, False)[1]
+        K = kernels.linearize(x, u, False).K
     while len(grad_norms) < len(costs):
         grad_norms.append(math.nan)
     while len(descent_norms) < len(costs):
@@ -778,7 +944,7 @@ def solve_trajectory(
         u=u,
         K=K[:, None, :].copy(),
         gradient=gradient[None, :].copy(),
-        QT=QT,
+        QT=problem.QT,
         converged=converged,
         status=status,
         iterations=iteration,
