@@ -500,6 +500,74 @@ def run(
     condense_time = time.perf_counter() - start
     gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"])
 
+    mpc_logs, lqr_logs, failures = _simulate_scenarios(
+        reference, values, scenarios, u_bounds, condensed, gains, reporter
+    )
+
+    files, saturated = _write_tracking_figures(
+        task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, horizon
+    )
+
+    files += _write_comparison_table(
+        task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, values, reference.dt, failures
+    )
+
+    exact, exact_inputs, exact_files = _write_exact_comparison(
+        task_dir,
+        reference,
+        values,
+        scenarios,
+        mpc_logs,
+        gains,
+        horizon,
+        u_bounds,
+        failures,
+        reporter,
+    )
+    files += exact_files
+    files.append(_save_runs(task_dir, reference, mpc_logs, lqr_logs, exact_inputs))
+
+    problems = _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_range)
+    ok = not problems and bool(mpc_logs)
+    median_ms, p99_ms, key_metric = _key_metric(mpc_logs, saturated, scenarios, exact, values)
+    status = "; ".join(problems) if problems else f"tracked in {len(mpc_logs)} scenarios"
+    summary = {
+        "settings": config,
+        "quick": quick,
+        "params": params.as_dict(),
+        "reference": {
+            "source": "task2",
+            "dt_s": reference.dt,
+            "num_steps": reference.num_steps,
+            "duration_s": reference.duration,
+            "u_ref_range_nm": list(full_range),
+            "u_bounds_nm": list(u_bounds),
+            "u_bounds_margins_nm": list(margins),
+            "final_state": reference.x_ref[:, -1].tolist(),
+        },
+        "mpc": {
+            "horizon_steps": horizon,
+            "block_lengths": list(condensed.block_lengths),
+            "terminal": values["terminal"],
+            "condense_time_s": condense_time,
+            "solve_time_median_ms": median_ms,
+            "solve_time_p99_ms": p99_ms,
+            "solve_time_targets_ms": SOLVE_TIME_TARGETS_MS,
+            "scenarios": {name: log.extras["summary"] for name, log in mpc_logs.items()},
+        },
+        "exact_mpc": exact,
+        "failed": failures,
+        "ok": ok,
+        "status": status,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    return TaskResult(
+        name="task4", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
+    )
+
+
+def _simulate_scenarios(reference, values, scenarios, u_bounds, condensed, gains, reporter):
+    """Run every scenario with both controllers; returns (mpc_logs, lqr_logs, failures)."""
     # One diagram per controller, reused by every scenario (bounds, initial state and
     # noise are Context data).
     mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
@@ -527,7 +595,11 @@ def run(
             lqr_logs[name] = simulate_tracking(lqr_diagram, x0, **common)
         except FloatingPointError as error:
             failures[f"LQR {name}"] = str(error)
+    return mpc_logs, lqr_logs, failures
 
+
+def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, horizon):
+    """The tracking, error, solve-time and MPC-vs-LQR figures; returns (files, saturated)."""
     files = []
     for name, log in mpc_logs.items():
         spec = scenarios[name]
@@ -569,7 +641,14 @@ def run(
                 title="Tracking error under input saturation: MPC vs LQR (clipped)",
             )
         )
+    return files, saturated
 
+
+def _write_comparison_table(
+    task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, values, dt, failures
+) -> list[Path]:
+    """comparison.md and comparison.json: one row per scenario and controller."""
+    files = []
     rows = []
     for name, spec in scenarios.items():
         bounds = _scenario_bounds(spec, u_bounds)
@@ -580,7 +659,7 @@ def run(
                         name,
                         controller,
                         logs[name],
-                        reference.dt,
+                        dt,
                         bounds,
                         weights=(values["Q"], values["R"]),
                     )
@@ -590,7 +669,14 @@ def run(
     files.append(
         write_json_atomic(task_dir / "comparison.json", {"rows": rows, "failed": failures})
     )
+    return files
 
+
+def _write_exact_comparison(
+    task_dir, reference, values, scenarios, mpc_logs, gains, horizon, u_bounds, failures, reporter
+):
+    """The exact against the blocked MPC; returns (comparison, exact inputs, files)."""
+    files = []
     start = time.perf_counter()
     exact_inputs = {}
     try:
@@ -609,6 +695,11 @@ def run(
             )
         )
     files.append(write_json_atomic(task_dir / "exact_vs_blocked.json", exact))
+    return exact, exact_inputs, files
+
+
+def _save_runs(task_dir, reference, mpc_logs, lqr_logs, exact_inputs) -> Path:
+    """runs.npz: the reference and every run's states, torques and solve times."""
     runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
     for name, log in mpc_logs.items():
         runs[f"mpc_x_{name}"] = log.x
@@ -619,8 +710,11 @@ def run(
         runs[f"lqr_u_{name}"] = log.u
     for name, torques in exact_inputs.items():
         runs[f"exact_mpc_u_{name}"] = torques[EXACT]
-    files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
+    return save_npz_atomic(task_dir / "runs.npz", **runs)
 
+
+def _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_range) -> list[str]:
+    """What makes the task fail: failed runs, fallbacks, bounds left or not containing u_ref."""
     # Verdict: every run finished, the saturated MPC runs kept the bounds, no fallbacks,
     # and the bounds contain the reference input.
     problems = [f"{name}: {reason}" for name, reason in failures.items()]
@@ -640,7 +734,11 @@ def run(
         problems.append(
             f"u_bounds_nm {list(u_bounds)} do not contain the reference input {full_range}"
         )
-    ok = not problems and bool(mpc_logs)
+    return problems
+
+
+def _key_metric(mpc_logs, saturated, scenarios, exact, values):
+    """(median solve ms, p99 solve ms, the task's key metric line)."""
     all_times = (
         np.concatenate(
             [log.extras["solve_time_s"][log.extras["solved"]] for log in mpc_logs.values()]
@@ -650,7 +748,6 @@ def run(
     )
     median_ms = float(np.median(all_times) * 1e3)
     p99_ms = float(np.percentile(all_times, 99) * 1e3)
-    status = "; ".join(problems) if problems else f"tracked in {len(mpc_logs)} scenarios"
     key_metric = f"solve median {median_ms:.3f} ms, p99 {p99_ms:.3f} ms"
     biggest_saturated = saturated[-1] if saturated else None
     if biggest_saturated is not None:
@@ -667,36 +764,4 @@ def run(
             "max |Δu| "
             f"{max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"
         )
-    summary = {
-        "settings": config,
-        "quick": quick,
-        "params": params.as_dict(),
-        "reference": {
-            "source": "task2",
-            "dt_s": reference.dt,
-            "num_steps": reference.num_steps,
-            "duration_s": reference.duration,
-            "u_ref_range_nm": list(full_range),
-            "u_bounds_nm": list(u_bounds),
-            "u_bounds_margins_nm": list(margins),
-            "final_state": reference.x_ref[:, -1].tolist(),
-        },
-        "mpc": {
-            "horizon_steps": horizon,
-            "block_lengths": list(condensed.block_lengths),
-            "terminal": values["terminal"],
-            "condense_time_s": condense_time,
-            "solve_time_median_ms": median_ms,
-            "solve_time_p99_ms": p99_ms,
-            "solve_time_targets_ms": SOLVE_TIME_TARGETS_MS,
-            "scenarios": {name: log.extras["summary"] for name, log in mpc_logs.items()},
-        },
-        "exact_mpc": exact,
-        "failed": failures,
-        "ok": ok,
-        "status": status,
-    }
-    files.append(write_json_atomic(task_dir / "summary.json", summary))
-    return TaskResult(
-        name="task4", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
-    )
+    return median_ms, p99_ms, key_metric
