@@ -6,9 +6,10 @@ second link then hangs straight down (theta1 + theta2 = 0, the seed's choice) or
 straight up (theta1 + theta2 = pi), and the input is the gravity torque on joint 1.
 
 - `equilibrium(theta1)` gives the seed's equilibrium in closed form.
-- `solve_equilibrium` is the general numerical solver: given theta1 *or* the torque u
-  and a branch ("down" or "up"), it solves G(theta) = [u, 0] by Newton's method and
-  returns an `EquilibriumResult` whose ``status`` says why it failed when it does.
+- `solve_equilibrium` covers both branches: given theta1 *or* the torque u and a
+  branch ("down" or "up"), it returns the solution of G(theta) = [u, 0], also in
+  closed form, as an `EquilibriumResult` whose ``status`` says why there is none
+  when there is none.
 - `linearization_stability` gives the eigenvalues of the discrete linearization.
 """
 
@@ -31,12 +32,17 @@ from flexarm_drake.params import ArmParameters
 BRANCHES = ("down", "up")
 
 
-def _check_angle(value, name: str) -> float:
+def _check_real(value, name: str, unit: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} must be a real number (rad); got {value!r}")
+        raise ValueError(f"{name} must be a real number ({unit}); got {value!r}")
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite; got {value!r}")
     return float(value)
+
+
+def _largest_gravity_torque(p: ArmParameters) -> float:
+    """g1 = g (m1 r1 + m2 l1) [N m], the holding torque at theta1 = pi/2 on both branches."""
+    return p.g * (p.m1 * p.r1 + p.m2 * p.l1)
 
 
 def equilibrium(theta1: float, params: ArmParameters | None = None):
@@ -57,9 +63,9 @@ def equilibrium(theta1: float, params: ArmParameters | None = None):
         The torque holding it, g (m1 r1 + m2 l1) sin(theta1) [N m].
     """
     p = params or ArmParameters()
-    theta1 = _check_angle(theta1, "theta1")
+    theta1 = _check_real(theta1, "theta1", "rad")
     x_eq = np.array([theta1, -theta1, 0.0, 0.0])
-    u_eq = np.array([p.g * (p.m1 * p.r1 + p.m2 * p.l1) * math.sin(theta1)])
+    u_eq = np.array([_largest_gravity_torque(p) * math.sin(theta1)])
     return x_eq, u_eq
 
 
@@ -70,15 +76,16 @@ class EquilibriumResult:
     Attributes
     ----------
     x : numpy.ndarray, shape (4,)
-        The equilibrium state (velocities zero); the last iterate when not converged.
+        The equilibrium state (velocities zero); NaN when no equilibrium exists.
     u : numpy.ndarray, shape (1,)
         The holding torque [N m].
     converged : bool
-        True when the residual is below the tolerance on the requested branch.
+        True when an equilibrium exists and its residual is below the tolerance.
     status : str
         What happened, in words.
     iterations : int
-        Newton iterations used.
+        Always 0: the solution is in closed form (the field is kept from the former
+        Newton solver).
     residual : float
         max |G(theta) - [u, 0]| at the returned point [N m].
     branch : str
@@ -103,11 +110,13 @@ def solve_equilibrium(
     tolerance: float = 1e-12,
     max_iterations: int = 50,
 ) -> EquilibriumResult:
-    """Solve G(theta) = [u, 0] for an equilibrium on the given branch, numerically.
+    """The equilibrium on a branch with a given theta1 or a given torque, in closed form.
 
-    Exactly one of ``theta1`` (then theta2 and u are unknown) and ``torque`` (then
-    theta1 and theta2 are unknown) is given. Newton's method runs on the residual
-    G(theta) - [u, 0] with its analytic Jacobian from an initial guess on the branch.
+    At rest G(theta) = [u, 0] with G = [g1 sin t1 + g2 sin(t1 + t2), g2 sin(t1 + t2)],
+    g1 = g (m1 r1 + m2 l1) and g2 = g m2 r2. The second row gives t1 + t2 = 0 ("down")
+    or pi ("up"), so theta2 = -theta1 or pi - theta1, and the first row then leaves
+    u = g1 sin(theta1). Exactly one of ``theta1`` (then u follows) and ``torque`` (then
+    theta1 = arcsin(u / g1), the solution with |theta1| <= pi/2) is given.
 
     Parameters
     ----------
@@ -120,21 +129,24 @@ def solve_equilibrium(
     params : ArmParameters, optional
         None means set 3.
     tolerance : float
-        Residual tolerance [N m].
+        Residual tolerance [N m]: ``converged`` is True when the residual of the
+        closed-form point, evaluated with `gravity_vector`, is below it.
     max_iterations : int
-        Newton iteration limit.
+        Kept from the former Newton solver so that calls stay valid; it must still be
+        a positive integer but no iteration runs (``iterations`` is always 0).
 
     Returns
     -------
     EquilibriumResult
         ``converged`` False with a ``status`` when no equilibrium exists (a torque
-        beyond what gravity can balance) or Newton did not converge.
+        beyond what gravity can balance, |torque| > g1; then ``x`` is NaN) or when
+        the rounding residual is not below ``tolerance``.
 
     Raises
     ------
     ValueError
-        If not exactly one of theta1, torque is given, or on an unknown branch or
-        non-finite values.
+        If not exactly one of theta1, torque is given, or on an unknown branch,
+        non-finite values or a max_iterations that is not a positive integer.
     """
     p = params or ArmParameters()
     if (theta1 is None) == (torque is None):
@@ -144,104 +156,45 @@ def solve_equilibrium(
     if not (isinstance(max_iterations, int) and max_iterations >= 1):
         raise ValueError(f"max_iterations must be a positive integer; got {max_iterations!r}")
     offset = 0.0 if branch == "down" else math.pi
-    g1 = p.g * (p.m1 * p.r1 + p.m2 * p.l1)
-    g2 = p.g * p.m2 * p.r2
+    g1 = _largest_gravity_torque(p)
 
     if theta1 is not None:
-        theta1 = _check_angle(theta1, "theta1")
-        # Unknowns (theta2, u); initial guess from the branch geometry, perturbed so
-        # that the solver, not the guess, does the work.
-        theta2 = offset - theta1 + 0.3
-        u = 0.0
-        for iteration in range(1, max_iterations + 1):
-            s12 = math.sin(theta1 + theta2)
-            residual = (g1 * math.sin(theta1) + g2 * s12 - u, g2 * s12)
-            # d residual / d (theta2, u) = [[g2 c12, -1], [g2 c12, 0]]
-            c12 = math.cos(theta1 + theta2)
-            if abs(g2 * c12) < 1e-14:
-                return _failed(
-                    theta1,
-                    theta2,
-                    u,
-                    p,
-                    branch,
-                    iteration,
-                    "singular Jacobian (second link horizontal)",
-                )
-            step_theta2 = residual[1] / (g2 * c12)
-            step_u = g2 * c12 * step_theta2 - residual[0]
-            theta2 -= step_theta2
-            u -= step_u
-            if (
-                max(abs(step_theta2), abs(step_u)) < 1e-15
-                or _residual(theta1, theta2, u, p) < tolerance
-            ):
-                break
+        theta1 = _check_real(theta1, "theta1", "rad")
+        u = g1 * math.sin(theta1)
     else:
-        torque = _check_angle(torque, "torque")
-        # On either branch sin(theta1 + theta2) = 0 at the solution, so the torque must
-        # be balanced by the first term alone: |u| <= g (m1 r1 + m2 l1).
-        if abs(torque) > g1:
+        u = _check_real(torque, "torque", "N m")
+        if abs(u) > g1:
             return EquilibriumResult(
                 x=np.full(4, np.nan),
-                u=np.array([torque]),
+                u=np.array([u]),
                 converged=False,
                 status=(
-                    f"no equilibrium: |torque| = {abs(torque):.6g} N m exceeds the largest "
+                    f"no equilibrium: |torque| = {abs(u):.6g} N m exceeds the largest "
                     f"gravity torque g (m1 r1 + m2 l1) = {g1:.6g} N m"
                 ),
                 iterations=0,
                 residual=math.inf,
                 branch=branch,
             )
-        u = torque
-        theta1 = 0.5 * math.asin(torque / g1)  # a guess, refined below
-        theta2 = offset - theta1
-        for iteration in range(1, max_iterations + 1):
-            s1, c1 = math.sin(theta1), math.cos(theta1)
-            s12, c12 = math.sin(theta1 + theta2), math.cos(theta1 + theta2)
-            r1 = g1 * s1 + g2 * s12 - u
-            r2 = g2 * s12
-            # Jacobian wrt (theta1, theta2): [[g1 c1 + g2 c12, g2 c12], [g2 c12, g2 c12]]
-            j11, j12, j22 = g1 * c1 + g2 * c12, g2 * c12, g2 * c12
-            det = j11 * j22 - j12 * j12
-            if abs(det) < 1e-14:
-                return _failed(
-                    theta1,
-                    theta2,
-                    u,
-                    p,
-                    branch,
-                    iteration,
-                    "singular Jacobian (first link horizontal)",
-                )
-            d1 = (j22 * r1 - j12 * r2) / det
-            d2 = (j11 * r2 - j12 * r1) / det
-            theta1 -= d1
-            theta2 -= d2
-            if max(abs(d1), abs(d2)) < 1e-15 or _residual(theta1, theta2, u, p) < tolerance:
-                break
+        theta1 = math.asin(u / g1)
+    theta2 = offset - theta1
 
     residual = _residual(theta1, theta2, u, p)
-    # Wrap theta1 + theta2 to (-pi, pi] to tell the branch the solver landed on.
-    relative = math.remainder(theta1 + theta2, 2.0 * math.pi)
-    on_branch = abs(relative) < 1e-6 if branch == "down" else abs(abs(relative) - math.pi) < 1e-6
-    x = np.array([theta1, theta2, 0.0, 0.0])
-    if residual >= tolerance:
-        status = f"did not converge in {iteration} iterations (residual {residual:.3g} N m)"
-        converged = False
-    elif not on_branch:
-        status = f"converged to the other branch (theta1 + theta2 = {relative:.6g} rad)"
-        converged = False
-    else:
-        status = f"converged in {iteration} iterations (residual {residual:.3g} N m)"
+    if residual < tolerance:
         converged = True
+        status = f"closed form (residual {residual:.3g} N m)"
+    else:
+        converged = False
+        status = (
+            f"closed form residual {residual:.3g} N m is not below the tolerance "
+            f"{tolerance:.3g} N m"
+        )
     return EquilibriumResult(
-        x=x,
+        x=np.array([theta1, theta2, 0.0, 0.0]),
         u=np.array([u]),
         converged=converged,
         status=status,
-        iterations=iteration,
+        iterations=0,
         residual=residual,
         branch=branch,
     )
@@ -250,18 +203,6 @@ def solve_equilibrium(
 def _residual(theta1: float, theta2: float, u: float, p: ArmParameters) -> float:
     gravity = gravity_vector(np.array([theta1, theta2]), p)
     return float(max(abs(gravity[0] - u), abs(gravity[1])))
-
-
-def _failed(theta1, theta2, u, p, branch, iteration, reason) -> EquilibriumResult:
-    return EquilibriumResult(
-        x=np.array([theta1, theta2, 0.0, 0.0]),
-        u=np.array([u]),
-        converged=False,
-        status=reason,
-        iterations=iteration,
-        residual=_residual(theta1, theta2, u, p),
-        branch=branch,
-    )
 
 
 @dataclasses.dataclass(frozen=True)
