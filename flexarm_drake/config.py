@@ -46,6 +46,7 @@ MAX_DRAWS = 10_000_000  # of a robustness campaign (500 by default)
 
 
 def _format(number, integer: bool) -> str:
+    """A limit as messages print it: ``1`` for an integer setting, ``1e-06`` for a float."""
     return str(int(number)) if integer else f"{number:g}"
 
 
@@ -73,6 +74,8 @@ class Setting:
     kind: str
     low: float | None = None
     high: float | None = None
+    # The options by name only: a unit passed by position once landed in low_open.
+    _: dataclasses.KW_ONLY
     low_open: bool = False
     high_open: bool = False
     unit: str = ""
@@ -252,7 +255,9 @@ SCHEMA = {
         "quick_horizon_steps": HORIZON,
         "exact_comparison_levels": _numbers(0.0, 10.0),
         "exact_comparison_window_s": _number(0.0, MAX_DURATION_S, "s", low_open=True),
-        "exact_comparison_move_blocks": Setting("int", 1, MAX_HORIZON_STEPS, "blocks", list=True),
+        "exact_comparison_move_blocks": Setting(
+            "int", 1, MAX_HORIZON_STEPS, unit="blocks", list=True
+        ),
         "blocking_cost_tolerance_percent": _number(0.0, 100.0, "%"),
     },
     "task5": {

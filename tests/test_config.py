@@ -151,3 +151,42 @@ def test_check_value_keeps_good_values_and_prints_integer_limits_as_integers():
         check_value("task3.x0_noise_gain", math.inf)
     with pytest.raises(ValueError, match=r"in \[1, 1000\] iterations; got 0$"):
         check_value("task2.max_iterations", 0)
+
+
+def _message(name, value) -> str:
+    with pytest.raises(ValueError) as error:
+        check_value(name, value)
+    return str(error.value)
+
+
+def test_exact_wording_of_an_integer_and_a_float_limit():
+    # Integer settings print their limits as integers, float settings with %g.
+    assert _message("task6.draws", 0) == (
+        "task6.draws must be an integer in [1, 10000000] draws; got 0"
+    )
+    assert _message("task6.mpc_draws", 2.5) == (
+        "task6.mpc_draws must be an integer in [0, 10000000] draws; got 2.5"
+    )
+    assert _message("task4.exact_comparison_move_blocks", [0]) == (
+        "task4.exact_comparison_move_blocks[0] must be an integer in [1, 2000] blocks; got 0"
+    )
+    assert _message("task1.dt_s", 1.0) == "task1.dt_s must be a number in [1e-06, 0.1] s; got 1.0"
+    assert _message("task5.fps", 0.5) == (
+        "task5.fps must be a number in [1, 256] frames per second; got 0.5"
+    )
+    assert Setting("int", 1.0, unit="steps").describe() == "an integer >= 1 steps"
+    assert Setting("float", 0.5, low_open=True).describe() == "a number > 0.5"
+
+
+def test_no_integer_setting_prints_a_fractional_limit():
+    for table, settings in SCHEMA.items():
+        for key, setting in settings.items():
+            if setting.kind == "int":
+                assert "." not in setting.describe(), f"{table}.{key}: {setting.describe()}"
+
+
+def test_setting_options_are_keyword_only():
+    # A unit given by position used to land in low_open and open the interval.
+    with pytest.raises(TypeError):
+        Setting("int", 1, 10, "blocks")
+    assert check_value("task4.exact_comparison_move_blocks", [1, 400]) == [1, 400]
