@@ -16,9 +16,23 @@ B = dx_next/du. Every function is vectorized over time: a state of shape (4,) or
 (4, TT) with an input of shape (1,) or (1, TT) evaluates all TT steps at once; matrices
 over time come back as (TT, rows, cols) stacks.
 
-The same formulas also run on Drake's scalar types (AutoDiffXd, symbolic Expression):
-`discrete_step_generic` and `state_derivative_generic` are what the Drake plant
-evaluates for those scalars, so the model is written exactly once.
+Where the equations are written:
+
+- `_accelerations` (with `ModelCoefficients`) is the one formulation behind
+  `continuous_dynamics`, `discrete_dynamics`, `rollout` and the ``*_generic`` functions;
+  the latter run it on Drake's scalar types too (AutoDiffXd, symbolic Expression), so
+  `flexarm_drake.plant.FlexibleArm` and the C++ `SymbolicFlexibleArm` evaluate it as well.
+- `_continuous_derivative_and_jacobians` is a separate, hand-differentiated copy
+  behind `discrete_jacobians`; tests/test_dynamics.py checks it against AutoDiffXd
+  through the formulation above and against central differences.
+- `mass_matrix`, `coriolis_vector` and `gravity_vector` write the terms of the seed's
+  equation separately; tests/test_dynamics.py checks that `continuous_dynamics`
+  solves it with them, and tests/test_multibody.py checks them against Drake's
+  MultibodyPlant.
+- `flexarm_drake.newton_kernels` holds numba-compiled copies of the step and of its
+  Jacobian (for complex arguments); tests/test_newton.py checks that its rollout is
+  bit-identical to `rollout` and that its second derivatives match differences of
+  `discrete_jacobians`.
 """
 
 from __future__ import annotations
@@ -37,7 +51,7 @@ DEFAULT_DT = 1e-3
 
 
 # ----------------------------------------------------------------------------------
-# The equations, once, for any scalar type
+# The equations for any scalar type (the shared formulation; see the module docstring)
 # ----------------------------------------------------------------------------------
 
 

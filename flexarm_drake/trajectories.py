@@ -61,7 +61,8 @@ _COMMON_PROBLEM = {
 }
 
 # What determines each trajectory (the seed's values, except the Armijo constant
-# c = 1e-4 instead of 0.5 and the exact Hessian near the optimum; see issue 3).
+# c = 1e-4 instead of 0.5, see `newton.ArmijoSettings`, and the exact Hessian near the
+# optimum, see the README's Design choices).
 PROBLEM_DEFAULTS = {
     "task1": {
         "theta1_knots_deg": list(references.TASK1_THETA1_DEG),

@@ -1,4 +1,4 @@
-"""Tests of the MPC tracking diagram by its outputs (issue 5, "Done when")."""
+"""Tests of the MPC tracking diagram by its outputs."""
 
 from __future__ import annotations
 

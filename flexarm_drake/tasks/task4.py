@@ -108,7 +108,8 @@ DEFAULT_SETTINGS = {
 
 # A sample counts as "at the bound" within this distance of it [N m].
 AT_BOUND_TOLERANCE = 1e-6
-# Per-solve targets of the issue (benchmark figures; drawn on the histogram) [ms].
+# Per-solve time targets [ms] of benchmarks/bench_mpc.py (README, Benchmarks), drawn
+# on the histogram.
 SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
 # Span of the torque plot of the saturated transient [s].
 TRANSIENT_WINDOW_S = 0.5
