@@ -23,12 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from flexarm_drake.campaign import EngineSettings
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks import task6
-from flexarm_drake.tasks.campaign_engine import partial_path, run_campaign
-from flexarm_drake.tracking import as_tracking_reference
-from flexarm_drake.trajectories import load_or_compute
+from flexarm_drake.control.tracking_problem import as_tracking_reference
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.campaign import EngineSettings
+from flexarm_drake.study.tasks import task6
+from flexarm_drake.study.tasks.campaign_engine import partial_path, run_campaign
+from flexarm_drake.study.trajectories import load_or_compute
 
 TARGET_WALL_S = 200.0
 TARGET_SPEEDUP = 1.8

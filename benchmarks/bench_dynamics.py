@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from flexarm_drake.dynamics import discrete_dynamics, discrete_jacobians
+from flexarm_drake.model.dynamics import discrete_dynamics, discrete_jacobians
 
 STEPS = 26_000
 REPEATS = 30

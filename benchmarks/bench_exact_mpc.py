@@ -1,7 +1,8 @@
 """Time and size the exact (unblocked) MPC against the blocked one (issue 13).
 
 Setting: the Task 2 trajectory (computed or reused under ``--out``; the equilibrium
-transition of `flexarm_drake.tracking` when that fails), 400-step horizon, Q = diag(16,
+transition of `flexarm_drake.control.tracking_problem` when that fails), 400-step horizon, Q =
+diag(16,
 16, 6, 6), R = 1e-4, TVLQR terminal weight, bounds [-30, 60] N m, the saturated 0.4
 initial perturbation of Task 4.
 
@@ -12,7 +13,7 @@ Printed:
   the blocked closed loop, beside the blocked condensed QP (`MpcController`, OSQP,
   16 blocks) at the same states: medians and p99 over the samples, Clarabel
   iterations;
-- the closed-loop window of each (`diagrams.mpc_tracking.simulate_mpc_window`): wall
+- the closed-loop window of each (`flexarm_drake.diagrams.mpc_tracking.simulate_mpc_window`): wall
   time, number of Clarabel solves (the rest certified unconstrained);
 - memory: the exact program and its data along the reference against the condensed
   precompute (TT nb^2 Hessians), and what an unblocked condensed precompute would need.
@@ -27,13 +28,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+from flexarm_drake.diagrams import mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
 
-from diagrams import mpc_tracking
-from diagrams.tracking import perturbed_initial_state
-from flexarm_drake.mpc import MpcController, condense_tracking_qp
-from flexarm_drake.mpc_exact import ExactTrackingQp
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tracking import as_tracking_reference, equilibrium_transition_reference
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.control.tracking_problem import (
+    as_tracking_reference,
+    equilibrium_transition_reference,
+)
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.mpc import MpcController
+from flexarm_drake.systems.mpc_exact import ExactTrackingQp
 
 HORIZON = 400
 U_BOUNDS = (-30.0, 60.0)
@@ -44,7 +49,7 @@ GAIN = 2.0
 
 def load_reference(out_dir: Path):
     try:
-        from flexarm_drake.trajectories import load_or_compute
+        from flexarm_drake.study.trajectories import load_or_compute
 
         stored = load_or_compute("task2", out_dir, params=ArmParameters())
         return as_tracking_reference(stored), "Task 2 trajectory"

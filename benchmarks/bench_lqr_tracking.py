@@ -14,12 +14,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from flexarm_drake.diagrams import lqr_tracking
+from flexarm_drake.diagrams.tracking import simulate_tracking
 
-from diagrams import lqr_tracking
-from diagrams.tracking import simulate_tracking
-from flexarm_drake.noise import initial_state_perturbation
-from flexarm_drake.plant import FlexibleArm
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.systems.noise import initial_state_perturbation
+from flexarm_drake.systems.plant import FlexibleArm
 
 REPEATS = 5
 TARGET_S = 1.0

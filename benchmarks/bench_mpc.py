@@ -3,7 +3,8 @@
 Setting: 1 kHz control, 400-step horizon (16 geometric move blocks), Q = diag(16, 16,
 6, 6), R = 1e-4, terminal weight the TVLQR cost-to-go; the Task 2 trajectory as
 reference (computed or reused under the given output folder), or the exact
-equilibrium transition of `flexarm_drake.tracking` when that fails. Runs: the bigger
+equilibrium transition of `flexarm_drake.control.tracking_problem` when that fails. Runs: the
+bigger
 initial disturbance (0.4) without and with the Task 4 bounds [-30, 60] N m.
 
 Targets: the 26 s run (26,000 solves) in at most 26 s wall; per-solve median <= 0.5 ms,
@@ -21,11 +22,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from flexarm_drake.diagrams import mpc_tracking
 
-from diagrams import mpc_tracking
-from flexarm_drake.mpc import condense_tracking_qp
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tracking import as_tracking_reference, equilibrium_transition_reference
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.control.tracking_problem import (
+    as_tracking_reference,
+    equilibrium_transition_reference,
+)
+from flexarm_drake.model.params import ArmParameters
 
 HORIZON = 400
 U_BOUNDS = (-30.0, 60.0)
@@ -34,7 +38,7 @@ LEVEL = 0.4
 
 def load_reference(out_dir: Path):
     try:
-        from flexarm_drake.trajectories import load_or_compute
+        from flexarm_drake.study.trajectories import load_or_compute
 
         stored = load_or_compute("task2", out_dir, params=ArmParameters())
         return as_tracking_reference(stored), "Task 2 trajectory"

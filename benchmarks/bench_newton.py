@@ -25,9 +25,9 @@ import time
 
 def _child(repeats: int) -> None:
     start = time.perf_counter()
-    from flexarm_drake import newton
-    from flexarm_drake.params import ArmParameters
-    from flexarm_drake.trajectories import build_problem, problem_settings
+    from flexarm_drake.control import newton
+    from flexarm_drake.model.params import ArmParameters
+    from flexarm_drake.study.trajectories import build_problem, problem_settings
 
     import_time = time.perf_counter() - start
     report = {"import_s": import_time, "tasks": {}}

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 from bench_mpc import load_reference  # this folder is on sys.path when run as a script
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 
-from diagrams import lqr_tracking, mpc_tracking
-from diagrams.tracking import perturbed_initial_state, simulate_tracking
-from flexarm_drake.mpc import condense_tracking_qp
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
 
 LEVEL = 0.4
 NOISE = 0.002

@@ -38,7 +38,15 @@ def main() -> int:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
         out = args.keep or Path(scratch) / "outputs"
-        command = [sys.executable, "-m", "flexarm_drake.cli", "run", "all", "--out", str(out)]
+        command = [
+            sys.executable,
+            "-m",
+            "flexarm_drake.study.cli",
+            "run",
+            "all",
+            "--out",
+            str(out),
+        ]
         if args.quick:
             command.append("--quick")
         start = time.perf_counter()

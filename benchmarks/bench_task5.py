@@ -10,7 +10,8 @@ neither side pays for it.
 Parts (seconds summed over both runs, LQR and MPC), timed in the child by wrapping
 the functions that do them, so that the same names serve both trees:
 
-- simulation: ``diagrams.lqr_tracking.run`` and ``diagrams.mpc_tracking.run``
+- simulation: ``flexarm_drake.diagrams.lqr_tracking.run`` and
+``flexarm_drake.diagrams.mpc_tracking.run``
   (not Task 5's own work; issue 13 speeds them up elsewhere);
 - recording: posing and publishing every frame into Meshcat (the rest of
   ``record_animation`` once the page and its writing are taken out);
@@ -53,14 +54,39 @@ PARTS = ("simulation", "recording", "html", "gif", "still", "task", "process")
 # Per part, candidate (module, attribute path) pairs: the first that exists is timed
 # (the baseline lacks the new functions, which in turn use some of the old names).
 WRAPPED = (
-    ("simulation", (("diagrams.lqr_tracking", "run"),)),
-    ("simulation", (("diagrams.mpc_tracking", "run"),)),
-    ("recording", (("diagrams.animation", "record_animation"),)),
+    (
+        "simulation",
+        (
+            ("flexarm_drake.diagrams.lqr_tracking", "run"),
+            ("diagrams.lqr_tracking", "run"),
+        ),
+    ),
+    (
+        "simulation",
+        (
+            ("flexarm_drake.diagrams.mpc_tracking", "run"),
+            ("diagrams.mpc_tracking", "run"),
+        ),
+    ),
+    (
+        "recording",
+        (
+            ("flexarm_drake.diagrams.animation", "record_animation"),
+            ("diagrams.animation", "record_animation"),
+        ),
+    ),
     ("html", (("pydrake.geometry", "Meshcat.StaticHtml"),)),
-    ("html", (("diagrams.animation", "write_text_atomic"),)),
+    (
+        "html",
+        (
+            ("flexarm_drake.diagrams.animation", "write_text_atomic"),
+            ("diagrams.animation", "write_text_atomic"),
+        ),
+    ),
     (
         "gif",
         (
+            ("flexarm_drake.diagrams.animation", "write_preview_gif"),
             ("diagrams.animation", "write_preview_gif"),
             ("matplotlib.animation", "FuncAnimation.save"),
         ),
@@ -68,7 +94,9 @@ WRAPPED = (
     (
         "still",
         (
+            ("flexarm_drake.diagrams.animation", "write_preview_still"),
             ("diagrams.animation", "write_preview_still"),
+            ("flexarm_drake.diagrams.animation", "save_figure_atomic"),
             ("diagrams.animation", "save_figure_atomic"),
         ),
     ),
@@ -94,15 +122,22 @@ def _child(out_dir: Path) -> None:
     totals = defaultdict(float)
     for part, candidates in WRAPPED:
         for module_name, attribute in candidates:
-            owner = importlib.import_module(module_name)
+            try:  # the layered package's name first, then a flat baseline's
+                owner = importlib.import_module(module_name)
+            except ModuleNotFoundError:
+                continue
             *path, name = attribute.split(".")
             for step in path:
                 owner = getattr(owner, step)
             if hasattr(owner, name):
                 _wrap(totals, part, owner, name)
                 break
-    from flexarm_drake.params import ArmParameters
-    from flexarm_drake.tasks import task5
+    try:
+        from flexarm_drake.model.params import ArmParameters
+        from flexarm_drake.study.tasks import task5
+    except ImportError:  # a baseline from before the layered package
+        from flexarm_drake.params import ArmParameters
+        from flexarm_drake.tasks import task5
 
     _wrap(totals, "task", task5, "run")
     result = task5.run(out_dir, params=ArmParameters())
@@ -150,9 +185,9 @@ def _extract(commit: str, destination: Path) -> Path:
 
 
 def _prepare_trajectory(cache: Path) -> None:
-    from flexarm_drake.params import ArmParameters
-    from flexarm_drake.progress import silent
-    from flexarm_drake.tasks.common import load_tracked_trajectory
+    from flexarm_drake.model.params import ArmParameters
+    from flexarm_drake.study.progress import silent
+    from flexarm_drake.study.tasks.common import load_tracked_trajectory
 
     load_tracked_trajectory(
         cache, params=ArmParameters(), trajectory_settings=None, reporter=silent()

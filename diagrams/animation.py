@@ -13,7 +13,8 @@ one visualizer publish per frame.
 
 `record_tracking_run` records instead while a tracking diagram simulates: the arm in
 Meshcat is posed from the simulated FlexibleArm's "state" output, the ghost from the
-diagram's reference source (`diagrams.tracking.build_tracking_diagram` with a Meshcat);
+diagram's reference source (`flexarm_drake.diagrams.tracking.build_tracking_diagram` with a
+Meshcat);
 `animate_tracking_run` adds the preview. (Task 5 uses `animate_log`: see the caveat in
 `record_tracking_run`.)
 
@@ -42,10 +43,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.io import save_figure_atomic, write_bytes_atomic, write_text_atomic
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tracking import as_tracking_reference
-from flexarm_drake.visualization import (
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.visualization import (
     MeshcatUnavailableError,
     add_arm_visualization,
     draw_tip_path,
@@ -621,7 +622,7 @@ def record_tracking_run(
 
     The arm in Meshcat is posed from the simulated FlexibleArm's "state" output and the
     ghost from the reference source of the same diagram (see
-    `diagrams.tracking.build_tracking_diagram`); Meshcat records every publish.
+    `flexarm_drake.diagrams.tracking.build_tracking_diagram`); Meshcat records every publish.
 
     Caveat: pydrake never frees a Diagram that holds Python-implemented systems (the
     plant and the controllers here; drake#22515, still seen with Drake 1.51), so the
@@ -632,7 +633,7 @@ def record_tracking_run(
     Parameters
     ----------
     run : callable
-        `diagrams.lqr_tracking.run` or `diagrams.mpc_tracking.run`.
+        `flexarm_drake.diagrams.lqr_tracking.run` or `flexarm_drake.diagrams.mpc_tracking.run`.
     reference
         The reference to track (anything `as_tracking_reference` accepts).
     html_path : path

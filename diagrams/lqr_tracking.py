@@ -1,11 +1,11 @@
 """Task 3: time-varying LQR tracking of a reference trajectory, as a Drake diagram.
 
 `build_lqr_tracking_diagram` computes the TVLQR gains along the reference
-(`flexarm_drake.lqr.tvlqr_gains`) and wires a `TimeVaryingLqrController` into the
-shared tracking diagram (`diagrams.tracking`): reference sources, the FlexibleArm,
+(`flexarm_drake.control.lqr.tvlqr_gains`) and wires a `TimeVaryingLqrController` into the
+shared tracking diagram (`flexarm_drake.diagrams.tracking`): reference sources, the FlexibleArm,
 the measurement noise, the controller (its torque clipped to the input bounds of its
 Context), and the loggers. Build it once and run it with
-`diagrams.tracking.simulate_tracking` for every scenario; `run` is the one-run
+`flexarm_drake.diagrams.tracking.simulate_tracking` for every scenario; `run` is the one-run
 shortcut: it builds the diagram and simulates it under the seed's disturbances
 (initial-state perturbation, sensor noise), returning a `TrackingLog`.
 """
@@ -14,18 +14,19 @@ from __future__ import annotations
 
 import dataclasses
 
-from diagrams.tracking import (
+from flexarm_drake.diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
     perturbed_initial_state,
     simulate_tracking,
 )
-from flexarm_drake.controllers import AffineTvlqrController, TimeVaryingLqrController
-from flexarm_drake.lqr import tvlqr_gains
-from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
-from flexarm_drake.plant import FlexibleArm
-from flexarm_drake.tracking import TrackingLog, as_tracking_reference
+
+from flexarm_drake.control.lqr import tvlqr_gains
+from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
+from flexarm_drake.systems.controllers import AffineTvlqrController, TimeVaryingLqrController
+from flexarm_drake.systems.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
+from flexarm_drake.systems.plant import FlexibleArm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +77,7 @@ def build_lqr_tracking_diagram(
     u_bounds : (float, float), optional
         The controller's default torque limits [N m] (a run may set others).
     plant, meshcat, visualization_period
-        As for `diagrams.tracking.build_tracking_diagram`.
+        As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
 
     Returns
     -------
@@ -134,7 +135,7 @@ def run(
     measurement_noise : float
         Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
     seed : int
-        Seed of both random streams (see `flexarm_drake.noise`).
+        Seed of both random streams (see `flexarm_drake.systems.noise`).
     plant : FlexibleArm, optional
         A fresh plant overriding the model (time_step=0 for a continuous plant); None
         simulates the reference's own discrete model.
@@ -152,7 +153,7 @@ def run(
         Called with the simulated time every simulated second (for progress bars).
     meshcat, visualization_period
         Show and record the run in Meshcat, as for
-        `diagrams.tracking.build_tracking_diagram` (None: no visualization).
+        `flexarm_drake.diagrams.tracking.build_tracking_diagram` (None: no visualization).
 
     Returns
     -------

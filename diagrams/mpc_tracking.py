@@ -1,8 +1,8 @@
 """Task 4: MPC tracking of a reference trajectory, as a Drake diagram.
 
 `build_mpc_tracking_diagram` wires an `MpcController` (condensed LTV QP solved by OSQP
-through Drake's MathematicalProgram, see `flexarm_drake.mpc`) into the shared tracking
-diagram (`diagrams.tracking`): reference sources, the FlexibleArm, the measurement
+through Drake's MathematicalProgram, see `flexarm_drake.systems.mpc`) into the shared tracking
+diagram (`flexarm_drake.diagrams.tracking`): reference sources, the FlexibleArm, the measurement
 noise, the controller and the loggers. The input bounds (a parameter of the controller's
 Context) are constraints of the QP: the torque the plant receives is the controller's
 own output, projected onto the bounds, and the records show by how much OSQP missed
@@ -13,7 +13,7 @@ Build the diagram once and run it with `simulate_mpc_tracking` for every scenari
 `run` is the one-run shortcut under the seed's disturbances.
 
 `build_exact_mpc_tracking_diagram` wires the exact, unblocked MPC
-(`flexarm_drake.mpc_exact.ExactMpcController`, the sparse QP solved by Clarabel) into
+(`flexarm_drake.systems.mpc_exact.ExactMpcController`, the sparse QP solved by Clarabel) into
 the same diagram; its records have the same layout. Exact solves cost milliseconds, so
 `simulate_mpc_window` runs a diagram over the first samples of its reference only (the
 controller still sees the whole reference, so the law is the one of the full run).
@@ -25,9 +25,7 @@ import dataclasses
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-
-from diagrams.tracking import (
+from flexarm_drake.diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
@@ -36,16 +34,14 @@ from diagrams.tracking import (
     simulate_tracking,
     validate_run_conditions,
 )
-from flexarm_drake.dynamics import NUM_STATES
-from flexarm_drake.mpc import (
-    DEFAULT_HORIZON,
-    CondensedTrackingQp,
-    MpcController,
-    records_from_log,
-)
-from flexarm_drake.mpc_exact import ExactMpcController, ExactTrackingQp
-from flexarm_drake.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
-from flexarm_drake.tracking import TrackingLog, as_tracking_reference
+from pydrake.systems.analysis import Simulator
+
+from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON, CondensedTrackingQp
+from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
+from flexarm_drake.model.dynamics import NUM_STATES
+from flexarm_drake.systems.mpc import MpcController, records_from_log
+from flexarm_drake.systems.mpc_exact import ExactMpcController, ExactTrackingQp
+from flexarm_drake.systems.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 
 
 def build_mpc_tracking_diagram(
@@ -72,10 +68,10 @@ def build_mpc_tracking_diagram(
     reference : TrackingReference or anything `as_tracking_reference` accepts
     horizon, Q, R, terminal, move_blocks, u_bounds, x_bounds, control_period,
     condensed, solver_options
-        As for `flexarm_drake.mpc.MpcController` (``condensed`` reuses precomputed QP
+        As for `flexarm_drake.systems.mpc.MpcController` (``condensed`` reuses precomputed QP
         data across scenarios; it must belong to ``reference``).
     plant, meshcat, visualization_period
-        As for `diagrams.tracking.build_tracking_diagram`.
+        As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
 
     Returns
     -------
@@ -133,10 +129,10 @@ def build_exact_mpc_tracking_diagram(
     reference : TrackingReference or anything `as_tracking_reference` accepts
     horizon, u_bounds, x_bounds, Q, R, terminal, control_period, qp, solver_options,
     unconstrained_first
-        As for `flexarm_drake.mpc_exact.ExactMpcController` (``qp`` reuses a built
+        As for `flexarm_drake.systems.mpc_exact.ExactMpcController` (``qp`` reuses a built
         problem; it must belong to ``reference``).
     plant
-        As for `diagrams.tracking.build_tracking_diagram`.
+        As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
 
     Returns
     -------
@@ -178,7 +174,7 @@ class WindowLog:
     ----------
     t : numpy.ndarray, shape (K,)
     x, u, x_ref, u_ref : numpy.ndarray, shapes (4, K), (1, K), (4, K), (1, K)
-        As in `flexarm_drake.tracking.TrackingLog`, for samples k = 0 .. K - 1.
+        As in `flexarm_drake.control.tracking_problem.TrackingLog`, for samples k = 0 .. K - 1.
     records : MpcSolveRecords
         The controller's solve records of those samples.
     wall_time_s : float
@@ -207,7 +203,7 @@ def simulate_mpc_window(tracking: TrackingDiagram, x0, num_samples: int, **condi
         K, 1 <= K <= TT: samples k = 0 .. K - 1 are simulated and returned.
     **conditions
         ``measurement_noise``, ``noise_seed``, ``plant_params``, ``u_bounds`` as for
-        `diagrams.tracking.set_run_conditions`.
+        `flexarm_drake.diagrams.tracking.set_run_conditions`.
 
     Returns
     -------
@@ -261,7 +257,8 @@ def mpc_run_log(log: TrackingLog) -> TrackingLog:
 
 
 def simulate_mpc_tracking(tracking: TrackingDiagram, x0, **conditions) -> TrackingLog:
-    """`diagrams.tracking.simulate_tracking` of an MPC diagram, records in ``extras``."""
+    """`flexarm_drake.diagrams.tracking.simulate_tracking` of an MPC diagram, records in
+    ``extras``."""
     return mpc_run_log(simulate_tracking(tracking, x0, **conditions))
 
 
@@ -300,9 +297,9 @@ def run(
         Torque limits [N m], constraints of the QP.
     x0_noise_level, measurement_noise, seed, plant, plant_params, x0_noise_gain,
     on_progress, meshcat, visualization_period
-        As for `diagrams.lqr_tracking.run`.
+        As for `flexarm_drake.diagrams.lqr_tracking.run`.
     Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
-        As for `flexarm_drake.mpc.MpcController` (None weights: the seed's MPC weights
+        As for `flexarm_drake.systems.mpc.MpcController` (None weights: the seed's MPC weights
         Q = diag(16, 16, 6, 6), R = 1e-4).
 
     Returns

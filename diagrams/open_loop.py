@@ -12,8 +12,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.plant import FlexibleArm
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.plant import FlexibleArm
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,7 +15,7 @@ solve records), all sampled at the reference's t_k = k dt.
 Per step, the default diagram runs no Python but the controller's: the plant is
 `SymbolicFlexibleArm` (the model's own equations in Drake's C++ expression
 evaluator), the noise Drake's `RandomSource`, the TVLQR law Drake's
-`TrajectoryAffineSystem` (`flexarm_drake.controllers.AffineTvlqrController`). The
+`TrajectoryAffineSystem` (`flexarm_drake.systems.controllers.AffineTvlqrController`). The
 Python `FlexibleArm` may be passed as the plant (Runge-Kutta, continuous time, or
 for comparison); the two give the same run to rounding.
 
@@ -50,8 +50,10 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from flexarm_drake.dynamics import NUM_INPUTS, NUM_STATES
-from flexarm_drake.noise import (
+from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference, tracking_metrics
+from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.noise import (
     DEFAULT_PERTURBATION_GAIN,
     DEFAULT_SEED,
     GaussianMeasurementNoise,
@@ -59,11 +61,9 @@ from flexarm_drake.noise import (
     initial_state_perturbation,
     measurement_noise_scale,
 )
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.plant import FlexibleArm, SymbolicFlexibleArm
-from flexarm_drake.signals import centered_hold_trajectory, check_input_bounds
-from flexarm_drake.tracking import TrackingLog, TrackingReference, tracking_metrics
-from flexarm_drake.visualization import ArmVisualization, add_arm_visualization
+from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
+from flexarm_drake.systems.signals import centered_hold_trajectory, check_input_bounds
+from flexarm_drake.systems.visualization import ArmVisualization, add_arm_visualization
 
 # Integrator of a continuous plant: error-controlled third-order Runge-Kutta. Its steps
 # are cut at every control sample (1 ms) anyway; the accuracy keeps the error of the
@@ -296,7 +296,7 @@ def set_run_conditions(
         Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
     noise_seed : int
         Seed of the noise stream (Drake's `RandomSource`, see
-        `flexarm_drake.noise.GaussianMeasurementNoise`), in [0, 2**32).
+        `flexarm_drake.systems.noise.GaussianMeasurementNoise`), in [0, 2**32).
     plant_params : ArmParameters, optional
         The simulated plant's parameters (the controllers keep their nominal model);
         None means the plant's construction-time parameters.

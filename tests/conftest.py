@@ -4,7 +4,7 @@ import hashlib
 
 import pytest
 
-from flexarm_drake.cli import main
+from flexarm_drake.study.cli import main
 
 
 def snapshot(folder):

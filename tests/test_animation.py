@@ -9,9 +9,7 @@ import types
 import msgpack
 import numpy as np
 import pytest
-from PIL import Image
-
-from diagrams.animation import (
+from flexarm_drake.diagrams.animation import (
     GIF_SIZE_PX,
     animate_log,
     expected_frame_count,
@@ -20,9 +18,11 @@ from diagrams.animation import (
     record_animation,
     write_preview_gif,
 )
-from flexarm_drake.dynamics import rollout
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.visualization import (
+from PIL import Image
+
+from flexarm_drake.model.dynamics import rollout
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.visualization import (
     GHOST_NAME,
     MeshcatUnavailableError,
     link_poses,
@@ -177,10 +177,9 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     import matplotlib
 
     matplotlib.use("Agg")
+    from flexarm_drake.diagrams.animation import _render_gif_frames
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from diagrams.animation import _render_gif_frames
 
     params = ArmParameters()
     times = preview_frame_times(short_log.t, 10.0, 2.0)
@@ -245,9 +244,10 @@ def test_bad_logs_are_rejected(short_log, tmp_path):
 
 @pytest.fixture(scope="module")
 def live_recording(tmp_path_factory):
-    from diagrams import lqr_tracking
-    from diagrams.animation import record_tracking_run
-    from flexarm_drake.tracking import equilibrium_transition_reference
+    from flexarm_drake.diagrams import lqr_tracking
+    from flexarm_drake.diagrams.animation import record_tracking_run
+
+    from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 
     reference = equilibrium_transition_reference(duration=3.0, rest_before=0.5, rest_after=0.5)
     path = tmp_path_factory.mktemp("live") / "lqr.html"
@@ -280,8 +280,8 @@ def test_live_recording_poses_the_arm_from_the_simulated_plant(live_recording):
 
 
 def test_live_recording_rejects_a_frame_rate_that_would_lose_frames(short_log, tmp_path):
-    from diagrams import lqr_tracking
-    from diagrams.animation import record_tracking_run
+    from flexarm_drake.diagrams import lqr_tracking
+    from flexarm_drake.diagrams.animation import record_tracking_run
 
     with pytest.raises(ValueError, match="power of two"):
         record_tracking_run(lqr_tracking.run, short_log, html_path=tmp_path / "a.html", fps=50.0)

@@ -16,9 +16,9 @@ import types
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams.animation import record_animation
 
-from diagrams.animation import record_animation
-from flexarm_drake.dynamics import rollout
+from flexarm_drake.model.dynamics import rollout
 
 CHROMIUM_FLAGS = [
     "--headless",

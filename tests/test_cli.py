@@ -7,8 +7,8 @@ import re
 import pytest
 from conftest import snapshot
 
-from flexarm_drake.cli import main
-from flexarm_drake.tasks import TASKS
+from flexarm_drake.study.cli import main
+from flexarm_drake.study.tasks import TASKS
 
 EXPECTED_FILES = [
     "report.html",

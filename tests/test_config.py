@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from flexarm_drake.cli import main
-from flexarm_drake.config import (
+from flexarm_drake.study.cli import main
+from flexarm_drake.study.config import (
     MAX_TIME_STEPS,
     SCHEMA,
     Setting,
@@ -37,7 +37,7 @@ def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
 
 
 def test_shipped_file_round_trips_through_to_toml():
-    from flexarm_drake.config import tomllib
+    from flexarm_drake.study.config import tomllib
 
     assert tomllib.loads(to_toml(shipped_defaults())) == shipped_defaults()
 

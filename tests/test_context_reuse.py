@@ -8,6 +8,15 @@ import math
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+from flexarm_drake.diagrams.tracking import (
+    NO_BOUNDS,
+    perturbed_initial_state,
+    read_tracking_log,
+    set_run_conditions,
+    simulate_tracking,
+    validate_run_conditions,
+)
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import (
     FiniteHorizonLinearQuadraticRegulator,
@@ -16,20 +25,11 @@ from pydrake.systems.controllers import (
 from pydrake.systems.primitives import Linearize
 from pydrake.trajectories import PiecewisePolynomial
 
-from diagrams import lqr_tracking, mpc_tracking
-from diagrams.tracking import (
-    NO_BOUNDS,
-    perturbed_initial_state,
-    read_tracking_log,
-    set_run_conditions,
-    simulate_tracking,
-    validate_run_conditions,
-)
-from flexarm_drake.dynamics import ModelCoefficients, discrete_jacobians
-from flexarm_drake.mpc import RECORD_FIELDS, records_from_log
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.plant import FlexibleArm
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.model.dynamics import ModelCoefficients, discrete_jacobians
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.mpc import RECORD_FIELDS, records_from_log
+from flexarm_drake.systems.plant import FlexibleArm
 
 HORIZON = 20
 OSQP_PRIMAL_INFEASIBLE = 3

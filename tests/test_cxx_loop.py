@@ -12,24 +12,24 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
-
-from diagrams import lqr_tracking, mpc_tracking
-from diagrams.tracking import (
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+from flexarm_drake.diagrams.tracking import (
     build_tracking_diagram,
     perturbed_initial_state,
     set_run_conditions,
     simulate_tracking,
     validate_run_conditions,
 )
-from flexarm_drake.controllers import AffineTvlqrController, TimeVaryingLqrController
-from flexarm_drake.dynamics import discrete_dynamics, model_coefficients
-from flexarm_drake.noise import GaussianMeasurementNoise
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.plant import FlexibleArm, SymbolicFlexibleArm
-from flexarm_drake.tracking import equilibrium_transition_reference
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.model.dynamics import discrete_dynamics, model_coefficients
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.controllers import AffineTvlqrController, TimeVaryingLqrController
+from flexarm_drake.systems.noise import GaussianMeasurementNoise
+from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import pydrake.math as drake_math
 import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-from flexarm_drake.dynamics import (
+from flexarm_drake.model.dynamics import (
     METHODS,
     continuous_dynamics,
     coriolis_vector,
@@ -17,7 +17,7 @@ from flexarm_drake.dynamics import (
     mass_matrix,
     rollout,
 )
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.model.params import ArmParameters
 
 PARAMETER_SETS = [ArmParameters.from_set(n) for n in (1, 2, 3)]
 

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from flexarm_drake.dynamics import continuous_dynamics, gravity_vector
-from flexarm_drake.equilibria import (
+from flexarm_drake.model.dynamics import continuous_dynamics, gravity_vector
+from flexarm_drake.model.equilibria import (
     equilibrium,
     linearization_stability,
     solve_equilibrium,
 )
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.model.params import ArmParameters
 
 
 @pytest.mark.parametrize("degrees", [-60.0, -30.0, 0.0, 45.0, 60.0, 90.0])

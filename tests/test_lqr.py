@@ -13,8 +13,7 @@ from pydrake.systems.controllers import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from flexarm_drake.dynamics import discrete_jacobians
-from flexarm_drake.lqr import (
+from flexarm_drake.control.lqr import (
     check_input_weight,
     check_state_weight,
     default_input_weight,
@@ -23,8 +22,9 @@ from flexarm_drake.lqr import (
     terminal_weight_from_dare,
     tvlqr_gains,
 )
-from flexarm_drake.plant import FlexibleArm
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.model.dynamics import discrete_jacobians
+from flexarm_drake.systems.plant import FlexibleArm
 
 QT_EXPLICIT = np.diag([120.0, 80.0, 9.0, 4.0])
 

@@ -10,18 +10,16 @@ import numpy as np
 import pytest
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
-from flexarm_drake.dynamics import discrete_jacobians
-from flexarm_drake.mpc import (
-    RECORD_FIELDS,
-    UNCONSTRAINED_OPTIMUM,
-    MpcController,
+from flexarm_drake.control.mpc_qp import (
     check_move_blocks,
     condense_tracking_qp,
     default_input_weight,
     default_state_weight,
     geometric_move_blocks,
 )
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.model.dynamics import discrete_jacobians
+from flexarm_drake.systems.mpc import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM, MpcController
 
 OSQP_PRIMAL_INFEASIBLE = 3
 

@@ -8,21 +8,25 @@ import math
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams import mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
 
-from diagrams import mpc_tracking
-from diagrams.tracking import perturbed_initial_state
-from flexarm_drake.dynamics import discrete_jacobians
-from flexarm_drake.lqr import tvlqr_gains
-from flexarm_drake.mpc import MpcController, condense_tracking_qp, records_from_log
-from flexarm_drake.mpc_exact import (
+from flexarm_drake.control.lqr import tvlqr_gains
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.model.dynamics import discrete_jacobians
+from flexarm_drake.study.progress import silent
+from flexarm_drake.study.tasks.exact_comparison import (
+    compare_exact_and_blocked,
+    quadratic_tracking_cost,
+)
+from flexarm_drake.systems.mpc import MpcController, records_from_log
+from flexarm_drake.systems.mpc_exact import (
     STATUS_CODES,
     STATUS_UNCONSTRAINED,
     ExactMpcController,
     ExactTrackingQp,
 )
-from flexarm_drake.progress import silent
-from flexarm_drake.tasks.exact_comparison import compare_exact_and_blocked, quadratic_tracking_cost
-from flexarm_drake.tracking import equilibrium_transition_reference
 
 HORIZON = 24
 U_BOUNDS = (-45.0, 45.0)

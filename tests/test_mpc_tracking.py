@@ -6,15 +6,15 @@ import math
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
-from diagrams import lqr_tracking, mpc_tracking
-from flexarm_drake.mpc import (
-    UNCONSTRAINED_OPTIMUM,
+from flexarm_drake.control.mpc_qp import (
     condense_tracking_qp,
     default_input_weight,
     default_state_weight,
 )
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.systems.mpc import UNCONSTRAINED_OPTIMUM
 
 # Input bounds of these tests: the reference input (within +-38.3 N m) with a 10 N m
 # margin; the disturbed transients ask for several hundred N m.

@@ -4,15 +4,15 @@ agrees with the hand-written equations for every parameter set."""
 import numpy as np
 import pytest
 
-from flexarm_drake.dynamics import (
+from flexarm_drake.model.dynamics import (
     continuous_dynamics,
     coriolis_vector,
     friction_matrix,
     gravity_vector,
     mass_matrix,
 )
-from flexarm_drake.multibody import arm_urdf, build_multibody_plant
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.model.multibody import arm_urdf, build_multibody_plant
+from flexarm_drake.model.params import ArmParameters
 
 
 @pytest.mark.parametrize("n", [1, 2, 3])

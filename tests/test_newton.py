@@ -4,7 +4,7 @@
   problem solved by IPOPT through Drake's MathematicalProgram (dynamics as
   constraints).
 - The adjoint gradient equals central finite differences of J(u).
-- The compiled rollout is bit-identical to `flexarm_drake.dynamics.rollout`, and the
+- The compiled rollout is bit-identical to `flexarm_drake.model.dynamics.rollout`, and the
   complex-step second derivatives equal finite differences of the analytic Jacobians.
 - Tasks 1 and 2 converge, costs decrease, results are feasible, the Armijo records
   are the costs that were evaluated, bad arguments raise.
@@ -17,10 +17,11 @@ import math
 import numpy as np
 import pytest
 
-from flexarm_drake import newton, newton_kernels, references
-from flexarm_drake.dynamics import discrete_dynamics, discrete_jacobians, rollout
-from flexarm_drake.equilibria import equilibrium
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.control import newton, newton_kernels
+from flexarm_drake.model import references
+from flexarm_drake.model.dynamics import discrete_dynamics, discrete_jacobians, rollout
+from flexarm_drake.model.equilibria import equilibrium
+from flexarm_drake.model.params import ArmParameters
 
 PARAMS = ArmParameters()
 Q1 = 12.0 * np.eye(4)
@@ -58,7 +59,7 @@ def test_optimum_matches_ipopt_with_dynamics_as_constraints(window):
     import pydrake.symbolic as sym
     from pydrake.solvers import IpoptSolver, MathematicalProgram, SolverOptions
 
-    from flexarm_drake.dynamics import discrete_step_generic
+    from flexarm_drake.model.dynamics import discrete_step_generic
 
     x_des, u_des = window
     result = newton.solve_trajectory(x_des, u_des, Q2, R, hessian="exact")

@@ -9,14 +9,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
 
-from flexarm_drake.noise import (
+from flexarm_drake.systems.noise import (
     DEFAULT_SEED,
     GaussianMeasurementNoise,
     check_noise_level,
     initial_state_perturbation,
     measurement_noise_scale,
 )
-from flexarm_drake.signals import centered_hold_trajectory, sample_index
+from flexarm_drake.systems.signals import centered_hold_trajectory, sample_index
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.model.params import ArmParameters
 
 
 def test_default_is_set_3():

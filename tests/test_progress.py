@@ -4,10 +4,10 @@ simulations that report their simulated time to a bar."""
 import io
 
 import pytest
+from flexarm_drake.diagrams import lqr_tracking
 
-from diagrams import lqr_tracking
-from flexarm_drake import progress
-from flexarm_drake.tracking import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.study import progress
 
 
 def test_plain_stream_gets_one_line_per_start_and_end():

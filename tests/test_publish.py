@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 from conftest import snapshot
 
-from flexarm_drake import publish
-from flexarm_drake.cli import main
+from flexarm_drake.study import publish
+from flexarm_drake.study.cli import main
 
 # A short free response: Task 0's files differ from the whole run's, and it runs fast.
 SHORT_TASK0 = "[task0]\nduration_s = 0.2\n"
 
 
 def flexarm(*arguments, env=None, **options):
-    command = [sys.executable, "-m", "flexarm_drake.cli", *arguments]
+    command = [sys.executable, "-m", "flexarm_drake.study.cli", *arguments]
     environment = {**os.environ, **(env or {})}
     return subprocess.run(command, env=environment, capture_output=True, text=True, **options)
 
@@ -143,7 +143,7 @@ def test_a_signal_exits_with_one_line_and_leaves_the_folder_untouched(
     command = [
         sys.executable,
         "-m",
-        "flexarm_drake.cli",
+        "flexarm_drake.study.cli",
         "run",
         "task0",
         "--quick",

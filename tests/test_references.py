@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from flexarm_drake import references
-from flexarm_drake.equilibria import equilibrium
-from flexarm_drake.params import ArmParameters
+from flexarm_drake.model import references
+from flexarm_drake.model.equilibria import equilibrium
+from flexarm_drake.model.params import ArmParameters
 
 
 @pytest.mark.parametrize("kind", references.CURVE_TYPES)

@@ -1,6 +1,6 @@
 import json
 
-from flexarm_drake.cli import main
+from flexarm_drake.study.cli import main
 
 
 def test_task0_from_the_command_line(tmp_path, capsys):

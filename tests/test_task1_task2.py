@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks import run_task
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.tasks import run_task
 
 FIGURES = (
     "states.png",

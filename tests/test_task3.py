@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks import task3
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.tasks import task3
 
 QUICK_FILES = (
     "tracking_no_disturbance.png",

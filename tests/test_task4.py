@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks import task4
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.tasks import task4
 
 QUICK_FILES = (
     "tracking_no_disturbance.png",

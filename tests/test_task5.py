@@ -5,18 +5,18 @@ import math
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams.animation import expected_frame_count
 from PIL import Image
 
-from diagrams.animation import expected_frame_count
-from flexarm_drake.config import load_config
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks import task5
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.config import load_config
+from flexarm_drake.study.tasks import task5
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     """The quick Task 5, with the MPC run's arguments and log kept for inspection."""
-    from diagrams import mpc_tracking
+    from flexarm_drake.diagrams import mpc_tracking
 
     out = tmp_path_factory.mktemp("task5")
     mpc_runs = []

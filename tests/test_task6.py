@@ -16,7 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from flexarm_drake.campaign import (
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.study.campaign import (
     PERTURBED_PARAMETERS,
     CampaignSpec,
     EngineSettings,
@@ -24,14 +25,13 @@ from flexarm_drake.campaign import (
     success_rate,
     wilson_interval,
 )
-from flexarm_drake.cli import main
-from flexarm_drake.tasks import task6
-from flexarm_drake.tasks.campaign_engine import (
+from flexarm_drake.study.cli import main
+from flexarm_drake.study.tasks import task6
+from flexarm_drake.study.tasks.campaign_engine import (
     partial_path,
     read_partial,
     run_campaign,
 )
-from flexarm_drake.tracking import equilibrium_transition_reference
 
 DRAWS = 8
 BIN = Path(sys.executable).parent
@@ -254,7 +254,7 @@ def test_interrupted_campaign_resumes_to_the_same_table(spec, serial_table, tmp_
 
 
 def test_a_draw_that_raises_is_recorded_failed(spec, tmp_path, monkeypatch):
-    from diagrams.campaign_runner import DrawRunner
+    from flexarm_drake.study.campaign_runner import DrawRunner
 
     simulate = DrawRunner.simulate
 

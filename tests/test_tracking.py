@@ -1,5 +1,5 @@
 """Tracking data: references and their checks, the exact equilibrium-transition
-reference, the metrics, and the shared figures and tables of flexarm_drake.plotting."""
+reference, the metrics, and the shared figures and tables of flexarm_drake.study.plotting."""
 
 from __future__ import annotations
 
@@ -10,24 +10,24 @@ import types
 import numpy as np
 import pytest
 
-from flexarm_drake.dynamics import discrete_dynamics
-from flexarm_drake.equilibria import equilibrium
+from flexarm_drake.control.tracking_problem import (
+    TrackingLog,
+    TrackingReference,
+    as_tracking_reference,
+    equilibrium_transition_reference,
+    tracking_metrics,
+)
 from flexarm_drake.io import save_npz_atomic
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.plotting import (
+from flexarm_drake.model.dynamics import discrete_dynamics
+from flexarm_drake.model.equilibria import equilibrium
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.plotting import (
     envelope,
     error_norm,
     metrics_markdown,
     metrics_rows,
     plot_tracking,
     plot_tracking_errors,
-)
-from flexarm_drake.tracking import (
-    TrackingLog,
-    TrackingReference,
-    as_tracking_reference,
-    equilibrium_transition_reference,
-    tracking_metrics,
 )
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -9,10 +9,10 @@ import os
 import numpy as np
 import pytest
 
-from flexarm_drake import trajectories
-from flexarm_drake.params import ArmParameters
-from flexarm_drake.tasks import task1, task2
-from flexarm_drake.tracking import as_tracking_reference
+from flexarm_drake.control.tracking_problem import as_tracking_reference
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study import trajectories
+from flexarm_drake.study.tasks import task1, task2
 
 PARAMS = ArmParameters()
 

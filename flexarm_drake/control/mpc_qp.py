@@ -1,0 +1,516 @@
+"""The MPC's tracking QP along a reference: move blocking and condensing.
+
+Over a horizon of N steps along the linearization (A_t, B_t) of the discrete model about
+the reference (`flexarm_drake.model.dynamics.discrete_jacobians`) the MPC of
+`flexarm_drake.systems.mpc` solves, at every control sample k,
+
+    min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
+    s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
+          du_j = v_b for every step j of move block b            (move blocking)
+
+with bounds on the inputs (and optionally the states at the block ends). This module
+holds the numerics that depend only on the reference: the move blocks
+(`geometric_move_blocks`), the condensed Hessians and linear maps of the QP in the
+block inputs for every start sample (`condense_tracking_qp`, compiled kernels), the
+minimizer of the QP without bounds, and the block bounds of the inputs and the
+block-end state maps a solve needs. See `flexarm_drake.systems.mpc` for the controller
+(the Drake system that solves it with OSQP).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numba import njit
+
+from flexarm_drake.control.lqr import check_input_weight, check_state_weight, tvlqr_gains
+from flexarm_drake.control.tracking_problem import TrackingReference, as_tracking_reference
+from flexarm_drake.model.dynamics import NUM_STATES, discrete_jacobians
+
+# The seed's MPC (report, Task 4): Q = diag(16, 16, 6, 6), R = 1e-4, 400 steps at 1 kHz.
+DEFAULT_Q_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
+DEFAULT_R = 1e-4
+DEFAULT_HORIZON = 400
+# Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
+DEFAULT_NUM_BLOCKS = 16
+TERMINAL_CHOICES = ("lqr", "Q")
+
+
+def default_state_weight() -> np.ndarray:
+    """The seed's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
+    return np.diag(DEFAULT_Q_DIAGONAL)
+
+
+def default_input_weight() -> np.ndarray:
+    """The seed's MPC input weight R = 1e-4, a fresh (1, 1) array."""
+    return np.array([[DEFAULT_R]])
+
+
+# ----------------------------------------------------------------------------------
+# Move blocking
+# ----------------------------------------------------------------------------------
+
+
+def check_horizon(horizon) -> int:
+    """Return ``horizon`` as an int >= 1, or raise ValueError."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ValueError(f"horizon must be an integer number of steps >= 1; got {horizon!r}")
+    return int(horizon)
+
+
+def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
+    """Block lengths 1, ~r, ~r^2, ... summing to ``horizon``: dense near the start.
+
+    The ratio r >= 1 is the one for which ``num_blocks`` geometric lengths starting at 1
+    fill the horizon; the lengths are rounded to whole steps (at least one each) and
+    stay non-decreasing. ``num_blocks >= horizon`` gives one block per step.
+
+    Raises
+    ------
+    ValueError
+        If horizon or num_blocks is not an integer >= 1.
+    """
+    horizon = check_horizon(horizon)
+    if isinstance(num_blocks, bool) or not isinstance(num_blocks, (int, np.integer)):
+        raise ValueError(f"num_blocks must be an integer >= 1; got {num_blocks!r}")
+    if num_blocks < 1:
+        raise ValueError(f"num_blocks must be an integer >= 1; got {num_blocks!r}")
+    if num_blocks >= horizon:
+        return (1,) * horizon
+    if num_blocks == 1:
+        return (horizon,)
+
+    def filled(ratio: float) -> float:  # steps covered by num_blocks blocks
+        if abs(ratio - 1.0) < 1e-12:
+            return float(num_blocks)
+        return (ratio**num_blocks - 1.0) / (ratio - 1.0)
+
+    low, high = 1.0, 2.0
+    while filled(high) < horizon:
+        high *= 2.0
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if filled(middle) < horizon else (low, middle)
+    ratio = 0.5 * (low + high)
+    # Whole steps: the floors of the ideal lengths (at least 1), the steps left over
+    # handed out one by one from the last (longest) block backwards, which keeps the
+    # lengths non-decreasing.
+    lengths = [max(1, math.floor(ratio**index + 1e-9)) for index in range(num_blocks)]
+    index = num_blocks - 1
+    while sum(lengths) != horizon:
+        step = 1 if sum(lengths) < horizon else -1
+        if step > 0 or lengths[index] > 1:
+            lengths[index] += step
+        index = index - 1 if index > 0 else num_blocks - 1
+    return tuple(lengths)
+
+
+def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
+    """Interpret ``move_blocks`` for a horizon of ``horizon`` steps.
+
+    Parameters
+    ----------
+    move_blocks : None, int or sequence of int
+        None: `geometric_move_blocks` with `DEFAULT_NUM_BLOCKS` blocks; an int: that
+        many geometric blocks (``horizon`` or more means no blocking); a sequence:
+        the block lengths, positive integers summing to ``horizon``.
+
+    Raises
+    ------
+    ValueError
+        If the value has none of these forms.
+    """
+    if move_blocks is None:
+        return geometric_move_blocks(horizon, DEFAULT_NUM_BLOCKS)
+    if isinstance(move_blocks, (int, np.integer)) and not isinstance(move_blocks, bool):
+        if move_blocks < 1:
+            raise ValueError(f"move_blocks must be >= 1 blocks; got {move_blocks!r}")
+        return geometric_move_blocks(horizon, int(move_blocks))
+    try:
+        lengths = tuple(int(length) for length in move_blocks)
+        exact = all(float(a) == b for a, b in zip(move_blocks, lengths))
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"move_blocks must be None, a number of blocks or a sequence of block lengths; "
+            f"got {move_blocks!r}"
+        ) from None
+    if not exact or not lengths or min(lengths) < 1 or sum(lengths) != horizon:
+        raise ValueError(
+            f"move_blocks as block lengths must be positive integers summing to the horizon "
+            f"{horizon}; got {move_blocks!r}"
+        )
+    return lengths
+
+
+# ----------------------------------------------------------------------------------
+# Compiled kernels
+# ----------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blocks, N, T):
+    """Condensed Hessians H (T, nb, nb) and linear maps F (T, nb, 4) for every start k.
+
+    For start k, z = [dx_0; v] and dx_j = M_j z with M_0 = [I 0],
+    M_{j+1} = A_{k+j} M_j + B_{k+j} e_{b(j)}'. The cost is z' S z + v' Rb v with
+    S = sum_j M_j' Q_j M_j (Q_N = terminal[k]); its rows for v are accumulated by the
+    adjoint sweep Lambda_N = Q_N M_N, Lambda_j = Q M_j + A_{k+j}' Lambda_{j+1}, using
+    sum_j M_j' Q_j M_j = M_0' Lambda_0 + sum_j e_{b(j)} B_{k+j}' Lambda_{j+1}.
+    Returns H = 2 (S_vv + Rb) and F = 2 S_vx: the cost is 0.5 v' H v + (F dx_0)' v + c.
+    """
+    nz = 4 + num_blocks
+    H = np.empty((T, num_blocks, num_blocks))
+    F = np.empty((T, num_blocks, 4))
+    # First step of each block; block b's column of M_j is zero for j <= start_b.
+    block_start = np.zeros(num_blocks, dtype=np.int64)
+    for b in range(1, num_blocks):
+        block_start[b] = block_start[b - 1] + np.int64(block_lengths[b - 1])
+    M = np.zeros((N + 1, 4, nz))
+    S = np.zeros((num_blocks, nz))
+    lam = np.zeros((4, nz))
+    lam_next = np.zeros((4, nz))
+    for k in range(T):
+        M[0, :, :] = 0.0
+        for i in range(4):
+            M[0, i, i] = 1.0
+        active = 4  # columns of M that may be nonzero
+        for j in range(N):
+            a = A[k + j]
+            bj = B[k + j]
+            col = 4 + block_of_step[j]
+            if col + 1 > active:
+                active = col + 1
+            for r in range(4):
+                for c in range(active):
+                    M[j + 1, r, c] = (
+                        a[r, 0] * M[j, 0, c]
+                        + a[r, 1] * M[j, 1, c]
+                        + a[r, 2] * M[j, 2, c]
+                        + a[r, 3] * M[j, 3, c]
+                    )
+                for c in range(active, nz):
+                    M[j + 1, r, c] = 0.0
+                M[j + 1, r, col] += bj[r]
+        Pt = terminal[k]
+        for r in range(4):
+            for c in range(nz):
+                lam[r, c] = (
+                    Pt[r, 0] * M[N, 0, c]
+                    + Pt[r, 1] * M[N, 1, c]
+                    + Pt[r, 2] * M[N, 2, c]
+                    + Pt[r, 3] * M[N, 3, c]
+                )
+        S[:, :] = 0.0
+        for j in range(N - 1, -1, -1):
+            a = A[k + j]
+            bj = B[k + j]
+            row = block_of_step[j]
+            for c in range(nz):
+                S[row, c] += (
+                    bj[0] * lam[0, c] + bj[1] * lam[1, c] + bj[2] * lam[2, c] + (bj[3] * lam[3, c])
+                )
+            if j == 0:
+                break  # Lambda_0 only feeds rows of dx_0, which are not needed
+            for r in range(4):
+                for c in range(nz):
+                    lam_next[r, c] = (
+                        Q[r, 0] * M[j, 0, c]
+                        + Q[r, 1] * M[j, 1, c]
+                        + Q[r, 2] * M[j, 2, c]
+                        + Q[r, 3] * M[j, 3, c]
+                        + a[0, r] * lam[0, c]
+                        + a[1, r] * lam[1, c]
+                        + a[2, r] * lam[2, c]
+                        + a[3, r] * lam[3, c]
+                    )
+            for r in range(4):
+                for c in range(nz):
+                    lam[r, c] = lam_next[r, c]
+        for p in range(num_blocks):
+            for q in range(num_blocks):
+                H[k, p, q] = S[p, 4 + q] + S[q, 4 + p]  # 2 S_vv, symmetrized
+            H[k, p, p] += 2.0 * R * block_lengths[p]
+            for q in range(4):
+                F[k, p, q] = 2.0 * S[p, q]
+    return H, F
+
+
+@njit(cache=True)
+def block_end_maps(A, B, k, block_of_step, block_lengths, num_blocks, N):
+    """Predicted deviations at the block ends for start k: dx = Phi dx_0 + G v.
+
+    Returns Phi (nb, 4, 4) and G (nb, 4, nb), the rows of M_j at j = end of each block.
+    """
+    nz = 4 + num_blocks
+    current = np.zeros((4, nz))
+    following = np.zeros((4, nz))
+    for i in range(4):
+        current[i, i] = 1.0
+    Phi = np.empty((num_blocks, 4, 4))
+    G = np.empty((num_blocks, 4, num_blocks))
+    end = 0
+    block = 0
+    for j in range(N):
+        a = A[k + j]
+        bj = B[k + j]
+        for r in range(4):
+            for c in range(nz):
+                following[r, c] = (
+                    a[r, 0] * current[0, c]
+                    + a[r, 1] * current[1, c]
+                    + a[r, 2] * current[2, c]
+                    + a[r, 3] * current[3, c]
+                )
+            following[r, 4 + block_of_step[j]] += bj[r]
+        for r in range(4):
+            for c in range(nz):
+                current[r, c] = following[r, c]
+        if j + 1 == end + np.int64(block_lengths[block]):
+            end = j + 1
+            for r in range(4):
+                for c in range(4):
+                    Phi[block, r, c] = current[r, c]
+                for c in range(num_blocks):
+                    G[block, r, c] = current[r, 4 + c]
+            block += 1
+    return Phi, G
+
+
+@njit(cache=True)
+def block_input_bounds(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T):
+    """Box of the block inputs for every start k: the intersection over each block of
+    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
+    lower = np.full((T, num_blocks), -np.inf)
+    upper = np.full((T, num_blocks), np.inf)
+    for k in range(T):
+        for j in range(N):
+            b = block_of_step[j]
+            low = u_min - u_ref_ext[k + j]
+            high = u_max - u_ref_ext[k + j]
+            if low > lower[k, b]:
+                lower[k, b] = low
+            if high < upper[k, b]:
+                upper[k, b] = high
+    return lower, upper
+
+
+# ----------------------------------------------------------------------------------
+# The condensed problem along a reference
+# ----------------------------------------------------------------------------------
+
+
+def _extend(values: np.ndarray, extra: int) -> np.ndarray:
+    """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
+    tail = np.repeat(values[-1:], extra, axis=0)
+    return np.ascontiguousarray(np.concatenate([values, tail], axis=0))
+
+
+@dataclasses.dataclass(frozen=True)
+class CondensedTrackingQp:
+    """The MPC's QP data along a reference, for every start sample k (read-only arrays).
+
+    Attributes
+    ----------
+    reference : TrackingReference
+    horizon : int
+        N, prediction steps.
+    block_lengths : tuple of int
+        Move blocks (sum N); nb = len(block_lengths).
+    block_of_step : numpy.ndarray, shape (N,)
+        Block index of each prediction step.
+    hessians : numpy.ndarray, shape (TT, nb, nb)
+        D_k H_k D_k: the Hessian of the cost 0.5 w' (D H D) w + (D F dx_0)' w in the
+        scaled variables w = v / d_k (unit diagonal).
+    linear_maps : numpy.ndarray, shape (TT, nb, 4)
+        D_k F_k.
+    unconstrained_gains : numpy.ndarray, shape (TT, nb, 4)
+        -(D_k H_k D_k)^-1 D_k F_k: the scaled minimizer w* of the QP without bounds is
+        unconstrained_gains[k] @ dx_0.
+    variable_scales : numpy.ndarray, shape (TT, nb)
+        d_k = 1 / sqrt(diag H_k): v = d_k * w.
+    Q, R : numpy.ndarray
+        Stage weights (4, 4) and (1, 1).
+    terminal : str
+        "lqr", "Q" or "matrix".
+    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
+        P_T used for the horizon starting at k.
+    A, B : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4)
+        The linearization along the reference, the last sample repeated N times.
+    u_ref_extended : numpy.ndarray, shape (TT + N,)
+        u_ref with the last sample repeated N times.
+    tvlqr_gains : numpy.ndarray or None, shape (TT, 1, 4)
+        The TVLQR gains of the same weights when terminal is "lqr" (for comparisons).
+    """
+
+    reference: TrackingReference
+    horizon: int
+    block_lengths: tuple[int, ...]
+    block_of_step: np.ndarray
+    hessians: np.ndarray
+    linear_maps: np.ndarray
+    unconstrained_gains: np.ndarray
+    variable_scales: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    terminal: str
+    terminal_weights: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    u_ref_extended: np.ndarray
+    tvlqr_gains: np.ndarray | None = None
+
+    @property
+    def num_blocks(self) -> int:
+        """nb, the number of QP variables."""
+        return len(self.block_lengths)
+
+    @property
+    def block_starts(self) -> np.ndarray:
+        """First prediction step of each block, shape (nb,)."""
+        return np.concatenate([[0], np.cumsum(self.block_lengths)[:-1]]).astype(np.int64)
+
+
+def _check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
+    if isinstance(terminal, str):
+        if terminal not in TERMINAL_CHOICES:
+            raise ValueError(
+                f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
+            )
+        return terminal, (Q.copy() if terminal == "Q" else None)
+    return "matrix", check_state_weight(terminal, "terminal")
+
+
+def condense_tracking_qp(
+    reference,
+    *,
+    horizon: int = DEFAULT_HORIZON,
+    Q=None,
+    R=None,
+    terminal="lqr",
+    move_blocks=None,
+) -> CondensedTrackingQp:
+    """Precompute the condensed MPC problem for every start sample of ``reference``.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    horizon : int
+        N >= 1 prediction steps.
+    Q : array_like (4, 4), optional
+        Symmetric PSD stage weight; None means the seed's diag(16, 16, 6, 6).
+    R : float or array_like (1, 1), optional
+        Positive input weight; None means the seed's 1e-4.
+    terminal : {"lqr", "Q"} or array_like (4, 4)
+        "lqr": the TVLQR cost-to-go of the same Q, R at the horizon's end; "Q": Q; or a
+        symmetric PSD matrix.
+    move_blocks : None, int or sequence of int
+        See `check_move_blocks`.
+
+    Returns
+    -------
+    CondensedTrackingQp
+
+    Raises
+    ------
+    ValueError
+        On a bad reference, horizon, weights, terminal or move blocks.
+    """
+    reference = as_tracking_reference(reference)
+    horizon = check_horizon(horizon)
+    Q = default_state_weight() if Q is None else check_state_weight(Q, "Q")
+    R = default_input_weight() if R is None else check_input_weight(R, "R")
+    terminal_name, terminal_matrix = _check_terminal(terminal, Q)
+    lengths = check_move_blocks(move_blocks, horizon)
+    block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)
+    steps = reference.num_steps
+
+    A, B = discrete_jacobians(
+        reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
+    )
+    gains = None
+    if terminal_name == "lqr":
+        gains, P = tvlqr_gains(
+            reference.x_ref,
+            reference.u_ref,
+            Q,
+            R,
+            params=reference.params,
+            dt=reference.dt,
+            method=reference.method,
+        )
+        # P_{k+N}, with the final cost-to-go (the DARE solution) held beyond the end.
+        terminal_weights = _extend(P, horizon)[horizon:]
+    else:
+        terminal_weights = np.broadcast_to(terminal_matrix, (steps, NUM_STATES, NUM_STATES))
+    terminal_weights = np.ascontiguousarray(terminal_weights)
+    A_ext = _extend(A, horizon)
+    B_ext = _extend(B[:, :, 0], horizon)
+    hessians, linear_maps = _condense_kernel(
+        A_ext,
+        B_ext,
+        np.ascontiguousarray(Q),
+        terminal_weights,
+        float(R[0, 0]),
+        block_of_step,
+        np.asarray(lengths, dtype=float),
+        len(lengths),
+        horizon,
+        steps,
+    )
+    scales = 1.0 / np.sqrt(np.einsum("kii->ki", hessians))
+    hessians *= scales[:, :, None]
+    hessians *= scales[:, None, :]
+    linear_maps *= scales[:, :, None]
+    # The minimizer of the unconstrained QP, w* = -H^-1 F dx_0, as a gain per start k.
+    unconstrained_gains = -np.linalg.solve(hessians, linear_maps)
+    arrays = [
+        hessians,
+        linear_maps,
+        unconstrained_gains,
+        scales,
+        terminal_weights,
+        A_ext,
+        B_ext,
+        block_of_step,
+    ]
+    u_ref_extended = _extend(np.asarray(reference.u_ref[0]), horizon)
+    arrays.append(u_ref_extended)
+    if gains is not None:
+        arrays.append(gains)
+    for array in arrays:
+        array.setflags(write=False)
+    return CondensedTrackingQp(
+        reference=reference,
+        horizon=horizon,
+        block_lengths=lengths,
+        block_of_step=block_of_step,
+        hessians=hessians,
+        linear_maps=linear_maps,
+        unconstrained_gains=unconstrained_gains,
+        variable_scales=scales,
+        Q=Q,
+        R=R,
+        terminal=terminal_name,
+        terminal_weights=terminal_weights,
+        A=A_ext,
+        B=B_ext,
+        u_ref_extended=u_ref_extended,
+        tvlqr_gains=gains,
+    )
+
+
+def block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps):
+    """max and min of u_ref[k + j] over the steps j of each block, for every start k.
+
+    Returns two arrays of shape (TT, nb): the input bounds of block b at start k are
+    u_min - min <= v_b <= u_max - max, empty where max - min > u_max - u_min.
+    """
+    highest = np.empty((steps, len(block_lengths)))
+    lowest = np.empty((steps, len(block_lengths)))
+    for b, (start, length) in enumerate(zip(block_starts, block_lengths)):
+        windows = np.lib.stride_tricks.sliding_window_view(u_ref_extended, int(length))
+        highest[:, b] = windows[start : start + steps].max(axis=1)
+        lowest[:, b] = windows[start : start + steps].min(axis=1)
+    return highest, lowest

@@ -1,0 +1,510 @@
+"""Compiled sequential kernels of the Newton's-like method (numba, cached on disk).
+
+The parts of `flexarm_drake.control.newton` that run step by step along the horizon cannot be
+vectorized: the backward pass (costate, gradient and the Riccati recursion of the
+affine LQ problem) and the forward rollouts (open loop for the initial guess, closed
+loop inside the Armijo search). Done in Python they cost about 0.5 s per pass over
+26,000 steps; compiled with numba they cost a few milliseconds. The functions here
+trust their inputs (checked by `solve_trajectory`) and specialise to the arm's one
+input, so every "matrix" R, H and B^T P B is a scalar.
+
+The dynamics kernel repeats the arithmetic of `flexarm_drake.model.dynamics` operation for
+operation (same constants, same evaluation order, libm's sin), so a rollout here is
+bit-identical to `flexarm_drake.model.dynamics.rollout`; tests/test_newton.py checks it.
+
+Array conventions: signals (n, TT) as in the rest of the package, matrix stacks
+(TT, rows, cols); gains are passed as (TT, 4) and inputs as (1, TT).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from flexarm_drake.model.dynamics import model_coefficients
+from flexarm_drake.model.params import ArmParameters
+
+EULER = 0
+RK4 = 1
+METHOD_CODES = {"euler": EULER, "rk4": RK4}
+
+
+def model_constants(params: ArmParameters) -> np.ndarray:
+    """`flexarm_drake.model.dynamics.model_coefficients` packed as the kernels' array.
+
+    Returns [a, b, d, g1, g2, f1, f2] with M = [[a + 2 b cos t2, d + b cos t2], [., d]],
+    g1 = g (m1 r1 + m2 l1) and g2 = g m2 r2.
+    """
+    return np.array(model_coefficients(params), dtype=float)
+
+
+@njit(cache=True)
+def _accelerations(theta1, theta2, w1, w2, u, c):
+    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+    s2 = math.sin(theta2)
+    c2 = math.cos(theta2)
+    s1 = math.sin(theta1)
+    s12 = math.sin(theta1 + theta2)
+    m11 = a + 2.0 * b * c2
+    m12 = d + b * c2
+    m22 = d
+    gravity1 = g1 * s1 + g2 * s12
+    gravity2 = g2 * s12
+    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - gravity1
+    tau2 = -b * s2 * w1 * w1 - f2 * w2 - gravity2
+    det = m11 * m22 - m12 * m12
+    acc1 = (m22 * tau1 - m12 * tau2) / det
+    acc2 = (m11 * tau2 - m12 * tau1) / det
+    return acc1, acc2
+
+
+@njit(cache=True)
+def discrete_step(x0, x1, x2, x3, u, c, dt, method):
+    """One step of the discrete map for one sample; returns four floats."""
+    a1, a2 = _accelerations(x0, x1, x2, x3, u, c)
+    if method == EULER:
+        return x0 + dt * x2, x1 + dt * x3, x2 + dt * a1, x3 + dt * a2
+    half = 0.5 * dt
+    # k1 = (x2, x3, a1, a2)
+    y0, y1, y2, y3 = x0 + half * x2, x1 + half * x3, x2 + half * a1, x3 + half * a2
+    b1, b2 = _accelerations(y0, y1, y2, y3, u, c)
+    # k2 = (y2, y3, b1, b2)
+    z0, z1, z2, z3 = x0 + half * y2, x1 + half * y3, x2 + half * b1, x3 + half * b2
+    c1, c2 = _accelerations(z0, z1, z2, z3, u, c)
+    # k3 = (z2, z3, c1, c2)
+    v0, v1, v2, v3 = x0 + dt * z2, x1 + dt * z3, x2 + dt * c1, x3 + dt * c2
+    d1, d2 = _accelerations(v0, v1, v2, v3, u, c)
+    # k4 = (v2, v3, d1, d2)
+    sixth = dt / 6.0
+    return (
+        x0 + sixth * (x2 + 2.0 * y2 + 2.0 * z2 + v2),
+        x1 + sixth * (x3 + 2.0 * y3 + 2.0 * z3 + v3),
+        x2 + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+        x3 + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+    )
+
+
+@njit(cache=True)
+def _stage_cost(e, du, Qt, Rt):
+    total = 0.0
+    for i in range(4):
+        row = 0.0
+        for j in range(4):
+            row += Qt[i, j] * e[j]
+        total += e[i] * row
+    return 0.5 * total + 0.5 * Rt * du * du
+
+
+@njit(cache=True)
+def rollout_cost(x0, u, c, dt, method, x_des, u_des, Q, R, QT, x_out):
+    """Open-loop rollout from ``x0`` under ``u`` into ``x_out``; return the cost J.
+
+    Returns NaN (and stops) as soon as the state is no longer finite.
+    """
+    n = u.shape[1]
+    s0, s1, s2, s3 = x0[0], x0[1], x0[2], x0[3]
+    e = np.empty(4)
+    cost = 0.0
+    for t in range(n):
+        x_out[0, t] = s0
+        x_out[1, t] = s1
+        x_out[2, t] = s2
+        x_out[3, t] = s3
+        if not (
+            math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2) and math.isfinite(s3)
+        ):
+            return math.nan
+        e[0] = s0 - x_des[0, t]
+        e[1] = s1 - x_des[1, t]
+        e[2] = s2 - x_des[2, t]
+        e[3] = s3 - x_des[3, t]
+        if t == n - 1:
+            cost += _stage_cost(e, 0.0, QT, 0.0)
+            break
+        cost += _stage_cost(e, u[0, t] - u_des[0, t], Q[t], R[t])
+        s0, s1, s2, s3 = discrete_step(s0, s1, s2, s3, u[0, t], c, dt, method)
+    return cost
+
+
+@njit(cache=True)
+def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT, x_out, u_out):
+    """The seed's closed-loop update along the direction (K, sigma) with step ``step``.
+
+    u_out[t] = u[t] + K[t] (x_out[t] - x[t]) + step * sigma[t], x_out[t+1] =
+    f(x_out[t], u_out[t]), x_out[0] = x[0], u_out[-1] = u[-1].
+
+    Returns
+    -------
+    cost : float
+        J of (x_out, u_out), or NaN as soon as the state is no longer finite.
+    change : float
+        J(x_out, u_out) - J(x, u) summed from the per-step differences
+        1/2 dx^T Q (dx + 2 e) + 1/2 R du (du + 2 e_u), dx = x_out - x, e = x - x_des:
+        accurate to round-off of the *change*, where the difference of the two
+        totals would lose it in the round-off of J itself (this is what lets the
+        Armijo test work near the optimum).
+    """
+    n = u.shape[1]
+    s0, s1, s2, s3 = x[0, 0], x[1, 0], x[2, 0], x[3, 0]
+    e = np.empty(4)
+    dx = np.empty(4)
+    both = np.empty(4)
+    cost = 0.0
+    change = 0.0
+    for t in range(n):
+        x_out[0, t] = s0
+        x_out[1, t] = s1
+        x_out[2, t] = s2
+        x_out[3, t] = s3
+        if not (
+            math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2) and math.isfinite(s3)
+        ):
+            return math.nan, math.nan
+        for i in range(4):
+            e[i] = x_out[i, t] - x_des[i, t]
+            dx[i] = x_out[i, t] - x[i, t]
+            both[i] = dx[i] + 2.0 * (x[i, t] - x_des[i, t])
+        if t == n - 1:
+            u_out[0, t] = u[0, t]
+            cost += _stage_cost(e, 0.0, QT, 0.0)
+            change += _bilinear(dx, both, QT)
+            break
+        v = (
+            u[0, t]
+            + K[t, 0] * dx[0]
+            + K[t, 1] * dx[1]
+            + K[t, 2] * dx[2]
+            + K[t, 3] * dx[3]
+            + step * sigma[t]
+        )
+        u_out[0, t] = v
+        du = v - u[0, t]
+        cost += _stage_cost(e, v - u_des[0, t], Q[t], R[t])
+        change += _bilinear(dx, both, Q[t]) + 0.5 * R[t] * du * (
+            du + 2.0 * (u[0, t] - u_des[0, t])
+        )
+        s0, s1, s2, s3 = discrete_step(s0, s1, s2, s3, v, c, dt, method)
+    return cost, change
+
+
+@njit(cache=True)
+def _bilinear(left, right, M):
+    total = 0.0
+    for i in range(4):
+        row = 0.0
+        for j in range(4):
+            row += M[i, j] * right[j]
+        total += left[i] * row
+    return 0.5 * total
+
+
+# ----------------------------------------------------------------------------------
+# Second derivatives of the discrete map, by the complex step on its Jacobian
+# ----------------------------------------------------------------------------------
+
+COMPLEX_STEP = 1e-30
+
+
+@njit(cache=True)
+def _continuous_jacobian(z, c, f, J):
+    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex.
+
+    The analytic Jacobian of `flexarm_drake.model.dynamics` written for complex arguments,
+    so that a complex step on z differentiates it once more, exactly.
+    """
+    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+    th1, th2, w1, w2, u = z[0], z[1], z[2], z[3], z[4]
+    s2 = np.sin(th2)
+    c2 = np.cos(th2)
+    s1 = np.sin(th1)
+    c1 = np.cos(th1)
+    s12 = np.sin(th1 + th2)
+    c12 = np.cos(th1 + th2)
+    m11 = a + 2.0 * b * c2
+    m12 = d + b * c2
+    m22 = d
+    det = m11 * m22 - m12 * m12
+    inv11 = m22 / det
+    inv12 = -m12 / det
+    inv22 = m11 / det
+    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - g1 * s1 - g2 * s12
+    tau2 = -b * s2 * w1 * w1 - f2 * w2 - g2 * s12
+    acc1 = inv11 * tau1 + inv12 * tau2
+    acc2 = inv12 * tau1 + inv22 * tau2
+    dm11 = -2.0 * b * s2
+    dm12 = -b * s2
+    for j in range(5):
+        if j == 0:
+            v1 = -g1 * c1 - g2 * c12
+            v2 = -g2 * c12
+        elif j == 1:
+            v1 = b * c2 * w2 * (w2 + 2.0 * w1) - g2 * c12 - (dm11 * acc1 + dm12 * acc2)
+            v2 = -b * c2 * w1 * w1 - g2 * c12 - dm12 * acc1
+        elif j == 2:
+            v1 = 2.0 * b * s2 * w2 - f1 + 0.0 * th1
+            v2 = -2.0 * b * s2 * w1
+        elif j == 3:
+            v1 = 2.0 * b * s2 * (w1 + w2)
+            v2 = -f2 + 0.0 * th1
+        else:
+            v1 = 1.0 + 0.0 * th1
+            v2 = 0.0 * th1
+        J[0, j] = 0.0
+        J[1, j] = 0.0
+        J[2, j] = inv11 * v1 + inv12 * v2
+        J[3, j] = inv12 * v1 + inv22 * v2
+    J[0, 2] = 1.0
+    J[1, 3] = 1.0
+    f[0] = w1
+    f[1] = w2
+    f[2] = acc1
+    f[3] = acc2
+
+
+@njit(cache=True)
+def _discrete_jacobian(z, c, dt, method, Jd):
+    """Jacobian d x_next / d (x, u) (4, 5) of one step at z = (x, u), complex."""
+    f = np.empty(4, dtype=np.complex128)
+    J = np.empty((4, 5), dtype=np.complex128)
+    _continuous_jacobian(z, c, f, J)
+    if method == EULER:
+        for i in range(4):
+            for j in range(5):
+                Jd[i, j] = dt * J[i, j]
+            Jd[i, i] += 1.0
+        return
+    # Runge-Kutta: stage k depends on (x, u) through its argument y_k = x + h k_{k-1}.
+    half = 0.5 * dt
+    total = np.empty((4, 5), dtype=np.complex128)
+    dk = np.empty((4, 5), dtype=np.complex128)
+    dy = np.zeros((5, 5), dtype=np.complex128)
+    y = np.empty(5, dtype=np.complex128)
+    for i in range(4):
+        for j in range(5):
+            dk[i, j] = J[i, j]
+            total[i, j] = J[i, j]
+    for stage in range(3):
+        weight = 2.0 if stage < 2 else 1.0
+        h = half if stage < 2 else dt
+        for i in range(4):
+            y[i] = z[i] + h * f[i]
+            for j in range(5):
+                dy[i, j] = h * dk[i, j]
+            dy[i, i] += 1.0
+        y[4] = z[4]
+        for j in range(5):
+            dy[4, j] = 0.0
+        dy[4, 4] = 1.0
+        _continuous_jacobian(y, c, f, J)
+        for i in range(4):
+            for j in range(5):
+                acc = 0.0j
+                for k in range(5):
+                    acc += J[i, k] * dy[k, j]
+                dk[i, j] = acc
+                total[i, j] += weight * acc
+    sixth = dt / 6.0
+    for i in range(4):
+        for j in range(5):
+            Jd[i, j] = sixth * total[i, j]
+        Jd[i, i] += 1.0
+
+
+@njit(cache=True)
+def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
+    """W (5, 5) = sum_i lam_i d^2 x_next,i / d(x, u)^2 at one sample.
+
+    Column j is Im(lam^T Jd(z + i h e_j)) / h with the complex step h = 1e-30, exact
+    to round-off because Jd is analytic in z.
+    """
+    z = np.empty(5, dtype=np.complex128)
+    Jd = np.empty((4, 5), dtype=np.complex128)
+    for j in range(5):
+        z[0] = x0
+        z[1] = x1
+        z[2] = x2
+        z[3] = x3
+        z[4] = u
+        z[j] += 1j * COMPLEX_STEP
+        _discrete_jacobian(z, c, dt, method, Jd)
+        for k in range(5):
+            acc = 0.0
+            for i in range(4):
+                acc += lam[i] * Jd[i, k].imag
+            W[k, j] = acc / COMPLEX_STEP
+    for j in range(5):
+        for k in range(j + 1, 5):
+            mean = 0.5 * (W[j, k] + W[k, j])
+            W[j, k] = mean
+            W[k, j] = mean
+
+
+@njit(cache=True)
+def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, method):
+    """Costate, gradient and the affine LQ descent direction at (x, u).
+
+    With ``second_order`` False the LQ Hessian keeps only Q, R and QT (the seed's
+    regularization: the dynamics' second derivatives dropped); with True it is the
+    exact Hessian of J(u), adding lambda_{t+1}^T d^2 f / d(x, u)^2 to each stage. The
+    exact LQ problem can be non-convex far from the optimum: then ``ok`` is False.
+
+    Parameters
+    ----------
+    A : (TT, 4, 4) and B : (TT, 4)
+        Jacobians of the discrete map along (x, u).
+    x, u, x_des, u_des : (4, TT), (1, TT)
+    Q : (TT, 4, 4), R : (TT,), QT : (4, 4)
+
+    Returns
+    -------
+    gradient : (TT,)
+        dJ/du_t for t < TT-1 (R e_u + B^T lambda_{t+1}); entry TT-1 is 0 (no variable).
+    K : (TT, 4)
+        Feedback gains of the LQ problem (entry TT-1: the one-step gain of QT).
+    sigma : (TT,)
+        Feedforward terms (entry TT-1 is 0).
+    delta_u : (TT,)
+        The descent direction, delta_u_t = K_t delta_x_t + sigma_t along the linear
+        dynamics from delta_x_0 = 0.
+    slope : float
+        The directional derivative gradient . delta_u (negative).
+    ok : bool
+        False when some LQ Hessian R + B^T P B was not positive (only possible with
+        ``second_order``); the other outputs are then meaningless.
+    """
+    n = x.shape[1]
+    T = n - 1
+    gradient = np.zeros(n)
+    K = np.zeros((n, 4))
+    sigma = np.zeros(n)
+    delta_u = np.zeros(n)
+    e = np.empty(4)
+    lam = np.empty(4)
+    lam_new = np.empty(4)
+    P = np.empty((4, 4))
+    P_new = np.empty((4, 4))
+    p = np.empty(4)
+    p_new = np.empty(4)
+    PA = np.empty((4, 4))
+    PB = np.empty(4)
+    G = np.empty(4)
+    W = np.zeros((5, 5))
+    Qt = np.empty((4, 4))
+    for i in range(4):
+        e[i] = x[i, T] - x_des[i, T]
+    for i in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += QT[i, j] * e[j]
+            P[i, j] = QT[i, j]
+        lam[i] = acc
+        p[i] = acc
+    # One-step gain of the terminal cost at the last sample, kept for tracking use.
+    for i in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += QT[i, j] * B[T, j]
+        PB[i] = acc
+    H = R[T]
+    for i in range(4):
+        H += B[T, i] * PB[i]
+    for j in range(4):
+        acc = 0.0
+        for i in range(4):
+            acc += PB[i] * A[T, i, j]
+        K[T, j] = -acc / H
+
+    for t in range(T - 1, -1, -1):
+        At = A[t]
+        Bt = B[t]
+        for i in range(4):
+            e[i] = x[i, t] - x_des[i, t]
+        eu = u[0, t] - u_des[0, t]
+        r = R[t] * eu
+        if second_order:
+            # lam holds lambda_{t+1} here.
+            _costate_weighted_hessian(
+                x[0, t], x[1, t], x[2, t], x[3, t], u[0, t], lam, c, dt, method, W
+            )
+        # Gradient and costate: grad_t = r + B^T lam_{t+1}, lam_t = q + A^T lam_{t+1}.
+        acc = r
+        for i in range(4):
+            acc += Bt[i] * lam[i]
+        gradient[t] = acc
+        for j in range(4):
+            qj = 0.0
+            for i in range(4):
+                qj += Q[t, j, i] * e[i]
+            acc = qj
+            for i in range(4):
+                acc += At[i, j] * lam[i]
+            lam_new[j] = acc
+        for i in range(4):
+            for j in range(4):
+                Qt[i, j] = Q[t, i, j] + W[i, j]
+        # Riccati step of the affine LQ problem.
+        for i in range(4):
+            for j in range(4):
+                acc = 0.0
+                for k in range(4):
+                    acc += P[i, k] * At[k, j]
+                PA[i, j] = acc
+            acc = 0.0
+            for k in range(4):
+                acc += P[i, k] * Bt[k]
+            PB[i] = acc
+        H = R[t] + W[4, 4]
+        h = r
+        for i in range(4):
+            H += Bt[i] * PB[i]
+            h += Bt[i] * p[i]
+        if not H > 0.0:
+            return gradient, K, sigma, delta_u, 0.0, False
+        for j in range(4):
+            acc = W[4, j]
+            for i in range(4):
+                acc += Bt[i] * PA[i, j]
+            G[j] = acc
+        for j in range(4):
+            K[t, j] = -G[j] / H
+        sigma[t] = -h / H
+        for i in range(4):
+            qi = 0.0
+            for k in range(4):
+                qi += Q[t, i, k] * e[k]
+            acc = qi + G[i] * sigma[t]
+            for k in range(4):
+                acc += At[k, i] * p[k]
+            p_new[i] = acc
+            for j in range(i, 4):
+                acc = Qt[i, j] - G[i] * G[j] / H
+                for k in range(4):
+                    acc += At[k, i] * PA[k, j]
+                P_new[i, j] = acc
+        for i in range(4):
+            lam[i] = lam_new[i]
+            p[i] = p_new[i]
+            for j in range(i, 4):
+                P[i, j] = P_new[i, j]
+                P[j, i] = P_new[i, j]
+
+    # Forward pass of the LQ solution: the descent direction and the slope.
+    dx = np.zeros(4)
+    dx_new = np.empty(4)
+    slope = 0.0
+    for t in range(T):
+        v = sigma[t]
+        for i in range(4):
+            v += K[t, i] * dx[i]
+        delta_u[t] = v
+        slope += gradient[t] * v
+        for i in range(4):
+            acc = B[t, i] * v
+            for j in range(4):
+                acc += A[t, i, j] * dx[j]
+            dx_new[i] = acc
+        for i in range(4):
+            dx[i] = dx_new[i]
+    return gradient, K, sigma, delta_u, slope, True

@@ -1,0 +1,392 @@
+"""Data of a tracking study: the reference to follow, the logged run and its metrics.
+
+- `TrackingReference` holds a reference trajectory (x_ref (4, TT), u_ref (1, TT),
+  t (TT,) uniformly spaced from 0 with step dt) and the model it is a trajectory of
+  (parameters and discretization). It is what the tracking diagrams take; build one
+  with `TrackingReference.from_arrays` or `TrackingReference.from_npz` (the Task 2
+  result has the keys x, u and t).
+- `TrackingLog` is what a closed-loop run returns: the logged signals and
+  `TrackingMetrics`, computed by `tracking_metrics`.
+- `equilibrium_transition_reference` builds a reference that is an exact trajectory of
+  the discrete model (a smooth swing between two equilibria, rolled out through the
+  dynamics); tests and benchmarks use it where an exact answer is needed.
+
+Signals over time are (n, TT) arrays, as everywhere in the project.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.control.lqr import check_reference
+from flexarm_drake.model.dynamics import (
+    DEFAULT_DT,
+    check_dt,
+    check_method,
+    rollout,
+)
+from flexarm_drake.model.equilibria import equilibrium
+from flexarm_drake.model.params import ArmParameters
+
+STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
+
+# Relative tolerance on the spacing of the time stamps of a reference.
+_TIME_GRID_TOLERANCE = 1e-9
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingReference:
+    """A reference trajectory to track, sampled every dt from t = 0.
+
+    Attributes
+    ----------
+    x_ref : numpy.ndarray, shape (4, TT)
+        Reference states [rad, rad/s] (read-only).
+    u_ref : numpy.ndarray, shape (1, TT)
+        Reference torques [N m] (read-only).
+    t : numpy.ndarray, shape (TT,)
+        Sample times k dt [s] (read-only).
+    dt : float
+        Sample period [s].
+    params : ArmParameters
+        The model the reference belongs to; the controllers linearize this model.
+    method : str
+        Its discretization, "euler" (the seed's) or "rk4".
+
+    Use `from_arrays` or `from_npz` rather than the constructor: they check the data.
+    """
+
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    t: np.ndarray
+    dt: float
+    params: ArmParameters = dataclasses.field(default_factory=ArmParameters)
+    method: str = "euler"
+
+    @property
+    def num_steps(self) -> int:
+        """TT, the number of samples."""
+        return self.x_ref.shape[1]
+
+    @property
+    def duration(self) -> float:
+        """Time of the last sample, (TT - 1) dt [s]."""
+        return float(self.t[-1])
+
+    def truncated(self, duration_s: float) -> TrackingReference:
+        """The first ``duration_s`` seconds of this reference (at least one sample)."""
+        steps = max(1, min(self.num_steps, round(duration_s / self.dt)))
+        return TrackingReference.from_arrays(
+            self.x_ref[:, :steps],
+            self.u_ref[:, :steps],
+            self.t[:steps],
+            params=self.params,
+            method=self.method,
+        )
+
+    @classmethod
+    def from_arrays(
+        cls,
+        x_ref,
+        u_ref,
+        t=None,
+        *,
+        dt: float | None = None,
+        params: ArmParameters | None = None,
+        method: str = "euler",
+    ) -> TrackingReference:
+        """Check and wrap reference arrays.
+
+        Parameters
+        ----------
+        x_ref : array_like, shape (4, TT)
+        u_ref : array_like, shape (1, TT) or (TT,)
+        t : array_like, shape (TT,), optional
+            Sample times, uniformly spaced from 0. None means k dt.
+        dt : float, optional
+            Sample period [s]; None means t[1] - t[0] (or 1e-3 when t is None too).
+        params : ArmParameters, optional
+            None means set 3.
+        method : {"euler", "rk4"}
+
+        Raises
+        ------
+        ValueError
+            If the shapes of x_ref, u_ref and t disagree, a value is not finite, t does
+            not start at 0 or is not uniformly spaced by dt, or dt or method is invalid.
+        """
+        x_ref, u_ref = check_reference(x_ref, u_ref)
+        steps = x_ref.shape[1]
+        method = check_method(method)
+        if params is None:
+            params = ArmParameters()
+        if not isinstance(params, ArmParameters):
+            raise ValueError(
+                f"params must be an ArmParameters or None; got {type(params).__name__}"
+            )
+        if t is None:
+            dt = DEFAULT_DT if dt is None else check_dt(dt)
+            t = np.arange(steps) * dt
+        else:
+            t = np.asarray(t, dtype=float)
+            if t.ndim == 2 and t.shape[0] == 1:
+                t = t[0]  # the seed stores times as (1, TT)
+            if t.shape != (steps,):
+                raise ValueError(
+                    f"t must have shape ({steps},) to match x_ref {x_ref.shape}; got {t.shape}"
+                )
+            if not np.all(np.isfinite(t)):
+                raise ValueError("t must be finite; it contains NaN or inf")
+            dt = check_dt(float(t[1] - t[0]) if dt is None else dt)
+            expected = np.arange(steps) * dt
+            if np.max(np.abs(t - expected)) > _TIME_GRID_TOLERANCE * max(1.0, expected[-1]):
+                raise ValueError(
+                    f"t must be uniformly spaced by dt = {dt:g} s starting at 0; got "
+                    f"t[0] = {t[0]:g}, largest deviation from k dt "
+                    f"{np.max(np.abs(t - expected)):.3g} s"
+                )
+            t = expected
+        return cls(
+            x_ref=_readonly(x_ref),
+            u_ref=_readonly(u_ref),
+            t=_readonly(t),
+            dt=float(dt),
+            params=params,
+            method=method,
+        )
+
+    @classmethod
+    def from_npz(
+        cls, path, *, params: ArmParameters | None = None, method: str = "euler"
+    ) -> TrackingReference:
+        """Load a reference from an ``.npz`` archive with arrays x (4, TT), u (1, TT), t (TT,).
+
+        Raises
+        ------
+        ValueError
+            If a key is missing or the arrays fail the checks of `from_arrays`.
+        FileNotFoundError
+            If the file does not exist.
+        """
+        path = Path(path)
+        with np.load(path, allow_pickle=False) as archive:
+            missing = [key for key in ("x", "u", "t") if key not in archive.files]
+            if missing:
+                raise ValueError(
+                    f"{path} must hold arrays x, u and t; missing {missing} (has {archive.files})"
+                )
+            x, u, t = archive["x"], archive["u"], archive["t"]
+        return cls.from_arrays(x, u, t, params=params, method=method)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingMetrics:
+    """Tracking errors of a run (errors of the true state, not the measured one).
+
+    Attributes
+    ----------
+    state_max_error : numpy.ndarray, shape (4,)
+        max_t |x_i - x_ref,i| per state [rad, rad/s].
+    state_rms_error : numpy.ndarray, shape (4,)
+        Root mean square of x_i - x_ref,i over the run.
+    state_final_error : numpy.ndarray, shape (4,)
+        |x_i - x_ref,i| at the last sample.
+    input_rms_error : float
+        Root mean square of u - u_ref [N m].
+    input_max_abs : float
+        max_t |u| [N m].
+    initial_error_norm : float
+        Euclidean norm of x - x_ref at the first sample.
+    final_error_norm : float
+        Euclidean norm of x - x_ref at the last sample.
+    max_error_norm : float
+        Largest Euclidean norm of x - x_ref over the run.
+    """
+
+    state_max_error: np.ndarray
+    state_rms_error: np.ndarray
+    state_final_error: np.ndarray
+    input_rms_error: float
+    input_max_abs: float
+    initial_error_norm: float
+    final_error_norm: float
+    max_error_norm: float
+
+    def as_dict(self) -> dict:
+        """Plain floats and lists, keyed by state name where per state (for JSON)."""
+        per_state = {
+            field: dict(zip(STATE_NAMES, getattr(self, field).tolist()))
+            for field in ("state_max_error", "state_rms_error", "state_final_error")
+        }
+        return {
+            **per_state,
+            "input_rms_error": self.input_rms_error,
+            "input_max_abs": self.input_max_abs,
+            "initial_error_norm": self.initial_error_norm,
+            "final_error_norm": self.final_error_norm,
+            "max_error_norm": self.max_error_norm,
+        }
+
+
+def tracking_metrics(x, u, x_ref, u_ref) -> TrackingMetrics:
+    """Metrics of a run: x (4, TT), u (1, TT) against x_ref (4, TT), u_ref (1, TT).
+
+    Raises
+    ------
+    ValueError
+        If the shapes disagree.
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    x_ref, u_ref = check_reference(x_ref, u_ref)
+    if x.shape != x_ref.shape or u.shape != u_ref.shape:
+        raise ValueError(
+            f"x {x.shape} and u {u.shape} must have the shapes of x_ref {x_ref.shape} "
+            f"and u_ref {u_ref.shape}"
+        )
+    error = x - x_ref
+    error_norm = np.linalg.norm(error, axis=0)
+    return TrackingMetrics(
+        state_max_error=np.max(np.abs(error), axis=1),
+        state_rms_error=np.sqrt(np.mean(error**2, axis=1)),
+        state_final_error=np.abs(error[:, -1]),
+        input_rms_error=float(np.sqrt(np.mean((u - u_ref) ** 2))),
+        input_max_abs=float(np.max(np.abs(u))),
+        initial_error_norm=float(error_norm[0]),
+        final_error_norm=float(error_norm[-1]),
+        max_error_norm=float(np.max(error_norm)),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingLog:
+    """A logged closed-loop tracking run.
+
+    Attributes
+    ----------
+    t : numpy.ndarray, shape (TT,)
+        Log times [s] (the reference's sample times).
+    x : numpy.ndarray, shape (4, TT)
+        True plant state.
+    x_meas : numpy.ndarray, shape (4, TT)
+        What the controller measured (x plus measurement noise).
+    u : numpy.ndarray, shape (1, TT)
+        Torque applied to the plant [N m] (after saturation, if any); u[:, k] acts
+        from t[k] to t[k + 1].
+    x_ref : numpy.ndarray, shape (4, TT)
+    u_ref : numpy.ndarray, shape (1, TT)
+        The reference, as logged from the diagram's trajectory sources.
+    metrics : TrackingMetrics
+    x0 : numpy.ndarray, shape (4,)
+        Initial state of the plant.
+    wall_time_s : float
+        Wall time of the simulation alone (Simulator.AdvanceTo) [s].
+    extras : Mapping
+        Controller-specific records (read-only mapping; for example an MPC's
+        per-solve times); empty for LQR.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x_meas: np.ndarray
+    u: np.ndarray
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    metrics: TrackingMetrics
+    x0: np.ndarray
+    wall_time_s: float = 0.0
+    extras: Mapping = dataclasses.field(default_factory=lambda: types.MappingProxyType({}))
+
+    @property
+    def error(self) -> np.ndarray:
+        """x - x_ref, shape (4, TT)."""
+        return self.x - self.x_ref
+
+
+def equilibrium_transition_reference(
+    theta1_start: float = math.radians(-60.0),
+    theta1_end: float = math.radians(60.0),
+    *,
+    duration: float = 26.0,
+    rest_before: float = 5.0,
+    rest_after: float = 5.0,
+    dt: float = DEFAULT_DT,
+    params: ArmParameters | None = None,
+    method: str = "euler",
+) -> TrackingReference:
+    """An exact trajectory of the discrete model swinging between two equilibria.
+
+    theta1 follows a smoothstep (5th-order polynomial) from ``theta1_start`` to
+    ``theta1_end`` between ``rest_before`` and ``duration - rest_after``; u_ref is the
+    equilibrium torque of theta1 at each sample, and x_ref the rollout of the discrete
+    model under u_ref from the first equilibrium. Hence (x_ref, u_ref) satisfies the
+    discrete dynamics to rounding, which makes exact-tracking tests possible.
+
+    Returns
+    -------
+    TrackingReference
+        TT = round(duration / dt) samples.
+    """
+    p = params or ArmParameters()
+    dt = check_dt(dt)
+    steps = round(duration / dt)
+    t = np.arange(steps) * dt
+    span = duration - rest_before - rest_after
+    if span <= 0.0:
+        raise ValueError("duration must exceed rest_before + rest_after")
+    s = np.clip((t - rest_before) / span, 0.0, 1.0)
+    theta1 = theta1_start + (theta1_end - theta1_start) * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+    gravity_gain = p.g * (p.m1 * p.r1 + p.m2 * p.l1)
+    u_ref = (gravity_gain * np.sin(theta1))[None, :]
+    x_start, _ = equilibrium(theta1_start, p)
+    x_ref = rollout(x_start, u_ref, p, dt, method)
+    return TrackingReference.from_arrays(x_ref, u_ref, t, params=p, method=method)
+
+
+def as_tracking_reference(reference) -> TrackingReference:
+    """Interpret ``reference`` as a `TrackingReference`.
+
+    Accepted: a `TrackingReference`; a mapping with keys x, u, t (an ``np.load``
+    archive or a dict, as Task 2 saves it); an object with attributes x_ref, u_ref, t
+    or x, u, t (and optionally params and method).
+
+    Raises
+    ------
+    ValueError
+        If ``reference`` has none of these forms or its arrays fail the checks.
+    """
+    if isinstance(reference, TrackingReference):
+        return reference
+    if isinstance(reference, Mapping) or hasattr(reference, "files"):
+        keys = set(reference.files if hasattr(reference, "files") else reference.keys())
+        if {"x", "u", "t"} <= keys:
+            return TrackingReference.from_arrays(reference["x"], reference["u"], reference["t"])
+        raise ValueError(f"a reference mapping must have keys x, u and t; got {sorted(keys)}")
+    for names in (("x_ref", "u_ref", "t"), ("x", "u", "t")):
+        if all(hasattr(reference, name) for name in names):
+            x, u, t = (getattr(reference, name) for name in names)
+            params = getattr(reference, "params", None)
+            method = getattr(reference, "method", "euler")
+            return TrackingReference.from_arrays(
+                x,
+                u,
+                t,
+                params=params if isinstance(params, ArmParameters) else None,
+                method=method if isinstance(method, str) else "euler",
+            )
+    raise ValueError(
+        "reference must be a TrackingReference, a mapping with keys x, u, t, or an object "
+        f"with attributes x_ref, u_ref, t; got {type(reference).__name__}"
+    )

@@ -1,0 +1,444 @@
+"""A Monte Carlo robustness campaign of the tracking controllers: draws, outcomes, statistics.
+
+`CampaignSpec` holds everything that determines a campaign: the reference to track, the
+controllers' weights and the distributions of the uncertainty. `draw_scenario(spec, i)`
+gives draw i, a `Draw`, from ``numpy.random.SeedSequence([seed, i])`` alone, so a draw
+is the same whichever process computes it, in whatever order. For every draw:
+
+- initial state: x0 = x_ref[:, 0] + a * g * std_t(x_ref) * d, with the level
+  a ~ U(0, x0_level_max), the seed's gain g, and the direction d uniform on the sphere of
+  radius 2 = sqrt(4) (the RMS length of the seed's N(0, I) perturbation);
+- sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state
+  (`flexarm_drake.systems.noise.GaussianMeasurementNoise`), with a seed drawn from the stream;
+- plant parameters: each of m1, m2, l1, l2, r1, r2, I1, I2, f1, f2 is multiplied by
+  1 + s F u_j with u_j ~ U(-1, 1) independent, F = parameter_error_fraction and the
+  draw's scale s ~ U(0, 1) (so the mismatch size, max_j |s F u_j|, spreads over [0, F));
+  gravity is kept. The controllers keep the nominal model;
+- input bounds: [min u_ref - m, max u_ref + m] with the margin m interpolated from
+  u_margin_loose_nm (tightness 0) to u_margin_tight_nm (tightness 1), tightness ~ U(0, 1).
+  The margins are >= 0, so the bounds always contain the reference torque.
+
+`classify_run` turns a run's errors into an outcome (status, diverged, success; see
+`SuccessCriterion`), and `success_rates` / `error_quantiles` summarize a table of runs
+(Wilson 95 % intervals from scipy.stats).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+
+import numpy as np
+
+from flexarm_drake.control.tracking_problem import TrackingReference
+from flexarm_drake.model.params import ArmParameters
+
+# Bumped when the meaning of a draw or of a table column changes (stale partial files
+# of an earlier version are then not resumed).
+FORMAT_VERSION = 1
+CONTROLLERS = ("lqr", "mpc")
+PERTURBED_PARAMETERS = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "f1", "f2")
+# sqrt(number of states): the RMS length of the seed's N(0, I) direction.
+_DIRECTION_RADIUS = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SuccessCriterion:
+    """When a run counts as a success, and when as diverged.
+
+    A run succeeds when it completed, did not diverge, ends within
+    ``final_error_norm`` of the reference (||x - x_ref|| at the last sample) and never
+    strays more than ``max_error_norm`` from it. It diverged when the state became
+    non-finite or the error norm exceeded ``divergence_error_norm``.
+    """
+
+    final_error_norm: float = 0.05
+    max_error_norm: float = 3.0
+    divergence_error_norm: float = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class CampaignSpec:
+    """Everything that determines a campaign's table.
+
+    Attributes
+    ----------
+    reference : TrackingReference
+        The trajectory both controllers track (and its nominal model).
+    draws : int
+        Number of draws; TVLQR runs every one.
+    mpc_draws : int
+        MPC runs draws 0 .. mpc_draws - 1 (paired with TVLQR on the same draws).
+    seed : int
+        Campaign seed; draw i uses SeedSequence([seed, i]).
+    x0_level_max, x0_gain, noise_fraction_max, parameter_error_fraction,
+    u_margin_loose_nm, u_margin_tight_nm : float
+        The distributions (see the module docstring).
+    lqr_Q_diagonal, lqr_R : TVLQR weights (diagonal of Q, scalar R).
+    mpc_Q_diagonal, mpc_R, mpc_horizon_steps, mpc_move_blocks : the MPC's.
+    success : SuccessCriterion
+    """
+
+    reference: TrackingReference
+    draws: int
+    mpc_draws: int
+    seed: int
+    x0_level_max: float
+    x0_gain: float
+    noise_fraction_max: float
+    parameter_error_fraction: float
+    u_margin_loose_nm: float
+    u_margin_tight_nm: float
+    lqr_Q_diagonal: tuple[float, ...]
+    lqr_R: float
+    mpc_Q_diagonal: tuple[float, ...]
+    mpc_R: float
+    mpc_horizon_steps: int
+    mpc_move_blocks: int
+    success: SuccessCriterion = dataclasses.field(default_factory=SuccessCriterion)
+
+    def __post_init__(self):
+        if not 1 <= self.draws:
+            raise ValueError(f"draws must be at least 1; got {self.draws!r}")
+        if not 0 <= self.mpc_draws <= self.draws:
+            raise ValueError(f"mpc_draws must be in [0, draws={self.draws}]; got {self.mpc_draws}")
+        if not 0.0 <= self.parameter_error_fraction < 1.0:
+            raise ValueError(
+                "parameter_error_fraction must be in [0, 1); got "
+                f"{self.parameter_error_fraction!r}"
+            )
+        if not 0.0 <= self.u_margin_tight_nm <= self.u_margin_loose_nm:
+            raise ValueError(
+                "the input-bound margins must satisfy 0 <= u_margin_tight_nm <= "
+                f"u_margin_loose_nm (a negative margin excludes the reference torque); got "
+                f"{self.u_margin_tight_nm!r} and {self.u_margin_loose_nm!r}"
+            )
+
+    def controllers_of(self, index: int) -> tuple[str, ...]:
+        """The controllers that run draw ``index``."""
+        return CONTROLLERS if index < self.mpc_draws else ("lqr",)
+
+    @property
+    def key(self) -> str:
+        """A hash of everything that determines the table (names the partial file)."""
+        digest = hashlib.sha256()
+        fields = {
+            field.name: getattr(self, field.name)
+            for field in dataclasses.fields(self)
+            if field.name not in ("reference", "success", "draws", "mpc_draws")
+        }
+        fields["success"] = dataclasses.asdict(self.success)
+        fields["params"] = self.reference.params.as_dict()
+        fields["method"] = self.reference.method
+        fields["dt"] = self.reference.dt
+        fields["format"] = FORMAT_VERSION
+        digest.update(json.dumps(fields, sort_keys=True).encode())
+        for array in (self.reference.x_ref, self.reference.u_ref):
+            digest.update(np.ascontiguousarray(array).tobytes())
+        # The number of draws is left out: a campaign grown to more draws resumes from
+        # the draws it has (draw i does not depend on the total).
+        return digest.hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class Draw:
+    """One random scenario (see the module docstring for the distributions).
+
+    Attributes
+    ----------
+    index : int
+    x0 : numpy.ndarray, shape (4,)
+        Initial state of the plant.
+    x0_level : float
+        Level a of the initial perturbation.
+    noise_fraction : float
+        Sensor noise standard deviation as a fraction of max |x_ref,i|.
+    noise_seed : int
+    parameter_scale : float
+        s of the parameter errors.
+    parameter_errors : dict of str to float
+        Relative error of each perturbed parameter.
+    tightness : float
+        0 loose .. 1 tight.
+    u_bounds : (float, float)
+        Torque bounds [N m].
+    """
+
+    index: int
+    x0: np.ndarray
+    x0_level: float
+    noise_fraction: float
+    noise_seed: int
+    parameter_scale: float
+    parameter_errors: dict
+    tightness: float
+    u_bounds: tuple[float, float]
+
+    @property
+    def mismatch(self) -> float:
+        """The mismatch size, max_j |relative error of parameter j|."""
+        return max((abs(value) for value in self.parameter_errors.values()), default=0.0)
+
+    def plant_parameters(self, nominal: ArmParameters) -> ArmParameters:
+        """The simulated plant's parameters (raises ValueError if they are invalid,
+        e.g. a centre of mass beyond the end of its link)."""
+        values = nominal.as_dict()
+        changes = {name: values[name] * (1.0 + err) for name, err in self.parameter_errors.items()}
+        return nominal.replace(**changes)
+
+    def columns(self) -> dict:
+        """The draw's columns of the campaign table (plain Python numbers)."""
+        return {
+            "draw": self.index,
+            "x0_level": self.x0_level,
+            "noise_fraction": self.noise_fraction,
+            "noise_seed": self.noise_seed,
+            "parameter_scale": self.parameter_scale,
+            "mismatch": self.mismatch,
+            **{f"error_{name}": value for name, value in self.parameter_errors.items()},
+            "tightness": self.tightness,
+            "u_min_nm": self.u_bounds[0],
+            "u_max_nm": self.u_bounds[1],
+        }
+
+
+def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
+    """Draw ``index`` of the campaign: a function of (spec, index) alone.
+
+    Raises
+    ------
+    ValueError
+        If ``index`` is not in [0, spec.draws).
+    """
+    if isinstance(index, bool) or not 0 <= int(index) < spec.draws:
+        raise ValueError(f"index must be in [0, {spec.draws}); got {index!r}")
+    index = int(index)
+    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, index]))
+    x_ref = spec.reference.x_ref
+    # A fixed order of draws from the stream: changing it changes every table.
+    x0_level = float(rng.uniform(0.0, spec.x0_level_max))
+    z = rng.standard_normal(x_ref.shape[0])
+    direction = _DIRECTION_RADIUS * z / np.linalg.norm(z)
+    noise_fraction = float(rng.uniform(0.0, spec.noise_fraction_max))
+    noise_seed = int(rng.integers(0, 2**32))
+    scale = float(rng.uniform(0.0, 1.0))
+    unit_errors = rng.uniform(-1.0, 1.0, size=len(PERTURBED_PARAMETERS))
+    tightness = float(rng.uniform(0.0, 1.0))
+
+    x0 = x_ref[:, 0] + x0_level * spec.x0_gain * np.std(x_ref, axis=1) * direction
+    errors = {
+        name: float(scale * spec.parameter_error_fraction * value)
+        for name, value in zip(PERTURBED_PARAMETERS, unit_errors)
+    }
+    margin = spec.u_margin_loose_nm + tightness * (spec.u_margin_tight_nm - spec.u_margin_loose_nm)
+    u_bounds = (
+        float(spec.reference.u_ref.min() - margin),
+        float(spec.reference.u_ref.max() + margin),
+    )
+    return Draw(
+        index=index,
+        x0=x0,
+        x0_level=x0_level,
+        noise_fraction=noise_fraction,
+        noise_seed=noise_seed,
+        parameter_scale=scale,
+        parameter_errors=errors,
+        tightness=tightness,
+        u_bounds=u_bounds,
+    )
+
+
+# ----------------------------------------------------------------------------------
+# Where the draws run
+# ----------------------------------------------------------------------------------
+
+ENGINES = ("serial", "local", "remote")
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineSettings:
+    """Where a campaign's draws run (`flexarm_drake.study.tasks.campaign_engine`).
+
+    Attributes
+    ----------
+    kind : {"serial", "local", "remote"}
+        This process; a new Dask LocalCluster; an existing cluster.
+    workers : int
+        Worker processes of a local cluster (0: one per core).
+    address : str
+        The scheduler of a remote cluster, "tcp://HOST:PORT".
+    timeout_s : float
+        How long to try reaching a remote scheduler [s].
+    """
+
+    kind: str = "local"
+    workers: int = 0
+    address: str = ""
+    timeout_s: float = 5.0
+
+    def __post_init__(self):
+        if self.kind not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}; got {self.kind!r}")
+        if self.kind == "remote":
+            check_scheduler_address(self.address)
+
+    @property
+    def local_workers(self) -> int:
+        return self.workers or os.cpu_count() or 1
+
+
+def check_scheduler_address(address: str) -> str:
+    """Return ``address`` if it reads "tcp://HOST:PORT", else raise ValueError."""
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    if not (address.startswith("tcp://") and host and port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"scheduler must be an address tcp://HOST:PORT; got {address!r}")
+    return address
+
+
+# ----------------------------------------------------------------------------------
+# Outcomes of a run
+# ----------------------------------------------------------------------------------
+
+# The columns of a run's outcome (None where a failed run has no value).
+OUTCOME_COLUMNS = (
+    "controller",
+    "status",
+    "reason",
+    "success",
+    "diverged",
+    "max_error_norm",
+    "rms_error_norm",
+    "final_error_norm",
+    "max_abs_u_nm",
+    "time_at_bounds_s",
+    "fallback_count",
+)
+
+
+def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criterion):
+    """The outcome columns of a completed run.
+
+    Parameters
+    ----------
+    x, x_ref : numpy.ndarray, shape (4, TT)
+    u : numpy.ndarray, shape (1, TT)
+        Applied torque [N m].
+    dt : float
+    u_bounds : (float, float)
+    fallback_count : int
+        MPC fallback inputs (0 for TVLQR).
+    criterion : SuccessCriterion
+
+    Returns
+    -------
+    dict
+        status "ok" or "diverged" (with a reason), success, the error norms, max |u|,
+        the time at the bounds (within 1e-6 N m) and the fallbacks.
+    """
+    error_norm = np.linalg.norm(x - x_ref, axis=0)
+    if not np.all(np.isfinite(error_norm)):
+        return failed_outcome("diverged", "the state became non-finite", diverged=True)
+    max_error = float(error_norm.max())
+    final_error = float(error_norm[-1])
+    at_bound = (u[0] <= u_bounds[0] + 1e-6) | (u[0] >= u_bounds[1] - 1e-6)
+    diverged = max_error > criterion.divergence_error_norm
+    if diverged:
+        status, reason = (
+            "diverged",
+            (f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"),
+        )
+    else:
+        status, reason = "ok", ""
+    success = (
+        not diverged
+        and final_error <= criterion.final_error_norm
+        and max_error <= criterion.max_error_norm
+    )
+    return {
+        "status": status,
+        "reason": reason,
+        "success": bool(success),
+        "diverged": bool(diverged),
+        "max_error_norm": max_error,
+        "rms_error_norm": float(np.sqrt(np.mean(error_norm**2))),
+        "final_error_norm": final_error,
+        "max_abs_u_nm": float(np.max(np.abs(u))),
+        "time_at_bounds_s": float(np.count_nonzero(at_bound) * dt),
+        "fallback_count": int(fallback_count),
+    }
+
+
+def failed_outcome(status: str, reason: str, *, diverged: bool = False) -> dict:
+    """The outcome of a run that did not complete: no metrics (None), never a success."""
+    return {
+        "status": status,
+        "reason": reason,
+        "success": False,
+        "diverged": bool(diverged),
+        "max_error_norm": None,
+        "rms_error_norm": None,
+        "final_error_norm": None,
+        "max_abs_u_nm": None,
+        "time_at_bounds_s": None,
+        "fallback_count": None,
+    }
+
+
+# ----------------------------------------------------------------------------------
+# Statistics of a table
+# ----------------------------------------------------------------------------------
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95):
+    """The Wilson score interval of a success rate (scipy.stats.binomtest); (0, 1) at n = 0."""
+    from scipy.stats import binomtest
+
+    if trials == 0:
+        return 0.0, 1.0
+    interval = binomtest(int(successes), int(trials)).proportion_ci(
+        confidence_level=confidence, method="wilson"
+    )
+    return float(interval.low), float(interval.high)
+
+
+def success_rate(frame) -> dict:
+    """Success count, rate and 95 % Wilson interval of the runs in ``frame``."""
+    trials = int(len(frame))
+    successes = int(frame["success"].sum())
+    low, high = wilson_interval(successes, trials)
+    return {
+        "runs": trials,
+        "successes": successes,
+        "success_rate": successes / trials if trials else None,
+        "ci95": [low, high],
+        "diverged": int(frame["diverged"].sum()),
+        "failed": int((frame["status"] == "failed").sum()),
+    }
+
+
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
+ERROR_COLUMNS = ("max_error_norm", "rms_error_norm", "final_error_norm")
+
+
+def error_quantiles(frame) -> dict:
+    """{column: {"q05": ..., ...}} of the error columns over the completed runs."""
+    out = {}
+    for column in ERROR_COLUMNS:
+        values = frame[column].dropna().to_numpy(dtype=float)
+        out[column] = {
+            f"q{round(q * 100):02d}": float(np.quantile(values, q)) if values.size else None
+            for q in QUANTILES
+        }
+    return out
+
+
+def check_fraction(value, name: str) -> float:
+    """Return ``value`` as a float in [0, 1), or raise ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a number in [0, 1); got {value!r}")
+    if not (math.isfinite(value) and 0.0 <= value < 1.0):
+        raise ValueError(f"{name} must be in [0, 1); got {value!r}")
+    return float(value)

@@ -1,0 +1,213 @@
+"""Figures of an optimal trajectory solve (the seed report's Figures 2.1-2.10, 3.1-3.9).
+
+`write_figures` takes a `flexarm_drake.study.trajectories.StoredTrajectory` and writes, as
+PNG: the Armijo line search of selected iterations (the cost change along the
+closed-loop update against the step size, with the first-order line and the Armijo
+line), the desired and optimal states and input, the intermediate iterates, and the
+cost and ||grad J|| per iteration on log scales. The caller selects the Agg backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.io import save_figure_atomic
+
+STATE_LABELS = (
+    (r"$\theta_1$", "deg"),
+    (r"$\theta_2$", "deg"),
+    (r"$\dot\theta_1$", "deg/s"),
+    (r"$\dot\theta_2$", "deg/s"),
+)
+
+
+def _stride(count: int) -> slice:
+    # Lines of a few thousand points look the same and draw much faster.
+    return slice(None, None, max(1, count // 4000))
+
+
+def _save(figure, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    try:
+        return save_figure_atomic(figure, path)
+    finally:
+        plt.close(figure)
+
+
+def plot_line_search(stored, row: int, path: Path) -> Path:
+    """The Armijo search of one iteration: J(gamma) - J(0) against gamma."""
+    import matplotlib.pyplot as plt
+
+    h = stored.history
+    iteration = int(h["armijo_iteration"][row])
+    base = float(h["armijo_cost"][row])
+    slope = float(h["armijo_slope"][row])
+    c = float(h["armijo_c"][row])
+    steps = h["armijo_step_sizes"][row]
+    changes = h["armijo_changes"][row]
+    tried = np.isfinite(steps)
+    steps, changes = steps[tried], changes[tried]
+    curve_steps = h["armijo_curve_step_sizes"][row]
+    curve_costs = h["armijo_curve_costs"][row]
+    shown = np.isfinite(curve_steps) & np.isfinite(curve_costs)
+    top = max(1.0, float(np.max(steps)) if steps.size else 1.0)
+    grid = np.linspace(0.0, top, 50)
+
+    figure, axis = plt.subplots(figsize=(7.5, 4.5))
+    if np.any(shown):
+        axis.plot(
+            curve_steps[shown],
+            curve_costs[shown] - base,
+            color="C0",
+            label=r"$J(\gamma) - J(0)$ along the closed-loop update",
+        )
+    axis.plot(grid, slope * grid, "--", color="C1", label=r"first order: $\gamma\,\nabla J^T d$")
+    axis.plot(grid, c * slope * grid, ":", color="C2", label=f"Armijo line: c = {c:g}")
+    if steps.size:
+        accepted = bool(h["armijo_accepted"][row])
+        rejected = slice(None, -1) if accepted else slice(None)
+        axis.plot(steps[rejected], changes[rejected], "x", color="C3", label="rejected trials")
+        if accepted:
+            rule = str(h["armijo_rule"][row])
+            axis.plot(
+                steps[-1:],
+                changes[-1:],
+                "o",
+                color="C2",
+                markersize=8,
+                label=f"accepted step {steps[-1]:.3g} ({rule})",
+            )
+    axis.axhline(0.0, color="gray", lw=0.6)
+    axis.set_xlabel(r"step size $\gamma$ [-]")
+    axis.set_ylabel(r"cost change $J(\gamma) - J(0)$ [-]")
+    axis.set_title(f"Armijo line search, iteration k = {iteration} (J(0) = {base:.6g})")
+    axis.grid(True, alpha=0.3)
+    axis.legend(loc="best", fontsize=8)
+    return _save(figure, path)
+
+
+def plot_states_and_input(stored, directory: Path) -> list[Path]:
+    """Desired and optimal states (one panel each) and input."""
+    import matplotlib.pyplot as plt
+
+    every = _stride(stored.t.size)
+    t = stored.t[every]
+    figure, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    for index, (axis, (label, unit)) in enumerate(zip(axes, STATE_LABELS)):
+        axis.plot(t, np.degrees(stored.x_des[index, every]), "--", color="C1", label="desired")
+        axis.plot(t, np.degrees(stored.x[index, every]), color="C0", label="optimal")
+        axis.set_ylabel(f"{label} [{unit}]")
+        axis.grid(True, alpha=0.3)
+    axes[0].legend(loc="best")
+    axes[0].set_title("Desired and optimal state trajectories")
+    axes[-1].set_xlabel("time [s]")
+    paths = [_save(figure, directory / "states.png")]
+
+    figure, axis = plt.subplots(figsize=(9, 3.8))
+    axis.plot(t, stored.u_des[0, every], "--", color="C1", label="desired (equilibrium torque)")
+    axis.plot(t, stored.u[0, every], color="C0", label="optimal")
+    axis.set_xlabel("time [s]")
+    axis.set_ylabel("torque u [N·m]")
+    axis.set_title("Desired and optimal input")
+    axis.grid(True, alpha=0.3)
+    axis.legend(loc="best")
+    paths.append(_save(figure, directory / "input.png"))
+    return paths
+
+
+def plot_intermediate(stored, directory: Path) -> list[Path]:
+    """Every iterate of the states and of the input, coloured by iteration."""
+    import matplotlib.pyplot as plt
+
+    xs = stored.history["iterate_x"]
+    us = stored.history["iterate_u"]
+    index = stored.history["iterate_index"]
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(index), 1)))
+    every = _stride(stored.t.size)
+    t = stored.t[every]
+    figure, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    for row, (axis, (label, unit)) in enumerate(zip(axes, STATE_LABELS)):
+        axis.plot(
+            t, np.degrees(stored.x_des[row, every]), "--", color="C3", lw=1.2, label="desired"
+        )
+        for k, x, colour in zip(index, xs, colours):
+            axis.plot(t, np.degrees(x[row, every]), color=colour, lw=0.9, label=f"iteration {k}")
+        axis.set_ylabel(f"{label} [{unit}]")
+        axis.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
+    axes[0].set_title("Intermediate iterates of the state trajectory")
+    axes[-1].set_xlabel("time [s]")
+    paths = [_save(figure, directory / "intermediate_states.png")]
+
+    figure, axis = plt.subplots(figsize=(9, 4))
+    axis.plot(t, stored.u_des[0, every], "--", color="C3", lw=1.2, label="desired")
+    for k, u, colour in zip(index, us, colours):
+        axis.plot(t, u[0, every], color=colour, lw=0.9, label=f"iteration {k}")
+    axis.set_xlabel("time [s]")
+    axis.set_ylabel("torque u [N·m]")
+    axis.set_title("Intermediate iterates of the input")
+    axis.grid(True, alpha=0.3)
+    axis.legend(loc="upper right", fontsize=7, ncol=2)
+    paths.append(_save(figure, directory / "intermediate_input.png"))
+    return paths
+
+
+def plot_convergence(stored, directory: Path) -> list[Path]:
+    """Cost, ||grad J|| and ||delta u|| per iteration, log scales."""
+    import matplotlib.pyplot as plt
+
+    k = np.arange(len(stored.costs))
+    figure, axis = plt.subplots(figsize=(7, 4))
+    axis.semilogy(k, stored.costs, "o-", label=r"$J(u^k)$")
+    excess = stored.costs - stored.costs[-1]
+    positive = excess > 0
+    if np.any(positive):
+        axis.semilogy(k[positive], excess[positive], "s--", label=r"$J(u^k) - J(u^{final})$")
+    axis.set_xlabel("iteration k")
+    axis.set_ylabel("cost [-]")
+    axis.set_title("Cost per iteration")
+    axis.grid(True, which="both", alpha=0.3)
+    axis.legend(loc="best")
+    paths = [_save(figure, directory / "cost.png")]
+
+    figure, axis = plt.subplots(figsize=(7, 4))
+    axis.semilogy(k, stored.grad_norms, "o-", label=r"$\|\nabla J(u^k)\|_2$")
+    axis.semilogy(k, stored.descent_norms, "s--", label=r"$\|\Delta u^k\|_2$ (descent direction)")
+    tolerance = stored.settings.get("tolerance")
+    if tolerance:
+        axis.axhline(tolerance, color="gray", ls="--", label=f"tolerance {tolerance:g}")
+    axis.set_xlabel("iteration k")
+    axis.set_ylabel(r"$\|\nabla J\|$ [-], $\|\Delta u\|$ [N m]")
+    axis.set_title("Gradient and descent-direction norms per iteration")
+    axis.grid(True, which="both", alpha=0.3)
+    axis.legend(loc="best")
+    paths.append(_save(figure, directory / "grad_norm.png"))
+    return paths
+
+
+def write_figures(stored, directory, armijo_iterations=(0, 1, 2)) -> list[Path]:
+    """Write every figure of a solve under ``directory``; return the paths.
+
+    ``armijo_iterations`` lists the iterations whose line search is plotted (as
+    ``armijo_iteration_<k>.png``); those beyond the last search are replaced by the
+    last ones, so the figures exist whatever the iteration count.
+    """
+    directory = Path(directory)
+    available = [int(k) for k in stored.history["armijo_iteration"]]
+    wanted = [int(k) for k in armijo_iterations if int(k) in available]
+    for k in reversed(available):
+        if len(wanted) >= min(len(list(armijo_iterations)), len(available)):
+            break
+        if k not in wanted:
+            wanted.append(k)
+    paths = [
+        plot_line_search(stored, available.index(k), directory / f"armijo_iteration_{k}.png")
+        for k in sorted(wanted)
+    ]
+    paths += plot_states_and_input(stored, directory)
+    paths += plot_intermediate(stored, directory)
+    paths += plot_convergence(stored, directory)
+    return paths

@@ -1,0 +1,314 @@
+"""Figures and tables of the tracking studies (TVLQR of Task 3, MPC of Task 4).
+
+- `plot_tracking` draws one closed-loop run against its reference: the joint angles
+  [deg], the joint rates [deg/s] and the torque [N m], with the torque limits as dashed
+  lines when there are any.
+- `plot_tracking_errors` compares scenarios by the norm of the tracking error
+  ||x - x_ref|| on a log scale.
+- `metrics_rows` flattens the `TrackingMetrics` of several runs into table rows (angles
+  in degrees, as a reader wants them) and `metrics_markdown` renders those rows as a
+  markdown table.
+
+Figures are built as `matplotlib.figure.Figure` objects, without pyplot: they render
+with the Agg canvas whatever the session's backend, leave no global figure state
+behind, and are written through `flexarm_drake.io.save_figure_atomic`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.control.tracking_problem import TrackingLog
+from flexarm_drake.io import save_figure_atomic
+
+_STATE_LABELS = (
+    (r"$\theta_1$", "deg"),
+    (r"$\theta_2$", "deg"),
+    (r"$\dot\theta_1$", "deg/s"),
+    (r"$\dot\theta_2$", "deg/s"),
+)
+
+_LINE_STYLES = ("-", "--", "-.", ":")
+_ERROR_DECADES = 8
+# A line of more samples than 4 x this is drawn from its envelope over this many
+# buckets (a few buckets per pixel at the figures' width and dpi).
+ENVELOPE_BUCKETS = 1500
+
+
+def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
+    """The samples of the line (t, y) that a plot of it shows, for long signals.
+
+    Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
+    largest and the last (in time order; NaN samples are kept as gaps only when a whole
+    run is NaN). A 26,000-sample signal drawn from its envelope looks the same at the
+    figures' resolution and costs matplotlib a fraction of the time (the legend's
+    placement and the tight bounding box visit every vertex). Signals of at most
+    4 x ``buckets`` samples are returned unchanged.
+    """
+    t = np.asarray(t)
+    y = np.asarray(y, dtype=float)
+    count = y.shape[-1]
+    if count <= 4 * buckets:
+        return t, y
+    size = -(-count // buckets)
+    pad = size * buckets - count
+    missing = np.isnan(y)
+    low = np.pad(np.where(missing, np.inf, y), (0, pad), constant_values=np.inf)
+    high = np.pad(np.where(missing, -np.inf, y), (0, pad), constant_values=-np.inf)
+    starts = np.arange(buckets) * size
+    picks = np.concatenate(
+        [
+            starts,
+            starts + low.reshape(buckets, size).argmin(axis=1),
+            starts + high.reshape(buckets, size).argmax(axis=1),
+            starts + size - 1,
+        ]
+    )
+    picks = np.unique(np.minimum(picks, count - 1))
+    return t[picks], y[picks]
+
+
+def _new_figure(width: float, height: float):
+    # A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width, height))
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def _check_log(log, name: str = "log") -> TrackingLog:
+    if not isinstance(log, TrackingLog):
+        raise ValueError(f"{name} must be a TrackingLog; got {type(log).__name__}")
+    return log
+
+
+def _check_logs(logs) -> Mapping[str, TrackingLog]:
+    if not isinstance(logs, Mapping) or not logs:
+        raise ValueError("logs must be a non-empty mapping of scenario name -> TrackingLog")
+    for name, log in logs.items():
+        _check_log(log, f"logs[{name!r}]")
+    return logs
+
+
+def plot_tracking(
+    log: TrackingLog,
+    path,
+    *,
+    title: str,
+    u_bounds: Sequence[float] | None = None,
+    label: str = "LQR",
+) -> Path:
+    """Plot a run's states and torque against the reference and save it to ``path``.
+
+    Parameters
+    ----------
+    log : TrackingLog
+        The run.
+    path : path-like
+        Output file; the format follows the suffix (``.png``).
+    title : str
+        Figure title (the scenario).
+    u_bounds : (float, float), optional
+        Torque limits [N m], drawn as dashed horizontal lines on the torque axis.
+    label : str
+        Legend name of the controlled run ("LQR", "MPC").
+
+    Returns
+    -------
+    pathlib.Path
+        The written file.
+
+    Raises
+    ------
+    ValueError
+        If ``log`` is not a TrackingLog.
+    """
+    log = _check_log(log)
+    figure = _new_figure(11.0, 8.5)
+    grid = figure.add_gridspec(3, 2, height_ratios=(1.0, 1.0, 1.0))
+    t = log.t
+    noisy = not np.array_equal(log.x_meas, log.x)
+    for index, (symbol, unit) in enumerate(_STATE_LABELS):
+        axis = figure.add_subplot(grid[index // 2, index % 2])
+        if noisy:
+            axis.plot(
+                *envelope(t, np.degrees(log.x_meas[index])),
+                color="0.6",
+                lw=0.5,
+                alpha=0.7,
+                label="measured",
+            )
+        axis.plot(*envelope(t, np.degrees(log.x[index])), color="C0", lw=1.3, label=label)
+        axis.plot(
+            *envelope(t, np.degrees(log.x_ref[index])),
+            "--",
+            color="C1",
+            lw=1.1,
+            label="reference",
+        )
+        axis.set_ylabel(f"{symbol} [{unit}]")
+        axis.grid(True, alpha=0.3)
+        if index == 0:
+            axis.legend(loc="best", fontsize="small")
+    axis = figure.add_subplot(grid[2, :])
+    axis.plot(*envelope(t, log.u[0]), color="C0", lw=1.3, label=f"{label} torque")
+    axis.plot(*envelope(t, log.u_ref[0]), "--", color="C1", lw=1.1, label="reference torque")
+    if u_bounds is not None:
+        u_min, u_max = (float(value) for value in u_bounds)
+        finite = [value for value in (u_min, u_max) if math.isfinite(value)]
+        for number, value in enumerate(finite):
+            label_bound = "input bounds" if number == 0 else None
+            axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
+    axis.set_xlabel("time [s]")
+    axis.set_ylabel("u [N m]")
+    axis.grid(True, alpha=0.3)
+    axis.legend(loc="best", fontsize="small")
+    figure.suptitle(title)
+    return save_figure_atomic(figure, path)
+
+
+def error_norm(log: TrackingLog) -> np.ndarray:
+    """||x - x_ref|| at every logged sample, shape (TT,) (rad and rad/s mixed, as Q is)."""
+    return np.linalg.norm(_check_log(log).error, axis=0)
+
+
+def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -> Path:
+    """Plot ||x - x_ref|| of every scenario on a log scale and save it to ``path``.
+
+    Samples where the error is exactly zero cannot be drawn on a log axis; a run that
+    tracks exactly throughout is noted in its legend entry instead. The axis spans at
+    most 8 decades below the largest error.
+
+    Parameters
+    ----------
+    logs : Mapping[str, TrackingLog]
+        Runs by scenario name (legend entries, in the mapping's order).
+    path : path-like
+        Output file.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    ValueError
+        If ``logs`` is empty or holds something that is not a TrackingLog.
+    """
+    logs = _check_logs(logs)
+    figure = _new_figure(10.0, 5.0)
+    axis = figure.add_subplot(1, 1, 1)
+    smallest, largest = math.inf, 0.0
+    for index, (name, log) in enumerate(logs.items()):
+        norm = error_norm(log)
+        positive = norm > 0.0
+        legend = name if np.any(positive) else f"{name} (error exactly 0)"
+        if np.any(positive):
+            smallest = min(smallest, float(np.min(norm[positive])))
+            largest = max(largest, float(np.max(norm)))
+        axis.semilogy(
+            *envelope(log.t, np.where(positive, norm, np.nan)),
+            color=f"C{index % 10}",
+            ls=_LINE_STYLES[index % len(_LINE_STYLES)],
+            lw=1.1,
+            label=legend,
+        )
+    if largest > 0.0:
+        # Rounding-level errors (a run that leaves the reference only later) would
+        # stretch the axis over many empty decades; show at most _ERROR_DECADES.
+        axis.set_ylim(bottom=max(smallest, largest * 10.0**-_ERROR_DECADES) / 2.0)
+    axis.set_xlabel("time [s]")
+    axis.set_ylabel(r"$\|x - x_{ref}\|$ [rad, rad/s]")
+    axis.grid(True, which="both", alpha=0.3)
+    axis.legend(loc="best", fontsize="small")
+    axis.set_title(title)
+    return save_figure_atomic(figure, path)
+
+
+def metrics_rows(logs: Mapping[str, TrackingLog]) -> list[dict]:
+    """One table row per run: its scenario name and its tracking metrics.
+
+    Angles and rates are converted to degrees; norms stay in the code's units (rad and
+    rad/s mixed). Keys: scenario, initial_error_norm, final_error_norm, max_error_norm,
+    max_error_theta1_deg, max_error_theta2_deg, rms_error_theta1_deg,
+    rms_error_theta2_deg, final_error_theta1_deg, final_error_theta2_deg,
+    max_error_theta1_dot_deg_s, max_error_theta2_dot_deg_s, input_rms_error_nm,
+    input_max_abs_nm, wall_time_s.
+
+    Raises
+    ------
+    ValueError
+        If ``logs`` is empty or holds something that is not a TrackingLog.
+    """
+    logs = _check_logs(logs)
+    rows = []
+    for name, log in logs.items():
+        m = log.metrics
+        max_deg = np.degrees(m.state_max_error)
+        rms_deg = np.degrees(m.state_rms_error)
+        final_deg = np.degrees(m.state_final_error)
+        rows.append(
+            {
+                "scenario": str(name),
+                "initial_error_norm": m.initial_error_norm,
+                "final_error_norm": m.final_error_norm,
+                "max_error_norm": m.max_error_norm,
+                "max_error_theta1_deg": float(max_deg[0]),
+                "max_error_theta2_deg": float(max_deg[1]),
+                "rms_error_theta1_deg": float(rms_deg[0]),
+                "rms_error_theta2_deg": float(rms_deg[1]),
+                "final_error_theta1_deg": float(final_deg[0]),
+                "final_error_theta2_deg": float(final_deg[1]),
+                "max_error_theta1_dot_deg_s": float(max_deg[2]),
+                "max_error_theta2_dot_deg_s": float(max_deg[3]),
+                "input_rms_error_nm": m.input_rms_error,
+                "input_max_abs_nm": m.input_max_abs,
+                "wall_time_s": float(log.wall_time_s),
+            }
+        )
+    return rows
+
+
+def _format_cell(value) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return str(value).replace("|", "\\|")
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    value = float(value)
+    if value == 0.0:
+        return "0"
+    return f"{value:.3g}"
+
+
+def metrics_markdown(rows: Sequence[Mapping]) -> str:
+    """Render table rows (from `metrics_rows`, possibly with extra keys) as markdown.
+
+    Columns are the union of the rows' keys in order of first appearance; a row without
+    a column shows an empty cell. Numbers are printed with 3 significant digits.
+
+    Raises
+    ------
+    ValueError
+        If ``rows`` is empty or a row is not a mapping.
+    """
+    if not rows or any(not isinstance(row, Mapping) for row in rows):
+        raise ValueError("rows must be a non-empty sequence of mappings")
+    columns: list[str] = []
+    for row in rows:
+        columns.extend(key for key in row if key not in columns)
+    lines = [
+        "| " + " | ".join(columns) + " |",
+        "|" + "|".join("---" for _ in columns) + "|",
+    ]
+    for row in rows:
+        cells = [_format_cell(row[key]) if key in row else "" for key in columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

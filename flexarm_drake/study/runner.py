@@ -1,0 +1,162 @@
+"""Running the study: tasks in order into a staging folder, published only on success.
+
+`run_study` runs the chosen tasks with their sections of the configuration. The tasks
+write into a staging folder beside the output folder (`flexarm_drake.study.publish`) that
+already holds everything the new tree keeps of the current one: the folders of the
+tasks not run, the trajectory cache (so later tasks reuse it when its settings match)
+and every file flexarm did not write. Only when every task succeeded does one atomic
+swap make it the output folder. A whole run also writes ``report.html`` and
+``metrics.json``; a partial run drops those of an earlier whole run (they would no
+longer describe the folder). A failed or interrupted run removes its staging folder
+and leaves the output folder as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+import traceback
+from pathlib import Path
+
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study import progress, publish
+from flexarm_drake.study.report import write_report
+from flexarm_drake.study.tasks import TASKS, TaskResult, run_task
+from flexarm_drake.study.tasks.common import UnconvergedTrajectoryError
+
+REPORT_FILES = ("report.html", "metrics.json")
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyOutcome:
+    """What `run_study` did.
+
+    Attributes
+    ----------
+    ok : bool
+        Every task succeeded and the outputs were published.
+    results : tuple of TaskResult
+        One per task run (a task that raised has ok False and the error as status).
+    report : Path or None
+        ``report.html`` when a whole study was published.
+    wall_time_s : float
+    """
+
+    ok: bool
+    results: tuple[TaskResult, ...]
+    report: Path | None
+    wall_time_s: float
+
+    @property
+    def failure(self) -> TaskResult | None:
+        return next((result for result in self.results if not result.ok), None)
+
+
+def run_study(
+    names,
+    out_dir,
+    config,
+    *,
+    quick: bool = False,
+    whole: bool | None = None,
+    reporter: progress.Progress | None = None,
+):
+    """Run the tasks ``names`` (in study order) and publish their outputs on success.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Task names, each a key of `TASKS`.
+    out_dir : path
+        The output folder (created if missing).
+    config : dict
+        A configuration from `flexarm_drake.study.config.load_config`.
+    quick : bool
+        The reduced configuration of each task.
+    whole : bool, optional
+        Write the report; None means "when every task of the study runs".
+    reporter : Progress, optional
+        Receives progress (None: silent).
+
+    Returns
+    -------
+    StudyOutcome
+    """
+    unknown = [name for name in names if name not in TASKS]
+    if unknown:
+        raise ValueError(f"task must be one of {list(TASKS)}; got {unknown[0]!r}")
+    names = [name for name in TASKS if name in names]
+    whole = set(names) == set(TASKS) if whole is None else whole
+    out_dir = Path(out_dir)
+    if out_dir.is_symlink():  # the folder it names is the one swapped
+        out_dir = out_dir.resolve()
+    if os.path.lexists(out_dir) and not out_dir.is_dir():
+        raise ValueError(f"--out {out_dir} exists and is not a folder")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    params = ArmParameters.from_set(config["study"]["params_set"])
+    reporter = reporter or progress.silent()
+    start = time.perf_counter()
+    dropped_report = []
+
+    def replaced(relative: str) -> bool:
+        if relative in REPORT_FILES:
+            dropped_report.append(relative)
+            return True
+        return relative.split("/", 1)[0] in names
+
+    staging = publish.prepare(out_dir, replaced=replaced, log=reporter.log)
+    try:
+        results = []
+        for name in names:
+            reporter.log(f"[{name}] running")
+            result = _run_one(name, staging.path, out_dir, params, quick, config, reporter)
+            results.append(result)
+            reporter.log(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)")
+            if not result.ok:
+                return StudyOutcome(False, tuple(results), None, time.perf_counter() - start)
+        report = None
+        wall_time = time.perf_counter() - start
+        if whole:
+            report, _ = write_report(
+                staging.path, results, config, wall_time_s=wall_time, quick=quick
+            )
+            report = out_dir / report.name
+        publish.publish(staging)
+        if dropped_report and not whole:
+            reporter.log(
+                "removed report.html and metrics.json of the previous whole run (they no "
+                "longer match the outputs); `flexarm run all` writes new ones"
+            )
+        return StudyOutcome(True, tuple(results), report, time.perf_counter() - start)
+    finally:
+        publish.discard(staging)
+
+
+def resume_folder(out_dir: Path, name: str) -> Path:
+    """Where task ``name`` keeps work in progress: beside the output folder, outside the
+    published tree, so it survives a failed or interrupted run (``.<out>.<name>-partial``)."""
+    return out_dir.parent / f".{out_dir.name}.{name}-partial"
+
+
+def _run_one(name, staging, out_dir, params, quick, config, reporter) -> TaskResult:
+    started = time.perf_counter()
+    try:
+        return run_task(
+            name,
+            staging,
+            params=params,
+            quick=quick,
+            settings=config.get(name),
+            trajectory_settings=config.get("task2"),
+            resume_dir=resume_folder(out_dir, name),
+            reporter=reporter,
+        )
+    except ValueError as error:
+        status = f"invalid configuration: {error}"
+    except UnconvergedTrajectoryError as error:
+        status = str(error)
+    except Exception as error:  # A task's crash is a failed task, reported with its reason.
+        last = traceback.extract_tb(error.__traceback__)[-1]
+        status = f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})"
+    return TaskResult(name, False, status, wall_time_s=time.perf_counter() - started)

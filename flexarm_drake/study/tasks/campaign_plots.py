@@ -1,0 +1,124 @@
+"""Figures of a robustness campaign (Task 6), drawn from its table (a pandas DataFrame).
+
+- `plot_error_ecdfs`: empirical CDFs of the max, RMS and final error norms per
+  controller. Runs without metrics (failed) count as worse than every value, so a
+  curve that stops below 1 shows how many runs did not complete.
+- `plot_success_against`: the success rate with its Wilson 95 % interval in bins of a
+  draw column (the bound tightness, the mismatch size), per controller.
+
+Series: TVLQR on every draw, TVLQR on the draws MPC also ran (the paired comparison)
+and MPC.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.io import save_figure_atomic
+from flexarm_drake.study.campaign import ERROR_COLUMNS, wilson_interval
+
+ERROR_LABELS = {
+    "max_error_norm": "max_t ||x - x_ref||",
+    "rms_error_norm": "RMS_t ||x - x_ref||",
+    "final_error_norm": "||x - x_ref|| at the end",
+}
+
+
+def _new_figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def campaign_series(frame) -> dict:
+    """{label: rows} of the series every figure shows (empty series left out)."""
+    lqr = frame[frame["controller"] == "lqr"]
+    mpc = frame[frame["controller"] == "mpc"]
+    series = {f"TVLQR, clipped ({len(lqr)} draws)": lqr}
+    if len(mpc):
+        paired = lqr[lqr["draw"].isin(mpc["draw"])]
+        series[f"TVLQR, clipped (the {len(paired)} MPC draws)"] = paired
+        series[f"MPC ({len(mpc)} draws)"] = mpc
+    return series
+
+
+def plot_error_ecdfs(frame, path, *, title: str, criterion=None) -> Path:
+    """ECDFs of the error norms per series; the success thresholds drawn dashed."""
+    figure = _new_figure(13.0, 4.6)
+    axes = figure.subplots(1, len(ERROR_COLUMNS))
+    thresholds = {}
+    if criterion is not None:
+        thresholds = {
+            "max_error_norm": criterion.max_error_norm,
+            "final_error_norm": criterion.final_error_norm,
+        }
+    for axis, column in zip(axes, ERROR_COLUMNS):
+        for (label, rows), style in zip(campaign_series(frame).items(), ("-", ":", "-")):
+            values = np.sort(rows[column].dropna().to_numpy(dtype=float))
+            if not len(rows):
+                continue
+            # y = rank / all runs: failed runs (no value) keep the curve below 1.
+            fraction = np.arange(1, values.size + 1) / len(rows)
+            axis.step(values, fraction, where="post", ls=style, lw=1.3, label=label)
+        if column in thresholds:
+            axis.axvline(thresholds[column], color="C3", ls="--", lw=1.0, label="success limit")
+        axis.set_xscale("log")
+        axis.set_ylim(0.0, 1.02)
+        axis.set_xlabel(f"{ERROR_LABELS[column]} [rad, rad/s]")
+        axis.set_ylabel("fraction of runs <= x")
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize="x-small")
+    figure.suptitle(title)
+    return save_figure_atomic(figure, path)
+
+
+def plot_success_against(frame, column: str, edges, path, *, xlabel: str, title: str) -> Path:
+    """Success rate (Wilson 95 % interval) per bin of ``column``, per series.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The campaign table.
+    column : str
+        A draw column ("tightness", "mismatch").
+    edges : array_like
+        Bin edges (the last bin includes its right edge).
+    path : path
+    xlabel, title : str
+    """
+    edges = np.asarray(edges, dtype=float)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    width = np.diff(edges)
+    figure = _new_figure(8.0, 4.8)
+    axis = figure.add_subplot(1, 1, 1)
+    series = campaign_series(frame)
+    offsets = np.linspace(-0.15, 0.15, len(series)) if len(series) > 1 else [0.0]
+    for (label, rows), offset in zip(series.items(), offsets):
+        bins = np.clip(
+            np.digitize(rows[column].to_numpy(dtype=float), edges) - 1, 0, len(centres) - 1
+        )
+        rates, lows, highs, xs = [], [], [], []
+        for number, centre in enumerate(centres):
+            chosen = rows[bins == number]
+            if not len(chosen):
+                continue
+            successes = int(chosen["success"].sum())
+            low, high = wilson_interval(successes, len(chosen))
+            rate = successes / len(chosen)
+            rates.append(rate)
+            lows.append(rate - low)
+            highs.append(high - rate)
+            xs.append(centre + offset * width[number])
+        axis.errorbar(xs, rates, yerr=[lows, highs], fmt="o-", capsize=3, lw=1.2, label=label)
+    axis.set_ylim(-0.02, 1.02)
+    axis.set_xlabel(xlabel)
+    axis.set_ylabel("success rate (95 % Wilson interval)")
+    axis.grid(True, alpha=0.3)
+    axis.legend(loc="best", fontsize="x-small")
+    axis.set_title(title)
+    return save_figure_atomic(figure, path)

@@ -1,0 +1,292 @@
+"""Task 4's price of move blocking: the exact, unblocked MPC beside the blocked one.
+
+On the saturated transients of Task 4 (the first ``exact_comparison_window_s`` seconds
+of the saturated initial-perturbation scenarios, with Task 4's input bounds), the
+exact MPC (`flexarm_drake.systems.mpc_exact`: the sparse N-step QP with the input bounds at
+every step, Clarabel) runs in closed loop beside the blocked MPC of Task 4 and, when
+``exact_comparison_move_blocks`` asks for them, beside blocked MPCs with other numbers
+of geometric move blocks. All of them plan along the whole reference; only the window
+is simulated (`flexarm_drake.diagrams.mpc_tracking.simulate_mpc_window`).
+
+What is compared, per scenario and blocking:
+
+- the applied inputs: max_k |u_blocked[k] - u_exact[k]| over the window (two closed
+  loops, so the states differ too);
+- the tracking cost, `quadratic_tracking_cost` with the MPC's weights (the
+  ``tracking_cost`` column of the Task 4 table, over the window) plus the TVLQR
+  cost-to-go dx_K' P_K dx_K of the state the window ends in, so that a law cannot look
+  cheaper by leaving its error for after the window; and its difference relative to
+  the exact MPC's, in percent.
+
+Measured (Task 2 reference, N = 400, bounds [-30, 60] N m, 2 s window): the 16-block
+default changes the tracking cost by -3e-4 % (0.2) and +4e-4 % (0.4), the applied
+torques by at most 0.10 and 0.13 N m, at the end of the saturated stretch; 24 blocks
+change it by 1e-4 %, 8 blocks by 0.003 %, 4 blocks by 0.012 % (up to 3.5 N m), all
+within 1 %; 2 blocks by -0.9 % and -1.5 % (up to 15 N m): a lower cost than the exact
+MPC's (a receding-horizon law is not optimal in closed loop), the second outside the
+tolerance. So blocking costs nothing measurable here and the
+default need not change. ``exact_comparison_move_blocks`` is empty by default: each
+blocking compared costs a condensing over the whole reference (~1.5 s) besides its run.
+
+Why closed loop over the window is affordable: the exact controller first certifies
+the unconstrained optimum (a Riccati sweep, ~0.1 ms) and calls Clarabel (~12-25 ms)
+only while a bound would be active within the horizon, which in these transients is
+the first 0.1-0.2 s. The added cost is therefore the Clarabel solves of the saturated
+stretch (a few hundred) plus a cheap rest, a few seconds for two scenarios; a longer
+window costs little more.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.diagrams import mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
+from flexarm_drake.systems.mpc_exact import STATUS_UNCONSTRAINED, ExactTrackingQp
+
+EXACT = "exact MPC"
+
+
+def quadratic_tracking_cost(x, u, x_ref, u_ref, Q, R, P_end=None) -> float:
+    """sum_k (dx_k' Q dx_k + du_k' R du_k) over the samples of x (4, K), u (1, K).
+
+    dx = x - x_ref, du = u - u_ref. With ``P_end`` (4, 4) and one more state sample in
+    x and x_ref (4, K + 1), the cost-to-go dx_K' P_end dx_K of the last state is added.
+
+    Raises
+    ------
+    ValueError
+        If the shapes disagree.
+    """
+    x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+    x_ref, u_ref = np.asarray(x_ref, dtype=float), np.asarray(u_ref, dtype=float)
+    steps = u.shape[-1]
+    expected = steps + (0 if P_end is None else 1)
+    if (
+        u.shape != (1, steps)
+        or u_ref.shape != u.shape
+        or x.shape != (4, expected)
+        or x_ref.shape != x.shape
+    ):
+        raise ValueError(
+            f"x {x.shape}, x_ref {x_ref.shape} must be (4, {expected}) and u {u.shape}, "
+            f"u_ref {u_ref.shape} (1, {steps})"
+        )
+    dx = x - x_ref
+    du = (u - u_ref)[0]
+    stage = dx[:, :steps]
+    cost = float(np.einsum("ik,ij,jk->", stage, Q, stage) + float(R[0, 0]) * float(du @ du))
+    if P_end is not None:
+        cost += float(dx[:, steps] @ P_end @ dx[:, steps])
+    return cost
+
+
+def _cost_of(x, u, reference, samples: int, values: dict, P_end) -> float:
+    return quadratic_tracking_cost(
+        x[:, : samples + 1],
+        u[:, :samples],
+        reference.x_ref[:, : samples + 1],
+        reference.u_ref[:, :samples],
+        values["Q"],
+        values["R"],
+        P_end,
+    )
+
+
+def _row(scenario, controller, blocks, x, u, exact, reference, samples, values, P_end):
+    """One row of the comparison table (``exact`` None: the exact MPC's own row)."""
+    cost = _cost_of(x, u, reference, samples, values, P_end)
+    row = {
+        "scenario": scenario,
+        "controller": controller,
+        "move_blocks": blocks,
+        "window_s": samples * reference.dt,
+        "tracking_cost": cost,
+    }
+    if exact is None:
+        row |= {"cost_increase_percent": 0.0, "max_abs_du_nm": 0.0, "rms_du_nm": 0.0}
+        return row
+    du = u[0, :samples] - exact["u"][0, :samples]
+    worst = int(np.argmax(np.abs(du)))
+    row |= {
+        "cost_increase_percent": 100.0 * (cost - exact["cost"]) / exact["cost"],
+        "max_abs_du_nm": float(abs(du[worst])),
+        "time_of_max_du_s": worst * reference.dt,
+        "rms_du_nm": float(np.sqrt(np.mean(du**2))),
+    }
+    return row
+
+
+def _solve_statistics(records, dt: float) -> dict:
+    """Counts and times of the exact controller's Clarabel solves in a window."""
+    qp = records.solved & (records.status != STATUS_UNCONSTRAINED)
+    times = records.solve_time_s[qp]
+    stats = {
+        "qp_solves": int(np.count_nonzero(qp)),
+        "unconstrained_certified": int(
+            np.count_nonzero(records.solved & (records.status == STATUS_UNCONSTRAINED))
+        ),
+        "fallback_count": records.fallback_count,
+        "last_qp_solve_s": None,
+    }
+    if times.size:
+        stats |= {
+            "solve_time_median_ms": float(np.median(times) * 1e3),
+            "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
+            "iterations_median": float(np.median(records.iterations[qp])),
+            "iterations_max": int(np.max(records.iterations[qp])),
+            "last_qp_solve_s": float(np.nonzero(qp)[0].max() * dt),
+        }
+    return stats
+
+
+def compare_exact_and_blocked(
+    reference, values: dict, scenarios: dict, mpc_logs: dict, P, horizon: int, reporter
+) -> dict:
+    """Run the comparison (see the module docstring).
+
+    Parameters
+    ----------
+    reference : TrackingReference
+        Task 4's reference (the quick one in a quick run).
+    values : dict
+        Task 4's checked settings (Q, R, terminal, u_bounds, seed, gain, the
+        ``exact_*`` entries).
+    scenarios, mpc_logs : dict
+        Task 4's scenarios and the blocked MPC's logs, by scenario name.
+    P : numpy.ndarray, shape (TT, 4, 4)
+        The TVLQR cost-to-go of the MPC's weights (the tail of the cost).
+    horizon : int
+        The MPC's horizon N.
+    reporter : Progress
+
+    Returns
+    -------
+    summary : dict
+        ``rows`` (table rows, one per scenario and controller), ``exact`` (solve
+        statistics per scenario), ``verdict`` and the settings used; ``rows`` is empty
+        when no scenario applies.
+    inputs : dict
+        Scenario -> controller -> applied torque over the window, shape (K,) [N m].
+    """
+    names = [
+        name
+        for name, spec in scenarios.items()
+        if name.startswith("saturated_x0_perturbation_")
+        and spec["level"] in values["exact_levels"]
+        and name in mpc_logs
+    ]
+    samples = min(round(values["exact_window"] / reference.dt), reference.num_steps - 1)
+    P_end = P[samples]
+    result = {
+        "window_s": samples * reference.dt,
+        "horizon_steps": horizon,
+        "tolerance_percent": values["blocking_tolerance"],
+        "scenarios": names,
+        "rows": [],
+        "exact": {},
+    }
+    if not names or samples < 1:
+        result["verdict"] = {"text": "no saturated perturbation scenario to compare"}
+        return result, {}
+    qp = ExactTrackingQp(
+        reference, horizon=horizon, Q=values["Q"], R=values["R"], terminal=values["terminal"]
+    )
+    result["exact_memory_bytes"] = qp.memory_bytes()
+    exact_diagram = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp)
+    blocked = {values["move_blocks"]: None}  # the task's own blocking: its logs
+    for blocks in values["exact_move_blocks"]:
+        blocked.setdefault(blocks, blocks)
+    diagrams, inputs = {}, {}
+    for blocks in blocked:
+        if blocked[blocks] is not None:
+            condensed = condense_tracking_qp(
+                reference,
+                horizon=horizon,
+                Q=values["Q"],
+                R=values["R"],
+                terminal=values["terminal"],
+                move_blocks=blocks,
+            )
+            diagrams[blocks] = mpc_tracking.build_mpc_tracking_diagram(
+                reference, condensed=condensed
+            )
+    for name in names:
+        x0 = perturbed_initial_state(
+            reference, scenarios[name]["level"], seed=values["seed"], gain=values["gain"]
+        )
+        bar = reporter.bar(f"exact MPC {name}", total=samples * reference.dt, unit="s")
+        with bar:
+            window = mpc_tracking.simulate_mpc_window(
+                exact_diagram, x0, samples + 1, u_bounds=values["u_bounds"]
+            )
+            bar.update(samples * reference.dt)
+        exact = {
+            "u": window.u,
+            "cost": _cost_of(window.x, window.u, reference, samples, values, P_end),
+        }
+        low, high = values["u_bounds"]
+        result["exact"][name] = _solve_statistics(window.records, reference.dt) | {
+            "simulation_wall_time_s": window.wall_time_s,
+            "bounds_held": bool(np.all(window.u >= low) and np.all(window.u <= high)),
+        }
+        result["rows"].append(
+            _row(name, EXACT, "none", window.x, window.u, None, reference, samples, values, P_end)
+        )
+        inputs[name] = {EXACT: window.u[0, :samples]}
+        for blocks in blocked:
+            if blocks in diagrams:
+                run = mpc_tracking.simulate_mpc_window(
+                    diagrams[blocks], x0, samples + 1, u_bounds=values["u_bounds"]
+                )
+                x, u = run.x, run.u
+            else:
+                x, u = mpc_logs[name].x, mpc_logs[name].u
+            own = " (Task 4)" if blocks == values["move_blocks"] else ""
+            controller = f"MPC {blocks} blocks{own}"
+            result["rows"].append(
+                _row(name, controller, blocks, x, u, exact, reference, samples, values, P_end)
+            )
+            inputs[name][controller] = u[0, :samples]
+    result["verdict"] = _verdict(
+        result["rows"], values["move_blocks"], values["blocking_tolerance"]
+    )
+    return result, inputs
+
+
+def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:
+    """Whether the task's blocking is within ``tolerance`` percent of the exact cost in
+    every scenario, and the coarsest compared blocking that is."""
+    worst = {}
+    for row in rows:
+        if row["controller"] != EXACT:
+            blocks = row["move_blocks"]
+            worst[blocks] = max(worst.get(blocks, 0.0), abs(row["cost_increase_percent"]))
+    within = sorted(blocks for blocks, value in worst.items() if value <= tolerance)
+    task_ok = worst.get(task_blocks, math.inf) <= tolerance
+    if task_ok:
+        advice = "the default blocking can stay"
+    elif within:
+        advice = (
+            f"the default blocking should change: {within[0]} blocks, the coarsest compared "
+            "blocking within it"
+        )
+    else:
+        advice = (
+            "the default blocking should change, and no compared blocking is within it "
+            "(add finer ones to task4.exact_comparison_move_blocks)"
+        )
+    return {
+        "task_blocks": task_blocks,
+        "task_blocking_within_tolerance": task_ok,
+        "worst_abs_cost_difference_percent": worst,
+        "coarsest_blocking_within_tolerance": within[0] if within else None,
+        "default_should_change": not task_ok,
+        "text": (
+            f"{task_blocks} move blocks change the exact MPC's tracking cost by at most "
+            f"{worst.get(task_blocks, math.nan):.2g} % (tolerance {tolerance:g} %): {advice}"
+        ),
+    }

@@ -1,0 +1,137 @@
+"""Task 1: the optimal transition between two equilibria (seed report, Task 1).
+
+The desired curve holds theta1 at +60 deg for 5 s, moves to -60 deg along an
+exponential spline from 5 s to 11 s and holds it to 16 s, with the second link
+hanging down and the desired input the equilibrium input of theta1(t)
+(`flexarm_drake.model.references.task1_reference`); positions and velocities weigh the same,
+Q = 12 I, R = 1e-3. The Newton's-like method (`flexarm_drake.control.newton.solve_trajectory`)
+computes the optimal feasible trajectory, stored as ``trajectories/task1.npz``
+(`flexarm_drake.study.trajectories`). Figures under ``task1/``: Armijo line searches of
+selected iterations, desired and optimal states and input, intermediate iterates,
+and the cost and ||grad J|| per iteration; ``task1/summary.json`` gives the
+convergence history (with the ratios of successive gradient norms) and timing.
+
+Run from the command line: ``python -m flexarm_drake.study.tasks.task1 [out_dir]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from flexarm_drake.io import write_json_atomic
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.tasks.common import TaskResult
+from flexarm_drake.study.trajectories import PROBLEM_DEFAULTS, load_or_compute, ratios
+
+DEFAULT_SETTINGS = {
+    **PROBLEM_DEFAULTS["task1"],
+    # Figures only (not part of the stored trajectory's settings): the iterations
+    # whose Armijo search is plotted.
+    "armijo_plot_iterations": [0, 2, 4],
+}
+
+
+def run_trajectory_task(
+    name: str,
+    defaults: dict,
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool,
+    settings,
+    reporter: Progress | None = None,
+) -> TaskResult:
+    """Shared body of Tasks 1 and 2: solve or reuse, plot, summarize."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from flexarm_drake.study import newton_plots
+
+    overrides = dict(settings or {})
+    for key in overrides:
+        if key not in defaults:
+            raise ValueError(f"unknown {name} setting {key!r}; expected one of {sorted(defaults)}")
+    config = {**defaults, **overrides}
+    messages = []
+
+    def log(message):
+        messages.append(message)
+        if reporter is not None:
+            reporter.detail(message)
+
+    # quick mode changes nothing in the problem (it solves in well under a second),
+    # so the stored trajectory is shared with the full run and with Tasks 3-5.
+    stored = load_or_compute(name, out_dir, params=params, settings=overrides, log=log)
+    task_dir = Path(out_dir) / name
+    files = list(newton_plots.write_figures(stored, task_dir, config["armijo_plot_iterations"]))
+    grad_norms = [float(g) for g in stored.grad_norms]
+    summary = {
+        "status": stored.status,
+        "converged": stored.converged,
+        "iterations": stored.iterations,
+        "cost": float(stored.costs[-1]),
+        "costs": [float(c) for c in stored.costs],
+        "grad_norms": grad_norms,
+        "grad_norm_ratios": ratios(grad_norms),
+        "descent_norms": [float(d) for d in stored.descent_norms],
+        "step_sizes": [float(s) for s in stored.step_sizes],
+        "hessians": list(stored.hessians),
+        "armijo_rules": [str(r) for r in stored.history["armijo_rule"]],
+        "solve_wall_time_s": stored.wall_time_s,
+        "reused_stored_trajectory": stored.reused,
+        "trajectory_file": (
+            stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
+        ),
+        "log": messages,
+        "settings": stored.settings,
+        "quick": quick,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    return TaskResult(
+        name=name,
+        ok=stored.converged,
+        status=stored.status,
+        key_metric=(
+            f"||∇J|| {stored.grad_norm:.2g} in {stored.iterations} it, {stored.wall_time_s:.2f} s"
+        ),
+        files=tuple(files),
+    )
+
+
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
+    """Solve (or reuse) the Task 1 trajectory and write its figures and summary."""
+    return run_trajectory_task(
+        "task1",
+        DEFAULT_SETTINGS,
+        out_dir,
+        params=params,
+        quick=quick,
+        settings=settings,
+        reporter=reporter,
+    )
+
+
+def main(name: str = "task1") -> None:
+    """Command line: ``python -m flexarm_drake.study.tasks.<name> [out_dir] [--quick]``."""
+    from flexarm_drake.study.tasks import run_task
+
+    arguments = [a for a in sys.argv[1:] if a != "--quick"]
+    out_dir = Path(arguments[0]) if arguments else Path("outputs")
+    result = run_task(name, out_dir, quick="--quick" in sys.argv[1:])
+    print(f"{result.name}: {result.status}; {result.key_metric}; {result.wall_time_s:.2f} s")
+    for path in result.files:
+        print(f"  {path}")
+    sys.exit(0 if result.ok else 1)
+
+
+if __name__ == "__main__":
+    main("task1")

@@ -1,0 +1,58 @@
+"""Task 2: the optimal trajectory along a smooth multi-point reference (seed, Task 2).
+
+The desired curve holds theta1 at 60 deg for 5 s, passes through -30, 45 and 90 deg
+and back to 60 deg with exponential-spline segments at t = 5, 9, 13, 17, 21 s and
+holds to 26 s, the second link hanging down and the desired input the equilibrium
+input of theta1(t) (`flexarm_drake.model.references.task2_reference`). Positions weigh more
+than velocities, Q = diag(16, 16, 6, 6), R = 1e-3. The Newton's-like method
+(`flexarm_drake.control.newton.solve_trajectory`) computes the optimal feasible trajectory,
+stored as ``trajectories/task2.npz`` for Tasks 3-5 (`flexarm_drake.study.trajectories`).
+Figures under ``task2/``: Armijo line searches of selected iterations, desired and
+optimal states and input, intermediate iterates, and the cost and ||grad J|| per
+iteration; ``task2/summary.json`` gives the convergence history and timing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.tasks.common import TaskResult
+from flexarm_drake.study.tasks.task1 import run_trajectory_task
+from flexarm_drake.study.trajectories import PROBLEM_DEFAULTS
+
+DEFAULT_SETTINGS = {
+    **PROBLEM_DEFAULTS["task2"],
+    # Figures only (not part of the stored trajectory's settings): the iterations
+    # whose Armijo search is plotted (the seed shows k = 2, 3, 4).
+    "armijo_plot_iterations": [1, 2, 3],
+    # Tasks 3-5 refuse a Task 2 trajectory that did not converge unless this is true.
+    "track_unconverged": False,
+}
+
+
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
+    """Solve (or reuse) the Task 2 trajectory and write its figures and summary."""
+    return run_trajectory_task(
+        "task2",
+        DEFAULT_SETTINGS,
+        out_dir,
+        params=params,
+        quick=quick,
+        settings=settings,
+        reporter=reporter,
+    )
+
+
+if __name__ == "__main__":
+    from flexarm_drake.study.tasks.task1 import main
+
+    main("task2")

@@ -1,0 +1,393 @@
+"""Task 3: tracking the Task 2 optimal trajectory with time-varying LQR, as a Drake diagram.
+
+The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute`, computed
+once and cached) is the reference. TVLQR gains along it come from the Riccati difference
+equation of the discrete model with the seed's weights Q = diag(16, 16, 6, 6), R = 0.001
+and the DARE solution at the final point as terminal weight. The closed-loop diagram
+(`flexarm_drake.diagrams.lqr_tracking`) is simulated by Drake in the seed's scenarios (no
+disturbance,
+the 0.2 and 0.4 initial-state perturbations, measurement noise) and in two robustness
+cases the seed did not run (a plant whose link masses are 10 % heavier than the model's,
+and the continuous-time plant integrated by Drake behind a zero-order hold); with
+``saturated_case`` set, a last scenario applies the biggest perturbation under the
+torque saturation ``u_bounds_nm``. Files under ``task3/``: one figure of states and
+torque per scenario, the tracking error of all scenarios on a log scale, a metrics table
+(``metrics.md``, ``metrics.json``), the logged runs (``runs.npz``), the diagram's
+Graphviz graph (``lqr_diagram.dot``, and ``.svg`` when the Graphviz ``dot`` program is
+installed) and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.control.lqr import check_input_weight, check_state_weight
+from flexarm_drake.diagrams import lqr_tracking
+from flexarm_drake.diagrams.tracking import (
+    NO_BOUNDS,
+    check_input_bounds,
+    perturbed_initial_state,
+    simulate_tracking,
+)
+from flexarm_drake.io import (
+    save_npz_atomic,
+    write_bytes_atomic,
+    write_json_atomic,
+    write_text_atomic,
+)
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.plotting import (
+    metrics_markdown,
+    metrics_rows,
+    plot_tracking,
+    plot_tracking_errors,
+)
+from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.tasks.common import (
+    TaskResult,
+    diverged_runs,
+    load_tracked_trajectory,
+    merge_settings,
+)
+from flexarm_drake.systems.noise import check_noise_level, check_seed
+from flexarm_drake.systems.plant import FlexibleArm
+
+DEFAULT_SETTINGS = {
+    "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
+    "R": 0.001,
+    # "dare": the DARE solution at the final reference point; or a diagonal of 4 numbers.
+    "QT": "dare",
+    "x0_noise_levels": [0.0, 0.2, 0.4],
+    "x0_noise_gain": 2.0,
+    "seed": 2828,
+    "measurement_noise_fraction": 0.002,
+    "mass_error_fraction": 0.10,
+    "continuous_plant": True,
+    # True adds a run with the biggest perturbation under the torque bounds u_bounds_nm
+    # (the controller's output clipped); the bounds contain the reference input and bind only
+    # while the perturbation is large.
+    "saturated_case": False,
+    "u_bounds_nm": [-60.0, 60.0],
+}
+
+
+# What an undisturbed run of the discrete model may deviate from a reference that is an
+# exact trajectory of that model (Newton's closed-loop rollout): rounding only.
+EXACT_TRACKING_TOLERANCE = 1e-9
+
+
+def _scenario_name(level: float) -> str:
+    return "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
+
+
+def _scenario_title(name: str, spec: dict) -> str:
+    parts = []
+    if spec["x0_noise_level"] > 0.0:
+        parts.append(f"initial perturbation level {spec['x0_noise_level']:g}")
+    if spec["measurement_noise"] > 0.0:
+        parts.append(f"measurement noise {spec['measurement_noise']:g} of max |x_ref|")
+    if "plant_label" in spec:
+        parts.append(spec["plant_label"])
+    if spec.get("u_bounds") is not None:
+        parts.append(f"torque within [{spec['u_bounds'][0]:g}, {spec['u_bounds'][1]:g}] N m")
+    return "TVLQR tracking of the Task 2 trajectory: " + (
+        ", ".join(parts) if parts else "no disturbance"
+    )
+
+
+def _check_settings(config: dict) -> dict:
+    """Validate the merged settings before any work; return the values run() uses."""
+    try:
+        q_diagonal = [float(value) for value in config["Q_diagonal"]]
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"task3 setting Q_diagonal must be 4 numbers; got {config['Q_diagonal']!r}"
+        ) from None
+    if len(q_diagonal) != 4:
+        raise ValueError(f"task3 setting Q_diagonal must be 4 numbers; got {q_diagonal}")
+    Q = check_state_weight(np.diag(q_diagonal), "Q_diagonal")
+    QT = config["QT"]
+    if isinstance(QT, str):
+        if QT != "dare":
+            raise ValueError(f"task3 setting QT must be 'dare' or 4 numbers; got {QT!r}")
+        QT = None
+    else:
+        try:
+            QT = check_state_weight(np.diag([float(value) for value in QT]), "QT")
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"task3 setting QT must be 'dare' or 4 non-negative numbers; got {QT!r}"
+            ) from error
+    levels = config["x0_noise_levels"]
+    if isinstance(levels, (str, bytes)) or not hasattr(levels, "__iter__"):
+        raise ValueError(f"task3 setting x0_noise_levels must be a list; got {levels!r}")
+    levels = [float(level) for level in levels]
+    if any(not (math.isfinite(level) and level >= 0.0) for level in levels):
+        raise ValueError(f"task3 setting x0_noise_levels must be >= 0; got {levels}")
+    mass_error = float(config["mass_error_fraction"])
+    if not (math.isfinite(mass_error) and mass_error > -1.0):
+        raise ValueError(f"task3 setting mass_error_fraction must be > -1; got {mass_error}")
+    if not isinstance(config["saturated_case"], bool):
+        raise ValueError(
+            f"task3 setting saturated_case must be true or false; got {config['saturated_case']!r}"
+        )
+    if config["u_bounds_nm"] is None:
+        raise ValueError("task3 setting u_bounds_nm must be [u_min, u_max] in N m; got None")
+    bounds = check_input_bounds(config["u_bounds_nm"])
+    return {
+        "Q": Q,
+        "R": check_input_weight(config["R"], "R"),
+        "QT": QT,
+        "levels": levels,
+        "gain": check_noise_level(config["x0_noise_gain"], "x0_noise_gain"),
+        "seed": check_seed(config["seed"]),
+        "noise": check_noise_level(
+            config["measurement_noise_fraction"], "measurement_noise_fraction"
+        ),
+        "mass_error": mass_error,
+        "continuous": bool(config["continuous_plant"]),
+        "u_bounds": list(bounds) if config["saturated_case"] else None,
+    }
+
+
+def _scenarios(values: dict, params: ArmParameters) -> dict[str, dict]:
+    """Scenario name -> keyword arguments of `flexarm_drake.diagrams.lqr_tracking.run` (plus
+    labels)."""
+    scenarios = {}
+    for level in values["levels"]:
+        scenarios[_scenario_name(level)] = {"x0_noise_level": level, "measurement_noise": 0.0}
+    if values["noise"] > 0.0:
+        scenarios["measurement_noise"] = {
+            "x0_noise_level": 0.0,
+            "measurement_noise": values["noise"],
+        }
+    if values["mass_error"] != 0.0:
+        factor = 1.0 + values["mass_error"]
+        percent = f"{100.0 * values['mass_error']:+g}"
+        scenarios[f"masses_{percent.replace('+', 'plus_').replace('-', 'minus_')}pct"] = {
+            "x0_noise_level": 0.0,
+            "measurement_noise": 0.0,
+            "plant_params": params.replace(m1=factor * params.m1, m2=factor * params.m2),
+            "plant_label": f"plant masses {percent} % off the model",
+        }
+    if values["continuous"]:
+        scenarios["continuous_plant"] = {
+            "x0_noise_level": 0.0,
+            "measurement_noise": 0.0,
+            "plant_time_step": 0.0,
+            "plant_label": "continuous-time plant (Drake integrator)",
+        }
+    if values["u_bounds"] is not None:
+        scenarios["saturated_perturbation"] = {
+            "x0_noise_level": max(values["levels"], default=0.0),
+            "measurement_noise": 0.0,
+            "u_bounds": values["u_bounds"],
+        }
+    return scenarios
+
+
+class _TrackingDiagrams:
+    """The TVLQR tracking diagrams of the task, each built once and reused.
+
+    One diagram with the discrete plant runs every scenario but the continuous-plant
+    one (mass errors and bounds are Context data); that one gets its own diagram.
+    """
+
+    def __init__(self, reference, gains):
+        self._reference = reference
+        self._gains = gains
+        self._built = {}
+
+    def for_scenario(self, spec: dict):
+        time_step = spec.get("plant_time_step", self._reference.dt)
+        if time_step not in self._built:
+            plant = None  # the reference's own discrete model, in Drake's C++ blocks
+            if time_step != self._reference.dt:
+                plant = FlexibleArm(self._reference.params, time_step, self._reference.method)
+            self._built[time_step] = lqr_tracking.build_lqr_tracking_diagram(
+                self._reference, gains=self._gains, plant=plant
+            )
+        return self._built[time_step]
+
+
+def _simulate(tracking, reference, spec: dict, values: dict, on_progress):
+    """One scenario on a built diagram."""
+    x0 = perturbed_initial_state(
+        reference, spec["x0_noise_level"], seed=values["seed"], gain=values["gain"]
+    )
+    return simulate_tracking(
+        tracking,
+        x0,
+        measurement_noise=spec["measurement_noise"],
+        noise_seed=values["seed"],
+        plant_params=spec.get("plant_params"),
+        u_bounds=spec.get("u_bounds") or NO_BOUNDS,
+        on_progress=on_progress,
+    )
+
+
+def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
+    """The tracking diagram of the task (the same for every discrete-plant scenario)."""
+    dot_text = tracking.diagram.GetGraphvizString(max_depth=2)
+    files = [write_text_atomic(task_dir / "lqr_diagram.dot", dot_text)]
+    dot = shutil.which("dot")
+    if dot is not None:
+        rendered = subprocess.run(
+            [dot, "-Tsvg"], input=dot_text.encode(), capture_output=True, check=False
+        )
+        if rendered.returncode == 0:
+            files.append(write_bytes_atomic(task_dir / "lqr_diagram.svg", rendered.stdout))
+    return files
+
+
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    trajectory_settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
+    """Track the Task 2 trajectory with TVLQR in every scenario and write ``task3/``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    config = merge_settings(DEFAULT_SETTINGS, settings, "task3")
+    values = _check_settings(config)
+    out_dir = Path(out_dir)
+    task_dir = out_dir / "task3"
+
+    reporter = reporter or silent()
+    _, reference = load_tracked_trajectory(
+        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
+    )
+    start = time.perf_counter()
+    gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"], QT=values["QT"])
+    gains_time = time.perf_counter() - start
+
+    scenarios = _scenarios(values, params)
+    if quick:
+        # The test suite's run: the undisturbed and the most perturbed scenario only;
+        # every kind of file is still written.
+        keep = {"no_disturbance", _scenario_name(max(values["levels"], default=0.0))}
+        scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
+    built = _TrackingDiagrams(reference, gains)
+    logs = {}
+    failures = {}
+    for name, spec in scenarios.items():
+        bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
+        try:
+            with bar:
+                tracking = built.for_scenario(spec)
+                logs[name] = _simulate(tracking, reference, spec, values, bar.update)
+        except FloatingPointError as error:  # a diverged closed loop is a result
+            failures[name] = str(error)
+    failures |= diverged_runs(logs)
+
+    files = []
+    for name, log in logs.items():
+        spec = scenarios[name]
+        files.append(
+            plot_tracking(
+                log,
+                task_dir / f"tracking_{name}.png",
+                title=_scenario_title(name, spec),
+                u_bounds=spec.get("u_bounds"),
+            )
+        )
+    if logs:
+        files.append(
+            plot_tracking_errors(
+                logs,
+                task_dir / "tracking_errors.png",
+                title="TVLQR tracking error of the Task 2 trajectory per scenario",
+            )
+        )
+    rows = metrics_rows(logs) if logs else []
+    if logs:
+        files.append(write_text_atomic(task_dir / "metrics.md", metrics_markdown(rows)))
+    files.append(
+        write_json_atomic(
+            task_dir / "metrics.json",
+            {"scenarios": rows, "failed": failures},
+        )
+    )
+    runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
+    for name, log in logs.items():
+        runs[f"x_{name}"] = log.x
+        runs[f"u_{name}"] = log.u
+    files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
+    files.extend(_write_diagram_graph(task_dir, built.for_scenario({})))
+
+    undisturbed = logs.get("no_disturbance")
+    exact = undisturbed is not None and (
+        undisturbed.metrics.max_error_norm < EXACT_TRACKING_TOLERANCE
+    )
+    ok = not failures and bool(logs) and (undisturbed is None or exact)
+    if failures:
+        status = f"closed loop diverged in {sorted(failures)}"
+    elif undisturbed is not None and not exact:
+        status = (
+            "the undisturbed run does not track the reference exactly (max error norm "
+            f"{undisturbed.metrics.max_error_norm:.3g}); is it a trajectory of the model?"
+        )
+    else:
+        status = f"tracked in {len(logs)} scenarios"
+    key_parts = []
+    if undisturbed is not None:
+        key_parts.append(f"undisturbed error {undisturbed.metrics.max_error_norm:.2g}")
+    biggest = max((spec["x0_noise_level"] for spec in scenarios.values()), default=0.0)
+    perturbed = logs.get(_scenario_name(biggest)) if biggest > 0.0 else None
+    if perturbed is not None:
+        key_parts.append(
+            f"{biggest:g} perturbation error {perturbed.metrics.initial_error_norm:.3g} -> "
+            f"{perturbed.metrics.final_error_norm:.3g}"
+        )
+    if "measurement_noise" in logs:
+        key_parts.append(
+            f"noisy final error {logs['measurement_noise'].metrics.final_error_norm:.3g}"
+        )
+
+    summary = {
+        "settings": config,
+        "quick": quick,
+        "params": params.as_dict(),
+        "reference": {
+            "source": "task2",
+            "method": reference.method,
+            "dt_s": reference.dt,
+            "num_steps": reference.num_steps,
+            "duration_s": reference.duration,
+        },
+        "gains_time_s": gains_time,
+        "terminal_weight": gains.P[-1].tolist(),
+        "first_gain": gains.K[0, 0].tolist(),
+        "last_gain": gains.K[-1, 0].tolist(),
+        "scenarios": {
+            name: {
+                "metrics": log.metrics.as_dict(),
+                "x0": log.x0.tolist(),
+                "simulation_wall_time_s": log.wall_time_s,
+            }
+            for name, log in logs.items()
+        },
+        "failed": failures,
+        "ok": ok,
+        "status": status,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    return TaskResult(
+        name="task3",
+        ok=ok,
+        status=status,
+        key_metric="; ".join(key_parts),
+        files=tuple(files),
+    )

@@ -1,0 +1,185 @@
+"""Task 5: animations of the arm tracking the Task 2 trajectory, recorded in Meshcat.
+
+Two runs are animated, each as a self-contained Meshcat HTML page (the arm, a
+translucent ghost of the reference and the tip paths, recorded at ``fps`` frames per
+second of simulated time, every frame of the run) and a matplotlib preview (a GIF at
+``preview_fps`` frames per second, playing ``preview_speedup`` times faster than the
+simulation, and a still of three frames):
+
+- ``task5/lqr_tracking.*``: TVLQR from the bigger initial disturbance (level 0.4);
+- ``task5/mpc_tracking.*``: MPC with input saturation from the same disturbance, with
+  Task 4's bounds and horizon.
+
+When Meshcat cannot start, the task writes the previews only and says so in its status.
+quick=True animates the first ``quick_duration_s`` seconds with a short MPC horizon.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.io import write_json_atomic
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.tasks import task4
+from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
+
+# The MPC run's weights, horizon, blocking and bounds are Task 4's defaults.
+DEFAULT_SETTINGS = {
+    "fps": 50.0,
+    "x0_noise_level": 0.4,
+    "x0_noise_gain": task4.DEFAULT_SETTINGS["x0_noise_gain"],
+    "seed": 2828,
+    "mpc_Q_diagonal": list(task4.DEFAULT_SETTINGS["Q_diagonal"]),
+    "mpc_R": task4.DEFAULT_SETTINGS["R"],
+    "mpc_horizon_steps": task4.DEFAULT_SETTINGS["horizon_steps"],
+    "mpc_move_blocks": task4.DEFAULT_SETTINGS["move_blocks"],
+    "mpc_u_bounds_nm": list(task4.DEFAULT_SETTINGS["u_bounds_nm"]),
+    "quick_duration_s": 3.0,
+    "quick_mpc_horizon_steps": 50,
+    # The GIF previews: frames per second (100 / n, GIF delays being whole centiseconds)
+    # and playback speed relative to simulated time. The HTML keeps every frame at fps.
+    "preview_fps": 10.0,
+    "preview_speedup": 2.0,
+}
+
+
+def run(
+    out_dir: Path,
+    *,
+    params: ArmParameters,
+    quick: bool = False,
+    settings=None,
+    trajectory_settings=None,
+    reporter: Progress | None = None,
+) -> TaskResult:
+    """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
+    from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+    from flexarm_drake.diagrams.animation import (
+        animate_log,
+        gif_frame_delay_cs,
+        preview_frame_times,
+    )
+
+    config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
+    fps = float(config["fps"])
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
+    preview_fps = float(config["preview_fps"])
+    preview_speedup = float(config["preview_speedup"])
+    try:
+        gif_frame_delay_cs(preview_fps)
+    except ValueError as error:
+        raise ValueError(f"task5.{error}") from None
+    if not (math.isfinite(preview_speedup) and preview_speedup > 0.0):
+        raise ValueError(
+            f"task5.preview_speedup must be a positive playback speed; got {preview_speedup!r}"
+        )
+    task_dir = Path(out_dir) / "task5"
+    reporter = reporter or silent()
+    stored, reference = load_tracked_trajectory(
+        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
+    )
+    horizon = int(config["mpc_horizon_steps"])
+    if quick:
+        reference = reference.truncated(float(config["quick_duration_s"]))
+        horizon = int(config["quick_mpc_horizon_steps"])
+    u_bounds = tuple(float(bound) for bound in config["mpc_u_bounds_nm"])
+    level = float(config["x0_noise_level"])
+    seed = int(config["seed"])
+
+    gain = float(config["x0_noise_gain"])
+    with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
+        lqr_log = lqr_tracking.run(
+            reference,
+            x0_noise_level=level,
+            x0_noise_gain=gain,
+            seed=seed,
+            on_progress=bar.update,
+        )
+    mpc_label = f"MPC ({horizon} steps, u in {list(u_bounds)} N m)"
+    with reporter.bar(mpc_label, reference.duration, "s") as bar:
+        mpc_log = mpc_tracking.run(
+            reference,
+            horizon=horizon,
+            move_blocks=int(config["mpc_move_blocks"]),
+            Q=np.diag([float(q) for q in config["mpc_Q_diagonal"]]),
+            R=np.array([[float(config["mpc_R"])]]),
+            u_bounds=u_bounds,
+            x0_noise_level=level,
+            x0_noise_gain=gain,
+            seed=seed,
+            on_progress=bar.update,
+        )
+    runs = {
+        "lqr_tracking": (lqr_log, f"TVLQR, initial disturbance {level:g}"),
+        "mpc_tracking": (
+            mpc_log,
+            f"MPC ({horizon} steps), |u| in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m, "
+            f"initial disturbance {level:g}",
+        ),
+    }
+    files = []
+    notes = []
+    animations = {}
+    for name, (log, title) in runs.items():
+        reporter.detail(f"recording {name}.html at {fps:g} fps and its preview")
+        outputs = animate_log(
+            log,
+            task_dir,
+            name,
+            params=params,
+            fps=fps,
+            title=title,
+            preview_fps=preview_fps,
+            preview_speedup=preview_speedup,
+        )
+        files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
+        entry = {
+            "title": title,
+            "gif": outputs.gif.name,
+            "gif_frames": int(preview_frame_times(log.t, preview_fps, preview_speedup).size),
+            "gif_fps": preview_fps,
+            "frames_png": outputs.frames_png.name,
+        }
+        if outputs.html is not None:
+            files.append(outputs.html.path)
+            entry |= {
+                "html": outputs.html.path.name,
+                "frames": outputs.html.frames,
+                "fps": outputs.html.fps,
+                "duration_s": outputs.html.duration_s,
+                "html_bytes": outputs.html.bytes,
+            }
+        else:
+            notes.append(outputs.note)
+            entry["note"] = outputs.note
+        animations[name] = entry
+    summary = {
+        "quick": quick,
+        "settings": config,
+        "trajectory": {
+            "reused": stored.reused,
+            "path": (
+                stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
+            ),
+        },
+        "animations": animations,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    recorded = [entry for entry in animations.values() if "html" in entry]
+    if notes:
+        status = "previews only: " + "; ".join(notes)
+    else:
+        status = f"recorded {len(recorded)} Meshcat animations at {fps:g} fps"
+    frames = sum(entry["frames"] for entry in recorded)
+    return TaskResult(
+        name="task5",
+        ok=not notes,
+        status=status,
+        key_metric=f"{frames} frames in {len(recorded)} HTML files",
+        files=tuple(files),
+    )

@@ -1,0 +1,561 @@
+"""The study's optimal trajectories, solved once and stored for the later tasks.
+
+Tasks 1 and 2 solve their trajectory problems (a reference from
+`flexarm_drake.model.references`, the cost weights and the Newton solver settings of
+`flexarm_drake.control.newton`) and save the result as ``<out_dir>/trajectories/<name>.npz``;
+Tasks 3-5 track the Task 2 trajectory. `load_or_compute` returns the stored result
+when the settings saved with it equal the ones requested (everything that determines
+the result: parameters, time step, discretization, knots, weights, tolerances, line
+search constants, reference options) and otherwise solves again and overwrites it.
+
+The archive holds plain numeric and string arrays only (loaded with
+``allow_pickle=False``); the settings travel as one JSON string and include the
+package's version, and a SHA-256 checksum of every stored array is kept with them. A
+stored file that cannot be read, is not a regular file (a link, a device), is too big,
+has the wrong shapes, non-finite numbers, a checksum that does not match or settings of
+another version is recomputed, and the log says why; it is never an error. A solve that
+did not converge is not written over a converged trajectory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake import __version__
+from flexarm_drake.control import newton
+from flexarm_drake.io import save_npz_atomic
+from flexarm_drake.model import references
+from flexarm_drake.model.params import ArmParameters
+
+FORMAT_VERSION = 2
+# A stored trajectory bigger than this is not read (the default Task 2 file is ~20 MB).
+MAX_STORED_BYTES = 1 << 30
+
+# J(gamma) sampled on this many step sizes per iteration for the Armijo figures.
+LINE_SEARCH_CURVE_SAMPLES = 41
+
+_COMMON_PROBLEM = {
+    "curve_types": "exponential",
+    "zero_desired_velocities": False,
+    "input_weight": 1e-3,
+    "dt_s": 1e-3,
+    "method": "euler",
+    "hessian": "exact",
+    "max_iterations": 50,
+    "tolerance": 1e-6,
+    "armijo_c": 1e-4,
+    "armijo_beta": 0.7,
+    "armijo_max_trials": 20,
+    "armijo_initial_step": 1.0,
+    "armijo_cost_noise_relative": 1e-13,
+    # 0: Armijo's rule; a step in (0, 1]: that fixed step (the seed's fixedStepsize).
+    "fixed_step": 0.0,
+}
+
+# What determines each trajectory (the seed's values, except the Armijo constant
+# c = 1e-4 instead of 0.5, see `newton.ArmijoSettings`, and the exact Hessian near the
+# optimum, see the README's Design choices).
+PROBLEM_DEFAULTS = {
+    "task1": {
+        "theta1_knots_deg": list(references.TASK1_THETA1_DEG),
+        "knot_times_s": list(references.TASK1_KNOT_TIMES),
+        "state_weights": [12.0, 12.0, 12.0, 12.0],
+        **_COMMON_PROBLEM,
+    },
+    "task2": {
+        "theta1_knots_deg": list(references.TASK2_THETA1_DEG),
+        "knot_times_s": list(references.TASK2_KNOT_TIMES),
+        "state_weights": [16.0, 16.0, 6.0, 6.0],
+        **_COMMON_PROBLEM,
+    },
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class StoredTrajectory:
+    """An optimal trajectory with the settings that produced it and its history.
+
+    Attributes
+    ----------
+    x : numpy.ndarray, shape (4, TT)
+        Optimal states (rad, rad/s), dynamically feasible.
+    u : numpy.ndarray, shape (1, TT)
+        Optimal inputs [N m]; the last sample is the terminal equilibrium input.
+    t : numpy.ndarray, shape (TT,)
+        Sample times [s].
+    x_des, u_des : numpy.ndarray, shapes (4, TT), (1, TT)
+        The desired curve.
+    K : numpy.ndarray, shape (TT, 1, 4)
+        LQ feedback gains at the optimum (u = u_opt + K (x - x_opt)).
+    settings : dict
+        Everything that determined the result (JSON values).
+    reused : bool
+        True when loaded from disk rather than solved now.
+    path : Path or None
+        The archive.
+    converged : bool
+    status : str
+    iterations : int
+    params : ArmParameters
+    method : str
+        Discretization ("euler" or "rk4").
+    dt : float
+        Time step [s].
+    costs, grad_norms, descent_norms, step_sizes : numpy.ndarray
+        Per iteration (all but step_sizes include the initial guess).
+    hessians : tuple of str
+        The LQ Hessian each step used.
+    wall_time_s : float
+        Wall time of the solve that produced it [s].
+    history : dict of numpy.ndarray
+        Armijo trials (``armijo_*``, one row per search, NaN padded) and the
+        intermediate iterates (``iterate_x`` (k, 4, TT), ``iterate_u`` (k, 1, TT)).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    t: np.ndarray
+    x_des: np.ndarray
+    u_des: np.ndarray
+    K: np.ndarray
+    settings: dict
+    reused: bool
+    path: Path | None
+    converged: bool
+    status: str
+    iterations: int
+    params: ArmParameters
+    method: str
+    dt: float
+    costs: np.ndarray
+    grad_norms: np.ndarray
+    descent_norms: np.ndarray
+    step_sizes: np.ndarray
+    hessians: tuple[str, ...]
+    wall_time_s: float
+    history: dict
+
+    @property
+    def grad_norm(self) -> float:
+        """||grad J|| at the returned trajectory."""
+        return float(self.grad_norms[-1])
+
+
+# ----------------------------------------------------------------------------------
+# Settings
+# ----------------------------------------------------------------------------------
+
+
+def _check_name(name) -> str:
+    if name not in PROBLEM_DEFAULTS:
+        raise ValueError(f"name must be one of {sorted(PROBLEM_DEFAULTS)}; got {name!r}")
+    return name
+
+
+def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
+    """The settings that determine trajectory ``name``, as JSON values.
+
+    ``settings`` overrides the task's settings (any key of the task module's
+    ``DEFAULT_SETTINGS``; keys that only affect figures are accepted and ignored
+    here). Unknown keys raise ValueError naming the key.
+    """
+    name = _check_name(name)
+    if not isinstance(params, ArmParameters):
+        raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+    overrides = dict(settings or {})
+    from flexarm_drake.study.tasks import task_module  # the tasks import this module
+
+    task_defaults = task_module(name).DEFAULT_SETTINGS
+    for key in overrides:
+        if key not in task_defaults:
+            raise ValueError(
+                f"unknown {name} setting {key!r}; expected one of {sorted(task_defaults)}"
+            )
+    defaults = PROBLEM_DEFAULTS[name]
+    chosen = {key: overrides.get(key, value) for key, value in defaults.items()}
+    chosen["params"] = params.as_dict()
+    chosen["line_search_curve_samples"] = LINE_SEARCH_CURVE_SAMPLES
+    chosen["exponential_shape"] = references.EXPONENTIAL_SHAPE
+    chosen["sigmoid_steepness"] = references.SIGMOID_STEEPNESS
+    chosen["format_version"] = FORMAT_VERSION
+    chosen["code_version"] = __version__
+    try:
+        # A JSON round trip normalizes tuples to lists and numpy scalars to floats.
+        return json.loads(json.dumps(chosen))
+    except TypeError as error:
+        raise ValueError(f"{name} settings must be plain JSON values: {error}") from None
+
+
+def build_problem(settings: dict):
+    """The reference and the `solve_trajectory` keyword arguments of some settings.
+
+    Returns
+    -------
+    reference : flexarm_drake.model.references.Reference
+    arguments : dict
+        Keyword arguments of `flexarm_drake.control.newton.solve_trajectory` after x_des,
+        u_des (Q, R, params, dt, method, max_iterations, tolerance, line_search,
+        hessian, line_search_curve_samples).
+
+    Raises
+    ------
+    ValueError
+        On settings out of range (the message names the setting).
+    """
+    params = ArmParameters(**settings["params"])
+    weights = np.asarray(settings["state_weights"], dtype=float)
+    if weights.shape != (4,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise ValueError(
+            f"state_weights must be 4 non-negative numbers; got {settings['state_weights']!r}"
+        )
+    input_weight = settings["input_weight"]
+    if not (isinstance(input_weight, (int, float)) and input_weight > 0):
+        raise ValueError(f"input_weight must be a positive number; got {input_weight!r}")
+    zero = settings["zero_desired_velocities"]
+    if not isinstance(zero, bool):
+        raise ValueError(f"zero_desired_velocities must be true or false; got {zero!r}")
+    reference = references.equilibrium_reference(
+        settings["theta1_knots_deg"],
+        settings["knot_times_s"],
+        settings["curve_types"],
+        params=params,
+        dt=settings["dt_s"],
+        velocities="zero" if zero else "derivative",
+    )
+    if settings["fixed_step"]:
+        line_search = newton.FixedStep(settings["fixed_step"])
+    else:
+        line_search = newton.ArmijoSettings(
+            c=settings["armijo_c"],
+            beta=settings["armijo_beta"],
+            max_trials=settings["armijo_max_trials"],
+            initial_step=settings["armijo_initial_step"],
+            cost_noise_relative=settings["armijo_cost_noise_relative"],
+        )
+    arguments = dict(
+        Q=np.diag(weights),
+        R=np.array([[float(input_weight)]]),
+        params=params,
+        dt=settings["dt_s"],
+        method=settings["method"],
+        max_iterations=settings["max_iterations"],
+        tolerance=settings["tolerance"],
+        line_search=line_search,
+        hessian=settings["hessian"],
+        line_search_curve_samples=settings["line_search_curve_samples"],
+    )
+    return reference, arguments
+
+
+def solve_problem(settings: dict, log=None) -> tuple[newton.NewtonResult, references.Reference]:
+    """Build and solve the problem described by ``settings`` (see `problem_settings`);
+    ``log`` (a callable(str), optional) is told each Newton iteration."""
+    reference, arguments = build_problem(settings)
+    # A few steps first, so that the recorded wall time is the solve's, not the
+    # one-time loading (or compiling) of the numba kernels and python-control.
+    newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
+
+    def iteration_done(iteration, cost, grad_norm):
+        if log is not None:
+            log(f"Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
+
+    result = newton.solve_trajectory(
+        reference.x, reference.u, **arguments, callback=iteration_done
+    )
+    return result, reference
+
+
+# ----------------------------------------------------------------------------------
+# Saving and loading
+# ----------------------------------------------------------------------------------
+
+
+def _line_search_arrays(result: newton.NewtonResult) -> dict:
+    searches = result.line_searches
+    count = len(searches)
+    trials = max((len(s.step_sizes) for s in searches), default=0)
+    samples = max((len(s.curve_step_sizes) for s in searches), default=0)
+    arrays = {
+        "armijo_iteration": np.array([s.iteration for s in searches], dtype=np.int64),
+        "armijo_cost": np.array([s.cost for s in searches], dtype=float),
+        "armijo_slope": np.array([s.slope for s in searches], dtype=float),
+        "armijo_c": np.array([s.c for s in searches], dtype=float),
+        "armijo_accepted": np.array([s.accepted for s in searches], dtype=bool),
+        "armijo_rule": np.array([s.rule for s in searches], dtype="U16"),
+    }
+    for key, attribute, width in (
+        ("armijo_step_sizes", "step_sizes", trials),
+        ("armijo_costs", "costs", trials),
+        ("armijo_changes", "changes", trials),
+        ("armijo_curve_step_sizes", "curve_step_sizes", samples),
+        ("armijo_curve_costs", "curve_costs", samples),
+    ):
+        table = np.full((count, width), np.nan)
+        for row, search in enumerate(searches):
+            values = getattr(search, attribute)
+            table[row, : len(values)] = values
+        arrays[key] = table
+    return arrays
+
+
+def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict) -> Path:
+    """Save a solved trajectory, its reference, settings and history to ``path`` (.npz).
+
+    Parameters
+    ----------
+    path : path-like or io.BytesIO
+        Target file, written atomically (or a buffer, then None is returned).
+    result : NewtonResult
+    reference : flexarm_drake.model.references.Reference (anything with x, u, t)
+    settings : dict
+        JSON-serializable settings that produced it.
+    """
+    try:
+        settings_json = json.dumps(settings, sort_keys=True)
+    except TypeError as error:
+        raise ValueError(f"settings must be plain JSON values: {error}") from None
+    iterates = result.iterates
+    arrays = dict(
+        x=result.x,
+        u=result.u,
+        t=np.asarray(reference.t, dtype=float),
+        x_des=np.asarray(reference.x, dtype=float),
+        u_des=np.asarray(reference.u, dtype=float),
+        K=result.K,
+        QT=result.QT,
+        gradient=result.gradient,
+        settings_json=np.array(settings_json),
+        converged=np.array(result.converged),
+        status=np.array(result.status),
+        iterations=np.array(result.iterations, dtype=np.int64),
+        costs=result.costs,
+        grad_norms=result.grad_norms,
+        descent_norms=result.descent_norms,
+        step_sizes=result.step_sizes,
+        hessians=np.array(result.hessians, dtype="U16"),
+        wall_time_s=np.array(result.wall_time_s),
+        iterate_index=np.array([it.iteration for it in iterates], dtype=np.int64),
+        iterate_x=np.array([it.x for it in iterates]).reshape(-1, *result.x.shape),
+        iterate_u=np.array([it.u for it in iterates]).reshape(-1, *result.u.shape),
+        **_line_search_arrays(result),
+    )
+    arrays["checksum"] = np.array(arrays_checksum(arrays))
+    if isinstance(path, io.BytesIO):
+        np.savez_compressed(path, **arrays)
+        return None
+    return save_npz_atomic(path, **arrays)
+
+
+def arrays_checksum(arrays: dict) -> str:
+    """SHA-256 (hex) of the named arrays (names, dtypes, shapes and bytes), ``checksum`` aside."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        if name == "checksum":
+            continue
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}:{array.dtype.str}:{array.shape};".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+_MAIN_KEYS = (
+    "x", "u", "t", "x_des", "u_des", "K", "settings_json", "converged", "status",
+    "iterations", "costs", "grad_norms", "descent_norms", "step_sizes", "hessians",
+    "wall_time_s",
+)  # fmt: skip
+
+
+def _read_regular_file(path: Path) -> bytes:
+    """The bytes of ``path`` if it is a regular file no bigger than MAX_STORED_BYTES."""
+    descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(descriptor, "rb") as stream:
+        info = os.fstat(stream.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError("it is not a regular file")
+        if info.st_size > MAX_STORED_BYTES:
+            raise ValueError(f"it is bigger than {MAX_STORED_BYTES} bytes")
+        return stream.read()
+
+
+def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
+    """Load a trajectory saved by `save_trajectory` (no pickle, links not followed).
+
+    Raises
+    ------
+    ValueError
+        If the file is not a regular file, cannot be decoded, misses keys, has the
+        wrong shapes or non-finite values, or its checksum does not match; the
+        message says which.
+    """
+    path = Path(path)
+    try:
+        raw = _read_regular_file(path)
+    except OSError as error:
+        raise ValueError(f"it cannot be opened ({error.strerror or error})") from None
+    return _decode(raw, path, reused)
+
+
+def _decode(raw: bytes, path: Path | None, reused: bool) -> StoredTrajectory:
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as archive:
+            data = {key: archive[key] for key in archive.files}
+    except Exception as error:  # BadZipFile, EOFError, zlib.error, ValueError, ...
+        raise ValueError(f"it is not a readable .npz ({type(error).__name__})") from None
+    missing = [key for key in (*_MAIN_KEYS, "checksum") if key not in data]
+    if missing:
+        raise ValueError(f"it is not a saved trajectory; missing {missing}")
+    if str(data["checksum"]) != arrays_checksum(data):
+        raise ValueError("its checksum does not match its arrays")
+    _check_shapes(data)
+    try:
+        settings = json.loads(str(data["settings_json"]))
+    except json.JSONDecodeError as error:
+        raise ValueError(f"its settings are not valid JSON ({error})") from None
+    if not isinstance(settings, dict):
+        raise ValueError("its settings are not a JSON object")
+    try:
+        params = ArmParameters(**settings["params"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"its parameters are not valid ({error})") from None
+    history = {
+        key: value
+        for key, value in data.items()
+        if key.startswith(("armijo_", "iterate_")) or key in ("QT", "gradient")
+    }
+    return StoredTrajectory(
+        x=data["x"],
+        u=data["u"],
+        t=data["t"],
+        x_des=data["x_des"],
+        u_des=data["u_des"],
+        K=data["K"],
+        settings=settings,
+        reused=reused,
+        path=path,
+        converged=bool(data["converged"]),
+        status=str(data["status"]),
+        iterations=int(data["iterations"]),
+        params=params,
+        method=str(settings.get("method", "euler")),
+        dt=float(settings.get("dt_s", data["t"][1] - data["t"][0])),
+        costs=data["costs"],
+        grad_norms=data["grad_norms"],
+        descent_norms=data["descent_norms"],
+        step_sizes=data["step_sizes"],
+        hessians=tuple(str(h) for h in data["hessians"]),
+        wall_time_s=float(data["wall_time_s"]),
+        history=history,
+    )
+
+
+def _check_shapes(data: dict) -> None:
+    x, t = data["x"], data["t"]
+    if x.ndim != 2 or x.shape[0] != 4 or x.shape[1] < 2:
+        raise ValueError(f"its x has shape {x.shape}, not (4, TT)")
+    steps = x.shape[1]
+    expected = {"u": (1, steps), "t": (steps,), "x_des": (4, steps), "u_des": (1, steps),
+                "K": (steps, 1, 4)}  # fmt: skip
+    for key, shape in expected.items():
+        if data[key].shape != shape:
+            raise ValueError(f"its {key} has shape {data[key].shape}, not {shape}")
+    for key in ("x", "u", "t", "x_des", "u_des", "K"):
+        if data[key].dtype.kind != "f" or not np.all(np.isfinite(data[key])):
+            raise ValueError(f"its {key} is not all finite numbers")
+    if not np.all(np.diff(t) > 0.0):
+        raise ValueError("its times do not increase")
+
+
+def _difference(stored: dict, requested: dict) -> str:
+    keys = sorted(set(stored) | set(requested))
+    changed = [key for key in keys if stored.get(key, "<missing>") != requested.get(key)]
+    shown = ", ".join(
+        f"{key}: {stored.get(key, '<missing>')!r} -> {requested.get(key, '<missing>')!r}"
+        for key in changed[:4]
+    )
+    more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""
+    return shown + more
+
+
+def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None, log=None):
+    """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
+
+    Parameters
+    ----------
+    name : {"task1", "task2"}
+    out_dir : path-like
+        Output root; the archive is ``out_dir/trajectories/<name>.npz``.
+    params : ArmParameters
+    settings : mapping, optional
+        Overrides of the task's ``DEFAULT_SETTINGS`` (figure-only keys are ignored);
+        None means the defaults, which is what Tasks 3-5 use.
+    log : callable(str), optional
+        Told "reusing ..." or "recomputing ... because ...", then each Newton
+        iteration of a solve; None is silent.
+
+    Returns
+    -------
+    StoredTrajectory
+        ``reused`` True when it came from disk. A solve that did not converge is
+        saved and returned too; check ``converged`` and ``status``.
+
+    Raises
+    ------
+    ValueError
+        On an unknown name, unknown setting keys or settings out of range.
+    """
+    requested = problem_settings(name, params, settings)
+    path = Path(out_dir) / "trajectories" / f"{name}.npz"
+
+    def say(message):
+        if log is not None:
+            log(message)
+
+    trajectories_dir = path.parent
+    if trajectories_dir.is_symlink() or (
+        os.path.lexists(trajectories_dir) and not trajectories_dir.is_dir()
+    ):
+        raise ValueError(
+            f"{trajectories_dir} is not a folder (a link or a file); flexarm does not "
+            "write through it"
+        )
+    stored = None
+    if not os.path.lexists(path):
+        reason = f"there is no stored trajectories/{path.name}"
+    else:
+        try:
+            stored = load_trajectory(path)
+        except ValueError as error:
+            reason = f"trajectories/{path.name} could not be read ({error})"
+        else:
+            if stored.settings == requested:
+                say(f"reusing trajectories/{path.name} (settings match; {stored.status})")
+                return stored
+            reason = f"its settings differ ({_difference(stored.settings, requested)})"
+    say(f"recomputing {name} because {reason}")
+    result, reference = solve_problem(requested, log=log)
+    if not result.converged and stored is not None and stored.converged:
+        # Keep the good trajectory on disk; this one lives in memory only.
+        say(f"not storing the unconverged {name} over the converged trajectories/{path.name}")
+        buffer = io.BytesIO()
+        save_trajectory(buffer, result, reference, requested)
+        return _decode(buffer.getvalue(), None, reused=False)
+    save_trajectory(path, result, reference, requested)
+    return dataclasses.replace(load_trajectory(path), reused=False)
+
+
+def ratios(values) -> list[float]:
+    """Ratios of successive entries (for convergence rates); NaN where undefined."""
+    values = [float(v) for v in values]
+    return [
+        b / a if a != 0.0 and math.isfinite(a) and math.isfinite(b) else math.nan
+        for a, b in zip(values[:-1], values[1:])
+    ]

@@ -1,0 +1,717 @@
+"""Linear time-varying MPC tracking of a reference, solved by OSQP through Drake.
+
+At every control sample k the `MpcController` measures x and solves, over a horizon of
+N steps along the linearization (A_t, B_t) of the discrete model about the reference
+(`flexarm_drake.model.dynamics.discrete_jacobians`),
+
+    min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
+    s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
+          du_j = v_b for every step j of move block b            (move blocking)
+          u_min <= u_ref[k+j] + du_j <= u_max    for j = 0 .. N-1 (optional)
+          x_min <= x_ref[k+j] + dx_j <= x_max    at the block ends j (optional)
+
+and applies u = u_ref[k] + du_0 (projected onto the input bounds, which OSQP meets to its
+tolerance; the residual violation is recorded). Indices beyond the last sample TT - 1
+are clamped to it: the horizon is served by holding the final sample, an equilibrium
+for the references of this study. The terminal weight P_T is by default the TVLQR
+cost-to-go P_{k+N} of the same Q and R (`flexarm_drake.control.lqr.tvlqr_gains`, DARE solution
+at the final point, held beyond the end), so that without active constraints and
+without move blocking the MPC law is exactly the TVLQR law; ``terminal="Q"`` uses the
+stage weight Q instead (the seed's choice), or a 4x4 matrix may be given.
+
+How it is made fast (the seed's cvxpy MPC took about 45 ms per solve):
+
+- *Condensing.* The states are eliminated: dx_j is an affine function of dx_0 and the
+  block inputs v, so the QP has only the nb block inputs as variables,
+  ``min 0.5 v' H_k v + (F_k dx_0)' v`` with box bounds.
+- *Move blocking.* The N inputs are grouped into nb blocks that are short near the
+  start of the horizon and grow geometrically towards its end (`geometric_move_blocks`;
+  16 blocks for the seed's N = 400). The input bounds of a block are the intersection
+  of those of its steps, so the bounds hold at every step of the horizon exactly.
+  Without blocking (one block per step) the problem above is solved as stated.
+- *Precomputation.* H_k and F_k depend only on the fixed reference; `condense_tracking_qp`
+  computes them for every start index k at once in a compiled kernel (forward
+  sensitivities plus an adjoint sweep per k, O(N nb) work) and the controller only
+  selects them. Per period the controller updates the coefficients of the costs and
+  bounds of a `MathematicalProgram` built once (`UpdateCoefficients`, `set_bounds`) and
+  calls `OsqpSolver`, warm-started (`initial_guess`, which Drake's OSQP wrapper passes
+  to OSQP) with the previous plan shifted by one sample.
+- *Scaling.* The QP variables are the block inputs divided by 1 / sqrt(H_k,bb), so that
+  the Hessian handed to OSQP has a unit diagonal: with R = 1e-4 the raw Hessian's
+  entries span several decades and OSQP otherwise stalls or misreads the problem as
+  dual infeasible.
+- *The unconstrained minimizer first.* Without state bounds, each solve first forms
+  the minimizer of the QP without bounds, w* = -H_k^-1 F_k dx_0 (a gain per k,
+  precomputed): when it meets the input box it is the QP's solution, exactly, and OSQP
+  is not called. OSQP runs only while a bound would bind somewhere in the horizon.
+- OSQP options (`default_solver_options`): eps_abs = eps_rel = 1e-6, polishing off
+  (OSQP 1.0 prints a line per solve otherwise), verbose off, max_iter 4000.
+
+If a solve fails (infeasible state bounds, iteration limit, anything but a solution
+found) the controller applies the previous plan's input for the current sample (u_ref
+where no plan covers it), clipped to the input bounds, counts the event and keeps the
+plan; it never outputs NaN. Every solve is recorded: the "solve_record" output port,
+logged like any signal and read back with `records_from_log` (`MpcSolveRecords`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import types
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.systems.framework import (
+    BasicVector,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    ValueProducer,
+)
+from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
+
+from flexarm_drake.control.mpc_qp import (
+    DEFAULT_HORIZON,
+    CondensedTrackingQp,
+    block_end_maps,
+    block_input_bounds,
+    block_reference_extrema,
+    condense_tracking_qp,
+)
+from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
+from flexarm_drake.systems.controllers import TorqueBoundsParameter
+from flexarm_drake.systems.signals import sample_index
+
+# OSQP's status_val of a solved problem (osqp/include/constants.h).
+OSQP_SOLVED = 1
+# The status recorded when the QP's unconstrained minimizer met the input bounds, so it
+# is the solution and OSQP was not called (OSQP's own codes are -10 .. 4).
+UNCONSTRAINED_OPTIMUM = 10
+
+
+def default_solver_options() -> SolverOptions:
+    """OSQP options of the controller (see the module docstring)."""
+    options = SolverOptions()
+    solver_id = OsqpSolver.id()
+    options.SetOption(solver_id, "eps_abs", 1e-6)
+    options.SetOption(solver_id, "eps_rel", 1e-6)
+    # Polishing off: OSQP 1.0 prints a line whenever it finds nothing to polish (no
+    # active bound), whatever "verbose" says; the tolerances above give the accuracy.
+    options.SetOption(solver_id, "polishing", 0)
+    options.SetOption(solver_id, "verbose", 0)
+    options.SetOption(solver_id, "max_iter", 4000)
+    return options
+
+
+# ----------------------------------------------------------------------------------
+# Records of the solves
+# ----------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcSolveRecords:
+    """What the controller recorded, one entry per control sample k (arrays of length TT).
+
+    Attributes
+    ----------
+    solved : numpy.ndarray of bool
+        Whether a QP was solved at sample k (every sample when the control period is dt).
+    solve_time_s : numpy.ndarray
+        Wall time of the coefficient update and `OsqpSolver.Solve` [s]; NaN if not solved.
+    osqp_run_time_s : numpy.ndarray
+        OSQP's own run time (setup, solve, polish) from `OsqpSolverDetails` [s].
+    iterations : numpy.ndarray of int
+        OSQP iterations; -1 if not solved.
+    status : numpy.ndarray of int
+        OSQP's status_val (1 solved, 2 solved inaccurate, -2 iteration limit, -3 primal
+        infeasible, ...); `UNCONSTRAINED_OPTIMUM` (10) when the minimizer without bounds
+        met them and OSQP was not called (0 iterations, OSQP run time 0); 0 if not
+        solved.
+    fallback : numpy.ndarray of bool
+        Whether the fallback input was applied.
+    bound_violation : numpy.ndarray
+        By how much the QP's first input u_ref[k] + du_0 left the input bounds [N m]
+        (0 inside, NaN when not solved or unbounded); the controller applies its
+        projection onto the bounds.
+    u_command : numpy.ndarray
+        Torque the controller output at sample k [N m].
+    """
+
+    solved: np.ndarray
+    solve_time_s: np.ndarray
+    osqp_run_time_s: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    bound_violation: np.ndarray
+    u_command: np.ndarray
+
+    @property
+    def num_solves(self) -> int:
+        return int(np.count_nonzero(self.solved))
+
+    @property
+    def fallback_count(self) -> int:
+        return int(np.count_nonzero(self.fallback))
+
+    def summary(self) -> dict:
+        """Counts and solve-time statistics as plain numbers (for JSON)."""
+        times = self.solve_time_s[self.solved]
+        iterations = self.iterations[self.solved]
+        if times.size == 0:
+            return {"num_solves": 0, "fallback_count": self.fallback_count}
+        osqp = self.solved & (self.status != UNCONSTRAINED_OPTIMUM)
+        osqp_times = self.solve_time_s[osqp]
+        return {
+            "num_solves": int(times.size),
+            "osqp_solve_count": int(osqp_times.size),
+            "osqp_solve_time_median_ms": float(np.median(osqp_times) * 1e3)
+            if osqp_times.size
+            else 0.0,
+            "fallback_count": self.fallback_count,
+            "solve_time_median_ms": float(np.median(times) * 1e3),
+            "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
+            "solve_time_max_ms": float(np.max(times) * 1e3),
+            "osqp_run_time_median_ms": float(np.median(self.osqp_run_time_s[self.solved]) * 1e3),
+            "iterations_median": float(np.median(iterations)),
+            "bound_violation_max": float(np.nanmax(self.bound_violation))
+            if np.any(np.isfinite(self.bound_violation))
+            else 0.0,
+            "iterations_max": int(np.max(iterations)),
+            "status_counts": {
+                str(int(value)): int(count)
+                for value, count in zip(*np.unique(self.status[self.solved], return_counts=True))
+            },
+        }
+
+    def as_mapping(self) -> types.MappingProxyType:
+        """The arrays by field name, plus the summary (for `TrackingLog.extras`)."""
+        fields = {field.name: getattr(self, field.name) for field in dataclasses.fields(self)}
+        return types.MappingProxyType({**fields, "summary": self.summary()})
+
+
+# ----------------------------------------------------------------------------------
+# The controller block
+# ----------------------------------------------------------------------------------
+
+
+def check_bounds_pair(bounds, name: str, size: int):
+    """Return (lower, upper) float arrays of shape (size,), or None for no bounds.
+
+    Raises
+    ------
+    ValueError
+        Unless ``bounds`` is None or a pair of arrays (or numbers) of the right size
+        with lower < upper elementwise (either may be infinite, neither NaN).
+    """
+    if bounds is None:
+        return None
+    try:
+        lower, upper = bounds
+        lower = np.broadcast_to(np.asarray(lower, dtype=float), (size,)).copy()
+        upper = np.broadcast_to(np.asarray(upper, dtype=float), (size,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} must be None or a pair (lower, upper) of {size} numbers each; got {bounds!r}"
+        ) from None
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or not np.all(lower < upper):
+        raise ValueError(f"{name} must satisfy lower < upper elementwise; got {bounds!r}")
+    return lower, upper
+
+
+# Layout of the "solve_record" output port (one entry per control sample).
+RECORD_FIELDS = (
+    "solved",
+    "solve_time_s",
+    "osqp_run_time_s",
+    "iterations",
+    "status",
+    "fallback",
+    "bound_violation",
+    "u_command",
+)
+
+
+def records_from_log(data) -> MpcSolveRecords:
+    """`MpcSolveRecords` from the logged "solve_record" port, data (8, TT)."""
+    data = np.asarray(data, dtype=float)
+    if data.ndim != 2 or data.shape[0] != len(RECORD_FIELDS):
+        raise ValueError(
+            f"solve record data must have shape ({len(RECORD_FIELDS)}, TT); got {data.shape}"
+        )
+    rows = dict(zip(RECORD_FIELDS, data))
+    return MpcSolveRecords(
+        solved=rows["solved"] > 0.5,
+        solve_time_s=rows["solve_time_s"].copy(),
+        osqp_run_time_s=rows["osqp_run_time_s"].copy(),
+        iterations=rows["iterations"].astype(np.int64),
+        status=rows["status"].astype(np.int64),
+        fallback=rows["fallback"] > 0.5,
+        bound_violation=rows["bound_violation"].copy(),
+        u_command=rows["u_command"].copy(),
+    )
+
+
+class MpcLaw(TorqueBoundsParameter, LeafSystem):
+    """The MPC law without memory: one solve from the measurement and the last plan.
+
+    The Python part of `MpcController` (see there); use that. Ports: inputs
+    "measured_state" (4) and "plan" (1 + nb: the last plan, as `MpcController` holds
+    it); output "step" (1 + 8 + 1 + nb): [u, the solve record (`RECORD_FIELDS`), the
+    plan to hold next]. The input bounds are a numeric parameter.
+    """
+
+    def __init__(
+        self,
+        reference=None,
+        *,
+        horizon: int = DEFAULT_HORIZON,
+        Q=None,
+        R=None,
+        terminal="lqr",
+        move_blocks=None,
+        u_bounds=None,
+        x_bounds=None,
+        control_period: float | None = None,
+        condensed: CondensedTrackingQp | None = None,
+        solver_options: SolverOptions | None = None,
+    ):
+        LeafSystem.__init__(self)
+        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
+        self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
+        self._data = self._condensed_data(
+            condensed, reference, horizon, Q, R, terminal, move_blocks
+        )
+        reference = self._data.reference
+        self._dt = reference.dt
+        self._num_samples = reference.num_steps
+        self._samples_per_solve = self._check_control_period(control_period)
+        self._x_ref = np.ascontiguousarray(reference.x_ref.T)
+        self._u_ref = np.ascontiguousarray(reference.u_ref[0])
+        self._block_lengths = np.asarray(self._data.block_lengths)
+        self._block_starts = self._data.block_starts
+        self._block_end_steps = self._block_starts + self._block_lengths
+        # _shifted_blocks[s, b]: the block of a plan made s samples ago that covers the
+        # start of block b now (the last block beyond the plan's horizon).
+        shifts = np.arange(self._data.horizon + 1)[:, None]
+        self._shifted_blocks = self._data.block_of_step[
+            np.minimum(shifts + self._block_starts[None, :], self._data.horizon - 1)
+        ]
+        self._block_u_ref_max, self._block_u_ref_min = block_reference_extrema(
+            self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
+        )
+        self._solver = OsqpSolver()
+        self._solver_options = (
+            default_solver_options() if solver_options is None else solver_options
+        )
+        self._build_programs()
+
+        self.set_name("mpc_controller")
+        self._declare_torque_bounds(
+            None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
+        )
+        num_blocks = self._data.num_blocks
+        self._measured_state = self.DeclareVectorInputPort(
+            "measured_state", BasicVector(NUM_STATES)
+        )
+        self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
+        self._block_box = self.DeclareCacheEntry(
+            description="mpc block input bounds",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_block_box
+            ),
+            prerequisites_of_calc={self.pn_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "step",
+            BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks),
+            self._calc_step,
+            prerequisites_of_calc={
+                self.time_ticket(),
+                self.input_port_ticket(self._measured_state.get_index()),
+                self.input_port_ticket(self._plan.get_index()),
+                self.pn_ticket(),
+            },
+        )
+
+    # -- construction helpers ---------------------------------------------------------
+
+    @staticmethod
+    def _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks):
+        if condensed is None:
+            if reference is None:
+                raise ValueError("MpcController needs a reference or condensed data")
+            return condense_tracking_qp(
+                reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
+            )
+        if not isinstance(condensed, CondensedTrackingQp):
+            raise ValueError(
+                f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
+            )
+        return condensed
+
+    def _check_control_period(self, control_period) -> int:
+        """Samples per solve for ``control_period`` (None: 1)."""
+        if control_period is None:
+            return 1
+        ratio = float(control_period) / self._dt
+        if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
+            ratio - round(ratio)
+        ) > 1e-9 * max(1.0, ratio):
+            raise ValueError(
+                f"control_period must be a positive whole multiple of dt = "
+                f"{self._dt:g} s; got {control_period!r}"
+            )
+        return int(round(ratio))
+
+    def _check_torque_bounds(self, bounds) -> None:
+        """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
+        u_min, u_max = bounds
+        if not (u_min < u_max):
+            raise ValueError(f"u_bounds must satisfy u_min < u_max; got {bounds!r}")
+        empty = np.nonzero(
+            np.any(u_min - self._block_u_ref_min > u_max - self._block_u_ref_max, axis=1)
+        )[0]
+        if empty.size:
+            raise ValueError(
+                f"u_bounds {tuple(bounds)} cannot be met by a move block of the horizon "
+                f"starting at sample {empty[0]}: u_ref varies by more than "
+                "u_max - u_min within the block (use shorter blocks or wider bounds)"
+            )
+
+    def _build_programs(self) -> None:
+        """The QPs, built once: without and with the input box; solves only update them."""
+        num_blocks = self._data.num_blocks
+        self._programs = {}
+        for boxed in (False, True):
+            prog = MathematicalProgram()
+            v = prog.NewContinuousVariables(num_blocks, "v")
+            cost = prog.AddQuadraticCost(
+                self._data.hessians[0], np.zeros(num_blocks), v, is_convex=True
+            ).evaluator()
+            box = None
+            if boxed:
+                box = prog.AddBoundingBoxConstraint(
+                    -np.inf * np.ones(num_blocks), np.inf * np.ones(num_blocks), v
+                ).evaluator()
+            state_constraint = None
+            if self._x_bounds is not None:
+                rows = NUM_STATES * num_blocks
+                state_constraint = prog.AddLinearConstraint(
+                    np.zeros((rows, num_blocks)),
+                    -np.inf * np.ones(rows),
+                    np.inf * np.ones(rows),
+                    v,
+                ).evaluator()
+            self._programs[boxed] = _Program(prog, v, cost, box, state_constraint)
+
+    # -- accessors ------------------------------------------------------------------
+
+    @property
+    def condensed(self) -> CondensedTrackingQp:
+        """The precomputed QP data."""
+        return self._data
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    # -- the law ----------------------------------------------------------------------
+
+    def _planned_deviation(self, plan: np.ndarray, k: int) -> float:
+        """du of the held plan for sample k (0, i.e. u_ref, where no plan covers it)."""
+        offset = k - (int(plan[0]) - 1)
+        if plan[0] < 1 or offset < 0 or offset >= self._data.horizon:
+            return 0.0
+        return float(plan[1 + self._data.block_of_step[offset]])
+
+    def _initial_guess(self, plan: np.ndarray, k: int) -> np.ndarray | None:
+        """The held plan shifted to start at k, at the block starts, scaled."""
+        if plan[0] < 1:
+            return None
+        shift = min(max(k - (int(plan[0]) - 1), 0), self._data.horizon)
+        return plan[1:][self._shifted_blocks[shift]] / self._data.variable_scales[k]
+
+    def _calc_step(self, context, output) -> None:
+        k = sample_index(context.get_time(), self._dt, self._num_samples)
+        x = self._measured_state.Eval(context)
+        plan = self._plan.Eval(context)
+        u_min, u_max = self.input_bounds(context)
+        record = [0.0, math.nan, math.nan, -1.0, 0.0, 0.0, math.nan, math.nan]
+        new_plan = plan
+        if not (
+            math.isfinite(x[0])
+            and math.isfinite(x[1])
+            and math.isfinite(x[2])
+            and math.isfinite(x[3])
+        ):
+            # A non-finite measurement cannot be fed to the QP: fall back.
+            record[5] = 1.0
+            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
+        elif k % self._samples_per_solve == 0 or plan[0] < 1:
+            box = self._block_box.Eval(context)
+            u, solution = self._solve(k, x, plan, (u_min, u_max), record, box)
+            if solution is not None:
+                new_plan = np.concatenate([[k + 1.0], solution])
+        else:
+            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
+        u = min(max(u, u_min), u_max)
+        record[7] = u
+        output.SetFromVector(np.concatenate([[u], record, new_plan]))
+
+    def _calc_block_box(self, context, value) -> None:
+        """The box of the scaled block inputs for every start k, for the Context's bounds.
+
+        A cache entry of the bounds parameter: computed once per bounds, not per solve.
+        Block b's box is the intersection over its steps j of
+        u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j]; None when unbounded.
+        """
+        u_min, u_max = self.input_bounds(context)
+        if not (math.isfinite(u_min) or math.isfinite(u_max)):
+            value.set_value(None)
+            return
+        data = self._data
+        lower, upper = block_input_bounds(
+            data.u_ref_extended,
+            u_min,
+            u_max,
+            data.block_of_step,
+            data.num_blocks,
+            data.horizon,
+            self._num_samples,
+        )
+        value.set_value((lower / data.variable_scales, upper / data.variable_scales))
+
+    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: list, box):
+        """Solve the QP of sample k; returns (u before clipping, the block inputs or None).
+
+        Without state bounds, the minimizer of the QP without bounds is tried first: when
+        it meets the input box it is the solution (the QP is convex), exactly, and OSQP
+        is not called (status `UNCONSTRAINED_OPTIMUM`). Otherwise OSQP solves the QP.
+        """
+        data = self._data
+        u_min, u_max = bounds
+        bounded = box is not None
+        program = self._programs[bounded]
+        dx = x - self._x_ref[k]
+        start = time.perf_counter()
+        if program.state_constraint is None:
+            free = data.unconstrained_gains[k] @ dx
+            if not bounded or ((box[0][k] <= free).all() and (free <= box[1][k]).all()):
+                solution = free * data.variable_scales[k]
+                elapsed = time.perf_counter() - start
+                record[0:5] = (1.0, elapsed, 0.0, 0.0, float(UNCONSTRAINED_OPTIMUM))
+                u = float(self._u_ref[k] + solution[0])
+                if bounded:
+                    record[6] = max(u - u_max, u_min - u, 0.0)
+                return u, solution
+        program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
+        if bounded:
+            lower, upper = box
+            program.box.set_bounds(lower[k], upper[k])
+        if program.state_constraint is not None:
+            self._update_state_constraint(program, k, dx)
+        result = self._solver.Solve(
+            program.prog, self._initial_guess(plan, k), self._solver_options
+        )
+        elapsed = time.perf_counter() - start
+        details = result.get_solver_details()
+        # The block inputs are the program's only decision variables, in order.
+        solution = result.get_x_val() * data.variable_scales[k]
+        record[0:5] = (1.0, elapsed, details.run_time, details.iter, details.status_val)
+        if result.is_success() and np.isfinite(solution).all():
+            u = float(self._u_ref[k] + solution[0])
+            if bounded:
+                # OSQP meets the bounds to its tolerance; record by how much it missed
+                # them (the output is their projection).
+                record[6] = max(u - u_max, u_min - u, 0.0)
+            return u, solution
+        record[5] = 1.0
+        return float(self._u_ref[k]) + self._planned_deviation(plan, k), None
+
+    def _update_state_constraint(self, program, k: int, dx: np.ndarray) -> None:
+        data = self._data
+        Phi, G = block_end_maps(
+            data.A,
+            data.B,
+            k,
+            data.block_of_step,
+            self._block_lengths.astype(float),
+            data.num_blocks,
+            data.horizon,
+        )
+        steps = np.minimum(k + self._block_end_steps, self._num_samples - 1)
+        x_ref_ends = self._x_ref[steps]  # (nb, 4)
+        free = Phi @ dx  # (nb, 4)
+        x_min, x_max = self._x_bounds
+        lower = (x_min - x_ref_ends - free).reshape(-1)
+        upper = (x_max - x_ref_ends - free).reshape(-1)
+        G = G.reshape(-1, data.num_blocks) * data.variable_scales[k]
+        program.state_constraint.UpdateCoefficients(G, lower, upper)
+
+
+class MpcController(Diagram):
+    """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+        Ignored when ``condensed`` is given (its reference is used).
+    horizon, Q, R, terminal, move_blocks
+        As for `condense_tracking_qp`.
+    u_bounds : (float, float), optional
+        Default torque limits (u_min, u_max) [N m], u_min < u_max; either may be
+        infinite. They are a numeric parameter of the Context (`set_input_bounds`).
+    x_bounds : (array_like (4,), array_like (4,)), optional
+        State limits (x_min, x_max), imposed on the predicted states at the block ends.
+    control_period : float, optional
+        Period of the solves [s], a whole multiple of the reference's dt; None means dt.
+        Between solves the plan's inputs are applied open loop.
+    condensed : CondensedTrackingQp, optional
+        Precomputed data (shared between controllers of the same reference and
+        weights); then reference, horizon, Q, R, terminal and move_blocks are ignored.
+    solver_options : pydrake.solvers.SolverOptions, optional
+        OSQP options; None means `default_solver_options()`.
+
+    Raises
+    ------
+    ValueError
+        If u_min >= u_max, x bounds are malformed, the horizon < 1, the weights have
+        the wrong shape or are not PSD (Q, terminal) / PD (R), the control period is
+        not a multiple of dt, or the input bounds cannot be met by a block of the
+        horizon (u_ref varies by more than u_max - u_min within a block).
+
+    Notes
+    -----
+    Ports: input "measured_state" (4); outputs "torque" (1, direct feedthrough) and
+    "solve_record" (8, `RECORD_FIELDS`: what the solve of the current sample did).
+
+    Everything that changes during a run is in the Context, and one Python call per
+    sample does the work. The diagram holds an `MpcLaw` (Python, no memory: its output
+    "step" is [u, record, next plan], computed for the sample k = round(t / dt) from
+    the time, the measurement, the held plan and the bounds), a `Demultiplexer` that
+    splits that output into the ports above, and a `ZeroOrderHold` of period dt that
+    holds the plan, [k + 1, v_0 .. v_{nb-1}] (0 first: none yet), and feeds it back:
+    the warm start and the fallback. The hold samples at t_k like the plant, so both
+    see the same step, and the torque applied at t_k is the solution for x[k]. The
+    input bounds are a numeric parameter of the law. Its `MathematicalProgram`s are
+    scratch space: every solve first overwrites all their coefficients and bounds, so
+    results depend on the Context alone (one thread at a time per controller, as for
+    any pydrake Python system).
+    """
+
+    def __init__(
+        self,
+        reference=None,
+        *,
+        horizon: int = DEFAULT_HORIZON,
+        Q=None,
+        R=None,
+        terminal="lqr",
+        move_blocks=None,
+        u_bounds=None,
+        x_bounds=None,
+        control_period: float | None = None,
+        condensed: CondensedTrackingQp | None = None,
+        solver_options: SolverOptions | None = None,
+    ):
+        Diagram.__init__(self)
+        law = MpcLaw(
+            reference,
+            horizon=horizon,
+            Q=Q,
+            R=R,
+            terminal=terminal,
+            move_blocks=move_blocks,
+            u_bounds=u_bounds,
+            x_bounds=x_bounds,
+            control_period=control_period,
+            condensed=condensed,
+            solver_options=solver_options,
+        )
+        builder = DiagramBuilder()
+        self._law = builder.AddNamedSystem("mpc_law", law)
+        num_blocks = self._law.condensed.num_blocks
+        split = builder.AddNamedSystem(
+            "mpc_step", Demultiplexer([1, len(RECORD_FIELDS), 1 + num_blocks])
+        )
+        self._plan_hold = builder.AddNamedSystem(
+            "plan_hold", ZeroOrderHold(self._law.dt, 1 + num_blocks)
+        )
+        builder.Connect(self._law.GetOutputPort("step"), split.get_input_port())
+        builder.Connect(split.get_output_port(2), self._plan_hold.get_input_port())
+        builder.Connect(self._plan_hold.get_output_port(), self._law.GetInputPort("plan"))
+        builder.ExportInput(self._law.GetInputPort("measured_state"), "measured_state")
+        builder.ExportOutput(split.get_output_port(0), "torque")
+        builder.ExportOutput(split.get_output_port(1), "solve_record")
+        builder.BuildInto(self)
+        self.set_name("mpc_controller")
+
+    @property
+    def law(self) -> MpcLaw:
+        """The Python system that solves the QPs."""
+        return self._law
+
+    @property
+    def condensed(self) -> CondensedTrackingQp:
+        """The precomputed QP data."""
+        return self._law.condensed
+
+    @property
+    def dt(self) -> float:
+        return self._law.dt
+
+    @property
+    def u_bounds(self) -> tuple[float, float] | None:
+        """The default input bounds (those of a new Context), or None."""
+        return self._law.u_bounds
+
+    def get_measured_state_input_port(self):
+        return self.GetInputPort("measured_state")
+
+    def get_torque_output_port(self):
+        return self.GetOutputPort("torque")
+
+    def get_solve_record_output_port(self):
+        return self.GetOutputPort("solve_record")
+
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) of ``context``, this system's context."""
+        return self._law.input_bounds(self.GetSubsystemContext(self._law, context))
+
+    def set_input_bounds(self, context, u_bounds) -> None:
+        """Set the input bounds of ``context``, this system's context; None removes them.
+
+        Raises
+        ------
+        ValueError
+            Unless u_bounds is None or a pair u_min < u_max that every move block of
+            the horizon can meet.
+        """
+        self._law.set_input_bounds(self.GetMutableSubsystemContext(self._law, context), u_bounds)
+
+    def validate_context(self, context) -> None:
+        """Raise ValueError if the bounds ``context`` holds are unusable."""
+        self._law.validate_context(self.GetSubsystemContext(self._law, context))
+
+    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+        """(k, du) of the plan held in ``context``: du (N,) the planned u - u_ref[k + j]."""
+        hold = self.GetSubsystemContext(self._plan_hold, context)
+        state = hold.get_discrete_state_vector().value()
+        if state[0] < 1:
+            return None
+        return int(state[0]) - 1, np.repeat(state[1:], np.asarray(self.condensed.block_lengths))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Program:
+    """One QP of the controller and the handles its solves update."""
+
+    prog: MathematicalProgram
+    v: np.ndarray
+    cost: object
+    box: object
+    state_constraint: object

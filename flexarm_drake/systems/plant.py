@@ -1,0 +1,349 @@
+"""The flexible arm as a Drake LeafSystem.
+
+`FlexibleArm` has one input port, "torque" (size 1, N m on the first joint), and one
+output port, "state" (size 4, [theta1, theta2, theta1_dot, theta2_dot]). With
+``time_step > 0`` its state is discrete and a periodic update applies exactly the
+arithmetic of `flexarm_drake.model.dynamics.discrete_dynamics` (forward Euler or RK4), so a
+Drake simulation reproduces the discrete model; with ``time_step == 0`` the state is
+continuous and Drake's integrators integrate `continuous_dynamics`.
+
+The eleven physical parameters (`ArmParameters`, in its field order) are a Drake
+numeric parameter of the Context: the construction-time ``params`` are only the
+default, and ``set_parameters(context, params)`` changes the plant of one Context (a
+model-mismatch run) without building a new diagram. `validate_parameters` checks the
+values a Context holds; `flexarm_drake.diagrams.tracking.simulate_tracking` calls it before it
+runs.
+
+The system is a `TemplateSystem` defined for float, AutoDiffXd and symbolic
+Expression, so Drake's scalar conversion works and tools such as `Linearize`,
+`FirstOrderTaylorApproximation` and `FiniteHorizonLinearQuadraticRegulator` apply to it
+unchanged. ``FlexibleArm`` is the float instantiation, ``FlexibleArm_[T]`` the others.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pydrake.math as drake_math
+from pydrake import symbolic
+from pydrake.systems.framework import BasicVector_, LeafSystem_
+from pydrake.systems.primitives import SymbolicVectorSystem
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from flexarm_drake.model.dynamics import (
+    DEFAULT_DT,
+    ModelCoefficients,
+    check_method,
+    coefficient_discrete_step,
+    discrete_dynamics_unchecked,
+    discrete_step_generic,
+    model_coefficients,
+    state_derivative_generic,
+)
+from flexarm_drake.model.params import ArmParameters, ParameterValues
+
+# The names of the state's components (the symbolic plant's variables).
+STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
+
+
+def _check_time_step(time_step) -> float:
+    if isinstance(time_step, bool) or not isinstance(
+        time_step, (int, float, np.floating, np.integer)
+    ):
+        raise ValueError(f"time_step must be a number of seconds >= 0; got {time_step!r}")
+    if not (math.isfinite(time_step) and time_step >= 0.0):
+        raise ValueError(
+            f"time_step must be finite and >= 0 (0 means continuous time); got {time_step!r}"
+        )
+    return float(time_step)
+
+
+@TemplateSystem.define("FlexibleArm_")
+def FlexibleArm_(T):
+    class Impl(LeafSystem_[T]):
+        """The flexible arm plant; see the module docstring.
+
+        Parameters
+        ----------
+        params : ArmParameters, optional
+            Physical parameters; None means set 3.
+        time_step : float
+            Period of the discrete update [s]; 0 gives a continuous-time plant.
+            Default 1e-3 (the seed's dt).
+        method : {"euler", "rk4"}
+            Discretization of the discrete plant (ignored when time_step == 0).
+
+        Raises
+        ------
+        ValueError
+            On a time_step that is negative or not finite, an unknown method, or
+            params that are not ArmParameters.
+        """
+
+        def _construct(self, params=None, time_step=DEFAULT_DT, method="euler", converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            if params is None:
+                params = ArmParameters()
+            if not isinstance(params, ArmParameters):
+                raise ValueError(
+                    f"params must be an ArmParameters or None; got {type(params).__name__}"
+                )
+            self.params = params
+            self.time_step = _check_time_step(time_step)
+            self.method = check_method(method)
+            # Floats take the math-module fast path (the arithmetic of
+            # discrete_dynamics); Drake scalars go through pydrake.math.
+            self._is_float = T is float
+            defaults = params.as_vector()
+            if T is not float:
+                defaults = [T(value) for value in defaults]
+            self._parameter_index = self.DeclareNumericParameter(
+                BasicVector_[T](np.array(defaults))
+            )
+            self.DeclareVectorInputPort("torque", BasicVector_[T](1))
+            if self.time_step > 0.0:
+                state_index = self.DeclareDiscreteState(4)
+                self.DeclarePeriodicDiscreteUpdateEvent(
+                    period_sec=self.time_step, offset_sec=0.0, update=self._discrete_update
+                )
+            else:
+                state_index = self.DeclareContinuousState(4)
+            self.DeclareStateOutputPort("state", state_index)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.params, other.time_step, other.method, converter=converter)
+
+        @property
+        def is_discrete(self) -> bool:
+            """True when the plant's state is discrete (time_step > 0)."""
+            return self.time_step > 0.0
+
+        def get_torque_input_port(self):
+            return self.get_input_port(0)
+
+        def get_state_output_port(self):
+            return self.get_output_port(0)
+
+        def _parameter_values(self, context) -> ParameterValues:
+            parameter = context.get_numeric_parameter(self._parameter_index)
+            if self._is_float:
+                return ParameterValues(*parameter.value().tolist())
+            return ParameterValues(*parameter.CopyToVector())
+
+        def _discrete_update(self, context, discrete_state):
+            x = context.get_discrete_state_vector().CopyToVector()
+            u = self.get_input_port(0).Eval(context)[0]
+            params = self._parameter_values(context)
+            if self._is_float:
+                x_next = discrete_dynamics_unchecked(
+                    x.tolist(), float(u), params, self.time_step, self.method
+                )
+            else:
+                x_next = discrete_step_generic(
+                    list(x),
+                    u,
+                    params,
+                    self.time_step,
+                    self.method,
+                    drake_math.sin,
+                    drake_math.cos,
+                )
+            discrete_state.get_mutable_vector().SetFromVector(np.array(x_next))
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            x = context.get_continuous_state_vector().CopyToVector()
+            u = self.get_input_port(0).Eval(context)[0]
+            params = self._parameter_values(context)
+            if self._is_float:
+                xdot = state_derivative_generic(x.tolist(), float(u), params, math.sin, math.cos)
+            else:
+                xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
+            derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
+
+        def get_parameters(self, context) -> ArmParameters:
+            """The physical parameters ``context`` holds (float plants only).
+
+            Raises
+            ------
+            ValueError
+                If a value in the Context is out of its valid range (naming it).
+            """
+            values = context.get_numeric_parameter(self._parameter_index).value()
+            return ArmParameters.from_vector(values)
+
+        def set_parameters(self, context, params: ArmParameters) -> None:
+            """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
+            if not isinstance(params, ArmParameters):
+                raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+            context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
+                np.array(params.as_vector())
+            )
+
+        def validate_parameters(self, context) -> None:
+            """Raise ValueError naming the first parameter of ``context`` out of range."""
+            self.get_parameters(context)
+
+        def set_state(self, context, x) -> None:
+            """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
+            x = np.asarray(x, dtype=float).reshape(-1)
+            if x.shape != (4,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
+            if self.is_discrete:
+                context.SetDiscreteState(x)
+            else:
+                context.SetContinuousState(x)
+
+    return Impl
+
+
+FlexibleArm = FlexibleArm_[None]
+
+
+def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler"):
+    """The plant's discrete update as symbolic expressions of its state, input and coefficients.
+
+    The expressions come from `flexarm_drake.model.dynamics.coefficient_discrete_step`, the
+    function `FlexibleArm` evaluates, applied to `pydrake.symbolic` variables.
+
+    Returns
+    -------
+    state : list of pydrake.symbolic.Variable
+        theta1, theta2, theta1_dot, theta2_dot.
+    torque : pydrake.symbolic.Variable
+    coefficients : list of pydrake.symbolic.Variable
+        One per field of `ModelCoefficients`, in its order.
+    next_state : list of pydrake.symbolic.Expression
+        x[k+1] as functions of the variables above.
+    """
+    state = [symbolic.Variable(name) for name in STATE_NAMES]
+    torque = symbolic.Variable("torque")
+    coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
+    next_state = coefficient_discrete_step(
+        state,
+        torque,
+        ModelCoefficients(*coefficients),
+        _check_time_step(time_step),
+        check_method(method),
+        symbolic.sin,
+        symbolic.cos,
+    )
+    return state, torque, coefficients, list(next_state)
+
+
+class SymbolicFlexibleArm(SymbolicVectorSystem):
+    """The discrete `FlexibleArm` as Drake's C++ `SymbolicVectorSystem`: no Python per step.
+
+    The same equations (`symbolic_discrete_update`: the function `FlexibleArm` evaluates,
+    applied to symbolic variables), evaluated by Drake in C++; a run agrees with
+    `FlexibleArm`'s to rounding (about 1e-15). Input port 0 is the torque (size 1),
+    output port 0 the state (size 4); `get_torque_input_port` and
+    `get_state_output_port` name them as on `FlexibleArm`.
+
+    Its numeric parameter is the seven `ModelCoefficients` of the arm (the numbers the
+    equations depend on), not the eleven `ArmParameters`: `set_parameters(context,
+    params)` writes ``model_coefficients(params)``. Drake gives a new Context of a
+    `SymbolicVectorSystem` NaN parameters, so a Context must be given its parameters
+    before a run (`flexarm_drake.diagrams.tracking.set_run_conditions` always does);
+    `validate_parameters` refuses a Context that holds none.
+
+    Parameters
+    ----------
+    params : ArmParameters, optional
+        The parameters `set_parameters` writes by default (``self.params``); None
+        means set 3.
+    time_step : float
+        Period of the discrete update [s], > 0 (a continuous plant is `FlexibleArm`'s).
+    method : {"euler"}
+        Forward Euler, the seed's discretization. Classical Runge-Kutta nests four
+        evaluations of the equations, which Drake's expression evaluator repeats
+        without sharing (about 40 times the work of Euler): use `FlexibleArm` for it.
+
+    Raises
+    ------
+    ValueError
+        On params that are not ArmParameters, a time_step that is not positive and
+        finite, or a method other than "euler".
+    """
+
+    def __init__(self, params=None, time_step=DEFAULT_DT, method="euler"):
+        if params is None:
+            params = ArmParameters()
+        if not isinstance(params, ArmParameters):
+            raise ValueError(
+                f"params must be an ArmParameters or None; got {type(params).__name__}"
+            )
+        time_step = _check_time_step(time_step)
+        if time_step == 0.0:
+            raise ValueError("time_step must be > 0 for SymbolicFlexibleArm (use FlexibleArm)")
+        if check_method(method) != "euler":
+            raise ValueError(
+                f"method must be 'euler' for SymbolicFlexibleArm; got {method!r} (use FlexibleArm)"
+            )
+        state, torque, coefficients, next_state = symbolic_discrete_update(time_step, method)
+        SymbolicVectorSystem.__init__(
+            self,
+            state=state,
+            input=[torque],
+            parameter=coefficients,
+            dynamics=next_state,
+            output=state,
+            time_period=time_step,
+        )
+        self.set_name("arm")
+        self.params = params
+        self.time_step = time_step
+        self.method = "euler"
+
+    @property
+    def is_discrete(self) -> bool:
+        """True: the symbolic plant is always discrete."""
+        return True
+
+    def get_torque_input_port(self):
+        return self.get_input_port(0)
+
+    def get_state_output_port(self):
+        return self.get_output_port(0)
+
+    def set_parameters(self, context, params: ArmParameters | None = None) -> None:
+        """Make the plant of ``context`` the arm with ``params`` (None: ``self.params``)."""
+        if params is None:
+            params = self.params
+        if not isinstance(params, ArmParameters):
+            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+        context.get_mutable_numeric_parameter(0).SetFromVector(
+            np.array(model_coefficients(params), dtype=float)
+        )
+
+    def get_coefficients(self, context) -> ModelCoefficients:
+        """The `ModelCoefficients` ``context`` holds."""
+        return ModelCoefficients(*context.get_numeric_parameter(0).value().tolist())
+
+    def validate_parameters(self, context) -> None:
+        """Raise ValueError unless ``context`` holds coefficients of a physical arm.
+
+        Finite values, a mass matrix positive definite at every angle (d > 0 and
+        a d - d^2 - b^2 > 0), and frictions >= 0.
+        """
+        c = self.get_coefficients(context)
+        if not all(math.isfinite(value) for value in c):
+            raise ValueError(
+                "the plant's model coefficients must be finite; got "
+                f"{dict(c._asdict())} (a new Context of SymbolicFlexibleArm holds NaN: "
+                "call set_parameters(context, params))"
+            )
+        if not (c.d > 0.0 and c.a * c.d - c.d * c.d - c.b * c.b > 0.0):
+            raise ValueError(
+                "the plant's model coefficients must give a positive definite mass matrix "
+                f"(d > 0, a d - d^2 - b^2 > 0); got a={c.a!r}, b={c.b!r}, d={c.d!r}"
+            )
+        if c.f1 < 0.0 or c.f2 < 0.0:
+            raise ValueError(f"the joint frictions must be >= 0; got f1={c.f1!r}, f2={c.f2!r}")
+
+    def set_state(self, context, x) -> None:
+        """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (4,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
+        context.SetDiscreteState(x)

@@ -1,0 +1,223 @@
+"""Showing the arm in Meshcat: geometry posed from FlexibleArm's "state" output.
+
+`add_arm_visualization` adds to a DiagramBuilder a SceneGraph holding the arm of the
+project's URDF (`flexarm_drake.model.multibody`) and, optionally, a translucent "ghost" copy
+posed by a reference state; a `MultibodyPositionToGeometryPose` turns the stacked
+positions into geometry poses and Drake's `MeshcatVisualizer` draws them. The
+MultibodyPlant here is only a geometry and kinematics model: it is not added to the
+diagram, so it adds no state and no dynamics.
+
+`open_meshcat` starts a Meshcat server bound to localhost (or says clearly why it
+could not); `set_side_view` sets an orthographic view along the joint axis;
+`link_poses` and `tip_positions` give the forward kinematics that Meshcat's recorded
+poses are checked against.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.geometry import (
+    Meshcat,
+    MeshcatParams,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Rgba,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.primitives import MatrixGain, Multiplexer
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+from flexarm_drake.model.multibody import DEFAULT_RGBA, add_arm
+from flexarm_drake.model.params import ArmParameters
+
+ARM_NAME = "flexible_arm"
+GHOST_NAME = "reference_arm"
+GHOST_RGBA = (0.95, 0.55, 0.1, 0.35)
+VISUALIZER_PREFIX = "visualizer"
+
+
+class MeshcatUnavailableError(RuntimeError):
+    """Meshcat's server could not be started (for example, no free port)."""
+
+
+def open_meshcat(port: int | None = None) -> Meshcat:
+    """Start a Meshcat server on localhost.
+
+    Parameters
+    ----------
+    port : int, optional
+        Port to bind; None lets Drake take the first free port from 7000.
+
+    Raises
+    ------
+    MeshcatUnavailableError
+        If the server cannot start, with Drake's reason.
+    """
+    params = MeshcatParams()
+    params.host = "localhost"
+    if port is not None:
+        params.port = int(port)
+    try:
+        return Meshcat(params)
+    except RuntimeError as error:
+        where = f"port {port}" if port is not None else "any port from 7000"
+        raise MeshcatUnavailableError(
+            f"Meshcat could not start on localhost ({where}): {error}"
+        ) from error
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmVisualization:
+    """What `add_arm_visualization` added: keep it alive as long as the diagram.
+
+    Attributes
+    ----------
+    plant : MultibodyPlant
+        Geometry/kinematics model of the arm (and ghost); not part of the diagram.
+    scene_graph : SceneGraph
+    visualizer : MeshcatVisualizer
+    arm_instance, ghost_instance
+        Model instances (ghost_instance is None without a reference).
+    """
+
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    visualizer: MeshcatVisualizer
+    arm_instance: object
+    ghost_instance: object | None
+
+
+def add_arm_visualization(
+    builder,
+    meshcat: Meshcat,
+    arm_state_port,
+    reference_state_port=None,
+    *,
+    params: ArmParameters | None = None,
+    publish_period: float = 1.0 / 60.0,
+) -> ArmVisualization:
+    """Wire Meshcat visualization of the arm (and a ghost of the reference) into a diagram.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+    meshcat : Meshcat
+    arm_state_port : OutputPort
+        A 4-vector output [theta1, theta2, theta1_dot, theta2_dot], e.g. FlexibleArm's
+        "state".
+    reference_state_port : OutputPort, optional
+        A 4-vector reference state drawn as the translucent ghost arm.
+    params : ArmParameters, optional
+        Geometry of the arm; None means set 3.
+    publish_period : float
+        Visualizer period [s] of simulation time (1 / frame rate of a recording).
+
+    Returns
+    -------
+    ArmVisualization
+    """
+    if not (math.isfinite(publish_period) and publish_period > 0.0):
+        raise ValueError(f"publish_period must be positive; got {publish_period!r}")
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    arm_instance = add_arm(plant, params, name=ARM_NAME, rgba=DEFAULT_RGBA)
+    ghost_instance = None
+    if reference_state_port is not None:
+        ghost_instance = add_arm(plant, params, name=GHOST_NAME, rgba=GHOST_RGBA)
+    plant.Finalize()
+
+    to_pose = builder.AddNamedSystem("positions_to_poses", MultibodyPositionToGeometryPose(plant))
+    if reference_state_port is None:
+        selector = builder.AddNamedSystem(
+            "select_positions", MatrixGain(np.hstack([np.eye(2), np.zeros((2, 2))]))
+        )
+        builder.Connect(arm_state_port, selector.get_input_port())
+    else:
+        # [x_arm; x_ref] (8) -> [q_arm; q_ghost] (4), in the plant's position order.
+        stack = builder.AddNamedSystem("stack_states", Multiplexer([4, 4]))
+        builder.Connect(arm_state_port, stack.get_input_port(0))
+        builder.Connect(reference_state_port, stack.get_input_port(1))
+        selection = np.zeros((4, 8))
+        selection[0, 0] = selection[1, 1] = selection[2, 4] = selection[3, 5] = 1.0
+        selector = builder.AddNamedSystem("select_positions", MatrixGain(selection))
+        builder.Connect(stack.get_output_port(), selector.get_input_port())
+    builder.Connect(selector.get_output_port(), to_pose.get_input_port())
+    pose_port = scene_graph.get_source_pose_port(plant.get_source_id())
+    builder.Connect(to_pose.get_output_port(), pose_port)
+
+    visualizer_params = MeshcatVisualizerParams()
+    visualizer_params.publish_period = publish_period
+    visualizer_params.prefix = VISUALIZER_PREFIX
+    visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, visualizer_params)
+    return ArmVisualization(plant, scene_graph, visualizer, arm_instance, ghost_instance)
+
+
+def set_side_view(meshcat: Meshcat, params: ArmParameters | None = None) -> None:
+    """Orthographic side view along the joint axis, framing the arm's full reach."""
+    p = params or ArmParameters()
+    reach = 1.1 * (p.l1 + p.l2)
+    # Drake's 2d mode looks along the camera's +y axis and draws its -x axis to the right.
+    # A camera on +y turned half a turn about z looks along -y with world +x to the
+    # right and z up, so a positive joint angle (about -y) swings the arm to the right.
+    camera_pose = RigidTransform(RotationMatrix.MakeZRotation(math.pi), [0.0, 5.0, 0.0])
+    meshcat.Set2dRenderMode(X_WC=camera_pose, xmin=-reach, xmax=reach, ymin=-reach, ymax=reach)
+
+
+def link_poses(x, params: ArmParameters | None = None):
+    """Forward kinematics of the two link frames for states x (4,) or (4, TT).
+
+    Returns
+    -------
+    positions : numpy.ndarray, shape (2, 3) or (TT, 2, 3)
+        World position of each link frame's origin (its joint) [m].
+    angles : numpy.ndarray, shape (2,) or (TT, 2)
+        Absolute rotation of each link about -y [rad]: theta1, theta1 + theta2.
+    """
+    p = params or ArmParameters()
+    x = np.asarray(x, dtype=float)
+    single = x.ndim == 1
+    x = x.reshape(4, -1)
+    theta1, absolute2 = x[0], x[0] + x[1]
+    count = x.shape[1]
+    positions = np.zeros((count, 2, 3))
+    positions[:, 1, 0] = p.l1 * np.sin(theta1)
+    positions[:, 1, 2] = -p.l1 * np.cos(theta1)
+    angles = np.stack([theta1, absolute2], axis=1)
+    if single:
+        return positions[0], angles[0]
+    return positions, angles
+
+
+def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
+    """World positions (3, TT) of the tip of the second link for states x (4, TT)."""
+    p = params or ArmParameters()
+    x = np.asarray(x, dtype=float).reshape(4, -1)
+    theta1, absolute2 = x[0], x[0] + x[1]
+    return np.vstack(
+        [
+            p.l1 * np.sin(theta1) + p.l2 * np.sin(absolute2),
+            np.zeros_like(theta1),
+            -p.l1 * np.cos(theta1) - p.l2 * np.cos(absolute2),
+        ]
+    )
+
+
+def draw_tip_path(
+    meshcat: Meshcat,
+    x,
+    params: ArmParameters | None = None,
+    *,
+    path: str = "tip_path",
+    rgba=(0.1, 0.6, 0.2, 1.0),
+    max_points: int = 2000,
+) -> None:
+    """Draw the path of the tip for the states x (4, TT) as a line in Meshcat."""
+    points = tip_positions(x, params)
+    stride = max(1, math.ceil(points.shape[1] / max_points))
+    meshcat.SetLine(path, points[:, ::stride], 2.0, Rgba(*rgba))

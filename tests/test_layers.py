@@ -1,0 +1,102 @@
+"""The package's layering rule, checked on the source: model -> control -> systems ->
+diagrams -> study, each importing only from the layers below it (or its own), and
+nothing imported by a name computed at runtime.
+
+The layers are the subpackages of `flexarm_drake` (``diagrams`` is the repository's
+top-level ``diagrams/`` folder, installed as ``flexarm_drake.diagrams``). Modules at
+the package's root (``flexarm_drake/io.py``, atomic file writes) are below every layer.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYERS = ("model", "control", "systems", "diagrams", "study")
+FOLDERS = {
+    "model": ROOT / "flexarm_drake" / "model",
+    "control": ROOT / "flexarm_drake" / "control",
+    "systems": ROOT / "flexarm_drake" / "systems",
+    "diagrams": ROOT / "diagrams",
+    "study": ROOT / "flexarm_drake" / "study",
+}
+
+
+def layer_of(module: str) -> int | None:
+    """The rank of the layer of an absolute module name; -1 below all; None if not ours."""
+    parts = module.split(".")
+    if parts[0] != "flexarm_drake":
+        return None
+    if len(parts) == 1 or parts[1] not in LAYERS:
+        return -1
+    return LAYERS.index(parts[1])
+
+
+def imported_modules(path: Path):
+    """(line, absolute module name) of every import in the file."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                raise AssertionError(f"{path}:{node.lineno}: use absolute imports")
+            yield node.lineno, node.module
+            if node.module == "flexarm_drake":
+                for alias in node.names:
+                    yield node.lineno, f"flexarm_drake.{alias.name}"
+
+
+def modules_of(layer: str):
+    return sorted(FOLDERS[layer].rglob("*.py"))
+
+
+@pytest.mark.parametrize("layer", LAYERS)
+def test_no_layer_imports_from_a_layer_above_it(layer):
+    rank = LAYERS.index(layer)
+    files = modules_of(layer)
+    assert files, f"no modules in the {layer} layer"
+    upward = []
+    for path in files:
+        for line, module in imported_modules(path):
+            other = layer_of(module)
+            if other is not None and other > rank:
+                upward.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+    assert not upward, "\n".join(upward)
+
+
+def test_nothing_is_imported_by_a_computed_name():
+    offenders = []
+    for layer in LAYERS:
+        for path in modules_of(layer):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Call):
+                    function = node.func
+                    name = getattr(function, "attr", getattr(function, "id", ""))
+                    if name in ("import_module", "__import__"):
+                        offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not offenders, offenders
+
+
+def test_every_module_is_in_a_layer():
+    loose = sorted(
+        path.name
+        for path in (ROOT / "flexarm_drake").glob("*.py")
+        if path.name not in ("__init__.py", "io.py")
+    )
+    assert loose == [], f"modules outside the layers: {loose}"
+
+
+def test_the_checker_sees_an_upward_import(tmp_path):
+    # The rule can fail: a model module importing a study module is reported.
+    bad = tmp_path / "bad.py"
+    bad.write_text("from flexarm_drake.study.cli import main\nimport numpy\n")
+    found = [(line, module) for line, module in imported_modules(bad) if layer_of(module)]
+    assert found == [(1, "flexarm_drake.study.cli")]
+    assert layer_of("flexarm_drake.study.cli") > LAYERS.index("model")
+    assert layer_of("flexarm_drake.io") == -1 and layer_of("numpy") is None
