@@ -47,20 +47,29 @@ from flexarm_drake.params import ArmParameters
 from flexarm_drake.tracking import as_tracking_reference
 from flexarm_drake.visualization import (
     MeshcatUnavailableError,
+    ViewBox,
     add_arm_visualization,
     draw_tip_path,
     open_meshcat,
     set_side_view,
     tip_positions,
+    workspace_box,
 )
 
 DEFAULT_FPS = 50.0
 # The GIF preview: frames per second (100 / n: GIF delays are whole centiseconds), its
-# playback speed relative to simulated time, and its size.
+# playback speed relative to simulated time, its width and its margins around the axes
+# (left, right, bottom, top); its height follows from the framed box at equal aspect.
 DEFAULT_PREVIEW_FPS = 10.0
 DEFAULT_PREVIEW_SPEEDUP = 2.0
-GIF_SIZE_PX = 294
+GIF_WIDTH_PX = 360
+GIF_MARGINS_PX = (48, 10, 36, 22)
 GIF_DPI = 70
+# The stills: figure width, margins around the axes (left, right, bottom, top, top
+# with a title) and the gap between the panels, in inches.
+STILLS_WIDTH_IN = 12.0
+STILLS_MARGINS_IN = (0.6, 0.12, 0.5, 0.35, 0.7)
+STILLS_GAP_IN = 0.6
 PREVIEW_PATH_POINTS = 2000
 CLOCK_POINTS = 10.0
 CLOCK_INSET_PX = 4
@@ -230,7 +239,7 @@ def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
         publish_period=1.0 / fps,
     )
     diagram = builder.Build()
-    set_side_view(meshcat, params)
+    set_side_view(meshcat, params, workspace_box(params, x, x_ref))
     if show_tip_path:
         draw_tip_path(meshcat, x, params, path="tip_path/arm")
         if x_ref is not None:
@@ -307,10 +316,40 @@ def _states_at(signal, t, times) -> np.ndarray:
     return np.array([np.interp(times, t, row) for row in signal])
 
 
-def _setup_preview_axis(axis, p: ArmParameters) -> None:
-    reach = 1.1 * (p.l1 + p.l2)
-    axis.set_xlim(-reach, reach)
-    axis.set_ylim(-reach, reach)
+def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
+    """Size (width, height) [px] of the GIF preview framing ``box``, and the figure
+    margins (`Figure.subplots_adjust` arguments) that give its axes ``box``'s aspect."""
+    left, right, bottom, top = GIF_MARGINS_PX
+    axes_width = GIF_WIDTH_PX - left - right
+    height = bottom + top + round(axes_width * box.height / box.width)
+    margins = dict(
+        left=left / GIF_WIDTH_PX,
+        right=1.0 - right / GIF_WIDTH_PX,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+    )
+    return (GIF_WIDTH_PX, height), margins
+
+
+def _stills_layout(box: ViewBox, title: bool) -> tuple[tuple[float, float], dict]:
+    """Figure size [in] and margins of the three stills, each axes of ``box``'s aspect."""
+    left, right, bottom, top, top_with_title = STILLS_MARGINS_IN
+    top = top_with_title if title else top
+    axes_width = (STILLS_WIDTH_IN - left - right - 2 * STILLS_GAP_IN) / 3
+    height = bottom + top + axes_width * box.height / box.width
+    margins = dict(
+        left=left / STILLS_WIDTH_IN,
+        right=1.0 - right / STILLS_WIDTH_IN,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+        wspace=STILLS_GAP_IN / axes_width,
+    )
+    return (STILLS_WIDTH_IN, height), margins
+
+
+def _setup_preview_axis(axis, box: ViewBox) -> None:
+    axis.set_xlim(box.xmin, box.xmax)
+    axis.set_ylim(box.zmin, box.zmax)
     axis.set_aspect("equal")
     axis.set_xlabel("x [m]")
     axis.set_ylabel("z [m]")
@@ -392,10 +431,12 @@ def write_preview_still(
     tip = tip_positions(x, p)
     arms = _arm_points(_states_at(x, t, still_times), p)
     ghosts = _arm_points(_states_at(x_ref, t, still_times), p) if x_ref is not None else None
-    figure = Figure(figsize=(12, 4.4))
+    box = workspace_box(p, x, x_ref)
+    size, margins = _stills_layout(box, bool(title))
+    figure = Figure(figsize=size)
     axes = figure.subplots(1, 3)
     for index, (axis, time) in enumerate(zip(axes, still_times)):
-        _setup_preview_axis(axis, p)
+        _setup_preview_axis(axis, box)
         seen = int(np.searchsorted(t, time, side="right"))
         axis.plot(tip[0, :seen], tip[2, :seen], color="tab:green", lw=0.8, label="tip path")
         if ghosts is not None:
@@ -413,9 +454,7 @@ def write_preview_still(
     if title:
         figure.suptitle(title)
     # Fixed margins and one draw: a tight layout or bbox_inches="tight" costs a draw more.
-    figure.subplots_adjust(
-        left=0.05, right=0.99, bottom=0.11, top=0.85 if title else 0.92, wspace=0.22
-    )
+    figure.subplots_adjust(**margins)
     return save_figure_atomic(figure, path, bbox_inches=None)
 
 
@@ -433,7 +472,8 @@ def write_preview_gif(
     """A looping GIF of the arm, its tip path and the reference ghost.
 
     One frame per `preview_frame_times` (``speedup / preview_fps`` s of simulated time
-    apart), each showing the clock; ``GIF_SIZE_PX`` (294) pixels square. Only what
+    apart), each showing the clock; ``GIF_WIDTH_PX`` (360) pixels wide, as high as
+    `gif_layout` makes it for the framed `workspace_box`. Only what
     moves is drawn per frame: the axes, grid and title are rendered once and restored
     from a copy (matplotlib's blitting), the clock is written by Pillow, and every frame
     maps to one palette taken from a sample of the frames.
@@ -455,10 +495,12 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     from matplotlib.figure import Figure
     from PIL import Image, ImageDraw, ImageFont
 
-    figure = Figure(figsize=(GIF_SIZE_PX / GIF_DPI, GIF_SIZE_PX / GIF_DPI), dpi=GIF_DPI)
+    box = workspace_box(p, x, x_ref)
+    (width_px, height_px), margins = gif_layout(box)
+    figure = Figure(figsize=(width_px / GIF_DPI, height_px / GIF_DPI), dpi=GIF_DPI)
     canvas = FigureCanvasAgg(figure)
     axis = figure.subplots()
-    _setup_preview_axis(axis, p)
+    _setup_preview_axis(axis, box)
     if title:
         figure.text(0.02, 0.985, title, ha="left", va="top", fontsize=8)
     # Animated artists are left out of canvas.draw(): that draw is the background.
@@ -469,7 +511,7 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
         moving.append((ghost, _arm_points(_states_at(x_ref, t, frame_times), p)))
     (arm,) = axis.plot([], [], "-o", color="tab:blue", lw=4, animated=True)
     moving.append((arm, _arm_points(_states_at(x, t, frame_times), p)))
-    figure.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.92)
+    figure.subplots_adjust(**margins)
     canvas.draw()
     background = canvas.copy_from_bbox(figure.bbox)
     width, height = canvas.get_width_height()
@@ -480,7 +522,7 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     )
     box = axis.get_window_extent()
     clock_anchor = (box.x1 - CLOCK_INSET_PX, height - box.y1 + CLOCK_INSET_PX)
-    # The tip path at most PREVIEW_PATH_POINTS samples (a 294 px image shows no more),
+    # The tip path at most PREVIEW_PATH_POINTS samples (a 360 px image shows no more),
     # up to each frame's time.
     stride = max(1, math.ceil(t.size / PREVIEW_PATH_POINTS))
     tip = tip_positions(x[:, ::stride], p)
@@ -666,6 +708,8 @@ def record_tracking_run(
     meshcat = open_meshcat(port)
     set_side_view(meshcat, reference.params)
     log = run(reference, meshcat=meshcat, visualization_period=1.0 / fps, **run_arguments)
+    # Framed again on what was run, for the saved page (the run may leave the workspace).
+    set_side_view(meshcat, reference.params, workspace_box(reference.params, log.x, log.x_ref))
     if show_tip_path:
         draw_tip_path(meshcat, log.x, reference.params, path="tip_path/arm")
         draw_tip_path(

@@ -8,9 +8,11 @@ MultibodyPlant here is only a geometry and kinematics model: it is not added to 
 diagram, so it adds no state and no dynamics.
 
 `open_meshcat` starts a Meshcat server bound to localhost (or says clearly why it
-could not); `set_side_view` sets an orthographic view along the joint axis;
-`link_poses` and `tip_positions` give the forward kinematics that Meshcat's recorded
-poses are checked against.
+could not). `workspace_box` is the rectangle of the arm's plane that every view of it
+frames (Meshcat's and the matplotlib previews'): the hanging arm's workspace, grown to
+hold any logged motion that leaves it; `set_side_view` points Meshcat's camera at it
+along the joint axis. `link_poses` and `tip_positions` give the forward kinematics
+that Meshcat's recorded poses are checked against.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from pydrake.geometry import (
     Rgba,
     SceneGraph,
 )
-from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
@@ -39,6 +40,17 @@ ARM_NAME = "flexible_arm"
 GHOST_NAME = "reference_arm"
 GHOST_RGBA = (0.95, 0.55, 0.1, 0.35)
 VISUALIZER_PREFIX = "visualizer"
+# The framed workspace: the reach L = l1 + l2 on both sides of the pivot and below it,
+# plus a margin, and WORKSPACE_TOP_FRACTION * L above the pivot (the arm hangs).
+WORKSPACE_MARGIN_FRACTION = 0.1
+WORKSPACE_TOP_FRACTION = 0.25
+# Meshcat's side view: a narrow perspective camera far along -y (nearly orthographic),
+# framing the workspace in any window at least SIDE_VIEW_MIN_ASPECT wide per unit of
+# height. (An orthographic camera is no use here: Meshcat keeps its left edge where it
+# was set and gives all extra window width to the right, off-centring the arm.)
+SIDE_VIEW_FOV_DEG = 20.0
+SIDE_VIEW_MIN_ASPECT = 4.0 / 3.0
+CAMERA_PATH = "/Cameras/default/rotated"
 
 
 class MeshcatUnavailableError(RuntimeError):
@@ -158,15 +170,121 @@ def add_arm_visualization(
     return ArmVisualization(plant, scene_graph, visualizer, arm_instance, ghost_instance)
 
 
-def set_side_view(meshcat: Meshcat, params: ArmParameters | None = None) -> None:
-    """Orthographic side view along the joint axis, framing the arm's full reach."""
+@dataclasses.dataclass(frozen=True)
+class ViewBox:
+    """A rectangle of the arm's plane [m]: world x to the right, world z up."""
+
+    xmin: float
+    xmax: float
+    zmin: float
+    zmax: float
+
+    @property
+    def width(self) -> float:
+        return self.xmax - self.xmin
+
+    @property
+    def height(self) -> float:
+        return self.zmax - self.zmin
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """(x, z) of the middle of the box [m]."""
+        return 0.5 * (self.xmin + self.xmax), 0.5 * (self.zmin + self.zmax)
+
+
+def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
+    """The part of the arm's plane that a view of it should frame.
+
+    The hanging arm's workspace with L = l1 + l2: x in [-1.1 L, 1.1 L], z in
+    [-1.1 L, 0.25 L] (the pivot is at the origin), grown with the same margin to hold
+    the elbow and tip of every state given, so that a motion swinging above the pivot
+    stays in view.
+
+    Parameters
+    ----------
+    params : ArmParameters, optional
+        Geometry of the arm; None means set 3.
+    *states : array_like, shape (4,) or (4, TT)
+        Logged states (arm, reference, ...); None entries are skipped.
+
+    Returns
+    -------
+    ViewBox
+
+    Raises
+    ------
+    ValueError
+        If a state array does not have 4 rows or is not finite.
+    """
     p = params or ArmParameters()
-    reach = 1.1 * (p.l1 + p.l2)
-    # Drake's 2d mode looks along the camera's +y axis and draws its -x axis to the right.
-    # A camera on +y turned half a turn about z looks along -y with world +x to the
-    # right and z up, so a positive joint angle (about -y) swings the arm to the right.
-    camera_pose = RigidTransform(RotationMatrix.MakeZRotation(math.pi), [0.0, 5.0, 0.0])
-    meshcat.Set2dRenderMode(X_WC=camera_pose, xmin=-reach, xmax=reach, ymin=-reach, ymax=reach)
+    reach = p.l1 + p.l2
+    margin = WORKSPACE_MARGIN_FRACTION * reach
+    xmin, xmax = -reach - margin, reach + margin
+    zmin, zmax = -reach - margin, WORKSPACE_TOP_FRACTION * reach
+    for index, x in enumerate(states):
+        if x is None:
+            continue
+        x = np.asarray(x, dtype=float)
+        if x.ndim not in (1, 2) or x.shape[0] != 4 or not np.all(np.isfinite(x)):
+            raise ValueError(
+                f"states[{index}] must be a finite array of shape (4,) or (4, TT); "
+                f"got shape {x.shape}"
+            )
+        positions, _ = link_poses(x.reshape(4, -1), p)
+        tip = tip_positions(x, p)
+        points_x = np.concatenate([positions[:, 1, 0], tip[0]])
+        points_z = np.concatenate([positions[:, 1, 2], tip[2]])
+        xmin = min(xmin, points_x.min() - margin)
+        xmax = max(xmax, points_x.max() + margin)
+        zmin = min(zmin, points_z.min() - margin)
+        zmax = max(zmax, points_z.max() + margin)
+    return ViewBox(float(xmin), float(xmax), float(zmin), float(zmax))
+
+
+def side_view_distance(box: ViewBox, min_aspect: float = SIDE_VIEW_MIN_ASPECT) -> float:
+    """Distance [m] from the arm's plane of a `SIDE_VIEW_FOV_DEG` camera framing ``box``.
+
+    The camera's field of view is vertical: it sees the box's height, or its width over
+    ``min_aspect`` if that is more, so that the box fits in any window at least
+    ``min_aspect`` times as wide as it is tall.
+    """
+    visible_height = max(box.height, box.width / min_aspect)
+    return 0.5 * visible_height / math.tan(math.radians(0.5 * SIDE_VIEW_FOV_DEG))
+
+
+def set_side_view(
+    meshcat: Meshcat, params: ArmParameters | None = None, box: ViewBox | None = None
+) -> None:
+    """Point Meshcat's camera at the arm's plane along the joint axis, framing ``box``.
+
+    The camera sits on -y looking along +y, world z up and world +x to the right (as
+    in the matplotlib previews: a positive joint angle swings the arm to the right),
+    centred on ``box``; the grid, axes and background, seen edge-on or behind the arm,
+    are hidden. The settings are part of the scene, so `Meshcat.StaticHtml` pages open
+    with this view.
+
+    Parameters
+    ----------
+    meshcat : Meshcat
+    params : ArmParameters, optional
+        Geometry of the arm, for the default box; None means set 3.
+    box : ViewBox, optional
+        What to frame; None means `workspace_box` (params).
+    """
+    box = box or workspace_box(params)
+    distance = side_view_distance(box)
+    camera = Meshcat.PerspectiveCamera()
+    camera.fov = SIDE_VIEW_FOV_DEG
+    camera.near = 0.1 * distance
+    camera.far = 10.0 * distance
+    meshcat.SetCamera(camera, CAMERA_PATH)
+    center_x, center_z = box.center
+    meshcat.SetCameraPose(
+        camera_in_world=[center_x, -distance, center_z], target_in_world=[center_x, 0.0, center_z]
+    )
+    for path in ("/Grid", "/Axes", "/Background"):
+        meshcat.SetProperty(path, "visible", False)
 
 
 def link_poses(x, params: ArmParameters | None = None):

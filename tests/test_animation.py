@@ -12,10 +12,10 @@ import pytest
 from PIL import Image
 
 from diagrams.animation import (
-    GIF_SIZE_PX,
     animate_log,
     expected_frame_count,
     gif_frame_delay_cs,
+    gif_layout,
     preview_frame_times,
     record_animation,
     write_preview_gif,
@@ -28,6 +28,7 @@ from flexarm_drake.visualization import (
     link_poses,
     open_meshcat,
     tip_positions,
+    workspace_box,
 )
 
 DT = 1e-3
@@ -122,6 +123,82 @@ def test_recorded_poses_are_the_forward_kinematics(recording, short_log, which):
         np.testing.assert_allclose(quaternions * signs, expected, atol=1e-9)
 
 
+def saved_camera(html: str):
+    """The view a page opens with: camera position and target in Drake's world frame
+    [m], vertical field of view [rad] and camera type, from the page's scene commands."""
+    commands = meshcat_commands(html)
+    (camera,) = [
+        c["object"]["object"]
+        for c in commands
+        if c.get("type") == "set_object" and c["path"] == "/Cameras/default/rotated"
+    ]
+    (frame,) = [
+        c["matrix"]
+        for c in commands
+        if c.get("type") == "set_transform" and c["path"] == "/Cameras/default"
+    ]
+    (position,) = [
+        c["value"]
+        for c in commands
+        if c.get("type") == "set_property"
+        and c["path"] == "/Cameras/default/rotated/<object>"
+        and c["property"] == "position"
+    ]
+    (target,) = [c["value"] for c in commands if c.get("type") == "set_target"]
+    np.testing.assert_array_equal(frame, np.eye(4).reshape(-1))
+    # Meshcat's "rotated" camera node is three.js's y-up frame: (x, z, -y) of Drake's.
+    x, y, z = position
+    eye = np.array([x, -z, y])
+    x, y, z = target
+    return eye, np.array([x, -z, y]), np.radians(camera.get("fov", 0.0)), camera["type"]
+
+
+@pytest.mark.parametrize("window", [(1200, 800), (900, 700), (1400, 800)])
+def test_html_opens_on_a_side_view_framing_the_arm(recording, short_log, window):
+    """The camera looks along the joint axis with world +x to the right and sees the
+    hanging arm's whole reach, centred, in a landscape window, without a wide empty
+    border (the default camera looks down on the grid from above, off to one side)."""
+    _, html = recording
+    eye, target, fov, kind = saved_camera(html)
+    assert kind == "PerspectiveCamera"
+    # From -y towards +y: Drake's z up, +x to the right.
+    direction = (target - eye) / np.linalg.norm(target - eye)
+    np.testing.assert_allclose(direction, [0.0, 1.0, 0.0], atol=1e-12)
+    assert target[1] == 0.0
+    params = ArmParameters()
+    reach = params.l1 + params.l2
+    half_height = np.linalg.norm(target - eye) * np.tan(fov / 2)
+    half_width = half_height * window[0] / window[1]
+    left, right = target[0] - half_width, target[0] + half_width
+    bottom, top = target[2] - half_height, target[2] + half_height
+    assert left < -reach and right > reach and bottom < -reach and top > 0.0
+    tip = tip_positions(short_log.x, params)
+    assert left < tip[0].min() and tip[0].max() < right and bottom < tip[2].min()
+    assert abs(target[0]) < 0.05 * reach, "the pivot is centred left to right"
+    # The height seen is fixed; a wider window sees more to the sides.
+    assert 2 * half_height < 1.8 * reach
+    if window == (1200, 800):
+        assert 2 * half_width < 2.6 * reach
+
+
+def test_workspace_box_frames_the_reach_and_any_motion_outside_it(short_log):
+    params = ArmParameters()
+    reach = params.l1 + params.l2
+    box = workspace_box(params)
+    assert box.xmin < -reach and box.xmax > reach and box.zmin < -reach and box.zmax > 0.0
+    assert box.width < 2.4 * reach and box.height < 1.5 * reach
+    assert workspace_box(params, short_log.x, None) == box
+    # The first link above the horizontal, the second pointing up: the box grows.
+    upright = np.array([2.5, -2.5, 0.0, 0.0])
+    grown = workspace_box(params, short_log.x, upright)
+    tip = tip_positions(upright, params)[:, 0]
+    elbow = link_poses(upright, params)[0][1]
+    assert grown.zmax > max(tip[2], elbow[2]) > box.zmax
+    assert (grown.xmin, grown.xmax, grown.zmin) == (box.xmin, box.xmax, box.zmin)
+    with pytest.raises(ValueError, match=r"states\[1\] must be a finite array"):
+        workspace_box(params, short_log.x, short_log.x[:2])
+
+
 def test_no_port_left_open(short_log, tmp_path):
     """The recording's Meshcat server shuts down once the page is saved. It is given a
     free port of its own, so that other Meshcat servers on the machine do not matter."""
@@ -164,7 +241,8 @@ def test_gif_has_one_image_per_preview_frame(short_log, tmp_path, preview_fps, s
         title="a title",
     )
     with Image.open(path) as gif:
-        assert gif.n_frames == frames and gif.size == (GIF_SIZE_PX, GIF_SIZE_PX)
+        size, _ = gif_layout(workspace_box(ArmParameters(), short_log.x, short_log.x_ref))
+        assert gif.n_frames == frames and gif.size == size
         for index in range(frames):
             gif.seek(index)
             assert gif.info["duration"] == 1000.0 / preview_fps
@@ -186,12 +264,13 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     times = preview_frame_times(short_log.t, 10.0, 2.0)
     blitted = _render_gif_frames(short_log.t, short_log.x, short_log.x_ref, times, params, "")
     index = len(times) // 2
-    figure = Figure(figsize=(GIF_SIZE_PX / 70, GIF_SIZE_PX / 70), dpi=70)
+    view = workspace_box(params, short_log.x, short_log.x_ref)
+    (width, height), margins = gif_layout(view)
+    figure = Figure(figsize=(width / 70, height / 70), dpi=70)
     canvas = FigureCanvasAgg(figure)
     axis = figure.subplots()
-    reach = 1.1 * (params.l1 + params.l2)
-    axis.set_xlim(-reach, reach)
-    axis.set_ylim(-reach, reach)
+    axis.set_xlim(view.xmin, view.xmax)
+    axis.set_ylim(view.zmin, view.zmax)
     axis.set_aspect("equal")
     axis.set_xlabel("x [m]")
     axis.set_ylabel("z [m]")
@@ -207,15 +286,18 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
         positions, _ = link_poses(state, params)
         end = tip_positions(state, params)[:, 0]
         axis.plot([0.0, positions[1, 0], end[0]], [0.0, positions[1, 2], end[2]], "-o", **style)
-    figure.subplots_adjust(left=0.17, right=0.97, bottom=0.12, top=0.92)
+    figure.subplots_adjust(**margins)
     canvas.draw()
+    # Equal aspect needs no shrinking of the axes: the box fills them.
+    axes_px = axis.get_window_extent()
+    assert abs(axes_px.width / axes_px.height - view.width / view.height) < 0.01
     drawn = np.asarray(canvas.buffer_rgba())[..., :3].astype(int)
     frame = np.asarray(blitted[index]).astype(int)
     assert frame.shape == drawn.shape
     # The clock's corner: 20 px below the axes' top, 90 px left of their right edge.
     box = axis.get_window_extent()
     clock = np.zeros(drawn.shape[:2], dtype=bool)
-    top, right = GIF_SIZE_PX - round(box.y1), round(box.x1)
+    top, right = height - round(box.y1), round(box.x1)
     clock[top : top + 20, right - 90 : right] = True
     # The GIF draws the tip path through every few samples: allow a few edge pixels.
     differs = np.abs(frame - drawn).max(axis=2) > 24

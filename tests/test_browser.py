@@ -19,6 +19,7 @@ import pytest
 
 from diagrams.animation import record_animation
 from flexarm_drake.dynamics import rollout
+from flexarm_drake.visualization import SIDE_VIEW_FOV_DEG, side_view_distance, workspace_box
 
 CHROMIUM_FLAGS = [
     "--headless",
@@ -29,7 +30,6 @@ CHROMIUM_FLAGS = [
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
-    "--window-size=900,700",
     "--virtual-time-budget=5000",
 ]
 
@@ -96,10 +96,10 @@ def page(tmp_path_factory):
     x_ref = rollout(np.array([0.2, -0.2, 0.0, 0.0]), u)
     directory = tmp_path_factory.mktemp("browser")
     summary = record_animation(t, x, x_ref, html_path=directory / "arm.html", fps=30.0)
-    return types.SimpleNamespace(path=summary.path, directory=directory)
+    return types.SimpleNamespace(path=summary.path, directory=directory, x=x, x_ref=x_ref)
 
 
-def run_chromium(chromium, directory, *arguments, attempts=6, timeout=45):
+def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=6, timeout=45):
     """Run headless Chromium on a fresh profile; return the CompletedProcess.
 
     Headless Chromium occasionally hangs (seen here on about half of the screenshot
@@ -109,7 +109,13 @@ def run_chromium(chromium, directory, *arguments, attempts=6, timeout=45):
     for _ in range(attempts):
         profile = directory / f"profile-{len(list(directory.iterdir()))}"
         profile.mkdir()
-        command = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *arguments]
+        command = [
+            chromium,
+            *CHROMIUM_FLAGS,
+            f"--window-size={window[0]},{window[1]}",
+            f"--user-data-dir={profile}",
+            *arguments,
+        ]
         process = subprocess.Popen(
             command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
         )
@@ -138,6 +144,40 @@ def test_page_renders_a_non_blank_canvas(chromium, page):
     # The arm is dark blue on a white background: some pixels are strongly blue.
     blue = (pixels[..., 2] > 0.35) & (pixels[..., 0] < 0.25) & (pixels[..., 1] < 0.35)
     assert blue.sum() > 500
+
+
+def test_page_is_framed_on_the_arm(chromium, page):
+    """At 1200 x 800 the pivot (the arm's highest point here: both links hang below
+    the horizontal) is drawn centred left to right, at the height the side view puts
+    it, and the arm stays inside the window's middle part."""
+    import matplotlib.image
+
+    width, height = 1200, 800
+    screenshot = page.directory / "framed.png"
+    done = run_chromium(
+        chromium,
+        page.directory,
+        f"--screenshot={screenshot}",
+        page.path.as_uri(),
+        window=(width, height),
+    )
+    assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
+    pixels = matplotlib.image.imread(screenshot)[..., :3]
+    assert pixels.shape[:2] == (height, width)
+    blue = (pixels[..., 2] > 0.35) & (pixels[..., 0] < 0.25) & (pixels[..., 1] < 0.35)
+    rows, columns = np.nonzero(blue)
+    assert rows.size > 500
+    top = rows.min()
+    pivot_column = columns[rows <= top + 5].mean()
+    # Where the page's camera puts the pivot (the world origin): see set_side_view.
+    box = workspace_box(None, page.x, page.x_ref)
+    half_height = side_view_distance(box) * np.tan(np.radians(SIDE_VIEW_FOV_DEG / 2))
+    pixels_per_metre = height / (2 * half_height)
+    pivot_row = height / 2 + box.center[1] * pixels_per_metre
+    assert abs(pivot_column - (width / 2 - box.center[0] * pixels_per_metre)) < 15
+    assert abs(top - pivot_row) < 20
+    assert columns.min() > 0.1 * width and columns.max() < 0.9 * width
+    assert rows.max() < 0.95 * height
 
 
 def test_page_has_no_console_errors(chromium, page):
