@@ -4,6 +4,10 @@
 (PNG, SVG, GIF) per task, every markdown table (rendered as an HTML table), the
 Meshcat animations (linked), each task's JSON files (gathered into ``metrics.json``),
 the configuration used, the versions of the software and the run time.
+
+The page never scrolls sideways: figures shrink to the text column, a table wider than
+the column scrolls inside its own box (`TABLE_WRAPPER`), its header names may break
+after underscores, and long words wrap.
 """
 
 from __future__ import annotations
@@ -28,18 +32,27 @@ TASK_TITLES = {
     "task5": "Task 5: animations (Meshcat)",
     "task6": "Task 6: robustness campaign, TVLQR against MPC (Monte Carlo on Dask)",
 }
+# Class of the box around every table: a table wider than the text column scrolls
+# inside it instead of widening the page.
+TABLE_WRAPPER = "table-scroll"
 STYLE = """
+*, *::before, *::after { box-sizing: border-box; }
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px;
-       color: #222; line-height: 1.45; padding: 0 1em; }
+       color: #222; line-height: 1.45; padding: 0 1em; overflow-wrap: anywhere; }
 h1 { margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #ccc; margin-top: 2em; }
-table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
+.table-scroll { max-width: 100%; overflow-x: auto; margin: 1em 0; }
+table { border-collapse: collapse; font-size: 0.9em; overflow-wrap: normal; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
+th { vertical-align: bottom; }
+td { white-space: nowrap; }
 th:first-child, td:first-child { text-align: left; }
 tr.failed td { background: #fdd; }
-td.text { text-align: left; }
-figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
+td.text { text-align: left; white-space: normal; min-width: 16em; }
+figure { margin: 1em 0; max-width: 100%; }
+figure img { display: block; max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.85em; color: #555; }
-pre { background: #f6f6f6; padding: 1em; overflow-x: auto; font-size: 0.85em; }
+pre { background: #f6f6f6; padding: 1em; overflow-x: auto; font-size: 0.85em;
+      max-width: 100%; overflow-wrap: normal; }
 .meta { color: #555; }
 """
 
@@ -66,9 +79,20 @@ def collect_metrics(out_dir: Path, task_names) -> dict:
     return metrics
 
 
+def _header_cell(name: str) -> str:
+    """An escaped header name that may break after its underscores (``<wbr>``)."""
+    return html.escape(name).replace("_", "_<wbr>")
+
+
+def wrap_table(table_html: str) -> str:
+    """``table_html`` in the `TABLE_WRAPPER` box that scrolls it sideways if wide."""
+    return f'<div class="{TABLE_WRAPPER}">{table_html}</div>'
+
+
 def markdown_table_to_html(text: str) -> str:
-    """A GitHub-style markdown table (header, rule, rows) as an HTML table; other
-    lines become paragraphs."""
+    """A GitHub-style markdown table (header, rule, rows) as an HTML table, in a box of
+    its own that scrolls it sideways when it is wider than the page; other lines
+    become paragraphs."""
     rows = [line.strip() for line in text.splitlines() if line.strip()]
     parts = []
     table = []
@@ -78,12 +102,14 @@ def markdown_table_to_html(text: str) -> str:
             continue
         if table:
             header, body = table[0], [r for r in table[1:] if not set("".join(r)) <= set("-: ")]
-            head = "".join(f"<th>{html.escape(cell)}</th>" for cell in header)
+            head = "".join(f"<th>{_header_cell(cell)}</th>" for cell in header)
             cells = "".join(
                 "<tr>" + "".join(f"<td>{html.escape(cell)}</td>" for cell in row) + "</tr>"
                 for row in body
             )
-            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{cells}</tbody></table>")
+            parts.append(
+                wrap_table(f"<table><thead><tr>{head}</tr></thead><tbody>{cells}</tbody></table>")
+            )
             table = []
         if line:
             parts.append(f"<p>{html.escape(line.lstrip('# '))}</p>")
@@ -152,6 +178,10 @@ def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -
         f"<td>{r.wall_time_s:.2f}</td></tr>"
         for r in results
     )
+    summary_table = (
+        "<table><thead><tr><th>task</th><th>status</th><th>key metric</th>"
+        f"<th>wall [s]</th></tr></thead><tbody>{rows}</tbody></table>"
+    )
     version_text = ", ".join(f"{name} {value}" for name, value in versions.items())
     sections = "\n".join(_task_section(out_dir, result) for result in results)
     page = f"""<!DOCTYPE html>
@@ -162,8 +192,7 @@ def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -
 <h1>Optimal control of a flexible two-link arm</h1>
 <p class="meta">Generated {html.escape(metrics["generated"])} in {wall_time_s:.1f} s
 {"(quick configuration) " if quick else ""}&middot; {html.escape(version_text)}</p>
-<table><thead><tr><th>task</th><th>status</th><th>key metric</th><th>wall [s]</th></tr>
-</thead><tbody>{rows}</tbody></table>
+{wrap_table(summary_table)}
 <p>Machine-readable metrics: <a href="metrics.json">metrics.json</a>.</p>
 {sections}
 <h2 id="configuration">Configuration used</h2>

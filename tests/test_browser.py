@@ -1,5 +1,7 @@
 """The recorded Meshcat HTML plays in a real browser: headless Chromium loads it from a
-file URL, renders a non-blank canvas and reports no console errors.
+file URL, renders a non-blank canvas framed on the arm and reports no console errors.
+The study's report lays out in the browser's width: nothing makes the page scroll
+sideways.
 
 Chromium is Debian's `chromium` package. When it is missing, the fixture installs it
 with apt-get (as root, as on CI); where that is impossible the tests are skipped with
@@ -178,6 +180,74 @@ def test_page_is_framed_on_the_arm(chromium, page):
     assert abs(top - pivot_row) < 20
     assert columns.min() > 0.1 * width and columns.max() < 0.9 * width
     assert rows.max() < 0.95 * height
+
+
+# Injected into <head>: once the page has loaded, writes the page's widths and those of
+# its images into the DOM for --dump-dom.
+WIDTH_REPORT = """<script>
+window.addEventListener("load", () => setTimeout(() => {
+  const report = document.createElement("pre");
+  report.id = "flexarm-widths";
+  report.textContent = JSON.stringify({
+    scroll: document.documentElement.scrollWidth,
+    client: document.documentElement.clientWidth,
+    images: Array.from(document.images, (image) => image.naturalWidth),
+    boxes: Array.from(document.querySelectorAll(".table-scroll"), (box) => box.scrollWidth),
+  });
+  document.body.appendChild(report);
+}, 0));
+</script>"""
+
+
+@pytest.fixture(scope="module")
+def wide_report(tmp_path_factory):
+    """A report holding what widened the study's page: a table of many long-named
+    columns, a figure wider than any screen, long unbroken words and configuration."""
+    from matplotlib.figure import Figure
+
+    from flexarm_drake.report import write_report
+    from flexarm_drake.tasks.common import TaskResult
+
+    out = tmp_path_factory.mktemp("report")
+    task = out / "task3"
+    task.mkdir()
+    names = [f"max_error_theta{index}_dot_deg_per_s" for index in range(16)]
+    rows = ["| scenario | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    rows += [
+        f"| saturated_x0_perturbation_{k} | " + " | ".join(["1.234e-15"] * 16) + " |"
+        for k in range(3)
+    ]
+    (task / "metrics.md").write_text("\n".join(rows) + "\n")
+    figure = Figure(figsize=(40, 1), dpi=100)
+    figure.subplots().plot([0, 1], [0, 1])
+    figure.savefig(task / "wide_figure.png")
+    (task / ("a_long_data_file_name_" * 8 + ".json")).write_text("{}")
+    result = TaskResult(
+        name="task3", ok=True, status="tracked" + "_without_a_space" * 20, key_metric="x" * 300
+    )
+    config = {"task3": {"scenario_" * 20: "value_" * 60}}
+    report, _ = write_report(out, [result], config, wall_time_s=1.0, quick=True)
+    return report
+
+
+@pytest.mark.parametrize("width", [1400, 800])
+def test_report_does_not_scroll_sideways(chromium, wide_report, width):
+    """The page is no wider than the window; the wide table scrolls inside its box."""
+    instrumented = wide_report.with_name(f"measured-{width}.html")
+    html = wide_report.read_text()
+    instrumented.write_text(html.replace("<head>", "<head>\n" + WIDTH_REPORT, 1))
+    done = run_chromium(
+        chromium, wide_report.parent, "--dump-dom", instrumented.as_uri(), window=(width, 900)
+    )
+    assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
+    dom = done.stdout.decode(errors="replace")
+    match = re.search(r'<pre id="flexarm-widths">(.*?)</pre>', dom, re.S)
+    assert match, "the page did not run its scripts to the end"
+    widths = json.loads(match.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    assert widths["images"] == [4000], "the wide figure was loaded"
+    assert 0.9 * width < widths["client"] <= width
+    assert widths["scroll"] <= widths["client"], widths
+    assert widths["boxes"] and max(widths["boxes"]) > widths["client"], "the table is wide"
 
 
 def test_page_has_no_console_errors(chromium, page):
