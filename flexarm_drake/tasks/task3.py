@@ -12,8 +12,8 @@ and the continuous-time plant integrated by Drake behind a zero-order hold); wit
 torque saturation ``u_bounds_nm``. Files under ``task3/``: one figure of states and
 torque per scenario, the tracking error of all scenarios on a log scale, a metrics table
 (``metrics.md``, ``metrics.json``), the logged runs (``runs.npz``), the diagram's
-Graphviz graph (``lqr_diagram.dot``, and ``.svg`` when the Graphviz ``dot`` program is
-installed) and ``summary.json``.
+Graphviz graph (``lqr_diagram.dot``, the same text on every run, and ``.svg`` when the
+Graphviz ``dot`` program is installed) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from diagrams.tracking import (
     perturbed_initial_state,
     simulate_tracking,
 )
+from flexarm_drake.graphviz import diagram_graphviz
 from flexarm_drake.io import (
     save_npz_atomic,
     write_bytes_atomic,
@@ -231,8 +232,9 @@ def _simulate(tracking, reference, spec: dict, values: dict, on_progress):
 
 
 def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
-    """The tracking diagram of the task (the same for every discrete-plant scenario)."""
-    dot_text = tracking.diagram.GetGraphvizString(max_depth=2)
+    """The tracking diagram of the task (the same for every discrete-plant scenario), as
+    Graphviz text that is the same on every run (`canonical_graphviz`)."""
+    dot_text = diagram_graphviz(tracking.diagram, max_depth=2)
     files = [write_text_atomic(task_dir / "lqr_diagram.dot", dot_text)]
     dot = shutil.which("dot")
     if dot is not None:
