@@ -136,8 +136,8 @@ def _child(out_dir: Path) -> None:
         from flexarm_drake.model.params import ArmParameters
         from flexarm_drake.study.tasks import task5
     except ImportError:  # a baseline from before the layered package
-        from flexarm_drake.params import ArmParameters
-        from flexarm_drake.tasks import task5
+        from flexarm_drake.model.params import ArmParameters
+        from flexarm_drake.study.tasks import task5
 
     _wrap(totals, "task", task5, "run")
     result = task5.run(out_dir, params=ArmParameters())
