@@ -1,8 +1,8 @@
 """The study's edge: the command line (`cli`), the settings (`config`,
 `default_study.toml`), the tasks (`tasks`), the run of several tasks and its
 publication (`runner`, `publish`), the stored trajectories (`trajectories`), the
-report, figures and progress (`report`, `plotting`, `newton_plots`, `progress`), and
-the Monte Carlo campaign's draws and runner (`campaign`, `campaign_runner`).
+report, figures and progress (`report`, `plotting`, `newton_plots`, `progress`,
+`graphviz`), and the Monte Carlo campaign's draws and runner (`campaign`, `campaign_runner`).
 
 The top layer: it may import every other one.
 """
