@@ -140,19 +140,22 @@ def test_a_signal_exits_with_one_line_and_leaves_the_folder_untouched(
     out = tmp_path / "outputs"
     shutil.copytree(study, out, symlinks=True)
     before = snapshot(out)
+    # Task 4's quick run takes seconds (condensing, several closed loops): the signal lands
+    # while it runs (Task 0's quick run can end before a signal sent on its first line
+    # arrives).
     command = [
         sys.executable,
         "-m",
         "flexarm_drake.study.cli",
         "run",
-        "task0",
+        "task4",
         "--quick",
         "--out",
         str(out),
     ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     for line in process.stderr:
-        if "[task0] running" in line:
+        if "[task4] running" in line:
             break
     process.send_signal(signum)
     _, rest = process.communicate(timeout=300)
