@@ -153,7 +153,15 @@ def test_a_signal_exits_with_one_line_and_leaves_the_folder_untouched(
         "--out",
         str(out),
     ]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # A test run started in the background inherits SIGINT ignored, and Python keeps
+        # an ignored SIGINT: give the child the default, as a terminal's foreground has.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     for line in process.stderr:
         if "[task4] running" in line:
             break
