@@ -282,82 +282,11 @@ def run(
         keep = {"no_disturbance", _scenario_name(max(values["levels"], default=0.0))}
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
     built = _TrackingDiagrams(reference, gains)
-    logs = {}
-    failures = {}
-    for name, spec in scenarios.items():
-        bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
-        try:
-            with bar:
-                tracking = built.for_scenario(spec)
-                logs[name] = _simulate(tracking, reference, spec, values, bar.update)
-        except FloatingPointError as error:  # a diverged closed loop is a result
-            failures[name] = str(error)
-    failures |= diverged_runs(logs)
+    logs, failures = _simulate_scenarios(built, reference, scenarios, values, reporter)
 
-    files = []
-    for name, log in logs.items():
-        spec = scenarios[name]
-        files.append(
-            plot_tracking(
-                log,
-                task_dir / f"tracking_{name}.png",
-                title=_scenario_title(name, spec),
-                u_bounds=spec.get("u_bounds"),
-            )
-        )
-    if logs:
-        files.append(
-            plot_tracking_errors(
-                logs,
-                task_dir / "tracking_errors.png",
-                title="TVLQR tracking error of the Task 2 trajectory per scenario",
-            )
-        )
-    rows = metrics_rows(logs) if logs else []
-    if logs:
-        files.append(write_text_atomic(task_dir / "metrics.md", metrics_markdown(rows)))
-    files.append(
-        write_json_atomic(
-            task_dir / "metrics.json",
-            {"scenarios": rows, "failed": failures},
-        )
-    )
-    runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
-    for name, log in logs.items():
-        runs[f"x_{name}"] = log.x
-        runs[f"u_{name}"] = log.u
-    files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
-    files.extend(_write_diagram_graph(task_dir, built.for_scenario({})))
+    files = _write_outputs(task_dir, reference, scenarios, logs, failures, built)
 
-    undisturbed = logs.get("no_disturbance")
-    exact = undisturbed is not None and (
-        undisturbed.metrics.max_error_norm < EXACT_TRACKING_TOLERANCE
-    )
-    ok = not failures and bool(logs) and (undisturbed is None or exact)
-    if failures:
-        status = f"closed loop diverged in {sorted(failures)}"
-    elif undisturbed is not None and not exact:
-        status = (
-            "the undisturbed run does not track the reference exactly (max error norm "
-            f"{undisturbed.metrics.max_error_norm:.3g}); is it a trajectory of the model?"
-        )
-    else:
-        status = f"tracked in {len(logs)} scenarios"
-    key_parts = []
-    if undisturbed is not None:
-        key_parts.append(f"undisturbed error {undisturbed.metrics.max_error_norm:.2g}")
-    biggest = max((spec["x0_noise_level"] for spec in scenarios.values()), default=0.0)
-    perturbed = logs.get(_scenario_name(biggest)) if biggest > 0.0 else None
-    if perturbed is not None:
-        key_parts.append(
-            f"{biggest:g} perturbation error {perturbed.metrics.initial_error_norm:.3g} -> "
-            f"{perturbed.metrics.final_error_norm:.3g}"
-        )
-    if "measurement_noise" in logs:
-        key_parts.append(
-            f"noisy final error {logs['measurement_noise'].metrics.final_error_norm:.3g}"
-        )
-
+    ok, status, key_parts = _verdict(logs, failures, scenarios)
     summary = {
         "settings": config,
         "quick": quick,
@@ -393,3 +322,91 @@ def run(
         key_metric="; ".join(key_parts),
         files=tuple(files),
     )
+
+
+def _simulate_scenarios(built, reference, scenarios, values, reporter):
+    """Every scenario on its (reused) diagram; returns (logs, failures)."""
+    logs = {}
+    failures = {}
+    for name, spec in scenarios.items():
+        bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
+        try:
+            with bar:
+                tracking = built.for_scenario(spec)
+                logs[name] = _simulate(tracking, reference, spec, values, bar.update)
+        except FloatingPointError as error:  # a diverged closed loop is a result
+            failures[name] = str(error)
+    failures |= diverged_runs(logs)
+    return logs, failures
+
+
+def _write_outputs(task_dir, reference, scenarios, logs, failures, built) -> list[Path]:
+    """The figures, the metrics table, the runs file and the diagram's graph."""
+    files = []
+    for name, log in logs.items():
+        spec = scenarios[name]
+        files.append(
+            plot_tracking(
+                log,
+                task_dir / f"tracking_{name}.png",
+                title=_scenario_title(name, spec),
+                u_bounds=spec.get("u_bounds"),
+            )
+        )
+    if logs:
+        files.append(
+            plot_tracking_errors(
+                logs,
+                task_dir / "tracking_errors.png",
+                title="TVLQR tracking error of the Task 2 trajectory per scenario",
+            )
+        )
+    rows = metrics_rows(logs) if logs else []
+    if logs:
+        files.append(write_text_atomic(task_dir / "metrics.md", metrics_markdown(rows)))
+    files.append(
+        write_json_atomic(
+            task_dir / "metrics.json",
+            {"scenarios": rows, "failed": failures},
+        )
+    )
+    runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
+    for name, log in logs.items():
+        runs[f"x_{name}"] = log.x
+        runs[f"u_{name}"] = log.u
+    files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
+    files.extend(_write_diagram_graph(task_dir, built.for_scenario({})))
+    return files
+
+
+def _verdict(logs, failures, scenarios):
+    """(ok, status, key metric parts): every run finished and the exact run tracks exactly."""
+    undisturbed = logs.get("no_disturbance")
+    exact = undisturbed is not None and (
+        undisturbed.metrics.max_error_norm < EXACT_TRACKING_TOLERANCE
+    )
+    ok = not failures and bool(logs) and (undisturbed is None or exact)
+    if failures:
+        status = f"closed loop diverged in {sorted(failures)}"
+    elif undisturbed is not None and not exact:
+        status = (
+            "the undisturbed run does not track the reference exactly (max error norm "
+            f"{undisturbed.metrics.max_error_norm:.3g}); is it a trajectory of the model?"
+        )
+    else:
+        status = f"tracked in {len(logs)} scenarios"
+    key_parts = []
+    if undisturbed is not None:
+        key_parts.append(f"undisturbed error {undisturbed.metrics.max_error_norm:.2g}")
+    biggest = max((spec["x0_noise_level"] for spec in scenarios.values()), default=0.0)
+    perturbed = logs.get(_scenario_name(biggest)) if biggest > 0.0 else None
+    if perturbed is not None:
+        key_parts.append(
+            f"{biggest:g} perturbation error {perturbed.metrics.initial_error_norm:.3g} -> "
+            f"{perturbed.metrics.final_error_norm:.3g}"
+        )
+    if "measurement_noise" in logs:
+        key_parts.append(
+            f"noisy final error {logs['measurement_noise'].metrics.final_error_norm:.3g}"
+        )
+    return ok, status, key_parts
