@@ -248,7 +248,7 @@ def dask_client(engine: EngineSettings):
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        dashboard_address=None,
+        dashboard_address=":0",  # any free port: None means the default, 8787
         silence_logs=logging.ERROR,
     )
     with cluster, Client(cluster) as client:

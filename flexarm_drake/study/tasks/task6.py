@@ -397,8 +397,7 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from flexarm_drake.study.tasks.campaign_engine import dask_client, partial_path, run_campaign
-    from flexarm_drake.study.tasks.campaign_plots import plot_error_ecdfs, plot_success_against
+    from flexarm_drake.study.tasks.campaign_engine import dask_client, partial_path
 
     checked = check_settings(settings)
     values, engine = checked.values, checked.engine
@@ -419,76 +418,12 @@ def run(
     spec = campaign_spec(values, reference, quick=quick)
     partial = partial_path(Path(resume_dir) if resume_dir else task_dir, spec)
 
-    bar_holder = {}
-
-    def on_start(total, resumed):
-        if resumed:
-            reporter.detail(f"resuming: {resumed} of {total} runs found in {partial.name}")
-        where = engine.address if engine.kind == "remote" else engine.kind
-        bar = reporter.bar(f"campaign ({where})", total=total, unit="runs")
-        bar.__enter__()
-        bar.update(resumed)
-        bar_holder["bar"] = bar
-        bar_holder["next_log"] = 0.1
-
-    def on_batch(done, total, report, client):
-        bar = bar_holder["bar"]
-        bar.update(done)
-        if not reporter.interactive and done / total >= bar_holder["next_log"]:
-            reporter.detail(f"{done}/{total} runs ({bar.elapsed_s:.0f} s)")
-            bar_holder["next_log"] = math.floor(done / total * 10 + 1) / 10
-
-    try:
-        campaign = run_campaign(
-            spec,
-            engine=engine,
-            partial_file=partial,
-            resume=bool(values["resume"]),
-            batch_draws=values["batch_draws"],
-            on_batch=on_batch,
-            on_start=on_start,
-        )
-    finally:
-        if "bar" in bar_holder:
-            bar_holder["bar"].__exit__(None, None, None)
+    campaign = _run_with_progress(spec, engine, partial, values, reporter)
     frame = table_frame(campaign.rows)
     files = [write_table(frame, task_dir / "draws.parquet")]
     summary = summarize(frame, spec)
     criterion = spec.success
-    files.append(
-        plot_error_ecdfs(
-            frame,
-            task_dir / "error_ecdfs.png",
-            criterion=criterion,
-            title=(
-                f"Tracking errors over {spec.draws} random draws "
-                f"(MPC on the first {spec.mpc_draws})"
-            ),
-        )
-    )
-    files.append(
-        plot_success_against(
-            frame,
-            "tightness",
-            np.linspace(0.0, 1.0, BINS + 1),
-            task_dir / "success_vs_tightness.png",
-            xlabel=(
-                f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
-                f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
-            ),
-            title="Success rate against the input bounds' tightness",
-        )
-    )
-    files.append(
-        plot_success_against(
-            frame,
-            "mismatch",
-            np.linspace(0.0, max(spec.parameter_error_fraction, 1e-9), BINS + 1),
-            task_dir / "success_vs_mismatch.png",
-            xlabel="mismatch size: largest relative error of a plant parameter",
-            title="Success rate against the model mismatch",
-        )
-    )
+    files += _write_figures(frame, spec, task_dir)
     replay_files, worst = _replay_worst(spec, frame, task_dir, values, reporter, quick)
     files += replay_files
     engine_summary = _engine_summary(campaign, engine)
@@ -511,25 +446,7 @@ def run(
     files.append(write_text_atomic(task_dir / "summary.md", _summary_markdown(summary)))
 
     _retire_partial(partial)
-    failed = int((frame["status"] == "failed").sum())
-    ok = failed < len(frame)
-    lqr = summary["controllers"]["lqr"]
-    key_metric = (
-        f"TVLQR success {lqr['success_rate']:.1%} [{lqr['ci95'][0]:.1%}, {lqr['ci95'][1]:.1%}]"
-    )
-    if "mpc" in summary["controllers"]:
-        mpc = summary["controllers"]["mpc"]
-        key_metric += (
-            f", MPC {mpc['success_rate']:.1%} [{mpc['ci95'][0]:.1%}, {mpc['ci95'][1]:.1%}]"
-        )
-    status = (
-        f"{len(frame)} runs of {spec.draws} draws ({campaign.resumed_draws} resumed) on "
-        f"{engine_summary['workers']} {engine.kind} workers"
-    )
-    if failed:
-        status += f"; {failed} runs failed (reasons in draws.parquet)"
-    if not ok:
-        status = f"every run failed; first reason: {frame['reason'].iloc[0]}"
+    ok, status, key_metric = _outcome(frame, summary, spec, campaign, engine, engine_summary)
     return TaskResult(
         name="task6", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
     )
@@ -573,3 +490,109 @@ def _engine_summary(campaign, engine) -> dict:
         "batches_run": len(campaign.batches),
         "memory": memory,
     }
+
+
+def _run_with_progress(spec, engine, partial, values, reporter):
+    """Run the campaign on ``engine`` with a progress bar; returns the engine's run."""
+    from flexarm_drake.study.tasks.campaign_engine import run_campaign
+
+    bar_holder = {}
+
+    def on_start(total, resumed):
+        if resumed:
+            reporter.detail(f"resuming: {resumed} of {total} runs found in {partial.name}")
+        where = engine.address if engine.kind == "remote" else engine.kind
+        bar = reporter.bar(f"campaign ({where})", total=total, unit="runs")
+        bar.__enter__()
+        bar.update(resumed)
+        bar_holder["bar"] = bar
+        bar_holder["next_log"] = 0.1
+
+    def on_batch(done, total, report, client):
+        bar = bar_holder["bar"]
+        bar.update(done)
+        if not reporter.interactive and done / total >= bar_holder["next_log"]:
+            reporter.detail(f"{done}/{total} runs ({bar.elapsed_s:.0f} s)")
+            bar_holder["next_log"] = math.floor(done / total * 10 + 1) / 10
+
+    try:
+        campaign = run_campaign(
+            spec,
+            engine=engine,
+            partial_file=partial,
+            resume=bool(values["resume"]),
+            batch_draws=values["batch_draws"],
+            on_batch=on_batch,
+            on_start=on_start,
+        )
+    finally:
+        if "bar" in bar_holder:
+            bar_holder["bar"].__exit__(None, None, None)
+    return campaign
+
+
+def _write_figures(frame, spec, task_dir) -> list:
+    """The ECDFs of the errors and the success rates against tightness and mismatch."""
+    from flexarm_drake.study.tasks.campaign_plots import plot_error_ecdfs, plot_success_against
+
+    criterion = spec.success
+    files = []
+    files.append(
+        plot_error_ecdfs(
+            frame,
+            task_dir / "error_ecdfs.png",
+            criterion=criterion,
+            title=(
+                f"Tracking errors over {spec.draws} random draws "
+                f"(MPC on the first {spec.mpc_draws})"
+            ),
+        )
+    )
+    files.append(
+        plot_success_against(
+            frame,
+            "tightness",
+            np.linspace(0.0, 1.0, BINS + 1),
+            task_dir / "success_vs_tightness.png",
+            xlabel=(
+                f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
+                f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
+            ),
+            title="Success rate against the input bounds' tightness",
+        )
+    )
+    files.append(
+        plot_success_against(
+            frame,
+            "mismatch",
+            np.linspace(0.0, max(spec.parameter_error_fraction, 1e-9), BINS + 1),
+            task_dir / "success_vs_mismatch.png",
+            xlabel="mismatch size: largest relative error of a plant parameter",
+            title="Success rate against the model mismatch",
+        )
+    )
+    return files
+
+
+def _outcome(frame, summary, spec, campaign, engine, engine_summary):
+    """(ok, status, key metric) of the task: ok unless every run failed."""
+    failed = int((frame["status"] == "failed").sum())
+    ok = failed < len(frame)
+    lqr = summary["controllers"]["lqr"]
+    key_metric = (
+        f"TVLQR success {lqr['success_rate']:.1%} [{lqr['ci95'][0]:.1%}, {lqr['ci95'][1]:.1%}]"
+    )
+    if "mpc" in summary["controllers"]:
+        mpc = summary["controllers"]["mpc"]
+        key_metric += (
+            f", MPC {mpc['success_rate']:.1%} [{mpc['ci95'][0]:.1%}, {mpc['ci95'][1]:.1%}]"
+        )
+    status = (
+        f"{len(frame)} runs of {spec.draws} draws ({campaign.resumed_draws} resumed) on "
+        f"{engine_summary['workers']} {engine.kind} workers"
+    )
+    if failed:
+        status += f"; {failed} runs failed (reasons in draws.parquet)"
+    if not ok:
+        status = f"every run failed; first reason: {frame['reason'].iloc[0]}"
+    return ok, status, key_metric
