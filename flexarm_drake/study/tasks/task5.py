@@ -57,14 +57,56 @@ def run(
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
-    from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-    from flexarm_drake.diagrams.animation import (
-        animate_log,
-        gif_frame_delay_cs,
-        preview_frame_times,
+    config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
+    fps, preview_fps, preview_speedup = _check_frame_rates(config)
+    task_dir = Path(out_dir) / "task5"
+    reporter = reporter or silent()
+    stored, reference = load_tracked_trajectory(
+        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
+    )
+    horizon = int(config["mpc_horizon_steps"])
+    if quick:
+        reference = reference.truncated(float(config["quick_duration_s"]))
+        horizon = int(config["quick_mpc_horizon_steps"])
+    u_bounds = tuple(float(bound) for bound in config["mpc_u_bounds_nm"])
+    level = float(config["x0_noise_level"])
+    seed = int(config["seed"])
+
+    runs = _simulate_runs(reference, config, horizon, u_bounds, level, seed, reporter)
+    files, notes, animations = _animate_runs(
+        runs, task_dir, params, fps, preview_fps, preview_speedup, reporter
+    )
+    summary = {
+        "quick": quick,
+        "settings": config,
+        "trajectory": {
+            "reused": stored.reused,
+            "path": (
+                stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
+            ),
+        },
+        "animations": animations,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    recorded = [entry for entry in animations.values() if "html" in entry]
+    if notes:
+        status = "previews only: " + "; ".join(notes)
+    else:
+        status = f"recorded {len(recorded)} Meshcat animations at {fps:g} fps"
+    frames = sum(entry["frames"] for entry in recorded)
+    return TaskResult(
+        name="task5",
+        ok=not notes,
+        status=status,
+        key_metric=f"{frames} frames in {len(recorded)} HTML files",
+        files=tuple(files),
     )
 
-    config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
+
+def _check_frame_rates(config) -> tuple[float, float, float]:
+    """(fps, preview_fps, preview_speedup) of the settings, or ValueError naming the key."""
+    from flexarm_drake.diagrams.animation import gif_frame_delay_cs
+
     fps = float(config["fps"])
     if not (math.isfinite(fps) and fps > 0.0):
         raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
@@ -78,18 +120,12 @@ def run(
         raise ValueError(
             f"task5.preview_speedup must be a positive playback speed; got {preview_speedup!r}"
         )
-    task_dir = Path(out_dir) / "task5"
-    reporter = reporter or silent()
-    stored, reference = load_tracked_trajectory(
-        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
-    )
-    horizon = int(config["mpc_horizon_steps"])
-    if quick:
-        reference = reference.truncated(float(config["quick_duration_s"]))
-        horizon = int(config["quick_mpc_horizon_steps"])
-    u_bounds = tuple(float(bound) for bound in config["mpc_u_bounds_nm"])
-    level = float(config["x0_noise_level"])
-    seed = int(config["seed"])
+    return fps, preview_fps, preview_speedup
+
+
+def _simulate_runs(reference, config, horizon, u_bounds, level, seed, reporter) -> dict:
+    """The TVLQR and the bounded MPC runs: {name: (TrackingLog, title)}."""
+    from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
     gain = float(config["x0_noise_gain"])
     with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
@@ -122,6 +158,13 @@ def run(
             f"initial disturbance {level:g}",
         ),
     }
+    return runs
+
+
+def _animate_runs(runs, task_dir, params, fps, preview_fps, preview_speedup, reporter):
+    """Record every run's Meshcat page and previews; returns (files, notes, animations)."""
+    from flexarm_drake.diagrams.animation import animate_log, preview_frame_times
+
     files = []
     notes = []
     animations = {}
@@ -158,28 +201,4 @@ def run(
             notes.append(outputs.note)
             entry["note"] = outputs.note
         animations[name] = entry
-    summary = {
-        "quick": quick,
-        "settings": config,
-        "trajectory": {
-            "reused": stored.reused,
-            "path": (
-                stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
-            ),
-        },
-        "animations": animations,
-    }
-    files.append(write_json_atomic(task_dir / "summary.json", summary))
-    recorded = [entry for entry in animations.values() if "html" in entry]
-    if notes:
-        status = "previews only: " + "; ".join(notes)
-    else:
-        status = f"recorded {len(recorded)} Meshcat animations at {fps:g} fps"
-    frames = sum(entry["frames"] for entry in recorded)
-    return TaskResult(
-        name="task5",
-        ok=not notes,
-        status=status,
-        key_metric=f"{frames} frames in {len(recorded)} HTML files",
-        files=tuple(files),
-    )
+    return files, notes, animations
