@@ -16,6 +16,7 @@ from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.study.progress import silent
+from flexarm_drake.study.tasks.common import Scenario
 from flexarm_drake.study.tasks.exact_comparison import (
     compare_exact_and_blocked,
     quadratic_tracking_cost,
@@ -255,7 +256,7 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
         "blocking_tolerance": 1.0,
     }
     name = "saturated_x0_perturbation_0.4"
-    scenarios = {name: {"level": 0.4, "noise": 0.0, "saturated": True}}
+    scenarios = {name: Scenario(x0_noise_level=0.4, u_bounds=U_BOUNDS)}
     condensed = condense_tracking_qp(reference, horizon=HORIZON, move_blocks=3)
     tracking = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
     x0 = perturbed_initial_state(reference, 0.4, seed=2828, gain=2.0)

@@ -1,10 +1,14 @@
-"""What a task returns to the CLI: its status, one headline metric and its files."""
+"""What the tasks share: what a task returns to the CLI (`TaskResult`: its status, one
+headline metric and its files), the run conditions of a tracking scenario (`Scenario`,
+Tasks 3 and 4), and the loading of the tracked trajectory."""
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
+
+from flexarm_drake.model.params import ArmParameters
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +40,51 @@ class TaskResult:
 
     def with_wall_time(self, seconds: float) -> TaskResult:
         return dataclasses.replace(self, wall_time_s=float(seconds))
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """The conditions of one closed-loop run of a tracking task (Tasks 3 and 4).
+
+    Attributes
+    ----------
+    x0_noise_level : float
+        Level of the seed's initial-state perturbation (0: none).
+    measurement_noise : float
+        Sensor noise as a fraction of max |x_ref,i| (0: none).
+    u_bounds : (float, float) or None
+        Torque limits of the run [N m]; None: unbounded.
+    plant_params : ArmParameters or None
+        The simulated plant's parameters (a model mismatch); None: the model's.
+    plant_time_step : float or None
+        The simulated plant's time step [s] (0: continuous time); None: the reference's.
+    plant_label : str or None
+        How a title names a plant that is not the model.
+    """
+
+    x0_noise_level: float = 0.0
+    measurement_noise: float = 0.0
+    u_bounds: tuple[float, float] | None = None
+    plant_params: ArmParameters | None = None
+    plant_time_step: float | None = None
+    plant_label: str | None = None
+
+    @property
+    def saturated(self) -> bool:
+        """Whether the run has input bounds."""
+        return self.u_bounds is not None
+
+    def run_conditions(self, reference, *, seed: int, gain: float) -> dict:
+        """Keyword arguments of `flexarm_drake.diagrams.tracking.simulate_tracking`."""
+        from flexarm_drake.diagrams.tracking import NO_BOUNDS, perturbed_initial_state
+
+        return {
+            "x0": perturbed_initial_state(reference, self.x0_noise_level, seed=seed, gain=gain),
+            "measurement_noise": self.measurement_noise,
+            "noise_seed": seed,
+            "plant_params": self.plant_params,
+            "u_bounds": NO_BOUNDS if self.u_bounds is None else tuple(self.u_bounds),
+        }
 
 
 def merge_settings(defaults, settings, task: str) -> dict:

@@ -176,7 +176,7 @@ def compare_exact_and_blocked(
         name
         for name, spec in scenarios.items()
         if name.startswith("saturated_x0_perturbation_")
-        and spec["level"] in values["exact_levels"]
+        and spec.x0_noise_level in values["exact_levels"]
         and name in mpc_logs
     ]
     samples = min(round(values["exact_window"] / reference.dt), reference.num_steps - 1)
@@ -216,7 +216,7 @@ def compare_exact_and_blocked(
             )
     for name in names:
         x0 = perturbed_initial_state(
-            reference, scenarios[name]["level"], seed=values["seed"], gain=values["gain"]
+            reference, scenarios[name].x0_noise_level, seed=values["seed"], gain=values["gain"]
         )
         bar = reporter.bar(f"exact MPC {name}", total=samples * reference.dt, unit="s")
         with bar:

@@ -30,9 +30,7 @@ import numpy as np
 from flexarm_drake.control.lqr import check_input_weight, check_state_weight
 from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.diagrams.tracking import (
-    NO_BOUNDS,
     check_input_bounds,
-    perturbed_initial_state,
     simulate_tracking,
 )
 from flexarm_drake.io import (
@@ -51,6 +49,7 @@ from flexarm_drake.study.plotting import (
 )
 from flexarm_drake.study.progress import Progress, silent
 from flexarm_drake.study.tasks.common import (
+    Scenario,
     TaskResult,
     diverged_runs,
     load_tracked_trajectory,
@@ -87,16 +86,16 @@ def _scenario_name(level: float) -> str:
     return "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
 
 
-def _scenario_title(name: str, spec: dict) -> str:
+def _scenario_title(name: str, spec: Scenario) -> str:
     parts = []
-    if spec["x0_noise_level"] > 0.0:
-        parts.append(f"initial perturbation level {spec['x0_noise_level']:g}")
-    if spec["measurement_noise"] > 0.0:
-        parts.append(f"measurement noise {spec['measurement_noise']:g} of max |x_ref|")
-    if "plant_label" in spec:
-        parts.append(spec["plant_label"])
-    if spec.get("u_bounds") is not None:
-        parts.append(f"torque within [{spec['u_bounds'][0]:g}, {spec['u_bounds'][1]:g}] N m")
+    if spec.x0_noise_level > 0.0:
+        parts.append(f"initial perturbation level {spec.x0_noise_level:g}")
+    if spec.measurement_noise > 0.0:
+        parts.append(f"measurement noise {spec.measurement_noise:g} of max |x_ref|")
+    if spec.plant_label is not None:
+        parts.append(spec.plant_label)
+    if spec.u_bounds is not None:
+        parts.append(f"torque within [{spec.u_bounds[0]:g}, {spec.u_bounds[1]:g}] N m")
     return "TVLQR tracking of the Task 2 trajectory: " + (
         ", ".join(parts) if parts else "no disturbance"
     )
@@ -157,39 +156,30 @@ def _check_settings(config: dict) -> dict:
     }
 
 
-def _scenarios(values: dict, params: ArmParameters) -> dict[str, dict]:
+def _scenarios(values: dict, params: ArmParameters) -> dict[str, Scenario]:
     """Scenario name -> keyword arguments of `flexarm_drake.diagrams.lqr_tracking.run` (plus
     labels)."""
     scenarios = {}
     for level in values["levels"]:
-        scenarios[_scenario_name(level)] = {"x0_noise_level": level, "measurement_noise": 0.0}
+        scenarios[_scenario_name(level)] = Scenario(x0_noise_level=level)
     if values["noise"] > 0.0:
-        scenarios["measurement_noise"] = {
-            "x0_noise_level": 0.0,
-            "measurement_noise": values["noise"],
-        }
+        scenarios["measurement_noise"] = Scenario(measurement_noise=values["noise"])
     if values["mass_error"] != 0.0:
         factor = 1.0 + values["mass_error"]
         percent = f"{100.0 * values['mass_error']:+g}"
-        scenarios[f"masses_{percent.replace('+', 'plus_').replace('-', 'minus_')}pct"] = {
-            "x0_noise_level": 0.0,
-            "measurement_noise": 0.0,
-            "plant_params": params.replace(m1=factor * params.m1, m2=factor * params.m2),
-            "plant_label": f"plant masses {percent} % off the model",
-        }
+        scenarios[f"masses_{percent.replace('+', 'plus_').replace('-', 'minus_')}pct"] = Scenario(
+            plant_params=params.replace(m1=factor * params.m1, m2=factor * params.m2),
+            plant_label=f"plant masses {percent} % off the model",
+        )
     if values["continuous"]:
-        scenarios["continuous_plant"] = {
-            "x0_noise_level": 0.0,
-            "measurement_noise": 0.0,
-            "plant_time_step": 0.0,
-            "plant_label": "continuous-time plant (Drake integrator)",
-        }
+        scenarios["continuous_plant"] = Scenario(
+            plant_time_step=0.0, plant_label="continuous-time plant (Drake integrator)"
+        )
     if values["u_bounds"] is not None:
-        scenarios["saturated_perturbation"] = {
-            "x0_noise_level": max(values["levels"], default=0.0),
-            "measurement_noise": 0.0,
-            "u_bounds": values["u_bounds"],
-        }
+        scenarios["saturated_perturbation"] = Scenario(
+            x0_noise_level=max(values["levels"], default=0.0),
+            u_bounds=tuple(values["u_bounds"]),
+        )
     return scenarios
 
 
@@ -205,8 +195,8 @@ class _TrackingDiagrams:
         self._gains = gains
         self._built = {}
 
-    def for_scenario(self, spec: dict):
-        time_step = spec.get("plant_time_step", self._reference.dt)
+    def for_scenario(self, spec: Scenario):
+        time_step = self._reference.dt if spec.plant_time_step is None else spec.plant_time_step
         if time_step not in self._built:
             plant = None  # the reference's own discrete model, in Drake's C++ blocks
             if time_step != self._reference.dt:
@@ -217,20 +207,10 @@ class _TrackingDiagrams:
         return self._built[time_step]
 
 
-def _simulate(tracking, reference, spec: dict, values: dict, on_progress):
+def _simulate(tracking, reference, spec: Scenario, values: dict, on_progress):
     """One scenario on a built diagram."""
-    x0 = perturbed_initial_state(
-        reference, spec["x0_noise_level"], seed=values["seed"], gain=values["gain"]
-    )
-    return simulate_tracking(
-        tracking,
-        x0,
-        measurement_noise=spec["measurement_noise"],
-        noise_seed=values["seed"],
-        plant_params=spec.get("plant_params"),
-        u_bounds=spec.get("u_bounds") or NO_BOUNDS,
-        on_progress=on_progress,
-    )
+    conditions = spec.run_conditions(reference, seed=values["seed"], gain=values["gain"])
+    return simulate_tracking(tracking, on_progress=on_progress, **conditions)
 
 
 def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
@@ -350,7 +330,7 @@ def _write_outputs(task_dir, reference, scenarios, logs, failures, built) -> lis
                 log,
                 task_dir / f"tracking_{name}.png",
                 title=_scenario_title(name, spec),
-                u_bounds=spec.get("u_bounds"),
+                u_bounds=spec.u_bounds,
             )
         )
     if logs:
@@ -375,7 +355,7 @@ def _write_outputs(task_dir, reference, scenarios, logs, failures, built) -> lis
         runs[f"x_{name}"] = log.x
         runs[f"u_{name}"] = log.u
     files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
-    files.extend(_write_diagram_graph(task_dir, built.for_scenario({})))
+    files.extend(_write_diagram_graph(task_dir, built.for_scenario(Scenario())))
     return files
 
 
@@ -398,7 +378,7 @@ def _verdict(logs, failures, scenarios):
     key_parts = []
     if undisturbed is not None:
         key_parts.append(f"undisturbed error {undisturbed.metrics.max_error_norm:.2g}")
-    biggest = max((spec["x0_noise_level"] for spec in scenarios.values()), default=0.0)
+    biggest = max((spec.x0_noise_level for spec in scenarios.values()), default=0.0)
     perturbed = logs.get(_scenario_name(biggest)) if biggest > 0.0 else None
     if perturbed is not None:
         key_parts.append(

@@ -57,9 +57,7 @@ from flexarm_drake.control.lqr import check_input_weight, check_state_weight
 from flexarm_drake.control.mpc_qp import check_horizon, check_move_blocks, condense_tracking_qp
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import (
-    NO_BOUNDS,
     check_input_bounds,
-    perturbed_initial_state,
     simulate_tracking,
 )
 from flexarm_drake.io import (
@@ -71,7 +69,12 @@ from flexarm_drake.io import (
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
 from flexarm_drake.study.progress import Progress, silent
-from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
+from flexarm_drake.study.tasks.common import (
+    Scenario,
+    TaskResult,
+    load_tracked_trajectory,
+    merge_settings,
+)
 from flexarm_drake.study.tasks.exact_comparison import (
     EXACT,
     compare_exact_and_blocked,
@@ -207,49 +210,37 @@ def _check_exact_comparison(config: dict, horizon: int) -> dict:
     }
 
 
-def _scenarios(values: dict) -> dict[str, dict]:
-    """Scenario name -> (x0 level, measurement noise fraction, bounded)."""
+def _scenarios(values: dict) -> dict[str, Scenario]:
+    """Scenario name -> its run conditions (bounded ones with the task's or their own bounds)."""
+    bounds = tuple(values["u_bounds"])
     scenarios = {}
     for saturated in (False, True):
         for level in values["levels"]:
             name = "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
             name = f"saturated_{name}" if saturated else name
-            scenarios[name] = {"level": level, "noise": 0.0, "saturated": saturated}
+            scenarios[name] = Scenario(
+                x0_noise_level=level, u_bounds=bounds if saturated else None
+            )
     if values["noise"] > 0.0:
-        scenarios["measurement_noise"] = {
-            "level": 0.0,
-            "noise": values["noise"],
-            "saturated": False,
-        }
-        scenarios["saturated_measurement_noise"] = {
-            "level": 0.0,
-            "noise": values["noise"],
-            "saturated": True,
-        }
+        scenarios["measurement_noise"] = Scenario(measurement_noise=values["noise"])
+        scenarios["saturated_measurement_noise"] = Scenario(
+            measurement_noise=values["noise"], u_bounds=bounds
+        )
     biggest = max(values["levels"], default=0.0)
-    scenarios[f"tight_bounds_x0_perturbation_{biggest:g}"] = {
-        "level": biggest,
-        "noise": 0.0,
-        "saturated": True,
-        "u_bounds": values["tight_u_bounds"],
-    }
+    scenarios[f"tight_bounds_x0_perturbation_{biggest:g}"] = Scenario(
+        x0_noise_level=biggest, u_bounds=tuple(values["tight_u_bounds"])
+    )
     return scenarios
 
 
-def _scenario_bounds(spec: dict, u_bounds):
-    """The input bounds of a scenario: its own, the task's, or None (unsaturated)."""
-    return spec.get("u_bounds", u_bounds) if spec["saturated"] else None
-
-
-def _title(controller: str, spec: dict, u_bounds) -> str:
+def _title(controller: str, spec: Scenario) -> str:
     parts = []
-    if spec["level"] > 0.0:
-        parts.append(f"initial perturbation {spec['level']:g}")
-    if spec["noise"] > 0.0:
-        parts.append(f"measurement noise {spec['noise']:g}")
-    if spec["saturated"]:
-        bounds = _scenario_bounds(spec, u_bounds)
-        parts.append(f"u in [{bounds[0]:g}, {bounds[1]:g}] N·m")
+    if spec.x0_noise_level > 0.0:
+        parts.append(f"initial perturbation {spec.x0_noise_level:g}")
+    if spec.measurement_noise > 0.0:
+        parts.append(f"measurement noise {spec.measurement_noise:g}")
+    if spec.saturated:
+        parts.append(f"u in [{spec.u_bounds[0]:g}, {spec.u_bounds[1]:g}] N·m")
     return f"{controller} tracking of the Task 2 trajectory: " + (
         ", ".join(parts) if parts else "no disturbance"
     )
@@ -576,15 +567,8 @@ def _simulate_scenarios(reference, values, scenarios, u_bounds, condensed, gains
     lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     mpc_logs, lqr_logs, failures = {}, {}, {}
     for name, spec in scenarios.items():
-        x0 = perturbed_initial_state(
-            reference, spec["level"], seed=values["seed"], gain=values["gain"]
-        )
-        bounds = _scenario_bounds(spec, u_bounds)
-        common = {
-            "measurement_noise": spec["noise"],
-            "noise_seed": values["seed"],
-            "u_bounds": NO_BOUNDS if bounds is None else bounds,
-        }
+        common = spec.run_conditions(reference, seed=values["seed"], gain=values["gain"])
+        x0 = common.pop("x0")
         bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
             with bar:
@@ -609,8 +593,8 @@ def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, h
             plot_tracking(
                 log,
                 task_dir / f"tracking_{name}.png",
-                title=_title(f"MPC ({horizon} steps)", spec, u_bounds),
-                u_bounds=_scenario_bounds(spec, u_bounds),
+                title=_title(f"MPC ({horizon} steps)", spec),
+                u_bounds=spec.u_bounds,
                 label="MPC",
             )
         )
@@ -632,7 +616,7 @@ def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, h
                 lqr_logs[name],
                 u_bounds,
                 task_dir / "mpc_vs_lqr_input.png",
-                title=f"MPC vs LQR, {_title('', scenarios[name], u_bounds).split(': ')[1]}",
+                title=f"MPC vs LQR, {_title('', scenarios[name]).split(': ')[1]}",
             )
         )
         files.append(
@@ -653,7 +637,7 @@ def _write_comparison_table(
     files = []
     rows = []
     for name, spec in scenarios.items():
-        bounds = _scenario_bounds(spec, u_bounds)
+        bounds = spec.u_bounds
         for controller, logs in (("LQR", lqr_logs), ("MPC", mpc_logs)):
             if name in logs:
                 rows.append(
@@ -724,7 +708,7 @@ def _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_rang
         summary = log.extras["summary"]
         if summary["fallback_count"]:
             problems.append(f"MPC {name}: {summary['fallback_count']} fallback inputs")
-        bounds = _scenario_bounds(scenarios[name], u_bounds)
+        bounds = scenarios[name].u_bounds
         if bounds is not None and (log.u.min() < bounds[0] or log.u.max() > bounds[1]):
             problems.append(f"MPC {name} left the input bounds")
     for name, stats in exact["exact"].items():
@@ -755,7 +739,7 @@ def _key_metric(mpc_logs, saturated, scenarios, exact, values):
     if biggest_saturated is not None:
         m = mpc_logs[biggest_saturated].metrics
         key_metric += (
-            f"; saturated {scenarios[biggest_saturated]['level']:g} perturbation error "
+            f"; saturated {scenarios[biggest_saturated].x0_noise_level:g} perturbation error "
             f"{m.initial_error_norm:.3g} -> {m.final_error_norm:.3g}"
         )
     if exact["rows"]:
