@@ -13,8 +13,8 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from flexarm_drake.control.mpc_qp import (
     check_move_blocks,
     condense_tracking_qp,
-    default_input_weight,
-    default_state_weight,
+    default_mpc_input_weight,
+    default_mpc_state_weight,
     geometric_move_blocks,
 )
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
@@ -67,8 +67,8 @@ def sparse_qp_first_input(reference, k, dx0, horizon, lengths, P_T, u_bounds=Non
         reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
     )
     last = reference.num_steps - 1
-    Q = default_state_weight()
-    R = default_input_weight()
+    Q = default_mpc_state_weight()
+    R = default_mpc_input_weight()
     prog = MathematicalProgram()
     dx = prog.NewContinuousVariables(4, horizon + 1, "dx")
     du = prog.NewContinuousVariables(horizon, "du")
@@ -157,7 +157,7 @@ def test_condensed_blocked_qp_matches_sparse_formulation(reference, terminal):
 
 def test_terminal_weight_choices(reference):
     condensed = condense_tracking_qp(reference, horizon=10, terminal="Q")
-    assert np.array_equal(condensed.terminal_weights[3], default_state_weight())
+    assert np.array_equal(condensed.terminal_weights[3], default_mpc_state_weight())
     lqr = condense_tracking_qp(reference, horizon=10)
     steps = reference.num_steps
     # P_{k+N}, the final cost-to-go held beyond the end.

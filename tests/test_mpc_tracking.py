@@ -10,8 +10,8 @@ from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
 from flexarm_drake.control.mpc_qp import (
     condense_tracking_qp,
-    default_input_weight,
-    default_state_weight,
+    default_mpc_input_weight,
+    default_mpc_state_weight,
 )
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.systems.mpc import UNCONSTRAINED_OPTIMUM
@@ -51,7 +51,7 @@ def test_unconstrained_unblocked_mpc_equals_tvlqr_along_the_run(short_reference)
     kwargs = {"x0_noise_level": 0.2}
     mpc = mpc_tracking.run(short_reference, horizon=50, move_blocks=50, terminal="lqr", **kwargs)
     lqr = lqr_tracking.run(
-        short_reference, Q=default_state_weight(), R=default_input_weight(), **kwargs
+        short_reference, Q=default_mpc_state_weight(), R=default_mpc_input_weight(), **kwargs
     )
     assert mpc.extras["summary"]["fallback_count"] == 0
     # The disturbance makes the input differ from u_ref by hundreds of N m at first.

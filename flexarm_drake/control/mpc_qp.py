@@ -38,12 +38,12 @@ DEFAULT_NUM_BLOCKS = 16
 TERMINAL_CHOICES = ("lqr", "Q")
 
 
-def default_state_weight() -> np.ndarray:
+def default_mpc_state_weight() -> np.ndarray:
     """The seed's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
     return np.diag(DEFAULT_Q_DIAGONAL)
 
 
-def default_input_weight() -> np.ndarray:
+def default_mpc_input_weight() -> np.ndarray:
     """The seed's MPC input weight R = 1e-4, a fresh (1, 1) array."""
     return np.array([[DEFAULT_R]])
 
@@ -419,8 +419,8 @@ def condense_tracking_qp(
     """
     reference = as_tracking_reference(reference)
     horizon = check_horizon(horizon)
-    Q = default_state_weight() if Q is None else check_state_weight(Q, "Q")
-    R = default_input_weight() if R is None else check_input_weight(R, "R")
+    Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
+    R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
     terminal_name, terminal_matrix = _check_terminal(terminal, Q)
     lengths = check_move_blocks(move_blocks, horizon)
     block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)

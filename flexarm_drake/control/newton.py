@@ -341,7 +341,7 @@ def _check_positive_int(value, name: str) -> int:
     return int(value)
 
 
-def terminal_weight_from_dare(
+def final_point_terminal_weight(
     x_final,
     u_final,
     Q,
@@ -350,10 +350,11 @@ def terminal_weight_from_dare(
     dt: float = DEFAULT_DT,
     method: str = "euler",
 ) -> np.ndarray:
-    """Solution of the discrete algebraic Riccati equation at one point.
+    """The seed's terminal cost: the DARE solution at the final desired point.
 
     Linearizes the discrete dynamics at (x_final, u_final) with `discrete_jacobians`
-    and returns P of python-control's ``dare(A, B, Q, R)`` (the seed's terminal cost).
+    and returns `flexarm_drake.control.lqr.terminal_weight_from_dare` of that
+    linearization and Q, R.
 
     Raises
     ------
@@ -536,7 +537,7 @@ def _check_problem(
     Q_stack = _check_weight(Q, "Q", NUM_STATES, n, definite=False)
     R_stack = _check_weight(R, "R", NUM_INPUTS, n, definite=True)
     if QT is None:
-        QT = terminal_weight_from_dare(
+        QT = final_point_terminal_weight(
             x_des[:, -1], u_des[:, -1], Q_stack[-1], R_stack[-1], params, dt, method
         )
     QT = _check_weight(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
@@ -794,7 +795,7 @@ def solve_trajectory(
     QT : array_like, shape (4, 4), optional
         Terminal weight, symmetric positive semidefinite. None means the DARE solution
         of the linearization at (x_des[:, -1], u_des[:, -1]) with Q and R of the last
-        sample (`terminal_weight_from_dare`).
+        sample (`final_point_terminal_weight`).
     params : ArmParameters, optional
         None means set 3.
     dt : float

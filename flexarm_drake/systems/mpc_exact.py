@@ -55,8 +55,8 @@ from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     TERMINAL_CHOICES,
     check_horizon,
-    default_input_weight,
-    default_state_weight,
+    default_mpc_input_weight,
+    default_mpc_state_weight,
 )
 from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
@@ -269,8 +269,8 @@ class ExactTrackingQp:
     ):
         self._reference = as_tracking_reference(reference)
         self._horizon = check_horizon(horizon)
-        self._Q = default_state_weight() if Q is None else check_state_weight(Q, "Q")
-        self._R = default_input_weight() if R is None else check_input_weight(R, "R")
+        self._Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
+        self._R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
         if R is not None and np.shape(self._R) != (NUM_INPUTS, NUM_INPUTS):
             raise ValueError(f"R must be a positive number or 1x1 matrix; got {R!r}")
         self._terminal, terminal_matrix = _check_terminal(terminal, self._Q)
