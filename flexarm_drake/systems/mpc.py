@@ -29,8 +29,10 @@ How it is made fast (the seed's cvxpy MPC took about 45 ms per solve):
   16 blocks for the seed's N = 400). The input bounds of a block are the intersection
   of those of its steps, so the bounds hold at every step of the horizon exactly.
   Without blocking (one block per step) the problem above is solved as stated.
-- *Precomputation.* H_k and F_k depend only on the fixed reference; `condense_tracking_qp`
-  computes them for every start index k at once in a compiled kernel (forward
+- *Precomputation.* H_k and F_k depend only on the fixed reference;
+  `flexarm_drake.control.mpc_qp.condense_tracking_qp` (with the move blocks, the
+  QP's numerics live there) computes them for every start index k at once in a
+  compiled kernel (forward
   sensitivities plus an adjoint sweep per k, O(N nb) work) and the controller only
   selects them. Per period the controller updates the coefficients of the costs and
   bounds of a `MathematicalProgram` built once (`UpdateCoefficients`, `set_bounds`) and
