@@ -301,7 +301,7 @@ def block_input_bounds(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T)
 # ----------------------------------------------------------------------------------
 
 
-def _extend(values: np.ndarray, extra: int) -> np.ndarray:
+def extend_last(values: np.ndarray, extra: int) -> np.ndarray:
     """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
     tail = np.repeat(values[-1:], extra, axis=0)
     return np.ascontiguousarray(np.concatenate([values, tail], axis=0))
@@ -372,7 +372,8 @@ class CondensedTrackingQp:
         return np.concatenate([[0], np.cumsum(self.block_lengths)[:-1]]).astype(np.int64)
 
 
-def _check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
+def check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
+    """(name, matrix) of a terminal-weight choice: "lqr" (matrix None), "Q" or a 4x4 matrix."""
     if isinstance(terminal, str):
         if terminal not in TERMINAL_CHOICES:
             raise ValueError(
@@ -421,7 +422,7 @@ def condense_tracking_qp(
     horizon = check_horizon(horizon)
     Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
     R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
-    terminal_name, terminal_matrix = _check_terminal(terminal, Q)
+    terminal_name, terminal_matrix = check_terminal(terminal, Q)
     lengths = check_move_blocks(move_blocks, horizon)
     block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)
     steps = reference.num_steps
@@ -441,12 +442,12 @@ def condense_tracking_qp(
             method=reference.method,
         )
         # P_{k+N}, with the final cost-to-go (the DARE solution) held beyond the end.
-        terminal_weights = _extend(P, horizon)[horizon:]
+        terminal_weights = extend_last(P, horizon)[horizon:]
     else:
         terminal_weights = np.broadcast_to(terminal_matrix, (steps, NUM_STATES, NUM_STATES))
     terminal_weights = np.ascontiguousarray(terminal_weights)
-    A_ext = _extend(A, horizon)
-    B_ext = _extend(B[:, :, 0], horizon)
+    A_ext = extend_last(A, horizon)
+    B_ext = extend_last(B[:, :, 0], horizon)
     hessians, linear_maps = _condense_kernel(
         A_ext,
         B_ext,
@@ -475,7 +476,7 @@ def condense_tracking_qp(
         B_ext,
         block_of_step,
     ]
-    u_ref_extended = _extend(np.asarray(reference.u_ref[0]), horizon)
+    u_ref_extended = extend_last(np.asarray(reference.u_ref[0]), horizon)
     arrays.append(u_ref_extended)
     if gains is not None:
         arrays.append(gains)

@@ -84,6 +84,20 @@ class TorqueBoundsParameter:
         self._check_torque_bounds(bounds)
 
 
+def _check_tvlqr_data(K, x_ref, u_ref):
+    """(K, x_ref, u_ref) as float arrays, or ValueError unless they fit one another."""
+    x_ref, u_ref = check_reference(x_ref, u_ref)
+    K = np.asarray(K, dtype=float)
+    steps = x_ref.shape[1]
+    if K.shape != (steps, NUM_INPUTS, NUM_STATES):
+        raise ValueError(
+            f"K must have shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; got {K.shape}"
+        )
+    if not np.all(np.isfinite(K)):
+        raise ValueError("K must be finite; it contains NaN or inf")
+    return K, x_ref, u_ref
+
+
 class TimeVaryingLqrController(TorqueBoundsParameter, LeafSystem):
     """Time-varying LQR tracking law u = u_ref + K (x_meas - x_ref), sampled every dt.
 
@@ -114,15 +128,8 @@ class TimeVaryingLqrController(TorqueBoundsParameter, LeafSystem):
 
     def __init__(self, K, x_ref, u_ref, dt: float, *, u_bounds=None):
         LeafSystem.__init__(self)
-        x_ref, u_ref = check_reference(x_ref, u_ref)
-        K = np.asarray(K, dtype=float)
+        K, x_ref, u_ref = _check_tvlqr_data(K, x_ref, u_ref)
         steps = x_ref.shape[1]
-        if K.shape != (steps, NUM_INPUTS, NUM_STATES):
-            raise ValueError(
-                f"K must have shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; got {K.shape}"
-            )
-        if not np.all(np.isfinite(K)):
-            raise ValueError("K must be finite; it contains NaN or inf")
         self._dt = check_dt(dt)
         self._num_samples = steps
         # Contiguous per-sample rows, read-only: the output callback only indexes them.
@@ -219,15 +226,7 @@ class AffineTvlqrController(Diagram):
 
     def __init__(self, K, x_ref, u_ref, dt: float, *, u_bounds=None):
         Diagram.__init__(self)
-        x_ref, u_ref = check_reference(x_ref, u_ref)
-        K = np.asarray(K, dtype=float)
-        steps = x_ref.shape[1]
-        if K.shape != (steps, NUM_INPUTS, NUM_STATES):
-            raise ValueError(
-                f"K must have shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; got {K.shape}"
-            )
-        if not np.all(np.isfinite(K)):
-            raise ValueError("K must be finite; it contains NaN or inf")
+        K, x_ref, u_ref = _check_tvlqr_data(K, x_ref, u_ref)
         self._dt = check_dt(dt)
         self._u_bounds = check_input_bounds(u_bounds)
         self._gains = np.ascontiguousarray(K[:, 0, :])

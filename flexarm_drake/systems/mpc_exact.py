@@ -53,10 +53,11 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from flexarm_drake.control.lqr import check_input_weight, check_state_weight, tvlqr_gains
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
-    TERMINAL_CHOICES,
     check_horizon,
+    check_terminal,
     default_mpc_input_weight,
     default_mpc_state_weight,
+    extend_last,
 )
 from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
@@ -103,22 +104,6 @@ def default_solver_options() -> SolverOptions:
     options.SetOption(solver_id, "tol_gap_rel", GAP_TOLERANCE)
     options.SetOption(solver_id, "iterative_refinement_enable", False)
     return options
-
-
-def _extend(values: np.ndarray, extra: int) -> np.ndarray:
-    """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
-    tail = np.repeat(values[-1:], extra, axis=0)
-    return np.ascontiguousarray(np.concatenate([values, tail], axis=0))
-
-
-def _check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
-    if isinstance(terminal, str):
-        if terminal not in TERMINAL_CHOICES:
-            raise ValueError(
-                f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
-            )
-        return terminal, (Q.copy() if terminal == "Q" else None)
-    return "matrix", check_state_weight(terminal, "terminal")
 
 
 @njit(cache=True)
@@ -273,7 +258,7 @@ class ExactTrackingQp:
         self._R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
         if R is not None and np.shape(self._R) != (NUM_INPUTS, NUM_INPUTS):
             raise ValueError(f"R must be a positive number or 1x1 matrix; got {R!r}")
-        self._terminal, terminal_matrix = _check_terminal(terminal, self._Q)
+        self._terminal, terminal_matrix = check_terminal(terminal, self._Q)
         self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
         if not isinstance(unconstrained_first, bool):
             raise ValueError(
@@ -305,15 +290,15 @@ class ExactTrackingQp:
                 method=reference.method,
             )
             # P_{k+N}, the final cost-to-go (the DARE solution) held beyond the end.
-            self._terminal_weights = _extend(P, N)[N:]
+            self._terminal_weights = extend_last(P, N)[N:]
         else:
             self._terminal_weights = np.ascontiguousarray(
                 np.broadcast_to(terminal_matrix, (reference.num_steps, 4, 4))
             )
-        self._A = _extend(A, N)
-        self._B = _extend(B[:, :, 0], N)
-        self._x_ref = _extend(np.asarray(reference.x_ref.T), N + 1)
-        self._u_ref = _extend(np.asarray(reference.u_ref[0]), N)
+        self._A = extend_last(A, N)
+        self._B = extend_last(B[:, :, 0], N)
+        self._x_ref = extend_last(np.asarray(reference.x_ref.T), N + 1)
+        self._u_ref = extend_last(np.asarray(reference.u_ref[0]), N)
         for array in (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref):
             array.setflags(write=False)
 
