@@ -44,6 +44,17 @@ from flexarm_drake.systems.mpc_exact import ExactMpcController, ExactTrackingQp
 from flexarm_drake.systems.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 
 
+def _check_same_reference(other, reference, what: str) -> None:
+    """Raise ValueError unless ``other`` holds ``reference``'s data (the same object or
+    equal arrays: precomputed data may come with another copy of the reference)."""
+    if other is reference:
+        return
+    if other.x_ref.shape != reference.x_ref.shape or not (
+        (other.x_ref == reference.x_ref).all() and (other.u_ref == reference.u_ref).all()
+    ):
+        raise ValueError(f"{what} for another reference")
+
+
 def build_mpc_tracking_diagram(
     reference,
     *,
@@ -78,13 +89,8 @@ def build_mpc_tracking_diagram(
     TrackingDiagram
     """
     reference = as_tracking_reference(reference)
-    if condensed is not None and condensed.reference is not reference:
-        # Same data under another object is fine; different data is not.
-        other = condensed.reference
-        if other.x_ref.shape != reference.x_ref.shape or not (
-            (other.x_ref == reference.x_ref).all() and (other.u_ref == reference.u_ref).all()
-        ):
-            raise ValueError("condensed was computed for another reference")
+    if condensed is not None:
+        _check_same_reference(condensed.reference, reference, "condensed was computed")
     controller = MpcController(
         reference,
         horizon=horizon,
@@ -144,12 +150,8 @@ def build_exact_mpc_tracking_diagram(
         If ``qp`` belongs to another reference, or on any bad argument of the controller.
     """
     reference = as_tracking_reference(reference)
-    if qp is not None and qp.reference is not reference:
-        other = qp.reference
-        if other.x_ref.shape != reference.x_ref.shape or not (
-            (other.x_ref == reference.x_ref).all() and (other.u_ref == reference.u_ref).all()
-        ):
-            raise ValueError("qp was built for another reference")
+    if qp is not None:
+        _check_same_reference(qp.reference, reference, "qp was built")
     controller = ExactMpcController(
         reference,
         horizon=horizon,
