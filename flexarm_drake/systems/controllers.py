@@ -98,7 +98,27 @@ def _check_tvlqr_data(K, x_ref, u_ref):
     return K, x_ref, u_ref
 
 
-class TimeVaryingLqrController(TorqueBoundsParameter, LeafSystem):
+class _TvlqrPorts:
+    """What both TVLQR blocks answer the same way: their data and their two ports."""
+
+    @property
+    def dt(self) -> float:
+        """Sample period [s]."""
+        return self._dt
+
+    @property
+    def gains(self) -> np.ndarray:
+        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
+        return self._gains
+
+    def get_measured_state_input_port(self):
+        return self.get_input_port(0)
+
+    def get_torque_output_port(self):
+        return self.get_output_port(0)
+
+
+class TimeVaryingLqrController(_TvlqrPorts, TorqueBoundsParameter, LeafSystem):
     """Time-varying LQR tracking law u = u_ref + K (x_meas - x_ref), sampled every dt.
 
     Parameters
@@ -152,22 +172,6 @@ class TimeVaryingLqrController(TorqueBoundsParameter, LeafSystem):
         )
         self.DeclareVectorOutputPort("torque", BasicVector(NUM_INPUTS), self._calc_torque)
 
-    @property
-    def dt(self) -> float:
-        """Sample period [s]."""
-        return self._dt
-
-    @property
-    def gains(self) -> np.ndarray:
-        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
-        return self._gains
-
-    def get_measured_state_input_port(self):
-        return self._measured_state
-
-    def get_torque_output_port(self):
-        return self.get_output_port(0)
-
     def _calc_torque(self, context, output):
         # k = round(t / dt) clamped to the last sample (see flexarm_drake.systems.signals).
         k = int(context.get_time() * self._rate + 0.5)
@@ -194,7 +198,7 @@ def _constant_matrix(rows: int, cols: int) -> PiecewisePolynomial:
     return PiecewisePolynomial(np.zeros((rows, cols)))
 
 
-class AffineTvlqrController(Diagram):
+class AffineTvlqrController(_TvlqrPorts, Diagram):
     """The TVLQR law of `TimeVaryingLqrController` in Drake's C++ blocks.
 
     u = clip(K[k] x_meas + (u_ref[k] - K[k] x_ref[k]), u_min, u_max), the same law with
@@ -262,25 +266,9 @@ class AffineTvlqrController(Diagram):
         self.set_name("tvlqr_controller")
 
     @property
-    def dt(self) -> float:
-        """Sample period [s]."""
-        return self._dt
-
-    @property
-    def gains(self) -> np.ndarray:
-        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
-        return self._gains
-
-    @property
     def u_bounds(self) -> tuple[float, float] | None:
         """The default input bounds (those a run gets unless it sets others), or None."""
         return self._u_bounds
-
-    def get_measured_state_input_port(self):
-        return self.get_input_port(0)
-
-    def get_torque_output_port(self):
-        return self.get_output_port(0)
 
     def _limits_context(self, context):
         return self.GetSubsystemContext(self._limits, context)
