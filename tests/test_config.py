@@ -1,5 +1,6 @@
 """The study configuration: one explicit `Setting` per key, the shipped TOML equal to the
-tasks' defaults, and every bad value rejected with its key named before any task runs."""
+settings classes' defaults, and every bad value rejected with its key named before any
+task runs."""
 
 import math
 
@@ -7,15 +8,14 @@ import pytest
 
 from flexarm_drake.study.cli import main
 from flexarm_drake.study.config import (
-    MAX_TIME_STEPS,
     SCHEMA,
-    Setting,
     check_value,
     load_config,
     shipped_defaults,
     task_defaults,
     to_toml,
 )
+from flexarm_drake.study.settings import MAX_TIME_STEPS, Setting
 
 
 def write(tmp_path, text):
@@ -24,8 +24,15 @@ def write(tmp_path, text):
     return path
 
 
-def test_shipped_file_equals_the_task_modules_defaults():
-    assert shipped_defaults() == task_defaults()
+def test_shipped_file_equals_the_schemas_defaults():
+    # Every table and key, in the same order, with equal values of the same types.
+    shipped, defaults = shipped_defaults(), task_defaults()
+    assert list(shipped) == list(defaults)
+    for table, values in defaults.items():
+        assert list(shipped[table]) == list(values), table
+        for key, value in values.items():
+            assert shipped[table][key] == value, f"{table}.{key}"
+            assert type(shipped[table][key]) is type(value), f"{table}.{key}"
 
 
 def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
