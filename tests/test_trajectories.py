@@ -3,16 +3,19 @@ recomputation, the settings that key them, and their use as tracking references.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
 import numpy as np
 import pytest
 
+from flexarm_drake import __version__
 from flexarm_drake.control.tracking_problem import as_tracking_reference
+from flexarm_drake.model import references
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study import trajectories
-from flexarm_drake.study.tasks import task1, task2
+from flexarm_drake.study.settings import Task1Settings, Task2Settings, TrajectorySettings
 
 PARAMS = ArmParameters()
 
@@ -123,12 +126,54 @@ def test_bad_requests_raise(tmp_path):
 
 
 def test_task_defaults_hold_the_problem_settings():
-    for module, name in ((task1, "task1"), (task2, "task2")):
-        for key, value in trajectories.PROBLEM_DEFAULTS[name].items():
-            assert module.DEFAULT_SETTINGS[key] == value
-    assert task1.DEFAULT_SETTINGS["state_weights"] == [12.0, 12.0, 12.0, 12.0]
-    assert task2.DEFAULT_SETTINGS["state_weights"] == [16.0, 16.0, 6.0, 6.0]
-    assert json.loads(json.dumps(task2.DEFAULT_SETTINGS)) == task2.DEFAULT_SETTINGS
+    # The trajectory's settings are the fields of TrajectorySettings with the task's
+    # defaults; the figure-only keys and track_unconverged are left out.
+    problem = [field.name for field in dataclasses.fields(TrajectorySettings)]
+    for settings in (Task1Settings(), Task2Settings()):
+        chosen = trajectories.problem_settings(settings.TABLE, PARAMS)
+        assert {key: chosen[key] for key in problem} == settings.problem()
+        assert settings.problem() == {key: settings.as_dict()[key] for key in problem}
+        assert "armijo_plot_iterations" not in chosen and "track_unconverged" not in chosen
+    assert Task1Settings().state_weights == (12.0, 12.0, 12.0, 12.0)
+    assert Task2Settings().state_weights == (16.0, 16.0, 6.0, 6.0)
+    assert Task1Settings().theta1_knots_deg == references.TASK1_THETA1_DEG
+    assert Task2Settings().knot_times_s == references.TASK2_KNOT_TIMES
+    assert json.loads(json.dumps(Task2Settings().as_dict())) == Task2Settings().as_dict()
+
+
+# The settings JSON of the default Task 2 trajectory, as archives store it (sorted keys);
+# written by the code before the settings schema: the same bytes keep those archives
+# valid. A change of a default or of a value's type (50 -> 50.0) shows here.
+TASK2_SETTINGS_JSON = (
+    '{"armijo_beta": 0.7, "armijo_c": 0.0001, "armijo_cost_noise_relative": 1e-13, '
+    '"armijo_initial_step": 1.0, "armijo_max_trials": 20, "code_version": "VERSION", '
+    '"curve_types": "exponential", "dt_s": 0.001, "exponential_shape": 1.3626, '
+    '"fixed_step": 0.0, "format_version": 2, "hessian": "exact", "input_weight": 0.001, '
+    '"knot_times_s": [0.0, 5.0, 9.0, 13.0, 17.0, 21.0, 26.0], '
+    '"line_search_curve_samples": 41, "max_iterations": 50, "method": "euler", '
+    '"params": {"I1": 2.0, "I2": 2.0, "f1": 0.1, "f2": 0.1, "g": 9.81, "l1": 2.0, '
+    '"l2": 2.0, "m1": 1.5, "m2": 1.5, "r1": 1.0, "r2": 1.0}, "sigmoid_steepness": 12.0, '
+    '"state_weights": [16.0, 16.0, 6.0, 6.0], '
+    '"theta1_knots_deg": [60.0, 60.0, -30.0, 45.0, 90.0, 60.0, 60.0], "tolerance": 1e-06, '
+    '"zero_desired_velocities": false}'
+).replace("VERSION", __version__)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [None, {}, Task2Settings(), Task2Settings().as_dict(), {"max_iterations": 50}],
+    ids=["none", "empty", "instance", "table", "override"],
+)
+def test_settings_json_is_unchanged_by_any_route(settings):
+    chosen = trajectories.problem_settings("task2", PARAMS, settings)
+    assert json.dumps(chosen, sort_keys=True) == TASK2_SETTINGS_JSON
+
+
+def test_integer_values_of_float_settings_key_like_floats():
+    # TOML and Python may give 1 for 1.0: the checked value is the float, as archived.
+    chosen = trajectories.problem_settings("task1", PARAMS, {"armijo_initial_step": 1})
+    assert chosen == trajectories.problem_settings("task1", PARAMS)
+    assert isinstance(chosen["armijo_initial_step"], float)
 
 
 def test_stored_trajectory_is_a_tracking_reference(stored_dir):

@@ -5,8 +5,10 @@ Tasks 1 and 2 solve their trajectory problems (a reference from
 `flexarm_drake.control.newton`) and save the result as ``<out_dir>/trajectories/<name>.npz``;
 Tasks 3-5 track the Task 2 trajectory. `load_or_compute` returns the stored result
 when the settings saved with it equal the ones requested (everything that determines
-the result: parameters, time step, discretization, knots, weights, tolerances, line
-search constants, reference options) and otherwise solves again and overwrites it.
+the result: the fields of `flexarm_drake.study.settings.TrajectorySettings` (time step,
+discretization, knots, weights, tolerances, line search constants, reference options),
+the parameters and the fixed constants of the curves) and otherwise solves again and
+overwrites it.
 
 The archive holds plain numeric and string arrays only (loaded with
 ``allow_pickle=False``); the settings travel as one JSON string and include the
@@ -35,6 +37,7 @@ from flexarm_drake.control import newton
 from flexarm_drake.io import save_npz_atomic
 from flexarm_drake.model import references
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.settings import Task1Settings, Task2Settings
 
 FORMAT_VERSION = 2
 # A stored trajectory bigger than this is not read (the default Task 2 file is ~20 MB).
@@ -43,41 +46,8 @@ MAX_STORED_BYTES = 1 << 30
 # J(gamma) sampled on this many step sizes per iteration for the Armijo figures.
 LINE_SEARCH_CURVE_SAMPLES = 41
 
-_COMMON_PROBLEM = {
-    "curve_types": "exponential",
-    "zero_desired_velocities": False,
-    "input_weight": 1e-3,
-    "dt_s": 1e-3,
-    "method": "euler",
-    "hessian": "exact",
-    "max_iterations": 50,
-    "tolerance": 1e-6,
-    "armijo_c": 1e-4,
-    "armijo_beta": 0.7,
-    "armijo_max_trials": 20,
-    "armijo_initial_step": 1.0,
-    "armijo_cost_noise_relative": 1e-13,
-    # 0: Armijo's rule; a step in (0, 1]: that fixed step (the seed's fixedStepsize).
-    "fixed_step": 0.0,
-}
-
-# What determines each trajectory (the seed's values, except the Armijo constant
-# c = 1e-4 instead of 0.5, see `newton.ArmijoSettings`, and the exact Hessian near the
-# optimum, see the README's Design choices).
-PROBLEM_DEFAULTS = {
-    "task1": {
-        "theta1_knots_deg": list(references.TASK1_THETA1_DEG),
-        "knot_times_s": list(references.TASK1_KNOT_TIMES),
-        "state_weights": [12.0, 12.0, 12.0, 12.0],
-        **_COMMON_PROBLEM,
-    },
-    "task2": {
-        "theta1_knots_deg": list(references.TASK2_THETA1_DEG),
-        "knot_times_s": list(references.TASK2_KNOT_TIMES),
-        "state_weights": [16.0, 16.0, 6.0, 6.0],
-        **_COMMON_PROBLEM,
-    },
-}
+# The settings of each trajectory: `TrajectorySettings` holds what determines it.
+SETTINGS = {"task1": Task1Settings, "task2": Task2Settings}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,48 +125,44 @@ class StoredTrajectory:
 # ----------------------------------------------------------------------------------
 
 
-def _check_name(name) -> str:
-    if name not in PROBLEM_DEFAULTS:
-        raise ValueError(f"name must be one of {sorted(PROBLEM_DEFAULTS)}; got {name!r}")
-    return name
-
-
 def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
     """The settings that determine trajectory ``name``, as JSON values.
 
-    ``settings`` overrides the task's settings (any key of the task module's
-    ``DEFAULT_SETTINGS``; keys that only affect figures are accepted and ignored
-    here). Unknown keys raise ValueError naming the key.
+    Parameters
+    ----------
+    name : {"task1", "task2"}
+    params : ArmParameters
+    settings : Task1Settings or Task2Settings, mapping or None
+        The task's settings, or overrides of their defaults (any key of the task's
+        table; the keys that only affect figures are accepted and left out here).
+
+    Raises
+    ------
+    ValueError
+        On an unknown name, unknown keys or values out of range (naming ``table.key``).
     """
-    name = _check_name(name)
+    if name not in SETTINGS:
+        raise ValueError(f"name must be one of {sorted(SETTINGS)}; got {name!r}")
     if not isinstance(params, ArmParameters):
         raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
-    overrides = dict(settings or {})
-    from flexarm_drake.study.tasks import task_module  # the tasks import this module
-
-    task_defaults = task_module(name).DEFAULT_SETTINGS
-    for key in overrides:
-        if key not in task_defaults:
-            raise ValueError(
-                f"unknown {name} setting {key!r}; expected one of {sorted(task_defaults)}"
-            )
-    defaults = PROBLEM_DEFAULTS[name]
-    chosen = {key: overrides.get(key, value) for key, value in defaults.items()}
+    chosen = SETTINGS[name].from_mapping(settings).problem()
     chosen["params"] = params.as_dict()
     chosen["line_search_curve_samples"] = LINE_SEARCH_CURVE_SAMPLES
     chosen["exponential_shape"] = references.EXPONENTIAL_SHAPE
     chosen["sigmoid_steepness"] = references.SIGMOID_STEEPNESS
     chosen["format_version"] = FORMAT_VERSION
     chosen["code_version"] = __version__
-    try:
-        # A JSON round trip normalizes tuples to lists and numpy scalars to floats.
-        return json.loads(json.dumps(chosen))
-    except TypeError as error:
-        raise ValueError(f"{name} settings must be plain JSON values: {error}") from None
+    # A JSON round trip: the archive's settings are compared after one.
+    return json.loads(json.dumps(chosen))
 
 
 def build_problem(settings: dict):
     """The reference and the `solve_trajectory` keyword arguments of some settings.
+
+    Parameters
+    ----------
+    settings : dict
+        From `problem_settings` (checked there).
 
     Returns
     -------
@@ -205,24 +171,10 @@ def build_problem(settings: dict):
         Keyword arguments of `flexarm_drake.control.newton.solve_trajectory` after x_des,
         u_des (Q, R, params, dt, method, max_iterations, tolerance, line_search,
         hessian, line_search_curve_samples).
-
-    Raises
-    ------
-    ValueError
-        On settings out of range (the message names the setting).
     """
     params = ArmParameters(**settings["params"])
     weights = np.asarray(settings["state_weights"], dtype=float)
-    if weights.shape != (4,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-        raise ValueError(
-            f"state_weights must be 4 non-negative numbers; got {settings['state_weights']!r}"
-        )
-    input_weight = settings["input_weight"]
-    if not (isinstance(input_weight, (int, float)) and input_weight > 0):
-        raise ValueError(f"input_weight must be a positive number; got {input_weight!r}")
     zero = settings["zero_desired_velocities"]
-    if not isinstance(zero, bool):
-        raise ValueError(f"zero_desired_velocities must be true or false; got {zero!r}")
     reference = references.equilibrium_reference(
         settings["theta1_knots_deg"],
         settings["knot_times_s"],
@@ -243,7 +195,7 @@ def build_problem(settings: dict):
         )
     arguments = dict(
         Q=np.diag(weights),
-        R=np.array([[float(input_weight)]]),
+        R=np.array([[float(settings["input_weight"])]]),
         params=params,
         dt=settings["dt_s"],
         method=settings["method"],
@@ -494,9 +446,9 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     out_dir : path-like
         Output root; the archive is ``out_dir/trajectories/<name>.npz``.
     params : ArmParameters
-    settings : mapping, optional
-        Overrides of the task's ``DEFAULT_SETTINGS`` (figure-only keys are ignored);
-        None means the defaults, which is what Tasks 3-5 use.
+    settings : Task1Settings or Task2Settings, mapping or None
+        The task's settings, or overrides of their defaults (figure-only keys are
+        ignored); None means the defaults.
     log : callable(str), optional
         Told "reusing ..." or "recomputing ... because ...", then each Newton
         iteration of a solve; None is silent.

@@ -18,24 +18,11 @@ import numpy as np
 
 from flexarm_drake.diagrams.open_loop import simulate_open_loop
 from flexarm_drake.io import save_figure_atomic, write_json_atomic
-from flexarm_drake.model.dynamics import check_dt, check_method
 from flexarm_drake.model.equilibria import equilibrium, linearization_stability
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
-from flexarm_drake.study.tasks.common import TaskResult, merge_settings
-
-THETA1_DEG = 30.0
-THETA2_PERTURBATION_DEG = 10.0
-DURATION_S = 10.0
-
-
-DEFAULT_SETTINGS = {
-    "theta1_deg": THETA1_DEG,
-    "theta2_perturbation_deg": THETA2_PERTURBATION_DEG,
-    "duration_s": DURATION_S,
-    "dt_s": 1e-3,
-    "method": "euler",
-}
+from flexarm_drake.study.settings import Task0Settings
+from flexarm_drake.study.tasks.common import TaskResult
 
 
 def run(
@@ -52,12 +39,12 @@ def run(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    config = merge_settings(DEFAULT_SETTINGS, settings, "task0")
-    theta1_deg = float(config["theta1_deg"])
-    perturbation_deg = float(config["theta2_perturbation_deg"])
-    duration = min(2.0, config["duration_s"]) if quick else float(config["duration_s"])
-    dt = check_dt(config["dt_s"])
-    method = check_method(config["method"])
+    config = Task0Settings.from_mapping(settings)
+    theta1_deg = config.theta1_deg
+    perturbation_deg = config.theta2_perturbation_deg
+    duration = min(2.0, config.duration_s) if quick else config.duration_s
+    dt = config.dt_s
+    method = config.method
     x_eq, u_eq = equilibrium(math.radians(theta1_deg), params)
     x0 = x_eq + np.array([0.0, math.radians(perturbation_deg), 0.0, 0.0])
     discrete = simulate_open_loop(x0, u_eq, duration, params=params, time_step=dt, method=method)

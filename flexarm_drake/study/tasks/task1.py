@@ -23,19 +23,11 @@ from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
 from flexarm_drake.study.tasks.common import TaskResult
-from flexarm_drake.study.trajectories import PROBLEM_DEFAULTS, load_or_compute, ratios
-
-DEFAULT_SETTINGS = {
-    **PROBLEM_DEFAULTS["task1"],
-    # Figures only (not part of the stored trajectory's settings): the iterations
-    # whose Armijo search is plotted.
-    "armijo_plot_iterations": [0, 2, 4],
-}
+from flexarm_drake.study.trajectories import SETTINGS, load_or_compute, ratios
 
 
 def run_trajectory_task(
     name: str,
-    defaults: dict,
     out_dir: Path,
     *,
     params: ArmParameters,
@@ -43,17 +35,17 @@ def run_trajectory_task(
     settings,
     reporter: Progress | None = None,
 ) -> TaskResult:
-    """Shared body of Tasks 1 and 2: solve or reuse, plot, summarize."""
+    """Shared body of Tasks 1 and 2: solve or reuse, plot, summarize.
+
+    ``settings``: the task's `Task1Settings` / `Task2Settings`, or a mapping of
+    overrides of their defaults (None: the defaults).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     from flexarm_drake.study import newton_plots
 
-    overrides = dict(settings or {})
-    for key in overrides:
-        if key not in defaults:
-            raise ValueError(f"unknown {name} setting {key!r}; expected one of {sorted(defaults)}")
-    config = {**defaults, **overrides}
+    config = SETTINGS[name].from_mapping(settings)
     messages = []
 
     def log(message):
@@ -63,9 +55,9 @@ def run_trajectory_task(
 
     # quick mode changes nothing in the problem (it solves in well under a second),
     # so the stored trajectory is shared with the full run and with Tasks 3-5.
-    stored = load_or_compute(name, out_dir, params=params, settings=overrides, log=log)
+    stored = load_or_compute(name, out_dir, params=params, settings=config, log=log)
     task_dir = Path(out_dir) / name
-    files = list(newton_plots.write_figures(stored, task_dir, config["armijo_plot_iterations"]))
+    files = list(newton_plots.write_figures(stored, task_dir, config.armijo_plot_iterations))
     grad_norms = [float(g) for g in stored.grad_norms]
     summary = {
         "status": stored.status,
@@ -111,7 +103,6 @@ def run(
     """Solve (or reuse) the Task 1 trajectory and write its figures and summary."""
     return run_trajectory_task(
         "task1",
-        DEFAULT_SETTINGS,
         out_dir,
         params=params,
         quick=quick,

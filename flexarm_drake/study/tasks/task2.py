@@ -20,16 +20,6 @@ from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
 from flexarm_drake.study.tasks.common import TaskResult
 from flexarm_drake.study.tasks.task1 import run_trajectory_task
-from flexarm_drake.study.trajectories import PROBLEM_DEFAULTS
-
-DEFAULT_SETTINGS = {
-    **PROBLEM_DEFAULTS["task2"],
-    # Figures only (not part of the stored trajectory's settings): the iterations
-    # whose Armijo search is plotted (the seed shows k = 2, 3, 4).
-    "armijo_plot_iterations": [1, 2, 3],
-    # Tasks 3-5 refuse a Task 2 trajectory that did not converge unless this is true.
-    "track_unconverged": False,
-}
 
 
 def run(
@@ -43,7 +33,6 @@ def run(
     """Solve (or reuse) the Task 2 trajectory and write its figures and summary."""
     return run_trajectory_task(
         "task2",
-        DEFAULT_SETTINGS,
         out_dir,
         params=params,
         quick=quick,
