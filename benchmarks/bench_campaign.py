@@ -26,6 +26,7 @@ from pathlib import Path
 from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.campaign import EngineSettings
+from flexarm_drake.study.settings import Task6Settings
 from flexarm_drake.study.tasks import task6
 from flexarm_drake.study.tasks.campaign_engine import partial_path, run_campaign
 from flexarm_drake.study.trajectories import load_or_compute
@@ -43,7 +44,7 @@ def _campaign(spec, workers: int, folder: Path):
         engine=EngineSettings("local", workers=workers),
         partial_file=partial_path(folder, spec),
         resume=False,
-        batch_draws=task6.DEFAULT_SETTINGS["batch_draws"],
+        batch_draws=Task6Settings().batch_draws,
     )
     return run, time.perf_counter() - start
 
@@ -68,16 +69,17 @@ def _memory(run) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--draws", type=int, default=task6.DEFAULT_SETTINGS["draws"])
-    parser.add_argument("--mpc-draws", type=int, default=task6.DEFAULT_SETTINGS["mpc_draws"])
+    defaults = Task6Settings()
+    parser.add_argument("--draws", type=int, default=defaults.draws)
+    parser.add_argument("--mpc-draws", type=int, default=defaults.mpc_draws)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         stored = load_or_compute("task2", folder, params=ArmParameters())
-        values = dict(task6.DEFAULT_SETTINGS, draws=args.draws, mpc_draws=args.mpc_draws)
-        spec = task6.campaign_spec(values, as_tracking_reference(stored), quick=False)
+        config = Task6Settings(draws=args.draws, mpc_draws=args.mpc_draws)
+        spec = task6.campaign_spec(config, as_tracking_reference(stored), quick=False)
         print(
             f"campaign: {spec.draws} TVLQR + {spec.mpc_draws} MPC draws, "
             f"{spec.reference.num_steps} steps, MPC horizon {spec.mpc_horizon_steps}"

@@ -16,6 +16,7 @@ from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.study.progress import silent
+from flexarm_drake.study.settings import Task4Settings
 from flexarm_drake.study.tasks.common import Scenario
 from flexarm_drake.study.tasks.exact_comparison import (
     compare_exact_and_blocked,
@@ -242,28 +243,29 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
     # Task 4's comparison on a short horizon: the task's blocking (3 blocks) and, as
     # blockings to compare, one block per step, the condensed form of the very problem
     # the exact MPC solves, which must agree with it in closed loop too.
-    values = {
-        "Q": np.diag([16.0, 16.0, 6.0, 6.0]),
-        "R": np.array([[1e-4]]),
-        "terminal": "lqr",
-        "u_bounds": U_BOUNDS,
-        "seed": 2828,
-        "gain": 2.0,
-        "move_blocks": 3,
-        "exact_levels": [0.4],
-        "exact_window": 0.4,
-        "exact_move_blocks": [HORIZON],
-        "blocking_tolerance": 1.0,
-    }
+    config = Task4Settings(
+        Q_diagonal=(16.0, 16.0, 6.0, 6.0),
+        R=1e-4,
+        terminal="lqr",
+        u_bounds_nm=U_BOUNDS,
+        seed=2828,
+        x0_noise_gain=2.0,
+        move_blocks=3,
+        exact_comparison_levels=(0.4,),
+        exact_comparison_window_s=0.4,
+        exact_comparison_move_blocks=(HORIZON,),
+        blocking_cost_tolerance_percent=1.0,
+    )
+    Q, R = np.diag(config.Q_diagonal), np.array([[config.R]])
     name = "saturated_x0_perturbation_0.4"
     scenarios = {name: Scenario(x0_noise_level=0.4, u_bounds=U_BOUNDS)}
     condensed = condense_tracking_qp(reference, horizon=HORIZON, move_blocks=3)
     tracking = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
     x0 = perturbed_initial_state(reference, 0.4, seed=2828, gain=2.0)
     logs = {name: mpc_tracking.simulate_mpc_tracking(tracking, x0, u_bounds=U_BOUNDS)}
-    _, P = tvlqr_gains(reference.x_ref, reference.u_ref, values["Q"], values["R"])
+    _, P = tvlqr_gains(reference.x_ref, reference.u_ref, Q, R)
     summary, inputs = compare_exact_and_blocked(
-        reference, values, scenarios, logs, P, HORIZON, silent()
+        reference, config, (Q, R), scenarios, logs, P, HORIZON, silent()
     )
     rows = {row["controller"]: row for row in summary["rows"]}
     assert set(rows) == {"exact MPC", "MPC 3 blocks (Task 4)", f"MPC {HORIZON} blocks"}

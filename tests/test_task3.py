@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.settings import Task3Settings
 from flexarm_drake.study.tasks import task3
 
 QUICK_FILES = (
@@ -63,7 +64,7 @@ def test_quick_metrics_show_exact_tracking_and_recovery(quick_result, out_dir):
     assert table.count("\n") == 4 and "x0_perturbation_0.4" in table
     summary = json.loads((task_dir / "summary.json").read_text())
     assert summary["ok"] and summary["quick"]
-    assert summary["settings"] == task3.DEFAULT_SETTINGS
+    assert summary["settings"] == Task3Settings().as_dict()
     assert summary["reference"]["num_steps"] == 26_000
     assert np.allclose(np.linalg.eigvalsh(np.array(summary["terminal_weight"])) > 0, True)
     with np.load(task_dir / "runs.npz") as runs:

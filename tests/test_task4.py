@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.settings import Task4Settings
 from flexarm_drake.study.tasks import task4
+
+DEFAULTS = Task4Settings()
 
 QUICK_FILES = (
     "tracking_no_disturbance.png",
@@ -71,13 +74,13 @@ def test_quick_comparison_and_bounds(quick_result, out_dir):
     # reference; within the quick run's 6 s, longer than the wide bounds), and hold.
     tight = by_key[("tight_bounds_x0_perturbation_0.4", "MPC")]
     assert tight["time_at_bound_s"] > saturated["time_at_bound_s"]
-    low_tight, high_tight = task4.DEFAULT_SETTINGS["tight_u_bounds_nm"]
+    low_tight, high_tight = DEFAULTS.tight_u_bounds_nm
     u_tight = np.load(out_dir / "task4" / "runs.npz")["mpc_u_tight_bounds_x0_perturbation_0.4"]
     assert np.all(u_tight >= low_tight) and np.all(u_tight <= high_tight)
     runs = np.load(out_dir / "task4" / "runs.npz")
     u = runs["mpc_u_saturated_x0_perturbation_0.4"]
     assert np.all(u >= low) and np.all(u <= high)
-    assert summary["mpc"]["horizon_steps"] == task4.DEFAULT_SETTINGS["quick_horizon_steps"]
+    assert summary["mpc"]["horizon_steps"] == DEFAULTS.quick_horizon_steps
 
 
 def test_quick_exact_versus_blocked_comparison(quick_result, out_dir):
@@ -88,9 +91,9 @@ def test_quick_exact_versus_blocked_comparison(quick_result, out_dir):
     name = "saturated_x0_perturbation_0.4"  # the quick run's saturated perturbation
     assert comparison["scenarios"] == [name]
     by_controller = {row["controller"]: row for row in comparison["rows"]}
-    blocks = task4.DEFAULT_SETTINGS["move_blocks"]
+    blocks = DEFAULTS.move_blocks
     assert set(by_controller) == {"exact MPC", f"MPC {blocks} blocks (Task 4)"} | {
-        f"MPC {other} blocks" for other in task4.DEFAULT_SETTINGS["exact_comparison_move_blocks"]
+        f"MPC {other} blocks" for other in DEFAULTS.exact_comparison_move_blocks
     }
     exact = comparison["exact"][name]
     # The bounds bind in the transient, so Clarabel ran; afterwards the certificate did.

@@ -10,7 +10,10 @@ from PIL import Image
 
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.config import load_config
+from flexarm_drake.study.settings import Task5Settings
 from flexarm_drake.study.tasks import task5
+
+DEFAULTS = Task5Settings()
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +45,8 @@ def test_quick_run_writes_both_animations_and_previews(quick_run):
             assert path.is_file() and path.stat().st_size > 10_000, path
             assert path in result.files
     summary = json.loads((out / "task5" / "summary.json").read_text())
-    duration = task5.DEFAULT_SETTINGS["quick_duration_s"]
-    fps = task5.DEFAULT_SETTINGS["fps"]
+    duration = DEFAULTS.quick_duration_s
+    fps = DEFAULTS.fps
     for entry in summary["animations"].values():
         assert entry["frames"] == expected_frame_count(duration - 1e-3, fps)
         assert entry["fps"] == fps
@@ -82,8 +85,8 @@ def test_mpc_run_has_the_configured_bounds(quick_run):
     them, reaching them in the transient of the 0.4 disturbance."""
     _, _, mpc_runs = quick_run
     ((arguments, log),) = mpc_runs
-    bounds = task5.DEFAULT_SETTINGS["mpc_u_bounds_nm"]
-    assert list(arguments["u_bounds"]) == bounds
+    bounds = DEFAULTS.mpc_u_bounds_nm
+    assert tuple(arguments["u_bounds"]) == bounds
     assert np.all(log.u >= bounds[0] - 1e-9) and np.all(log.u <= bounds[1] + 1e-9)
     assert np.isclose(log.u.min(), bounds[0]) or np.isclose(log.u.max(), bounds[1])
 
@@ -113,7 +116,7 @@ def test_gif_frame_rate_must_be_whole_centiseconds(tmp_path, preview_fps):
 
 
 def test_unknown_setting_is_rejected(tmp_path):
-    with pytest.raises(ValueError, match="unknown task5 setting"):
+    with pytest.raises(ValueError, match=r"unknown key task5\.fps_"):
         task5.run(tmp_path, params=ArmParameters(), quick=True, settings={"fps_": 3})
 
 

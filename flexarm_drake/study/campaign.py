@@ -28,13 +28,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 
 import numpy as np
 
 from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.settings import check_scheduler_address
 
 # Bumped when the meaning of a draw or of a table column changes (stale partial files
 # of an earlier version are then not resumed).
@@ -290,14 +290,6 @@ class EngineSettings:
         return self.workers or os.cpu_count() or 1
 
 
-def check_scheduler_address(address: str) -> str:
-    """Return ``address`` if it reads "tcp://HOST:PORT", else raise ValueError."""
-    host, _, port = address.removeprefix("tcp://").rpartition(":")
-    if not (address.startswith("tcp://") and host and port.isdigit() and 0 < int(port) < 65536):
-        raise ValueError(f"scheduler must be an address tcp://HOST:PORT; got {address!r}")
-    return address
-
-
 # ----------------------------------------------------------------------------------
 # Outcomes of a run
 # ----------------------------------------------------------------------------------
@@ -433,12 +425,3 @@ def error_quantiles(frame) -> dict:
             for q in QUANTILES
         }
     return out
-
-
-def check_fraction(value, name: str) -> float:
-    """Return ``value`` as a float in [0, 1), or raise ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a number in [0, 1); got {value!r}")
-    if not (math.isfinite(value) and 0.0 <= value < 1.0):
-        raise ValueError(f"{name} must be in [0, 1); got {value!r}")
-    return float(value)

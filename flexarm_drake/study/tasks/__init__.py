@@ -3,10 +3,11 @@ each a module with a ``run`` function.
 
 Every task module exposes ``run(out_dir, *, params, quick=False, settings=None) ->
 TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
-task's section of the study configuration (a mapping overriding the module's
-``DEFAULT_SETTINGS``, the seed's values); None means the defaults. `TASKS` lists them
-in study order; the CLI (`flexarm run ...`) and the benchmarks call them through
-`run_task`.
+task's table of the study configuration: its settings class of
+`flexarm_drake.study.settings` (``Task4Settings``, ...) or a mapping overriding any
+subset of its defaults (the seed's values), checked there before any work; None means
+the defaults. `TASKS` lists them in study order; the CLI (`flexarm run ...`) and the
+benchmarks call them through `run_task`.
 """
 
 from __future__ import annotations

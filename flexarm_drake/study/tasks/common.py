@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.settings import Task2Settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,26 +88,6 @@ class Scenario:
         }
 
 
-def merge_settings(defaults, settings, task: str) -> dict:
-    """``defaults`` overridden by ``settings`` (a mapping or None).
-
-    Raises
-    ------
-    ValueError
-        If ``settings`` is not a mapping or names a key ``defaults`` does not have.
-    """
-    if settings is None:
-        return dict(defaults)
-    if not isinstance(settings, Mapping):
-        raise ValueError(f"{task} settings must be a mapping; got {type(settings).__name__}")
-    unknown = sorted(set(settings) - set(defaults))
-    if unknown:
-        raise ValueError(
-            f"unknown {task} setting(s) {unknown}; expected some of {sorted(defaults)}"
-        )
-    return {**defaults, **settings}
-
-
 # A closed loop that ends farther from the reference than it started, and farther than
 # this (norm of the state error, rad and rad/s), did not track: it diverged.
 DIVERGENCE_FLOOR = 1.0
@@ -127,7 +108,12 @@ def diverged_runs(logs: Mapping) -> dict[str, str]:
 
 
 def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
-    """The Task 2 trajectory that Tasks 3-5 track, stored or solved, and as a reference.
+    """The Task 2 trajectory that Tasks 3-6 track, stored or solved, and as a reference.
+
+    Parameters
+    ----------
+    trajectory_settings : Task2Settings, mapping or None
+        The ``[task2]`` settings, or overrides of their defaults (None: the defaults).
 
     Returns
     -------
@@ -144,10 +130,11 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     from flexarm_drake.control.tracking_problem import as_tracking_reference
     from flexarm_drake.study.trajectories import load_or_compute
 
+    problem = Task2Settings.from_mapping(trajectory_settings)
     stored = load_or_compute(
-        "task2", out_dir, params=params, settings=trajectory_settings, log=reporter.detail
+        "task2", out_dir, params=params, settings=problem, log=reporter.detail
     )
-    if not stored.converged and not (trajectory_settings or {}).get("track_unconverged", False):
+    if not stored.converged and not problem.track_unconverged:
         raise UnconvergedTrajectoryError(
             f"the Task 2 trajectory did not converge ({stored.status}); set "
             "task2.track_unconverged = true to track it anyway"

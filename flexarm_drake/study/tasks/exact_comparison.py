@@ -84,21 +84,20 @@ def quadratic_tracking_cost(x, u, x_ref, u_ref, Q, R, P_end=None) -> float:
     return cost
 
 
-def _cost_of(x, u, reference, samples: int, values: dict, P_end) -> float:
+def _cost_of(x, u, reference, samples: int, weights, P_end) -> float:
     return quadratic_tracking_cost(
         x[:, : samples + 1],
         u[:, :samples],
         reference.x_ref[:, : samples + 1],
         reference.u_ref[:, :samples],
-        values["Q"],
-        values["R"],
+        *weights,
         P_end,
     )
 
 
-def _row(scenario, controller, blocks, x, u, exact, reference, samples, values, P_end):
+def _row(scenario, controller, blocks, x, u, exact, reference, samples, weights, P_end):
     """One row of the comparison table (``exact`` None: the exact MPC's own row)."""
-    cost = _cost_of(x, u, reference, samples, values, P_end)
+    cost = _cost_of(x, u, reference, samples, weights, P_end)
     row = {
         "scenario": scenario,
         "controller": controller,
@@ -144,7 +143,7 @@ def _solve_statistics(records, dt: float) -> dict:
 
 
 def compare_exact_and_blocked(
-    reference, values: dict, scenarios: dict, mpc_logs: dict, P, horizon: int, reporter
+    reference, config, weights, scenarios: dict, mpc_logs: dict, P, horizon: int, reporter
 ) -> dict:
     """Run the comparison (see the module docstring).
 
@@ -152,9 +151,11 @@ def compare_exact_and_blocked(
     ----------
     reference : TrackingReference
         Task 4's reference (the quick one in a quick run).
-    values : dict
-        Task 4's checked settings (Q, R, terminal, u_bounds, seed, gain, the
-        ``exact_*`` entries).
+    config : flexarm_drake.study.settings.Task4Settings
+        Task 4's settings (terminal, bounds, seed, gain, move blocks, the
+        ``exact_comparison_*`` and ``blocking_cost_tolerance_percent`` entries).
+    weights : (numpy.ndarray, numpy.ndarray)
+        The MPC's Q (4, 4) and R (1, 1).
     scenarios, mpc_logs : dict
         Task 4's scenarios and the blocked MPC's logs, by scenario name.
     P : numpy.ndarray, shape (TT, 4, 4)
@@ -176,15 +177,15 @@ def compare_exact_and_blocked(
         name
         for name, spec in scenarios.items()
         if name.startswith("saturated_x0_perturbation_")
-        and spec.x0_noise_level in values["exact_levels"]
+        and spec.x0_noise_level in config.exact_comparison_levels
         and name in mpc_logs
     ]
-    samples = min(round(values["exact_window"] / reference.dt), reference.num_steps - 1)
+    samples = min(round(config.exact_comparison_window_s / reference.dt), reference.num_steps - 1)
     P_end = P[samples]
     result = {
         "window_s": samples * reference.dt,
         "horizon_steps": horizon,
-        "tolerance_percent": values["blocking_tolerance"],
+        "tolerance_percent": config.blocking_cost_tolerance_percent,
         "scenarios": names,
         "rows": [],
         "exact": {},
@@ -192,13 +193,12 @@ def compare_exact_and_blocked(
     if not names or samples < 1:
         result["verdict"] = {"text": "no saturated perturbation scenario to compare"}
         return result, {}
-    qp = ExactTrackingQp(
-        reference, horizon=horizon, Q=values["Q"], R=values["R"], terminal=values["terminal"]
-    )
+    Q, R = weights
+    qp = ExactTrackingQp(reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal)
     result["exact_memory_bytes"] = qp.memory_bytes()
     exact_diagram = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp)
-    blocked = {values["move_blocks"]: None}  # the task's own blocking: its logs
-    for blocks in values["exact_move_blocks"]:
+    blocked = {config.move_blocks: None}  # the task's own blocking: its logs
+    for blocks in config.exact_comparison_move_blocks:
         blocked.setdefault(blocks, blocks)
     diagrams, inputs = {}, {}
     for blocks in blocked:
@@ -206,9 +206,9 @@ def compare_exact_and_blocked(
             condensed = condense_tracking_qp(
                 reference,
                 horizon=horizon,
-                Q=values["Q"],
-                R=values["R"],
-                terminal=values["terminal"],
+                Q=Q,
+                R=R,
+                terminal=config.terminal,
                 move_blocks=blocks,
             )
             diagrams[blocks] = mpc_tracking.build_mpc_tracking_diagram(
@@ -216,43 +216,43 @@ def compare_exact_and_blocked(
             )
     for name in names:
         x0 = perturbed_initial_state(
-            reference, scenarios[name].x0_noise_level, seed=values["seed"], gain=values["gain"]
+            reference, scenarios[name].x0_noise_level, seed=config.seed, gain=config.x0_noise_gain
         )
         bar = reporter.bar(f"exact MPC {name}", total=samples * reference.dt, unit="s")
         with bar:
             window = mpc_tracking.simulate_mpc_window(
-                exact_diagram, x0, samples + 1, u_bounds=values["u_bounds"]
+                exact_diagram, x0, samples + 1, u_bounds=config.u_bounds_nm
             )
             bar.update(samples * reference.dt)
         exact = {
             "u": window.u,
-            "cost": _cost_of(window.x, window.u, reference, samples, values, P_end),
+            "cost": _cost_of(window.x, window.u, reference, samples, weights, P_end),
         }
-        low, high = values["u_bounds"]
+        low, high = config.u_bounds_nm
         result["exact"][name] = _solve_statistics(window.records, reference.dt) | {
             "simulation_wall_time_s": window.wall_time_s,
             "bounds_held": bool(np.all(window.u >= low) and np.all(window.u <= high)),
         }
         result["rows"].append(
-            _row(name, EXACT, "none", window.x, window.u, None, reference, samples, values, P_end)
+            _row(name, EXACT, "none", window.x, window.u, None, reference, samples, weights, P_end)
         )
         inputs[name] = {EXACT: window.u[0, :samples]}
         for blocks in blocked:
             if blocks in diagrams:
                 run = mpc_tracking.simulate_mpc_window(
-                    diagrams[blocks], x0, samples + 1, u_bounds=values["u_bounds"]
+                    diagrams[blocks], x0, samples + 1, u_bounds=config.u_bounds_nm
                 )
                 x, u = run.x, run.u
             else:
                 x, u = mpc_logs[name].x, mpc_logs[name].u
-            own = " (Task 4)" if blocks == values["move_blocks"] else ""
+            own = " (Task 4)" if blocks == config.move_blocks else ""
             controller = f"MPC {blocks} blocks{own}"
             result["rows"].append(
-                _row(name, controller, blocks, x, u, exact, reference, samples, values, P_end)
+                _row(name, controller, blocks, x, u, exact, reference, samples, weights, P_end)
             )
             inputs[name][controller] = u[0, :samples]
     result["verdict"] = _verdict(
-        result["rows"], values["move_blocks"], values["blocking_tolerance"]
+        result["rows"], config.move_blocks, config.blocking_cost_tolerance_percent
     )
     return result, inputs
 

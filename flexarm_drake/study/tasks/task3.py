@@ -19,7 +19,6 @@ Graphviz ``dot`` program is installed) and ``summary.json``.
 
 from __future__ import annotations
 
-import math
 import shutil
 import subprocess
 import time
@@ -27,12 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake.control.lqr import check_input_weight, check_state_weight
 from flexarm_drake.diagrams import lqr_tracking
-from flexarm_drake.diagrams.tracking import (
-    check_input_bounds,
-    simulate_tracking,
-)
+from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.io import (
     save_npz_atomic,
     write_bytes_atomic,
@@ -48,34 +43,14 @@ from flexarm_drake.study.plotting import (
     plot_tracking_errors,
 )
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.settings import Task3Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
     TaskResult,
     diverged_runs,
     load_tracked_trajectory,
-    merge_settings,
 )
-from flexarm_drake.systems.noise import check_noise_level, check_seed
 from flexarm_drake.systems.plant import FlexibleArm
-
-DEFAULT_SETTINGS = {
-    "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
-    "R": 0.001,
-    # "dare": the DARE solution at the final reference point; or a diagonal of 4 numbers.
-    "QT": "dare",
-    "x0_noise_levels": [0.0, 0.2, 0.4],
-    "x0_noise_gain": 2.0,
-    "seed": 2828,
-    "measurement_noise_fraction": 0.002,
-    "mass_error_fraction": 0.10,
-    "continuous_plant": True,
-    # True adds a run with the biggest perturbation under the torque bounds u_bounds_nm
-    # (the controller's output clipped); the bounds contain the reference input and bind only
-    # while the perturbation is large.
-    "saturated_case": False,
-    "u_bounds_nm": [-60.0, 60.0],
-}
-
 
 # What an undisturbed run of the discrete model may deviate from a reference that is an
 # exact trajectory of that model (Newton's closed-loop rollout): rounding only.
@@ -101,84 +76,36 @@ def _scenario_title(name: str, spec: Scenario) -> str:
     )
 
 
-def _check_settings(config: dict) -> dict:
-    """Validate the merged settings before any work; return the values run() uses."""
-    try:
-        q_diagonal = [float(value) for value in config["Q_diagonal"]]
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"task3 setting Q_diagonal must be 4 numbers; got {config['Q_diagonal']!r}"
-        ) from None
-    if len(q_diagonal) != 4:
-        raise ValueError(f"task3 setting Q_diagonal must be 4 numbers; got {q_diagonal}")
-    Q = check_state_weight(np.diag(q_diagonal), "Q_diagonal")
-    QT = config["QT"]
-    if isinstance(QT, str):
-        if QT != "dare":
-            raise ValueError(f"task3 setting QT must be 'dare' or 4 numbers; got {QT!r}")
-        QT = None
-    else:
-        try:
-            QT = check_state_weight(np.diag([float(value) for value in QT]), "QT")
-        except (TypeError, ValueError) as error:
-            raise ValueError(
-                f"task3 setting QT must be 'dare' or 4 non-negative numbers; got {QT!r}"
-            ) from error
-    levels = config["x0_noise_levels"]
-    if isinstance(levels, (str, bytes)) or not hasattr(levels, "__iter__"):
-        raise ValueError(f"task3 setting x0_noise_levels must be a list; got {levels!r}")
-    levels = [float(level) for level in levels]
-    if any(not (math.isfinite(level) and level >= 0.0) for level in levels):
-        raise ValueError(f"task3 setting x0_noise_levels must be >= 0; got {levels}")
-    mass_error = float(config["mass_error_fraction"])
-    if not (math.isfinite(mass_error) and mass_error > -1.0):
-        raise ValueError(f"task3 setting mass_error_fraction must be > -1; got {mass_error}")
-    if not isinstance(config["saturated_case"], bool):
-        raise ValueError(
-            f"task3 setting saturated_case must be true or false; got {config['saturated_case']!r}"
-        )
-    if config["u_bounds_nm"] is None:
-        raise ValueError("task3 setting u_bounds_nm must be [u_min, u_max] in N m; got None")
-    bounds = check_input_bounds(config["u_bounds_nm"])
-    return {
-        "Q": Q,
-        "R": check_input_weight(config["R"], "R"),
-        "QT": QT,
-        "levels": levels,
-        "gain": check_noise_level(config["x0_noise_gain"], "x0_noise_gain"),
-        "seed": check_seed(config["seed"]),
-        "noise": check_noise_level(
-            config["measurement_noise_fraction"], "measurement_noise_fraction"
-        ),
-        "mass_error": mass_error,
-        "continuous": bool(config["continuous_plant"]),
-        "u_bounds": list(bounds) if config["saturated_case"] else None,
-    }
+def _weights(config: Task3Settings):
+    """(Q, R, QT) of the settings as matrices; QT None for the DARE solution."""
+    QT = None if config.QT == "dare" else np.diag(config.QT)
+    return np.diag(config.Q_diagonal), np.array([[config.R]]), QT
 
 
-def _scenarios(values: dict, params: ArmParameters) -> dict[str, Scenario]:
-    """Scenario name -> keyword arguments of `flexarm_drake.diagrams.lqr_tracking.run` (plus
-    labels)."""
+def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenario]:
+    """Scenario name -> its run conditions (and label)."""
     scenarios = {}
-    for level in values["levels"]:
+    for level in config.x0_noise_levels:
         scenarios[_scenario_name(level)] = Scenario(x0_noise_level=level)
-    if values["noise"] > 0.0:
-        scenarios["measurement_noise"] = Scenario(measurement_noise=values["noise"])
-    if values["mass_error"] != 0.0:
-        factor = 1.0 + values["mass_error"]
-        percent = f"{100.0 * values['mass_error']:+g}"
+    noise = config.measurement_noise_fraction
+    if noise > 0.0:
+        scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
+    mass_error = config.mass_error_fraction
+    if mass_error != 0.0:
+        factor = 1.0 + mass_error
+        percent = f"{100.0 * mass_error:+g}"
         scenarios[f"masses_{percent.replace('+', 'plus_').replace('-', 'minus_')}pct"] = Scenario(
             plant_params=params.replace(m1=factor * params.m1, m2=factor * params.m2),
             plant_label=f"plant masses {percent} % off the model",
         )
-    if values["continuous"]:
+    if config.continuous_plant:
         scenarios["continuous_plant"] = Scenario(
             plant_time_step=0.0, plant_label="continuous-time plant (Drake integrator)"
         )
-    if values["u_bounds"] is not None:
+    if config.saturated_case:
         scenarios["saturated_perturbation"] = Scenario(
-            x0_noise_level=max(values["levels"], default=0.0),
-            u_bounds=tuple(values["u_bounds"]),
+            x0_noise_level=max(config.x0_noise_levels, default=0.0),
+            u_bounds=config.u_bounds_nm,
         )
     return scenarios
 
@@ -207,9 +134,9 @@ class _TrackingDiagrams:
         return self._built[time_step]
 
 
-def _simulate(tracking, reference, spec: Scenario, values: dict, on_progress):
+def _simulate(tracking, reference, spec: Scenario, config: Task3Settings, on_progress):
     """One scenario on a built diagram."""
-    conditions = spec.run_conditions(reference, seed=values["seed"], gain=values["gain"])
+    conditions = spec.run_conditions(reference, seed=config.seed, gain=config.x0_noise_gain)
     return simulate_tracking(tracking, on_progress=on_progress, **conditions)
 
 
@@ -242,8 +169,7 @@ def run(
 
     matplotlib.use("Agg")
 
-    config = merge_settings(DEFAULT_SETTINGS, settings, "task3")
-    values = _check_settings(config)
+    config = Task3Settings.from_mapping(settings)
     out_dir = Path(out_dir)
     task_dir = out_dir / "task3"
 
@@ -252,23 +178,24 @@ def run(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
     start = time.perf_counter()
-    gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"], QT=values["QT"])
+    Q, R, QT = _weights(config)
+    gains = lqr_tracking.compute_gains(reference, Q=Q, R=R, QT=QT)
     gains_time = time.perf_counter() - start
 
-    scenarios = _scenarios(values, params)
+    scenarios = _scenarios(config, params)
     if quick:
         # The test suite's run: the undisturbed and the most perturbed scenario only;
         # every kind of file is still written.
-        keep = {"no_disturbance", _scenario_name(max(values["levels"], default=0.0))}
+        keep = {"no_disturbance", _scenario_name(max(config.x0_noise_levels, default=0.0))}
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
     built = _TrackingDiagrams(reference, gains)
-    logs, failures = _simulate_scenarios(built, reference, scenarios, values, reporter)
+    logs, failures = _simulate_scenarios(built, reference, scenarios, config, reporter)
 
     files = _write_outputs(task_dir, reference, scenarios, logs, failures, built)
 
     ok, status, key_parts = _verdict(logs, failures, scenarios)
     summary = {
-        "settings": config,
+        "settings": config.as_dict(),
         "quick": quick,
         "params": params.as_dict(),
         "reference": {
@@ -304,7 +231,7 @@ def run(
     )
 
 
-def _simulate_scenarios(built, reference, scenarios, values, reporter):
+def _simulate_scenarios(built, reference, scenarios, config, reporter):
     """Every scenario on its (reused) diagram; returns (logs, failures)."""
     logs = {}
     failures = {}
@@ -313,7 +240,7 @@ def _simulate_scenarios(built, reference, scenarios, values, reporter):
         try:
             with bar:
                 tracking = built.for_scenario(spec)
-                logs[name] = _simulate(tracking, reference, spec, values, bar.update)
+                logs[name] = _simulate(tracking, reference, spec, config, bar.update)
         except FloatingPointError as error:  # a diverged closed loop is a result
             failures[name] = str(error)
     failures |= diverged_runs(logs)

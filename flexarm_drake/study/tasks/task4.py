@@ -47,19 +47,14 @@ disturbance and the saturated bigger disturbance, and writes every kind of file.
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake.control.lqr import check_input_weight, check_state_weight
-from flexarm_drake.control.mpc_qp import check_horizon, check_move_blocks, condense_tracking_qp
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-from flexarm_drake.diagrams.tracking import (
-    check_input_bounds,
-    simulate_tracking,
-)
+from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.io import (
     save_figure_atomic,
     save_npz_atomic,
@@ -69,46 +64,17 @@ from flexarm_drake.io import (
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.settings import Task4Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
     TaskResult,
     load_tracked_trajectory,
-    merge_settings,
 )
 from flexarm_drake.study.tasks.exact_comparison import (
     EXACT,
     compare_exact_and_blocked,
     quadratic_tracking_cost,
 )
-from flexarm_drake.systems.noise import check_noise_level, check_seed
-
-DEFAULT_SETTINGS = {
-    "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
-    "R": 1e-4,
-    "horizon_steps": 400,
-    # Number of geometric move blocks (horizon_steps or more: no blocking).
-    "move_blocks": 16,
-    # "lqr": the TVLQR cost-to-go at the horizon's end; "Q": the stage weight.
-    "terminal": "lqr",
-    "u_bounds_nm": [-30.0, 60.0],
-    # Bounds tighter than the reference torque, for the scenario where they bind for seconds.
-    "tight_u_bounds_nm": [-15.0, 40.0],
-    "x0_noise_levels": [0.0, 0.2, 0.4],
-    "x0_noise_gain": 2.0,
-    "seed": 2828,
-    "measurement_noise_fraction": 0.002,
-    "quick_duration_s": 6.0,
-    "quick_horizon_steps": 50,
-    # The exact (unblocked) MPC beside the blocked one on the saturated transients
-    # (`flexarm_drake.study.tasks.exact_comparison`): the first window_s seconds of the
-    # saturated scenarios of these perturbation levels ([] for none).
-    "exact_comparison_levels": [0.2, 0.4],
-    "exact_comparison_window_s": 2.0,
-    # Other numbers of geometric move blocks to compare with the exact MPC there.
-    "exact_comparison_move_blocks": [],
-    # Blocking "costs too much" above this difference of the tracking cost [%].
-    "blocking_cost_tolerance_percent": 1.0,
-}
 
 # A sample counts as "at the bound" within this distance of it [N m].
 AT_BOUND_TOLERANCE = 1e-6
@@ -119,116 +85,31 @@ SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
 TRANSIENT_WINDOW_S = 0.5
 
 
-def _check_settings(config: dict) -> dict:
-    try:
-        q_diagonal = [float(value) for value in config["Q_diagonal"]]
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"task4 setting Q_diagonal must be 4 numbers; got {config['Q_diagonal']!r}"
-        ) from None
-    if len(q_diagonal) != 4:
-        raise ValueError(f"task4 setting Q_diagonal must be 4 numbers; got {q_diagonal}")
-    terminal = config["terminal"]
-    if terminal not in ("lqr", "Q"):
-        raise ValueError(f"task4 setting terminal must be 'lqr' or 'Q'; got {terminal!r}")
-    horizon = check_horizon(config["horizon_steps"])
-    quick_horizon = check_horizon(config["quick_horizon_steps"])
-    check_move_blocks(config["move_blocks"], horizon)
-    levels = config["x0_noise_levels"]
-    if isinstance(levels, (str, bytes)) or not hasattr(levels, "__iter__"):
-        raise ValueError(f"task4 setting x0_noise_levels must be a list; got {levels!r}")
-    levels = [check_noise_level(level, "x0_noise_levels") for level in levels]
-    duration = float(config["quick_duration_s"])
-    if not (math.isfinite(duration) and duration > 0.0):
-        raise ValueError(f"task4 setting quick_duration_s must be > 0; got {duration!r}")
-    bounds = check_input_bounds(config["u_bounds_nm"])
-    if bounds is None:
-        raise ValueError("task4 setting u_bounds_nm must be [u_min, u_max]")
-    tight_bounds = check_input_bounds(config["tight_u_bounds_nm"])
-    if tight_bounds is None:
-        raise ValueError("task4 setting tight_u_bounds_nm must be [u_min, u_max]")
-    exact = _check_exact_comparison(config, horizon)
-    return {
-        **exact,
-        "Q": check_state_weight(np.diag(q_diagonal), "Q_diagonal"),
-        "R": check_input_weight(config["R"], "R"),
-        "horizon": horizon,
-        "quick_horizon": quick_horizon,
-        "move_blocks": config["move_blocks"],
-        "terminal": terminal,
-        "u_bounds": bounds,
-        "tight_u_bounds": tight_bounds,
-        "levels": levels,
-        "gain": check_noise_level(config["x0_noise_gain"], "x0_noise_gain"),
-        "seed": check_seed(config["seed"]),
-        "noise": check_noise_level(
-            config["measurement_noise_fraction"], "measurement_noise_fraction"
-        ),
-        "quick_duration": duration,
-    }
+def _weights(config: Task4Settings):
+    """(Q, R) of the settings as matrices."""
+    return np.diag(config.Q_diagonal), np.array([[config.R]])
 
 
-def _check_exact_comparison(config: dict, horizon: int) -> dict:
-    """The checked ``exact_comparison_*`` and ``blocking_cost_tolerance_percent`` settings."""
-    levels = config["exact_comparison_levels"]
-    if isinstance(levels, (str, bytes)) or not hasattr(levels, "__iter__"):
-        raise ValueError(f"task4 setting exact_comparison_levels must be a list; got {levels!r}")
-    levels = [check_noise_level(level, "exact_comparison_levels") for level in levels]
-    window = config["exact_comparison_window_s"]
-    if (
-        isinstance(window, bool)
-        or not isinstance(window, (int, float))
-        or not (math.isfinite(window) and window > 0.0)
-    ):
-        raise ValueError(f"task4 setting exact_comparison_window_s must be > 0; got {window!r}")
-    blocks = config["exact_comparison_move_blocks"]
-    if isinstance(blocks, (str, bytes)) or not hasattr(blocks, "__iter__"):
-        raise ValueError(
-            f"task4 setting exact_comparison_move_blocks must be a list; got {blocks!r}"
-        )
-    for value in blocks:
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(
-                "task4 setting exact_comparison_move_blocks must hold numbers of blocks >= 1; "
-                f"got {blocks!r}"
-            )
-        check_move_blocks(value, horizon)
-    tolerance = config["blocking_cost_tolerance_percent"]
-    if (
-        isinstance(tolerance, bool)
-        or not isinstance(tolerance, (int, float))
-        or not (0.0 <= tolerance <= 100.0)
-    ):
-        raise ValueError(
-            f"task4 setting blocking_cost_tolerance_percent must be in [0, 100]; got {tolerance!r}"
-        )
-    return {
-        "exact_levels": levels,
-        "exact_window": float(window),
-        "exact_move_blocks": [int(value) for value in blocks],
-        "blocking_tolerance": float(tolerance),
-    }
-
-
-def _scenarios(values: dict) -> dict[str, Scenario]:
+def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
     """Scenario name -> its run conditions (bounded ones with the task's or their own bounds)."""
-    bounds = tuple(values["u_bounds"])
+    bounds = config.u_bounds_nm
+    noise = config.measurement_noise_fraction
     scenarios = {}
     for saturated in (False, True):
-        for level in values["levels"]:
+        for level in config.x0_noise_levels:
             name = "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
             name = f"saturated_{name}" if saturated else name
             scenarios[name] = Scenario(
                 x0_noise_level=level, u_bounds=bounds if saturated else None
             )
-    if values["noise"] > 0.0:
-        scenarios["measurement_noise"] = Scenario(measurement_noise=values["noise"])
+    if noise > 0.0:
+        scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
         scenarios["saturated_measurement_noise"] = Scenario(
-            measurement_noise=values["noise"], u_bounds=bounds
+            measurement_noise=noise, u_bounds=bounds
         )
-    biggest = max(values["levels"], default=0.0)
+    biggest = max(config.x0_noise_levels, default=0.0)
     scenarios[f"tight_bounds_x0_perturbation_{biggest:g}"] = Scenario(
-        x0_noise_level=biggest, u_bounds=tuple(values["tight_u_bounds"])
+        x0_noise_level=biggest, u_bounds=config.tight_u_bounds_nm
     )
     return scenarios
 
@@ -457,8 +338,7 @@ def run(
 
     matplotlib.use("Agg")
 
-    config = merge_settings(DEFAULT_SETTINGS, settings, "task4")
-    values = _check_settings(config)
+    config = Task4Settings.from_mapping(settings)
     out_dir = Path(out_dir)
     task_dir = out_dir / "task4"
     reporter = reporter or silent()
@@ -466,35 +346,36 @@ def run(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
-    horizon = values["horizon"]
-    scenarios = _scenarios(values)
+    horizon = config.horizon_steps
+    scenarios = _scenarios(config)
     if quick:
-        reference = reference.truncated(values["quick_duration"])
-        horizon = values["quick_horizon"]
-        biggest = max(values["levels"], default=0.0)
+        reference = reference.truncated(config.quick_duration_s)
+        horizon = config.quick_horizon_steps
+        biggest = max(config.x0_noise_levels, default=0.0)
         keep = {
             "no_disturbance",
             f"saturated_x0_perturbation_{biggest:g}",
             f"tight_bounds_x0_perturbation_{biggest:g}",
         }
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
-    u_bounds = values["u_bounds"]
+    u_bounds = config.u_bounds_nm
     margins = (full_range[0] - u_bounds[0], u_bounds[1] - full_range[1])
+    Q, R = _weights(config)
 
     start = time.perf_counter()
     condensed = condense_tracking_qp(
         reference,
         horizon=horizon,
-        Q=values["Q"],
-        R=values["R"],
-        terminal=values["terminal"],
-        move_blocks=values["move_blocks"],
+        Q=Q,
+        R=R,
+        terminal=config.terminal,
+        move_blocks=config.move_blocks,
     )
     condense_time = time.perf_counter() - start
-    gains = lqr_tracking.compute_gains(reference, Q=values["Q"], R=values["R"])
+    gains = lqr_tracking.compute_gains(reference, Q=Q, R=R)
 
     mpc_logs, lqr_logs, failures = _simulate_scenarios(
-        reference, values, scenarios, u_bounds, condensed, gains, reporter
+        reference, config, scenarios, condensed, gains, reporter
     )
 
     files, saturated = _write_tracking_figures(
@@ -502,13 +383,14 @@ def run(
     )
 
     files += _write_comparison_table(
-        task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, values, reference.dt, failures
+        task_dir, mpc_logs, lqr_logs, scenarios, (Q, R), reference.dt, failures
     )
 
     exact, exact_inputs, exact_files = _write_exact_comparison(
         task_dir,
         reference,
-        values,
+        config,
+        (Q, R),
         scenarios,
         mpc_logs,
         gains,
@@ -522,10 +404,10 @@ def run(
 
     problems = _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_range)
     ok = not problems and bool(mpc_logs)
-    median_ms, p99_ms, key_metric = _key_metric(mpc_logs, saturated, scenarios, exact, values)
+    median_ms, p99_ms, key_metric = _key_metric(mpc_logs, saturated, scenarios, exact, config)
     status = "; ".join(problems) if problems else f"tracked in {len(mpc_logs)} scenarios"
     summary = {
-        "settings": config,
+        "settings": config.as_dict(),
         "quick": quick,
         "params": params.as_dict(),
         "reference": {
@@ -541,7 +423,7 @@ def run(
         "mpc": {
             "horizon_steps": horizon,
             "block_lengths": list(condensed.block_lengths),
-            "terminal": values["terminal"],
+            "terminal": config.terminal,
             "condense_time_s": condense_time,
             "solve_time_median_ms": median_ms,
             "solve_time_p99_ms": p99_ms,
@@ -559,7 +441,7 @@ def run(
     )
 
 
-def _simulate_scenarios(reference, values, scenarios, u_bounds, condensed, gains, reporter):
+def _simulate_scenarios(reference, config, scenarios, condensed, gains, reporter):
     """Run every scenario with both controllers; returns (mpc_logs, lqr_logs, failures)."""
     # One diagram per controller, reused by every scenario (bounds, initial state and
     # noise are Context data).
@@ -567,7 +449,7 @@ def _simulate_scenarios(reference, values, scenarios, u_bounds, condensed, gains
     lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     mpc_logs, lqr_logs, failures = {}, {}, {}
     for name, spec in scenarios.items():
-        common = spec.run_conditions(reference, seed=values["seed"], gain=values["gain"])
+        common = spec.run_conditions(reference, seed=config.seed, gain=config.x0_noise_gain)
         x0 = common.pop("x0")
         bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
@@ -631,7 +513,7 @@ def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, h
 
 
 def _write_comparison_table(
-    task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, values, dt, failures
+    task_dir, mpc_logs, lqr_logs, scenarios, weights, dt, failures
 ) -> list[Path]:
     """comparison.md and comparison.json: one row per scenario and controller."""
     files = []
@@ -647,7 +529,7 @@ def _write_comparison_table(
                         logs[name],
                         dt,
                         bounds,
-                        weights=(values["Q"], values["R"]),
+                        weights=weights,
                     )
                 )
     if rows:
@@ -659,7 +541,17 @@ def _write_comparison_table(
 
 
 def _write_exact_comparison(
-    task_dir, reference, values, scenarios, mpc_logs, gains, horizon, u_bounds, failures, reporter
+    task_dir,
+    reference,
+    config,
+    weights,
+    scenarios,
+    mpc_logs,
+    gains,
+    horizon,
+    u_bounds,
+    failures,
+    reporter,
 ):
     """The exact against the blocked MPC; returns (comparison, exact inputs, files)."""
     files = []
@@ -667,7 +559,7 @@ def _write_exact_comparison(
     exact_inputs = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
-            reference, values, scenarios, mpc_logs, gains.P, horizon, reporter
+            reference, config, weights, scenarios, mpc_logs, gains.P, horizon, reporter
         )
     except FloatingPointError as error:
         failures["exact MPC comparison"] = str(error)
@@ -723,7 +615,7 @@ def _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_rang
     return problems
 
 
-def _key_metric(mpc_logs, saturated, scenarios, exact, values):
+def _key_metric(mpc_logs, saturated, scenarios, exact, config):
     """(median solve ms, p99 solve ms, the task's key metric line)."""
     all_times = (
         np.concatenate(
@@ -745,7 +637,7 @@ def _key_metric(mpc_logs, saturated, scenarios, exact, values):
     if exact["rows"]:
         task_rows = [row for row in exact["rows"] if row["controller"].endswith("(Task 4)")]
         key_metric += (
-            f"; {values['move_blocks']} blocks vs exact: cost "
+            f"; {config.move_blocks} blocks vs exact: cost "
             f"{max((row['cost_increase_percent'] for row in task_rows), key=abs):+.2g} %, "
             "max |Δu| "
             f"{max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"

@@ -16,7 +16,6 @@ quick=True animates the first ``quick_duration_s`` seconds with a short MPC hori
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -24,27 +23,8 @@ import numpy as np
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
-from flexarm_drake.study.tasks import task4
-from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
-
-# The MPC run's weights, horizon, blocking and bounds are Task 4's defaults.
-DEFAULT_SETTINGS = {
-    "fps": 50.0,
-    "x0_noise_level": 0.4,
-    "x0_noise_gain": task4.DEFAULT_SETTINGS["x0_noise_gain"],
-    "seed": 2828,
-    "mpc_Q_diagonal": list(task4.DEFAULT_SETTINGS["Q_diagonal"]),
-    "mpc_R": task4.DEFAULT_SETTINGS["R"],
-    "mpc_horizon_steps": task4.DEFAULT_SETTINGS["horizon_steps"],
-    "mpc_move_blocks": task4.DEFAULT_SETTINGS["move_blocks"],
-    "mpc_u_bounds_nm": list(task4.DEFAULT_SETTINGS["u_bounds_nm"]),
-    "quick_duration_s": 3.0,
-    "quick_mpc_horizon_steps": 50,
-    # The GIF previews: frames per second (100 / n, GIF delays being whole centiseconds)
-    # and playback speed relative to simulated time. The HTML keeps every frame at fps.
-    "preview_fps": 10.0,
-    "preview_speedup": 2.0,
-}
+from flexarm_drake.study.settings import Task5Settings
+from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory
 
 
 def run(
@@ -57,28 +37,22 @@ def run(
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
-    config = merge_settings(DEFAULT_SETTINGS, settings, "task5")
-    fps, preview_fps, preview_speedup = _check_frame_rates(config)
+    config = Task5Settings.from_mapping(settings)
     task_dir = Path(out_dir) / "task5"
     reporter = reporter or silent()
     stored, reference = load_tracked_trajectory(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    horizon = int(config["mpc_horizon_steps"])
+    horizon = config.mpc_horizon_steps
     if quick:
-        reference = reference.truncated(float(config["quick_duration_s"]))
-        horizon = int(config["quick_mpc_horizon_steps"])
-    u_bounds = tuple(float(bound) for bound in config["mpc_u_bounds_nm"])
-    level = float(config["x0_noise_level"])
-    seed = int(config["seed"])
+        reference = reference.truncated(config.quick_duration_s)
+        horizon = config.quick_mpc_horizon_steps
 
-    runs = _simulate_runs(reference, config, horizon, u_bounds, level, seed, reporter)
-    files, notes, animations = _animate_runs(
-        runs, task_dir, params, fps, preview_fps, preview_speedup, reporter
-    )
+    runs = _simulate_runs(reference, config, horizon, reporter)
+    files, notes, animations = _animate_runs(runs, task_dir, params, config, reporter)
     summary = {
         "quick": quick,
-        "settings": config,
+        "settings": config.as_dict(),
         "trajectory": {
             "reused": stored.reused,
             "path": (
@@ -92,7 +66,7 @@ def run(
     if notes:
         status = "previews only: " + "; ".join(notes)
     else:
-        status = f"recorded {len(recorded)} Meshcat animations at {fps:g} fps"
+        status = f"recorded {len(recorded)} Meshcat animations at {config.fps:g} fps"
     frames = sum(entry["frames"] for entry in recorded)
     return TaskResult(
         name="task5",
@@ -103,31 +77,12 @@ def run(
     )
 
 
-def _check_frame_rates(config) -> tuple[float, float, float]:
-    """(fps, preview_fps, preview_speedup) of the settings, or ValueError naming the key."""
-    from flexarm_drake.diagrams.animation import gif_frame_delay_cs
-
-    fps = float(config["fps"])
-    if not (math.isfinite(fps) and fps > 0.0):
-        raise ValueError(f"task5.fps must be a positive frame rate; got {fps!r}")
-    preview_fps = float(config["preview_fps"])
-    preview_speedup = float(config["preview_speedup"])
-    try:
-        gif_frame_delay_cs(preview_fps)
-    except ValueError as error:
-        raise ValueError(f"task5.{error}") from None
-    if not (math.isfinite(preview_speedup) and preview_speedup > 0.0):
-        raise ValueError(
-            f"task5.preview_speedup must be a positive playback speed; got {preview_speedup!r}"
-        )
-    return fps, preview_fps, preview_speedup
-
-
-def _simulate_runs(reference, config, horizon, u_bounds, level, seed, reporter) -> dict:
+def _simulate_runs(reference, config: Task5Settings, horizon: int, reporter) -> dict:
     """The TVLQR and the bounded MPC runs: {name: (TrackingLog, title)}."""
     from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
-    gain = float(config["x0_noise_gain"])
+    u_bounds = config.mpc_u_bounds_nm
+    level, seed, gain = config.x0_noise_level, config.seed, config.x0_noise_gain
     with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
         lqr_log = lqr_tracking.run(
             reference,
@@ -141,9 +96,9 @@ def _simulate_runs(reference, config, horizon, u_bounds, level, seed, reporter) 
         mpc_log = mpc_tracking.run(
             reference,
             horizon=horizon,
-            move_blocks=int(config["mpc_move_blocks"]),
-            Q=np.diag([float(q) for q in config["mpc_Q_diagonal"]]),
-            R=np.array([[float(config["mpc_R"])]]),
+            move_blocks=config.mpc_move_blocks,
+            Q=np.diag(config.mpc_Q_diagonal),
+            R=np.array([[config.mpc_R]]),
             u_bounds=u_bounds,
             x0_noise_level=level,
             x0_noise_gain=gain,
@@ -161,9 +116,11 @@ def _simulate_runs(reference, config, horizon, u_bounds, level, seed, reporter) 
     return runs
 
 
-def _animate_runs(runs, task_dir, params, fps, preview_fps, preview_speedup, reporter):
+def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
     """Record every run's Meshcat page and previews; returns (files, notes, animations)."""
     from flexarm_drake.diagrams.animation import animate_log, preview_frame_times
+
+    fps, preview_fps, preview_speedup = config.fps, config.preview_fps, config.preview_speedup
 
     files = []
     notes = []

@@ -41,181 +41,50 @@ import numpy as np
 from flexarm_drake.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
-from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, merge_settings
-
-DEFAULT_SETTINGS = {
-    "draws": 500,
-    "mpc_draws": 100,
-    "seed": 2828,
-    # Initial perturbation: level ~ U(0, x0_level_max) (the seed's levels are 0.2, 0.4).
-    "x0_level_max": 0.6,
-    "x0_noise_gain": 2.0,
-    # Sensor noise: a fraction ~ U(0, max) of max |x_ref,i| (the seed's is 0.002).
-    "measurement_noise_fraction_max": 0.005,
-    # Each parameter (masses, lengths, centres of mass, inertias, frictions) off by up
-    # to this fraction; the controllers keep the nominal model.
-    "parameter_error_fraction": 0.2,
-    # Input bounds: the reference torque's range widened by a margin from loose to tight.
-    "u_margin_loose_nm": 30.0,
-    "u_margin_tight_nm": 0.5,
-    "Q_diagonal": [16.0, 16.0, 6.0, 6.0],
-    "R": 0.001,
-    "mpc_Q_diagonal": [16.0, 16.0, 6.0, 6.0],
-    "mpc_R": 0.0001,
-    "mpc_horizon_steps": 400,
-    "mpc_move_blocks": 16,
-    "success_final_error_norm": 0.05,
-    "success_max_error_norm": 3.0,
-    "divergence_error_norm": 10.0,
-    # "local": a LocalCluster; "serial": this process; a scheduler address wins over both.
-    "engine": "local",
-    "scheduler": "",
-    "scheduler_timeout_s": 5.0,
-    # Worker processes of the local cluster (0: one per core).
-    "workers": 0,
-    "batch_draws": 5,
-    "resume": True,
-    "animate_worst": True,
-    "fps": 25.0,
-    "quick_draws": 4,
-    "quick_mpc_draws": 2,
-    "quick_duration_s": 2.0,
-    "quick_mpc_horizon_steps": 20,
-}
+from flexarm_drake.study.settings import Task6Settings
+from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory
 
 BINS = 5
 
 
-@dataclasses.dataclass(frozen=True)
-class Task6Settings:
-    """The checked settings (see DEFAULT_SETTINGS for their meaning)."""
+def engine_settings(config: Task6Settings):
+    """Where the campaign's draws run (`flexarm_drake.study.campaign.EngineSettings`): the
+    cluster of ``scheduler`` when one is set, else ``engine`` ("local" or "serial")."""
+    from flexarm_drake.study.campaign import EngineSettings
 
-    values: dict
-    engine: object
-
-
-def check_settings(settings) -> Task6Settings:
-    """Check the task's settings before anything runs.
-
-    Raises
-    ------
-    ValueError
-        Naming the key as ``task6.<key>``: draws below 1, mpc_draws above draws,
-        fractions outside [0, 1), margins that would exclude the reference torque,
-        an unknown engine, a malformed scheduler address, bad weights or horizons.
-    """
-    from flexarm_drake.control.lqr import check_input_weight, check_state_weight
-    from flexarm_drake.control.mpc_qp import check_horizon, check_move_blocks
-    from flexarm_drake.study.campaign import ENGINES, EngineSettings, check_fraction
-
-    config = merge_settings(DEFAULT_SETTINGS, settings, "task6")
-
-    def integer(key, low):
-        value = config[key]
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"task6.{key} must be an integer >= {low}; got {value!r}")
-        return value
-
-    def non_negative(key):
-        value = config[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"task6.{key} must be a number; got {value!r}")
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ValueError(f"task6.{key} must be finite and >= 0; got {value!r}")
-        return float(value)
-
-    def positive(key):
-        value = non_negative(key)
-        if value <= 0.0:
-            raise ValueError(f"task6.{key} must be positive; got {value!r}")
-        return value
-
-    def named(key, check):
-        try:
-            return check()
-        except ValueError as error:
-            raise ValueError(f"task6.{key}: {error}") from None
-
-    for draws_key, mpc_key in (("draws", "mpc_draws"), ("quick_draws", "quick_mpc_draws")):
-        draws = integer(draws_key, 1)
-        if not 0 <= integer(mpc_key, 0) <= draws:
-            raise ValueError(
-                f"task6.{mpc_key} must be in [0, {draws_key} = {draws}]; got {config[mpc_key]!r}"
-            )
-    for key in ("parameter_error_fraction", "measurement_noise_fraction_max"):
-        named(key, lambda key=key: check_fraction(config[key], key))
-    for key in ("x0_level_max", "x0_noise_gain"):
-        non_negative(key)
-    loose = non_negative("u_margin_loose_nm")
-    tight = non_negative("u_margin_tight_nm")
-    if tight > loose:
-        raise ValueError(
-            f"task6.u_margin_tight_nm ({tight:g}) must not exceed task6.u_margin_loose_nm "
-            f"({loose:g})"
-        )
-    for key in ("success_final_error_norm", "success_max_error_norm", "divergence_error_norm"):
-        positive(key)
-    for key in ("Q_diagonal", "mpc_Q_diagonal"):
-        diagonal = config[key]
-        if not isinstance(diagonal, list) or len(diagonal) != 4:
-            raise ValueError(f"task6.{key} must be 4 numbers; got {diagonal!r}")
-        named(key, lambda key=key: check_state_weight(np.diag(config[key]), key))
-    for key in ("R", "mpc_R"):
-        named(key, lambda key=key: check_input_weight(config[key], key))
-    horizon = named("mpc_horizon_steps", lambda: check_horizon(config["mpc_horizon_steps"]))
-    named("quick_mpc_horizon_steps", lambda: check_horizon(config["quick_mpc_horizon_steps"]))
-    named("mpc_move_blocks", lambda: check_move_blocks(config["mpc_move_blocks"], horizon))
-    positive("quick_duration_s")
-    positive("fps")
-    positive("scheduler_timeout_s")
-    integer("batch_draws", 1)
-    integer("workers", 0)
-    integer("seed", 0)
-    if config["engine"] not in ENGINES[:2]:
-        raise ValueError(
-            f"task6.engine must be 'local' or 'serial' (set task6.scheduler for a remote "
-            f"cluster); got {config['engine']!r}; engines: {list(ENGINES)}"
-        )
-    scheduler = config["scheduler"]
-    try:
-        engine = EngineSettings(
-            kind="remote" if scheduler else config["engine"],
-            workers=config["workers"],
-            address=scheduler,
-            timeout_s=float(config["scheduler_timeout_s"]),
-        )
-    except ValueError as error:
-        raise ValueError(f"task6.scheduler: {error}") from None
-    return Task6Settings(values=config, engine=engine)
+    return EngineSettings(
+        kind="remote" if config.scheduler else config.engine,
+        workers=config.workers,
+        address=config.scheduler,
+        timeout_s=config.scheduler_timeout_s,
+    )
 
 
-def campaign_spec(values: dict, reference, *, quick: bool):
-    """The CampaignSpec of the settings ``values`` for ``reference`` (already cut when quick)."""
+def campaign_spec(config: Task6Settings, reference, *, quick: bool):
+    """The CampaignSpec of the settings for ``reference`` (already cut when quick)."""
     from flexarm_drake.study.campaign import CampaignSpec, SuccessCriterion
 
     return CampaignSpec(
         reference=reference,
-        draws=values["quick_draws"] if quick else values["draws"],
-        mpc_draws=values["quick_mpc_draws"] if quick else values["mpc_draws"],
-        seed=values["seed"],
-        x0_level_max=float(values["x0_level_max"]),
-        x0_gain=float(values["x0_noise_gain"]),
-        noise_fraction_max=float(values["measurement_noise_fraction_max"]),
-        parameter_error_fraction=float(values["parameter_error_fraction"]),
-        u_margin_loose_nm=float(values["u_margin_loose_nm"]),
-        u_margin_tight_nm=float(values["u_margin_tight_nm"]),
-        lqr_Q_diagonal=tuple(float(q) for q in values["Q_diagonal"]),
-        lqr_R=float(values["R"]),
-        mpc_Q_diagonal=tuple(float(q) for q in values["mpc_Q_diagonal"]),
-        mpc_R=float(values["mpc_R"]),
-        mpc_horizon_steps=(
-            values["quick_mpc_horizon_steps"] if quick else values["mpc_horizon_steps"]
-        ),
-        mpc_move_blocks=values["mpc_move_blocks"],
+        draws=config.quick_draws if quick else config.draws,
+        mpc_draws=config.quick_mpc_draws if quick else config.mpc_draws,
+        seed=config.seed,
+        x0_level_max=config.x0_level_max,
+        x0_gain=config.x0_noise_gain,
+        noise_fraction_max=config.measurement_noise_fraction_max,
+        parameter_error_fraction=config.parameter_error_fraction,
+        u_margin_loose_nm=config.u_margin_loose_nm,
+        u_margin_tight_nm=config.u_margin_tight_nm,
+        lqr_Q_diagonal=config.Q_diagonal,
+        lqr_R=config.R,
+        mpc_Q_diagonal=config.mpc_Q_diagonal,
+        mpc_R=config.mpc_R,
+        mpc_horizon_steps=config.quick_mpc_horizon_steps if quick else config.mpc_horizon_steps,
+        mpc_move_blocks=config.mpc_move_blocks,
         success=SuccessCriterion(
-            final_error_norm=float(values["success_final_error_norm"]),
-            max_error_norm=float(values["success_max_error_norm"]),
-            divergence_error_norm=float(values["divergence_error_norm"]),
+            final_error_norm=config.success_final_error_norm,
+            max_error_norm=config.success_max_error_norm,
+            divergence_error_norm=config.divergence_error_norm,
         ),
     )
 
@@ -325,7 +194,7 @@ def _cell(value) -> str:
     return "" if value is None else f"{value:.4g}"
 
 
-def _replay_worst(spec, frame, task_dir: Path, values: dict, reporter, quick: bool):
+def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter, quick: bool):
     """Replay and plot the worst completed run of each controller (largest max error)."""
     from flexarm_drake.diagrams.animation import animate_log
     from flexarm_drake.study.campaign import draw_scenario
@@ -361,12 +230,12 @@ def _replay_worst(spec, frame, task_dir: Path, values: dict, reporter, quick: bo
                     label=label,
                 )
             )
-            if values["animate_worst"]:
+            if config.animate_worst:
                 outputs = animate_log(
                     log,
                     task_dir,
                     f"worst_{controller}",
-                    fps=float(values["fps"]),
+                    fps=config.fps,
                     title=title,
                     params=draw.plant_parameters(spec.reference.params),
                     preview=not quick,  # the GIF preview takes seconds; quick skips it
@@ -399,8 +268,8 @@ def run(
     matplotlib.use("Agg")
     from flexarm_drake.study.tasks.campaign_engine import dask_client, partial_path
 
-    checked = check_settings(settings)
-    values, engine = checked.values, checked.engine
+    config = Task6Settings.from_mapping(settings)
+    engine = engine_settings(config)
     reporter = reporter or silent()
     out_dir = Path(out_dir)
     task_dir = out_dir / "task6"
@@ -414,21 +283,21 @@ def run(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
     if quick:
-        reference = reference.truncated(float(values["quick_duration_s"]))
-    spec = campaign_spec(values, reference, quick=quick)
+        reference = reference.truncated(config.quick_duration_s)
+    spec = campaign_spec(config, reference, quick=quick)
     partial = partial_path(Path(resume_dir) if resume_dir else task_dir, spec)
 
-    campaign = _run_with_progress(spec, engine, partial, values, reporter)
+    campaign = _run_with_progress(spec, engine, partial, config, reporter)
     frame = table_frame(campaign.rows)
     files = [write_table(frame, task_dir / "draws.parquet")]
     summary = summarize(frame, spec)
     criterion = spec.success
     files += _write_figures(frame, spec, task_dir)
-    replay_files, worst = _replay_worst(spec, frame, task_dir, values, reporter, quick)
+    replay_files, worst = _replay_worst(spec, frame, task_dir, config, reporter, quick)
     files += replay_files
     engine_summary = _engine_summary(campaign, engine)
     summary = {
-        "settings": values,
+        "settings": config.as_dict(),
         "quick": quick,
         "campaign_key": spec.key,
         "draws": spec.draws,
@@ -492,7 +361,7 @@ def _engine_summary(campaign, engine) -> dict:
     }
 
 
-def _run_with_progress(spec, engine, partial, values, reporter):
+def _run_with_progress(spec, engine, partial, config: Task6Settings, reporter):
     """Run the campaign on ``engine`` with a progress bar; returns the engine's run."""
     from flexarm_drake.study.tasks.campaign_engine import run_campaign
 
@@ -520,8 +389,8 @@ def _run_with_progress(spec, engine, partial, values, reporter):
             spec,
             engine=engine,
             partial_file=partial,
-            resume=bool(values["resume"]),
-            batch_draws=values["batch_draws"],
+            resume=config.resume,
+            batch_draws=config.batch_draws,
             on_batch=on_batch,
             on_start=on_start,
         )
