@@ -47,12 +47,14 @@ disturbance and the saturated bigger disturbance, and writes every kind of file.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.control.mpc_qp import CondensedTrackingQp, condense_tracking_qp
+from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.io import (
@@ -324,6 +326,44 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
     return save_figure_atomic(figure, path)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """What every scenario of a run shares: the tracked reference and both controllers' data.
+
+    ``reference`` is the tracked part (the first ``quick_duration_s`` in a quick run);
+    ``full_range`` is the torque range of the whole Task 2 reference [N m].
+    """
+
+    config: Task4Settings
+    reference: TrackingReference
+    scenarios: dict
+    horizon: int
+    Q: np.ndarray
+    R: np.ndarray
+    condensed: CondensedTrackingQp
+    condense_time_s: float
+    gains: lqr_tracking.LqrGains
+    full_range: tuple
+
+    @property
+    def u_bounds(self) -> tuple:
+        return self.config.u_bounds_nm
+
+    @property
+    def margins(self) -> tuple:
+        """How far the bounds lie outside the reference torque, below and above [N m]."""
+        return (self.full_range[0] - self.u_bounds[0], self.u_bounds[1] - self.full_range[1])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Logs:
+    """The runs of both controllers by scenario name, and the failed runs' reasons."""
+
+    mpc: dict
+    lqr: dict
+    failures: dict
+
+
 def run(
     out_dir: Path,
     *,
@@ -345,6 +385,47 @@ def run(
     _, reference = load_tracked_trajectory(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
+    setup = _set_up(config, reference, quick)
+    logs = _simulate_scenarios(setup, reporter)
+
+    files, saturated = _write_tracking_figures(task_dir, setup, logs)
+    files += _write_comparison_table(task_dir, setup, logs)
+    exact, exact_inputs, exact_files = _write_exact_comparison(task_dir, setup, logs, reporter)
+    files += exact_files
+    files.append(_save_runs(task_dir, setup.reference, logs, exact_inputs))
+
+    problems = _problems(setup, logs, exact)
+    ok = not problems and bool(logs.mpc)
+    median_ms, p99_ms, key_metric = _key_metric(setup, logs.mpc, saturated, exact)
+    status = "; ".join(problems) if problems else f"tracked in {len(logs.mpc)} scenarios"
+    summary = {
+        "settings": config.as_dict(),
+        "quick": quick,
+        "params": params.as_dict(),
+        "reference": _reference_summary(setup),
+        "mpc": {
+            "horizon_steps": setup.horizon,
+            "block_lengths": list(setup.condensed.block_lengths),
+            "terminal": config.terminal,
+            "condense_time_s": setup.condense_time_s,
+            "solve_time_median_ms": median_ms,
+            "solve_time_p99_ms": p99_ms,
+            "solve_time_targets_ms": SOLVE_TIME_TARGETS_MS,
+            "scenarios": {name: log.extras["summary"] for name, log in logs.mpc.items()},
+        },
+        "exact_mpc": exact,
+        "failed": logs.failures,
+        "ok": ok,
+        "status": status,
+    }
+    files.append(write_json_atomic(task_dir / "summary.json", summary))
+    return TaskResult(
+        name="task4", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
+    )
+
+
+def _set_up(config: Task4Settings, reference, quick: bool) -> _Setup:
+    """The scenarios, the condensed QP data and the TVLQR gains of a run."""
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
     horizon = config.horizon_steps
     scenarios = _scenarios(config)
@@ -358,10 +439,7 @@ def run(
             f"tight_bounds_x0_perturbation_{biggest:g}",
         }
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
-    u_bounds = config.u_bounds_nm
-    margins = (full_range[0] - u_bounds[0], u_bounds[1] - full_range[1])
     Q, R = _weights(config)
-
     start = time.perf_counter()
     condensed = condense_tracking_qp(
         reference,
@@ -372,104 +450,65 @@ def run(
         move_blocks=config.move_blocks,
     )
     condense_time = time.perf_counter() - start
-    gains = lqr_tracking.compute_gains(reference, Q=Q, R=R)
-
-    mpc_logs, lqr_logs, failures = _simulate_scenarios(
-        reference, config, scenarios, condensed, gains, reporter
+    return _Setup(
+        config=config,
+        reference=reference,
+        scenarios=scenarios,
+        horizon=horizon,
+        Q=Q,
+        R=R,
+        condensed=condensed,
+        condense_time_s=condense_time,
+        gains=lqr_tracking.compute_gains(reference, Q=Q, R=R),
+        full_range=full_range,
     )
 
-    files, saturated = _write_tracking_figures(
-        task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, horizon
-    )
 
-    files += _write_comparison_table(
-        task_dir, mpc_logs, lqr_logs, scenarios, (Q, R), reference.dt, failures
-    )
-
-    exact, exact_inputs, exact_files = _write_exact_comparison(
-        task_dir,
-        reference,
-        config,
-        (Q, R),
-        scenarios,
-        mpc_logs,
-        gains,
-        horizon,
-        u_bounds,
-        failures,
-        reporter,
-    )
-    files += exact_files
-    files.append(_save_runs(task_dir, reference, mpc_logs, lqr_logs, exact_inputs))
-
-    problems = _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_range)
-    ok = not problems and bool(mpc_logs)
-    median_ms, p99_ms, key_metric = _key_metric(mpc_logs, saturated, scenarios, exact, config)
-    status = "; ".join(problems) if problems else f"tracked in {len(mpc_logs)} scenarios"
-    summary = {
-        "settings": config.as_dict(),
-        "quick": quick,
-        "params": params.as_dict(),
-        "reference": {
-            "source": "task2",
-            "dt_s": reference.dt,
-            "num_steps": reference.num_steps,
-            "duration_s": reference.duration,
-            "u_ref_range_nm": list(full_range),
-            "u_bounds_nm": list(u_bounds),
-            "u_bounds_margins_nm": list(margins),
-            "final_state": reference.x_ref[:, -1].tolist(),
-        },
-        "mpc": {
-            "horizon_steps": horizon,
-            "block_lengths": list(condensed.block_lengths),
-            "terminal": config.terminal,
-            "condense_time_s": condense_time,
-            "solve_time_median_ms": median_ms,
-            "solve_time_p99_ms": p99_ms,
-            "solve_time_targets_ms": SOLVE_TIME_TARGETS_MS,
-            "scenarios": {name: log.extras["summary"] for name, log in mpc_logs.items()},
-        },
-        "exact_mpc": exact,
-        "failed": failures,
-        "ok": ok,
-        "status": status,
+def _reference_summary(setup: _Setup) -> dict:
+    reference = setup.reference
+    return {
+        "source": "task2",
+        "dt_s": reference.dt,
+        "num_steps": reference.num_steps,
+        "duration_s": reference.duration,
+        "u_ref_range_nm": list(setup.full_range),
+        "u_bounds_nm": list(setup.u_bounds),
+        "u_bounds_margins_nm": list(setup.margins),
+        "final_state": reference.x_ref[:, -1].tolist(),
     }
-    files.append(write_json_atomic(task_dir / "summary.json", summary))
-    return TaskResult(
-        name="task4", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
-    )
 
 
-def _simulate_scenarios(reference, config, scenarios, condensed, gains, reporter):
-    """Run every scenario with both controllers; returns (mpc_logs, lqr_logs, failures)."""
+def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
+    """Run every scenario with both controllers."""
+    reference, config = setup.reference, setup.config
     # One diagram per controller, reused by every scenario (bounds, initial state and
     # noise are Context data).
-    mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
-    lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
-    mpc_logs, lqr_logs, failures = {}, {}, {}
-    for name, spec in scenarios.items():
+    mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=setup.condensed)
+    lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=setup.gains)
+    logs = _Logs(mpc={}, lqr={}, failures={})
+    for name, spec in setup.scenarios.items():
         common = spec.run_conditions(reference, seed=config.seed, gain=config.x0_noise_gain)
         x0 = common.pop("x0")
         bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
             with bar:
-                mpc_logs[name] = mpc_tracking.simulate_mpc_tracking(
+                logs.mpc[name] = mpc_tracking.simulate_mpc_tracking(
                     mpc_diagram, x0, on_progress=bar.update, **common
                 )
         except FloatingPointError as error:
-            failures[f"MPC {name}"] = str(error)
+            logs.failures[f"MPC {name}"] = str(error)
         try:
-            lqr_logs[name] = simulate_tracking(lqr_diagram, x0, **common)
+            logs.lqr[name] = simulate_tracking(lqr_diagram, x0, **common)
         except FloatingPointError as error:
-            failures[f"LQR {name}"] = str(error)
-    return mpc_logs, lqr_logs, failures
+            logs.failures[f"LQR {name}"] = str(error)
+    return logs
 
 
-def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, horizon):
+def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
     """The tracking, error, solve-time and MPC-vs-LQR figures; returns (files, saturated)."""
     files = []
-    for name, log in mpc_logs.items():
+    scenarios, horizon = setup.scenarios, setup.horizon
+    for name, log in logs.mpc.items():
         spec = scenarios[name]
         files.append(
             plot_tracking(
@@ -480,31 +519,31 @@ def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, h
                 label="MPC",
             )
         )
-    if mpc_logs:
+    if logs.mpc:
         files.append(
             plot_tracking_errors(
-                mpc_logs,
+                logs.mpc,
                 task_dir / "tracking_errors.png",
                 title=f"MPC ({horizon}-step horizon) tracking error per scenario",
             )
         )
-        files.append(_plot_solve_times(mpc_logs, task_dir / "solve_times.png"))
-    saturated = [name for name in mpc_logs if name.startswith("saturated_x0") and name in lqr_logs]
+        files.append(_plot_solve_times(logs.mpc, task_dir / "solve_times.png"))
+    saturated = [name for name in logs.mpc if name.startswith("saturated_x0") and name in logs.lqr]
     if saturated:
         name = saturated[-1]  # the biggest saturated disturbance
         files.append(
             _plot_input_comparison(
-                mpc_logs[name],
-                lqr_logs[name],
-                u_bounds,
+                logs.mpc[name],
+                logs.lqr[name],
+                setup.u_bounds,
                 task_dir / "mpc_vs_lqr_input.png",
                 title=f"MPC vs LQR, {_title('', scenarios[name]).split(': ')[1]}",
             )
         )
         files.append(
             plot_tracking_errors(
-                {f"MPC {n}": mpc_logs[n] for n in saturated}
-                | {f"LQR {n}": lqr_logs[n] for n in saturated},
+                {f"MPC {n}": logs.mpc[n] for n in saturated}
+                | {f"LQR {n}": logs.lqr[n] for n in saturated},
                 task_dir / "mpc_vs_lqr_errors.png",
                 title="Tracking error under input saturation: MPC vs LQR (clipped)",
             )
@@ -512,78 +551,73 @@ def _write_tracking_figures(task_dir, mpc_logs, lqr_logs, scenarios, u_bounds, h
     return files, saturated
 
 
-def _write_comparison_table(
-    task_dir, mpc_logs, lqr_logs, scenarios, weights, dt, failures
-) -> list[Path]:
+def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
     """comparison.md and comparison.json: one row per scenario and controller."""
     files = []
     rows = []
-    for name, spec in scenarios.items():
-        bounds = spec.u_bounds
-        for controller, logs in (("LQR", lqr_logs), ("MPC", mpc_logs)):
-            if name in logs:
+    for name, spec in setup.scenarios.items():
+        for controller, runs in (("LQR", logs.lqr), ("MPC", logs.mpc)):
+            if name in runs:
                 rows.append(
                     comparison_row(
                         name,
                         controller,
-                        logs[name],
-                        dt,
-                        bounds,
-                        weights=weights,
+                        runs[name],
+                        setup.reference.dt,
+                        spec.u_bounds,
+                        weights=(setup.Q, setup.R),
                     )
                 )
     if rows:
         files.append(write_text_atomic(task_dir / "comparison.md", _markdown(rows)))
     files.append(
-        write_json_atomic(task_dir / "comparison.json", {"rows": rows, "failed": failures})
+        write_json_atomic(task_dir / "comparison.json", {"rows": rows, "failed": logs.failures})
     )
     return files
 
 
-def _write_exact_comparison(
-    task_dir,
-    reference,
-    config,
-    weights,
-    scenarios,
-    mpc_logs,
-    gains,
-    horizon,
-    u_bounds,
-    failures,
-    reporter,
-):
+def _write_exact_comparison(task_dir, setup: _Setup, logs: _Logs, reporter):
     """The exact against the blocked MPC; returns (comparison, exact inputs, files)."""
     files = []
     start = time.perf_counter()
     exact_inputs = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
-            reference, config, weights, scenarios, mpc_logs, gains.P, horizon, reporter
+            setup.reference,
+            setup.config,
+            (setup.Q, setup.R),
+            setup.scenarios,
+            logs.mpc,
+            setup.gains.P,
+            setup.horizon,
+            reporter,
         )
     except FloatingPointError as error:
-        failures["exact MPC comparison"] = str(error)
+        logs.failures["exact MPC comparison"] = str(error)
         exact = {"rows": [], "exact": {}, "verdict": {"text": f"failed: {error}"}}
     exact["wall_time_s"] = time.perf_counter() - start
     if exact["rows"]:
         files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))
         files.append(
             _plot_exact_inputs(
-                exact_inputs, reference.dt, u_bounds, task_dir / "exact_vs_blocked_input.png"
+                exact_inputs,
+                setup.reference.dt,
+                setup.u_bounds,
+                task_dir / "exact_vs_blocked_input.png",
             )
         )
     files.append(write_json_atomic(task_dir / "exact_vs_blocked.json", exact))
     return exact, exact_inputs, files
 
 
-def _save_runs(task_dir, reference, mpc_logs, lqr_logs, exact_inputs) -> Path:
+def _save_runs(task_dir, reference, logs: _Logs, exact_inputs) -> Path:
     """runs.npz: the reference and every run's states, torques and solve times."""
     runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
-    for name, log in mpc_logs.items():
+    for name, log in logs.mpc.items():
         runs[f"mpc_x_{name}"] = log.x
         runs[f"mpc_u_{name}"] = log.u
         runs[f"mpc_solve_time_s_{name}"] = log.extras["solve_time_s"]
-    for name, log in lqr_logs.items():
+    for name, log in logs.lqr.items():
         runs[f"lqr_x_{name}"] = log.x
         runs[f"lqr_u_{name}"] = log.u
     for name, torques in exact_inputs.items():
@@ -591,12 +625,13 @@ def _save_runs(task_dir, reference, mpc_logs, lqr_logs, exact_inputs) -> Path:
     return save_npz_atomic(task_dir / "runs.npz", **runs)
 
 
-def _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_range) -> list[str]:
+def _problems(setup: _Setup, logs: _Logs, exact) -> list[str]:
     """What makes the task fail: failed runs, fallbacks, bounds left or not containing u_ref."""
     # Verdict: every run finished, the saturated MPC runs kept the bounds, no fallbacks,
     # and the bounds contain the reference input.
-    problems = [f"{name}: {reason}" for name, reason in failures.items()]
-    for name, log in mpc_logs.items():
+    scenarios = setup.scenarios
+    problems = [f"{name}: {reason}" for name, reason in logs.failures.items()]
+    for name, log in logs.mpc.items():
         summary = log.extras["summary"]
         if summary["fallback_count"]:
             problems.append(f"MPC {name}: {summary['fallback_count']} fallback inputs")
@@ -608,15 +643,17 @@ def _problems(failures, mpc_logs, scenarios, u_bounds, exact, margins, full_rang
             problems.append(f"exact MPC {name}: {stats['fallback_count']} fallback inputs")
         if not stats["bounds_held"]:
             problems.append(f"exact MPC {name} left the input bounds")
-    if min(margins) <= 0.0:
+    if min(setup.margins) <= 0.0:
         problems.append(
-            f"u_bounds_nm {list(u_bounds)} do not contain the reference input {full_range}"
+            f"u_bounds_nm {list(setup.u_bounds)} do not contain the reference input "
+            f"{setup.full_range}"
         )
     return problems
 
 
-def _key_metric(mpc_logs, saturated, scenarios, exact, config):
+def _key_metric(setup: _Setup, mpc_logs, saturated, exact):
     """(median solve ms, p99 solve ms, the task's key metric line)."""
+    scenarios, config = setup.scenarios, setup.config
     all_times = (
         np.concatenate(
             [log.extras["solve_time_s"][log.extras["solved"]] for log in mpc_logs.values()]
