@@ -38,6 +38,7 @@ window costs little more.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -84,39 +85,54 @@ def quadratic_tracking_cost(x, u, x_ref, u_ref, Q, R, P_end=None) -> float:
     return cost
 
 
-def _cost_of(x, u, reference, samples: int, weights, P_end) -> float:
-    return quadratic_tracking_cost(
-        x[:, : samples + 1],
-        u[:, :samples],
-        reference.x_ref[:, : samples + 1],
-        reference.u_ref[:, :samples],
-        *weights,
-        P_end,
-    )
+@dataclasses.dataclass(frozen=True)
+class _Window:
+    """The compared stretch: samples k = 0 .. K - 1 of ``reference``, costed with the
+    MPC's ``weights`` (Q, R) and the TVLQR cost-to-go ``P_end`` of the state x[K]."""
 
+    reference: object
+    samples: int
+    weights: tuple
+    P_end: np.ndarray
 
-def _row(scenario, controller, blocks, x, u, exact, reference, samples, weights, P_end):
-    """One row of the comparison table (``exact`` None: the exact MPC's own row)."""
-    cost = _cost_of(x, u, reference, samples, weights, P_end)
-    row = {
-        "scenario": scenario,
-        "controller": controller,
-        "move_blocks": blocks,
-        "window_s": samples * reference.dt,
-        "tracking_cost": cost,
-    }
-    if exact is None:
-        row |= {"cost_increase_percent": 0.0, "max_abs_du_nm": 0.0, "rms_du_nm": 0.0}
+    @property
+    def duration(self) -> float:
+        return self.samples * self.reference.dt
+
+    def cost(self, x, u) -> float:
+        """The tracking cost of a run over the window, its last state's cost-to-go added."""
+        K = self.samples
+        return quadratic_tracking_cost(
+            x[:, : K + 1],
+            u[:, :K],
+            self.reference.x_ref[:, : K + 1],
+            self.reference.u_ref[:, :K],
+            *self.weights,
+            self.P_end,
+        )
+
+    def row(self, scenario, controller, blocks, x, u, exact) -> dict:
+        """One row of the comparison table (``exact`` None: the exact MPC's own row)."""
+        cost = self.cost(x, u)
+        row = {
+            "scenario": scenario,
+            "controller": controller,
+            "move_blocks": blocks,
+            "window_s": self.duration,
+            "tracking_cost": cost,
+        }
+        if exact is None:
+            row |= {"cost_increase_percent": 0.0, "max_abs_du_nm": 0.0, "rms_du_nm": 0.0}
+            return row
+        du = u[0, : self.samples] - exact["u"][0, : self.samples]
+        worst = int(np.argmax(np.abs(du)))
+        row |= {
+            "cost_increase_percent": 100.0 * (cost - exact["cost"]) / exact["cost"],
+            "max_abs_du_nm": float(abs(du[worst])),
+            "time_of_max_du_s": worst * self.reference.dt,
+            "rms_du_nm": float(np.sqrt(np.mean(du**2))),
+        }
         return row
-    du = u[0, :samples] - exact["u"][0, :samples]
-    worst = int(np.argmax(np.abs(du)))
-    row |= {
-        "cost_increase_percent": 100.0 * (cost - exact["cost"]) / exact["cost"],
-        "max_abs_du_nm": float(abs(du[worst])),
-        "time_of_max_du_s": worst * reference.dt,
-        "rms_du_nm": float(np.sqrt(np.mean(du**2))),
-    }
-    return row
 
 
 def _solve_statistics(records, dt: float) -> dict:
@@ -181,9 +197,9 @@ def compare_exact_and_blocked(
         and name in mpc_logs
     ]
     samples = min(round(config.exact_comparison_window_s / reference.dt), reference.num_steps - 1)
-    P_end = P[samples]
+    window = _Window(reference, samples, weights, P[samples])
     result = {
-        "window_s": samples * reference.dt,
+        "window_s": window.duration,
         "horizon_steps": horizon,
         "tolerance_percent": config.blocking_cost_tolerance_percent,
         "scenarios": names,
@@ -197,64 +213,56 @@ def compare_exact_and_blocked(
     qp = ExactTrackingQp(reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal)
     result["exact_memory_bytes"] = qp.memory_bytes()
     exact_diagram = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp)
-    blocked = {config.move_blocks: None}  # the task's own blocking: its logs
-    for blocks in config.exact_comparison_move_blocks:
-        blocked.setdefault(blocks, blocks)
-    diagrams, inputs = {}, {}
-    for blocks in blocked:
-        if blocked[blocks] is not None:
-            condensed = condense_tracking_qp(
-                reference,
-                horizon=horizon,
-                Q=Q,
-                R=R,
-                terminal=config.terminal,
-                move_blocks=blocks,
-            )
-            diagrams[blocks] = mpc_tracking.build_mpc_tracking_diagram(
-                reference, condensed=condensed
-            )
+    # The task's own blocking first (its logs are Task 4's), then the others asked for.
+    blockings = list(dict.fromkeys([config.move_blocks, *config.exact_comparison_move_blocks]))
+    diagrams = {
+        blocks: _blocked_diagram(reference, config, weights, horizon, blocks)
+        for blocks in blockings[1:]
+    }
+    inputs = {}
     for name in names:
         x0 = perturbed_initial_state(
             reference, scenarios[name].x0_noise_level, seed=config.seed, gain=config.x0_noise_gain
         )
-        bar = reporter.bar(f"exact MPC {name}", total=samples * reference.dt, unit="s")
+        bar = reporter.bar(f"exact MPC {name}", total=window.duration, unit="s")
         with bar:
-            window = mpc_tracking.simulate_mpc_window(
+            run = mpc_tracking.simulate_mpc_window(
                 exact_diagram, x0, samples + 1, u_bounds=config.u_bounds_nm
             )
-            bar.update(samples * reference.dt)
-        exact = {
-            "u": window.u,
-            "cost": _cost_of(window.x, window.u, reference, samples, weights, P_end),
-        }
+            bar.update(window.duration)
+        exact = {"u": run.u, "cost": window.cost(run.x, run.u)}
         low, high = config.u_bounds_nm
-        result["exact"][name] = _solve_statistics(window.records, reference.dt) | {
-            "simulation_wall_time_s": window.wall_time_s,
-            "bounds_held": bool(np.all(window.u >= low) and np.all(window.u <= high)),
+        result["exact"][name] = _solve_statistics(run.records, reference.dt) | {
+            "simulation_wall_time_s": run.wall_time_s,
+            "bounds_held": bool(np.all(run.u >= low) and np.all(run.u <= high)),
         }
-        result["rows"].append(
-            _row(name, EXACT, "none", window.x, window.u, None, reference, samples, weights, P_end)
-        )
-        inputs[name] = {EXACT: window.u[0, :samples]}
-        for blocks in blocked:
+        result["rows"].append(window.row(name, EXACT, "none", run.x, run.u, None))
+        inputs[name] = {EXACT: run.u[0, :samples]}
+        for blocks in blockings:
             if blocks in diagrams:
-                run = mpc_tracking.simulate_mpc_window(
+                blocked = mpc_tracking.simulate_mpc_window(
                     diagrams[blocks], x0, samples + 1, u_bounds=config.u_bounds_nm
                 )
-                x, u = run.x, run.u
+                x, u = blocked.x, blocked.u
             else:
                 x, u = mpc_logs[name].x, mpc_logs[name].u
             own = " (Task 4)" if blocks == config.move_blocks else ""
             controller = f"MPC {blocks} blocks{own}"
-            result["rows"].append(
-                _row(name, controller, blocks, x, u, exact, reference, samples, weights, P_end)
-            )
+            result["rows"].append(window.row(name, controller, blocks, x, u, exact))
             inputs[name][controller] = u[0, :samples]
     result["verdict"] = _verdict(
         result["rows"], config.move_blocks, config.blocking_cost_tolerance_percent
     )
     return result, inputs
+
+
+def _blocked_diagram(reference, config, weights, horizon: int, blocks: int):
+    """The MPC tracking diagram of another number of geometric move blocks."""
+    Q, R = weights
+    condensed = condense_tracking_qp(
+        reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal, move_blocks=blocks
+    )
+    return mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
 
 
 def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:
