@@ -3,8 +3,10 @@ diagrams -> study, each importing only from the layers below it (or its own), an
 nothing imported by a name computed at runtime.
 
 The layers are the subpackages of `flexarm_drake` (``diagrams`` is the repository's
-top-level ``diagrams/`` folder, installed as ``flexarm_drake.diagrams``). Modules at
-the package's root (``flexarm_drake/io.py``, atomic file writes) are below every layer.
+top-level ``diagrams/`` folder, installed as ``flexarm_drake.diagrams``). The modules at
+the package's root (``flexarm_drake/io.py``, atomic file writes, and
+``flexarm_drake/checks.py``, the shared argument checks) are below every layer: they
+import no other module of the package.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ FOLDERS = {
     "diagrams": ROOT / "diagrams",
     "study": ROOT / "flexarm_drake" / "study",
 }
+# Below every layer, at the package's root.
+BOTTOM = (ROOT / "flexarm_drake" / "io.py", ROOT / "flexarm_drake" / "checks.py")
 
 
 def layer_of(module: str) -> int | None:
@@ -69,6 +73,16 @@ def test_no_layer_imports_from_a_layer_above_it(layer):
     assert not upward, "\n".join(upward)
 
 
+def test_the_modules_below_the_layers_import_none_of_the_package():
+    ours = [
+        f"{path.relative_to(ROOT)}:{line} imports {module}"
+        for path in BOTTOM
+        for line, module in imported_modules(path)
+        if layer_of(module) is not None
+    ]
+    assert not ours, "\n".join(ours)
+
+
 def test_nothing_is_imported_by_a_computed_name():
     offenders = []
     for layer in LAYERS:
@@ -87,7 +101,7 @@ def test_every_module_is_in_a_layer():
     loose = sorted(
         path.name
         for path in (ROOT / "flexarm_drake").glob("*.py")
-        if path.name not in ("__init__.py", "io.py")
+        if path.name != "__init__.py" and path not in BOTTOM
     )
     assert loose == [], f"modules outside the layers: {loose}"
 

@@ -4,7 +4,8 @@
 parameter table (masses, link lengths, centre-of-mass distances, inertias about the
 centres of mass, gravity and viscous joint friction). `ArmParameters.from_set(n)` gives
 the three sets of the table; the project uses set 3, which is also the default of
-`ArmParameters()`.
+`ArmParameters()`. `check_params` is the argument check of every function that takes
+``params`` (None meaning set 3).
 """
 
 from __future__ import annotations
@@ -136,3 +137,18 @@ class ArmParameters:
     def as_dict(self) -> dict[str, float]:
         """Return the parameters as a plain dict of floats (for saving and reports)."""
         return dataclasses.asdict(self)
+
+
+def check_params(params, name: str = "params") -> ArmParameters:
+    """Return ``params``, or set 3 (``ArmParameters()``) for None.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, unless ``params`` is an `ArmParameters` or None.
+    """
+    if params is None:
+        return ArmParameters()
+    if not isinstance(params, ArmParameters):
+        raise ValueError(f"{name} must be an ArmParameters or None; got {type(params).__name__}")
+    return params
