@@ -42,7 +42,8 @@ import typing
 
 import numpy as np
 
-from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.checks import check_dt, check_signal
+from flexarm_drake.model.params import ArmParameters, check_params
 
 NUM_STATES = 4
 NUM_INPUTS = 1
@@ -167,23 +168,6 @@ def discrete_step_generic(x, u, p: ArmParameters, dt: float, method: str, sin, c
 # ----------------------------------------------------------------------------------
 
 
-def _check_params(params) -> ArmParameters:
-    if params is None:
-        return ArmParameters()
-    if not isinstance(params, ArmParameters):
-        raise ValueError(f"params must be an ArmParameters or None; got {type(params).__name__}")
-    return params
-
-
-def check_dt(dt) -> float:
-    """Return ``dt`` as a float, or raise ValueError unless it is finite and positive."""
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
-        raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
-    if not (math.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt must be a finite positive number of seconds; got {dt!r}")
-    return float(dt)
-
-
 def check_method(method) -> str:
     """Return ``method`` or raise ValueError unless it is one of METHODS."""
     if method not in METHODS:
@@ -191,30 +175,9 @@ def check_method(method) -> str:
     return method
 
 
-def _check_signal(value, name: str, rows: int) -> np.ndarray:
-    """Return ``value`` as a float array of shape (rows,) or (rows, TT)."""
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} must be a real array of shape ({rows},) or ({rows}, TT); got {value!r}"
-        ) from None
-    if array.ndim == 0 and rows == 1:
-        array = array.reshape(1)
-    if array.ndim not in (1, 2) or array.shape[0] != rows:
-        raise ValueError(
-            f"{name} must have shape ({rows},) or ({rows}, TT); got shape {array.shape}"
-        )
-    if array.ndim == 2 and array.shape[1] == 0:
-        raise ValueError(f"{name} must have at least one time step; got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite; it contains NaN or inf")
-    return array
-
-
 def _check_state_and_input(x, u) -> tuple[np.ndarray, np.ndarray]:
-    x = _check_signal(x, "x", NUM_STATES)
-    u = _check_signal(u, "u", NUM_INPUTS)
+    x = check_signal(x, "x", NUM_STATES, single=True)
+    u = check_signal(u, "u", NUM_INPUTS, single=True)
     if x.ndim != u.ndim or (x.ndim == 2 and x.shape[1] != u.shape[1]):
         raise ValueError(
             "x and u must both be single samples, shapes (4,) and (1,), or both sequences "
@@ -224,7 +187,7 @@ def _check_state_and_input(x, u) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _check_theta(theta, name: str) -> np.ndarray:
-    return _check_signal(theta, name, 2)
+    return check_signal(theta, name, 2, single=True)
 
 
 # ----------------------------------------------------------------------------------
@@ -234,7 +197,7 @@ def _check_theta(theta, name: str) -> np.ndarray:
 
 def mass_matrix(theta, params: ArmParameters | None = None) -> np.ndarray:
     """Mass matrix M(theta) [kg m^2]: (2, 2) for theta of shape (2,), (TT, 2, 2) for (2, TT)."""
-    p = _check_params(params)
+    p = check_params(params)
     theta = _check_theta(theta, "theta")
     a, b, d = _inertia_constants(p)
     c2 = np.cos(theta[1])
@@ -248,7 +211,7 @@ def mass_matrix(theta, params: ArmParameters | None = None) -> np.ndarray:
 
 def coriolis_vector(theta, theta_dot, params: ArmParameters | None = None) -> np.ndarray:
     """Coriolis/centrifugal vector C(theta, theta_dot) [N m], shaped like theta."""
-    p = _check_params(params)
+    p = check_params(params)
     theta = _check_theta(theta, "theta")
     theta_dot = _check_theta(theta_dot, "theta_dot")
     if theta.shape != theta_dot.shape:
@@ -264,7 +227,7 @@ def coriolis_vector(theta, theta_dot, params: ArmParameters | None = None) -> np
 
 def gravity_vector(theta, params: ArmParameters | None = None) -> np.ndarray:
     """Gravity torques G(theta) [N m], shaped like theta."""
-    p = _check_params(params)
+    p = check_params(params)
     theta = _check_theta(theta, "theta")
     s12 = np.sin(theta[0] + theta[1])
     return np.array(
@@ -277,7 +240,7 @@ def gravity_vector(theta, params: ArmParameters | None = None) -> np.ndarray:
 
 def friction_matrix(params: ArmParameters | None = None) -> np.ndarray:
     """Viscous friction matrix F = diag(f1, f2) [N m s/rad]."""
-    p = _check_params(params)
+    p = check_params(params)
     return np.diag([p.f1, p.f2])
 
 
@@ -314,7 +277,7 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
     ValueError
         On wrong shapes or non-finite values.
     """
-    p = _check_params(params)
+    p = check_params(params)
     x, u = _check_state_and_input(x, u)
     return _state_derivative_array(x, u, p)
 
@@ -357,7 +320,7 @@ def discrete_dynamics(
         On wrong shapes, non-finite values, dt <= 0, an unknown method, or a step
         that overflows to a non-finite state (a huge input or velocity).
     """
-    p = _check_params(params)
+    p = check_params(params)
     x, u = _check_state_and_input(x, u)
     dt = check_dt(dt)
     method = check_method(method)
@@ -460,7 +423,7 @@ def discrete_jacobians(
     ValueError
         On wrong shapes, non-finite values, dt <= 0 or an unknown method.
     """
-    p = _check_params(params)
+    p = check_params(params)
     x, u = _check_state_and_input(x, u)
     dt = check_dt(dt)
     method = check_method(method)
@@ -525,11 +488,11 @@ def rollout(
     FloatingPointError
         If the simulated state overflows (the message gives the step).
     """
-    p = _check_params(params)
-    x0 = _check_signal(x0, "x0", NUM_STATES)
+    p = check_params(params)
+    x0 = check_signal(x0, "x0", NUM_STATES, single=True)
     if x0.ndim != 1:
         raise ValueError(f"x0 must have shape (4,); got {x0.shape}")
-    u = _check_signal(u, "u", NUM_INPUTS)
+    u = check_signal(u, "u", NUM_INPUTS, single=True)
     if u.ndim != 2:
         raise ValueError(f"u must have shape (1, TT); got {u.shape}")
     dt = check_dt(dt)

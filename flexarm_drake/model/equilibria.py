@@ -20,9 +20,9 @@ import math
 
 import numpy as np
 
+from flexarm_drake.checks import check_dt, check_positive_int, check_real
 from flexarm_drake.model.dynamics import (
     DEFAULT_DT,
-    check_dt,
     check_method,
     discrete_jacobians,
     gravity_vector,
@@ -30,14 +30,6 @@ from flexarm_drake.model.dynamics import (
 from flexarm_drake.model.params import ArmParameters
 
 BRANCHES = ("down", "up")
-
-
-def _check_real(value, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} must be a real number ({unit}); got {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite; got {value!r}")
-    return float(value)
 
 
 def _largest_gravity_torque(p: ArmParameters) -> float:
@@ -63,7 +55,7 @@ def equilibrium(theta1: float, params: ArmParameters | None = None):
         The torque holding it, g (m1 r1 + m2 l1) sin(theta1) [N m].
     """
     p = params or ArmParameters()
-    theta1 = _check_real(theta1, "theta1", "rad")
+    theta1 = check_real(theta1, "theta1", "rad")
     x_eq = np.array([theta1, -theta1, 0.0, 0.0])
     u_eq = np.array([_largest_gravity_torque(p) * math.sin(theta1)])
     return x_eq, u_eq
@@ -153,16 +145,15 @@ def solve_equilibrium(
         raise ValueError("give exactly one of theta1 and torque")
     if branch not in BRANCHES:
         raise ValueError(f"branch must be one of {BRANCHES}; got {branch!r}")
-    if not (isinstance(max_iterations, int) and max_iterations >= 1):
-        raise ValueError(f"max_iterations must be a positive integer; got {max_iterations!r}")
+    check_positive_int(max_iterations, "max_iterations")
     offset = 0.0 if branch == "down" else math.pi
     g1 = _largest_gravity_torque(p)
 
     if theta1 is not None:
-        theta1 = _check_real(theta1, "theta1", "rad")
+        theta1 = check_real(theta1, "theta1", "rad")
         u = g1 * math.sin(theta1)
     else:
-        u = _check_real(torque, "torque", "N m")
+        u = check_real(torque, "torque", "N m")
         if abs(u) > g1:
             return EquilibriumResult(
                 x=np.full(4, np.nan),

@@ -26,7 +26,8 @@ import math
 
 import numpy as np
 
-from flexarm_drake.model.dynamics import DEFAULT_DT, check_dt
+from flexarm_drake.checks import check_dt
+from flexarm_drake.model.dynamics import DEFAULT_DT
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.model.params import ArmParameters
 
