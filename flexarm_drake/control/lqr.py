@@ -12,8 +12,9 @@ discrete algebraic Riccati equation (python-control's ``dare``) at the final ref
 point, so that the last gain is the infinite-horizon LQR gain of the final equilibrium
 and holding it after the end of the reference keeps the arm there.
 
-`check_state_weight` and `check_input_weight` are the argument checks shared with
-other controllers (the MPC uses the same weights).
+`check_state_weight` and `check_input_weight` are the argument checks of the weights at
+the model's sizes, shared with the other controllers (the MPC uses the same weights);
+`check_reference` checks a reference pair (x_ref, u_ref).
 """
 
 from __future__ import annotations
@@ -22,11 +23,11 @@ import control
 import numpy as np
 from numba import njit
 
+from flexarm_drake.checks import check_dt, check_weight
 from flexarm_drake.model.dynamics import (
     DEFAULT_DT,
     NUM_INPUTS,
     NUM_STATES,
-    check_dt,
     check_method,
     discrete_jacobians,
 )
@@ -47,25 +48,10 @@ def default_input_weight() -> np.ndarray:
     return np.array([[DEFAULT_R]])
 
 
-def _as_square(value, name: str, size: int) -> np.ndarray:
-    try:
-        matrix = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real {size}x{size} matrix; got {value!r}") from None
-    if size == 1 and matrix.ndim < 2 and matrix.size == 1:
-        matrix = matrix.reshape(1, 1)
-    if matrix.shape != (size, size):
-        raise ValueError(f"{name} must be a {size}x{size} matrix; got shape {matrix.shape}")
-    if not np.all(np.isfinite(matrix)):
-        raise ValueError(f"{name} must be finite; it contains NaN or inf")
-    scale = max(1.0, float(np.max(np.abs(matrix))))
-    if not np.allclose(matrix, matrix.T, rtol=0.0, atol=1e-12 * scale):
-        raise ValueError(f"{name} must be symmetric; got {matrix.tolist()}")
-    return 0.5 * (matrix + matrix.T)
-
-
 def check_state_weight(value, name: str = "Q") -> np.ndarray:
     """Return ``value`` as a symmetric positive semidefinite (4, 4) array.
+
+    `flexarm_drake.checks.check_weight` at the model's state size.
 
     Raises
     ------
@@ -73,18 +59,13 @@ def check_state_weight(value, name: str = "Q") -> np.ndarray:
         Naming ``name``, if the shape is wrong, an entry is not finite, or the matrix is
         not symmetric positive semidefinite.
     """
-    matrix = _as_square(value, name, NUM_STATES)
-    smallest = float(np.min(np.linalg.eigvalsh(matrix)))
-    if smallest < -1e-12 * max(1.0, float(np.max(np.abs(matrix)))):
-        raise ValueError(
-            f"{name} must be a symmetric positive semidefinite 4x4 matrix; its smallest "
-            f"eigenvalue is {smallest:.3g}"
-        )
-    return matrix
+    return check_weight(value, name, NUM_STATES)
 
 
 def check_input_weight(value, name: str = "R") -> np.ndarray:
     """Return ``value`` (a scalar or a (1, 1) matrix) as a positive definite (1, 1) array.
+
+    `flexarm_drake.checks.check_weight` at the model's input size.
 
     Raises
     ------
@@ -92,14 +73,7 @@ def check_input_weight(value, name: str = "R") -> np.ndarray:
         Naming ``name``, if the shape is wrong, an entry is not finite, or the matrix is
         not symmetric positive definite.
     """
-    matrix = _as_square(value, name, NUM_INPUTS)
-    smallest = float(np.min(np.linalg.eigvalsh(matrix)))
-    if smallest <= 0.0:
-        raise ValueError(
-            f"{name} must be symmetric positive definite; its smallest eigenvalue is "
-            f"{smallest:.3g}"
-        )
-    return matrix
+    return check_weight(value, name, NUM_INPUTS, definite=True)
 
 
 def check_reference(x_ref, u_ref) -> tuple[np.ndarray, np.ndarray]:

@@ -24,15 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from flexarm_drake.checks import check_dt, check_finite
 from flexarm_drake.control.lqr import check_reference
-from flexarm_drake.model.dynamics import (
-    DEFAULT_DT,
-    check_dt,
-    check_method,
-    rollout,
-)
+from flexarm_drake.model.dynamics import DEFAULT_DT, check_method, rollout
 from flexarm_drake.model.equilibria import equilibrium
-from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.model.params import ArmParameters, check_params
 
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
@@ -130,12 +126,7 @@ class TrackingReference:
         x_ref, u_ref = check_reference(x_ref, u_ref)
         steps = x_ref.shape[1]
         method = check_method(method)
-        if params is None:
-            params = ArmParameters()
-        if not isinstance(params, ArmParameters):
-            raise ValueError(
-                f"params must be an ArmParameters or None; got {type(params).__name__}"
-            )
+        params = check_params(params)
         if t is None:
             dt = DEFAULT_DT if dt is None else check_dt(dt)
             t = np.arange(steps) * dt
@@ -147,8 +138,7 @@ class TrackingReference:
                 raise ValueError(
                     f"t must have shape ({steps},) to match x_ref {x_ref.shape}; got {t.shape}"
                 )
-            if not np.all(np.isfinite(t)):
-                raise ValueError("t must be finite; it contains NaN or inf")
+            check_finite(t, "t")
             dt = check_dt(float(t[1] - t[0]) if dt is None else dt)
             expected = np.arange(steps) * dt
             if np.max(np.abs(t - expected)) > _TIME_GRID_TOLERANCE * max(1.0, expected[-1]):
