@@ -40,16 +40,23 @@ import typing
 
 import numpy as np
 
+from flexarm_drake.checks import (
+    as_finite_array,
+    check_dt,
+    check_non_negative_int,
+    check_positive_int,
+    check_signal,
+    check_weight_stack,
+)
 from flexarm_drake.control import newton_kernels
 from flexarm_drake.model.dynamics import (
     DEFAULT_DT,
     NUM_INPUTS,
     NUM_STATES,
-    check_dt,
     check_method,
     discrete_jacobians,
 )
-from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.model.params import ArmParameters, check_params
 
 HESSIANS = ("regularized", "exact")
 
@@ -287,58 +294,35 @@ class NewtonResult:
 # ----------------------------------------------------------------------------------
 
 
-def _as_finite_array(value, name: str) -> np.ndarray:
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real array; got {value!r}") from None
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite; it contains NaN or inf")
-    return array
+def _finite_signal(value, name: str, rows: int, length=None, min_length: int = 0):
+    """`check_signal` of a finite copy of ``value`` (a non-finite entry is named first)."""
+    array = as_finite_array(value, name)
+    return check_signal(array, name, rows, length=length, min_length=min_length, finite=False)
 
 
-def _check_signal(value, name: str, rows: int, length: int | None) -> np.ndarray:
-    array = _as_finite_array(value, name)
-    expected = f"({rows}, {'TT' if length is None else length})"
-    if (
-        array.ndim != 2
-        or array.shape[0] != rows
-        or (length is not None and array.shape[1] != length)
-    ):
-        raise ValueError(f"{name} must have shape {expected}; got shape {array.shape}")
-    return array
+def _check_tracking_costs(x_des, u_des, Q, R, min_length: int):
+    """(x_des (4, TT), u_des (1, TT), Q (TT, 4, 4), R (TT, 1, 1)), checked."""
+    x_des = _finite_signal(x_des, "x_des", NUM_STATES, min_length=min_length)
+    n = x_des.shape[1]
+    u_des = _finite_signal(u_des, "u_des", NUM_INPUTS, n)
+    Q_stack = check_weight_stack(Q, "Q", NUM_STATES, n, definite=False)
+    R_stack = check_weight_stack(R, "R", NUM_INPUTS, n, definite=True)
+    return x_des, u_des, Q_stack, R_stack
 
 
-def _check_weight(value, name: str, size: int, length: int, definite: bool) -> np.ndarray:
-    """Return a weight as a (length, size, size) stack, checked symmetric PSD (or PD)."""
-    array = _as_finite_array(value, name)
-    kind = "positive definite" if definite else "positive semidefinite"
-    if array.shape == (size, size):
-        stack = np.broadcast_to(array, (length, size, size))
-        samples = array[None]
-    elif array.shape == (length, size, size):
-        stack = array
-        samples = array
-    else:
-        raise ValueError(
-            f"{name} must be a symmetric {kind} {size}x{size} matrix or a ({length}, "
-            f"{size}, {size}) stack; got shape {array.shape}"
-        )
-    scale = max(1.0, float(np.max(np.abs(samples))))
-    if not np.allclose(samples, np.swapaxes(samples, 1, 2), rtol=0.0, atol=1e-12 * scale):
-        raise ValueError(f"{name} must be symmetric")
-    lowest = float(np.min(np.linalg.eigvalsh(samples)))
-    if definite and lowest <= 0.0:
-        raise ValueError(f"{name} must be positive definite; smallest eigenvalue {lowest:.3g}")
-    if not definite and lowest < -1e-12 * scale:
-        raise ValueError(f"{name} must be positive semidefinite; smallest eigenvalue {lowest:.3g}")
-    return np.ascontiguousarray(stack)
+def _check_terminal_weight(QT) -> np.ndarray:
+    """QT as a (4, 4) array, symmetric positive semidefinite."""
+    return check_weight_stack(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
 
 
-def _check_positive_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer; got {value!r}")
-    return int(value)
+def _check_initial_state(x0, x_des: np.ndarray) -> np.ndarray:
+    """x0 as a finite (4,) array; None means x_des[:, 0]."""
+    if x0 is None:
+        return x_des[:, 0].copy()
+    x0 = as_finite_array(x0, "x0")
+    if x0.shape != (NUM_STATES,):
+        raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    return x0
 
 
 def final_point_terminal_weight(
@@ -444,21 +428,14 @@ def cost_and_gradient(
     ValueError
         On bad arguments, or when the rollout is not finite.
     """
-    params = params if params is not None else ArmParameters()
-    if not isinstance(params, ArmParameters):
-        raise ValueError(f"params must be an ArmParameters or None; got {type(params).__name__}")
+    params = check_params(params)
     dt = check_dt(dt)
     method = check_method(method)
-    x_des = _check_signal(x_des, "x_des", NUM_STATES, None)
+    x_des, u_des, Q_stack, R_stack = _check_tracking_costs(x_des, u_des, Q, R, min_length=0)
     n = x_des.shape[1]
-    u_des = _check_signal(u_des, "u_des", NUM_INPUTS, n)
-    u = np.ascontiguousarray(_check_signal(u, "u", NUM_INPUTS, n))
-    Q_stack = _check_weight(Q, "Q", NUM_STATES, n, definite=False)
-    R_stack = _check_weight(R, "R", NUM_INPUTS, n, definite=True)
-    QT = _check_weight(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
-    x0 = x_des[:, 0].copy() if x0 is None else _as_finite_array(x0, "x0")
-    if x0.shape != (NUM_STATES,):
-        raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    u = np.ascontiguousarray(_finite_signal(u, "u", NUM_INPUTS, n))
+    QT = _check_terminal_weight(QT)
+    x0 = _check_initial_state(x0, x_des)
     constants = newton_kernels.model_constants(params)
     code = newton_kernels.METHOD_CODES[method]
     weights = (x_des, u_des, Q_stack, np.ascontiguousarray(R_stack[:, 0, 0]), QT)
@@ -486,7 +463,7 @@ class BackwardPass(typing.NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class _Problem:
-    """The checked inputs of `solve_trajectory`."""
+    """The checked data of `solve_trajectory`: the cost, the model, the initial guess."""
 
     x_des: np.ndarray
     u_des: np.ndarray
@@ -498,6 +475,12 @@ class _Problem:
     params: ArmParameters
     dt: float
     method: str
+
+
+@dataclasses.dataclass(frozen=True)
+class _Settings:
+    """The checked settings of `solve_trajectory`'s iterations."""
+
     max_iterations: int
     tolerance: float
     line_search: ArmijoSettings | FixedStep
@@ -505,54 +488,43 @@ class _Problem:
     hessian: str
 
 
-def _check_problem(
-    x_des,
-    u_des,
-    Q,
-    R,
-    QT,
-    params,
-    dt,
-    method,
-    x0,
-    u_init,
-    max_iterations,
-    tolerance,
-    line_search,
-    line_search_curve_samples,
-    hessian,
-) -> _Problem:
-    """The arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
-    if params is None:
-        params = ArmParameters()
-    if not isinstance(params, ArmParameters):
-        raise ValueError(f"params must be an ArmParameters or None; got {type(params).__name__}")
+def _check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init) -> _Problem:
+    """The data arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
+    params = check_params(params)
     dt = check_dt(dt)
     method = check_method(method)
-    x_des = _check_signal(x_des, "x_des", NUM_STATES, None)
+    x_des, u_des, Q_stack, R_stack = _check_tracking_costs(x_des, u_des, Q, R, min_length=2)
     n = x_des.shape[1]
-    if n < 2:
-        raise ValueError(f"x_des must have at least 2 time steps; got shape {x_des.shape}")
-    u_des = _check_signal(u_des, "u_des", NUM_INPUTS, n)
-    Q_stack = _check_weight(Q, "Q", NUM_STATES, n, definite=False)
-    R_stack = _check_weight(R, "R", NUM_INPUTS, n, definite=True)
     if QT is None:
         QT = final_point_terminal_weight(
             x_des[:, -1], u_des[:, -1], Q_stack[-1], R_stack[-1], params, dt, method
         )
-    QT = _check_weight(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
-    if x0 is None:
-        x0 = x_des[:, 0].copy()
-    else:
-        x0 = _as_finite_array(x0, "x0")
-        if x0.shape != (NUM_STATES,):
-            raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    QT = _check_terminal_weight(QT)
+    x0 = _check_initial_state(x0, x_des)
     if u_init is None:
         u = np.full((1, n), u_des[0, 0])
     else:
-        u = _check_signal(u_init, "u_init", NUM_INPUTS, n).copy()
+        u = _finite_signal(u_init, "u_init", NUM_INPUTS, n)  # a copy
     u[:, -1] = u_des[:, -1]
-    max_iterations = _check_positive_int(max_iterations, "max_iterations")
+    return _Problem(
+        x_des=x_des,
+        u_des=u_des,
+        Q=Q_stack,
+        R=R_stack,
+        QT=QT,
+        x0=x0,
+        u_init=u,
+        params=params,
+        dt=dt,
+        method=method,
+    )
+
+
+def _check_settings(
+    max_iterations, tolerance, line_search, line_search_curve_samples, hessian
+) -> _Settings:
+    """The settings arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
+    max_iterations = check_positive_int(max_iterations, "max_iterations")
     if isinstance(tolerance, bool) or not (
         isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance > 0.0
     ):
@@ -566,28 +538,13 @@ def _check_problem(
         )
     if hessian not in HESSIANS:
         raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
-    if isinstance(line_search_curve_samples, bool) or not (
-        isinstance(line_search_curve_samples, int) and line_search_curve_samples >= 0
-    ):
-        raise ValueError(
-            "line_search_curve_samples must be a non-negative integer; got "
-            f"{line_search_curve_samples!r}"
-        )
-    return _Problem(
-        x_des=x_des,
-        u_des=u_des,
-        Q=Q_stack,
-        R=R_stack,
-        QT=QT,
-        x0=x0,
-        u_init=u,
-        params=params,
-        dt=dt,
-        method=method,
+    return _Settings(
         max_iterations=max_iterations,
         tolerance=tolerance,
         line_search=line_search,
-        line_search_curve_samples=line_search_curve_samples,
+        line_search_curve_samples=check_non_negative_int(
+            line_search_curve_samples, "line_search_curve_samples"
+        ),
         hessian=hessian,
     )
 
@@ -759,6 +716,107 @@ def _failed_search_status(record: LineSearchRecord, line_search, iteration: int)
     )
 
 
+@dataclasses.dataclass
+class _Iterations:
+    """What the iterations of `solve_trajectory` reach and record (see `NewtonResult`)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    cost: float
+    gradient: np.ndarray
+    K: np.ndarray  # (TT, 4)
+    costs: list
+    grad_norms: list = dataclasses.field(default_factory=list)
+    descent_norms: list = dataclasses.field(default_factory=list)
+    step_sizes: list = dataclasses.field(default_factory=list)
+    hessians: list = dataclasses.field(default_factory=list)
+    line_searches: list = dataclasses.field(default_factory=list)
+    iterates: list = dataclasses.field(default_factory=list)
+    iteration: int = 0
+    converged: bool = False
+    status: str = ""
+    plot_time_s: float = 0.0  # spent sampling J(gamma) for plots, not part of the solve
+
+
+def _stop_status(grad_norm: float, slope: float, iteration: int, settings: _Settings):
+    """(status, converged) if the method stops at this iterate; ("", False) to go on."""
+    if not (math.isfinite(grad_norm) and math.isfinite(slope)):
+        return f"non-finite values: gradient or descent direction at iteration {iteration}", False
+    if grad_norm < settings.tolerance:
+        status = (
+            f"converged in {iteration} iterations: ||grad J|| = {grad_norm:.3g} < "
+            f"{settings.tolerance:.3g}"
+        )
+        return status, True
+    if iteration >= settings.max_iterations:
+        status = (
+            f"iteration limit: {settings.max_iterations} iterations without ||grad J|| < "
+            f"{settings.tolerance:.3g} (last {grad_norm:.3g})"
+        )
+        return status, False
+    return "", False
+
+
+def _iterate(
+    kernels: _Kernels, problem: _Problem, settings: _Settings, keep_iterates: bool, callback
+) -> _Iterations:
+    """Newton steps from the initial guess until the method stops (`_Iterations.status`)."""
+    n = problem.x_des.shape[1]
+    cost, x = kernels.rollout(problem.x0, problem.u_init)
+    run = _Iterations(
+        x=x,
+        u=problem.u_init,
+        cost=cost,
+        gradient=np.zeros(n),
+        K=np.zeros((n, NUM_STATES)),
+        costs=[cost],
+    )
+    if not math.isfinite(cost):
+        run.status = "non-finite values: the initial guess diverges in the rollout"
+        run.grad_norms.append(math.nan)
+    pending = None  # the regularized backward pass of an accepted trial, reused
+    while not run.status:
+        direction, used = _descent_direction(kernels, run.x, run.u, settings.hessian, pending)
+        run.gradient, run.K = direction.gradient, direction.K
+        grad_norm = float(np.linalg.norm(direction.gradient))
+        run.grad_norms.append(grad_norm)
+        run.descent_norms.append(float(np.linalg.norm(direction.delta_u)))
+        if callback is not None:
+            callback(run.iteration, run.cost, grad_norm)
+        if keep_iterates:
+            run.iterates.append(
+                Iterate(run.iteration, run.x.copy(), run.u.copy(), run.cost, grad_norm)
+            )
+        run.status, run.converged = _stop_status(
+            grad_norm, direction.slope, run.iteration, settings
+        )
+        if run.status:
+            break
+        run.hessians.append(used)
+        outcome = _line_search(
+            kernels,
+            run.x,
+            run.u,
+            direction,
+            run.cost,
+            grad_norm,
+            run.iteration,
+            settings.line_search,
+            settings.line_search_curve_samples,
+        )
+        run.plot_time_s += outcome.plot_time_s
+        run.line_searches.append(outcome.record)
+        if outcome.accepted is None:
+            run.status = _failed_search_status(outcome.record, settings.line_search, run.iteration)
+            break
+        pending = outcome.pending
+        run.cost, run.x, run.u = outcome.accepted
+        run.costs.append(run.cost)
+        run.step_sizes.append(float(outcome.record.step_sizes[-1]))
+        run.iteration += 1
+    return run
+
+
 def solve_trajectory(
     x_des,
     u_des,
@@ -845,116 +903,37 @@ def solve_trajectory(
         positive definite, data are not finite, or a setting is out of range.
     """
     start_time = time.perf_counter()
-    problem = _check_problem(
-        x_des,
-        u_des,
-        Q,
-        R,
-        QT,
-        params,
-        dt,
-        method,
-        x0,
-        u_init,
-        max_iterations,
-        tolerance,
-        line_search,
-        line_search_curve_samples,
-        hessian,
+    problem = _check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init)
+    settings = _check_settings(
+        max_iterations, tolerance, line_search, line_search_curve_samples, hessian
     )
     kernels = _Kernels(problem)
-    n = problem.x_des.shape[1]
-    u = problem.u_init
-    cost, x = kernels.rollout(problem.x0, u)
-    costs = [cost]
-    grad_norms = []
-    descent_norms = []
-    step_sizes = []
-    hessians_used = []
-    line_searches = []
-    iterates = []
-    converged = False
-    status = ""
-    gradient = np.zeros(n)
-    K = np.zeros((n, NUM_STATES))
-    iteration = 0
-    pending = None  # the regularized backward pass of an accepted trial, reused
-    plot_time = 0.0  # spent sampling J(gamma) for plots, not part of the solve
-    if not math.isfinite(cost):
-        status = "non-finite values: the initial guess diverges in the rollout"
-        grad_norms.append(math.nan)
-    while not status:
-        direction, used = _descent_direction(kernels, x, u, problem.hessian, pending)
-        gradient, K = direction.gradient, direction.K
-        pending = None
-        grad_norm = float(np.linalg.norm(gradient))
-        grad_norms.append(grad_norm)
-        descent_norms.append(float(np.linalg.norm(direction.delta_u)))
-        if callback is not None:
-            callback(iteration, cost, grad_norm)
-        if keep_iterates:
-            iterates.append(Iterate(iteration, x.copy(), u.copy(), cost, grad_norm))
-        if not (math.isfinite(grad_norm) and math.isfinite(direction.slope)):
-            status = f"non-finite values: gradient or descent direction at iteration {iteration}"
-            break
-        if grad_norm < problem.tolerance:
-            converged = True
-            status = (
-                f"converged in {iteration} iterations: ||grad J|| = {grad_norm:.3g} < "
-                f"{problem.tolerance:.3g}"
-            )
-            break
-        if iteration >= problem.max_iterations:
-            status = (
-                f"iteration limit: {problem.max_iterations} iterations without ||grad J|| < "
-                f"{problem.tolerance:.3g} (last {grad_norm:.3g})"
-            )
-            break
-        hessians_used.append(used)
-        outcome = _line_search(
-            kernels,
-            x,
-            u,
-            direction,
-            cost,
-            grad_norm,
-            iteration,
-            problem.line_search,
-            problem.line_search_curve_samples,
-        )
-        plot_time += outcome.plot_time_s
-        line_searches.append(outcome.record)
-        if outcome.accepted is None:
-            status = _failed_search_status(outcome.record, problem.line_search, iteration)
-            break
-        pending = outcome.pending
-        cost, x, u = outcome.accepted
-        costs.append(cost)
-        step_sizes.append(float(outcome.record.step_sizes[-1]))
-        iteration += 1
-
-    if problem.hessian == "exact" and math.isfinite(cost):
+    run = _iterate(kernels, problem, settings, keep_iterates, callback)
+    K = run.K
+    if settings.hessian == "exact" and math.isfinite(run.cost):
         # Report the regularized gains (the tracking LQR of Q, R, QT) in either mode.
-        K = kernels.linearize(x, u, False).K
-    while len(grad_norms) < len(costs):
-        grad_norms.append(math.nan)
-    while len(descent_norms) < len(costs):
-        descent_norms.append(math.nan)
+        K = kernels.linearize(run.x, run.u, False).K
     return NewtonResult(
-        x=x,
-        u=u,
+        x=run.x,
+        u=run.u,
         K=K[:, None, :].copy(),
-        gradient=gradient[None, :].copy(),
+        gradient=run.gradient[None, :].copy(),
         QT=problem.QT,
-        converged=converged,
-        status=status,
-        iterations=iteration,
-        costs=np.array(costs),
-        grad_norms=np.array(grad_norms),
-        descent_norms=np.array(descent_norms),
-        step_sizes=np.array(step_sizes),
-        hessians=tuple(hessians_used),
-        line_searches=tuple(line_searches),
-        iterates=tuple(iterates),
-        wall_time_s=time.perf_counter() - start_time - plot_time,
+        converged=run.converged,
+        status=run.status,
+        iterations=run.iteration,
+        costs=np.array(run.costs),
+        grad_norms=np.array(_padded(run.grad_norms, len(run.costs))),
+        descent_norms=np.array(_padded(run.descent_norms, len(run.costs))),
+        step_sizes=np.array(run.step_sizes),
+        hessians=tuple(run.hessians),
+        line_searches=tuple(run.line_searches),
+        iterates=tuple(run.iterates),
+        wall_time_s=time.perf_counter() - start_time - run.plot_time_s,
     )
+
+
+def _padded(values: list, length: int) -> list:
+    """``values`` followed by NaN up to ``length`` entries (none computed at a last iterate
+    that ended the run)."""
+    return values + [math.nan] * (length - len(values))
