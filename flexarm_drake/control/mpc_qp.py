@@ -13,7 +13,10 @@ holds the numerics that depend only on the reference: the move blocks
 (`geometric_move_blocks`), the condensed Hessians and linear maps of the QP in the
 block inputs for every start sample (`condense_tracking_qp`, compiled kernels), the
 minimizer of the QP without bounds, and the block bounds of the inputs and the
-block-end state maps a solve needs. See `flexarm_drake.systems.mpc` for the controller
+block-end state maps a solve needs; and what the exact (unblocked) MPC of
+`flexarm_drake.systems.mpc_exact` shares with it: the checks of the weights
+(`check_tracking_weights`) and the linearization with the terminal weight of every
+horizon (`horizon_linearization`). See `flexarm_drake.systems.mpc` for the controller
 (the Drake system that solves it with OSQP).
 """
 
@@ -372,6 +375,70 @@ class CondensedTrackingQp:
         return np.concatenate([[0], np.cumsum(self.block_lengths)[:-1]]).astype(np.int64)
 
 
+def check_tracking_weights(Q, R, terminal):
+    """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
+
+    None for Q or R means the seed's MPC weights (`default_mpc_state_weight`,
+    `default_mpc_input_weight`); ``terminal`` as for `check_terminal`.
+    """
+    Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
+    R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
+    terminal_name, terminal_matrix = check_terminal(terminal, Q)
+    return Q, R, terminal_name, terminal_matrix
+
+
+def horizon_linearization(
+    reference: TrackingReference,
+    horizon: int,
+    Q: np.ndarray,
+    R: np.ndarray,
+    terminal: str,
+    terminal_matrix: np.ndarray | None,
+):
+    """The linearization along ``reference`` and the terminal weight of every horizon.
+
+    Parameters
+    ----------
+    reference : TrackingReference
+    horizon : int
+        N, prediction steps.
+    Q, R, terminal, terminal_matrix
+        As `check_tracking_weights` returns them.
+
+    Returns
+    -------
+    A : numpy.ndarray, shape (TT + N, 4, 4)
+    B : numpy.ndarray, shape (TT + N, 4)
+        `discrete_jacobians` along the reference, the last sample repeated N times.
+    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
+        P_T of the horizon starting at k: the TVLQR cost-to-go P_{k+N} of Q and R
+        ("lqr", the final one, the DARE solution, held beyond the end) or the matrix.
+    gains : numpy.ndarray, shape (TT, 1, 4), or None
+        The TVLQR gains of Q and R when ``terminal`` is "lqr".
+    """
+    A, B = discrete_jacobians(
+        reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
+    )
+    gains = None
+    if terminal == "lqr":
+        gains, P = tvlqr_gains(
+            reference.x_ref,
+            reference.u_ref,
+            Q,
+            R,
+            params=reference.params,
+            dt=reference.dt,
+            method=reference.method,
+        )
+        terminal_weights = extend_last(P, horizon)[horizon:]
+    else:
+        terminal_weights = np.broadcast_to(
+            terminal_matrix, (reference.num_steps, NUM_STATES, NUM_STATES)
+        )
+    terminal_weights = np.ascontiguousarray(terminal_weights)
+    return extend_last(A, horizon), extend_last(B[:, :, 0], horizon), terminal_weights, gains
+
+
 def check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
     """(name, matrix) of a terminal-weight choice: "lqr" (matrix None), "Q" or a 4x4 matrix."""
     if isinstance(terminal, str):
@@ -420,34 +487,13 @@ def condense_tracking_qp(
     """
     reference = as_tracking_reference(reference)
     horizon = check_horizon(horizon)
-    Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
-    R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
-    terminal_name, terminal_matrix = check_terminal(terminal, Q)
+    Q, R, terminal_name, terminal_matrix = check_tracking_weights(Q, R, terminal)
     lengths = check_move_blocks(move_blocks, horizon)
     block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)
     steps = reference.num_steps
-
-    A, B = discrete_jacobians(
-        reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
+    A_ext, B_ext, terminal_weights, gains = horizon_linearization(
+        reference, horizon, Q, R, terminal_name, terminal_matrix
     )
-    gains = None
-    if terminal_name == "lqr":
-        gains, P = tvlqr_gains(
-            reference.x_ref,
-            reference.u_ref,
-            Q,
-            R,
-            params=reference.params,
-            dt=reference.dt,
-            method=reference.method,
-        )
-        # P_{k+N}, with the final cost-to-go (the DARE solution) held beyond the end.
-        terminal_weights = extend_last(P, horizon)[horizon:]
-    else:
-        terminal_weights = np.broadcast_to(terminal_matrix, (steps, NUM_STATES, NUM_STATES))
-    terminal_weights = np.ascontiguousarray(terminal_weights)
-    A_ext = extend_last(A, horizon)
-    B_ext = extend_last(B[:, :, 0], horizon)
     hessians, linear_maps = _condense_kernel(
         A_ext,
         B_ext,

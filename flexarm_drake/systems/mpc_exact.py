@@ -50,19 +50,18 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from flexarm_drake.control.lqr import check_input_weight, check_state_weight, tvlqr_gains
+from flexarm_drake.checks import check_bounds_pair, check_control_period
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     check_horizon,
-    check_terminal,
-    default_mpc_input_weight,
-    default_mpc_state_weight,
+    check_tracking_weights,
     extend_last,
+    horizon_linearization,
 )
 from flexarm_drake.control.tracking_problem import as_tracking_reference
-from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES, discrete_jacobians
+from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.systems.controllers import TorqueBoundsParameter
-from flexarm_drake.systems.mpc import RECORD_FIELDS, check_bounds_pair
+from flexarm_drake.systems.mpc import RECORD_FIELDS
 from flexarm_drake.systems.signals import sample_index
 
 # Codes of the "status" record field (Clarabel reports a status name; these follow the
@@ -213,14 +212,9 @@ class ExactTrackingQp:
     Parameters
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
-    horizon : int
-        N >= 1 prediction steps.
-    Q : array_like (4, 4), optional
-        Symmetric PSD stage weight; None means the seed's diag(16, 16, 6, 6).
-    R : float or array_like (1, 1), optional
-        Positive input weight; None means the seed's 1e-4.
-    terminal : {"lqr", "Q"} or array_like (4, 4)
-        As for `flexarm_drake.control.mpc_qp.condense_tracking_qp`.
+    horizon, Q, R, terminal
+        As for `flexarm_drake.control.mpc_qp.condense_tracking_qp` (N >= 1 steps, the
+        seed's MPC weights by default, the TVLQR terminal weight).
     x_bounds : (array_like (4,), array_like (4,)), optional
         State limits (x_min, x_max) on the predicted states dx_1 .. dx_N.
     solver_options : pydrake.solvers.SolverOptions, optional
@@ -254,11 +248,7 @@ class ExactTrackingQp:
     ):
         self._reference = as_tracking_reference(reference)
         self._horizon = check_horizon(horizon)
-        self._Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
-        self._R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
-        if R is not None and np.shape(self._R) != (NUM_INPUTS, NUM_INPUTS):
-            raise ValueError(f"R must be a positive number or 1x1 matrix; got {R!r}")
-        self._terminal, terminal_matrix = check_terminal(terminal, self._Q)
+        self._Q, self._R, self._terminal, terminal_matrix = check_tracking_weights(Q, R, terminal)
         self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
         if not isinstance(unconstrained_first, bool):
             raise ValueError(
@@ -276,27 +266,9 @@ class ExactTrackingQp:
 
     def _linearize(self, terminal_matrix) -> None:
         reference, N = self._reference, self._horizon
-        A, B = discrete_jacobians(
-            reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
+        self._A, self._B, self._terminal_weights, _ = horizon_linearization(
+            reference, N, self._Q, self._R, self._terminal, terminal_matrix
         )
-        if self._terminal == "lqr":
-            _, P = tvlqr_gains(
-                reference.x_ref,
-                reference.u_ref,
-                self._Q,
-                self._R,
-                params=reference.params,
-                dt=reference.dt,
-                method=reference.method,
-            )
-            # P_{k+N}, the final cost-to-go (the DARE solution) held beyond the end.
-            self._terminal_weights = extend_last(P, N)[N:]
-        else:
-            self._terminal_weights = np.ascontiguousarray(
-                np.broadcast_to(terminal_matrix, (reference.num_steps, 4, 4))
-            )
-        self._A = extend_last(A, N)
-        self._B = extend_last(B[:, :, 0], N)
         self._x_ref = extend_last(np.asarray(reference.x_ref.T), N + 1)
         self._u_ref = extend_last(np.asarray(reference.u_ref[0]), N)
         for array in (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref):
@@ -679,7 +651,7 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
         self._dt = reference.dt
         self._num_samples = reference.num_steps
         self._horizon = qp.horizon
-        self._samples_per_solve = self._check_control_period(control_period)
+        self._samples_per_solve = check_control_period(control_period, self._dt)
         self._x_ref = np.ascontiguousarray(reference.x_ref.T)
         self._u_ref = np.ascontiguousarray(reference.u_ref[0])
 
@@ -718,23 +690,6 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._dt, offset_sec=0.0, update=self._store_plan
         )
-
-    def _check_control_period(self, control_period) -> int:
-        """Samples per solve for ``control_period`` (None: 1)."""
-        if control_period is None:
-            return 1
-        try:
-            ratio = float(control_period) / self._dt
-        except (TypeError, ValueError):
-            ratio = math.nan
-        if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
-            ratio - round(ratio)
-        ) > 1e-9 * max(1.0, ratio):
-            raise ValueError(
-                f"control_period must be a positive whole multiple of dt = "
-                f"{self._dt:g} s; got {control_period!r}"
-            )
-        return int(round(ratio))
 
     # -- accessors ------------------------------------------------------------------
 
