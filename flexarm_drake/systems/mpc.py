@@ -75,6 +75,7 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
 
+from flexarm_drake.checks import check_bounds_pair, check_control_period
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     CondensedTrackingQp,
@@ -200,30 +201,6 @@ class MpcSolveRecords:
 # ----------------------------------------------------------------------------------
 
 
-def check_bounds_pair(bounds, name: str, size: int):
-    """Return (lower, upper) float arrays of shape (size,), or None for no bounds.
-
-    Raises
-    ------
-    ValueError
-        Unless ``bounds`` is None or a pair of arrays (or numbers) of the right size
-        with lower < upper elementwise (either may be infinite, neither NaN).
-    """
-    if bounds is None:
-        return None
-    try:
-        lower, upper = bounds
-        lower = np.broadcast_to(np.asarray(lower, dtype=float), (size,)).copy()
-        upper = np.broadcast_to(np.asarray(upper, dtype=float), (size,)).copy()
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{name} must be None or a pair (lower, upper) of {size} numbers each; got {bounds!r}"
-        ) from None
-    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or not np.all(lower < upper):
-        raise ValueError(f"{name} must satisfy lower < upper elementwise; got {bounds!r}")
-    return lower, upper
-
-
 # Layout of the "solve_record" output port (one entry per control sample).
 RECORD_FIELDS = (
     "solved",
@@ -260,37 +237,45 @@ def records_from_log(data) -> MpcSolveRecords:
 class MpcLaw(TorqueBoundsParameter, LeafSystem):
     """The MPC law without memory: one solve from the measurement and the last plan.
 
-    The Python part of `MpcController` (see there); use that. Ports: inputs
-    "measured_state" (4) and "plan" (1 + nb: the last plan, as `MpcController` holds
-    it); output "step" (1 + 8 + 1 + nb): [u, the solve record (`RECORD_FIELDS`), the
-    plan to hold next]. The input bounds are a numeric parameter.
+    The Python part of `MpcController` (see there), which checks the arguments and
+    builds the QP data; use that.
+
+    Parameters
+    ----------
+    condensed : CondensedTrackingQp
+        The QP data.
+    u_bounds : (float, float), optional
+        Default torque limits (u_min, u_max) [N m].
+    x_bounds : (array_like (4,), array_like (4,)), optional
+        State limits (x_min, x_max) at the block ends.
+    control_period : float, optional
+        Period of the solves [s], a whole multiple of dt; None means dt.
+    solver_options : pydrake.solvers.SolverOptions, optional
+        OSQP options; None means `default_solver_options()`.
+
+    Notes
+    -----
+    Ports: inputs "measured_state" (4) and "plan" (1 + nb: the last plan, as
+    `MpcController` holds it); output "step" (1 + 8 + 1 + nb): [u, the solve record
+    (`RECORD_FIELDS`), the plan to hold next]. The input bounds are a numeric parameter.
     """
 
     def __init__(
         self,
-        reference=None,
+        condensed: CondensedTrackingQp,
         *,
-        horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        move_blocks=None,
         u_bounds=None,
         x_bounds=None,
         control_period: float | None = None,
-        condensed: CondensedTrackingQp | None = None,
         solver_options: SolverOptions | None = None,
     ):
         LeafSystem.__init__(self)
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
         self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
-        self._data = self._condensed_data(
-            condensed, reference, horizon, Q, R, terminal, move_blocks
-        )
+        self._data = condensed
         reference = self._data.reference
         self._dt = reference.dt
         self._num_samples = reference.num_steps
-        self._samples_per_solve = self._check_control_period(control_period)
+        self._samples_per_solve = check_control_period(control_period, self._dt)
         self._x_ref = np.ascontiguousarray(reference.x_ref.T)
         self._u_ref = np.ascontiguousarray(reference.u_ref[0])
         self._block_lengths = np.asarray(self._data.block_lengths)
@@ -312,9 +297,7 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
         self._build_programs()
 
         self.set_name("mpc_controller")
-        self._declare_torque_bounds(
-            None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
-        )
+        self._declare_torque_bounds(u_bounds)
         num_blocks = self._data.num_blocks
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
@@ -341,39 +324,9 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
 
     # -- construction helpers ---------------------------------------------------------
 
-    @staticmethod
-    def _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks):
-        if condensed is None:
-            if reference is None:
-                raise ValueError("MpcController needs a reference or condensed data")
-            return condense_tracking_qp(
-                reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
-            )
-        if not isinstance(condensed, CondensedTrackingQp):
-            raise ValueError(
-                f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
-            )
-        return condensed
-
-    def _check_control_period(self, control_period) -> int:
-        """Samples per solve for ``control_period`` (None: 1)."""
-        if control_period is None:
-            return 1
-        ratio = float(control_period) / self._dt
-        if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
-            ratio - round(ratio)
-        ) > 1e-9 * max(1.0, ratio):
-            raise ValueError(
-                f"control_period must be a positive whole multiple of dt = "
-                f"{self._dt:g} s; got {control_period!r}"
-            )
-        return int(round(ratio))
-
     def _check_torque_bounds(self, bounds) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
-        u_min, u_max = bounds
-        if not (u_min < u_max):
-            raise ValueError(f"u_bounds must satisfy u_min < u_max; got {bounds!r}")
+        u_min, u_max = bounds  # u_min < u_max: TorqueBoundsParameter checked them
         empty = np.nonzero(
             np.any(u_min - self._block_u_ref_min > u_max - self._block_u_ref_max, axis=1)
         )[0]
@@ -555,6 +508,21 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
         program.state_constraint.UpdateCoefficients(G, lower, upper)
 
 
+def _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks):
+    """``condensed`` checked, or the QP data of the other arguments when it is None."""
+    if condensed is None:
+        if reference is None:
+            raise ValueError("MpcController needs a reference or condensed data")
+        return condense_tracking_qp(
+            reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
+        )
+    if not isinstance(condensed, CondensedTrackingQp):
+        raise ValueError(
+            f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
+        )
+    return condensed
+
+
 class MpcController(Diagram):
     """Linear time-varying MPC tracking law (see the module docstring), a Drake system.
 
@@ -621,17 +589,13 @@ class MpcController(Diagram):
         solver_options: SolverOptions | None = None,
     ):
         Diagram.__init__(self)
+        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
+        x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
         law = MpcLaw(
-            reference,
-            horizon=horizon,
-            Q=Q,
-            R=R,
-            terminal=terminal,
-            move_blocks=move_blocks,
-            u_bounds=u_bounds,
+            _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks),
+            u_bounds=None if bounds is None else (float(bounds[0][0]), float(bounds[1][0])),
             x_bounds=x_bounds,
             control_period=control_period,
-            condensed=condensed,
             solver_options=solver_options,
         )
         builder = DiagramBuilder()
