@@ -50,6 +50,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from flexarm_drake.checks import check_input_bounds, check_seed
 from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference, tracking_metrics
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.model.params import ArmParameters
@@ -57,12 +58,11 @@ from flexarm_drake.systems.noise import (
     DEFAULT_PERTURBATION_GAIN,
     DEFAULT_SEED,
     GaussianMeasurementNoise,
-    check_seed,
     initial_state_perturbation,
     measurement_noise_scale,
 )
 from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
-from flexarm_drake.systems.signals import centered_hold_trajectory, check_input_bounds
+from flexarm_drake.systems.signals import centered_hold_trajectory
 from flexarm_drake.systems.visualization import ArmVisualization, add_arm_visualization
 
 # Integrator of a continuous plant: error-controlled third-order Runge-Kutta. Its steps

@@ -29,9 +29,9 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import SymbolicVectorSystem, TrajectoryAffineSystem
 from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 
+from flexarm_drake.checks import check_dt, check_input_bounds
 from flexarm_drake.control.lqr import check_reference
-from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES, check_dt
-from flexarm_drake.systems.signals import check_input_bounds
+from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 
 
 class TorqueBoundsParameter:

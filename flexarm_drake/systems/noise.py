@@ -26,33 +26,17 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from flexarm_drake.checks import check_non_negative as check_noise_level
+from flexarm_drake.checks import check_seed, check_signal
+
 DEFAULT_SEED = 2828
 DEFAULT_PERTURBATION_GAIN = 2.0
 INITIAL_PERTURBATION_LEVELS = (0.0, 0.2, 0.4)
 DEFAULT_MEASUREMENT_NOISE_FRACTION = 0.002
 
 
-def check_noise_level(value, name: str) -> float:
-    """Return ``value`` as a float, or raise ValueError unless it is finite and >= 0."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} must be a non-negative number; got {value!r}")
-    if not (math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"{name} must be finite and >= 0; got {value!r}")
-    return float(value)
-
-
-def check_seed(seed) -> int:
-    """Return ``seed`` as an int, or raise ValueError unless it is a non-negative integer."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
-    return int(seed)
-
-
 def _check_signal(x_ref) -> np.ndarray:
-    x_ref = np.asarray(x_ref, dtype=float)
-    if x_ref.ndim != 2 or x_ref.shape[1] < 1:
-        raise ValueError(f"x_ref must have shape (n, TT); got shape {x_ref.shape}")
-    return x_ref
+    return check_signal(x_ref, "x_ref", finite=False)
 
 
 def initial_state_perturbation(

@@ -10,8 +10,6 @@ one is held, after the last sample the last one.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pydrake.math import BsplineBasis
 from pydrake.trajectories import BsplineTrajectory
@@ -55,25 +53,3 @@ def centered_hold_trajectory(samples, dt: float) -> BsplineTrajectory:
     breaks = (np.arange(steps + 1) - 0.5) * dt
     control_points = [samples[:, k : k + 1] for k in range(steps)]
     return BsplineTrajectory(BsplineBasis(1, breaks), control_points)
-
-
-def check_input_bounds(u_bounds) -> tuple[float, float] | None:
-    """Return ``u_bounds`` as (u_min, u_max) floats, or None for no bounds.
-
-    Raises
-    ------
-    ValueError
-        Unless ``u_bounds`` is None or a pair of numbers with u_min < u_max (either may
-        be infinite).
-    """
-    if u_bounds is None:
-        return None
-    try:
-        u_min, u_max = (float(value) for value in u_bounds)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"u_bounds must be None or a pair (u_min, u_max) in N m; got {u_bounds!r}"
-        ) from None
-    if math.isnan(u_min) or math.isnan(u_max) or not u_min < u_max:
-        raise ValueError(f"u_bounds must satisfy u_min < u_max; got {u_bounds!r}")
-    return u_min, u_max
