@@ -38,6 +38,7 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.primitives import SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from flexarm_drake.checks import check_time_step
 from flexarm_drake.model.dynamics import (
     DEFAULT_DT,
     ModelCoefficients,
@@ -48,27 +49,101 @@ from flexarm_drake.model.dynamics import (
     model_coefficients,
     state_derivative_generic,
 )
-from flexarm_drake.model.params import ArmParameters, ParameterValues
+from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
 
 # The names of the state's components (the symbolic plant's variables).
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
 
-def _check_time_step(time_step) -> float:
-    if isinstance(time_step, bool) or not isinstance(
-        time_step, (int, float, np.floating, np.integer)
-    ):
-        raise ValueError(f"time_step must be a number of seconds >= 0; got {time_step!r}")
-    if not (math.isfinite(time_step) and time_step >= 0.0):
-        raise ValueError(
-            f"time_step must be finite and >= 0 (0 means continuous time); got {time_step!r}"
+class _ArmPorts:
+    """What both plants offer under the same names: their two ports and `set_state`."""
+
+    def get_torque_input_port(self):
+        return self.get_input_port(0)
+
+    def get_state_output_port(self):
+        return self.get_output_port(0)
+
+    def set_state(self, context, x) -> None:
+        """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (4,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
+        if self.is_discrete:
+            context.SetDiscreteState(x)
+        else:
+            context.SetContinuousState(x)
+
+
+class _FlexibleArmMethods(_ArmPorts):
+    """The callbacks and accessors of `FlexibleArm_` [T], the same code for every T.
+
+    They read the attributes ``_construct`` sets: ``time_step``, ``method``,
+    ``_is_float`` and ``_parameter_index``.
+    """
+
+    @property
+    def is_discrete(self) -> bool:
+        """True when the plant's state is discrete (time_step > 0)."""
+        return self.time_step > 0.0
+
+    def _parameter_values(self, context) -> ParameterValues:
+        parameter = context.get_numeric_parameter(self._parameter_index)
+        if self._is_float:
+            return ParameterValues(*parameter.value().tolist())
+        return ParameterValues(*parameter.CopyToVector())
+
+    def _discrete_update(self, context, discrete_state):
+        x = context.get_discrete_state_vector().CopyToVector()
+        u = self.get_input_port(0).Eval(context)[0]
+        params = self._parameter_values(context)
+        if self._is_float:
+            x_next = discrete_dynamics_unchecked(
+                x.tolist(), float(u), params, self.time_step, self.method
+            )
+        else:
+            x_next = discrete_step_generic(
+                list(x), u, params, self.time_step, self.method, drake_math.sin, drake_math.cos
+            )
+        discrete_state.get_mutable_vector().SetFromVector(np.array(x_next))
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        x = context.get_continuous_state_vector().CopyToVector()
+        u = self.get_input_port(0).Eval(context)[0]
+        params = self._parameter_values(context)
+        if self._is_float:
+            xdot = state_derivative_generic(x.tolist(), float(u), params, math.sin, math.cos)
+        else:
+            xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
+        derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
+
+    def get_parameters(self, context) -> ArmParameters:
+        """The physical parameters ``context`` holds (float plants only).
+
+        Raises
+        ------
+        ValueError
+            If a value in the Context is out of its valid range (naming it).
+        """
+        values = context.get_numeric_parameter(self._parameter_index).value()
+        return ArmParameters.from_vector(values)
+
+    def set_parameters(self, context, params: ArmParameters) -> None:
+        """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
+        if not isinstance(params, ArmParameters):
+            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+        context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
+            np.array(params.as_vector())
         )
-    return float(time_step)
+
+    def validate_parameters(self, context) -> None:
+        """Raise ValueError naming the first parameter of ``context`` out of range."""
+        self.get_parameters(context)
 
 
 @TemplateSystem.define("FlexibleArm_")
 def FlexibleArm_(T):
-    class Impl(LeafSystem_[T]):
+    class Impl(_FlexibleArmMethods, LeafSystem_[T]):
         """The flexible arm plant; see the module docstring.
 
         Parameters
@@ -90,14 +165,9 @@ def FlexibleArm_(T):
 
         def _construct(self, params=None, time_step=DEFAULT_DT, method="euler", converter=None):
             LeafSystem_[T].__init__(self, converter)
-            if params is None:
-                params = ArmParameters()
-            if not isinstance(params, ArmParameters):
-                raise ValueError(
-                    f"params must be an ArmParameters or None; got {type(params).__name__}"
-                )
+            params = check_params(params)
             self.params = params
-            self.time_step = _check_time_step(time_step)
+            self.time_step = check_time_step(time_step)
             self.method = check_method(method)
             # Floats take the math-module fast path (the arithmetic of
             # discrete_dynamics); Drake scalars go through pydrake.math.
@@ -120,86 +190,6 @@ def FlexibleArm_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.params, other.time_step, other.method, converter=converter)
-
-        @property
-        def is_discrete(self) -> bool:
-            """True when the plant's state is discrete (time_step > 0)."""
-            return self.time_step > 0.0
-
-        def get_torque_input_port(self):
-            return self.get_input_port(0)
-
-        def get_state_output_port(self):
-            return self.get_output_port(0)
-
-        def _parameter_values(self, context) -> ParameterValues:
-            parameter = context.get_numeric_parameter(self._parameter_index)
-            if self._is_float:
-                return ParameterValues(*parameter.value().tolist())
-            return ParameterValues(*parameter.CopyToVector())
-
-        def _discrete_update(self, context, discrete_state):
-            x = context.get_discrete_state_vector().CopyToVector()
-            u = self.get_input_port(0).Eval(context)[0]
-            params = self._parameter_values(context)
-            if self._is_float:
-                x_next = discrete_dynamics_unchecked(
-                    x.tolist(), float(u), params, self.time_step, self.method
-                )
-            else:
-                x_next = discrete_step_generic(
-                    list(x),
-                    u,
-                    params,
-                    self.time_step,
-                    self.method,
-                    drake_math.sin,
-                    drake_math.cos,
-                )
-            discrete_state.get_mutable_vector().SetFromVector(np.array(x_next))
-
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            x = context.get_continuous_state_vector().CopyToVector()
-            u = self.get_input_port(0).Eval(context)[0]
-            params = self._parameter_values(context)
-            if self._is_float:
-                xdot = state_derivative_generic(x.tolist(), float(u), params, math.sin, math.cos)
-            else:
-                xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
-            derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
-
-        def get_parameters(self, context) -> ArmParameters:
-            """The physical parameters ``context`` holds (float plants only).
-
-            Raises
-            ------
-            ValueError
-                If a value in the Context is out of its valid range (naming it).
-            """
-            values = context.get_numeric_parameter(self._parameter_index).value()
-            return ArmParameters.from_vector(values)
-
-        def set_parameters(self, context, params: ArmParameters) -> None:
-            """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
-            if not isinstance(params, ArmParameters):
-                raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
-            context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
-                np.array(params.as_vector())
-            )
-
-        def validate_parameters(self, context) -> None:
-            """Raise ValueError naming the first parameter of ``context`` out of range."""
-            self.get_parameters(context)
-
-        def set_state(self, context, x) -> None:
-            """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
-            x = np.asarray(x, dtype=float).reshape(-1)
-            if x.shape != (4,) or not np.all(np.isfinite(x)):
-                raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
-            if self.is_discrete:
-                context.SetDiscreteState(x)
-            else:
-                context.SetContinuousState(x)
 
     return Impl
 
@@ -230,7 +220,7 @@ def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler
         state,
         torque,
         ModelCoefficients(*coefficients),
-        _check_time_step(time_step),
+        check_time_step(time_step),
         check_method(method),
         symbolic.sin,
         symbolic.cos,
@@ -238,7 +228,7 @@ def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler
     return state, torque, coefficients, list(next_state)
 
 
-class SymbolicFlexibleArm(SymbolicVectorSystem):
+class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
     """The discrete `FlexibleArm` as Drake's C++ `SymbolicVectorSystem`: no Python per step.
 
     The same equations (`symbolic_discrete_update`: the function `FlexibleArm` evaluates,
@@ -274,13 +264,8 @@ class SymbolicFlexibleArm(SymbolicVectorSystem):
     """
 
     def __init__(self, params=None, time_step=DEFAULT_DT, method="euler"):
-        if params is None:
-            params = ArmParameters()
-        if not isinstance(params, ArmParameters):
-            raise ValueError(
-                f"params must be an ArmParameters or None; got {type(params).__name__}"
-            )
-        time_step = _check_time_step(time_step)
+        params = check_params(params)
+        time_step = check_time_step(time_step)
         if time_step == 0.0:
             raise ValueError("time_step must be > 0 for SymbolicFlexibleArm (use FlexibleArm)")
         if check_method(method) != "euler":
@@ -306,12 +291,6 @@ class SymbolicFlexibleArm(SymbolicVectorSystem):
     def is_discrete(self) -> bool:
         """True: the symbolic plant is always discrete."""
         return True
-
-    def get_torque_input_port(self):
-        return self.get_input_port(0)
-
-    def get_state_output_port(self):
-        return self.get_output_port(0)
 
     def set_parameters(self, context, params: ArmParameters | None = None) -> None:
         """Make the plant of ``context`` the arm with ``params`` (None: ``self.params``)."""
@@ -347,10 +326,3 @@ class SymbolicFlexibleArm(SymbolicVectorSystem):
             )
         if c.f1 < 0.0 or c.f2 < 0.0:
             raise ValueError(f"the joint frictions must be >= 0; got f1={c.f1!r}, f2={c.f2!r}")
-
-    def set_state(self, context, x) -> None:
-        """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (4,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
-        context.SetDiscreteState(x)
