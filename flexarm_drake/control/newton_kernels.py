@@ -40,6 +40,8 @@ def model_constants(params: ArmParameters) -> np.ndarray:
     return np.array(model_coefficients(params), dtype=float)
 
 
+# The equations of `flexarm_drake.model.dynamics._accelerations`, repeated operation for
+# operation as compiled scalar code (see the module docstring).
 @njit(cache=True)
 def _accelerations(theta1, theta2, w1, w2, u, c):
     a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
@@ -97,6 +99,16 @@ def _stage_cost(e, du, Qt, Rt):
     return 0.5 * total + 0.5 * Rt * du * du
 
 
+@njit(cache=True, inline="always")  # inlined by numba, like the steps of backward_pass
+def _store_state(x_out, t, s0, s1, s2, s3):
+    """Write the state (s0 .. s3) into column t of x_out; False if it is not finite."""
+    x_out[0, t] = s0
+    x_out[1, t] = s1
+    x_out[2, t] = s2
+    x_out[3, t] = s3
+    return math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2) and math.isfinite(s3)
+
+
 @njit(cache=True)
 def rollout_cost(x0, u, c, dt, method, x_des, u_des, Q, R, QT, x_out):
     """Open-loop rollout from ``x0`` under ``u`` into ``x_out``; return the cost J.
@@ -108,13 +120,7 @@ def rollout_cost(x0, u, c, dt, method, x_des, u_des, Q, R, QT, x_out):
     e = np.empty(4)
     cost = 0.0
     for t in range(n):
-        x_out[0, t] = s0
-        x_out[1, t] = s1
-        x_out[2, t] = s2
-        x_out[3, t] = s3
-        if not (
-            math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2) and math.isfinite(s3)
-        ):
+        if not _store_state(x_out, t, s0, s1, s2, s3):
             return math.nan
         e[0] = s0 - x_des[0, t]
         e[1] = s1 - x_des[1, t]
@@ -154,13 +160,7 @@ def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT
     cost = 0.0
     change = 0.0
     for t in range(n):
-        x_out[0, t] = s0
-        x_out[1, t] = s1
-        x_out[2, t] = s2
-        x_out[3, t] = s3
-        if not (
-            math.isfinite(s0) and math.isfinite(s1) and math.isfinite(s2) and math.isfinite(s3)
-        ):
+        if not _store_state(x_out, t, s0, s1, s2, s3):
             return math.nan, math.nan
         for i in range(4):
             e[i] = x_out[i, t] - x_des[i, t]
@@ -207,6 +207,11 @@ def _bilinear(left, right, M):
 COMPLEX_STEP = 1e-30
 
 
+# The Jacobian below is a deliberate copy of the vectorized numpy one of
+# `flexarm_drake.model.dynamics` (`_continuous_derivative_and_jacobians`): numba needs
+# it as scalar code, and for complex arguments, so that the complex step differentiates
+# it once more; the numpy version serves every other caller vectorized over time.
+# tests/test_newton.py checks the two against each other.
 @njit(cache=True)
 def _continuous_jacobian(z, c, f, J):
     """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex.
@@ -392,30 +397,7 @@ def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, metho
     G = np.empty(4)
     W = np.zeros((5, 5))
     Qt = np.empty((4, 4))
-    for i in range(4):
-        e[i] = x[i, T] - x_des[i, T]
-    for i in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += QT[i, j] * e[j]
-            P[i, j] = QT[i, j]
-        lam[i] = acc
-        p[i] = acc
-    # One-step gain of the terminal cost at the last sample, kept for tracking use.
-    for i in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += QT[i, j] * B[T, j]
-        PB[i] = acc
-    H = R[T]
-    for i in range(4):
-        H += B[T, i] * PB[i]
-    for j in range(4):
-        acc = 0.0
-        for i in range(4):
-            acc += PB[i] * A[T, i, j]
-        K[T, j] = -acc / H
-
+    _terminal_step(A[T], B[T], x, x_des, R[T], QT, e, lam, P, p, PB, K)
     for t in range(T - 1, -1, -1):
         At = A[t]
         Bt = B[t]
@@ -428,69 +410,129 @@ def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, metho
             _costate_weighted_hessian(
                 x[0, t], x[1, t], x[2, t], x[3, t], u[0, t], lam, c, dt, method, W
             )
-        # Gradient and costate: grad_t = r + B^T lam_{t+1}, lam_t = q + A^T lam_{t+1}.
-        acc = r
-        for i in range(4):
-            acc += Bt[i] * lam[i]
-        gradient[t] = acc
-        for j in range(4):
-            qj = 0.0
-            for i in range(4):
-                qj += Q[t, j, i] * e[i]
-            acc = qj
-            for i in range(4):
-                acc += At[i, j] * lam[i]
-            lam_new[j] = acc
-        for i in range(4):
-            for j in range(4):
-                Qt[i, j] = Q[t, i, j] + W[i, j]
-        # Riccati step of the affine LQ problem.
-        for i in range(4):
-            for j in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += P[i, k] * At[k, j]
-                PA[i, j] = acc
-            acc = 0.0
-            for k in range(4):
-                acc += P[i, k] * Bt[k]
-            PB[i] = acc
-        H = R[t] + W[4, 4]
-        h = r
-        for i in range(4):
-            H += Bt[i] * PB[i]
-            h += Bt[i] * p[i]
-        if not H > 0.0:
+        gradient[t] = _gradient_and_costate(At, Bt, Q[t], e, r, lam, lam_new)
+        if not _riccati_step(
+            t, At, Bt, Q[t], R[t], W, e, r, P, p, Qt, PA, PB, G, P_new, p_new, K, sigma
+        ):
             return gradient, K, sigma, delta_u, 0.0, False
-        for j in range(4):
-            acc = W[4, j]
-            for i in range(4):
-                acc += Bt[i] * PA[i, j]
-            G[j] = acc
-        for j in range(4):
-            K[t, j] = -G[j] / H
-        sigma[t] = -h / H
-        for i in range(4):
-            qi = 0.0
-            for k in range(4):
-                qi += Q[t, i, k] * e[k]
-            acc = qi + G[i] * sigma[t]
-            for k in range(4):
-                acc += At[k, i] * p[k]
-            p_new[i] = acc
-            for j in range(i, 4):
-                acc = Qt[i, j] - G[i] * G[j] / H
-                for k in range(4):
-                    acc += At[k, i] * PA[k, j]
-                P_new[i, j] = acc
         for i in range(4):
             lam[i] = lam_new[i]
             p[i] = p_new[i]
             for j in range(i, 4):
                 P[i, j] = P_new[i, j]
                 P[j, i] = P_new[i, j]
+    slope = _forward_direction(A, B, K, sigma, gradient, delta_u)
+    return gradient, K, sigma, delta_u, slope, True
 
-    # Forward pass of the LQ solution: the descent direction and the slope.
+
+# The steps of `backward_pass` are inlined into it by numba (inline="always"): as
+# separate calls, 26,000 of each per pass, they would triple its time.
+@njit(cache=True, inline="always")
+def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
+    """The costate lambda_T = QT e_T, the cost-to-go P = QT and p = QT e_T at the last
+    sample T, and K[T], the one-step gain of the terminal cost (kept for tracking use)."""
+    T = x.shape[1] - 1
+    for i in range(4):
+        e[i] = x[i, T] - x_des[i, T]
+    for i in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += QT[i, j] * e[j]
+            P[i, j] = QT[i, j]
+        lam[i] = acc
+        p[i] = acc
+    for i in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += QT[i, j] * B_T[j]
+        PB[i] = acc
+    H = R_T
+    for i in range(4):
+        H += B_T[i] * PB[i]
+    for j in range(4):
+        acc = 0.0
+        for i in range(4):
+            acc += PB[i] * A_T[i, j]
+        K[T, j] = -acc / H
+
+
+@njit(cache=True, inline="always")
+def _gradient_and_costate(At, Bt, Q_t, e, r, lam, lam_new):
+    """dJ/du_t = r + B_t^T lambda_{t+1} (returned) and lambda_t = Q_t e + A_t^T
+    lambda_{t+1} (into lam_new), with lam holding lambda_{t+1}."""
+    acc = r
+    for i in range(4):
+        acc += Bt[i] * lam[i]
+    gradient = acc
+    for j in range(4):
+        qj = 0.0
+        for i in range(4):
+            qj += Q_t[j, i] * e[i]
+        acc = qj
+        for i in range(4):
+            acc += At[i, j] * lam[i]
+        lam_new[j] = acc
+    return gradient
+
+
+@njit(cache=True, inline="always")
+def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_new, K, sigma):
+    """One step back of the Riccati recursion of the affine LQ problem at sample t.
+
+    From the cost-to-go (P, p) of t + 1 and the stage weights (Q_t + W, R_t + W_uu,
+    cross terms W_ux) it writes the gain K[t], the feedforward sigma[t] and the
+    cost-to-go of t into (P_new, p_new) (the upper triangle of P_new). Returns False
+    when the stage's Hessian R + B^T P B is not positive (nothing is written then).
+    """
+    for i in range(4):
+        for j in range(4):
+            Qt[i, j] = Q_t[i, j] + W[i, j]
+    for i in range(4):
+        for j in range(4):
+            acc = 0.0
+            for k in range(4):
+                acc += P[i, k] * At[k, j]
+            PA[i, j] = acc
+        acc = 0.0
+        for k in range(4):
+            acc += P[i, k] * Bt[k]
+        PB[i] = acc
+    H = R_t + W[4, 4]
+    h = r
+    for i in range(4):
+        H += Bt[i] * PB[i]
+        h += Bt[i] * p[i]
+    if not H > 0.0:
+        return False
+    for j in range(4):
+        acc = W[4, j]
+        for i in range(4):
+            acc += Bt[i] * PA[i, j]
+        G[j] = acc
+    for j in range(4):
+        K[t, j] = -G[j] / H
+    sigma[t] = -h / H
+    for i in range(4):
+        qi = 0.0
+        for k in range(4):
+            qi += Q_t[i, k] * e[k]
+        acc = qi + G[i] * sigma[t]
+        for k in range(4):
+            acc += At[k, i] * p[k]
+        p_new[i] = acc
+        for j in range(i, 4):
+            acc = Qt[i, j] - G[i] * G[j] / H
+            for k in range(4):
+                acc += At[k, i] * PA[k, j]
+            P_new[i, j] = acc
+    return True
+
+
+@njit(cache=True, inline="always")
+def _forward_direction(A, B, K, sigma, gradient, delta_u):
+    """The LQ solution forward from delta_x_0 = 0: delta_u_t = K_t delta_x_t + sigma_t
+    into delta_u; returns the slope gradient . delta_u."""
+    T = K.shape[0] - 1
     dx = np.zeros(4)
     dx_new = np.empty(4)
     slope = 0.0
@@ -507,4 +549,4 @@ def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, metho
             dx_new[i] = acc
         for i in range(4):
             dx[i] = dx_new[i]
-    return gradient, K, sigma, delta_u, slope, True
+    return slope
