@@ -23,28 +23,9 @@ from pathlib import Path
 
 import numpy as np
 from flexarm_drake.diagrams import mpc_tracking
+from mpc_setting import HORIZON, LEVEL, U_BOUNDS, load_reference
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
-from flexarm_drake.control.tracking_problem import (
-    as_tracking_reference,
-    equilibrium_transition_reference,
-)
-from flexarm_drake.model.params import ArmParameters
-
-HORIZON = 400
-U_BOUNDS = (-30.0, 60.0)
-LEVEL = 0.4
-
-
-def load_reference(out_dir: Path):
-    try:
-        from flexarm_drake.study.trajectories import load_or_compute
-
-        stored = load_or_compute("task2", out_dir, params=ArmParameters())
-        return as_tracking_reference(stored), "Task 2 trajectory"
-    except Exception as error:  # noqa: BLE001 - the benchmark still runs on the fallback
-        print(f"Task 2 trajectory unavailable ({error}); using the equilibrium transition")
-        return equilibrium_transition_reference(), "equilibrium transition"
 
 
 def main() -> None:
