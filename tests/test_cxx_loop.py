@@ -24,7 +24,6 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_dynamics, model_coefficients
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.systems.controllers import AffineTvlqrController, TimeVaryingLqrController
@@ -33,13 +32,13 @@ from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
 
 
 @pytest.fixture(scope="module")
-def reference():
-    return equilibrium_transition_reference(duration=6.0, rest_before=1.0, rest_after=1.0)
+def reference(short_reference):
+    return short_reference  # conftest's 6 s swing
 
 
 @pytest.fixture(scope="module")
-def gains(reference):
-    return lqr_tracking.compute_gains(reference)
+def gains(short_gains):
+    return short_gains
 
 
 @pytest.fixture(scope="module")

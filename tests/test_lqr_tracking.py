@@ -27,16 +27,6 @@ def gains(reference):
 
 
 @pytest.fixture(scope="module")
-def short_reference():
-    return equilibrium_transition_reference(duration=6.0, rest_before=1.0, rest_after=1.0)
-
-
-@pytest.fixture(scope="module")
-def short_gains(short_reference):
-    return lqr_tracking.compute_gains(short_reference)
-
-
-@pytest.fixture(scope="module")
 def perturbed_noisy_log(reference, gains):
     return lqr_tracking.run(reference, x0_noise_level=0.4, measurement_noise=0.002, gains=gains)
 
