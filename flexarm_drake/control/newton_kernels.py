@@ -88,18 +88,25 @@ def discrete_step(x0, x1, x2, x3, u, c, dt, method):
     )
 
 
-@njit(cache=True)
-def _stage_cost(e, du, Qt, Rt):
+@njit(cache=True, inline="always")
+def _bilinear(left, right, M):
+    """1/2 left^T M right for (4,) vectors and a (4, 4) matrix."""
     total = 0.0
     for i in range(4):
         row = 0.0
         for j in range(4):
-            row += Qt[i, j] * e[j]
-        total += e[i] * row
-    return 0.5 * total + 0.5 * Rt * du * du
+            row += M[i, j] * right[j]
+        total += left[i] * row
+    return 0.5 * total
 
 
-@njit(cache=True, inline="always")  # inlined by numba, like the steps of backward_pass
+@njit(cache=True, inline="always")
+def _stage_cost(e, du, Qt, Rt):
+    """1/2 e^T Q_t e + 1/2 R_t du^2."""
+    return _bilinear(e, e, Qt) + 0.5 * Rt * du * du
+
+
+@njit(cache=True, inline="always")  # inlined by numba, as the steps of backward_pass
 def _store_state(x_out, t, s0, s1, s2, s3):
     """Write the state (s0 .. s3) into column t of x_out; False if it is not finite."""
     x_out[0, t] = s0
@@ -187,17 +194,6 @@ def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT
         )
         s0, s1, s2, s3 = discrete_step(s0, s1, s2, s3, v, c, dt, method)
     return cost, change
-
-
-@njit(cache=True)
-def _bilinear(left, right, M):
-    total = 0.0
-    for i in range(4):
-        row = 0.0
-        for j in range(4):
-            row += M[i, j] * right[j]
-        total += left[i] * row
-    return 0.5 * total
 
 
 # ----------------------------------------------------------------------------------
