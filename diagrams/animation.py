@@ -43,6 +43,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from flexarm_drake.checks import check_positive
 from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.io import save_figure_atomic, write_bytes_atomic, write_text_atomic
 from flexarm_drake.model.params import ArmParameters
@@ -189,8 +190,7 @@ def record_animation(
         On arrays of the wrong shape or non-increasing times.
     """
     t, x, x_ref = _check_log_arrays(t, x, x_ref)
-    if not (math.isfinite(fps) and fps > 0.0):
-        raise ValueError(f"fps must be a positive frame rate; got {fps!r}")
+    check_positive(fps, "fps", "a positive frame rate")
     html, frames, server = _record_html(t, x, x_ref, params, fps, show_tip_path, port)
     # Nothing outside refers to the Meshcat server now, but the diagram's systems and
     # ports hold reference cycles (pydrake's keep-alive links): collecting them shuts
@@ -298,8 +298,7 @@ def gif_frame_delay_cs(preview_fps: float) -> int:
 
 def _check_preview_rate(preview_fps: float, speedup: float) -> int:
     delay = gif_frame_delay_cs(preview_fps)
-    if not (math.isfinite(speedup) and speedup > 0.0):
-        raise ValueError(f"speedup must be a positive playback speed; got {speedup!r}")
+    check_positive(speedup, "speedup", "a positive playback speed")
     return delay
 
 

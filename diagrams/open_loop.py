@@ -12,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
+from flexarm_drake.checks import check_positive
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.systems.plant import FlexibleArm
 
@@ -82,8 +83,7 @@ def simulate_open_loop(
     OpenLoopLog
         The logged times and states (the first sample is x0 at t = 0).
     """
-    if not (np.isfinite(duration) and duration > 0.0):
-        raise ValueError(f"duration must be a positive number of seconds; got {duration!r}")
+    check_positive(duration, "duration", "a positive number of seconds")
     diagram, arm, logger = build_open_loop_diagram(
         torque, params=params, time_step=time_step, method=method, sample_period=sample_period
     )

@@ -9,7 +9,8 @@ What lives here, the checks that more than one place needs:
 
 - numbers: `check_real` (a finite real with a unit), `check_dt` (a sample period,
   > 0), `check_time_step` (a plant's period, >= 0 where 0 means continuous time),
-  `check_non_negative` (a level, fraction or gain), `check_positive_int`,
+  `check_positive` (a duration, a rate, a tolerance), `check_non_negative` (a level,
+  fraction or gain), `check_positive_int`,
   `check_non_negative_int`, `check_seed`;
 - arrays: `check_finite`, `as_finite_array`, `check_signal` (a signal over time,
   (rows, TT)), `check_weight` (one symmetric PSD or PD matrix) and
@@ -100,6 +101,28 @@ def check_time_step(time_step) -> float:
             f"time_step must be finite and >= 0 (0 means continuous time); got {time_step!r}"
         )
     return float(time_step)
+
+
+def check_positive(value, name: str, description: str = "a positive number") -> float:
+    """Return ``value`` as a float.
+
+    Parameters
+    ----------
+    value : int or float
+    name : str
+        The argument's name, for the message.
+    description : str
+        What it must be, for the message ("a positive frame rate", "positive").
+
+    Raises
+    ------
+    ValueError
+        "{name} must be {description}; got {value!r}" unless ``value`` is a finite
+        number > 0.
+    """
+    if not (is_real_number(value) and math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be {description}; got {value!r}")
+    return float(value)
 
 
 def check_non_negative(value, name: str) -> float:

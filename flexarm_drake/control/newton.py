@@ -44,6 +44,7 @@ from flexarm_drake.checks import (
     as_finite_array,
     check_dt,
     check_non_negative_int,
+    check_positive,
     check_positive_int,
     check_signal,
     check_weight_stack,
@@ -525,10 +526,7 @@ def _check_settings(
 ) -> _Settings:
     """The settings arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
     max_iterations = check_positive_int(max_iterations, "max_iterations")
-    if isinstance(tolerance, bool) or not (
-        isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance > 0.0
-    ):
-        raise ValueError(f"tolerance must be a positive number; got {tolerance!r}")
+    check_positive(tolerance, "tolerance")
     if line_search is None:
         line_search = ArmijoSettings()
     if not isinstance(line_search, (ArmijoSettings, FixedStep)):

@@ -33,6 +33,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from flexarm_drake.checks import check_positive
 from flexarm_drake.model.multibody import DEFAULT_RGBA, add_arm
 from flexarm_drake.model.params import ArmParameters
 
@@ -133,8 +134,7 @@ def add_arm_visualization(
     -------
     ArmVisualization
     """
-    if not (math.isfinite(publish_period) and publish_period > 0.0):
-        raise ValueError(f"publish_period must be positive; got {publish_period!r}")
+    check_positive(publish_period, "publish_period", "positive")
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     plant = MultibodyPlant(0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
