@@ -23,16 +23,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_mpc import load_reference  # this folder is on sys.path when run as a script
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
+from mpc_setting import HORIZON, LEVEL, U_BOUNDS, load_reference  # this folder is on sys.path
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 
-LEVEL = 0.4
 NOISE = 0.002
-U_BOUNDS = (-30.0, 60.0)
-HORIZON = 400
 
 
 def resident_mb() -> float:

@@ -1,4 +1,5 @@
-"""The setting the MPC benchmarks share (`bench_mpc.py`, `bench_exact_mpc.py`): Task 4's.
+"""The setting the MPC benchmarks share (`bench_mpc.py`, `bench_exact_mpc.py`,
+`bench_rerun.py`): Task 4's.
 
 A 400-step horizon, the bounds [-30, 60] N m, the bigger initial perturbation (0.4),
 and the Task 2 trajectory as reference (computed or reused under an output folder), or
