@@ -35,10 +35,6 @@ INITIAL_PERTURBATION_LEVELS = (0.0, 0.2, 0.4)
 DEFAULT_MEASUREMENT_NOISE_FRACTION = 0.002
 
 
-def _check_signal(x_ref) -> np.ndarray:
-    return check_signal(x_ref, "x_ref", finite=False)
-
-
 def initial_state_perturbation(
     x_ref, level: float, *, seed: int = DEFAULT_SEED, gain: float = DEFAULT_PERTURBATION_GAIN
 ) -> np.ndarray:
@@ -68,7 +64,7 @@ def initial_state_perturbation(
     level = check_noise_level(level, "x0_noise_level")
     gain = check_noise_level(gain, "gain")
     seed = check_seed(seed)
-    x_ref = _check_signal(x_ref)
+    x_ref = check_signal(x_ref, "x_ref", finite=False)
     z = np.random.default_rng(seed).standard_normal(x_ref.shape[0])
     return z * (level * gain) * np.std(x_ref, axis=1)
 
@@ -82,7 +78,7 @@ def measurement_noise_scale(x_ref, fraction: float) -> np.ndarray:
         On a negative or non-finite fraction.
     """
     fraction = check_noise_level(fraction, "measurement_noise")
-    return fraction * np.max(np.abs(_check_signal(x_ref)), axis=1)
+    return fraction * np.max(np.abs(check_signal(x_ref, "x_ref", finite=False)), axis=1)
 
 
 class GaussianMeasurementNoise(Diagram):
