@@ -18,7 +18,6 @@ other controllers (the MPC uses the same weights).
 
 from __future__ import annotations
 
-import control
 import numpy as np
 from numba import njit
 
@@ -311,6 +310,11 @@ def terminal_weight_from_dare(A, B, Q, R) -> np.ndarray:
         If python-control finds no stabilizing solution (the pair (A, B) is not
         stabilizable or (A, Q) has unobservable modes on the unit circle).
     """
+    # Imported here: python-control takes about 1 s to import, and the settings checks
+    # (every `flexarm run`) import this module for check_state_weight and
+    # check_input_weight only.
+    import control
+
     try:
         P, _, _ = control.dare(A, B, Q, R)
     except Exception as error:  # python-control raises several types here
