@@ -30,7 +30,12 @@ from flexarm_drake.systems.visualization import (
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
-    "--disable-gpu",
+    # WebGL on SwiftShader, asked for by name: with --disable-gpu instead (Chromium's
+    # deprecated automatic fallback to software WebGL), --screenshot of the Meshcat page
+    # hung on about one run in four on this 2-core machine under load; with these
+    # flags, none in 60.
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
@@ -105,14 +110,14 @@ def page(tmp_path_factory):
     return types.SimpleNamespace(path=summary.path, directory=directory, x=x, x_ref=x_ref)
 
 
-def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=6, timeout=45):
+def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=4, timeout=20):
     """Run headless Chromium on a fresh profile; return the CompletedProcess.
 
-    Headless Chromium occasionally hangs (seen here on about half of the screenshot
-    runs on a slow machine, whatever the timeout): a run that exceeds ``timeout`` is
-    killed with all its child processes and tried again; a good run takes under 30 s.
+    Should headless Chromium hang, a run that exceeds its time is killed with all its
+    child processes and tried again, with twice the time: ``timeout`` seconds, then
+    2, 4, 8 times that. A good run takes about 3 s here (5 s with both cores busy).
     """
-    for _ in range(attempts):
+    for attempt in range(attempts):
         profile = directory / f"profile-{len(list(directory.iterdir()))}"
         profile.mkdir()
         command = [
@@ -126,13 +131,16 @@ def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=6,
             command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
         )
         try:
-            stdout, stderr = process.communicate(timeout=timeout)
+            stdout, stderr = process.communicate(timeout=timeout * 2**attempt)
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, signal.SIGKILL)
             process.communicate()
             continue
         return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
-    pytest.fail(f"headless Chromium did not finish within {timeout} s in {attempts} attempts")
+    pytest.fail(
+        f"headless Chromium did not finish in {attempts} attempts "
+        f"({timeout} s, then twice as long each time)"
+    )
 
 
 def test_page_renders_a_non_blank_canvas(chromium, page):
