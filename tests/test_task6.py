@@ -288,7 +288,13 @@ def test_success_rate_interval_is_wilsons():
 
 def test_unreachable_scheduler_fails_with_one_line(tmp_path, capsys):
     out = tmp_path / "outputs"
-    code = main(["run", "task6", "--quick", "--scheduler", "tcp://127.0.0.1:9", "--out", str(out)])
+    # Nothing listens on port 9: wait 0.5 s for it, not the default 5 s.
+    config = tmp_path / "short_wait.toml"
+    config.write_text("[task6]\nscheduler_timeout_s = 0.5\n")
+    code = main(
+        ["run", "task6", "--quick", "--scheduler", "tcp://127.0.0.1:9"]
+        + ["--config", str(config), "--out", str(out)]
+    )
     assert code == 1
     errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("flexarm:")]
     assert len(errors) == 1 and "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in errors[0]
