@@ -214,13 +214,16 @@ def process_cluster(tmp_path):
             client.wait_for_workers(2, timeout=120)
         yield address
     finally:
-        for process in reversed(processes):
-            process.terminate()
-        for process in processes:
-            try:
-                process.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                process.kill()
+        # The workers first, then the scheduler: workers whose scheduler stops at the same
+        # time take about 8 s to exit on a busy machine (0.8 s this way).
+        for group in (processes[1:], processes[:1]):
+            for process in group:
+                process.terminate()
+            for process in group:
+                try:
+                    process.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    process.kill()
 
 
 def test_cluster_of_separate_processes_gives_the_serial_table(
