@@ -1,10 +1,50 @@
-"""Shared fixtures: one `flexarm run all --quick` for every test that needs a full tree."""
+"""Shared fixtures: one `flexarm run all --quick` for every test that needs a full tree.
+
+`make test` runs the tests on two pytest-xdist workers (pyproject's addopts, ``--dist
+loadgroup``). Each test is sent to a worker with its group, below: every test that reads
+the session's quick study in one group, so that the study runs once; every other test
+with the rest of its module, so that a module's fixtures are computed once. The groups
+that take longest go first, so that neither worker is left with a long one at the end.
+"""
 
 import hashlib
 
 import pytest
 
 from flexarm_drake.study.cli import main
+
+# Groups by decreasing cost (about 50, 20, 15, 15, 10 s, then 5-10 s); the others follow
+# in file order. Only the order of work changes, never what a test does.
+COSTLY_FIRST = (
+    "quick_study",
+    "tests/test_task6.py",
+    "tests/test_trajectories.py",
+    "tests/test_browser.py",
+    "tests/test_task1_task2.py",
+    "tests/test_readme.py",
+    "tests/test_task4.py",
+    "tests/test_newton.py",
+    "tests/test_task3.py",
+    "tests/test_mpc_tracking.py",
+    "tests/test_context_reuse.py",
+    "tests/test_animation.py",
+    "tests/test_task5.py",
+)
+
+
+def xdist_group_of(item) -> str:
+    if "quick_study" in item.fixturenames:
+        return "quick_study"
+    return item.nodeid.split("::", 1)[0]
+
+
+def pytest_collection_modifyitems(config, items):
+    if not hasattr(config, "workerinput"):  # not an xdist worker: nothing to share
+        return
+    rank = {group: index for index, group in enumerate(COSTLY_FIRST)}
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(xdist_group_of(item)))
+    items.sort(key=lambda item: rank.get(xdist_group_of(item), len(rank)))
 
 
 def snapshot(folder):
