@@ -3,12 +3,13 @@ instants across publication, the folder is entirely the previous run or entirely
 new one; files flexarm did not write survive; SIGINT / SIGTERM exit 130 / 143 with
 one line and leave nothing behind; damaged caches are recomputed."""
 
+import itertools
 import json
-import os
 import shutil
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,10 +22,41 @@ from flexarm_drake.study.cli import main
 SHORT_TASK0 = "[task0]\nduration_s = 0.2\n"
 
 
-def flexarm(*arguments, env=None, **options):
-    command = [sys.executable, "-m", "flexarm_drake.study.cli", *arguments]
-    environment = {**os.environ, **(env or {})}
-    return subprocess.run(command, env=environment, capture_output=True, text=True, **options)
+@pytest.fixture(scope="module")
+def flexarm(tmp_path_factory):
+    """Runs a ``flexarm`` command line in a new process; returns its CompletedProcess.
+
+    Each process is forked from a server (tests/cli_fork_server.py) that has imported the
+    CLI and run ``flexarm run task0`` once: it runs ``main`` as ``python -m
+    flexarm_drake.study.cli`` does and can be killed the same way, in a quarter of the
+    time a new interpreter takes (the fault injections below start twenty of them).
+    """
+    folder = tmp_path_factory.mktemp("forked")
+    config = folder / "short.toml"
+    config.write_text(SHORT_TASK0)
+    warm_up = ["run", "task0", "--quick", "--config", str(config), "--out", str(folder / "out")]
+    server = subprocess.Popen(
+        [sys.executable, str(Path(__file__).with_name("cli_fork_server.py")), *warm_up],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert json.loads(server.stdout.readline()) == {"ready": True}
+    runs = itertools.count()
+
+    def run(*arguments, env=None):
+        stderr = folder / f"stderr-{next(runs)}.txt"
+        request = {"argv": list(arguments), "env": env or {}, "stderr": str(stderr)}
+        server.stdin.write(json.dumps(request) + "\n")
+        server.stdin.flush()
+        reply = json.loads(server.stdout.readline())
+        return subprocess.CompletedProcess(
+            ["flexarm", *arguments], reply["returncode"], "", stderr.read_text()
+        )
+
+    yield run
+    server.stdin.close()
+    server.wait(timeout=60)
 
 
 def leftovers(out):
@@ -32,7 +64,7 @@ def leftovers(out):
 
 
 @pytest.fixture(scope="module")
-def trees(quick_study, tmp_path_factory):
+def trees(quick_study, flexarm, tmp_path_factory):
     """The previous tree (a whole quick run plus user files), the new tree a short
     ``run task0`` makes of it, the number of publication steps and the swap's index."""
     code, study = quick_study
@@ -88,7 +120,7 @@ def _fresh_copy(trees, tmp_path):
 
 
 @pytest.mark.parametrize("fault", ["kill", "oserror"])
-def test_interrupted_publication_leaves_the_old_or_the_new_tree(trees, tmp_path, fault):
+def test_interrupted_publication_leaves_the_old_or_the_new_tree(trees, flexarm, tmp_path, fault):
     seen = set()
     for step in _instants(trees):
         out = _fresh_copy(trees, tmp_path / str(step))
