@@ -143,13 +143,26 @@ def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=4,
     )
 
 
-def test_page_renders_a_non_blank_canvas(chromium, page):
+@pytest.fixture(scope="module")
+def page_run(chromium, page):
+    """One Chromium run at 900 x 700 on the page with ERROR_CAPTURE injected (it only
+    records errors, below the page's fold): its screenshot and its final DOM."""
+    html = page.path.read_text()
+    instrumented = page.directory / "instrumented.html"
+    instrumented.write_text(html.replace("<head>", "<head>\n" + ERROR_CAPTURE, 1))
+    screenshot = page.directory / "screenshot.png"
+    done = run_chromium(
+        chromium, page.directory, f"--screenshot={screenshot}", "--dump-dom", instrumented.as_uri()
+    )
+    return types.SimpleNamespace(done=done, screenshot=screenshot)
+
+
+def test_page_renders_a_non_blank_canvas(page_run):
     import matplotlib.image
 
-    screenshot = page.directory / "screenshot.png"
-    done = run_chromium(chromium, page.directory, f"--screenshot={screenshot}", page.path.as_uri())
+    done = page_run.done
     assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
-    pixels = matplotlib.image.imread(screenshot)[..., :3]
+    pixels = matplotlib.image.imread(page_run.screenshot)[..., :3]
     assert pixels.shape[:2] == (700, 900)
     colours = np.unique(pixels.reshape(-1, 3), axis=0)
     # A blank page is one colour; the arm, its ghost, the tip paths and the control
@@ -262,11 +275,8 @@ def test_report_does_not_scroll_sideways(chromium, wide_report, width):
     assert widths["boxes"] and max(widths["boxes"]) > widths["client"], "the table is wide"
 
 
-def test_page_has_no_console_errors(chromium, page):
-    html = page.path.read_text()
-    instrumented = page.directory / "instrumented.html"
-    instrumented.write_text(html.replace("<head>", "<head>\n" + ERROR_CAPTURE, 1))
-    done = run_chromium(chromium, page.directory, "--dump-dom", instrumented.as_uri())
+def test_page_has_no_console_errors(page_run):
+    done = page_run.done
     assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
     dom = done.stdout.decode(errors="replace")
     match = re.search(r'<pre id="flexarm-console-errors">(.*?)</pre>', dom, re.S)
