@@ -12,6 +12,7 @@ subprocess has it).
 """
 
 import contextlib
+import gc
 import io
 import json
 import os
@@ -26,6 +27,10 @@ def warm_up(argv) -> None:
 
 
 def serve() -> None:
+    # What the server holds stays out of the children's garbage collections (the
+    # standard library's advice for a process that forks without exec): their runs and
+    # exits do not traverse it.
+    gc.freeze()
     print(json.dumps({"ready": True}), flush=True)
     for line in sys.stdin:
         request = json.loads(line)
