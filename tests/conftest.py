@@ -7,6 +7,7 @@ with the rest of its module, so that a module's fixtures are computed once. The 
 that take longest go first, so that neither worker is left with a long one at the end.
 """
 
+import gc
 import hashlib
 
 import pytest
@@ -45,6 +46,13 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         item.add_marker(pytest.mark.xdist_group(xdist_group_of(item)))
     items.sort(key=lambda item: rank.get(xdist_group_of(item), len(rank)))
+
+
+def pytest_collection_finish(session):
+    # What collection imported and built (modules, test items) lives to the end: keep
+    # it out of every later garbage collection, which would traverse it again and
+    # again (about 1 s of each worker's run).
+    gc.freeze()
 
 
 def snapshot(folder):
