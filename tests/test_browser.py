@@ -30,7 +30,12 @@ from flexarm_drake.systems.visualization import (
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
-    "--disable-gpu",
+    # WebGL on SwiftShader, asked for by name: with --disable-gpu instead (Chromium's
+    # deprecated automatic fallback to software WebGL), --screenshot of the Meshcat page
+    # hung on about one run in four on this 2-core machine under load; with these
+    # flags, none in 60.
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
@@ -105,14 +110,14 @@ def page(tmp_path_factory):
     return types.SimpleNamespace(path=summary.path, directory=directory, x=x, x_ref=x_ref)
 
 
-def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=6, timeout=45):
+def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=4, timeout=20):
     """Run headless Chromium on a fresh profile; return the CompletedProcess.
 
-    Headless Chromium occasionally hangs (seen here on about half of the screenshot
-    runs on a slow machine, whatever the timeout): a run that exceeds ``timeout`` is
-    killed with all its child processes and tried again; a good run takes under 30 s.
+    Should headless Chromium hang, a run that exceeds its time is killed with all its
+    child processes and tried again, with twice the time: ``timeout`` seconds, then
+    2, 4, 8 times that. A good run takes about 3 s here (5 s with both cores busy).
     """
-    for _ in range(attempts):
+    for attempt in range(attempts):
         profile = directory / f"profile-{len(list(directory.iterdir()))}"
         profile.mkdir()
         command = [
@@ -126,22 +131,38 @@ def run_chromium(chromium, directory, *arguments, window=(900, 700), attempts=6,
             command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
         )
         try:
-            stdout, stderr = process.communicate(timeout=timeout)
+            stdout, stderr = process.communicate(timeout=timeout * 2**attempt)
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, signal.SIGKILL)
             process.communicate()
             continue
         return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
-    pytest.fail(f"headless Chromium did not finish within {timeout} s in {attempts} attempts")
+    pytest.fail(
+        f"headless Chromium did not finish in {attempts} attempts "
+        f"({timeout} s, then twice as long each time)"
+    )
 
 
-def test_page_renders_a_non_blank_canvas(chromium, page):
+@pytest.fixture(scope="module")
+def page_run(chromium, page):
+    """One Chromium run at 900 x 700 on the page with ERROR_CAPTURE injected (it only
+    records errors, below the page's fold): its screenshot and its final DOM."""
+    html = page.path.read_text()
+    instrumented = page.directory / "instrumented.html"
+    instrumented.write_text(html.replace("<head>", "<head>\n" + ERROR_CAPTURE, 1))
+    screenshot = page.directory / "screenshot.png"
+    done = run_chromium(
+        chromium, page.directory, f"--screenshot={screenshot}", "--dump-dom", instrumented.as_uri()
+    )
+    return types.SimpleNamespace(done=done, screenshot=screenshot)
+
+
+def test_page_renders_a_non_blank_canvas(page_run):
     import matplotlib.image
 
-    screenshot = page.directory / "screenshot.png"
-    done = run_chromium(chromium, page.directory, f"--screenshot={screenshot}", page.path.as_uri())
+    done = page_run.done
     assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
-    pixels = matplotlib.image.imread(screenshot)[..., :3]
+    pixels = matplotlib.image.imread(page_run.screenshot)[..., :3]
     assert pixels.shape[:2] == (700, 900)
     colours = np.unique(pixels.reshape(-1, 3), axis=0)
     # A blank page is one colour; the arm, its ghost, the tip paths and the control
@@ -254,11 +275,8 @@ def test_report_does_not_scroll_sideways(chromium, wide_report, width):
     assert widths["boxes"] and max(widths["boxes"]) > widths["client"], "the table is wide"
 
 
-def test_page_has_no_console_errors(chromium, page):
-    html = page.path.read_text()
-    instrumented = page.directory / "instrumented.html"
-    instrumented.write_text(html.replace("<head>", "<head>\n" + ERROR_CAPTURE, 1))
-    done = run_chromium(chromium, page.directory, "--dump-dom", instrumented.as_uri())
+def test_page_has_no_console_errors(page_run):
+    done = page_run.done
     assert done.returncode == 0, done.stderr.decode(errors="replace")[-2000:]
     dom = done.stdout.decode(errors="replace")
     match = re.search(r'<pre id="flexarm-console-errors">(.*?)</pre>', dom, re.S)
