@@ -207,6 +207,24 @@ def test_a_signal_exits_with_one_line_and_leaves_the_folder_untouched(
     assert leftovers(out) == []
 
 
+def test_a_signal_during_an_extension_import_is_an_interruption(tmp_path, monkeypatch, capsys):
+    """A signal that lands while pydrake initializes comes back as ImportError caused by
+    the KeyboardInterrupt (pybind11): the run was interrupted (130), it did not fail."""
+    from flexarm_drake.study import runner
+
+    def interrupted_import(*arguments, **options):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interruption:
+            raise ImportError("initialization failed") from interruption
+
+    monkeypatch.setattr(runner, "run_task", interrupted_import)
+    out = tmp_path / "outputs"
+    assert main(["run", "task0", "--quick", "--out", str(out)]) == 130
+    assert "flexarm: interrupted (SIGINT)" in capsys.readouterr().err
+    assert not out.exists() and leftovers(out) == []
+
+
 def test_a_damaged_cache_in_the_output_folder_is_recomputed(quick_study, tmp_path, capsys):
     _, study = quick_study
     out = tmp_path / "outputs"

@@ -157,6 +157,26 @@ def _run_one(name, staging, out_dir, params, quick, config, reporter) -> TaskRes
     except UnconvergedTrajectoryError as error:
         status = str(error)
     except Exception as error:  # A task's crash is a failed task, reported with its reason.
+        interruption = _interruption_behind(error)
+        if interruption is not None:
+            raise interruption from None
         last = traceback.extract_tb(error.__traceback__)[-1]
         status = f"{type(error).__name__}: {error} (at {Path(last.filename).name}:{last.lineno})"
     return TaskResult(name, False, status, wall_time_s=time.perf_counter() - started)
+
+
+def _interruption_behind(error: Exception) -> BaseException | None:
+    """The interruption (KeyboardInterrupt, the CLI's SIGTERM) that ``error`` stands for.
+
+    A signal that lands while an extension module initializes (pydrake's, on a task's
+    first import of it) comes back as ImportError("initialization failed") caused by
+    the KeyboardInterrupt: the run was interrupted, it did not fail.
+    """
+    seen = set()
+    cause = error
+    while cause is not None and id(cause) not in seen:
+        if not isinstance(cause, Exception):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return None
