@@ -82,11 +82,12 @@ def test_failed_task_leaves_previous_outputs_untouched(study, tmp_path, capsys):
     _, out = study
     before = snapshot(out)
     config = tmp_path / "one_iteration.toml"
-    config.write_text("[task2]\nmax_iterations = 1\n")
+    config.write_text("[task1]\nmax_iterations = 1\n")  # Task 0 succeeds, then Task 1 fails
     code = main(["run", "all", "--quick", "--config", str(config), "--out", str(out)])
     assert code == 1
     error = capsys.readouterr().err
-    assert "task2 failed" in error and "left unchanged" in error
+    assert "[task0] simulated" in error
+    assert "task1 failed" in error and "left unchanged" in error
     assert snapshot(out) == before
     assert not list(out.parent.glob(".outputs.staging-*"))
 
@@ -128,7 +129,7 @@ def test_tracking_tasks_track_the_configured_task2_problem(study, tmp_path, caps
     assert "recomputing task2 because its settings differ" in capsys.readouterr().err
     with np.load(copy / "trajectories" / "task2.npz", allow_pickle=False) as stored:
         assert json.loads(str(stored["settings_json"]))["tolerance"] == 1e-7
-    assert main(["run", "task4", "--quick", "--config", str(config), "--out", str(copy)]) == 0
+    assert main(["run", "task5", "--quick", "--config", str(config), "--out", str(copy)]) == 0
     assert "reusing trajectories/task2.npz" in capsys.readouterr().err
 
 

@@ -1,8 +1,10 @@
-"""Tasks 1 and 2 run in quick mode: they converge and write every file."""
+"""Tasks 1 and 2 in quick mode: they converge and write every file (read from the
+session's quick study), and a second run reuses the stored trajectory."""
 
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -19,27 +21,45 @@ FIGURES = (
 )
 
 
+@pytest.fixture(scope="module")
+def study(quick_study):
+    code, out = quick_study
+    assert code == 0
+    return out
+
+
 @pytest.mark.parametrize(("name", "limit"), [("task1", 10), ("task2", 6)])
-def test_task_quick_run_writes_all_files(tmp_path, name, limit):
-    result = run_task(name, tmp_path, params=ArmParameters(), quick=True)
-    assert result.ok, result.status
-    assert result.name == name and "||∇J||" in result.key_metric
-    task_dir = tmp_path / name
+def test_task_quick_run_writes_all_files(study, name, limit):
+    outcome = json.loads((study / "metrics.json").read_text())["tasks"][name]
+    assert outcome["ok"], outcome["status"]
+    assert "||∇J||" in outcome["key_metric"]
+    task_dir = study / name
     for figure in FIGURES:
         assert (task_dir / figure).stat().st_size > 10_000
     armijo = sorted(task_dir.glob("armijo_iteration_*.png"))
     assert len(armijo) == 3
-    assert (tmp_path / "trajectories" / f"{name}.npz").exists()
+    assert (study / "trajectories" / f"{name}.npz").exists()
     summary = json.loads((task_dir / "summary.json").read_text())
     assert summary["converged"] and summary["iterations"] <= limit
+    assert not summary["reused_stored_trajectory"]
     assert summary["grad_norms"][-1] < 1e-6
     assert len(summary["grad_norm_ratios"]) == summary["iterations"]
     assert summary["solve_wall_time_s"] > 0
-    assert set(map(str, result.files)) >= {str(task_dir / f) for f in FIGURES}
-    # A second run reuses the stored trajectory.
-    again = run_task(name, tmp_path, params=ArmParameters(), quick=True)
-    assert json.loads((task_dir / "summary.json").read_text())["reused_stored_trajectory"]
-    assert again.ok
+
+
+def test_second_run_reuses_the_stored_trajectory_and_lists_its_files(study, tmp_path):
+    (tmp_path / "trajectories").mkdir()
+    stored = tmp_path / "trajectories" / "task1.npz"
+    shutil.copyfile(study / "trajectories" / "task1.npz", stored)
+    result = run_task("task1", tmp_path, params=ArmParameters(), quick=True)
+    assert result.ok, result.status
+    assert result.name == "task1" and "||∇J||" in result.key_metric
+    summary = json.loads((tmp_path / "task1" / "summary.json").read_text())
+    assert summary["reused_stored_trajectory"]
+    assert stored.read_bytes() == (study / "trajectories" / "task1.npz").read_bytes()
+    written = set((tmp_path / "task1").iterdir())
+    assert set(result.files) >= written
+    assert {path.name for path in written} >= set(FIGURES)
 
 
 def test_task_rejects_unknown_settings(tmp_path):

@@ -26,31 +26,27 @@ QUICK_FILES = (
 
 
 @pytest.fixture(scope="module")
-def out_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("study")
+def out_dir(quick_study):
+    """The session's quick study (read only)."""
+    code, out = quick_study
+    assert code == 0
+    return out
 
 
-@pytest.fixture(scope="module")
-def quick_result(out_dir):
-    return task3.run(out_dir, params=ArmParameters(), quick=True)
-
-
-def test_quick_run_writes_every_kind_of_file(quick_result, out_dir):
-    result = quick_result
-    assert result.ok, result.status
-    assert result.name == "task3"
+def test_quick_run_writes_every_kind_of_file(out_dir):
+    outcome = json.loads((out_dir / "metrics.json").read_text())["tasks"]["task3"]
+    assert outcome["ok"], outcome["status"]
+    assert "undisturbed error" in outcome["key_metric"]
     task_dir = out_dir / "task3"
     for name in QUICK_FILES:
         assert (task_dir / name).is_file(), name
-        assert task_dir / name in result.files
     if shutil.which("dot") is not None:
         assert (task_dir / "lqr_diagram.svg").read_text().lstrip().startswith("<?xml")
-    for path in result.files:
-        if path.suffix == ".png":
-            assert path.read_bytes()[:4] == b"\x89PNG"
+    for path in task_dir.glob("*.png"):
+        assert path.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_quick_metrics_show_exact_tracking_and_recovery(quick_result, out_dir):
+def test_quick_metrics_show_exact_tracking_and_recovery(out_dir):
     task_dir = out_dir / "task3"
     metrics = json.loads((task_dir / "metrics.json").read_text())
     rows = {row["scenario"]: row for row in metrics["scenarios"]}
@@ -74,7 +70,7 @@ def test_quick_metrics_show_exact_tracking_and_recovery(quick_result, out_dir):
         assert np.max(np.abs(runs["x_no_disturbance"] - runs["x_ref"])) < 1e-9
 
 
-def test_diagram_graph_shows_the_wiring(quick_result, out_dir):
+def test_diagram_graph_shows_the_wiring(out_dir):
     dot = (out_dir / "task3" / "lqr_diagram.dot").read_text()
     assert dot.startswith("digraph")
     for name in ("tvlqr_controller", "measurement_noise", "name=arm", "log_signals"):
@@ -82,7 +78,11 @@ def test_diagram_graph_shows_the_wiring(quick_result, out_dir):
     assert "measured_state" in dot and "torque" in dot
 
 
-def test_saturated_scenario_respects_the_bounds(quick_result, out_dir):
+def test_saturated_scenario_respects_the_bounds(out_dir, tmp_path):
+    (tmp_path / "trajectories").mkdir()
+    shutil.copyfile(
+        out_dir / "trajectories" / "task2.npz", tmp_path / "trajectories" / "task2.npz"
+    )
     settings = {
         "x0_noise_levels": [0.4],
         "measurement_noise_fraction": 0.0,
@@ -90,14 +90,16 @@ def test_saturated_scenario_respects_the_bounds(quick_result, out_dir):
         "continuous_plant": False,
         "saturated_case": True,
     }
-    result = task3.run(out_dir, params=ArmParameters(), settings=settings)
+    result = task3.run(tmp_path, params=ArmParameters(), settings=settings)
     assert result.ok, result.status
-    metrics = json.loads((out_dir / "task3" / "metrics.json").read_text())
+    assert result.name == "task3"
+    assert set(result.files) >= set((tmp_path / "task3").iterdir())
+    metrics = json.loads((tmp_path / "task3" / "metrics.json").read_text())
     rows = {row["scenario"]: row for row in metrics["scenarios"]}
     assert set(rows) == {"x0_perturbation_0.4", "saturated_perturbation"}
     assert rows["x0_perturbation_0.4"]["input_max_abs_nm"] > 60.0
     assert rows["saturated_perturbation"]["input_max_abs_nm"] <= 60.0
-    assert (out_dir / "task3" / "tracking_saturated_perturbation.png").is_file()
+    assert (tmp_path / "task3" / "tracking_saturated_perturbation.png").is_file()
 
 
 @pytest.mark.parametrize(

@@ -31,21 +31,24 @@ QUICK_FILES = (
 
 
 @pytest.fixture(scope="module")
-def out_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("study")
+def out_dir(quick_study):
+    """The session's quick study (read only)."""
+    code, out = quick_study
+    assert code == 0
+    return out
 
 
 @pytest.fixture(scope="module")
 def quick_result(out_dir):
-    return task4.run(out_dir, params=ArmParameters(), quick=True)
+    """Task 4's outcome in the quick study's metrics.json (ok, status, key_metric)."""
+    return json.loads((out_dir / "metrics.json").read_text())["tasks"]["task4"]
 
 
 def test_quick_run_writes_every_kind_of_file(quick_result, out_dir):
-    assert quick_result.ok, quick_result.status
-    assert quick_result.name == "task4"
+    assert quick_result["ok"], quick_result["status"]
     for name in QUICK_FILES:
         assert (out_dir / "task4" / name).is_file(), name
-    assert "solve median" in quick_result.key_metric
+    assert "solve median" in quick_result["key_metric"]
 
 
 def test_quick_comparison_and_bounds(quick_result, out_dir):
@@ -114,7 +117,7 @@ def test_quick_exact_versus_blocked_comparison(quick_result, out_dir):
     assert "exact MPC" in (task_dir / "exact_vs_blocked.md").read_text()
     rows = json.loads((task_dir / "comparison.json").read_text())["rows"]
     assert all(row["tracking_cost"] >= 0.0 for row in rows)
-    assert "blocks vs exact" in quick_result.key_metric
+    assert "blocks vs exact" in quick_result["key_metric"]
 
 
 def test_bound_statistics_counts_intervals():

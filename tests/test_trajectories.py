@@ -18,6 +18,8 @@ from flexarm_drake.study import trajectories
 from flexarm_drake.study.settings import Task1Settings, Task2Settings, TrajectorySettings
 
 PARAMS = ArmParameters()
+# A 4 s Task 1 transition: a cheap problem for the tests of a damaged or missing cache.
+SHORT_TASK1 = {"knot_times_s": [0.0, 1.0, 3.0, 4.0]}
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +105,9 @@ def test_unreadable_file_is_recomputed(tmp_path):
     path.parent.mkdir()
     path.write_bytes(b"not an archive")
     messages = []
-    stored = trajectories.load_or_compute("task1", tmp_path, params=PARAMS, log=messages.append)
+    stored = trajectories.load_or_compute(
+        "task1", tmp_path, params=PARAMS, settings=SHORT_TASK1, log=messages.append
+    )
     assert not stored.reused and "could not be read" in messages[0]
     assert stored.converged and stored.iterations <= 10
     assert trajectories.load_trajectory(path).reused
@@ -198,7 +202,7 @@ def test_fixed_step_setting_solves_with_that_step(tmp_path):
 def task1_archive(tmp_path_factory):
     """The bytes of a good stored Task 1 trajectory."""
     directory = tmp_path_factory.mktemp("task1")
-    stored = trajectories.load_or_compute("task1", directory, params=PARAMS)
+    stored = trajectories.load_or_compute("task1", directory, params=PARAMS, settings=SHORT_TASK1)
     assert stored.converged
     return stored.path.read_bytes()
 
@@ -267,7 +271,9 @@ def test_a_damaged_cache_is_recomputed_saying_why(task1_archive, tmp_path, damag
     path.parent.mkdir()
     path.write_bytes(make(task1_archive))
     messages = []
-    stored = trajectories.load_or_compute("task1", tmp_path, params=PARAMS, log=messages.append)
+    stored = trajectories.load_or_compute(
+        "task1", tmp_path, params=PARAMS, settings=SHORT_TASK1, log=messages.append
+    )
     assert not stored.reused and stored.converged
     assert messages[0].startswith("recomputing task1 because") and reason in messages[0]
     assert trajectories.load_trajectory(path).reused  # healed: the next call reuses it
@@ -281,18 +287,22 @@ def test_links_and_devices_are_not_followed(task1_archive, tmp_path):
     path = out / "trajectories" / "task1.npz"
     path.symlink_to(outside)
     messages = []
-    stored = trajectories.load_or_compute("task1", out, params=PARAMS, log=messages.append)
+    stored = trajectories.load_or_compute(
+        "task1", out, params=PARAMS, settings=SHORT_TASK1, log=messages.append
+    )
     assert not stored.reused and "cannot be opened" in messages[0]
     assert outside.read_bytes() == task1_archive and not path.is_symlink()
     path.unlink()
     os.mkfifo(path)  # reading it would block forever
-    stored = trajectories.load_or_compute("task1", out, params=PARAMS, log=messages.append)
+    stored = trajectories.load_or_compute(
+        "task1", out, params=PARAMS, settings=SHORT_TASK1, log=messages.append
+    )
     assert not stored.reused and any("not a regular file" in line for line in messages)
     linked = tmp_path / "linked"
     linked.mkdir()
     (linked / "trajectories").symlink_to(out / "trajectories")
     with pytest.raises(ValueError, match="does not write through it"):
-        trajectories.load_or_compute("task1", linked, params=PARAMS)
+        trajectories.load_or_compute("task1", linked, params=PARAMS, settings=SHORT_TASK1)
 
 
 def test_an_unconverged_solve_does_not_replace_a_converged_trajectory(task1_archive, tmp_path):
@@ -300,7 +310,7 @@ def test_an_unconverged_solve_does_not_replace_a_converged_trajectory(task1_arch
     path.parent.mkdir()
     path.write_bytes(task1_archive)
     stored = trajectories.load_or_compute(
-        "task1", tmp_path, params=PARAMS, settings={"max_iterations": 1}
+        "task1", tmp_path, params=PARAMS, settings={**SHORT_TASK1, "max_iterations": 1}
     )
     assert not stored.converged and stored.path is None
     assert path.read_bytes() == task1_archive
