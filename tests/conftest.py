@@ -17,22 +17,21 @@ from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.study.cli import main
 
-# Groups by decreasing cost (about 50, 20, 15, 15, 10 s, then 5-10 s); the others follow
-# in file order. Only the order of work changes, never what a test does.
+# Groups by decreasing cost (about 50, 13, 10, 8 s, then 5-6 s); the others follow in
+# file order. Only the order of work changes, never what a test does.
 COSTLY_FIRST = (
     "quick_study",
     "tests/test_task6.py",
-    "tests/test_trajectories.py",
     "tests/test_browser.py",
-    "tests/test_task1_task2.py",
+    "tests/test_trajectories.py",
     "tests/test_readme.py",
-    "tests/test_task4.py",
-    "tests/test_newton.py",
-    "tests/test_task3.py",
     "tests/test_mpc_tracking.py",
+    "tests/test_newton.py",
     "tests/test_context_reuse.py",
-    "tests/test_animation.py",
+    "tests/test_lqr_tracking.py",
     "tests/test_task5.py",
+    "tests/test_cxx_loop.py",
+    "tests/test_animation.py",
 )
 
 
