@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+import code_tree  # this folder is on sys.path
+
 TVLQR_TARGET_S = 0.2
 MPC_TARGET_S = 2.6
 SOLVE_TARGET_MS = 0.07
@@ -53,7 +53,7 @@ except ImportError:  # a baseline from before it (a flat package beside diagrams
 repeats, scratch = int(sys.argv[1]), sys.argv[2]
 reference = as_tracking_reference(load_or_compute("task2", scratch, params=ArmParameters()))
 x0 = perturbed_initial_state(reference, 0.4)
-results = {"package": flexarm_drake.__file__}
+results = {"package": flexarm_drake.__file__, "diagrams": lqr_tracking.__file__}
 
 def timed(run):
     run()  # warm-up: numba caches, first allocations
@@ -69,6 +69,13 @@ tvlqr = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
 wall, log = timed(lambda: simulate_tracking(tvlqr, x0, measurement_noise=0.002))
 results["tvlqr_s"] = wall
 results["tvlqr_final_error"] = float(log.metrics.final_error_norm)
+# The same run without sensor noise, on the diagram the tree gives such a run.
+try:
+    quiet = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains, sensor_noise=False)
+except TypeError:  # a tree without the perfect sensor: its noise blocks run at sigma 0
+    quiet = tvlqr
+wall, log = timed(lambda: simulate_tracking(quiet, x0))
+results["tvlqr_quiet_s"] = wall
 
 condensed = condense_tracking_qp(reference, horizon=400)
 mpc = mpc_tracking.build_mpc_tracking_diagram(
@@ -90,7 +97,7 @@ print(json.dumps(results))
 
 def measure(tree: Path, repeats: int, scratch: Path) -> dict:
     """Run the measurement on ``tree`` in a child process; return its figures."""
-    environment = dict(os.environ, PYTHONPATH=str(tree))
+    environment = code_tree.environment(tree, scratch / "python")
     scratch.mkdir(parents=True, exist_ok=True)
     completed = subprocess.run(
         [sys.executable, "-c", CHILD, str(repeats), str(scratch)],
@@ -103,8 +110,9 @@ def measure(tree: Path, repeats: int, scratch: Path) -> dict:
     if completed.returncode != 0:
         raise RuntimeError(f"the measurement failed on {tree}:\n{completed.stderr[-2000:]}")
     results = json.loads(completed.stdout.strip().splitlines()[-1])
-    if not Path(results["package"]).is_relative_to(tree):
-        raise RuntimeError(f"the child imported {results['package']}, not the code of {tree}")
+    for module in ("package", "diagrams"):
+        if not Path(results[module]).is_relative_to(tree):
+            raise RuntimeError(f"the child imported {results[module]}, not the code of {tree}")
     return results
 
 
@@ -117,36 +125,12 @@ def main() -> None:
     if args.repeats < 1 or args.rounds < 1:
         parser.error("--repeats and --rounds must be >= 1")
 
-    with tempfile.TemporaryDirectory(prefix="flexarm-baseline-") as scratch:
-        baseline = Path(scratch) / "tree"
-        subprocess.run(
-            [
-                "git",
-                "-C",
-                str(REPOSITORY),
-                "worktree",
-                "add",
-                "--detach",
-                str(baseline),
-                args.baseline,
-            ],
-            check=True,
-            capture_output=True,
-        )
-        try:
-            runs = {"baseline": [], "this tree": []}
-            for _ in range(args.rounds):
-                runs["baseline"].append(
-                    measure(baseline, args.repeats, Path(scratch) / "baseline-out")
-                )
-                runs["this tree"].append(
-                    measure(REPOSITORY, args.repeats, Path(scratch) / "this-tree-out")
-                )
-        finally:
-            subprocess.run(
-                ["git", "-C", str(REPOSITORY), "worktree", "remove", "--force", str(baseline)],
-                check=False,
-                capture_output=True,
+    runs = {"baseline": [], "this tree": []}
+    with tempfile.TemporaryDirectory() as scratch, code_tree.worktree(args.baseline) as baseline:
+        for _ in range(args.rounds):
+            runs["baseline"].append(measure(baseline, args.repeats, Path(scratch) / "baseline"))
+            runs["this tree"].append(
+                measure(code_tree.REPOSITORY, args.repeats, Path(scratch) / "this-tree")
             )
 
     def best(name: str, key: str) -> float:
@@ -156,6 +140,7 @@ def main() -> None:
     print(f"{'':34s}{'baseline ' + args.baseline:>20s}{'this tree':>14s}{'target':>10s}")
     rows = (
         ("TVLQR run, 0.4 + noise [s]", "tvlqr_s", f"<= {TVLQR_TARGET_S}"),
+        ("TVLQR run, 0.4, no noise [s]", "tvlqr_quiet_s", f"<= {TVLQR_TARGET_S}"),
         ("MPC run, bounds, 0.4 [s]", "mpc_s", f"<= {MPC_TARGET_S}"),
         ("MPC median solve [ms]", "mpc_solve_ms", f"<= {SOLVE_TARGET_MS}"),
         ("MPC OSQP solves", "mpc_osqp_solves", ""),

@@ -2,10 +2,10 @@
 
 Target (issue 13): Task 5 in at most 8 s wall on the 2-core machine. Task 5 is run in a
 child process, once on this tree and once on a baseline commit (default ``aa62cbd``,
-Task 5 before issue 13, extracted with ``git archive`` into a temporary folder and put
-first on PYTHONPATH), alternating, ``--repeats`` times each; medians are printed side
-by side. The Task 2 trajectory is solved once into a shared cache folder first, so
-neither side pays for it.
+Task 5 before issue 13, extracted with ``git archive`` into a temporary folder, whose
+code the child imports: `code_tree.environment`), alternating, ``--repeats`` times
+each; medians are printed side by side. The Task 2 trajectory is solved once into a
+shared cache folder first, so neither side pays for it.
 
 Parts (seconds summed over both runs, LQR and MPC), timed in the child by wrapping
 the functions that do them, so that the same names serve both trees:
@@ -35,7 +35,6 @@ import argparse
 import contextlib
 import importlib
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -45,6 +44,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import code_tree  # this folder is on sys.path
 import numpy as np
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -136,8 +136,8 @@ def _child(out_dir: Path) -> None:
         from flexarm_drake.model.params import ArmParameters
         from flexarm_drake.study.tasks import task5
     except ImportError:  # a baseline from before the layered package
-        from flexarm_drake.model.params import ArmParameters
-        from flexarm_drake.study.tasks import task5
+        from flexarm_drake.params import ArmParameters
+        from flexarm_drake.tasks import task5
 
     _wrap(totals, "task", task5, "run")
     result = task5.run(out_dir, params=ArmParameters())
@@ -153,7 +153,7 @@ def _child(out_dir: Path) -> None:
 def _run_child(tree: Path, cache: Path, scratch: Path) -> dict:
     out_dir = Path(tempfile.mkdtemp(dir=scratch))
     shutil.copytree(cache / "trajectories", out_dir / "trajectories")
-    environment = {**os.environ, "PYTHONPATH": str(tree)}
+    environment = code_tree.environment(tree, scratch / "python")
     start = time.perf_counter()
     done = subprocess.run(
         [sys.executable, str(Path(__file__).resolve()), "--child", str(out_dir)],

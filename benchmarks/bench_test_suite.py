@@ -8,11 +8,8 @@ the session's quick study), the two alternating ``--rounds`` times, so both see 
 machine. Printed: each run's wall time and the pytest summary line, then the best of
 each tree.
 
-Every process of a run (pytest, its workers, the CLI processes and Dask workers the tests
-start) imports the tree's own code: PYTHONPATH puts the tree first, and a
-``sitecustomize`` in a scratch folder maps ``flexarm_drake.diagrams`` to the tree's
-``diagrams/`` folder, as the editable install maps it for this repository. Both trees
-use this repository's ``.venv`` (the same installed dependencies).
+Each run imports its tree's own code (`code_tree.environment`); both use this
+repository's ``.venv``.
 
 Run: .venv/bin/python benchmarks/bench_test_suite.py [--baseline REV] [--rounds 1]
 """
@@ -20,38 +17,15 @@ Run: .venv/bin/python benchmarks/bench_test_suite.py [--baseline REV] [--rounds 
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+import code_tree  # this folder is on sys.path
+
 TARGET_S = 75.0
-
-SITECUSTOMIZE = r'''
-"""Make flexarm_drake.diagrams the diagrams/ folder of the tree on PYTHONPATH."""
-import importlib.abc
-import importlib.util
-import os
-import sys
-
-_TREE = os.environ["FLEXARM_BENCH_TREE"]
-
-
-class _DiagramsFinder(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        if name != "flexarm_drake.diagrams":
-            return None
-        folder = os.path.join(_TREE, "diagrams")
-        return importlib.util.spec_from_file_location(
-            name, os.path.join(folder, "__init__.py"), submodule_search_locations=[folder]
-        )
-
-
-sys.meta_path.insert(0, _DiagramsFinder())
-'''
 
 # Printed by the child before the tests: where the two packages come from.
 WHERE = (
@@ -62,9 +36,7 @@ WHERE = (
 
 def run_suite(tree: Path, scratch: Path) -> tuple[float, str]:
     """Run the tree's test suite once; return (wall seconds, pytest's last line)."""
-    environment = dict(
-        os.environ, PYTHONPATH=f"{scratch}{os.pathsep}{tree}", FLEXARM_BENCH_TREE=str(tree)
-    )
+    environment = code_tree.environment(tree, scratch)
     where = subprocess.run(
         [sys.executable, "-c", WHERE], cwd=tree, env=environment, capture_output=True, text=True
     )
@@ -98,29 +70,13 @@ def main() -> None:
     if args.rounds < 1:
         parser.error("--rounds must be >= 1")
 
-    with tempfile.TemporaryDirectory(prefix="flexarm-bench-tests-") as scratch:
-        scratch = Path(scratch)
-        (scratch / "sitecustomize.py").write_text(SITECUSTOMIZE)
-        baseline = scratch / "tree"
-        subprocess.run(
-            ["git", "-C", str(REPOSITORY), "worktree", "add", "--detach", str(baseline)]
-            + [args.baseline],
-            check=True,
-            capture_output=True,
-        )
-        walls = {"baseline": [], "this tree": []}
-        try:
-            for round_number in range(1, args.rounds + 1):
-                for name, tree in (("baseline", baseline), ("this tree", REPOSITORY)):
-                    wall, summary = run_suite(tree, scratch)
-                    walls[name].append(wall)
-                    print(f"round {round_number}, {name:9s}: {wall:6.1f} s  {summary}")
-        finally:
-            subprocess.run(
-                ["git", "-C", str(REPOSITORY), "worktree", "remove", "--force", str(baseline)],
-                check=False,
-                capture_output=True,
-            )
+    walls = {"baseline": [], "this tree": []}
+    with tempfile.TemporaryDirectory() as scratch, code_tree.worktree(args.baseline) as baseline:
+        for round_number in range(1, args.rounds + 1):
+            for name, tree in (("baseline", baseline), ("this tree", code_tree.REPOSITORY)):
+                wall, summary = run_suite(tree, Path(scratch) / name)
+                walls[name].append(wall)
+                print(f"round {round_number}, {name:9s}: {wall:6.1f} s  {summary}", flush=True)
     print(
         f"best: baseline {args.baseline} {min(walls['baseline']):.1f} s, this tree "
         f"{min(walls['this tree']):.1f} s (target <= {TARGET_S:g} s)"

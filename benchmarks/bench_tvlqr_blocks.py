@@ -10,11 +10,14 @@ equilibrium transition of the Task 2 horizon, 0.4 initial perturbation):
 2. + the TVLQR controller fed the true state (`AffineTvlqrController`: a
    `TrajectoryAffineSystem` law and a `SymbolicVectorSystem` clip, a nested diagram);
 3. + the loop's logger (`Multiplexer` [x; x_meas; u] into a `VectorLogSink`);
-4. the package's tracking diagram, noise off (sigma 0: the noise blocks still run);
-5. the same with the seed's sensor noise 0.002 (the issue's figure).
+4. the package's tracking diagram with a perfect sensor (``sensor_noise=False``: what
+   `lqr_tracking.run` builds for a run without sensor noise);
+5. the package's tracking diagram with its sensor, noise off (sigma 0: the noise blocks
+   still run);
+6. the same with the seed's sensor noise 0.002.
 
 Printed: the median of ``--repeats`` runs of each stage and its increment over the
-previous one. Stage 4's increment is the measurement noise chain (`RandomSource`, its
+previous one. Stage 5's increment is the measurement noise chain (`RandomSource`, its
 hold, the scaling, a nested diagram).
 
 Run: .venv/bin/python benchmarks/bench_tvlqr_blocks.py [--repeats 5]
@@ -103,13 +106,15 @@ def main() -> None:
     x0 = perturbed_initial_state(reference, 0.4)
     gains = lqr_tracking.compute_gains(reference)
     tracking = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
+    perfect = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains, sensor_noise=False)
     stages = {
         "plant alone": _stage(reference, x0, gains, controlled=False, logger=False),
         "+ TVLQR controller (law and limits)": _stage(
             reference, x0, gains, controlled=True, logger=False
         ),
         "+ loop logger": _stage(reference, x0, gains, controlled=True, logger=True),
-        "tracking diagram, noise off": lambda: simulate_tracking(tracking, x0),
+        "tracking diagram, perfect sensor": lambda: simulate_tracking(perfect, x0),
+        "tracking diagram with sensor, noise off": lambda: simulate_tracking(tracking, x0),
         "tracking diagram, noise 0.002": lambda: simulate_tracking(
             tracking, x0, measurement_noise=0.002
         ),

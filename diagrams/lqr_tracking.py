@@ -7,7 +7,8 @@ the measurement noise, the controller (its torque clipped to the input bounds of
 Context), and the loggers. Build it once and run it with
 `flexarm_drake.diagrams.tracking.simulate_tracking` for every scenario; `run` is the one-run
 shortcut: it builds the diagram and simulates it under the seed's disturbances
-(initial-state perturbation, sensor noise), returning a `TrackingLog`.
+(initial-state perturbation, sensor noise), returning a `TrackingLog`; a run without
+sensor noise gets a diagram with a perfect sensor (no noise blocks).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from flexarm_drake.diagrams.tracking import (
     simulate_tracking,
 )
 
+from flexarm_drake.checks import check_non_negative
 from flexarm_drake.control.lqr import tvlqr_gains
 from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
 from flexarm_drake.systems.controllers import AffineTvlqrController, TimeVaryingLqrController
@@ -62,6 +64,7 @@ def build_lqr_tracking_diagram(
     QT=None,
     plant=None,
     u_bounds=None,
+    sensor_noise: bool = True,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
@@ -76,7 +79,7 @@ def build_lqr_tracking_diagram(
         Weights for `tvlqr_gains` (None: the seed's Q and R, the DARE terminal weight).
     u_bounds : (float, float), optional
         The controller's default torque limits [N m] (a run may set others).
-    plant, meshcat, visualization_period
+    plant, sensor_noise, meshcat, visualization_period
         As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
 
     Returns
@@ -100,6 +103,7 @@ def build_lqr_tracking_diagram(
         reference,
         controller,
         plant=plant,
+        sensor_noise=sensor_noise,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )
@@ -133,7 +137,8 @@ def run(
         Level of the seed's initial-state perturbation (0, 0.2, 0.4 in the report);
         x0 = x_ref[:, 0] + `initial_state_perturbation`.
     measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
+        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none (the
+        diagram then has a perfect sensor, ``sensor_noise=False``).
     seed : int
         Seed of both random streams (see `flexarm_drake.systems.noise`).
     plant : FlexibleArm, optional
@@ -166,6 +171,7 @@ def run(
     """
     reference = as_tracking_reference(reference)
     x0 = perturbed_initial_state(reference, x0_noise_level, seed=seed, gain=x0_noise_gain)
+    measurement_noise = check_non_negative(measurement_noise, "measurement_noise")
     tracking = build_lqr_tracking_diagram(
         reference,
         gains=gains,
@@ -174,6 +180,7 @@ def run(
         QT=QT,
         plant=plant,
         u_bounds=u_bounds,
+        sensor_noise=measurement_noise > 0.0,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )

@@ -10,7 +10,8 @@ them. The controller's "solve_record"
 output is logged with the other signals; `mpc_run_log` turns a run's log into a
 `TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
 Build the diagram once and run it with `simulate_mpc_tracking` for every scenario;
-`run` is the one-run shortcut under the seed's disturbances.
+`run` is the one-run shortcut under the seed's disturbances (without sensor noise, on
+a diagram with a perfect sensor).
 
 `build_exact_mpc_tracking_diagram` wires the exact, unblocked MPC
 (`flexarm_drake.systems.mpc_exact.ExactMpcController`, the sparse QP solved by Clarabel) into
@@ -36,6 +37,7 @@ from flexarm_drake.diagrams.tracking import (
 )
 from pydrake.systems.analysis import Simulator
 
+from flexarm_drake.checks import check_non_negative
 from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON, CondensedTrackingQp
 from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_STATES
@@ -69,6 +71,7 @@ def build_mpc_tracking_diagram(
     condensed: CondensedTrackingQp | None = None,
     solver_options=None,
     plant=None,
+    sensor_noise: bool = True,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
@@ -81,7 +84,7 @@ def build_mpc_tracking_diagram(
     condensed, solver_options
         As for `flexarm_drake.systems.mpc.MpcController` (``condensed`` reuses precomputed QP
         data across scenarios; it must belong to ``reference``).
-    plant, meshcat, visualization_period
+    plant, sensor_noise, meshcat, visualization_period
         As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
 
     Returns
@@ -108,6 +111,7 @@ def build_mpc_tracking_diagram(
         reference,
         controller,
         plant=plant,
+        sensor_noise=sensor_noise,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )
@@ -316,6 +320,7 @@ def run(
     """
     reference = as_tracking_reference(reference)
     x0 = perturbed_initial_state(reference, x0_noise_level, seed=seed, gain=x0_noise_gain)
+    measurement_noise = check_non_negative(measurement_noise, "measurement_noise")
     tracking = build_mpc_tracking_diagram(
         reference,
         horizon=horizon,
@@ -329,6 +334,7 @@ def run(
         condensed=condensed,
         solver_options=solver_options,
         plant=plant,
+        sensor_noise=measurement_noise > 0.0,
         meshcat=meshcat,
         visualization_period=visualization_period,
     )

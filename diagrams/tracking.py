@@ -10,7 +10,9 @@ and recorded in Meshcat).
 output port "torque" and input bounds in its Context (the TVLQR block, the MPC block)
 to the plant, the sensor noise, and `VectorLogSink`s of the true state, the measured
 state and the applied torque, and of every other output of the controller (the MPC's
-solve records), all sampled at the reference's t_k = k dt.
+solve records), all sampled at the reference's t_k = k dt. A diagram built with
+``sensor_noise=False`` has a perfect sensor instead (measured_state = state, no noise
+blocks, about a third less work per step): for runs that never add sensor noise.
 
 Per step, the default diagram runs no Python but the controller's: the plant is
 `SymbolicFlexibleArm` (the model's own equations in Drake's C++ expression
@@ -102,7 +104,8 @@ class TrackingDiagram:
     plant : SymbolicFlexibleArm or FlexibleArm
     controller : System
         The feedback block ("measured_state" -> "torque", bounds in its Context).
-    noise : GaussianMeasurementNoise
+    noise : GaussianMeasurementNoise or None
+        The sensor noise; None for a diagram with a perfect sensor (``sensor_noise=False``).
     loggers : Mapping
         VectorLogSinks: "signals" logs [x; x_meas; u] (a `Multiplexer` of the true
         state, the measured state and the applied torque), and one per other output
@@ -116,7 +119,7 @@ class TrackingDiagram:
     diagram: object
     plant: object
     controller: object
-    noise: object
+    noise: GaussianMeasurementNoise | None
     loggers: types.MappingProxyType
     reference: TrackingReference
     visualization: ArmVisualization | None = None
@@ -143,6 +146,7 @@ def build_tracking_diagram(
     controller,
     *,
     plant=None,
+    sensor_noise: bool = True,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
@@ -158,6 +162,10 @@ def build_tracking_diagram(
         The simulated plant (a fresh instance: a Drake system belongs to one diagram).
         None means `default_plant(reference)`. A discrete plant must step at the
         reference's dt; time_step 0 gives a continuous plant behind a zero-order hold.
+    sensor_noise : bool
+        True: the controller measures through a `GaussianMeasurementNoise`, whose level
+        and seed each run sets (0 for none). False: a perfect sensor, no noise blocks;
+        its runs must have measurement_noise 0.
     meshcat : pydrake.geometry.Meshcat, optional
         Show the arm (posed from the plant's "state" output) and a ghost of the
         reference in Meshcat while simulating; `simulate_tracking` records it.
@@ -171,8 +179,11 @@ def build_tracking_diagram(
     Raises
     ------
     ValueError
-        On a plant that is not a FlexibleArm or steps at another rate.
+        On a plant that is not a FlexibleArm or steps at another rate, or a
+        sensor_noise that is not a bool.
     """
+    if not isinstance(sensor_noise, bool):
+        raise ValueError(f"sensor_noise must be True or False; got {sensor_noise!r}")
     if plant is None:
         plant = default_plant(reference)
     if not isinstance(plant, (FlexibleArm, SymbolicFlexibleArm)):
@@ -189,12 +200,14 @@ def build_tracking_diagram(
     dt = reference.dt
     builder = DiagramBuilder()
     builder.AddNamedSystem("arm", plant)
-    noise = builder.AddSystem(GaussianMeasurementNoise(NUM_STATES, dt))
+    noise = None
+    measured = plant.get_state_output_port()
+    if sensor_noise:
+        noise = builder.AddSystem(GaussianMeasurementNoise(NUM_STATES, dt))
+        builder.Connect(measured, noise.GetInputPort("state"))
+        measured = noise.GetOutputPort("measured_state")
     builder.AddSystem(controller)
-    builder.Connect(plant.get_state_output_port(), noise.GetInputPort("state"))
-    builder.Connect(
-        noise.GetOutputPort("measured_state"), controller.GetInputPort("measured_state")
-    )
+    builder.Connect(measured, controller.GetInputPort("measured_state"))
     torque = controller.GetOutputPort("torque")
     applied = torque
     if not plant.is_discrete:
@@ -212,7 +225,7 @@ def build_tracking_diagram(
         "loop_signals", Multiplexer([NUM_STATES, NUM_STATES, NUM_INPUTS])
     )
     builder.Connect(plant.get_state_output_port(), signals.get_input_port(0))
-    builder.Connect(noise.GetOutputPort("measured_state"), signals.get_input_port(1))
+    builder.Connect(measured, signals.get_input_port(1))
     builder.Connect(torque, signals.get_input_port(2))
     logged_ports = {"signals": signals.get_output_port()}
     for index in range(controller.num_output_ports()):
@@ -293,7 +306,8 @@ def set_run_conditions(
     x0 : array_like, shape (4,)
         Initial state of the plant.
     measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none.
+        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none,
+        and always 0 on a diagram with a perfect sensor (``sensor_noise=False``).
     noise_seed : int
         Seed of the noise stream (Drake's `RandomSource`, see
         `flexarm_drake.systems.noise.GaussianMeasurementNoise`), in [0, 2**32).
@@ -307,7 +321,8 @@ def set_run_conditions(
     Raises
     ------
     ValueError
-        On any bad value, naming it, before anything is changed in ``context``.
+        On any bad value, naming it, before anything is changed in ``context``;
+        on a measurement_noise > 0 for a diagram with a perfect sensor.
     """
     reference = tracking.reference
     x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -317,6 +332,11 @@ def set_run_conditions(
     if noise_seed >= 2**32:
         raise ValueError(f"noise_seed must be < 2**32; got {noise_seed}")
     sigma = measurement_noise_scale(reference.x_ref, measurement_noise)
+    if tracking.noise is None and np.any(sigma > 0.0):
+        raise ValueError(
+            "measurement_noise must be 0 for a diagram with a perfect sensor (built with "
+            f"sensor_noise=False); got {measurement_noise!r}"
+        )
     if plant_params is None:
         plant_params = tracking.plant.params
     if not isinstance(plant_params, ArmParameters):
@@ -338,9 +358,10 @@ def set_run_conditions(
     plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
     tracking.plant.set_parameters(plant_context, plant_params)
     tracking.plant.set_state(plant_context, x0)
-    tracking.noise.set_noise(
-        tracking.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed
-    )
+    if tracking.noise is not None:
+        tracking.noise.set_noise(
+            tracking.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed
+        )
 
 
 def validate_run_conditions(tracking: TrackingDiagram, context) -> None:

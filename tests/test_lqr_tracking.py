@@ -7,7 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from flexarm_drake.diagrams import lqr_tracking
-from flexarm_drake.diagrams.tracking import build_tracking_diagram, simulate_tracking
+from flexarm_drake.diagrams.tracking import (
+    build_tracking_diagram,
+    perturbed_initial_state,
+    simulate_tracking,
+)
 
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_dynamics
@@ -100,6 +104,35 @@ def test_same_seed_gives_bit_identical_runs(short_reference, short_gains):
         assert np.array_equal(getattr(first, name), getattr(second, name)), name
     assert not np.array_equal(first.x, other.x)
     assert not np.array_equal(first.x_meas - first.x, other.x_meas - other.x)
+
+
+def test_a_perfect_sensor_gives_the_noise_free_run_without_noise_blocks(
+    short_reference, short_gains
+):
+    noisy = lqr_tracking.build_lqr_tracking_diagram(short_reference, gains=short_gains)
+    perfect = lqr_tracking.build_lqr_tracking_diagram(
+        short_reference, gains=short_gains, sensor_noise=False
+    )
+    names = {system.get_name() for system in perfect.diagram.GetSystems()}
+    assert perfect.noise is None and "measurement_noise" not in names
+    assert noisy.noise is not None
+    x0 = perturbed_initial_state(short_reference, 0.4)
+    bounds = (-45.0, 45.0)
+    for u_bounds in (None, bounds):
+        expected = simulate_tracking(noisy, x0, u_bounds=u_bounds)
+        log = simulate_tracking(perfect, x0, u_bounds=u_bounds)
+        for name in ("t", "x", "x_meas", "u"):
+            assert np.array_equal(getattr(log, name), getattr(expected, name)), name
+    # The one-run shortcut builds a perfect sensor when the run has no sensor noise.
+    shortcut = lqr_tracking.run(short_reference, x0_noise_level=0.4, gains=short_gains)
+    free = simulate_tracking(perfect, x0)
+    assert np.array_equal(shortcut.x, free.x) and np.array_equal(shortcut.u, free.u)
+    with pytest.raises(ValueError, match="measurement_noise must be 0 for a diagram with a"):
+        simulate_tracking(perfect, x0, measurement_noise=0.002)
+    with pytest.raises(ValueError, match="sensor_noise must be True or False"):
+        lqr_tracking.build_lqr_tracking_diagram(
+            short_reference, gains=short_gains, sensor_noise="no"
+        )
 
 
 def test_saturation_is_respected(short_reference, short_gains):
