@@ -5,6 +5,8 @@ parameters and input bounds, and gives what a freshly built diagram gives."""
 from __future__ import annotations
 
 import math
+import sys
+import threading
 
 import numpy as np
 import pytest
@@ -139,6 +141,52 @@ def test_two_simulators_on_one_diagram_advanced_in_turns(
             build(kind, reference, gains, control_period=control_period), **run
         )
         assert_same_run(interleaved, alone)
+
+
+@pytest.mark.parametrize("kind", ["lqr", "mpc", "exact_mpc"])
+def test_two_threads_simulating_one_diagram_get_their_own_runs(reference, gains, bounds, kind):
+    """Two Contexts of one diagram in two threads at once (a Dask worker with several
+    threads runs draws so), the interpreter switching threads as often as it can."""
+    if kind == "exact_mpc":
+        tracking = mpc_tracking.build_exact_mpc_tracking_diagram(
+            reference, horizon=HORIZON, u_bounds=bounds
+        )
+    else:
+        tracking = build(kind, reference, gains)
+
+    def simulate(run):
+        if kind == "exact_mpc":  # Clarabel's solves cost milliseconds: the transient only
+            log = mpc_tracking.simulate_mpc_window(tracking, num_samples=300, **run)
+        else:
+            log = simulate_tracking(tracking, **run)
+        return log.x, log.u
+
+    # Both bounded and saturating at first: both solve the bounded QP, one program.
+    runs = [
+        conditions(reference, 0.4, True, bounds, seed=1),
+        conditions(reference, 0.4, True, bounds, seed=2),
+    ]
+    alone = [simulate(run) for run in runs]
+    together = [None, None]
+
+    def simulate_in_thread(index):
+        together[index] = simulate(runs[index])
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=simulate_in_thread, args=(i,)) for i in (0, 1)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    for run, expected in zip(together, alone):
+        assert run is not None
+        np.testing.assert_array_equal(run[0], expected[0])  # x
+        np.testing.assert_array_equal(run[1], expected[1])  # u
+    assert not np.allclose(alone[0][0], alone[1][0])  # two different runs
 
 
 @pytest.mark.parametrize("kind", ["lqr", "mpc"])

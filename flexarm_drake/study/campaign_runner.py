@@ -9,6 +9,8 @@ each run. `DrawRunner.simulate` is the one place that turns a draw into a simula
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
@@ -30,7 +32,8 @@ class DrawRunner:
 
     The TVLQR and MPC tracking diagrams are built once (the MPC's on its first draw)
     and simulated for every draw: the plant's parameters, the input bounds, the sensor
-    noise and the MPC's plan are Context data. Building a diagram per draw would leak
+    noise and the MPC's plan are Context data, so draws may run in several threads at
+    once (a Dask worker with several threads). Building a diagram per draw would leak
     it (pydrake never frees Python LeafSystems, drake#22515).
 
     Parameters
@@ -45,8 +48,13 @@ class DrawRunner:
             reference, Q=np.diag(spec.lqr_Q_diagonal), R=np.array([[spec.lqr_R]])
         )
         self._diagrams = {"lqr": lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)}
+        self._build_lock = threading.Lock()
 
     def _diagram(self, controller: str):
+        with self._build_lock:  # built once, whatever the threads that run draws
+            return self._built_diagram(controller)
+
+    def _built_diagram(self, controller: str):
         if controller == "mpc" and "mpc" not in self._diagrams:
             # Built on the first MPC draw: most workers of a campaign run none.
             spec = self.spec

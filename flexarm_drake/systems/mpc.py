@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 import types
 
@@ -338,6 +339,7 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
             )
 
     def _build_programs(self) -> None:
+        self._scratch_lock = threading.Lock()
         """The QPs, built once: without and with the input box; solves only update them."""
         num_blocks = self._data.num_blocks
         self._programs = {}
@@ -463,15 +465,18 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
                 if bounded:
                     record[6] = max(u - u_max, u_min - u, 0.0)
                 return u, solution
-        program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
-        if bounded:
-            lower, upper = box
-            program.box.set_bounds(lower[k], upper[k])
-        if program.state_constraint is not None:
-            self._update_state_constraint(program, k, dx)
-        result = self._solver.Solve(
-            program.prog, self._initial_guess(plan, k), self._solver_options
-        )
+        # The program is scratch space shared by every Context: filled and solved
+        # under the lock, so that Contexts simulated in other threads wait.
+        with self._scratch_lock:
+            program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
+            if bounded:
+                lower, upper = box
+                program.box.set_bounds(lower[k], upper[k])
+            if program.state_constraint is not None:
+                self._update_state_constraint(program, k, dx)
+            result = self._solver.Solve(
+                program.prog, self._initial_guess(plan, k), self._solver_options
+            )
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
         # The block inputs are the program's only decision variables, in order.
@@ -569,8 +574,8 @@ class MpcController(Diagram):
     see the same step, and the torque applied at t_k is the solution for x[k]. The
     input bounds are a numeric parameter of the law. Its `MathematicalProgram`s are
     scratch space: every solve first overwrites all their coefficients and bounds, so
-    results depend on the Context alone (one thread at a time per controller, as for
-    any pydrake Python system).
+    results depend on the Context alone, and fills and solves them under a lock, so
+    that Contexts of one diagram may be simulated in several threads at once.
     """
 
     def __init__(

@@ -40,6 +40,7 @@ problem, which is how the two are tested against each other.
 from __future__ import annotations
 
 import math
+import threading
 import time
 import typing
 
@@ -231,7 +232,8 @@ class ExactTrackingQp:
     Notes
     -----
     The program is scratch space: `solve` overwrites all its coefficients and bounds
-    first, so a result depends on its arguments alone (one thread at a time).
+    first, so a result depends on its arguments alone, and fills and solves it under a
+    lock, so that `solve` may be called from several threads at once.
     """
 
     def __init__(
@@ -278,6 +280,7 @@ class ExactTrackingQp:
 
     def _build_program(self) -> None:
         """One MathematicalProgram with fixed sparsity; `solve` only updates it."""
+        self._scratch_lock = threading.Lock()
         N = self._horizon
         n = NUM_STATES
         prog = MathematicalProgram()
@@ -502,17 +505,20 @@ class ExactTrackingQp:
                     time.perf_counter() - start,
                     0.0,
                 )
-        self._rhs[:n] = dx0
-        self._dynamics.UpdateCoefficients(self._dynamics_matrix(k), self._rhs)
-        self._terminal_cost.UpdateCoefficients(2.0 * P_T, np.zeros(n), 0.0, True)
-        if u_bounds is None:
-            self._input_box.set_bounds(np.full(N, -np.inf), np.full(N, np.inf))
-        else:
-            self._input_box.set_bounds(*self._input_limits(k, u_bounds))
-        if self._state_box is not None:
-            low, high = self._state_limits(k)
-            self._state_box.set_bounds(low.reshape(-1), high.reshape(-1))
-        result = self._solver.Solve(self._prog, None, self._solver_options)
+        # The program is scratch space shared by every caller: filled and solved under
+        # the lock, so that callers in other threads (Contexts of one diagram) wait.
+        with self._scratch_lock:
+            self._rhs[:n] = dx0
+            self._dynamics.UpdateCoefficients(self._dynamics_matrix(k), self._rhs)
+            self._terminal_cost.UpdateCoefficients(2.0 * P_T, np.zeros(n), 0.0, True)
+            if u_bounds is None:
+                self._input_box.set_bounds(np.full(N, -np.inf), np.full(N, np.inf))
+            else:
+                self._input_box.set_bounds(*self._input_limits(k, u_bounds))
+            if self._state_box is not None:
+                low, high = self._state_limits(k)
+                self._state_box.set_bounds(low.reshape(-1), high.reshape(-1))
+            result = self._solver.Solve(self._prog, None, self._solver_options)
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
         reason = str(details.status)
@@ -611,7 +617,8 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
     bounds); at time t the sample k = round(t / dt) is solved once, in a cache entry
     shared by the outputs, and a periodic discrete update every dt stores the new
     plan. The output reads only the Context; the program of `ExactTrackingQp` is
-    scratch space whose coefficients every solve overwrites.
+    scratch space whose coefficients every solve overwrites, under a lock (Contexts of
+    one diagram may be simulated in several threads at once).
     """
 
     def __init__(

@@ -29,6 +29,7 @@ import dataclasses
 import json
 import logging
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -98,18 +99,26 @@ class CampaignPlugin(WorkerPlugin):
         self.spec = spec
         self.name = f"flexarm-campaign-{spec.key}"
         self._runner = None
+        self._runner_lock = threading.Lock()
 
     def runner(self):
-        # Built on the first batch (in the task's thread, not the worker's event loop).
-        if self._runner is None:
-            from flexarm_drake.study.campaign_runner import DrawRunner
+        # Built on the first batch (in the task's thread, not the worker's event loop),
+        # once, however many threads the worker runs batches in.
+        with self._runner_lock:
+            if self._runner is None:
+                from flexarm_drake.study.campaign_runner import DrawRunner
 
-            self._runner = DrawRunner(self.spec)
-        return self._runner
+                self._runner = DrawRunner(self.spec)
+            return self._runner
 
     def __getstate__(self):
         # A runner never travels: each process builds its own.
-        return {"spec": self.spec, "name": self.name, "_runner": None}
+        return {"spec": self.spec, "name": self.name}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._runner = None
+        self._runner_lock = threading.Lock()
 
 
 def _rss_bytes() -> int:
