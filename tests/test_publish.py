@@ -225,6 +225,31 @@ def test_a_signal_during_an_extension_import_is_an_interruption(tmp_path, monkey
     assert not out.exists() and leftovers(out) == []
 
 
+def test_only_signals_are_interruptions_behind_a_task_error():
+    """KeyboardInterrupt and SIGTERM behind an error interrupt the run; asyncio's
+    CancelledError behind a Dask connection timeout is the task's failure."""
+    import asyncio
+
+    from flexarm_drake.study import runner
+
+    def chained(error, behind):
+        try:
+            try:
+                raise behind
+            except BaseException as inner:
+                raise error from inner
+        except Exception as outer:
+            return outer
+
+    interrupt = chained(ImportError("initialization failed"), KeyboardInterrupt())
+    assert isinstance(runner._interruption_behind(interrupt), KeyboardInterrupt)
+    terminated = chained(RuntimeError("stopped"), runner.Terminated())
+    assert isinstance(runner._interruption_behind(terminated), runner.Terminated)
+    timeout = chained(OSError("Timed out trying to connect"), asyncio.CancelledError())
+    assert runner._interruption_behind(timeout) is None
+    assert runner._interruption_behind(ValueError("plain")) is None
+
+
 def test_a_damaged_cache_in_the_output_folder_is_recomputed(quick_study, tmp_path, capsys):
     _, study = quick_study
     out = tmp_path / "outputs"

@@ -21,7 +21,7 @@ from pathlib import Path
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET, ArmParameters
 from flexarm_drake.study import progress
 from flexarm_drake.study.config import check_config, load_config
-from flexarm_drake.study.runner import run_study
+from flexarm_drake.study.runner import Terminated, run_study
 from flexarm_drake.study.tasks import TASKS
 
 
@@ -137,10 +137,6 @@ def _run(args) -> int:
     if outcome.report is not None:
         print(f"report: {outcome.report}")
     return 0
-
-
-class Terminated(BaseException):
-    """SIGTERM, raised like KeyboardInterrupt so that clean-up code runs."""
 
 
 def _raise_terminated(signum, frame):

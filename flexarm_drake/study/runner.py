@@ -165,17 +165,24 @@ def _run_one(name, staging, out_dir, params, quick, config, reporter) -> TaskRes
     return TaskResult(name, False, status, wall_time_s=time.perf_counter() - started)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised like KeyboardInterrupt so that clean-up code runs (the CLI's
+    handler raises it)."""
+
+
 def _interruption_behind(error: Exception) -> BaseException | None:
-    """The interruption (KeyboardInterrupt, the CLI's SIGTERM) that ``error`` stands for.
+    """The interruption (KeyboardInterrupt, `Terminated`) that ``error`` stands for.
 
     A signal that lands while an extension module initializes (pydrake's, on a task's
     first import of it) comes back as ImportError("initialization failed") caused by
-    the KeyboardInterrupt: the run was interrupted, it did not fail.
+    the KeyboardInterrupt: the run was interrupted, it did not fail. Other
+    BaseExceptions in the chain are not interruptions: a Dask client that times out
+    connecting raises an OSError whose context is asyncio's CancelledError.
     """
     seen = set()
     cause = error
     while cause is not None and id(cause) not in seen:
-        if not isinstance(cause, Exception):
+        if isinstance(cause, (KeyboardInterrupt, Terminated)):
             return cause
         seen.add(id(cause))
         cause = cause.__cause__ or cause.__context__
