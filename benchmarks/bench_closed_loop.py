@@ -43,12 +43,12 @@ try:  # the layered package
     from flexarm_drake.control.tracking_problem import as_tracking_reference
     from flexarm_drake.study.trajectories import load_or_compute
 except ImportError:  # a baseline from before it (a flat package beside diagrams/)
-    from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-    from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
-    from flexarm_drake.systems.mpc import condense_tracking_qp
-    from flexarm_drake.model.params import ArmParameters
-    from flexarm_drake.control.tracking_problem import as_tracking_reference
-    from flexarm_drake.study.trajectories import load_or_compute
+    from diagrams import lqr_tracking, mpc_tracking
+    from diagrams.tracking import perturbed_initial_state, simulate_tracking
+    from flexarm_drake.mpc import condense_tracking_qp
+    from flexarm_drake.params import ArmParameters
+    from flexarm_drake.tracking import as_tracking_reference
+    from flexarm_drake.trajectories import load_or_compute
 
 repeats, scratch = int(sys.argv[1]), sys.argv[2]
 reference = as_tracking_reference(load_or_compute("task2", scratch, params=ArmParameters()))

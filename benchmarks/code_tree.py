@@ -3,13 +3,14 @@ scripts of this folder, which is on their sys.path).
 
 `worktree(revision)` checks the revision out into a scratch git worktree and removes it
 afterwards. `environment(tree, scratch)` is the environment of a child process that
-imports that tree's code: PYTHONPATH puts the tree first, and a ``sitecustomize`` written
-into ``scratch`` maps ``flexarm_drake.diagrams`` to the tree's ``diagrams/`` folder, as
-the editable install maps it for this repository (PYTHONPATH alone would leave the
-installed mapping, this repository's ``diagrams/``, in place). Every Python process the
-child starts inherits it: pytest's workers, the CLI processes and Dask workers of the
-tests. In a tree from before that mapping (a top-level ``diagrams`` package), the name
-``flexarm_drake.diagrams`` does not import. Both trees use this repository's ``.venv``.
+imports that tree's code and no other: PYTHONPATH puts the tree first, and a
+``sitecustomize`` written into ``scratch`` finds every ``flexarm_drake`` module in the
+tree (``flexarm_drake.diagrams`` in its ``diagrams/`` folder where its pyproject maps it
+so), or refuses it. PYTHONPATH alone is not enough: the editable install's finder
+supplies what the tree lacks from this repository (``flexarm_drake.diagrams``, or a
+subpackage a baseline does not have), so a baseline ran with today's modules mixed in.
+Every Python process the child starts inherits it: pytest's workers, the CLI processes
+and Dask workers of the tests. Both trees use this repository's ``.venv``.
 """
 
 from __future__ import annotations
@@ -23,31 +24,37 @@ from pathlib import Path
 REPOSITORY = Path(__file__).resolve().parents[1]
 
 SITECUSTOMIZE = r'''
-"""flexarm_drake.diagrams is what the tree on PYTHONPATH makes it, never another tree's."""
+"""Every flexarm_drake module comes from the tree on PYTHONPATH, or does not import."""
 import importlib.abc
+import importlib.machinery
 import importlib.util
 import os
 import sys
 
 _TREE = os.environ["FLEXARM_BENCH_TREE"]
-_NAME = "flexarm_drake.diagrams"
+_DIAGRAMS = "flexarm_drake.diagrams"
 with open(os.path.join(_TREE, "pyproject.toml"), encoding="utf-8") as _file:
     _MAPPED = '"flexarm_drake.diagrams" = "diagrams"' in _file.read()
 
 
-class _DiagramsFinder(importlib.abc.MetaPathFinder):
+class _TreeFinder(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name != _NAME or os.path.isdir(os.path.join(_TREE, "flexarm_drake", "diagrams")):
+        if name != "flexarm_drake" and not name.startswith("flexarm_drake."):
             return None
-        if not _MAPPED:  # a tree from before the mapping: no such package
+        if name == _DIAGRAMS and _MAPPED:
+            folder = os.path.join(_TREE, "diagrams")
+            return importlib.util.spec_from_file_location(
+                name, os.path.join(folder, "__init__.py"), submodule_search_locations=[folder]
+            )
+        parent = name.rpartition(".")[0]
+        search = list(sys.modules[parent].__path__) if parent else [_TREE]
+        spec = importlib.machinery.PathFinder.find_spec(name, search)
+        if spec is None:  # not in this tree: never another tree's module
             raise ModuleNotFoundError(f"No module named {name!r} in {_TREE}", name=name)
-        folder = os.path.join(_TREE, "diagrams")
-        return importlib.util.spec_from_file_location(
-            name, os.path.join(folder, "__init__.py"), submodule_search_locations=[folder]
-        )
+        return spec
 
 
-sys.meta_path.insert(0, _DiagramsFinder())
+sys.meta_path.insert(0, _TreeFinder())
 '''
 
 
