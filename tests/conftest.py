@@ -10,6 +10,7 @@ that take longest go first, so that neither worker is left with a long one at th
 
 import gc
 import hashlib
+import shutil
 
 import pytest
 from flexarm_drake.diagrams import lqr_tracking
@@ -75,6 +76,22 @@ def quick_study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study") / "outputs"
     code = main(["run", "all", "--quick", "--out", str(out)])
     return code, out
+
+
+@pytest.fixture(scope="session")
+def quick_outputs(quick_study):
+    """The output folder of the session's quick study, which succeeded; do not modify it."""
+    code, out = quick_study
+    assert code == 0
+    return out
+
+
+def copy_stored_trajectory(outputs, name, folder):
+    """Copy ``outputs``' stored trajectory ``name`` (task1, task2) into ``folder``."""
+    (folder / "trajectories").mkdir(parents=True, exist_ok=True)
+    target = folder / "trajectories" / f"{name}.npz"
+    shutil.copyfile(outputs / "trajectories" / f"{name}.npz", target)
+    return target
 
 
 @pytest.fixture(scope="module")

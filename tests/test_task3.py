@@ -8,6 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import copy_stored_trajectory
 
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.settings import Task3Settings
@@ -25,19 +26,11 @@ QUICK_FILES = (
 )
 
 
-@pytest.fixture(scope="module")
-def out_dir(quick_study):
-    """The session's quick study (read only)."""
-    code, out = quick_study
-    assert code == 0
-    return out
-
-
-def test_quick_run_writes_every_kind_of_file(out_dir):
-    outcome = json.loads((out_dir / "metrics.json").read_text())["tasks"]["task3"]
+def test_quick_run_writes_every_kind_of_file(quick_outputs):
+    outcome = json.loads((quick_outputs / "metrics.json").read_text())["tasks"]["task3"]
     assert outcome["ok"], outcome["status"]
     assert "undisturbed error" in outcome["key_metric"]
-    task_dir = out_dir / "task3"
+    task_dir = quick_outputs / "task3"
     for name in QUICK_FILES:
         assert (task_dir / name).is_file(), name
     if shutil.which("dot") is not None:
@@ -46,8 +39,8 @@ def test_quick_run_writes_every_kind_of_file(out_dir):
         assert path.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_quick_metrics_show_exact_tracking_and_recovery(out_dir):
-    task_dir = out_dir / "task3"
+def test_quick_metrics_show_exact_tracking_and_recovery(quick_outputs):
+    task_dir = quick_outputs / "task3"
     metrics = json.loads((task_dir / "metrics.json").read_text())
     rows = {row["scenario"]: row for row in metrics["scenarios"]}
     assert set(rows) == {"no_disturbance", "x0_perturbation_0.4"}
@@ -70,19 +63,16 @@ def test_quick_metrics_show_exact_tracking_and_recovery(out_dir):
         assert np.max(np.abs(runs["x_no_disturbance"] - runs["x_ref"])) < 1e-9
 
 
-def test_diagram_graph_shows_the_wiring(out_dir):
-    dot = (out_dir / "task3" / "lqr_diagram.dot").read_text()
+def test_diagram_graph_shows_the_wiring(quick_outputs):
+    dot = (quick_outputs / "task3" / "lqr_diagram.dot").read_text()
     assert dot.startswith("digraph")
     for name in ("tvlqr_controller", "measurement_noise", "name=arm", "log_signals"):
         assert name in dot, name
     assert "measured_state" in dot and "torque" in dot
 
 
-def test_saturated_scenario_respects_the_bounds(out_dir, tmp_path):
-    (tmp_path / "trajectories").mkdir()
-    shutil.copyfile(
-        out_dir / "trajectories" / "task2.npz", tmp_path / "trajectories" / "task2.npz"
-    )
+def test_saturated_scenario_respects_the_bounds(quick_outputs, tmp_path):
+    copy_stored_trajectory(quick_outputs, "task2", tmp_path)
     settings = {
         "x0_noise_levels": [0.4],
         "measurement_noise_fraction": 0.0,

@@ -31,32 +31,24 @@ QUICK_FILES = (
 
 
 @pytest.fixture(scope="module")
-def out_dir(quick_study):
-    """The session's quick study (read only)."""
-    code, out = quick_study
-    assert code == 0
-    return out
-
-
-@pytest.fixture(scope="module")
-def quick_result(out_dir):
+def quick_result(quick_outputs):
     """Task 4's outcome in the quick study's metrics.json (ok, status, key_metric)."""
-    return json.loads((out_dir / "metrics.json").read_text())["tasks"]["task4"]
+    return json.loads((quick_outputs / "metrics.json").read_text())["tasks"]["task4"]
 
 
-def test_quick_run_writes_every_kind_of_file(quick_result, out_dir):
+def test_quick_run_writes_every_kind_of_file(quick_result, quick_outputs):
     assert quick_result["ok"], quick_result["status"]
     for name in QUICK_FILES:
-        assert (out_dir / "task4" / name).is_file(), name
+        assert (quick_outputs / "task4" / name).is_file(), name
     assert "solve median" in quick_result["key_metric"]
 
 
-def test_quick_comparison_and_bounds(quick_result, out_dir):
-    summary = json.loads((out_dir / "task4" / "summary.json").read_text())
+def test_quick_comparison_and_bounds(quick_result, quick_outputs):
+    summary = json.loads((quick_outputs / "task4" / "summary.json").read_text())
     low, high = summary["reference"]["u_bounds_nm"]
     u_min, u_max = summary["reference"]["u_ref_range_nm"]
     assert low < u_min and u_max < high  # the bounds contain the reference input
-    rows = json.loads((out_dir / "task4" / "comparison.json").read_text())["rows"]
+    rows = json.loads((quick_outputs / "task4" / "comparison.json").read_text())["rows"]
     assert {(row["scenario"], row["controller"]) for row in rows} == {
         (scenario, controller)
         for scenario in (
@@ -78,16 +70,16 @@ def test_quick_comparison_and_bounds(quick_result, out_dir):
     tight = by_key[("tight_bounds_x0_perturbation_0.4", "MPC")]
     assert tight["time_at_bound_s"] > saturated["time_at_bound_s"]
     low_tight, high_tight = DEFAULTS.tight_u_bounds_nm
-    u_tight = np.load(out_dir / "task4" / "runs.npz")["mpc_u_tight_bounds_x0_perturbation_0.4"]
+    runs = np.load(quick_outputs / "task4" / "runs.npz")
+    u_tight = runs["mpc_u_tight_bounds_x0_perturbation_0.4"]
     assert np.all(u_tight >= low_tight) and np.all(u_tight <= high_tight)
-    runs = np.load(out_dir / "task4" / "runs.npz")
     u = runs["mpc_u_saturated_x0_perturbation_0.4"]
     assert np.all(u >= low) and np.all(u <= high)
     assert summary["mpc"]["horizon_steps"] == DEFAULTS.quick_horizon_steps
 
 
-def test_quick_exact_versus_blocked_comparison(quick_result, out_dir):
-    task_dir = out_dir / "task4"
+def test_quick_exact_versus_blocked_comparison(quick_result, quick_outputs):
+    task_dir = quick_outputs / "task4"
     comparison = json.loads((task_dir / "exact_vs_blocked.json").read_text())
     summary = json.loads((task_dir / "summary.json").read_text())
     assert summary["exact_mpc"]["rows"] == comparison["rows"]
