@@ -1,7 +1,7 @@
 """Time the TVLQR tracking study on one Task 2 horizon (26 s, 26,000 steps at 1 kHz).
 
 Target (issue 4): one 26 s closed-loop simulation in at most 1.0 s wall on the 2-core
-machine (the seed's numpy loop takes 1.6 s). Printed: the gains (Riccati recursion
+machine (the report's numpy loop takes 1.6 s). Printed: the gains (Riccati recursion
 along the reference, including the Jacobians and the DARE), the diagram build, and the
 simulation alone (Simulator.AdvanceTo) for the undisturbed run, the 0.4 perturbation
 with measurement noise, and the continuous-time plant; medians of a few runs.

@@ -1,4 +1,4 @@
-"""Time the MPC tracking of the full 26 s task in the seed's setting (issue 5).
+"""Time the MPC tracking of the full 26 s task in the report's setting (issue 5).
 
 Setting: 1 kHz control, 400-step horizon (16 geometric move blocks), Q = diag(16, 16,
 6, 6), R = 1e-4, terminal weight the TVLQR cost-to-go; the Task 2 trajectory as
@@ -51,7 +51,7 @@ def main() -> None:
         walls, medians, p99s, maxima, osqp, iterations, fallbacks = [], [], [], [], [], [], []
         for _ in range(args.repeats):
             log = mpc_tracking.run(
-                reference, condensed=condensed, u_bounds=bounds, x0_noise_level=LEVEL
+                reference, condensed=condensed, u_bounds=bounds, x0_perturbation_level=LEVEL
             )
             times = log.extras["solve_time_s"][log.extras["solved"]] * 1e3
             walls.append(log.wall_time_s)

@@ -4,7 +4,7 @@ Runs the measurements in a fresh Python subprocess, so that the one-time cost (n
 cache load or compile, python-control import) and the peak memory (ru_maxrss of that
 process) are those of a real run. Prints, per task and Hessian mode: median wall time
 of repeated solves after warm-up, iterations, final ||grad J|| and the ratios of
-successive gradient norms; plus the seed's line search (c = 0.5) for comparison.
+successive gradient norms; plus the report's line search (c = 0.5) for comparison.
 
 Targets: Task 2 <= 1.0 s and <= 6 iterations, Task 1 <= 1.0 s and <= 10 iterations,
 peak memory < 500 MB, faster than linear convergence near the optimum.

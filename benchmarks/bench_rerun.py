@@ -69,7 +69,7 @@ def main() -> None:
     before_fresh = resident_mb()
     for seed in range(args.fresh):
         lqr_tracking.run(
-            reference, gains=gains, x0_noise_level=LEVEL, measurement_noise=NOISE, seed=seed
+            reference, gains=gains, x0_perturbation_level=LEVEL, measurement_noise=NOISE, seed=seed
         )
     per_fresh = (resident_mb() - before_fresh) / max(args.fresh, 1)
     print(
@@ -85,7 +85,7 @@ def main() -> None:
         fresh.append(
             timed(
                 lambda: lqr_tracking.run(
-                    reference, gains=gains, x0_noise_level=LEVEL, measurement_noise=NOISE
+                    reference, gains=gains, x0_perturbation_level=LEVEL, measurement_noise=NOISE
                 )
             )
         )
@@ -102,7 +102,7 @@ def main() -> None:
         reused.append(log.wall_time_s)
         fallbacks.append(log.extras["summary"]["fallback_count"])
         start = time.perf_counter()
-        mpc_tracking.run(reference, condensed=condensed, u_bounds=U_BOUNDS, x0_noise_level=LEVEL)
+        mpc_tracking.run(reference, condensed=condensed, u_bounds=U_BOUNDS, x0_perturbation_level=LEVEL)
         fresh.append(time.perf_counter() - start)
     print(
         f"MPC {reference.duration:g} s run ({HORIZON} steps, bounds {list(U_BOUNDS)} N m): "

@@ -14,7 +14,7 @@ equilibrium transition of the Task 2 horizon, 0.4 initial perturbation):
    `lqr_tracking.run` builds for a run without sensor noise);
 5. the package's tracking diagram with its sensor, noise off (sigma 0: the noise blocks
    still run);
-6. the same with the seed's sensor noise 0.002.
+6. the same with the report's sensor noise 0.002.
 
 Printed: the median of ``--repeats`` runs of each stage and its increment over the
 previous one. Stage 5's increment is the measurement noise chain (`RandomSource`, its

@@ -19,7 +19,7 @@ Meshcat);
 `record_tracking_run`.)
 
 `write_preview` draws the same motion with matplotlib: a short GIF and a still PNG of
-three frames (the seed report's figures 6.1-6.3). The GIF plays at a preview frame
+three frames (the report's figures 6.1-6.3). The GIF plays at a preview frame
 rate (10 fps by default, twice as fast as the simulation: `preview_frame_times`), well
 below the HTML's; its frames are blitted (only the moving lines are drawn per frame,
 on a copy of the axes) and share one palette, so that a 26 s run takes well under a
@@ -688,7 +688,7 @@ def record_tracking_run(
     port : int, optional
         Meshcat port; None takes the first free one from 7000.
     **run_arguments
-        Passed to ``run`` (x0_noise_level, u_bounds, horizon, ...).
+        Passed to ``run`` (x0_perturbation_level, u_bounds, horizon, ...).
 
     Returns
     -------

@@ -6,7 +6,7 @@ shared tracking diagram (`flexarm_drake.diagrams.tracking`): reference sources, 
 the measurement noise, the controller (its torque clipped to the input bounds of its
 Context), and the loggers. Build it once and run it with
 `flexarm_drake.diagrams.tracking.simulate_tracking` for every scenario; `run` is the one-run
-shortcut: it builds the diagram and simulates it under the seed's disturbances
+shortcut: it builds the diagram and simulates it under the report's disturbances
 (initial-state perturbation, sensor noise), returning a `TrackingLog`; a run without
 sensor noise gets a diagram with a perfect sensor (no noise blocks).
 """
@@ -76,7 +76,7 @@ def build_lqr_tracking_diagram(
     gains : LqrGains, optional
         Precomputed gains (reused across scenarios); None computes them from Q, R, QT.
     Q, R, QT
-        Weights for `tvlqr_gains` (None: the seed's Q and R, the DARE terminal weight).
+        Weights for `tvlqr_gains` (None: the report's Q and R, the DARE terminal weight).
     u_bounds : (float, float), optional
         The controller's default torque limits [N m] (a run may set others).
     plant, sensor_noise, meshcat, visualization_period
@@ -112,7 +112,7 @@ def build_lqr_tracking_diagram(
 def run(
     reference,
     *,
-    x0_noise_level: float = 0.0,
+    x0_perturbation_level: float = 0.0,
     measurement_noise: float = 0.0,
     seed: int = DEFAULT_SEED,
     plant=None,
@@ -122,7 +122,7 @@ def run(
     QT=None,
     u_bounds=None,
     gains: LqrGains | None = None,
-    x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
+    x0_perturbation_gain: float = DEFAULT_PERTURBATION_GAIN,
     on_progress=None,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
@@ -133,11 +133,11 @@ def run(
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
         x_ref (4, TT), u_ref (1, TT), t (TT,), e.g. the Task 2 result.
-    x0_noise_level : float
-        Level of the seed's initial-state perturbation (0, 0.2, 0.4 in the report);
+    x0_perturbation_level : float
+        Level of the report's initial-state perturbation (0, 0.2, 0.4 in the report);
         x0 = x_ref[:, 0] + `initial_state_perturbation`.
     measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none (the
+        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none (the
         diagram then has a perfect sensor, ``sensor_noise=False``).
     seed : int
         Seed of both random streams (see `flexarm_drake.systems.noise`).
@@ -147,13 +147,13 @@ def run(
     plant_params : ArmParameters, optional
         The simulated plant's parameters (a model mismatch); None: the plant's own.
     Q, R, QT
-        Weights of the gains (None: the seed's, with the DARE terminal weight).
+        Weights of the gains (None: the report's, with the DARE terminal weight).
     u_bounds : (float, float), optional
         Torque limits [N m] the controller's output is clipped to.
     gains : LqrGains, optional
         Precomputed gains; overrides Q, R, QT.
-    x0_noise_gain : float
-        The extra factor of the initial-state perturbation (the seed's 2).
+    x0_perturbation_gain : float
+        The extra factor of the initial-state perturbation (the report's 2).
     on_progress : callable(t), optional
         Called with the simulated time every simulated second (for progress bars).
     meshcat, visualization_period
@@ -170,7 +170,7 @@ def run(
         On a bad reference, weights, noise level, seed, plant or bounds.
     """
     reference = as_tracking_reference(reference)
-    x0 = perturbed_initial_state(reference, x0_noise_level, seed=seed, gain=x0_noise_gain)
+    x0 = perturbed_initial_state(reference, x0_perturbation_level, seed=seed, gain=x0_perturbation_gain)
     measurement_noise = check_non_negative(measurement_noise, "measurement_noise")
     tracking = build_lqr_tracking_diagram(
         reference,

@@ -10,7 +10,7 @@ them. The controller's "solve_record"
 output is logged with the other signals; `mpc_run_log` turns a run's log into a
 `TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
 Build the diagram once and run it with `simulate_mpc_tracking` for every scenario;
-`run` is the one-run shortcut under the seed's disturbances (without sensor noise, on
+`run` is the one-run shortcut under the report's disturbances (without sensor noise, on
 a diagram with a perfect sensor).
 
 `build_exact_mpc_tracking_diagram` wires the exact, unblocked MPC
@@ -273,7 +273,7 @@ def run(
     *,
     horizon: int = DEFAULT_HORIZON,
     u_bounds=None,
-    x0_noise_level: float = 0.0,
+    x0_perturbation_level: float = 0.0,
     measurement_noise: float = 0.0,
     seed: int = DEFAULT_SEED,
     plant=None,
@@ -286,7 +286,7 @@ def run(
     control_period=None,
     condensed: CondensedTrackingQp | None = None,
     solver_options=None,
-    x0_noise_gain: float = DEFAULT_PERTURBATION_GAIN,
+    x0_perturbation_gain: float = DEFAULT_PERTURBATION_GAIN,
     on_progress=None,
     meshcat=None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
@@ -298,14 +298,14 @@ def run(
     reference : TrackingReference or anything `as_tracking_reference` accepts
         x_ref (4, TT), u_ref (1, TT), t (TT,), e.g. the Task 2 result.
     horizon : int
-        Prediction steps (the seed's 400).
+        Prediction steps (the report's 400).
     u_bounds : (float, float), optional
         Torque limits [N m], constraints of the QP.
-    x0_noise_level, measurement_noise, seed, plant, plant_params, x0_noise_gain,
+    x0_perturbation_level, measurement_noise, seed, plant, plant_params, x0_perturbation_gain,
     on_progress, meshcat, visualization_period
         As for `flexarm_drake.diagrams.lqr_tracking.run`.
     Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
-        As for `flexarm_drake.systems.mpc.MpcController` (None weights: the seed's MPC weights
+        As for `flexarm_drake.systems.mpc.MpcController` (None weights: the report's MPC weights
         Q = diag(16, 16, 6, 6), R = 1e-4).
 
     Returns
@@ -319,7 +319,7 @@ def run(
         On a bad reference, weights, horizon, bounds, noise level, seed or plant.
     """
     reference = as_tracking_reference(reference)
-    x0 = perturbed_initial_state(reference, x0_noise_level, seed=seed, gain=x0_noise_gain)
+    x0 = perturbed_initial_state(reference, x0_perturbation_level, seed=seed, gain=x0_perturbation_gain)
     measurement_noise = check_non_negative(measurement_noise, "measurement_noise")
     tracking = build_mpc_tracking_diagram(
         reference,

@@ -134,7 +134,7 @@ def default_plant(reference: TrackingReference):
     """The plant the reference is a trajectory of: the discrete model itself.
 
     A `SymbolicFlexibleArm` (the model in Drake's C++ expression evaluator) for the
-    seed's forward Euler, a `FlexibleArm` for Runge-Kutta.
+    report's forward Euler, a `FlexibleArm` for Runge-Kutta.
     """
     if reference.method == "euler":
         return SymbolicFlexibleArm(reference.params, reference.dt, reference.method)
@@ -266,12 +266,12 @@ def build_tracking_diagram(
 
 def perturbed_initial_state(
     reference: TrackingReference,
-    x0_noise_level: float,
+    x0_perturbation_level: float,
     *,
     seed: int = DEFAULT_SEED,
     gain: float = DEFAULT_PERTURBATION_GAIN,
 ) -> np.ndarray:
-    """The seed's perturbed initial state x_ref[:, 0] + `initial_state_perturbation`.
+    """The report's perturbed initial state x_ref[:, 0] + `initial_state_perturbation`.
 
     Raises
     ------
@@ -279,7 +279,7 @@ def perturbed_initial_state(
         On a negative or non-finite level or gain, or a bad seed (naming it).
     """
     return reference.x_ref[:, 0] + initial_state_perturbation(
-        reference.x_ref, x0_noise_level, seed=seed, gain=gain
+        reference.x_ref, x0_perturbation_level, seed=seed, gain=gain
     )
 
 
@@ -306,7 +306,7 @@ def set_run_conditions(
     x0 : array_like, shape (4,)
         Initial state of the plant.
     measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the seed's 0.002); 0 for none,
+        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none,
         and always 0 on a diagram with a perfect sensor (``sensor_noise=False``).
     noise_seed : int
         Seed of the noise stream (Drake's `RandomSource`, see

@@ -334,7 +334,7 @@ def live_recording(tmp_path_factory):
     reference = equilibrium_transition_reference(duration=3.0, rest_before=0.5, rest_after=0.5)
     path = tmp_path_factory.mktemp("live") / "lqr.html"
     log, summary = record_tracking_run(
-        lqr_tracking.run, reference, html_path=path, x0_noise_level=0.4
+        lqr_tracking.run, reference, html_path=path, x0_perturbation_level=0.4
     )
     return log, summary, path.read_text()
 

@@ -50,11 +50,11 @@ def test_shipped_file_round_trips_through_to_toml():
 
 
 def test_a_file_overrides_a_subset(tmp_path):
-    path = write(tmp_path, "[task0]\nduration_s = 3\n[task3]\nx0_noise_levels = [0.1]\n")
+    path = write(tmp_path, "[task0]\nduration_s = 3\n[task3]\nx0_perturbation_levels = [0.1]\n")
     config = load_config(path)
     duration = config["task0"]["duration_s"]
     assert duration == 3.0 and isinstance(duration, float)
-    assert config["task3"]["x0_noise_levels"] == [0.1]
+    assert config["task3"]["x0_perturbation_levels"] == [0.1]
     assert config["task3"]["seed"] == 2828
 
 
@@ -101,10 +101,10 @@ def test_every_key_with_a_bad_value_exits_2_before_any_task(tmp_path, capsys, ta
         ("[task3]\nseed = true\n", r"task3\.seed must be an integer"),
         ("[task0]\nduration_s = '3'\n", r"task0\.duration_s must be a number"),
         ("[task0]\nduration_s = nan\n", r"task0\.duration_s must be finite"),
-        ("[task3]\nx0_noise_levels = [0.2, -0.1]\n", r"task3\.x0_noise_levels\[1\]"),
+        ("[task3]\nx0_perturbation_levels = [0.2, -0.1]\n", r"task3\.x0_perturbation_levels\[1\]"),
         (
-            "[task3]\nx0_noise_levels = []\n",
-            r"task3\.x0_noise_levels must be a list of at least 1",
+            "[task3]\nx0_perturbation_levels = []\n",
+            r"task3\.x0_perturbation_levels must be a list of at least 1",
         ),
         ("[task3]\nQ_diagonal = [1.0, 2.0]\n", r"task3\.Q_diagonal must be a list of 4"),
         ("[task3]\nQT = 'lqr'\n", r"task3\.QT must be one of \"dare\""),
@@ -155,7 +155,7 @@ def test_check_value_keeps_good_values_and_prints_integer_limits_as_integers():
     with pytest.raises(ValueError, match=r"in \(0, 1\)"):
         check_value("task1.armijo_c", 1.0)
     with pytest.raises(ValueError, match="finite"):
-        check_value("task3.x0_noise_gain", math.inf)
+        check_value("task3.x0_perturbation_gain", math.inf)
     with pytest.raises(ValueError, match=r"in \[1, 1000\] iterations; got 0$"):
         check_value("task2.max_iterations", 0)
 

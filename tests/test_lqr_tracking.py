@@ -1,5 +1,5 @@
 """The TVLQR tracking diagram, tested by its outputs: exact tracking of an exact
-trajectory, recovery from the seed's perturbations, the sensor noise, saturation,
+trajectory, recovery from the report's perturbations, the sensor noise, saturation,
 robustness cases, reproducibility under a seed, and the argument checks."""
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def gains(reference):
 
 @pytest.fixture(scope="module")
 def perturbed_noisy_log(reference, gains):
-    return lqr_tracking.run(reference, x0_noise_level=0.4, measurement_noise=0.002, gains=gains)
+    return lqr_tracking.run(reference, x0_perturbation_level=0.4, measurement_noise=0.002, gains=gains)
 
 
 def test_exact_tracking_without_disturbances(reference, gains):
@@ -54,7 +54,7 @@ def test_exact_tracking_without_disturbances(reference, gains):
 
 
 def test_the_biggest_perturbation_decays_fifty_fold(reference, gains):
-    log = lqr_tracking.run(reference, x0_noise_level=0.4, gains=gains)
+    log = lqr_tracking.run(reference, x0_perturbation_level=0.4, gains=gains)
     expected_x0 = reference.x_ref[:, 0] + initial_state_perturbation(reference.x_ref, 0.4)
     assert np.array_equal(log.x[:, 0], expected_x0)
     assert np.array_equal(log.x0, expected_x0)
@@ -96,7 +96,7 @@ def test_logs_follow_the_discrete_model_and_the_control_law(reference, gains, pe
 
 
 def test_same_seed_gives_bit_identical_runs(short_reference, short_gains):
-    kwargs = {"x0_noise_level": 0.2, "measurement_noise": 0.002, "gains": short_gains}
+    kwargs = {"x0_perturbation_level": 0.2, "measurement_noise": 0.002, "gains": short_gains}
     first = lqr_tracking.run(short_reference, seed=11, **kwargs)
     second = lqr_tracking.run(short_reference, seed=11, **kwargs)
     other = lqr_tracking.run(short_reference, seed=12, **kwargs)
@@ -124,7 +124,7 @@ def test_a_perfect_sensor_gives_the_noise_free_run_without_noise_blocks(
         for name in ("t", "x", "x_meas", "u"):
             assert np.array_equal(getattr(log, name), getattr(expected, name)), name
     # The one-run shortcut builds a perfect sensor when the run has no sensor noise.
-    shortcut = lqr_tracking.run(short_reference, x0_noise_level=0.4, gains=short_gains)
+    shortcut = lqr_tracking.run(short_reference, x0_perturbation_level=0.4, gains=short_gains)
     free = simulate_tracking(perfect, x0)
     assert np.array_equal(shortcut.x, free.x) and np.array_equal(shortcut.u, free.u)
     with pytest.raises(ValueError, match="measurement_noise must be 0 for a diagram with a"):
@@ -137,9 +137,9 @@ def test_a_perfect_sensor_gives_the_noise_free_run_without_noise_blocks(
 
 def test_saturation_is_respected(short_reference, short_gains):
     bounds = (-45.0, 45.0)
-    free = lqr_tracking.run(short_reference, x0_noise_level=0.4, gains=short_gains)
+    free = lqr_tracking.run(short_reference, x0_perturbation_level=0.4, gains=short_gains)
     assert free.metrics.input_max_abs > 60.0  # the unbounded law asks for more
-    log = lqr_tracking.run(short_reference, x0_noise_level=0.4, gains=short_gains, u_bounds=bounds)
+    log = lqr_tracking.run(short_reference, x0_perturbation_level=0.4, gains=short_gains, u_bounds=bounds)
     assert np.min(log.u) >= bounds[0] and np.max(log.u) <= bounds[1]
     assert np.sum(np.isclose(np.abs(log.u), 45.0, rtol=0.0, atol=1e-12)) > 10
     # Inside the bounds the applied torque is the unsaturated law.
@@ -197,7 +197,7 @@ def test_controller_holds_the_last_sample(short_reference, short_gains):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"x0_noise_level": -0.2}, "x0_noise_level"),
+        ({"x0_perturbation_level": -0.2}, "x0_perturbation_level"),
         ({"measurement_noise": -1e-3}, "measurement_noise"),
         ({"seed": -1}, "seed"),
         ({"Q": np.eye(3)}, "Q must be a 4x4"),

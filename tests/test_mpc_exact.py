@@ -249,7 +249,7 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
         terminal="lqr",
         u_bounds_nm=U_BOUNDS,
         seed=2828,
-        x0_noise_gain=2.0,
+        x0_perturbation_gain=2.0,
         move_blocks=3,
         exact_comparison_levels=(0.4,),
         exact_comparison_window_s=0.4,
@@ -258,7 +258,7 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
     )
     Q, R = np.diag(config.Q_diagonal), np.array([[config.R]])
     name = "saturated_x0_perturbation_0.4"
-    scenarios = {name: Scenario(x0_noise_level=0.4, u_bounds=U_BOUNDS)}
+    scenarios = {name: Scenario(x0_perturbation_level=0.4, u_bounds=U_BOUNDS)}
     condensed = condense_tracking_qp(reference, horizon=HORIZON, move_blocks=3)
     tracking = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
     x0 = perturbed_initial_state(reference, 0.4, seed=2828, gain=2.0)

@@ -48,7 +48,7 @@ def assert_within_bounds(log, u_bounds):
 
 
 def test_unconstrained_unblocked_mpc_equals_tvlqr_along_the_run(short_reference):
-    kwargs = {"x0_noise_level": 0.2}
+    kwargs = {"x0_perturbation_level": 0.2}
     mpc = mpc_tracking.run(short_reference, horizon=50, move_blocks=50, terminal="lqr", **kwargs)
     lqr = lqr_tracking.run(
         short_reference, Q=default_mpc_state_weight(), R=default_mpc_input_weight(), **kwargs
@@ -62,7 +62,7 @@ def test_unconstrained_unblocked_mpc_equals_tvlqr_along_the_run(short_reference)
 
 
 def test_logs_have_one_solve_per_sample(short_reference):
-    log = mpc_tracking.run(short_reference, horizon=40, x0_noise_level=0.2)
+    log = mpc_tracking.run(short_reference, horizon=40, x0_perturbation_level=0.2)
     steps = short_reference.num_steps
     assert log.t.shape == (steps,) and log.u.shape == (1, steps) and log.x.shape == (4, steps)
     np.testing.assert_allclose(log.t, short_reference.t, rtol=0, atol=1e-12)
@@ -79,9 +79,9 @@ def test_bounded_runs_never_leave_the_bounds(short_reference):
     u_bounds = bounds_of(short_reference)
     condensed = condense_tracking_qp(short_reference, horizon=60)
     for kwargs in (
-        {"x0_noise_level": 0.2},
-        {"x0_noise_level": 0.4},
-        {"measurement_noise": 0.002, "x0_noise_level": 0.2},
+        {"x0_perturbation_level": 0.2},
+        {"x0_perturbation_level": 0.4},
+        {"measurement_noise": 0.002, "x0_perturbation_level": 0.2},
     ):
         log = mpc_tracking.run(short_reference, condensed=condensed, u_bounds=u_bounds, **kwargs)
         assert_within_bounds(log, u_bounds)
@@ -92,11 +92,11 @@ def test_bounded_runs_never_leave_the_bounds(short_reference):
 
 def test_bounded_big_disturbance_stays_stable_and_error_decays(full_reference):
     u_bounds = bounds_of(full_reference)
-    log = mpc_tracking.run(full_reference, horizon=50, u_bounds=u_bounds, x0_noise_level=0.4)
+    log = mpc_tracking.run(full_reference, horizon=50, u_bounds=u_bounds, x0_perturbation_level=0.4)
     assert_within_bounds(log, u_bounds)
     error = np.linalg.norm(log.error, axis=0)
     assert np.all(np.isfinite(error))
-    assert error[0] > 1.0  # the seed's bigger disturbance is large: > 1 rad overall
+    assert error[0] > 1.0  # the report's bigger disturbance is large: > 1 rad overall
     assert error[-1] < error[0] / 20.0
     assert np.max(error[-5000:]) < error[0] / 10.0  # the last 5 s stay small
     assert np.max(error) < 3.0 * error[0]  # no blow-up on the way
@@ -130,7 +130,7 @@ def test_iteration_limit_falls_back(short_reference):
     log = mpc_tracking.run(
         short_reference,
         horizon=20,
-        x0_noise_level=0.4,
+        x0_perturbation_level=0.4,
         u_bounds=bounds_of(short_reference),
         solver_options=options,
     )
@@ -143,7 +143,7 @@ def test_same_seed_gives_identical_runs(short_reference):
     kwargs = {
         "horizon": 40,
         "u_bounds": bounds_of(short_reference),
-        "x0_noise_level": 0.4,
+        "x0_perturbation_level": 0.4,
         "measurement_noise": 0.002,
         "seed": 7,
     }
@@ -162,7 +162,7 @@ def test_slower_control_period_solves_every_other_sample(short_reference):
         short_reference,
         horizon=40,
         u_bounds=u_bounds,
-        x0_noise_level=0.2,
+        x0_perturbation_level=0.2,
         control_period=2 * short_reference.dt,
     )
     solved = log.extras["solved"]
@@ -171,8 +171,8 @@ def test_slower_control_period_solves_every_other_sample(short_reference):
 
 
 def test_run_rejects_bad_arguments(short_reference):
-    with pytest.raises(ValueError, match="x0_noise_level"):
-        mpc_tracking.run(short_reference, horizon=10, x0_noise_level=-0.1)
+    with pytest.raises(ValueError, match="x0_perturbation_level"):
+        mpc_tracking.run(short_reference, horizon=10, x0_perturbation_level=-0.1)
     with pytest.raises(ValueError, match="horizon"):
         mpc_tracking.run(short_reference, horizon=0)
     with pytest.raises(ValueError, match="u_bounds"):

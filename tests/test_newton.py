@@ -43,7 +43,7 @@ def task2():
 
 @pytest.fixture(scope="module")
 def window():
-    """0.7 s of Task 2 with the seed's zero desired velocities, from mid-transition."""
+    """0.7 s of Task 2 with the report's zero desired velocities, from mid-transition."""
     reference = references.task2_reference(velocities="zero")
     x_des = reference.x[:, 6500:7200].copy()
     u_des = reference.u[:, 6500:7200].copy()
@@ -90,7 +90,7 @@ def test_optimum_matches_ipopt_with_dynamics_as_constraints(window):
     assert abs(ipopt_cost - result.cost) <= 1e-6 * abs(result.cost)
     np.testing.assert_allclose(solution.GetSolution(X), result.x, rtol=0, atol=1e-4)
     np.testing.assert_allclose(solution.GetSolution(U), result.u[:, :-1], rtol=0, atol=1e-4)
-    # The seed's regularized Hessian reaches the same optimum.
+    # The report's regularized Hessian reaches the same optimum.
     regularized = newton.solve_trajectory(x_des, u_des, Q2, R, hessian="regularized")
     assert regularized.converged, regularized.status
     assert abs(regularized.cost - result.cost) <= 1e-9 * result.cost
@@ -288,7 +288,7 @@ def test_seed_line_search_and_failure_statuses(window):
     )
     assert seed.line_searches[0].c == 0.5
     assert seed.converged, seed.status
-    # The seed's method (regularized Hessian, c = 0.5) reaches the same optimum.
+    # The report's method (regularized Hessian, c = 0.5) reaches the same optimum.
     exact = newton.solve_trajectory(x_des, u_des, Q2, R, hessian="exact")
     assert seed.costs[-1] == pytest.approx(exact.costs[-1], rel=1e-9)
     # A sufficient decrease no step can give (c close to 1, one trial) far from the
@@ -372,7 +372,7 @@ def test_equilibrium_reference_is_already_optimal():
 
 
 def test_descent_norms_are_recorded_and_vanish_at_the_optimum(task2):
-    """||delta u|| per iterate (the seed's figures 2.10 and 3.9): one per iterate,
+    """||delta u|| per iterate (the report's figures 2.10 and 3.9): one per iterate,
     shrinking with the gradient to the optimum."""
     _, result = task2
     assert result.descent_norms.shape == result.grad_norms.shape
@@ -381,7 +381,7 @@ def test_descent_norms_are_recorded_and_vanish_at_the_optimum(task2):
 
 
 def test_fixed_step_takes_that_step_every_iteration(window):
-    """The seed's fixedStepsize: no decrease test, the same step each iteration. Full
+    """The report's fixedStepsize: no decrease test, the same step each iteration. Full
     exact-Newton steps from the optimum's neighbourhood converge; half steps converge
     linearly (||grad J|| halves at best each time); both are recorded as "fixed"."""
     x_des, u_des = window

@@ -1,4 +1,4 @@
-"""The seed's disturbances: initial-state perturbation, the sensor noise (the
+"""The report's disturbances: initial-state perturbation, the sensor noise (the
 GaussianMeasurementNoise Drake system), and the centred sample-and-hold trajectories."""
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ def test_trajectory_source_of_a_centered_hold_in_a_simulation():
 
 @pytest.mark.parametrize("level", [-0.1, float("nan"), float("inf"), True, "0.2", None])
 def test_bad_noise_levels_raise(x_ref, level):
-    with pytest.raises(ValueError, match="x0_noise_level"):
+    with pytest.raises(ValueError, match="x0_perturbation_level"):
         initial_state_perturbation(x_ref, level)
     with pytest.raises(ValueError, match="measurement_noise"):
         measurement_noise_scale(x_ref, level)

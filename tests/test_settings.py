@@ -117,7 +117,7 @@ def test_shared_defaults_are_one_value():
         task4.move_blocks,
     )
     assert task5.mpc_u_bounds_nm == task4.u_bounds_nm
-    assert (task5.seed, task5.x0_noise_gain) == (task4.seed, task4.x0_noise_gain)
+    assert (task5.seed, task5.x0_perturbation_gain) == (task4.seed, task4.x0_perturbation_gain)
     # Task 6 compares Task 3's TVLQR with Task 4's MPC.
     assert (task6.Q_diagonal, task6.R) == (task3.Q_diagonal, task3.R)
     assert (task6.mpc_Q_diagonal, task6.mpc_R) == (task4.Q_diagonal, task4.R)

@@ -74,7 +74,7 @@ def test_diagram_graph_shows_the_wiring(quick_outputs):
 def test_saturated_scenario_respects_the_bounds(quick_outputs, tmp_path):
     copy_stored_trajectory(quick_outputs, "task2", tmp_path)
     settings = {
-        "x0_noise_levels": [0.4],
+        "x0_perturbation_levels": [0.4],
         "measurement_noise_fraction": 0.0,
         "mass_error_fraction": 0.0,
         "continuous_plant": False,
@@ -100,7 +100,7 @@ def test_saturated_scenario_respects_the_bounds(quick_outputs, tmp_path):
         ({"Q_diagonal": [1.0, 2.0, 3.0, -4.0]}, "Q_diagonal"),
         ({"R": 0.0}, "R"),
         ({"QT": "care"}, "QT"),
-        ({"x0_noise_levels": [0.2, -0.4]}, "x0_noise_levels"),
+        ({"x0_perturbation_levels": [0.2, -0.4]}, "x0_perturbation_levels"),
         ({"measurement_noise_fraction": -0.1}, "measurement_noise"),
         ({"mass_error_fraction": -1.5}, "mass_error_fraction"),
         ({"u_bounds_nm": [10.0, -10.0]}, "u_bounds"),

@@ -130,7 +130,7 @@ def test_bound_statistics_counts_intervals():
         ({"terminal": "dare"}, "terminal"),
         ({"R": 0.0}, "R"),
         ({"move_blocks": [1, 2]}, "move_blocks"),
-        ({"x0_noise_levels": [-0.1]}, "x0_noise_levels"),
+        ({"x0_perturbation_levels": [-0.1]}, "x0_perturbation_levels"),
         ({"exact_comparison_levels": 0.4}, "exact_comparison_levels"),
         ({"exact_comparison_window_s": 0.0}, "exact_comparison_window_s"),
         ({"exact_comparison_move_blocks": [0]}, "exact_comparison_move_blocks"),

@@ -1,7 +1,7 @@
 """Time-varying LQR gains for tracking a reference trajectory of the discrete arm.
 
 Linearizing the discrete dynamics along a reference (x_ref, u_ref) gives the
-deviation dynamics dx[t+1] = A_t dx[t] + B_t du[t] (seed report, Task 3). `tvlqr_gains`
+deviation dynamics dx[t+1] = A_t dx[t] + B_t du[t] (report, Task 3). `tvlqr_gains`
 solves the Riccati difference equation of
 
     min sum_{t=0}^{TT-2} dx_t' Q dx_t + du_t' R du_t + dx_{TT-1}' QT dx_{TT-1}
@@ -32,18 +32,18 @@ from flexarm_drake.model.dynamics import (
 )
 from flexarm_drake.model.params import ArmParameters
 
-# The study's weights (seed report, Task 3): Q = diag(16, 16, 6, 6), R = 0.001.
+# The study's weights (report, Task 3): Q = diag(16, 16, 6, 6), R = 0.001.
 DEFAULT_Q_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
 DEFAULT_R = 1e-3
 
 
 def default_state_weight() -> np.ndarray:
-    """The seed's state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
+    """The report's state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
     return np.diag(DEFAULT_Q_DIAGONAL)
 
 
 def default_input_weight() -> np.ndarray:
-    """The seed's input weight R = 0.001, a fresh (1, 1) array."""
+    """The report's input weight R = 0.001, a fresh (1, 1) array."""
     return np.array([[DEFAULT_R]])
 
 
@@ -233,10 +233,10 @@ def tvlqr_gains(
     u_ref : array_like, shape (1, TT) or (TT,)
         Reference torques [N m].
     Q : array_like, shape (4, 4), optional
-        Stage state weight, symmetric positive semidefinite; None means the seed's
+        Stage state weight, symmetric positive semidefinite; None means the report's
         diag(16, 16, 6, 6).
     R : float or array_like, shape (1, 1), optional
-        Stage input weight, positive; None means the seed's 0.001.
+        Stage input weight, positive; None means the report's 0.001.
     QT : array_like, shape (4, 4), optional
         Terminal weight, symmetric positive semidefinite; None means the stabilizing
         solution of the discrete algebraic Riccati equation (``control.dare``) of the

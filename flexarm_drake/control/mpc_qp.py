@@ -32,7 +32,7 @@ from flexarm_drake.control.lqr import check_input_weight, check_state_weight, tv
 from flexarm_drake.control.tracking_problem import TrackingReference, as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_STATES, discrete_jacobians
 
-# The seed's MPC (report, Task 4): Q = diag(16, 16, 6, 6), R = 1e-4, 400 steps at 1 kHz.
+# The report's MPC (report, Task 4): Q = diag(16, 16, 6, 6), R = 1e-4, 400 steps at 1 kHz.
 DEFAULT_Q_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
 DEFAULT_R = 1e-4
 DEFAULT_HORIZON = 400
@@ -42,12 +42,12 @@ TERMINAL_CHOICES = ("lqr", "Q")
 
 
 def default_mpc_state_weight() -> np.ndarray:
-    """The seed's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
+    """The report's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
     return np.diag(DEFAULT_Q_DIAGONAL)
 
 
 def default_mpc_input_weight() -> np.ndarray:
-    """The seed's MPC input weight R = 1e-4, a fresh (1, 1) array."""
+    """The report's MPC input weight R = 1e-4, a fresh (1, 1) array."""
     return np.array([[DEFAULT_R]])
 
 
@@ -378,7 +378,7 @@ class CondensedTrackingQp:
 def check_tracking_weights(Q, R, terminal):
     """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
 
-    None for Q or R means the seed's MPC weights (`default_mpc_state_weight`,
+    None for Q or R means the report's MPC weights (`default_mpc_state_weight`,
     `default_mpc_input_weight`); ``terminal`` as for `check_terminal`.
     """
     Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
@@ -467,9 +467,9 @@ def condense_tracking_qp(
     horizon : int
         N >= 1 prediction steps.
     Q : array_like (4, 4), optional
-        Symmetric PSD stage weight; None means the seed's diag(16, 16, 6, 6).
+        Symmetric PSD stage weight; None means the report's diag(16, 16, 6, 6).
     R : float or array_like (1, 1), optional
-        Positive input weight; None means the seed's 1e-4.
+        Positive input weight; None means the report's 1e-4.
     terminal : {"lqr", "Q"} or array_like (4, 4)
         "lqr": the TVLQR cost-to-go of the same Q, R at the horizon's end; "Q": Q; or a
         symmetric PSD matrix.

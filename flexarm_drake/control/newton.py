@@ -1,6 +1,6 @@
-"""Optimal trajectories by the seed's Newton's-like method in closed-loop form.
+"""Optimal trajectories by the report's Newton's-like method in closed-loop form.
 
-`solve_trajectory` minimizes the seed's tracking cost
+`solve_trajectory` minimizes the report's tracking cost
 
     J(u) = sum_{t=0}^{TT-2} [1/2 (x_t - x_des,t)^T Q_t (x_t - x_des,t)
                              + 1/2 (u_t - u_des,t)^T R_t (u_t - u_des,t)]
@@ -10,15 +10,15 @@ over the inputs u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamic
 `flexarm_drake.model.dynamics` and x_0 fixed. Each iteration solves the costate equation
 backwards, which gives the gradient dJ/du_t = R_t (u_t - u_des,t) + B_t^T lambda_{t+1};
 takes the descent direction from the affine LQ problem whose Hessian keeps Q, R and QT
-and drops the dynamics' second derivatives (the seed's regularization, so the LQ
-problem is convex); and runs an Armijo line search along the seed's closed-loop update
+and drops the dynamics' second derivatives (the report's regularization, so the LQ
+problem is convex); and runs an Armijo line search along the report's closed-loop update
 u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, x+ rolled out through the nonlinear
 dynamics, so every iterate is dynamically feasible. It stops when the 2-norm of the
 gradient over all input samples falls below the tolerance.
 
-Two choices go beyond the seed, both options: ``hessian="exact"`` adds the dynamics'
+Two choices go beyond the report, both options: ``hessian="exact"`` adds the dynamics'
 second derivatives weighted by the costate to the LQ problem wherever that keeps it
-convex, which is Newton's method proper and converges quadratically (the seed's
+convex, which is Newton's method proper and converges quadratically (the report's
 regularized Hessian, the default, converges linearly); and the Armijo search accepts
 a full step that lowers ||grad J|| when the decrease it predicts is below the
 round-off of J itself (`ArmijoSettings`), without which no line search can reach
@@ -86,7 +86,7 @@ class ArmijoSettings:
     ----------
     c : float
         Sufficient-decrease constant, 0 < c < 1. The default 1e-4 (Nocedal & Wright)
-        accepts the full Newton step near the optimum; the seed's 0.5 sits exactly at
+        accepts the full Newton step near the optimum; the report's 0.5 sits exactly at
         the decrease of a full step on a quadratic, so round-off rejects it there.
     beta : float
         Step reduction factor, 0 < beta < 1.
@@ -138,13 +138,13 @@ class ArmijoSettings:
 
     @classmethod
     def seed(cls) -> ArmijoSettings:
-        """The seed's line search: c = 0.5, beta = 0.7, 20 trials, first step 1."""
+        """The report's line search: c = 0.5, beta = 0.7, 20 trials, first step 1."""
         return cls(c=0.5)
 
 
 @dataclasses.dataclass(frozen=True)
 class FixedStep:
-    """A fixed step size instead of a line search (the seed's ``fixedStepsize``).
+    """A fixed step size instead of a line search (the report's ``fixedStepsize``).
 
     Every iteration takes u+ = u + K (x+ - x) + step sigma with no decrease test, so the
     cost need not fall; a step whose rollout is not finite ends the solve with a status.
@@ -233,7 +233,7 @@ class NewtonResult:
         the study's references; it drives no step and has no cost).
     K : numpy.ndarray, shape (TT, 1, 4)
         Feedback gains of the regularized LQ problem at the final iterate (the
-        time-varying LQR gains of Q, R and QT along the trajectory), in the seed's
+        time-varying LQR gains of Q, R and QT along the trajectory), in the report's
         sign convention u = u_ref + K (x - x_ref); K[-1] is the one-step gain of QT.
     gradient : numpy.ndarray, shape (1, TT)
         dJ/du at the final iterate (last entry 0: u[:, -1] is not a variable).
@@ -249,7 +249,7 @@ class NewtonResult:
         J and ||grad J|| at every iterate, the initial guess first.
     descent_norms : numpy.ndarray, shape (iterations + 1,)
         ||delta u||, the 2-norm of the descent direction computed at every iterate
-        (the seed's figures 2.10 and 3.9); NaN where none was computed.
+        (the report's figures 2.10 and 3.9); NaN where none was computed.
     step_sizes : numpy.ndarray, shape (iterations,)
         Accepted step size of each iteration.
     hessians : tuple of str
@@ -335,7 +335,7 @@ def final_point_terminal_weight(
     dt: float = DEFAULT_DT,
     method: str = "euler",
 ) -> np.ndarray:
-    """The seed's terminal cost: the DARE solution at the final desired point.
+    """The report's terminal cost: the DARE solution at the final desired point.
 
     Linearizes the discrete dynamics at (x_final, u_final) with `discrete_jacobians`
     and returns `flexarm_drake.control.lqr.terminal_weight_from_dare` of that
@@ -566,7 +566,7 @@ class _Kernels:
         return cost, x
 
     def closed_loop(self, x, u, K, sigma, step):
-        """(J, J - J(x, u), x_new, u_new) of the seed's closed-loop update of size step."""
+        """(J, J - J(x, u), x_new, u_new) of the report's closed-loop update of size step."""
         x_new = np.empty_like(x)
         u_new = np.empty_like(u)
         cost, change = newton_kernels.closed_loop_cost(
@@ -861,7 +861,7 @@ def solve_trajectory(
     x0 : array_like, shape (4,), optional
         Initial state; None means x_des[:, 0].
     u_init : array_like, shape (1, TT), optional
-        Initial input guess; None means the seed's guess, the constant u_des[:, 0].
+        Initial input guess; None means the report's guess, the constant u_des[:, 0].
         Its last sample is replaced by u_des[:, -1].
     max_iterations : int
         Largest number of Newton steps.
@@ -869,8 +869,8 @@ def solve_trajectory(
         Stop when ||grad J|| (2-norm over all input samples) < tolerance.
     line_search : ArmijoSettings or FixedStep, optional
         None means ``ArmijoSettings()`` (c = 1e-4, beta = 0.7, 20 trials, first step
-        1); ``ArmijoSettings.seed()`` gives the seed's c = 0.5; ``FixedStep(step)`` the
-        seed's fixed step size, with no decrease test.
+        1); ``ArmijoSettings.seed()`` gives the report's c = 0.5; ``FixedStep(step)`` the
+        report's fixed step size, with no decrease test.
     line_search_curve_samples : int
         When > 0, also evaluate J on that many step sizes in [0, initial_step] at every
         iteration (for the Armijo plots; costs one rollout each).
@@ -878,7 +878,7 @@ def solve_trajectory(
         Keep every iterate (x, u) in the result, for plots of intermediate iterates.
     hessian : {"regularized", "exact"}
         The Hessian of the LQ problem giving the descent direction. "regularized" (the
-        seed's) keeps Q, R and QT and drops the dynamics' second derivatives: always
+        report's) keeps Q, R and QT and drops the dynamics' second derivatives: always
         convex, converges linearly near the optimum. "exact" adds the costate-weighted
         second derivatives lambda_{t+1}^T d^2 f / d(x, u)^2 (by the complex step, see
         `flexarm_drake.control.newton_kernels`), which is Newton's method on J(u) and

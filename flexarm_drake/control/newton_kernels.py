@@ -143,7 +143,7 @@ def rollout_cost(x0, u, c, dt, method, x_des, u_des, Q, R, QT, x_out):
 
 @njit(cache=True)
 def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT, x_out, u_out):
-    """The seed's closed-loop update along the direction (K, sigma) with step ``step``.
+    """The report's closed-loop update along the direction (K, sigma) with step ``step``.
 
     u_out[t] = u[t] + K[t] (x_out[t] - x[t]) + step * sigma[t], x_out[t+1] =
     f(x_out[t], u_out[t]), x_out[0] = x[0], u_out[-1] = u[-1].
@@ -346,7 +346,7 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
 def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, method):
     """Costate, gradient and the affine LQ descent direction at (x, u).
 
-    With ``second_order`` False the LQ Hessian keeps only Q, R and QT (the seed's
+    With ``second_order`` False the LQ Hessian keeps only Q, R and QT (the report's
     regularization: the dynamics' second derivatives dropped); with True it is the
     exact Hessian of J(u), adding lambda_{t+1}^T d^2 f / d(x, u)^2 to each stage. The
     exact LQ problem can be non-convex far from the optimum: then ``ok`` is False.

@@ -59,7 +59,7 @@ class TrackingReference:
     params : ArmParameters
         The model the reference belongs to; the controllers linearize this model.
     method : str
-        Its discretization, "euler" (the seed's) or "rk4".
+        Its discretization, "euler" (the report's) or "rk4".
 
     Use `from_arrays` or `from_npz` rather than the constructor: they check the data.
     """
@@ -133,7 +133,7 @@ class TrackingReference:
         else:
             t = np.asarray(t, dtype=float)
             if t.ndim == 2 and t.shape[0] == 1:
-                t = t[0]  # the seed stores times as (1, TT)
+                t = t[0]  # the report's code stores times as (1, TT)
             if t.shape != (steps,):
                 raise ValueError(
                     f"t must have shape ({steps},) to match x_ref {x_ref.shape}; got {t.shape}"

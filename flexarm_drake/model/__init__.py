@@ -1,4 +1,4 @@
-"""The arm's model: physical parameters (`params`), the seed's equations, their
+"""The arm's model: physical parameters (`params`), the report's equations, their
 discretization and analytic Jacobians (`dynamics`), equilibria in closed form
 (`equilibria`), the same arm as a Drake `MultibodyPlant` (`multibody`, the independent
 check of the equations) and the reference curves of the study (`references`).

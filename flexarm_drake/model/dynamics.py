@@ -1,16 +1,16 @@
-"""Dynamics of the flexible arm: the seed's equations, their discretization, Jacobians.
+"""Dynamics of the flexible arm: the report's equations, their discretization, Jacobians.
 
-The arm obeys (seed report, eq. 1.1)
+The arm obeys (report, eq. 1.1)
 
     M(theta) theta_ddot + C(theta, theta_dot) + F theta_dot + G(theta) = [u, 0]
 
 with the state x = [theta1, theta2, theta1_dot, theta2_dot] (rad, rad/s; theta1 of the
 first link from the downward vertical, theta2 of the second link relative to the first)
 and the input u, the torque on the first joint (N m). Here C is the Coriolis/centrifugal
-*vector* of the seed (it already contains the velocities).
+*vector* of the report (it already contains the velocities).
 
 `continuous_dynamics` gives xdot = f(x, u); `discrete_dynamics` one step of forward
-Euler (the seed's method) or of the classical Runge-Kutta method with the input held
+Euler (the report's method) or of the classical Runge-Kutta method with the input held
 over the step; `discrete_jacobians` their exact analytic Jacobians A = dx_next/dx and
 B = dx_next/du. Every function is vectorized over time: a state of shape (4,) or
 (4, TT) with an input of shape (1,) or (1, TT) evaluates all TT steps at once; matrices
@@ -25,7 +25,7 @@ Where the equations are written:
 - `_continuous_derivative_and_jacobians` is a separate, hand-differentiated copy
   behind `discrete_jacobians`; tests/test_dynamics.py checks it against AutoDiffXd
   through the formulation above and against central differences.
-- `mass_matrix`, `coriolis_vector` and `gravity_vector` write the terms of the seed's
+- `mass_matrix`, `coriolis_vector` and `gravity_vector` write the terms of the report's
   equation separately; tests/test_dynamics.py checks that `continuous_dynamics`
   solves it with them, and tests/test_multibody.py checks them against Drake's
   MultibodyPlant.
@@ -94,7 +94,7 @@ def _inertia_constants(p: ArmParameters):
 
 
 def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
-    """Joint accelerations from the seed's equations, for any scalar type.
+    """Joint accelerations from the report's equations, for any scalar type.
 
     The arguments may be floats, numpy arrays (one entry per time step) or Drake
     scalars; ``sin`` and ``cos`` are the matching functions.
@@ -191,7 +191,7 @@ def _check_theta(theta, name: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------
-# The seed's matrices, for inspection and the MultibodyPlant cross-check
+# The report's matrices, for inspection and the MultibodyPlant cross-check
 # ----------------------------------------------------------------------------------
 
 
@@ -305,9 +305,9 @@ def discrete_dynamics(
     params : ArmParameters, optional
         Physical parameters; None means set 3.
     dt : float
-        Time step [s], > 0. Default 1e-3 (the seed's).
+        Time step [s], > 0. Default 1e-3 (the report's).
     method : {"euler", "rk4"}
-        Forward Euler (the seed's discretization) or classical Runge-Kutta.
+        Forward Euler (the report's discretization) or classical Runge-Kutta.
 
     Returns
     -------

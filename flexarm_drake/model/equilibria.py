@@ -2,10 +2,10 @@
 
 At rest (zero velocities) the dynamics reduce to G(theta) = [u, 0]: the second joint
 is unactuated, so gravity must exert no torque on it, sin(theta1 + theta2) = 0. The
-second link then hangs straight down (theta1 + theta2 = 0, the seed's choice) or points
+second link then hangs straight down (theta1 + theta2 = 0, the report's choice) or points
 straight up (theta1 + theta2 = pi), and the input is the gravity torque on joint 1.
 
-- `equilibrium(theta1)` gives the seed's equilibrium in closed form.
+- `equilibrium(theta1)` gives the report's equilibrium in closed form.
 - `solve_equilibrium` covers both branches: given theta1 *or* the torque u and a
   branch ("down" or "up"), it returns the solution of G(theta) = [u, 0], also in
   closed form, as an `EquilibriumResult` whose ``status`` says why there is none

@@ -6,9 +6,9 @@ about -y (the arm moves in the x-z plane, gravity along -z, and a positive angle
 the link toward +x, to the right in a side view from -y); each link hangs along -z
 of its joint frame, with its centre of mass r_i below the joint, inertia I_i about the
 centre of mass, and viscous joint damping f_i. The first joint carries the only
-actuator, so the plant's actuation input is the seed's torque u.
+actuator, so the plant's actuation input is the report's torque u.
 
-With q = [theta1, theta2] and v = q_dot, Drake's terms relate to the seed's as
+With q = [theta1, theta2] and v = q_dot, Drake's terms relate to the report's as
 M(q) = CalcMassMatrix, C(q, v) = CalcBiasTerm, G(q) = -CalcGravityGeneralizedForces;
 joint damping F v is applied in the dynamics but not part of the bias term.
 """

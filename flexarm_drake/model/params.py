@@ -1,6 +1,6 @@
 """Physical parameters of the flexible arm.
 
-`ArmParameters` is a frozen dataclass holding the eleven numbers of the seed report's
+`ArmParameters` is a frozen dataclass holding the eleven numbers of the report's
 parameter table (masses, link lengths, centre-of-mass distances, inertias about the
 centres of mass, gravity and viscous joint friction). `ArmParameters.from_set(n)` gives
 the three sets of the table; the project uses set 3, which is also the default of
@@ -15,7 +15,7 @@ import dataclasses
 import math
 import numbers
 
-# The seed report's Table 1 (Figure 1.2), in SI units.
+# The report's Table 1 (Figure 1.2), in SI units.
 _PARAMETER_SETS = {
     1: dict(m1=1.0, m2=1.0, l1=1.0, l2=1.0, r1=0.5, r2=0.5, I1=0.33, I2=0.33),
     2: dict(m1=2.0, m2=2.0, l1=1.5, l2=1.5, r1=0.75, r2=0.75, I1=1.5, I2=1.5),
@@ -38,7 +38,7 @@ the Drake plant builds one from its Context's parameter vector every step.
 
 @dataclasses.dataclass(frozen=True)
 class ArmParameters:
-    """Parameters of the two-link arm (SI units; the defaults are the seed's set 3).
+    """Parameters of the two-link arm (SI units; the defaults are the report's set 3).
 
     Attributes
     ----------
@@ -104,7 +104,7 @@ class ArmParameters:
 
     @classmethod
     def from_set(cls, n: int) -> ArmParameters:
-        """Return parameter set ``n`` (1, 2 or 3) of the seed report's table."""
+        """Return parameter set ``n`` (1, 2 or 3) of the report's table."""
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n not in _PARAMETER_SETS:
             raise ValueError(f"parameter set must be one of {sorted(_PARAMETER_SETS)}; got {n!r}")
         return cls(**_PARAMETER_SETS[n], **_COMMON)

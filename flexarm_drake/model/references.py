@@ -9,11 +9,11 @@ phi(0) = 0 to phi(1) = 1 with zero slope at both ends (so holds join smoothly):
 - ``"sigmoid"``: a logistic step of steepness `SIGMOID_STEEPNESS`, rescaled to hit 0
   and 1 exactly at the ends (slopes there are small, not exactly zero);
 - ``"cubic"``: 3 s^2 - 2 s^3;
-- ``"exponential"``: the seed's exponential spline, here the smooth (C-infinity)
+- ``"exponential"``: the report's exponential spline, here the smooth (C-infinity)
   transition phi(s) = 1 / (1 + exp(alpha (1 - 2 s) / (s (1 - s)))), whose one shape
   parameter alpha is `EXPONENTIAL_SHAPE` (see `tune_exponential_shape`).
 
-`generate_curves` interpolates knot values of any number of signals (the seed's
+`generate_curves` interpolates knot values of any number of signals (the report's
 ``generateCurves``); `equilibrium_reference`, `task1_reference` and `task2_reference`
 build the study's desired state-input curves through equilibria with the second link
 hanging down.
@@ -125,7 +125,7 @@ def normalized_curvature_variance(alpha: float, samples: int = 20001) -> float:
 def tune_exponential_shape(bounds: tuple[float, float] = (0.05, 10.0)) -> float:
     """The shape parameter alpha that minimizes `normalized_curvature_variance`.
 
-    This is the seed's tuning rule (the variance of the curvature normalized by its
+    This is the report's tuning rule (the variance of the curvature normalized by its
     mean, made as small as possible: the bend is spread as evenly as the shape allows).
     The result, about 1.3626, is stored as `EXPONENTIAL_SHAPE`.
     """
@@ -198,7 +198,7 @@ def _sample_times(t_final: float, dt: float) -> np.ndarray:
 
 
 def generate_curves(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT, u_knots=None):
-    """Interpolate knot values into sampled curves (the seed's ``generateCurves``).
+    """Interpolate knot values into sampled curves (the report's ``generateCurves``).
 
     Parameters
     ----------
@@ -302,7 +302,7 @@ def equilibrium_reference(
         Sample period [s].
     velocities : {"derivative", "zero"}
         Desired velocities as the time derivatives of the desired angles (a reference
-        consistent with its own positions), or zero (the seed's choice).
+        consistent with its own positions), or zero (the report's choice).
 
     Raises
     ------

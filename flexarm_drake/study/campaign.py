@@ -6,8 +6,8 @@ gives draw i, a `Draw`, from ``numpy.random.SeedSequence([seed, i])`` alone, so 
 is the same whichever process computes it, in whatever order. For every draw:
 
 - initial state: x0 = x_ref[:, 0] + a * g * std_t(x_ref) * d, with the level
-  a ~ U(0, x0_level_max), the seed's gain g, and the direction d uniform on the sphere of
-  radius 2 = sqrt(4) (the RMS length of the seed's N(0, I) perturbation);
+  a ~ U(0, x0_level_max), the report's gain g, and the direction d uniform on the sphere of
+  radius 2 = sqrt(4) (the RMS length of the report's N(0, I) perturbation);
 - sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state
   (`flexarm_drake.systems.noise.GaussianMeasurementNoise`), with a seed drawn from the stream;
 - plant parameters: each of m1, m2, l1, l2, r1, r2, I1, I2, f1, f2 is multiplied by
@@ -41,7 +41,7 @@ from flexarm_drake.study.settings import check_scheduler_address
 FORMAT_VERSION = 1
 CONTROLLERS = ("lqr", "mpc")
 PERTURBED_PARAMETERS = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "f1", "f2")
-# sqrt(number of states): the RMS length of the seed's N(0, I) direction.
+# sqrt(number of states): the RMS length of the report's N(0, I) direction.
 _DIRECTION_RADIUS = 2.0
 
 

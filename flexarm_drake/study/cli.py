@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help=(
             "TOML file overriding any subset of the study configuration (the shipped "
-            "flexarm_drake/study/default_study.toml holds the seed's values)"
+            "flexarm_drake/study/default_study.toml holds the report's values)"
         ),
     )
     run.add_argument(
@@ -68,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         choices=[1, 2, 3],
-        help="parameter set of the seed report's table (default: the configuration's, 3)",
+        help="parameter set of the report's table (default: the configuration's, 3)",
     )
     run.add_argument(
         "--quick",

@@ -1,4 +1,4 @@
-"""Figures of an optimal trajectory solve (the seed report's Figures 2.1-2.10, 3.1-3.9).
+"""Figures of an optimal trajectory solve (the report's Figures 2.1-2.10, 3.1-3.9).
 
 `write_figures` takes a `flexarm_drake.study.trajectories.StoredTrajectory` and writes, as
 PNG: the Armijo line search of selected iterations (the cost change along the

@@ -6,7 +6,7 @@ solve's ``callback``):
 
     reporter = Progress(sys.stderr)
     with reporter.bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
-        lqr_tracking.run(reference, x0_noise_level=0.4, on_progress=bar.update)
+        lqr_tracking.run(reference, x0_perturbation_level=0.4, on_progress=bar.update)
 
 On a terminal a bar redraws in place (at most 10 times a second); otherwise a bar
 prints one line when it starts and one when it ends, with its wall time.

@@ -2,7 +2,7 @@
 
 Every setting of the study is a field of one of these classes, `StudySettings`
 (``[study]``) and `Task0Settings` ... `Task6Settings` (``[task0]`` ... ``[task6]``), in
-the order of the configuration file. A field's default is the study's value (the seed
+the order of the configuration file. A field's default is the study's value (the report
 report's) and its `Setting`, declared with `setting` and kept in the field's
 ``metadata``, says what it accepts: type, unit, range or allowed words, length of a
 list. Nothing is inferred from a key's name. An instance is always checked: making one
@@ -320,7 +320,7 @@ class StudySettings(SettingsTable):
     TABLE = "study"
 
     params_set: int = setting(
-        DEFAULT_PARAMETER_SET, _integer(1, 3), "Parameter set of the seed's table (1-3)."
+        DEFAULT_PARAMETER_SET, _integer(1, 3), "Parameter set of the report's table (1-3)."
     )
 
 
@@ -336,7 +336,7 @@ class Task0Settings(SettingsTable):
     duration_s: float = setting(10.0, DURATION, "Simulated time.")
     dt_s: float = setting(1e-3, DT, "The discrete plant's time step.")
     method: str = setting(
-        "euler", METHOD, 'The discrete plant\'s integration ("euler", the seed\'s, or "rk4").'
+        "euler", METHOD, 'The discrete plant\'s integration ("euler", the report\'s, or "rk4").'
     )
 
     def check(self) -> None:
@@ -353,7 +353,7 @@ class TrajectorySettings(SettingsTable):
     cost's weights and the Newton's-like method's settings. These fields, and only
     these, are the stored trajectory's settings (`flexarm_drake.study.trajectories`).
 
-    The seed's values, except the Armijo constant c = 1e-4 instead of 0.5 (see
+    The report's values, except the Armijo constant c = 1e-4 instead of 0.5 (see
     `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the
     optimum (README, Design choices). Each task gives the curve and the state weights.
     """
@@ -379,11 +379,11 @@ class TrajectorySettings(SettingsTable):
             words=CURVE_TYPES,
             alternative=Setting("word", words=CURVE_TYPES, list=True, min_length=1),
         ),
-        'Segment shape: "exponential" (the seed\'s spline), "cubic" or "sigmoid"; or one '
+        'Segment shape: "exponential" (the report\'s spline), "cubic" or "sigmoid"; or one '
         "per segment.",
     )
     zero_desired_velocities: bool = setting(
-        False, FLAG, "True: the seed's zero desired velocities; False: the angles' derivatives."
+        False, FLAG, "True: the report's zero desired velocities; False: the angles' derivatives."
     )
     dt_s: float = setting(1e-3, DT, "Time step.")
     method: str = setting("euler", METHOD, "Discretization.")
@@ -391,7 +391,7 @@ class TrajectorySettings(SettingsTable):
         "exact",
         Setting("word", words=("exact", "regularized")),
         '"exact": Newton\'s step where the LQ problem is convex; "regularized": the '
-        "seed's Hessian without the dynamics' second derivatives.",
+        "report's Hessian without the dynamics' second derivatives.",
     )
     max_iterations: int = setting(50, _integer(1, 1000, "iterations"), "Newton iterations.")
     tolerance: float = setting(1e-6, _number(0.0, 1e3, low_open=True), "On ||grad J||.")
@@ -408,7 +408,7 @@ class TrajectorySettings(SettingsTable):
     fixed_step: float = setting(
         0.0,
         _number(0.0, 1.0),
-        "0: Armijo's rule; a step in (0, 1]: that step every iteration (the seed's "
+        "0: Armijo's rule; a step in (0, 1]: that step every iteration (the report's "
         "fixedStepsize), with no decrease test.",
     )
 
@@ -492,7 +492,7 @@ class Task2Settings(TrajectorySettings):
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task3Settings(SettingsTable):
-    """``[task3]``: TVLQR tracking of the Task 2 trajectory in the seed's scenarios and
+    """``[task3]``: TVLQR tracking of the Task 2 trajectory in the report's scenarios and
     two robustness cases."""
 
     TABLE = "task3"
@@ -504,13 +504,13 @@ class Task3Settings(SettingsTable):
         Setting("word", words=("dare",), alternative=WEIGHTS),
         '"dare": the DARE solution at the final reference point; or a diagonal of 4 numbers.',
     )
-    x0_noise_levels: tuple[float, ...] = setting(
+    x0_perturbation_levels: tuple[float, ...] = setting(
         (0.0, 0.2, 0.4),
         NOISE_LEVELS,
         "Initial perturbations z_i * level * std(x_ref,i) * gain, z ~ N(0, 1) seeded; one "
         "scenario each.",
     )
-    x0_noise_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
+    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
     seed: int = setting(2828, SEED, "Of the perturbations and the sensor noise.")
     measurement_noise_fraction: float = setting(
         0.002, NOISE_FRACTION, "Sensor noise N(0, 1) * fraction * max |x_ref,i|, every step."
@@ -560,10 +560,10 @@ class Task4Settings(SettingsTable):
         BOUNDS,
         "Bounds that cut into the reference torque, for a scenario where they bind for seconds.",
     )
-    x0_noise_levels: tuple[float, ...] = setting(
+    x0_perturbation_levels: tuple[float, ...] = setting(
         (0.0, 0.2, 0.4), NOISE_LEVELS, "Initial perturbations, as in Task 3."
     )
-    x0_noise_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
+    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
     seed: int = setting(2828, SEED, "Of the perturbations and the sensor noise.")
     measurement_noise_fraction: float = setting(
         0.002, NOISE_FRACTION, "Sensor noise, as in Task 3."
@@ -613,9 +613,9 @@ class Task5Settings(SettingsTable):
     TABLE = "task5"
 
     fps: float = setting(50.0, FRAME_RATE, "Frames of the HTML recordings.")
-    x0_noise_level: float = setting(0.4, NOISE_LEVEL, "The initial perturbation's level.")
+    x0_perturbation_level: float = setting(0.4, NOISE_LEVEL, "The initial perturbation's level.")
     # The disturbance's gain and seed and the MPC's design: Task 4's.
-    x0_noise_gain: float = setting(default_of(Task4Settings, "x0_noise_gain"), GAIN)
+    x0_perturbation_gain: float = setting(default_of(Task4Settings, "x0_perturbation_gain"), GAIN)
     seed: int = setting(default_of(Task4Settings, "seed"), SEED)
     mpc_Q_diagonal: tuple[float, ...] = setting(default_of(Task4Settings, "Q_diagonal"), WEIGHTS)
     mpc_R: float = setting(default_of(Task4Settings, "R"), POSITIVE_WEIGHT)
@@ -660,9 +660,9 @@ class Task6Settings(SettingsTable):
     mpc_draws: int = setting(100, MPC_DRAWS, "MPC runs the first ones (paired with TVLQR).")
     seed: int = setting(2828, SEED, "With the draw's index, all of a draw's randomness.")
     x0_level_max: float = setting(
-        0.6, NOISE_LEVEL, "Initial perturbation level ~ U(0, max) (the seed's: 0.2, 0.4)."
+        0.6, NOISE_LEVEL, "Initial perturbation level ~ U(0, max) (the report's: 0.2, 0.4)."
     )
-    x0_noise_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
+    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
     measurement_noise_fraction_max: float = setting(
         0.005, FRACTION, "Sensor noise: a fraction ~ U(0, max) of max |x_ref,i|."
     )

@@ -17,16 +17,16 @@ for the references of this study. The terminal weight P_T is by default the TVLQ
 cost-to-go P_{k+N} of the same Q and R (`flexarm_drake.control.lqr.tvlqr_gains`, DARE solution
 at the final point, held beyond the end), so that without active constraints and
 without move blocking the MPC law is exactly the TVLQR law; ``terminal="Q"`` uses the
-stage weight Q instead (the seed's choice), or a 4x4 matrix may be given.
+stage weight Q instead (the report's choice), or a 4x4 matrix may be given.
 
-How it is made fast (the seed's cvxpy MPC took about 45 ms per solve):
+How it is made fast (the report's cvxpy MPC took about 45 ms per solve):
 
 - *Condensing.* The states are eliminated: dx_j is an affine function of dx_0 and the
   block inputs v, so the QP has only the nb block inputs as variables,
   ``min 0.5 v' H_k v + (F_k dx_0)' v`` with box bounds.
 - *Move blocking.* The N inputs are grouped into nb blocks that are short near the
   start of the horizon and grow geometrically towards its end (`geometric_move_blocks`;
-  16 blocks for the seed's N = 400). The input bounds of a block are the intersection
+  16 blocks for the report's N = 400). The input bounds of a block are the intersection
   of those of its steps, so the bounds hold at every step of the horizon exactly.
   Without blocking (one block per step) the problem above is solved as stated.
 - *Precomputation.* H_k and F_k depend only on the fixed reference;

@@ -215,7 +215,7 @@ class ExactTrackingQp:
     reference : TrackingReference or anything `as_tracking_reference` accepts
     horizon, Q, R, terminal
         As for `flexarm_drake.control.mpc_qp.condense_tracking_qp` (N >= 1 steps, the
-        seed's MPC weights by default, the TVLQR terminal weight).
+        report's MPC weights by default, the TVLQR terminal weight).
     x_bounds : (array_like (4,), array_like (4,)), optional
         State limits (x_min, x_max) on the predicted states dx_1 .. dx_N.
     solver_options : pydrake.solvers.SolverOptions, optional

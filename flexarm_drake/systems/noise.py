@@ -1,11 +1,11 @@
 """Disturbances of the tracking study, reproducible under a seed.
 
-- `initial_state_perturbation` is the seed's perturbation of the initial state (seed
+- `initial_state_perturbation` is the report's perturbation of the initial state (seed
   report, Task 3, generateInitialStateNoise): for each state i,
   dx0_i = z_i * level * std_t(x_ref,i) * gain with z ~ N(0, 1) drawn from
-  ``numpy.random.default_rng(seed)``; the seed's seed 2828, gain 2, levels 0, 0.2, 0.4.
+  ``numpy.random.default_rng(seed)``; the report's seed 2828, gain 2, levels 0, 0.2, 0.4.
 - The sensor noise of every step is n_t,i = N(0, 1) * fraction * max_t |x_ref,i(t)|
-  (the seed's fraction 0.002; `measurement_noise_scale` gives the standard deviations).
+  (the report's fraction 0.002; `measurement_noise_scale` gives the standard deviations).
   `GaussianMeasurementNoise` is the Drake system that adds it to the state it receives,
   in Drake's C++ blocks: a `RandomSource` whose stream is Context state, seeded per run,
   so one built diagram runs any noise level and seed, bit-reproducibly, without a
@@ -38,18 +38,18 @@ DEFAULT_MEASUREMENT_NOISE_FRACTION = 0.002
 def initial_state_perturbation(
     x_ref, level: float, *, seed: int = DEFAULT_SEED, gain: float = DEFAULT_PERTURBATION_GAIN
 ) -> np.ndarray:
-    """The seed's random perturbation of the initial state.
+    """The report's random perturbation of the initial state.
 
     Parameters
     ----------
     x_ref : array_like, shape (n, TT)
         Reference states; their standard deviations over time scale the perturbation.
     level : float
-        Fraction of the standard deviation (the seed's levels 0, 0.2, 0.4), >= 0.
+        Fraction of the standard deviation (the report's levels 0, 0.2, 0.4), >= 0.
     seed : int
-        Seed of ``numpy.random.default_rng`` (the seed's 2828).
+        Seed of ``numpy.random.default_rng`` (the report's 2828).
     gain : float
-        Extra factor (the seed's 2), >= 0.
+        Extra factor (the report's 2), >= 0.
 
     Returns
     -------
@@ -61,7 +61,7 @@ def initial_state_perturbation(
     ValueError
         On a negative or non-finite level or gain, or a bad seed.
     """
-    level = check_noise_level(level, "x0_noise_level")
+    level = check_noise_level(level, "x0_perturbation_level")
     gain = check_noise_level(gain, "gain")
     seed = check_seed(seed)
     x_ref = check_signal(x_ref, "x_ref", finite=False)

@@ -152,7 +152,7 @@ def FlexibleArm_(T):
             Physical parameters; None means set 3.
         time_step : float
             Period of the discrete update [s]; 0 gives a continuous-time plant.
-            Default 1e-3 (the seed's dt).
+            Default 1e-3 (the report's dt).
         method : {"euler", "rk4"}
             Discretization of the discrete plant (ignored when time_step == 0).
 
@@ -252,7 +252,7 @@ class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
     time_step : float
         Period of the discrete update [s], > 0 (a continuous plant is `FlexibleArm`'s).
     method : {"euler"}
-        Forward Euler, the seed's discretization. Classical Runge-Kutta nests four
+        Forward Euler, the report's discretization. Classical Runge-Kutta nests four
         evaluations of the equations, which Drake's expression evaluator repeats
         without sharing (about 40 times the work of Euler): use `FlexibleArm` for it.
 

@@ -1,11 +1,11 @@
-"""The study's tasks (the seed report's Tasks 0-5 and the robustness campaign, Task 6),
+"""The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
 each a module with a ``run`` function.
 
 Every task module exposes ``run(out_dir, *, params, quick=False, settings=None) ->
 TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
 task's table of the study configuration: its settings class of
 `flexarm_drake.study.settings` (``Task4Settings``, ...) or a mapping overriding any
-subset of its defaults (the seed's values), checked there before any work; None means
+subset of its defaults (the report's values), checked there before any work; None means
 the defaults. `TASKS` lists them in study order; the CLI (`flexarm run ...`) and the
 benchmarks call them through `run_task`.
 """

@@ -49,8 +49,8 @@ class Scenario:
 
     Attributes
     ----------
-    x0_noise_level : float
-        Level of the seed's initial-state perturbation (0: none).
+    x0_perturbation_level : float
+        Level of the report's initial-state perturbation (0: none).
     measurement_noise : float
         Sensor noise as a fraction of max |x_ref,i| (0: none).
     u_bounds : (float, float) or None
@@ -63,7 +63,7 @@ class Scenario:
         How a title names a plant that is not the model.
     """
 
-    x0_noise_level: float = 0.0
+    x0_perturbation_level: float = 0.0
     measurement_noise: float = 0.0
     u_bounds: tuple[float, float] | None = None
     plant_params: ArmParameters | None = None
@@ -80,7 +80,7 @@ class Scenario:
         from flexarm_drake.diagrams.tracking import NO_BOUNDS, perturbed_initial_state
 
         return {
-            "x0": perturbed_initial_state(reference, self.x0_noise_level, seed=seed, gain=gain),
+            "x0": perturbed_initial_state(reference, self.x0_perturbation_level, seed=seed, gain=gain),
             "measurement_noise": self.measurement_noise,
             "noise_seed": seed,
             "plant_params": self.plant_params,

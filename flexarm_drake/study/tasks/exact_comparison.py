@@ -193,7 +193,7 @@ def compare_exact_and_blocked(
         name
         for name, spec in scenarios.items()
         if name.startswith("saturated_x0_perturbation_")
-        and spec.x0_noise_level in config.exact_comparison_levels
+        and spec.x0_perturbation_level in config.exact_comparison_levels
         and name in mpc_logs
     ]
     samples = min(round(config.exact_comparison_window_s / reference.dt), reference.num_steps - 1)
@@ -222,7 +222,7 @@ def compare_exact_and_blocked(
     inputs = {}
     for name in names:
         x0 = perturbed_initial_state(
-            reference, scenarios[name].x0_noise_level, seed=config.seed, gain=config.x0_noise_gain
+            reference, scenarios[name].x0_perturbation_level, seed=config.seed, gain=config.x0_perturbation_gain
         )
         bar = reporter.bar(f"exact MPC {name}", total=window.duration, unit="s")
         with bar:

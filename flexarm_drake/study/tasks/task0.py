@@ -2,7 +2,7 @@
 
 The arm starts from the equilibrium at theta1 = 30 deg (second link hanging down),
 perturbed by +10 deg on the second joint, and is held by the equilibrium torque while
-a Drake Simulator runs the discrete plant (forward Euler, the seed's model) and the
+a Drake Simulator runs the discrete plant (forward Euler, the report's model) and the
 continuous plant (Drake's integrator) side by side for 10 s. The figure shows both
 responses oscillating about the equilibrium (the joint friction is light); the JSON
 summary gives the equilibrium, the eigenvalues of the discrete linearization there and

@@ -1,4 +1,4 @@
-"""Task 1: the optimal transition between two equilibria (seed report, Task 1).
+"""Task 1: the optimal transition between two equilibria (report, Task 1).
 
 The desired curve holds theta1 at +60 deg for 5 s, moves to -60 deg along an
 exponential spline from 5 s to 11 s and holds it to 16 s, with the second link

@@ -2,12 +2,12 @@
 
 The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute`, computed
 once and cached) is the reference. TVLQR gains along it come from the Riccati difference
-equation of the discrete model with the seed's weights Q = diag(16, 16, 6, 6), R = 0.001
+equation of the discrete model with the report's weights Q = diag(16, 16, 6, 6), R = 0.001
 and the DARE solution at the final point as terminal weight. The closed-loop diagram
-(`flexarm_drake.diagrams.lqr_tracking`) is simulated by Drake in the seed's scenarios (no
+(`flexarm_drake.diagrams.lqr_tracking`) is simulated by Drake in the report's scenarios (no
 disturbance,
 the 0.2 and 0.4 initial-state perturbations, measurement noise) and in two robustness
-cases the seed did not run (a plant whose link masses are 10 % heavier than the model's,
+cases the report did not run (a plant whose link masses are 10 % heavier than the model's,
 and the continuous-time plant integrated by Drake behind a zero-order hold); with
 ``saturated_case`` set, a last scenario applies the biggest perturbation under the
 torque saturation ``u_bounds_nm``. Files under ``task3/``: one figure of states and
@@ -63,8 +63,8 @@ def _scenario_name(level: float) -> str:
 
 def _scenario_title(name: str, spec: Scenario) -> str:
     parts = []
-    if spec.x0_noise_level > 0.0:
-        parts.append(f"initial perturbation level {spec.x0_noise_level:g}")
+    if spec.x0_perturbation_level > 0.0:
+        parts.append(f"initial perturbation level {spec.x0_perturbation_level:g}")
     if spec.measurement_noise > 0.0:
         parts.append(f"measurement noise {spec.measurement_noise:g} of max |x_ref|")
     if spec.plant_label is not None:
@@ -85,8 +85,8 @@ def _weights(config: Task3Settings):
 def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenario]:
     """Scenario name -> its run conditions (and label)."""
     scenarios = {}
-    for level in config.x0_noise_levels:
-        scenarios[_scenario_name(level)] = Scenario(x0_noise_level=level)
+    for level in config.x0_perturbation_levels:
+        scenarios[_scenario_name(level)] = Scenario(x0_perturbation_level=level)
     noise = config.measurement_noise_fraction
     if noise > 0.0:
         scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
@@ -104,7 +104,7 @@ def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenar
         )
     if config.saturated_case:
         scenarios["saturated_perturbation"] = Scenario(
-            x0_noise_level=max(config.x0_noise_levels, default=0.0),
+            x0_perturbation_level=max(config.x0_perturbation_levels, default=0.0),
             u_bounds=config.u_bounds_nm,
         )
     return scenarios
@@ -136,7 +136,7 @@ class _TrackingDiagrams:
 
 def _simulate(tracking, reference, spec: Scenario, config: Task3Settings, on_progress):
     """One scenario on a built diagram."""
-    conditions = spec.run_conditions(reference, seed=config.seed, gain=config.x0_noise_gain)
+    conditions = spec.run_conditions(reference, seed=config.seed, gain=config.x0_perturbation_gain)
     return simulate_tracking(tracking, on_progress=on_progress, **conditions)
 
 
@@ -186,7 +186,7 @@ def run(
     if quick:
         # The test suite's run: the undisturbed and the most perturbed scenario only;
         # every kind of file is still written.
-        keep = {"no_disturbance", _scenario_name(max(config.x0_noise_levels, default=0.0))}
+        keep = {"no_disturbance", _scenario_name(max(config.x0_perturbation_levels, default=0.0))}
         scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
     built = _TrackingDiagrams(reference, gains)
     logs, failures = _simulate_scenarios(built, reference, scenarios, config, reporter)
@@ -305,7 +305,7 @@ def _verdict(logs, failures, scenarios):
     key_parts = []
     if undisturbed is not None:
         key_parts.append(f"undisturbed error {undisturbed.metrics.max_error_norm:.2g}")
-    biggest = max((spec.x0_noise_level for spec in scenarios.values()), default=0.0)
+    biggest = max((spec.x0_perturbation_level for spec in scenarios.values()), default=0.0)
     perturbed = logs.get(_scenario_name(biggest)) if biggest > 0.0 else None
     if perturbed is not None:
         key_parts.append(

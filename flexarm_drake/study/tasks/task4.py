@@ -4,9 +4,9 @@ The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute
 reference. The MPC (`flexarm_drake.systems.mpc`, diagram `flexarm_drake.diagrams.mpc_tracking`)
 solves at every
 1 ms control period the condensed, move-blocked linear time-varying tracking QP over a
-400-step horizon with the seed's weights Q = diag(16, 16, 6, 6), R = 1e-4 and the TVLQR
+400-step horizon with the report's weights Q = diag(16, 16, 6, 6), R = 1e-4 and the TVLQR
 cost-to-go as terminal weight; the QP data of all start samples are computed once and
-shared by the scenarios. The seed's scenarios are run: no disturbance, the 0.2 and 0.4
+shared by the scenarios. The report's scenarios are run: no disturbance, the 0.2 and 0.4
 initial-state perturbations, each with input saturation, measurement noise, and
 saturation with measurement noise. TVLQR with the same weights, its input clipped to
 the same bounds, runs every scenario for comparison. One diagram per controller
@@ -98,28 +98,28 @@ def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
     noise = config.measurement_noise_fraction
     scenarios = {}
     for saturated in (False, True):
-        for level in config.x0_noise_levels:
+        for level in config.x0_perturbation_levels:
             name = "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
             name = f"saturated_{name}" if saturated else name
             scenarios[name] = Scenario(
-                x0_noise_level=level, u_bounds=bounds if saturated else None
+                x0_perturbation_level=level, u_bounds=bounds if saturated else None
             )
     if noise > 0.0:
         scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
         scenarios["saturated_measurement_noise"] = Scenario(
             measurement_noise=noise, u_bounds=bounds
         )
-    biggest = max(config.x0_noise_levels, default=0.0)
+    biggest = max(config.x0_perturbation_levels, default=0.0)
     scenarios[f"tight_bounds_x0_perturbation_{biggest:g}"] = Scenario(
-        x0_noise_level=biggest, u_bounds=config.tight_u_bounds_nm
+        x0_perturbation_level=biggest, u_bounds=config.tight_u_bounds_nm
     )
     return scenarios
 
 
 def _title(controller: str, spec: Scenario) -> str:
     parts = []
-    if spec.x0_noise_level > 0.0:
-        parts.append(f"initial perturbation {spec.x0_noise_level:g}")
+    if spec.x0_perturbation_level > 0.0:
+        parts.append(f"initial perturbation {spec.x0_perturbation_level:g}")
     if spec.measurement_noise > 0.0:
         parts.append(f"measurement noise {spec.measurement_noise:g}")
     if spec.saturated:
@@ -432,7 +432,7 @@ def _set_up(config: Task4Settings, reference, quick: bool) -> _Setup:
     if quick:
         reference = reference.truncated(config.quick_duration_s)
         horizon = config.quick_horizon_steps
-        biggest = max(config.x0_noise_levels, default=0.0)
+        biggest = max(config.x0_perturbation_levels, default=0.0)
         keep = {
             "no_disturbance",
             f"saturated_x0_perturbation_{biggest:g}",
@@ -487,7 +487,7 @@ def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
     lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=setup.gains)
     logs = _Logs(mpc={}, lqr={}, failures={})
     for name, spec in setup.scenarios.items():
-        common = spec.run_conditions(reference, seed=config.seed, gain=config.x0_noise_gain)
+        common = spec.run_conditions(reference, seed=config.seed, gain=config.x0_perturbation_gain)
         x0 = common.pop("x0")
         bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
@@ -668,7 +668,7 @@ def _key_metric(setup: _Setup, mpc_logs, saturated, exact):
     if biggest_saturated is not None:
         m = mpc_logs[biggest_saturated].metrics
         key_metric += (
-            f"; saturated {scenarios[biggest_saturated].x0_noise_level:g} perturbation error "
+            f"; saturated {scenarios[biggest_saturated].x0_perturbation_level:g} perturbation error "
             f"{m.initial_error_norm:.3g} -> {m.final_error_norm:.3g}"
         )
     if exact["rows"]:

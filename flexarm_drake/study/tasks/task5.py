@@ -82,12 +82,12 @@ def _simulate_runs(reference, config: Task5Settings, horizon: int, reporter) -> 
     from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
     u_bounds = config.mpc_u_bounds_nm
-    level, seed, gain = config.x0_noise_level, config.seed, config.x0_noise_gain
+    level, seed, gain = config.x0_perturbation_level, config.seed, config.x0_perturbation_gain
     with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
         lqr_log = lqr_tracking.run(
             reference,
-            x0_noise_level=level,
-            x0_noise_gain=gain,
+            x0_perturbation_level=level,
+            x0_perturbation_gain=gain,
             seed=seed,
             on_progress=bar.update,
         )
@@ -100,8 +100,8 @@ def _simulate_runs(reference, config: Task5Settings, horizon: int, reporter) -> 
             Q=np.diag(config.mpc_Q_diagonal),
             R=np.array([[config.mpc_R]]),
             u_bounds=u_bounds,
-            x0_noise_level=level,
-            x0_noise_gain=gain,
+            x0_perturbation_level=level,
+            x0_perturbation_gain=gain,
             seed=seed,
             on_progress=bar.update,
         )

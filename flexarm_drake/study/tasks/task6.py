@@ -70,7 +70,7 @@ def campaign_spec(config: Task6Settings, reference, *, quick: bool):
         mpc_draws=config.quick_mpc_draws if quick else config.mpc_draws,
         seed=config.seed,
         x0_level_max=config.x0_level_max,
-        x0_gain=config.x0_noise_gain,
+        x0_gain=config.x0_perturbation_gain,
         noise_fraction_max=config.measurement_noise_fraction_max,
         parameter_error_fraction=config.parameter_error_fraction,
         u_margin_loose_nm=config.u_margin_loose_nm,
