@@ -27,23 +27,20 @@ import time
 
 import numpy as np
 from flexarm_drake.diagrams.tracking import (
-    DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
-    perturbed_initial_state,
+    run_tracking,
     set_run_conditions,
     simulate_tracking,
     validate_run_conditions,
 )
 from pydrake.systems.analysis import Simulator
 
-from flexarm_drake.checks import check_non_negative
 from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON, CondensedTrackingQp
 from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.mpc import MpcController, records_from_log
 from flexarm_drake.systems.mpc_exact import ExactMpcController, ExactTrackingQp
-from flexarm_drake.systems.noise import DEFAULT_PERTURBATION_GAIN, DEFAULT_SEED
 
 
 def _check_same_reference(other, reference, what: str) -> None:
@@ -60,89 +57,41 @@ def _check_same_reference(other, reference, what: str) -> None:
 def build_mpc_tracking_diagram(
     reference,
     *,
+    exact: bool = False,
     horizon: int = DEFAULT_HORIZON,
-    u_bounds=None,
-    x_bounds=None,
     Q=None,
     R=None,
     terminal="lqr",
     move_blocks=None,
-    control_period=None,
-    condensed: CondensedTrackingQp | None = None,
-    solver_options=None,
-    plant=None,
-    sensor_noise: bool = True,
-    meshcat=None,
-    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
-) -> TrackingDiagram:
-    """Build the MPC tracking diagram.
-
-    Parameters
-    ----------
-    reference : TrackingReference or anything `as_tracking_reference` accepts
-    horizon, Q, R, terminal, move_blocks, u_bounds, x_bounds, control_period,
-    condensed, solver_options
-        As for `flexarm_drake.systems.mpc.MpcController` (``condensed`` reuses precomputed QP
-        data across scenarios; it must belong to ``reference``).
-    plant, sensor_noise, meshcat, visualization_period
-        As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
-
-    Returns
-    -------
-    TrackingDiagram
-    """
-    reference = as_tracking_reference(reference)
-    if condensed is not None:
-        _check_same_reference(condensed.reference, reference, "condensed was computed")
-    controller = MpcController(
-        reference,
-        horizon=horizon,
-        Q=Q,
-        R=R,
-        terminal=terminal,
-        move_blocks=move_blocks,
-        u_bounds=u_bounds,
-        x_bounds=x_bounds,
-        control_period=control_period,
-        condensed=condensed,
-        solver_options=solver_options,
-    )
-    return build_tracking_diagram(
-        reference,
-        controller,
-        plant=plant,
-        sensor_noise=sensor_noise,
-        meshcat=meshcat,
-        visualization_period=visualization_period,
-    )
-
-
-def build_exact_mpc_tracking_diagram(
-    reference,
-    *,
-    horizon: int = DEFAULT_HORIZON,
-    u_bounds=None,
     x_bounds=None,
-    Q=None,
-    R=None,
-    terminal="lqr",
     control_period=None,
-    qp: ExactTrackingQp | None = None,
+    precomputed=None,
     solver_options=None,
-    unconstrained_first: bool = True,
-    plant=None,
+    **diagram_options,
 ) -> TrackingDiagram:
-    """Build the tracking diagram of the exact (unblocked) MPC.
+    """Build the MPC tracking diagram: the blocked MPC by default, or the exact one.
 
     Parameters
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
-    horizon, u_bounds, x_bounds, Q, R, terminal, control_period, qp, solver_options,
-    unconstrained_first
-        As for `flexarm_drake.systems.mpc_exact.ExactMpcController` (``qp`` reuses a built
-        problem; it must belong to ``reference``).
-    plant
-        As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
+    exact : bool
+        False: `flexarm_drake.systems.mpc.MpcController` (the condensed QP with move
+        blocking, OSQP), the study's MPC. True:
+        `flexarm_drake.systems.mpc_exact.ExactMpcController` (the sparse QP without
+        blocking, Clarabel), milliseconds a solve: for comparisons on short windows.
+    horizon, Q, R, terminal, x_bounds, control_period, solver_options
+        As for the controller (None weights: the report's MPC weights
+        Q = diag(16, 16, 6, 6), R = 1e-4).
+    move_blocks
+        As for `MpcController`; must be None when ``exact``.
+    precomputed : CondensedTrackingQp or ExactTrackingQp, optional
+        The controller's QP data, reused across diagrams of the same reference and
+        weights (then horizon, Q, R, terminal, move_blocks and x_bounds of the exact
+        MPC are the data's).
+    **diagram_options
+        ``plant``, ``u_bounds`` (the default torque limits: constraints of the QP),
+        ``sensor_noise``, ``meshcat``, ``visualization_period``: as for
+        `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
 
     Returns
     -------
@@ -151,25 +100,52 @@ def build_exact_mpc_tracking_diagram(
     Raises
     ------
     ValueError
-        If ``qp`` belongs to another reference, or on any bad argument of the controller.
+        On any bad argument of the controller, ``precomputed`` data of another kind or
+        another reference, or move blocks for the exact MPC.
     """
     reference = as_tracking_reference(reference)
-    if qp is not None:
-        _check_same_reference(qp.reference, reference, "qp was built")
-    controller = ExactMpcController(
-        reference,
-        horizon=horizon,
-        Q=Q,
-        R=R,
-        terminal=terminal,
-        u_bounds=u_bounds,
-        x_bounds=x_bounds,
-        control_period=control_period,
-        solver_options=solver_options,
-        unconstrained_first=unconstrained_first,
-        qp=qp,
-    )
-    return build_tracking_diagram(reference, controller, plant=plant)
+    if exact:
+        if move_blocks is not None:
+            raise ValueError("move_blocks must be None for the exact MPC (it has no blocking)")
+        if precomputed is not None:
+            if not isinstance(precomputed, ExactTrackingQp):
+                raise ValueError(
+                    "precomputed must be an ExactTrackingQp for the exact MPC; got "
+                    f"{type(precomputed).__name__}"
+                )
+            _check_same_reference(precomputed.reference, reference, "precomputed was built")
+        controller = ExactMpcController(
+            reference,
+            horizon=horizon,
+            Q=Q,
+            R=R,
+            terminal=terminal,
+            x_bounds=x_bounds,
+            control_period=control_period,
+            solver_options=solver_options,
+            qp=precomputed,
+        )
+    else:
+        if precomputed is not None:
+            if not isinstance(precomputed, CondensedTrackingQp):
+                raise ValueError(
+                    "precomputed must be a CondensedTrackingQp for the blocked MPC; got "
+                    f"{type(precomputed).__name__}"
+                )
+            _check_same_reference(precomputed.reference, reference, "precomputed was computed")
+        controller = MpcController(
+            reference,
+            horizon=horizon,
+            Q=Q,
+            R=R,
+            terminal=terminal,
+            move_blocks=move_blocks,
+            x_bounds=x_bounds,
+            control_period=control_period,
+            condensed=precomputed,
+            solver_options=solver_options,
+        )
+    return build_tracking_diagram(reference, controller, **diagram_options)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,45 +244,17 @@ def simulate_mpc_tracking(tracking: TrackingDiagram, x0, **conditions) -> Tracki
     return mpc_run_log(simulate_tracking(tracking, x0, **conditions))
 
 
-def run(
-    reference,
-    *,
-    horizon: int = DEFAULT_HORIZON,
-    u_bounds=None,
-    x0_perturbation_level: float = 0.0,
-    measurement_noise: float = 0.0,
-    seed: int = DEFAULT_SEED,
-    plant=None,
-    plant_params=None,
-    Q=None,
-    R=None,
-    terminal="lqr",
-    move_blocks=None,
-    x_bounds=None,
-    control_period=None,
-    condensed: CondensedTrackingQp | None = None,
-    solver_options=None,
-    x0_perturbation_gain: float = DEFAULT_PERTURBATION_GAIN,
-    on_progress=None,
-    meshcat=None,
-    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
-) -> TrackingLog:
+def run(reference, **conditions_and_design) -> TrackingLog:
     """Simulate MPC tracking of ``reference`` over its whole duration.
 
     Parameters
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
-        x_ref (4, TT), u_ref (1, TT), t (TT,), e.g. the Task 2 result.
-    horizon : int
-        Prediction steps (the report's 400).
-    u_bounds : (float, float), optional
-        Torque limits [N m], constraints of the QP.
-    x0_perturbation_level, measurement_noise, seed, plant, plant_params, x0_perturbation_gain,
-    on_progress, meshcat, visualization_period
-        As for `flexarm_drake.diagrams.lqr_tracking.run`.
-    Q, R, terminal, move_blocks, x_bounds, control_period, condensed, solver_options
-        As for `flexarm_drake.systems.mpc.MpcController` (None weights: the report's MPC weights
-        Q = diag(16, 16, 6, 6), R = 1e-4).
+    **conditions_and_design
+        The run's conditions (``x0_perturbation_level``, ``x0_perturbation_gain``,
+        ``measurement_noise``, ``seed``, ``plant_params``, ``on_progress``) as for
+        `flexarm_drake.diagrams.tracking.run_tracking`, and keyword arguments of
+        `build_mpc_tracking_diagram` (``horizon``, ``u_bounds``, ``Q``, ``R``, ...).
 
     Returns
     -------
@@ -316,33 +264,13 @@ def run(
     Raises
     ------
     ValueError
-        On a bad reference, weights, horizon, bounds, noise level, seed or plant.
+        On a bad reference, weights, horizon, bounds, perturbation, noise or plant.
+
+    Warns
+    -----
+    BoundsCutReferenceWarning
+        When ``u_bounds`` exclude part of the reference torque.
     """
-    reference = as_tracking_reference(reference)
-    x0 = perturbed_initial_state(reference, x0_perturbation_level, seed=seed, gain=x0_perturbation_gain)
-    measurement_noise = check_non_negative(measurement_noise, "measurement_noise")
-    tracking = build_mpc_tracking_diagram(
-        reference,
-        horizon=horizon,
-        u_bounds=u_bounds,
-        x_bounds=x_bounds,
-        Q=Q,
-        R=R,
-        terminal=terminal,
-        move_blocks=move_blocks,
-        control_period=control_period,
-        condensed=condensed,
-        solver_options=solver_options,
-        plant=plant,
-        sensor_noise=measurement_noise > 0.0,
-        meshcat=meshcat,
-        visualization_period=visualization_period,
-    )
-    return simulate_mpc_tracking(
-        tracking,
-        x0,
-        measurement_noise=measurement_noise,
-        noise_seed=seed,
-        plant_params=plant_params,
-        on_progress=on_progress,
+    return mpc_run_log(
+        run_tracking(build_mpc_tracking_diagram, reference, **conditions_and_design)
     )

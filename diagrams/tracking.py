@@ -1,27 +1,28 @@
 """The closed-loop tracking diagram shared by the LQR and MPC studies (optionally shown
 and recorded in Meshcat).
 
-    plant "state" -> GaussianMeasurementNoise -> controller -> [ZeroOrderHold]
-      ^                                             |               |
-      +--------------------- "torque" --------------|---------------+
+    plant "state" -> [GaussianMeasurementNoise] -> controller -> torque limiter -> [hold]
+      ^                                    "u_bounds" source --^--------^          |
+      +----------------------------- "torque" -----------------------------------+
     Multiplexer [x; x_meas; u] -> VectorLogSink "signals"
 
-`build_tracking_diagram` wires any controller with an input port "measured_state", an
-output port "torque" and input bounds in its Context (the TVLQR block, the MPC block)
-to the plant, the sensor noise, and `VectorLogSink`s of the true state, the measured
-state and the applied torque, and of every other output of the controller (the MPC's
-solve records), all sampled at the reference's t_k = k dt. A diagram built with
-``sensor_noise=False`` has a perfect sensor instead (measured_state = state, no noise
-blocks, about a third less work per step): for runs that never add sensor noise.
+`add_tracking_loop` wires any tracking controller (input "measured_state", output
+"torque", optional input "u_bounds": see `flexarm_drake.systems.controllers`) to the
+plant, the sensor and the torque limits in a user's `DiagramBuilder`;
+`build_tracking_diagram` does that in a diagram of its own with `VectorLogSink`s of the
+true state, the measured state and the applied torque, and of every other output of
+the controller (the MPC's solve records), all sampled at the reference's t_k = k dt. A
+diagram built with ``sensor_noise=False`` has a perfect sensor (no noise blocks).
 
 Per step, the default diagram runs no Python but the controller's: the plant is
 `SymbolicFlexibleArm` (the model's own equations in Drake's C++ expression
 evaluator), the noise Drake's `RandomSource`, the TVLQR law Drake's
-`TrajectoryAffineSystem` (`flexarm_drake.systems.controllers.AffineTvlqrController`). The
-Python `FlexibleArm` may be passed as the plant (Runge-Kutta, continuous time, or
-for comparison); the two give the same run to rounding.
+`TrajectoryAffineSystem`. The Python `FlexibleArm` is the plant for Runge-Kutta or
+continuous time; the two give the same run to rounding.
 
-A built diagram is run any number of times: everything a run changes is Context data.
+Every Context is a valid run: the default one simulates the nominal plant with the
+diagram's bounds and no sensor noise (set the plant's state for the start). A built
+diagram is run any number of times: everything a run changes is Context data.
 `set_run_conditions` writes one run's initial state, sensor noise (level and seed),
 plant parameters (a model mismatch) and input bounds into a Context;
 `simulate_tracking` does that in a new `Simulator` and returns a `TrackingLog`; two
@@ -41,21 +42,29 @@ import dataclasses
 import math
 import time
 import types
+import warnings
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
+    ConstantVectorSource,
     LogVectorOutput,
     Multiplexer,
     TrajectorySource,
     ZeroOrderHold,
 )
 
-from flexarm_drake.checks import check_input_bounds, check_seed
-from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference, tracking_metrics
+from flexarm_drake.checks import check_input_bounds, check_non_negative, check_seed
+from flexarm_drake.control.tracking_problem import (
+    TrackingLog,
+    TrackingReference,
+    as_tracking_reference,
+    tracking_metrics,
+)
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.controllers import check_tracking_controller, torque_limiter
 from flexarm_drake.systems.noise import (
     DEFAULT_PERTURBATION_GAIN,
     DEFAULT_SEED,
@@ -82,16 +91,55 @@ NO_BOUNDS = (-math.inf, math.inf)
 
 __all__ = [
     "NO_BOUNDS",
+    "BoundsCutReferenceWarning",
     "TrackingDiagram",
+    "TrackingLoop",
+    "add_tracking_loop",
     "build_tracking_diagram",
     "check_input_bounds",
     "default_plant",
     "perturbed_initial_state",
     "read_tracking_log",
+    "run_tracking",
     "set_run_conditions",
     "simulate_tracking",
     "validate_run_conditions",
+    "warn_if_bounds_cut_reference",
 ]
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingLoop:
+    """The systems `add_tracking_loop` added to a builder, and the loop's signals.
+
+    Attributes
+    ----------
+    reference : TrackingReference
+    plant : SymbolicFlexibleArm or FlexibleArm
+    controller : System
+        The tracking controller ("measured_state" -> "torque").
+    noise : GaussianMeasurementNoise or None
+        The sensor noise; None for a perfect sensor (``sensor_noise=False``).
+    u_bounds_source : ConstantVectorSource
+        (u_min, u_max) [N m] of the run, a Context parameter: it feeds the torque
+        limiter and the controller's "u_bounds" port, if it has one.
+    default_u_bounds : (float, float)
+        The source's default value (infinite where unbounded).
+    state, measured_state, torque : OutputPort
+        The plant's state, what the controller reads, and the limited torque (before
+        the zero-order hold of a continuous plant: at t_k, the torque applied over
+        [t_k, t_{k+1})).
+    """
+
+    reference: TrackingReference
+    plant: object
+    controller: object
+    noise: GaussianMeasurementNoise | None
+    u_bounds_source: object
+    default_u_bounds: tuple[float, float]
+    state: object
+    measured_state: object
+    torque: object
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,91 +149,59 @@ class TrackingDiagram:
     Attributes
     ----------
     diagram : pydrake.systems.framework.Diagram
-    plant : SymbolicFlexibleArm or FlexibleArm
-    controller : System
-        The feedback block ("measured_state" -> "torque", bounds in its Context).
-    noise : GaussianMeasurementNoise or None
-        The sensor noise; None for a diagram with a perfect sensor (``sensor_noise=False``).
+    loop : TrackingLoop
+        The loop's systems and signals (`add_tracking_loop`).
     loggers : Mapping
         VectorLogSinks: "signals" logs [x; x_meas; u] (a `Multiplexer` of the true
         state, the measured state and the applied torque), and one per other output
         port of the controller, under the port's name.
-    reference : TrackingReference
     visualization : ArmVisualization or None
         The Meshcat visualization of the plant and of the reference ghost, when the
         diagram was built with a Meshcat.
     """
 
     diagram: object
-    plant: object
-    controller: object
-    noise: GaussianMeasurementNoise | None
+    loop: TrackingLoop
     loggers: types.MappingProxyType
-    reference: TrackingReference
     visualization: ArmVisualization | None = None
 
     @property
+    def reference(self) -> TrackingReference:
+        return self.loop.reference
+
+    @property
+    def plant(self):
+        return self.loop.plant
+
+    @property
+    def controller(self):
+        return self.loop.controller
+
+    @property
+    def noise(self) -> GaussianMeasurementNoise | None:
+        return self.loop.noise
+
+    @property
     def u_bounds(self) -> tuple[float, float] | None:
-        """The controller's default input bounds (those of a new Context), or None."""
-        return self.controller.u_bounds
+        """The diagram's default input bounds (those of a new Context), or None."""
+        bounds = self.loop.default_u_bounds
+        return None if bounds == NO_BOUNDS else bounds
 
 
 def default_plant(reference: TrackingReference):
     """The plant the reference is a trajectory of: the discrete model itself.
 
-    A `SymbolicFlexibleArm` (the model in Drake's C++ expression evaluator) for the
-    report's forward Euler, a `FlexibleArm` for Runge-Kutta.
+    A `SymbolicFlexibleArm` (the model in Drake's C++ blocks) for the report's forward
+    Euler, a `FlexibleArm` for Runge-Kutta.
     """
     if reference.method == "euler":
         return SymbolicFlexibleArm(reference.params, reference.dt, reference.method)
     return FlexibleArm(reference.params, reference.dt, reference.method)
 
 
-def build_tracking_diagram(
-    reference: TrackingReference,
-    controller,
-    *,
-    plant=None,
-    sensor_noise: bool = True,
-    meshcat=None,
-    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
-) -> TrackingDiagram:
-    """Wire the tracking diagram around ``controller``.
-
-    Parameters
-    ----------
-    reference : TrackingReference
-    controller : LeafSystem
-        A fresh system with input port "measured_state" (4), output "torque" (1) and
-        the methods ``set_input_bounds(context, bounds)`` and ``validate_context``.
-    plant : FlexibleArm, optional
-        The simulated plant (a fresh instance: a Drake system belongs to one diagram).
-        None means `default_plant(reference)`. A discrete plant must step at the
-        reference's dt; time_step 0 gives a continuous plant behind a zero-order hold.
-    sensor_noise : bool
-        True: the controller measures through a `GaussianMeasurementNoise`, whose level
-        and seed each run sets (0 for none). False: a perfect sensor, no noise blocks;
-        its runs must have measurement_noise 0.
-    meshcat : pydrake.geometry.Meshcat, optional
-        Show the arm (posed from the plant's "state" output) and a ghost of the
-        reference in Meshcat while simulating; `simulate_tracking` records it.
-    visualization_period : float
-        Meshcat's publish period [s] (1 / frame rate of the recording).
-
-    Returns
-    -------
-    TrackingDiagram
-
-    Raises
-    ------
-    ValueError
-        On a plant that is not a FlexibleArm or steps at another rate, or a
-        sensor_noise that is not a bool.
-    """
-    if not isinstance(sensor_noise, bool):
-        raise ValueError(f"sensor_noise must be True or False; got {sensor_noise!r}")
+def _check_plant(plant, reference: TrackingReference):
     if plant is None:
-        plant = default_plant(reference)
+        return default_plant(reference)
     if not isinstance(plant, (FlexibleArm, SymbolicFlexibleArm)):
         raise ValueError(
             "plant must be a FlexibleArm, a SymbolicFlexibleArm or None; got "
@@ -196,37 +212,155 @@ def build_tracking_diagram(
             f"a discrete plant must step at the reference's dt = {reference.dt:g} s; got "
             f"time_step = {plant.time_step:g} s (use time_step=0 for a continuous plant)"
         )
+    return plant
 
+
+def _check_u_bounds_for(controller, u_bounds) -> tuple[float, float]:
+    """``u_bounds`` as (u_min, u_max) (None: unbounded), refused as the controller says."""
+    bounds = check_input_bounds(u_bounds)
+    bounds = NO_BOUNDS if bounds is None else bounds
+    if controller.HasInputPort("u_bounds") and hasattr(controller, "check_u_bounds"):
+        controller.check_u_bounds(bounds)
+    return bounds
+
+
+def add_tracking_loop(
+    builder: DiagramBuilder,
+    reference,
+    controller,
+    *,
+    plant=None,
+    u_bounds=None,
+    sensor_noise: bool = True,
+) -> TrackingLoop:
+    """Add the closed loop around ``controller`` to ``builder`` (a user's DiagramBuilder).
+
+    plant "state" -> [sensor noise] -> controller -> torque limiter -> [hold] -> plant,
+    with the limits (u_min, u_max) from a `ConstantVectorSource` that also feeds the
+    controller's "u_bounds" port, if it has one. Nothing is logged or exported: connect
+    the returned ports to whatever you add (`build_tracking_diagram` adds loggers).
+
+    Parameters
+    ----------
+    builder : pydrake.systems.framework.DiagramBuilder
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    controller : System
+        A fresh tracking controller (see `flexarm_drake.systems.controllers`: input
+        "measured_state" (4), output "torque" (1), optional input "u_bounds" (2)).
+    plant : FlexibleArm or SymbolicFlexibleArm, optional
+        A fresh simulated plant; None means `default_plant(reference)`. A discrete
+        plant must step at the reference's dt; time_step 0 gives a continuous plant
+        behind a zero-order hold.
+    u_bounds : (float, float), optional
+        The default torque limits [N m] (a run may set others); None means none.
+    sensor_noise : bool
+        True: the controller measures through a `GaussianMeasurementNoise`, whose level
+        and seed each run sets (none in a default Context). False: a perfect sensor.
+
+    Returns
+    -------
+    TrackingLoop
+
+    Raises
+    ------
+    ValueError
+        Listing everything the controller lacks; on a bad plant, bounds the controller
+        refuses, or a sensor_noise that is not a bool.
+    """
+    reference = as_tracking_reference(reference)
+    if not isinstance(sensor_noise, bool):
+        raise ValueError(f"sensor_noise must be True or False; got {sensor_noise!r}")
+    check_tracking_controller(controller)
+    plant = _check_plant(plant, reference)
+    bounds = _check_u_bounds_for(controller, u_bounds)
     dt = reference.dt
-    builder = DiagramBuilder()
+
     builder.AddNamedSystem("arm", plant)
+    builder.AddSystem(controller)
     noise = None
     measured = plant.get_state_output_port()
     if sensor_noise:
         noise = builder.AddSystem(GaussianMeasurementNoise(NUM_STATES, dt))
         builder.Connect(measured, noise.GetInputPort("state"))
         measured = noise.GetOutputPort("measured_state")
-    builder.AddSystem(controller)
     builder.Connect(measured, controller.GetInputPort("measured_state"))
-    torque = controller.GetOutputPort("torque")
+    source = builder.AddNamedSystem("u_bounds", ConstantVectorSource(np.array(bounds)))
+    if controller.HasInputPort("u_bounds"):
+        builder.Connect(source.get_output_port(), controller.GetInputPort("u_bounds"))
+    limiter_inputs = builder.AddNamedSystem("torque_and_bounds", Multiplexer([NUM_INPUTS, 2]))
+    builder.Connect(controller.GetOutputPort("torque"), limiter_inputs.get_input_port(0))
+    builder.Connect(source.get_output_port(), limiter_inputs.get_input_port(1))
+    limiter = builder.AddNamedSystem(
+        "torque_limiter", torque_limiter(continuous=not plant.is_discrete)
+    )
+    builder.Connect(limiter_inputs.get_output_port(), limiter.get_input_port())
+    torque = limiter.get_output_port()
     applied = torque
     if not plant.is_discrete:
         hold = builder.AddNamedSystem("zero_order_hold", ZeroOrderHold(dt, NUM_INPUTS))
         builder.Connect(torque, hold.get_input_port())
         applied = hold.get_output_port()
     builder.Connect(applied, plant.get_torque_input_port())
+    return TrackingLoop(
+        reference=reference,
+        plant=plant,
+        controller=controller,
+        noise=noise,
+        u_bounds_source=source,
+        default_u_bounds=bounds,
+        state=plant.get_state_output_port(),
+        measured_state=measured,
+        torque=torque,
+    )
 
+
+def build_tracking_diagram(
+    reference,
+    controller,
+    *,
+    plant=None,
+    u_bounds=None,
+    sensor_noise: bool = True,
+    meshcat=None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
+) -> TrackingDiagram:
+    """The tracking diagram: `add_tracking_loop`, loggers at every t_k, and Meshcat.
+
+    Parameters
+    ----------
+    reference, controller, plant, u_bounds, sensor_noise
+        As for `add_tracking_loop`.
+    meshcat : pydrake.geometry.Meshcat, optional
+        Show the arm and a ghost of the reference in Meshcat while simulating;
+        `simulate_tracking` records it.
+    visualization_period : float
+        Meshcat's publish period [s] (1 / frame rate of the recording).
+
+    Returns
+    -------
+    TrackingDiagram
+        Its default Context is a valid run: the nominal plant from a zero state (set
+        the plant's state for another start), the default bounds, no sensor noise.
+
+    Raises
+    ------
+    ValueError
+        As `add_tracking_loop`.
+    """
+    builder = DiagramBuilder()
+    loop = add_tracking_loop(
+        builder, reference, controller, plant=plant, u_bounds=u_bounds, sensor_noise=sensor_noise
+    )
+    reference = loop.reference
+    dt = reference.dt
     # One logger for the loop's signals (a logger per signal costs a publish each per
-    # step). The torque is logged before the hold: at t_k that is the value applied
-    # over [t_k, t_{k+1}) (the hold's own output at t_k still shows the previous
-    # sample). The reference is not logged: at t_k the sources give x_ref[:, k] and
-    # u_ref[:, k] exactly (`read_tracking_log` takes them from the reference).
+    # step). The reference is not logged: at t_k it is x_ref[:, k], u_ref[:, k] exactly.
     signals = builder.AddNamedSystem(
         "loop_signals", Multiplexer([NUM_STATES, NUM_STATES, NUM_INPUTS])
     )
-    builder.Connect(plant.get_state_output_port(), signals.get_input_port(0))
-    builder.Connect(measured, signals.get_input_port(1))
-    builder.Connect(torque, signals.get_input_port(2))
+    builder.Connect(loop.state, signals.get_input_port(0))
+    builder.Connect(loop.measured_state, signals.get_input_port(1))
+    builder.Connect(loop.torque, signals.get_input_port(2))
     logged_ports = {"signals": signals.get_output_port()}
     for index in range(controller.num_output_ports()):
         port = controller.get_output_port(index)
@@ -239,14 +373,13 @@ def build_tracking_diagram(
         loggers[name] = logger
     visualization = None
     if meshcat is not None:
-        # The reference ghost's pose.
         x_ref_source = builder.AddNamedSystem(
             "x_ref", TrajectorySource(centered_hold_trajectory(reference.x_ref, dt))
         )
         visualization = add_arm_visualization(
             builder,
             meshcat,
-            plant.get_state_output_port(),
+            loop.state,
             x_ref_source.get_output_port(),
             params=reference.params,
             publish_period=visualization_period,
@@ -255,13 +388,35 @@ def build_tracking_diagram(
     diagram.set_name("tracking")
     return TrackingDiagram(
         diagram=diagram,
-        plant=plant,
-        controller=controller,
-        noise=noise,
+        loop=loop,
         loggers=types.MappingProxyType(loggers),
-        reference=reference,
         visualization=visualization,
     )
+
+
+class BoundsCutReferenceWarning(UserWarning):
+    """The torque limits exclude part of the reference torque: it cannot be tracked."""
+
+
+def warn_if_bounds_cut_reference(reference: TrackingReference, u_bounds) -> None:
+    """Warn (`BoundsCutReferenceWarning`) if ``u_bounds`` exclude part of u_ref.
+
+    The reference itself is then infeasible where it leaves the bounds: the tracking
+    error cannot vanish there, whatever the controller.
+    """
+    if u_bounds is None:
+        return
+    u_min, u_max = u_bounds
+    low, high = float(reference.u_ref.min()), float(reference.u_ref.max())
+    if low < u_min or high > u_max:
+        outside = np.mean((reference.u_ref < u_min) | (reference.u_ref > u_max))
+        warnings.warn(
+            f"u_bounds [{u_min:g}, {u_max:g}] N m exclude the reference torque on "
+            f"{100 * outside:.1f} % of its samples (u_ref spans [{low:.3g}, {high:.3g}] "
+            "N m): the reference cannot be tracked there",
+            BoundsCutReferenceWarning,
+            stacklevel=3,
+        )
 
 
 def perturbed_initial_state(
@@ -315,7 +470,7 @@ def set_run_conditions(
         The simulated plant's parameters (the controllers keep their nominal model);
         None means the plant's construction-time parameters.
     u_bounds : (float, float), optional
-        Input bounds of this run [N m]; None means the controller's defaults, and
+        Input bounds of this run [N m]; None means the diagram's defaults, and
         (-inf, inf) none.
 
     Raises
@@ -324,58 +479,62 @@ def set_run_conditions(
         On any bad value, naming it, before anything is changed in ``context``;
         on a measurement_noise > 0 for a diagram with a perfect sensor.
     """
-    reference = tracking.reference
+    loop = tracking.loop
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.shape != (NUM_STATES,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must be a finite vector of shape (4,); got {x0!r}")
     noise_seed = check_seed(noise_seed)
     if noise_seed >= 2**32:
         raise ValueError(f"noise_seed must be < 2**32; got {noise_seed}")
-    sigma = measurement_noise_scale(reference.x_ref, measurement_noise)
-    if tracking.noise is None and np.any(sigma > 0.0):
+    sigma = measurement_noise_scale(loop.reference.x_ref, measurement_noise)
+    if loop.noise is None and np.any(sigma > 0.0):
         raise ValueError(
             "measurement_noise must be 0 for a diagram with a perfect sensor (built with "
             f"sensor_noise=False); got {measurement_noise!r}"
         )
     if plant_params is None:
-        plant_params = tracking.plant.params
+        plant_params = loop.plant.params
     if not isinstance(plant_params, ArmParameters):
         raise ValueError(
             f"plant_params must be an ArmParameters or None; got {type(plant_params).__name__}"
         )
-    controller = tracking.controller
-    controller_context = controller.GetMyMutableContextFromRoot(context)
-    bounds = controller.u_bounds if u_bounds is None else u_bounds
-    # Checked on a scratch context first, so that a bad value changes nothing.
-    controller.set_input_bounds(controller.CreateDefaultContext(), bounds)
+    bounds = (
+        loop.default_u_bounds
+        if u_bounds is None
+        else _check_u_bounds_for(loop.controller, u_bounds)
+    )
 
     # From a clean slate: the defaults of every system, empty logs, time 0.
     context.SetTime(0.0)
     tracking.diagram.SetDefaultContext(context)
     for logger in tracking.loggers.values():
         logger.FindMutableLog(context).Clear()
-    controller.set_input_bounds(controller_context, bounds)
-    plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
-    tracking.plant.set_parameters(plant_context, plant_params)
-    tracking.plant.set_state(plant_context, x0)
-    if tracking.noise is not None:
-        tracking.noise.set_noise(
-            tracking.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed
-        )
+    source = loop.u_bounds_source
+    source.get_mutable_source_value(source.GetMyMutableContextFromRoot(context)).SetFromVector(
+        np.array(bounds, dtype=float)
+    )
+    plant_context = loop.plant.GetMyMutableContextFromRoot(context)
+    loop.plant.set_parameters(plant_context, plant_params)
+    loop.plant.set_state(plant_context, x0)
+    if loop.noise is not None:
+        loop.noise.set_noise(loop.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed)
 
 
 def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
     """Raise ValueError if ``context`` holds values no run may start from.
 
-    Checks the plant's parameters (a negative mass, NaN, ... set directly in the
-    Context), the controller's bounds and the plant's state.
+    Checks what a user may have written into the Context directly: the plant's
+    parameters (a negative mass, NaN, ...), the input bounds and the plant's state.
     """
-    tracking.plant.validate_parameters(tracking.plant.GetMyContextFromRoot(context))
-    tracking.controller.validate_context(tracking.controller.GetMyContextFromRoot(context))
-    plant_context = tracking.plant.GetMyContextFromRoot(context)
+    loop = tracking.loop
+    plant_context = loop.plant.GetMyContextFromRoot(context)
+    loop.plant.validate_parameters(plant_context)
+    source = loop.u_bounds_source
+    bounds = source.get_source_value(source.GetMyContextFromRoot(context)).value()
+    _check_u_bounds_for(loop.controller, (float(bounds[0]), float(bounds[1])))
     state = (
         plant_context.get_discrete_state_vector()
-        if tracking.plant.is_discrete
+        if loop.plant.is_discrete
         else plant_context.get_continuous_state_vector()
     ).CopyToVector()
     if not np.all(np.isfinite(state)):
@@ -497,3 +656,67 @@ def simulate_tracking(
         tracking.visualization.visualizer.StopRecording()
         tracking.visualization.visualizer.PublishRecording()
     return read_tracking_log(tracking, context, wall_time_s=wall_time)
+
+
+def run_tracking(
+    build,
+    reference,
+    *,
+    x0_perturbation_level: float = 0.0,
+    x0_perturbation_gain: float = DEFAULT_PERTURBATION_GAIN,
+    measurement_noise: float = 0.0,
+    seed: int = DEFAULT_SEED,
+    plant_params: ArmParameters | None = None,
+    on_progress=None,
+    **design,
+) -> TrackingLog:
+    """Build a tracking diagram with ``build`` and simulate one run of the report's kind.
+
+    The one-call form behind `lqr_tracking.run` and `mpc_tracking.run`: the diagram has
+    a perfect sensor when the run has no sensor noise.
+
+    Parameters
+    ----------
+    build : callable(reference, sensor_noise=..., **design) -> TrackingDiagram
+        `build_lqr_tracking_diagram` or `build_mpc_tracking_diagram`.
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    x0_perturbation_level : float
+        Level of the report's initial-state perturbation (0, 0.2, 0.4 in the report):
+        x0 = x_ref[:, 0] + `initial_state_perturbation`.
+    x0_perturbation_gain : float
+        The perturbation's extra factor (the report's 2).
+    measurement_noise : float
+        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none.
+    seed : int
+        Seed of both random streams (see `flexarm_drake.systems.noise`).
+    plant_params : ArmParameters, optional
+        The simulated plant's parameters (a model mismatch); None: the plant's own.
+    on_progress : callable(t), optional
+        Called with the simulated time every simulated second.
+    **design
+        Keyword arguments of ``build``.
+
+    Returns
+    -------
+    TrackingLog
+
+    Warns
+    -----
+    BoundsCutReferenceWarning
+        When the diagram's bounds exclude part of the reference torque.
+    """
+    reference = as_tracking_reference(reference)
+    x0 = perturbed_initial_state(
+        reference, x0_perturbation_level, seed=seed, gain=x0_perturbation_gain
+    )
+    measurement_noise = check_non_negative(measurement_noise, "measurement_noise")
+    tracking = build(reference, sensor_noise=measurement_noise > 0.0, **design)
+    warn_if_bounds_cut_reference(reference, tracking.u_bounds)
+    return simulate_tracking(
+        tracking,
+        x0,
+        measurement_noise=measurement_noise,
+        noise_seed=seed,
+        plant_params=plant_params,
+        on_progress=on_progress,
+    )

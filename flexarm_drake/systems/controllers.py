@@ -1,125 +1,197 @@
-"""Feedback controllers of the tracking study as Drake LeafSystems.
+"""The tracking controllers' interface, the torque limiter and the time-varying LQR block.
 
-The tracking controllers (this TVLQR block and `flexarm_drake.systems.mpc.MpcController`)
-share one interface, so the tracking diagrams can swap them: an input port
-"measured_state" (size 4), an output port "torque" (size 1), and input bounds that are
-a numeric parameter of the Context (`set_input_bounds`), so one built diagram runs
-bounded and unbounded scenarios.
+A *tracking controller* is any Drake System with
 
-`TimeVaryingLqrController` applies the time-varying LQR law
-u = u_ref[k] + K[k] (x_meas - x_ref[k]) with the gains of `flexarm_drake.control.lqr.tvlqr_gains`.
-Its data are sampled every dt and held: at time t it uses the sample
-k = round(t / dt), clamped to the last sample after the end of the reference. Rounding
-(rather than flooring) makes the index robust to the floating-point times at which
-Drake evaluates the system, which are k dt up to rounding. The torque is a
-direct-feedthrough output without state of its own; in the diagrams it is evaluated at
-the plant's periodic update at t_k, so the plant steps with the torque computed from
-the state at t_k, as the discrete model x[k+1] = f(x[k], u[k]) prescribes. The torque
-is clipped to the Context's bounds: the TVLQR law behind an actuator limit.
+- an input port ``"measured_state"`` of size 4 (what the sensor reports),
+- an output port ``"torque"`` of size 1 [N m],
+- optionally an input port ``"u_bounds"`` of size 2, (u_min, u_max) of the run, for a
+  controller that plans with the limits (the MPCs). Such a controller may also have a
+  method ``check_u_bounds(u_bounds)`` that raises ValueError for limits it cannot
+  work with; the tracking diagram calls it before a run with other limits.
+
+It has no other input ports; its other output ports are logged by the tracking
+diagram. `check_tracking_controller` lists, in one message, everything a system lacks;
+`as_tracking_controller` wraps a stock Drake system whose ports have other names (an
+`AffineSystem` from `LinearQuadraticRegulator`, ports "u0"/"y0") in one call.
+
+The torque limits are not the controller's: the tracking diagram
+(`flexarm_drake.diagrams.tracking`) holds them in one `ConstantVectorSource` (Context
+data) that feeds the controller's "u_bounds" port, if any, and the `torque_limiter`
+behind every controller, the actuator's saturation.
+
+`TimeVaryingLqrController` is the TVLQR law u = u_ref[k] + K[k] (x_meas - x_ref[k]) in
+Drake's C++ `TrajectoryAffineSystem`, with the gains of
+`flexarm_drake.control.lqr.tvlqr_gains`: no Python runs per step.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pydrake import symbolic
 from pydrake.math import BsplineBasis
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import SymbolicVectorSystem, TrajectoryAffineSystem
 from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 
-from flexarm_drake.checks import check_dt, check_input_bounds
+from flexarm_drake.checks import check_dt
 from flexarm_drake.control.lqr import check_reference
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 
+# The ports of a tracking controller: name -> size ("u_bounds" is optional).
+REQUIRED_INPUT = ("measured_state", NUM_STATES)
+REQUIRED_OUTPUT = ("torque", NUM_INPUTS)
+BOUNDS_INPUT = ("u_bounds", 2)
 
-class TorqueBoundsParameter:
-    """Torque limits (u_min, u_max) as a numeric parameter of a LeafSystem's Context.
 
-    A mixin of the tracking controllers: call ``_declare_torque_bounds`` in
-    ``__init__``; a controller with conditions of its own on the bounds overrides
-    ``_check_torque_bounds``. Unbounded is (-inf, inf).
+def _ports(system, kind: str) -> dict:
+    count = getattr(system, f"num_{kind}_ports")()
+    ports = (getattr(system, f"get_{kind}_port")(index) for index in range(count))
+    return {port.get_name(): port for port in ports}
+
+
+def check_tracking_controller(controller) -> None:
+    """Raise ValueError listing everything ``controller`` lacks as a tracking controller.
+
+    See the module docstring for the interface.
     """
-
-    def _declare_torque_bounds(self, u_bounds) -> None:
-        self._u_bounds = check_input_bounds(u_bounds)
-        default = (-np.inf, np.inf) if self._u_bounds is None else self._u_bounds
-        self._check_torque_bounds(default)
-        self._bounds_index = self.DeclareNumericParameter(BasicVector(np.array(default)))
-
-    def _check_torque_bounds(self, bounds: tuple[float, float]) -> None:
-        """Raise ValueError if this controller cannot work with ``bounds``."""
-
-    @property
-    def u_bounds(self) -> tuple[float, float] | None:
-        """The default input bounds (those of a new Context), or None."""
-        return self._u_bounds
-
-    def input_bounds(self, context) -> tuple[float, float]:
-        """(u_min, u_max) of ``context`` (infinite where unbounded)."""
-        values = context.get_numeric_parameter(self._bounds_index).value()
-        return float(values[0]), float(values[1])
-
-    def set_input_bounds(self, context, u_bounds) -> None:
-        """Set the input bounds of ``context``; None removes them.
-
-        Raises
-        ------
-        ValueError
-            Unless u_bounds is None or a pair with u_min < u_max that this controller
-            can work with.
-        """
-        bounds = check_input_bounds(u_bounds)
-        values = (-np.inf, np.inf) if bounds is None else bounds
-        self._check_torque_bounds(values)
-        context.get_mutable_numeric_parameter(self._bounds_index).SetFromVector(
-            np.array(values, dtype=float)
-        )
-
-    def validate_context(self, context) -> None:
-        """Raise ValueError if the bounds ``context`` holds are unusable."""
-        bounds = self.input_bounds(context)
-        check_input_bounds(bounds)
-        self._check_torque_bounds(bounds)
-
-
-def _check_tvlqr_data(K, x_ref, u_ref):
-    """(K, x_ref, u_ref) as float arrays, or ValueError unless they fit one another."""
-    x_ref, u_ref = check_reference(x_ref, u_ref)
-    K = np.asarray(K, dtype=float)
-    steps = x_ref.shape[1]
-    if K.shape != (steps, NUM_INPUTS, NUM_STATES):
+    if not isinstance(controller, System):
         raise ValueError(
-            f"K must have shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; got {K.shape}"
+            f"controller must be a Drake System; got {type(controller).__name__} (wrap a "
+            "function of the state in a LeafSystem)"
         )
-    if not np.all(np.isfinite(K)):
-        raise ValueError("K must be finite; it contains NaN or inf")
-    return K, x_ref, u_ref
+    inputs, outputs = _ports(controller, "input"), _ports(controller, "output")
+    problems = []
+    for ports, (name, size), kind in (
+        (inputs, REQUIRED_INPUT, "input"),
+        (outputs, REQUIRED_OUTPUT, "output"),
+    ):
+        if name not in ports:
+            problems.append(f"no {kind} port named {name!r} (size {size})")
+        elif ports[name].size() != size:
+            problems.append(f"{kind} port {name!r} has size {ports[name].size()}, not {size}")
+    name, size = BOUNDS_INPUT
+    if name in inputs and inputs[name].size() != size:
+        problems.append(f"input port {name!r} has size {inputs[name].size()}, not {size}")
+    others = sorted(set(inputs) - {REQUIRED_INPUT[0], BOUNDS_INPUT[0]})
+    if others:
+        problems.append(
+            f"input ports {others} that the tracking diagram cannot connect (it feeds only "
+            f"{REQUIRED_INPUT[0]!r} and {BOUNDS_INPUT[0]!r})"
+        )
+    if problems:
+        raise ValueError(
+            f"{controller.get_name() or type(controller).__name__} is not a tracking "
+            f"controller: {'; '.join(problems)}. Its ports are: inputs "
+            f"{sorted(inputs) or 'none'}, outputs {sorted(outputs) or 'none'} "
+            "(`as_tracking_controller` renames the ports of a stock Drake system)"
+        )
 
 
-class _TvlqrPorts:
-    """What both TVLQR blocks answer the same way: their data and their two ports."""
+class _RenamedPorts(Diagram):
+    """A system with its ports exported under the tracking controller's names."""
 
-    @property
-    def dt(self) -> float:
-        """Sample period [s]."""
-        return self._dt
-
-    @property
-    def gains(self) -> np.ndarray:
-        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
-        return self._gains
-
-    def get_measured_state_input_port(self):
-        return self.get_input_port(0)
-
-    def get_torque_output_port(self):
-        return self.get_output_port(0)
+    def __init__(self, system, measured_state, torque, u_bounds):
+        Diagram.__init__(self)
+        builder = DiagramBuilder()
+        builder.AddSystem(system)
+        builder.ExportInput(system.get_input_port(measured_state), REQUIRED_INPUT[0])
+        if u_bounds is not None:
+            builder.ExportInput(system.get_input_port(u_bounds), BOUNDS_INPUT[0])
+        builder.ExportOutput(system.get_output_port(torque), REQUIRED_OUTPUT[0])
+        builder.BuildInto(self)
+        self.set_name(f"{system.get_name()}_controller")
 
 
-class TimeVaryingLqrController(_TvlqrPorts, TorqueBoundsParameter, LeafSystem):
-    """Time-varying LQR tracking law u = u_ref + K (x_meas - x_ref), sampled every dt.
+def _port_index(system, kind: str, port, argument: str) -> int:
+    """The index of ``port`` (an index, a name or a port of ``system``)."""
+    ports = _ports(system, kind)
+    if isinstance(port, str):
+        if port not in ports:
+            raise ValueError(f"{argument}: {system.get_name()} has no {kind} port {port!r}")
+        return ports[port].get_index()
+    if isinstance(port, (int, np.integer)) and not isinstance(port, bool):
+        if not 0 <= port < len(ports):
+            raise ValueError(f"{argument}: {kind} port index {port} out of range")
+        return int(port)
+    return port.get_index()
+
+
+def as_tracking_controller(system, *, measured_state=0, torque=0, u_bounds=None) -> Diagram:
+    """``system`` as a tracking controller: its ports exported under the interface's names.
+
+    Parameters
+    ----------
+    system : pydrake.systems.framework.System
+        A fresh system (not in a diagram yet), e.g. the `AffineSystem` of Drake's
+        `LinearQuadraticRegulator(plant, context, Q, R)` (input "u0": the state,
+        output "y0": the torque).
+    measured_state, torque : int, str or port
+        The input port that reads the measured state and the output port of the torque
+        (index, name or the port itself); by default the first of each.
+    u_bounds : int, str or port, optional
+        An input port that reads (u_min, u_max), if the system plans with the limits.
+
+    Returns
+    -------
+    pydrake.systems.framework.Diagram
+        Ports "measured_state", "torque" (and "u_bounds").
+
+    Raises
+    ------
+    ValueError
+        On a port that the system does not have.
+    """
+    if not isinstance(system, System):
+        raise ValueError(f"system must be a Drake System; got {type(system).__name__}")
+    indices = (
+        _port_index(system, "input", measured_state, "measured_state"),
+        _port_index(system, "output", torque, "torque"),
+        None if u_bounds is None else _port_index(system, "input", u_bounds, "u_bounds"),
+    )
+    return _RenamedPorts(system, *indices)
+
+
+def torque_limiter(*, continuous: bool = False) -> SymbolicVectorSystem:
+    """The actuator's saturation: input [u, u_min, u_max], output min(max(u, u_min), u_max).
+
+    A `SymbolicVectorSystem` without state for a discrete diagram. Drake's
+    `SymbolicVectorSystem` refuses to compute time derivatives without a state, so in a
+    diagram with continuous state (``continuous=True``) it gets one that never changes.
+    """
+    u, u_min, u_max = (symbolic.Variable(name) for name in ("u", "u_min", "u_max"))
+    clipped = [symbolic.min(symbolic.max(u, u_min), u_max)]
+    if continuous:
+        unused = symbolic.Variable("unused")
+        return SymbolicVectorSystem(
+            state=[unused], dynamics=[0.0 * unused], input=[u, u_min, u_max], output=clipped
+        )
+    return SymbolicVectorSystem(input=[u, u_min, u_max], output=clipped)
+
+
+def _held_matrices(matrices: np.ndarray, dt: float) -> BsplineTrajectory:
+    """A zero-order hold of ``matrices`` (TT, rows, cols), centred on t_k = k dt.
+
+    The matrix-valued twin of `flexarm_drake.systems.signals.centered_hold_trajectory`:
+    equal to matrices[k] on [(k - 1/2) dt, (k + 1/2) dt), so floating-point sample
+    times pick the right sample; clamped beyond both ends.
+    """
+    breaks = (np.arange(matrices.shape[0] + 1) - 0.5) * dt
+    return BsplineTrajectory(BsplineBasis(1, breaks), list(matrices))
+
+
+def _empty_matrix(rows: int, cols: int) -> PiecewisePolynomial:
+    return PiecewisePolynomial(np.zeros((rows, cols)))
+
+
+class TimeVaryingLqrController(Diagram):
+    """Time-varying LQR tracking law u = u_ref[k] + K[k] (x_meas - x_ref[k]).
+
+    Drake's stateless `TrajectoryAffineSystem` y = D(t) x + y0(t), with D = K and
+    y0 = u_ref - K x_ref held per sample: at time t the sample k with
+    t in [(k - 1/2) dt, (k + 1/2) dt), so the floating-point times at which Drake
+    evaluates the system pick the right sample, and the last sample after the end.
+    The torque is a direct-feedthrough output; the tracking diagram evaluates it at the
+    plant's update at t_k, so x[k+1] = f(x[k], u[k]) as in the discrete model.
 
     Parameters
     ----------
@@ -131,172 +203,55 @@ class TimeVaryingLqrController(_TvlqrPorts, TorqueBoundsParameter, LeafSystem):
         Reference torques [N m].
     dt : float
         Sample period [s].
-    u_bounds : (float, float), optional
-        Default torque limits (u_min, u_max) [N m] the output is clipped to; None
-        means none. A numeric parameter of the Context (`set_input_bounds`).
 
     Raises
     ------
     ValueError
-        If the shapes disagree, a value is not finite, dt is not positive, or the
-        bounds are malformed.
+        If the shapes disagree, a value is not finite, or dt is not positive.
 
     Notes
     -----
-    Ports: input "measured_state" (4), output "torque" (1, direct feedthrough).
+    Ports: input "measured_state" (4), output "torque" (1).
     """
 
-    def __init__(self, K, x_ref, u_ref, dt: float, *, u_bounds=None):
-        LeafSystem.__init__(self)
-        K, x_ref, u_ref = _check_tvlqr_data(K, x_ref, u_ref)
-        steps = x_ref.shape[1]
-        self._dt = check_dt(dt)
-        self._num_samples = steps
-        # Contiguous per-sample rows, read-only: the output callback only indexes them.
-        self._gains = np.ascontiguousarray(K[:, 0, :])
-        self._x_ref = np.ascontiguousarray(x_ref.T)
-        self._u_ref = np.ascontiguousarray(u_ref[0])
-        # K[k] x_ref[k] once per sample, with the same dot product the callback uses:
-        # u = u_ref + (K x - K x_ref) saves an array per step, and when x equals x_ref
-        # bitwise the bracket is exactly 0, so an exact trajectory is tracked exactly.
-        self._gain_times_x_ref = np.array(
-            [gain.dot(x) for gain, x in zip(self._gains, self._x_ref)], dtype=float
-        )
-        for array in (self._gains, self._x_ref, self._u_ref, self._gain_times_x_ref):
-            array.setflags(write=False)
-        self._rate = 1.0 / self._dt
-        self.set_name("tvlqr_controller")
-        self._declare_torque_bounds(u_bounds)
-        self._measured_state = self.DeclareVectorInputPort(
-            "measured_state", BasicVector(NUM_STATES)
-        )
-        self.DeclareVectorOutputPort("torque", BasicVector(NUM_INPUTS), self._calc_torque)
-
-    def _calc_torque(self, context, output):
-        # k = round(t / dt) clamped to the last sample (see flexarm_drake.systems.signals).
-        k = int(context.get_time() * self._rate + 0.5)
-        if k >= self._num_samples:
-            k = self._num_samples - 1
-        x = self._measured_state.Eval(context)
-        u = self._u_ref[k] + (self._gains[k].dot(x) - self._gain_times_x_ref[k])
-        u_min, u_max = context.get_numeric_parameter(self._bounds_index).value()
-        output.SetAtIndex(0, min(max(u, u_min), u_max))
-
-
-def _held_matrices(matrices: np.ndarray, dt: float) -> BsplineTrajectory:
-    """A zero-order hold of ``matrices`` (TT, rows, cols), centred on t_k = k dt.
-
-    The matrix-valued twin of `flexarm_drake.systems.signals.centered_hold_trajectory`: equal to
-    matrices[k] on [(k - 1/2) dt, (k + 1/2) dt), so floating-point sample times pick the
-    right sample; clamped beyond both ends.
-    """
-    breaks = (np.arange(matrices.shape[0] + 1) - 0.5) * dt
-    return BsplineTrajectory(BsplineBasis(1, breaks), list(matrices))
-
-
-def _constant_matrix(rows: int, cols: int) -> PiecewisePolynomial:
-    return PiecewisePolynomial(np.zeros((rows, cols)))
-
-
-class AffineTvlqrController(_TvlqrPorts, Diagram):
-    """The TVLQR law of `TimeVaryingLqrController` in Drake's C++ blocks.
-
-    u = clip(K[k] x_meas + (u_ref[k] - K[k] x_ref[k]), u_min, u_max), the same law with
-    the same sampling (sample k on [(k - 1/2) dt, (k + 1/2) dt)), evaluated without a
-    Python call per step: a stateless `TrajectoryAffineSystem` y = D(t) x + y0(t)
-    (D = K, y0 = u_ref - K x_ref, both held per sample) followed by a
-    `SymbolicVectorSystem` min(max(u, u_min), u_max) whose two parameters are the
-    bounds. It agrees with `TimeVaryingLqrController` to rounding (the bracket is
-    summed in another order).
-
-    Same interface as `TimeVaryingLqrController`: input "measured_state" (4), output
-    "torque" (1), bounds in the Context (`set_input_bounds`, `input_bounds`,
-    `validate_context`), the default bounds ``u_bounds``. A new Context of the bounds
-    block holds NaN (Drake's default for a `SymbolicVectorSystem` parameter);
-    `set_input_bounds` must be called before a run
-    (`flexarm_drake.diagrams.tracking.set_run_conditions`
-    does), and `validate_context` refuses NaN.
-
-    Parameters
-    ----------
-    K, x_ref, u_ref, dt, u_bounds
-        As for `TimeVaryingLqrController`.
-
-    Raises
-    ------
-    ValueError
-        As `TimeVaryingLqrController`.
-    """
-
-    def __init__(self, K, x_ref, u_ref, dt: float, *, u_bounds=None):
+    def __init__(self, K, x_ref, u_ref, dt: float):
         Diagram.__init__(self)
-        K, x_ref, u_ref = _check_tvlqr_data(K, x_ref, u_ref)
+        x_ref, u_ref = check_reference(x_ref, u_ref)
+        K = np.asarray(K, dtype=float)
+        steps = x_ref.shape[1]
+        if K.shape != (steps, NUM_INPUTS, NUM_STATES) or not np.all(np.isfinite(K)):
+            raise ValueError(
+                f"K must be finite with shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; "
+                f"got {K.shape}"
+            )
         self._dt = check_dt(dt)
-        self._u_bounds = check_input_bounds(u_bounds)
         self._gains = np.ascontiguousarray(K[:, 0, :])
         self._gains.setflags(write=False)
         offsets = u_ref[0] - np.einsum("ki,ik->k", self._gains, x_ref)
-
         builder = DiagramBuilder()
         law = builder.AddNamedSystem(
             "tvlqr_law",
             TrajectoryAffineSystem(
-                _constant_matrix(0, 0),
-                _constant_matrix(0, NUM_STATES),
-                _constant_matrix(0, 1),
-                _constant_matrix(NUM_INPUTS, 0),
+                _empty_matrix(0, 0),
+                _empty_matrix(0, NUM_STATES),
+                _empty_matrix(0, 1),
+                _empty_matrix(NUM_INPUTS, 0),
                 _held_matrices(K, self._dt),
                 _held_matrices(offsets[:, None, None], self._dt),
                 0.0,
             ),
         )
-        unclipped, u_min, u_max = (symbolic.Variable(name) for name in ("u", "u_min", "u_max"))
-        self._limits = builder.AddNamedSystem(
-            "torque_limits",
-            SymbolicVectorSystem(
-                input=[unclipped],
-                parameter=[u_min, u_max],
-                output=[symbolic.min(symbolic.max(unclipped, u_min), u_max)],
-            ),
-        )
-        builder.Connect(law.get_output_port(), self._limits.get_input_port())
-        builder.ExportInput(law.get_input_port(), "measured_state")
-        builder.ExportOutput(self._limits.get_output_port(), "torque")
+        builder.ExportInput(law.get_input_port(), REQUIRED_INPUT[0])
+        builder.ExportOutput(law.get_output_port(), REQUIRED_OUTPUT[0])
         builder.BuildInto(self)
         self.set_name("tvlqr_controller")
 
     @property
-    def u_bounds(self) -> tuple[float, float] | None:
-        """The default input bounds (those a run gets unless it sets others), or None."""
-        return self._u_bounds
+    def dt(self) -> float:
+        """Sample period [s]."""
+        return self._dt
 
-    def _limits_context(self, context):
-        return self.GetSubsystemContext(self._limits, context)
-
-    def input_bounds(self, context) -> tuple[float, float]:
-        """(u_min, u_max) of ``context``, this system's context (infinite where unbounded)."""
-        values = self._limits_context(context).get_numeric_parameter(0).value()
-        return float(values[0]), float(values[1])
-
-    def set_input_bounds(self, context, u_bounds) -> None:
-        """Set the input bounds of ``context``, this system's context; None removes them.
-
-        Raises
-        ------
-        ValueError
-            Unless u_bounds is None or a pair with u_min < u_max.
-        """
-        bounds = check_input_bounds(u_bounds)
-        values = (-np.inf, np.inf) if bounds is None else bounds
-        limits = self.GetMutableSubsystemContext(self._limits, context)
-        limits.get_mutable_numeric_parameter(0).SetFromVector(np.array(values, dtype=float))
-
-    def validate_context(self, context) -> None:
-        """Raise ValueError unless ``context`` holds usable bounds (not NaN: see the class)."""
-        bounds = self.input_bounds(context)
-        if any(math.isnan(bound) for bound in bounds):
-            raise ValueError(
-                "the controller's input bounds are not set (a new Context holds NaN): "
-                "call set_input_bounds(context, bounds)"
-            )
-        check_input_bounds(bounds)
+    @property
+    def gains(self) -> np.ndarray:
+        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
+        return self._gains

@@ -85,8 +85,7 @@ from flexarm_drake.control.mpc_qp import (
     block_reference_extrema,
     condense_tracking_qp,
 )
-from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
-from flexarm_drake.systems.controllers import TorqueBoundsParameter
+from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.signals import sample_index
 
 # OSQP's status_val of a solved problem (osqp/include/constants.h).
@@ -122,35 +121,40 @@ class MpcSolveRecords:
     Attributes
     ----------
     solved : numpy.ndarray of bool
-        Whether a QP was solved at sample k (every sample when the control period is dt).
+        Whether the law was solved at sample k (every sample when the control period
+        is dt).
     solve_time_s : numpy.ndarray
-        Wall time of the coefficient update and `OsqpSolver.Solve` [s]; NaN if not solved.
-    osqp_run_time_s : numpy.ndarray
-        OSQP's own run time (setup, solve, polish) from `OsqpSolverDetails` [s].
+        Wall time of the solve: the unconstrained minimizer, and where it left the
+        bounds the coefficient update and the QP solver's `Solve` [s]; NaN if not solved.
+    solver_run_time_s : numpy.ndarray
+        The QP solver's own run time (OSQP's setup, solve and polish from
+        `OsqpSolverDetails`; Clarabel's solve time) [s]; 0 where the solver was not
+        called, NaN if not solved.
     iterations : numpy.ndarray of int
-        OSQP iterations; -1 if not solved.
+        QP solver iterations; 0 where it was not called, -1 if not solved.
     status : numpy.ndarray of int
-        OSQP's status_val (1 solved, 2 solved inaccurate, -2 iteration limit, -3 primal
-        infeasible, ...); `UNCONSTRAINED_OPTIMUM` (10) when the minimizer without bounds
-        met them and OSQP was not called (0 iterations, OSQP run time 0); 0 if not
+        The solver's status (OSQP's status_val: 1 solved, 2 solved inaccurate, -2
+        iteration limit, -3 primal infeasible, ...); `UNCONSTRAINED_OPTIMUM` (10) when
+        the minimizer without bounds met them and no QP solver was called; 0 if not
         solved.
     fallback : numpy.ndarray of bool
         Whether the fallback input was applied.
-    bound_violation : numpy.ndarray
-        By how much the QP's first input u_ref[k] + du_0 left the input bounds [N m]
-        (0 inside, NaN when not solved or unbounded); the controller applies its
-        projection onto the bounds.
+    qp_bound_violation : numpy.ndarray
+        By how much the QP solution's first input u_ref[k] + du_0 left the input
+        bounds [N m], before the controller projects it onto them (the torque it
+        outputs is always within the bounds); 0 inside, NaN when not solved or
+        unbounded.
     u_command : numpy.ndarray
         Torque the controller output at sample k [N m].
     """
 
     solved: np.ndarray
     solve_time_s: np.ndarray
-    osqp_run_time_s: np.ndarray
+    solver_run_time_s: np.ndarray
     iterations: np.ndarray
     status: np.ndarray
     fallback: np.ndarray
-    bound_violation: np.ndarray
+    qp_bound_violation: np.ndarray
     u_command: np.ndarray
 
     @property
@@ -162,28 +166,33 @@ class MpcSolveRecords:
         return int(np.count_nonzero(self.fallback))
 
     def summary(self) -> dict:
-        """Counts and solve-time statistics as plain numbers (for JSON)."""
+        """Counts and solve-time statistics as plain numbers (for JSON).
+
+        The ``qp_*`` and ``solver_run_time_median_ms`` statistics are over the solves
+        that called the QP solver only (None when none did); the others over every solve.
+        """
         times = self.solve_time_s[self.solved]
         iterations = self.iterations[self.solved]
         if times.size == 0:
             return {"num_solves": 0, "fallback_count": self.fallback_count}
-        osqp = self.solved & (self.status != UNCONSTRAINED_OPTIMUM)
-        osqp_times = self.solve_time_s[osqp]
+        qp = self.solved & (self.status != UNCONSTRAINED_OPTIMUM)
+        violations = self.qp_bound_violation[qp]
+        violations = violations[np.isfinite(violations)]
+
+        def median_ms(values):
+            return float(np.median(values) * 1e3) if values.size else None
+
         return {
             "num_solves": int(times.size),
-            "osqp_solve_count": int(osqp_times.size),
-            "osqp_solve_time_median_ms": float(np.median(osqp_times) * 1e3)
-            if osqp_times.size
-            else 0.0,
+            "qp_solve_count": int(np.count_nonzero(qp)),
+            "qp_solve_time_median_ms": median_ms(self.solve_time_s[qp]),
+            "solver_run_time_median_ms": median_ms(self.solver_run_time_s[qp]),
+            "qp_bound_violation_max": float(violations.max()) if violations.size else None,
             "fallback_count": self.fallback_count,
             "solve_time_median_ms": float(np.median(times) * 1e3),
             "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
             "solve_time_max_ms": float(np.max(times) * 1e3),
-            "osqp_run_time_median_ms": float(np.median(self.osqp_run_time_s[self.solved]) * 1e3),
             "iterations_median": float(np.median(iterations)),
-            "bound_violation_max": float(np.nanmax(self.bound_violation))
-            if np.any(np.isfinite(self.bound_violation))
-            else 0.0,
             "iterations_max": int(np.max(iterations)),
             "status_counts": {
                 str(int(value)): int(count)
@@ -206,11 +215,11 @@ class MpcSolveRecords:
 RECORD_FIELDS = (
     "solved",
     "solve_time_s",
-    "osqp_run_time_s",
+    "solver_run_time_s",
     "iterations",
     "status",
     "fallback",
-    "bound_violation",
+    "qp_bound_violation",
     "u_command",
 )
 
@@ -226,16 +235,16 @@ def records_from_log(data) -> MpcSolveRecords:
     return MpcSolveRecords(
         solved=rows["solved"] > 0.5,
         solve_time_s=rows["solve_time_s"].copy(),
-        osqp_run_time_s=rows["osqp_run_time_s"].copy(),
+        solver_run_time_s=rows["solver_run_time_s"].copy(),
         iterations=rows["iterations"].astype(np.int64),
         status=rows["status"].astype(np.int64),
         fallback=rows["fallback"] > 0.5,
-        bound_violation=rows["bound_violation"].copy(),
+        qp_bound_violation=rows["qp_bound_violation"].copy(),
         u_command=rows["u_command"].copy(),
     )
 
 
-class MpcLaw(TorqueBoundsParameter, LeafSystem):
+class MpcLaw(LeafSystem):
     """The MPC law without memory: one solve from the measurement and the last plan.
 
     The Python part of `MpcController` (see there), which checks the arguments and
@@ -245,8 +254,6 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
     ----------
     condensed : CondensedTrackingQp
         The QP data.
-    u_bounds : (float, float), optional
-        Default torque limits (u_min, u_max) [N m].
     x_bounds : (array_like (4,), array_like (4,)), optional
         State limits (x_min, x_max) at the block ends.
     control_period : float, optional
@@ -256,16 +263,15 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
 
     Notes
     -----
-    Ports: inputs "measured_state" (4) and "plan" (1 + nb: the last plan, as
-    `MpcController` holds it); output "step" (1 + 8 + 1 + nb): [u, the solve record
-    (`RECORD_FIELDS`), the plan to hold next]. The input bounds are a numeric parameter.
+    Ports: inputs "measured_state" (4), "u_bounds" (2; unbounded when not connected)
+    and "plan" (1 + nb: the last plan, as `MpcController` holds it); output "step"
+    (1 + 8 + 1 + nb): [u, the solve record (`RECORD_FIELDS`), the plan to hold next].
     """
 
     def __init__(
         self,
         condensed: CondensedTrackingQp,
         *,
-        u_bounds=None,
         x_bounds=None,
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
@@ -298,18 +304,18 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
         self._build_programs()
 
         self.set_name("mpc_controller")
-        self._declare_torque_bounds(u_bounds)
         num_blocks = self._data.num_blocks
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
         )
+        self._u_bounds = self.DeclareVectorInputPort("u_bounds", BasicVector(2))
         self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
         self._block_box = self.DeclareCacheEntry(
             description="mpc block input bounds",
             value_producer=ValueProducer(
                 allocate=lambda: AbstractValue.Make(None), calc=self._calc_block_box
             ),
-            prerequisites_of_calc={self.pn_ticket()},
+            prerequisites_of_calc={self.input_port_ticket(self._u_bounds.get_index())},
         )
         self.DeclareVectorOutputPort(
             "step",
@@ -319,15 +325,22 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
                 self.time_ticket(),
                 self.input_port_ticket(self._measured_state.get_index()),
                 self.input_port_ticket(self._plan.get_index()),
-                self.pn_ticket(),
+                self.input_port_ticket(self._u_bounds.get_index()),
             },
         )
 
     # -- construction helpers ---------------------------------------------------------
 
-    def _check_torque_bounds(self, bounds) -> None:
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
+        if not self._u_bounds.HasValue(context):
+            return (-math.inf, math.inf)
+        values = self._u_bounds.Eval(context)
+        return float(values[0]), float(values[1])
+
+    def check_u_bounds(self, bounds) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
-        u_min, u_max = bounds  # u_min < u_max: TorqueBoundsParameter checked them
+        u_min, u_max = bounds  # u_min < u_max: the caller checked them
         empty = np.nonzero(
             np.any(u_min - self._block_u_ref_min > u_max - self._block_u_ref_max, axis=1)
         )[0]
@@ -422,7 +435,7 @@ class MpcLaw(TorqueBoundsParameter, LeafSystem):
     def _calc_block_box(self, context, value) -> None:
         """The box of the scaled block inputs for every start k, for the Context's bounds.
 
-        A cache entry of the bounds parameter: computed once per bounds, not per solve.
+        A cache entry of the bounds input: computed once per bounds, not per solve.
         Block b's box is the intersection over its steps j of
         u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j]; None when unbounded.
         """
@@ -537,9 +550,6 @@ class MpcController(Diagram):
         Ignored when ``condensed`` is given (its reference is used).
     horizon, Q, R, terminal, move_blocks
         As for `condense_tracking_qp`.
-    u_bounds : (float, float), optional
-        Default torque limits (u_min, u_max) [N m], u_min < u_max; either may be
-        infinite. They are a numeric parameter of the Context (`set_input_bounds`).
     x_bounds : (array_like (4,), array_like (4,)), optional
         State limits (x_min, x_max), imposed on the predicted states at the block ends.
     control_period : float, optional
@@ -554,15 +564,17 @@ class MpcController(Diagram):
     Raises
     ------
     ValueError
-        If u_min >= u_max, x bounds are malformed, the horizon < 1, the weights have
-        the wrong shape or are not PSD (Q, terminal) / PD (R), the control period is
-        not a multiple of dt, or the input bounds cannot be met by a block of the
-        horizon (u_ref varies by more than u_max - u_min within a block).
+        If x bounds are malformed, the horizon < 1, the weights have the wrong shape
+        or are not PSD (Q, terminal) / PD (R), or the control period is not a
+        multiple of dt.
 
     Notes
     -----
-    Ports: input "measured_state" (4); outputs "torque" (1, direct feedthrough) and
-    "solve_record" (8, `RECORD_FIELDS`: what the solve of the current sample did).
+    Ports: inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m], the
+    QP's input constraints; unbounded when not connected); outputs "torque" (1, direct
+    feedthrough) and "solve_record" (8, `RECORD_FIELDS`: what the solve of the current
+    sample did). `check_u_bounds` refuses limits that a move block cannot meet (u_ref
+    varies by more than u_max - u_min within the block).
 
     Everything that changes during a run is in the Context, and one Python call per
     sample does the work. The diagram holds an `MpcLaw` (Python, no memory: its output
@@ -572,7 +584,7 @@ class MpcController(Diagram):
     holds the plan, [k + 1, v_0 .. v_{nb-1}] (0 first: none yet), and feeds it back:
     the warm start and the fallback. The hold samples at t_k like the plant, so both
     see the same step, and the torque applied at t_k is the solution for x[k]. The
-    input bounds are a numeric parameter of the law. Its `MathematicalProgram`s are
+    law's `MathematicalProgram`s are
     scratch space: every solve first overwrites all their coefficients and bounds, so
     results depend on the Context alone, and fills and solves them under a lock, so
     that Contexts of one diagram may be simulated in several threads at once.
@@ -587,18 +599,15 @@ class MpcController(Diagram):
         R=None,
         terminal="lqr",
         move_blocks=None,
-        u_bounds=None,
         x_bounds=None,
         control_period: float | None = None,
         condensed: CondensedTrackingQp | None = None,
         solver_options: SolverOptions | None = None,
     ):
         Diagram.__init__(self)
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
         x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
         law = MpcLaw(
             _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks),
-            u_bounds=None if bounds is None else (float(bounds[0][0]), float(bounds[1][0])),
             x_bounds=x_bounds,
             control_period=control_period,
             solver_options=solver_options,
@@ -616,6 +625,7 @@ class MpcController(Diagram):
         builder.Connect(split.get_output_port(2), self._plan_hold.get_input_port())
         builder.Connect(self._plan_hold.get_output_port(), self._law.GetInputPort("plan"))
         builder.ExportInput(self._law.GetInputPort("measured_state"), "measured_state")
+        builder.ExportInput(self._law.GetInputPort("u_bounds"), "u_bounds")
         builder.ExportOutput(split.get_output_port(0), "torque")
         builder.ExportOutput(split.get_output_port(1), "solve_record")
         builder.BuildInto(self)
@@ -635,11 +645,6 @@ class MpcController(Diagram):
     def dt(self) -> float:
         return self._law.dt
 
-    @property
-    def u_bounds(self) -> tuple[float, float] | None:
-        """The default input bounds (those of a new Context), or None."""
-        return self._law.u_bounds
-
     def get_measured_state_input_port(self):
         return self.GetInputPort("measured_state")
 
@@ -649,24 +654,9 @@ class MpcController(Diagram):
     def get_solve_record_output_port(self):
         return self.GetOutputPort("solve_record")
 
-    def input_bounds(self, context) -> tuple[float, float]:
-        """(u_min, u_max) of ``context``, this system's context."""
-        return self._law.input_bounds(self.GetSubsystemContext(self._law, context))
-
-    def set_input_bounds(self, context, u_bounds) -> None:
-        """Set the input bounds of ``context``, this system's context; None removes them.
-
-        Raises
-        ------
-        ValueError
-            Unless u_bounds is None or a pair u_min < u_max that every move block of
-            the horizon can meet.
-        """
-        self._law.set_input_bounds(self.GetMutableSubsystemContext(self._law, context), u_bounds)
-
-    def validate_context(self, context) -> None:
-        """Raise ValueError if the bounds ``context`` holds are unusable."""
-        self._law.validate_context(self.GetSubsystemContext(self._law, context))
+    def check_u_bounds(self, u_bounds) -> None:
+        """Raise ValueError if a move block cannot keep u within ``u_bounds`` somewhere."""
+        self._law.check_u_bounds(u_bounds)
 
     def last_plan(self, context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan held in ``context``: du (N,) the planned u - u_ref[k + j]."""

@@ -31,9 +31,9 @@ problem, which is how the two are tested against each other.
   QP solver only runs when a bound would be active somewhere in the horizon (the
   saturated transients); ``unconstrained_first=False`` always calls it.
 - `ExactMpcController` is the Drake LeafSystem with the interface of `MpcController`
-  (input "measured_state", outputs "torque" and "solve_record" in the layout of
-  `flexarm_drake.systems.mpc.RECORD_FIELDS`, input bounds as a numeric parameter of the
-  Context), so `flexarm_drake.diagrams.tracking.build_tracking_diagram` wires it and
+  (inputs "measured_state" and "u_bounds", outputs "torque" and "solve_record" in the
+  layout of `flexarm_drake.systems.mpc.RECORD_FIELDS`), so
+  `flexarm_drake.diagrams.tracking.build_tracking_diagram` wires it and
   `flexarm_drake.systems.mpc.records_from_log` reads its records.
 """
 
@@ -61,7 +61,6 @@ from flexarm_drake.control.mpc_qp import (
 )
 from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
-from flexarm_drake.systems.controllers import TorqueBoundsParameter
 from flexarm_drake.systems.mpc import RECORD_FIELDS
 from flexarm_drake.systems.signals import sample_index
 
@@ -581,7 +580,7 @@ class MpcStep(typing.NamedTuple):
     record: np.ndarray
 
 
-class ExactMpcController(TorqueBoundsParameter, LeafSystem):
+class ExactMpcController(LeafSystem):
     """The exact (unblocked) MPC tracking law as a Drake system; see the module docstring.
 
     Parameters
@@ -590,9 +589,6 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
         Ignored when ``qp`` is given (its reference is used).
     horizon, Q, R, terminal, x_bounds, solver_options, unconstrained_first
         As for `ExactTrackingQp` (ignored when ``qp`` is given).
-    u_bounds : (float, float), optional
-        Default torque limits (u_min, u_max) [N m], u_min < u_max; either may be
-        infinite. They are a numeric parameter of the Context (`set_input_bounds`).
     control_period : float, optional
         Period of the solves [s], a whole multiple of the reference's dt; None means dt.
         Between solves the plan's inputs are applied open loop.
@@ -602,12 +598,13 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
     Raises
     ------
     ValueError
-        On bad bounds, weights, horizon, terminal or control period, naming it.
+        On bad state bounds, weights, horizon, terminal or control period, naming it.
 
     Notes
     -----
-    Ports: input "measured_state" (4); outputs "torque" (1, direct feedthrough) and
-    "solve_record" (8, `flexarm_drake.systems.mpc.RECORD_FIELDS`: "osqp_run_time_s" holds
+    Ports: inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m],
+    unbounded when not connected); outputs "torque" (1, direct feedthrough) and
+    "solve_record" (8, `flexarm_drake.systems.mpc.RECORD_FIELDS`: "solver_run_time_s" holds
     Clarabel's solve time, "status" a code of `STATUS_CODES` or
     `STATUS_UNCONSTRAINED`, "iterations" 0 where no QP was solved).
 
@@ -629,7 +626,6 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
         Q=None,
         R=None,
         terminal="lqr",
-        u_bounds=None,
         x_bounds=None,
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
@@ -637,7 +633,6 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
         qp: ExactTrackingQp | None = None,
     ):
         LeafSystem.__init__(self)
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
         if qp is None:
             if reference is None:
                 raise ValueError("ExactMpcController needs a reference or qp")
@@ -663,15 +658,13 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
         self._u_ref = np.ascontiguousarray(reference.u_ref[0])
 
         self.set_name("exact_mpc_controller")
-        self._declare_torque_bounds(
-            None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
-        )
         self._plan_index = self.DeclareDiscreteState(
             np.concatenate([[-1.0], np.zeros(self._horizon)])
         )
         self._measured_state = self.DeclareVectorInputPort(
             "measured_state", BasicVector(NUM_STATES)
         )
+        self._u_bounds = self.DeclareVectorInputPort("u_bounds", BasicVector(2))
         self._step = self.DeclareCacheEntry(
             description="exact mpc step",
             value_producer=ValueProducer(
@@ -681,7 +674,7 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
                 self.time_ticket(),
                 self.input_port_ticket(self._measured_state.get_index()),
                 self.xd_ticket(),
-                self.pn_ticket(),
+                self.input_port_ticket(self._u_bounds.get_index()),
             },
         )
         step_ticket = {self._step.ticket()}
@@ -717,6 +710,13 @@ class ExactMpcController(TorqueBoundsParameter, LeafSystem):
 
     def get_solve_record_output_port(self):
         return self.GetOutputPort("solve_record")
+
+    def input_bounds(self, context) -> tuple[float, float]:
+        """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
+        if not self._u_bounds.HasValue(context):
+            return (-math.inf, math.inf)
+        values = self._u_bounds.Eval(context)
+        return float(values[0]), float(values[1])
 
     def last_plan(self, context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""

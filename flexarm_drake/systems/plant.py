@@ -22,9 +22,10 @@ unchanged. ``FlexibleArm`` is the float instantiation, ``FlexibleArm_[T]`` the o
 
 `SymbolicFlexibleArm` is the discrete Euler plant without a Python call per step: the
 expressions of `symbolic_discrete_update` (the function `FlexibleArm` evaluates, applied
-to `pydrake.symbolic` variables) in a `SymbolicVectorSystem`, whose numeric parameter is
-the seven `ModelCoefficients` of the arm. The tracking diagrams use it by default; a run
-agrees with `FlexibleArm`'s to rounding.
+to `pydrake.symbolic` variables) in a `SymbolicVectorSystem`, fed the seven
+`ModelCoefficients` of the arm by a `ConstantVectorSource` (a Context parameter with the
+nominal arm as its default). The tracking diagrams use it by default; a run agrees with
+`FlexibleArm`'s to rounding. Both plants have the ports "torque" and "state".
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ import math
 import numpy as np
 import pydrake.math as drake_math
 from pydrake import symbolic
-from pydrake.systems.framework import BasicVector_, LeafSystem_
-from pydrake.systems.primitives import SymbolicVectorSystem
+from pydrake.systems.framework import BasicVector_, Diagram, DiagramBuilder, LeafSystem_
+from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from flexarm_drake.checks import check_time_step
@@ -228,27 +229,24 @@ def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler
     return state, torque, coefficients, list(next_state)
 
 
-class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
-    """The discrete `FlexibleArm` as Drake's C++ `SymbolicVectorSystem`: no Python per step.
+class SymbolicFlexibleArm(_ArmPorts, Diagram):
+    """The discrete `FlexibleArm` in Drake's C++ blocks: no Python per step.
 
-    The same equations (`symbolic_discrete_update`: the function `FlexibleArm` evaluates,
-    applied to symbolic variables), evaluated by Drake in C++; a run agrees with
-    `FlexibleArm`'s to rounding (about 1e-15). Input port 0 is the torque (size 1),
-    output port 0 the state (size 4); `get_torque_input_port` and
-    `get_state_output_port` name them as on `FlexibleArm`.
-
-    Its numeric parameter is the seven `ModelCoefficients` of the arm (the numbers the
-    equations depend on), not the eleven `ArmParameters`: `set_parameters(context,
-    params)` writes ``model_coefficients(params)``. Drake gives a new Context of a
-    `SymbolicVectorSystem` NaN parameters, so a Context must be given its parameters
-    before a run (`flexarm_drake.diagrams.tracking.set_run_conditions` always does);
-    `validate_parameters` refuses a Context that holds none.
+    The equations of `symbolic_discrete_update` (the function `FlexibleArm` evaluates,
+    applied to symbolic variables) in a `SymbolicVectorSystem` "equations", whose input
+    is [torque; the seven `ModelCoefficients`]; a `ConstantVectorSource` "coefficients"
+    supplies them. The source's value is a Context parameter whose default is
+    ``model_coefficients(params)`` (a `SymbolicVectorSystem` parameter would default to
+    NaN), so a default Context simulates the nominal arm; `set_parameters(context,
+    params)` makes one Context's plant another arm. A run agrees with `FlexibleArm`'s to
+    rounding (about 1e-15). Ports "torque" (1) and "state" (4), as on `FlexibleArm`;
+    Drake's scalar conversion applies, so `Linearize` and
+    `FiniteHorizonLinearQuadraticRegulator` work on it as on `FlexibleArm`.
 
     Parameters
     ----------
     params : ArmParameters, optional
-        The parameters `set_parameters` writes by default (``self.params``); None
-        means set 3.
+        The default parameters (``self.params``); None means set 3.
     time_step : float
         Period of the discrete update [s], > 0 (a continuous plant is `FlexibleArm`'s).
     method : {"euler"}
@@ -264,6 +262,7 @@ class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
     """
 
     def __init__(self, params=None, time_step=DEFAULT_DT, method="euler"):
+        Diagram.__init__(self)
         params = check_params(params)
         time_step = check_time_step(time_step)
         if time_step == 0.0:
@@ -273,15 +272,27 @@ class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
                 f"method must be 'euler' for SymbolicFlexibleArm; got {method!r} (use FlexibleArm)"
             )
         state, torque, coefficients, next_state = symbolic_discrete_update(time_step, method)
-        SymbolicVectorSystem.__init__(
-            self,
-            state=state,
-            input=[torque],
-            parameter=coefficients,
-            dynamics=next_state,
-            output=state,
-            time_period=time_step,
+        builder = DiagramBuilder()
+        equations = builder.AddNamedSystem(
+            "equations",
+            SymbolicVectorSystem(
+                state=state,
+                input=[torque, *coefficients],
+                dynamics=next_state,
+                output=state,
+                time_period=time_step,
+            ),
         )
+        self._coefficients = builder.AddNamedSystem(
+            "coefficients",
+            ConstantVectorSource(np.array(model_coefficients(params), dtype=float)),
+        )
+        inputs = builder.AddNamedSystem("inputs", Multiplexer([1, len(coefficients)]))
+        builder.Connect(self._coefficients.get_output_port(), inputs.get_input_port(1))
+        builder.Connect(inputs.get_output_port(), equations.get_input_port())
+        builder.ExportInput(inputs.get_input_port(0), "torque")
+        builder.ExportOutput(equations.get_output_port(), "state")
+        builder.BuildInto(self)
         self.set_name("arm")
         self.params = params
         self.time_step = time_step
@@ -292,19 +303,19 @@ class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
         """True: the symbolic plant is always discrete."""
         return True
 
-    def set_parameters(self, context, params: ArmParameters | None = None) -> None:
-        """Make the plant of ``context`` the arm with ``params`` (None: ``self.params``)."""
-        if params is None:
-            params = self.params
+    def set_parameters(self, context, params: ArmParameters) -> None:
+        """Make the plant of ``context`` (this system's) the arm with ``params``."""
         if not isinstance(params, ArmParameters):
             raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
-        context.get_mutable_numeric_parameter(0).SetFromVector(
+        source = self.GetMutableSubsystemContext(self._coefficients, context)
+        self._coefficients.get_mutable_source_value(source).SetFromVector(
             np.array(model_coefficients(params), dtype=float)
         )
 
     def get_coefficients(self, context) -> ModelCoefficients:
-        """The `ModelCoefficients` ``context`` holds."""
-        return ModelCoefficients(*context.get_numeric_parameter(0).value().tolist())
+        """The `ModelCoefficients` ``context`` (this system's) holds."""
+        source = self.GetSubsystemContext(self._coefficients, context)
+        return ModelCoefficients(*self._coefficients.get_source_value(source).value().tolist())
 
     def validate_parameters(self, context) -> None:
         """Raise ValueError unless ``context`` holds coefficients of a physical arm.
@@ -314,11 +325,7 @@ class SymbolicFlexibleArm(_ArmPorts, SymbolicVectorSystem):
         """
         c = self.get_coefficients(context)
         if not all(math.isfinite(value) for value in c):
-            raise ValueError(
-                "the plant's model coefficients must be finite; got "
-                f"{dict(c._asdict())} (a new Context of SymbolicFlexibleArm holds NaN: "
-                "call set_parameters(context, params))"
-            )
+            raise ValueError(f"the plant's model coefficients must be finite; got {c._asdict()}")
         if not (c.d > 0.0 and c.a * c.d - c.d * c.d - c.b * c.b > 0.0):
             raise ValueError(
                 "the plant's model coefficients must give a positive definite mass matrix "
