@@ -148,8 +148,8 @@ def test_two_threads_simulating_one_diagram_get_their_own_runs(reference, gains,
     """Two Contexts of one diagram in two threads at once (a Dask worker with several
     threads runs draws so), the interpreter switching threads as often as it can."""
     if kind == "exact_mpc":
-        tracking = mpc_tracking.build_exact_mpc_tracking_diagram(
-            reference, horizon=HORIZON, u_bounds=bounds
+        tracking = mpc_tracking.build_mpc_tracking_diagram(
+            reference, exact=True, horizon=HORIZON, u_bounds=bounds
         )
     else:
         tracking = build(kind, reference, gains)

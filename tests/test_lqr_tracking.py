@@ -183,13 +183,13 @@ def test_controller_holds_the_last_sample(short_reference, short_gains):
     )
     context = controller.CreateDefaultContext()
     x = short_reference.x_ref[:, -1] + np.array([0.01, 0.0, 0.0, 0.0])
-    controller.get_measured_state_input_port().FixValue(context, x)
+    controller.GetInputPort("measured_state").FixValue(context, x)
     expected = short_reference.u_ref[0, -1] + short_gains.K[-1, 0] @ (
         x - short_reference.x_ref[:, -1]
     )
     for time in (short_reference.duration, short_reference.duration + 10.0):
         context.SetTime(time)
-        assert controller.get_torque_output_port().Eval(context)[0] == pytest.approx(
+        assert controller.GetOutputPort("torque").Eval(context)[0] == pytest.approx(
             expected, rel=1e-14
         )
 
@@ -223,7 +223,7 @@ def test_bad_references_raise(short_reference):
         lqr_tracking.run({"x": x[:3], "u": u, "t": t})
     with pytest.raises(ValueError, match="t must have shape"):
         lqr_tracking.run({"x": x, "u": u, "t": t[:-1]})
-    with pytest.raises(ValueError, match="K must have shape"):
+    with pytest.raises(ValueError, match="K must be finite with shape"):
         TimeVaryingLqrController(np.zeros((5, 1, 4)), x, u, 1e-3)
     controller = TimeVaryingLqrController(np.zeros((x.shape[1], 1, 4)), x, u, 1e-3)
     tracking = build_tracking_diagram(short_reference, controller)

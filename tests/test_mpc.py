@@ -19,6 +19,7 @@ from flexarm_drake.control.mpc_qp import (
 )
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_jacobians
+from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from flexarm_drake.systems.mpc import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM, MpcController
 
 OSQP_PRIMAL_INFEASIBLE = 3
@@ -32,11 +33,13 @@ def reference():
     )
 
 
-def context_at(controller, k, x):
-    """A new context of the controller at sample k with the measurement x."""
+def context_at(controller, k, x, u_bounds=None):
+    """A new context of the controller at sample k with the measurement x (and bounds)."""
     context = controller.CreateDefaultContext()
     context.SetTime(k * controller.dt)
     controller.get_measured_state_input_port().FixValue(context, np.asarray(x, dtype=float))
+    if u_bounds is not None:
+        controller.GetInputPort("u_bounds").FixValue(context, np.asarray(u_bounds, dtype=float))
     return context
 
 
@@ -177,9 +180,9 @@ def test_controller_solves_the_bounded_problem(reference):
     rng = np.random.default_rng(3)
     active = 0
     for k in (0, 500, 900):
-        controller = MpcController(condensed=condensed, u_bounds=u_bounds)
+        controller = MpcController(condensed=condensed)
         dx0 = rng.normal(size=4) * [0.05, 0.2, 0.3, 0.3]
-        context = context_at(controller, k, reference.x_ref[:, k] + dx0)
+        context = context_at(controller, k, reference.x_ref[:, k] + dx0, u_bounds)
         u = float(controller.get_torque_output_port().Eval(context)[0])
         expected = sparse_qp_first_input(
             reference, k, dx0, horizon, lengths, condensed.terminal_weights[k], u_bounds
@@ -199,15 +202,15 @@ def test_unconstrained_minimizer_is_osqps_solution_where_the_bounds_do_not_bind(
     horizon, lengths = 24, (1, 1, 2, 4, 16)
     u_bounds = (-200.0, 200.0)
     condensed = condense_tracking_qp(reference, horizon=horizon, move_blocks=lengths)
-    shortcut = MpcController(condensed=condensed, u_bounds=u_bounds)
+    shortcut = MpcController(condensed=condensed)
     # State bounds far away: never active, but they make every solve go to OSQP.
     far = ([-1e6] * 4, [1e6] * 4)
-    osqp = MpcController(condensed=condensed, u_bounds=u_bounds, x_bounds=far)
+    osqp = MpcController(condensed=condensed, x_bounds=far)
     rng = np.random.default_rng(7)
     for k in (0, 300, 700):
         x = reference.x_ref[:, k] + rng.normal(size=4) * [0.02, 0.05, 0.1, 0.1]
-        first = context_at(shortcut, k, x)
-        second = context_at(osqp, k, x)
+        first = context_at(shortcut, k, x, u_bounds)
+        second = context_at(osqp, k, x, u_bounds)
         u_first = float(shortcut.get_torque_output_port().Eval(first)[0])
         u_second = float(osqp.get_torque_output_port().Eval(second)[0])
         assert record_of(shortcut, first)["status"] == UNCONSTRAINED_OPTIMUM
@@ -215,9 +218,9 @@ def test_unconstrained_minimizer_is_osqps_solution_where_the_bounds_do_not_bind(
         assert record_of(osqp, second)["status"] == 1
         assert u_first == pytest.approx(u_second, abs=1e-4)
     # Where a bound binds, OSQP solves.
-    tight = MpcController(condensed=condensed, u_bounds=(-45.0, 45.0))
+    tight = MpcController(condensed=condensed)
     x = reference.x_ref[:, 0] + np.array([0.3, -0.3, 1.0, 0.0])
-    context = context_at(tight, 0, x)
+    context = context_at(tight, 0, x, (-45.0, 45.0))
     u = float(tight.get_torque_output_port().Eval(context)[0])
     assert record_of(tight, context)["status"] == 1 and abs(u) == pytest.approx(45.0)
 
@@ -228,10 +231,9 @@ def test_failed_solve_falls_back_to_previous_plan(reference):
     # next theta1 does not depend on the input (forward Euler).
     x_bounds = ([-np.inf] * 4, [-0.9, np.inf, np.inf, np.inf])
     u_bounds = (-40.0, 40.0)
-    controller = MpcController(
-        reference, horizon=20, move_blocks=(1, 1, 2, 16), u_bounds=u_bounds, x_bounds=x_bounds
-    )
+    controller = MpcController(reference, horizon=20, move_blocks=(1, 1, 2, 16), x_bounds=x_bounds)
     context = controller.CreateDefaultContext()
+    controller.GetInputPort("u_bounds").FixValue(context, np.array(u_bounds))
     port = controller.get_measured_state_input_port()
     output = controller.get_torque_output_port()
     x = reference.x_ref[:, 0] + np.array([0.0, 0.05, 0.0, 0.0])
@@ -255,8 +257,8 @@ def test_failed_solve_falls_back_to_previous_plan(reference):
 
 
 def test_non_finite_measurement_falls_back(reference):
-    controller = MpcController(reference, horizon=10, u_bounds=(-40.0, 40.0))
-    context = context_at(controller, 5, [np.nan, 0.0, 0.0, 0.0])
+    controller = MpcController(reference, horizon=10)
+    context = context_at(controller, 5, [np.nan, 0.0, 0.0, 0.0], (-40.0, 40.0))
     u = float(controller.get_torque_output_port().Eval(context)[0])
     assert u == pytest.approx(np.clip(reference.u_ref[0, 5], -40.0, 40.0))
     record = record_of(controller, context)
@@ -271,9 +273,6 @@ def test_non_finite_measurement_falls_back(reference):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"u_bounds": (10.0, 10.0)}, "u_bounds"),
-        ({"u_bounds": (20.0, -20.0)}, "u_bounds"),
-        ({"u_bounds": (np.nan, 1.0)}, "u_bounds"),
         ({"horizon": 0}, "horizon"),
         ({"horizon": 2.5}, "horizon"),
         ({"Q": np.eye(3)}, "Q"),
@@ -287,10 +286,25 @@ def test_non_finite_measurement_falls_back(reference):
         ({"x_bounds": ([0.0] * 3, [1.0] * 3)}, "x_bounds"),
         ({"control_period": 1.5e-3}, "control_period"),
         ({"move_blocks": [1, 2]}, "move_blocks"),
-        # the reference varies by more than 1 N m within the last (long) block
-        ({"u_bounds": (0.0, 1.0), "horizon": 400}, "u_bounds"),
     ],
 )
 def test_bad_configuration_raises(reference, kwargs, match):
     with pytest.raises(ValueError, match=match):
         MpcController(reference, **{"horizon": 10, **kwargs})
+
+
+@pytest.mark.parametrize(
+    "u_bounds, horizon",
+    [
+        ((10.0, 10.0), 10),
+        ((20.0, -20.0), 10),
+        ((np.nan, 1.0), 10),
+        # the reference varies by more than 1 N m within the last (long) block
+        ((0.0, 1.0), 400),
+    ],
+)
+def test_bad_bounds_are_refused_when_the_diagram_is_built(reference, u_bounds, horizon):
+    with pytest.raises(ValueError, match="u_bounds"):
+        build_tracking_diagram(
+            reference, MpcController(reference, horizon=horizon), u_bounds=u_bounds
+        )

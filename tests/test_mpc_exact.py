@@ -51,7 +51,7 @@ def torque_and_record(controller, k, x, u_bounds=None):
     """The controller's torque and solve record at sample k for the measurement x."""
     context = controller.CreateDefaultContext()
     if u_bounds is not None:
-        controller.set_input_bounds(context, u_bounds)
+        controller.GetInputPort("u_bounds").FixValue(context, np.asarray(u_bounds, dtype=float))
     context.SetTime(k * controller.dt)
     controller.get_measured_state_input_port().FixValue(context, np.asarray(x, dtype=float))
     u = float(controller.get_torque_output_port().Eval(context)[0])
@@ -60,9 +60,9 @@ def torque_and_record(controller, k, x, u_bounds=None):
 
 
 def test_agrees_with_the_blocked_mpc_at_one_step_per_block(reference, qp):
-    blocked = MpcController(reference, horizon=HORIZON, move_blocks=HORIZON, u_bounds=U_BOUNDS)
-    exact = ExactMpcController(qp=qp, u_bounds=U_BOUNDS)
-    certified = ExactMpcController(reference, horizon=HORIZON, u_bounds=U_BOUNDS)
+    blocked = MpcController(reference, horizon=HORIZON, move_blocks=HORIZON)
+    exact = ExactMpcController(qp=qp)
+    certified = ExactMpcController(reference, horizon=HORIZON)
     rng = np.random.default_rng(3)
     active = 0
     # k near the end exercises the hold of the final sample.
@@ -70,9 +70,9 @@ def test_agrees_with_the_blocked_mpc_at_one_step_per_block(reference, qp):
         for scale in (0.2, 1.0):
             dx0 = scale * rng.normal(size=4) * [0.05, 0.2, 0.3, 0.3]
             x = reference.x_ref[:, k] + dx0
-            u_blocked, _ = torque_and_record(blocked, k, x)
-            u_exact, record = torque_and_record(exact, k, x)
-            u_certified, _ = torque_and_record(certified, k, x)
+            u_blocked, _ = torque_and_record(blocked, k, x, U_BOUNDS)
+            u_exact, record = torque_and_record(exact, k, x, U_BOUNDS)
+            u_certified, _ = torque_and_record(certified, k, x, U_BOUNDS)
             assert u_exact == pytest.approx(u_blocked, abs=2e-3)
             assert u_certified == pytest.approx(u_exact, abs=2e-3)
             assert record.status[0] == STATUS_CODES["Solved"] and record.iterations[0] > 0
@@ -143,13 +143,11 @@ def test_infeasible_state_bounds_are_a_status_and_the_controller_falls_back(refe
     # theta1 <= -0.9 rad: infeasible for a measurement at theta1 = -0.5 rad, since the
     # next theta1 does not depend on the input (forward Euler).
     x_bounds = ([-np.inf] * 4, [-0.9, np.inf, np.inf, np.inf])
-    controller = ExactMpcController(
-        reference, horizon=HORIZON, u_bounds=U_BOUNDS, x_bounds=x_bounds
-    )
+    controller = ExactMpcController(reference, horizon=HORIZON, x_bounds=x_bounds)
     solution = controller.qp.solve(1, [-0.5, 1.0, 0.0, 0.0], U_BOUNDS)
     assert not solution.success and solution.status < 0 and "Infeasible" in solution.reason
     assert np.all(np.isnan(solution.du))
-    u, record = torque_and_record(controller, 1, [-0.5, 1.0, 0.0, 0.0])
+    u, record = torque_and_record(controller, 1, [-0.5, 1.0, 0.0, 0.0], U_BOUNDS)
     assert record.fallback[0] and np.isfinite(u)
     assert u == pytest.approx(np.clip(reference.u_ref[0, 1], *U_BOUNDS))
 
@@ -164,7 +162,9 @@ def test_program_size_does_not_grow_with_the_reference(reference):
 
 
 def test_one_diagram_two_simulations_are_equal(reference, qp):
-    tracking = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp, u_bounds=U_BOUNDS)
+    tracking = mpc_tracking.build_mpc_tracking_diagram(
+        reference, exact=True, precomputed=qp, u_bounds=U_BOUNDS
+    )
     x0 = reference.x_ref[:, 0] + np.array([0.2, -0.3, 1.0, 0.0])
     first = mpc_tracking.simulate_mpc_window(tracking, x0, 120)
     other = mpc_tracking.simulate_mpc_window(
@@ -194,8 +194,6 @@ def test_quadratic_tracking_cost_by_hand():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"u_bounds": (10.0, 10.0)}, "u_bounds"),
-        ({"u_bounds": (np.nan, 1.0)}, "u_bounds"),
         ({"horizon": 0}, "horizon"),
         ({"horizon": 2.5}, "horizon"),
         ({"Q": np.eye(3)}, "Q"),
@@ -233,7 +231,7 @@ def test_bad_solve_arguments_raise(reference, qp, k, x, u_bounds, match):
 
 
 def test_bad_window_raises(reference, qp):
-    tracking = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp)
+    tracking = mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, precomputed=qp)
     for samples in (0, reference.num_steps + 1, 2.0):
         with pytest.raises(ValueError, match="num_samples"):
             mpc_tracking.simulate_mpc_window(tracking, reference.x_ref[:, 0], samples)
@@ -260,7 +258,7 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
     name = "saturated_x0_perturbation_0.4"
     scenarios = {name: Scenario(x0_perturbation_level=0.4, u_bounds=U_BOUNDS)}
     condensed = condense_tracking_qp(reference, horizon=HORIZON, move_blocks=3)
-    tracking = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
+    tracking = mpc_tracking.build_mpc_tracking_diagram(reference, precomputed=condensed)
     x0 = perturbed_initial_state(reference, 0.4, seed=2828, gain=2.0)
     logs = {name: mpc_tracking.simulate_mpc_tracking(tracking, x0, u_bounds=U_BOUNDS)}
     _, P = tvlqr_gains(reference.x_ref, reference.u_ref, Q, R)

@@ -43,7 +43,7 @@ def assert_within_bounds(log, u_bounds):
     u_min, u_max = u_bounds
     assert np.all(np.isfinite(log.u))
     assert np.all(log.u >= u_min) and np.all(log.u <= u_max)
-    violation = log.extras["bound_violation"]
+    violation = log.extras["qp_bound_violation"]
     assert np.nanmax(violation) <= SOLVER_TOLERANCE
 
 
@@ -72,7 +72,7 @@ def test_logs_have_one_solve_per_sample(short_reference):
     # Unbounded: every solution is the QP's unconstrained minimizer, OSQP never runs.
     assert np.all(log.extras["status"] == UNCONSTRAINED_OPTIMUM)
     assert np.all(log.extras["iterations"] == 0)
-    assert log.extras["summary"]["osqp_solve_count"] == 0
+    assert log.extras["summary"]["qp_solve_count"] == 0
 
 
 def test_bounded_runs_never_leave_the_bounds(short_reference):
@@ -83,7 +83,7 @@ def test_bounded_runs_never_leave_the_bounds(short_reference):
         {"x0_perturbation_level": 0.4},
         {"measurement_noise": 0.002, "x0_perturbation_level": 0.2},
     ):
-        log = mpc_tracking.run(short_reference, condensed=condensed, u_bounds=u_bounds, **kwargs)
+        log = mpc_tracking.run(short_reference, precomputed=condensed, u_bounds=u_bounds, **kwargs)
         assert_within_bounds(log, u_bounds)
         at_bound = np.isclose(log.u[0], u_bounds[0]) | np.isclose(log.u[0], u_bounds[1])
         assert np.count_nonzero(at_bound) > 10, kwargs  # the bounds did bind
@@ -135,7 +135,7 @@ def test_iteration_limit_falls_back(short_reference):
         solver_options=options,
     )
     summary = log.extras["summary"]
-    assert summary["osqp_solve_count"] > 0 and summary["fallback_count"] > 0
+    assert summary["qp_solve_count"] > 0 and summary["fallback_count"] > 0
     assert np.all(np.isfinite(log.u)) and np.all(np.isfinite(log.x))
 
 
@@ -180,4 +180,4 @@ def test_run_rejects_bad_arguments(short_reference):
     other = equilibrium_transition_reference(duration=3.0, rest_before=1.0, rest_after=1.0)
     condensed = condense_tracking_qp(other, horizon=10)
     with pytest.raises(ValueError, match="another reference"):
-        mpc_tracking.run(short_reference, condensed=condensed)
+        mpc_tracking.run(short_reference, precomputed=condensed)

@@ -67,7 +67,7 @@ class DrawRunner:
                 move_blocks=spec.mpc_move_blocks,
             )
             self._diagrams["mpc"] = mpc_tracking.build_mpc_tracking_diagram(
-                spec.reference, horizon=spec.mpc_horizon_steps, condensed=condensed
+                spec.reference, horizon=spec.mpc_horizon_steps, precomputed=condensed
             )
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}; got {controller!r}")

@@ -212,7 +212,7 @@ def compare_exact_and_blocked(
     Q, R = weights
     qp = ExactTrackingQp(reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal)
     result["exact_memory_bytes"] = qp.memory_bytes()
-    exact_diagram = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp)
+    exact_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, precomputed=qp)
     # The task's own blocking first (its logs are Task 4's), then the others asked for.
     blockings = list(dict.fromkeys([config.move_blocks, *config.exact_comparison_move_blocks]))
     diagrams = {
@@ -262,7 +262,7 @@ def _blocked_diagram(reference, config, weights, horizon: int, blocks: int):
     condensed = condense_tracking_qp(
         reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal, move_blocks=blocks
     )
-    return mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
+    return mpc_tracking.build_mpc_tracking_diagram(reference, precomputed=condensed)
 
 
 def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:

@@ -483,7 +483,7 @@ def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
     reference, config = setup.reference, setup.config
     # One diagram per controller, reused by every scenario (bounds, initial state and
     # noise are Context data).
-    mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=setup.condensed)
+    mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, precomputed=setup.condensed)
     lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=setup.gains)
     logs = _Logs(mpc={}, lqr={}, failures={})
     for name, spec in setup.scenarios.items():
