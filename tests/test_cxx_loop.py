@@ -1,9 +1,9 @@
 """The closed loop in Drake's C++ blocks gives the run of the Python blocks.
 
-`SymbolicFlexibleArm` against `FlexibleArm`, `AffineTvlqrController` against
-`TimeVaryingLqrController`, the MPC beside either plant, and the C++ sensor noise
+`SymbolicFlexibleArm` against `FlexibleArm`, `TimeVaryingLqrController` against the law
+evaluated in Python, the MPC beside either plant, and the C++ sensor noise
 (`GaussianMeasurementNoise`): same runs to 1e-12 (rounding), parameters and bounds in
-the Context, and Contexts that hold none refused before a run.
+the Context, and Contexts with unusable values refused before a run.
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ from flexarm_drake.diagrams.tracking import (
     validate_run_conditions,
 )
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from flexarm_drake.model.dynamics import discrete_dynamics, model_coefficients
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.systems.controllers import AffineTvlqrController, TimeVaryingLqrController
+from flexarm_drake.systems.controllers import TimeVaryingLqrController, torque_limiter
 from flexarm_drake.systems.noise import GaussianMeasurementNoise
 from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
 
@@ -74,14 +74,21 @@ def test_symbolic_plant_steps_like_the_python_plant_and_the_model():
 
 
 def test_symbolic_plant_holds_the_model_coefficients_in_its_context():
-    plant = SymbolicFlexibleArm()
+    nominal = ArmParameters().replace(m1=1.2)
+    plant = SymbolicFlexibleArm(nominal)
     context = plant.CreateDefaultContext()
-    with pytest.raises(ValueError, match="set_parameters"):
-        plant.validate_parameters(context)  # Drake's default: NaN
+    # The default Context holds the construction-time arm, not Drake's NaN.
+    assert plant.get_coefficients(context) == model_coefficients(nominal)
+    plant.validate_parameters(context)
     params = ArmParameters().replace(m1=2.0, r2=0.8)
     plant.set_parameters(context, params)
     plant.validate_parameters(context)
     assert plant.get_coefficients(context) == model_coefficients(params)
+    source = plant.GetSubsystemByName("coefficients")
+    source_context = plant.GetMutableSubsystemContext(source, context)
+    source.get_mutable_source_value(source_context).SetAtIndex(0, math.nan)
+    with pytest.raises(ValueError, match="finite"):
+        plant.validate_parameters(context)
     with pytest.raises(ValueError, match="ArmParameters"):
         plant.set_parameters(context, {"m1": 1.0})
     with pytest.raises(ValueError, match="euler"):
@@ -90,20 +97,29 @@ def test_symbolic_plant_holds_the_model_coefficients_in_its_context():
         SymbolicFlexibleArm(time_step=0.0)
 
 
-def python_loop(reference, gains, u_bounds):
-    controller = TimeVaryingLqrController(
-        gains.K, reference.x_ref, reference.u_ref, reference.dt, u_bounds=u_bounds
-    )
-    plant = FlexibleArm(reference.params, reference.dt, reference.method)
-    return build_tracking_diagram(reference, controller, plant=plant)
+class PythonTvlqrLaw(LeafSystem):
+    """The TVLQR law evaluated in Python, sample k = round(t / dt): the comparison."""
+
+    def __init__(self, K, reference):
+        LeafSystem.__init__(self)
+        self.K, self.reference = K, reference
+        self.DeclareVectorInputPort("measured_state", 4)
+        self.DeclareVectorOutputPort("torque", 1, self.calc)
+
+    def calc(self, context, output):
+        ref = self.reference
+        k = min(int(round(context.get_time() / ref.dt)), ref.num_steps - 1)
+        x = self.get_input_port().Eval(context)
+        output.SetAtIndex(0, ref.u_ref[0, k] + self.K[k, 0] @ (x - ref.x_ref[:, k]))
 
 
 @pytest.mark.parametrize("bounded", [False, True])
 def test_cxx_tvlqr_loop_gives_the_python_loop_run(reference, gains, bounds, bounded):
     fast = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     assert isinstance(fast.plant, SymbolicFlexibleArm)
-    assert isinstance(fast.controller, AffineTvlqrController)
-    python = python_loop(reference, gains, None)
+    assert isinstance(fast.controller, TimeVaryingLqrController)
+    plant = FlexibleArm(reference.params, reference.dt, reference.method)
+    python = build_tracking_diagram(reference, PythonTvlqrLaw(gains.K, reference), plant=plant)
     conditions = dict(
         measurement_noise=0.002,
         noise_seed=5,
@@ -136,35 +152,44 @@ def test_mpc_beside_either_plant_gives_the_same_run(reference, bounds):
     np.testing.assert_allclose(fast.u, python.u, rtol=0.0, atol=1e-7)
 
 
-def test_affine_controller_needs_its_bounds_in_the_context(reference, gains, bounds):
-    controller = AffineTvlqrController(
-        gains.K, reference.x_ref, reference.u_ref, reference.dt, u_bounds=bounds
-    )
+def test_tvlqr_law_and_the_torque_limiter(reference, gains, bounds):
+    controller = TimeVaryingLqrController(gains.K, reference.x_ref, reference.u_ref, reference.dt)
     context = controller.CreateDefaultContext()
-    with pytest.raises(ValueError, match="set_input_bounds"):
-        controller.validate_context(context)
-    controller.set_input_bounds(context, None)
-    assert controller.input_bounds(context) == (-math.inf, math.inf)
-    controller.set_input_bounds(context, bounds)
-    controller.validate_context(context)
     k = 100
     x = reference.x_ref[:, k] + np.array([0.5, -0.5, 0.0, 0.0])
     context.SetTime(k * reference.dt)
-    controller.get_measured_state_input_port().FixValue(context, x)
+    controller.GetInputPort("measured_state").FixValue(context, x)
     expected = reference.u_ref[0, k] + gains.K[k, 0] @ (x - reference.x_ref[:, k])
-    u = controller.get_torque_output_port().Eval(context)[0]
-    assert u == pytest.approx(min(max(expected, bounds[0]), bounds[1]), abs=1e-12)
-    with pytest.raises(ValueError, match="u_bounds"):
-        controller.set_input_bounds(context, (5.0, -5.0))
+    u = controller.GetOutputPort("torque").Eval(context)[0]
+    assert u == pytest.approx(expected, abs=1e-11)
+    for continuous in (False, True):
+        limiter = torque_limiter(continuous=continuous)
+        limiter_context = limiter.CreateDefaultContext()
+        for value, limits, clipped in (
+            (u, bounds, min(max(u, bounds[0]), bounds[1])),
+            (u, (-math.inf, math.inf), u),
+            (-1e9, (-3.0, 4.0), -3.0),
+        ):
+            limiter.get_input_port().FixValue(limiter_context, [value, *limits])
+            assert limiter.get_output_port().Eval(limiter_context)[0] == clipped
 
 
-def test_a_context_without_run_conditions_is_refused(reference, gains):
+def test_a_context_with_unusable_values_is_refused(reference, gains):
     tracking = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     context = tracking.diagram.CreateDefaultContext()
-    with pytest.raises(ValueError, match="set_parameters"):
+    validate_run_conditions(tracking, context)  # the default Context is a valid run
+    source = tracking.loop.u_bounds_source
+    source.get_mutable_source_value(source.GetMyMutableContextFromRoot(context)).SetFromVector(
+        [5.0, -5.0]
+    )
+    with pytest.raises(ValueError, match="u_bounds"):
         validate_run_conditions(tracking, context)
     set_run_conditions(tracking, context, reference.x_ref[:, 0])
     validate_run_conditions(tracking, context)
+    plant_context = tracking.plant.GetMyMutableContextFromRoot(context)
+    plant_context.SetDiscreteState([math.nan, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="state must be finite"):
+        validate_run_conditions(tracking, context)
 
 
 def test_gaussian_noise_is_reproducible_from_its_seed(reference, gains):

@@ -42,6 +42,12 @@ def check_readme(namespace: dict, cwd: Path) -> None:
     log, tracking = namespace["log"], namespace["tracking"]
     assert log.x.shape == (4, tracking.reference.num_steps) and np.all(np.isfinite(log.x))
     assert log.metrics.final_error_norm < log.metrics.initial_error_norm
+    # The user's PD controller in a plain Simulator: a default Context, tracked closely.
+    signals = namespace["pd"].loggers["signals"].FindLog(namespace["simulator"].get_context())
+    short = namespace["short"]
+    assert signals.data().shape == (9, short.num_steps)
+    assert np.max(np.abs(signals.data()[:4] - short.x_ref)) < 0.1
+    assert np.all(np.abs(signals.data()[8]) <= 60.0)
 
 
 def check_api(namespace: dict, cwd: Path) -> None:

@@ -66,15 +66,14 @@ def initial_state_perturbation(
     gain = check_noise_level(gain, "gain")
     seed = check_seed(seed)
     x_ref = check_signal(x_ref, "x_ref", finite=False)
-    spread = np.std(x_ref, axis=1)
-    if level > 0.0 and gain > 0.0 and not np.any(spread > 0.0):
+    if level > 0.0 and gain > 0.0 and not np.any(np.ptp(x_ref, axis=1) > 0.0):
         raise ValueError(
             f"x0_perturbation_level {level:g} perturbs nothing: the perturbation scales "
             "with the reference's standard deviation over time, which is 0 for a constant "
             "reference; give the initial state x0 itself"
         )
     z = np.random.default_rng(seed).standard_normal(x_ref.shape[0])
-    return z * (level * gain) * spread
+    return z * (level * gain) * np.std(x_ref, axis=1)
 
 
 def measurement_noise_scale(x_ref, fraction: float) -> np.ndarray:
