@@ -79,7 +79,7 @@ def main() -> None:
         folder = Path(folder)
         stored = load_or_compute("task2", folder, params=ArmParameters())
         config = Task6Settings(draws=args.draws, mpc_draws=args.mpc_draws)
-        spec = task6.campaign_spec(config, as_tracking_reference(stored), quick=False)
+        spec = task6.campaign_spec(config, as_tracking_reference(stored))
         print(
             f"campaign: {spec.draws} TVLQR + {spec.mpc_draws} MPC draws, "
             f"{spec.reference.num_steps} steps, MPC horizon {spec.mpc_horizon_steps}"

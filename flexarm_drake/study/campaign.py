@@ -34,7 +34,6 @@ import numpy as np
 
 from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.settings import check_scheduler_address
 
 # Bumped when the meaning of a draw or of a table column changes (stale partial files
 # of an earlier version are then not resumed).
@@ -77,9 +76,11 @@ class CampaignSpec:
     x0_level_max, x0_gain, noise_fraction_max, parameter_error_fraction,
     u_margin_loose_nm, u_margin_tight_nm : float
         The distributions (see the module docstring).
-    lqr_Q_diagonal, lqr_R : TVLQR weights (diagonal of Q, scalar R).
-    mpc_Q_diagonal, mpc_R, mpc_horizon_steps, mpc_move_blocks : the MPC's.
+    lqr_Q_diagonal, lqr_R, lqr_QT : the TVLQR design (`TvlqrSettings`).
+    mpc_Q_diagonal, mpc_R, mpc_horizon_steps, mpc_move_blocks, mpc_terminal : the MPC's.
     success : SuccessCriterion
+
+    The study's settings (`flexarm_drake.study.settings.Task6Settings`) check the values.
     """
 
     reference: TrackingReference
@@ -98,24 +99,9 @@ class CampaignSpec:
     mpc_R: float
     mpc_horizon_steps: int
     mpc_move_blocks: int
+    lqr_QT: str | tuple[float, ...] = "dare"
+    mpc_terminal: str = "lqr"
     success: SuccessCriterion = dataclasses.field(default_factory=SuccessCriterion)
-
-    def __post_init__(self):
-        if not 1 <= self.draws:
-            raise ValueError(f"draws must be at least 1; got {self.draws!r}")
-        if not 0 <= self.mpc_draws <= self.draws:
-            raise ValueError(f"mpc_draws must be in [0, draws={self.draws}]; got {self.mpc_draws}")
-        if not 0.0 <= self.parameter_error_fraction < 1.0:
-            raise ValueError(
-                "parameter_error_fraction must be in [0, 1); got "
-                f"{self.parameter_error_fraction!r}"
-            )
-        if not 0.0 <= self.u_margin_tight_nm <= self.u_margin_loose_nm:
-            raise ValueError(
-                "the input-bound margins must satisfy 0 <= u_margin_tight_nm <= "
-                f"u_margin_loose_nm (a negative margin excludes the reference torque); got "
-                f"{self.u_margin_tight_nm!r} and {self.u_margin_loose_nm!r}"
-            )
 
     def controllers_of(self, index: int) -> tuple[str, ...]:
         """The controllers that run draw ``index``."""
@@ -125,10 +111,13 @@ class CampaignSpec:
     def key(self) -> str:
         """A hash of everything that determines the table (names the partial file)."""
         digest = hashlib.sha256()
+        # A design option at its default is left out: the key stays that of a campaign
+        # made before the option existed, whose partial file then resumes.
         fields = {
             field.name: getattr(self, field.name)
             for field in dataclasses.fields(self)
             if field.name not in ("reference", "success", "draws", "mpc_draws")
+            and getattr(self, field.name) != field.default
         }
         fields["success"] = dataclasses.asdict(self.success)
         fields["params"] = self.reference.params.as_dict()
@@ -255,8 +244,6 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
 # Where the draws run
 # ----------------------------------------------------------------------------------
 
-ENGINES = ("serial", "local", "remote")
-
 
 @dataclasses.dataclass(frozen=True)
 class EngineSettings:
@@ -278,12 +265,6 @@ class EngineSettings:
     workers: int = 0
     address: str = ""
     timeout_s: float = 5.0
-
-    def __post_init__(self):
-        if self.kind not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}; got {self.kind!r}")
-        if self.kind == "remote":
-            check_scheduler_address(self.address)
 
     @property
     def local_workers(self) -> int:

@@ -18,7 +18,6 @@ from flexarm_drake.control.tracking_problem import TrackingLog
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.study.campaign import (
-    CONTROLLERS,
     CampaignSpec,
     Draw,
     draw_scenario,
@@ -44,8 +43,9 @@ class DrawRunner:
     def __init__(self, spec: CampaignSpec):
         self.spec = spec
         reference = spec.reference
+        QT = None if spec.lqr_QT == "dare" else np.diag(spec.lqr_QT)
         gains = lqr_tracking.compute_gains(
-            reference, Q=np.diag(spec.lqr_Q_diagonal), R=np.array([[spec.lqr_R]])
+            reference, Q=np.diag(spec.lqr_Q_diagonal), R=np.array([[spec.lqr_R]]), QT=QT
         )
         self._diagrams = {"lqr": lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)}
         self._build_lock = threading.Lock()
@@ -63,14 +63,12 @@ class DrawRunner:
                 horizon=spec.mpc_horizon_steps,
                 Q=np.diag(spec.mpc_Q_diagonal),
                 R=spec.mpc_R,
-                terminal="lqr",
+                terminal=spec.mpc_terminal,
                 move_blocks=spec.mpc_move_blocks,
             )
             self._diagrams["mpc"] = mpc_tracking.build_mpc_tracking_diagram(
                 spec.reference, horizon=spec.mpc_horizon_steps, condensed=condensed
             )
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {CONTROLLERS}; got {controller!r}")
         return self._diagrams[controller]
 
     def simulate(self, controller: str, draw: Draw) -> TrackingLog:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET, ArmParameters
 from flexarm_drake.study import progress
-from flexarm_drake.study.config import check_config, load_config
+from flexarm_drake.study.config import QUICK_STUDY_FILE, check_config, load_config
 from flexarm_drake.study.runner import Terminated, run_study
 from flexarm_drake.study.tasks import TASKS
 
@@ -73,7 +73,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--quick",
         action="store_true",
-        help="a reduced configuration (shorter runs, fewer scenarios) for smoke tests",
+        help=(
+            f"overlay the shipped flexarm_drake/study/{QUICK_STUDY_FILE} on the defaults "
+            "(shorter runs, fewer scenarios) for smoke tests; --config overlays it"
+        ),
     )
     run.add_argument(
         "--scheduler",
@@ -114,7 +117,7 @@ def _info(args) -> int:
 
 
 def _run(args) -> int:
-    config = load_config(args.config, params_set=args.params_set)
+    config = load_config(args.config, params_set=args.params_set, quick=args.quick)
     if args.scheduler is not None:
         config["task6"]["scheduler"] = args.scheduler
         config = check_config(config)  # bad settings exit 2 before any task runs

@@ -1,17 +1,19 @@
 """The study's configuration: every number of Tasks 0-6 in one TOML file, checked up front.
 
-The configuration is a ``[study]`` table (the parameter set) and one table per task;
-`flexarm_drake.study.settings` declares each table as a frozen dataclass, the single
-source of every default and of what each key accepts (`SCHEMA`, derived from them, gives
-every key's `Setting`: type, unit, range or words, list length; nothing is guessed from
-a key's name). The shipped `default_study.toml` holds the same defaults, commented (a
-test keeps the two equal). A user's file (``flexarm run --config FILE``) overrides any
-subset, and `load_config` checks the whole configuration before any task runs:
+The configuration has a ``[study]`` table (the parameter set), one table per task and
+the controller designs that tasks share, ``[tvlqr]`` (Tasks 3, 5, 6) and ``[mpc]``
+(Tasks 4, 5, 6). A task's sub-table (``[task6.mpc]``) overrides a design's keys for that
+task alone. `flexarm_drake.study.settings` declares each table as a frozen dataclass,
+the single source of every default and of what each key accepts; the shipped
+``default_study.toml`` holds the same defaults, commented (a test keeps them equal).
+`load_config` overlays, in order, the shipped ``quick_study.toml`` (``--quick``: shorter
+runs, fewer scenarios) and a user's file (``--config FILE``), then checks the whole
+configuration before any task runs:
 
-- a table or key the study does not have is rejected;
-- every value must match its `Setting` (a float setting takes an integer too), and each
-  table its own rules across keys (knots and times, the number of time steps, bounds in
-  order, draw counts, ...: the tables' ``check``);
+- a table or key the study does not have is rejected (a key of an older configuration
+  with where it went);
+- every value must match its key's type and limits, and each table its own rules
+  across keys (knots and times, the number of time steps, bounds in order, draws);
 - `check_study` then checks what involves several tables or the model: input bounds
   that must contain the reference torque, the memory of the MPC's precomputed QP data.
 
@@ -33,14 +35,20 @@ except ModuleNotFoundError:  # Python 3.10: the same parser, packaged as tomli
     import tomli as tomllib
 
 DEFAULT_STUDY_FILE = "default_study.toml"
+QUICK_STUDY_FILE = "quick_study.toml"
 
-# Table -> key -> Setting: every key of every table of the configuration.
+# Table -> key -> Setting: every key of every table (the designs' own tables included).
 SCHEMA = {table: settings.schema() for table, settings in TABLES.items()}
 
 
 def task_defaults() -> dict:
-    """{"study": {...}, "task0": {...}, ...}: every table's defaults (`TABLES`), as JSON values."""
-    return {table: settings().as_dict() for table, settings in TABLES.items()}
+    """{"study": {...}, "task0": {...}, ...}: every table's defaults, as in the file."""
+    return {table: _own_keys(settings()) for table, settings in TABLES.items()}
+
+
+def _own_keys(settings) -> dict:
+    values = settings.as_dict()
+    return {key: values[key] for key in SCHEMA[settings.TABLE]}
 
 
 def read_toml(path) -> dict:
@@ -55,28 +63,30 @@ def read_toml(path) -> dict:
         raise ValueError(f"config file {path} is not valid TOML: {error}") from None
 
 
-def shipped_defaults() -> dict:
-    """The shipped `default_study.toml`, parsed."""
-    text = resources.files("flexarm_drake.study").joinpath(DEFAULT_STUDY_FILE).read_text()
-    return tomllib.loads(text)
+def shipped(name: str = DEFAULT_STUDY_FILE) -> dict:
+    """A configuration file shipped with the package, parsed."""
+    return tomllib.loads(resources.files("flexarm_drake.study").joinpath(name).read_text())
 
 
-def load_config(path=None, *, params_set: int | None = None) -> dict:
-    """The study configuration: the defaults (`task_defaults`) overridden by the file at
-    ``path``.
+def load_config(path=None, *, params_set: int | None = None, quick: bool = False) -> dict:
+    """The study configuration: the defaults, the quick overlay when ``quick``, then the
+    file at ``path``.
 
     Parameters
     ----------
     path : path, optional
-        A user's TOML file; None means the defaults alone.
+        A user's TOML file; None: none.
     params_set : int, optional
         Overrides ``study.params_set`` (the command line's ``--params-set``).
+    quick : bool
+        Overlay the shipped ``quick_study.toml`` (the command line's ``--quick``).
 
     Returns
     -------
     dict
-        {"study": {...}, "task0": {...}, ..., "task6": {...}}, every key present and
-        checked (`check_config`), its values JSON values.
+        {"study": {...}, "task0": {...}, ...}, every key present and checked
+        (`check_config`), its values JSON values; a task's design overrides are a
+        nested dict (``config["task6"]["mpc"]``).
 
     Raises
     ------
@@ -85,39 +95,54 @@ def load_config(path=None, *, params_set: int | None = None) -> dict:
         of range or inconsistent with other keys.
     """
     config = task_defaults()
-    overrides = read_toml(path) if path is not None else {}
-    for table, values in overrides.items():
-        if table not in config:
-            raise ValueError(
-                f"unknown table [{table}] in {path}; expected some of {sorted(config)}"
-            )
-        if not isinstance(values, Mapping):
-            raise ValueError(f"{table} in {path} must be a table [{table}]; got a value")
-        for key, value in values.items():
-            if key not in config[table]:
-                raise ValueError(
-                    f"unknown key {table}.{key} in {path}; [{table}] has {sorted(config[table])}"
-                )
-            config[table][key] = value
+    if quick:
+        _overlay(config, shipped(QUICK_STUDY_FILE), QUICK_STUDY_FILE)
+    if path is not None:
+        _overlay(config, read_toml(path), path)
     if params_set is not None:
         config["study"]["params_set"] = params_set
     return check_config(config)
 
 
+def _overlay(config: dict, overrides: Mapping, source) -> None:
+    for table, values in overrides.items():
+        if table not in config:
+            raise ValueError(
+                f"unknown table [{table}] in {source}; expected some of {sorted(config)}"
+            )
+        if not isinstance(values, Mapping):
+            raise ValueError(f"{table} in {source} must be a table [{table}]; got a value")
+        for key, value in values.items():
+            if key in TABLES[table].designs() and isinstance(value, Mapping):
+                config[table][key] = {**config[table].get(key, {}), **value}
+            else:
+                config[table][key] = value
+
+
+def task_settings(config: Mapping, name: str):
+    """The settings of table ``name`` of a configuration: a task's designs resolved
+    (``[mpc]`` overridden by ``[<name>.mpc]``)."""
+    values = dict(config.get(name, {}))
+    for design in TABLES[name].designs():
+        values[design] = {**config.get(design, {}), **values.get(design, {})}
+    return TABLES[name].from_mapping(values)
+
+
 def check_config(config: Mapping) -> dict:
-    """A checked copy of ``config``: every table checked by its settings class (`TABLES`:
-    each key's `Setting`, then the table's own rules), then `check_study`."""
-    checked = {}
-    for table, settings in TABLES.items():
-        values = config.get(table, {})
-        keys = settings.schema()
-        missing = sorted(set(keys) - set(values))
-        if missing:
-            raise ValueError(f"[{table}] misses {missing}")
-        checked[table] = settings.from_mapping(values).as_dict()
+    """A checked copy of ``config`` (missing keys take their defaults): every table
+    checked by its settings class, then `check_study`."""
     unknown = sorted(set(config) - set(TABLES))
     if unknown:
         raise ValueError(f"unknown table [{unknown[0]}]; expected some of {sorted(TABLES)}")
+    checked = {}
+    for table in TABLES:
+        settings = task_settings(config, table)
+        checked[table] = _own_keys(settings)
+        for design in settings.designs():
+            overrides = config[table].get(design, {})
+            if overrides:
+                resolved = getattr(settings, design).as_dict()
+                checked[table][design] = {key: resolved[key] for key in overrides}
     check_study(checked)
     return checked
 
@@ -152,31 +177,14 @@ def _check_contains(name: str, bounds, torque_range) -> None:
     """Bounds (in order: their table checked that) that contain ``torque_range``."""
     if not bounds[0] < torque_range[0] or not torque_range[1] < bounds[1]:
         raise ValueError(
-            f"{name} {bounds} must contain the reference torque of the Task 2 trajectory "
-            f"({torque_range[0]:.1f} to {torque_range[1]:.1f} N m at its knots)"
+            f"{name} {list(bounds)} must contain the reference torque of the Task 2 "
+            f"trajectory ({torque_range[0]:.1f} to {torque_range[1]:.1f} N m at its knots)"
         )
 
 
-def _check_mpc(
-    table: str, prefix: str, values: dict, duration_s: float, dt_s: float, blocks_key=None
-):
-    """The condensed QP data of ``values[blocks_key]`` move blocks (default: the
-    table's ``move_blocks``) fit in `MAX_MPC_PRECOMPUTE_BYTES`."""
-    blocks_key = blocks_key or f"{prefix}move_blocks"
-    for horizon_key, duration in (
-        (f"{prefix}horizon_steps", duration_s),
-        (f"quick_{prefix}horizon_steps", min(duration_s, values["quick_duration_s"])),
-    ):
-        horizon = values[horizon_key]
-        steps = round(duration / dt_s)
-        blocks = min(values[blocks_key], horizon)
-        size = steps * blocks**2 * 8
-        if size > MAX_MPC_PRECOMPUTE_BYTES:
-            raise ValueError(
-                f"{table}.{blocks_key} ({blocks} blocks of {table}.{horizon_key}) "
-                f"over {steps} steps needs {size / 1024**3:.1f} GB of QP data; at most "
-                f"{MAX_MPC_PRECOMPUTE_BYTES / 1024**3:g} GB are allowed"
-            )
+def _design_key(config: Mapping, task: str, design: str, key: str) -> str:
+    """Where the key of a task's design is set: the task's override, or the design."""
+    return f"{task}.{design}.{key}" if key in config[task].get(design, {}) else f"{design}.{key}"
 
 
 def check_study(config: Mapping) -> None:
@@ -184,31 +192,50 @@ def check_study(config: Mapping) -> None:
     a configuration whose tables are checked; ValueError naming a key."""
     torque_range = reference_torque_range(config)
     # Task 3 uses its bounds only in the saturated case; Task 4's tight bounds cut into
-    # the reference torque on purpose.
+    # the reference torque on purpose; Task 6 draws its own around it.
     if config["task3"]["saturated_case"]:
         _check_contains("task3.u_bounds_nm", config["task3"]["u_bounds_nm"], torque_range)
-    _check_contains("task4.u_bounds_nm", config["task4"]["u_bounds_nm"], torque_range)
-    _check_contains("task5.mpc_u_bounds_nm", config["task5"]["mpc_u_bounds_nm"], torque_range)
-    # The MPCs of Tasks 4-6 condense their QP over the whole Task 2 reference.
-    duration = config["task2"]["knot_times_s"][-1]
+    reference_s = config["task2"]["knot_times_s"][-1]
     dt = config["task2"]["dt_s"]
-    _check_mpc("task4", "", config["task4"], duration, dt)
-    # Each blocking compared with the exact MPC is condensed over the whole reference too.
-    for blocks in config["task4"]["exact_comparison_move_blocks"]:
-        values = {**config["task4"], "exact_comparison_move_blocks": blocks}
-        _check_mpc("task4", "", values, duration, dt, "exact_comparison_move_blocks")
-    _check_mpc("task5", "mpc_", config["task5"], duration, dt)
-    _check_mpc("task6", "mpc_", config["task6"], duration, dt)
+    for task in ("task4", "task5", "task6"):
+        mpc = task_settings(config, task).mpc
+        if task != "task6":
+            name = _design_key(config, task, "mpc", "u_bounds_nm")
+            _check_contains(name, mpc.u_bounds_nm, torque_range)
+        # The MPC condenses its QP over the tracked part of the reference, each blocking
+        # that Task 4 compares with the exact MPC too.
+        duration = config[task]["duration_s"]
+        steps = round((reference_s if duration == "all" else min(duration, reference_s)) / dt)
+        blockings = [("move_blocks", mpc.move_blocks)]
+        if task == "task4":
+            blocks = config[task]["exact_comparison_move_blocks"]
+            blockings += [("task4.exact_comparison_move_blocks", value) for value in blocks]
+        for key, value in blockings:
+            blocks = min(value, mpc.horizon_steps)
+            size = steps * blocks**2 * 8
+            if size > MAX_MPC_PRECOMPUTE_BYTES:
+                if key == "move_blocks":
+                    key = _design_key(config, task, "mpc", key)
+                raise ValueError(
+                    f"{key} ({blocks} blocks of the {mpc.horizon_steps}-step horizon) over "
+                    f"{steps} steps needs {size / 1024**3:.1f} GB of QP data for {task}; at "
+                    f"most {MAX_MPC_PRECOMPUTE_BYTES / 1024**3:g} GB are allowed"
+                )
 
 
 def to_toml(config: Mapping) -> str:
-    """TOML text of a configuration (tables of scalars, strings and lists)."""
+    """TOML text of a configuration (tables of scalars, strings and lists; a nested dict
+    becomes a sub-table ``[table.key]``)."""
     lines = []
     for table, values in config.items():
         lines.append(f"[{table}]")
+        nested = {key: value for key, value in values.items() if isinstance(value, Mapping)}
         for key, value in values.items():
-            lines.append(f"{key} = {_toml_value(value)}")
+            if key not in nested:
+                lines.append(f"{key} = {_toml_value(value)}")
         lines.append("")
+        if nested:
+            lines.append(to_toml({f"{table}.{key}": value for key, value in nested.items()}))
     return "\n".join(lines)
 
 

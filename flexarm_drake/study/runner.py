@@ -21,6 +21,7 @@ from pathlib import Path
 
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study import progress, publish
+from flexarm_drake.study.config import task_settings
 from flexarm_drake.study.report import write_report
 from flexarm_drake.study.tasks import TASKS, TaskResult, run_task
 from flexarm_drake.study.tasks.common import UnconvergedTrajectoryError
@@ -73,7 +74,7 @@ def run_study(
     config : dict
         A configuration from `flexarm_drake.study.config.load_config`.
     quick : bool
-        The reduced configuration of each task.
+        Whether ``config`` is the quick study's (the report says so).
     whole : bool, optional
         Write the report; None means "when every task of the study runs".
     reporter : Progress, optional
@@ -110,7 +111,7 @@ def run_study(
         results = []
         for name in names:
             reporter.log(f"[{name}] running")
-            result = _run_one(name, staging.path, out_dir, params, quick, config, reporter)
+            result = _run_one(name, staging.path, out_dir, params, config, reporter)
             results.append(result)
             reporter.log(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)")
             if not result.ok:
@@ -139,16 +140,15 @@ def resume_folder(out_dir: Path, name: str) -> Path:
     return out_dir.parent / f".{out_dir.name}.{name}-partial"
 
 
-def _run_one(name, staging, out_dir, params, quick, config, reporter) -> TaskResult:
+def _run_one(name, staging, out_dir, params, config, reporter) -> TaskResult:
     started = time.perf_counter()
     try:
         return run_task(
             name,
             staging,
             params=params,
-            quick=quick,
-            settings=config.get(name),
-            trajectory_settings=config.get("task2"),
+            settings=task_settings(config, name),
+            trajectory_settings=config["task2"],
             resume_dir=resume_folder(out_dir, name),
             reporter=reporter,
         )

@@ -1,307 +1,321 @@
 """The study's settings: one frozen dataclass per table of the configuration.
 
-Every setting of the study is a field of one of these classes, `StudySettings`
-(``[study]``) and `Task0Settings` ... `Task6Settings` (``[task0]`` ... ``[task6]``), in
-the order of the configuration file. A field's default is the study's value (the report
-report's) and its `Setting`, declared with `setting` and kept in the field's
-``metadata``, says what it accepts: type, unit, range or allowed words, length of a
-list. Nothing is inferred from a key's name. An instance is always checked: making one
-(directly, with `dataclasses.replace`, or with `SettingsTable.from_mapping` from a
-configuration's table) checks every field against its Setting and then the table's
-rules across its keys (`SettingsTable.check`: knots against their times, MPC draws
-against draws, ...). Errors are ValueErrors that name the key as ``table.key``.
+`StudySettings` (``[study]``), `Task0Settings` ... `Task6Settings` (``[task0]`` ...) and
+the controller designs that several tasks share, `TvlqrSettings` (``[tvlqr]``) and
+`MpcSettings` (``[mpc]``), declare every setting of the study. A field's default is the
+study's value, its type is its annotation (``float``, ``int``, ``bool``, ``str``, a
+``Literal`` of words, ``tuple[float, ...]`` for a list, a union for a key that takes two
+forms) and its `Limits`, given with `setting`, hold what the type does not say: range,
+unit, length of a list. A field whose type is a design (``mpc: MpcSettings``) is the
+task's copy of that table, which `flexarm_drake.study.config` resolves from ``[mpc]``
+and the task's own overrides (``[task6.mpc]``).
 
-Lists are tuples here (an instance is frozen) and lists again in
-`SettingsTable.as_dict`, which gives the table as JSON and TOML values.
-`flexarm_drake.study.config` builds the study's configuration from these classes and
-adds the checks that involve several tables or the model; the shipped
-``default_study.toml`` is tested to hold exactly their defaults.
-
-This module imports neither pydrake nor a task module: the command line checks a
-configuration before Drake loads.
+An instance is always checked: making one (directly, with `dataclasses.replace` or with
+`SettingsTable.from_mapping`) checks every field, then the table's rules across its keys
+(``check``). Errors are ValueErrors that name the key as ``table.key``; a key of an
+older configuration names its new place. This module imports neither pydrake nor a task
+module: the command line checks a configuration before Drake loads.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import types
+import typing
 from collections.abc import Mapping
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from flexarm_drake.model import references
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET
 
 # Documented upper limits (README, "Configuration"): what a run may ask for.
 MAX_TIME_STEPS = 200_000  # per simulation or trajectory (26,000 by default)
-MAX_DURATION_S = 120.0  # of a trajectory, a free response or a quick run
+MAX_DURATION_S = 120.0  # of a trajectory, a free response or a tracked stretch
 MAX_HORIZON_STEPS = 2_000  # MPC horizon (400 by default)
 MAX_DRAWS = 10_000_000  # of a robustness campaign (500 by default)
 MAX_MPC_PRECOMPUTE_BYTES = 2 * 1024**3  # TT x blocks^2 doubles of condensed Hessians
 
+# The report's initial perturbation and the study's random seed, shared by Tasks 3-6.
+SEED = 2828
+PERTURBATION_GAIN = 2.0
 
-# ----------------------------------------------------------------------------------
-# What one key accepts
-# ----------------------------------------------------------------------------------
-
-
-def _format(number, integer: bool) -> str:
-    """A limit as messages print it: ``1`` for an integer setting, ``1e-06`` for a float."""
-    return str(int(number)) if integer else f"{number:g}"
+Method = Literal["euler", "rk4"]
+CurveType = Literal["sigmoid", "cubic", "exponential"]
+WholeOrSeconds = Literal["all"] | float
 
 
 @dataclasses.dataclass(frozen=True)
-class Setting:
-    """What one configuration key accepts.
+class Limits:
+    """What a key accepts besides its type: the range of its numbers (``low_open`` /
+    ``high_open`` exclude the ends), their unit, and the length of a list (exactly
+    ``length`` entries when given, else at least ``min_length``)."""
 
-    Attributes
-    ----------
-    kind : {"float", "int", "bool", "word", "text"}
-        Type of the value, or of each entry when ``list`` is True ("text": any string).
-    low, high : float, optional
-        Range of the number(s); ``low_open`` / ``high_open`` exclude the ends.
-    unit : str
-        Shown in messages ("s", "deg", "N m").
-    words : tuple of str
-        The allowed words of a "word" setting.
-    list : bool
-        A list (or tuple) of ``kind`` values, of exactly ``length`` entries when given,
-        else of at least ``min_length``.
-    alternative : Setting, optional
-        A second form the value may take (``QT``: "dare" or 4 numbers).
-    """
-
-    kind: str
     low: float | None = None
     high: float | None = None
-    # The options by name only: a unit passed by position once landed in low_open.
     _: dataclasses.KW_ONLY
     low_open: bool = False
     high_open: bool = False
     unit: str = ""
-    words: tuple[str, ...] = ()
-    list: bool = False
     length: int | None = None
     min_length: int = 0
-    alternative: Setting | None = None
 
-    def describe(self) -> str:
-        """The accepted values in words."""
-        if self.kind == "bool":
-            text = "true or false"
-        elif self.kind == "word":
-            text = "one of " + ", ".join(f'"{word}"' for word in self.words)
-        elif self.kind == "text":
-            text = "a string"
-        else:
-            integer = self.kind == "int"
-            text = "an integer" if integer else "a number"
-            unit = f" {self.unit}" if self.unit else ""
-            if self.low is not None and self.high is not None:
-                left = "(" if self.low_open else "["
-                right = ")" if self.high_open else "]"
-                text += (
-                    f" in {left}{_format(self.low, integer)}, {_format(self.high, integer)}"
-                    f"{right}{unit}"
-                )
-            elif self.low is not None:
-                text += f" {'>' if self.low_open else '>='} {_format(self.low, integer)}{unit}"
-        if self.list:
-            count = f"{self.length}" if self.length else f"at least {self.min_length}"
-            text = f"a list of {count} entries, each {text}"
-        if self.alternative is not None:
-            text += f", or {self.alternative.describe()}"
-        return text
 
-    def check(self, name: str, value):
-        """``value`` if it is acceptable, as a JSON value (a float setting's integers
-        become floats, a tuple a list); else ValueError naming ``name``."""
-        try:
-            return self._check(name, value)
-        except ValueError:
-            if self.alternative is None:
-                raise
+_UNIONS = (typing.Union, types.UnionType)
+
+
+def _format(number, integer: bool) -> str:
+    return str(int(number)) if integer else f"{number:g}"
+
+
+def describe(kind, limits: Limits) -> str:
+    """The values of type ``kind`` within ``limits``, in words."""
+    origin = typing.get_origin(kind)
+    if origin in _UNIONS:
+        return ", or ".join(describe(option, limits) for option in typing.get_args(kind))
+    if origin is tuple:
+        count = limits.length or f"at least {limits.min_length}"
+        return f"a list of {count} entries, each {describe(typing.get_args(kind)[0], limits)}"
+    if origin is Literal:
+        return "one of " + ", ".join(f'"{word}"' for word in typing.get_args(kind))
+    if kind is bool:
+        return "true or false"
+    if kind is str:
+        return "a string"
+    integer = kind is int
+    text = "an integer" if integer else "a number"
+    unit = f" {limits.unit}" if limits.unit else ""
+    low, high = limits.low, limits.high
+    if low is not None and high is not None:
+        left, right = "(" if limits.low_open else "[", ")" if limits.high_open else "]"
+        text += f" in {left}{_format(low, integer)}, {_format(high, integer)}{right}{unit}"
+    elif low is not None:
+        text += f" {'>' if limits.low_open else '>='} {_format(low, integer)}{unit}"
+    return text
+
+
+def check(kind, limits: Limits, name: str, value):
+    """``value`` as a JSON value if it is of type ``kind`` within ``limits`` (an integer
+    for a float becomes a float, a tuple a list); else ValueError naming ``name``."""
+    origin = typing.get_origin(kind)
+    wrong = ValueError(f"{name} must be {describe(kind, limits)}; got {value!r}")
+    if origin in _UNIONS:
+        for option in typing.get_args(kind):
             try:
-                return self.alternative._check(name, value)
+                return check(option, limits, name, value)
             except ValueError:
-                raise ValueError(f"{name} must be {self.describe()}; got {value!r}") from None
-
-    def _check(self, name: str, value):
-        if not self.list:
-            return self._check_scalar(name, value)
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{name} must be {self.describe()}; got {value!r}")
-        if (self.length is not None and len(value) != self.length) or len(value) < self.min_length:
-            raise ValueError(f"{name} must be {self.describe()}; got {value!r}")
-        return [self._check_scalar(f"{name}[{i}]", item) for i, item in enumerate(value)]
-
-    def _check_scalar(self, name: str, value):
-        scalar = dataclasses.replace(self, list=False, alternative=None)
-        wrong = ValueError(f"{name} must be {scalar.describe()}; got {value!r}")
-        if self.kind == "bool":
-            if not isinstance(value, bool):
-                raise wrong
-            return value
-        if self.kind == "word":
-            if not isinstance(value, str) or value not in self.words:
-                raise wrong
-            return value
-        if self.kind == "text":
-            if not isinstance(value, str):
-                raise wrong
-            return value
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+                pass
+        raise wrong
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or len(value) < limits.min_length:
             raise wrong
-        if self.kind == "int" and not isinstance(value, int):
+        if limits.length is not None and len(value) != limits.length:
             raise wrong
-        if not math.isfinite(value):
-            raise ValueError(f"{name} must be finite; got {value!r}")
-        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+        item = typing.get_args(kind)[0]
+        return [check(item, limits, f"{name}[{i}]", entry) for i, entry in enumerate(value)]
+    if origin is Literal:
+        if not isinstance(value, str) or value not in typing.get_args(kind):
             raise wrong
-        if self.high is not None and (value >= self.high if self.high_open else value > self.high):
+        return value
+    if kind in (bool, str):
+        if not isinstance(value, kind):
             raise wrong
-        return int(value) if self.kind == "int" else float(value)
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise wrong
+    if kind is int and not isinstance(value, int):
+        raise wrong
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite; got {value!r}")
+    low, high = limits.low, limits.high
+    if low is not None and (value <= low if limits.low_open else value < low):
+        raise wrong
+    if high is not None and (value >= high if limits.high_open else value > high):
+        raise wrong
+    return kind(value)
 
 
-def _number(low=None, high=None, unit="", **options) -> Setting:
-    return Setting("float", low, high, unit=unit, **options)
-
-
-def _integer(low, high, unit="") -> Setting:
-    return Setting("int", low, high, unit=unit)
-
-
-def _numbers(low=None, high=None, unit="", **options) -> Setting:
-    return Setting("float", low, high, unit=unit, list=True, **options)
-
-
-FLAG = Setting("bool")
-METHOD = Setting("word", words=("euler", "rk4"))
-DT = _number(1e-6, 0.1, "s")
-SEED = _integer(0, 2**32 - 1)
-ANGLE = _number(-180.0, 180.0, "deg")
-WEIGHTS = _numbers(0.0, 1e9, length=4)
-POSITIVE_WEIGHT = _number(0.0, 1e9, low_open=True)
-BOUNDS = _numbers(-1e6, 1e6, "N m", length=2)
-MARGIN = _number(0.0, 1e6, "N m")
-NOISE_LEVEL = _number(0.0, 10.0)
-NOISE_LEVELS = _numbers(0.0, 10.0, min_length=1)
-GAIN = _number(0.0, 100.0)
-NOISE_FRACTION = _number(0.0, 1.0)
-FRACTION = _number(0.0, 1.0, high_open=True)
-HORIZON = _integer(1, MAX_HORIZON_STEPS, "steps")
-MOVE_BLOCKS = _integer(1, MAX_HORIZON_STEPS, "blocks")
-DURATION = _number(0.0, MAX_DURATION_S, "s", low_open=True)
-FRAME_RATE = _number(1.0, 256.0, "frames per second")
-DRAWS = _integer(1, MAX_DRAWS, "draws")
-MPC_DRAWS = _integer(0, MAX_DRAWS, "draws")
-ERROR_NORM = _number(0.0, 1e3, low_open=True)
-UNIT_INTERVAL_OPEN = _number(0.0, 1.0, low_open=True, high_open=True)
-CURVE_TYPES = ("sigmoid", "cubic", "exponential")
-
-
-def setting(default, check: Setting, doc: str = ""):
-    """A dataclass field: its ``default`` (a tuple for a list setting), the `Setting` that
-    checks it and a short description (``metadata["setting"]``, ``metadata["doc"]``).
-
-    ``default`` may be ``dataclasses.MISSING``: a field without a default, which a
-    subclass gives one (`with_default`).
-    """
-    return dataclasses.field(default=default, metadata={"setting": check, "doc": doc})
-
-
-def _field(table: type, name: str) -> dataclasses.Field:
-    return next(field for field in dataclasses.fields(table) if field.name == name)
+def setting(default, limits: Limits = Limits(), doc: str = ""):
+    """A dataclass field: its ``default`` (a tuple for a list), its `Limits` and a short
+    description (``metadata["limits"]``, ``metadata["doc"]``)."""
+    return dataclasses.field(default=default, metadata={"limits": limits, "doc": doc})
 
 
 def with_default(table: type, name: str, default):
-    """The field ``name`` of the dataclass ``table`` (its Setting and description) with
-    another default: a subclass's own value of a shared field."""
-    field = _field(table, name)
-    return setting(default, field.metadata["setting"], field.metadata["doc"])
+    """The field ``name`` of ``table`` with another default (a subclass's own value)."""
+    field = next(field for field in dataclasses.fields(table) if field.name == name)
+    return setting(default, field.metadata["limits"], field.metadata["doc"])
 
 
-def default_of(table: type, name: str):
-    """The default of the field ``name`` of ``table``: one table's default that is, by
-    design, another's (Task 5 animates Task 4's MPC)."""
-    return _field(table, name).default
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """What one key accepts: its type (the field's annotation) and its `Limits`."""
+
+    kind: object
+    limits: Limits
+    doc: str = ""
+
+    def describe(self) -> str:
+        return describe(self.kind, self.limits)
+
+    def check(self, name: str, value):
+        return check(self.kind, self.limits, name, value)
 
 
-def _frozen(value):
-    return tuple(value) if isinstance(value, list) else value
+# Keys of older configurations and where each went ([taskN.mpc] and [taskN.tvlqr]
+# override a design's key for one task).
+_QUICK = "moved to the --quick overlay, flexarm_drake/study/quick_study.toml"
+RETIRED = {
+    "task3": {
+        "Q_diagonal": "use tvlqr.Q_diagonal",
+        "R": "use tvlqr.R",
+        "QT": "use tvlqr.QT",
+        "x0_noise_levels": "renamed task3.x0_perturbation_levels",
+        "x0_noise_gain": "renamed task3.x0_perturbation_gain",
+    },
+    "task4": {
+        "Q_diagonal": "use mpc.Q_diagonal",
+        "R": "use mpc.R",
+        "horizon_steps": "use mpc.horizon_steps",
+        "move_blocks": "use mpc.move_blocks",
+        "terminal": "use mpc.terminal",
+        "u_bounds_nm": "use mpc.u_bounds_nm",
+        "x0_noise_levels": "renamed task4.x0_perturbation_levels",
+        "x0_noise_gain": "renamed task4.x0_perturbation_gain",
+        "quick_duration_s": _QUICK + " (task4.duration_s)",
+        "quick_horizon_steps": _QUICK + " (mpc.horizon_steps)",
+    },
+    "task5": {
+        "mpc_Q_diagonal": "use mpc.Q_diagonal",
+        "mpc_R": "use mpc.R",
+        "mpc_horizon_steps": "use mpc.horizon_steps",
+        "mpc_move_blocks": "use mpc.move_blocks",
+        "mpc_u_bounds_nm": "use mpc.u_bounds_nm",
+        "x0_noise_level": "renamed task5.x0_perturbation_level",
+        "x0_noise_gain": "renamed task5.x0_perturbation_gain",
+        "quick_duration_s": _QUICK + " (task5.duration_s)",
+        "quick_mpc_horizon_steps": _QUICK + " (mpc.horizon_steps)",
+    },
+    "task6": {
+        "Q_diagonal": "use tvlqr.Q_diagonal",
+        "R": "use tvlqr.R",
+        "mpc_Q_diagonal": "use mpc.Q_diagonal",
+        "mpc_R": "use mpc.R",
+        "mpc_horizon_steps": "use mpc.horizon_steps",
+        "mpc_move_blocks": "use mpc.move_blocks",
+        "x0_noise_gain": "renamed task6.x0_perturbation_gain",
+        "quick_draws": _QUICK + " (task6.draws)",
+        "quick_mpc_draws": _QUICK + " (task6.mpc_draws)",
+        "quick_duration_s": _QUICK + " (task6.duration_s)",
+        "quick_mpc_horizon_steps": _QUICK + " (task6.mpc.horizon_steps)",
+    },
+}
 
 
-def _thawed(value):
-    return list(value) if isinstance(value, tuple) else value
+def _is_table(kind) -> bool:
+    return isinstance(kind, type) and issubclass(kind, SettingsTable)
 
 
-# ----------------------------------------------------------------------------------
-# The tables
-# ----------------------------------------------------------------------------------
+@functools.cache
+def _kinds(table: type) -> dict:
+    """{key: annotation} of the dataclass ``table``, its annotations evaluated."""
+    hints = typing.get_type_hints(table)
+    return {field.name: hints[field.name] for field in dataclasses.fields(table)}
 
 
 class SettingsTable:
-    """What every table's dataclass offers; the subclasses declare the fields.
-
-    Making an instance checks it: each field against its `Setting` (the value stored
-    converted: a float setting's integers as floats, lists as tuples), then `check`.
-    """
+    """What every table's dataclass offers; the subclasses declare the fields."""
 
     # The table's name in the configuration ("task4"): the ``table`` of ``table.key``.
     TABLE: ClassVar[str] = ""
 
     def __post_init__(self):
-        for field in dataclasses.fields(self):
-            name = f"{self.TABLE}.{field.name}"
-            value = field.metadata["setting"].check(name, getattr(self, field.name))
-            object.__setattr__(self, field.name, _frozen(value))
-        self.check()
+        self._validate(self.TABLE)
 
-    def check(self) -> None:
-        """The table's rules across its keys (ValueError naming a key); none here."""
+    def _validate(self, table: str) -> None:
+        for field in dataclasses.fields(self):
+            kind, value, name = (
+                _kinds(type(self))[field.name],
+                getattr(self, field.name),
+                field.name,
+            )
+            if _is_table(kind):
+                value = kind.from_mapping(value, table=f"{table}.{name}")
+            else:
+                value = check(kind, field.metadata["limits"], f"{table}.{name}", value)
+                value = tuple(value) if isinstance(value, list) else value
+            object.__setattr__(self, name, value)
+        self.check(table)
+
+    def check(self, table: str) -> None:
+        """The table's rules across its keys (ValueError naming ``table.key``); none here."""
 
     @classmethod
     def schema(cls) -> dict[str, Setting]:
-        """{key: Setting} of every key of the table, in the configuration's order."""
-        return {field.name: field.metadata["setting"] for field in dataclasses.fields(cls)}
+        """{key: Setting} of the table's own keys (designs aside), in the file's order."""
+        return {
+            field.name: Setting(
+                _kinds(cls)[field.name], field.metadata["limits"], field.metadata["doc"]
+            )
+            for field in dataclasses.fields(cls)
+            if not _is_table(_kinds(cls)[field.name])
+        }
 
     @classmethod
-    def from_mapping(cls, values=None):
+    def designs(cls) -> tuple[str, ...]:
+        """The shared designs the table holds its copy of ("tvlqr", "mpc")."""
+        return tuple(name for name, kind in _kinds(cls).items() if _is_table(kind))
+
+    @classmethod
+    def from_mapping(cls, values=None, *, table: str | None = None):
         """The table's settings: the defaults overridden by ``values``.
 
         Parameters
         ----------
         values : mapping, instance of the class or None
-            Overrides of any subset of the keys (a configuration's table); an instance
-            is returned as it is; None means the defaults.
+            Overrides of any subset of the keys (a design's key by a nested mapping,
+            ``{"mpc": {"R": 1e-3}}``); an instance is returned as it is; None: the
+            defaults.
+        table : str, optional
+            The name errors give the table (default: ``TABLE``).
 
         Raises
         ------
         ValueError
             If ``values`` is not a mapping, names a key the table does not have
-            (``unknown key task4.horizon; [task4] has [...]``) or holds a value its
-            key refuses (``task4.R must be a number in (0, 1e+09]; got -1``).
+            (``unknown key task4.horizon; [task4] has [...]``, or where an older key
+            went) or holds a value its key refuses (``mpc.R must be a number in (0,
+            1e+09]; got -1``).
         """
-        if values is None:
-            return cls()
+        table = table or cls.TABLE
         if isinstance(values, cls):
             return values
+        values = {} if values is None else values
         if not isinstance(values, Mapping):
-            raise ValueError(
-                f"{cls.TABLE} settings must be a mapping; got {type(values).__name__}"
-            )
-        keys = cls.schema()
+            raise ValueError(f"{table} settings must be a mapping; got {type(values).__name__}")
+        fields = {field.name: field for field in dataclasses.fields(cls)}
         for key in values:
-            if key not in keys:
-                raise ValueError(
-                    f"unknown key {cls.TABLE}.{key}; [{cls.TABLE}] has {sorted(keys)}"
-                )
-        return cls(**values)
+            if key in RETIRED.get(table, {}):
+                raise ValueError(f"{table}.{key} is no longer a key; {RETIRED[table][key]}")
+            if key not in fields:
+                raise ValueError(f"unknown key {table}.{key}; [{table}] has {sorted(fields)}")
+        settings = cls.__new__(cls)
+        for name, field in fields.items():
+            object.__setattr__(settings, name, values.get(name, field.default))
+        settings._validate(table)
+        return settings
 
     def as_dict(self) -> dict:
-        """{key: value} in the configuration's order, as JSON and TOML values (lists)."""
-        return {
-            field.name: _thawed(getattr(self, field.name)) for field in dataclasses.fields(self)
-        }
+        """{key: value} in the file's order, as JSON and TOML values (lists; a design as
+        a nested dict)."""
+        values = {}
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, SettingsTable):
+                value = value.as_dict()
+            values[field.name] = list(value) if isinstance(value, tuple) else value
+        return values
 
 
 def _time_steps(duration_s: float, dt_s: float) -> int:
@@ -313,6 +327,28 @@ def _check_bounds_order(name: str, bounds) -> None:
         raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {list(bounds)}")
 
 
+ANGLE = Limits(-180.0, 180.0, unit="deg")
+DT = Limits(1e-6, 0.1, unit="s")
+SEEDS = Limits(0, 2**32 - 1)
+WEIGHTS = Limits(0.0, 1e9, length=4)
+POSITIVE_WEIGHT = Limits(0.0, 1e9, low_open=True)
+BOUNDS = Limits(-1e6, 1e6, unit="N m", length=2)
+MARGIN = Limits(0.0, 1e6, unit="N m")
+LEVEL = Limits(0.0, 10.0)
+LEVELS = Limits(0.0, 10.0, min_length=1)
+GAIN = Limits(0.0, 100.0)
+NOISE_FRACTION = Limits(0.0, 1.0)
+FRACTION = Limits(0.0, 1.0, high_open=True)
+HORIZON = Limits(1, MAX_HORIZON_STEPS, unit="steps")
+BLOCKS = Limits(1, MAX_HORIZON_STEPS, unit="blocks")
+DURATION = Limits(0.0, MAX_DURATION_S, low_open=True, unit="s")
+FRAME_RATE = Limits(1.0, 256.0, unit="frames per second")
+DRAWS = Limits(1, MAX_DRAWS, unit="draws")
+ERROR_NORM = Limits(0.0, 1e3, low_open=True)
+UNIT_INTERVAL_OPEN = Limits(0.0, 1.0, low_open=True, high_open=True)
+TRACKED = "Tracked: the first duration_s of the Task 2 reference, or all of it."
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class StudySettings(SettingsTable):
     """``[study]``: what every task shares."""
@@ -320,7 +356,7 @@ class StudySettings(SettingsTable):
     TABLE = "study"
 
     params_set: int = setting(
-        DEFAULT_PARAMETER_SET, _integer(1, 3), "Parameter set of the report's table (1-3)."
+        DEFAULT_PARAMETER_SET, Limits(1, 3), "Parameter set of the report's table (1-3)."
     )
 
 
@@ -335,15 +371,14 @@ class Task0Settings(SettingsTable):
     theta2_perturbation_deg: float = setting(10.0, ANGLE, "Added to the second joint.")
     duration_s: float = setting(10.0, DURATION, "Simulated time.")
     dt_s: float = setting(1e-3, DT, "The discrete plant's time step.")
-    method: str = setting(
-        "euler", METHOD, 'The discrete plant\'s integration ("euler", the report\'s, or "rk4").'
-    )
+    method: Method = setting("euler", doc="The discrete plant's integration.")
 
-    def check(self) -> None:
+    def check(self, table: str) -> None:
         steps = _time_steps(self.duration_s, self.dt_s)
         if steps > MAX_TIME_STEPS:
             raise ValueError(
-                f"task0.duration_s / task0.dt_s is {steps} time steps; at most {MAX_TIME_STEPS}"
+                f"{table}.duration_s / {table}.dt_s is {steps} time steps; at most "
+                f"{MAX_TIME_STEPS}"
             )
 
 
@@ -352,68 +387,58 @@ class TrajectorySettings(SettingsTable):
     """What determines an optimal trajectory of Tasks 1 and 2: the desired curve, the
     cost's weights and the Newton's-like method's settings. These fields, and only
     these, are the stored trajectory's settings (`flexarm_drake.study.trajectories`).
-
     The report's values, except the Armijo constant c = 1e-4 instead of 0.5 (see
-    `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the
-    optimum (README, Design choices). Each task gives the curve and the state weights.
+    `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the optimum.
     """
 
     theta1_knots_deg: tuple[float, ...] = setting(
         dataclasses.MISSING,
-        _numbers(-180.0, 180.0, "deg", min_length=2),
+        Limits(-180.0, 180.0, unit="deg", min_length=2),
         "The desired first joint angle at the knots (the second link hanging down).",
     )
     knot_times_s: tuple[float, ...] = setting(
         dataclasses.MISSING,
-        _numbers(0.0, MAX_DURATION_S, "s", min_length=2),
+        Limits(0.0, MAX_DURATION_S, unit="s", min_length=2),
         "The knots' times: from 0, increasing.",
     )
     state_weights: tuple[float, ...] = setting(
         dataclasses.MISSING, WEIGHTS, "The diagonal of the cost's Q."
     )
     input_weight: float = setting(1e-3, POSITIVE_WEIGHT, "The cost's scalar R.")
-    curve_types: str | tuple[str, ...] = setting(
+    curve_types: CurveType | tuple[CurveType, ...] = setting(
         "exponential",
-        Setting(
-            "word",
-            words=CURVE_TYPES,
-            alternative=Setting("word", words=CURVE_TYPES, list=True, min_length=1),
-        ),
-        'Segment shape: "exponential" (the report\'s spline), "cubic" or "sigmoid"; or one '
-        "per segment.",
+        Limits(min_length=1),
+        'Segment shape ("exponential": the report\'s spline), or one per segment.',
     )
     zero_desired_velocities: bool = setting(
-        False, FLAG, "True: the report's zero desired velocities; False: the angles' derivatives."
+        False, doc="True: the report's zero desired velocities; False: the derivatives."
     )
     dt_s: float = setting(1e-3, DT, "Time step.")
-    method: str = setting("euler", METHOD, "Discretization.")
-    hessian: str = setting(
+    method: Method = setting("euler", doc="Discretization.")
+    hessian: Literal["exact", "regularized"] = setting(
         "exact",
-        Setting("word", words=("exact", "regularized")),
-        '"exact": Newton\'s step where the LQ problem is convex; "regularized": the '
+        doc='"exact": Newton\'s step where the LQ problem is convex; "regularized": the '
         "report's Hessian without the dynamics' second derivatives.",
     )
-    max_iterations: int = setting(50, _integer(1, 1000, "iterations"), "Newton iterations.")
-    tolerance: float = setting(1e-6, _number(0.0, 1e3, low_open=True), "On ||grad J||.")
+    max_iterations: int = setting(50, Limits(1, 1000, unit="iterations"), "Newton iterations.")
+    tolerance: float = setting(1e-6, Limits(0.0, 1e3, low_open=True), "On ||grad J||.")
     armijo_c: float = setting(1e-4, UNIT_INTERVAL_OPEN, "Armijo's sufficient-decrease constant.")
     armijo_beta: float = setting(0.7, UNIT_INTERVAL_OPEN, "Armijo's step reduction.")
-    armijo_max_trials: int = setting(20, _integer(1, 100, "trials"), "Steps tried per search.")
-    armijo_initial_step: float = setting(1.0, _number(0.0, 1.0, low_open=True), "First step.")
+    armijo_max_trials: int = setting(20, Limits(1, 100, unit="trials"), "Steps tried per search.")
+    armijo_initial_step: float = setting(1.0, Limits(0.0, 1.0, low_open=True), "First step.")
     armijo_cost_noise_relative: float = setting(
         1e-13,
-        _number(0.0, 1e-3),
+        Limits(0.0, 1e-3),
         "Below this relative predicted decrease round-off decides: the full step is "
         "taken when it lowers ||grad J||.",
     )
     fixed_step: float = setting(
         0.0,
-        _number(0.0, 1.0),
-        "0: Armijo's rule; a step in (0, 1]: that step every iteration (the report's "
-        "fixedStepsize), with no decrease test.",
+        Limits(0.0, 1.0),
+        "0: Armijo's rule; a step in (0, 1]: that step every iteration, no decrease test.",
     )
 
-    def check(self) -> None:
-        table = self.TABLE
+    def check(self, table: str) -> None:
         angles, times = self.theta1_knots_deg, self.knot_times_s
         if len(times) != len(angles):
             raise ValueError(
@@ -438,13 +463,11 @@ class TrajectorySettings(SettingsTable):
 
     def problem(self) -> dict:
         """{key: value} of the fields that determine the trajectory (JSON values)."""
-        return {
-            field.name: _thawed(getattr(self, field.name))
-            for field in dataclasses.fields(TrajectorySettings)
-        }
+        values = self.as_dict()
+        return {field.name: values[field.name] for field in dataclasses.fields(TrajectorySettings)}
 
 
-PLOT_ITERATIONS = Setting("int", 0, 1000, list=True)
+PLOT_ITERATIONS = Limits(0, 1000)
 _PLOT_DOC = "Iterations whose Armijo line search is plotted (figures only)."
 
 
@@ -483,11 +506,49 @@ class Task2Settings(TrajectorySettings):
     state_weights: tuple[float, ...] = with_default(
         TrajectorySettings, "state_weights", (16.0, 16.0, 6.0, 6.0)
     )
-    # The seed shows k = 2, 3, 4.
     armijo_plot_iterations: tuple[int, ...] = setting((1, 2, 3), PLOT_ITERATIONS, _PLOT_DOC)
     track_unconverged: bool = setting(
-        False, FLAG, "Tasks 3-6 refuse to track a trajectory that did not converge, unless True."
+        False, doc="Tasks 3-6 refuse to track a trajectory that did not converge, unless True."
     )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TvlqrSettings(SettingsTable):
+    """``[tvlqr]``: the TVLQR design of Tasks 3, 5 and 6 (the report's weights)."""
+
+    TABLE = "tvlqr"
+
+    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS, "Diagonal of Q.")
+    R: float = setting(0.001, POSITIVE_WEIGHT, "The scalar R.")
+    QT: Literal["dare"] | tuple[float, ...] = setting(
+        "dare", WEIGHTS, '"dare": the DARE solution at the reference\'s end; or a diagonal.'
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MpcSettings(SettingsTable):
+    """``[mpc]``: the MPC design of Tasks 4, 5 and 6 (OSQP through Drake's
+    MathematicalProgram, the condensed, move-blocked tracking QP)."""
+
+    TABLE = "mpc"
+
+    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS, "Diagonal of Q.")
+    R: float = setting(1e-4, POSITIVE_WEIGHT, "The scalar R.")
+    horizon_steps: int = setting(400, HORIZON, "The horizon.")
+    move_blocks: int = setting(
+        16, BLOCKS, "Geometric move blocks over the horizon (horizon_steps or more: none)."
+    )
+    terminal: Literal["lqr", "Q"] = setting(
+        "lqr", doc='"lqr": the TVLQR cost-to-go at the horizon\'s end; "Q": the stage weight.'
+    )
+    u_bounds_nm: tuple[float, ...] = setting(
+        (-30.0, 60.0),
+        BOUNDS,
+        "Contain the reference torque (-20.7 to 46.3 N m) with margin; bind in transients.",
+    )
+
+    def check(self, table: str) -> None:
+        _check_bounds_order(f"{table}.u_bounds_nm", self.u_bounds_nm)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -497,106 +558,79 @@ class Task3Settings(SettingsTable):
 
     TABLE = "task3"
 
-    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS, "Diagonal of Q.")
-    R: float = setting(0.001, POSITIVE_WEIGHT, "The scalar R.")
-    QT: str | tuple[float, ...] = setting(
-        "dare",
-        Setting("word", words=("dare",), alternative=WEIGHTS),
-        '"dare": the DARE solution at the final reference point; or a diagonal of 4 numbers.',
-    )
     x0_perturbation_levels: tuple[float, ...] = setting(
         (0.0, 0.2, 0.4),
-        NOISE_LEVELS,
+        LEVELS,
         "Initial perturbations z_i * level * std(x_ref,i) * gain, z ~ N(0, 1) seeded; one "
         "scenario each.",
     )
-    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
-    seed: int = setting(2828, SEED, "Of the perturbations and the sensor noise.")
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN, "The perturbation's gain.")
+    seed: int = setting(SEED, SEEDS, "Of the perturbations and the sensor noise.")
     measurement_noise_fraction: float = setting(
-        0.002, NOISE_FRACTION, "Sensor noise N(0, 1) * fraction * max |x_ref,i|, every step."
+        0.002, NOISE_FRACTION, "Sensor noise N(0, 1) * fraction * max |x_ref,i| (0: none)."
     )
     mass_error_fraction: float = setting(
-        0.1, _number(-0.9, 10.0), "A scenario whose plant's masses are off by this fraction."
+        0.1, Limits(-0.9, 10.0), "A scenario whose plant's masses are off by this (0: none)."
     )
-    continuous_plant: bool = setting(True, FLAG, "A scenario with the continuous-time plant.")
+    continuous_plant: bool = setting(True, doc="A scenario with the continuous-time plant.")
     saturated_case: bool = setting(
-        False,
-        FLAG,
-        "A scenario with the biggest perturbation under the torque bounds u_bounds_nm (the "
-        "controller's output clipped; they bind only while the perturbation is large).",
+        False, doc="A scenario with the biggest perturbation under the bounds u_bounds_nm."
     )
     u_bounds_nm: tuple[float, ...] = setting((-60.0, 60.0), BOUNDS, "[u_min, u_max].")
+    tvlqr: TvlqrSettings = setting(TvlqrSettings())
 
-    def check(self) -> None:
-        _check_bounds_order("task3.u_bounds_nm", self.u_bounds_nm)
+    def check(self, table: str) -> None:
+        _check_bounds_order(f"{table}.u_bounds_nm", self.u_bounds_nm)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task4Settings(SettingsTable):
-    """``[task4]``: MPC (OSQP through Drake's MathematicalProgram) tracking of the Task 2
-    trajectory, with and without input bounds, TVLQR compared; the exact (unblocked)
-    MPC beside the blocked one on the saturated transients."""
+    """``[task4]``: MPC tracking of the Task 2 trajectory, with and without input bounds,
+    TVLQR of the MPC's weights compared; the exact (unblocked) MPC beside the blocked one
+    on the saturated transients."""
 
     TABLE = "task4"
 
-    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS, "Diagonal of Q.")
-    R: float = setting(1e-4, POSITIVE_WEIGHT, "The scalar R.")
-    horizon_steps: int = setting(400, HORIZON, "The MPC's horizon.")
-    move_blocks: int = setting(
-        16, MOVE_BLOCKS, "Geometric move blocks over the horizon (horizon_steps or more: none)."
+    duration_s: WholeOrSeconds = setting("all", DURATION, TRACKED)
+    x0_perturbation_levels: tuple[float, ...] = setting(
+        (0.0, 0.2, 0.4), LEVELS, "Initial perturbations, as in Task 3, unbounded."
     )
-    terminal: str = setting(
-        "lqr",
-        Setting("word", words=("lqr", "Q")),
-        '"lqr": the TVLQR cost-to-go at the horizon\'s end; "Q": the stage weight.',
+    saturated_x0_perturbation_levels: tuple[float, ...] = setting(
+        (0.0, 0.2, 0.4), LEVELS, "The same within mpc.u_bounds_nm (the biggest: tight too)."
     )
-    u_bounds_nm: tuple[float, ...] = setting(
-        (-30.0, 60.0),
-        BOUNDS,
-        "Contain the reference torque (-20.7 to 46.3 N m) with margin; bind in transients.",
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN, "The perturbation's gain.")
+    seed: int = setting(SEED, SEEDS, "Of the perturbations and the sensor noise.")
+    measurement_noise_fraction: float = setting(
+        0.002, NOISE_FRACTION, "Sensor noise, as in Task 3 (0: none)."
     )
     tight_u_bounds_nm: tuple[float, ...] = setting(
         (-15.0, 40.0),
         BOUNDS,
         "Bounds that cut into the reference torque, for a scenario where they bind for seconds.",
     )
-    x0_perturbation_levels: tuple[float, ...] = setting(
-        (0.0, 0.2, 0.4), NOISE_LEVELS, "Initial perturbations, as in Task 3."
-    )
-    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
-    seed: int = setting(2828, SEED, "Of the perturbations and the sensor noise.")
-    measurement_noise_fraction: float = setting(
-        0.002, NOISE_FRACTION, "Sensor noise, as in Task 3."
-    )
-    quick_duration_s: float = setting(6.0, DURATION, "Tracked in a quick run.")
-    quick_horizon_steps: int = setting(50, HORIZON, "The MPC's horizon in a quick run.")
     exact_comparison_levels: tuple[float, ...] = setting(
         (0.2, 0.4),
-        _numbers(0.0, 10.0),
-        "The saturated scenarios of these levels where the exact MPC runs beside the "
-        "blocked one ([] for none).",
+        Limits(0.0, 10.0),
+        "The saturated levels where the exact MPC runs beside the blocked one ([]: none).",
     )
     exact_comparison_window_s: float = setting(2.0, DURATION, "Over their first seconds.")
     exact_comparison_move_blocks: tuple[int, ...] = setting(
-        (),
-        Setting("int", 1, MAX_HORIZON_STEPS, unit="blocks", list=True),
-        "Other numbers of geometric move blocks compared with the exact MPC there.",
+        (), BLOCKS, "Other numbers of geometric move blocks compared with the exact MPC there."
     )
     blocking_cost_tolerance_percent: float = setting(
         1.0,
-        _number(0.0, 100.0, "%"),
+        Limits(0.0, 100.0, unit="%"),
         "Blocking costs too much above this change of the tracking cost.",
     )
+    mpc: MpcSettings = setting(MpcSettings())
 
-    def check(self) -> None:
-        _check_bounds_order("task4.u_bounds_nm", self.u_bounds_nm)
-        _check_bounds_order("task4.tight_u_bounds_nm", self.tight_u_bounds_nm)
+    def check(self, table: str) -> None:
+        _check_bounds_order(f"{table}.tight_u_bounds_nm", self.tight_u_bounds_nm)
 
 
 def check_gif_frame_rate(name: str, fps: float) -> None:
     """ValueError naming ``name`` unless ``fps`` is 100 / n frames per second."""
-    # GIF89a stores frame delays in whole centiseconds (diagrams.animation.gif_frame_delay_cs,
-    # not imported here: it needs pydrake); the schema bounds fps to [1, 50].
+    # GIF89a stores frame delays in whole centiseconds (diagrams.animation.gif_frame_delay_cs).
     delay = 100.0 / fps
     if abs(delay - round(delay)) > 1e-9 * delay:
         raise ValueError(
@@ -607,37 +641,31 @@ def check_gif_frame_rate(name: str, fps: float) -> None:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task5Settings(SettingsTable):
-    """``[task5]``: Meshcat animations of TVLQR and of saturated MPC (Task 4's weights,
-    horizon, blocking, bounds and seed) from the 0.4 disturbance."""
+    """``[task5]``: Meshcat animations of TVLQR and of the MPC within its bounds, from the
+    biggest initial perturbation."""
 
     TABLE = "task5"
 
-    fps: float = setting(50.0, FRAME_RATE, "Frames of the HTML recordings.")
-    x0_perturbation_level: float = setting(0.4, NOISE_LEVEL, "The initial perturbation's level.")
-    # The disturbance's gain and seed and the MPC's design: Task 4's.
-    x0_perturbation_gain: float = setting(default_of(Task4Settings, "x0_perturbation_gain"), GAIN)
-    seed: int = setting(default_of(Task4Settings, "seed"), SEED)
-    mpc_Q_diagonal: tuple[float, ...] = setting(default_of(Task4Settings, "Q_diagonal"), WEIGHTS)
-    mpc_R: float = setting(default_of(Task4Settings, "R"), POSITIVE_WEIGHT)
-    mpc_horizon_steps: int = setting(default_of(Task4Settings, "horizon_steps"), HORIZON)
-    mpc_move_blocks: int = setting(default_of(Task4Settings, "move_blocks"), MOVE_BLOCKS)
-    mpc_u_bounds_nm: tuple[float, ...] = setting(default_of(Task4Settings, "u_bounds_nm"), BOUNDS)
-    quick_duration_s: float = setting(3.0, DURATION, "Animated in a quick run.")
-    quick_mpc_horizon_steps: int = setting(
-        default_of(Task4Settings, "quick_horizon_steps"), HORIZON, "In a quick run."
+    duration_s: WholeOrSeconds = setting(
+        "all", DURATION, "Animated: the first duration_s of the Task 2 reference, or all of it."
     )
+    fps: float = setting(50.0, FRAME_RATE, "Frames of the HTML recordings.")
+    x0_perturbation_level: float = setting(0.4, LEVEL, "The initial perturbation's level.")
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN, "The perturbation's gain.")
+    seed: int = setting(SEED, SEEDS, "Of the perturbation.")
     preview_fps: float = setting(
         10.0,
-        _number(1.0, 50.0, "frames per second"),
+        Limits(1.0, 50.0, unit="frames per second"),
         "The GIF previews' frame rate: 100 / n (GIF delays are whole centiseconds).",
     )
     preview_speedup: float = setting(
-        2.0, _number(0.1, 100.0), "The GIF previews' playback speed relative to simulated time."
+        2.0, Limits(0.1, 100.0), "The GIF previews' playback speed relative to simulated time."
     )
+    tvlqr: TvlqrSettings = setting(TvlqrSettings())
+    mpc: MpcSettings = setting(MpcSettings())
 
-    def check(self) -> None:
-        _check_bounds_order("task5.mpc_u_bounds_nm", self.mpc_u_bounds_nm)
-        check_gif_frame_rate("task5.preview_fps", self.preview_fps)
+    def check(self, table: str) -> None:
+        check_gif_frame_rate(f"{table}.preview_fps", self.preview_fps)
 
 
 def check_scheduler_address(address: str) -> str:
@@ -650,19 +678,22 @@ def check_scheduler_address(address: str) -> str:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task6Settings(SettingsTable):
-    """``[task6]``: the Monte Carlo robustness campaign, TVLQR (clipped; Task 3's
-    weights) against bounded MPC (Task 4's), on Dask. Draw i depends on (seed, i) only;
-    `flexarm_drake.study.campaign` documents the distributions."""
+    """``[task6]``: the Monte Carlo robustness campaign, TVLQR (clipped) against bounded
+    MPC, on Dask. Draw i depends on (seed, i) only; `flexarm_drake.study.campaign`
+    documents the distributions."""
 
     TABLE = "task6"
 
+    duration_s: WholeOrSeconds = setting("all", DURATION, TRACKED)
     draws: int = setting(500, DRAWS, "Random draws; TVLQR runs each.")
-    mpc_draws: int = setting(100, MPC_DRAWS, "MPC runs the first ones (paired with TVLQR).")
-    seed: int = setting(2828, SEED, "With the draw's index, all of a draw's randomness.")
-    x0_level_max: float = setting(
-        0.6, NOISE_LEVEL, "Initial perturbation level ~ U(0, max) (the report's: 0.2, 0.4)."
+    mpc_draws: int = setting(
+        100, Limits(0, MAX_DRAWS, unit="draws"), "MPC runs the first ones (paired)."
     )
-    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
+    seed: int = setting(SEED, SEEDS, "With the draw's index, all of a draw's randomness.")
+    x0_level_max: float = setting(
+        0.6, LEVEL, "Initial perturbation level ~ U(0, max) (the report's: 0.2, 0.4)."
+    )
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN, "The perturbation's gain.")
     measurement_noise_fraction_max: float = setting(
         0.005, FRACTION, "Sensor noise: a fraction ~ U(0, max) of max |x_ref,i|."
     )
@@ -679,62 +710,46 @@ class Task6Settings(SettingsTable):
         "tight (>= 0: the bounds contain the reference torque).",
     )
     u_margin_tight_nm: float = setting(0.5, MARGIN, "At most u_margin_loose_nm.")
-    # The controllers' designs: Task 3's TVLQR and Task 4's MPC.
-    Q_diagonal: tuple[float, ...] = setting(default_of(Task3Settings, "Q_diagonal"), WEIGHTS)
-    R: float = setting(default_of(Task3Settings, "R"), POSITIVE_WEIGHT)
-    mpc_Q_diagonal: tuple[float, ...] = setting(default_of(Task4Settings, "Q_diagonal"), WEIGHTS)
-    mpc_R: float = setting(default_of(Task4Settings, "R"), POSITIVE_WEIGHT)
-    mpc_horizon_steps: int = setting(default_of(Task4Settings, "horizon_steps"), HORIZON)
-    mpc_move_blocks: int = setting(default_of(Task4Settings, "move_blocks"), MOVE_BLOCKS)
     success_final_error_norm: float = setting(
         0.05, ERROR_NORM, "Success: the final error norm within this ..."
     )
     success_max_error_norm: float = setting(3.0, ERROR_NORM, "... and the max within this.")
     divergence_error_norm: float = setting(
-        10.0, _number(0.0, 1e6, low_open=True), "Diverged: an error norm beyond this."
+        10.0, Limits(0.0, 1e6, low_open=True), "Diverged: an error norm beyond this."
     )
-    engine: str = setting(
-        "local",
-        Setting("word", words=("local", "serial")),
-        '"local": a Dask LocalCluster; "serial": this process (a scheduler wins over both).',
+    engine: Literal["local", "serial"] = setting(
+        "local", doc='"local": a Dask LocalCluster; "serial": this process.'
     )
     scheduler: str = setting(
-        "", Setting("text"), 'An existing cluster\'s scheduler, "tcp://HOST:PORT" ("": none).'
+        "", doc='An existing cluster\'s scheduler, "tcp://HOST:PORT" ("": none); wins.'
     )
     scheduler_timeout_s: float = setting(
-        5.0, _number(0.0, 600.0, "s", low_open=True), "How long to try reaching it."
+        5.0, Limits(0.0, 600.0, low_open=True, unit="s"), "How long to try reaching it."
     )
-    workers: int = setting(0, _integer(0, 1024, "workers"), "Of the local cluster (0: per core).")
+    workers: int = setting(0, Limits(0, 1024), "Of the local cluster (0: one per core).")
     batch_draws: int = setting(5, DRAWS, "Draws per Dask task.")
-    resume: bool = setting(
-        True, FLAG, "Resume from the completed draws of an interrupted run of the same settings."
-    )
-    animate_worst: bool = setting(
-        True, FLAG, "Replay the worst run of each controller as a Meshcat animation."
-    )
+    resume: bool = setting(True, doc="Resume the completed draws of an interrupted run.")
+    animate_worst: bool = setting(True, doc="Replay the worst run of each controller in Meshcat.")
+    animation_previews: bool = setting(True, doc="And its GIF preview and still.")
     fps: float = setting(25.0, FRAME_RATE, "Of those animations.")
-    quick_draws: int = setting(4, DRAWS, "draws in a quick run.")
-    quick_mpc_draws: int = setting(2, MPC_DRAWS, "mpc_draws in a quick run.")
-    quick_duration_s: float = setting(2.0, DURATION, "Tracked in a quick run.")
-    quick_mpc_horizon_steps: int = setting(20, HORIZON, "In a quick run.")
+    tvlqr: TvlqrSettings = setting(TvlqrSettings())
+    mpc: MpcSettings = setting(MpcSettings())
 
-    def check(self) -> None:
-        for draws_key, mpc_key in (("draws", "mpc_draws"), ("quick_draws", "quick_mpc_draws")):
-            draws, mpc_draws = getattr(self, draws_key), getattr(self, mpc_key)
-            if not mpc_draws <= draws:
-                raise ValueError(
-                    f"task6.{mpc_key} must be in [0, {draws_key} = {draws}]; got {mpc_draws!r}"
-                )
+    def check(self, table: str) -> None:
+        if not self.mpc_draws <= self.draws:
+            raise ValueError(
+                f"{table}.mpc_draws must be in [0, draws = {self.draws}]; got {self.mpc_draws!r}"
+            )
         if self.u_margin_tight_nm > self.u_margin_loose_nm:
             raise ValueError(
-                f"task6.u_margin_tight_nm ({self.u_margin_tight_nm:g}) must not exceed "
-                f"task6.u_margin_loose_nm ({self.u_margin_loose_nm:g})"
+                f"{table}.u_margin_tight_nm ({self.u_margin_tight_nm:g}) must not exceed "
+                f"{table}.u_margin_loose_nm ({self.u_margin_loose_nm:g})"
             )
         if self.scheduler:
             try:
                 check_scheduler_address(self.scheduler)
             except ValueError as error:
-                raise ValueError(f"task6.scheduler: {error}") from None
+                raise ValueError(f"{table}.scheduler: {error}") from None
 
 
 # The configuration's tables, in the order of the file.
@@ -745,6 +760,8 @@ TABLES = {
         Task0Settings,
         Task1Settings,
         Task2Settings,
+        TvlqrSettings,
+        MpcSettings,
         Task3Settings,
         Task4Settings,
         Task5Settings,

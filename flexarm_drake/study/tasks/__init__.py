@@ -1,17 +1,19 @@
 """The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
 each a module with a ``run`` function.
 
-Every task module exposes ``run(out_dir, *, params, quick=False, settings=None) ->
+Every task module exposes ``run(out_dir, *, params, settings=None, reporter=None) ->
 TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
 task's table of the study configuration: its settings class of
 `flexarm_drake.study.settings` (``Task4Settings``, ...) or a mapping overriding any
-subset of its defaults (the report's values), checked there before any work; None means
-the defaults. `TASKS` lists them in study order; the CLI (`flexarm run ...`) and the
-benchmarks call them through `run_task`.
+subset of its defaults, checked there before any work; None means the defaults. The
+tracking tasks (3-6) take the ``[task2]`` settings of the trajectory they track too.
+`TASKS` lists them in study order; the CLI and the benchmarks call them through
+`run_task`.
 """
 
 from __future__ import annotations
 
+import importlib
 import time
 from pathlib import Path
 
@@ -21,44 +23,26 @@ from flexarm_drake.study.tasks.common import TaskResult
 
 # The task names, in the order `flexarm run all` runs them.
 TASKS = ("task0", "task1", "task2", "task3", "task4", "task5", "task6")
-
-
-def task_module(name: str):
-    """The module implementing task ``name``.
-
-    Imported on first use, so that a run of one task does not import the libraries of
-    the others (Dask and pandas for Task 6, Meshcat for Task 5, ...).
-
-    Raises
-    ------
-    ValueError
-        On an unknown task name.
-    """
-    if name == "task0":
-        from flexarm_drake.study.tasks import task0 as module
-    elif name == "task1":
-        from flexarm_drake.study.tasks import task1 as module
-    elif name == "task2":
-        from flexarm_drake.study.tasks import task2 as module
-    elif name == "task3":
-        from flexarm_drake.study.tasks import task3 as module
-    elif name == "task4":
-        from flexarm_drake.study.tasks import task4 as module
-    elif name == "task5":
-        from flexarm_drake.study.tasks import task5 as module
-    elif name == "task6":
-        from flexarm_drake.study.tasks import task6 as module
-    else:
-        raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
-    return module
-
-
 # Tasks that track the Task 2 trajectory: they take the Task 2 settings too, so a
 # configured [task2] problem is the one they load (or solve) and track.
 TRACKING_TASKS = ("task3", "task4", "task5", "task6")
 # Tasks that keep work in progress outside the staging folder (``resume_dir``), so an
 # interrupted run resumes from it.
 RESUMABLE_TASKS = ("task6",)
+
+
+def task_module(name: str):
+    """The module implementing task ``name``, imported on first use (a run of one task
+    does not import the libraries of the others: Dask for Task 6, Meshcat for Task 5).
+
+    Raises
+    ------
+    ValueError
+        On an unknown task name.
+    """
+    if name not in TASKS:
+        raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
+    return importlib.import_module(f"flexarm_drake.study.tasks.{name}")
 
 
 def run_task(
@@ -74,13 +58,18 @@ def run_task(
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in).
 
-    ``settings`` overrides the task's defaults; ``trajectory_settings`` (Tasks 3-6 only)
-    the Task 2 problem they track; ``resume_dir`` (Task 6 only) where its work in
-    progress is kept (None: inside ``out_dir``); ``reporter`` receives progress (None:
-    silent).
+    ``settings`` overrides the task's defaults (None and ``quick``: the task's settings
+    of the quick study, `flexarm_drake.study.config.load_config` with ``quick=True``);
+    ``trajectory_settings`` (Tasks 3-6 only) the Task 2 problem they track;
+    ``resume_dir`` (Task 6 only) where its work in progress is kept (None: inside
+    ``out_dir``); ``reporter`` receives progress (None: silent).
     """
     module = task_module(name)
-    arguments = {"params": params or ArmParameters(), "quick": quick, "settings": settings}
+    if quick and settings is None:
+        from flexarm_drake.study.config import load_config, task_settings
+
+        settings = task_settings(load_config(quick=True), name)
+    arguments = {"params": params or ArmParameters(), "settings": settings}
     if name in TRACKING_TASKS:
         arguments["trajectory_settings"] = trajectory_settings
     if name in RESUMABLE_TASKS:

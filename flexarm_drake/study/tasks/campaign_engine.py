@@ -297,15 +297,11 @@ def run_campaign(
 
     Raises
     ------
-    ValueError
-        On a bad batch size.
     OSError
         If a remote scheduler cannot be reached.
     RuntimeError
         If Dask gave up on a batch (its draws stay pending for a resumed run).
     """
-    if isinstance(batch_draws, bool) or not isinstance(batch_draws, int) or batch_draws < 1:
-        raise ValueError(f"batch_draws must be an integer >= 1; got {batch_draws!r}")
     partial_file = Path(partial_file)
     if not resume and partial_file.exists():
         partial_file.unlink()  # ours: named by the spec's key in the task's folder

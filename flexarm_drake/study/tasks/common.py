@@ -1,6 +1,6 @@
 """What the tasks share: what a task returns to the CLI (`TaskResult`: its status, one
 headline metric and its files), the run conditions of a tracking scenario (`Scenario`,
-Tasks 3 and 4), and the loading of the tracked trajectory."""
+Tasks 3 and 4), the loading of the tracked trajectory and the designs' weights."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
+import numpy as np
+
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.settings import Task2Settings
+from flexarm_drake.study.settings import MpcSettings, Task2Settings, TvlqrSettings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,7 +82,9 @@ class Scenario:
         from flexarm_drake.diagrams.tracking import NO_BOUNDS, perturbed_initial_state
 
         return {
-            "x0": perturbed_initial_state(reference, self.x0_perturbation_level, seed=seed, gain=gain),
+            "x0": perturbed_initial_state(
+                reference, self.x0_perturbation_level, seed=seed, gain=gain
+            ),
             "measurement_noise": self.measurement_noise,
             "noise_seed": seed,
             "plant_params": self.plant_params,
@@ -105,6 +109,22 @@ def diverged_runs(logs: Mapping) -> dict[str, str]:
         if not end <= max(start, DIVERGENCE_FLOOR):  # NaN counts as diverged too
             diverged[name] = f"final error norm {end:.3g} > initial {start:.3g}"
     return diverged
+
+
+def tvlqr_weights(design: TvlqrSettings) -> dict:
+    """Q, R and QT (None: the DARE solution) of a TVLQR design, as keyword arguments."""
+    QT = None if design.QT == "dare" else np.diag(design.QT)
+    return {"Q": np.diag(design.Q_diagonal), "R": np.array([[design.R]]), "QT": QT}
+
+
+def mpc_weights(design: MpcSettings) -> tuple[np.ndarray, np.ndarray]:
+    """(Q, R) of an MPC design as matrices."""
+    return np.diag(design.Q_diagonal), np.array([[design.R]])
+
+
+def tracked_part(reference, duration_s):
+    """The first ``duration_s`` seconds of ``reference`` ("all": all of it)."""
+    return reference if duration_s == "all" else reference.truncated(duration_s)
 
 
 def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):

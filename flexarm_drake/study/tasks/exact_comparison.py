@@ -18,34 +18,28 @@ What is compared, per scenario and blocking:
   cheaper by leaving its error for after the window; and its difference relative to
   the exact MPC's, in percent.
 
-Measured (Task 2 reference, N = 400, bounds [-30, 60] N m, 2 s window): the 16-block
-default changes the tracking cost by -3e-4 % (0.2) and +4e-4 % (0.4), the applied
-torques by at most 0.10 and 0.13 N m, at the end of the saturated stretch; 24 blocks
-change it by 1e-4 %, 8 blocks by 0.003 %, 4 blocks by 0.012 % (up to 3.5 N m), all
-within 1 %; 2 blocks by -0.9 % and -1.5 % (up to 15 N m): a lower cost than the exact
-MPC's (a receding-horizon law is not optimal in closed loop), the second outside the
-tolerance. So blocking costs nothing measurable here and the
-default need not change. ``exact_comparison_move_blocks`` is empty by default: each
-blocking compared costs a condensing over the whole reference (~1.5 s) besides its run.
-
-Why closed loop over the window is affordable: the exact controller first certifies
-the unconstrained optimum (a Riccati sweep, ~0.1 ms) and calls Clarabel (~12-25 ms)
-only while a bound would be active within the horizon, which in these transients is
-the first 0.1-0.2 s. The added cost is therefore the Clarabel solves of the saturated
-stretch (a few hundred) plus a cheap rest, a few seconds for two scenarios; a longer
-window costs little more.
+The exact controller first certifies the unconstrained optimum (a Riccati sweep) and
+calls Clarabel only while a bound would be active within the horizon, the first tenths
+of a second of these transients, so a closed loop over the window is affordable.
+``exact_comparison_move_blocks`` is empty by default: each blocking compared costs a
+condensing over the whole reference besides its run. Measurements of both are in
+``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
+from pathlib import Path
 
 import numpy as np
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import mpc_tracking
 from flexarm_drake.diagrams.tracking import perturbed_initial_state
+from flexarm_drake.io import save_figure_atomic, write_json_atomic, write_text_atomic
+from flexarm_drake.study.plotting import metrics_markdown
 from flexarm_drake.systems.mpc_exact import STATUS_UNCONSTRAINED, ExactTrackingQp
 
 EXACT = "exact MPC"
@@ -168,8 +162,8 @@ def compare_exact_and_blocked(
     reference : TrackingReference
         Task 4's reference (the quick one in a quick run).
     config : flexarm_drake.study.settings.Task4Settings
-        Task 4's settings (terminal, bounds, seed, gain, move blocks, the
-        ``exact_comparison_*`` and ``blocking_cost_tolerance_percent`` entries).
+        Task 4's settings (its MPC design, seed, gain, the ``exact_comparison_*`` and
+        ``blocking_cost_tolerance_percent`` entries).
     weights : (numpy.ndarray, numpy.ndarray)
         The MPC's Q (4, 4) and R (1, 1).
     scenarios, mpc_logs : dict
@@ -210,11 +204,11 @@ def compare_exact_and_blocked(
         result["verdict"] = {"text": "no saturated perturbation scenario to compare"}
         return result, {}
     Q, R = weights
-    qp = ExactTrackingQp(reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal)
+    qp = ExactTrackingQp(reference, horizon=horizon, Q=Q, R=R, terminal=config.mpc.terminal)
     result["exact_memory_bytes"] = qp.memory_bytes()
     exact_diagram = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=qp)
     # The task's own blocking first (its logs are Task 4's), then the others asked for.
-    blockings = list(dict.fromkeys([config.move_blocks, *config.exact_comparison_move_blocks]))
+    blockings = list(dict.fromkeys([config.mpc.move_blocks, *config.exact_comparison_move_blocks]))
     diagrams = {
         blocks: _blocked_diagram(reference, config, weights, horizon, blocks)
         for blocks in blockings[1:]
@@ -222,16 +216,19 @@ def compare_exact_and_blocked(
     inputs = {}
     for name in names:
         x0 = perturbed_initial_state(
-            reference, scenarios[name].x0_perturbation_level, seed=config.seed, gain=config.x0_perturbation_gain
+            reference,
+            scenarios[name].x0_perturbation_level,
+            seed=config.seed,
+            gain=config.x0_perturbation_gain,
         )
         bar = reporter.bar(f"exact MPC {name}", total=window.duration, unit="s")
         with bar:
             run = mpc_tracking.simulate_mpc_window(
-                exact_diagram, x0, samples + 1, u_bounds=config.u_bounds_nm
+                exact_diagram, x0, samples + 1, u_bounds=config.mpc.u_bounds_nm
             )
             bar.update(window.duration)
         exact = {"u": run.u, "cost": window.cost(run.x, run.u)}
-        low, high = config.u_bounds_nm
+        low, high = config.mpc.u_bounds_nm
         result["exact"][name] = _solve_statistics(run.records, reference.dt) | {
             "simulation_wall_time_s": run.wall_time_s,
             "bounds_held": bool(np.all(run.u >= low) and np.all(run.u <= high)),
@@ -241,17 +238,17 @@ def compare_exact_and_blocked(
         for blocks in blockings:
             if blocks in diagrams:
                 blocked = mpc_tracking.simulate_mpc_window(
-                    diagrams[blocks], x0, samples + 1, u_bounds=config.u_bounds_nm
+                    diagrams[blocks], x0, samples + 1, u_bounds=config.mpc.u_bounds_nm
                 )
                 x, u = blocked.x, blocked.u
             else:
                 x, u = mpc_logs[name].x, mpc_logs[name].u
-            own = " (Task 4)" if blocks == config.move_blocks else ""
+            own = " (Task 4)" if blocks == config.mpc.move_blocks else ""
             controller = f"MPC {blocks} blocks{own}"
             result["rows"].append(window.row(name, controller, blocks, x, u, exact))
             inputs[name][controller] = u[0, :samples]
     result["verdict"] = _verdict(
-        result["rows"], config.move_blocks, config.blocking_cost_tolerance_percent
+        result["rows"], config.mpc.move_blocks, config.blocking_cost_tolerance_percent
     )
     return result, inputs
 
@@ -260,7 +257,7 @@ def _blocked_diagram(reference, config, weights, horizon: int, blocks: int):
     """The MPC tracking diagram of another number of geometric move blocks."""
     Q, R = weights
     condensed = condense_tracking_qp(
-        reference, horizon=horizon, Q=Q, R=R, terminal=config.terminal, move_blocks=blocks
+        reference, horizon=horizon, Q=Q, R=R, terminal=config.mpc.terminal, move_blocks=blocks
     )
     return mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
 
@@ -298,3 +295,91 @@ def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:
             f"{worst.get(task_blocks, math.nan):.2g} % (tolerance {tolerance:g} %): {advice}"
         ),
     }
+
+
+def _exact_markdown(comparison: dict) -> str:
+    """The exact-vs-blocked table, with a paragraph on what it shows."""
+    columns = (
+        "scenario", "controller", "tracking_cost", "cost_increase_percent", "max_abs_du_nm",
+        "time_of_max_du_s", "rms_du_nm", "qp_solves", "solve_time_median_ms",
+        "solve_time_p99_ms", "iterations_median", "simulation_wall_time_s",
+    )  # fmt: skip
+    rows = []
+    for row in comparison["rows"]:
+        extra = comparison["exact"].get(row["scenario"], {}) if row["controller"] == EXACT else {}
+        merged = row | extra
+        rows.append({key: merged.get(key, "") for key in columns})
+    lead = (
+        f"Exact (unblocked, {comparison['horizon_steps']}-step, Clarabel) MPC against move "
+        f"blocking, closed loop over the first {comparison['window_s']:g} s of the saturated "
+        "transients. tracking_cost: sum of dx' Q dx + du' R du over the window plus the "
+        "TVLQR cost-to-go of the final state; cost_increase_percent: against the exact MPC; "
+        "max_abs_du_nm: largest difference of the applied torques. "
+        + comparison["verdict"]["text"]
+        + "."
+    )
+    return lead + "\n\n" + metrics_markdown(rows)
+
+
+def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
+    """Torques of the exact and blocked MPCs over the window, and their differences."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10.0, 3.2 * len(inputs) + 0.6), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(len(inputs), 2, squeeze=False)
+    for (name, torques), (left, right) in zip(inputs.items(), axes):
+        exact = torques[EXACT]
+        t = np.arange(exact.size) * dt
+        for number, (controller, u) in enumerate(torques.items()):
+            left.plot(t, u, lw=1.2, color=f"C{number}", label=controller)
+            if controller != EXACT:
+                right.plot(t, u - exact, lw=1.0, color=f"C{number}", label=controller)
+        for value in u_bounds:
+            left.axhline(value, ls=(0, (4, 3)), color="C3", lw=0.8)
+        left.set_title(f"{name}: applied torque")
+        left.set_ylabel("u [N m]")
+        right.set_title("blocked minus exact")
+        right.set_ylabel("Δu [N m]")
+        for axis in (left, right):
+            axis.set_xlabel("time [s]")
+            axis.grid(True, alpha=0.3)
+            axis.legend(loc="best", fontsize="x-small")
+    figure.suptitle("The price of move blocking: exact (unblocked) vs blocked MPC")
+    return save_figure_atomic(figure, path)
+
+
+def write_exact_comparison(task_dir: Path, setup, logs, reporter):
+    """Run the comparison of Task 4's run (its setup and logs) and write its files;
+    returns (comparison, exact inputs, files)."""
+    files = []
+    start = time.perf_counter()
+    exact_inputs = {}
+    try:
+        exact, exact_inputs = compare_exact_and_blocked(
+            setup.reference,
+            setup.config,
+            (setup.Q, setup.R),
+            setup.scenarios,
+            logs.mpc,
+            setup.gains.P,
+            setup.horizon,
+            reporter,
+        )
+    except FloatingPointError as error:
+        logs.failures["exact MPC comparison"] = str(error)
+        exact = {"rows": [], "exact": {}, "verdict": {"text": f"failed: {error}"}}
+    exact["wall_time_s"] = time.perf_counter() - start
+    if exact["rows"]:
+        files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))
+        files.append(
+            _plot_exact_inputs(
+                exact_inputs,
+                setup.reference.dt,
+                setup.u_bounds,
+                task_dir / "exact_vs_blocked_input.png",
+            )
+        )
+    files.append(write_json_atomic(task_dir / "exact_vs_blocked.json", exact))
+    return exact, exact_inputs, files

@@ -29,7 +29,6 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     reporter: Progress | None = None,
 ) -> TaskResult:
@@ -42,7 +41,7 @@ def run(
     config = Task0Settings.from_mapping(settings)
     theta1_deg = config.theta1_deg
     perturbation_deg = config.theta2_perturbation_deg
-    duration = min(2.0, config.duration_s) if quick else config.duration_s
+    duration = config.duration_s
     dt = config.dt_s
     method = config.method
     x_eq, u_eq = equilibrium(math.radians(theta1_deg), params)

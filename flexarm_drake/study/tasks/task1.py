@@ -10,13 +10,10 @@ computes the optimal feasible trajectory, stored as ``trajectories/task1.npz``
 selected iterations, desired and optimal states and input, intermediate iterates,
 and the cost and ||grad J|| per iteration; ``task1/summary.json`` gives the
 convergence history (with the ratios of successive gradient norms) and timing.
-
-Run from the command line: ``python -m flexarm_drake.study.tasks.task1 [out_dir]``.
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from flexarm_drake.io import write_json_atomic
@@ -31,7 +28,6 @@ def run_trajectory_task(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool,
     settings,
     reporter: Progress | None = None,
 ) -> TaskResult:
@@ -53,8 +49,8 @@ def run_trajectory_task(
         if reporter is not None:
             reporter.detail(message)
 
-    # quick mode changes nothing in the problem (it solves in well under a second),
-    # so the stored trajectory is shared with the full run and with Tasks 3-5.
+    # The quick study changes nothing in the problem (it solves in well under a second),
+    # so the stored trajectory is shared with the full run and with Tasks 3-6.
     stored = load_or_compute(name, out_dir, params=params, settings=config, log=log)
     task_dir = Path(out_dir) / name
     files = list(newton_plots.write_figures(stored, task_dir, config.armijo_plot_iterations))
@@ -78,7 +74,6 @@ def run_trajectory_task(
         ),
         "log": messages,
         "settings": stored.settings,
-        "quick": quick,
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
     return TaskResult(
@@ -96,33 +91,10 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Solve (or reuse) the Task 1 trajectory and write its figures and summary."""
     return run_trajectory_task(
-        "task1",
-        out_dir,
-        params=params,
-        quick=quick,
-        settings=settings,
-        reporter=reporter,
+        "task1", out_dir, params=params, settings=settings, reporter=reporter
     )
-
-
-def main(name: str = "task1") -> None:
-    """Command line: ``python -m flexarm_drake.study.tasks.<name> [out_dir] [--quick]``."""
-    from flexarm_drake.study.tasks import run_task
-
-    arguments = [a for a in sys.argv[1:] if a != "--quick"]
-    out_dir = Path(arguments[0]) if arguments else Path("outputs")
-    result = run_task(name, out_dir, quick="--quick" in sys.argv[1:])
-    print(f"{result.name}: {result.status}; {result.key_metric}; {result.wall_time_s:.2f} s")
-    for path in result.files:
-        print(f"  {path}")
-    sys.exit(0 if result.ok else 1)
-
-
-if __name__ == "__main__":
-    main("task1")

@@ -26,22 +26,10 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Solve (or reuse) the Task 2 trajectory and write its figures and summary."""
     return run_trajectory_task(
-        "task2",
-        out_dir,
-        params=params,
-        quick=quick,
-        settings=settings,
-        reporter=reporter,
+        "task2", out_dir, params=params, settings=settings, reporter=reporter
     )
-
-
-if __name__ == "__main__":
-    from flexarm_drake.study.tasks.task1 import main
-
-    main("task2")

@@ -2,11 +2,11 @@
 
 The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute`, computed
 once and cached) is the reference. TVLQR gains along it come from the Riccati difference
-equation of the discrete model with the report's weights Q = diag(16, 16, 6, 6), R = 0.001
-and the DARE solution at the final point as terminal weight. The closed-loop diagram
-(`flexarm_drake.diagrams.lqr_tracking`) is simulated by Drake in the report's scenarios (no
-disturbance,
-the 0.2 and 0.4 initial-state perturbations, measurement noise) and in two robustness
+equation of the discrete model with the ``[tvlqr]`` design (the report's weights Q =
+diag(16, 16, 6, 6), R = 0.001 and the DARE solution at the final point as terminal
+weight). The closed-loop diagram (`flexarm_drake.diagrams.lqr_tracking`) is simulated by
+Drake in the report's scenarios (no disturbance, the 0.2 and 0.4 initial-state
+perturbations, measurement noise) and in two robustness
 cases the report did not run (a plant whose link masses are 10 % heavier than the model's,
 and the continuous-time plant integrated by Drake behind a zero-order hold); with
 ``saturated_case`` set, a last scenario applies the biggest perturbation under the
@@ -23,8 +23,6 @@ import shutil
 import subprocess
 import time
 from pathlib import Path
-
-import numpy as np
 
 from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.diagrams.tracking import simulate_tracking
@@ -49,6 +47,7 @@ from flexarm_drake.study.tasks.common import (
     TaskResult,
     diverged_runs,
     load_tracked_trajectory,
+    tvlqr_weights,
 )
 from flexarm_drake.systems.plant import FlexibleArm
 
@@ -76,12 +75,6 @@ def _scenario_title(name: str, spec: Scenario) -> str:
     )
 
 
-def _weights(config: Task3Settings):
-    """(Q, R, QT) of the settings as matrices; QT None for the DARE solution."""
-    QT = None if config.QT == "dare" else np.diag(config.QT)
-    return np.diag(config.Q_diagonal), np.array([[config.R]]), QT
-
-
 def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenario]:
     """Scenario name -> its run conditions (and label)."""
     scenarios = {}
@@ -104,7 +97,7 @@ def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenar
         )
     if config.saturated_case:
         scenarios["saturated_perturbation"] = Scenario(
-            x0_perturbation_level=max(config.x0_perturbation_levels, default=0.0),
+            x0_perturbation_level=max(config.x0_perturbation_levels),
             u_bounds=config.u_bounds_nm,
         )
     return scenarios
@@ -159,7 +152,6 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     trajectory_settings=None,
     reporter: Progress | None = None,
@@ -178,16 +170,10 @@ def run(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
     start = time.perf_counter()
-    Q, R, QT = _weights(config)
-    gains = lqr_tracking.compute_gains(reference, Q=Q, R=R, QT=QT)
+    gains = lqr_tracking.compute_gains(reference, **tvlqr_weights(config.tvlqr))
     gains_time = time.perf_counter() - start
 
     scenarios = _scenarios(config, params)
-    if quick:
-        # The test suite's run: the undisturbed and the most perturbed scenario only;
-        # every kind of file is still written.
-        keep = {"no_disturbance", _scenario_name(max(config.x0_perturbation_levels, default=0.0))}
-        scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
     built = _TrackingDiagrams(reference, gains)
     logs, failures = _simulate_scenarios(built, reference, scenarios, config, reporter)
 
@@ -196,7 +182,6 @@ def run(
     ok, status, key_parts = _verdict(logs, failures, scenarios)
     summary = {
         "settings": config.as_dict(),
-        "quick": quick,
         "params": params.as_dict(),
         "reference": {
             "source": "task2",

@@ -1,48 +1,31 @@
 """Task 4: tracking the Task 2 optimal trajectory with MPC (OSQP through Drake).
 
 The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute`) is the
-reference. The MPC (`flexarm_drake.systems.mpc`, diagram `flexarm_drake.diagrams.mpc_tracking`)
-solves at every
-1 ms control period the condensed, move-blocked linear time-varying tracking QP over a
-400-step horizon with the report's weights Q = diag(16, 16, 6, 6), R = 1e-4 and the TVLQR
-cost-to-go as terminal weight; the QP data of all start samples are computed once and
-shared by the scenarios. The report's scenarios are run: no disturbance, the 0.2 and 0.4
-initial-state perturbations, each with input saturation, measurement noise, and
-saturation with measurement noise. TVLQR with the same weights, its input clipped to
-the same bounds, runs every scenario for comparison. One diagram per controller
-serves every scenario: bounds, initial state and noise are Context data.
+reference. The MPC of the ``[mpc]`` design (`flexarm_drake.systems.mpc`, diagram
+`flexarm_drake.diagrams.mpc_tracking`) solves at every 1 ms control period the condensed,
+move-blocked linear time-varying tracking QP over a 400-step horizon with the weights
+Q = diag(16, 16, 6, 6), R = 1e-4 and the TVLQR cost-to-go as terminal weight; the QP
+data of all start samples are computed once and shared by the scenarios. The report's
+scenarios are run: no disturbance, the 0.2 and 0.4 initial-state perturbations, each
+within the input bounds ``mpc.u_bounds_nm`` too (``saturated_*``), measurement noise,
+and bounds with measurement noise. TVLQR with the MPC's weights, its input clipped to
+the same bounds, runs every scenario for comparison. One diagram per controller serves
+every scenario: bounds, initial state and noise are Context data.
 
-Input bounds: the Task 2 reference input spans about [-20.7, 46.3] N m (its maximum at
-t = 0, where the arm starts held against gravity); the default bounds [-30, 60] N m
-contain it everywhere with a margin of more than 9 N m, so the undisturbed run never
-touches them, while the disturbed transients, which ask for several hundred N m at
-first, saturate. `summary.json` reports the reference's range and margins, and the
-comparison table how long each run sat at a bound. One more scenario,
+Input bounds: the Task 2 reference input spans about [-20.7, 46.3] N m; the default
+bounds [-30, 60] N m contain it with a margin of more than 9 N m, so the undisturbed run
+never touches them, while the disturbed transients saturate. One more scenario,
 ``tight_bounds_x0_perturbation_<biggest level>``, uses ``tight_u_bounds_nm`` ([-15, 40]
-N m by default), which cut into the reference torque (its 46.3 N m peak holds the arm
-at 60 deg): there the bounds bind for seconds rather than tenths of a second, which is
+N m), which cut into the reference torque: there the bounds bind for seconds, which is
 where the MPC's knowledge of them matters.
 
-Files under ``task4/``: ``tracking_<scenario>.png`` (MPC states and input against the
-reference, bounds drawn), ``tracking_errors.png`` (MPC error norms), ``mpc_vs_lqr_
-errors.png`` and ``mpc_vs_lqr_input.png`` (the saturated bigger disturbance),
-``solve_times.png`` (distribution of the per-solve wall times), ``comparison.md`` and
-``comparison.json`` (LQR vs MPC in every scenario: errors, tracking cost, input effort,
-time at the bound, solve-time median and p99, fallbacks), ``runs.npz`` and
-``summary.json``.
-
-The price of move blocking (`flexarm_drake.study.tasks.exact_comparison`): on the first
-``exact_comparison_window_s`` (2 s) of the saturated 0.2 and 0.4 scenarios the exact,
-unblocked MPC (`flexarm_drake.systems.mpc_exact`, Clarabel) runs in closed loop beside the
-blocked one (and beside ``exact_comparison_move_blocks`` other blockings):
-``exact_vs_blocked.md`` / ``.json`` (max |Δu| of the applied torques, tracking costs and
-their difference in percent, the exact solves' times, and whether the blocking stays
-within ``blocking_cost_tolerance_percent``), ``exact_vs_blocked_input.png``;
-``summary.json`` holds the same under "exact_mpc".
-
-quick=True (the test suite's run) tracks the first ``quick_duration_s`` (6 s) of the
-reference with a ``quick_horizon_steps`` (50) step horizon in two scenarios, no
-disturbance and the saturated bigger disturbance, and writes every kind of file.
+Files under ``task4/``: ``tracking_<scenario>.png``, ``tracking_errors.png``,
+``mpc_vs_lqr_errors.png`` and ``mpc_vs_lqr_input.png`` (the biggest saturated
+perturbation), ``solve_times.png``, ``comparison.md`` / ``.json`` (LQR vs MPC in every
+scenario: errors, tracking cost, input effort, time at the bound, solve times,
+fallbacks), the exact against the blocked MPC (`flexarm_drake.study.tasks.
+exact_comparison`: ``exact_vs_blocked.md`` / ``.json`` / ``_input.png``), ``runs.npz``
+and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -71,11 +54,13 @@ from flexarm_drake.study.tasks.common import (
     Scenario,
     TaskResult,
     load_tracked_trajectory,
+    mpc_weights,
+    tracked_part,
 )
 from flexarm_drake.study.tasks.exact_comparison import (
     EXACT,
-    compare_exact_and_blocked,
     quadratic_tracking_cost,
+    write_exact_comparison,
 )
 
 # A sample counts as "at the bound" within this distance of it [N m].
@@ -87,29 +72,24 @@ SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
 TRANSIENT_WINDOW_S = 0.5
 
 
-def _weights(config: Task4Settings):
-    """(Q, R) of the settings as matrices."""
-    return np.diag(config.Q_diagonal), np.array([[config.R]])
-
-
 def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
     """Scenario name -> its run conditions (bounded ones with the task's or their own bounds)."""
-    bounds = config.u_bounds_nm
+    bounds = config.mpc.u_bounds_nm
     noise = config.measurement_noise_fraction
     scenarios = {}
-    for saturated in (False, True):
-        for level in config.x0_perturbation_levels:
+    for prefix, levels, u_bounds in (
+        ("", config.x0_perturbation_levels, None),
+        ("saturated_", config.saturated_x0_perturbation_levels, bounds),
+    ):
+        for level in levels:
             name = "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
-            name = f"saturated_{name}" if saturated else name
-            scenarios[name] = Scenario(
-                x0_perturbation_level=level, u_bounds=bounds if saturated else None
-            )
+            scenarios[prefix + name] = Scenario(x0_perturbation_level=level, u_bounds=u_bounds)
     if noise > 0.0:
         scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
         scenarios["saturated_measurement_noise"] = Scenario(
             measurement_noise=noise, u_bounds=bounds
         )
-    biggest = max(config.x0_perturbation_levels, default=0.0)
+    biggest = max(config.saturated_x0_perturbation_levels)
     scenarios[f"tight_bounds_x0_perturbation_{biggest:g}"] = Scenario(
         x0_perturbation_level=biggest, u_bounds=config.tight_u_bounds_nm
     )
@@ -207,59 +187,6 @@ def _markdown(rows: list[dict]) -> str:
     return metrics_markdown(compact)
 
 
-def _exact_markdown(comparison: dict) -> str:
-    """The exact-vs-blocked table, with a paragraph on what it shows."""
-    columns = (
-        "scenario", "controller", "tracking_cost", "cost_increase_percent", "max_abs_du_nm",
-        "time_of_max_du_s", "rms_du_nm", "qp_solves", "solve_time_median_ms",
-        "solve_time_p99_ms", "iterations_median", "simulation_wall_time_s",
-    )  # fmt: skip
-    rows = []
-    for row in comparison["rows"]:
-        extra = comparison["exact"].get(row["scenario"], {}) if row["controller"] == EXACT else {}
-        merged = row | extra
-        rows.append({key: merged.get(key, "") for key in columns})
-    lead = (
-        f"Exact (unblocked, {comparison['horizon_steps']}-step, Clarabel) MPC against move "
-        f"blocking, closed loop over the first {comparison['window_s']:g} s of the saturated "
-        "transients. tracking_cost: sum of dx' Q dx + du' R du over the window plus the "
-        "TVLQR cost-to-go of the final state; cost_increase_percent: against the exact MPC; "
-        "max_abs_du_nm: largest difference of the applied torques. "
-        + comparison["verdict"]["text"]
-        + "."
-    )
-    return lead + "\n\n" + metrics_markdown(rows)
-
-
-def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
-    """Torques of the exact and blocked MPCs over the window, and their differences."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(10.0, 3.2 * len(inputs) + 0.6), layout="constrained")
-    FigureCanvasAgg(figure)
-    axes = figure.subplots(len(inputs), 2, squeeze=False)
-    for (name, torques), (left, right) in zip(inputs.items(), axes):
-        exact = torques[EXACT]
-        t = np.arange(exact.size) * dt
-        for number, (controller, u) in enumerate(torques.items()):
-            left.plot(t, u, lw=1.2, color=f"C{number}", label=controller)
-            if controller != EXACT:
-                right.plot(t, u - exact, lw=1.0, color=f"C{number}", label=controller)
-        for value in u_bounds:
-            left.axhline(value, ls=(0, (4, 3)), color="C3", lw=0.8)
-        left.set_title(f"{name}: applied torque")
-        left.set_ylabel("u [N m]")
-        right.set_title("blocked minus exact")
-        right.set_ylabel("Δu [N m]")
-        for axis in (left, right):
-            axis.set_xlabel("time [s]")
-            axis.grid(True, alpha=0.3)
-            axis.legend(loc="best", fontsize="x-small")
-    figure.suptitle("The price of move blocking: exact (unblocked) vs blocked MPC")
-    return save_figure_atomic(figure, path)
-
-
 def _plot_solve_times(logs: dict, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -330,8 +257,8 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
 class _Setup:
     """What every scenario of a run shares: the tracked reference and both controllers' data.
 
-    ``reference`` is the tracked part (the first ``quick_duration_s`` in a quick run);
-    ``full_range`` is the torque range of the whole Task 2 reference [N m].
+    ``reference`` is the tracked part (the first ``duration_s``); ``full_range`` is the
+    torque range of the whole Task 2 reference [N m].
     """
 
     config: Task4Settings
@@ -347,7 +274,7 @@ class _Setup:
 
     @property
     def u_bounds(self) -> tuple:
-        return self.config.u_bounds_nm
+        return self.config.mpc.u_bounds_nm
 
     @property
     def margins(self) -> tuple:
@@ -368,7 +295,6 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     trajectory_settings=None,
     reporter: Progress | None = None,
@@ -385,12 +311,12 @@ def run(
     _, reference = load_tracked_trajectory(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    setup = _set_up(config, reference, quick)
+    setup = _set_up(config, reference)
     logs = _simulate_scenarios(setup, reporter)
 
     files, saturated = _write_tracking_figures(task_dir, setup, logs)
     files += _write_comparison_table(task_dir, setup, logs)
-    exact, exact_inputs, exact_files = _write_exact_comparison(task_dir, setup, logs, reporter)
+    exact, exact_inputs, exact_files = write_exact_comparison(task_dir, setup, logs, reporter)
     files += exact_files
     files.append(_save_runs(task_dir, setup.reference, logs, exact_inputs))
 
@@ -400,13 +326,12 @@ def run(
     status = "; ".join(problems) if problems else f"tracked in {len(logs.mpc)} scenarios"
     summary = {
         "settings": config.as_dict(),
-        "quick": quick,
         "params": params.as_dict(),
         "reference": _reference_summary(setup),
         "mpc": {
             "horizon_steps": setup.horizon,
             "block_lengths": list(setup.condensed.block_lengths),
-            "terminal": config.terminal,
+            "terminal": config.mpc.terminal,
             "condense_time_s": setup.condense_time_s,
             "solve_time_median_ms": median_ms,
             "solve_time_p99_ms": p99_ms,
@@ -424,36 +349,26 @@ def run(
     )
 
 
-def _set_up(config: Task4Settings, reference, quick: bool) -> _Setup:
+def _set_up(config: Task4Settings, reference) -> _Setup:
     """The scenarios, the condensed QP data and the TVLQR gains of a run."""
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
-    horizon = config.horizon_steps
-    scenarios = _scenarios(config)
-    if quick:
-        reference = reference.truncated(config.quick_duration_s)
-        horizon = config.quick_horizon_steps
-        biggest = max(config.x0_perturbation_levels, default=0.0)
-        keep = {
-            "no_disturbance",
-            f"saturated_x0_perturbation_{biggest:g}",
-            f"tight_bounds_x0_perturbation_{biggest:g}",
-        }
-        scenarios = {name: spec for name, spec in scenarios.items() if name in keep}
-    Q, R = _weights(config)
+    reference = tracked_part(reference, config.duration_s)
+    horizon = config.mpc.horizon_steps
+    Q, R = mpc_weights(config.mpc)
     start = time.perf_counter()
     condensed = condense_tracking_qp(
         reference,
         horizon=horizon,
         Q=Q,
         R=R,
-        terminal=config.terminal,
-        move_blocks=config.move_blocks,
+        terminal=config.mpc.terminal,
+        move_blocks=config.mpc.move_blocks,
     )
     condense_time = time.perf_counter() - start
     return _Setup(
         config=config,
         reference=reference,
-        scenarios=scenarios,
+        scenarios=_scenarios(config),
         horizon=horizon,
         Q=Q,
         R=R,
@@ -576,40 +491,6 @@ def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
     return files
 
 
-def _write_exact_comparison(task_dir, setup: _Setup, logs: _Logs, reporter):
-    """The exact against the blocked MPC; returns (comparison, exact inputs, files)."""
-    files = []
-    start = time.perf_counter()
-    exact_inputs = {}
-    try:
-        exact, exact_inputs = compare_exact_and_blocked(
-            setup.reference,
-            setup.config,
-            (setup.Q, setup.R),
-            setup.scenarios,
-            logs.mpc,
-            setup.gains.P,
-            setup.horizon,
-            reporter,
-        )
-    except FloatingPointError as error:
-        logs.failures["exact MPC comparison"] = str(error)
-        exact = {"rows": [], "exact": {}, "verdict": {"text": f"failed: {error}"}}
-    exact["wall_time_s"] = time.perf_counter() - start
-    if exact["rows"]:
-        files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))
-        files.append(
-            _plot_exact_inputs(
-                exact_inputs,
-                setup.reference.dt,
-                setup.u_bounds,
-                task_dir / "exact_vs_blocked_input.png",
-            )
-        )
-    files.append(write_json_atomic(task_dir / "exact_vs_blocked.json", exact))
-    return exact, exact_inputs, files
-
-
 def _save_runs(task_dir, reference, logs: _Logs, exact_inputs) -> Path:
     """runs.npz: the reference and every run's states, torques and solve times."""
     runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
@@ -626,9 +507,7 @@ def _save_runs(task_dir, reference, logs: _Logs, exact_inputs) -> Path:
 
 
 def _problems(setup: _Setup, logs: _Logs, exact) -> list[str]:
-    """What makes the task fail: failed runs, fallbacks, bounds left or not containing u_ref."""
-    # Verdict: every run finished, the saturated MPC runs kept the bounds, no fallbacks,
-    # and the bounds contain the reference input.
+    """What makes the task fail: failed runs, fallbacks, bounds left."""
     scenarios = setup.scenarios
     problems = [f"{name}: {reason}" for name, reason in logs.failures.items()]
     for name, log in logs.mpc.items():
@@ -643,11 +522,6 @@ def _problems(setup: _Setup, logs: _Logs, exact) -> list[str]:
             problems.append(f"exact MPC {name}: {stats['fallback_count']} fallback inputs")
         if not stats["bounds_held"]:
             problems.append(f"exact MPC {name} left the input bounds")
-    if min(setup.margins) <= 0.0:
-        problems.append(
-            f"u_bounds_nm {list(setup.u_bounds)} do not contain the reference input "
-            f"{setup.full_range}"
-        )
     return problems
 
 
@@ -667,14 +541,15 @@ def _key_metric(setup: _Setup, mpc_logs, saturated, exact):
     biggest_saturated = saturated[-1] if saturated else None
     if biggest_saturated is not None:
         m = mpc_logs[biggest_saturated].metrics
+        level = scenarios[biggest_saturated].x0_perturbation_level
         key_metric += (
-            f"; saturated {scenarios[biggest_saturated].x0_perturbation_level:g} perturbation error "
+            f"; saturated {level:g} perturbation error "
             f"{m.initial_error_norm:.3g} -> {m.final_error_norm:.3g}"
         )
     if exact["rows"]:
         task_rows = [row for row in exact["rows"] if row["controller"].endswith("(Task 4)")]
         key_metric += (
-            f"; {config.move_blocks} blocks vs exact: cost "
+            f"; {config.mpc.move_blocks} blocks vs exact: cost "
             f"{max((row['cost_increase_percent'] for row in task_rows), key=abs):+.2g} %, "
             "max |Δu| "
             f"{max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"

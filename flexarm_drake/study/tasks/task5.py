@@ -6,32 +6,35 @@ second of simulated time, every frame of the run) and a matplotlib preview (a GI
 ``preview_fps`` frames per second, playing ``preview_speedup`` times faster than the
 simulation, and a still of three frames):
 
-- ``task5/lqr_tracking.*``: TVLQR from the bigger initial disturbance (level 0.4);
-- ``task5/mpc_tracking.*``: MPC with input saturation from the same disturbance, with
-  Task 4's bounds and horizon.
+- ``task5/lqr_tracking.*``: TVLQR (the ``[tvlqr]`` design) from the bigger initial
+  disturbance (level 0.4);
+- ``task5/mpc_tracking.*``: MPC (the ``[mpc]`` design) within its input bounds from the
+  same disturbance.
 
 When Meshcat cannot start, the task writes the previews only and says so in its status.
-quick=True animates the first ``quick_duration_s`` seconds with a short MPC horizon.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
 from flexarm_drake.study.settings import Task5Settings
-from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory
+from flexarm_drake.study.tasks.common import (
+    TaskResult,
+    load_tracked_trajectory,
+    mpc_weights,
+    tracked_part,
+    tvlqr_weights,
+)
 
 
 def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     trajectory_settings=None,
     reporter: Progress | None = None,
@@ -43,15 +46,10 @@ def run(
     stored, reference = load_tracked_trajectory(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    horizon = config.mpc_horizon_steps
-    if quick:
-        reference = reference.truncated(config.quick_duration_s)
-        horizon = config.quick_mpc_horizon_steps
-
-    runs = _simulate_runs(reference, config, horizon, reporter)
+    reference = tracked_part(reference, config.duration_s)
+    runs = _simulate_runs(reference, config, reporter)
     files, notes, animations = _animate_runs(runs, task_dir, params, config, reporter)
     summary = {
-        "quick": quick,
         "settings": config.as_dict(),
         "trajectory": {
             "reused": stored.reused,
@@ -77,15 +75,17 @@ def run(
     )
 
 
-def _simulate_runs(reference, config: Task5Settings, horizon: int, reporter) -> dict:
+def _simulate_runs(reference, config: Task5Settings, reporter) -> dict:
     """The TVLQR and the bounded MPC runs: {name: (TrackingLog, title)}."""
     from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
-    u_bounds = config.mpc_u_bounds_nm
+    u_bounds, horizon = config.mpc.u_bounds_nm, config.mpc.horizon_steps
+    Q, R = mpc_weights(config.mpc)
     level, seed, gain = config.x0_perturbation_level, config.seed, config.x0_perturbation_gain
     with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
         lqr_log = lqr_tracking.run(
             reference,
+            **tvlqr_weights(config.tvlqr),
             x0_perturbation_level=level,
             x0_perturbation_gain=gain,
             seed=seed,
@@ -96,9 +96,10 @@ def _simulate_runs(reference, config: Task5Settings, horizon: int, reporter) -> 
         mpc_log = mpc_tracking.run(
             reference,
             horizon=horizon,
-            move_blocks=config.mpc_move_blocks,
-            Q=np.diag(config.mpc_Q_diagonal),
-            R=np.array([[config.mpc_R]]),
+            move_blocks=config.mpc.move_blocks,
+            Q=Q,
+            R=R,
+            terminal=config.mpc.terminal,
             u_bounds=u_bounds,
             x0_perturbation_level=level,
             x0_perturbation_gain=gain,

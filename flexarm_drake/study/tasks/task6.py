@@ -5,8 +5,9 @@ documents the distributions: initial-state perturbation, sensor noise, plant par
 each off by up to ``parameter_error_fraction``, input bounds from loose to tight around
 the reference torque). TVLQR, clipped to the draw's bounds, runs every draw; the
 bounded MPC runs the first ``mpc_draws`` of them, so those are paired comparisons on
-the same draw. A run succeeds when it ends within ``success_final_error_norm`` of the
-reference and never strays more than ``success_max_error_norm`` from it; it diverged
+the same draw (the ``[tvlqr]`` and ``[mpc]`` designs). A run succeeds when it ends
+within ``success_final_error_norm`` of the reference and never strays more than
+``success_max_error_norm`` from it; it diverged
 when its state became non-finite or its error exceeded ``divergence_error_norm``; a
 run that raised is recorded "failed" with its reason.
 
@@ -24,9 +25,6 @@ quantiles, the paired comparison, the engine's timing and memory), ``error_ecdfs
 ``success_vs_tightness.png``, ``success_vs_mismatch.png``, and the worst run of each
 controller replayed: ``worst_<controller>.png`` and its animation
 ``worst_<controller>.html`` / ``.gif`` / ``_frames.png`` (as in Task 5).
-
-quick=True runs ``quick_draws`` draws (MPC on ``quick_mpc_draws``) over the first
-``quick_duration_s`` of the reference with a ``quick_mpc_horizon_steps`` horizon.
 """
 
 from __future__ import annotations
@@ -42,7 +40,7 @@ from flexarm_drake.io import write_bytes_atomic, write_json_atomic, write_text_a
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
 from flexarm_drake.study.settings import Task6Settings
-from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory
+from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, tracked_part
 
 BINS = 5
 
@@ -60,14 +58,14 @@ def engine_settings(config: Task6Settings):
     )
 
 
-def campaign_spec(config: Task6Settings, reference, *, quick: bool):
-    """The CampaignSpec of the settings for ``reference`` (already cut when quick)."""
+def campaign_spec(config: Task6Settings, reference):
+    """The CampaignSpec of the settings for ``reference`` (the tracked part)."""
     from flexarm_drake.study.campaign import CampaignSpec, SuccessCriterion
 
     return CampaignSpec(
         reference=reference,
-        draws=config.quick_draws if quick else config.draws,
-        mpc_draws=config.quick_mpc_draws if quick else config.mpc_draws,
+        draws=config.draws,
+        mpc_draws=config.mpc_draws,
         seed=config.seed,
         x0_level_max=config.x0_level_max,
         x0_gain=config.x0_perturbation_gain,
@@ -75,12 +73,14 @@ def campaign_spec(config: Task6Settings, reference, *, quick: bool):
         parameter_error_fraction=config.parameter_error_fraction,
         u_margin_loose_nm=config.u_margin_loose_nm,
         u_margin_tight_nm=config.u_margin_tight_nm,
-        lqr_Q_diagonal=config.Q_diagonal,
-        lqr_R=config.R,
-        mpc_Q_diagonal=config.mpc_Q_diagonal,
-        mpc_R=config.mpc_R,
-        mpc_horizon_steps=config.quick_mpc_horizon_steps if quick else config.mpc_horizon_steps,
-        mpc_move_blocks=config.mpc_move_blocks,
+        lqr_Q_diagonal=config.tvlqr.Q_diagonal,
+        lqr_R=config.tvlqr.R,
+        lqr_QT=config.tvlqr.QT,
+        mpc_Q_diagonal=config.mpc.Q_diagonal,
+        mpc_R=config.mpc.R,
+        mpc_horizon_steps=config.mpc.horizon_steps,
+        mpc_move_blocks=config.mpc.move_blocks,
+        mpc_terminal=config.mpc.terminal,
         success=SuccessCriterion(
             final_error_norm=config.success_final_error_norm,
             max_error_norm=config.success_max_error_norm,
@@ -194,7 +194,7 @@ def _cell(value) -> str:
     return "" if value is None else f"{value:.4g}"
 
 
-def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter, quick: bool):
+def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter):
     """Replay and plot the worst completed run of each controller (largest max error)."""
     from flexarm_drake.diagrams.animation import animate_log
     from flexarm_drake.study.campaign import draw_scenario
@@ -238,7 +238,7 @@ def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter, 
                     fps=config.fps,
                     title=title,
                     params=draw.plant_parameters(spec.reference.params),
-                    preview=not quick,  # the GIF preview takes seconds; quick skips it
+                    preview=config.animation_previews,
                 )
                 files += [p for p in (outputs.gif, outputs.frames_png) if p is not None]
                 if outputs.html is not None:
@@ -252,7 +252,6 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    quick: bool = False,
     settings=None,
     trajectory_settings=None,
     resume_dir=None,
@@ -282,9 +281,8 @@ def run(
     _, reference = load_tracked_trajectory(
         out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
     )
-    if quick:
-        reference = reference.truncated(config.quick_duration_s)
-    spec = campaign_spec(config, reference, quick=quick)
+    reference = tracked_part(reference, config.duration_s)
+    spec = campaign_spec(config, reference)
     partial = partial_path(Path(resume_dir) if resume_dir else task_dir, spec)
 
     campaign = _run_with_progress(spec, engine, partial, config, reporter)
@@ -293,12 +291,11 @@ def run(
     summary = summarize(frame, spec)
     criterion = spec.success
     files += _write_figures(frame, spec, task_dir)
-    replay_files, worst = _replay_worst(spec, frame, task_dir, config, reporter, quick)
+    replay_files, worst = _replay_worst(spec, frame, task_dir, config, reporter)
     files += replay_files
     engine_summary = _engine_summary(campaign, engine)
     summary = {
         "settings": config.as_dict(),
-        "quick": quick,
         "campaign_key": spec.key,
         "draws": spec.draws,
         "mpc_draws": spec.mpc_draws,
