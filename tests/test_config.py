@@ -1,8 +1,9 @@
-"""The study configuration: one explicit `Setting` per key, the shipped TOML equal to the
-settings classes' defaults, and every bad value rejected with its key named before any
+"""The study configuration: the shipped TOML equal to the settings classes' defaults, the
+quick study an overlay file, and every bad value rejected with its key named before any
 task runs."""
 
 import math
+import typing
 
 import pytest
 
@@ -11,11 +12,12 @@ from flexarm_drake.study.config import (
     SCHEMA,
     check_value,
     load_config,
-    shipped_defaults,
+    shipped,
     task_defaults,
+    task_settings,
     to_toml,
 )
-from flexarm_drake.study.settings import MAX_TIME_STEPS, Setting
+from flexarm_drake.study.settings import MAX_TIME_STEPS, Limits, describe
 
 
 def write(tmp_path, text):
@@ -26,17 +28,17 @@ def write(tmp_path, text):
 
 def test_shipped_file_equals_the_schemas_defaults():
     # Every table and key, in the same order, with equal values of the same types.
-    shipped, defaults = shipped_defaults(), task_defaults()
-    assert list(shipped) == list(defaults)
+    file, defaults = shipped(), task_defaults()
+    assert list(file) == list(defaults)
     for table, values in defaults.items():
-        assert list(shipped[table]) == list(values), table
+        assert list(file[table]) == list(values), table
         for key, value in values.items():
-            assert shipped[table][key] == value, f"{table}.{key}"
-            assert type(shipped[table][key]) is type(value), f"{table}.{key}"
+            assert file[table][key] == value, f"{table}.{key}"
+            assert type(file[table][key]) is type(value), f"{table}.{key}"
 
 
 def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
-    defaults = shipped_defaults()
+    defaults = shipped()
     assert set(SCHEMA) == set(defaults)
     for table, values in defaults.items():
         assert set(SCHEMA[table]) == set(values), table
@@ -46,7 +48,7 @@ def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
 def test_shipped_file_round_trips_through_to_toml():
     from flexarm_drake.study.config import tomllib
 
-    assert tomllib.loads(to_toml(shipped_defaults())) == shipped_defaults()
+    assert tomllib.loads(to_toml(shipped())) == shipped()
 
 
 def test_a_file_overrides_a_subset(tmp_path):
@@ -63,15 +65,17 @@ def test_knot_times_accept_their_default(tmp_path):
     assert load_config(path)["task1"]["knot_times_s"] == [0.0, 5.0, 11.0, 16.0]
 
 
-def _bad_value(setting: Setting):
-    """A value the setting refuses: out of range where it has one, else the wrong type."""
-    if setting.alternative is not None:
+def _bad_value(setting):
+    """A value the key refuses: out of range where it has one, else the wrong type."""
+    kind, limits = setting.kind, setting.limits
+    origin = typing.get_origin(kind)
+    if origin in (typing.Union, type(int | str)):
         return True
-    if setting.list:
-        return [] if setting.min_length or setting.length else ["a word"]
-    if setting.kind in ("float", "int") and setting.high is not None:
-        return setting.high * 2 + 1 if setting.kind == "int" else setting.high * 2.0 + 1.0
-    if setting.kind == "word":
+    if origin is tuple:
+        return [] if limits.min_length or limits.length else ["a word"]
+    if kind in (float, int) and limits.high is not None:
+        return limits.high * 2 + 1 if kind is int else limits.high * 2.0 + 1.0
+    if origin is typing.Literal:
         return "no-such-word"
     return "a word"
 
@@ -106,18 +110,28 @@ def test_every_key_with_a_bad_value_exits_2_before_any_task(tmp_path, capsys, ta
             "[task3]\nx0_perturbation_levels = []\n",
             r"task3\.x0_perturbation_levels must be a list of at least 1",
         ),
-        ("[task3]\nQ_diagonal = [1.0, 2.0]\n", r"task3\.Q_diagonal must be a list of 4"),
-        ("[task3]\nQT = 'lqr'\n", r"task3\.QT must be one of \"dare\""),
+        ("[tvlqr]\nQ_diagonal = [1.0, 2.0]\n", r"tvlqr\.Q_diagonal must be a list of 4"),
+        ("[tvlqr]\nQT = 'lqr'\n", r"tvlqr\.QT must be one of \"dare\""),
         ("[task0]\nmethod = 'rk5'\n", r"task0\.method must be one of \"euler\", \"rk4\""),
         ("[task2]\nhessian = 'newton'\n", r"task2\.hessian"),
-        ("[task4]\nterminal = 'lqrr'\n", r"task4\.terminal"),
+        ("[mpc]\nterminal = 'lqrr'\n", r"mpc\.terminal"),
         ("[task2]\ncurve_types = ['cubic']\n", r"task2\.curve_types must be one word or 6"),
-        ("[task4]\nu_bounds_nm = [5.0, -5.0]\n", r"u_min < u_max"),
-        ("[task4]\nu_bounds_nm = [-30.0, 10.0]\n", r"task4\.u_bounds_nm .* reference torque"),
-        ("[task5]\nmpc_u_bounds_nm = [0.0, 60.0]\n", r"task5\.mpc_u_bounds_nm"),
+        ("[mpc]\nu_bounds_nm = [5.0, -5.0]\n", r"u_min < u_max"),
+        ("[mpc]\nu_bounds_nm = [-30.0, 10.0]\n", r"^mpc\.u_bounds_nm .* reference torque"),
+        ("[task5.mpc]\nu_bounds_nm = [0.0, 60.0]\n", r"^task5\.mpc\.u_bounds_nm .* torque"),
+        ("[task6.mpc]\nR = -1.0\n", r"^task6\.mpc\.R must be a number"),
+        ("[task6.mpc]\nhorizon = 3\n", r"^unknown key task6\.mpc\.horizon"),
+        ("[task6.mpc]\nmove_blocks = 400\n", r"^task6\.mpc\.move_blocks .* GB"),
+        ("[task4]\nexact_comparison_move_blocks = [400]\n", r"exact_comparison_move_blocks .* GB"),
+        ("[task5]\nmpc_R = 1e-3\n", r"^task5\.mpc_R is no longer a key; use mpc\.R"),
+        ("[task4]\nquick_duration_s = 3.0\n", r"^task4\.quick_duration_s .* --quick overlay"),
+        (
+            "[task3]\nx0_noise_levels = [0.1]\n",
+            r"^task3\.x0_noise_levels .*; renamed task3\.x0_perturbation_levels",
+        ),
         ("[task3]\nsaturated_case = true\nu_bounds_nm = [-5.0, 5.0]\n", r"task3\.u_bounds_nm"),
-        ("[task4]\nhorizon_steps = 5000\n", r"task4\.horizon_steps must be an integer in"),
-        ("[task4]\nmove_blocks = 400\n", r"task4\.move_blocks .* GB"),
+        ("[mpc]\nhorizon_steps = 5000\n", r"mpc\.horizon_steps must be an integer in"),
+        ("[mpc]\nmove_blocks = 400\n", r"^mpc\.move_blocks .* GB"),
         ("[task2]\ndt_s = 1e-6\n", rf"task2\.knot_times_s and task2\.dt_s .* {MAX_TIME_STEPS}"),
         ("[task1]\nknot_times_s = [0.0, 5.0, 4.0, 16.0]\n", r"task1\.knot_times_s must start"),
         ("[task1]\nknot_times_s = [0.0, 16.0]\n", r"task1\.knot_times_s must have one time"),
@@ -135,13 +149,13 @@ def test_bad_files_are_rejected_naming_the_key(tmp_path, text, message):
 def test_word_settings_that_take_lists(tmp_path):
     path = write(
         tmp_path,
-        "[task3]\nQT = [100, 100, 10, 10]\n[task1]\ncurve_types = ['cubic', 'sigmoid', 'cubic']\n",
+        "[tvlqr]\nQT = [100, 100, 10, 10]\n[task1]\ncurve_types = ['cubic', 'sigmoid', 'cubic']\n",
     )
     config = load_config(path)
-    assert config["task3"]["QT"] == [100.0, 100.0, 10.0, 10.0]
+    assert config["tvlqr"]["QT"] == [100.0, 100.0, 10.0, 10.0]
     assert config["task1"]["curve_types"] == ["cubic", "sigmoid", "cubic"]
-    with pytest.raises(ValueError, match=r"task3\.QT must be"):
-        load_config(write(tmp_path, "[task3]\nQT = [1.0, -1.0, 1.0, 1.0]\n"))
+    with pytest.raises(ValueError, match=r"tvlqr\.QT must be"):
+        load_config(write(tmp_path, "[tvlqr]\nQT = [1.0, -1.0, 1.0, 1.0]\n"))
 
 
 def test_missing_file_is_a_clear_error(tmp_path):
@@ -181,19 +195,45 @@ def test_exact_wording_of_an_integer_and_a_float_limit():
     assert _message("task5.fps", 0.5) == (
         "task5.fps must be a number in [1, 256] frames per second; got 0.5"
     )
-    assert Setting("int", 1.0, unit="steps").describe() == "an integer >= 1 steps"
-    assert Setting("float", 0.5, low_open=True).describe() == "a number > 0.5"
+    assert describe(int, Limits(1.0, unit="steps")) == "an integer >= 1 steps"
+    assert describe(float, Limits(0.5, low_open=True)) == "a number > 0.5"
 
 
 def test_no_integer_setting_prints_a_fractional_limit():
     for table, settings in SCHEMA.items():
         for key, setting in settings.items():
-            if setting.kind == "int":
+            if setting.kind in (int, tuple[int, ...]):
                 assert "." not in setting.describe(), f"{table}.{key}: {setting.describe()}"
 
 
 def test_setting_options_are_keyword_only():
-    # A unit given by position used to land in low_open and open the interval.
+    # A unit given by position would land in low_open and open the interval.
     with pytest.raises(TypeError):
-        Setting("int", 1, 10, "blocks")
+        Limits(1, 10, "blocks")
     assert check_value("task4.exact_comparison_move_blocks", [1, 400]) == [1, 400]
+
+
+def test_quick_is_an_overlay_file_under_the_users_file(tmp_path):
+    defaults, quick, overlay = load_config(), load_config(quick=True), shipped("quick_study.toml")
+    for table, values in overlay.items():
+        for key, value in values.items():
+            if isinstance(value, dict):
+                assert quick[table][key] == value, f"{table}.{key}"
+                assert key not in defaults[table]
+            else:
+                assert quick[table][key] == value != defaults[table][key], f"{table}.{key}"
+    untouched = {table for table in defaults if table not in overlay}
+    assert untouched and all(quick[table] == defaults[table] for table in untouched)
+    assert task_settings(quick, "task6").mpc.horizon_steps == 20
+    assert task_settings(quick, "task4").mpc.horizon_steps == 50
+    # The user's file wins over the overlay, key by key.
+    path = write(tmp_path, "[task6.mpc]\nR = 1e-3\n[task4]\nduration_s = 'all'\n")
+    mine = load_config(path, quick=True)
+    assert mine["task6"]["mpc"] == {"horizon_steps": 20, "R": 1e-3}
+    assert mine["task4"]["duration_s"] == "all" and mine["task0"] == quick["task0"]
+    assert load_config(to_toml_path(tmp_path, quick)) == quick
+
+
+def to_toml_path(tmp_path, config):
+    """A file of ``config``, through `to_toml` (sub-tables included)."""
+    return write(tmp_path, to_toml(config))

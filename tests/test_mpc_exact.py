@@ -16,7 +16,7 @@ from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.study.progress import silent
-from flexarm_drake.study.settings import Task4Settings
+from flexarm_drake.study.settings import MpcSettings, Task4Settings
 from flexarm_drake.study.tasks.common import Scenario
 from flexarm_drake.study.tasks.exact_comparison import (
     compare_exact_and_blocked,
@@ -244,19 +244,15 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
     # blockings to compare, one block per step, the condensed form of the very problem
     # the exact MPC solves, which must agree with it in closed loop too.
     config = Task4Settings(
-        Q_diagonal=(16.0, 16.0, 6.0, 6.0),
-        R=1e-4,
-        terminal="lqr",
-        u_bounds_nm=U_BOUNDS,
+        mpc=MpcSettings(R=1e-4, terminal="lqr", u_bounds_nm=U_BOUNDS, move_blocks=3),
         seed=2828,
         x0_perturbation_gain=2.0,
-        move_blocks=3,
         exact_comparison_levels=(0.4,),
         exact_comparison_window_s=0.4,
         exact_comparison_move_blocks=(HORIZON,),
         blocking_cost_tolerance_percent=1.0,
     )
-    Q, R = np.diag(config.Q_diagonal), np.array([[config.R]])
+    Q, R = np.diag(config.mpc.Q_diagonal), np.array([[config.mpc.R]])
     name = "saturated_x0_perturbation_0.4"
     scenarios = {name: Scenario(x0_perturbation_level=0.4, u_bounds=U_BOUNDS)}
     condensed = condense_tracking_qp(reference, horizon=HORIZON, move_blocks=3)

@@ -11,7 +11,7 @@ import pytest
 from conftest import copy_stored_trajectory
 
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.settings import Task3Settings
+from flexarm_drake.study.config import load_config, task_settings
 from flexarm_drake.study.tasks import task3
 
 QUICK_FILES = (
@@ -52,8 +52,8 @@ def test_quick_metrics_show_exact_tracking_and_recovery(quick_outputs):
     table = (task_dir / "metrics.md").read_text()
     assert table.count("\n") == 4 and "x0_perturbation_0.4" in table
     summary = json.loads((task_dir / "summary.json").read_text())
-    assert summary["ok"] and summary["quick"]
-    assert summary["settings"] == Task3Settings().as_dict()
+    assert summary["ok"]
+    assert summary["settings"] == task_settings(load_config(quick=True), "task3").as_dict()
     assert summary["reference"]["num_steps"] == 26_000
     assert np.allclose(np.linalg.eigvalsh(np.array(summary["terminal_weight"])) > 0, True)
     with np.load(task_dir / "runs.npz") as runs:
@@ -96,10 +96,11 @@ def test_saturated_scenario_respects_the_bounds(quick_outputs, tmp_path):
     ("settings", "match"),
     [
         ({"horizon": 3}, "horizon"),
-        ({"Q_diagonal": [1.0, 2.0, 3.0]}, "Q_diagonal"),
-        ({"Q_diagonal": [1.0, 2.0, 3.0, -4.0]}, "Q_diagonal"),
-        ({"R": 0.0}, "R"),
-        ({"QT": "care"}, "QT"),
+        ({"tvlqr": {"Q_diagonal": [1.0, 2.0, 3.0]}}, r"task3\.tvlqr\.Q_diagonal"),
+        ({"tvlqr": {"Q_diagonal": [1.0, 2.0, 3.0, -4.0]}}, r"task3\.tvlqr\.Q_diagonal"),
+        ({"tvlqr": {"R": 0.0}}, r"task3\.tvlqr\.R"),
+        ({"tvlqr": {"QT": "care"}}, r"task3\.tvlqr\.QT"),
+        ({"QT": "care"}, r"task3\.QT is no longer a key; use tvlqr\.QT"),
         ({"x0_perturbation_levels": [0.2, -0.4]}, "x0_perturbation_levels"),
         ({"measurement_noise_fraction": -0.1}, "measurement_noise"),
         ({"mass_error_fraction": -1.5}, "mass_error_fraction"),
@@ -110,4 +111,4 @@ def test_saturated_scenario_respects_the_bounds(quick_outputs, tmp_path):
 )
 def test_bad_settings_raise(tmp_path, settings, match):
     with pytest.raises(ValueError, match=match):
-        task3.run(tmp_path, params=ArmParameters(), quick=True, settings=settings)
+        task3.run(tmp_path, params=ArmParameters(), settings=settings)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.settings import Task4Settings
+from flexarm_drake.study.config import load_config, task_settings
 from flexarm_drake.study.tasks import task4
 
-DEFAULTS = Task4Settings()
+QUICK = task_settings(load_config(quick=True), "task4")
 
 QUICK_FILES = (
     "tracking_no_disturbance.png",
@@ -69,13 +69,14 @@ def test_quick_comparison_and_bounds(quick_result, quick_outputs):
     # reference; within the quick run's 6 s, longer than the wide bounds), and hold.
     tight = by_key[("tight_bounds_x0_perturbation_0.4", "MPC")]
     assert tight["time_at_bound_s"] > saturated["time_at_bound_s"]
-    low_tight, high_tight = DEFAULTS.tight_u_bounds_nm
+    low_tight, high_tight = QUICK.tight_u_bounds_nm
     runs = np.load(quick_outputs / "task4" / "runs.npz")
     u_tight = runs["mpc_u_tight_bounds_x0_perturbation_0.4"]
     assert np.all(u_tight >= low_tight) and np.all(u_tight <= high_tight)
     u = runs["mpc_u_saturated_x0_perturbation_0.4"]
     assert np.all(u >= low) and np.all(u <= high)
-    assert summary["mpc"]["horizon_steps"] == DEFAULTS.quick_horizon_steps
+    assert summary["mpc"]["horizon_steps"] == QUICK.mpc.horizon_steps == 50
+    assert summary["reference"]["duration_s"] == QUICK.duration_s
 
 
 def test_quick_exact_versus_blocked_comparison(quick_result, quick_outputs):
@@ -86,9 +87,9 @@ def test_quick_exact_versus_blocked_comparison(quick_result, quick_outputs):
     name = "saturated_x0_perturbation_0.4"  # the quick run's saturated perturbation
     assert comparison["scenarios"] == [name]
     by_controller = {row["controller"]: row for row in comparison["rows"]}
-    blocks = DEFAULTS.move_blocks
+    blocks = QUICK.mpc.move_blocks
     assert set(by_controller) == {"exact MPC", f"MPC {blocks} blocks (Task 4)"} | {
-        f"MPC {other} blocks" for other in DEFAULTS.exact_comparison_move_blocks
+        f"MPC {other} blocks" for other in QUICK.exact_comparison_move_blocks
     }
     exact = comparison["exact"][name]
     # The bounds bind in the transient, so Clarabel ran; afterwards the certificate did.
@@ -125,12 +126,15 @@ def test_bound_statistics_counts_intervals():
     "settings, match",
     [
         ({"horizon": 10}, "unknown"),
-        ({"horizon_steps": 0}, "horizon"),
-        ({"u_bounds_nm": [10.0, -10.0]}, "u_bounds"),
-        ({"terminal": "dare"}, "terminal"),
-        ({"R": 0.0}, "R"),
-        ({"move_blocks": [1, 2]}, "move_blocks"),
+        ({"mpc": {"horizon_steps": 0}}, r"task4\.mpc\.horizon_steps"),
+        ({"mpc": {"u_bounds_nm": [10.0, -10.0]}}, r"task4\.mpc\.u_bounds_nm"),
+        ({"mpc": {"terminal": "dare"}}, r"task4\.mpc\.terminal"),
+        ({"mpc": {"R": 0.0}}, r"task4\.mpc\.R"),
+        ({"mpc": {"move_blocks": [1, 2]}}, r"task4\.mpc\.move_blocks"),
+        ({"horizon_steps": 50}, r"task4\.horizon_steps is no longer a key; use mpc\.horizon"),
         ({"x0_perturbation_levels": [-0.1]}, "x0_perturbation_levels"),
+        ({"saturated_x0_perturbation_levels": []}, "saturated_x0_perturbation_levels"),
+        ({"duration_s": 0.0}, "duration_s"),
         ({"exact_comparison_levels": 0.4}, "exact_comparison_levels"),
         ({"exact_comparison_window_s": 0.0}, "exact_comparison_window_s"),
         ({"exact_comparison_move_blocks": [0]}, "exact_comparison_move_blocks"),
@@ -139,4 +143,4 @@ def test_bound_statistics_counts_intervals():
 )
 def test_bad_settings_raise(tmp_path, settings, match):
     with pytest.raises(ValueError, match=match):
-        task4.run(tmp_path, params=ArmParameters(), quick=True, settings=settings)
+        task4.run(tmp_path, params=ArmParameters(), settings=settings)

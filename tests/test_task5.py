@@ -9,11 +9,10 @@ from flexarm_drake.diagrams.animation import expected_frame_count
 from PIL import Image
 
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.config import load_config
-from flexarm_drake.study.settings import Task5Settings
-from flexarm_drake.study.tasks import task5
+from flexarm_drake.study.config import load_config, task_settings
+from flexarm_drake.study.tasks import run_task, task5
 
-DEFAULTS = Task5Settings()
+QUICK = task_settings(load_config(quick=True), "task5")
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +31,7 @@ def quick_run(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(mpc_tracking, "run", kept)
-        result = task5.run(out, params=ArmParameters(), quick=True)
+        result = run_task("task5", out, quick=True)
     return result, out, mpc_runs
 
 
@@ -45,8 +44,8 @@ def test_quick_run_writes_both_animations_and_previews(quick_run):
             assert path.is_file() and path.stat().st_size > 10_000, path
             assert path in result.files
     summary = json.loads((out / "task5" / "summary.json").read_text())
-    duration = DEFAULTS.quick_duration_s
-    fps = DEFAULTS.fps
+    duration = QUICK.duration_s
+    fps = QUICK.fps
     for entry in summary["animations"].values():
         assert entry["frames"] == expected_frame_count(duration - 1e-3, fps)
         assert entry["fps"] == fps
@@ -60,7 +59,7 @@ def test_html_holds_every_frame_and_gif_every_preview_frame(quick_run):
     _, out, _ = quick_run
     summary = json.loads((out / "task5" / "summary.json").read_text())
     settings = summary["settings"]
-    duration = settings["quick_duration_s"] - 1e-3  # the last sample is at T - dt
+    duration = settings["duration_s"] - 1e-3  # the last sample is at T - dt
     for name, entry in summary["animations"].items():
         tracks = recorded_tracks((out / "task5" / entry["html"]).read_text())
         assert len(tracks) == 4  # two links of the arm, two of the ghost
@@ -81,34 +80,28 @@ def test_html_holds_every_frame_and_gif_every_preview_frame(quick_run):
 
 
 def test_mpc_run_has_the_configured_bounds(quick_run):
-    """The MPC run got Task 5's bounds (by default Task 4's) and its torque stays inside
-    them, reaching them in the transient of the 0.4 disturbance."""
+    """The MPC run got the [mpc] design (Task 4's) and its torque stays inside its
+    bounds, reaching them in the transient of the 0.4 disturbance."""
     _, _, mpc_runs = quick_run
     ((arguments, log),) = mpc_runs
-    bounds = DEFAULTS.mpc_u_bounds_nm
+    bounds = QUICK.mpc.u_bounds_nm
     assert tuple(arguments["u_bounds"]) == bounds
+    assert arguments["horizon"] == QUICK.mpc.horizon_steps
+    assert arguments["move_blocks"] == QUICK.mpc.move_blocks
+    assert arguments["R"][0, 0] == QUICK.mpc.R
     assert np.all(log.u >= bounds[0] - 1e-9) and np.all(log.u <= bounds[1] + 1e-9)
     assert np.isclose(log.u.min(), bounds[0]) or np.isclose(log.u.max(), bounds[1])
 
 
-def test_shipped_mpc_settings_are_task4s():
-    config = load_config()
-    for key, task4_key in (
-        ("mpc_Q_diagonal", "Q_diagonal"),
-        ("mpc_R", "R"),
-        ("mpc_horizon_steps", "horizon_steps"),
-        ("mpc_move_blocks", "move_blocks"),
-        ("mpc_u_bounds_nm", "u_bounds_nm"),
-    ):
-        assert config["task5"][key] == config["task4"][task4_key], key
+def test_shipped_mpc_design_is_task4s():
+    for config in (load_config(), load_config(quick=True)):
+        assert task_settings(config, "task5").mpc == task_settings(config, "task4").mpc
 
 
 @pytest.mark.parametrize("preview_fps", [15.0, 30.0])
 def test_gif_frame_rate_must_be_whole_centiseconds(tmp_path, preview_fps):
     with pytest.raises(ValueError, match="task5.preview_fps must be 100 / n"):
-        task5.run(
-            tmp_path, params=ArmParameters(), quick=True, settings={"preview_fps": preview_fps}
-        )
+        task5.run(tmp_path, params=ArmParameters(), settings={"preview_fps": preview_fps})
     config = tmp_path / "study.toml"
     config.write_text(f"[task5]\npreview_fps = {preview_fps}\n")
     with pytest.raises(ValueError, match="task5.preview_fps must be 100 / n"):
@@ -117,9 +110,9 @@ def test_gif_frame_rate_must_be_whole_centiseconds(tmp_path, preview_fps):
 
 def test_unknown_setting_is_rejected(tmp_path):
     with pytest.raises(ValueError, match=r"unknown key task5\.fps_"):
-        task5.run(tmp_path, params=ArmParameters(), quick=True, settings={"fps_": 3})
+        task5.run(tmp_path, params=ArmParameters(), settings={"fps_": 3})
 
 
 def test_bad_frame_rate_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="fps"):
-        task5.run(tmp_path, params=ArmParameters(), quick=True, settings={"fps": 0.0})
+        task5.run(tmp_path, params=ArmParameters(), settings={"fps": 0.0})

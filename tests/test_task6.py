@@ -26,7 +26,7 @@ from flexarm_drake.study.campaign import (
     wilson_interval,
 )
 from flexarm_drake.study.cli import main
-from flexarm_drake.study.settings import Task6Settings
+from flexarm_drake.study.config import load_config, task_settings
 from flexarm_drake.study.tasks import task6
 from flexarm_drake.study.tasks.campaign_engine import (
     partial_path,
@@ -340,9 +340,9 @@ def test_quick_study_writes_the_campaign_and_keeps_no_partial_file(quick_study):
     code, out = quick_study
     assert code == 0
     frame = pd.read_parquet(out / "task6" / "draws.parquet")
-    settings = Task6Settings()
-    assert sorted(set(frame["draw"])) == list(range(settings.quick_draws))
-    assert (frame["controller"] == "mpc").sum() == settings.quick_mpc_draws
+    settings = task_settings(load_config(quick=True), "task6")
+    assert sorted(set(frame["draw"])) == list(range(settings.draws))
+    assert (frame["controller"] == "mpc").sum() == settings.mpc_draws
     summary = json.loads((out / "task6" / "summary.json").read_text())
     for controller in ("lqr", "mpc"):
         entry = summary["controllers"][controller]
