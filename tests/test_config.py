@@ -17,7 +17,8 @@ from flexarm_drake.study.config import (
     task_settings,
     to_toml,
 )
-from flexarm_drake.study.settings import MAX_TIME_STEPS, Limits, describe
+from flexarm_drake.study.schema import Limits, describe
+from flexarm_drake.study.settings import MAX_TIME_STEPS
 
 
 def write(tmp_path, text):

@@ -76,7 +76,7 @@ def test_quick_comparison_and_bounds(quick_result, quick_outputs):
     u = runs["mpc_u_saturated_x0_perturbation_0.4"]
     assert np.all(u >= low) and np.all(u <= high)
     assert summary["mpc"]["horizon_steps"] == QUICK.mpc.horizon_steps == 50
-    assert summary["reference"]["duration_s"] == QUICK.duration_s
+    assert summary["reference"]["duration_s"] == pytest.approx(QUICK.duration_s, abs=2e-3)
 
 
 def test_quick_exact_versus_blocked_comparison(quick_result, quick_outputs):

@@ -1,0 +1,240 @@
+"""The machinery of the study's settings (`flexarm_drake.study.settings`): a table is a
+frozen dataclass whose fields' annotations are their types and whose `Limits` hold the
+rest (range, unit, list length); `SettingsTable` checks an instance however it is made,
+with errors that name ``table.key``.
+
+Types: ``float``, ``int``, ``bool``, ``str``, ``Literal`` words, ``tuple[X, ...]`` for a
+list, a union for a key of two forms, and a `SettingsTable` subclass for a nested table
+(a task's copy of a shared design).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import ClassVar, Literal
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """What a key accepts besides its type: the range of its numbers (``low_open`` /
+    ``high_open`` exclude the ends), their unit, and the length of a list (exactly
+    ``length`` entries when given, else at least ``min_length``)."""
+
+    low: float | None = None
+    high: float | None = None
+    _: dataclasses.KW_ONLY
+    low_open: bool = False
+    high_open: bool = False
+    unit: str = ""
+    length: int | None = None
+    min_length: int = 0
+
+
+_UNIONS = (typing.Union, types.UnionType)
+
+
+def _format(number, integer: bool) -> str:
+    return str(int(number)) if integer else f"{number:g}"
+
+
+def describe(kind, limits: Limits) -> str:
+    """The values of type ``kind`` within ``limits``, in words."""
+    origin = typing.get_origin(kind)
+    if origin in _UNIONS:
+        return ", or ".join(describe(option, limits) for option in typing.get_args(kind))
+    if origin is tuple:
+        count = limits.length or f"at least {limits.min_length}"
+        return f"a list of {count} entries, each {describe(typing.get_args(kind)[0], limits)}"
+    if origin is Literal:
+        return "one of " + ", ".join(f'"{word}"' for word in typing.get_args(kind))
+    if kind is bool:
+        return "true or false"
+    if kind is str:
+        return "a string"
+    integer = kind is int
+    text = "an integer" if integer else "a number"
+    unit = f" {limits.unit}" if limits.unit else ""
+    low, high = limits.low, limits.high
+    if low is not None and high is not None:
+        left, right = "(" if limits.low_open else "[", ")" if limits.high_open else "]"
+        text += f" in {left}{_format(low, integer)}, {_format(high, integer)}{right}{unit}"
+    elif low is not None:
+        text += f" {'>' if limits.low_open else '>='} {_format(low, integer)}{unit}"
+    return text
+
+
+def check(kind, limits: Limits, name: str, value):
+    """``value`` as a JSON value if it is of type ``kind`` within ``limits`` (an integer
+    for a float becomes a float, a tuple a list); else ValueError naming ``name``."""
+    origin = typing.get_origin(kind)
+    wrong = ValueError(f"{name} must be {describe(kind, limits)}; got {value!r}")
+    if origin in _UNIONS:
+        for option in typing.get_args(kind):
+            try:
+                return check(option, limits, name, value)
+            except ValueError:
+                pass
+        raise wrong
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or len(value) < limits.min_length:
+            raise wrong
+        if limits.length is not None and len(value) != limits.length:
+            raise wrong
+        item = typing.get_args(kind)[0]
+        return [check(item, limits, f"{name}[{i}]", entry) for i, entry in enumerate(value)]
+    if origin is Literal:
+        if not isinstance(value, str) or value not in typing.get_args(kind):
+            raise wrong
+        return value
+    if kind in (bool, str):
+        if not isinstance(value, kind):
+            raise wrong
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise wrong
+    if kind is int and not isinstance(value, int):
+        raise wrong
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite; got {value!r}")
+    low, high = limits.low, limits.high
+    if low is not None and (value <= low if limits.low_open else value < low):
+        raise wrong
+    if high is not None and (value >= high if limits.high_open else value > high):
+        raise wrong
+    return kind(value)
+
+
+def setting(default, limits: Limits = Limits()):
+    """A dataclass field: its ``default`` (a tuple for a list) and its `Limits`
+    (``metadata["limits"]``). What a key means is said in ``default_study.toml``."""
+    return dataclasses.field(default=default, metadata={"limits": limits})
+
+
+def with_default(table: type, name: str, default):
+    """The field ``name`` of ``table`` with another default (a subclass's own value)."""
+    field = next(field for field in dataclasses.fields(table) if field.name == name)
+    return setting(default, field.metadata["limits"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """What one key accepts: its type (the field's annotation) and its `Limits`."""
+
+    kind: object
+    limits: Limits
+
+    def describe(self) -> str:
+        return describe(self.kind, self.limits)
+
+    def check(self, name: str, value):
+        return check(self.kind, self.limits, name, value)
+
+
+def _is_table(kind) -> bool:
+    return isinstance(kind, type) and issubclass(kind, SettingsTable)
+
+
+@functools.cache
+def _kinds(table: type) -> dict:
+    """{key: annotation} of the dataclass ``table``, its annotations evaluated."""
+    hints = typing.get_type_hints(table)
+    return {field.name: hints[field.name] for field in dataclasses.fields(table)}
+
+
+class SettingsTable:
+    """What every table's dataclass offers; the subclasses declare the fields."""
+
+    # The table's name in the configuration ("task4"): the ``table`` of ``table.key``.
+    TABLE: ClassVar[str] = ""
+    # Keys of older configurations: {key: where it went}, the error's advice.
+    RETIRED: ClassVar[dict[str, str]] = {}
+
+    def __post_init__(self):
+        self._validate(self.TABLE)
+
+    def _validate(self, table: str) -> None:
+        for field in dataclasses.fields(self):
+            kind, value, name = (
+                _kinds(type(self))[field.name],
+                getattr(self, field.name),
+                field.name,
+            )
+            if _is_table(kind):
+                value = kind.from_mapping(value, table=f"{table}.{name}")
+            else:
+                value = check(kind, field.metadata["limits"], f"{table}.{name}", value)
+                value = tuple(value) if isinstance(value, list) else value
+            object.__setattr__(self, name, value)
+        self.check(table)
+
+    def check(self, table: str) -> None:
+        """The table's rules across its keys (ValueError naming ``table.key``); none here."""
+
+    @classmethod
+    def schema(cls) -> dict[str, Setting]:
+        """{key: Setting} of the table's own keys (designs aside), in the file's order."""
+        return {
+            field.name: Setting(_kinds(cls)[field.name], field.metadata["limits"])
+            for field in dataclasses.fields(cls)
+            if not _is_table(_kinds(cls)[field.name])
+        }
+
+    @classmethod
+    def designs(cls) -> tuple[str, ...]:
+        """The shared designs the table holds its copy of ("tvlqr", "mpc")."""
+        return tuple(name for name, kind in _kinds(cls).items() if _is_table(kind))
+
+    @classmethod
+    def from_mapping(cls, values=None, *, table: str | None = None):
+        """The table's settings: the defaults overridden by ``values``.
+
+        Parameters
+        ----------
+        values : mapping, instance of the class or None
+            Overrides of any subset of the keys (a design's key by a nested mapping,
+            ``{"mpc": {"R": 1e-3}}``); an instance is returned as it is; None: the
+            defaults.
+        table : str, optional
+            The name errors give the table (default: ``TABLE``).
+
+        Raises
+        ------
+        ValueError
+            If ``values`` is not a mapping, names a key the table does not have
+            (``unknown key task4.horizon; [task4] has [...]``, or where an older key
+            went) or holds a value its key refuses (``mpc.R must be a number in (0,
+            1e+09]; got -1``).
+        """
+        table = table or cls.TABLE
+        if isinstance(values, cls):
+            return values
+        values = {} if values is None else values
+        if not isinstance(values, Mapping):
+            raise ValueError(f"{table} settings must be a mapping; got {type(values).__name__}")
+        fields = {field.name: field for field in dataclasses.fields(cls)}
+        for key in values:
+            if key in cls.RETIRED and table == cls.TABLE:
+                raise ValueError(f"{table}.{key} is no longer a key; {cls.RETIRED[key]}")
+            if key not in fields:
+                raise ValueError(f"unknown key {table}.{key}; [{table}] has {sorted(fields)}")
+        settings = cls.__new__(cls)
+        for name, field in fields.items():
+            object.__setattr__(settings, name, values.get(name, field.default))
+        settings._validate(table)
+        return settings
+
+    def as_dict(self) -> dict:
+        """{key: value} in the file's order, as JSON and TOML values (lists; a design as
+        a nested dict)."""
+        values = {}
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, SettingsTable):
+                value = value.as_dict()
+            values[field.name] = list(value) if isinstance(value, tuple) else value
+        return values
