@@ -1,307 +1,47 @@
 """The study's settings: one frozen dataclass per table of the configuration.
 
-Every setting of the study is a field of one of these classes, `StudySettings`
-(``[study]``) and `Task0Settings` ... `Task6Settings` (``[task0]`` ... ``[task6]``), in
-the order of the configuration file. A field's default is the study's value (the report
-report's) and its `Setting`, declared with `setting` and kept in the field's
-``metadata``, says what it accepts: type, unit, range or allowed words, length of a
-list. Nothing is inferred from a key's name. An instance is always checked: making one
-(directly, with `dataclasses.replace`, or with `SettingsTable.from_mapping` from a
-configuration's table) checks every field against its Setting and then the table's
-rules across its keys (`SettingsTable.check`: knots against their times, MPC draws
-against draws, ...). Errors are ValueErrors that name the key as ``table.key``.
+`StudySettings` (``[study]``), `Task0Settings` ... `Task6Settings` (``[task0]`` ...) and
+the controller designs that several tasks share, `TvlqrSettings` (``[tvlqr]``) and
+`MpcSettings` (``[mpc]``), declare every setting of the study. A field's default is the
+study's value, its type is its annotation (``float``, ``int``, ``bool``, ``str``, a
+``Literal`` of words, ``tuple[float, ...]`` for a list, a union for a key that takes two
+forms) and its `Limits`, given with `setting`, hold what the type does not say: range,
+unit, length of a list. A field whose type is a design (``mpc: MpcSettings``) is the
+task's copy of that table, which `flexarm_drake.study.config` resolves from ``[mpc]``
+and the task's own overrides (``[task6.mpc]``).
 
-Lists are tuples here (an instance is frozen) and lists again in
-`SettingsTable.as_dict`, which gives the table as JSON and TOML values.
-`flexarm_drake.study.config` builds the study's configuration from these classes and
-adds the checks that involve several tables or the model; the shipped
-``default_study.toml`` is tested to hold exactly their defaults.
-
-This module imports neither pydrake nor a task module: the command line checks a
-configuration before Drake loads.
+An instance is always checked: making one (directly, with `dataclasses.replace` or with
+`SettingsTable.from_mapping`) checks every field, then the table's rules across its keys
+(``check``). Errors are ValueErrors that name the key as ``table.key``; a key of an
+older configuration names its new place. This module imports neither pydrake nor a task
+module: the command line checks a configuration before Drake loads.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Mapping
-from typing import ClassVar
+from typing import Literal
 
 from flexarm_drake.model import references
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET
+from flexarm_drake.study.schema import Limits, SettingsTable, setting, with_default
 
 # Documented upper limits (README, "Configuration"): what a run may ask for.
 MAX_TIME_STEPS = 200_000  # per simulation or trajectory (26,000 by default)
-MAX_DURATION_S = 120.0  # of a trajectory, a free response or a quick run
+MAX_DURATION_S = 120.0  # of a trajectory, a free response or a tracked stretch
 MAX_HORIZON_STEPS = 2_000  # MPC horizon (400 by default)
 MAX_DRAWS = 10_000_000  # of a robustness campaign (500 by default)
 MAX_MPC_PRECOMPUTE_BYTES = 2 * 1024**3  # TT x blocks^2 doubles of condensed Hessians
 
+# The report's initial perturbation and the study's random seed, shared by Tasks 3-6.
+SEED = 2828
+PERTURBATION_GAIN = 2.0
+# Where the quick_* keys of older configurations went (their tables' RETIRED say which).
+_QUICK = "moved to the --quick overlay, flexarm_drake/study/quick_study.toml"
 
-# ----------------------------------------------------------------------------------
-# What one key accepts
-# ----------------------------------------------------------------------------------
-
-
-def _format(number, integer: bool) -> str:
-    """A limit as messages print it: ``1`` for an integer setting, ``1e-06`` for a float."""
-    return str(int(number)) if integer else f"{number:g}"
-
-
-@dataclasses.dataclass(frozen=True)
-class Setting:
-    """What one configuration key accepts.
-
-    Attributes
-    ----------
-    kind : {"float", "int", "bool", "word", "text"}
-        Type of the value, or of each entry when ``list`` is True ("text": any string).
-    low, high : float, optional
-        Range of the number(s); ``low_open`` / ``high_open`` exclude the ends.
-    unit : str
-        Shown in messages ("s", "deg", "N m").
-    words : tuple of str
-        The allowed words of a "word" setting.
-    list : bool
-        A list (or tuple) of ``kind`` values, of exactly ``length`` entries when given,
-        else of at least ``min_length``.
-    alternative : Setting, optional
-        A second form the value may take (``QT``: "dare" or 4 numbers).
-    """
-
-    kind: str
-    low: float | None = None
-    high: float | None = None
-    # The options by name only: a unit passed by position once landed in low_open.
-    _: dataclasses.KW_ONLY
-    low_open: bool = False
-    high_open: bool = False
-    unit: str = ""
-    words: tuple[str, ...] = ()
-    list: bool = False
-    length: int | None = None
-    min_length: int = 0
-    alternative: Setting | None = None
-
-    def describe(self) -> str:
-        """The accepted values in words."""
-        if self.kind == "bool":
-            text = "true or false"
-        elif self.kind == "word":
-            text = "one of " + ", ".join(f'"{word}"' for word in self.words)
-        elif self.kind == "text":
-            text = "a string"
-        else:
-            integer = self.kind == "int"
-            text = "an integer" if integer else "a number"
-            unit = f" {self.unit}" if self.unit else ""
-            if self.low is not None and self.high is not None:
-                left = "(" if self.low_open else "["
-                right = ")" if self.high_open else "]"
-                text += (
-                    f" in {left}{_format(self.low, integer)}, {_format(self.high, integer)}"
-                    f"{right}{unit}"
-                )
-            elif self.low is not None:
-                text += f" {'>' if self.low_open else '>='} {_format(self.low, integer)}{unit}"
-        if self.list:
-            count = f"{self.length}" if self.length else f"at least {self.min_length}"
-            text = f"a list of {count} entries, each {text}"
-        if self.alternative is not None:
-            text += f", or {self.alternative.describe()}"
-        return text
-
-    def check(self, name: str, value):
-        """``value`` if it is acceptable, as a JSON value (a float setting's integers
-        become floats, a tuple a list); else ValueError naming ``name``."""
-        try:
-            return self._check(name, value)
-        except ValueError:
-            if self.alternative is None:
-                raise
-            try:
-                return self.alternative._check(name, value)
-            except ValueError:
-                raise ValueError(f"{name} must be {self.describe()}; got {value!r}") from None
-
-    def _check(self, name: str, value):
-        if not self.list:
-            return self._check_scalar(name, value)
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{name} must be {self.describe()}; got {value!r}")
-        if (self.length is not None and len(value) != self.length) or len(value) < self.min_length:
-            raise ValueError(f"{name} must be {self.describe()}; got {value!r}")
-        return [self._check_scalar(f"{name}[{i}]", item) for i, item in enumerate(value)]
-
-    def _check_scalar(self, name: str, value):
-        scalar = dataclasses.replace(self, list=False, alternative=None)
-        wrong = ValueError(f"{name} must be {scalar.describe()}; got {value!r}")
-        if self.kind == "bool":
-            if not isinstance(value, bool):
-                raise wrong
-            return value
-        if self.kind == "word":
-            if not isinstance(value, str) or value not in self.words:
-                raise wrong
-            return value
-        if self.kind == "text":
-            if not isinstance(value, str):
-                raise wrong
-            return value
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise wrong
-        if self.kind == "int" and not isinstance(value, int):
-            raise wrong
-        if not math.isfinite(value):
-            raise ValueError(f"{name} must be finite; got {value!r}")
-        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
-            raise wrong
-        if self.high is not None and (value >= self.high if self.high_open else value > self.high):
-            raise wrong
-        return int(value) if self.kind == "int" else float(value)
-
-
-def _number(low=None, high=None, unit="", **options) -> Setting:
-    return Setting("float", low, high, unit=unit, **options)
-
-
-def _integer(low, high, unit="") -> Setting:
-    return Setting("int", low, high, unit=unit)
-
-
-def _numbers(low=None, high=None, unit="", **options) -> Setting:
-    return Setting("float", low, high, unit=unit, list=True, **options)
-
-
-FLAG = Setting("bool")
-METHOD = Setting("word", words=("euler", "rk4"))
-DT = _number(1e-6, 0.1, "s")
-SEED = _integer(0, 2**32 - 1)
-ANGLE = _number(-180.0, 180.0, "deg")
-WEIGHTS = _numbers(0.0, 1e9, length=4)
-POSITIVE_WEIGHT = _number(0.0, 1e9, low_open=True)
-BOUNDS = _numbers(-1e6, 1e6, "N m", length=2)
-MARGIN = _number(0.0, 1e6, "N m")
-NOISE_LEVEL = _number(0.0, 10.0)
-NOISE_LEVELS = _numbers(0.0, 10.0, min_length=1)
-GAIN = _number(0.0, 100.0)
-NOISE_FRACTION = _number(0.0, 1.0)
-FRACTION = _number(0.0, 1.0, high_open=True)
-HORIZON = _integer(1, MAX_HORIZON_STEPS, "steps")
-MOVE_BLOCKS = _integer(1, MAX_HORIZON_STEPS, "blocks")
-DURATION = _number(0.0, MAX_DURATION_S, "s", low_open=True)
-FRAME_RATE = _number(1.0, 256.0, "frames per second")
-DRAWS = _integer(1, MAX_DRAWS, "draws")
-MPC_DRAWS = _integer(0, MAX_DRAWS, "draws")
-ERROR_NORM = _number(0.0, 1e3, low_open=True)
-UNIT_INTERVAL_OPEN = _number(0.0, 1.0, low_open=True, high_open=True)
-CURVE_TYPES = ("sigmoid", "cubic", "exponential")
-
-
-def setting(default, check: Setting, doc: str = ""):
-    """A dataclass field: its ``default`` (a tuple for a list setting), the `Setting` that
-    checks it and a short description (``metadata["setting"]``, ``metadata["doc"]``).
-
-    ``default`` may be ``dataclasses.MISSING``: a field without a default, which a
-    subclass gives one (`with_default`).
-    """
-    return dataclasses.field(default=default, metadata={"setting": check, "doc": doc})
-
-
-def _field(table: type, name: str) -> dataclasses.Field:
-    return next(field for field in dataclasses.fields(table) if field.name == name)
-
-
-def with_default(table: type, name: str, default):
-    """The field ``name`` of the dataclass ``table`` (its Setting and description) with
-    another default: a subclass's own value of a shared field."""
-    field = _field(table, name)
-    return setting(default, field.metadata["setting"], field.metadata["doc"])
-
-
-def default_of(table: type, name: str):
-    """The default of the field ``name`` of ``table``: one table's default that is, by
-    design, another's (Task 5 animates Task 4's MPC)."""
-    return _field(table, name).default
-
-
-def _frozen(value):
-    return tuple(value) if isinstance(value, list) else value
-
-
-def _thawed(value):
-    return list(value) if isinstance(value, tuple) else value
-
-
-# ----------------------------------------------------------------------------------
-# The tables
-# ----------------------------------------------------------------------------------
-
-
-class SettingsTable:
-    """What every table's dataclass offers; the subclasses declare the fields.
-
-    Making an instance checks it: each field against its `Setting` (the value stored
-    converted: a float setting's integers as floats, lists as tuples), then `check`.
-    """
-
-    # The table's name in the configuration ("task4"): the ``table`` of ``table.key``.
-    TABLE: ClassVar[str] = ""
-
-    def __post_init__(self):
-        for field in dataclasses.fields(self):
-            name = f"{self.TABLE}.{field.name}"
-            value = field.metadata["setting"].check(name, getattr(self, field.name))
-            object.__setattr__(self, field.name, _frozen(value))
-        self.check()
-
-    def check(self) -> None:
-        """The table's rules across its keys (ValueError naming a key); none here."""
-
-    @classmethod
-    def schema(cls) -> dict[str, Setting]:
-        """{key: Setting} of every key of the table, in the configuration's order."""
-        return {field.name: field.metadata["setting"] for field in dataclasses.fields(cls)}
-
-    @classmethod
-    def from_mapping(cls, values=None):
-        """The table's settings: the defaults overridden by ``values``.
-
-        Parameters
-        ----------
-        values : mapping, instance of the class or None
-            Overrides of any subset of the keys (a configuration's table); an instance
-            is returned as it is; None means the defaults.
-
-        Raises
-        ------
-        ValueError
-            If ``values`` is not a mapping, names a key the table does not have
-            (``unknown key task4.horizon; [task4] has [...]``) or holds a value its
-            key refuses (``task4.R must be a number in (0, 1e+09]; got -1``).
-        """
-        if values is None:
-            return cls()
-        if isinstance(values, cls):
-            return values
-        if not isinstance(values, Mapping):
-            raise ValueError(
-                f"{cls.TABLE} settings must be a mapping; got {type(values).__name__}"
-            )
-        keys = cls.schema()
-        for key in values:
-            if key not in keys:
-                raise ValueError(
-                    f"unknown key {cls.TABLE}.{key}; [{cls.TABLE}] has {sorted(keys)}"
-                )
-        return cls(**values)
-
-    def as_dict(self) -> dict:
-        """{key: value} in the configuration's order, as JSON and TOML values (lists)."""
-        return {
-            field.name: _thawed(getattr(self, field.name)) for field in dataclasses.fields(self)
-        }
+Method = Literal["euler", "rk4"]
+CurveType = Literal["sigmoid", "cubic", "exponential"]
+WholeOrSeconds = Literal["all"] | float
 
 
 def _time_steps(duration_s: float, dt_s: float) -> int:
@@ -313,15 +53,34 @@ def _check_bounds_order(name: str, bounds) -> None:
         raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {list(bounds)}")
 
 
+ANGLE = Limits(-180.0, 180.0, unit="deg")
+DT = Limits(1e-6, 0.1, unit="s")
+SEEDS = Limits(0, 2**32 - 1)
+WEIGHTS = Limits(0.0, 1e9, length=4)
+POSITIVE_WEIGHT = Limits(0.0, 1e9, low_open=True)
+BOUNDS = Limits(-1e6, 1e6, unit="N m", length=2)
+MARGIN = Limits(0.0, 1e6, unit="N m")
+LEVEL = Limits(0.0, 10.0)
+LEVELS = Limits(0.0, 10.0, min_length=1)
+GAIN = Limits(0.0, 100.0)
+NOISE_FRACTION = Limits(0.0, 1.0)
+FRACTION = Limits(0.0, 1.0, high_open=True)
+HORIZON = Limits(1, MAX_HORIZON_STEPS, unit="steps")
+BLOCKS = Limits(1, MAX_HORIZON_STEPS, unit="blocks")
+DURATION = Limits(0.0, MAX_DURATION_S, low_open=True, unit="s")
+FRAME_RATE = Limits(1.0, 256.0, unit="frames per second")
+DRAWS = Limits(1, MAX_DRAWS, unit="draws")
+ERROR_NORM = Limits(0.0, 1e3, low_open=True)
+UNIT_INTERVAL_OPEN = Limits(0.0, 1.0, low_open=True, high_open=True)
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class StudySettings(SettingsTable):
     """``[study]``: what every task shares."""
 
     TABLE = "study"
 
-    params_set: int = setting(
-        DEFAULT_PARAMETER_SET, _integer(1, 3), "Parameter set of the report's table (1-3)."
-    )
+    params_set: int = setting(DEFAULT_PARAMETER_SET, Limits(1, 3))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -331,19 +90,18 @@ class Task0Settings(SettingsTable):
 
     TABLE = "task0"
 
-    theta1_deg: float = setting(30.0, ANGLE, "The equilibrium's first joint angle.")
-    theta2_perturbation_deg: float = setting(10.0, ANGLE, "Added to the second joint.")
-    duration_s: float = setting(10.0, DURATION, "Simulated time.")
-    dt_s: float = setting(1e-3, DT, "The discrete plant's time step.")
-    method: str = setting(
-        "euler", METHOD, 'The discrete plant\'s integration ("euler", the report\'s, or "rk4").'
-    )
+    theta1_deg: float = setting(30.0, ANGLE)
+    theta2_perturbation_deg: float = setting(10.0, ANGLE)
+    duration_s: float = setting(10.0, DURATION)
+    dt_s: float = setting(0.001, DT)
+    method: Method = setting("euler")
 
-    def check(self) -> None:
+    def check(self, table: str) -> None:
         steps = _time_steps(self.duration_s, self.dt_s)
         if steps > MAX_TIME_STEPS:
             raise ValueError(
-                f"task0.duration_s / task0.dt_s is {steps} time steps; at most {MAX_TIME_STEPS}"
+                f"{table}.duration_s / {table}.dt_s is {steps} time steps; at most "
+                f"{MAX_TIME_STEPS}"
             )
 
 
@@ -352,68 +110,33 @@ class TrajectorySettings(SettingsTable):
     """What determines an optimal trajectory of Tasks 1 and 2: the desired curve, the
     cost's weights and the Newton's-like method's settings. These fields, and only
     these, are the stored trajectory's settings (`flexarm_drake.study.trajectories`).
-
     The report's values, except the Armijo constant c = 1e-4 instead of 0.5 (see
-    `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the
-    optimum (README, Design choices). Each task gives the curve and the state weights.
+    `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the optimum.
     """
 
     theta1_knots_deg: tuple[float, ...] = setting(
-        dataclasses.MISSING,
-        _numbers(-180.0, 180.0, "deg", min_length=2),
-        "The desired first joint angle at the knots (the second link hanging down).",
+        dataclasses.MISSING, Limits(-180.0, 180.0, unit="deg", min_length=2)
     )
     knot_times_s: tuple[float, ...] = setting(
-        dataclasses.MISSING,
-        _numbers(0.0, MAX_DURATION_S, "s", min_length=2),
-        "The knots' times: from 0, increasing.",
+        dataclasses.MISSING, Limits(0.0, MAX_DURATION_S, unit="s", min_length=2)
     )
-    state_weights: tuple[float, ...] = setting(
-        dataclasses.MISSING, WEIGHTS, "The diagonal of the cost's Q."
-    )
-    input_weight: float = setting(1e-3, POSITIVE_WEIGHT, "The cost's scalar R.")
-    curve_types: str | tuple[str, ...] = setting(
-        "exponential",
-        Setting(
-            "word",
-            words=CURVE_TYPES,
-            alternative=Setting("word", words=CURVE_TYPES, list=True, min_length=1),
-        ),
-        'Segment shape: "exponential" (the report\'s spline), "cubic" or "sigmoid"; or one '
-        "per segment.",
-    )
-    zero_desired_velocities: bool = setting(
-        False, FLAG, "True: the report's zero desired velocities; False: the angles' derivatives."
-    )
-    dt_s: float = setting(1e-3, DT, "Time step.")
-    method: str = setting("euler", METHOD, "Discretization.")
-    hessian: str = setting(
-        "exact",
-        Setting("word", words=("exact", "regularized")),
-        '"exact": Newton\'s step where the LQ problem is convex; "regularized": the '
-        "report's Hessian without the dynamics' second derivatives.",
-    )
-    max_iterations: int = setting(50, _integer(1, 1000, "iterations"), "Newton iterations.")
-    tolerance: float = setting(1e-6, _number(0.0, 1e3, low_open=True), "On ||grad J||.")
-    armijo_c: float = setting(1e-4, UNIT_INTERVAL_OPEN, "Armijo's sufficient-decrease constant.")
-    armijo_beta: float = setting(0.7, UNIT_INTERVAL_OPEN, "Armijo's step reduction.")
-    armijo_max_trials: int = setting(20, _integer(1, 100, "trials"), "Steps tried per search.")
-    armijo_initial_step: float = setting(1.0, _number(0.0, 1.0, low_open=True), "First step.")
-    armijo_cost_noise_relative: float = setting(
-        1e-13,
-        _number(0.0, 1e-3),
-        "Below this relative predicted decrease round-off decides: the full step is "
-        "taken when it lowers ||grad J||.",
-    )
-    fixed_step: float = setting(
-        0.0,
-        _number(0.0, 1.0),
-        "0: Armijo's rule; a step in (0, 1]: that step every iteration (the report's "
-        "fixedStepsize), with no decrease test.",
-    )
+    state_weights: tuple[float, ...] = setting(dataclasses.MISSING, WEIGHTS)
+    input_weight: float = setting(0.001, POSITIVE_WEIGHT)
+    curve_types: CurveType | tuple[CurveType, ...] = setting("exponential", Limits(min_length=1))
+    zero_desired_velocities: bool = setting(False)
+    dt_s: float = setting(0.001, DT)
+    method: Method = setting("euler")
+    hessian: Literal["exact", "regularized"] = setting("exact")
+    max_iterations: int = setting(50, Limits(1, 1000, unit="iterations"))
+    tolerance: float = setting(1e-06, Limits(0.0, 1000.0, low_open=True))
+    armijo_c: float = setting(0.0001, UNIT_INTERVAL_OPEN)
+    armijo_beta: float = setting(0.7, UNIT_INTERVAL_OPEN)
+    armijo_max_trials: int = setting(20, Limits(1, 100, unit="trials"))
+    armijo_initial_step: float = setting(1.0, Limits(0.0, 1.0, low_open=True))
+    armijo_cost_noise_relative: float = setting(1e-13, Limits(0.0, 0.001))
+    fixed_step: float = setting(0.0, Limits(0.0, 1.0))
 
-    def check(self) -> None:
-        table = self.TABLE
+    def check(self, table: str) -> None:
         angles, times = self.theta1_knots_deg, self.knot_times_s
         if len(times) != len(angles):
             raise ValueError(
@@ -438,14 +161,11 @@ class TrajectorySettings(SettingsTable):
 
     def problem(self) -> dict:
         """{key: value} of the fields that determine the trajectory (JSON values)."""
-        return {
-            field.name: _thawed(getattr(self, field.name))
-            for field in dataclasses.fields(TrajectorySettings)
-        }
+        values = self.as_dict()
+        return {field.name: values[field.name] for field in dataclasses.fields(TrajectorySettings)}
 
 
-PLOT_ITERATIONS = Setting("int", 0, 1000, list=True)
-_PLOT_DOC = "Iterations whose Armijo line search is plotted (figures only)."
+PLOT_ITERATIONS = Limits(0, 1000)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -464,7 +184,7 @@ class Task1Settings(TrajectorySettings):
     state_weights: tuple[float, ...] = with_default(
         TrajectorySettings, "state_weights", (12.0, 12.0, 12.0, 12.0)
     )
-    armijo_plot_iterations: tuple[int, ...] = setting((0, 2, 4), PLOT_ITERATIONS, _PLOT_DOC)
+    armijo_plot_iterations: tuple[int, ...] = setting((0, 2, 4), PLOT_ITERATIONS)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -483,11 +203,37 @@ class Task2Settings(TrajectorySettings):
     state_weights: tuple[float, ...] = with_default(
         TrajectorySettings, "state_weights", (16.0, 16.0, 6.0, 6.0)
     )
-    # The seed shows k = 2, 3, 4.
-    armijo_plot_iterations: tuple[int, ...] = setting((1, 2, 3), PLOT_ITERATIONS, _PLOT_DOC)
-    track_unconverged: bool = setting(
-        False, FLAG, "Tasks 3-6 refuse to track a trajectory that did not converge, unless True."
-    )
+    armijo_plot_iterations: tuple[int, ...] = setting((1, 2, 3), PLOT_ITERATIONS)
+    track_unconverged: bool = setting(False)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TvlqrSettings(SettingsTable):
+    """``[tvlqr]``: the TVLQR design of Tasks 3, 5 and 6 (the report's weights)."""
+
+    TABLE = "tvlqr"
+
+    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS)
+    R: float = setting(0.001, POSITIVE_WEIGHT)
+    QT: Literal["dare"] | tuple[float, ...] = setting("dare", WEIGHTS)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MpcSettings(SettingsTable):
+    """``[mpc]``: the MPC design of Tasks 4, 5 and 6 (OSQP through Drake's
+    MathematicalProgram, the condensed, move-blocked tracking QP)."""
+
+    TABLE = "mpc"
+
+    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS)
+    R: float = setting(0.0001, POSITIVE_WEIGHT)
+    horizon_steps: int = setting(400, HORIZON)
+    move_blocks: int = setting(16, BLOCKS)
+    terminal: Literal["lqr", "Q"] = setting("lqr")
+    u_bounds_nm: tuple[float, ...] = setting((-30.0, 60.0), BOUNDS)
+
+    def check(self, table: str) -> None:
+        _check_bounds_order(f"{table}.u_bounds_nm", self.u_bounds_nm)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -496,107 +242,68 @@ class Task3Settings(SettingsTable):
     two robustness cases."""
 
     TABLE = "task3"
+    RETIRED = {
+        "Q_diagonal": "use tvlqr.Q_diagonal",
+        "R": "use tvlqr.R",
+        "QT": "use tvlqr.QT",
+        "x0_noise_levels": "renamed task3.x0_perturbation_levels",
+        "x0_noise_gain": "renamed task3.x0_perturbation_gain",
+    }
 
-    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS, "Diagonal of Q.")
-    R: float = setting(0.001, POSITIVE_WEIGHT, "The scalar R.")
-    QT: str | tuple[float, ...] = setting(
-        "dare",
-        Setting("word", words=("dare",), alternative=WEIGHTS),
-        '"dare": the DARE solution at the final reference point; or a diagonal of 4 numbers.',
-    )
-    x0_perturbation_levels: tuple[float, ...] = setting(
-        (0.0, 0.2, 0.4),
-        NOISE_LEVELS,
-        "Initial perturbations z_i * level * std(x_ref,i) * gain, z ~ N(0, 1) seeded; one "
-        "scenario each.",
-    )
-    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
-    seed: int = setting(2828, SEED, "Of the perturbations and the sensor noise.")
-    measurement_noise_fraction: float = setting(
-        0.002, NOISE_FRACTION, "Sensor noise N(0, 1) * fraction * max |x_ref,i|, every step."
-    )
-    mass_error_fraction: float = setting(
-        0.1, _number(-0.9, 10.0), "A scenario whose plant's masses are off by this fraction."
-    )
-    continuous_plant: bool = setting(True, FLAG, "A scenario with the continuous-time plant.")
-    saturated_case: bool = setting(
-        False,
-        FLAG,
-        "A scenario with the biggest perturbation under the torque bounds u_bounds_nm (the "
-        "controller's output clipped; they bind only while the perturbation is large).",
-    )
-    u_bounds_nm: tuple[float, ...] = setting((-60.0, 60.0), BOUNDS, "[u_min, u_max].")
+    x0_perturbation_levels: tuple[float, ...] = setting((0.0, 0.2, 0.4), LEVELS)
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN)
+    seed: int = setting(SEED, SEEDS)
+    measurement_noise_fraction: float = setting(0.002, NOISE_FRACTION)
+    mass_error_fraction: float = setting(0.1, Limits(-0.9, 10.0))
+    continuous_plant: bool = setting(True)
+    saturated_case: bool = setting(False)
+    u_bounds_nm: tuple[float, ...] = setting((-60.0, 60.0), BOUNDS)
+    tvlqr: TvlqrSettings = setting(TvlqrSettings())
 
-    def check(self) -> None:
-        _check_bounds_order("task3.u_bounds_nm", self.u_bounds_nm)
+    def check(self, table: str) -> None:
+        _check_bounds_order(f"{table}.u_bounds_nm", self.u_bounds_nm)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task4Settings(SettingsTable):
-    """``[task4]``: MPC (OSQP through Drake's MathematicalProgram) tracking of the Task 2
-    trajectory, with and without input bounds, TVLQR compared; the exact (unblocked)
-    MPC beside the blocked one on the saturated transients."""
+    """``[task4]``: MPC tracking of the Task 2 trajectory, with and without input bounds,
+    TVLQR of the MPC's weights compared; the exact (unblocked) MPC beside the blocked one
+    on the saturated transients."""
 
     TABLE = "task4"
+    RETIRED = {
+        "Q_diagonal": "use mpc.Q_diagonal",
+        "R": "use mpc.R",
+        "horizon_steps": "use mpc.horizon_steps",
+        "move_blocks": "use mpc.move_blocks",
+        "terminal": "use mpc.terminal",
+        "u_bounds_nm": "use mpc.u_bounds_nm",
+        "x0_noise_levels": "renamed task4.x0_perturbation_levels",
+        "x0_noise_gain": "renamed task4.x0_perturbation_gain",
+        "quick_duration_s": _QUICK + " (task4.duration_s)",
+        "quick_horizon_steps": _QUICK + " (mpc.horizon_steps)",
+    }
 
-    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS, "Diagonal of Q.")
-    R: float = setting(1e-4, POSITIVE_WEIGHT, "The scalar R.")
-    horizon_steps: int = setting(400, HORIZON, "The MPC's horizon.")
-    move_blocks: int = setting(
-        16, MOVE_BLOCKS, "Geometric move blocks over the horizon (horizon_steps or more: none)."
-    )
-    terminal: str = setting(
-        "lqr",
-        Setting("word", words=("lqr", "Q")),
-        '"lqr": the TVLQR cost-to-go at the horizon\'s end; "Q": the stage weight.',
-    )
-    u_bounds_nm: tuple[float, ...] = setting(
-        (-30.0, 60.0),
-        BOUNDS,
-        "Contain the reference torque (-20.7 to 46.3 N m) with margin; bind in transients.",
-    )
-    tight_u_bounds_nm: tuple[float, ...] = setting(
-        (-15.0, 40.0),
-        BOUNDS,
-        "Bounds that cut into the reference torque, for a scenario where they bind for seconds.",
-    )
-    x0_perturbation_levels: tuple[float, ...] = setting(
-        (0.0, 0.2, 0.4), NOISE_LEVELS, "Initial perturbations, as in Task 3."
-    )
-    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
-    seed: int = setting(2828, SEED, "Of the perturbations and the sensor noise.")
-    measurement_noise_fraction: float = setting(
-        0.002, NOISE_FRACTION, "Sensor noise, as in Task 3."
-    )
-    quick_duration_s: float = setting(6.0, DURATION, "Tracked in a quick run.")
-    quick_horizon_steps: int = setting(50, HORIZON, "The MPC's horizon in a quick run.")
-    exact_comparison_levels: tuple[float, ...] = setting(
-        (0.2, 0.4),
-        _numbers(0.0, 10.0),
-        "The saturated scenarios of these levels where the exact MPC runs beside the "
-        "blocked one ([] for none).",
-    )
-    exact_comparison_window_s: float = setting(2.0, DURATION, "Over their first seconds.")
-    exact_comparison_move_blocks: tuple[int, ...] = setting(
-        (),
-        Setting("int", 1, MAX_HORIZON_STEPS, unit="blocks", list=True),
-        "Other numbers of geometric move blocks compared with the exact MPC there.",
-    )
-    blocking_cost_tolerance_percent: float = setting(
-        1.0,
-        _number(0.0, 100.0, "%"),
-        "Blocking costs too much above this change of the tracking cost.",
-    )
+    duration_s: WholeOrSeconds = setting("all", DURATION)
+    x0_perturbation_levels: tuple[float, ...] = setting((0.0, 0.2, 0.4), LEVELS)
+    saturated_x0_perturbation_levels: tuple[float, ...] = setting((0.0, 0.2, 0.4), LEVELS)
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN)
+    seed: int = setting(SEED, SEEDS)
+    measurement_noise_fraction: float = setting(0.002, NOISE_FRACTION)
+    tight_u_bounds_nm: tuple[float, ...] = setting((-15.0, 40.0), BOUNDS)
+    exact_comparison_levels: tuple[float, ...] = setting((0.2, 0.4), Limits(0.0, 10.0))
+    exact_comparison_window_s: float = setting(2.0, DURATION)
+    exact_comparison_move_blocks: tuple[int, ...] = setting((), BLOCKS)
+    blocking_cost_tolerance_percent: float = setting(1.0, Limits(0.0, 100.0, unit="%"))
+    mpc: MpcSettings = setting(MpcSettings())
 
-    def check(self) -> None:
-        _check_bounds_order("task4.u_bounds_nm", self.u_bounds_nm)
-        _check_bounds_order("task4.tight_u_bounds_nm", self.tight_u_bounds_nm)
+    def check(self, table: str) -> None:
+        _check_bounds_order(f"{table}.tight_u_bounds_nm", self.tight_u_bounds_nm)
 
 
 def check_gif_frame_rate(name: str, fps: float) -> None:
     """ValueError naming ``name`` unless ``fps`` is 100 / n frames per second."""
-    # GIF89a stores frame delays in whole centiseconds (diagrams.animation.gif_frame_delay_cs,
-    # not imported here: it needs pydrake); the schema bounds fps to [1, 50].
+    # GIF89a stores frame delays in whole centiseconds (diagrams.animation.gif_frame_delay_cs).
     delay = 100.0 / fps
     if abs(delay - round(delay)) > 1e-9 * delay:
         raise ValueError(
@@ -607,37 +314,34 @@ def check_gif_frame_rate(name: str, fps: float) -> None:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task5Settings(SettingsTable):
-    """``[task5]``: Meshcat animations of TVLQR and of saturated MPC (Task 4's weights,
-    horizon, blocking, bounds and seed) from the 0.4 disturbance."""
+    """``[task5]``: Meshcat animations of TVLQR and of the MPC within its bounds, from the
+    biggest initial perturbation."""
 
     TABLE = "task5"
+    RETIRED = {
+        "mpc_Q_diagonal": "use mpc.Q_diagonal",
+        "mpc_R": "use mpc.R",
+        "mpc_horizon_steps": "use mpc.horizon_steps",
+        "mpc_move_blocks": "use mpc.move_blocks",
+        "mpc_u_bounds_nm": "use mpc.u_bounds_nm",
+        "x0_noise_level": "renamed task5.x0_perturbation_level",
+        "x0_noise_gain": "renamed task5.x0_perturbation_gain",
+        "quick_duration_s": _QUICK + " (task5.duration_s)",
+        "quick_mpc_horizon_steps": _QUICK + " (mpc.horizon_steps)",
+    }
 
-    fps: float = setting(50.0, FRAME_RATE, "Frames of the HTML recordings.")
-    x0_perturbation_level: float = setting(0.4, NOISE_LEVEL, "The initial perturbation's level.")
-    # The disturbance's gain and seed and the MPC's design: Task 4's.
-    x0_perturbation_gain: float = setting(default_of(Task4Settings, "x0_perturbation_gain"), GAIN)
-    seed: int = setting(default_of(Task4Settings, "seed"), SEED)
-    mpc_Q_diagonal: tuple[float, ...] = setting(default_of(Task4Settings, "Q_diagonal"), WEIGHTS)
-    mpc_R: float = setting(default_of(Task4Settings, "R"), POSITIVE_WEIGHT)
-    mpc_horizon_steps: int = setting(default_of(Task4Settings, "horizon_steps"), HORIZON)
-    mpc_move_blocks: int = setting(default_of(Task4Settings, "move_blocks"), MOVE_BLOCKS)
-    mpc_u_bounds_nm: tuple[float, ...] = setting(default_of(Task4Settings, "u_bounds_nm"), BOUNDS)
-    quick_duration_s: float = setting(3.0, DURATION, "Animated in a quick run.")
-    quick_mpc_horizon_steps: int = setting(
-        default_of(Task4Settings, "quick_horizon_steps"), HORIZON, "In a quick run."
-    )
-    preview_fps: float = setting(
-        10.0,
-        _number(1.0, 50.0, "frames per second"),
-        "The GIF previews' frame rate: 100 / n (GIF delays are whole centiseconds).",
-    )
-    preview_speedup: float = setting(
-        2.0, _number(0.1, 100.0), "The GIF previews' playback speed relative to simulated time."
-    )
+    duration_s: WholeOrSeconds = setting("all", DURATION)
+    fps: float = setting(50.0, FRAME_RATE)
+    x0_perturbation_level: float = setting(0.4, LEVEL)
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN)
+    seed: int = setting(SEED, SEEDS)
+    preview_fps: float = setting(10.0, Limits(1.0, 50.0, unit="frames per second"))
+    preview_speedup: float = setting(2.0, Limits(0.1, 100.0))
+    tvlqr: TvlqrSettings = setting(TvlqrSettings())
+    mpc: MpcSettings = setting(MpcSettings())
 
-    def check(self) -> None:
-        _check_bounds_order("task5.mpc_u_bounds_nm", self.mpc_u_bounds_nm)
-        check_gif_frame_rate("task5.preview_fps", self.preview_fps)
+    def check(self, table: str) -> None:
+        check_gif_frame_rate(f"{table}.preview_fps", self.preview_fps)
 
 
 def check_scheduler_address(address: str) -> str:
@@ -650,91 +354,65 @@ def check_scheduler_address(address: str) -> str:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task6Settings(SettingsTable):
-    """``[task6]``: the Monte Carlo robustness campaign, TVLQR (clipped; Task 3's
-    weights) against bounded MPC (Task 4's), on Dask. Draw i depends on (seed, i) only;
-    `flexarm_drake.study.campaign` documents the distributions."""
+    """``[task6]``: the Monte Carlo robustness campaign, TVLQR (clipped) against bounded
+    MPC, on Dask. Draw i depends on (seed, i) only; `flexarm_drake.study.campaign`
+    documents the distributions."""
 
     TABLE = "task6"
+    RETIRED = {
+        "Q_diagonal": "use tvlqr.Q_diagonal",
+        "R": "use tvlqr.R",
+        "mpc_Q_diagonal": "use mpc.Q_diagonal",
+        "mpc_R": "use mpc.R",
+        "mpc_horizon_steps": "use mpc.horizon_steps",
+        "mpc_move_blocks": "use mpc.move_blocks",
+        "x0_noise_gain": "renamed task6.x0_perturbation_gain",
+        "quick_draws": _QUICK + " (task6.draws)",
+        "quick_mpc_draws": _QUICK + " (task6.mpc_draws)",
+        "quick_duration_s": _QUICK + " (task6.duration_s)",
+        "quick_mpc_horizon_steps": _QUICK + " (task6.mpc.horizon_steps)",
+    }
 
-    draws: int = setting(500, DRAWS, "Random draws; TVLQR runs each.")
-    mpc_draws: int = setting(100, MPC_DRAWS, "MPC runs the first ones (paired with TVLQR).")
-    seed: int = setting(2828, SEED, "With the draw's index, all of a draw's randomness.")
-    x0_level_max: float = setting(
-        0.6, NOISE_LEVEL, "Initial perturbation level ~ U(0, max) (the report's: 0.2, 0.4)."
-    )
-    x0_perturbation_gain: float = setting(2.0, GAIN, "The perturbation's gain.")
-    measurement_noise_fraction_max: float = setting(
-        0.005, FRACTION, "Sensor noise: a fraction ~ U(0, max) of max |x_ref,i|."
-    )
-    parameter_error_fraction: float = setting(
-        0.2,
-        FRACTION,
-        "Each plant parameter (masses, lengths, centres of mass, inertias, frictions) off "
-        "by up to this fraction; the controllers keep the nominal model.",
-    )
-    u_margin_loose_nm: float = setting(
-        30.0,
-        MARGIN,
-        "Input bounds: the reference torque's range widened by a margin from loose to "
-        "tight (>= 0: the bounds contain the reference torque).",
-    )
-    u_margin_tight_nm: float = setting(0.5, MARGIN, "At most u_margin_loose_nm.")
-    # The controllers' designs: Task 3's TVLQR and Task 4's MPC.
-    Q_diagonal: tuple[float, ...] = setting(default_of(Task3Settings, "Q_diagonal"), WEIGHTS)
-    R: float = setting(default_of(Task3Settings, "R"), POSITIVE_WEIGHT)
-    mpc_Q_diagonal: tuple[float, ...] = setting(default_of(Task4Settings, "Q_diagonal"), WEIGHTS)
-    mpc_R: float = setting(default_of(Task4Settings, "R"), POSITIVE_WEIGHT)
-    mpc_horizon_steps: int = setting(default_of(Task4Settings, "horizon_steps"), HORIZON)
-    mpc_move_blocks: int = setting(default_of(Task4Settings, "move_blocks"), MOVE_BLOCKS)
-    success_final_error_norm: float = setting(
-        0.05, ERROR_NORM, "Success: the final error norm within this ..."
-    )
-    success_max_error_norm: float = setting(3.0, ERROR_NORM, "... and the max within this.")
-    divergence_error_norm: float = setting(
-        10.0, _number(0.0, 1e6, low_open=True), "Diverged: an error norm beyond this."
-    )
-    engine: str = setting(
-        "local",
-        Setting("word", words=("local", "serial")),
-        '"local": a Dask LocalCluster; "serial": this process (a scheduler wins over both).',
-    )
-    scheduler: str = setting(
-        "", Setting("text"), 'An existing cluster\'s scheduler, "tcp://HOST:PORT" ("": none).'
-    )
-    scheduler_timeout_s: float = setting(
-        5.0, _number(0.0, 600.0, "s", low_open=True), "How long to try reaching it."
-    )
-    workers: int = setting(0, _integer(0, 1024, "workers"), "Of the local cluster (0: per core).")
-    batch_draws: int = setting(5, DRAWS, "Draws per Dask task.")
-    resume: bool = setting(
-        True, FLAG, "Resume from the completed draws of an interrupted run of the same settings."
-    )
-    animate_worst: bool = setting(
-        True, FLAG, "Replay the worst run of each controller as a Meshcat animation."
-    )
-    fps: float = setting(25.0, FRAME_RATE, "Of those animations.")
-    quick_draws: int = setting(4, DRAWS, "draws in a quick run.")
-    quick_mpc_draws: int = setting(2, MPC_DRAWS, "mpc_draws in a quick run.")
-    quick_duration_s: float = setting(2.0, DURATION, "Tracked in a quick run.")
-    quick_mpc_horizon_steps: int = setting(20, HORIZON, "In a quick run.")
+    duration_s: WholeOrSeconds = setting("all", DURATION)
+    draws: int = setting(500, DRAWS)
+    mpc_draws: int = setting(100, Limits(0, MAX_DRAWS, unit="draws"))
+    seed: int = setting(SEED, SEEDS)
+    x0_level_max: float = setting(0.6, LEVEL)
+    x0_perturbation_gain: float = setting(PERTURBATION_GAIN, GAIN)
+    measurement_noise_fraction_max: float = setting(0.005, FRACTION)
+    parameter_error_fraction: float = setting(0.2, FRACTION)
+    u_margin_loose_nm: float = setting(30.0, MARGIN)
+    u_margin_tight_nm: float = setting(0.5, MARGIN)
+    success_final_error_norm: float = setting(0.05, ERROR_NORM)
+    success_max_error_norm: float = setting(3.0, ERROR_NORM)
+    divergence_error_norm: float = setting(10.0, Limits(0.0, 1000000.0, low_open=True))
+    engine: Literal["local", "serial"] = setting("local")
+    scheduler: str = setting("")
+    scheduler_timeout_s: float = setting(5.0, Limits(0.0, 600.0, low_open=True, unit="s"))
+    workers: int = setting(0, Limits(0, 1024))
+    batch_draws: int = setting(5, DRAWS)
+    resume: bool = setting(True)
+    animate_worst: bool = setting(True)
+    animation_previews: bool = setting(True)
+    fps: float = setting(25.0, FRAME_RATE)
+    tvlqr: TvlqrSettings = setting(TvlqrSettings())
+    mpc: MpcSettings = setting(MpcSettings())
 
-    def check(self) -> None:
-        for draws_key, mpc_key in (("draws", "mpc_draws"), ("quick_draws", "quick_mpc_draws")):
-            draws, mpc_draws = getattr(self, draws_key), getattr(self, mpc_key)
-            if not mpc_draws <= draws:
-                raise ValueError(
-                    f"task6.{mpc_key} must be in [0, {draws_key} = {draws}]; got {mpc_draws!r}"
-                )
+    def check(self, table: str) -> None:
+        if not self.mpc_draws <= self.draws:
+            raise ValueError(
+                f"{table}.mpc_draws must be in [0, draws = {self.draws}]; got {self.mpc_draws!r}"
+            )
         if self.u_margin_tight_nm > self.u_margin_loose_nm:
             raise ValueError(
-                f"task6.u_margin_tight_nm ({self.u_margin_tight_nm:g}) must not exceed "
-                f"task6.u_margin_loose_nm ({self.u_margin_loose_nm:g})"
+                f"{table}.u_margin_tight_nm ({self.u_margin_tight_nm:g}) must not exceed "
+                f"{table}.u_margin_loose_nm ({self.u_margin_loose_nm:g})"
             )
         if self.scheduler:
             try:
                 check_scheduler_address(self.scheduler)
             except ValueError as error:
-                raise ValueError(f"task6.scheduler: {error}") from None
+                raise ValueError(f"{table}.scheduler: {error}") from None
 
 
 # The configuration's tables, in the order of the file.
@@ -745,6 +423,8 @@ TABLES = {
         Task0Settings,
         Task1Settings,
         Task2Settings,
+        TvlqrSettings,
+        MpcSettings,
         Task3Settings,
         Task4Settings,
         Task5Settings,
