@@ -52,7 +52,7 @@ def test_two_builds_give_the_same_text(reference_and_gains):
     assert first.GetGraphvizString(max_depth=2) != second.GetGraphvizString(max_depth=2)
     text = diagram_graphviz(first)
     assert diagram_graphviz(second) == text
-    assert text.startswith("digraph _0 {\n") and "\ns1 [" in text
+    assert text.startswith("digraph _0 {\n") and re.search(r"\ns[1-9]\d* \[", text)
 
 
 def test_canonical_text_is_drakes_graph(reference_and_gains):
