@@ -1,6 +1,5 @@
 """The shared argument checks: what each accepts and returns, and the message naming the
-argument when it refuses (the messages the call sites gave before the checks had one
-home)."""
+argument when it refuses."""
 
 from __future__ import annotations
 
@@ -14,12 +13,14 @@ from flexarm_drake import checks
 
 @pytest.mark.parametrize("value", [True, "1", None, [1.0], math.nan, math.inf])
 def test_numbers_refuse_what_is_not_a_finite_real(value):
-    with pytest.raises(ValueError, match=r"^theta1 must be (a real number \(rad\)|finite)"):
+    with pytest.raises(ValueError, match=r"^theta1 must be a finite real number \(rad\); got"):
         checks.check_real(value, "theta1", "rad")
-    with pytest.raises(ValueError, match="^dt must be a (finite )?positive number of seconds"):
+    with pytest.raises(ValueError, match="^dt must be a finite positive number of seconds"):
         checks.check_dt(value)
-    with pytest.raises(ValueError, match="^gain must be (a non-negative number|finite and >= 0)"):
+    with pytest.raises(ValueError, match="^gain must be a finite number >= 0; got"):
         checks.check_non_negative(value, "gain")
+    with pytest.raises(ValueError, match="^c must be in \\(0, 1\\); got"):
+        checks.check_number(value, "c", above=0, below=1, expected="in (0, 1)")
     with pytest.raises(ValueError, match=r"^fps must be a positive frame rate; got "):
         checks.check_positive(value, "fps", "a positive frame rate")
 
@@ -40,8 +41,12 @@ def test_signs_and_integers_are_checked():
         checks.check_dt(0.0)
     with pytest.raises(ValueError, match=r"^time_step must be finite and >= 0 \(0 means"):
         checks.check_time_step(-1e-3)
-    with pytest.raises(ValueError, match="^level must be finite and >= 0; got -0.1"):
+    with pytest.raises(ValueError, match="^level must be a finite number >= 0; got -0.1"):
         checks.check_non_negative(-0.1, "level")
+    with pytest.raises(ValueError, match="^step must be a finite number > 0 and < 1; got 1"):
+        checks.check_number(1, "step", above=0, below=1)
+    with pytest.raises(ValueError, match="^horizon must be an integer >= 2; got 1"):
+        checks.check_int(1, "horizon", 2)
     with pytest.raises(ValueError, match="^publish_period must be positive; got 0"):
         checks.check_positive(0, "publish_period", "positive")
     for value in (0, True, 1.0):
@@ -69,16 +74,9 @@ def test_a_signal_has_its_rows_and_length():
     with pytest.raises(ValueError, match="^x must be finite; it contains NaN or inf"):
         checks.check_signal(np.full((4, 2), np.nan), "x", 4)
     assert np.isnan(checks.check_signal(np.full((4, 2), np.nan), "x", 4, finite=False)).all()
-
-
-def test_a_finite_array_is_a_copy():
-    original = np.array([1.0, 2.0])
-    checks.as_finite_array(original, "x0")[0] = 5.0
-    assert original[0] == 1.0
-    with pytest.raises(ValueError, match="^x0 must be a real array; got"):
-        checks.as_finite_array("x", "x0")
-    with pytest.raises(ValueError, match="^x0 must be finite; it contains NaN or inf"):
-        checks.as_finite_array([math.inf], "x0")
+    copied = checks.check_signal(x, "x", 4, copy=True)
+    copied[0, 0] = 5.0
+    assert x[0, 0] == 0.0
 
 
 def test_a_weight_is_symmetric_and_semidefinite_or_definite():
@@ -89,7 +87,7 @@ def test_a_weight_is_symmetric_and_semidefinite_or_definite():
     assert checks.check_weight(0.5, "R", 1, definite=True).shape == (1, 1)
     with pytest.raises(ValueError, match="^R must be symmetric positive definite; its smallest"):
         checks.check_weight(0.0, "R", 1, definite=True)
-    with pytest.raises(ValueError, match="^Q must be a symmetric positive semidefinite 4x4"):
+    with pytest.raises(ValueError, match="^Q must be symmetric positive semidefinite; its"):
         checks.check_weight(np.diag([1.0, -1.0, 1.0, 1.0]), "Q", 4)
     with pytest.raises(ValueError, match=r"^Q must be symmetric; got \[\["):
         checks.check_weight(np.triu(np.ones((4, 4))), "Q", 4)
@@ -98,24 +96,24 @@ def test_a_weight_is_symmetric_and_semidefinite_or_definite():
 
 
 def test_a_weight_stack_has_one_matrix_per_step():
-    stack = checks.check_weight_stack(np.eye(4), "Q", 4, 5)
+    stack = checks.check_weight(np.eye(4), "Q", 4, length=5)
     assert stack.shape == (5, 4, 4) and stack.flags.c_contiguous
     steps = np.stack([np.eye(1) * (k + 1) for k in range(5)])
-    assert np.array_equal(checks.check_weight_stack(steps, "R", 1, 5, definite=True), steps)
-    with pytest.raises(ValueError, match=r"^R must be positive definite; smallest eigenvalue 0"):
-        checks.check_weight_stack(steps * 0.0, "R", 1, 5, definite=True)
-    with pytest.raises(ValueError, match=r"^Q must be a symmetric positive semidefinite 4x4 "):
-        checks.check_weight_stack(np.eye(4)[None].repeat(3, axis=0), "Q", 4, 5)
-    with pytest.raises(ValueError, match="^Q must be symmetric$"):
-        checks.check_weight_stack(np.triu(np.ones((4, 4))), "Q", 4, 5)
+    assert np.array_equal(checks.check_weight(steps, "R", 1, definite=True, length=5), steps)
+    with pytest.raises(ValueError, match=r"^R must be symmetric positive definite; its smallest"):
+        checks.check_weight(steps * 0.0, "R", 1, definite=True, length=5)
+    with pytest.raises(ValueError, match=r"^Q must be a 4x4 matrix or a \(5, 4, 4\) stack; got"):
+        checks.check_weight(np.eye(4)[None].repeat(3, axis=0), "Q", 4, length=5)
+    with pytest.raises(ValueError, match=r"^Q must be symmetric; got \[\["):
+        checks.check_weight(np.triu(np.ones((4, 4))), "Q", 4, length=5)
 
 
 def test_bounds_are_ordered_pairs():
     assert checks.check_input_bounds(None) is None
     assert checks.check_input_bounds((-math.inf, 5)) == (-math.inf, 5.0)
-    with pytest.raises(ValueError, match=r"^u_bounds must satisfy u_min < u_max"):
+    with pytest.raises(ValueError, match=r"^u_bounds must satisfy lower < upper elementwise"):
         checks.check_input_bounds((5.0, -5.0))
-    with pytest.raises(ValueError, match=r"^u_bounds must be None or a pair \(u_min, u_max\)"):
+    with pytest.raises(ValueError, match=r"^u_bounds must be None or a pair \(lower, upper\)"):
         checks.check_input_bounds((1.0,))
     lower, upper = checks.check_bounds_pair((-1.0, [1.0, 2.0, 3.0, 4.0]), "x_bounds", 4)
     assert lower.shape == upper.shape == (4,) and lower[3] == -1.0

@@ -6,15 +6,14 @@ import pydrake.math as drake_math
 import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
+from helpers import coriolis_vector, gravity_vector, mass_matrix
+
 from flexarm_drake.model.dynamics import (
     METHODS,
     continuous_dynamics,
-    coriolis_vector,
     discrete_dynamics,
     discrete_jacobians,
     discrete_step_generic,
-    gravity_vector,
-    mass_matrix,
     rollout,
 )
 from flexarm_drake.model.params import ArmParameters

@@ -4,12 +4,10 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from flexarm_drake.model.dynamics import continuous_dynamics, gravity_vector
-from flexarm_drake.model.equilibria import (
-    equilibrium,
-    linearization_stability,
-    solve_equilibrium,
-)
+from helpers import gravity_vector, solve_equilibrium
+
+from flexarm_drake.model.dynamics import continuous_dynamics
+from flexarm_drake.model.equilibria import equilibrium, linearization_stability
 from flexarm_drake.model.params import ArmParameters
 
 
@@ -26,7 +24,6 @@ def test_solver_given_theta1(n, branch):
     params = ArmParameters.from_set(n)
     result = solve_equilibrium(theta1=0.7, branch=branch, params=params)
     assert result.converged, result.status
-    assert result.iterations == 0
     np.testing.assert_allclose(continuous_dynamics(result.x, result.u, params), 0.0, atol=1e-12)
     total = math.remainder(result.x[0] + result.x[1], 2 * math.pi)
     assert abs(total - (0.0 if branch == "down" else math.pi)) < 1e-9 or (
@@ -73,7 +70,7 @@ def test_closed_form_agrees_with_a_root_finder(n, branch, fraction):
     # Given the torque: unknowns (theta1, theta2).
     torque = fraction * g1
     result = solve_equilibrium(torque=torque, branch=branch, params=params)
-    assert result.converged and result.iterations == 0, result.status
+    assert result.converged, result.status
     np.testing.assert_allclose(continuous_dynamics(result.x, result.u, params), 0.0, atol=1e-12)
     guess = [result.x[0] + 0.1, result.x[1] - 0.15]
     root, info, flag, message = scipy.optimize.fsolve(
@@ -103,19 +100,12 @@ def test_solver_reports_infeasible_torque():
     assert "exceeds the largest gravity torque" in result.status
 
 
-def test_solver_arguments():
-    with pytest.raises(ValueError, match="exactly one"):
-        solve_equilibrium()
-    with pytest.raises(ValueError, match="exactly one"):
-        solve_equilibrium(theta1=0.1, torque=1.0)
-    with pytest.raises(ValueError, match="branch"):
-        solve_equilibrium(theta1=0.1, branch="sideways")
-    with pytest.raises(ValueError, match="max_iterations must be a positive integer"):
-        solve_equilibrium(theta1=0.1, max_iterations=0)
-    with pytest.raises(ValueError, match="torque must be finite"):
-        solve_equilibrium(torque=math.inf)
-    with pytest.raises(ValueError, match="theta1 must be finite"):
-        equilibrium(math.nan)
+@pytest.mark.parametrize("theta1", [math.nan, math.inf, "0.1", None])
+def test_equilibrium_arguments(theta1):
+    with pytest.raises(ValueError, match="theta1 must be a finite real number"):
+        equilibrium(theta1)
+    with pytest.raises(ValueError, match="params must be an ArmParameters"):
+        equilibrium(0.1, {"m1": 1.0})
 
 
 def test_stability_of_the_two_branches():

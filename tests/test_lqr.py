@@ -157,13 +157,13 @@ def test_dare_failure_is_a_value_error():
         ({"u_ref": np.zeros((2, 100))}, "u_ref must have shape"),
         ({"x_ref": np.full((4, 100), np.nan)}, "finite"),
         ({"Q": np.eye(3)}, "Q must be a 4x4"),
-        ({"Q": np.diag([1.0, 1.0, 1.0, -1.0])}, "Q must be a symmetric positive semidefinite"),
+        ({"Q": np.diag([1.0, 1.0, 1.0, -1.0])}, "Q must be symmetric positive semidefinite"),
         ({"Q": np.triu(np.ones((4, 4)))}, "Q must be symmetric"),
         ({"Q": "big"}, "Q must be a real"),
         ({"R": 0.0}, "R must be symmetric positive definite"),
         ({"R": -1.0}, "R must be symmetric positive definite"),
         ({"R": np.eye(2)}, "R must be a 1x1"),
-        ({"QT": -np.eye(4)}, "QT must be a symmetric positive semidefinite"),
+        ({"QT": -np.eye(4)}, "QT must be symmetric positive semidefinite"),
         ({"QT": np.eye(2)}, "QT must be a 4x4"),
         ({"dt": -1e-3}, "dt"),
         ({"method": "midpoint"}, "method"),
@@ -182,28 +182,32 @@ def test_weight_checks_accept_scalars_and_symmetrize():
     assert np.array_equal(Q, np.diag([1.0, 2.0, 3.0, 0.0]))
 
 
-def test_multi_input_recursion_agrees_with_dare_and_the_single_input_kernel(short_reference):
+def test_recursion_holds_the_dare_solution_and_its_gain():
+    """Started from the DARE solution of a constant system, the recursion stays there:
+    every P_t is the DARE's P and every K_t python-control's -K."""
     rng = np.random.default_rng(4)
     A = np.eye(4) + 0.01 * rng.standard_normal((4, 4))
-    B = rng.standard_normal((4, 2))
+    B = rng.standard_normal((4, 1))
     Q = np.diag([1.0, 2.0, 3.0, 4.0])
-    R = np.diag([0.5, 2.0])
+    R = np.array([[0.5]])
     P_dare, _, K_dare = control.dare(A, B, Q, R)
     K, P = riccati_recursion(
-        np.broadcast_to(A, (20, 4, 4)), np.broadcast_to(B, (20, 4, 2)), Q, R, P_dare
+        np.broadcast_to(A, (20, 4, 4)), np.broadcast_to(B, (20, 4, 1)), Q, R, P_dare
     )
-    assert K.shape == (20, 2, 4)
-    assert _relative(P[0], np.asarray(P_dare)) < 1e-9
-    assert _relative(K[0], -np.asarray(K_dare)) < 1e-9
-    # The single-input path (compiled loops) and a two-input system whose second input
-    # is useless (zero column) give the same gains for the first input.
-    A_seq, B_seq = discrete_jacobians(short_reference.x_ref, short_reference.u_ref)
-    R1 = default_input_weight()
-    K1, P1 = riccati_recursion(A_seq, B_seq, default_state_weight(), R1, QT_EXPLICIT)
-    B2 = np.concatenate([B_seq, np.zeros_like(B_seq)], axis=2)
-    K2, P2 = riccati_recursion(
-        A_seq, B2, default_state_weight(), np.diag([R1[0, 0], 1.0]), QT_EXPLICIT
+    assert K.shape == (20, 1, 4)
+    assert _relative(P, np.broadcast_to(P_dare, P.shape)) < 1e-9
+    assert _relative(K, np.broadcast_to(-np.asarray(K_dare), K.shape)) < 1e-9
+
+
+def test_a_reference_gives_the_gains_of_its_arrays(short_reference):
+    """tvlqr_gains of a TrackingReference (its cached linearization) equals that of its
+    arrays, bit for bit; model arguments do not come with a reference."""
+    reference = short_reference
+    K, P = tvlqr_gains(reference, Q=np.eye(4), R=0.5)
+    assert reference.jacobians is reference.jacobians  # computed once
+    K_arrays, P_arrays = tvlqr_gains(
+        reference.x_ref, reference.u_ref, np.eye(4), 0.5, params=reference.params
     )
-    assert _relative(K2[:, :1, :], K1) < 1e-12
-    assert np.array_equal(K2[:, 1, :], np.zeros_like(K1[:, 0, :]))
-    assert _relative(P2, P1) < 1e-12
+    assert np.array_equal(K, K_arrays) and np.array_equal(P, P_arrays)
+    with pytest.raises(ValueError, match="come from the TrackingReference"):
+        tvlqr_gains(reference, reference.u_ref)

@@ -4,14 +4,16 @@ agrees with the hand-written equations for every parameter set."""
 import numpy as np
 import pytest
 
-from flexarm_drake.model.dynamics import (
-    continuous_dynamics,
+from helpers import (
+    build_multibody_plant,
     coriolis_vector,
     friction_matrix,
     gravity_vector,
     mass_matrix,
 )
-from flexarm_drake.model.multibody import arm_urdf, build_multibody_plant
+
+from flexarm_drake.model.dynamics import continuous_dynamics
+from flexarm_drake.model.multibody import arm_urdf
 from flexarm_drake.model.params import ArmParameters
 
 

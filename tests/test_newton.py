@@ -17,9 +17,16 @@ import math
 import numpy as np
 import pytest
 
+from helpers import cost_and_gradient, trajectory_cost
+
 from flexarm_drake.control import newton, newton_kernels
 from flexarm_drake.model import references
-from flexarm_drake.model.dynamics import discrete_dynamics, discrete_jacobians, rollout
+from flexarm_drake.model.dynamics import (
+    discrete_dynamics,
+    discrete_jacobians,
+    model_coefficients,
+    rollout,
+)
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.model.params import ArmParameters
 
@@ -109,8 +116,8 @@ def _central_differences(u, x_des, u_des, QT, samples, h):
         minus = u.copy()
         plus[0, t] += h
         minus[0, t] -= h
-        j_plus = newton.trajectory_cost(rollout(x_des[:, 0], plus), plus, x_des, u_des, Q2, R, QT)
-        j_minus = newton.trajectory_cost(
+        j_plus = trajectory_cost(rollout(x_des[:, 0], plus), plus, x_des, u_des, Q2, R, QT)
+        j_minus = trajectory_cost(
             rollout(x_des[:, 0], minus), minus, x_des, u_des, Q2, R, QT
         )
         values.append((j_plus - j_minus) / (2.0 * h))
@@ -124,12 +131,12 @@ def test_adjoint_gradient_matches_central_differences(window):
     samples = [0, 37, 350, n - 2]
     # Away from the optimum (the initial guess): a large gradient, checked relatively.
     u_guess = np.full((1, n), u_des[0, 0])
-    cost, gradient, _ = newton.cost_and_gradient(u_guess, x_des, u_des, Q2, R, result.QT)
+    cost, gradient, _ = cost_and_gradient(u_guess, x_des, u_des, Q2, R, result.QT)
     fd = _central_differences(u_guess, x_des, u_des, result.QT, samples, 1e-4)
     np.testing.assert_allclose(gradient[0, samples], fd, rtol=1e-6, atol=1e-7)
     assert np.linalg.norm(gradient) > 1.0
     # At the converged solution both vanish to the tolerance.
-    cost, gradient, x = newton.cost_and_gradient(result.u, x_des, u_des, Q2, R, result.QT)
+    cost, gradient, x = cost_and_gradient(result.u, x_des, u_des, Q2, R, result.QT)
     assert cost == pytest.approx(result.cost, rel=1e-14)
     np.testing.assert_array_equal(gradient, result.gradient)
     # A larger h there: J's round-off (about 1e-14 |J|) divided by h is the error.
@@ -150,7 +157,7 @@ def test_compiled_rollout_is_bit_identical_to_the_dynamics_module(task2, method)
     newton_kernels.rollout_cost(
         x_des[:, 0],
         u,
-        newton_kernels.model_constants(PARAMS),
+        np.array(model_coefficients(PARAMS)),
         1e-3,
         newton_kernels.METHOD_CODES[method],
         x_des,
@@ -172,7 +179,7 @@ def test_complex_step_second_derivatives_match_differences_of_jacobians(method):
     newton_kernels._costate_weighted_hessian(
         *z,
         lam,
-        newton_kernels.model_constants(PARAMS),
+        np.array(model_coefficients(PARAMS)),
         0.01,
         newton_kernels.METHOD_CODES[method],
         W,
@@ -243,7 +250,7 @@ def test_armijo_records_are_the_costs_evaluated(request, fixture):
         # The accepted trial is the next iterate: its recorded cost is J recomputed.
         following = result.iterates[k + 1]
         assert search.costs[-1] == result.costs[k + 1]
-        recomputed = newton.trajectory_cost(
+        recomputed = trajectory_cost(
             following.x,
             following.u,
             reference.x,

@@ -10,11 +10,9 @@ backwards along it and returns the gains K_t of the law u = u_ref + K (x - x_ref
 the cost-to-go matrices P_t. Without a terminal weight, QT is the solution of the
 discrete algebraic Riccati equation (python-control's ``dare``) at the final reference
 point, so that the last gain is the infinite-horizon LQR gain of the final equilibrium
-and holding it after the end of the reference keeps the arm there.
-
-`check_state_weight` and `check_input_weight` are the argument checks of the weights at
-the model's sizes, shared with the other controllers (the MPC uses the same weights);
-`check_reference` checks a reference pair (x_ref, u_ref).
+and holding it after the end of the reference keeps the arm there. The linearization
+comes from the reference (`TrackingReference.jacobians`), computed once for every
+controller designed along it.
 """
 
 from __future__ import annotations
@@ -22,105 +20,44 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from flexarm_drake.checks import check_dt, check_weight
-from flexarm_drake.model.dynamics import (
-    DEFAULT_DT,
-    NUM_INPUTS,
-    NUM_STATES,
-    check_method,
-    discrete_jacobians,
+from flexarm_drake.control.tracking_problem import (
+    STATE_WEIGHT_DIAGONAL,
+    TVLQR_INPUT_WEIGHT,
+    TrackingReference,
+    check_input_weight,
+    check_state_weight,
 )
-from flexarm_drake.model.params import ArmParameters
-
-# The study's weights (report, Task 3): Q = diag(16, 16, 6, 6), R = 0.001.
-DEFAULT_Q_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
-DEFAULT_R = 1e-3
+from flexarm_drake.control.tracking_problem import check_reference as check_reference
+from flexarm_drake.model.dynamics import DEFAULT_DT
 
 
 def default_state_weight() -> np.ndarray:
     """The report's state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
-    return np.diag(DEFAULT_Q_DIAGONAL)
+    return np.diag(STATE_WEIGHT_DIAGONAL)
 
 
 def default_input_weight() -> np.ndarray:
-    """The report's input weight R = 0.001, a fresh (1, 1) array."""
-    return np.array([[DEFAULT_R]])
-
-
-def check_state_weight(value, name: str = "Q") -> np.ndarray:
-    """Return ``value`` as a symmetric positive semidefinite (4, 4) array.
-
-    `flexarm_drake.checks.check_weight` at the model's state size.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, if the shape is wrong, an entry is not finite, or the matrix is
-        not symmetric positive semidefinite.
-    """
-    return check_weight(value, name, NUM_STATES)
-
-
-def check_input_weight(value, name: str = "R") -> np.ndarray:
-    """Return ``value`` (a scalar or a (1, 1) matrix) as a positive definite (1, 1) array.
-
-    `flexarm_drake.checks.check_weight` at the model's input size.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, if the shape is wrong, an entry is not finite, or the matrix is
-        not symmetric positive definite.
-    """
-    return check_weight(value, name, NUM_INPUTS, definite=True)
-
-
-def check_reference(x_ref, u_ref) -> tuple[np.ndarray, np.ndarray]:
-    """Return (x_ref (4, TT), u_ref (1, TT)) as float arrays, checked.
-
-    ``u_ref`` may also be given as a 1-D array of length TT.
-
-    Raises
-    ------
-    ValueError
-        If the shapes are wrong or disagree in TT, TT < 2, or a value is not finite.
-    """
-    x_ref = np.asarray(x_ref, dtype=float)
-    u_ref = np.asarray(u_ref, dtype=float)
-    if u_ref.ndim == 1:
-        u_ref = u_ref[None, :]
-    if x_ref.ndim != 2 or x_ref.shape[0] != NUM_STATES:
-        raise ValueError(f"x_ref must have shape (4, TT); got shape {x_ref.shape}")
-    if u_ref.ndim != 2 or u_ref.shape[0] != NUM_INPUTS:
-        raise ValueError(f"u_ref must have shape (1, TT) or (TT,); got shape {u_ref.shape}")
-    if x_ref.shape[1] != u_ref.shape[1]:
-        raise ValueError(
-            "x_ref and u_ref must have the same number of time steps; got "
-            f"x_ref {x_ref.shape} and u_ref {u_ref.shape}"
-        )
-    if x_ref.shape[1] < 2:
-        raise ValueError(f"the reference needs at least 2 time steps; got {x_ref.shape[1]}")
-    if not (np.all(np.isfinite(x_ref)) and np.all(np.isfinite(u_ref))):
-        raise ValueError("x_ref and u_ref must be finite; they contain NaN or inf")
-    return x_ref, u_ref
+    """The report's TVLQR input weight R = 0.001, a fresh (1, 1) array."""
+    return np.array([[TVLQR_INPUT_WEIGHT]])
 
 
 def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the Riccati difference equation of a time-varying LQ problem backwards.
+    """Solve the Riccati difference equation of a time-varying LQ problem with one input
+    backwards.
 
     Parameters
     ----------
     A : numpy.ndarray, shape (TT, n, n)
-    B : numpy.ndarray, shape (TT, n, m)
+    B : numpy.ndarray, shape (TT, n, 1)
         The linear time-varying dynamics dx[t+1] = A_t dx[t] + B_t du[t].
     Q : numpy.ndarray, shape (n, n)
-    R : numpy.ndarray, shape (m, m)
+    R : numpy.ndarray, shape (1, 1)
     QT : numpy.ndarray, shape (n, n)
         Stage and terminal weights (checked by the caller).
 
     Returns
     -------
-    K : numpy.ndarray, shape (TT, m, n)
+    K : numpy.ndarray, shape (TT, 1, n)
         du = K_t dx; K_t = -(R + B_t' P_{t+1} B_t)^-1 B_t' P_{t+1} A_t for t < TT - 1,
         and the last gain uses P_{TT-1} = QT in place of P_{t+1}.
     P : numpy.ndarray, shape (TT, n, n)
@@ -128,24 +65,21 @@ def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
 
     Notes
     -----
-    A single input (this arm) runs a numba-compiled loop, cached on disk: the first
-    call in a fresh checkout compiles it (a few seconds), later ones take ~3 ms for
-    26,000 steps. Several inputs run the same recursion as numpy calls.
+    A numba-compiled loop, cached on disk (the first call in a fresh checkout compiles
+    it).
     """
-    A = np.ascontiguousarray(A, dtype=float)
-    B = np.ascontiguousarray(B, dtype=float)
-    Q = np.ascontiguousarray(Q, dtype=float)
-    R = np.ascontiguousarray(R, dtype=float)
-    QT = np.ascontiguousarray(QT, dtype=float)
-    if B.shape[2] == 1:
-        return _single_input_riccati(A, np.ascontiguousarray(B[:, :, 0]), Q, R[0, 0], QT)
-    return _multi_input_riccati(A, B, Q, R, QT)
+    return _single_input_riccati(
+        np.ascontiguousarray(A, dtype=float),
+        np.ascontiguousarray(np.asarray(B, dtype=float)[:, :, 0]),
+        np.ascontiguousarray(Q, dtype=float),
+        float(np.asarray(R, dtype=float).reshape(-1)[0]),
+        np.ascontiguousarray(QT, dtype=float),
+    )
 
 
 @njit(cache=True)
 def _single_input_riccati(A, b, Q, r, QT):
-    # Explicit loops, compiled: 26,000 steps cost a few ms here against ~0.3 s as numpy
-    # calls on 4x4 arrays (and they compile in about a second).
+    # Explicit loops, compiled: numpy calls on 4x4 arrays would cost ~100 times more.
     steps, n, _ = A.shape
     K = np.empty((steps, 1, n))
     P = np.empty((steps, n, n))
@@ -194,44 +128,26 @@ def _single_input_riccati(A, b, Q, r, QT):
     return K, P
 
 
-def _multi_input_riccati(A, B, Q, R, QT):
-    steps, n, _ = A.shape
-    m = B.shape[2]
-    K = np.empty((steps, m, n))
-    P = np.empty((steps, n, n))
-    P[-1] = QT
-    P_next = QT
-    for t in range(steps - 1, -1, -1):
-        BtP = B[t].T @ P_next
-        BtPA = BtP @ A[t]
-        K[t] = -np.linalg.solve(R + BtP @ B[t], BtPA)
-        if t == steps - 1:
-            continue
-        P_t = Q + A[t].T @ P_next @ A[t] + BtPA.T @ K[t]
-        P[t] = 0.5 * (P_t + P_t.T)
-        P_next = P[t]
-    return K, P
-
-
 def tvlqr_gains(
     x_ref,
-    u_ref,
+    u_ref=None,
     Q=None,
     R=None,
     QT=None,
     *,
-    params: ArmParameters | None = None,
-    dt: float = DEFAULT_DT,
-    method: str = "euler",
+    params=None,
+    dt: float | None = None,
+    method: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Time-varying LQR gains along a reference trajectory of the discrete arm.
 
     Parameters
     ----------
-    x_ref : array_like, shape (4, TT)
-        Reference states [rad, rad/s].
+    x_ref : TrackingReference or array_like, shape (4, TT)
+        The reference (then ``u_ref``, ``params``, ``dt`` and ``method`` are its own and
+        not given), or its states [rad, rad/s].
     u_ref : array_like, shape (1, TT) or (TT,)
-        Reference torques [N m].
+        Reference torques [N m], with states x_ref.
     Q : array_like, shape (4, 4), optional
         Stage state weight, symmetric positive semidefinite; None means the report's
         diag(16, 16, 6, 6).
@@ -242,11 +158,11 @@ def tvlqr_gains(
         solution of the discrete algebraic Riccati equation (``control.dare``) of the
         linearization at the final reference point (x_ref[:, -1], u_ref[:, -1]).
     params : ArmParameters, optional
-        Model parameters; None means set 3.
-    dt : float
-        Time step of the discrete model [s].
-    method : {"euler", "rk4"}
-        Discretization of the model.
+        Model parameters of reference arrays; None means set 3.
+    dt : float, optional
+        Time step of the discrete model [s] of reference arrays; None means 1e-3.
+    method : {"euler", "rk4"}, optional
+        Discretization of the model of reference arrays; None means "euler".
 
     Returns
     -------
@@ -260,18 +176,36 @@ def tvlqr_gains(
     ------
     ValueError
         If the reference shapes disagree, a weight has the wrong shape or is not
-        symmetric PSD (Q, QT) or PD (R), or dt or method is invalid.
+        symmetric PSD (Q, QT) or PD (R), dt or method is invalid, or a model argument
+        comes with a TrackingReference.
     """
-    x_ref, u_ref = check_reference(x_ref, u_ref)
+    if isinstance(x_ref, TrackingReference):
+        if not (u_ref is None and params is None and dt is None and method is None):
+            raise ValueError(
+                "u_ref, params, dt and method come from the TrackingReference x_ref; "
+                "give them only with reference arrays"
+            )
+        reference = x_ref
+    else:
+        reference = TrackingReference.from_arrays(
+            x_ref,
+            u_ref,
+            dt=DEFAULT_DT if dt is None else dt,
+            params=params,
+            method="euler" if method is None else method,
+        )
     Q = default_state_weight() if Q is None else check_state_weight(Q, "Q")
     R = default_input_weight() if R is None else check_input_weight(R, "R")
-    dt = check_dt(dt)
-    method = check_method(method)
-    A, B = discrete_jacobians(x_ref, u_ref, params, dt, method)
+    QT = None if QT is None else check_state_weight(QT, "QT")
+    return tvlqr_gains_unchecked(reference, Q, R, QT)
+
+
+def tvlqr_gains_unchecked(reference: TrackingReference, Q, R, QT=None):
+    """`tvlqr_gains` along ``reference`` with checked weights Q (4, 4), R (1, 1) and QT
+    (4, 4) or None (the DARE solution at the final reference point)."""
+    A, B = reference.jacobians
     if QT is None:
         QT = terminal_weight_from_dare(A[-1], B[-1], Q, R)
-    else:
-        QT = check_state_weight(QT, "QT")
     return riccati_recursion(A, B, Q, R, QT)
 
 
@@ -284,10 +218,7 @@ def terminal_weight_from_dare(A, B, Q, R) -> np.ndarray:
         If python-control finds no stabilizing solution (the pair (A, B) is not
         stabilizable or (A, Q) has unobservable modes on the unit circle).
     """
-    # Imported here: python-control takes about 1 s to import, and the settings checks
-    # (every `flexarm run`) import this module for check_state_weight and
-    # check_input_weight only.
-    import control
+    import control  # here: python-control is slow to import and rarely needed
 
     try:
         P, _, _ = control.dare(A, B, Q, R)

@@ -28,14 +28,19 @@ import math
 import numpy as np
 from numba import njit
 
-from flexarm_drake.control.lqr import check_input_weight, check_state_weight, tvlqr_gains
-from flexarm_drake.control.tracking_problem import TrackingReference, as_tracking_reference
-from flexarm_drake.model.dynamics import NUM_STATES, discrete_jacobians
+from flexarm_drake.checks import check_int
+from flexarm_drake.control.lqr import tvlqr_gains_unchecked
+from flexarm_drake.control.tracking_problem import (
+    MPC_INPUT_WEIGHT,
+    STATE_WEIGHT_DIAGONAL,
+    TrackingReference,
+    as_tracking_reference,
+    check_input_weight,
+    check_state_weight,
+)
+from flexarm_drake.model.dynamics import NUM_STATES
 
-# The report's MPC (report, Task 4): Q = diag(16, 16, 6, 6), R = 1e-4, 400 steps at 1 kHz.
-DEFAULT_Q_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
-DEFAULT_R = 1e-4
-DEFAULT_HORIZON = 400
+DEFAULT_HORIZON = 400  # the report's: 400 steps at 1 kHz
 # Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
 DEFAULT_NUM_BLOCKS = 16
 TERMINAL_CHOICES = ("lqr", "Q")
@@ -43,12 +48,12 @@ TERMINAL_CHOICES = ("lqr", "Q")
 
 def default_mpc_state_weight() -> np.ndarray:
     """The report's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
-    return np.diag(DEFAULT_Q_DIAGONAL)
+    return np.diag(STATE_WEIGHT_DIAGONAL)
 
 
 def default_mpc_input_weight() -> np.ndarray:
     """The report's MPC input weight R = 1e-4, a fresh (1, 1) array."""
-    return np.array([[DEFAULT_R]])
+    return np.array([[MPC_INPUT_WEIGHT]])
 
 
 # ----------------------------------------------------------------------------------
@@ -57,10 +62,8 @@ def default_mpc_input_weight() -> np.ndarray:
 
 
 def check_horizon(horizon) -> int:
-    """Return ``horizon`` as an int >= 1, or raise ValueError."""
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise ValueError(f"horizon must be an integer number of steps >= 1; got {horizon!r}")
-    return int(horizon)
+    """Return ``horizon`` (prediction steps) as an int; ValueError unless an integer >= 1."""
+    return check_int(horizon, "horizon", 1)
 
 
 def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
@@ -76,10 +79,7 @@ def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
         If horizon or num_blocks is not an integer >= 1.
     """
     horizon = check_horizon(horizon)
-    if isinstance(num_blocks, bool) or not isinstance(num_blocks, (int, np.integer)):
-        raise ValueError(f"num_blocks must be an integer >= 1; got {num_blocks!r}")
-    if num_blocks < 1:
-        raise ValueError(f"num_blocks must be an integer >= 1; got {num_blocks!r}")
+    num_blocks = check_int(num_blocks, "num_blocks", 1)
     if num_blocks >= horizon:
         return (1,) * horizon
     if num_blocks == 1:
@@ -416,20 +416,10 @@ def horizon_linearization(
     gains : numpy.ndarray, shape (TT, 1, 4), or None
         The TVLQR gains of Q and R when ``terminal`` is "lqr".
     """
-    A, B = discrete_jacobians(
-        reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
-    )
+    A, B = reference.jacobians
     gains = None
     if terminal == "lqr":
-        gains, P = tvlqr_gains(
-            reference.x_ref,
-            reference.u_ref,
-            Q,
-            R,
-            params=reference.params,
-            dt=reference.dt,
-            method=reference.method,
-        )
+        gains, P = tvlqr_gains_unchecked(reference, Q, R)
         terminal_weights = extend_last(P, horizon)[horizon:]
     else:
         terminal_weights = np.broadcast_to(

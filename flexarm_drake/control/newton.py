@@ -11,23 +11,24 @@ over the inputs u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamic
 backwards, which gives the gradient dJ/du_t = R_t (u_t - u_des,t) + B_t^T lambda_{t+1};
 takes the descent direction from the affine LQ problem whose Hessian keeps Q, R and QT
 and drops the dynamics' second derivatives (the report's regularization, so the LQ
-problem is convex); and runs an Armijo line search along the report's closed-loop update
+problem is convex); and searches along the report's closed-loop update
 u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, x+ rolled out through the nonlinear
-dynamics, so every iterate is dynamically feasible. It stops when the 2-norm of the
-gradient over all input samples falls below the tolerance.
+dynamics, so every iterate is dynamically feasible
+(`flexarm_drake.control.newton_line_search`). It stops when the 2-norm of the gradient
+over all input samples falls below the tolerance.
 
 Two choices go beyond the report, both options: ``hessian="exact"`` adds the dynamics'
 second derivatives weighted by the costate to the LQ problem wherever that keeps it
 convex, which is Newton's method proper and converges quadratically (the report's
 regularized Hessian, the default, converges linearly); and the Armijo search accepts
 a full step that lowers ||grad J|| when the decrease it predicts is below the
-round-off of J itself (`ArmijoSettings`), without which no line search can reach
+round-off of J itself (`ArmijoSettings`), without which no line search reaches
 ||grad J|| ~ 1e-6 on the study's 16,000- and 26,000-step problems.
 
 The sequential passes run in `flexarm_drake.control.newton_kernels` (numba, compiled once and
 cached on disk); the Jacobians along the trajectory come vectorized from
-`flexarm_drake.model.dynamics.discrete_jacobians`. Failures (no decrease found, iteration
-limit, non-finite values) are reported in `NewtonResult.status`; bad arguments raise
+`flexarm_drake.model.dynamics`. Failures (no decrease found, iteration limit,
+non-finite values) are reported in `NewtonResult.status`; bad arguments raise
 ValueError.
 """
 
@@ -41,170 +42,32 @@ import typing
 import numpy as np
 
 from flexarm_drake.checks import (
-    as_finite_array,
     check_dt,
     check_non_negative_int,
     check_positive,
     check_positive_int,
     check_signal,
-    check_weight_stack,
+    check_weight,
 )
 from flexarm_drake.control import newton_kernels
+from flexarm_drake.control.newton_line_search import (
+    ArmijoSettings,
+    FixedStep,
+    LineSearchRecord,
+    failed_search_status,
+    line_search,
+)
 from flexarm_drake.model.dynamics import (
     DEFAULT_DT,
     NUM_INPUTS,
     NUM_STATES,
     check_method,
-    discrete_jacobians,
+    discrete_jacobians_unchecked,
+    model_coefficients,
 )
 from flexarm_drake.model.params import ArmParameters, check_params
 
 HESSIANS = ("regularized", "exact")
-
-
-@dataclasses.dataclass(frozen=True)
-class ArmijoSettings:
-    """Backtracking (Armijo) line search along the closed-loop update.
-
-    A step gamma is accepted when J(gamma) <= J(0) + c gamma slope, with slope the
-    directional derivative of J along the descent direction (negative). Trials are
-    initial_step * beta^k, k = 0 .. max_trials - 1. The change J(gamma) - J(0) is
-    summed step by step from the differences of the two trajectories (not as the
-    difference of two totals), so it is accurate down to the round-off of the rollout
-    itself.
-
-    That round-off sets a floor: a floating-point rollout over TT steps perturbs J by
-    about 1e-14 |J| (measured on Tasks 1 and 2), which near the optimum is as large
-    as the decrease a full step can bring (about ||grad J||^2 / 2 at ||grad J|| ~ 1e-6).
-    There the Armijo test cannot tell a decrease from an increase, so, for the first
-    trial only, when the first-order decrease -gamma slope and the measured change are
-    both within ``cost_noise_relative |J|``, the step is accepted if it lowers ||grad
-    J|| instead (the record's ``rule`` says "round-off"). The stopping test is on the
-    gradient, which the adjoint computes without that cancellation.
-
-    Attributes
-    ----------
-    c : float
-        Sufficient-decrease constant, 0 < c < 1. The default 1e-4 (Nocedal & Wright)
-        accepts the full Newton step near the optimum; the report's 0.5 sits exactly at
-        the decrease of a full step on a quadratic, so round-off rejects it there.
-    beta : float
-        Step reduction factor, 0 < beta < 1.
-    max_trials : int
-        Largest number of step sizes tried per iteration.
-    initial_step : float
-        First step size tried, > 0.
-    cost_noise_relative : float
-        Relative size of the round-off of J (>= 0; 0 disables the round-off rule).
-    """
-
-    c: float = 1e-4
-    beta: float = 0.7
-    max_trials: int = 20
-    initial_step: float = 1.0
-    cost_noise_relative: float = 1e-13
-
-    def __post_init__(self):
-        if not (isinstance(self.c, (int, float)) and 0.0 < self.c < 1.0):
-            raise ValueError(f"ArmijoSettings.c must be in (0, 1); got {self.c!r}")
-        if not (isinstance(self.beta, (int, float)) and 0.0 < self.beta < 1.0):
-            raise ValueError(f"ArmijoSettings.beta must be in (0, 1); got {self.beta!r}")
-        if isinstance(self.max_trials, bool) or not (
-            isinstance(self.max_trials, int) and self.max_trials >= 1
-        ):
-            raise ValueError(
-                f"ArmijoSettings.max_trials must be a positive integer; got {self.max_trials!r}"
-            )
-        if not (
-            isinstance(self.initial_step, (int, float))
-            and math.isfinite(self.initial_step)
-            and self.initial_step > 0.0
-        ):
-            raise ValueError(
-                f"ArmijoSettings.initial_step must be positive; got {self.initial_step!r}"
-            )
-        if not (
-            isinstance(self.cost_noise_relative, (int, float))
-            and 0.0 <= self.cost_noise_relative < 1e-3
-        ):
-            raise ValueError(
-                "ArmijoSettings.cost_noise_relative must be in [0, 1e-3); got "
-                f"{self.cost_noise_relative!r}"
-            )
-
-    def as_dict(self) -> dict:
-        """The settings as a plain dict (for saving and cache keys)."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def seed(cls) -> ArmijoSettings:
-        """The report's line search: c = 0.5, beta = 0.7, 20 trials, first step 1."""
-        return cls(c=0.5)
-
-
-@dataclasses.dataclass(frozen=True)
-class FixedStep:
-    """A fixed step size instead of a line search (the report's ``fixedStepsize``).
-
-    Every iteration takes u+ = u + K (x+ - x) + step sigma with no decrease test, so the
-    cost need not fall; a step whose rollout is not finite ends the solve with a status.
-
-    Attributes
-    ----------
-    step : float
-        The step size, 0 < step <= 1.
-    """
-
-    step: float
-
-    def __post_init__(self):
-        if isinstance(self.step, bool) or not (
-            isinstance(self.step, (int, float)) and 0.0 < self.step <= 1.0
-        ):
-            raise ValueError(f"FixedStep.step must be in (0, 1]; got {self.step!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class LineSearchRecord:
-    """The Armijo line search of one iteration.
-
-    Attributes
-    ----------
-    iteration : int
-        Index k of the iterate the search started from (0 = the initial guess).
-    cost : float
-        J at the start of the search, J(0).
-    slope : float
-        Directional derivative of J along the descent direction at step 0 (< 0).
-    c : float
-        Sufficient-decrease constant used (0 for a fixed step).
-    step_sizes : numpy.ndarray
-        Step sizes tried, in order.
-    costs : numpy.ndarray
-        Cost of the closed-loop update at each tried step (NaN where it diverged).
-    changes : numpy.ndarray
-        J(step) - J(0) at each tried step, summed from the trajectory differences
-        (what the Armijo test compares with c step slope).
-    accepted : bool
-        True when the last trial was accepted.
-    rule : str
-        "armijo", "round-off" (see `ArmijoSettings`), "fixed" (a `FixedStep`) or ""
-        when nothing was accepted.
-    curve_step_sizes, curve_costs : numpy.ndarray
-        Extra samples of J(gamma) on a grid, for plots (empty unless requested).
-    """
-
-    iteration: int
-    cost: float
-    slope: float
-    c: float
-    step_sizes: np.ndarray
-    costs: np.ndarray
-    changes: np.ndarray
-    accepted: bool
-    rule: str
-    curve_step_sizes: np.ndarray
-    curve_costs: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,7 +118,7 @@ class NewtonResult:
     hessians : tuple of str
         The LQ Hessian each step used, "regularized" or "exact".
     line_searches : tuple of LineSearchRecord
-        Every Armijo search, including a final failed one.
+        Every line search, including a final failed one.
     iterates : tuple of Iterate
         Every iterate (empty when ``keep_iterates`` is False).
     wall_time_s : float
@@ -291,179 +154,12 @@ class NewtonResult:
 
 
 # ----------------------------------------------------------------------------------
-# Argument checking
+# The problem, checked once
 # ----------------------------------------------------------------------------------
-
-
-def _finite_signal(value, name: str, rows: int, length=None, min_length: int = 0):
-    """`check_signal` of a finite copy of ``value`` (a non-finite entry is named first)."""
-    array = as_finite_array(value, name)
-    return check_signal(array, name, rows, length=length, min_length=min_length, finite=False)
-
-
-def _check_tracking_costs(x_des, u_des, Q, R, min_length: int):
-    """(x_des (4, TT), u_des (1, TT), Q (TT, 4, 4), R (TT, 1, 1)), checked."""
-    x_des = _finite_signal(x_des, "x_des", NUM_STATES, min_length=min_length)
-    n = x_des.shape[1]
-    u_des = _finite_signal(u_des, "u_des", NUM_INPUTS, n)
-    Q_stack = check_weight_stack(Q, "Q", NUM_STATES, n, definite=False)
-    R_stack = check_weight_stack(R, "R", NUM_INPUTS, n, definite=True)
-    return x_des, u_des, Q_stack, R_stack
-
-
-def _check_terminal_weight(QT) -> np.ndarray:
-    """QT as a (4, 4) array, symmetric positive semidefinite."""
-    return check_weight_stack(QT, "QT", NUM_STATES, 1, definite=False)[0].copy()
-
-
-def _check_initial_state(x0, x_des: np.ndarray) -> np.ndarray:
-    """x0 as a finite (4,) array; None means x_des[:, 0]."""
-    if x0 is None:
-        return x_des[:, 0].copy()
-    x0 = as_finite_array(x0, "x0")
-    if x0.shape != (NUM_STATES,):
-        raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
-    return x0
-
-
-def final_point_terminal_weight(
-    x_final,
-    u_final,
-    Q,
-    R,
-    params: ArmParameters | None = None,
-    dt: float = DEFAULT_DT,
-    method: str = "euler",
-) -> np.ndarray:
-    """The report's terminal cost: the DARE solution at the final desired point.
-
-    Linearizes the discrete dynamics at (x_final, u_final) with `discrete_jacobians`
-    and returns `flexarm_drake.control.lqr.terminal_weight_from_dare` of that
-    linearization and Q, R.
-
-    Raises
-    ------
-    ValueError
-        When the DARE has no stabilizing solution for these weights.
-    """
-    from flexarm_drake.control import lqr  # here: python-control takes about 1 s to import
-
-    A, B = discrete_jacobians(x_final, u_final, params, dt, method)
-    try:
-        return lqr.terminal_weight_from_dare(A, B, Q, R)
-    except ValueError as error:
-        raise ValueError(
-            f"QT=None needs the DARE at the final desired point, which failed ({error}); "
-            "pass QT explicitly"
-        ) from None
-
-
-# ----------------------------------------------------------------------------------
-# The method
-# ----------------------------------------------------------------------------------
-
-
-def trajectory_cost(x, u, x_des, u_des, Q, R, QT) -> float:
-    """The cost J of a trajectory, evaluated with plain numpy (no compiled code).
-
-    Parameters
-    ----------
-    x, x_des : array_like, shape (4, TT)
-    u, u_des : array_like, shape (1, TT)
-    Q : (4, 4) or (TT, 4, 4); R : (1, 1) or (TT, 1, 1); QT : (4, 4)
-
-    Returns
-    -------
-    float
-        The stage costs of t = 0 .. TT-2 plus the terminal cost at TT-1.
-    """
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    n = x.shape[1]
-    Q = np.broadcast_to(np.asarray(Q, dtype=float), (n, NUM_STATES, NUM_STATES))
-    R = np.broadcast_to(np.asarray(R, dtype=float), (n, NUM_INPUTS, NUM_INPUTS))
-    ex = (x - np.asarray(x_des, dtype=float)).T
-    eu = (u - np.asarray(u_des, dtype=float)).T
-    stage = np.einsum("ti,tij,tj->", ex[:-1], Q[:-1], ex[:-1]) + np.einsum(
-        "ti,tij,tj->", eu[:-1], R[:-1], eu[:-1]
-    )
-    terminal = ex[-1] @ np.asarray(QT, dtype=float) @ ex[-1]
-    return float(0.5 * (stage + terminal))
-
-
-def cost_and_gradient(
-    u,
-    x_des,
-    u_des,
-    Q,
-    R,
-    QT,
-    *,
-    params: ArmParameters | None = None,
-    dt: float = DEFAULT_DT,
-    method: str = "euler",
-    x0=None,
-):
-    """J(u) and its gradient by the costate equation, at any input sequence.
-
-    The rollout and the adjoint pass of `solve_trajectory` at one point (for checks
-    against finite differences and for inspection).
-
-    Parameters
-    ----------
-    u : array_like, shape (1, TT)
-        Inputs [N m]; u[:, -1] drives no step and has no cost.
-    x_des, u_des, Q, R, QT, params, dt, method, x0
-        As for `solve_trajectory` (QT is required here).
-
-    Returns
-    -------
-    cost : float
-    gradient : numpy.ndarray, shape (1, TT)
-        dJ/du_t (last entry 0).
-    x : numpy.ndarray, shape (4, TT)
-        The rollout of u from x0.
-
-    Raises
-    ------
-    ValueError
-        On bad arguments, or when the rollout is not finite.
-    """
-    params = check_params(params)
-    dt = check_dt(dt)
-    method = check_method(method)
-    x_des, u_des, Q_stack, R_stack = _check_tracking_costs(x_des, u_des, Q, R, min_length=0)
-    n = x_des.shape[1]
-    u = np.ascontiguousarray(_finite_signal(u, "u", NUM_INPUTS, n))
-    QT = _check_terminal_weight(QT)
-    x0 = _check_initial_state(x0, x_des)
-    constants = newton_kernels.model_constants(params)
-    code = newton_kernels.METHOD_CODES[method]
-    weights = (x_des, u_des, Q_stack, np.ascontiguousarray(R_stack[:, 0, 0]), QT)
-    x = np.empty((NUM_STATES, n))
-    cost = newton_kernels.rollout_cost(x0, u, constants, dt, code, *weights, x)
-    if not math.isfinite(cost):
-        raise ValueError("the rollout of u is not finite")
-    A, B = discrete_jacobians(x, u, params, dt, method)
-    gradient = newton_kernels.backward_pass(
-        A, np.ascontiguousarray(B[:, :, 0]), x, u, *weights, False, constants, dt, code
-    )[0]
-    return float(cost), gradient[None, :], x
-
-
-class BackwardPass(typing.NamedTuple):
-    """What `newton_kernels.backward_pass` returns, by name (see there for the shapes)."""
-
-    gradient: np.ndarray
-    K: np.ndarray
-    sigma: np.ndarray
-    delta_u: np.ndarray
-    slope: float
-    convex: bool
 
 
 @dataclasses.dataclass(frozen=True)
-class _Problem:
+class Problem:
     """The checked data of `solve_trajectory`: the cost, the model, the initial guess."""
 
     x_des: np.ndarray
@@ -478,8 +174,50 @@ class _Problem:
     method: str
 
 
+def check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init) -> Problem:
+    """The data arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
+    params = check_params(params)
+    dt = check_dt(dt)
+    method = check_method(method)
+    x_des = check_signal(x_des, "x_des", NUM_STATES, min_length=2, copy=True)
+    n = x_des.shape[1]
+    u_des = check_signal(u_des, "u_des", NUM_INPUTS, length=n, copy=True)
+    Q = check_weight(Q, "Q", NUM_STATES, length=n)
+    R = check_weight(R, "R", NUM_INPUTS, definite=True, length=n)
+    if QT is None:
+        QT = _final_point_terminal_weight(x_des, u_des, Q[-1], R[-1], params, dt, method)
+    QT = check_weight(QT, "QT", NUM_STATES)
+    if x0 is None:
+        x0 = x_des[:, 0].copy()
+    else:
+        x0 = check_signal(x0, "x0", NUM_STATES, single=True, copy=True)
+        if x0.ndim != 1:
+            raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    if u_init is None:
+        u = np.full((1, n), u_des[0, 0])
+    else:
+        u = check_signal(u_init, "u_init", NUM_INPUTS, length=n, copy=True)
+    u[:, -1] = u_des[:, -1]
+    return Problem(x_des, u_des, Q, R, QT, x0, u, params, dt, method)
+
+
+def _final_point_terminal_weight(x_des, u_des, Q, R, params, dt, method) -> np.ndarray:
+    """The report's terminal cost: the DARE solution of the linearization at the final
+    desired point (x_des[:, -1], u_des[:, -1]) with the last Q and R."""
+    from flexarm_drake.control import lqr  # here: python-control is slow to import
+
+    A, B = discrete_jacobians_unchecked(x_des[:, -1:], u_des[:, -1:], params, dt, method)
+    try:
+        return lqr.terminal_weight_from_dare(A[0], B[0], Q, R)
+    except ValueError as error:
+        raise ValueError(
+            f"QT=None needs the DARE at the final desired point, which failed ({error}); "
+            "pass QT explicitly"
+        ) from None
+
+
 @dataclasses.dataclass(frozen=True)
-class _Settings:
+class Settings:
     """The checked settings of `solve_trajectory`'s iterations."""
 
     max_iterations: int
@@ -489,44 +227,10 @@ class _Settings:
     hessian: str
 
 
-def _check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init) -> _Problem:
-    """The data arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
-    params = check_params(params)
-    dt = check_dt(dt)
-    method = check_method(method)
-    x_des, u_des, Q_stack, R_stack = _check_tracking_costs(x_des, u_des, Q, R, min_length=2)
-    n = x_des.shape[1]
-    if QT is None:
-        QT = final_point_terminal_weight(
-            x_des[:, -1], u_des[:, -1], Q_stack[-1], R_stack[-1], params, dt, method
-        )
-    QT = _check_terminal_weight(QT)
-    x0 = _check_initial_state(x0, x_des)
-    if u_init is None:
-        u = np.full((1, n), u_des[0, 0])
-    else:
-        u = _finite_signal(u_init, "u_init", NUM_INPUTS, n)  # a copy
-    u[:, -1] = u_des[:, -1]
-    return _Problem(
-        x_des=x_des,
-        u_des=u_des,
-        Q=Q_stack,
-        R=R_stack,
-        QT=QT,
-        x0=x0,
-        u_init=u,
-        params=params,
-        dt=dt,
-        method=method,
-    )
-
-
-def _check_settings(
+def check_settings(
     max_iterations, tolerance, line_search, line_search_curve_samples, hessian
-) -> _Settings:
+) -> Settings:
     """The settings arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
-    max_iterations = check_positive_int(max_iterations, "max_iterations")
-    check_positive(tolerance, "tolerance")
     if line_search is None:
         line_search = ArmijoSettings()
     if not isinstance(line_search, (ArmijoSettings, FixedStep)):
@@ -536,9 +240,9 @@ def _check_settings(
         )
     if hessian not in HESSIANS:
         raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
-    return _Settings(
-        max_iterations=max_iterations,
-        tolerance=tolerance,
+    return Settings(
+        max_iterations=check_positive_int(max_iterations, "max_iterations"),
+        tolerance=check_positive(tolerance, "tolerance"),
         line_search=line_search,
         line_search_curve_samples=check_non_negative_int(
             line_search_curve_samples, "line_search_curve_samples"
@@ -547,21 +251,38 @@ def _check_settings(
     )
 
 
-class _Kernels:
-    """The compiled passes of the method on one problem: rollouts and backward passes."""
+# ----------------------------------------------------------------------------------
+# The compiled passes on one problem
+# ----------------------------------------------------------------------------------
 
-    def __init__(self, problem: _Problem):
-        self._problem = problem
-        self._constants = newton_kernels.model_constants(problem.params)
-        self._method_code = newton_kernels.METHOD_CODES[problem.method]
+
+class BackwardPass(typing.NamedTuple):
+    """What `newton_kernels.backward_pass` returns, by name (see there for the shapes)."""
+
+    gradient: np.ndarray
+    K: np.ndarray
+    sigma: np.ndarray
+    delta_u: np.ndarray
+    slope: float
+    convex: bool
+
+
+class Kernels:
+    """The compiled passes of the method on one checked `Problem`: rollouts and
+    backward passes, with the model's coefficients as the kernels take them."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.coefficients = np.array(model_coefficients(problem.params), dtype=float)
+        self.method_code = newton_kernels.METHOD_CODES[problem.method]
         R_scalars = np.ascontiguousarray(problem.R[:, 0, 0])
-        self._weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)
+        self.weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)
 
     def rollout(self, x0, u):
         """(J, x) of the open-loop rollout of u from x0."""
         x = np.empty((NUM_STATES, u.shape[1]))
         cost = newton_kernels.rollout_cost(
-            x0, u, self._constants, self._problem.dt, self._method_code, *self._weights, x
+            x0, u, self.coefficients, self.problem.dt, self.method_code, *self.weights, x
         )
         return cost, x
 
@@ -575,10 +296,10 @@ class _Kernels:
             K,
             sigma,
             step,
-            self._constants,
-            self._problem.dt,
-            self._method_code,
-            *self._weights,
+            self.coefficients,
+            self.problem.dt,
+            self.method_code,
+            *self.weights,
             x_new,
             u_new,
         )
@@ -586,24 +307,24 @@ class _Kernels:
 
     def linearize(self, x, u, second_order: bool) -> BackwardPass:
         """The backward pass at (x, u), with the exact Hessian when second_order."""
-        problem = self._problem
-        A, B = discrete_jacobians(x, u, problem.params, problem.dt, problem.method)
+        problem = self.problem
+        A, B = discrete_jacobians_unchecked(x, u, problem.params, problem.dt, problem.method)
         return BackwardPass(
             *newton_kernels.backward_pass(
                 A,
                 np.ascontiguousarray(B[:, :, 0]),
                 x,
                 u,
-                *self._weights,
+                *self.weights,
                 second_order,
-                self._constants,
+                self.coefficients,
                 problem.dt,
-                self._method_code,
+                self.method_code,
             )
         )
 
 
-def _descent_direction(kernels: _Kernels, x, u, hessian: str, pending: BackwardPass | None):
+def _descent_direction(kernels: Kernels, x, u, hessian: str, pending: BackwardPass | None):
     """(backward pass, Hessian used) of the iterate (x, u).
 
     Newton's step where the exact LQ problem is convex (every pivot R + B^T P B > 0 means
@@ -617,101 +338,9 @@ def _descent_direction(kernels: _Kernels, x, u, hessian: str, pending: BackwardP
     return (pending if pending is not None else kernels.linearize(x, u, False)), "regularized"
 
 
-@dataclasses.dataclass
-class _LineSearchOutcome:
-    """What one line search found: its record, the accepted iterate, timing."""
-
-    record: LineSearchRecord
-    accepted: tuple | None  # (cost, x, u) of the accepted trial
-    pending: BackwardPass | None  # the regularized pass computed for a round-off step
-    plot_time_s: float  # spent sampling J(gamma) for plots, not part of the solve
-
-
-def _line_search(
-    kernels: _Kernels,
-    x,
-    u,
-    direction: BackwardPass,
-    cost: float,
-    grad_norm: float,
-    iteration: int,
-    line_search: ArmijoSettings | FixedStep,
-    curve_samples: int,
-) -> _LineSearchOutcome:
-    """Search along the closed-loop update of ``direction`` (fixed step or Armijo)."""
-    K, sigma, slope = direction.K, direction.sigma, direction.slope
-    trial_steps = []
-    trial_costs = []
-    trial_changes = []
-    accepted = None
-    pending = None
-    rule = ""
-    if isinstance(line_search, FixedStep):
-        trial_cost, change, x_trial, u_trial = kernels.closed_loop(
-            x, u, K, sigma, line_search.step
-        )
-        trial_steps.append(line_search.step)
-        trial_costs.append(trial_cost)
-        trial_changes.append(change)
-        if math.isfinite(trial_cost):
-            accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
-    # Below this size a change of J is round-off of the rollout and its sum, so the
-    # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
-    armijo = isinstance(line_search, ArmijoSettings)
-    noise = line_search.cost_noise_relative * max(abs(cost), 1.0) if armijo else 0.0
-    step = line_search.initial_step if armijo else 1.0
-    for trial in range(line_search.max_trials if armijo else 0):
-        trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, step)
-        trial_steps.append(step)
-        trial_costs.append(trial_cost)
-        trial_changes.append(change)
-        if not math.isfinite(trial_cost):
-            step *= line_search.beta
-            continue
-        if change <= line_search.c * step * slope:
-            accepted, rule = (trial_cost, x_trial, u_trial), "armijo"
-            break
-        if trial == 0 and -slope * step <= noise and change <= noise:
-            trial_lin = kernels.linearize(x_trial, u_trial, False)
-            if float(np.linalg.norm(trial_lin.gradient)) < grad_norm:
-                accepted, rule = (trial_cost, x_trial, u_trial), "round-off"
-                pending = trial_lin
-                break
-        step *= line_search.beta
-    curve_start = time.perf_counter()
-    curve_end = line_search.initial_step if armijo else line_search.step
-    curve_steps = np.linspace(0.0, curve_end, curve_samples)
-    curve_costs = np.array([kernels.closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
-    plot_time = time.perf_counter() - curve_start
-    record = LineSearchRecord(
-        iteration=iteration,
-        cost=cost,
-        slope=slope,
-        c=line_search.c if armijo else 0.0,
-        step_sizes=np.array(trial_steps),
-        costs=np.array(trial_costs),
-        changes=np.array(trial_changes),
-        accepted=accepted is not None,
-        rule=rule,
-        curve_step_sizes=curve_steps,
-        curve_costs=curve_costs,
-    )
-    return _LineSearchOutcome(record, accepted, pending, plot_time)
-
-
-def _failed_search_status(record: LineSearchRecord, line_search, iteration: int) -> str:
-    """The status of a run whose line search accepted no step."""
-    if isinstance(line_search, FixedStep):
-        return (
-            f"non-finite values: the fixed step {line_search.step:g} diverged at "
-            f"iteration {iteration}"
-        )
-    diverged = sum(not math.isfinite(c) for c in record.costs)
-    return (
-        f"no decrease found: the Armijo search rejected {len(record.step_sizes)} step "
-        f"sizes down to {record.step_sizes[-1]:.3g} at iteration {iteration}"
-        + (f" ({diverged} of them diverged)" if diverged else "")
-    )
+# ----------------------------------------------------------------------------------
+# The iterations
+# ----------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass
@@ -736,7 +365,7 @@ class _Iterations:
     plot_time_s: float = 0.0  # spent sampling J(gamma) for plots, not part of the solve
 
 
-def _stop_status(grad_norm: float, slope: float, iteration: int, settings: _Settings):
+def _stop_status(grad_norm: float, slope: float, iteration: int, settings: Settings):
     """(status, converged) if the method stops at this iterate; ("", False) to go on."""
     if not (math.isfinite(grad_norm) and math.isfinite(slope)):
         return f"non-finite values: gradient or descent direction at iteration {iteration}", False
@@ -755,10 +384,9 @@ def _stop_status(grad_norm: float, slope: float, iteration: int, settings: _Sett
     return "", False
 
 
-def _iterate(
-    kernels: _Kernels, problem: _Problem, settings: _Settings, keep_iterates: bool, callback
-) -> _Iterations:
+def _iterate(kernels: Kernels, settings: Settings, keep_iterates: bool, callback) -> _Iterations:
     """Newton steps from the initial guess until the method stops (`_Iterations.status`)."""
+    problem = kernels.problem
     n = problem.x_des.shape[1]
     cost, x = kernels.rollout(problem.x0, problem.u_init)
     run = _Iterations(
@@ -791,7 +419,7 @@ def _iterate(
         if run.status:
             break
         run.hessians.append(used)
-        outcome = _line_search(
+        outcome = line_search(
             kernels,
             run.x,
             run.u,
@@ -805,7 +433,7 @@ def _iterate(
         run.plot_time_s += outcome.plot_time_s
         run.line_searches.append(outcome.record)
         if outcome.accepted is None:
-            run.status = _failed_search_status(outcome.record, settings.line_search, run.iteration)
+            run.status = failed_search_status(outcome.record, settings.line_search, run.iteration)
             break
         pending = outcome.pending
         run.cost, run.x, run.u = outcome.accepted
@@ -851,7 +479,7 @@ def solve_trajectory(
     QT : array_like, shape (4, 4), optional
         Terminal weight, symmetric positive semidefinite. None means the DARE solution
         of the linearization at (x_des[:, -1], u_des[:, -1]) with Q and R of the last
-        sample (`final_point_terminal_weight`).
+        sample.
     params : ArmParameters, optional
         None means set 3.
     dt : float
@@ -901,16 +529,17 @@ def solve_trajectory(
         positive definite, data are not finite, or a setting is out of range.
     """
     start_time = time.perf_counter()
-    problem = _check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init)
-    settings = _check_settings(
+    problem = check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init)
+    settings = check_settings(
         max_iterations, tolerance, line_search, line_search_curve_samples, hessian
     )
-    kernels = _Kernels(problem)
-    run = _iterate(kernels, problem, settings, keep_iterates, callback)
+    kernels = Kernels(problem)
+    run = _iterate(kernels, settings, keep_iterates, callback)
     K = run.K
     if settings.hessian == "exact" and math.isfinite(run.cost):
         # Report the regularized gains (the tracking LQR of Q, R, QT) in either mode.
         K = kernels.linearize(run.x, run.u, False).K
+    padding = [math.nan] * (len(run.costs) - len(run.grad_norms))
     return NewtonResult(
         x=run.x,
         u=run.u,
@@ -921,17 +550,13 @@ def solve_trajectory(
         status=run.status,
         iterations=run.iteration,
         costs=np.array(run.costs),
-        grad_norms=np.array(_padded(run.grad_norms, len(run.costs))),
-        descent_norms=np.array(_padded(run.descent_norms, len(run.costs))),
+        grad_norms=np.array(run.grad_norms + padding),
+        descent_norms=np.array(
+            run.descent_norms + [math.nan] * (len(run.costs) - len(run.descent_norms))
+        ),
         step_sizes=np.array(run.step_sizes),
         hessians=tuple(run.hessians),
         line_searches=tuple(run.line_searches),
         iterates=tuple(run.iterates),
         wall_time_s=time.perf_counter() - start_time - run.plot_time_s,
     )
-
-
-def _padded(values: list, length: int) -> list:
-    """``values`` followed by NaN up to ``length`` entries (none computed at a last iterate
-    that ended the run)."""
-    return values + [math.nan] * (length - len(values))

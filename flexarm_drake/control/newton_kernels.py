@@ -3,14 +3,15 @@
 The parts of `flexarm_drake.control.newton` that run step by step along the horizon cannot be
 vectorized: the backward pass (costate, gradient and the Riccati recursion of the
 affine LQ problem) and the forward rollouts (open loop for the initial guess, closed
-loop inside the Armijo search). Done in Python they cost about 0.5 s per pass over
-26,000 steps; compiled with numba they cost a few milliseconds. The functions here
-trust their inputs (checked by `solve_trajectory`) and specialise to the arm's one
-input, so every "matrix" R, H and B^T P B is a scalar.
+loop inside the line search). Compiled, they cost about as much as one vectorized
+numpy pass. The functions here trust their inputs (checked by `solve_trajectory`) and
+specialise to the arm's one input, so every "matrix" R, H and B^T P B is a scalar.
 
-The dynamics kernel repeats the arithmetic of `flexarm_drake.model.dynamics` operation for
-operation (same constants, same evaluation order, libm's sin), so a rollout here is
-bit-identical to `flexarm_drake.model.dynamics.rollout`; tests/test_newton.py checks it.
+The model enters as ``c``, the array of `flexarm_drake.model.dynamics.ModelCoefficients`
+(``np.array(model_coefficients(params))``: a, b, d, gravity1, gravity2, f1, f2). The
+dynamics kernel repeats the arithmetic of `flexarm_drake.model.dynamics` operation for
+operation (same evaluation order, libm's sin), so a rollout here is bit-identical to
+`flexarm_drake.model.dynamics.rollout`; tests/test_newton.py checks it.
 
 Array conventions: signals (n, TT) as in the rest of the package, matrix stacks
 (TT, rows, cols); gains are passed as (TT, 4) and inputs as (1, TT).
@@ -23,21 +24,9 @@ import math
 import numpy as np
 from numba import njit
 
-from flexarm_drake.model.dynamics import model_coefficients
-from flexarm_drake.model.params import ArmParameters
-
 EULER = 0
 RK4 = 1
 METHOD_CODES = {"euler": EULER, "rk4": RK4}
-
-
-def model_constants(params: ArmParameters) -> np.ndarray:
-    """`flexarm_drake.model.dynamics.model_coefficients` packed as the kernels' array.
-
-    Returns [a, b, d, g1, g2, f1, f2] with M = [[a + 2 b cos t2, d + b cos t2], [., d]],
-    g1 = g (m1 r1 + m2 l1) and g2 = g m2 r2.
-    """
-    return np.array(model_coefficients(params), dtype=float)
 
 
 # The equations of `flexarm_drake.model.dynamics._accelerations`, repeated operation for
@@ -422,7 +411,7 @@ def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, metho
 
 
 # The steps of `backward_pass` are inlined into it by numba (inline="always"): as
-# separate calls, 26,000 of each per pass, they would triple its time.
+# separate calls, one of each per time step, they would dominate its time.
 @njit(cache=True, inline="always")
 def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
     """The costate lambda_T = QT e_T, the cost-to-go P = QT and p = QT e_T at the last

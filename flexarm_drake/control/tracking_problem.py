@@ -1,22 +1,26 @@
-"""Data of a tracking study: the reference to follow, the logged run and its metrics.
+"""Data of a tracking study: the reference to follow, the cost weights, the logged run
+and its metrics.
 
 - `TrackingReference` holds a reference trajectory (x_ref (4, TT), u_ref (1, TT),
   t (TT,) uniformly spaced from 0 with step dt) and the model it is a trajectory of
-  (parameters and discretization). It is what the tracking diagrams take; build one
+  (parameters and discretization), and computes its linearization once
+  (`TrackingReference.jacobians`) for every controller designed along it. Build one
   with `TrackingReference.from_arrays` or `TrackingReference.from_npz` (the Task 2
-  result has the keys x, u and t).
+  result has the keys x, u and t), or `as_tracking_reference` from any of the forms
+  the package passes around.
+- The study's cost weights (`STATE_WEIGHT_DIAGONAL`, `TVLQR_INPUT_WEIGHT`,
+  `MPC_INPUT_WEIGHT`) and the checks of weights at the model's sizes.
 - `TrackingLog` is what a closed-loop run returns: the logged signals and
   `TrackingMetrics`, computed by `tracking_metrics`.
 - `equilibrium_transition_reference` builds a reference that is an exact trajectory of
   the discrete model (a smooth swing between two equilibria, rolled out through the
-  dynamics); tests and benchmarks use it where an exact answer is needed.
-
-Signals over time are (n, TT) arrays, as everywhere in the project.
+  dynamics), for tests and benchmarks that need an exact answer.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 from collections.abc import Mapping
@@ -24,16 +28,71 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake.checks import check_dt, check_finite
-from flexarm_drake.control.lqr import check_reference
-from flexarm_drake.model.dynamics import DEFAULT_DT, check_method, rollout
+from flexarm_drake.checks import check_dt, check_finite, check_weight
+from flexarm_drake.model.dynamics import (
+    DEFAULT_DT,
+    NUM_INPUTS,
+    NUM_STATES,
+    check_method,
+    discrete_jacobians_unchecked,
+    model_coefficients,
+    rollout,
+)
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.model.params import ArmParameters, check_params
 
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
+# The study's weights (report, Tasks 3 and 4): Q = diag(16, 16, 6, 6) for TVLQR and the
+# MPC, R = 1e-3 for TVLQR and 1e-4 for the MPC.
+STATE_WEIGHT_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
+TVLQR_INPUT_WEIGHT = 1e-3
+MPC_INPUT_WEIGHT = 1e-4
+
 # Relative tolerance on the spacing of the time stamps of a reference.
 _TIME_GRID_TOLERANCE = 1e-9
+
+
+def check_state_weight(value, name: str = "Q") -> np.ndarray:
+    """Return ``value`` as a symmetric positive semidefinite (4, 4) array
+    (`flexarm_drake.checks.check_weight` at the model's state size)."""
+    return check_weight(value, name, NUM_STATES)
+
+
+def check_input_weight(value, name: str = "R") -> np.ndarray:
+    """Return ``value`` (a scalar or a (1, 1) matrix) as a positive definite (1, 1) array
+    (`flexarm_drake.checks.check_weight` at the model's input size)."""
+    return check_weight(value, name, NUM_INPUTS, definite=True)
+
+
+def check_reference(x_ref, u_ref) -> tuple[np.ndarray, np.ndarray]:
+    """Return (x_ref (4, TT), u_ref (1, TT)) as float arrays, checked.
+
+    ``u_ref`` may also be given as a 1-D array of length TT.
+
+    Raises
+    ------
+    ValueError
+        If the shapes are wrong or disagree in TT, TT < 2, or a value is not finite.
+    """
+    x_ref = np.asarray(x_ref, dtype=float)
+    u_ref = np.asarray(u_ref, dtype=float)
+    if u_ref.ndim == 1:
+        u_ref = u_ref[None, :]
+    if x_ref.ndim != 2 or x_ref.shape[0] != NUM_STATES:
+        raise ValueError(f"x_ref must have shape (4, TT); got shape {x_ref.shape}")
+    if u_ref.ndim != 2 or u_ref.shape[0] != NUM_INPUTS:
+        raise ValueError(f"u_ref must have shape (1, TT) or (TT,); got shape {u_ref.shape}")
+    if x_ref.shape[1] != u_ref.shape[1]:
+        raise ValueError(
+            "x_ref and u_ref must have the same number of time steps; got "
+            f"x_ref {x_ref.shape} and u_ref {u_ref.shape}"
+        )
+    if x_ref.shape[1] < 2:
+        raise ValueError(f"the reference needs at least 2 time steps; got {x_ref.shape[1]}")
+    if not (np.all(np.isfinite(x_ref)) and np.all(np.isfinite(u_ref))):
+        raise ValueError("x_ref and u_ref must be finite; they contain NaN or inf")
+    return x_ref, u_ref
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -70,6 +129,25 @@ class TrackingReference:
     dt: float
     params: ArmParameters = dataclasses.field(default_factory=ArmParameters)
     method: str = "euler"
+
+    @functools.cached_property
+    def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A (TT, 4, 4), B (TT, 4, 1)), read-only: the Jacobians of the discrete model
+        along the reference (`flexarm_drake.model.dynamics.discrete_jacobians`),
+        computed on first use and shared by every controller designed along it."""
+        A, B = discrete_jacobians_unchecked(
+            self.x_ref, self.u_ref, self.params, self.dt, self.method
+        )
+        A.setflags(write=False)
+        B.setflags(write=False)
+        return A, B
+
+    def __getstate__(self) -> dict:
+        # Pickles (to a campaign's workers) leave the linearization behind: cheaper to
+        # recompute there than to ship.
+        state = self.__dict__.copy()
+        state.pop("jacobians", None)
+        return state
 
     @property
     def num_steps(self) -> int:
@@ -329,7 +407,7 @@ def equilibrium_transition_reference(
     TrackingReference
         TT = round(duration / dt) samples.
     """
-    p = params or ArmParameters()
+    p = check_params(params)
     dt = check_dt(dt)
     steps = round(duration / dt)
     t = np.arange(steps) * dt
@@ -338,8 +416,7 @@ def equilibrium_transition_reference(
         raise ValueError("duration must exceed rest_before + rest_after")
     s = np.clip((t - rest_before) / span, 0.0, 1.0)
     theta1 = theta1_start + (theta1_end - theta1_start) * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
-    gravity_gain = p.g * (p.m1 * p.r1 + p.m2 * p.l1)
-    u_ref = (gravity_gain * np.sin(theta1))[None, :]
+    u_ref = (model_coefficients(p).gravity1 * np.sin(theta1))[None, :]
     x_start, _ = equilibrium(theta1_start, p)
     x_ref = rollout(x_start, u_ref, p, dt, method)
     return TrackingReference.from_arrays(x_ref, u_ref, t, params=p, method=method)

@@ -6,33 +6,31 @@ The arm obeys (report, eq. 1.1)
 
 with the state x = [theta1, theta2, theta1_dot, theta2_dot] (rad, rad/s; theta1 of the
 first link from the downward vertical, theta2 of the second link relative to the first)
-and the input u, the torque on the first joint (N m). Here C is the Coriolis/centrifugal
+and the input u, the torque on the first joint (N m). C is the Coriolis/centrifugal
 *vector* of the report (it already contains the velocities).
 
+The equations depend on the parameters only through seven numbers, the
+`ModelCoefficients`; `model_coefficients` derives them from `ArmParameters` (or from
+any object with its fields, of any scalar type) and is the one place that does.
 `continuous_dynamics` gives xdot = f(x, u); `discrete_dynamics` one step of forward
 Euler (the report's method) or of the classical Runge-Kutta method with the input held
 over the step; `discrete_jacobians` their exact analytic Jacobians A = dx_next/dx and
-B = dx_next/du. Every function is vectorized over time: a state of shape (4,) or
+B = dx_next/du. The public functions are vectorized over time: a state of shape (4,) or
 (4, TT) with an input of shape (1,) or (1, TT) evaluates all TT steps at once; matrices
 over time come back as (TT, rows, cols) stacks.
 
 Where the equations are written:
 
-- `_accelerations` (with `ModelCoefficients`) is the one formulation behind
-  `continuous_dynamics`, `discrete_dynamics`, `rollout` and the ``*_generic`` functions;
-  the latter run it on Drake's scalar types too (AutoDiffXd, symbolic Expression), so
-  `flexarm_drake.systems.plant.FlexibleArm` and the C++ `SymbolicFlexibleArm` evaluate it as well.
-- `_continuous_derivative_and_jacobians` is a separate, hand-differentiated copy
-  behind `discrete_jacobians`; tests/test_dynamics.py checks it against AutoDiffXd
-  through the formulation above and against central differences.
-- `mass_matrix`, `coriolis_vector` and `gravity_vector` write the terms of the report's
-  equation separately; tests/test_dynamics.py checks that `continuous_dynamics`
-  solves it with them, and tests/test_multibody.py checks them against Drake's
-  MultibodyPlant.
-- `flexarm_drake.control.newton_kernels` holds numba-compiled copies of the step and of its
-  Jacobian (for complex arguments); tests/test_newton.py checks that its rollout is
-  bit-identical to `rollout` and that its second derivatives match differences of
-  `discrete_jacobians`.
+- `_accelerations` is the one formulation behind `continuous_dynamics`,
+  `discrete_dynamics`, `rollout` and the ``*_generic`` functions, which also run it on
+  Drake's scalar types (AutoDiffXd, symbolic Expression) for the Drake plants.
+- `_derivative_and_jacobians` is a hand-differentiated copy behind
+  `discrete_jacobians`; tests/test_dynamics.py checks it against AutoDiffXd through
+  the formulation above and against central differences, and tests/test_multibody.py
+  checks the equations against Drake's MultibodyPlant.
+- `flexarm_drake.control.newton_kernels` holds numba-compiled copies of the step and of
+  its Jacobian; tests/test_newton.py checks that its rollout is bit-identical to
+  `rollout` and its second derivatives against differences of `discrete_jacobians`.
 """
 
 from __future__ import annotations
@@ -51,18 +49,12 @@ METHODS = ("euler", "rk4")
 DEFAULT_DT = 1e-3
 
 
-# ----------------------------------------------------------------------------------
-# The equations for any scalar type (the shared formulation; see the module docstring)
-# ----------------------------------------------------------------------------------
-
-
 class ModelCoefficients(typing.NamedTuple):
     """The seven numbers the equations of motion depend on (any scalar type).
 
     M = [[a + 2 b cos t2, d + b cos t2], [d + b cos t2, d]], the gravity torques
     gravity1 sin t1 + gravity2 sin(t1 + t2) and gravity2 sin(t1 + t2), and the joint
-    frictions f1, f2. Physical parameters with the same coefficients give the same arm;
-    `model_coefficients` computes them from `ArmParameters`.
+    frictions f1, f2. Physical parameters with the same coefficients give the same arm.
     """
 
     a: float
@@ -74,8 +66,9 @@ class ModelCoefficients(typing.NamedTuple):
     f2: float
 
 
-def model_coefficients(p: ArmParameters) -> ModelCoefficients:
-    """The `ModelCoefficients` of the parameters ``p`` (any scalar type, unchecked)."""
+def model_coefficients(p) -> ModelCoefficients:
+    """The `ModelCoefficients` of the parameters ``p`` (an `ArmParameters` or anything
+    with its fields, of any scalar type; unchecked)."""
     return ModelCoefficients(
         a=p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2),
         b=p.m2 * p.l1 * p.r2,
@@ -87,10 +80,9 @@ def model_coefficients(p: ArmParameters) -> ModelCoefficients:
     )
 
 
-def _inertia_constants(p: ArmParameters):
-    """Return the constants (a, b, d) of M = [[a + 2 b cos t2, d + b cos t2], [., d]]."""
-    c = model_coefficients(p)
-    return c.a, c.b, c.d
+# ----------------------------------------------------------------------------------
+# The equations for any scalar type (the shared formulation; see the module docstring)
+# ----------------------------------------------------------------------------------
 
 
 def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
@@ -126,7 +118,7 @@ def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str
     """One step of the discrete map from the `ModelCoefficients` ``c`` (any scalar type).
 
     ``method`` is "euler" (x + dt f(x, u)) or "rk4" (classical Runge-Kutta with u held
-    over the step). No argument checking is done here.
+    over the step); unchecked.
     """
     k1 = coefficient_state_derivative(x, u, c, sin, cos)
     if method == "euler":
@@ -145,26 +137,26 @@ def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str
     )
 
 
-def state_derivative_generic(x, u, p: ArmParameters, sin, cos):
-    """Return xdot = f(x, u) as a tuple of four components, for any scalar type.
-
-    ``x`` is any sequence of four components and ``u`` one component (floats, arrays
-    over time, AutoDiffXd or Expression); no argument checking is done here.
-    """
+def state_derivative_generic(x, u, p, sin, cos):
+    """xdot = f(x, u) as a tuple of four components from the parameters ``p`` (any
+    scalar type: floats, arrays over time, AutoDiffXd or Expression; unchecked)."""
     return coefficient_state_derivative(x, u, model_coefficients(p), sin, cos)
 
 
-def discrete_step_generic(x, u, p: ArmParameters, dt: float, method: str, sin, cos):
-    """Return one step of the discrete map as a tuple of four components.
-
-    ``method`` is "euler" (x + dt f(x, u)) or "rk4" (classical Runge-Kutta with u held
-    over the step). Works on any scalar type; no argument checking is done here.
-    """
+def discrete_step_generic(x, u, p, dt: float, method: str, sin, cos):
+    """One step of the discrete map as a tuple of four components from the parameters
+    ``p`` (any scalar type; unchecked)."""
     return coefficient_discrete_step(x, u, model_coefficients(p), dt, method, sin, cos)
 
 
+def discrete_dynamics_unchecked(x, u: float, p, dt: float, method: str):
+    """One step of the discrete map for one float sample, as a tuple of four floats:
+    the arithmetic of `discrete_dynamics` without its checks."""
+    return discrete_step_generic(x, u, p, dt, method, math.sin, math.cos)
+
+
 # ----------------------------------------------------------------------------------
-# Argument checking
+# Public, vectorized, float entry points
 # ----------------------------------------------------------------------------------
 
 
@@ -184,75 +176,6 @@ def _check_state_and_input(x, u) -> tuple[np.ndarray, np.ndarray]:
             f"of the same length, shapes (4, TT) and (1, TT); got {x.shape} and {u.shape}"
         )
     return x, u
-
-
-def _check_theta(theta, name: str) -> np.ndarray:
-    return check_signal(theta, name, 2, single=True)
-
-
-# ----------------------------------------------------------------------------------
-# The report's matrices, for inspection and the MultibodyPlant cross-check
-# ----------------------------------------------------------------------------------
-
-
-def mass_matrix(theta, params: ArmParameters | None = None) -> np.ndarray:
-    """Mass matrix M(theta) [kg m^2]: (2, 2) for theta of shape (2,), (TT, 2, 2) for (2, TT)."""
-    p = check_params(params)
-    theta = _check_theta(theta, "theta")
-    a, b, d = _inertia_constants(p)
-    c2 = np.cos(theta[1])
-    m = np.empty(c2.shape + (2, 2))
-    m[..., 0, 0] = a + 2.0 * b * c2
-    m[..., 0, 1] = d + b * c2
-    m[..., 1, 0] = d + b * c2
-    m[..., 1, 1] = d
-    return m
-
-
-def coriolis_vector(theta, theta_dot, params: ArmParameters | None = None) -> np.ndarray:
-    """Coriolis/centrifugal vector C(theta, theta_dot) [N m], shaped like theta."""
-    p = check_params(params)
-    theta = _check_theta(theta, "theta")
-    theta_dot = _check_theta(theta_dot, "theta_dot")
-    if theta.shape != theta_dot.shape:
-        raise ValueError(
-            f"theta and theta_dot must have the same shape; got {theta.shape} and "
-            f"{theta_dot.shape}"
-        )
-    b = p.m2 * p.l1 * p.r2
-    s2 = np.sin(theta[1])
-    w1, w2 = theta_dot
-    return np.array([-b * w2 * s2 * (w2 + 2.0 * w1), b * s2 * w1**2])
-
-
-def gravity_vector(theta, params: ArmParameters | None = None) -> np.ndarray:
-    """Gravity torques G(theta) [N m], shaped like theta."""
-    p = check_params(params)
-    theta = _check_theta(theta, "theta")
-    s12 = np.sin(theta[0] + theta[1])
-    return np.array(
-        [
-            p.g * (p.m1 * p.r1 + p.m2 * p.l1) * np.sin(theta[0]) + p.g * p.m2 * p.r2 * s12,
-            p.g * p.m2 * p.r2 * s12,
-        ]
-    )
-
-
-def friction_matrix(params: ArmParameters | None = None) -> np.ndarray:
-    """Viscous friction matrix F = diag(f1, f2) [N m s/rad]."""
-    p = check_params(params)
-    return np.diag([p.f1, p.f2])
-
-
-# ----------------------------------------------------------------------------------
-# Public, vectorized, float entry points
-# ----------------------------------------------------------------------------------
-
-
-def _state_derivative_array(x: np.ndarray, u: np.ndarray, p: ArmParameters) -> np.ndarray:
-    if x.ndim == 1:
-        return np.array(state_derivative_generic(x.tolist(), float(u[0]), p, math.sin, math.cos))
-    return np.array(state_derivative_generic(x, u[0], p, np.sin, np.cos))
 
 
 def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray:
@@ -279,16 +202,9 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
     """
     p = check_params(params)
     x, u = _check_state_and_input(x, u)
-    return _state_derivative_array(x, u, p)
-
-
-def discrete_dynamics_unchecked(x, u: float, p: ArmParameters, dt: float, method: str):
-    """One step of the discrete map for one float sample, as a tuple of four floats.
-
-    The arithmetic of `discrete_dynamics` for a single sample without argument checks:
-    the hot path of the Drake plant and of sequential rollouts.
-    """
-    return discrete_step_generic(x, u, p, dt, method, math.sin, math.cos)
+    if x.ndim == 1:
+        return np.array(state_derivative_generic(x.tolist(), float(u[0]), p, math.sin, math.cos))
+    return np.array(state_derivative_generic(x, u[0], p, np.sin, np.cos))
 
 
 def discrete_dynamics(
@@ -342,18 +258,16 @@ def discrete_dynamics(
     return x_next
 
 
-def _continuous_derivative_and_jacobians(x: np.ndarray, u: np.ndarray, p: ArmParameters):
+def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients):
     """Return f (4, TT), df/dx (TT, 4, 4) and df/du (TT, 4, 1) for x (4, TT), u (TT,)."""
     theta1, theta2, w1, w2 = x
-    a, b, d = _inertia_constants(p)
+    a, b, d, g1, g2 = c.a, c.b, c.d, c.gravity1, c.gravity2
     s2 = np.sin(theta2)
     c2 = np.cos(theta2)
     s1 = np.sin(theta1)
     c1 = np.cos(theta1)
     s12 = np.sin(theta1 + theta2)
     c12 = np.cos(theta1 + theta2)
-    g1 = p.g * (p.m1 * p.r1 + p.m2 * p.l1)
-    g2 = p.g * p.m2 * p.r2
 
     m11 = a + 2.0 * b * c2
     m12 = d + b * c2
@@ -363,8 +277,8 @@ def _continuous_derivative_and_jacobians(x: np.ndarray, u: np.ndarray, p: ArmPar
     inv12 = -m12 / det
     inv22 = m11 / det
 
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - p.f1 * w1 - g1 * s1 - g2 * s12
-    tau2 = -b * s2 * w1 * w1 - p.f2 * w2 - g2 * s12
+    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - c.f1 * w1 - g1 * s1 - g2 * s12
+    tau2 = -b * s2 * w1 * w1 - c.f2 * w2 - g2 * s12
     acc1 = inv11 * tau1 + inv12 * tau2
     acc2 = inv12 * tau1 + inv22 * tau2
 
@@ -372,14 +286,14 @@ def _continuous_derivative_and_jacobians(x: np.ndarray, u: np.ndarray, p: ArmPar
     dtau1 = (
         -g1 * c1 - g2 * c12,  # theta1
         b * c2 * w2 * (w2 + 2.0 * w1) - g2 * c12,  # theta2
-        2.0 * b * s2 * w2 - p.f1,  # theta1_dot
+        2.0 * b * s2 * w2 - c.f1,  # theta1_dot
         2.0 * b * s2 * (w1 + w2),  # theta2_dot
     )
     dtau2 = (
         -g2 * c12,
         -b * c2 * w1 * w1 - g2 * c12,
         -2.0 * b * s2 * w1,
-        np.full_like(w1, -p.f2),
+        np.full_like(w1, -c.f2),
     )
     dm11 = -2.0 * b * s2
     dm12 = -b * s2
@@ -401,6 +315,33 @@ def _continuous_derivative_and_jacobians(x: np.ndarray, u: np.ndarray, p: ArmPar
     jac_u[:, 3, 0] = inv12
     f = np.array([w1, w2, acc1, acc2])
     return f, jac_x, jac_u
+
+
+def discrete_jacobians_unchecked(x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str):
+    """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` along a float trajectory
+    x (4, TT), u (1, TT), for callers that have checked their arguments."""
+    c = model_coefficients(p)
+    u = u[0]
+    identity = np.eye(NUM_STATES)
+    k1, j1x, j1u = _derivative_and_jacobians(x, u, c)
+    if method == "euler":
+        return identity + dt * j1x, dt * j1u
+    # Chain rule through the Runge-Kutta stages, input held over the step.
+    half = 0.5 * dt
+    k2, j2x, j2u = _derivative_and_jacobians(x + half * k1, u, c)
+    k3, j3x, j3u = _derivative_and_jacobians(x + half * k2, u, c)
+    _, j4x, j4u = _derivative_and_jacobians(x + dt * k3, u, c)
+    dk1x, dk1u = j1x, j1u
+    dk2x = j2x + half * (j2x @ dk1x)
+    dk2u = j2u + half * (j2x @ dk1u)
+    dk3x = j3x + half * (j3x @ dk2x)
+    dk3u = j3u + half * (j3x @ dk2u)
+    dk4x = j4x + dt * (j4x @ dk3x)
+    dk4u = j4u + dt * (j4x @ dk3u)
+    sixth = dt / 6.0
+    A = identity + sixth * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
+    B = sixth * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
+    return A, B
 
 
 def discrete_jacobians(
@@ -427,38 +368,10 @@ def discrete_jacobians(
     x, u = _check_state_and_input(x, u)
     dt = check_dt(dt)
     method = check_method(method)
-    single = x.ndim == 1
-    if single:
-        x = x[:, None]
-        u = u[:, None]
-    A, B = _discrete_jacobians_batch(x, u[0], p, dt, method)
-    if single:
+    if x.ndim == 1:
+        A, B = discrete_jacobians_unchecked(x[:, None], u[:, None], p, dt, method)
         return A[0], B[0]
-    return A, B
-
-
-def _discrete_jacobians_batch(x: np.ndarray, u: np.ndarray, p, dt: float, method: str):
-    """A (TT, 4, 4) and B (TT, 4, 1) for checked x (4, TT) and u (TT,)."""
-    identity = np.eye(NUM_STATES)
-    k1, j1x, j1u = _continuous_derivative_and_jacobians(x, u, p)
-    if method == "euler":
-        return identity + dt * j1x, dt * j1u
-    # Chain rule through the Runge-Kutta stages, input held over the step.
-    half = 0.5 * dt
-    k2, j2x, j2u = _continuous_derivative_and_jacobians(x + half * k1, u, p)
-    k3, j3x, j3u = _continuous_derivative_and_jacobians(x + half * k2, u, p)
-    _, j4x, j4u = _continuous_derivative_and_jacobians(x + dt * k3, u, p)
-    dk1x, dk1u = j1x, j1u
-    dk2x = j2x + half * (j2x @ dk1x)
-    dk2u = j2u + half * (j2x @ dk1u)
-    dk3x = j3x + half * (j3x @ dk2x)
-    dk3u = j3u + half * (j3x @ dk2u)
-    dk4x = j4x + dt * (j4x @ dk3x)
-    dk4u = j4u + dt * (j4x @ dk3u)
-    sixth = dt / 6.0
-    A = identity + sixth * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
-    B = sixth * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
-    return A, B
+    return discrete_jacobians_unchecked(x, u, p, dt, method)
 
 
 def rollout(
@@ -497,6 +410,7 @@ def rollout(
         raise ValueError(f"u must have shape (1, TT); got {u.shape}")
     dt = check_dt(dt)
     method = check_method(method)
+    c = model_coefficients(p)
     n = u.shape[1]
     x = np.empty((NUM_STATES, n))
     state = x0.tolist()
@@ -504,7 +418,7 @@ def rollout(
     inputs = u[0].tolist()
     for t in range(n - 1):
         try:
-            state = discrete_dynamics_unchecked(state, inputs[t], p, dt, method)
+            state = coefficient_discrete_step(state, inputs[t], c, dt, method, math.sin, math.cos)
         except (OverflowError, ValueError):  # math.sin of an angle that overflowed
             raise FloatingPointError(
                 f"rollout diverged to a non-finite state by step {t + 1}"

@@ -1,7 +1,7 @@
 """The same arm as a MultibodyPlant model (URDF generated from ArmParameters).
 
-This is the project's independent check of the hand-written equations in
-`flexarm_drake.model.dynamics` and the geometry that Meshcat shows. Both joints are revolute
+It gives Meshcat its geometry and the tests an independent check of the hand-written
+equations of `flexarm_drake.model.dynamics` (tests/test_multibody.py). Both joints are revolute
 about -y (the arm moves in the x-z plane, gravity along -z, and a positive angle swings
 the link toward +x, to the right in a side view from -y); each link hangs along -z
 of its joint frame, with its centre of mass r_i below the joint, inertia I_i about the
@@ -16,8 +16,7 @@ joint damping F v is applied in the dynamics but not part of the bias term.
 from __future__ import annotations
 
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.multibody.plant import MultibodyPlant
 
 from flexarm_drake.model.params import ArmParameters
 
@@ -117,29 +116,3 @@ def add_arm(
     """Add the arm to ``plant`` (not finalized) and return its ModelInstanceIndex."""
     (instance,) = Parser(plant).AddModelsFromString(arm_urdf(params, name=name, rgba=rgba), "urdf")
     return instance
-
-
-def build_multibody_plant(
-    params: ArmParameters | None = None, time_step: float = 0.0
-) -> MultibodyPlant:
-    """Return a finalized MultibodyPlant holding just the arm (no SceneGraph)."""
-    plant = MultibodyPlant(time_step)
-    add_arm(plant, params)
-    plant.Finalize()
-    return plant
-
-
-def add_arm_with_scene_graph(
-    builder: DiagramBuilder, params: ArmParameters | None = None, time_step: float = 0.0
-):
-    """Add a MultibodyPlant of the arm and a SceneGraph to ``builder``.
-
-    Returns
-    -------
-    plant, scene_graph
-        The plant is finalized and registered with the scene graph.
-    """
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
-    add_arm(plant, params)
-    plant.Finalize()
-    return plant, scene_graph

@@ -2,26 +2,20 @@
 
 `ArmParameters` is a frozen dataclass holding the eleven numbers of the report's
 parameter table (masses, link lengths, centre-of-mass distances, inertias about the
-centres of mass, gravity and viscous joint friction). `ArmParameters.from_set(n)` gives
-the three sets of the table; the project uses set 3, which is also the default of
-`ArmParameters()`. `check_params` is the argument check of every function that takes
-``params`` (None meaning set 3).
+centres of mass, gravity and viscous joint friction). Its defaults are set 3, the one
+the project uses; `ArmParameters.from_set(n)` gives the three sets of the table.
+`check_params` is the argument check of every function that takes ``params`` (None
+meaning set 3). The equations see the parameters only through
+`flexarm_drake.model.dynamics.model_coefficients`.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 import numbers
 
-# The report's Table 1 (Figure 1.2), in SI units.
-_PARAMETER_SETS = {
-    1: dict(m1=1.0, m2=1.0, l1=1.0, l2=1.0, r1=0.5, r2=0.5, I1=0.33, I2=0.33),
-    2: dict(m1=2.0, m2=2.0, l1=1.5, l2=1.5, r1=0.75, r2=0.75, I1=1.5, I2=1.5),
-    3: dict(m1=1.5, m2=1.5, l1=2.0, l2=2.0, r1=1.0, r2=1.0, I1=2.0, I2=2.0),
-}
-_COMMON = dict(g=9.81, f1=0.1, f2=0.1)
+from flexarm_drake.checks import check_number
 
 DEFAULT_PARAMETER_SET = 3
 
@@ -29,11 +23,9 @@ DEFAULT_PARAMETER_SET = 3
 PARAMETER_NAMES = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "g", "f1", "f2")
 
 ParameterValues = collections.namedtuple("ParameterValues", PARAMETER_NAMES)
-ParameterValues.__doc__ = """The parameters as plain values of any scalar type, unchecked.
-
-What the dynamics read on the simulation's hot path (the fields of `ArmParameters`):
-the Drake plant builds one from its Context's parameter vector every step.
-"""
+ParameterValues.__doc__ = """The parameters as plain values of any scalar type, unchecked:
+a Drake plant's numeric parameter vector read by field name (`model_coefficients`
+takes it like an `ArmParameters`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,25 +68,15 @@ class ArmParameters:
     f2: float = 0.1
 
     def __post_init__(self):
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(
-                    f"ArmParameters.{field.name} must be a real number; got {value!r}"
-                )
-            if not math.isfinite(value):
-                raise ValueError(f"ArmParameters.{field.name} must be finite; got {value!r}")
-            object.__setattr__(self, field.name, float(value))
-        for name in ("m1", "m2", "l1", "l2", "I1", "I2", "g"):
-            if getattr(self, name) <= 0.0:
-                raise ValueError(
-                    f"ArmParameters.{name} must be positive; got {getattr(self, name)!r}"
-                )
-        for name in ("f1", "f2", "r1", "r2"):
-            if getattr(self, name) < 0.0:
-                raise ValueError(
-                    f"ArmParameters.{name} must be non-negative; got {getattr(self, name)!r}"
-                )
+        for name in PARAMETER_NAMES:
+            non_negative = name in ("f1", "f2", "r1", "r2")
+            value = check_number(
+                getattr(self, name),
+                f"ArmParameters.{name}",
+                above=None if non_negative else 0.0,
+                at_least=0.0 if non_negative else None,
+            )
+            object.__setattr__(self, name, value)
         for r, l in (("r1", "l1"), ("r2", "l2")):
             if getattr(self, r) > getattr(self, l):
                 raise ValueError(
@@ -105,9 +87,9 @@ class ArmParameters:
     @classmethod
     def from_set(cls, n: int) -> ArmParameters:
         """Return parameter set ``n`` (1, 2 or 3) of the report's table."""
-        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n not in _PARAMETER_SETS:
-            raise ValueError(f"parameter set must be one of {sorted(_PARAMETER_SETS)}; got {n!r}")
-        return cls(**_PARAMETER_SETS[n], **_COMMON)
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n not in (1, 2, 3):
+            raise ValueError(f"parameter set must be one of [1, 2, 3]; got {n!r}")
+        return cls(**_OTHER_SETS[n]) if n in _OTHER_SETS else cls()
 
     def replace(self, **changes) -> ArmParameters:
         """Return a copy with some fields changed (validated like the constructor)."""
@@ -152,3 +134,10 @@ def check_params(params, name: str = "params") -> ArmParameters:
     if not isinstance(params, ArmParameters):
         raise ValueError(f"{name} must be an ArmParameters or None; got {type(params).__name__}")
     return params
+
+
+# Sets 1 and 2 of the report's Table 1 (Figure 1.2), SI units; g, f1 and f2 as set 3's.
+_OTHER_SETS = {
+    1: dict(m1=1.0, m2=1.0, l1=1.0, l2=1.0, r1=0.5, r2=0.5, I1=0.33, I2=0.33),
+    2: dict(m1=2.0, m2=2.0, l1=1.5, l2=1.5, r1=0.75, r2=0.75, I1=1.5, I2=1.5),
+}

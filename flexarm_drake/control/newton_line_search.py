@@ -1,0 +1,242 @@
+"""The line search of the Newton's-like method: its settings, its record, the search.
+
+Each iteration of `flexarm_drake.control.newton.solve_trajectory` searches along the
+report's closed-loop update u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, either
+with a fixed step (`FixedStep`, the report's ``fixedStepsize``) or by backtracking
+(`ArmijoSettings`), and records what it tried (`LineSearchRecord`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from flexarm_drake.checks import check_int, check_number
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmijoSettings:
+    """Backtracking (Armijo) line search along the closed-loop update.
+
+    A step gamma is accepted when J(gamma) <= J(0) + c gamma slope, with slope the
+    directional derivative of J along the descent direction (negative). Trials are
+    initial_step * beta^k, k = 0 .. max_trials - 1. The change J(gamma) - J(0) is
+    summed step by step from the differences of the two trajectories (not as the
+    difference of two totals), so it is accurate down to the round-off of the rollout
+    itself.
+
+    That round-off sets a floor: a floating-point rollout over TT steps perturbs J by
+    about 1e-14 |J|, which near the optimum is as large as the decrease a full step can
+    bring (about ||grad J||^2 / 2 at ||grad J|| ~ 1e-6). There the Armijo test cannot
+    tell a decrease from an increase, so, for the first trial only, when the
+    first-order decrease -gamma slope and the measured change are both within
+    ``cost_noise_relative |J|``, the step is accepted if it lowers ||grad J|| instead
+    (the record's ``rule`` says "round-off"). The stopping test is on the gradient,
+    which the adjoint computes without that cancellation.
+
+    Attributes
+    ----------
+    c : float
+        Sufficient-decrease constant, 0 < c < 1. The default 1e-4 (Nocedal & Wright)
+        accepts the full Newton step near the optimum; the report's 0.5 sits exactly at
+        the decrease of a full step on a quadratic, so round-off rejects it there.
+    beta : float
+        Step reduction factor, 0 < beta < 1.
+    max_trials : int
+        Largest number of step sizes tried per iteration.
+    initial_step : float
+        First step size tried, > 0.
+    cost_noise_relative : float
+        Relative size of the round-off of J, in [0, 1e-3) (0 disables the round-off
+        rule).
+    """
+
+    c: float = 1e-4
+    beta: float = 0.7
+    max_trials: int = 20
+    initial_step: float = 1.0
+    cost_noise_relative: float = 1e-13
+
+    def __post_init__(self):
+        check_number(self.c, "ArmijoSettings.c", above=0, below=1, expected="in (0, 1)")
+        check_number(self.beta, "ArmijoSettings.beta", above=0, below=1, expected="in (0, 1)")
+        check_int(self.max_trials, "ArmijoSettings.max_trials", 1)
+        check_number(self.initial_step, "ArmijoSettings.initial_step", above=0)
+        check_number(
+            self.cost_noise_relative, "ArmijoSettings.cost_noise_relative", at_least=0, below=1e-3
+        )
+
+    def as_dict(self) -> dict:
+        """The settings as a plain dict (for saving and cache keys)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def seed(cls) -> ArmijoSettings:
+        """The report's line search: c = 0.5, beta = 0.7, 20 trials, first step 1."""
+        return cls(c=0.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class FixedStep:
+    """A fixed step size instead of a line search (the report's ``fixedStepsize``).
+
+    Every iteration takes u+ = u + K (x+ - x) + step sigma with no decrease test, so the
+    cost need not fall; a step whose rollout is not finite ends the solve with a status.
+
+    Attributes
+    ----------
+    step : float
+        The step size, 0 < step <= 1.
+    """
+
+    step: float
+
+    def __post_init__(self):
+        check_number(self.step, "FixedStep.step", above=0, expected="in (0, 1]")
+        if self.step > 1.0:
+            raise ValueError(f"FixedStep.step must be in (0, 1]; got {self.step!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LineSearchRecord:
+    """The line search of one iteration.
+
+    Attributes
+    ----------
+    iteration : int
+        Index k of the iterate the search started from (0 = the initial guess).
+    cost : float
+        J at the start of the search, J(0).
+    slope : float
+        Directional derivative of J along the descent direction at step 0 (< 0).
+    c : float
+        Sufficient-decrease constant used (0 for a fixed step).
+    step_sizes : numpy.ndarray
+        Step sizes tried, in order.
+    costs : numpy.ndarray
+        Cost of the closed-loop update at each tried step (NaN where it diverged).
+    changes : numpy.ndarray
+        J(step) - J(0) at each tried step, summed from the trajectory differences
+        (what the Armijo test compares with c step slope).
+    accepted : bool
+        True when the last trial was accepted.
+    rule : str
+        "armijo", "round-off" (see `ArmijoSettings`), "fixed" (a `FixedStep`) or ""
+        when nothing was accepted.
+    curve_step_sizes, curve_costs : numpy.ndarray
+        Extra samples of J(gamma) on a grid, for plots (empty unless requested).
+    """
+
+    iteration: int
+    cost: float
+    slope: float
+    c: float
+    step_sizes: np.ndarray
+    costs: np.ndarray
+    changes: np.ndarray
+    accepted: bool
+    rule: str
+    curve_step_sizes: np.ndarray
+    curve_costs: np.ndarray
+
+
+@dataclasses.dataclass
+class LineSearchOutcome:
+    """What one line search found: its record, the accepted iterate, timing."""
+
+    record: LineSearchRecord
+    accepted: tuple | None  # (cost, x, u) of the accepted trial
+    pending: object | None  # the regularized backward pass computed for a round-off step
+    plot_time_s: float  # spent sampling J(gamma) for plots, not part of the solve
+
+
+def line_search(
+    kernels,
+    x,
+    u,
+    direction,
+    cost: float,
+    grad_norm: float,
+    iteration: int,
+    settings: ArmijoSettings | FixedStep,
+    curve_samples: int,
+) -> LineSearchOutcome:
+    """Search along the closed-loop update of ``direction`` (a backward pass with K,
+    sigma and slope) from the iterate (x, u): a fixed step or Armijo's backtracking.
+
+    ``kernels`` evaluates trials (`closed_loop`) and, for the round-off rule, the
+    gradient at a trial (`linearize`); ``curve_samples`` > 0 also samples J(gamma) on a
+    grid for plots.
+    """
+    K, sigma, slope = direction.K, direction.sigma, direction.slope
+    trial_steps, trial_costs, trial_changes = [], [], []
+    accepted = None
+    pending = None
+    rule = ""
+    armijo = isinstance(settings, ArmijoSettings)
+    if not armijo:
+        trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, settings.step)
+        trial_steps.append(settings.step)
+        trial_costs.append(trial_cost)
+        trial_changes.append(change)
+        if math.isfinite(trial_cost):
+            accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
+    # Below this size a change of J is round-off of the rollout and its sum, so the
+    # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
+    noise = settings.cost_noise_relative * max(abs(cost), 1.0) if armijo else 0.0
+    step = settings.initial_step if armijo else 1.0
+    for trial in range(settings.max_trials if armijo else 0):
+        trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, step)
+        trial_steps.append(step)
+        trial_costs.append(trial_cost)
+        trial_changes.append(change)
+        if not math.isfinite(trial_cost):
+            step *= settings.beta
+            continue
+        if change <= settings.c * step * slope:
+            accepted, rule = (trial_cost, x_trial, u_trial), "armijo"
+            break
+        if trial == 0 and -slope * step <= noise and change <= noise:
+            trial_pass = kernels.linearize(x_trial, u_trial, False)
+            if float(np.linalg.norm(trial_pass.gradient)) < grad_norm:
+                accepted, rule = (trial_cost, x_trial, u_trial), "round-off"
+                pending = trial_pass
+                break
+        step *= settings.beta
+    curve_start = time.perf_counter()
+    curve_end = settings.initial_step if armijo else settings.step
+    curve_steps = np.linspace(0.0, curve_end, curve_samples)
+    curve_costs = np.array([kernels.closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
+    plot_time = time.perf_counter() - curve_start
+    record = LineSearchRecord(
+        iteration=iteration,
+        cost=cost,
+        slope=slope,
+        c=settings.c if armijo else 0.0,
+        step_sizes=np.array(trial_steps),
+        costs=np.array(trial_costs),
+        changes=np.array(trial_changes),
+        accepted=accepted is not None,
+        rule=rule,
+        curve_step_sizes=curve_steps,
+        curve_costs=curve_costs,
+    )
+    return LineSearchOutcome(record, accepted, pending, plot_time)
+
+
+def failed_search_status(record: LineSearchRecord, settings, iteration: int) -> str:
+    """The status of a run whose line search accepted no step."""
+    if isinstance(settings, FixedStep):
+        return (
+            f"non-finite values: the fixed step {settings.step:g} diverged at "
+            f"iteration {iteration}"
+        )
+    diverged = sum(not math.isfinite(c) for c in record.costs)
+    return (
+        f"no decrease found: the Armijo search rejected {len(record.step_sizes)} step "
+        f"sizes down to {record.step_sizes[-1]:.3g} at iteration {iteration}"
+        + (f" ({diverged} of them diverged)" if diverged else "")
+    )
