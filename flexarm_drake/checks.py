@@ -56,7 +56,9 @@ def check_number(
     valid = valid and all(bound is None or test(value, bound) for bound, _, test in bounds)
     if not valid:
         if expected is None:
-            limits = " and ".join(f"{sign} {bound:g}" for bound, sign, _ in bounds if bound is not None)
+            limits = " and ".join(
+                f"{sign} {bound:g}" for bound, sign, _ in bounds if bound is not None
+            )
             expected = f"a finite number {limits}".rstrip()
         raise ValueError(f"{name} must be {expected}; got {value!r}")
     return float(value)
@@ -232,7 +234,9 @@ def check_weight(
     matrix = 0.5 * (matrix + transpose)
     smallest = float(np.min(np.linalg.eigvalsh(matrix)))
     if (definite and smallest <= 0.0) or (not definite and smallest < -tolerance):
-        raise ValueError(f"{name} must be symmetric {kind}; its smallest eigenvalue is {smallest:.3g}")
+        raise ValueError(
+            f"{name} must be symmetric {kind}; its smallest eigenvalue is {smallest:.3g}"
+        )
     if length is not None:
         matrix = np.ascontiguousarray(np.broadcast_to(matrix, (length, size, size)))
     return matrix

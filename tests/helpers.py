@@ -15,12 +15,14 @@ from flexarm_drake.control import newton
 from flexarm_drake.model.multibody import add_arm
 from flexarm_drake.model.params import ArmParameters
 
+DEFAULT = ArmParameters()
+
 # ----------------------------------------------------------------------------------
 # The report's terms M, C, F and G (tests/test_dynamics.py, tests/test_multibody.py)
 # ----------------------------------------------------------------------------------
 
 
-def mass_matrix(theta, p: ArmParameters = ArmParameters()) -> np.ndarray:
+def mass_matrix(theta, p: ArmParameters = DEFAULT) -> np.ndarray:
     """Mass matrix M(theta) [kg m^2]: (2, 2) for theta (2,), (TT, 2, 2) for (2, TT)."""
     a = p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2)
     b = p.m2 * p.l1 * p.r2
@@ -33,7 +35,7 @@ def mass_matrix(theta, p: ArmParameters = ArmParameters()) -> np.ndarray:
     return m
 
 
-def coriolis_vector(theta, theta_dot, p: ArmParameters = ArmParameters()) -> np.ndarray:
+def coriolis_vector(theta, theta_dot, p: ArmParameters = DEFAULT) -> np.ndarray:
     """Coriolis/centrifugal vector C(theta, theta_dot) [N m], shaped like theta."""
     b = p.m2 * p.l1 * p.r2
     s2 = np.sin(np.asarray(theta, dtype=float)[1])
@@ -41,7 +43,7 @@ def coriolis_vector(theta, theta_dot, p: ArmParameters = ArmParameters()) -> np.
     return np.array([-b * w2 * s2 * (w2 + 2.0 * w1), b * s2 * w1**2])
 
 
-def gravity_vector(theta, p: ArmParameters = ArmParameters()) -> np.ndarray:
+def gravity_vector(theta, p: ArmParameters = DEFAULT) -> np.ndarray:
     """Gravity torques G(theta) [N m], shaped like theta."""
     theta = np.asarray(theta, dtype=float)
     s12 = np.sin(theta[0] + theta[1])
@@ -50,7 +52,7 @@ def gravity_vector(theta, p: ArmParameters = ArmParameters()) -> np.ndarray:
     return np.array([g1 * np.sin(theta[0]) + g2 * s12, g2 * s12])
 
 
-def friction_matrix(p: ArmParameters = ArmParameters()) -> np.ndarray:
+def friction_matrix(p: ArmParameters = DEFAULT) -> np.ndarray:
     """Viscous friction matrix F = diag(f1, f2) [N m s/rad]."""
     return np.diag([p.f1, p.f2])
 
@@ -100,7 +102,9 @@ def solve_equilibrium(*, theta1=None, torque=None, branch="down", params=None, t
         u = float(torque)
         if abs(u) > g1:
             status = f"no equilibrium: |torque| exceeds the largest gravity torque {g1:.6g} N m"
-            return EquilibriumResult(np.full(4, np.nan), np.array([u]), False, status, math.inf, branch)
+            return EquilibriumResult(
+                np.full(4, np.nan), np.array([u]), False, status, math.inf, branch
+            )
         theta1 = math.asin(u / g1)
     theta2 = (0.0 if branch == "down" else math.pi) - theta1
     gravity = gravity_vector(np.array([theta1, theta2]), p)

@@ -4,9 +4,8 @@ vectorized against per-step evaluation, and the argument checks."""
 import numpy as np
 import pydrake.math as drake_math
 import pytest
-from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
-
 from helpers import coriolis_vector, gravity_vector, mass_matrix
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from flexarm_drake.model.dynamics import (
     METHODS,

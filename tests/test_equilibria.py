@@ -3,7 +3,6 @@ import math
 import numpy as np
 import pytest
 import scipy.optimize
-
 from helpers import gravity_vector, solve_equilibrium
 
 from flexarm_drake.model.dynamics import continuous_dynamics

@@ -201,7 +201,7 @@ def test_controller_holds_the_last_sample(short_reference, short_gains):
         ({"measurement_noise": -1e-3}, "measurement_noise"),
         ({"seed": -1}, "seed"),
         ({"Q": np.eye(3)}, "Q must be a 4x4"),
-        ({"Q": -np.eye(4)}, "Q must be a symmetric positive semidefinite"),
+        ({"Q": -np.eye(4)}, "Q must be symmetric positive semidefinite"),
         ({"R": 0.0}, "R must be symmetric positive definite"),
         ({"QT": np.diag([1.0, 1.0, 1.0, -1.0])}, "QT"),
         ({"u_bounds": (5.0, -5.0)}, "u_bounds"),

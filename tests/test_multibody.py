@@ -3,7 +3,6 @@ agrees with the hand-written equations for every parameter set."""
 
 import numpy as np
 import pytest
-
 from helpers import (
     build_multibody_plant,
     coriolis_vector,

@@ -16,7 +16,6 @@ import math
 
 import numpy as np
 import pytest
-
 from helpers import cost_and_gradient, trajectory_cost
 
 from flexarm_drake.control import newton, newton_kernels
@@ -117,9 +116,7 @@ def _central_differences(u, x_des, u_des, QT, samples, h):
         plus[0, t] += h
         minus[0, t] -= h
         j_plus = trajectory_cost(rollout(x_des[:, 0], plus), plus, x_des, u_des, Q2, R, QT)
-        j_minus = trajectory_cost(
-            rollout(x_des[:, 0], minus), minus, x_des, u_des, Q2, R, QT
-        )
+        j_minus = trajectory_cost(rollout(x_des[:, 0], minus), minus, x_des, u_des, Q2, R, QT)
         values.append((j_plus - j_minus) / (2.0 * h))
     return np.array(values)
 

@@ -317,7 +317,9 @@ def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients
     return f, jac_x, jac_u
 
 
-def discrete_jacobians_unchecked(x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str):
+def discrete_jacobians_unchecked(
+    x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str
+):
     """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` along a float trajectory
     x (4, TT), u (1, TT), for callers that have checked their arguments."""
     c = model_coefficients(p)
