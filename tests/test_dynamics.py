@@ -4,17 +4,15 @@ vectorized against per-step evaluation, and the argument checks."""
 import numpy as np
 import pydrake.math as drake_math
 import pytest
+from helpers import coriolis_vector, gravity_vector, mass_matrix
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from flexarm_drake.model.dynamics import (
     METHODS,
     continuous_dynamics,
-    coriolis_vector,
     discrete_dynamics,
     discrete_jacobians,
     discrete_step_generic,
-    gravity_vector,
-    mass_matrix,
     rollout,
 )
 from flexarm_drake.model.params import ArmParameters
