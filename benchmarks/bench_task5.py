@@ -71,6 +71,7 @@ WRAPPED = (
     (
         "recording",
         (
+            ("flexarm_drake.study.animation_preview", "record_animation"),
             ("flexarm_drake.diagrams.animation", "record_animation"),
             ("diagrams.animation", "record_animation"),
         ),
@@ -86,6 +87,7 @@ WRAPPED = (
     (
         "gif",
         (
+            ("flexarm_drake.study.animation_preview", "_write_gif"),
             ("flexarm_drake.diagrams.animation", "write_preview_gif"),
             ("diagrams.animation", "write_preview_gif"),
             ("matplotlib.animation", "FuncAnimation.save"),
@@ -94,6 +96,7 @@ WRAPPED = (
     (
         "still",
         (
+            ("flexarm_drake.study.animation_preview", "_write_still"),
             ("flexarm_drake.diagrams.animation", "write_preview_still"),
             ("diagrams.animation", "write_preview_still"),
             ("flexarm_drake.diagrams.animation", "save_figure_atomic"),

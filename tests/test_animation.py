@@ -2,6 +2,7 @@
 forward kinematics of the logged states, a preview, and a clean Meshcat lifecycle."""
 
 import base64
+import math
 import re
 import socket
 import types
@@ -10,23 +11,28 @@ import msgpack
 import numpy as np
 import pytest
 from flexarm_drake.diagrams.animation import (
-    animate_log,
+    RecordingSummary,
     expected_frame_count,
-    gif_frame_delay_cs,
-    gif_layout,
-    preview_frame_times,
     record_animation,
-    write_preview_gif,
 )
 from PIL import Image
 
+from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.dynamics import rollout
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.animation_preview import (
+    animate_log,
+    gif_frame_delay_cs,
+    gif_layout,
+    preview_frame_times,
+    write_preview_gif,
+)
 from flexarm_drake.systems.visualization import (
     GHOST_NAME,
     MeshcatUnavailableError,
     link_poses,
     open_meshcat,
+    show_motion,
     tip_positions,
     workspace_box,
 )
@@ -255,9 +261,10 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     import matplotlib
 
     matplotlib.use("Agg")
-    from flexarm_drake.diagrams.animation import _render_gif_frames
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    from flexarm_drake.study.animation_preview import _render_gif_frames
 
     params = ArmParameters()
     times = preview_frame_times(short_log.t, 10.0, 2.0)
@@ -324,10 +331,30 @@ def test_bad_logs_are_rejected(short_log, tmp_path):
         record_animation(short_log.t, short_log.x, html_path=tmp_path / "a.html", fps=0.0)
 
 
+def record_tracking_run(run, reference, *, html_path, fps=32.0, **run_arguments):
+    """Simulate a tracking run with Meshcat in its diagram, recording; save the HTML.
+
+    The arm is posed from the simulated plant's "state" output and the ghost from the
+    diagram's reference source. ``fps`` must be a power of two: Meshcat files a publish
+    at t under frame floor(t * fps), and only a binary period makes every publish time
+    k / fps exact, so that no frame is lost.
+    """
+    if not (math.isfinite(fps) and fps > 0.0 and math.frexp(fps)[0] == 0.5):
+        raise ValueError(f"fps must be a power of two (e.g. 32) for a live recording; got {fps!r}")
+    reference = as_tracking_reference(reference)
+    meshcat = open_meshcat()
+    log = run(reference, meshcat=meshcat, visualization_period=1.0 / fps, **run_arguments)
+    show_motion(meshcat, reference.params, log.x, log.x_ref)
+    path = html_path
+    path.write_text(meshcat.StaticHtml())
+    duration = float(log.t[-1] - log.t[0])
+    frames = expected_frame_count(duration, fps)
+    return log, RecordingSummary(path, frames, float(fps), duration, path.stat().st_size)
+
+
 @pytest.fixture(scope="module")
 def live_recording(tmp_path_factory):
     from flexarm_drake.diagrams import lqr_tracking
-    from flexarm_drake.diagrams.animation import record_tracking_run
 
     from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 
@@ -363,7 +390,6 @@ def test_live_recording_poses_the_arm_from_the_simulated_plant(live_recording):
 
 def test_live_recording_rejects_a_frame_rate_that_would_lose_frames(short_log, tmp_path):
     from flexarm_drake.diagrams import lqr_tracking
-    from flexarm_drake.diagrams.animation import record_tracking_run
 
     with pytest.raises(ValueError, match="power of two"):
         record_tracking_run(lqr_tracking.run, short_log, html_path=tmp_path / "a.html", fps=50.0)

@@ -1,18 +1,16 @@
 """Showing the arm in Meshcat: geometry posed from FlexibleArm's "state" output.
 
 `add_arm_visualization` adds to a DiagramBuilder a SceneGraph holding the arm of the
-project's URDF (`flexarm_drake.model.multibody`) and, optionally, a translucent "ghost" copy
-posed by a reference state; a `MultibodyPositionToGeometryPose` turns the stacked
-positions into geometry poses and Drake's `MeshcatVisualizer` draws them. The
-MultibodyPlant here is only a geometry and kinematics model: it is not added to the
-diagram, so it adds no state and no dynamics.
+project's URDF (`flexarm_drake.model.multibody`) and, optionally, a translucent "ghost"
+posed by a reference state; a `MultibodyPositionToGeometryPose` turns the positions into
+geometry poses and Drake's `MeshcatVisualizer` draws them. The MultibodyPlant is only a
+geometry model: it is not added to the diagram, so it adds no state and no dynamics.
 
-`open_meshcat` starts a Meshcat server bound to localhost (or says clearly why it
-could not). `workspace_box` is the rectangle of the arm's plane that every view of it
-frames (Meshcat's and the matplotlib previews'): the hanging arm's workspace, grown to
-hold any logged motion that leaves it; `set_side_view` points Meshcat's camera at it
-along the joint axis. `link_poses` and `tip_positions` give the forward kinematics
-that Meshcat's recorded poses are checked against.
+`open_meshcat` starts a Meshcat server on localhost (or says why it could not).
+`workspace_box` is the rectangle of the arm's plane that every view frames (Meshcat's
+and the matplotlib previews'); `set_side_view` points Meshcat's camera at it along the
+joint axis and `show_motion` also draws the tip paths. `link_poses`, `tip_positions`
+and `arm_points` are the forward kinematics the views and the tests share.
 """
 
 from __future__ import annotations
@@ -40,6 +38,7 @@ from flexarm_drake.model.params import ArmParameters
 ARM_NAME = "flexible_arm"
 GHOST_NAME = "reference_arm"
 GHOST_RGBA = (0.95, 0.55, 0.1, 0.35)
+GHOST_PATH_RGBA = (0.95, 0.55, 0.1, 0.8)
 VISUALIZER_PREFIX = "visualizer"
 # The framed workspace: the reach L = l1 + l2 on both sides of the pivot and below it,
 # plus a margin, and WORKSPACE_TOP_FRACTION * L above the pivot (the arm hangs).
@@ -88,14 +87,8 @@ def open_meshcat(port: int | None = None) -> Meshcat:
 class ArmVisualization:
     """What `add_arm_visualization` added: keep it alive as long as the diagram.
 
-    Attributes
-    ----------
-    plant : MultibodyPlant
-        Geometry/kinematics model of the arm (and ghost); not part of the diagram.
-    scene_graph : SceneGraph
-    visualizer : MeshcatVisualizer
-    arm_instance, ghost_instance
-        Model instances (ghost_instance is None without a reference).
+    ``plant`` is the geometry model of the arm (and ghost), not part of the diagram;
+    ``ghost_instance`` is None without a reference.
     """
 
     plant: MultibodyPlant
@@ -197,9 +190,8 @@ def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
     """The part of the arm's plane that a view of it should frame.
 
     The hanging arm's workspace with L = l1 + l2: x in [-1.1 L, 1.1 L], z in
-    [-1.1 L, 0.25 L] (the pivot is at the origin), grown with the same margin to hold
-    the elbow and tip of every state given, so that a motion swinging above the pivot
-    stays in view.
+    [-1.1 L, 0.25 L] (the pivot at the origin), grown with the same margin to hold the
+    elbow and tip of every state given, so that a motion above the pivot stays in view.
 
     Parameters
     ----------
@@ -231,10 +223,9 @@ def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
                 f"states[{index}] must be a finite array of shape (4,) or (4, TT); "
                 f"got shape {x.shape}"
             )
-        positions, _ = link_poses(x.reshape(4, -1), p)
-        tip = tip_positions(x, p)
-        points_x = np.concatenate([positions[:, 1, 0], tip[0]])
-        points_z = np.concatenate([positions[:, 1, 2], tip[2]])
+        (elbow_x, elbow_z), (tip_x, tip_z) = _elbow_and_tip(x.reshape(4, -1), p)
+        points_x = np.concatenate([elbow_x, tip_x])
+        points_z = np.concatenate([elbow_z, tip_z])
         xmin = min(xmin, points_x.min() - margin)
         xmax = max(xmax, points_x.max() + margin)
         zmin = min(zmin, points_z.min() - margin)
@@ -258,19 +249,10 @@ def set_side_view(
 ) -> None:
     """Point Meshcat's camera at the arm's plane along the joint axis, framing ``box``.
 
-    The camera sits on -y looking along +y, world z up and world +x to the right (as
-    in the matplotlib previews: a positive joint angle swings the arm to the right),
-    centred on ``box``; the grid, axes and background, seen edge-on or behind the arm,
-    are hidden. The settings are part of the scene, so `Meshcat.StaticHtml` pages open
-    with this view.
-
-    Parameters
-    ----------
-    meshcat : Meshcat
-    params : ArmParameters, optional
-        Geometry of the arm, for the default box; None means set 3.
-    box : ViewBox, optional
-        What to frame; None means `workspace_box` (params).
+    The camera sits on -y looking along +y, world z up and +x to the right (as in the
+    matplotlib previews), centred on ``box`` (None: `workspace_box` of ``params``); the
+    grid, axes and background, seen edge-on or behind the arm, are hidden. The settings
+    are part of the scene, so `Meshcat.StaticHtml` pages open with this view.
     """
     box = box or workspace_box(params)
     distance = side_view_distance(box)
@@ -287,6 +269,16 @@ def set_side_view(
         meshcat.SetProperty(path, "visible", False)
 
 
+def _elbow_and_tip(x, p: ArmParameters):
+    """(x, z) of the elbow and of the tip [m] for states x (4, N)."""
+    theta1, absolute2 = x[0], x[0] + x[1]
+    elbow_x, elbow_z = p.l1 * np.sin(theta1), -p.l1 * np.cos(theta1)
+    return (elbow_x, elbow_z), (
+        elbow_x + p.l2 * np.sin(absolute2),
+        elbow_z - p.l2 * np.cos(absolute2),
+    )
+
+
 def link_poses(x, params: ArmParameters | None = None):
     """Forward kinematics of the two link frames for states x (4,) or (4, TT).
 
@@ -297,33 +289,27 @@ def link_poses(x, params: ArmParameters | None = None):
     angles : numpy.ndarray, shape (2,) or (TT, 2)
         Absolute rotation of each link about -y [rad]: theta1, theta1 + theta2.
     """
-    p = params or ArmParameters()
     x = np.asarray(x, dtype=float)
-    single = x.ndim == 1
-    x = x.reshape(4, -1)
-    theta1, absolute2 = x[0], x[0] + x[1]
-    count = x.shape[1]
-    positions = np.zeros((count, 2, 3))
-    positions[:, 1, 0] = p.l1 * np.sin(theta1)
-    positions[:, 1, 2] = -p.l1 * np.cos(theta1)
-    angles = np.stack([theta1, absolute2], axis=1)
-    if single:
-        return positions[0], angles[0]
-    return positions, angles
+    states = x.reshape(4, -1)
+    (elbow_x, elbow_z), _ = _elbow_and_tip(states, params or ArmParameters())
+    positions = np.zeros((states.shape[1], 2, 3))
+    positions[:, 1, 0], positions[:, 1, 2] = elbow_x, elbow_z
+    angles = np.stack([states[0], states[0] + states[1]], axis=1)
+    return (positions[0], angles[0]) if x.ndim == 1 else (positions, angles)
 
 
 def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
     """World positions (3, TT) of the tip of the second link for states x (4, TT)."""
-    p = params or ArmParameters()
     x = np.asarray(x, dtype=float).reshape(4, -1)
-    theta1, absolute2 = x[0], x[0] + x[1]
-    return np.vstack(
-        [
-            p.l1 * np.sin(theta1) + p.l2 * np.sin(absolute2),
-            np.zeros_like(theta1),
-            -p.l1 * np.cos(theta1) - p.l2 * np.cos(absolute2),
-        ]
-    )
+    _, (tip_x, tip_z) = _elbow_and_tip(x, params or ArmParameters())
+    return np.vstack([tip_x, np.zeros_like(tip_x), tip_z])
+
+
+def arm_points(x, params: ArmParameters | None = None) -> np.ndarray:
+    """x and z [m] of the shoulder, elbow and tip for states (4, N): shape (2, 3, N)."""
+    (elbow_x, elbow_z), (tip_x, tip_z) = _elbow_and_tip(x, params or ArmParameters())
+    zero = np.zeros_like(elbow_x)
+    return np.array([[zero, elbow_x, tip_x], [zero, elbow_z, tip_z]])
 
 
 def draw_tip_path(
@@ -339,3 +325,14 @@ def draw_tip_path(
     points = tip_positions(x, params)
     stride = max(1, math.ceil(points.shape[1] / max_points))
     meshcat.SetLine(path, points[:, ::stride], 2.0, Rgba(*rgba))
+
+
+def show_motion(
+    meshcat: Meshcat, params: ArmParameters | None, x, x_ref=None, *, tip_paths: bool = True
+) -> None:
+    """Frame the side view on the motion x (and x_ref), and draw their tip paths."""
+    set_side_view(meshcat, params, workspace_box(params, x, x_ref))
+    if tip_paths:
+        draw_tip_path(meshcat, x, params, path="tip_path/arm")
+        if x_ref is not None:
+            draw_tip_path(meshcat, x_ref, params, path="tip_path/reference", rgba=GHOST_PATH_RGBA)

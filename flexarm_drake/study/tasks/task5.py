@@ -118,7 +118,7 @@ def _simulate_runs(reference, config: Task5Settings, horizon: int, reporter) -> 
 
 def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
     """Record every run's Meshcat page and previews; returns (files, notes, animations)."""
-    from flexarm_drake.diagrams.animation import animate_log, preview_frame_times
+    from flexarm_drake.study.animation_preview import animate_log, preview_frame_times
 
     fps, preview_fps, preview_speedup = config.fps, config.preview_fps, config.preview_speedup
 

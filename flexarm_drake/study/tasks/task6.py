@@ -196,7 +196,7 @@ def _cell(value) -> str:
 
 def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter, quick: bool):
     """Replay and plot the worst completed run of each controller (largest max error)."""
-    from flexarm_drake.diagrams.animation import animate_log
+    from flexarm_drake.study.animation_preview import animate_log
     from flexarm_drake.study.campaign import draw_scenario
     from flexarm_drake.study.campaign_runner import DrawRunner
     from flexarm_drake.study.plotting import plot_tracking

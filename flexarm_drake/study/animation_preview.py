@@ -1,0 +1,406 @@
+"""Task 5's animation files: the Meshcat page and a lightweight matplotlib preview.
+
+`animate_log` writes, for a logged run, the Meshcat recording
+(`flexarm_drake.diagrams.animation.record_animation`) and its preview: a short looping
+GIF (`write_preview_gif`) and a still PNG of three frames (`write_preview_still`, the
+report's figures 6.1-6.3). When Meshcat cannot start it writes the preview alone and
+says so.
+
+The GIF plays at ``preview_fps`` frames per second (100 / n: GIF delays are whole
+centiseconds, `gif_frame_delay_cs`), ``speedup`` times faster than the simulation
+(`preview_frame_times`). Its frames are blitted (the axes, grid and title are drawn
+once; only the moving lines are drawn per frame) and share one palette, so that a
+26 s run encodes quickly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_drake.checks import check_positive
+from flexarm_drake.diagrams.animation import (
+    DEFAULT_FPS,
+    RecordingSummary,
+    check_log_arrays,
+    interpolate_states,
+    record_animation,
+)
+from flexarm_drake.io import save_figure_atomic, write_bytes_atomic
+from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.systems.visualization import (
+    MeshcatUnavailableError,
+    ViewBox,
+    arm_points,
+    tip_positions,
+    workspace_box,
+)
+
+DEFAULT_PREVIEW_FPS = 10.0
+DEFAULT_PREVIEW_SPEEDUP = 2.0
+# The GIF: width, margins around the axes (left, right, bottom, top) and dpi; its
+# height follows from the framed box at equal aspect.
+GIF_WIDTH_PX = 360
+GIF_MARGINS_PX = (48, 10, 36, 22)
+GIF_DPI = 70
+# The stills: figure width, margins around the axes (left, right, bottom, top, top
+# with a title) and the gap between the panels, in inches.
+STILLS_WIDTH_IN = 12.0
+STILLS_MARGINS_IN = (0.6, 0.12, 0.5, 0.35, 0.7)
+STILLS_GAP_IN = 0.6
+# The GIF's tip path: at most this many samples (a 360 px image shows no more).
+PREVIEW_PATH_POINTS = 2000
+CLOCK_POINTS = 10.0
+CLOCK_INSET_PX = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class AnimationOutputs:
+    """Files written by `animate_log`; ``html`` is None when Meshcat was unavailable,
+    and ``note`` then says why."""
+
+    html: RecordingSummary | None
+    gif: Path | None
+    frames_png: Path | None
+    note: str
+
+
+def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:
+    """Simulated times [s] of the GIF preview's frames for sample times ``t``.
+
+    One frame every ``speedup / preview_fps`` seconds of simulated time from ``t[0]``,
+    up to ``t[-1]``, so that the GIF, played at ``preview_fps``, runs ``speedup``
+    times faster than the simulation.
+    """
+    t = np.asarray(t, dtype=float).reshape(-1)
+    step = speedup / preview_fps
+    count = int(math.floor((t[-1] - t[0]) / step + 1e-9)) + 1
+    return t[0] + step * np.arange(count)
+
+
+def gif_frame_delay_cs(preview_fps: float) -> int:
+    """The GIF frame delay [1/100 s] that plays at ``preview_fps`` frames per second.
+
+    GIF89a stores frame delays in whole centiseconds, so only 100 / n frames per second
+    (n = 2, 3, 4, ...: 50, 33.3, 25, 20, 12.5, 10, ...) play at the rate asked for;
+    browsers show delays under 2 cs as 10 cs.
+
+    Raises
+    ------
+    ValueError
+        If 100 / ``preview_fps`` is not a whole number of at least 2.
+    """
+    delay = 100.0 / preview_fps if math.isfinite(preview_fps) and preview_fps > 0.0 else 0.0
+    if round(delay) < 2 or abs(delay - round(delay)) > 1e-9 * delay:
+        raise ValueError(
+            "preview_fps must be 100 / n frames per second for a whole n >= 2 (GIF delays "
+            f"are whole centiseconds: 50, 25, 20, 12.5, 10, ...); got {preview_fps!r}"
+        )
+    return round(delay)
+
+
+def _check_preview_rate(preview_fps: float, speedup: float) -> int:
+    delay = gif_frame_delay_cs(preview_fps)
+    check_positive(speedup, "speedup", "a positive playback speed")
+    return delay
+
+
+def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
+    """Size (width, height) [px] of the GIF preview framing ``box``, and the figure
+    margins (`Figure.subplots_adjust` arguments) that give its axes ``box``'s aspect."""
+    left, right, bottom, top = GIF_MARGINS_PX
+    axes_width = GIF_WIDTH_PX - left - right
+    height = bottom + top + round(axes_width * box.height / box.width)
+    margins = dict(
+        left=left / GIF_WIDTH_PX,
+        right=1.0 - right / GIF_WIDTH_PX,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+    )
+    return (GIF_WIDTH_PX, height), margins
+
+
+def _stills_layout(box: ViewBox, title: bool) -> tuple[tuple[float, float], dict]:
+    """Figure size [in] and margins of the three stills, each axes of ``box``'s aspect."""
+    left, right, bottom, top, top_with_title = STILLS_MARGINS_IN
+    top = top_with_title if title else top
+    axes_width = (STILLS_WIDTH_IN - left - right - 2 * STILLS_GAP_IN) / 3
+    height = bottom + top + axes_width * box.height / box.width
+    margins = dict(
+        left=left / STILLS_WIDTH_IN,
+        right=1.0 - right / STILLS_WIDTH_IN,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+        wspace=STILLS_GAP_IN / axes_width,
+    )
+    return (STILLS_WIDTH_IN, height), margins
+
+
+def _setup_preview_axis(axis, box: ViewBox) -> None:
+    axis.set_xlim(box.xmin, box.xmax)
+    axis.set_ylim(box.zmin, box.zmax)
+    axis.set_aspect("equal")
+    axis.set_xlabel("x [m]")
+    axis.set_ylabel("z [m]")
+    axis.grid(True, alpha=0.3)
+
+
+def write_preview_still(
+    t, x, x_ref=None, *, path, params=None, still_times=None, title: str = ""
+) -> Path:
+    """Three stills of the arm, its tip path so far and the reference ghost, in one PNG.
+
+    Parameters
+    ----------
+    t, x, x_ref
+        As for `flexarm_drake.diagrams.animation.record_animation`.
+    path : path
+        The PNG (written atomically).
+    params : ArmParameters, optional
+        Geometry; None means set 3.
+    still_times : sequence of 3 floats, optional
+        Times [s] of the stills; default: early, middle and late in the run.
+    title : str
+        Title drawn above the stills.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        As `flexarm_drake.diagrams.animation.check_log_arrays`.
+    """
+    t, x, x_ref = check_log_arrays(t, x, x_ref)
+    return _write_still(t, x, x_ref, path, params or ArmParameters(), still_times, title)
+
+
+def _write_still(t, x, x_ref, path, p: ArmParameters, still_times, title: str) -> Path:
+    # A Figure of its own canvas, not pyplot's: no global backend or figure state.
+    from matplotlib.figure import Figure
+
+    if still_times is None:
+        still_times = [t[0] + fraction * (t[-1] - t[0]) for fraction in (0.05, 0.45, 0.85)]
+    still_times = np.asarray(still_times, dtype=float)
+    tip = tip_positions(x, p)
+    arms = arm_points(interpolate_states(x, t, still_times), p)
+    ghosts = None if x_ref is None else arm_points(interpolate_states(x_ref, t, still_times), p)
+    box = workspace_box(p, x, x_ref)
+    size, margins = _stills_layout(box, bool(title))
+    figure = Figure(figsize=size)
+    axes = figure.subplots(1, 3)
+    for index, (axis, time) in enumerate(zip(axes, still_times)):
+        _setup_preview_axis(axis, box)
+        seen = int(np.searchsorted(t, time, side="right"))
+        axis.plot(tip[0, :seen], tip[2, :seen], color="tab:green", lw=0.8, label="tip path")
+        if ghosts is not None:
+            axis.plot(
+                *ghosts[..., index], "-o", color="tab:orange", alpha=0.4, lw=6, label="reference"
+            )
+        axis.plot(*arms[..., index], "-o", color="tab:blue", lw=4, label="arm")
+        axis.set_title(f"t = {time - t[0]:.2f} s")
+    axes[0].legend(loc="upper left", fontsize=8)
+    if title:
+        figure.suptitle(title)
+    # Fixed margins and one draw: a tight layout or bbox_inches="tight" costs a draw more.
+    figure.subplots_adjust(**margins)
+    return save_figure_atomic(figure, path, bbox_inches=None)
+
+
+def write_preview_gif(
+    t,
+    x,
+    x_ref=None,
+    *,
+    path,
+    params: ArmParameters | None = None,
+    preview_fps: float = DEFAULT_PREVIEW_FPS,
+    speedup: float = DEFAULT_PREVIEW_SPEEDUP,
+    title: str = "",
+) -> Path:
+    """A looping GIF of the arm, its tip path and the reference ghost.
+
+    One frame per `preview_frame_times`, each showing the clock; ``GIF_WIDTH_PX`` wide,
+    as high as `gif_layout` makes it for the framed `workspace_box`.
+
+    Parameters
+    ----------
+    t, x, x_ref, path, params, title
+        As for `write_preview_still` (``path`` is the GIF).
+    preview_fps : float
+        Frames per second of the GIF: 100 / n for a whole n >= 2.
+    speedup : float
+        Playback speed of the GIF relative to simulated time.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        On bad arrays (as `write_preview_still`), frame rate or speedup.
+    """
+    t, x, x_ref = check_log_arrays(t, x, x_ref)
+    delay_cs = _check_preview_rate(preview_fps, speedup)
+    return _write_gif(
+        t, x, x_ref, path, params or ArmParameters(), preview_fps, speedup, delay_cs, title
+    )
+
+
+def _write_gif(t, x, x_ref, path, p, preview_fps, speedup, delay_cs, title) -> Path:
+    frames = _render_gif_frames(
+        t, x, x_ref, preview_frame_times(t, preview_fps, speedup), p, title
+    )
+    return write_bytes_atomic(path, _encode_gif(frames, delay_cs))
+
+
+def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
+    """The GIF's frames as RGB PIL images, drawn by blitting on an Agg canvas."""
+    from matplotlib import font_manager
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image, ImageDraw, ImageFont
+
+    box = workspace_box(p, x, x_ref)
+    (width_px, height_px), margins = gif_layout(box)
+    figure = Figure(figsize=(width_px / GIF_DPI, height_px / GIF_DPI), dpi=GIF_DPI)
+    canvas = FigureCanvasAgg(figure)
+    axis = figure.subplots()
+    _setup_preview_axis(axis, box)
+    if title:
+        figure.text(0.02, 0.985, title, ha="left", va="top", fontsize=8)
+    # Animated artists are left out of canvas.draw(): that draw is the background.
+    (path_line,) = axis.plot([], [], color="tab:green", lw=0.8, animated=True)
+    moving = []
+    if x_ref is not None:
+        (ghost,) = axis.plot([], [], "-o", color="tab:orange", alpha=0.4, lw=6, animated=True)
+        moving.append((ghost, arm_points(interpolate_states(x_ref, t, frame_times), p)))
+    (arm,) = axis.plot([], [], "-o", color="tab:blue", lw=4, animated=True)
+    moving.append((arm, arm_points(interpolate_states(x, t, frame_times), p)))
+    figure.subplots_adjust(**margins)
+    canvas.draw()
+    background = canvas.copy_from_bbox(figure.bbox)
+    width, height = canvas.get_width_height()
+    # The clock is written by Pillow in matplotlib's font, in the axes' top right
+    # corner: matplotlib's text layout would take half of each frame's time.
+    font = ImageFont.truetype(
+        font_manager.findfont(font_manager.FontProperties()), round(CLOCK_POINTS * GIF_DPI / 72)
+    )
+    box = axis.get_window_extent()
+    clock_anchor = (box.x1 - CLOCK_INSET_PX, height - box.y1 + CLOCK_INSET_PX)
+    stride = max(1, math.ceil(t.size / PREVIEW_PATH_POINTS))
+    tip = tip_positions(x[:, ::stride], p)
+    seen = np.searchsorted(t[::stride], frame_times, side="right")
+    frames = []
+    for index, time in enumerate(frame_times):
+        canvas.restore_region(background)
+        path_line.set_data(tip[0, : seen[index]], tip[2, : seen[index]])
+        axis.draw_artist(path_line)
+        for line, points in moving:
+            line.set_data(points[0, :, index], points[1, :, index])
+            axis.draw_artist(line)
+        rgba = Image.frombuffer("RGBA", (width, height), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        frame = rgba.convert("RGB")
+        ImageDraw.Draw(frame).text(
+            clock_anchor, f"t = {time - t[0]:5.2f} s", fill=(0, 0, 0), font=font, anchor="ra"
+        )
+        frames.append(frame)
+    return frames
+
+
+def _encode_gif(frames, delay_cs: int) -> bytes:
+    """GIF bytes of RGB PIL images, one shared palette, ``delay_cs`` per frame, looping."""
+    from PIL import Image
+
+    # One palette for all frames, from a sample across the run: the background and the
+    # colours of the arm, the ghost and the path are in every frame.
+    sample = frames[:: max(1, len(frames) // 8)]
+    strip = Image.new("RGB", (sample[0].width, sample[0].height * len(sample)))
+    for row, frame in enumerate(sample):
+        strip.paste(frame, (0, row * frame.height))
+    palette = strip.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    indexed = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in frames]
+    buffer = io.BytesIO()
+    # Pillow merges a frame equal to the one before into it; the clock differs in every
+    # frame, so the GIF keeps one image per frame time.
+    indexed[0].save(
+        buffer,
+        format="GIF",
+        save_all=True,
+        append_images=indexed[1:],
+        duration=10 * delay_cs,
+        loop=0,
+        # Pillow's per-frame palette optimisation saves a quarter of the file, at twice the time.
+        optimize=False,
+    )
+    return buffer.getvalue()
+
+
+def animate_log(
+    log,
+    out_dir,
+    name: str,
+    *,
+    params: ArmParameters | None = None,
+    fps: float = DEFAULT_FPS,
+    title: str = "",
+    port: int | None = None,
+    preview: bool = True,
+    preview_fps: float = DEFAULT_PREVIEW_FPS,
+    preview_speedup: float = DEFAULT_PREVIEW_SPEEDUP,
+) -> AnimationOutputs:
+    """Write ``{name}.html`` (Meshcat) and the preview ``{name}.gif``, ``{name}_frames.png``.
+
+    Parameters
+    ----------
+    log
+        A TrackingLog, or any object with arrays ``t`` (TT,), ``x`` (4, TT) and
+        ``x_ref`` (4, TT).
+    out_dir : path
+        Folder for the files.
+    name : str
+        Base name of the files.
+    params, fps, port
+        As for `flexarm_drake.diagrams.animation.record_animation`.
+    title : str
+        Title of the preview.
+    preview : bool
+        Also write the preview (it is written anyway when Meshcat cannot start).
+    preview_fps, preview_speedup : float
+        Frame rate and playback speed of the GIF (see `write_preview_gif`).
+
+    Returns
+    -------
+    AnimationOutputs
+        When Meshcat cannot start, ``html`` is None and ``note`` says why.
+
+    Raises
+    ------
+    ValueError
+        On bad arrays, frame rates or speedup.
+    """
+    t, x, x_ref = check_log_arrays(log.t, log.x, log.x_ref)
+    delay_cs = _check_preview_rate(preview_fps, preview_speedup)
+    out_dir = Path(out_dir)
+    note = ""
+    try:
+        html = record_animation(
+            t, x, x_ref, html_path=out_dir / f"{name}.html", params=params, fps=fps, port=port
+        )
+    except MeshcatUnavailableError as error:
+        html = None
+        note = f"{error}; wrote the matplotlib preview only"
+    gif = frames_png = None
+    if preview or html is None:
+        p = params or ArmParameters()
+        frames_png = _write_still(t, x, x_ref, out_dir / f"{name}_frames.png", p, None, title)
+        gif = _write_gif(
+            t, x, x_ref, out_dir / f"{name}.gif", p, preview_fps, preview_speedup, delay_cs, title
+        )
+    return AnimationOutputs(html=html, gif=gif, frames_png=frames_png, note=note)
