@@ -9,8 +9,7 @@ says so.
 The GIF plays at ``preview_fps`` frames per second (100 / n: GIF delays are whole
 centiseconds, `gif_frame_delay_cs`), ``speedup`` times faster than the simulation
 (`preview_frame_times`). Its frames are blitted (the axes, grid and title are drawn
-once; only the moving lines are drawn per frame) and share one palette, so that a
-26 s run encodes quickly.
+once; only the moving lines are drawn per frame) and Pillow encodes them.
 """
 
 from __future__ import annotations
@@ -315,20 +314,16 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
 
 
 def _encode_gif(frames, delay_cs: int) -> bytes:
-    """GIF bytes of RGB PIL images, one shared palette, ``delay_cs`` per frame, looping."""
+    """GIF bytes of RGB PIL images, ``delay_cs`` per frame, looping."""
     from PIL import Image
 
-    # One palette for all frames, from a sample across the run: the background and the
-    # colours of the arm, the ghost and the path are in every frame.
-    sample = frames[:: max(1, len(frames) // 8)]
-    strip = Image.new("RGB", (sample[0].width, sample[0].height * len(sample)))
-    for row, frame in enumerate(sample):
-        strip.paste(frame, (0, row * frame.height))
-    palette = strip.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
-    indexed = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in frames]
+    # Pillow's fast octree quantizer: a palette per frame, without dithering (flat
+    # colours), in a fraction of the time of its default median cut.
+    indexed = [
+        frame.quantize(method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+        for frame in frames
+    ]
     buffer = io.BytesIO()
-    # Pillow merges a frame equal to the one before into it; the clock differs in every
-    # frame, so the GIF keeps one image per frame time.
     indexed[0].save(
         buffer,
         format="GIF",
@@ -336,8 +331,6 @@ def _encode_gif(frames, delay_cs: int) -> bytes:
         append_images=indexed[1:],
         duration=10 * delay_cs,
         loop=0,
-        # Pillow's per-frame palette optimisation saves a quarter of the file, at twice the time.
-        optimize=False,
     )
     return buffer.getvalue()
 
