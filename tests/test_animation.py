@@ -25,12 +25,11 @@ from flexarm_drake.study.animation_preview import (
     gif_frame_delay_cs,
     gif_layout,
     preview_frame_times,
-    write_preview_gif,
+    write_preview,
 )
 from flexarm_drake.systems.visualization import (
     GHOST_NAME,
     MeshcatUnavailableError,
-    link_poses,
     open_meshcat,
     show_motion,
     tip_positions,
@@ -38,6 +37,20 @@ from flexarm_drake.systems.visualization import (
 )
 
 DT = 1e-3
+
+
+def link_poses(x, params=None):
+    """Forward kinematics of the two link frames for states x (4,) or (4, TT): the
+    world positions of the joints, (2, 3) or (TT, 2, 3) [m], and the links' absolute
+    rotations about -y, (2,) or (TT, 2) [rad]."""
+    p = params or ArmParameters()
+    x = np.asarray(x, dtype=float)
+    states = x.reshape(4, -1)
+    positions = np.zeros((states.shape[1], 2, 3))
+    positions[:, 1, 0] = p.l1 * np.sin(states[0])
+    positions[:, 1, 2] = -p.l1 * np.cos(states[0])
+    angles = np.stack([states[0], states[0] + states[1]], axis=1)
+    return (positions[0], angles[0]) if x.ndim == 1 else (positions, angles)
 
 
 @pytest.fixture(scope="module")
@@ -237,15 +250,17 @@ def test_gif_has_one_image_per_preview_frame(short_log, tmp_path, preview_fps, s
     times = preview_frame_times(short_log.t, preview_fps, speedup)
     assert times.size == frames
     np.testing.assert_allclose(np.diff(times), speedup / preview_fps, rtol=1e-12)
-    path = write_preview_gif(
+    path, still = write_preview(
         short_log.t,
         short_log.x,
         short_log.x_ref,
-        path=tmp_path / "arm.gif",
+        gif_path=tmp_path / "arm.gif",
+        frames_png_path=tmp_path / "arm_frames.png",
         preview_fps=preview_fps,
         speedup=speedup,
         title="a title",
     )
+    assert still.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with Image.open(path) as gif:
         size, _ = gif_layout(workspace_box(ArmParameters(), short_log.x, short_log.x_ref))
         assert gif.n_frames == frames and gif.size == size
@@ -315,10 +330,11 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
 
 
 def test_bad_preview_rates_are_rejected(short_log, tmp_path):
+    paths = dict(gif_path=tmp_path / "a.gif", frames_png_path=tmp_path / "a.png")
     with pytest.raises(ValueError, match="preview_fps must be 100 / n"):
-        write_preview_gif(short_log.t, short_log.x, path=tmp_path / "a.gif", preview_fps=15.0)
+        write_preview(short_log.t, short_log.x, **paths, preview_fps=15.0)
     with pytest.raises(ValueError, match="speedup"):
-        write_preview_gif(short_log.t, short_log.x, path=tmp_path / "a.gif", speedup=0.0)
+        write_preview(short_log.t, short_log.x, **paths, speedup=0.0)
     assert gif_frame_delay_cs(12.5) == 8 and gif_frame_delay_cs(50.0) == 2
     with pytest.raises(ValueError, match="preview_fps"):
         gif_frame_delay_cs(100.0)  # 1 cs: browsers show it as 10 cs

@@ -1,10 +1,9 @@
 """Task 5's animation files: the Meshcat page and a lightweight matplotlib preview.
 
 `animate_log` writes, for a logged run, the Meshcat recording
-(`flexarm_drake.diagrams.animation.record_animation`) and its preview: a short looping
-GIF (`write_preview_gif`) and a still PNG of three frames (`write_preview_still`, the
-report's figures 6.1-6.3). When Meshcat cannot start it writes the preview alone and
-says so.
+(`flexarm_drake.diagrams.animation.record_animation`) and its preview (`write_preview`):
+a short looping GIF and a still PNG of three frames (the report's figures 6.1-6.3).
+When Meshcat cannot start it writes the preview alone and says so.
 
 The GIF plays at ``preview_fps`` frames per second (100 / n: GIF delays are whole
 centiseconds, `gif_frame_delay_cs`), ``speedup`` times faster than the simulation
@@ -148,35 +147,59 @@ def _setup_preview_axis(axis, box: ViewBox) -> None:
     axis.grid(True, alpha=0.3)
 
 
-def write_preview_still(
-    t, x, x_ref=None, *, path, params=None, still_times=None, title: str = ""
-) -> Path:
-    """Three stills of the arm, its tip path so far and the reference ghost, in one PNG.
+def write_preview(
+    t,
+    x,
+    x_ref=None,
+    *,
+    gif_path,
+    frames_png_path,
+    params: ArmParameters | None = None,
+    preview_fps: float = DEFAULT_PREVIEW_FPS,
+    speedup: float = DEFAULT_PREVIEW_SPEEDUP,
+    still_times=None,
+    title: str = "",
+) -> tuple[Path, Path]:
+    """Draw the motion with matplotlib: a looping GIF and a still PNG of three frames.
+
+    The GIF has one frame per `preview_frame_times`, each showing the clock, and is
+    ``GIF_WIDTH_PX`` wide, as high as `gif_layout` makes it for the framed
+    `workspace_box`; the stills show the arm, its tip path so far and the reference
+    ghost at three times.
 
     Parameters
     ----------
     t, x, x_ref
         As for `flexarm_drake.diagrams.animation.record_animation`.
-    path : path
-        The PNG (written atomically).
+    gif_path, frames_png_path : path
+        Output files (written atomically).
     params : ArmParameters, optional
         Geometry; None means set 3.
+    preview_fps : float
+        Frames per second of the GIF: 100 / n for a whole n >= 2.
+    speedup : float
+        Playback speed of the GIF relative to simulated time.
     still_times : sequence of 3 floats, optional
         Times [s] of the stills; default: early, middle and late in the run.
     title : str
-        Title drawn above the stills.
+        Title drawn above the stills and the GIF.
 
     Returns
     -------
-    Path
+    gif, frames_png : Path
 
     Raises
     ------
     ValueError
-        As `flexarm_drake.diagrams.animation.check_log_arrays`.
+        On bad arrays (as `flexarm_drake.diagrams.animation.check_log_arrays`), frame
+        rate or speedup.
     """
     t, x, x_ref = check_log_arrays(t, x, x_ref)
-    return _write_still(t, x, x_ref, path, params or ArmParameters(), still_times, title)
+    delay_cs = _check_preview_rate(preview_fps, speedup)
+    p = params or ArmParameters()
+    frames_png = _write_still(t, x, x_ref, frames_png_path, p, still_times, title)
+    frame_times = preview_frame_times(t, preview_fps, speedup)
+    return _write_gif(t, x, x_ref, gif_path, p, frame_times, delay_cs, title), frames_png
 
 
 def _write_still(t, x, x_ref, path, p: ArmParameters, still_times, title: str) -> Path:
@@ -211,51 +234,8 @@ def _write_still(t, x, x_ref, path, p: ArmParameters, still_times, title: str) -
     return save_figure_atomic(figure, path, bbox_inches=None)
 
 
-def write_preview_gif(
-    t,
-    x,
-    x_ref=None,
-    *,
-    path,
-    params: ArmParameters | None = None,
-    preview_fps: float = DEFAULT_PREVIEW_FPS,
-    speedup: float = DEFAULT_PREVIEW_SPEEDUP,
-    title: str = "",
-) -> Path:
-    """A looping GIF of the arm, its tip path and the reference ghost.
-
-    One frame per `preview_frame_times`, each showing the clock; ``GIF_WIDTH_PX`` wide,
-    as high as `gif_layout` makes it for the framed `workspace_box`.
-
-    Parameters
-    ----------
-    t, x, x_ref, path, params, title
-        As for `write_preview_still` (``path`` is the GIF).
-    preview_fps : float
-        Frames per second of the GIF: 100 / n for a whole n >= 2.
-    speedup : float
-        Playback speed of the GIF relative to simulated time.
-
-    Returns
-    -------
-    Path
-
-    Raises
-    ------
-    ValueError
-        On bad arrays (as `write_preview_still`), frame rate or speedup.
-    """
-    t, x, x_ref = check_log_arrays(t, x, x_ref)
-    delay_cs = _check_preview_rate(preview_fps, speedup)
-    return _write_gif(
-        t, x, x_ref, path, params or ArmParameters(), preview_fps, speedup, delay_cs, title
-    )
-
-
-def _write_gif(t, x, x_ref, path, p, preview_fps, speedup, delay_cs, title) -> Path:
-    frames = _render_gif_frames(
-        t, x, x_ref, preview_frame_times(t, preview_fps, speedup), p, title
-    )
+def _write_gif(t, x, x_ref, path, p, frame_times, delay_cs: int, title: str) -> Path:
+    frames = _render_gif_frames(t, x, x_ref, frame_times, p, title)
     return write_bytes_atomic(path, _encode_gif(frames, delay_cs))
 
 
@@ -366,7 +346,7 @@ def animate_log(
     preview : bool
         Also write the preview (it is written anyway when Meshcat cannot start).
     preview_fps, preview_speedup : float
-        Frame rate and playback speed of the GIF (see `write_preview_gif`).
+        Frame rate and playback speed of the GIF (see `write_preview`).
 
     Returns
     -------
@@ -378,22 +358,36 @@ def animate_log(
     ValueError
         On bad arrays, frame rates or speedup.
     """
-    t, x, x_ref = check_log_arrays(log.t, log.x, log.x_ref)
-    delay_cs = _check_preview_rate(preview_fps, preview_speedup)
     out_dir = Path(out_dir)
+
+    def write_files():
+        return write_preview(
+            log.t,
+            log.x,
+            log.x_ref,
+            gif_path=out_dir / f"{name}.gif",
+            frames_png_path=out_dir / f"{name}_frames.png",
+            params=params,
+            preview_fps=preview_fps,
+            speedup=preview_speedup,
+            title=title,
+        )
+
+    gif, frames_png = write_files() if preview else (None, None)
     note = ""
     try:
         html = record_animation(
-            t, x, x_ref, html_path=out_dir / f"{name}.html", params=params, fps=fps, port=port
+            log.t,
+            log.x,
+            log.x_ref,
+            html_path=out_dir / f"{name}.html",
+            params=params,
+            fps=fps,
+            port=port,
         )
     except MeshcatUnavailableError as error:
         html = None
         note = f"{error}; wrote the matplotlib preview only"
-    gif = frames_png = None
-    if preview or html is None:
-        p = params or ArmParameters()
-        frames_png = _write_still(t, x, x_ref, out_dir / f"{name}_frames.png", p, None, title)
-        gif = _write_gif(
-            t, x, x_ref, out_dir / f"{name}.gif", p, preview_fps, preview_speedup, delay_cs, title
-        )
+        if not preview:
+            gif, frames_png = write_files()
     return AnimationOutputs(html=html, gif=gif, frames_png=frames_png, note=note)

@@ -9,8 +9,8 @@ geometry model: it is not added to the diagram, so it adds no state and no dynam
 `open_meshcat` starts a Meshcat server on localhost (or says why it could not).
 `workspace_box` is the rectangle of the arm's plane that every view frames (Meshcat's
 and the matplotlib previews'); `set_side_view` points Meshcat's camera at it along the
-joint axis and `show_motion` also draws the tip paths. `link_poses`, `tip_positions`
-and `arm_points` are the forward kinematics the views and the tests share.
+joint axis and `show_motion` also draws the tip paths. `tip_positions` and `arm_points`
+are the forward kinematics the views share.
 """
 
 from __future__ import annotations
@@ -60,15 +60,8 @@ class MeshcatUnavailableError(RuntimeError):
 def open_meshcat(port: int | None = None) -> Meshcat:
     """Start a Meshcat server on localhost.
 
-    Parameters
-    ----------
-    port : int, optional
-        Port to bind; None lets Drake take the first free port from 7000.
-
-    Raises
-    ------
-    MeshcatUnavailableError
-        If the server cannot start, with Drake's reason.
+    ``port`` None lets Drake take the first free port from 7000. Raises
+    `MeshcatUnavailableError`, with Drake's reason, if the server cannot start.
     """
     params = MeshcatParams()
     params.host = "localhost"
@@ -87,15 +80,12 @@ def open_meshcat(port: int | None = None) -> Meshcat:
 class ArmVisualization:
     """What `add_arm_visualization` added: keep it alive as long as the diagram.
 
-    ``plant`` is the geometry model of the arm (and ghost), not part of the diagram;
-    ``ghost_instance`` is None without a reference.
+    ``plant`` is the geometry model of the arm (and ghost), not part of the diagram.
     """
 
     plant: MultibodyPlant
     scene_graph: SceneGraph
     visualizer: MeshcatVisualizer
-    arm_instance: object
-    ghost_instance: object | None
 
 
 def add_arm_visualization(
@@ -131,10 +121,9 @@ def add_arm_visualization(
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     plant = MultibodyPlant(0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
-    arm_instance = add_arm(plant, params, name=ARM_NAME, rgba=DEFAULT_RGBA)
-    ghost_instance = None
+    add_arm(plant, params, name=ARM_NAME, rgba=DEFAULT_RGBA)
     if reference_state_port is not None:
-        ghost_instance = add_arm(plant, params, name=GHOST_NAME, rgba=GHOST_RGBA)
+        add_arm(plant, params, name=GHOST_NAME, rgba=GHOST_RGBA)
     plant.Finalize()
 
     to_pose = builder.AddNamedSystem("positions_to_poses", MultibodyPositionToGeometryPose(plant))
@@ -160,7 +149,7 @@ def add_arm_visualization(
     visualizer_params.publish_period = publish_period
     visualizer_params.prefix = VISUALIZER_PREFIX
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, visualizer_params)
-    return ArmVisualization(plant, scene_graph, visualizer, arm_instance, ghost_instance)
+    return ArmVisualization(plant, scene_graph, visualizer)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,25 +266,6 @@ def _elbow_and_tip(x, p: ArmParameters):
         elbow_x + p.l2 * np.sin(absolute2),
         elbow_z - p.l2 * np.cos(absolute2),
     )
-
-
-def link_poses(x, params: ArmParameters | None = None):
-    """Forward kinematics of the two link frames for states x (4,) or (4, TT).
-
-    Returns
-    -------
-    positions : numpy.ndarray, shape (2, 3) or (TT, 2, 3)
-        World position of each link frame's origin (its joint) [m].
-    angles : numpy.ndarray, shape (2,) or (TT, 2)
-        Absolute rotation of each link about -y [rad]: theta1, theta1 + theta2.
-    """
-    x = np.asarray(x, dtype=float)
-    states = x.reshape(4, -1)
-    (elbow_x, elbow_z), _ = _elbow_and_tip(states, params or ArmParameters())
-    positions = np.zeros((states.shape[1], 2, 3))
-    positions[:, 1, 0], positions[:, 1, 2] = elbow_x, elbow_z
-    angles = np.stack([states[0], states[0] + states[1]], axis=1)
-    return (positions[0], angles[0]) if x.ndim == 1 else (positions, angles)
 
 
 def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
