@@ -4,7 +4,7 @@
 PNG: the Armijo line search of selected iterations (the cost change along the
 closed-loop update against the step size, with the first-order line and the Armijo
 line), the desired and optimal states and input, the intermediate iterates, and the
-cost and ||grad J|| per iteration on log scales. The caller selects the Agg backend.
+cost and ||grad J|| per iteration on log scales.
 """
 
 from __future__ import annotations
@@ -14,13 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from flexarm_drake.io import save_figure_atomic
-
-STATE_LABELS = (
-    (r"$\theta_1$", "deg"),
-    (r"$\theta_2$", "deg"),
-    (r"$\dot\theta_1$", "deg/s"),
-    (r"$\dot\theta_2$", "deg/s"),
-)
+from flexarm_drake.study.plotting import STATE_LABELS, new_figure
 
 
 def _stride(count: int) -> slice:
@@ -28,19 +22,8 @@ def _stride(count: int) -> slice:
     return slice(None, None, max(1, count // 4000))
 
 
-def _save(figure, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    try:
-        return save_figure_atomic(figure, path)
-    finally:
-        plt.close(figure)
-
-
 def plot_line_search(stored, row: int, path: Path) -> Path:
     """The Armijo search of one iteration: J(gamma) - J(0) against gamma."""
-    import matplotlib.pyplot as plt
-
     h = stored.history
     iteration = int(h["armijo_iteration"][row])
     base = float(h["armijo_cost"][row])
@@ -56,7 +39,8 @@ def plot_line_search(stored, row: int, path: Path) -> Path:
     top = max(1.0, float(np.max(steps)) if steps.size else 1.0)
     grid = np.linspace(0.0, top, 50)
 
-    figure, axis = plt.subplots(figsize=(7.5, 4.5))
+    figure = new_figure(7.5, 4.5)
+    axis = figure.subplots()
     if np.any(shown):
         axis.plot(
             curve_steps[shown],
@@ -86,81 +70,86 @@ def plot_line_search(stored, row: int, path: Path) -> Path:
     axis.set_title(f"Armijo line search, iteration k = {iteration} (J(0) = {base:.6g})")
     axis.grid(True, alpha=0.3)
     axis.legend(loc="best", fontsize=8)
-    return _save(figure, path)
+    return save_figure_atomic(figure, path)
+
+
+def _plot_against_desired(stored, directory, names, titles, desired, series, legend, input_height):
+    """The states (one panel each) and the input of ``series`` against the desired ones.
+
+    ``desired`` is (line style, state label, input label); ``series`` lists
+    (x, u, such a triple) per line.
+    """
+    every = _stride(stored.t.size)
+    t = stored.t[every]
+    lines = [(stored.x_des, stored.u_des, desired)] + series
+    figure = new_figure(9, 9)
+    axes = figure.subplots(4, 1, sharex=True)
+    for row, (axis, (symbol, unit)) in enumerate(zip(axes, STATE_LABELS)):
+        for x, _, (style, label, _) in lines:
+            axis.plot(t, np.degrees(x[row, every]), **style, label=label)
+        axis.set_ylabel(f"{symbol} [{unit}]")
+        axis.grid(True, alpha=0.3)
+    axes[0].legend(**legend)
+    axes[0].set_title(titles[0])
+    axes[-1].set_xlabel("time [s]")
+    paths = [save_figure_atomic(figure, directory / names[0])]
+
+    figure = new_figure(9, input_height)
+    axis = figure.subplots()
+    for _, u, (style, _, label) in lines:
+        axis.plot(t, u[0, every], **style, label=label)
+    axis.set_xlabel("time [s]")
+    axis.set_ylabel("torque u [N·m]")
+    axis.set_title(titles[1])
+    axis.grid(True, alpha=0.3)
+    axis.legend(**legend)
+    paths.append(save_figure_atomic(figure, directory / names[1]))
+    return paths
 
 
 def plot_states_and_input(stored, directory: Path) -> list[Path]:
     """Desired and optimal states (one panel each) and input."""
-    import matplotlib.pyplot as plt
-
-    every = _stride(stored.t.size)
-    t = stored.t[every]
-    figure, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    for index, (axis, (label, unit)) in enumerate(zip(axes, STATE_LABELS)):
-        axis.plot(t, np.degrees(stored.x_des[index, every]), "--", color="C1", label="desired")
-        axis.plot(t, np.degrees(stored.x[index, every]), color="C0", label="optimal")
-        axis.set_ylabel(f"{label} [{unit}]")
-        axis.grid(True, alpha=0.3)
-    axes[0].legend(loc="best")
-    axes[0].set_title("Desired and optimal state trajectories")
-    axes[-1].set_xlabel("time [s]")
-    paths = [_save(figure, directory / "states.png")]
-
-    figure, axis = plt.subplots(figsize=(9, 3.8))
-    axis.plot(t, stored.u_des[0, every], "--", color="C1", label="desired (equilibrium torque)")
-    axis.plot(t, stored.u[0, every], color="C0", label="optimal")
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("torque u [N·m]")
-    axis.set_title("Desired and optimal input")
-    axis.grid(True, alpha=0.3)
-    axis.legend(loc="best")
-    paths.append(_save(figure, directory / "input.png"))
-    return paths
+    return _plot_against_desired(
+        stored,
+        directory,
+        ("states.png", "input.png"),
+        ("Desired and optimal state trajectories", "Desired and optimal input"),
+        (dict(ls="--", color="C1"), "desired", "desired (equilibrium torque)"),
+        [(stored.x, stored.u, (dict(color="C0"), "optimal", "optimal"))],
+        dict(loc="best"),
+        3.8,
+    )
 
 
 def plot_intermediate(stored, directory: Path) -> list[Path]:
     """Every iterate of the states and of the input, coloured by iteration."""
-    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
 
-    xs = stored.history["iterate_x"]
-    us = stored.history["iterate_u"]
     index = stored.history["iterate_index"]
-    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(index), 1)))
-    every = _stride(stored.t.size)
-    t = stored.t[every]
-    figure, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    for row, (axis, (label, unit)) in enumerate(zip(axes, STATE_LABELS)):
-        axis.plot(
-            t, np.degrees(stored.x_des[row, every]), "--", color="C3", lw=1.2, label="desired"
+    colours = colormaps["viridis"](np.linspace(0.0, 0.9, max(len(index), 1)))
+    series = [
+        (x, u, (dict(color=colour, lw=0.9), f"iteration {k}", f"iteration {k}"))
+        for k, x, u, colour in zip(
+            index, stored.history["iterate_x"], stored.history["iterate_u"], colours
         )
-        for k, x, colour in zip(index, xs, colours):
-            axis.plot(t, np.degrees(x[row, every]), color=colour, lw=0.9, label=f"iteration {k}")
-        axis.set_ylabel(f"{label} [{unit}]")
-        axis.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=7, ncol=2)
-    axes[0].set_title("Intermediate iterates of the state trajectory")
-    axes[-1].set_xlabel("time [s]")
-    paths = [_save(figure, directory / "intermediate_states.png")]
-
-    figure, axis = plt.subplots(figsize=(9, 4))
-    axis.plot(t, stored.u_des[0, every], "--", color="C3", lw=1.2, label="desired")
-    for k, u, colour in zip(index, us, colours):
-        axis.plot(t, u[0, every], color=colour, lw=0.9, label=f"iteration {k}")
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("torque u [N·m]")
-    axis.set_title("Intermediate iterates of the input")
-    axis.grid(True, alpha=0.3)
-    axis.legend(loc="upper right", fontsize=7, ncol=2)
-    paths.append(_save(figure, directory / "intermediate_input.png"))
-    return paths
+    ]
+    return _plot_against_desired(
+        stored,
+        directory,
+        ("intermediate_states.png", "intermediate_input.png"),
+        ("Intermediate iterates of the state trajectory", "Intermediate iterates of the input"),
+        (dict(ls="--", color="C3", lw=1.2), "desired", "desired"),
+        series,
+        dict(loc="upper right", fontsize=7, ncol=2),
+        4,
+    )
 
 
 def plot_convergence(stored, directory: Path) -> list[Path]:
     """Cost, ||grad J|| and ||delta u|| per iteration, log scales."""
-    import matplotlib.pyplot as plt
-
     k = np.arange(len(stored.costs))
-    figure, axis = plt.subplots(figsize=(7, 4))
+    figure = new_figure(7, 4)
+    axis = figure.subplots()
     axis.semilogy(k, stored.costs, "o-", label=r"$J(u^k)$")
     excess = stored.costs - stored.costs[-1]
     positive = excess > 0
@@ -171,9 +160,10 @@ def plot_convergence(stored, directory: Path) -> list[Path]:
     axis.set_title("Cost per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")
-    paths = [_save(figure, directory / "cost.png")]
+    paths = [save_figure_atomic(figure, directory / "cost.png")]
 
-    figure, axis = plt.subplots(figsize=(7, 4))
+    figure = new_figure(7, 4)
+    axis = figure.subplots()
     axis.semilogy(k, stored.grad_norms, "o-", label=r"$\|\nabla J(u^k)\|_2$")
     axis.semilogy(k, stored.descent_norms, "s--", label=r"$\|\Delta u^k\|_2$ (descent direction)")
     tolerance = stored.settings.get("tolerance")
@@ -184,7 +174,7 @@ def plot_convergence(stored, directory: Path) -> list[Path]:
     axis.set_title("Gradient and descent-direction norms per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")
-    paths.append(_save(figure, directory / "grad_norm.png"))
+    paths.append(save_figure_atomic(figure, directory / "grad_norm.png"))
     return paths
 
 

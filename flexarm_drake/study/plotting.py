@@ -25,7 +25,7 @@ import numpy as np
 from flexarm_drake.control.tracking_problem import TrackingLog
 from flexarm_drake.io import save_figure_atomic
 
-_STATE_LABELS = (
+STATE_LABELS = (
     (r"$\theta_1$", "deg"),
     (r"$\theta_2$", "deg"),
     (r"$\dot\theta_1$", "deg/s"),
@@ -72,8 +72,8 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
     return t[picks], y[picks]
 
 
-def _new_figure(width: float, height: float):
-    # A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak.
+def new_figure(width: float, height: float):
+    """A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -130,11 +130,11 @@ def plot_tracking(
         If ``log`` is not a TrackingLog.
     """
     log = _check_log(log)
-    figure = _new_figure(11.0, 8.5)
+    figure = new_figure(11.0, 8.5)
     grid = figure.add_gridspec(3, 2, height_ratios=(1.0, 1.0, 1.0))
     t = log.t
     noisy = not np.array_equal(log.x_meas, log.x)
-    for index, (symbol, unit) in enumerate(_STATE_LABELS):
+    for index, (symbol, unit) in enumerate(STATE_LABELS):
         axis = figure.add_subplot(grid[index // 2, index % 2])
         if noisy:
             axis.plot(
@@ -204,7 +204,7 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -
         If ``logs`` is empty or holds something that is not a TrackingLog.
     """
     logs = _check_logs(logs)
-    figure = _new_figure(10.0, 5.0)
+    figure = new_figure(10.0, 5.0)
     axis = figure.add_subplot(1, 1, 1)
     smallest, largest = math.inf, 0.0
     for index, (name, log) in enumerate(logs.items()):
