@@ -1,17 +1,12 @@
 """Figures and tables of the tracking studies (TVLQR of Task 3, MPC of Task 4).
 
-- `plot_tracking` draws one closed-loop run against its reference: the joint angles
-  [deg], the joint rates [deg/s] and the torque [N m], with the torque limits as dashed
-  lines when there are any.
-- `plot_tracking_errors` compares scenarios by the norm of the tracking error
-  ||x - x_ref|| on a log scale.
-- `metrics_rows` flattens the `TrackingMetrics` of several runs into table rows (angles
-  in degrees, as a reader wants them) and `metrics_markdown` renders those rows as a
-  markdown table.
+`plot_tracking` draws one closed-loop run against its reference (joint angles [deg],
+rates [deg/s], torque [N m] with its limits); `plot_tracking_errors` compares scenarios
+by ||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` of
+several runs into table rows (angles in degrees) and `metrics_markdown` renders them.
 
-Figures are built as `matplotlib.figure.Figure` objects, without pyplot: they render
-with the Agg canvas whatever the session's backend, leave no global figure state
-behind, and are written through `flexarm_drake.io.save_figure_atomic`.
+Figures are `matplotlib.figure.Figure` objects on the Agg canvas (`new_figure`), without
+pyplot: no global figure state, whatever the session's backend.
 """
 
 from __future__ import annotations
@@ -44,10 +39,10 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
 
     Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
     largest and the last (in time order; NaN samples are kept as gaps only when a whole
-    run is NaN). A 26,000-sample signal drawn from its envelope looks the same at the
-    figures' resolution and costs matplotlib a fraction of the time (the legend's
-    placement and the tight bounding box visit every vertex). Signals of at most
-    4 x ``buckets`` samples are returned unchanged.
+    run is NaN). Drawn from its envelope, a long signal looks the same at the figures'
+    resolution and costs matplotlib far less (the legend's placement and the tight
+    bounding box visit every vertex). Signals of at most 4 x ``buckets`` samples are
+    returned unchanged.
     """
     t = np.asarray(t)
     y = np.asarray(y, dtype=float)
@@ -175,7 +170,7 @@ def plot_tracking(
 
 def error_norm(log: TrackingLog) -> np.ndarray:
     """||x - x_ref|| at every logged sample, shape (TT,) (rad and rad/s mixed, as Q is)."""
-    return np.linalg.norm(_check_log(log).error, axis=0)
+    return np.linalg.norm(log.error, axis=0)
 
 
 def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -> Path:

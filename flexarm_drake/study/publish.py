@@ -1,20 +1,18 @@
 """Atomic publication of the output folder; flexarm deletes only files it wrote.
 
-A run builds its complete new output tree in a staging folder beside the output
-folder, ``.<name>.staging-<pid>``: first the entries it keeps from the current folder
-(the tasks it does not run, the trajectory cache, files flexarm did not write), as
-hard links, then the files its tasks write. The new tree's manifest
+A run builds its new output tree in a staging folder beside the output folder,
+``.<name>.staging-<pid>``: first the entries it keeps from the current folder (the
+tasks it does not run, the trajectory cache, files flexarm did not write), as hard
+links, then the files its tasks write. The new tree's manifest
 (``.flexarm-manifest.json``) lists every file flexarm wrote, with its size and SHA-256.
-A single ``renameat2(RENAME_EXCHANGE)`` swaps the two folders, so at every instant the
-output folder is either the previous tree or the new one. The previous tree, now at
-the staging path, is then emptied of the files its manifest proves flexarm wrote and
-of second links of files still in the output folder; anything else stays there, and
-the log says so.
+One ``renameat2(RENAME_EXCHANGE)`` swaps the two folders, so the output folder is at
+every instant either the previous tree or the new one. The previous tree, now at the
+staging path, is emptied of the files its manifest proves flexarm wrote and of second
+links of files still in the output folder; anything else stays, and the log says so.
 
-A file flexarm did not write is never deleted or overwritten: if a task writes a file
-at its path, the user's file is kept beside it as ``<name>.not-flexarm`` (the log says
-so). Staging folders of runs that died (SIGKILL, power loss) are emptied the same way
-at the start of the next run into the same folder.
+A file flexarm did not write is never deleted or overwritten: if a task writes at its
+path, the user's file is kept beside it as ``<name>.not-flexarm``. Staging folders of
+runs that died (SIGKILL, power loss) are emptied the same way by the next run.
 
 Tests inject faults through the environment variable ``FLEXARM_TEST_FAULT``:
 ``kill:N`` (SIGKILL before the N-th change to the file system, counting from 1),
@@ -46,14 +44,8 @@ MANIFEST = ".flexarm-manifest.json"
 BUILDING_MARKER = ".flexarm-building"
 FOREIGN_SUFFIX = ".not-flexarm"
 FAULT_VARIABLE = "FLEXARM_TEST_FAULT"
-# Folders flexarm writes into; a non-folder at one of these names is set aside.
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
-
-
-def staging_pattern(out_dir: Path) -> re.Pattern:
-    """Names of staging folders of ``out_dir`` (the pid of their run in group 1)."""
-    return re.compile(re.escape(f".{out_dir.name}.staging-") + r"(\d+)")
 
 
 def _alive(pid: int) -> bool:
@@ -61,8 +53,8 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+    except PermissionError:  # alive, another user's
+        pass
     return True
 
 
@@ -86,8 +78,7 @@ def read_manifest(folder: Path) -> dict:
     try:
         if not stat.S_ISREG(path.lstat().st_mode):
             return {}
-        data = json.loads(path.read_text())
-        files = data["files"]
+        files = json.loads(path.read_text())["files"]
         return {str(key): dict(value) for key, value in files.items()}
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return {}
@@ -187,7 +178,8 @@ def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
     missing) left the previous tree as ``<staging>.old`` and no output folder: it is
     renamed back first.
     """
-    pattern = re.compile(staging_pattern(out_dir).pattern + r"(\.old)?")
+    # Group 1: the pid of the staging folder's run.
+    pattern = re.compile(re.escape(f".{out_dir.name}.staging-") + r"(\d+)(\.old)?")
     if not out_dir.parent.is_dir():
         return
     for entry in sorted(out_dir.parent.iterdir()):
@@ -254,21 +246,10 @@ def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
 
 
 def prepare(out_dir: Path, *, replaced: Callable[[str], bool], log) -> Staging:
-    """Create the staging folder of ``out_dir`` holding what the new tree keeps.
-
-    Parameters
-    ----------
-    out_dir : Path
-        The output folder (need not exist).
-    replaced : callable(str) -> bool
-        True for the relative paths of flexarm's files that this run rewrites or
-        drops (the folders of the tasks it runs, the report); they are not carried over.
-    log : callable(str)
-
-    Returns
-    -------
-    Staging
-    """
+    """Create the staging folder of ``out_dir`` (which need not exist), holding what
+    the new tree keeps: every entry but flexarm's files for which ``replaced(relative
+    path)`` is True (those this run rewrites or drops: its tasks' folders, the report).
+    ``log`` receives one line per note."""
     faults = FaultInjector()
     clean_stale(out_dir, faults, log)
     path = out_dir.parent / f".{out_dir.name}.staging-{os.getpid()}"
@@ -305,8 +286,7 @@ def _carry_over(staging: Staging, replaced) -> None:
             if not ours and relative.count("/") == 0 and _is_flexarm_folder_name(name):
                 # A link or file where flexarm writes a folder: keep it, out of the way.
                 target = _free_name(path, relative)
-                log_note = f"kept {relative} (not written by flexarm) as {target}"
-                staging.log(log_note)
+                staging.log(f"kept {relative} (not written by flexarm) as {target}")
             staging.faults.step(f"link {relative}")
             _link_or_copy(base / name, path / target)
             if ours:

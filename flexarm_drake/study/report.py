@@ -57,7 +57,7 @@ pre { background: #f6f6f6; padding: 1em; overflow-x: auto; font-size: 0.85em;
 """
 
 
-def software_versions() -> dict:
+def _software_versions() -> dict:
     """Versions of Python and of the packages the study runs on."""
     versions = {"python": platform.python_version()}
     for package in ("flexarm-drake", "drake", "numpy", "control", "matplotlib", "numba"):
@@ -68,15 +68,15 @@ def software_versions() -> dict:
     return versions
 
 
-def collect_metrics(out_dir: Path, task_names) -> dict:
+def _collect_metrics(out_dir: Path, task_names) -> dict:
     """{task: {json file stem: content}} of every JSON file in the tasks' folders."""
-    metrics = {}
-    for name in task_names:
-        entries = {}
-        for path in sorted((out_dir / name).glob("*.json")):
-            entries[path.stem] = json.loads(path.read_text())
-        metrics[name] = entries
-    return metrics
+    return {
+        name: {
+            path.stem: json.loads(path.read_text())
+            for path in sorted((out_dir / name).glob("*.json"))
+        }
+        for name in task_names
+    }
 
 
 def _header_cell(name: str) -> str:
@@ -84,15 +84,14 @@ def _header_cell(name: str) -> str:
     return html.escape(name).replace("_", "_<wbr>")
 
 
-def wrap_table(table_html: str) -> str:
+def _wrap_table(table_html: str) -> str:
     """``table_html`` in the `TABLE_WRAPPER` box that scrolls it sideways if wide."""
     return f'<div class="{TABLE_WRAPPER}">{table_html}</div>'
 
 
-def markdown_table_to_html(text: str) -> str:
-    """A GitHub-style markdown table (header, rule, rows) as an HTML table, in a box of
-    its own that scrolls it sideways when it is wider than the page; other lines
-    become paragraphs."""
+def _markdown_to_html(text: str) -> str:
+    """GitHub-style markdown tables (header, rule, rows) as HTML tables, each in a box
+    that scrolls it sideways when wider than the page; other lines become paragraphs."""
     rows = [line.strip() for line in text.splitlines() if line.strip()]
     parts = []
     table = []
@@ -108,7 +107,7 @@ def markdown_table_to_html(text: str) -> str:
                 for row in body
             )
             parts.append(
-                wrap_table(f"<table><thead><tr>{head}</tr></thead><tbody>{cells}</tbody></table>")
+                _wrap_table(f"<table><thead><tr>{head}</tr></thead><tbody>{cells}</tbody></table>")
             )
             table = []
         if line:
@@ -129,7 +128,7 @@ def _task_section(out_dir: Path, result) -> str:
         return "\n".join(parts)
     for path in sorted(task_dir.glob("*.md")):
         parts.append(f"<h3>{html.escape(path.stem.replace('_', ' '))}</h3>")
-        parts.append(markdown_table_to_html(path.read_text()))
+        parts.append(_markdown_to_html(path.read_text()))
     animations = sorted(task_dir.glob("*.html"))
     if animations:
         items = "".join(
@@ -154,7 +153,7 @@ def _task_section(out_dir: Path, result) -> str:
 def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -> tuple:
     """Write ``report.html`` and ``metrics.json`` into ``out_dir``; return both paths."""
     out_dir = Path(out_dir)
-    versions = software_versions()
+    versions = _software_versions()
     names = [result.name for result in results]
     metrics = {
         "generated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -170,7 +169,7 @@ def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -
             }
             for result in results
         },
-        "metrics": collect_metrics(out_dir, names),
+        "metrics": _collect_metrics(out_dir, names),
     }
     rows = "".join(
         f'<tr class="{"" if r.ok else "failed"}"><td><a href="#{r.name}">{r.name}</a></td>'
@@ -192,7 +191,7 @@ def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -
 <h1>Optimal control of a flexible two-link arm</h1>
 <p class="meta">Generated {html.escape(metrics["generated"])} in {wall_time_s:.1f} s
 {"(quick configuration) " if quick else ""}&middot; {html.escape(version_text)}</p>
-{wrap_table(summary_table)}
+{_wrap_table(summary_table)}
 <p>Machine-readable metrics: <a href="metrics.json">metrics.json</a>.</p>
 {sections}
 <h2 id="configuration">Configuration used</h2>
