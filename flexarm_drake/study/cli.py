@@ -119,7 +119,7 @@ def _run(args) -> int:
         config["task6"]["scheduler"] = args.scheduler
         config = check_config(config)  # bad settings exit 2 before any task runs
     names = list(TASKS) if args.task == "all" else [args.task]
-    reporter = progress.for_stream(sys.stderr)
+    reporter = progress.Progress(sys.stderr)
     outcome = run_study(names, args.out, config, quick=args.quick, reporter=reporter)
     print()
     print(f"{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")

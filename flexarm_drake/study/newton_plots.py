@@ -188,11 +188,8 @@ def write_figures(stored, directory, armijo_iterations=(0, 1, 2)) -> list[Path]:
     directory = Path(directory)
     available = [int(k) for k in stored.history["armijo_iteration"]]
     wanted = [int(k) for k in armijo_iterations if int(k) in available]
-    for k in reversed(available):
-        if len(wanted) >= min(len(list(armijo_iterations)), len(available)):
-            break
-        if k not in wanted:
-            wanted.append(k)
+    missing = min(len(list(armijo_iterations)), len(available)) - len(wanted)
+    wanted += [k for k in reversed(available) if k not in wanted][: max(missing, 0)]
     paths = [
         plot_line_search(stored, available.index(k), directory / f"armijo_iteration_{k}.png")
         for k in sorted(wanted)

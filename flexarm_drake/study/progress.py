@@ -14,7 +14,6 @@ prints one line when it starts and one when it ends, with its wall time.
 
 from __future__ import annotations
 
-import sys
 import time
 
 
@@ -27,8 +26,7 @@ class Bar:
         self.total = float(total)
         self.unit = unit
         self.done = 0.0
-        self._start = time.perf_counter()
-        self._last_draw = 0.0
+        self._start = self._last_draw = 0.0
 
     def __enter__(self) -> Bar:
         self._start = time.perf_counter()
@@ -107,11 +105,6 @@ class Progress:
         if self.interactive:
             self.stream.write("\r\x1b[2K")
         self.log(f"  {bar.label}: {outcome} in {bar.elapsed_s:.2f} s")
-
-
-def for_stream(stream=sys.stderr) -> Progress:
-    """A reporter for ``stream``: bars on a terminal, log lines otherwise."""
-    return Progress(stream)
 
 
 def silent() -> Progress:
