@@ -101,12 +101,6 @@ def gif_frame_delay_cs(preview_fps: float) -> int:
     return round(delay)
 
 
-def _check_preview_rate(preview_fps: float, speedup: float) -> int:
-    delay = gif_frame_delay_cs(preview_fps)
-    check_positive(speedup, "speedup", "a positive playback speed")
-    return delay
-
-
 def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
     """Size (width, height) [px] of the GIF preview framing ``box``, and the figure
     margins (`Figure.subplots_adjust` arguments) that give its axes ``box``'s aspect."""
@@ -195,7 +189,8 @@ def write_preview(
         rate or speedup.
     """
     t, x, x_ref = check_log_arrays(t, x, x_ref)
-    delay_cs = _check_preview_rate(preview_fps, speedup)
+    delay_cs = gif_frame_delay_cs(preview_fps)
+    check_positive(speedup, "speedup", "a positive playback speed")
     p = params or ArmParameters()
     frames_png = _write_still(t, x, x_ref, frames_png_path, p, still_times, title)
     frame_times = preview_frame_times(t, preview_fps, speedup)

@@ -6,7 +6,7 @@ by ||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` o
 several runs into table rows (angles in degrees) and `metrics_markdown` renders them.
 
 Figures are `matplotlib.figure.Figure` objects on the Agg canvas (`new_figure`), without
-pyplot: no global figure state, whatever the session's backend.
+pyplot: no global figure state, whatever matplotlib backend is selected.
 """
 
 from __future__ import annotations
