@@ -2,6 +2,7 @@
 forward kinematics of the logged states, a preview, and a clean Meshcat lifecycle."""
 
 import base64
+import math
 import re
 import socket
 import types
@@ -10,28 +11,46 @@ import msgpack
 import numpy as np
 import pytest
 from flexarm_drake.diagrams.animation import (
-    animate_log,
+    RecordingSummary,
     expected_frame_count,
-    gif_frame_delay_cs,
-    gif_layout,
-    preview_frame_times,
     record_animation,
-    write_preview_gif,
 )
 from PIL import Image
 
+from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.dynamics import rollout
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.animation_preview import (
+    animate_log,
+    gif_frame_delay_cs,
+    gif_layout,
+    preview_frame_times,
+    write_preview,
+)
 from flexarm_drake.systems.visualization import (
     GHOST_NAME,
     MeshcatUnavailableError,
-    link_poses,
     open_meshcat,
+    show_motion,
     tip_positions,
     workspace_box,
 )
 
 DT = 1e-3
+
+
+def link_poses(x, params=None):
+    """Forward kinematics of the two link frames for states x (4,) or (4, TT): the
+    world positions of the joints, (2, 3) or (TT, 2, 3) [m], and the links' absolute
+    rotations about -y, (2,) or (TT, 2) [rad]."""
+    p = params or ArmParameters()
+    x = np.asarray(x, dtype=float)
+    states = x.reshape(4, -1)
+    positions = np.zeros((states.shape[1], 2, 3))
+    positions[:, 1, 0] = p.l1 * np.sin(states[0])
+    positions[:, 1, 2] = -p.l1 * np.cos(states[0])
+    angles = np.stack([states[0], states[0] + states[1]], axis=1)
+    return (positions[0], angles[0]) if x.ndim == 1 else (positions, angles)
 
 
 @pytest.fixture(scope="module")
@@ -231,15 +250,17 @@ def test_gif_has_one_image_per_preview_frame(short_log, tmp_path, preview_fps, s
     times = preview_frame_times(short_log.t, preview_fps, speedup)
     assert times.size == frames
     np.testing.assert_allclose(np.diff(times), speedup / preview_fps, rtol=1e-12)
-    path = write_preview_gif(
+    path, still = write_preview(
         short_log.t,
         short_log.x,
         short_log.x_ref,
-        path=tmp_path / "arm.gif",
+        gif_path=tmp_path / "arm.gif",
+        frames_png_path=tmp_path / "arm_frames.png",
         preview_fps=preview_fps,
         speedup=speedup,
         title="a title",
     )
+    assert still.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with Image.open(path) as gif:
         size, _ = gif_layout(workspace_box(ArmParameters(), short_log.x, short_log.x_ref))
         assert gif.n_frames == frames and gif.size == size
@@ -255,9 +276,10 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     import matplotlib
 
     matplotlib.use("Agg")
-    from flexarm_drake.diagrams.animation import _render_gif_frames
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    from flexarm_drake.study.animation_preview import _render_gif_frames
 
     params = ArmParameters()
     times = preview_frame_times(short_log.t, 10.0, 2.0)
@@ -308,10 +330,11 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
 
 
 def test_bad_preview_rates_are_rejected(short_log, tmp_path):
+    paths = dict(gif_path=tmp_path / "a.gif", frames_png_path=tmp_path / "a.png")
     with pytest.raises(ValueError, match="preview_fps must be 100 / n"):
-        write_preview_gif(short_log.t, short_log.x, path=tmp_path / "a.gif", preview_fps=15.0)
+        write_preview(short_log.t, short_log.x, **paths, preview_fps=15.0)
     with pytest.raises(ValueError, match="speedup"):
-        write_preview_gif(short_log.t, short_log.x, path=tmp_path / "a.gif", speedup=0.0)
+        write_preview(short_log.t, short_log.x, **paths, speedup=0.0)
     assert gif_frame_delay_cs(12.5) == 8 and gif_frame_delay_cs(50.0) == 2
     with pytest.raises(ValueError, match="preview_fps"):
         gif_frame_delay_cs(100.0)  # 1 cs: browsers show it as 10 cs
@@ -324,10 +347,30 @@ def test_bad_logs_are_rejected(short_log, tmp_path):
         record_animation(short_log.t, short_log.x, html_path=tmp_path / "a.html", fps=0.0)
 
 
+def record_tracking_run(run, reference, *, html_path, fps=32.0, **run_arguments):
+    """Simulate a tracking run with Meshcat in its diagram, recording; save the HTML.
+
+    The arm is posed from the simulated plant's "state" output and the ghost from the
+    diagram's reference source. ``fps`` must be a power of two: Meshcat files a publish
+    at t under frame floor(t * fps), and only a binary period makes every publish time
+    k / fps exact, so that no frame is lost.
+    """
+    if not (math.isfinite(fps) and fps > 0.0 and math.frexp(fps)[0] == 0.5):
+        raise ValueError(f"fps must be a power of two (e.g. 32) for a live recording; got {fps!r}")
+    reference = as_tracking_reference(reference)
+    meshcat = open_meshcat()
+    log = run(reference, meshcat=meshcat, visualization_period=1.0 / fps, **run_arguments)
+    show_motion(meshcat, reference.params, log.x, log.x_ref)
+    path = html_path
+    path.write_text(meshcat.StaticHtml())
+    duration = float(log.t[-1] - log.t[0])
+    frames = expected_frame_count(duration, fps)
+    return log, RecordingSummary(path, frames, float(fps), duration, path.stat().st_size)
+
+
 @pytest.fixture(scope="module")
 def live_recording(tmp_path_factory):
     from flexarm_drake.diagrams import lqr_tracking
-    from flexarm_drake.diagrams.animation import record_tracking_run
 
     from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 
@@ -363,7 +406,6 @@ def test_live_recording_poses_the_arm_from_the_simulated_plant(live_recording):
 
 def test_live_recording_rejects_a_frame_rate_that_would_lose_frames(short_log, tmp_path):
     from flexarm_drake.diagrams import lqr_tracking
-    from flexarm_drake.diagrams.animation import record_tracking_run
 
     with pytest.raises(ValueError, match="power of two"):
         record_tracking_run(lqr_tracking.run, short_log, html_path=tmp_path / "a.html", fps=50.0)

@@ -1,17 +1,12 @@
 """Figures and tables of the tracking studies (TVLQR of Task 3, MPC of Task 4).
 
-- `plot_tracking` draws one closed-loop run against its reference: the joint angles
-  [deg], the joint rates [deg/s] and the torque [N m], with the torque limits as dashed
-  lines when there are any.
-- `plot_tracking_errors` compares scenarios by the norm of the tracking error
-  ||x - x_ref|| on a log scale.
-- `metrics_rows` flattens the `TrackingMetrics` of several runs into table rows (angles
-  in degrees, as a reader wants them) and `metrics_markdown` renders those rows as a
-  markdown table.
+`plot_tracking` draws one closed-loop run against its reference (joint angles [deg],
+rates [deg/s], torque [N m] with its limits); `plot_tracking_errors` compares scenarios
+by ||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` of
+several runs into table rows (angles in degrees) and `metrics_markdown` renders them.
 
-Figures are built as `matplotlib.figure.Figure` objects, without pyplot: they render
-with the Agg canvas whatever the session's backend, leave no global figure state
-behind, and are written through `flexarm_drake.io.save_figure_atomic`.
+Figures are `matplotlib.figure.Figure` objects on the Agg canvas (`new_figure`), without
+pyplot: no global figure state, whatever matplotlib backend is selected.
 """
 
 from __future__ import annotations
@@ -25,7 +20,7 @@ import numpy as np
 from flexarm_drake.control.tracking_problem import TrackingLog
 from flexarm_drake.io import save_figure_atomic
 
-_STATE_LABELS = (
+STATE_LABELS = (
     (r"$\theta_1$", "deg"),
     (r"$\theta_2$", "deg"),
     (r"$\dot\theta_1$", "deg/s"),
@@ -44,10 +39,10 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
 
     Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
     largest and the last (in time order; NaN samples are kept as gaps only when a whole
-    run is NaN). A 26,000-sample signal drawn from its envelope looks the same at the
-    figures' resolution and costs matplotlib a fraction of the time (the legend's
-    placement and the tight bounding box visit every vertex). Signals of at most
-    4 x ``buckets`` samples are returned unchanged.
+    run is NaN). Drawn from its envelope, a long signal looks the same at the figures'
+    resolution and costs matplotlib far less (the legend's placement and the tight
+    bounding box visit every vertex). Signals of at most 4 x ``buckets`` samples are
+    returned unchanged.
     """
     t = np.asarray(t)
     y = np.asarray(y, dtype=float)
@@ -72,8 +67,8 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
     return t[picks], y[picks]
 
 
-def _new_figure(width: float, height: float):
-    # A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak.
+def new_figure(width: float, height: float):
+    """A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -130,11 +125,11 @@ def plot_tracking(
         If ``log`` is not a TrackingLog.
     """
     log = _check_log(log)
-    figure = _new_figure(11.0, 8.5)
+    figure = new_figure(11.0, 8.5)
     grid = figure.add_gridspec(3, 2, height_ratios=(1.0, 1.0, 1.0))
     t = log.t
     noisy = not np.array_equal(log.x_meas, log.x)
-    for index, (symbol, unit) in enumerate(_STATE_LABELS):
+    for index, (symbol, unit) in enumerate(STATE_LABELS):
         axis = figure.add_subplot(grid[index // 2, index % 2])
         if noisy:
             axis.plot(
@@ -175,7 +170,7 @@ def plot_tracking(
 
 def error_norm(log: TrackingLog) -> np.ndarray:
     """||x - x_ref|| at every logged sample, shape (TT,) (rad and rad/s mixed, as Q is)."""
-    return np.linalg.norm(_check_log(log).error, axis=0)
+    return np.linalg.norm(log.error, axis=0)
 
 
 def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -> Path:
@@ -204,7 +199,7 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -
         If ``logs`` is empty or holds something that is not a TrackingLog.
     """
     logs = _check_logs(logs)
-    figure = _new_figure(10.0, 5.0)
+    figure = new_figure(10.0, 5.0)
     axis = figure.add_subplot(1, 1, 1)
     smallest, largest = math.inf, 0.0
     for index, (name, log) in enumerate(logs.items()):
