@@ -65,14 +65,12 @@ import time
 import types
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 from pydrake.systems.framework import (
     BasicVector,
     Diagram,
     DiagramBuilder,
     LeafSystem,
-    ValueProducer,
 )
 from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
 
@@ -88,6 +86,8 @@ from flexarm_drake.control.mpc_qp import (
 from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.signals import sample_index
 
+# Block boxes kept for this many input bounds (a campaign's draws each bring theirs).
+_BOX_MEMO = 8
 # OSQP's status_val of a solved problem (osqp/include/constants.h).
 OSQP_SOLVED = 1
 # The status recorded when the QP's unconstrained minimizer met the input bounds, so it
@@ -302,6 +302,7 @@ class MpcLaw(LeafSystem):
             default_solver_options() if solver_options is None else solver_options
         )
         self._build_programs()
+        self._boxes: dict = {}
 
         self.set_name("mpc_controller")
         num_blocks = self._data.num_blocks
@@ -310,13 +311,6 @@ class MpcLaw(LeafSystem):
         )
         self._u_bounds = self.DeclareVectorInputPort("u_bounds", BasicVector(2))
         self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
-        self._block_box = self.DeclareCacheEntry(
-            description="mpc block input bounds",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(None), calc=self._calc_block_box
-            ),
-            prerequisites_of_calc={self.input_port_ticket(self._u_bounds.get_index())},
-        )
         self.DeclareVectorOutputPort(
             "step",
             BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks),
@@ -422,7 +416,7 @@ class MpcLaw(LeafSystem):
             record[5] = 1.0
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         elif k % self._samples_per_solve == 0 or plan[0] < 1:
-            box = self._block_box.Eval(context)
+            box = self._block_box(u_min, u_max)
             u, solution = self._solve(k, x, plan, (u_min, u_max), record, box)
             if solution is not None:
                 new_plan = np.concatenate([[k + 1.0], solution])
@@ -432,28 +426,35 @@ class MpcLaw(LeafSystem):
         record[7] = u
         output.SetFromVector(np.concatenate([[u], record, new_plan]))
 
-    def _calc_block_box(self, context, value) -> None:
-        """The box of the scaled block inputs for every start k, for the Context's bounds.
+    def _block_box(self, u_min: float, u_max: float):
+        """The box of the scaled block inputs for every start k, for the bounds given.
 
-        A cache entry of the bounds input: computed once per bounds, not per solve.
         Block b's box is the intersection over its steps j of
         u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j]; None when unbounded.
+        A pure function of the bounds, memoized (`_BOX_MEMO` entries): the bounds reach
+        the law through an input port, which Drake re-evaluates every step, while the
+        box costs O(TT N) to compute.
         """
-        u_min, u_max = self.input_bounds(context)
-        if not (math.isfinite(u_min) or math.isfinite(u_max)):
-            value.set_value(None)
-            return
-        data = self._data
-        lower, upper = block_input_bounds(
-            data.u_ref_extended,
-            u_min,
-            u_max,
-            data.block_of_step,
-            data.num_blocks,
-            data.horizon,
-            self._num_samples,
-        )
-        value.set_value((lower / data.variable_scales, upper / data.variable_scales))
+        key = (u_min, u_max)
+        box = self._boxes.get(key)
+        if box is None and key not in self._boxes:
+            if math.isfinite(u_min) or math.isfinite(u_max):
+                data = self._data
+                lower, upper = block_input_bounds(
+                    data.u_ref_extended,
+                    u_min,
+                    u_max,
+                    data.block_of_step,
+                    data.num_blocks,
+                    data.horizon,
+                    self._num_samples,
+                )
+                box = (lower / data.variable_scales, upper / data.variable_scales)
+            with self._scratch_lock:  # Contexts may be simulated in several threads
+                if len(self._boxes) >= _BOX_MEMO:
+                    self._boxes.pop(next(iter(self._boxes)))
+                self._boxes[key] = box
+        return box
 
     def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: list, box):
         """Solve the QP of sample k; returns (u before clipping, the block inputs or None).
