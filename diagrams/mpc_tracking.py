@@ -36,11 +36,12 @@ from flexarm_drake.diagrams.tracking import (
 )
 from pydrake.systems.analysis import Simulator
 
+from flexarm_drake.control.exact_qp import ExactTrackingQp
 from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON, CondensedTrackingQp
 from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
 from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.mpc import MpcController, records_from_log
-from flexarm_drake.systems.mpc_exact import ExactMpcController, ExactTrackingQp
+from flexarm_drake.systems.mpc_exact import ExactMpcController
 
 
 def _check_same_reference(other, reference, what: str) -> None:

@@ -1,39 +1,22 @@
-"""The closed-loop tracking diagram shared by the LQR and MPC studies (optionally shown
-and recorded in Meshcat).
+"""The closed-loop tracking diagram of the TVLQR and MPC studies.
 
-    plant "state" -> [GaussianMeasurementNoise] -> controller -> torque limiter -> [hold]
-      ^                                    "u_bounds" source --^--------^          |
-      +----------------------------- "torque" -----------------------------------+
+    plant "state" -> [sensor noise] -> controller -> torque limiter -> [hold] -> plant
+                               "u_bounds" source --^ (and the controller's "u_bounds")
     Multiplexer [x; x_meas; u] -> VectorLogSink "signals"
 
-`add_tracking_loop` wires any tracking controller (input "measured_state", output
-"torque", optional input "u_bounds": see `flexarm_drake.systems.controllers`) to the
-plant, the sensor and the torque limits in a user's `DiagramBuilder`;
-`build_tracking_diagram` does that in a diagram of its own with `VectorLogSink`s of the
-true state, the measured state and the applied torque, and of every other output of
-the controller (the MPC's solve records), all sampled at the reference's t_k = k dt. A
-diagram built with ``sensor_noise=False`` has a perfect sensor (no noise blocks).
+`add_tracking_loop` wires any tracking controller (see
+`flexarm_drake.systems.controllers`) to the plant, the sensor and the torque limits in
+a user's `DiagramBuilder`; `build_tracking_diagram` does so in a diagram of its own,
+with loggers sampled at the reference's t_k = k dt. Every Context is a valid run: the
+default one simulates the nominal plant with the diagram's bounds and no sensor noise.
+Everything a run changes is Context data, so a diagram is built once and simulated any
+number of times: `set_run_conditions` writes one run's initial state, sensor noise,
+plant parameters and bounds into a Context, `simulate_tracking` runs it.
 
-Per step, the default diagram runs no Python but the controller's: the plant is
-`SymbolicFlexibleArm` (the model's own equations in Drake's C++ expression
-evaluator), the noise Drake's `RandomSource`, the TVLQR law Drake's
-`TrajectoryAffineSystem`. The Python `FlexibleArm` is the plant for Runge-Kutta or
-continuous time; the two give the same run to rounding.
-
-Every Context is a valid run: the default one simulates the nominal plant with the
-diagram's bounds and no sensor noise (set the plant's state for the start). A built
-diagram is run any number of times: everything a run changes is Context data.
-`set_run_conditions` writes one run's initial state, sensor noise (level and seed),
-plant parameters (a model mismatch) and input bounds into a Context;
-`simulate_tracking` does that in a new `Simulator` and returns a `TrackingLog`; two
-Simulators of one diagram are independent.
-
-Timing. A discrete plant updates at t_k (offset 0) with the torque evaluated at t_k
-from its state x[k], so x[k+1] = f(x[k], u[k]) exactly as the discrete model. The
-loggers publish at t_k after the update of t_{k-1}, so they record x[k] and the u[k]
-the next update will apply. A continuous plant (time_step 0) gets a `ZeroOrderHold` of
-period dt in front of its input, so the torque computed at t_k is held over
-[t_k, t_{k+1}) as in the discrete model, and Drake's integrator does the rest.
+Timing. A discrete plant updates at t_k with the torque evaluated at t_k from x[k], so
+x[k+1] = f(x[k], u[k]) as in the discrete model; the loggers record x[k] and u[k]. A
+continuous plant gets a `ZeroOrderHold` of period dt on its input, holding the torque
+of t_k over [t_k, t_{k+1}).
 """
 
 from __future__ import annotations
@@ -76,9 +59,8 @@ from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
 from flexarm_drake.systems.signals import centered_hold_trajectory
 from flexarm_drake.systems.visualization import ArmVisualization, add_arm_visualization
 
-# Integrator of a continuous plant: error-controlled third-order Runge-Kutta. Its steps
-# are cut at every control sample (1 ms) anyway; the accuracy keeps the error of the
-# integration well below that of forward Euler, the model the controller uses.
+# A continuous plant's integrator: its error stays far below forward Euler's, the model
+# the controller uses; its steps are cut at every control sample anyway.
 CONTINUOUS_INTEGRATOR = "runge_kutta3"
 CONTINUOUS_ACCURACY = 1e-8
 # Meshcat's period for a live view [s]: an exact binary fraction, so that every publish
@@ -112,23 +94,11 @@ __all__ = [
 class TrackingLoop:
     """The systems `add_tracking_loop` added to a builder, and the loop's signals.
 
-    Attributes
-    ----------
-    reference : TrackingReference
-    plant : SymbolicFlexibleArm or FlexibleArm
-    controller : System
-        The tracking controller ("measured_state" -> "torque").
-    noise : GaussianMeasurementNoise or None
-        The sensor noise; None for a perfect sensor (``sensor_noise=False``).
-    u_bounds_source : ConstantVectorSource
-        (u_min, u_max) [N m] of the run, a Context parameter: it feeds the torque
-        limiter and the controller's "u_bounds" port, if it has one.
-    default_u_bounds : (float, float)
-        The source's default value (infinite where unbounded).
-    state, measured_state, torque : OutputPort
-        The plant's state, what the controller reads, and the limited torque (before
-        the zero-order hold of a continuous plant: at t_k, the torque applied over
-        [t_k, t_{k+1})).
+    ``noise`` is None for a perfect sensor. ``u_bounds_source`` holds (u_min, u_max)
+    [N m] of the run as a Context parameter (default ``default_u_bounds``, infinite
+    where unbounded). ``state``, ``measured_state`` and ``torque`` are output ports:
+    the plant's state, what the controller reads, and the limited torque (at t_k, the
+    torque applied over [t_k, t_{k+1})).
     """
 
     reference: TrackingReference
@@ -144,20 +114,11 @@ class TrackingLoop:
 
 @dataclasses.dataclass(frozen=True)
 class TrackingDiagram:
-    """A built tracking diagram and handles to the systems a run needs.
+    """A built tracking diagram: the Diagram, its `TrackingLoop` and its loggers.
 
-    Attributes
-    ----------
-    diagram : pydrake.systems.framework.Diagram
-    loop : TrackingLoop
-        The loop's systems and signals (`add_tracking_loop`).
-    loggers : Mapping
-        VectorLogSinks: "signals" logs [x; x_meas; u] (a `Multiplexer` of the true
-        state, the measured state and the applied torque), and one per other output
-        port of the controller, under the port's name.
-    visualization : ArmVisualization or None
-        The Meshcat visualization of the plant and of the reference ghost, when the
-        diagram was built with a Meshcat.
+    ``loggers["signals"]`` logs [x; x_meas; u]; every other output port of the
+    controller has a logger under its name. ``visualization`` is the Meshcat scene when
+    the diagram was built with a Meshcat.
     """
 
     diagram: object
@@ -189,11 +150,8 @@ class TrackingDiagram:
 
 
 def default_plant(reference: TrackingReference):
-    """The plant the reference is a trajectory of: the discrete model itself.
-
-    A `SymbolicFlexibleArm` (the model in Drake's C++ blocks) for the report's forward
-    Euler, a `FlexibleArm` for Runge-Kutta.
-    """
+    """The reference's own discrete model: `SymbolicFlexibleArm` for forward Euler, a
+    `FlexibleArm` for Runge-Kutta."""
     if reference.method == "euler":
         return SymbolicFlexibleArm(reference.params, reference.dt, reference.method)
     return FlexibleArm(reference.params, reference.dt, reference.method)
@@ -235,10 +193,7 @@ def add_tracking_loop(
 ) -> TrackingLoop:
     """Add the closed loop around ``controller`` to ``builder`` (a user's DiagramBuilder).
 
-    plant "state" -> [sensor noise] -> controller -> torque limiter -> [hold] -> plant,
-    with the limits (u_min, u_max) from a `ConstantVectorSource` that also feeds the
-    controller's "u_bounds" port, if it has one. Nothing is logged or exported: connect
-    the returned ports to whatever you add (`build_tracking_diagram` adds loggers).
+    Nothing is logged or exported: connect the returned ports to whatever you add.
 
     Parameters
     ----------
@@ -254,8 +209,8 @@ def add_tracking_loop(
     u_bounds : (float, float), optional
         The default torque limits [N m] (a run may set others); None means none.
     sensor_noise : bool
-        True: the controller measures through a `GaussianMeasurementNoise`, whose level
-        and seed each run sets (none in a default Context). False: a perfect sensor.
+        True: a `GaussianMeasurementNoise` whose level and seed each run sets (none in
+        a default Context). False: a perfect sensor.
 
     Returns
     -------
@@ -326,26 +281,10 @@ def build_tracking_diagram(
 ) -> TrackingDiagram:
     """The tracking diagram: `add_tracking_loop`, loggers at every t_k, and Meshcat.
 
-    Parameters
-    ----------
-    reference, controller, plant, u_bounds, sensor_noise
-        As for `add_tracking_loop`.
-    meshcat : pydrake.geometry.Meshcat, optional
-        Show the arm and a ghost of the reference in Meshcat while simulating;
-        `simulate_tracking` records it.
-    visualization_period : float
-        Meshcat's publish period [s] (1 / frame rate of the recording).
-
-    Returns
-    -------
-    TrackingDiagram
-        Its default Context is a valid run: the nominal plant from a zero state (set
-        the plant's state for another start), the default bounds, no sensor noise.
-
-    Raises
-    ------
-    ValueError
-        As `add_tracking_loop`.
+    ``reference``, ``controller``, ``plant``, ``u_bounds`` and ``sensor_noise`` are as
+    for `add_tracking_loop` (which raises). With a ``meshcat``, the arm and a ghost of
+    the reference are shown while simulating (and `simulate_tracking` records them),
+    published every ``visualization_period`` seconds.
     """
     builder = DiagramBuilder()
     loop = add_tracking_loop(
@@ -353,8 +292,7 @@ def build_tracking_diagram(
     )
     reference = loop.reference
     dt = reference.dt
-    # One logger for the loop's signals (a logger per signal costs a publish each per
-    # step). The reference is not logged: at t_k it is x_ref[:, k], u_ref[:, k] exactly.
+    # One logger for the loop's signals: a logger per signal costs a publish each step.
     signals = builder.AddNamedSystem(
         "loop_signals", Multiplexer([NUM_STATES, NUM_STATES, NUM_INPUTS])
     )
@@ -426,13 +364,7 @@ def perturbed_initial_state(
     seed: int = DEFAULT_SEED,
     gain: float = DEFAULT_PERTURBATION_GAIN,
 ) -> np.ndarray:
-    """The report's perturbed initial state x_ref[:, 0] + `initial_state_perturbation`.
-
-    Raises
-    ------
-    ValueError
-        On a negative or non-finite level or gain, or a bad seed (naming it).
-    """
+    """The report's perturbed initial state x_ref[:, 0] + `initial_state_perturbation`."""
     return reference.x_ref[:, 0] + initial_state_perturbation(
         reference.x_ref, x0_perturbation_level, seed=seed, gain=gain
     )
@@ -448,36 +380,29 @@ def set_run_conditions(
     plant_params: ArmParameters | None = None,
     u_bounds=None,
 ) -> None:
-    """Write one run's conditions into ``context``, a root context of the diagram.
-
-    The context is first reset (time 0, every system's default state and parameters,
-    empty logs), so a context may be reused for any number of runs.
+    """Reset ``context`` (a root context of the diagram) and write one run's conditions.
 
     Parameters
     ----------
     tracking : TrackingDiagram
     context : pydrake.systems.framework.Context
-        A context of ``tracking.diagram`` (e.g. ``Simulator.get_mutable_context()``).
     x0 : array_like, shape (4,)
         Initial state of the plant.
     measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none,
-        and always 0 on a diagram with a perfect sensor (``sensor_noise=False``).
+        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none
+        (the only value a diagram with a perfect sensor takes).
     noise_seed : int
-        Seed of the noise stream (Drake's `RandomSource`, see
-        `flexarm_drake.systems.noise.GaussianMeasurementNoise`), in [0, 2**32).
+        Seed of the noise stream, in [0, 2**32).
     plant_params : ArmParameters, optional
-        The simulated plant's parameters (the controllers keep their nominal model);
-        None means the plant's construction-time parameters.
+        The simulated plant's parameters (a model mismatch: the controllers keep the
+        nominal model); None means the plant's own.
     u_bounds : (float, float), optional
-        Input bounds of this run [N m]; None means the diagram's defaults, and
-        (-inf, inf) none.
+        Torque limits of this run [N m]; None means the diagram's, (-inf, inf) none.
 
     Raises
     ------
     ValueError
-        On any bad value, naming it, before anything is changed in ``context``;
-        on a measurement_noise > 0 for a diagram with a perfect sensor.
+        On any bad value, naming it, before ``context`` is changed.
     """
     loop = tracking.loop
     x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -521,11 +446,8 @@ def set_run_conditions(
 
 
 def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
-    """Raise ValueError if ``context`` holds values no run may start from.
-
-    Checks what a user may have written into the Context directly: the plant's
-    parameters (a negative mass, NaN, ...), the input bounds and the plant's state.
-    """
+    """Raise ValueError if ``context`` holds what no run may start from (written into it
+    directly): unphysical plant parameters, unusable bounds, a non-finite state."""
     loop = tracking.loop
     plant_context = loop.plant.GetMyContextFromRoot(context)
     loop.plant.validate_parameters(plant_context)
@@ -593,35 +515,12 @@ def simulate_tracking(
     u_bounds=None,
     on_progress=None,
 ) -> TrackingLog:
-    """Simulate a tracking diagram from ``x0`` over the reference's duration.
+    """Simulate ``tracking`` from ``x0`` over the reference, in a new `Simulator`.
 
-    The diagram may be simulated any number of times; each call uses a new
-    `Simulator` and Context (see `set_run_conditions` for the arguments).
-
-    Parameters
-    ----------
-    tracking : TrackingDiagram
-        A diagram from `build_tracking_diagram`.
-    x0 : array_like, shape (4,)
-        Initial state of the plant.
-    measurement_noise, noise_seed, plant_params, u_bounds
-        As for `set_run_conditions`.
-    on_progress : callable(t), optional
-        Called with the simulated time after every second of it (for progress bars).
-
-    Returns
-    -------
-    TrackingLog
-        Signals sampled at the reference's times t_k, k = 0 .. TT - 1.
-
-    Raises
-    ------
-    ValueError
-        On bad run conditions, before anything is simulated.
-    RuntimeError
-        If the loggers did not record one sample per reference sample.
-    FloatingPointError
-        If the state became non-finite.
+    The run conditions are as for `set_run_conditions` (which raises ValueError before
+    anything is simulated); ``on_progress(t)`` is called after every simulated second.
+    Returns the `TrackingLog` of the samples t_k, k = 0 .. TT - 1 (`read_tracking_log`
+    raises on a diverged run).
     """
     reference = tracking.reference
     simulator = Simulator(tracking.diagram)
@@ -644,8 +543,7 @@ def simulate_tracking(
         tracking.visualization.visualizer.StartRecording()
     start = time.perf_counter()
     simulator.Initialize()
-    # Advance in whole seconds of simulated time (sample times, so the run is the same
-    # as one AdvanceTo) to report progress.
+    # Whole seconds are sample times: the chunked run equals one AdvanceTo.
     chunks = math.ceil(reference.duration / PROGRESS_CHUNK_S)
     for chunk in range(1, chunks + 1):
         simulator.AdvanceTo(min(chunk * PROGRESS_CHUNK_S, reference.duration))
@@ -670,35 +568,28 @@ def run_tracking(
     on_progress=None,
     **design,
 ) -> TrackingLog:
-    """Build a tracking diagram with ``build`` and simulate one run of the report's kind.
+    """Build a diagram with ``build`` and simulate one run under the report's disturbances.
 
-    The one-call form behind `lqr_tracking.run` and `mpc_tracking.run`: the diagram has
-    a perfect sensor when the run has no sensor noise.
+    The one-call form behind `lqr_tracking.run` and `mpc_tracking.run` (a diagram with a
+    perfect sensor when there is no sensor noise).
 
     Parameters
     ----------
     build : callable(reference, sensor_noise=..., **design) -> TrackingDiagram
-        `build_lqr_tracking_diagram` or `build_mpc_tracking_diagram`.
     reference : TrackingReference or anything `as_tracking_reference` accepts
-    x0_perturbation_level : float
-        Level of the report's initial-state perturbation (0, 0.2, 0.4 in the report):
+    x0_perturbation_level, x0_perturbation_gain : float
+        The report's initial-state perturbation (levels 0, 0.2, 0.4; gain 2):
         x0 = x_ref[:, 0] + `initial_state_perturbation`.
-    x0_perturbation_gain : float
-        The perturbation's extra factor (the report's 2).
     measurement_noise : float
         Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none.
     seed : int
-        Seed of both random streams (see `flexarm_drake.systems.noise`).
+        Seed of both random streams.
     plant_params : ArmParameters, optional
         The simulated plant's parameters (a model mismatch); None: the plant's own.
     on_progress : callable(t), optional
-        Called with the simulated time every simulated second.
+        Called after every simulated second.
     **design
         Keyword arguments of ``build``.
-
-    Returns
-    -------
-    TrackingLog
 
     Warns
     -----

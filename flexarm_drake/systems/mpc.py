@@ -1,8 +1,7 @@
 """Linear time-varying MPC tracking of a reference, solved by OSQP through Drake.
 
-At every control sample k the `MpcController` measures x and solves, over a horizon of
-N steps along the linearization (A_t, B_t) of the discrete model about the reference
-(`flexarm_drake.model.dynamics.discrete_jacobians`),
+At every control sample k the `MpcController` measures x and solves, over N steps of
+the linearization (A_t, B_t) of the discrete model about the reference,
 
     min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
     s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
@@ -10,50 +9,32 @@ N steps along the linearization (A_t, B_t) of the discrete model about the refer
           u_min <= u_ref[k+j] + du_j <= u_max    for j = 0 .. N-1 (optional)
           x_min <= x_ref[k+j] + dx_j <= x_max    at the block ends j (optional)
 
-and applies u = u_ref[k] + du_0 (projected onto the input bounds, which OSQP meets to its
-tolerance; the residual violation is recorded). Indices beyond the last sample TT - 1
-are clamped to it: the horizon is served by holding the final sample, an equilibrium
-for the references of this study. The terminal weight P_T is by default the TVLQR
-cost-to-go P_{k+N} of the same Q and R (`flexarm_drake.control.lqr.tvlqr_gains`, DARE solution
-at the final point, held beyond the end), so that without active constraints and
-without move blocking the MPC law is exactly the TVLQR law; ``terminal="Q"`` uses the
-stage weight Q instead (the report's choice), or a 4x4 matrix may be given.
+and applies u = u_ref[k] + du_0, projected onto the input bounds. Samples beyond the
+last are held at it. P_T is by default the TVLQR cost-to-go P_{k+N} of the same Q and R,
+so that without active constraints or blocking the law is the TVLQR law;
+``terminal="Q"`` uses Q (the report's choice), or a 4x4 matrix may be given.
 
-How it is made fast (the report's cvxpy MPC took about 45 ms per solve):
+How it is made fast:
 
-- *Condensing.* The states are eliminated: dx_j is an affine function of dx_0 and the
-  block inputs v, so the QP has only the nb block inputs as variables,
+- *Condensing.* The states are eliminated: the QP has only the nb block inputs,
   ``min 0.5 v' H_k v + (F_k dx_0)' v`` with box bounds.
-- *Move blocking.* The N inputs are grouped into nb blocks that are short near the
-  start of the horizon and grow geometrically towards its end (`geometric_move_blocks`;
-  16 blocks for the report's N = 400). The input bounds of a block are the intersection
-  of those of its steps, so the bounds hold at every step of the horizon exactly.
-  Without blocking (one block per step) the problem above is solved as stated.
-- *Precomputation.* H_k and F_k depend only on the fixed reference;
-  `flexarm_drake.control.mpc_qp.condense_tracking_qp` (with the move blocks, the
-  QP's numerics live there) computes them for every start index k at once in a
-  compiled kernel (forward
-  sensitivities plus an adjoint sweep per k, O(N nb) work) and the controller only
-  selects them. Per period the controller updates the coefficients of the costs and
-  bounds of a `MathematicalProgram` built once (`UpdateCoefficients`, `set_bounds`) and
-  calls `OsqpSolver`, warm-started (`initial_guess`, which Drake's OSQP wrapper passes
-  to OSQP) with the previous plan shifted by one sample.
-- *Scaling.* The QP variables are the block inputs divided by 1 / sqrt(H_k,bb), so that
-  the Hessian handed to OSQP has a unit diagonal: with R = 1e-4 the raw Hessian's
-  entries span several decades and OSQP otherwise stalls or misreads the problem as
-  dual infeasible.
-- *The unconstrained minimizer first.* Without state bounds, each solve first forms
-  the minimizer of the QP without bounds, w* = -H_k^-1 F_k dx_0 (a gain per k,
-  precomputed): when it meets the input box it is the QP's solution, exactly, and OSQP
-  is not called. OSQP runs only while a bound would bind somewhere in the horizon.
-- OSQP options (`default_solver_options`): eps_abs = eps_rel = 1e-6, polishing off
-  (OSQP 1.0 prints a line per solve otherwise), verbose off, max_iter 4000.
+- *Move blocking.* The N inputs form nb blocks that grow geometrically along the
+  horizon (`geometric_move_blocks`: 16 for N = 400). A block's input bounds are the
+  intersection of its steps', so the bounds hold at every step.
+- *Precomputation.* H_k and F_k depend only on the reference;
+  `flexarm_drake.control.mpc_qp.condense_tracking_qp` computes them for every k at
+  once. Per period the controller updates the coefficients of a `MathematicalProgram`
+  built once and calls `OsqpSolver`, warm-started with the previous plan.
+- *Scaling.* The variables are scaled so that OSQP's Hessian has a unit diagonal: with
+  R = 1e-4 the raw entries span decades and OSQP otherwise stalls.
+- *The unconstrained minimizer first.* Without state bounds each solve first forms
+  w* = -H_k^-1 F_k dx_0 (a precomputed gain): when it meets the input box it is the
+  QP's solution, exactly, and OSQP is not called.
 
-If a solve fails (infeasible state bounds, iteration limit, anything but a solution
-found) the controller applies the previous plan's input for the current sample (u_ref
-where no plan covers it), clipped to the input bounds, counts the event and keeps the
-plan; it never outputs NaN. Every solve is recorded: the "solve_record" output port,
-logged like any signal and read back with `records_from_log` (`MpcSolveRecords`).
+If a solve fails (infeasible state bounds, iteration limit, ...) the controller applies
+the previous plan's input (u_ref where no plan covers it), clipped to the bounds,
+counts the event and keeps the plan; it never outputs NaN. Every solve is recorded on
+the "solve_record" output port (`records_from_log` reads the log: `MpcSolveRecords`).
 """
 
 from __future__ import annotations
@@ -96,7 +77,7 @@ UNCONSTRAINED_OPTIMUM = 10
 
 
 def default_solver_options() -> SolverOptions:
-    """OSQP options of the controller (see the module docstring)."""
+    """OSQP options: tolerances 1e-6, quiet, at most 4,000 iterations, no polishing."""
     options = SolverOptions()
     solver_id = OsqpSolver.id()
     options.SetOption(solver_id, "eps_abs", 1e-6)
@@ -247,25 +228,10 @@ def records_from_log(data) -> MpcSolveRecords:
 class MpcLaw(LeafSystem):
     """The MPC law without memory: one solve from the measurement and the last plan.
 
-    The Python part of `MpcController` (see there), which checks the arguments and
-    builds the QP data; use that.
-
-    Parameters
-    ----------
-    condensed : CondensedTrackingQp
-        The QP data.
-    x_bounds : (array_like (4,), array_like (4,)), optional
-        State limits (x_min, x_max) at the block ends.
-    control_period : float, optional
-        Period of the solves [s], a whole multiple of dt; None means dt.
-    solver_options : pydrake.solvers.SolverOptions, optional
-        OSQP options; None means `default_solver_options()`.
-
-    Notes
-    -----
-    Ports: inputs "measured_state" (4), "u_bounds" (2; unbounded when not connected)
-    and "plan" (1 + nb: the last plan, as `MpcController` holds it); output "step"
-    (1 + 8 + 1 + nb): [u, the solve record (`RECORD_FIELDS`), the plan to hold next].
+    The Python part of `MpcController` (use that: it checks the arguments, named as
+    there). Ports: inputs "measured_state" (4), "u_bounds" (2) and "plan" (1 + nb, as
+    `MpcController` holds it); output "step" (1 + 8 + 1 + nb): [u, the solve record
+    (`RECORD_FIELDS`), the plan to hold next].
     """
 
     def __init__(
@@ -346,8 +312,8 @@ class MpcLaw(LeafSystem):
             )
 
     def _build_programs(self) -> None:
-        self._scratch_lock = threading.Lock()
         """The QPs, built once: without and with the input box; solves only update them."""
+        self._scratch_lock = threading.Lock()
         num_blocks = self._data.num_blocks
         self._programs = {}
         for boxed in (False, True):
@@ -565,30 +531,23 @@ class MpcController(Diagram):
     Raises
     ------
     ValueError
-        If x bounds are malformed, the horizon < 1, the weights have the wrong shape
-        or are not PSD (Q, terminal) / PD (R), or the control period is not a
-        multiple of dt.
+        On bad x bounds, horizon, weights (Q, terminal PSD; R PD) or control period.
 
     Notes
     -----
     Ports: inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m], the
     QP's input constraints; unbounded when not connected); outputs "torque" (1, direct
-    feedthrough) and "solve_record" (8, `RECORD_FIELDS`: what the solve of the current
-    sample did). `check_u_bounds` refuses limits that a move block cannot meet (u_ref
-    varies by more than u_max - u_min within the block).
+    feedthrough) and "solve_record" (8, `RECORD_FIELDS`). `check_u_bounds` refuses
+    limits that a move block cannot meet.
 
-    Everything that changes during a run is in the Context, and one Python call per
-    sample does the work. The diagram holds an `MpcLaw` (Python, no memory: its output
-    "step" is [u, record, next plan], computed for the sample k = round(t / dt) from
-    the time, the measurement, the held plan and the bounds), a `Demultiplexer` that
-    splits that output into the ports above, and a `ZeroOrderHold` of period dt that
-    holds the plan, [k + 1, v_0 .. v_{nb-1}] (0 first: none yet), and feeds it back:
-    the warm start and the fallback. The hold samples at t_k like the plant, so both
-    see the same step, and the torque applied at t_k is the solution for x[k]. The
-    law's `MathematicalProgram`s are
-    scratch space: every solve first overwrites all their coefficients and bounds, so
-    results depend on the Context alone, and fills and solves them under a lock, so
-    that Contexts of one diagram may be simulated in several threads at once.
+    Everything that changes during a run is in the Context. The diagram holds an
+    `MpcLaw` (Python, no memory: its output "step" is [u, record, next plan] for the
+    sample k = round(t / dt)), a `Demultiplexer` into the ports above, and a
+    `ZeroOrderHold` of period dt that holds the plan [k + 1, v_0 .. v_{nb-1}] (0: none
+    yet) and feeds it back as the warm start and the fallback. The hold samples at t_k
+    like the plant, so the torque applied at t_k is the solution for x[k]. The law's
+    `MathematicalProgram`s are scratch space, overwritten and solved under a lock by
+    every solve, so Contexts of one diagram may be simulated in several threads.
     """
 
     def __init__(

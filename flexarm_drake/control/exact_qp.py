@@ -1,0 +1,530 @@
+"""The exact, unblocked MPC tracking QP along a reference, solved by Clarabel.
+
+The problem of `flexarm_drake.control.mpc_qp` without move blocking, with the input and
+the state bounds at every step (states j = 1 .. N) and the same terminal weights; with
+one block per step the condensed QP is the identical problem, which is how the two are
+tested against each other. `ExactTrackingQp` holds it in sparse form: states and inputs
+are the variables (5 N + 4), the dynamics 4 (N + 1) equality rows, in ONE
+`MathematicalProgram` built once; a solve for start sample k overwrites its coefficients
+and bounds and calls `ClarabelSolver` (an interior-point method: about 10 iterations
+whatever the active set; OSQP does not converge on this problem). Memory is O(N) for the
+program and O(TT) for the linearization, nothing of size TT N^2. Each solve first
+computes the *unconstrained* optimum by a Riccati sweep over the horizon and returns it
+when it meets every bound: for a convex QP that is the constrained minimizer, exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import typing
+
+import numpy as np
+import scipy.sparse
+from numba import njit
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
+
+from flexarm_drake.checks import check_bounds_pair
+from flexarm_drake.control.mpc_qp import (
+    DEFAULT_HORIZON,
+    check_horizon,
+    check_tracking_weights,
+    extend_last,
+    horizon_linearization,
+)
+from flexarm_drake.control.tracking_problem import as_tracking_reference
+from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
+
+# Codes of the "status" record field (Clarabel reports a status name; these follow the
+# signs of OSQP's status_val that `flexarm_drake.systems.mpc` records: > 0 solved).
+STATUS_UNCONSTRAINED = 10  # the unconstrained optimum met every bound; no QP solve
+STATUS_CODES = {
+    "Solved": 1,
+    "AlmostSolved": 2,
+    "MaxIterations": -2,
+    "PrimalInfeasible": -3,
+    "DualInfeasible": -4,
+    "AlmostPrimalInfeasible": -5,
+    "AlmostDualInfeasible": -6,
+    "MaxTime": -7,
+    "NumericalError": -8,
+    "InsufficientProgress": -9,
+}
+STATUS_OTHER = -10  # any other status name
+# Clarabel's absolute and relative duality-gap tolerances (see default_solver_options).
+GAP_TOLERANCE = 1e-11
+
+
+def default_solver_options() -> SolverOptions:
+    """Clarabel options of the exact MPC: quiet, at most 100 iterations.
+
+    Duality-gap tolerances 1e-11 (Clarabel's 1e-8 is relative to an objective of some
+    1e5 in a saturated transient, while with R = 1e-4 the cost is nearly flat along the
+    inputs: it leaves the first input off by up to 0.2 N m). Iterative refinement off:
+    most of the solve time, for a change of 5e-12 N m in the first input.
+    """
+    options = SolverOptions()
+    solver_id = ClarabelSolver.id()
+    options.SetOption(solver_id, "verbose", False)
+    options.SetOption(solver_id, "max_iter", 100)
+    options.SetOption(solver_id, "tol_gap_abs", GAP_TOLERANCE)
+    options.SetOption(solver_id, "tol_gap_rel", GAP_TOLERANCE)
+    options.SetOption(solver_id, "iterative_refinement_enable", False)
+    return options
+
+
+@njit(cache=True)
+def _unconstrained_plan(A, b, Q, r, P_T, k, N, dx0):
+    """The unconstrained optimum of the QP from start k: du (N,), dx (N + 1, 4).
+
+    Backward Riccati sweep from P_N = P_T over A[k + j], b[k + j] (the arrays are the
+    reference's linearization extended by N samples), then the forward rollout of
+    du_j = K_j dx_j, K_j = -(r + b'P b)^-1 b' P A.
+    """
+    gains = np.empty((N, 4))
+    P = P_T.copy()
+    Pb = np.empty(4)
+    PA = np.empty((4, 4))
+    P_next = np.empty((4, 4))
+    for j in range(N - 1, -1, -1):
+        a = A[k + j]
+        bj = b[k + j]
+        for i in range(4):
+            Pb[i] = P[i, 0] * bj[0] + P[i, 1] * bj[1] + P[i, 2] * bj[2] + P[i, 3] * bj[3]
+        scale = r + bj[0] * Pb[0] + bj[1] * Pb[1] + bj[2] * Pb[2] + bj[3] * Pb[3]
+        for i in range(4):
+            for c in range(4):
+                PA[i, c] = (
+                    P[i, 0] * a[0, c] + P[i, 1] * a[1, c] + P[i, 2] * a[2, c] + (P[i, 3] * a[3, c])
+                )
+        for c in range(4):  # K = -(b' P A) / scale
+            gains[j, c] = (
+                -(bj[0] * PA[0, c] + bj[1] * PA[1, c] + bj[2] * PA[2, c] + (bj[3] * PA[3, c]))
+                / scale
+            )
+        # P <- Q + A' P (A + b K), symmetrized
+        for i in range(4):
+            for c in range(4):
+                total = Q[i, c]
+                for m in range(4):
+                    closed = PA[m, c] + Pb[m] * gains[j, c]
+                    total += a[m, i] * closed
+                P_next[i, c] = total
+        for i in range(4):
+            for c in range(4):
+                P[i, c] = 0.5 * (P_next[i, c] + P_next[c, i])
+    du = np.empty(N)
+    dx = np.empty((N + 1, 4))
+    dx[0] = dx0
+    for j in range(N):
+        a = A[k + j]
+        bj = b[k + j]
+        v = (
+            gains[j, 0] * dx[j, 0]
+            + gains[j, 1] * dx[j, 1]
+            + gains[j, 2] * dx[j, 2]
+            + gains[j, 3] * dx[j, 3]
+        )
+        du[j] = v
+        for i in range(4):
+            dx[j + 1, i] = (
+                a[i, 0] * dx[j, 0]
+                + a[i, 1] * dx[j, 1]
+                + a[i, 2] * dx[j, 2]
+                + a[i, 3] * dx[j, 3]
+                + bj[i] * v
+            )
+    return du, dx
+
+
+class ExactSolution(typing.NamedTuple):
+    """One solve of the exact tracking QP.
+
+    Attributes
+    ----------
+    success : bool
+        Whether a plan was found (Clarabel solved the QP, or the unconstrained optimum
+        met every bound).
+    du : numpy.ndarray, shape (N,)
+        The planned deviations u - u_ref[k + j] [N m] (NaN when not successful).
+    dx : numpy.ndarray, shape (N + 1, 4)
+        The predicted deviations x - x_ref[k + j] (NaN when not successful).
+    objective : float
+        The QP's optimal value (the predicted cost of the plan).
+    status : int
+        `STATUS_UNCONSTRAINED`, or Clarabel's status as in `STATUS_CODES`.
+    reason : str
+        The status in words ("unconstrained optimum feasible", or Clarabel's name).
+    iterations : int
+        Clarabel's iterations (0 when it was not called).
+    solve_time_s : float
+        Wall time of the whole solve (coefficient updates and solver) [s].
+    solver_time_s : float
+        Clarabel's own solve time [s] (0 when it was not called).
+    """
+
+    success: bool
+    du: np.ndarray
+    dx: np.ndarray
+    objective: float
+    status: int
+    reason: str
+    iterations: int
+    solve_time_s: float
+    solver_time_s: float
+
+
+class ExactTrackingQp:
+    """The unblocked sparse MPC tracking QP along a reference (see the module docstring).
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    horizon, Q, R, terminal
+        As for `flexarm_drake.control.mpc_qp.condense_tracking_qp` (N >= 1 steps, the
+        report's MPC weights by default, the TVLQR terminal weight).
+    x_bounds : (array_like (4,), array_like (4,)), optional
+        State limits (x_min, x_max) on the predicted states dx_1 .. dx_N.
+    solver_options : pydrake.solvers.SolverOptions, optional
+        Clarabel options; None means `default_solver_options()`.
+    unconstrained_first : bool
+        Return the unconstrained optimum when it meets every bound (exact, and
+        microseconds instead of milliseconds); False always calls Clarabel.
+
+    Raises
+    ------
+    ValueError
+        On a bad reference, horizon, weight, terminal or x_bounds, naming it.
+
+    Notes
+    -----
+    The program is scratch space: `solve` overwrites all its coefficients and bounds
+    first, so a result depends on its arguments alone, and fills and solves it under a
+    lock, so that `solve` may be called from several threads at once.
+    """
+
+    def __init__(
+        self,
+        reference,
+        *,
+        horizon: int = DEFAULT_HORIZON,
+        Q=None,
+        R=None,
+        terminal="lqr",
+        x_bounds=None,
+        solver_options: SolverOptions | None = None,
+        unconstrained_first: bool = True,
+    ):
+        self._reference = as_tracking_reference(reference)
+        self._horizon = check_horizon(horizon)
+        self._Q, self._R, self._terminal, terminal_matrix = check_tracking_weights(Q, R, terminal)
+        self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
+        if not isinstance(unconstrained_first, bool):
+            raise ValueError(
+                f"unconstrained_first must be True or False; got {unconstrained_first!r}"
+            )
+        self._unconstrained_first = unconstrained_first
+        self._solver = ClarabelSolver()
+        self._solver_options = (
+            default_solver_options() if solver_options is None else solver_options
+        )
+        self._linearize(terminal_matrix)
+        self._build_program()
+
+    # -- data along the reference -------------------------------------------------
+
+    def _linearize(self, terminal_matrix) -> None:
+        reference, N = self._reference, self._horizon
+        self._A, self._B, self._terminal_weights, _ = horizon_linearization(
+            reference, N, self._Q, self._R, self._terminal, terminal_matrix
+        )
+        self._x_ref = extend_last(np.asarray(reference.x_ref.T), N + 1)
+        self._u_ref = extend_last(np.asarray(reference.u_ref[0]), N)
+        for array in (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref):
+            array.setflags(write=False)
+
+    # -- the program ----------------------------------------------------------------
+
+    def _build_program(self) -> None:
+        """One MathematicalProgram with fixed sparsity; `solve` only updates it."""
+        self._scratch_lock = threading.Lock()
+        N = self._horizon
+        n = NUM_STATES
+        prog = MathematicalProgram()
+        dx = prog.NewContinuousVariables(n * (N + 1), "dx")  # dx_j = dx[4 j : 4 j + 4]
+        du = prog.NewContinuousVariables(N, "du")
+        variables = np.concatenate([dx, du])
+        # Rows 0..3: dx_0 = dx_init; rows 4 (j + 1) + i: dx_{j+1} - A dx_j - B du_j = 0.
+        # The entries in a fixed order (identity, then -A, then -B) and the permutation
+        # of that order into CSC storage: a solve writes the new values through it.
+        rows, cols = [], []
+        eye_rows = np.arange(n * (N + 1))
+        rows.append(eye_rows)
+        cols.append(eye_rows)
+        j, i, c = np.meshgrid(np.arange(N), np.arange(n), np.arange(n), indexing="ij")
+        rows.append((n * (j + 1) + i).reshape(-1))
+        cols.append((n * j + c).reshape(-1))
+        j, i = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
+        rows.append((n * (j + 1) + i).reshape(-1))
+        cols.append((n * (N + 1) + j).reshape(-1))
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        order = scipy.sparse.csc_matrix(
+            (np.arange(1, rows.size + 1, dtype=float), (rows, cols)),
+            shape=(n * (N + 1), variables.size),
+        )
+        self._csc_indices = order.indices.copy()
+        self._csc_indptr = order.indptr.copy()
+        self._csc_permutation = order.data.astype(np.int64) - 1
+        self._csc_shape = order.shape
+        self._identity_values = np.ones(n * (N + 1))
+        self._rhs = np.zeros(n * (N + 1))
+        self._dynamics = prog.AddLinearEqualityConstraint(
+            self._dynamics_matrix(0), self._rhs, variables
+        ).evaluator()
+        # Stage costs dx_j' Q dx_j + R du_j^2 are fixed: one 5x5 term per step.
+        stage = np.zeros((n + 1, n + 1))
+        stage[:n, :n] = 2.0 * self._Q
+        stage[n, n] = 2.0 * self._R[0, 0]
+        for step in range(N):
+            prog.AddQuadraticCost(
+                stage,
+                np.zeros(n + 1),
+                np.concatenate([dx[n * step : n * step + n], du[step : step + 1]]),
+                is_convex=True,
+            )
+        self._terminal_cost = prog.AddQuadraticCost(
+            2.0 * self._terminal_weights[0], np.zeros(n), dx[n * N :], is_convex=True
+        ).evaluator()
+        self._input_box = prog.AddBoundingBoxConstraint(
+            np.full(N, -np.inf), np.full(N, np.inf), du
+        ).evaluator()
+        self._state_box = None
+        if self._x_bounds is not None:
+            self._state_box = prog.AddBoundingBoxConstraint(
+                np.full(n * N, -np.inf), np.full(n * N, np.inf), dx[n:]
+            ).evaluator()
+        self._prog = prog
+        self._dx_vars = dx
+        self._du_vars = du
+
+    def _dynamics_matrix(self, k: int) -> scipy.sparse.csc_matrix:
+        N = self._horizon
+        values = np.concatenate(
+            [
+                self._identity_values,
+                -self._A[k : k + N].reshape(-1),
+                -self._B[k : k + N].reshape(-1),
+            ]
+        )
+        return scipy.sparse.csc_matrix(
+            (values[self._csc_permutation], self._csc_indices, self._csc_indptr),
+            shape=self._csc_shape,
+        )
+
+    # -- accessors ------------------------------------------------------------------
+
+    @property
+    def reference(self):
+        """The `TrackingReference`."""
+        return self._reference
+
+    @property
+    def horizon(self) -> int:
+        """N, prediction steps."""
+        return self._horizon
+
+    @property
+    def Q(self) -> np.ndarray:
+        return self._Q.copy()
+
+    @property
+    def R(self) -> np.ndarray:
+        return self._R.copy()
+
+    @property
+    def x_bounds(self):
+        """(x_min, x_max) on the predicted states, or None."""
+        return self._x_bounds
+
+    @property
+    def terminal_weights(self) -> np.ndarray:
+        """P_T of the horizon starting at k, shape (TT, 4, 4) (read-only)."""
+        return self._terminal_weights
+
+    @property
+    def program(self) -> MathematicalProgram:
+        """The scratch program (for inspection: its size, its constraints)."""
+        return self._prog
+
+    def memory_bytes(self) -> dict:
+        """Bytes of the data this object holds: the program's coefficients (O(N)) and
+        the linearization along the reference (O(TT))."""
+        N, n = self._horizon, NUM_STATES
+        nonzeros = self._csc_permutation.size
+        program = 8 * (
+            nonzeros  # dynamics matrix values
+            + self._csc_indices.size
+            + self._csc_indptr.size
+            + self._rhs.size
+            + N * (n + 1) ** 2  # stage cost Hessians
+            + n * n
+            + 2 * N  # input box
+            + (2 * n * N if self._x_bounds is not None else 0)
+        )
+        along_reference = sum(
+            array.nbytes
+            for array in (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref)
+        )
+        return {"program": int(program), "reference_data": int(along_reference)}
+
+    # -- solving --------------------------------------------------------------------
+
+    def objective(self, k: int, du: np.ndarray, dx: np.ndarray) -> float:
+        """The QP's cost of a plan du (N,), dx (N + 1, 4) from start k."""
+        Q, r = self._Q, float(self._R[0, 0])
+        stage = np.einsum("ji,ic,jc->", dx[:-1], Q, dx[:-1]) + r * float(du @ du)
+        return float(stage + dx[-1] @ self._terminal_weights[k] @ dx[-1])
+
+    def _input_limits(self, k: int, u_bounds) -> tuple[np.ndarray, np.ndarray]:
+        u_ref = self._u_ref[k : k + self._horizon]
+        return u_bounds[0] - u_ref, u_bounds[1] - u_ref
+
+    def _state_limits(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        x_ref = self._x_ref[k + 1 : k + self._horizon + 1]
+        x_min, x_max = self._x_bounds
+        return (x_min - x_ref), (x_max - x_ref)
+
+    def _within_bounds(self, k: int, du, dx, u_bounds) -> bool:
+        if u_bounds is not None:
+            low, high = self._input_limits(k, u_bounds)
+            if np.any(du < low) or np.any(du > high):
+                return False
+        if self._x_bounds is not None:
+            low, high = self._state_limits(k)
+            if np.any(dx[1:] < low) or np.any(dx[1:] > high):
+                return False
+        return True
+
+    def check_start(self, k, x) -> tuple[int, np.ndarray]:
+        """(k, x) checked: k an integer sample in [0, TT), x a finite (4,) state."""
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ValueError(f"k must be an integer sample index; got {k!r}")
+        if not 0 <= k < self._reference.num_steps:
+            raise ValueError(
+                f"k must be a sample index in [0, {self._reference.num_steps}); got {k}"
+            )
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NUM_STATES,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be a finite state of shape (4,); got {x!r}")
+        return int(k), x
+
+    def solve(self, k, x, u_bounds=None) -> ExactSolution:
+        """Solve the QP of start sample k for the measured state x.
+
+        Parameters
+        ----------
+        k : int
+            Start sample, 0 <= k < TT.
+        x : array_like, shape (4,)
+            Measured state (finite).
+        u_bounds : (float, float), optional
+            Input bounds (u_min, u_max) [N m] at every step; None or infinite for none.
+
+        Returns
+        -------
+        ExactSolution
+            A failed solve (infeasible state bounds, iteration limit, ...) has
+            ``success`` False, its status and reason, and NaN plans: it is a status to
+            act on, never a plan.
+
+        Raises
+        ------
+        ValueError
+            On a bad k, x or u_bounds, naming it.
+        """
+        k, x = self.check_start(k, x)
+        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
+        if bounds is not None:
+            bounds = (float(bounds[0][0]), float(bounds[1][0]))
+            if not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
+                bounds = None
+        return self._solve(k, x, bounds)
+
+    def _solve(self, k: int, x: np.ndarray, u_bounds) -> ExactSolution:
+        """`solve` after the checks (the controller's per-sample entry point)."""
+        start = time.perf_counter()
+        N, n = self._horizon, NUM_STATES
+        dx0 = x - self._x_ref[k]
+        P_T = self._terminal_weights[k]
+        if self._unconstrained_first:
+            du, dx = _unconstrained_plan(
+                self._A, self._B, self._Q, float(self._R[0, 0]), P_T, k, N, dx0
+            )
+            if self._within_bounds(k, du, dx, u_bounds):
+                return ExactSolution(
+                    True,
+                    du,
+                    dx,
+                    self.objective(k, du, dx),
+                    STATUS_UNCONSTRAINED,
+                    "unconstrained optimum feasible",
+                    0,
+                    time.perf_counter() - start,
+                    0.0,
+                )
+        # The program is scratch space shared by every caller: filled and solved under
+        # the lock, so that callers in other threads (Contexts of one diagram) wait.
+        with self._scratch_lock:
+            self._rhs[:n] = dx0
+            self._dynamics.UpdateCoefficients(self._dynamics_matrix(k), self._rhs)
+            self._terminal_cost.UpdateCoefficients(2.0 * P_T, np.zeros(n), 0.0, True)
+            if u_bounds is None:
+                self._input_box.set_bounds(np.full(N, -np.inf), np.full(N, np.inf))
+            else:
+                self._input_box.set_bounds(*self._input_limits(k, u_bounds))
+            if self._state_box is not None:
+                low, high = self._state_limits(k)
+                self._state_box.set_bounds(low.reshape(-1), high.reshape(-1))
+            result = self._solver.Solve(self._prog, None, self._solver_options)
+        elapsed = time.perf_counter() - start
+        details = result.get_solver_details()
+        reason = str(details.status)
+        status = STATUS_CODES.get(reason, STATUS_OTHER)
+        # Only "Solved": Drake counts Clarabel's "AlmostSolved" as a success too, and
+        # here that status came with plans of 1e10 N m on an infeasible problem.
+        if result.is_success() and reason == "Solved":
+            # dx and du are the program's only variables, in this order.
+            values = result.get_x_val()
+            dx = values[: n * (N + 1)].reshape(N + 1, n)
+            du = values[n * (N + 1) :]
+            if np.all(np.isfinite(du)) and np.all(np.isfinite(dx)):
+                return ExactSolution(
+                    True,
+                    du,
+                    dx,
+                    self.objective(k, du, dx),
+                    status,
+                    reason,
+                    int(details.iterations),
+                    elapsed,
+                    float(details.solve_time),
+                )
+            reason = f"{reason} with a non-finite solution"
+            status = STATUS_OTHER
+        return ExactSolution(
+            False,
+            np.full(N, np.nan),
+            np.full((N + 1, n), np.nan),
+            math.nan,
+            status,
+            reason,
+            int(details.iterations),
+            elapsed,
+            float(details.solve_time),
+        )
+
+
+# ----------------------------------------------------------------------------------
+# The controller block
+# ----------------------------------------------------------------------------------
