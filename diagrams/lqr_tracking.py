@@ -78,31 +78,13 @@ def build_lqr_tracking_diagram(
 
 
 def run(reference, **conditions_and_design) -> TrackingLog:
-    """Simulate TVLQR tracking of ``reference`` over its whole duration.
+    """Simulate TVLQR tracking of ``reference`` (e.g. the Task 2 result) over its duration.
 
-    Parameters
-    ----------
-    reference : TrackingReference or anything `as_tracking_reference` accepts
-        x_ref (4, TT), u_ref (1, TT), t (TT,), e.g. the Task 2 result.
-    **conditions_and_design
-        The run's conditions (``x0_perturbation_level``, ``x0_perturbation_gain``,
-        ``measurement_noise``, ``seed``, ``plant_params``, ``on_progress``) as for
-        `flexarm_drake.diagrams.tracking.run_tracking`, and keyword arguments of
-        `build_lqr_tracking_diagram` (``gains``, ``Q``, ``R``, ``QT``, ``plant``,
-        ``u_bounds``, ``meshcat``, ``visualization_period``).
-
-    Returns
-    -------
-    TrackingLog
-
-    Raises
-    ------
-    ValueError
-        On a bad reference, weights, perturbation, noise level, seed, plant or bounds.
-
-    Warns
-    -----
-    BoundsCutReferenceWarning
-        When ``u_bounds`` exclude part of the reference torque.
+    ``conditions_and_design`` are the run's conditions as for
+    `flexarm_drake.diagrams.tracking.run_tracking` (``x0_perturbation_level``,
+    ``measurement_noise``, ``seed``, ...) and keyword arguments of
+    `build_lqr_tracking_diagram` (``gains``, ``Q``, ``R``, ``QT``, ``u_bounds``,
+    ``plant``, ``meshcat``, ...). Raises ValueError on any bad one; warns
+    `BoundsCutReferenceWarning` when ``u_bounds`` exclude part of the reference torque.
     """
     return run_tracking(build_lqr_tracking_diagram, reference, **conditions_and_design)

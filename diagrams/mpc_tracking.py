@@ -1,23 +1,13 @@
 """Task 4: MPC tracking of a reference trajectory, as a Drake diagram.
 
-`build_mpc_tracking_diagram` wires an `MpcController` (condensed LTV QP solved by OSQP
-through Drake's MathematicalProgram, see `flexarm_drake.systems.mpc`) into the shared tracking
-diagram (`flexarm_drake.diagrams.tracking`): reference sources, the FlexibleArm, the measurement
-noise, the controller and the loggers. The input bounds (a parameter of the controller's
-Context) are constraints of the QP: the torque the plant receives is the controller's
-own output, projected onto the bounds, and the records show by how much OSQP missed
-them. The controller's "solve_record"
-output is logged with the other signals; `mpc_run_log` turns a run's log into a
-`TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`).
-Build the diagram once and run it with `simulate_mpc_tracking` for every scenario;
-`run` is the one-run shortcut under the report's disturbances (without sensor noise, on
-a diagram with a perfect sensor).
-
-`build_exact_mpc_tracking_diagram` wires the exact, unblocked MPC
-(`flexarm_drake.systems.mpc_exact.ExactMpcController`, the sparse QP solved by Clarabel) into
-the same diagram; its records have the same layout. Exact solves cost milliseconds, so
-`simulate_mpc_window` runs a diagram over the first samples of its reference only (the
-controller still sees the whole reference, so the law is the one of the full run).
+`build_mpc_tracking_diagram` wires the study's MPC (`flexarm_drake.systems.mpc`: the
+condensed, move-blocked QP solved by OSQP) or, with ``exact=True``, the exact one
+(`flexarm_drake.systems.mpc_exact`: the unblocked sparse QP solved by Clarabel) into
+the tracking diagram. The diagram's torque limits are constraints of the QP. The
+controller's "solve_record" output is logged; `simulate_mpc_tracking` returns a
+`TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`),
+and `simulate_mpc_window` runs only the first samples of a reference (exact solves
+cost milliseconds; the law is that of the full run). `run` is the one-run shortcut.
 """
 
 from __future__ import annotations
@@ -105,46 +95,30 @@ def build_mpc_tracking_diagram(
         another reference, or move blocks for the exact MPC.
     """
     reference = as_tracking_reference(reference)
+    data_type = ExactTrackingQp if exact else CondensedTrackingQp
+    if exact and move_blocks is not None:
+        raise ValueError("move_blocks must be None for the exact MPC (it has no blocking)")
+    if precomputed is not None:
+        if not isinstance(precomputed, data_type):
+            raise ValueError(
+                f"precomputed must be a {data_type.__name__} for the "
+                f"{'exact' if exact else 'blocked'} MPC; got {type(precomputed).__name__}"
+            )
+        _check_same_reference(precomputed.reference, reference, "precomputed data are")
+    options = dict(
+        horizon=horizon,
+        Q=Q,
+        R=R,
+        terminal=terminal,
+        x_bounds=x_bounds,
+        control_period=control_period,
+        solver_options=solver_options,
+    )
     if exact:
-        if move_blocks is not None:
-            raise ValueError("move_blocks must be None for the exact MPC (it has no blocking)")
-        if precomputed is not None:
-            if not isinstance(precomputed, ExactTrackingQp):
-                raise ValueError(
-                    "precomputed must be an ExactTrackingQp for the exact MPC; got "
-                    f"{type(precomputed).__name__}"
-                )
-            _check_same_reference(precomputed.reference, reference, "precomputed was built")
-        controller = ExactMpcController(
-            reference,
-            horizon=horizon,
-            Q=Q,
-            R=R,
-            terminal=terminal,
-            x_bounds=x_bounds,
-            control_period=control_period,
-            solver_options=solver_options,
-            qp=precomputed,
-        )
+        controller = ExactMpcController(reference, qp=precomputed, **options)
     else:
-        if precomputed is not None:
-            if not isinstance(precomputed, CondensedTrackingQp):
-                raise ValueError(
-                    "precomputed must be a CondensedTrackingQp for the blocked MPC; got "
-                    f"{type(precomputed).__name__}"
-                )
-            _check_same_reference(precomputed.reference, reference, "precomputed was computed")
         controller = MpcController(
-            reference,
-            horizon=horizon,
-            Q=Q,
-            R=R,
-            terminal=terminal,
-            move_blocks=move_blocks,
-            x_bounds=x_bounds,
-            control_period=control_period,
-            condensed=precomputed,
-            solver_options=solver_options,
+            reference, move_blocks=move_blocks, condensed=precomputed, **options
         )
     return build_tracking_diagram(reference, controller, **diagram_options)
 
@@ -248,29 +222,12 @@ def simulate_mpc_tracking(tracking: TrackingDiagram, x0, **conditions) -> Tracki
 def run(reference, **conditions_and_design) -> TrackingLog:
     """Simulate MPC tracking of ``reference`` over its whole duration.
 
-    Parameters
-    ----------
-    reference : TrackingReference or anything `as_tracking_reference` accepts
-    **conditions_and_design
-        The run's conditions (``x0_perturbation_level``, ``x0_perturbation_gain``,
-        ``measurement_noise``, ``seed``, ``plant_params``, ``on_progress``) as for
-        `flexarm_drake.diagrams.tracking.run_tracking`, and keyword arguments of
-        `build_mpc_tracking_diagram` (``horizon``, ``u_bounds``, ``Q``, ``R``, ...).
-
-    Returns
-    -------
-    TrackingLog
-        ``extras`` holds the `MpcSolveRecords` arrays by name and their ``summary``.
-
-    Raises
-    ------
-    ValueError
-        On a bad reference, weights, horizon, bounds, perturbation, noise or plant.
-
-    Warns
-    -----
-    BoundsCutReferenceWarning
-        When ``u_bounds`` exclude part of the reference torque.
+    ``conditions_and_design`` are the run's conditions as for
+    `flexarm_drake.diagrams.tracking.run_tracking` (``x0_perturbation_level``,
+    ``measurement_noise``, ``seed``, ...) and keyword arguments of
+    `build_mpc_tracking_diagram` (``horizon``, ``u_bounds``, ``Q``, ``R``, ...). The
+    log's ``extras`` hold the `MpcSolveRecords` arrays and their ``summary``. Warns
+    `BoundsCutReferenceWarning` when ``u_bounds`` exclude part of the reference torque.
     """
     return mpc_run_log(
         run_tracking(build_mpc_tracking_diagram, reference, **conditions_and_design)

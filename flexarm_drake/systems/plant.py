@@ -1,31 +1,19 @@
 """The flexible arm as a Drake system: `FlexibleArm` (a Python LeafSystem) and
-`SymbolicFlexibleArm` (the same equations in Drake's C++ `SymbolicVectorSystem`).
+`SymbolicFlexibleArm` (the same equations in Drake's C++ blocks), both with the input
+port "torque" (1, N m on the first joint) and the output port "state"
+(4, [theta1, theta2, theta1_dot, theta2_dot]).
 
-`FlexibleArm` has one input port, "torque" (size 1, N m on the first joint), and one
-output port, "state" (size 4, [theta1, theta2, theta1_dot, theta2_dot]). With
-``time_step > 0`` its state is discrete and a periodic update applies exactly the
-arithmetic of `flexarm_drake.model.dynamics.discrete_dynamics` (forward Euler or RK4),
-so a Drake simulation reproduces the discrete model; with ``time_step == 0`` the state is
-continuous and Drake's integrators integrate `continuous_dynamics`.
+`FlexibleArm` with ``time_step > 0`` has a discrete state whose periodic update applies
+exactly the arithmetic of `flexarm_drake.model.dynamics.discrete_dynamics` (forward
+Euler or RK4); with ``time_step == 0`` Drake's integrators integrate
+`continuous_dynamics`. Its eleven physical parameters (`ArmParameters`) are a numeric
+parameter of the Context, default the construction-time ``params``: `set_parameters`
+makes one Context's plant another arm (a model-mismatch run). It is a `TemplateSystem`
+(float, AutoDiffXd, Expression), so `Linearize` and
+`FiniteHorizonLinearQuadraticRegulator` apply to it.
 
-The eleven physical parameters (`ArmParameters`, in its field order) are a Drake
-numeric parameter of the Context: the construction-time ``params`` are only the
-default, and ``set_parameters(context, params)`` changes the plant of one Context (a
-model-mismatch run) without building a new diagram. `validate_parameters` checks the
-values a Context holds; `flexarm_drake.diagrams.tracking.simulate_tracking` calls it
-before it runs.
-
-The system is a `TemplateSystem` defined for float, AutoDiffXd and symbolic
-Expression, so Drake's scalar conversion works and tools such as `Linearize`,
-`FirstOrderTaylorApproximation` and `FiniteHorizonLinearQuadraticRegulator` apply to it
-unchanged. ``FlexibleArm`` is the float instantiation, ``FlexibleArm_[T]`` the others.
-
-`SymbolicFlexibleArm` is the discrete Euler plant without a Python call per step: the
-expressions of `symbolic_discrete_update` (the function `FlexibleArm` evaluates, applied
-to `pydrake.symbolic` variables) in a `SymbolicVectorSystem`, fed the seven
-`ModelCoefficients` of the arm by a `ConstantVectorSource` (a Context parameter with the
-nominal arm as its default). The tracking diagrams use it by default; a run agrees with
-`FlexibleArm`'s to rounding. Both plants have the ports "torque" and "state".
+`SymbolicFlexibleArm` is the discrete Euler plant without a Python call per step, the
+tracking diagrams' default; a run agrees with `FlexibleArm`'s to rounding.
 """
 
 from __future__ import annotations
