@@ -71,24 +71,6 @@ PROGRESS_CHUNK_S = 1.0
 # The u_bounds of a run without input bounds.
 NO_BOUNDS = (-math.inf, math.inf)
 
-__all__ = [
-    "NO_BOUNDS",
-    "BoundsCutReferenceWarning",
-    "TrackingDiagram",
-    "TrackingLoop",
-    "add_tracking_loop",
-    "build_tracking_diagram",
-    "check_input_bounds",
-    "default_plant",
-    "perturbed_initial_state",
-    "read_tracking_log",
-    "run_tracking",
-    "set_run_conditions",
-    "simulate_tracking",
-    "validate_run_conditions",
-    "warn_if_bounds_cut_reference",
-]
-
 
 @dataclasses.dataclass(frozen=True)
 class TrackingLoop:
