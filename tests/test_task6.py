@@ -27,6 +27,7 @@ from flexarm_drake.study.campaign import (
 )
 from flexarm_drake.study.cli import main
 from flexarm_drake.study.config import load_config, task_settings
+from flexarm_drake.study.settings import MpcSettings
 from flexarm_drake.study.tasks import task6
 from flexarm_drake.study.tasks.campaign_engine import (
     partial_path,
@@ -55,12 +56,7 @@ def spec():
         parameter_error_fraction=0.2,
         u_margin_loose_nm=30.0,
         u_margin_tight_nm=0.5,
-        lqr_Q_diagonal=(16.0, 16.0, 6.0, 6.0),
-        lqr_R=1e-3,
-        mpc_Q_diagonal=(16.0, 16.0, 6.0, 6.0),
-        mpc_R=1e-4,
-        mpc_horizon_steps=20,
-        mpc_move_blocks=16,
+        mpc=MpcSettings(horizon_steps=20),  # and the default [tvlqr]
     )
 
 
@@ -96,8 +92,6 @@ def test_serial_table_has_every_run_in_order(serial_table, spec):
 
 
 def test_draw_depends_only_on_seed_and_index(spec):
-    import dataclasses
-
     grown = dataclasses.replace(spec, draws=50, mpc_draws=5)
     for index in (0, 3, 7):
         one, other = draw_scenario(spec, index), draw_scenario(grown, index)
@@ -125,8 +119,7 @@ def test_draws_respect_their_distributions(spec):
 @pytest.fixture(scope="module")
 def local_cluster():
     """A LocalCluster of 2 worker processes (1 thread each), shared by the tests that
-    need one: starting one costs more than the campaigns run on it. (`flexarm run all
-    --quick` in test_cli starts its own, through the engine.)"""
+    need one: starting one costs more than the campaigns run on it."""
     import logging
 
     from distributed import LocalCluster
@@ -171,44 +164,17 @@ def process_cluster(tmp_path):
     """`dask scheduler` and two `dask worker` processes on localhost; stopped after."""
     scheduler_file = tmp_path / "scheduler.json"
     common = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    processes = [
-        subprocess.Popen(
-            [
-                BIN / "dask",
-                "scheduler",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                "0",
-                "--no-dashboard",
-                "--scheduler-file",
-                scheduler_file,
-            ],
-            **common,
-        )
-    ]
+    local = ["--host", "127.0.0.1", "--no-dashboard"]
+    scheduler = [BIN / "dask", "scheduler", *local, "--port", "0"]
+    processes = [subprocess.Popen([*scheduler, "--scheduler-file", scheduler_file], **common)]
     try:
         for _ in range(600):
             if scheduler_file.exists() and scheduler_file.stat().st_size:
                 break
             time.sleep(0.1)
         address = json.loads(scheduler_file.read_text())["address"]
-        for _ in range(2):
-            processes.append(
-                subprocess.Popen(
-                    [
-                        BIN / "dask",
-                        "worker",
-                        address,
-                        "--nthreads",
-                        "1",
-                        "--no-dashboard",
-                        "--host",
-                        "127.0.0.1",
-                    ],
-                    **common,
-                )
-            )
+        worker = [BIN / "dask", "worker", address, "--nthreads", "1", *local]
+        processes += [subprocess.Popen(worker, **common) for _ in range(2)]
         from distributed import Client
 
         with Client(address, timeout=60) as client:

@@ -18,8 +18,8 @@ is the same whichever process computes it, in whatever order. For every draw:
   u_margin_loose_nm (tightness 0) to u_margin_tight_nm (tightness 1), tightness ~ U(0, 1).
   The margins are >= 0, so the bounds always contain the reference torque.
 
-`classify_run` turns a run's errors into an outcome (status, diverged, success; see
-`SuccessCriterion`), and `success_rates` / `error_quantiles` summarize a table of runs
+`run_outcome` turns a run's errors into an outcome (status, diverged, success; see
+`SuccessCriterion`), and `success_rate` / `error_quantiles` summarize a table of runs
 (Wilson 95 % intervals from scipy.stats).
 """
 
@@ -34,9 +34,10 @@ import numpy as np
 
 from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.settings import MpcSettings, TvlqrSettings
 
-# Bumped when the meaning of a draw or of a table column changes (stale partial files
-# of an earlier version are then not resumed).
+# Bumped when the meaning of a draw or of a table column changes (then older partial
+# files are not resumed).
 FORMAT_VERSION = 1
 CONTROLLERS = ("lqr", "mpc")
 PERTURBED_PARAMETERS = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "f1", "f2")
@@ -76,8 +77,9 @@ class CampaignSpec:
     x0_level_max, x0_gain, noise_fraction_max, parameter_error_fraction,
     u_margin_loose_nm, u_margin_tight_nm : float
         The distributions (see the module docstring).
-    lqr_Q_diagonal, lqr_R, lqr_QT : the TVLQR design (`TvlqrSettings`).
-    mpc_Q_diagonal, mpc_R, mpc_horizon_steps, mpc_move_blocks, mpc_terminal : the MPC's.
+    tvlqr : TvlqrSettings
+    mpc : MpcSettings
+        The controllers' designs (the MPC's bounds are the draw's, not ``u_bounds_nm``).
     success : SuccessCriterion
 
     The study's settings (`flexarm_drake.study.settings.Task6Settings`) check the values.
@@ -93,15 +95,9 @@ class CampaignSpec:
     parameter_error_fraction: float
     u_margin_loose_nm: float
     u_margin_tight_nm: float
-    lqr_Q_diagonal: tuple[float, ...]
-    lqr_R: float
-    mpc_Q_diagonal: tuple[float, ...]
-    mpc_R: float
-    mpc_horizon_steps: int
-    mpc_move_blocks: int
-    lqr_QT: str | tuple[float, ...] = "dare"
-    mpc_terminal: str = "lqr"
-    success: SuccessCriterion = dataclasses.field(default_factory=SuccessCriterion)
+    tvlqr: TvlqrSettings = TvlqrSettings()
+    mpc: MpcSettings = MpcSettings()
+    success: SuccessCriterion = SuccessCriterion()
 
     def controllers_of(self, index: int) -> tuple[str, ...]:
         """The controllers that run draw ``index``."""
@@ -109,26 +105,34 @@ class CampaignSpec:
 
     @property
     def key(self) -> str:
-        """A hash of everything that determines the table (names the partial file)."""
-        digest = hashlib.sha256()
-        # A design option at its default is left out: the key stays that of a campaign
-        # made before the option existed, whose partial file then resumes.
+        """A hash of everything that determines the table (names the partial file).
+
+        The number of draws is left out (draw i does not depend on it), so a campaign
+        grown to more draws resumes from the draws it has.
+        """
+        tvlqr, mpc = self.tvlqr, self.mpc
         fields = {
-            field.name: getattr(self, field.name)
-            for field in dataclasses.fields(self)
-            if field.name not in ("reference", "success", "draws", "mpc_draws")
-            and getattr(self, field.name) != field.default
+            name: getattr(self, name)
+            for name in ("seed", "x0_level_max", "x0_gain", "noise_fraction_max")
+            + ("parameter_error_fraction", "u_margin_loose_nm", "u_margin_tight_nm")
         }
+        fields.update(lqr_Q_diagonal=tvlqr.Q_diagonal, lqr_R=tvlqr.R, mpc_R=mpc.R)
+        fields.update(mpc_Q_diagonal=mpc.Q_diagonal, mpc_horizon_steps=mpc.horizon_steps)
+        fields["mpc_move_blocks"] = mpc.move_blocks
+        # Options at their defaults are left out: such keys stay those of the campaigns
+        # made before the options existed.
+        if tvlqr.QT != "dare":
+            fields["lqr_QT"] = tvlqr.QT
+        if mpc.terminal != "lqr":
+            fields["mpc_terminal"] = mpc.terminal
         fields["success"] = dataclasses.asdict(self.success)
         fields["params"] = self.reference.params.as_dict()
         fields["method"] = self.reference.method
         fields["dt"] = self.reference.dt
         fields["format"] = FORMAT_VERSION
-        digest.update(json.dumps(fields, sort_keys=True).encode())
+        digest = hashlib.sha256(json.dumps(fields, sort_keys=True).encode())
         for array in (self.reference.x_ref, self.reference.u_ref):
             digest.update(np.ascontiguousarray(array).tobytes())
-        # The number of draws is left out: a campaign grown to more draws resumes from
-        # the draws it has (draw i does not depend on the total).
         return digest.hexdigest()[:16]
 
 
@@ -136,24 +140,11 @@ class CampaignSpec:
 class Draw:
     """One random scenario (see the module docstring for the distributions).
 
-    Attributes
-    ----------
-    index : int
-    x0 : numpy.ndarray, shape (4,)
-        Initial state of the plant.
-    x0_level : float
-        Level a of the initial perturbation.
-    noise_fraction : float
-        Sensor noise standard deviation as a fraction of max |x_ref,i|.
-    noise_seed : int
-    parameter_scale : float
-        s of the parameter errors.
-    parameter_errors : dict of str to float
-        Relative error of each perturbed parameter.
-    tightness : float
-        0 loose .. 1 tight.
-    u_bounds : (float, float)
-        Torque bounds [N m].
+    ``x0`` (4,) is the plant's initial state, ``x0_level`` the level a of its
+    perturbation, ``noise_fraction`` the sensor noise's standard deviation as a fraction
+    of max |x_ref,i|, ``parameter_scale`` the scale s of the ``parameter_errors``
+    (relative error per perturbed parameter), ``tightness`` 0 (loose) .. 1 (tight) and
+    ``u_bounds`` the torque bounds [N m].
     """
 
     index: int
@@ -228,21 +219,8 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
         float(spec.reference.u_ref.max() + margin),
     )
     return Draw(
-        index=index,
-        x0=x0,
-        x0_level=x0_level,
-        noise_fraction=noise_fraction,
-        noise_seed=noise_seed,
-        parameter_scale=scale,
-        parameter_errors=errors,
-        tightness=tightness,
-        u_bounds=u_bounds,
+        index, x0, x0_level, noise_fraction, noise_seed, scale, errors, tightness, u_bounds
     )
-
-
-# ----------------------------------------------------------------------------------
-# Where the draws run
-# ----------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -271,13 +249,8 @@ class EngineSettings:
         return self.workers or os.cpu_count() or 1
 
 
-# ----------------------------------------------------------------------------------
-# Outcomes of a run
-# ----------------------------------------------------------------------------------
-
 # The columns of a run's outcome (None where a failed run has no value).
 OUTCOME_COLUMNS = (
-    "controller",
     "status",
     "reason",
     "success",
@@ -318,23 +291,17 @@ def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criter
     final_error = float(error_norm[-1])
     at_bound = (u[0] <= u_bounds[0] + 1e-6) | (u[0] >= u_bounds[1] - 1e-6)
     diverged = max_error > criterion.divergence_error_norm
-    if diverged:
-        status, reason = (
-            "diverged",
-            (f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"),
-        )
-    else:
-        status, reason = "ok", ""
-    success = (
-        not diverged
-        and final_error <= criterion.final_error_norm
-        and max_error <= criterion.max_error_norm
-    )
     return {
-        "status": status,
-        "reason": reason,
-        "success": bool(success),
-        "diverged": bool(diverged),
+        "status": "diverged" if diverged else "ok",
+        "reason": (
+            f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"
+            if diverged
+            else ""
+        ),
+        "success": not diverged
+        and final_error <= criterion.final_error_norm
+        and max_error <= criterion.max_error_norm,
+        "diverged": diverged,
         "max_error_norm": max_error,
         "rms_error_norm": float(np.sqrt(np.mean(error_norm**2))),
         "final_error_norm": final_error,
@@ -347,22 +314,12 @@ def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criter
 def failed_outcome(status: str, reason: str, *, diverged: bool = False) -> dict:
     """The outcome of a run that did not complete: no metrics (None), never a success."""
     return {
+        **dict.fromkeys(OUTCOME_COLUMNS),
         "status": status,
         "reason": reason,
         "success": False,
         "diverged": bool(diverged),
-        "max_error_norm": None,
-        "rms_error_norm": None,
-        "final_error_norm": None,
-        "max_abs_u_nm": None,
-        "time_at_bounds_s": None,
-        "fallback_count": None,
     }
-
-
-# ----------------------------------------------------------------------------------
-# Statistics of a table
-# ----------------------------------------------------------------------------------
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95):

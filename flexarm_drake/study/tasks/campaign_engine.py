@@ -1,25 +1,18 @@
 """Running a robustness campaign's draws on Dask distributed, resumably.
 
-`run_campaign` runs every draw of a `CampaignSpec` not already recorded in its partial
-file and returns all rows, sorted by draw and controller, so the table does not depend
-on where or in which order the draws ran:
+`run_campaign` runs every draw of a `CampaignSpec` not yet recorded in its partial file,
+in this process (``engine.kind == "serial"``), on a new `distributed.LocalCluster`
+(``"local"``, one thread per worker process) or on an existing cluster (``"remote"``, by
+its scheduler's address), and returns all rows sorted by draw and controller: the table
+does not depend on where or in which order the draws ran.
 
-- ``engine.kind == "serial"``: in this process (no Dask), the reference of the tests;
-- ``"local"``: a `distributed.LocalCluster` of ``workers`` processes with one thread
-  each, started and closed here;
-- ``"remote"``: an existing cluster, by its scheduler's address (``dask scheduler`` and
-  ``dask worker ADDRESS`` on any machines that have flexarm-drake installed).
-
-Each worker gets the spec once, through a `distributed.WorkerPlugin`, which builds a
-`flexarm_drake.study.campaign_runner.DrawRunner` on the worker's first batch and keeps it for
-every later batch (gains, QP data and diagrams are reused across draws). Draws are sent
-in batches of ``batch_draws`` (the MPC draws, the long ones, first); results stream
-back through ``as_completed``. A worker that dies has its batches rerun by the
-scheduler on the others (and on its restarted self).
-
-Nothing is lost: every draw is appended to the partial file (JSON lines, flushed and
-fsynced) as its batch arrives, and a later call with the same spec resumes from it.
-Rows are JSON-normalized (exact float round trip) whether fresh or resumed.
+Each worker gets the spec once, through a `distributed.WorkerPlugin` that builds one
+`flexarm_drake.study.campaign_runner.DrawRunner` for all its batches. Batches of
+``batch_draws`` draws (the long MPC draws first) stream back through ``as_completed``;
+the scheduler reruns the batches of a worker that dies. Every draw is appended to the
+partial file (JSON lines, fsynced) as its batch arrives, and a later call with the same
+spec resumes from it. Rows are JSON-normalized (exact float round trip), whether fresh
+or resumed.
 """
 
 from __future__ import annotations
@@ -40,14 +33,14 @@ from flexarm_drake.study.campaign import CONTROLLERS, CampaignSpec, EngineSettin
 
 @dataclasses.dataclass(frozen=True)
 class BatchReport:
-    """What a worker reports with a batch (timing and memory, not in the table)."""
+    """What a worker reports with a batch: its draws, the time spent on them [s], the
+    worker, its process id and resident memory (not in the table)."""
 
     indices: tuple[int, ...]
     busy_s: float
     worker: str
     pid: int
     rss_bytes: int
-    finished: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,8 +58,7 @@ class CampaignRun:
     workers : int
         Processes that ran draws (1 when serial).
     startup_s, compute_s : float
-        Wall time to start (or reach) the cluster, and from the first submission to
-        the last result [s].
+        Wall time to start (or reach) the cluster, and then to run the batches [s].
     """
 
     rows: list
@@ -102,8 +94,7 @@ class CampaignPlugin(WorkerPlugin):
         self._runner_lock = threading.Lock()
 
     def runner(self):
-        # Built on the first batch (in the task's thread, not the worker's event loop),
-        # once, however many threads the worker runs batches in.
+        # Built on the first batch, in the task's thread (not the worker's event loop).
         with self._runner_lock:
             if self._runner is None:
                 from flexarm_drake.study.campaign_runner import DrawRunner
@@ -111,42 +102,27 @@ class CampaignPlugin(WorkerPlugin):
                 self._runner = DrawRunner(self.spec)
             return self._runner
 
-    def __getstate__(self):
-        # A runner never travels: each process builds its own.
-        return {"spec": self.spec, "name": self.name}
-
-    def __setstate__(self, state):
-        self.__dict__.update(state)
-        self._runner = None
-        self._runner_lock = threading.Lock()
+    def __reduce__(self):
+        return CampaignPlugin, (self.spec,)  # a runner never travels: each process builds its own
 
 
-def _rss_bytes() -> int:
+def _run_indices(plugin: CampaignPlugin, indices, worker: str) -> tuple[list, BatchReport]:
     import psutil
 
-    return int(psutil.Process().memory_info().rss)
-
-
-def _run_indices(plugin: CampaignPlugin, indices) -> tuple[list, float]:
     start = time.perf_counter()
     runner = plugin.runner()  # its first build counts as work
     records = [{"draw": index, "rows": runner.run_draw(index)} for index in indices]
     busy = time.perf_counter() - start
-    return records, busy
+    rss = int(psutil.Process().memory_info().rss)
+    return records, BatchReport(tuple(indices), busy, worker, os.getpid(), rss)
 
 
-def run_batch(plugin_name: str, indices) -> dict:
-    """On a Dask worker: run the draws ``indices``; return their rows and the timing."""
+def run_batch(plugin_name: str, indices) -> tuple[list, BatchReport]:
+    """On a Dask worker: run the draws ``indices``; return their records and report."""
     from distributed import get_worker
 
     worker = get_worker()
-    records, busy = _run_indices(worker.plugins[plugin_name], indices)
-    return {
-        "records": records,
-        "report": BatchReport(
-            tuple(indices), busy, worker.address, os.getpid(), _rss_bytes(), time.time()
-        ),
-    }
+    return _run_indices(worker.plugins[plugin_name], indices, worker.address)
 
 
 def _batches(spec: CampaignSpec, pending, batch_draws: int) -> list[tuple[int, ...]]:
@@ -157,11 +133,6 @@ def _batches(spec: CampaignSpec, pending, batch_draws: int) -> list[tuple[int, .
     for group in (mpc, lqr):
         batches += [tuple(group[i : i + batch_draws]) for i in range(0, len(group), batch_draws)]
     return batches
-
-
-# ----------------------------------------------------------------------------------
-# The partial file
-# ----------------------------------------------------------------------------------
 
 
 def partial_path(folder, spec: CampaignSpec) -> Path:
@@ -199,16 +170,12 @@ class _PartialWriter:
     def __init__(self, path: Path, spec: CampaignSpec):
         path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not path.exists() or path.stat().st_size == 0
+        torn = not fresh and not path.read_bytes().endswith(b"\n")
         self._stream = path.open("a", encoding="utf-8")
-        if fresh:
-            self._write({"campaign": spec.key, "format": 1})
-        elif not path.read_bytes().endswith(b"\n"):
+        if torn:
             self._stream.write("\n")  # end a torn line, so the next record parses
-
-    def _write(self, record) -> None:
-        self._stream.write(json.dumps(record, allow_nan=False) + "\n")
-        self._stream.flush()
-        os.fsync(self._stream.fileno())
+        if fresh:
+            self.write([{"campaign": spec.key, "format": 1}])
 
     def write(self, records) -> list:
         """Append ``records``; return them as read back from JSON (the table's form)."""
@@ -220,11 +187,6 @@ class _PartialWriter:
 
     def close(self) -> None:
         self._stream.close()
-
-
-# ----------------------------------------------------------------------------------
-# Clusters
-# ----------------------------------------------------------------------------------
 
 
 @contextlib.contextmanager
@@ -287,7 +249,7 @@ def run_campaign(
     batch_draws : int
         Draws per Dask task.
     on_batch : callable(done_runs, total_runs, BatchReport, client), optional
-        Called after every batch is recorded (progress; the tests interrupt from it).
+        Called after every batch is recorded (client None when serial).
     on_start : callable(total_runs, resumed_runs), optional
         Called once the pending work is known.
 
@@ -328,27 +290,21 @@ def run_campaign(
     start = time.perf_counter()
     try:
         if engine.kind == "serial" or not batches:
-            startup = 0.0
-            workers = 1 if batches else 0
+            startup, workers = 0.0, 1 if batches else 0
             plugin = CampaignPlugin(spec)
-            compute_start = time.perf_counter()
             for batch in batches:
-                records, busy = _run_indices(plugin, batch)
-                report = BatchReport(batch, busy, "serial", os.getpid(), _rss_bytes(), time.time())
-                record(records, report)
+                record(*_run_indices(plugin, batch, "serial"))
         else:
             with dask_client(engine) as client:
                 plugin = CampaignPlugin(spec)
                 client.register_plugin(plugin, name=plugin.name)
                 workers = len(client.scheduler_info()["workers"])
                 startup = time.perf_counter() - start
-                compute_start = time.perf_counter()
                 _stream_batches(client, plugin.name, spec, batches, record)
-        compute = time.perf_counter() - compute_start
+        compute = time.perf_counter() - start - startup
     finally:
         writer.close()
-    rows = _sorted_rows(done)
-    return CampaignRun(rows, resumed, tuple(reports), workers, startup, compute)
+    return CampaignRun(_sorted_rows(done), resumed, tuple(reports), workers, startup, compute)
 
 
 def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, record) -> None:
@@ -374,7 +330,7 @@ def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, recor
                     f"Dask gave up on {future.key} ({type(error).__name__}: {error}); the "
                     "completed draws are kept, run again to resume"
                 ) from None
-            record(result["records"], result["report"], client)
+            record(*result, client)
     finally:
         client.cancel(futures)
 

@@ -18,21 +18,13 @@ import numpy as np
 
 from flexarm_drake.io import save_figure_atomic
 from flexarm_drake.study.campaign import ERROR_COLUMNS, wilson_interval
+from flexarm_drake.study.plotting import new_figure
 
 ERROR_LABELS = {
     "max_error_norm": "max_t ||x - x_ref||",
     "rms_error_norm": "RMS_t ||x - x_ref||",
     "final_error_norm": "||x - x_ref|| at the end",
 }
-
-
-def _new_figure(width: float, height: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure
 
 
 def campaign_series(frame) -> dict:
@@ -49,14 +41,13 @@ def campaign_series(frame) -> dict:
 
 def plot_error_ecdfs(frame, path, *, title: str, criterion=None) -> Path:
     """ECDFs of the error norms per series; the success thresholds drawn dashed."""
-    figure = _new_figure(13.0, 4.6)
+    figure = new_figure(13.0, 4.6)
+    figure.set_layout_engine("constrained")
     axes = figure.subplots(1, len(ERROR_COLUMNS))
     thresholds = {}
     if criterion is not None:
-        thresholds = {
-            "max_error_norm": criterion.max_error_norm,
-            "final_error_norm": criterion.final_error_norm,
-        }
+        thresholds["max_error_norm"] = criterion.max_error_norm
+        thresholds["final_error_norm"] = criterion.final_error_norm
     for axis, column in zip(axes, ERROR_COLUMNS):
         for (label, rows), style in zip(campaign_series(frame).items(), ("-", ":", "-")):
             values = np.sort(rows[column].dropna().to_numpy(dtype=float))
@@ -78,23 +69,14 @@ def plot_error_ecdfs(frame, path, *, title: str, criterion=None) -> Path:
 
 
 def plot_success_against(frame, column: str, edges, path, *, xlabel: str, title: str) -> Path:
-    """Success rate (Wilson 95 % interval) per bin of ``column``, per series.
-
-    Parameters
-    ----------
-    frame : pandas.DataFrame
-        The campaign table.
-    column : str
-        A draw column ("tightness", "mismatch").
-    edges : array_like
-        Bin edges (the last bin includes its right edge).
-    path : path
-    xlabel, title : str
-    """
+    """Success rate (Wilson 95 % interval) per bin of the draw column ``column``
+    ("tightness", "mismatch") of the campaign table ``frame``, per series; the last of
+    the bins ``edges`` includes its right edge."""
     edges = np.asarray(edges, dtype=float)
     centres = 0.5 * (edges[:-1] + edges[1:])
     width = np.diff(edges)
-    figure = _new_figure(8.0, 4.8)
+    figure = new_figure(8.0, 4.8)
+    figure.set_layout_engine("constrained")
     axis = figure.add_subplot(1, 1, 1)
     series = campaign_series(frame)
     offsets = np.linspace(-0.15, 0.15, len(series)) if len(series) > 1 else [0.0]

@@ -1,34 +1,26 @@
 """Task 6: a Monte Carlo robustness campaign of TVLQR against MPC, on Dask.
 
-``draws`` random scenarios of the Task 2 tracking problem (`flexarm_drake.study.campaign`
-documents the distributions: initial-state perturbation, sensor noise, plant parameters
-each off by up to ``parameter_error_fraction``, input bounds from loose to tight around
-the reference torque). TVLQR, clipped to the draw's bounds, runs every draw; the
-bounded MPC runs the first ``mpc_draws`` of them, so those are paired comparisons on
-the same draw (the ``[tvlqr]`` and ``[mpc]`` designs). A run succeeds when it ends
-within ``success_final_error_norm`` of the reference and never strays more than
-``success_max_error_norm`` from it; it diverged
-when its state became non-finite or its error exceeded ``divergence_error_norm``; a
-run that raised is recorded "failed" with its reason.
+``draws`` random scenarios of the Task 2 tracking problem (initial-state perturbation,
+sensor noise, plant parameter errors, input bounds from loose to tight;
+`flexarm_drake.study.campaign` documents the distributions). TVLQR, clipped to the
+draw's bounds, runs every draw; the bounded MPC runs the first ``mpc_draws``, paired
+with TVLQR on the same draws (the ``[tvlqr]`` and ``[mpc]`` designs). The draws run on
+Dask (`flexarm_drake.study.tasks.campaign_engine`): a LocalCluster of one process per
+core by default, an existing cluster (``scheduler``, the CLI's ``--scheduler``), or
+this process (``engine = "serial"``). Completed draws are appended to a partial file
+beside the output folder, outside the published tree, so that a failed or interrupted
+run resumes from them; a completed campaign removes it.
 
-The draws run on Dask (`flexarm_drake.study.tasks.campaign_engine`): a LocalCluster of one
-process per core by default, or an existing cluster (``scheduler``, or the CLI's
-``--scheduler tcp://HOST:PORT``); ``engine = "serial"`` runs them in this process.
-Completed draws are appended to ``.<out>.task6-partial/draws-<key>.partial.jsonl``
-beside the output folder ``<out>`` (outside the published tree, so a failed or
-interrupted run keeps it) as they arrive; a run with the same settings resumes from
-them. A completed campaign removes that file (and the folder, when empty).
-
-Files under ``task6/``: ``draws.parquet`` (one row per draw and controller, sorted),
+Files under ``task6/``: ``draws.parquet`` (one row per draw and controller),
 ``summary.json`` and ``summary.md`` (success rates with 95 % Wilson intervals, error
 quantiles, the paired comparison, the engine's timing and memory), ``error_ecdfs.png``,
 ``success_vs_tightness.png``, ``success_vs_mismatch.png``, and the worst run of each
-controller replayed: ``worst_<controller>.png`` and its animation
-``worst_<controller>.html`` / ``.gif`` / ``_frames.png`` (as in Task 5).
+controller replayed: ``worst_<controller>.png`` and its animation (as in Task 5).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import math
@@ -38,18 +30,27 @@ import numpy as np
 
 from flexarm_drake.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.campaign import (
+    CampaignSpec,
+    EngineSettings,
+    SuccessCriterion,
+    draw_scenario,
+    error_quantiles,
+    success_rate,
+)
+from flexarm_drake.study.campaign_runner import DrawRunner
 from flexarm_drake.study.progress import Progress, silent
 from flexarm_drake.study.settings import Task6Settings
+from flexarm_drake.study.tasks.campaign_engine import dask_client, partial_path, run_campaign
+from flexarm_drake.study.tasks.campaign_plots import plot_error_ecdfs, plot_success_against
 from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, tracked_part
 
 BINS = 5
 
 
-def engine_settings(config: Task6Settings):
-    """Where the campaign's draws run (`flexarm_drake.study.campaign.EngineSettings`): the
-    cluster of ``scheduler`` when one is set, else ``engine`` ("local" or "serial")."""
-    from flexarm_drake.study.campaign import EngineSettings
-
+def engine_settings(config: Task6Settings) -> EngineSettings:
+    """Where the campaign's draws run: the cluster of ``scheduler`` when one is set,
+    else ``engine`` ("local" or "serial")."""
     return EngineSettings(
         kind="remote" if config.scheduler else config.engine,
         workers=config.workers,
@@ -58,10 +59,8 @@ def engine_settings(config: Task6Settings):
     )
 
 
-def campaign_spec(config: Task6Settings, reference):
+def campaign_spec(config: Task6Settings, reference) -> CampaignSpec:
     """The CampaignSpec of the settings for ``reference`` (the tracked part)."""
-    from flexarm_drake.study.campaign import CampaignSpec, SuccessCriterion
-
     return CampaignSpec(
         reference=reference,
         draws=config.draws,
@@ -73,14 +72,8 @@ def campaign_spec(config: Task6Settings, reference):
         parameter_error_fraction=config.parameter_error_fraction,
         u_margin_loose_nm=config.u_margin_loose_nm,
         u_margin_tight_nm=config.u_margin_tight_nm,
-        lqr_Q_diagonal=config.tvlqr.Q_diagonal,
-        lqr_R=config.tvlqr.R,
-        lqr_QT=config.tvlqr.QT,
-        mpc_Q_diagonal=config.mpc.Q_diagonal,
-        mpc_R=config.mpc.R,
-        mpc_horizon_steps=config.mpc.horizon_steps,
-        mpc_move_blocks=config.mpc.move_blocks,
-        mpc_terminal=config.mpc.terminal,
+        tvlqr=config.tvlqr,
+        mpc=config.mpc,
         success=SuccessCriterion(
             final_error_norm=config.success_final_error_norm,
             max_error_norm=config.success_max_error_norm,
@@ -117,10 +110,8 @@ def write_table(frame, path) -> Path:
     return write_bytes_atomic(path, buffer.getvalue())
 
 
-def summarize(frame, spec) -> dict:
+def summarize(frame) -> dict:
     """Success rates (Wilson 95 %), error quantiles and the paired comparison."""
-    from flexarm_drake.study.campaign import error_quantiles, success_rate
-
     controllers = {}
     for controller in ("lqr", "mpc"):
         rows = frame[frame["controller"] == controller]
@@ -161,25 +152,23 @@ def _summary_markdown(summary: dict) -> str:
         "max error p50 | max error p95 | final error p50 | final error p95 |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    series = [(name.upper(), entry) for name, entry in summary["controllers"].items()]
-    if summary["paired"]:
+    series = [
+        (name.upper(), entry, entry["error_quantiles"])
+        for name, entry in summary["controllers"].items()
+    ]
+    paired = summary["paired"]
+    if paired:
         series += [
-            (f"paired {name.upper()} (first {summary['paired']['draws']} draws)", entry)
-            for name, entry in (
-                ("lqr", summary["paired"]["lqr"]),
-                ("mpc", summary["paired"]["mpc"]),
-            )
+            (f"paired {name.upper()} (first {paired['draws']} draws)", paired[name], None)
+            for name in ("lqr", "mpc")
         ]
-    for name, entry in series:
-        quantiles = summary["controllers"].get(name.lower(), {}).get("error_quantiles")
-        cells = ["", "", "", ""]
-        if quantiles:
-            cells = [
-                _cell(quantiles["max_error_norm"]["q50"]),
-                _cell(quantiles["max_error_norm"]["q95"]),
-                _cell(quantiles["final_error_norm"]["q50"]),
-                _cell(quantiles["final_error_norm"]["q95"]),
-            ]
+    for name, entry, quantiles in series:
+        values = [
+            quantiles[column][q] if quantiles else None
+            for column in ("max_error_norm", "final_error_norm")
+            for q in ("q50", "q95")
+        ]
+        cells = ["" if value is None else f"{value:.4g}" for value in values]
         low, high = entry["ci95"]
         rate = entry["success_rate"]
         lines.append(
@@ -190,15 +179,9 @@ def _summary_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _cell(value) -> str:
-    return "" if value is None else f"{value:.4g}"
-
-
 def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter):
     """Replay and plot the worst completed run of each controller (largest max error)."""
     from flexarm_drake.study.animation_preview import animate_log
-    from flexarm_drake.study.campaign import draw_scenario
-    from flexarm_drake.study.campaign_runner import DrawRunner
     from flexarm_drake.study.plotting import plot_tracking
 
     files, worst = [], {}
@@ -213,38 +196,34 @@ def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter):
         runner = runner or DrawRunner(spec)
         draw = draw_scenario(spec, index)
         outcome, log = runner.outcome(controller, draw)
-        entry = {"draw": index, "max_error_norm": float(row["max_error_norm"])}
-        entry["replay_equals_table"] = bool(outcome["max_error_norm"] == row["max_error_norm"])
-        if log is not None:
-            title = (
-                f"Worst {label} run: draw {index}, mismatch {draw.mismatch:.0%}, "
-                f"u in [{draw.u_bounds[0]:.1f}, {draw.u_bounds[1]:.1f}] N·m, "
-                f"x0 level {draw.x0_level:.2f}"
+        worst[controller] = entry = {
+            "draw": index,
+            "max_error_norm": float(row["max_error_norm"]),
+            "replay_equals_table": bool(outcome["max_error_norm"] == row["max_error_norm"]),
+        }
+        if log is None:
+            continue
+        title = (
+            f"Worst {label} run: draw {index}, mismatch {draw.mismatch:.0%}, "
+            f"u in [{draw.u_bounds[0]:.1f}, {draw.u_bounds[1]:.1f}] N·m, "
+            f"x0 level {draw.x0_level:.2f}"
+        )
+        path = task_dir / f"worst_{controller}.png"
+        files.append(plot_tracking(log, path, title=title, u_bounds=draw.u_bounds, label=label))
+        if config.animate_worst:
+            outputs = animate_log(
+                log,
+                task_dir,
+                f"worst_{controller}",
+                fps=config.fps,
+                title=title,
+                params=draw.plant_parameters(spec.reference.params),
+                preview=config.animation_previews,
             )
-            files.append(
-                plot_tracking(
-                    log,
-                    task_dir / f"worst_{controller}.png",
-                    title=title,
-                    u_bounds=draw.u_bounds,
-                    label=label,
-                )
-            )
-            if config.animate_worst:
-                outputs = animate_log(
-                    log,
-                    task_dir,
-                    f"worst_{controller}",
-                    fps=config.fps,
-                    title=title,
-                    params=draw.plant_parameters(spec.reference.params),
-                    preview=config.animation_previews,
-                )
-                files += [p for p in (outputs.gif, outputs.frames_png) if p is not None]
-                if outputs.html is not None:
-                    files.append(outputs.html.path)
-                entry["animation_note"] = outputs.note
-        worst[controller] = entry
+            files += [p for p in (outputs.gif, outputs.frames_png) if p is not None]
+            if outputs.html is not None:
+                files.append(outputs.html.path)
+            entry["animation_note"] = outputs.note
     return files, worst
 
 
@@ -265,8 +244,6 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from flexarm_drake.study.tasks.campaign_engine import dask_client, partial_path
-
     config = Task6Settings.from_mapping(settings)
     engine = engine_settings(config)
     reporter = reporter or silent()
@@ -287,13 +264,12 @@ def run(
 
     campaign = _run_with_progress(spec, engine, partial, config, reporter)
     frame = table_frame(campaign.rows)
-    files = [write_table(frame, task_dir / "draws.parquet")]
-    summary = summarize(frame, spec)
-    criterion = spec.success
-    files += _write_figures(frame, spec, task_dir)
+    files = [
+        write_table(frame, task_dir / "draws.parquet"),
+        *_write_figures(frame, spec, task_dir),
+    ]
     replay_files, worst = _replay_worst(spec, frame, task_dir, config, reporter)
     files += replay_files
-    engine_summary = _engine_summary(campaign, engine)
     summary = {
         "settings": config.as_dict(),
         "campaign_key": spec.key,
@@ -303,47 +279,38 @@ def run(
             "duration_s": reference.duration,
             "u_ref_range_nm": [float(reference.u_ref.min()), float(reference.u_ref.max())],
         },
-        "success_criterion": dataclasses.asdict(criterion),
-        **summary,
+        "success_criterion": dataclasses.asdict(spec.success),
+        **summarize(frame),
         "worst": worst,
-        "engine": engine_summary,
+        "engine": _engine_summary(campaign, engine),
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
     files.append(write_text_atomic(task_dir / "summary.md", _summary_markdown(summary)))
 
-    _retire_partial(partial)
-    ok, status, key_metric = _outcome(frame, summary, spec, campaign, engine, engine_summary)
+    # Remove the finished campaign's partial file, and its folder if nothing else is in
+    # it (other campaigns' files, a user's): flexarm deletes only what it wrote.
+    partial.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):
+        partial.parent.rmdir()
+    ok, status, key_metric = _outcome(frame, summary, campaign, engine)
     return TaskResult(
         name="task6", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
     )
 
 
-def _retire_partial(partial: Path) -> None:
-    """Remove the finished campaign's partial file, and its folder if nothing else is
-    in it (flexarm deletes only what it wrote)."""
-    partial.unlink(missing_ok=True)
-    try:
-        partial.parent.rmdir()
-    except OSError:  # not empty (other campaigns' files, a user's), or already gone
-        pass
-
-
-def _engine_summary(campaign, engine) -> dict:
+def _engine_summary(campaign, engine: EngineSettings) -> dict:
     """Timing and per-worker memory of the campaign (not part of the table)."""
-    per_worker = {}
-    for report in campaign.batches:
-        entry = per_worker.setdefault(f"{report.worker} (pid {report.pid})", [])
-        entry.append([len(report.indices), report.rss_bytes])
     memory = {}
-    for name, entries in per_worker.items():
-        rss = [value for _, value in entries]
-        memory[name] = {
-            "batches": len(entries),
-            "draws": sum(count for count, _ in entries),
-            "rss_first_batch_mb": rss[0] / 2**20,
-            "rss_last_batch_mb": rss[-1] / 2**20,
-            "rss_peak_mb": max(rss) / 2**20,
-        }
+    for report in campaign.batches:
+        rss_mb = report.rss_bytes / 2**20
+        entry = memory.setdefault(
+            f"{report.worker} (pid {report.pid})",
+            {"batches": 0, "draws": 0, "rss_first_batch_mb": rss_mb, "rss_last_batch_mb": 0.0},
+        )
+        entry["batches"] += 1
+        entry["draws"] += len(report.indices)
+        entry["rss_last_batch_mb"] = rss_mb
+        entry["rss_peak_mb"] = max(entry.get("rss_peak_mb", rss_mb), rss_mb)
     return {
         "kind": engine.kind,
         "address": engine.address,
@@ -360,29 +327,24 @@ def _engine_summary(campaign, engine) -> dict:
 
 def _run_with_progress(spec, engine, partial, config: Task6Settings, reporter):
     """Run the campaign on ``engine`` with a progress bar; returns the engine's run."""
-    from flexarm_drake.study.tasks.campaign_engine import run_campaign
+    with contextlib.ExitStack() as stack:
+        progress = {}
 
-    bar_holder = {}
+        def on_start(total, resumed):
+            if resumed:
+                reporter.detail(f"resuming: {resumed} of {total} runs found in {partial.name}")
+            where = engine.address if engine.kind == "remote" else engine.kind
+            bar = reporter.bar(f"campaign ({where})", total=total, unit="runs")
+            progress.update(bar=stack.enter_context(bar), next_log=0.1)
+            bar.update(resumed)
 
-    def on_start(total, resumed):
-        if resumed:
-            reporter.detail(f"resuming: {resumed} of {total} runs found in {partial.name}")
-        where = engine.address if engine.kind == "remote" else engine.kind
-        bar = reporter.bar(f"campaign ({where})", total=total, unit="runs")
-        bar.__enter__()
-        bar.update(resumed)
-        bar_holder["bar"] = bar
-        bar_holder["next_log"] = 0.1
+        def on_batch(done, total, report, client):
+            progress["bar"].update(done)
+            if not reporter.interactive and done / total >= progress["next_log"]:
+                reporter.detail(f"{done}/{total} runs ({progress['bar'].elapsed_s:.0f} s)")
+                progress["next_log"] = math.floor(done / total * 10 + 1) / 10
 
-    def on_batch(done, total, report, client):
-        bar = bar_holder["bar"]
-        bar.update(done)
-        if not reporter.interactive and done / total >= bar_holder["next_log"]:
-            reporter.detail(f"{done}/{total} runs ({bar.elapsed_s:.0f} s)")
-            bar_holder["next_log"] = math.floor(done / total * 10 + 1) / 10
-
-    try:
-        campaign = run_campaign(
+        return run_campaign(
             spec,
             engine=engine,
             partial_file=partial,
@@ -391,71 +353,50 @@ def _run_with_progress(spec, engine, partial, config: Task6Settings, reporter):
             on_batch=on_batch,
             on_start=on_start,
         )
-    finally:
-        if "bar" in bar_holder:
-            bar_holder["bar"].__exit__(None, None, None)
-    return campaign
 
 
-def _write_figures(frame, spec, task_dir) -> list:
+def _write_figures(frame, spec: CampaignSpec, task_dir: Path) -> list:
     """The ECDFs of the errors and the success rates against tightness and mismatch."""
-    from flexarm_drake.study.tasks.campaign_plots import plot_error_ecdfs, plot_success_against
-
-    criterion = spec.success
-    files = []
-    files.append(
-        plot_error_ecdfs(
-            frame,
-            task_dir / "error_ecdfs.png",
-            criterion=criterion,
-            title=(
-                f"Tracking errors over {spec.draws} random draws "
-                f"(MPC on the first {spec.mpc_draws})"
-            ),
-        )
+    ecdfs = plot_error_ecdfs(
+        frame,
+        task_dir / "error_ecdfs.png",
+        criterion=spec.success,
+        title=f"Tracking errors over {spec.draws} random draws (MPC on the first "
+        f"{spec.mpc_draws})",
     )
-    files.append(
-        plot_success_against(
-            frame,
-            "tightness",
-            np.linspace(0.0, 1.0, BINS + 1),
-            task_dir / "success_vs_tightness.png",
-            xlabel=(
-                f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
-                f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
-            ),
-            title="Success rate against the input bounds' tightness",
-        )
+    tightness = plot_success_against(
+        frame,
+        "tightness",
+        np.linspace(0.0, 1.0, BINS + 1),
+        task_dir / "success_vs_tightness.png",
+        xlabel=(
+            f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
+            f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
+        ),
+        title="Success rate against the input bounds' tightness",
     )
-    files.append(
-        plot_success_against(
-            frame,
-            "mismatch",
-            np.linspace(0.0, max(spec.parameter_error_fraction, 1e-9), BINS + 1),
-            task_dir / "success_vs_mismatch.png",
-            xlabel="mismatch size: largest relative error of a plant parameter",
-            title="Success rate against the model mismatch",
-        )
+    mismatch = plot_success_against(
+        frame,
+        "mismatch",
+        np.linspace(0.0, max(spec.parameter_error_fraction, 1e-9), BINS + 1),
+        task_dir / "success_vs_mismatch.png",
+        xlabel="mismatch size: largest relative error of a plant parameter",
+        title="Success rate against the model mismatch",
     )
-    return files
+    return [ecdfs, tightness, mismatch]
 
 
-def _outcome(frame, summary, spec, campaign, engine, engine_summary):
+def _outcome(frame, summary, campaign, engine):
     """(ok, status, key metric) of the task: ok unless every run failed."""
     failed = int((frame["status"] == "failed").sum())
     ok = failed < len(frame)
-    lqr = summary["controllers"]["lqr"]
-    key_metric = (
-        f"TVLQR success {lqr['success_rate']:.1%} [{lqr['ci95'][0]:.1%}, {lqr['ci95'][1]:.1%}]"
+    key_metric = ", ".join(
+        f"{label} {entry['success_rate']:.1%} [{entry['ci95'][0]:.1%}, {entry['ci95'][1]:.1%}]"
+        for label, entry in zip(("TVLQR success", "MPC"), summary["controllers"].values())
     )
-    if "mpc" in summary["controllers"]:
-        mpc = summary["controllers"]["mpc"]
-        key_metric += (
-            f", MPC {mpc['success_rate']:.1%} [{mpc['ci95'][0]:.1%}, {mpc['ci95'][1]:.1%}]"
-        )
     status = (
-        f"{len(frame)} runs of {spec.draws} draws ({campaign.resumed_draws} resumed) on "
-        f"{engine_summary['workers']} {engine.kind} workers"
+        f"{len(frame)} runs of {summary['draws']} draws ({campaign.resumed_draws} "
+        f"resumed) on {summary['engine']['workers']} {engine.kind} workers"
     )
     if failed:
         status += f"; {failed} runs failed (reasons in draws.parquet)"
