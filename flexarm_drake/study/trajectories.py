@@ -1,22 +1,18 @@
 """The study's optimal trajectories, solved once and stored for the later tasks.
 
-Tasks 1 and 2 solve their trajectory problems (a reference from
-`flexarm_drake.model.references`, the cost weights and the Newton solver settings of
-`flexarm_drake.control.newton`) and save the result as ``<out_dir>/trajectories/<name>.npz``;
-Tasks 3-5 track the Task 2 trajectory. `load_or_compute` returns the stored result
-when the settings saved with it equal the ones requested (everything that determines
-the result: the fields of `flexarm_drake.study.settings.TrajectorySettings` (time step,
-discretization, knots, weights, tolerances, line search constants, reference options),
-the parameters and the fixed constants of the curves) and otherwise solves again and
-overwrites it.
+Tasks 1 and 2 solve their trajectory problems and save the result as
+``<out_dir>/trajectories/<name>.npz``; Tasks 3-6 track the Task 2 trajectory.
+`load_or_compute` returns the stored result when the settings saved with it (everything
+that determines it: the fields of `flexarm_drake.study.settings.TrajectorySettings`,
+the parameters, the curves' constants, the package's version) equal the requested ones,
+and otherwise solves again and overwrites it.
 
 The archive holds plain numeric and string arrays only (loaded with
-``allow_pickle=False``); the settings travel as one JSON string and include the
-package's version, and a SHA-256 checksum of every stored array is kept with them. A
-stored file that cannot be read, is not a regular file (a link, a device), is too big,
-has the wrong shapes, non-finite numbers, a checksum that does not match or settings of
-another version is recomputed, and the log says why; it is never an error. A solve that
-did not converge is not written over a converged trajectory.
+``allow_pickle=False``), the settings as one JSON string and a SHA-256 checksum of its
+arrays. A stored file that is not a regular file, is too big, cannot be decoded, or has
+wrong shapes, non-finite numbers or a wrong checksum is recomputed, and the log says
+why; it is never an error. A solve that did not converge is not written over a
+converged trajectory.
 """
 
 from __future__ import annotations
@@ -56,12 +52,9 @@ class StoredTrajectory:
 
     Attributes
     ----------
-    x : numpy.ndarray, shape (4, TT)
-        Optimal states (rad, rad/s), dynamically feasible.
-    u : numpy.ndarray, shape (1, TT)
-        Optimal inputs [N m]; the last sample is the terminal equilibrium input.
-    t : numpy.ndarray, shape (TT,)
-        Sample times [s].
+    x, u, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
+        Optimal states (rad, rad/s), inputs [N m] (the last sample is the terminal
+        equilibrium input) and sample times [s].
     x_des, u_des : numpy.ndarray, shapes (4, TT), (1, TT)
         The desired curve.
     K : numpy.ndarray, shape (TT, 1, 4)
@@ -71,15 +64,9 @@ class StoredTrajectory:
     reused : bool
         True when loaded from disk rather than solved now.
     path : Path or None
-        The archive.
-    converged : bool
-    status : str
-    iterations : int
-    params : ArmParameters
-    method : str
-        Discretization ("euler" or "rk4").
-    dt : float
-        Time step [s].
+        The archive (None for an unconverged solve kept in memory only).
+    converged, status, iterations, params, method, dt
+        Of the solve (``method`` "euler" or "rk4", ``dt`` [s]).
     costs, grad_norms, descent_norms, step_sizes : numpy.ndarray
         Per iteration (all but step_sizes include the initial guess).
     hessians : tuple of str
@@ -120,26 +107,12 @@ class StoredTrajectory:
         return float(self.grad_norms[-1])
 
 
-# ----------------------------------------------------------------------------------
-# Settings
-# ----------------------------------------------------------------------------------
-
-
 def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
     """The settings that determine trajectory ``name``, as JSON values.
 
-    Parameters
-    ----------
-    name : {"task1", "task2"}
-    params : ArmParameters
-    settings : Task1Settings or Task2Settings, mapping or None
-        The task's settings, or overrides of their defaults (any key of the task's
-        table; the keys that only affect figures are accepted and left out here).
-
-    Raises
-    ------
-    ValueError
-        On an unknown name, unknown keys or values out of range (naming ``table.key``).
+    ``settings`` (a `Task1Settings` or `Task2Settings`, a mapping overriding their
+    defaults, or None) are checked as `load_or_compute`'s; the keys that only affect
+    figures are left out.
     """
     if name not in SETTINGS:
         raise ValueError(f"name must be one of {sorted(SETTINGS)}; got {name!r}")
@@ -157,21 +130,8 @@ def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
 
 
 def build_problem(settings: dict):
-    """The reference and the `solve_trajectory` keyword arguments of some settings.
-
-    Parameters
-    ----------
-    settings : dict
-        From `problem_settings` (checked there).
-
-    Returns
-    -------
-    reference : flexarm_drake.model.references.Reference
-    arguments : dict
-        Keyword arguments of `flexarm_drake.control.newton.solve_trajectory` after x_des,
-        u_des (Q, R, params, dt, method, max_iterations, tolerance, line_search,
-        hessian, line_search_curve_samples).
-    """
+    """The reference and the `flexarm_drake.control.newton.solve_trajectory` keyword
+    arguments (all but x_des, u_des) of settings from `problem_settings`."""
     params = ArmParameters(**settings["params"])
     weights = np.asarray(settings["state_weights"], dtype=float)
     zero = settings["zero_desired_velocities"]
@@ -208,27 +168,21 @@ def build_problem(settings: dict):
     return reference, arguments
 
 
-def solve_problem(settings: dict, log=None) -> tuple[newton.NewtonResult, references.Reference]:
-    """Build and solve the problem described by ``settings`` (see `problem_settings`);
-    ``log`` (a callable(str), optional) is told each Newton iteration."""
+def solve_problem(settings: dict, log) -> tuple[newton.NewtonResult, references.Reference]:
+    """Build and solve the problem of ``settings`` (from `problem_settings`); ``log``
+    (a callable(str)) is told each Newton iteration."""
     reference, arguments = build_problem(settings)
     # A few steps first, so that the recorded wall time is the solve's, not the
     # one-time loading (or compiling) of the numba kernels and python-control.
     newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
 
     def iteration_done(iteration, cost, grad_norm):
-        if log is not None:
-            log(f"Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
+        log(f"Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
 
     result = newton.solve_trajectory(
         reference.x, reference.u, **arguments, callback=iteration_done
     )
     return result, reference
-
-
-# ----------------------------------------------------------------------------------
-# Saving and loading
-# ----------------------------------------------------------------------------------
 
 
 def _line_search_arrays(result: newton.NewtonResult) -> dict:
@@ -259,22 +213,9 @@ def _line_search_arrays(result: newton.NewtonResult) -> dict:
     return arrays
 
 
-def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict) -> Path:
-    """Save a solved trajectory, its reference, settings and history to ``path`` (.npz).
-
-    Parameters
-    ----------
-    path : path-like or io.BytesIO
-        Target file, written atomically (or a buffer, then None is returned).
-    result : NewtonResult
-    reference : flexarm_drake.model.references.Reference (anything with x, u, t)
-    settings : dict
-        JSON-serializable settings that produced it.
-    """
-    try:
-        settings_json = json.dumps(settings, sort_keys=True)
-    except TypeError as error:
-        raise ValueError(f"settings must be plain JSON values: {error}") from None
+def _trajectory_arrays(result: newton.NewtonResult, reference, settings: dict) -> dict:
+    """The archive's arrays: the solved trajectory, its ``reference`` (x, u, t), its
+    JSON ``settings``, its history and their checksum."""
     iterates = result.iterates
     arrays = dict(
         x=result.x,
@@ -285,7 +226,7 @@ def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict
         K=result.K,
         QT=result.QT,
         gradient=result.gradient,
-        settings_json=np.array(settings_json),
+        settings_json=np.array(json.dumps(settings, sort_keys=True)),
         converged=np.array(result.converged),
         status=np.array(result.status),
         iterations=np.array(result.iterations, dtype=np.int64),
@@ -301,10 +242,7 @@ def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict
         **_line_search_arrays(result),
     )
     arrays["checksum"] = np.array(arrays_checksum(arrays))
-    if isinstance(path, io.BytesIO):
-        np.savez_compressed(path, **arrays)
-        return None
-    return save_npz_atomic(path, **arrays)
+    return arrays
 
 
 def arrays_checksum(arrays: dict) -> str:
@@ -339,7 +277,7 @@ def _read_regular_file(path: Path) -> bytes:
 
 
 def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
-    """Load a trajectory saved by `save_trajectory` (no pickle, links not followed).
+    """Load a stored trajectory (no pickle, links not followed).
 
     Raises
     ------
@@ -368,6 +306,10 @@ def _decode(raw: bytes, path: Path | None, reused: bool) -> StoredTrajectory:
     if str(data["checksum"]) != arrays_checksum(data):
         raise ValueError("its checksum does not match its arrays")
     _check_shapes(data)
+    return _stored(data, path, reused)
+
+
+def _stored(data: dict, path: Path | None, reused: bool) -> StoredTrajectory:
     try:
         settings = json.loads(str(data["settings_json"]))
     except json.JSONDecodeError as error:
@@ -457,27 +399,21 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     -------
     StoredTrajectory
         ``reused`` True when it came from disk. A solve that did not converge is
-        saved and returned too; check ``converged`` and ``status``.
+        returned too; check ``converged`` and ``status``.
 
     Raises
     ------
     ValueError
-        On an unknown name, unknown setting keys or settings out of range.
+        On an unknown name, bad ``params``, unknown setting keys or settings out of
+        range (naming ``table.key``), or a ``trajectories`` entry that is not a folder.
     """
     requested = problem_settings(name, params, settings)
+    say = log or (lambda message: None)
     path = Path(out_dir) / "trajectories" / f"{name}.npz"
-
-    def say(message):
-        if log is not None:
-            log(message)
-
-    trajectories_dir = path.parent
-    if trajectories_dir.is_symlink() or (
-        os.path.lexists(trajectories_dir) and not trajectories_dir.is_dir()
-    ):
+    folder = path.parent
+    if folder.is_symlink() or (os.path.lexists(folder) and not folder.is_dir()):
         raise ValueError(
-            f"{trajectories_dir} is not a folder (a link or a file); flexarm does not "
-            "write through it"
+            f"{folder} is not a folder (a link or a file); flexarm does not write through it"
         )
     stored = None
     if not os.path.lexists(path):
@@ -493,14 +429,12 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
                 return stored
             reason = f"its settings differ ({_difference(stored.settings, requested)})"
     say(f"recomputing {name} because {reason}")
-    result, reference = solve_problem(requested, log=log)
-    if not result.converged and stored is not None and stored.converged:
+    arrays = _trajectory_arrays(*solve_problem(requested, say), requested)
+    if not arrays["converged"] and stored is not None and stored.converged:
         # Keep the good trajectory on disk; this one lives in memory only.
         say(f"not storing the unconverged {name} over the converged trajectories/{path.name}")
-        buffer = io.BytesIO()
-        save_trajectory(buffer, result, reference, requested)
-        return _decode(buffer.getvalue(), None, reused=False)
-    save_trajectory(path, result, reference, requested)
+        return _stored(arrays, None, reused=False)
+    save_npz_atomic(path, **arrays)
     return dataclasses.replace(load_trajectory(path), reused=False)
 
 
