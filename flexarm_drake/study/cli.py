@@ -49,7 +49,6 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--config",
         type=Path,
-        default=None,
         metavar="FILE",
         help=(
             "TOML file overriding any subset of the study configuration (the shipped "
@@ -63,13 +62,19 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="folder that receives the results (default: outputs)",
     )
-    run.add_argument(
-        "--params-set",
-        type=int,
-        default=None,
-        choices=[1, 2, 3],
-        help="parameter set of the report's table (default: the configuration's, 3)",
-    )
+    info = commands.add_parser("info", help="print the parameters, equilibria and versions used")
+    default = DEFAULT_PARAMETER_SET
+    for command, value, shown in (
+        (run, None, f"the configuration's, {default}"),
+        (info, default, default),
+    ):
+        command.add_argument(
+            "--params-set",
+            type=int,
+            default=value,
+            choices=[1, 2, 3],
+            help=f"parameter set of the report's table (default: {shown})",
+        )
     run.add_argument(
         "--quick",
         action="store_true",
@@ -80,20 +85,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--scheduler",
-        default=None,
         metavar="tcp://HOST:PORT",
         help=(
             "run Task 6's draws on the existing Dask cluster of this scheduler (sets "
             "task6.scheduler; default: a local cluster, one worker process per core)"
         ),
-    )
-    info = commands.add_parser("info", help="print the parameters, equilibria and versions used")
-    info.add_argument(
-        "--params-set",
-        type=int,
-        default=DEFAULT_PARAMETER_SET,
-        choices=[1, 2, 3],
-        help="parameter set to describe (default: 3)",
     )
     return parser
 

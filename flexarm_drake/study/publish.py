@@ -107,7 +107,7 @@ def _walk(folder: Path):
 
 
 class FaultInjector:
-    """Counts the changes publication makes to the file system (see the module doc)."""
+    """Counts the changes publication makes to the file system (``FLEXARM_TEST_FAULT``)."""
 
     def __init__(self, enabled: bool = True):
         spec = os.environ.get(FAULT_VARIABLE, "") if enabled else ""
@@ -172,23 +172,22 @@ def _fsync_folder(folder: Path) -> None:
 
 
 def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
-    """Empty the staging folders of dead runs into ``out_dir`` (what they prove is flexarm's).
+    """Empty the staging folders of dead runs of ``out_dir`` (of what is proven flexarm's).
 
     A run killed in the middle of the two-rename swap (where RENAME_EXCHANGE is
     missing) left the previous tree as ``<staging>.old`` and no output folder: it is
-    renamed back first.
+    renamed back.
     """
-    # Group 1: the pid of the staging folder's run.
     pattern = re.compile(re.escape(f".{out_dir.name}.staging-") + r"(\d+)(\.old)?")
     if not out_dir.parent.is_dir():
         return
     for entry in sorted(out_dir.parent.iterdir()):
         match = pattern.fullmatch(entry.name)
-        # This process's own can only be a leftover: its new staging comes after this.
-        pid = int(match.group(1)) if match is not None else None
-        if match is None or (pid != os.getpid() and _alive(pid)):
+        if match is None or not entry.is_dir() or entry.is_symlink():
             continue
-        if not entry.is_dir() or entry.is_symlink():
+        # This process's own can only be a leftover: its new staging comes after this.
+        pid = int(match.group(1))
+        if pid != os.getpid() and _alive(pid):
             continue
         if match.group(2) and not os.path.lexists(out_dir):
             faults.step(f"restore {entry.name}")
@@ -248,8 +247,7 @@ def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
 def prepare(out_dir: Path, *, replaced: Callable[[str], bool], log) -> Staging:
     """Create the staging folder of ``out_dir`` (which need not exist), holding what
     the new tree keeps: every entry but flexarm's files for which ``replaced(relative
-    path)`` is True (those this run rewrites or drops: its tasks' folders, the report).
-    ``log`` receives one line per note."""
+    path)`` is True (those this run rewrites or drops). ``log`` takes one line a note."""
     faults = FaultInjector()
     clean_stale(out_dir, faults, log)
     path = out_dir.parent / f".{out_dir.name}.staging-{os.getpid()}"

@@ -1,13 +1,11 @@
 """The study's report: ``report.html`` (one page, opens from disk) and ``metrics.json``.
 
-`write_report` gathers what the tasks wrote into the output folder: every figure
-(PNG, SVG, GIF) per task, every markdown table (rendered as an HTML table), the
-Meshcat animations (linked), each task's JSON files (gathered into ``metrics.json``),
-the configuration used, the versions of the software and the run time.
-
-The page never scrolls sideways: figures shrink to the text column, a table wider than
-the column scrolls inside its own box (`TABLE_WRAPPER`), its header names may break
-after underscores, and long words wrap.
+`write_report` gathers what the tasks wrote into the output folder: every figure per
+task, every markdown table (as an HTML table), the Meshcat animations (linked), each
+task's JSON files (gathered into ``metrics.json``), the configuration used, the software
+versions and the run time. The page never scrolls sideways: figures shrink to the text
+column, a wider table scrolls inside its own box (`TABLE_WRAPPER`), header names may
+break after underscores, and long words wrap.
 """
 
 from __future__ import annotations
@@ -32,8 +30,7 @@ TASK_TITLES = {
     "task5": "Task 5: animations (Meshcat)",
     "task6": "Task 6: robustness campaign, TVLQR against MPC (Monte Carlo on Dask)",
 }
-# Class of the box around every table: a table wider than the text column scrolls
-# inside it instead of widening the page.
+# The box around every table, which scrolls a table wider than the text column.
 TABLE_WRAPPER = "table-scroll"
 STYLE = """
 *, *::before, *::after { box-sizing: border-box; }
@@ -79,11 +76,6 @@ def _collect_metrics(out_dir: Path, task_names) -> dict:
     }
 
 
-def _header_cell(name: str) -> str:
-    """An escaped header name that may break after its underscores (``<wbr>``)."""
-    return html.escape(name).replace("_", "_<wbr>")
-
-
 def _wrap_table(table_html: str) -> str:
     """``table_html`` in the `TABLE_WRAPPER` box that scrolls it sideways if wide."""
     return f'<div class="{TABLE_WRAPPER}">{table_html}</div>'
@@ -101,7 +93,10 @@ def _markdown_to_html(text: str) -> str:
             continue
         if table:
             header, body = table[0], [r for r in table[1:] if not set("".join(r)) <= set("-: ")]
-            head = "".join(f"<th>{_header_cell(cell)}</th>" for cell in header)
+            # Header names may break after their underscores.
+            head = "".join(
+                f"<th>{html.escape(cell).replace('_', '_<wbr>')}</th>" for cell in header
+            )
             cells = "".join(
                 "<tr>" + "".join(f"<td>{html.escape(cell)}</td>" for cell in row) + "</tr>"
                 for row in body

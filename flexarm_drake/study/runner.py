@@ -1,14 +1,12 @@
 """Running the study: tasks in order into a staging folder, published only on success.
 
-`run_study` runs the chosen tasks with their sections of the configuration. The tasks
-write into a staging folder beside the output folder (`flexarm_drake.study.publish`) that
-already holds everything the new tree keeps of the current one: the folders of the
-tasks not run, the trajectory cache (so later tasks reuse it when its settings match)
-and every file flexarm did not write. Only when every task succeeded does one atomic
-swap make it the output folder. A whole run also writes ``report.html`` and
+`run_study` runs the chosen tasks in a staging folder (`flexarm_drake.study.publish`)
+that already holds what the new tree keeps of the output folder: the other tasks'
+folders, the trajectory cache and every file flexarm did not write. Only when every
+task succeeded does one atomic swap make it the output folder; a failed or interrupted
+run leaves the output folder as it was. A whole run also writes ``report.html`` and
 ``metrics.json``; a partial run drops those of an earlier whole run (they would no
-longer describe the folder). A failed or interrupted run removes its staging folder
-and leaves the output folder as it was.
+longer describe the folder).
 """
 
 from __future__ import annotations
@@ -31,18 +29,9 @@ REPORT_FILES = ("report.html", "metrics.json")
 
 @dataclasses.dataclass(frozen=True)
 class StudyOutcome:
-    """What `run_study` did.
-
-    Attributes
-    ----------
-    ok : bool
-        Every task succeeded and the outputs were published.
-    results : tuple of TaskResult
-        One per task run (a task that raised has ok False and the error as status).
-    report : Path or None
-        ``report.html`` when a whole study was published.
-    wall_time_s : float
-    """
+    """What `run_study` did: ``ok`` when every task succeeded and the outputs were
+    published; one `TaskResult` per task run (a task that raised has ok False and the
+    error as status); ``report.html`` when a whole study was published, else None."""
 
     ok: bool
     results: tuple[TaskResult, ...]
@@ -83,6 +72,11 @@ def run_study(
     Returns
     -------
     StudyOutcome
+
+    Raises
+    ------
+    ValueError
+        On an unknown task name or an ``out_dir`` that is not a folder.
     """
     unknown = [name for name in names if name not in TASKS]
     if unknown:
@@ -134,12 +128,6 @@ def run_study(
         publish.discard(staging)
 
 
-def resume_folder(out_dir: Path, name: str) -> Path:
-    """Where task ``name`` keeps work in progress: beside the output folder, outside the
-    published tree, so it survives a failed or interrupted run (``.<out>.<name>-partial``)."""
-    return out_dir.parent / f".{out_dir.name}.{name}-partial"
-
-
 def _run_one(name, staging, out_dir, params, config, reporter) -> TaskResult:
     started = time.perf_counter()
     try:
@@ -149,7 +137,9 @@ def _run_one(name, staging, out_dir, params, config, reporter) -> TaskResult:
             params=params,
             settings=task_settings(config, name),
             trajectory_settings=config["task2"],
-            resume_dir=resume_folder(out_dir, name),
+            # Work in progress is kept outside the published tree, beside the output
+            # folder, so that it survives a failed or interrupted run.
+            resume_dir=out_dir.parent / f".{out_dir.name}.{name}-partial",
             reporter=reporter,
         )
     except ValueError as error:
@@ -173,11 +163,9 @@ class Terminated(BaseException):
 def _interruption_behind(error: Exception) -> BaseException | None:
     """The interruption (KeyboardInterrupt, `Terminated`) that ``error`` stands for.
 
-    A signal that lands while an extension module initializes (pydrake's, on a task's
-    first import of it) comes back as ImportError("initialization failed") caused by
-    the KeyboardInterrupt: the run was interrupted, it did not fail. Other
-    BaseExceptions in the chain are not interruptions: a Dask client that times out
-    connecting raises an OSError whose context is asyncio's CancelledError.
+    A signal that lands while pydrake initializes comes back as ImportError caused by
+    the KeyboardInterrupt (pybind11). Other BaseExceptions in the chain are not
+    interruptions (asyncio's CancelledError behind a Dask connection timeout).
     """
     seen = set()
     cause = error

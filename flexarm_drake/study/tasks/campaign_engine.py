@@ -32,18 +32,6 @@ from flexarm_drake.study.campaign import CONTROLLERS, CampaignSpec, EngineSettin
 
 
 @dataclasses.dataclass(frozen=True)
-class BatchReport:
-    """What a worker reports with a batch: its draws, the time spent on them [s], the
-    worker, its process id and resident memory (not in the table)."""
-
-    indices: tuple[int, ...]
-    busy_s: float
-    worker: str
-    pid: int
-    rss_bytes: int
-
-
-@dataclasses.dataclass(frozen=True)
 class CampaignRun:
     """What `run_campaign` returns.
 
@@ -78,6 +66,18 @@ class CampaignRun:
         """1 - busy / (compute wall x workers): scheduling, transfer and idle tail."""
         capacity = self.compute_s * self.workers
         return 1.0 - self.busy_s / capacity if capacity > 0 and self.batches else None
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchReport:
+    """What a worker reports with a batch: its draws, the time spent on them [s], the
+    worker, its process id and resident memory (not in the table)."""
+
+    indices: tuple[int, ...]
+    busy_s: float
+    worker: str
+    pid: int
+    rss_bytes: int
 
 
 class CampaignPlugin(WorkerPlugin):

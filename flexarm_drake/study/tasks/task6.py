@@ -46,6 +46,10 @@ from flexarm_drake.study.tasks.campaign_plots import plot_error_ecdfs, plot_succ
 from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, tracked_part
 
 BINS = 5
+# The types of the table's columns that are not floats.
+TABLE_TYPES = {"draw": "int64", "noise_seed": "int64", "fallback_count": "Int64"}
+TABLE_TYPES |= dict.fromkeys(("success", "diverged"), bool)
+TABLE_TYPES |= dict.fromkeys(("controller", "status", "reason"), str)
 
 
 def engine_settings(config: Task6Settings) -> EngineSettings:
@@ -88,19 +92,7 @@ def table_frame(rows):
     import pandas as pd
 
     frame = pd.DataFrame.from_records(rows)
-    integers = ("draw", "noise_seed")
-    for column in frame.columns:
-        if column in integers:
-            frame[column] = frame[column].astype("int64")
-        elif column == "fallback_count":
-            frame[column] = frame[column].astype("Int64")
-        elif column in ("success", "diverged"):
-            frame[column] = frame[column].astype(bool)
-        elif column in ("controller", "status", "reason"):
-            frame[column] = frame[column].astype(str)
-        else:
-            frame[column] = frame[column].astype("float64")
-    return frame
+    return frame.astype({column: TABLE_TYPES.get(column, "float64") for column in frame})
 
 
 def write_table(frame, path) -> Path:
