@@ -3,7 +3,9 @@ configurations and failed tasks leave the previous outputs as they were."""
 
 import json
 import re
+import shutil
 
+import numpy as np
 import pytest
 from conftest import snapshot
 
@@ -11,42 +13,19 @@ from flexarm_drake.study.cli import main
 from flexarm_drake.study.tasks import TASKS
 
 EXPECTED_FILES = [
-    "report.html",
-    "metrics.json",
-    "trajectories/task1.npz",
-    "trajectories/task2.npz",
-    "task0/free_response.png",
-    "task3/metrics.md",
-    "task3/metrics.json",
-    "task3/lqr_diagram.dot",
-    "task4/comparison.md",
-    "task4/comparison.json",
-    "task5/lqr_tracking.html",
-    "task5/mpc_tracking.html",
-    "task5/lqr_tracking.gif",
-    "task5/mpc_tracking.gif",
-    "task5/lqr_tracking_frames.png",
-    "task5/mpc_tracking_frames.png",
-    "task6/draws.parquet",
-    "task6/summary.json",
-    "task6/summary.md",
-    "task6/error_ecdfs.png",
-    "task6/success_vs_tightness.png",
-    "task6/success_vs_mismatch.png",
-    "task6/worst_lqr.png",
-    "task6/worst_lqr.html",
-    "task6/worst_mpc.png",
-]
+    "report.html", "metrics.json", "trajectories/task1.npz", "trajectories/task2.npz",
+    "task0/free_response.png", "task3/metrics.md", "task3/metrics.json",
+    "task3/lqr_diagram.dot", "task4/comparison.md", "task4/comparison.json",
+    "task5/lqr_tracking.html", "task5/mpc_tracking.html", "task5/lqr_tracking.gif",
+    "task5/mpc_tracking.gif", "task5/lqr_tracking_frames.png", "task5/mpc_tracking_frames.png",
+    "task6/draws.parquet", "task6/summary.json", "task6/summary.md", "task6/error_ecdfs.png",
+    "task6/success_vs_tightness.png", "task6/success_vs_mismatch.png", "task6/worst_lqr.png",
+    "task6/worst_lqr.html", "task6/worst_mpc.png",
+]  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def study(quick_study):
-    return quick_study
-
-
-def test_run_all_quick_writes_every_expected_file(study):
-    code, out = study
-    assert code == 0
+def test_run_all_quick_writes_every_expected_file(quick_outputs):
+    out = quick_outputs
     missing = [name for name in EXPECTED_FILES if not (out / name).is_file()]
     assert not missing
     for task in TASKS:
@@ -54,8 +33,8 @@ def test_run_all_quick_writes_every_expected_file(study):
     assert not list(out.parent.glob(".outputs.staging-*")), "staging folder left behind"
 
 
-def test_report_shows_every_figure_and_links_the_animations(study):
-    _, out = study
+def test_report_shows_every_figure_and_links_the_animations(quick_outputs):
+    out = quick_outputs
     page = (out / "report.html").read_text()
     shown = set(re.findall(r'<img src="([^"]+)"', page))
     figures = {str(path.relative_to(out)) for path in out.glob("task*/*") if path.suffix == ".png"}
@@ -78,8 +57,8 @@ def test_bad_configuration_is_rejected_with_exit_code_2(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_failed_task_leaves_previous_outputs_untouched(study, tmp_path, capsys):
-    _, out = study
+def test_failed_task_leaves_previous_outputs_untouched(quick_outputs, tmp_path, capsys):
+    out = quick_outputs
     before = snapshot(out)
     config = tmp_path / "one_iteration.toml"
     config.write_text("[task1]\nmax_iterations = 1\n")  # Task 0 succeeds, then Task 1 fails
@@ -92,12 +71,9 @@ def test_failed_task_leaves_previous_outputs_untouched(study, tmp_path, capsys):
     assert not list(out.parent.glob(".outputs.staging-*"))
 
 
-def test_second_run_reuses_the_task2_trajectory(study, tmp_path, capsys):
-    import shutil
-
-    _, out = study
+def test_second_run_reuses_the_task2_trajectory(quick_outputs, tmp_path, capsys):
     copy = tmp_path / "outputs"
-    shutil.copytree(out, copy)
+    shutil.copytree(quick_outputs, copy)
     assert main(["run", "task3", "--quick", "--out", str(copy)]) == 0
     log = capsys.readouterr().err
     assert "reusing trajectories/task2.npz" in log
@@ -115,14 +91,9 @@ def test_help_explains_every_option(capsys):
         assert option in text
 
 
-def test_tracking_tasks_track_the_configured_task2_problem(study, tmp_path, capsys):
-    import shutil
-
-    import numpy as np
-
-    _, out = study
+def test_tracking_tasks_track_the_configured_task2_problem(quick_outputs, tmp_path, capsys):
     copy = tmp_path / "outputs"
-    shutil.copytree(out, copy)
+    shutil.copytree(quick_outputs, copy)
     config = tmp_path / "tight.toml"
     config.write_text("[task2]\ntolerance = 1e-07\n")
     assert main(["run", "task3", "--quick", "--config", str(config), "--out", str(copy)]) == 0

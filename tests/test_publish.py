@@ -26,10 +26,9 @@ SHORT_TASK0 = "[task0]\nduration_s = 0.2\n"
 def flexarm(tmp_path_factory):
     """Runs a ``flexarm`` command line in a new process; returns its CompletedProcess.
 
-    Each process is forked from a server (tests/cli_fork_server.py) that has imported the
-    CLI and run ``flexarm run task0`` once: it runs ``main`` as ``python -m
-    flexarm_drake.study.cli`` does and can be killed the same way, in a quarter of the
-    time a new interpreter takes (the fault injections below start twenty of them).
+    Each process is forked from a warmed-up server (tests/cli_fork_server.py): it runs as
+    ``python -m flexarm_drake.study.cli`` does, and can be killed the same way, in a
+    quarter of the time a new interpreter takes.
     """
     folder = tmp_path_factory.mktemp("forked")
     config = folder / "short.toml"
@@ -64,16 +63,14 @@ def leftovers(out):
 
 
 @pytest.fixture(scope="module")
-def trees(quick_study, flexarm, tmp_path_factory):
+def trees(quick_outputs, flexarm, tmp_path_factory):
     """The previous tree (a whole quick run plus user files), the new tree a short
     ``run task0`` makes of it, the number of publication steps and the swap's index."""
-    code, study = quick_study
-    assert code == 0
     root = tmp_path_factory.mktemp("publish")
     config = root / "short.toml"
     config.write_text(SHORT_TASK0)
     old = root / "old"
-    shutil.copytree(study, old, symlinks=True)
+    shutil.copytree(quick_outputs, old, symlinks=True)
     (old / "notes.txt").write_text("mine\n")
     (old / "task0" / "mine.txt").write_text("mine too\n")
     new = root / "new" / "outputs"
@@ -166,25 +163,15 @@ def test_user_files_in_the_way_are_kept(tmp_path, capsys):
 
 @pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_exits_with_one_line_and_leaves_the_folder_untouched(
-    quick_study, tmp_path, signum, code
+    quick_outputs, tmp_path, signum, code
 ):
-    _, study = quick_study
     out = tmp_path / "outputs"
-    shutil.copytree(study, out, symlinks=True)
+    shutil.copytree(quick_outputs, out, symlinks=True)
     before = snapshot(out)
-    # Task 4's quick run takes seconds (condensing, several closed loops): the signal lands
-    # while it runs (Task 0's quick run can end before a signal sent on its first line
-    # arrives).
-    command = [
-        sys.executable,
-        "-m",
-        "flexarm_drake.study.cli",
-        "run",
-        "task4",
-        "--quick",
-        "--out",
-        str(out),
-    ]
+    # Task 4's quick run takes seconds: the signal lands while it runs (Task 0's can end
+    # before a signal sent on its first line arrives).
+    command = [sys.executable, "-m", "flexarm_drake.study.cli", "run", "task4", "--quick"]
+    command += ["--out", str(out)]
     process = subprocess.Popen(
         command,
         stdout=subprocess.PIPE,
@@ -250,10 +237,9 @@ def test_only_signals_are_interruptions_behind_a_task_error():
     assert runner._interruption_behind(ValueError("plain")) is None
 
 
-def test_a_damaged_cache_in_the_output_folder_is_recomputed(quick_study, tmp_path, capsys):
-    _, study = quick_study
+def test_a_damaged_cache_in_the_output_folder_is_recomputed(quick_outputs, tmp_path, capsys):
     out = tmp_path / "outputs"
-    shutil.copytree(study, out, symlinks=True)
+    shutil.copytree(quick_outputs, out, symlinks=True)
     cache = out / "trajectories" / "task2.npz"
     damaged = cache.read_bytes()[:3_000_000]
     cache.write_bytes(damaged)

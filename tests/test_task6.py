@@ -30,6 +30,7 @@ from flexarm_drake.study.config import load_config, task_settings
 from flexarm_drake.study.settings import MpcSettings
 from flexarm_drake.study.tasks import task6
 from flexarm_drake.study.tasks.campaign_engine import (
+    dask_client,
     partial_path,
     read_partial,
     run_campaign,
@@ -120,19 +121,8 @@ def test_draws_respect_their_distributions(spec):
 def local_cluster():
     """A LocalCluster of 2 worker processes (1 thread each), shared by the tests that
     need one: starting one costs more than the campaigns run on it."""
-    import logging
-
-    from distributed import LocalCluster
-
-    with LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    ) as cluster:
-        yield EngineSettings("remote", address=cluster.scheduler_address)
+    with dask_client(EngineSettings("local", workers=2)) as client:
+        yield EngineSettings("remote", address=client.scheduler_info()["address"])
 
 
 def test_local_cluster_gives_the_serial_table(spec, serial_table, tmp_path, local_cluster):
@@ -302,9 +292,8 @@ def test_malformed_scheduler_address_exits_2(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_quick_study_writes_the_campaign_and_keeps_no_partial_file(quick_study):
-    code, out = quick_study
-    assert code == 0
+def test_quick_study_writes_the_campaign_and_keeps_no_partial_file(quick_outputs):
+    out = quick_outputs
     frame = pd.read_parquet(out / "task6" / "draws.parquet")
     settings = task_settings(load_config(quick=True), "task6")
     assert sorted(set(frame["draw"])) == list(range(settings.draws))

@@ -47,13 +47,10 @@ _DIRECTION_RADIUS = 2.0
 
 @dataclasses.dataclass(frozen=True)
 class SuccessCriterion:
-    """When a run counts as a success, and when as diverged.
-
-    A run succeeds when it completed, did not diverge, ends within
+    """A run succeeds when it completed, did not diverge, ends within
     ``final_error_norm`` of the reference (||x - x_ref|| at the last sample) and never
     strays more than ``max_error_norm`` from it. It diverged when the state became
-    non-finite or the error norm exceeded ``divergence_error_norm``.
-    """
+    non-finite or the error norm exceeded ``divergence_error_norm``."""
 
     final_error_norm: float = 0.05
     max_error_norm: float = 3.0
@@ -62,27 +59,12 @@ class SuccessCriterion:
 
 @dataclasses.dataclass(frozen=True)
 class CampaignSpec:
-    """Everything that determines a campaign's table.
+    """Everything that determines a campaign's table (checked by `Task6Settings`).
 
-    Attributes
-    ----------
-    reference : TrackingReference
-        The trajectory both controllers track (and its nominal model).
-    draws : int
-        Number of draws; TVLQR runs every one.
-    mpc_draws : int
-        MPC runs draws 0 .. mpc_draws - 1 (paired with TVLQR on the same draws).
-    seed : int
-        Campaign seed; draw i uses SeedSequence([seed, i]).
-    x0_level_max, x0_gain, noise_fraction_max, parameter_error_fraction,
-    u_margin_loose_nm, u_margin_tight_nm : float
-        The distributions (see the module docstring).
-    tvlqr : TvlqrSettings
-    mpc : MpcSettings
-        The controllers' designs (the MPC's bounds are the draw's, not ``u_bounds_nm``).
-    success : SuccessCriterion
-
-    The study's settings (`flexarm_drake.study.settings.Task6Settings`) check the values.
+    TVLQR runs every one of ``draws`` draws, the MPC draws 0 .. mpc_draws - 1 (paired
+    with TVLQR); draw i uses ``SeedSequence([seed, i])``. ``x0_level_max`` ...
+    ``u_margin_tight_nm`` define the distributions (see the module docstring), ``tvlqr``
+    and ``mpc`` the controllers' designs (the MPC's bounds are the draw's).
     """
 
     reference: TrackingReference
@@ -225,19 +207,10 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
 
 @dataclasses.dataclass(frozen=True)
 class EngineSettings:
-    """Where a campaign's draws run (`flexarm_drake.study.tasks.campaign_engine`).
-
-    Attributes
-    ----------
-    kind : {"serial", "local", "remote"}
-        This process; a new Dask LocalCluster; an existing cluster.
-    workers : int
-        Worker processes of a local cluster (0: one per core).
-    address : str
-        The scheduler of a remote cluster, "tcp://HOST:PORT".
-    timeout_s : float
-        How long to try reaching a remote scheduler [s].
-    """
+    """Where a campaign's draws run (`flexarm_drake.study.tasks.campaign_engine`):
+    ``kind`` "serial" (this process), "local" (a new Dask LocalCluster of ``workers``
+    processes, 0: one per core) or "remote" (the cluster of the scheduler at
+    ``address``, "tcp://HOST:PORT", reached within ``timeout_s`` seconds)."""
 
     kind: str = "local"
     workers: int = 0
@@ -265,24 +238,11 @@ OUTCOME_COLUMNS = (
 
 
 def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criterion):
-    """The outcome columns of a completed run.
+    """The outcome columns of a completed run: status "ok" or "diverged" (with a
+    reason), success, the error norms, max |u|, the time at the bounds ``u_bounds``
+    (within 1e-6 N m) and the MPC's ``fallback_count``.
 
-    Parameters
-    ----------
-    x, x_ref : numpy.ndarray, shape (4, TT)
-    u : numpy.ndarray, shape (1, TT)
-        Applied torque [N m].
-    dt : float
-    u_bounds : (float, float)
-    fallback_count : int
-        MPC fallback inputs (0 for TVLQR).
-    criterion : SuccessCriterion
-
-    Returns
-    -------
-    dict
-        status "ok" or "diverged" (with a reason), success, the error norms, max |u|,
-        the time at the bounds (within 1e-6 N m) and the fallbacks.
+    ``x``, ``x_ref`` are (4, TT), the applied torque ``u`` (1, TT) [N m], ``dt`` [s].
     """
     error_norm = np.linalg.norm(x - x_ref, axis=0)
     if not np.all(np.isfinite(error_norm)):

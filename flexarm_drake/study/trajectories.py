@@ -257,10 +257,13 @@ def arrays_checksum(arrays: dict) -> str:
     return digest.hexdigest()
 
 
+# The archive's arrays that are fields of StoredTrajectory as they are.
+_ARRAY_FIELDS = (
+    "x", "u", "t", "x_des", "u_des", "K", "costs", "grad_norms", "descent_norms", "step_sizes"
+)  # fmt: skip
 _MAIN_KEYS = (
-    "x", "u", "t", "x_des", "u_des", "K", "settings_json", "converged", "status",
-    "iterations", "costs", "grad_norms", "descent_norms", "step_sizes", "hessians",
-    "wall_time_s",
+    *_ARRAY_FIELDS, "settings_json", "converged", "status", "iterations", "hessians",
+    "wall_time_s", "checksum",
 )  # fmt: skip
 
 
@@ -300,7 +303,7 @@ def _decode(raw: bytes, path: Path | None, reused: bool) -> StoredTrajectory:
             data = {key: archive[key] for key in archive.files}
     except Exception as error:  # BadZipFile, EOFError, zlib.error, ValueError, ...
         raise ValueError(f"it is not a readable .npz ({type(error).__name__})") from None
-    missing = [key for key in (*_MAIN_KEYS, "checksum") if key not in data]
+    missing = [key for key in _MAIN_KEYS if key not in data]
     if missing:
         raise ValueError(f"it is not a saved trajectory; missing {missing}")
     if str(data["checksum"]) != arrays_checksum(data):
@@ -326,12 +329,7 @@ def _stored(data: dict, path: Path | None, reused: bool) -> StoredTrajectory:
         if key.startswith(("armijo_", "iterate_")) or key in ("QT", "gradient")
     }
     return StoredTrajectory(
-        x=data["x"],
-        u=data["u"],
-        t=data["t"],
-        x_des=data["x_des"],
-        u_des=data["u_des"],
-        K=data["K"],
+        **{key: data[key] for key in _ARRAY_FIELDS},
         settings=settings,
         reused=reused,
         path=path,
@@ -341,10 +339,6 @@ def _stored(data: dict, path: Path | None, reused: bool) -> StoredTrajectory:
         params=params,
         method=str(settings.get("method", "euler")),
         dt=float(settings.get("dt_s", data["t"][1] - data["t"][0])),
-        costs=data["costs"],
-        grad_norms=data["grad_norms"],
-        descent_norms=data["descent_norms"],
-        step_sizes=data["step_sizes"],
         hessians=tuple(str(h) for h in data["hessians"]),
         wall_time_s=float(data["wall_time_s"]),
         history=history,

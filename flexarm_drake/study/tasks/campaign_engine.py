@@ -33,21 +33,10 @@ from flexarm_drake.study.campaign import CONTROLLERS, CampaignSpec, EngineSettin
 
 @dataclasses.dataclass(frozen=True)
 class CampaignRun:
-    """What `run_campaign` returns.
-
-    Attributes
-    ----------
-    rows : list of dict
-        Every run of the campaign, sorted by (draw, controller).
-    resumed_draws : int
-        Draws taken from the partial file.
-    batches : tuple of BatchReport
-        The batches run now, in order of arrival.
-    workers : int
-        Processes that ran draws (1 when serial).
-    startup_s, compute_s : float
-        Wall time to start (or reach) the cluster, and then to run the batches [s].
-    """
+    """What `run_campaign` returns: every run's row, sorted by (draw, controller); the
+    number of draws taken from the partial file; the `BatchReport` of each batch run now,
+    in order of arrival; the processes that ran draws (1 when serial); the wall time to
+    start (or reach) the cluster and then to run the batches [s]."""
 
     rows: list
     resumed_draws: int
@@ -81,11 +70,8 @@ class BatchReport:
 
 
 class CampaignPlugin(WorkerPlugin):
-    """Gives a worker the campaign's spec; builds its `DrawRunner` once, lazily.
-
-    Registered under a name unique to the campaign; the scheduler hands it to every
-    worker, including one that joins or restarts mid-campaign.
-    """
+    """Gives a worker the campaign's spec; builds its `DrawRunner` once, lazily. The
+    scheduler hands it to every worker, including one that joins or restarts."""
 
     def __init__(self, spec: CampaignSpec):
         self.spec = spec
