@@ -1,14 +1,11 @@
 """Runs ``flexarm`` command lines, each in a child process forked from this one.
 
-``python cli_fork_server.py [ARGV...]`` imports the CLI and runs ``main(ARGV)`` once
-(when given) with its output discarded, so that the children start with what a first
-run loads (modules, Drake's and matplotlib's caches). It then reads one request per line
-on stdin, a JSON object {"argv": [...], "env": {...}, "stderr": path}, and for each
-forks a child that sets the environment variables, sends its stdout to /dev/null and
-its stderr to the file, and exits as ``python -m flexarm_drake.study.cli ARGV`` does,
-with ``sys.exit(main(argv))``; a SIGKILL kills it as it would that process. When the
-child has ended the server writes {"returncode": ...} (negative for a signal, as
-subprocess has it).
+``python cli_fork_server.py [ARGV...]`` runs ``main(ARGV)`` once (when given), so that
+the children start with what a first run loads, then forks a child per request line on
+stdin, {"argv": [...], "env": {...}, "stderr": path}: the child sets the environment,
+sends stdout to /dev/null and stderr to the file, and exits as ``python -m
+flexarm_drake.study.cli ARGV`` does. The server answers {"returncode": ...} (negative
+for a signal, as subprocess has it).
 """
 
 import contextlib

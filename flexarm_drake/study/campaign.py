@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 
 import numpy as np
 
@@ -216,10 +215,6 @@ class EngineSettings:
     workers: int = 0
     address: str = ""
     timeout_s: float = 5.0
-
-    @property
-    def local_workers(self) -> int:
-        return self.workers or os.cpu_count() or 1
 
 
 # The columns of a run's outcome (None where a failed run has no value).

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from distributed import WorkerPlugin
 
-from flexarm_drake.study.campaign import CONTROLLERS, CampaignSpec, EngineSettings
+from flexarm_drake.study.campaign import CampaignSpec, EngineSettings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,7 +201,7 @@ def dask_client(engine: EngineSettings):
             yield client
         return
     cluster = LocalCluster(
-        n_workers=engine.local_workers,
+        n_workers=engine.workers or os.cpu_count() or 1,
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
@@ -322,6 +322,5 @@ def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, recor
 
 
 def _sorted_rows(done: dict) -> list:
-    order = {name: rank for rank, name in enumerate(CONTROLLERS)}
-    rows = [row for index in sorted(done) for row in done[index]]
-    return sorted(rows, key=lambda row: (row["draw"], order[row["controller"]]))
+    # A draw's rows are in the order of CONTROLLERS (`CampaignSpec.controllers_of`).
+    return [row for index in sorted(done) for row in done[index]]
