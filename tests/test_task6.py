@@ -27,8 +27,10 @@ from flexarm_drake.study.campaign import (
 )
 from flexarm_drake.study.cli import main
 from flexarm_drake.study.config import load_config, task_settings
+from flexarm_drake.study.settings import MpcSettings
 from flexarm_drake.study.tasks import task6
 from flexarm_drake.study.tasks.campaign_engine import (
+    dask_client,
     partial_path,
     read_partial,
     run_campaign,
@@ -55,12 +57,7 @@ def spec():
         parameter_error_fraction=0.2,
         u_margin_loose_nm=30.0,
         u_margin_tight_nm=0.5,
-        lqr_Q_diagonal=(16.0, 16.0, 6.0, 6.0),
-        lqr_R=1e-3,
-        mpc_Q_diagonal=(16.0, 16.0, 6.0, 6.0),
-        mpc_R=1e-4,
-        mpc_horizon_steps=20,
-        mpc_move_blocks=16,
+        mpc=MpcSettings(horizon_steps=20),  # and the default [tvlqr]
     )
 
 
@@ -96,8 +93,6 @@ def test_serial_table_has_every_run_in_order(serial_table, spec):
 
 
 def test_draw_depends_only_on_seed_and_index(spec):
-    import dataclasses
-
     grown = dataclasses.replace(spec, draws=50, mpc_draws=5)
     for index in (0, 3, 7):
         one, other = draw_scenario(spec, index), draw_scenario(grown, index)
@@ -125,21 +120,9 @@ def test_draws_respect_their_distributions(spec):
 @pytest.fixture(scope="module")
 def local_cluster():
     """A LocalCluster of 2 worker processes (1 thread each), shared by the tests that
-    need one: starting one costs more than the campaigns run on it. (`flexarm run all
-    --quick` in test_cli starts its own, through the engine.)"""
-    import logging
-
-    from distributed import LocalCluster
-
-    with LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    ) as cluster:
-        yield EngineSettings("remote", address=cluster.scheduler_address)
+    need one: starting one costs more than the campaigns run on it."""
+    with dask_client(EngineSettings("local", workers=2)) as client:
+        yield EngineSettings("remote", address=client.scheduler_info()["address"])
 
 
 def test_local_cluster_gives_the_serial_table(spec, serial_table, tmp_path, local_cluster):
@@ -171,44 +154,17 @@ def process_cluster(tmp_path):
     """`dask scheduler` and two `dask worker` processes on localhost; stopped after."""
     scheduler_file = tmp_path / "scheduler.json"
     common = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    processes = [
-        subprocess.Popen(
-            [
-                BIN / "dask",
-                "scheduler",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                "0",
-                "--no-dashboard",
-                "--scheduler-file",
-                scheduler_file,
-            ],
-            **common,
-        )
-    ]
+    local = ["--host", "127.0.0.1", "--no-dashboard"]
+    scheduler = [BIN / "dask", "scheduler", *local, "--port", "0"]
+    processes = [subprocess.Popen([*scheduler, "--scheduler-file", scheduler_file], **common)]
     try:
         for _ in range(600):
             if scheduler_file.exists() and scheduler_file.stat().st_size:
                 break
             time.sleep(0.1)
         address = json.loads(scheduler_file.read_text())["address"]
-        for _ in range(2):
-            processes.append(
-                subprocess.Popen(
-                    [
-                        BIN / "dask",
-                        "worker",
-                        address,
-                        "--nthreads",
-                        "1",
-                        "--no-dashboard",
-                        "--host",
-                        "127.0.0.1",
-                    ],
-                    **common,
-                )
-            )
+        worker = [BIN / "dask", "worker", address, "--nthreads", "1", *local]
+        processes += [subprocess.Popen(worker, **common) for _ in range(2)]
         from distributed import Client
 
         with Client(address, timeout=60) as client:
@@ -336,9 +292,8 @@ def test_malformed_scheduler_address_exits_2(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_quick_study_writes_the_campaign_and_keeps_no_partial_file(quick_study):
-    code, out = quick_study
-    assert code == 0
+def test_quick_study_writes_the_campaign_and_keeps_no_partial_file(quick_outputs):
+    out = quick_outputs
     frame = pd.read_parquet(out / "task6" / "draws.parquet")
     settings = task_settings(load_config(quick=True), "task6")
     assert sorted(set(frame["draw"])) == list(range(settings.draws))
