@@ -154,7 +154,7 @@ def test_compiled_rollout_is_bit_identical_to_the_dynamics_module(task2, method)
     newton_kernels.rollout_cost(
         x_des[:, 0],
         u,
-        np.array(model_coefficients(PARAMS)),
+        model_coefficients(PARAMS),
         1e-3,
         newton_kernels.METHOD_CODES[method],
         x_des,
@@ -176,7 +176,7 @@ def test_complex_step_second_derivatives_match_differences_of_jacobians(method):
     newton_kernels._costate_weighted_hessian(
         *z,
         lam,
-        np.array(model_coefficients(PARAMS)),
+        model_coefficients(PARAMS),
         0.01,
         newton_kernels.METHOD_CODES[method],
         W,

@@ -273,7 +273,7 @@ class Kernels:
 
     def __init__(self, problem: Problem):
         self.problem = problem
-        self.coefficients = np.array(model_coefficients(problem.params), dtype=float)
+        self.coefficients = model_coefficients(problem.params)
         self.method_code = newton_kernels.METHOD_CODES[problem.method]
         R_scalars = np.ascontiguousarray(problem.R[:, 0, 0])
         self.weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)

@@ -24,49 +24,47 @@ import math
 import numpy as np
 from numba import njit
 
+from flexarm_drake.model.dynamics import _accelerations, acceleration_jacobian
+
 EULER = 0
 RK4 = 1
 METHOD_CODES = {"euler": EULER, "rk4": RK4}
 
 
-# The equations of `flexarm_drake.model.dynamics._accelerations`, repeated operation for
-# operation as compiled scalar code (see the module docstring).
-@njit(cache=True)
-def _accelerations(theta1, theta2, w1, w2, u, c):
-    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    s2 = math.sin(theta2)
-    c2 = math.cos(theta2)
-    s1 = math.sin(theta1)
-    s12 = math.sin(theta1 + theta2)
-    m11 = a + 2.0 * b * c2
-    m12 = d + b * c2
-    m22 = d
-    gravity1 = g1 * s1 + g2 * s12
-    gravity2 = g2 * s12
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - gravity1
-    tau2 = -b * s2 * w1 * w1 - f2 * w2 - gravity2
-    det = m11 * m22 - m12 * m12
-    acc1 = (m22 * tau1 - m12 * tau2) / det
-    acc2 = (m11 * tau2 - m12 * tau1) / det
-    return acc1, acc2
+@njit(cache=True, inline="always")
+def _sin(angle):
+    return math.sin(angle)
+
+
+@njit(cache=True, inline="always")
+def _cos(angle):
+    return math.cos(angle)
+
+
+_compiled_accelerations = njit(cache=True)(_accelerations)
+
+
+@njit(cache=True, inline="always")
+def _accelerations_of(theta1, theta2, w1, w2, u, c):
+    return _compiled_accelerations(theta1, theta2, w1, w2, u, c, _sin, _cos)
 
 
 @njit(cache=True)
 def discrete_step(x0, x1, x2, x3, u, c, dt, method):
     """One step of the discrete map for one sample; returns four floats."""
-    a1, a2 = _accelerations(x0, x1, x2, x3, u, c)
+    a1, a2 = _accelerations_of(x0, x1, x2, x3, u, c)
     if method == EULER:
         return x0 + dt * x2, x1 + dt * x3, x2 + dt * a1, x3 + dt * a2
     half = 0.5 * dt
     # k1 = (x2, x3, a1, a2)
     y0, y1, y2, y3 = x0 + half * x2, x1 + half * x3, x2 + half * a1, x3 + half * a2
-    b1, b2 = _accelerations(y0, y1, y2, y3, u, c)
+    b1, b2 = _accelerations_of(y0, y1, y2, y3, u, c)
     # k2 = (y2, y3, b1, b2)
     z0, z1, z2, z3 = x0 + half * y2, x1 + half * y3, x2 + half * b1, x3 + half * b2
-    c1, c2 = _accelerations(z0, z1, z2, z3, u, c)
+    c1, c2 = _accelerations_of(z0, z1, z2, z3, u, c)
     # k3 = (z2, z3, c1, c2)
     v0, v1, v2, v3 = x0 + dt * z2, x1 + dt * z3, x2 + dt * c1, x3 + dt * c2
-    d1, d2 = _accelerations(v0, v1, v2, v3, u, c)
+    d1, d2 = _accelerations_of(v0, v1, v2, v3, u, c)
     # k4 = (v2, v3, d1, d2)
     sixth = dt / 6.0
     return (
@@ -192,63 +190,24 @@ def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT
 COMPLEX_STEP = 1e-30
 
 
-# The Jacobian below is a deliberate copy of the vectorized numpy one of
-# `flexarm_drake.model.dynamics` (`_continuous_derivative_and_jacobians`): numba needs
-# it as scalar code, and for complex arguments, so that the complex step differentiates
-# it once more; the numpy version serves every other caller vectorized over time.
-# tests/test_newton.py checks the two against each other.
+# The hand-written Jacobian of `flexarm_drake.model.dynamics`, compiled for complex
+# arguments so that a complex step differentiates it once more.
+_acceleration_jacobian = njit(cache=True)(acceleration_jacobian)
+
+
 @njit(cache=True)
 def _continuous_jacobian(z, c, f, J):
-    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex.
-
-    The analytic Jacobian of `flexarm_drake.model.dynamics` written for complex arguments,
-    so that a complex step on z differentiates it once more, exactly.
-    """
-    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    th1, th2, w1, w2, u = z[0], z[1], z[2], z[3], z[4]
-    s2 = np.sin(th2)
-    c2 = np.cos(th2)
-    s1 = np.sin(th1)
-    c1 = np.cos(th1)
-    s12 = np.sin(th1 + th2)
-    c12 = np.cos(th1 + th2)
-    m11 = a + 2.0 * b * c2
-    m12 = d + b * c2
-    m22 = d
-    det = m11 * m22 - m12 * m12
-    inv11 = m22 / det
-    inv12 = -m12 / det
-    inv22 = m11 / det
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - g1 * s1 - g2 * s12
-    tau2 = -b * s2 * w1 * w1 - f2 * w2 - g2 * s12
-    acc1 = inv11 * tau1 + inv12 * tau2
-    acc2 = inv12 * tau1 + inv22 * tau2
-    dm11 = -2.0 * b * s2
-    dm12 = -b * s2
+    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex."""
+    acc1, acc2, row1, row2 = _acceleration_jacobian(z[0], z[1], z[2], z[3], z[4], c)
     for j in range(5):
-        if j == 0:
-            v1 = -g1 * c1 - g2 * c12
-            v2 = -g2 * c12
-        elif j == 1:
-            v1 = b * c2 * w2 * (w2 + 2.0 * w1) - g2 * c12 - (dm11 * acc1 + dm12 * acc2)
-            v2 = -b * c2 * w1 * w1 - g2 * c12 - dm12 * acc1
-        elif j == 2:
-            v1 = 2.0 * b * s2 * w2 - f1 + 0.0 * th1
-            v2 = -2.0 * b * s2 * w1
-        elif j == 3:
-            v1 = 2.0 * b * s2 * (w1 + w2)
-            v2 = -f2 + 0.0 * th1
-        else:
-            v1 = 1.0 + 0.0 * th1
-            v2 = 0.0 * th1
         J[0, j] = 0.0
         J[1, j] = 0.0
-        J[2, j] = inv11 * v1 + inv12 * v2
-        J[3, j] = inv12 * v1 + inv22 * v2
+        J[2, j] = row1[j]
+        J[3, j] = row2[j]
     J[0, 2] = 1.0
     J[1, 3] = 1.0
-    f[0] = w1
-    f[1] = w2
+    f[0] = z[2]
+    f[1] = z[3]
     f[2] = acc1
     f[3] = acc2
 

@@ -1,36 +1,19 @@
 """Dynamics of the flexible arm: the report's equations, their discretization, Jacobians.
 
-The arm obeys (report, eq. 1.1)
+The arm obeys (report, eq. 1.1) M(theta) theta_ddot + C(theta, theta_dot) + F theta_dot
++ G(theta) = [u, 0], with the state x = [theta1, theta2, theta1_dot, theta2_dot] (rad,
+rad/s; theta1 from the downward vertical, theta2 relative to the first link) and u the
+torque on the first joint (N m). The parameters enter only through the seven
+`ModelCoefficients` that `model_coefficients` derives.
 
-    M(theta) theta_ddot + C(theta, theta_dot) + F theta_dot + G(theta) = [u, 0]
-
-with the state x = [theta1, theta2, theta1_dot, theta2_dot] (rad, rad/s; theta1 of the
-first link from the downward vertical, theta2 of the second link relative to the first)
-and the input u, the torque on the first joint (N m). C is the Coriolis/centrifugal
-*vector* of the report (it already contains the velocities).
-
-The equations depend on the parameters only through seven numbers, the
-`ModelCoefficients`; `model_coefficients` derives them from `ArmParameters` (or from
-any object with its fields, of any scalar type) and is the one place that does.
-`continuous_dynamics` gives xdot = f(x, u); `discrete_dynamics` one step of forward
-Euler (the report's method) or of the classical Runge-Kutta method with the input held
-over the step; `discrete_jacobians` their exact analytic Jacobians A = dx_next/dx and
-B = dx_next/du. The public functions are vectorized over time: a state of shape (4,) or
-(4, TT) with an input of shape (1,) or (1, TT) evaluates all TT steps at once; matrices
-over time come back as (TT, rows, cols) stacks.
-
-Where the equations are written:
-
-- `_accelerations` is the one formulation behind `continuous_dynamics`,
-  `discrete_dynamics`, `rollout` and the ``*_generic`` functions, which also run it on
-  Drake's scalar types (AutoDiffXd, symbolic Expression) for the Drake plants.
-- `_derivative_and_jacobians` is a hand-differentiated copy behind
-  `discrete_jacobians`; tests/test_dynamics.py checks it against AutoDiffXd through
-  the formulation above and against central differences, and tests/test_multibody.py
-  checks the equations against Drake's MultibodyPlant.
-- `flexarm_drake.control.newton_kernels` holds numba-compiled copies of the step and of
-  its Jacobian; tests/test_newton.py checks that its rollout is bit-identical to
-  `rollout` and its second derivatives against differences of `discrete_jacobians`.
+The equations are written twice. `_accelerations` is the formulation for any scalar type
+(floats, arrays over time, AutoDiffXd, symbolic Expression) behind the dynamics, the
+rollout and the Drake plants; `acceleration_jacobian` differentiates it by hand, behind
+`discrete_jacobians` and, compiled for complex arguments, the exact Hessians of
+`flexarm_drake.control.newton_kernels`. tests/test_dynamics.py checks the second against
+AutoDiffXd through the first, tests/test_multibody.py the first against Drake's
+MultibodyPlant. The public functions are vectorized: x (4,) or (4, TT) with u (1,) or
+(1, TT); matrices over time come back as (TT, rows, cols) stacks.
 """
 
 from __future__ import annotations
@@ -54,7 +37,7 @@ class ModelCoefficients(typing.NamedTuple):
 
     M = [[a + 2 b cos t2, d + b cos t2], [d + b cos t2, d]], the gravity torques
     gravity1 sin t1 + gravity2 sin(t1 + t2) and gravity2 sin(t1 + t2), and the joint
-    frictions f1, f2. Physical parameters with the same coefficients give the same arm.
+    frictions f1, f2.
     """
 
     a: float
@@ -67,8 +50,7 @@ class ModelCoefficients(typing.NamedTuple):
 
 
 def model_coefficients(p) -> ModelCoefficients:
-    """The `ModelCoefficients` of the parameters ``p`` (an `ArmParameters` or anything
-    with its fields, of any scalar type; unchecked)."""
+    """The `ModelCoefficients` of ``p``, an `ArmParameters` or anything with its fields."""
     return ModelCoefficients(
         a=p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2),
         b=p.m2 * p.l1 * p.r2,
@@ -80,17 +62,8 @@ def model_coefficients(p) -> ModelCoefficients:
     )
 
 
-# ----------------------------------------------------------------------------------
-# The equations for any scalar type (the shared formulation; see the module docstring)
-# ----------------------------------------------------------------------------------
-
-
 def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
-    """Joint accelerations from the report's equations, for any scalar type.
-
-    The arguments may be floats, numpy arrays (one entry per time step) or Drake
-    scalars; ``sin`` and ``cos`` are the matching functions.
-    """
+    """Joint accelerations, for any scalar type (``sin``, ``cos`` the matching functions)."""
     s2 = sin(theta2)
     c2 = cos(theta2)
     s1 = sin(theta1)
@@ -108,18 +81,67 @@ def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
     return acc1, acc2
 
 
+def acceleration_jacobian(theta1, theta2, w1, w2, u, c):
+    """The accelerations and their derivatives with respect to z = (x, u), by hand.
+
+    Written with numpy's sin and cos on float or complex scalars or arrays over time;
+    ``c`` is a `ModelCoefficients` or its array. Returns acc1, acc2 and the rows
+    d acc1 / dz and d acc2 / dz as 5-tuples.
+    """
+    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+    s2 = np.sin(theta2)
+    c2 = np.cos(theta2)
+    s1 = np.sin(theta1)
+    c1 = np.cos(theta1)
+    s12 = np.sin(theta1 + theta2)
+    c12 = np.cos(theta1 + theta2)
+    m11 = a + 2.0 * b * c2
+    m12 = d + b * c2
+    m22 = d
+    det = m11 * m22 - m12 * m12
+    inv11 = m22 / det
+    inv12 = -m12 / det
+    inv22 = m11 / det
+    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - g1 * s1 - g2 * s12
+    tau2 = -b * s2 * w1 * w1 - f2 * w2 - g2 * s12
+    acc1 = inv11 * tau1 + inv12 * tau2
+    acc2 = inv12 * tau1 + inv22 * tau2
+    # d acc / dz = M^-1 (d tau / dz - dM / dz acc); only theta2 enters M.
+    dm11 = -2.0 * b * s2
+    dm12 = -b * s2
+    v1_0 = -g1 * c1 - g2 * c12
+    v2_0 = -g2 * c12
+    v1_1 = b * c2 * w2 * (w2 + 2.0 * w1) - g2 * c12 - (dm11 * acc1 + dm12 * acc2)
+    v2_1 = -b * c2 * w1 * w1 - g2 * c12 - dm12 * acc1
+    v1_2 = 2.0 * b * s2 * w2 - f1
+    v2_2 = -2.0 * b * s2 * w1
+    v1_3 = 2.0 * b * s2 * (w1 + w2)
+    row1 = (
+        inv11 * v1_0 + inv12 * v2_0,
+        inv11 * v1_1 + inv12 * v2_1,
+        inv11 * v1_2 + inv12 * v2_2,
+        inv11 * v1_3 + inv12 * -f2,
+        inv11,
+    )
+    row2 = (
+        inv12 * v1_0 + inv22 * v2_0,
+        inv12 * v1_1 + inv22 * v2_1,
+        inv12 * v1_2 + inv22 * v2_2,
+        inv12 * v1_3 + inv22 * -f2,
+        inv12,
+    )
+    return acc1, acc2, row1, row2
+
+
 def coefficient_state_derivative(x, u, c: ModelCoefficients, sin, cos):
-    """xdot = f(x, u) from the `ModelCoefficients` ``c``, for any scalar type."""
+    """xdot = f(x, u) as a 4-tuple from the coefficients ``c``, for any scalar type."""
     acc1, acc2 = _accelerations(x[0], x[1], x[2], x[3], u, c, sin, cos)
     return (x[2], x[3], acc1, acc2)
 
 
 def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str, sin, cos):
-    """One step of the discrete map from the `ModelCoefficients` ``c`` (any scalar type).
-
-    ``method`` is "euler" (x + dt f(x, u)) or "rk4" (classical Runge-Kutta with u held
-    over the step); unchecked.
-    """
+    """One step of the discrete map as a 4-tuple, for any scalar type: forward Euler
+    ("euler") or classical Runge-Kutta with u held over the step ("rk4")."""
     k1 = coefficient_state_derivative(x, u, c, sin, cos)
     if method == "euler":
         return tuple(xi + dt * ki for xi, ki in zip(x, k1))
@@ -138,26 +160,18 @@ def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str
 
 
 def state_derivative_generic(x, u, p, sin, cos):
-    """xdot = f(x, u) as a tuple of four components from the parameters ``p`` (any
-    scalar type: floats, arrays over time, AutoDiffXd or Expression; unchecked)."""
+    """`coefficient_state_derivative` from the parameters ``p`` (unchecked)."""
     return coefficient_state_derivative(x, u, model_coefficients(p), sin, cos)
 
 
 def discrete_step_generic(x, u, p, dt: float, method: str, sin, cos):
-    """One step of the discrete map as a tuple of four components from the parameters
-    ``p`` (any scalar type; unchecked)."""
+    """`coefficient_discrete_step` from the parameters ``p`` (unchecked)."""
     return coefficient_discrete_step(x, u, model_coefficients(p), dt, method, sin, cos)
 
 
 def discrete_dynamics_unchecked(x, u: float, p, dt: float, method: str):
-    """One step of the discrete map for one float sample, as a tuple of four floats:
-    the arithmetic of `discrete_dynamics` without its checks."""
+    """One step of `discrete_dynamics` for one float sample, unchecked, as a 4-tuple."""
     return discrete_step_generic(x, u, p, dt, method, math.sin, math.cos)
-
-
-# ----------------------------------------------------------------------------------
-# Public, vectorized, float entry points
-# ----------------------------------------------------------------------------------
 
 
 def check_method(method) -> str:
@@ -167,7 +181,7 @@ def check_method(method) -> str:
     return method
 
 
-def _check_state_and_input(x, u) -> tuple[np.ndarray, np.ndarray]:
+def _check_arguments(x, u, params, dt=DEFAULT_DT, method="euler"):
     x = check_signal(x, "x", NUM_STATES, single=True)
     u = check_signal(u, "u", NUM_INPUTS, single=True)
     if x.ndim != u.ndim or (x.ndim == 2 and x.shape[1] != u.shape[1]):
@@ -175,7 +189,7 @@ def _check_state_and_input(x, u) -> tuple[np.ndarray, np.ndarray]:
             "x and u must both be single samples, shapes (4,) and (1,), or both sequences "
             f"of the same length, shapes (4, TT) and (1, TT); got {x.shape} and {u.shape}"
         )
-    return x, u
+    return x, u, check_params(params), check_dt(dt), check_method(method)
 
 
 def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray:
@@ -193,15 +207,13 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
     Returns
     -------
     numpy.ndarray, shape like x
-        [theta1_dot, theta2_dot, theta1_ddot, theta2_ddot].
 
     Raises
     ------
     ValueError
         On wrong shapes or non-finite values.
     """
-    p = check_params(params)
-    x, u = _check_state_and_input(x, u)
+    x, u, p, _, _ = _check_arguments(x, u, params)
     if x.ndim == 1:
         return np.array(state_derivative_generic(x.tolist(), float(u[0]), p, math.sin, math.cos))
     return np.array(state_derivative_generic(x, u[0], p, np.sin, np.cos))
@@ -210,36 +222,32 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
 def discrete_dynamics(
     x, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
 ) -> np.ndarray:
-    """State at the next time step, x_next = f_d(x, u).
+    """State at the next time step, x_next = f_d(x, u), for every column at once.
 
     Parameters
     ----------
     x : array_like, shape (4,) or (4, TT)
         State(s) at time t (rad, rad/s).
     u : array_like, shape (1,) or (1, TT)
-        Torque(s) at time t [N m], held constant over the step.
+        Torque(s) at time t [N m], held over the step.
     params : ArmParameters, optional
-        Physical parameters; None means set 3.
+        None means set 3.
     dt : float
-        Time step [s], > 0. Default 1e-3 (the report's).
+        Time step [s], > 0.
     method : {"euler", "rk4"}
-        Forward Euler (the report's discretization) or classical Runge-Kutta.
+        Forward Euler (the report's) or classical Runge-Kutta.
 
     Returns
     -------
     numpy.ndarray, shape like x
-        The state one step later, for every column at once.
 
     Raises
     ------
     ValueError
         On wrong shapes, non-finite values, dt <= 0, an unknown method, or a step
-        that overflows to a non-finite state (a huge input or velocity).
+        that overflows to a non-finite state.
     """
-    p = check_params(params)
-    x, u = _check_state_and_input(x, u)
-    dt = check_dt(dt)
-    method = check_method(method)
+    x, u, p, dt, method = _check_arguments(x, u, params, dt, method)
     with np.errstate(over="ignore", invalid="ignore"):
         try:
             if x.ndim == 1:
@@ -259,69 +267,26 @@ def discrete_dynamics(
 
 
 def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients):
-    """Return f (4, TT), df/dx (TT, 4, 4) and df/du (TT, 4, 1) for x (4, TT), u (TT,)."""
-    theta1, theta2, w1, w2 = x
-    a, b, d, g1, g2 = c.a, c.b, c.d, c.gravity1, c.gravity2
-    s2 = np.sin(theta2)
-    c2 = np.cos(theta2)
-    s1 = np.sin(theta1)
-    c1 = np.cos(theta1)
-    s12 = np.sin(theta1 + theta2)
-    c12 = np.cos(theta1 + theta2)
-
-    m11 = a + 2.0 * b * c2
-    m12 = d + b * c2
-    m22 = d
-    det = m11 * m22 - m12 * m12
-    inv11 = m22 / det
-    inv12 = -m12 / det
-    inv22 = m11 / det
-
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - c.f1 * w1 - g1 * s1 - g2 * s12
-    tau2 = -b * s2 * w1 * w1 - c.f2 * w2 - g2 * s12
-    acc1 = inv11 * tau1 + inv12 * tau2
-    acc2 = inv12 * tau1 + inv22 * tau2
-
-    # d(acc)/dz = M^-1 (d tau/dz - dM/dz acc); only theta2 enters M.
-    dtau1 = (
-        -g1 * c1 - g2 * c12,  # theta1
-        b * c2 * w2 * (w2 + 2.0 * w1) - g2 * c12,  # theta2
-        2.0 * b * s2 * w2 - c.f1,  # theta1_dot
-        2.0 * b * s2 * (w1 + w2),  # theta2_dot
-    )
-    dtau2 = (
-        -g2 * c12,
-        -b * c2 * w1 * w1 - g2 * c12,
-        -2.0 * b * s2 * w1,
-        np.full_like(w1, -c.f2),
-    )
-    dm11 = -2.0 * b * s2
-    dm12 = -b * s2
-
+    """f (4, TT), df/dx (TT, 4, 4) and df/du (TT, 4, 1) for x (4, TT), u (TT,)."""
+    acc1, acc2, row1, row2 = acceleration_jacobian(x[0], x[1], x[2], x[3], u, c)
     n = x.shape[1]
     jac_x = np.zeros((n, 4, 4))
     jac_x[:, 0, 2] = 1.0
     jac_x[:, 1, 3] = 1.0
     for j in range(4):
-        v1 = dtau1[j]
-        v2 = dtau2[j]
-        if j == 1:
-            v1 = v1 - (dm11 * acc1 + dm12 * acc2)
-            v2 = v2 - dm12 * acc1
-        jac_x[:, 2, j] = inv11 * v1 + inv12 * v2
-        jac_x[:, 3, j] = inv12 * v1 + inv22 * v2
+        jac_x[:, 2, j] = row1[j]
+        jac_x[:, 3, j] = row2[j]
     jac_u = np.zeros((n, 4, 1))
-    jac_u[:, 2, 0] = inv11
-    jac_u[:, 3, 0] = inv12
-    f = np.array([w1, w2, acc1, acc2])
-    return f, jac_x, jac_u
+    jac_u[:, 2, 0] = row1[4]
+    jac_u[:, 3, 0] = row2[4]
+    return np.array([x[2], x[3], acc1, acc2]), jac_x, jac_u
 
 
 def discrete_jacobians_unchecked(
     x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str
 ):
-    """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` along a float trajectory
-    x (4, TT), u (1, TT), for callers that have checked their arguments."""
+    """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` for x (4, TT), u (1, TT),
+    unchecked."""
     c = model_coefficients(p)
     u = u[0]
     identity = np.eye(NUM_STATES)
@@ -333,16 +298,15 @@ def discrete_jacobians_unchecked(
     k2, j2x, j2u = _derivative_and_jacobians(x + half * k1, u, c)
     k3, j3x, j3u = _derivative_and_jacobians(x + half * k2, u, c)
     _, j4x, j4u = _derivative_and_jacobians(x + dt * k3, u, c)
-    dk1x, dk1u = j1x, j1u
-    dk2x = j2x + half * (j2x @ dk1x)
-    dk2u = j2u + half * (j2x @ dk1u)
+    dk2x = j2x + half * (j2x @ j1x)
+    dk2u = j2u + half * (j2x @ j1u)
     dk3x = j3x + half * (j3x @ dk2x)
     dk3u = j3u + half * (j3x @ dk2u)
     dk4x = j4x + dt * (j4x @ dk3x)
     dk4u = j4u + dt * (j4x @ dk3u)
     sixth = dt / 6.0
-    A = identity + sixth * (dk1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
-    B = sixth * (dk1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
+    A = identity + sixth * (j1x + 2.0 * dk2x + 2.0 * dk3x + dk4x)
+    B = sixth * (j1u + 2.0 * dk2u + 2.0 * dk3u + dk4u)
     return A, B
 
 
@@ -366,10 +330,7 @@ def discrete_jacobians(
     ValueError
         On wrong shapes, non-finite values, dt <= 0 or an unknown method.
     """
-    p = check_params(params)
-    x, u = _check_state_and_input(x, u)
-    dt = check_dt(dt)
-    method = check_method(method)
+    x, u, p, dt, method = _check_arguments(x, u, params, dt, method)
     if x.ndim == 1:
         A, B = discrete_jacobians_unchecked(x[:, None], u[:, None], p, dt, method)
         return A[0], B[0]
@@ -386,15 +347,14 @@ def rollout(
     x0 : array_like, shape (4,)
         Initial state.
     u : array_like, shape (1, TT)
-        Inputs; u[:, t] acts from step t to t + 1.
+        Inputs; u[:, t] acts from step t to t + 1 (the last one drives no step).
     params, dt, method
         As for `discrete_dynamics`.
 
     Returns
     -------
     numpy.ndarray, shape (4, TT)
-        x[:, 0] = x0 and x[:, t + 1] = discrete_dynamics(x[:, t], u[:, t]); the last
-        input sample only matters as the terminal input (it drives no further step).
+        x[:, 0] = x0 and x[:, t + 1] = discrete_dynamics(x[:, t], u[:, t]).
 
     Raises
     ------
@@ -403,15 +363,11 @@ def rollout(
     FloatingPointError
         If the simulated state overflows (the message gives the step).
     """
-    p = check_params(params)
     x0 = check_signal(x0, "x0", NUM_STATES, single=True)
     if x0.ndim != 1:
         raise ValueError(f"x0 must have shape (4,); got {x0.shape}")
-    u = check_signal(u, "u", NUM_INPUTS, single=True)
-    if u.ndim != 2:
-        raise ValueError(f"u must have shape (1, TT); got {u.shape}")
-    dt = check_dt(dt)
-    method = check_method(method)
+    u = check_signal(u, "u", NUM_INPUTS)
+    p, dt, method = check_params(params), check_dt(dt), check_method(method)
     c = model_coefficients(p)
     n = u.shape[1]
     x = np.empty((NUM_STATES, n))
