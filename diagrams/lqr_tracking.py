@@ -30,16 +30,7 @@ class LqrGains:
 def compute_gains(reference, *, Q=None, R=None, QT=None) -> LqrGains:
     """TVLQR gains along ``reference`` for its own model (see `tvlqr_gains`)."""
     reference = as_tracking_reference(reference)
-    K, P = tvlqr_gains(
-        reference.x_ref,
-        reference.u_ref,
-        Q,
-        R,
-        QT,
-        params=reference.params,
-        dt=reference.dt,
-        method=reference.method,
-    )
+    K, P = tvlqr_gains(reference, Q=Q, R=R, QT=QT)
     return LqrGains(K=K, P=P)
 
 

@@ -16,13 +16,14 @@ from pydrake.trajectories import PiecewisePolynomial
 from flexarm_drake.control.lqr import (
     check_input_weight,
     check_state_weight,
-    default_input_weight,
-    default_state_weight,
     riccati_recursion,
     terminal_weight_from_dare,
     tvlqr_gains,
 )
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import (
+    default_weights,
+    equilibrium_transition_reference,
+)
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.systems.plant import FlexibleArm
 
@@ -61,8 +62,7 @@ def _drake_tvlqr(reference, Q, R, QT, method="euler"):
 )
 def test_gains_match_drake_finite_horizon_lqr(short_reference, method, QT):
     reference = short_reference
-    Q = default_state_weight()
-    R = default_input_weight()
+    Q, R = default_weights("tvlqr")
     K, P = tvlqr_gains(
         reference.x_ref, reference.u_ref, Q, R, QT, params=reference.params, method=method
     )
@@ -75,8 +75,7 @@ def test_gains_match_drake_finite_horizon_lqr(short_reference, method, QT):
 
 def test_terminal_weight_and_last_gain_are_the_infinite_horizon_lqr(short_reference):
     reference = short_reference
-    Q = default_state_weight()
-    R = default_input_weight()
+    Q, R = default_weights("tvlqr")
     K, P = tvlqr_gains(reference.x_ref, reference.u_ref, params=reference.params)
     A, B = discrete_jacobians(reference.x_ref[:, -1:], reference.u_ref[:, -1:], reference.params)
     P_scipy = scipy.linalg.solve_discrete_are(A[0], B[0], Q, R)
@@ -88,8 +87,7 @@ def test_terminal_weight_and_last_gain_are_the_infinite_horizon_lqr(short_refere
 def test_riccati_recursion_on_a_constant_system_tends_to_dlqr(short_reference):
     reference = short_reference
     A, B = discrete_jacobians(reference.x_ref[:, :1], reference.u_ref[:, :1], reference.params)
-    Q = default_state_weight()
-    R = default_input_weight()
+    Q, R = default_weights("tvlqr")
     K_control, P_control, _ = control.dlqr(A[0], B[0], Q, R)
     K_control = -np.asarray(K_control)
     # The DARE solution is a fixed point of the recursion ...
@@ -109,8 +107,7 @@ def test_riccati_recursion_on_a_constant_system_tends_to_dlqr(short_reference):
 
 def test_cost_to_go_equals_the_closed_loop_lq_cost(short_reference):
     reference = short_reference
-    Q = default_state_weight()
-    R = default_input_weight()
+    Q, R = default_weights("tvlqr")
     K, P = tvlqr_gains(reference.x_ref, reference.u_ref, Q, R, QT_EXPLICIT)
     A, B = discrete_jacobians(reference.x_ref, reference.u_ref, reference.params)
     dx = np.array([0.05, -0.1, 0.2, 0.3])

@@ -8,18 +8,19 @@ import math
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from flexarm_drake.control.mpc_qp import (
     check_move_blocks,
     condense_tracking_qp,
-    default_mpc_input_weight,
-    default_mpc_state_weight,
     geometric_move_blocks,
 )
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.control.tracking_problem import (
+    default_weights,
+    equilibrium_transition_reference,
+)
 from flexarm_drake.model.dynamics import discrete_jacobians
-from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from flexarm_drake.systems.mpc import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM, MpcController
 
 OSQP_PRIMAL_INFEASIBLE = 3
@@ -70,8 +71,7 @@ def sparse_qp_first_input(reference, k, dx0, horizon, lengths, P_T, u_bounds=Non
         reference.x_ref, reference.u_ref, reference.params, reference.dt, reference.method
     )
     last = reference.num_steps - 1
-    Q = default_mpc_state_weight()
-    R = default_mpc_input_weight()
+    Q, R = default_weights("mpc")
     prog = MathematicalProgram()
     dx = prog.NewContinuousVariables(4, horizon + 1, "dx")
     du = prog.NewContinuousVariables(horizon, "du")
@@ -160,7 +160,7 @@ def test_condensed_blocked_qp_matches_sparse_formulation(reference, terminal):
 
 def test_terminal_weight_choices(reference):
     condensed = condense_tracking_qp(reference, horizon=10, terminal="Q")
-    assert np.array_equal(condensed.terminal_weights[3], default_mpc_state_weight())
+    assert np.array_equal(condensed.terminal_weights[3], default_weights("mpc")[0])
     lqr = condense_tracking_qp(reference, horizon=10)
     steps = reference.num_steps
     # P_{k+N}, the final cost-to-go held beyond the end.

@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
-from flexarm_drake.control.mpc_qp import (
-    condense_tracking_qp,
-    default_mpc_input_weight,
-    default_mpc_state_weight,
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.control.tracking_problem import (
+    default_weights,
+    equilibrium_transition_reference,
 )
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.systems.mpc import UNCONSTRAINED_OPTIMUM
 
 # Input bounds of these tests: the reference input (within +-38.3 N m) with a 10 N m
@@ -50,9 +49,8 @@ def assert_within_bounds(log, u_bounds):
 def test_unconstrained_unblocked_mpc_equals_tvlqr_along_the_run(short_reference):
     kwargs = {"x0_perturbation_level": 0.2}
     mpc = mpc_tracking.run(short_reference, horizon=50, move_blocks=50, terminal="lqr", **kwargs)
-    lqr = lqr_tracking.run(
-        short_reference, Q=default_mpc_state_weight(), R=default_mpc_input_weight(), **kwargs
-    )
+    Q, R = default_weights("mpc")
+    lqr = lqr_tracking.run(short_reference, Q=Q, R=R, **kwargs)
     assert mpc.extras["summary"]["fallback_count"] == 0
     # The disturbance makes the input differ from u_ref by hundreds of N m at first.
     assert np.max(np.abs(lqr.u - lqr.u_ref)) > 100.0

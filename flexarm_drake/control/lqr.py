@@ -1,18 +1,15 @@
 """Time-varying LQR gains for tracking a reference trajectory of the discrete arm.
 
-Linearizing the discrete dynamics along a reference (x_ref, u_ref) gives the
-deviation dynamics dx[t+1] = A_t dx[t] + B_t du[t] (report, Task 3). `tvlqr_gains`
+Along a reference the deviations obey dx[t+1] = A_t dx[t] + B_t du[t] (report, Task 3),
+the linearization the reference carries (`TrackingReference.jacobians`). `tvlqr_gains`
 solves the Riccati difference equation of
 
     min sum_{t=0}^{TT-2} dx_t' Q dx_t + du_t' R du_t + dx_{TT-1}' QT dx_{TT-1}
 
-backwards along it and returns the gains K_t of the law u = u_ref + K (x - x_ref) with
-the cost-to-go matrices P_t. Without a terminal weight, QT is the solution of the
-discrete algebraic Riccati equation (python-control's ``dare``) at the final reference
-point, so that the last gain is the infinite-horizon LQR gain of the final equilibrium
-and holding it after the end of the reference keeps the arm there. The linearization
-comes from the reference (`TrackingReference.jacobians`), computed once for every
-controller designed along it.
+backwards and returns the gains K_t of u = u_ref + K (x - x_ref) with the cost-to-go
+P_t. Without a terminal weight QT is the DARE solution (python-control's ``dare``) at
+the final reference point, so the last gain is the infinite-horizon LQR gain of the
+final equilibrium and holding it after the reference's end keeps the arm there.
 """
 
 from __future__ import annotations
@@ -21,24 +18,13 @@ import numpy as np
 from numba import njit
 
 from flexarm_drake.control.tracking_problem import (
-    STATE_WEIGHT_DIAGONAL,
-    TVLQR_INPUT_WEIGHT,
     TrackingReference,
     check_input_weight,
     check_state_weight,
+    default_weights,
 )
 from flexarm_drake.control.tracking_problem import check_reference as check_reference
 from flexarm_drake.model.dynamics import DEFAULT_DT
-
-
-def default_state_weight() -> np.ndarray:
-    """The report's state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
-    return np.diag(STATE_WEIGHT_DIAGONAL)
-
-
-def default_input_weight() -> np.ndarray:
-    """The report's TVLQR input weight R = 0.001, a fresh (1, 1) array."""
-    return np.array([[TVLQR_INPUT_WEIGHT]])
 
 
 def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
@@ -50,9 +36,7 @@ def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
     A : numpy.ndarray, shape (TT, n, n)
     B : numpy.ndarray, shape (TT, n, 1)
         The linear time-varying dynamics dx[t+1] = A_t dx[t] + B_t du[t].
-    Q : numpy.ndarray, shape (n, n)
-    R : numpy.ndarray, shape (1, 1)
-    QT : numpy.ndarray, shape (n, n)
+    Q, R, QT : numpy.ndarray, shapes (n, n), (1, 1), (n, n)
         Stage and terminal weights (checked by the caller).
 
     Returns
@@ -62,11 +46,6 @@ def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
         and the last gain uses P_{TT-1} = QT in place of P_{t+1}.
     P : numpy.ndarray, shape (TT, n, n)
         Cost-to-go, P_{TT-1} = QT and P_t = Q + A_t' P_{t+1} A_t + A_t' P_{t+1} B_t K_t.
-
-    Notes
-    -----
-    A numba-compiled loop, cached on disk (the first call in a fresh checkout compiles
-    it).
     """
     return _single_input_riccati(
         np.ascontiguousarray(A, dtype=float),
@@ -194,8 +173,9 @@ def tvlqr_gains(
             params=params,
             method="euler" if method is None else method,
         )
-    Q = default_state_weight() if Q is None else check_state_weight(Q, "Q")
-    R = default_input_weight() if R is None else check_input_weight(R, "R")
+    default_Q, default_R = default_weights("tvlqr")
+    Q = default_Q if Q is None else check_state_weight(Q, "Q")
+    R = default_R if R is None else check_input_weight(R, "R")
     QT = None if QT is None else check_state_weight(QT, "QT")
     return tvlqr_gains_unchecked(reference, Q, R, QT)
 

@@ -31,12 +31,11 @@ from numba import njit
 from flexarm_drake.checks import check_int
 from flexarm_drake.control.lqr import tvlqr_gains_unchecked
 from flexarm_drake.control.tracking_problem import (
-    MPC_INPUT_WEIGHT,
-    STATE_WEIGHT_DIAGONAL,
     TrackingReference,
     as_tracking_reference,
     check_input_weight,
     check_state_weight,
+    default_weights,
 )
 from flexarm_drake.model.dynamics import NUM_STATES
 
@@ -44,21 +43,6 @@ DEFAULT_HORIZON = 400  # the report's: 400 steps at 1 kHz
 # Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
 DEFAULT_NUM_BLOCKS = 16
 TERMINAL_CHOICES = ("lqr", "Q")
-
-
-def default_mpc_state_weight() -> np.ndarray:
-    """The report's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
-    return np.diag(STATE_WEIGHT_DIAGONAL)
-
-
-def default_mpc_input_weight() -> np.ndarray:
-    """The report's MPC input weight R = 1e-4, a fresh (1, 1) array."""
-    return np.array([[MPC_INPUT_WEIGHT]])
-
-
-# ----------------------------------------------------------------------------------
-# Move blocking
-# ----------------------------------------------------------------------------------
 
 
 def check_horizon(horizon) -> int:
@@ -145,11 +129,6 @@ def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
             f"{horizon}; got {move_blocks!r}"
         )
     return lengths
-
-
-# ----------------------------------------------------------------------------------
-# Compiled kernels
-# ----------------------------------------------------------------------------------
 
 
 @njit(cache=True)
@@ -299,11 +278,6 @@ def block_input_bounds(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T)
     return lower, upper
 
 
-# ----------------------------------------------------------------------------------
-# The condensed problem along a reference
-# ----------------------------------------------------------------------------------
-
-
 def extend_last(values: np.ndarray, extra: int) -> np.ndarray:
     """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
     tail = np.repeat(values[-1:], extra, axis=0)
@@ -378,11 +352,11 @@ class CondensedTrackingQp:
 def check_tracking_weights(Q, R, terminal):
     """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
 
-    None for Q or R means the report's MPC weights (`default_mpc_state_weight`,
-    `default_mpc_input_weight`); ``terminal`` as for `check_terminal`.
+    None for Q or R means the study's MPC weights; ``terminal`` as for `check_terminal`.
     """
-    Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
-    R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
+    default_Q, default_R = default_weights("mpc")
+    Q = default_Q if Q is None else check_state_weight(Q, "Q")
+    R = default_R if R is None else check_input_weight(R, "R")
     terminal_name, terminal_matrix = check_terminal(terminal, Q)
     return Q, R, terminal_name, terminal_matrix
 

@@ -6,30 +6,16 @@
                              + 1/2 (u_t - u_des,t)^T R_t (u_t - u_des,t)]
            + 1/2 (x_{TT-1} - x_des,TT-1)^T QT (x_{TT-1} - x_des,TT-1)
 
-over the inputs u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamics of
-`flexarm_drake.model.dynamics` and x_0 fixed. Each iteration solves the costate equation
-backwards, which gives the gradient dJ/du_t = R_t (u_t - u_des,t) + B_t^T lambda_{t+1};
-takes the descent direction from the affine LQ problem whose Hessian keeps Q, R and QT
-and drops the dynamics' second derivatives (the report's regularization, so the LQ
-problem is convex); and searches along the report's closed-loop update
-u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, x+ rolled out through the nonlinear
-dynamics, so every iterate is dynamically feasible
-(`flexarm_drake.control.newton_line_search`). It stops when the 2-norm of the gradient
-over all input samples falls below the tolerance.
-
-Two choices go beyond the report, both options: ``hessian="exact"`` adds the dynamics'
-second derivatives weighted by the costate to the LQ problem wherever that keeps it
-convex, which is Newton's method proper and converges quadratically (the report's
-regularized Hessian, the default, converges linearly); and the Armijo search accepts
-a full step that lowers ||grad J|| when the decrease it predicts is below the
-round-off of J itself (`ArmijoSettings`), without which no line search reaches
-||grad J|| ~ 1e-6 on the study's 16,000- and 26,000-step problems.
-
-The sequential passes run in `flexarm_drake.control.newton_kernels` (numba, compiled once and
-cached on disk); the Jacobians along the trajectory come vectorized from
-`flexarm_drake.model.dynamics`. Failures (no decrease found, iteration limit,
-non-finite values) are reported in `NewtonResult.status`; bad arguments raise
-ValueError.
+over u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamics and x_0 fixed.
+Each iteration solves the costate equation backwards for the gradient, takes the descent
+direction of the affine LQ problem (its Hessian keeps Q, R, QT and drops the dynamics'
+second derivatives: the report's regularization; ``hessian="exact"`` adds them where
+that stays convex, Newton's method proper) and searches along the closed-loop update
+u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, so every iterate is dynamically feasible
+(`flexarm_drake.control.newton_line_search`). It stops when ||grad J|| (2-norm over all
+input samples) falls below the tolerance. The sequential passes are compiled
+(`flexarm_drake.control.newton_kernels`); failures are reported in
+`NewtonResult.status`.
 """
 
 from __future__ import annotations
@@ -153,11 +139,6 @@ class NewtonResult:
         return float(self.grad_norms[-1])
 
 
-# ----------------------------------------------------------------------------------
-# The problem, checked once
-# ----------------------------------------------------------------------------------
-
-
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """The checked data of `solve_trajectory`: the cost, the model, the initial guess."""
@@ -251,11 +232,6 @@ def check_settings(
     )
 
 
-# ----------------------------------------------------------------------------------
-# The compiled passes on one problem
-# ----------------------------------------------------------------------------------
-
-
 class BackwardPass(typing.NamedTuple):
     """What `newton_kernels.backward_pass` returns, by name (see there for the shapes)."""
 
@@ -336,11 +312,6 @@ def _descent_direction(kernels: Kernels, x, u, hessian: str, pending: BackwardPa
         if exact.convex and exact.slope < 0.0:
             return exact, "exact"
     return (pending if pending is not None else kernels.linearize(x, u, False)), "regularized"
-
-
-# ----------------------------------------------------------------------------------
-# The iterations
-# ----------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass

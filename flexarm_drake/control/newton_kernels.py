@@ -1,20 +1,13 @@
 """Compiled sequential kernels of the Newton's-like method (numba, cached on disk).
 
-The parts of `flexarm_drake.control.newton` that run step by step along the horizon cannot be
-vectorized: the backward pass (costate, gradient and the Riccati recursion of the
-affine LQ problem) and the forward rollouts (open loop for the initial guess, closed
-loop inside the line search). Compiled, they cost about as much as one vectorized
-numpy pass. The functions here trust their inputs (checked by `solve_trajectory`) and
-specialise to the arm's one input, so every "matrix" R, H and B^T P B is a scalar.
-
-The model enters as ``c``, the array of `flexarm_drake.model.dynamics.ModelCoefficients`
-(``np.array(model_coefficients(params))``: a, b, d, gravity1, gravity2, f1, f2). The
-dynamics kernel repeats the arithmetic of `flexarm_drake.model.dynamics` operation for
-operation (same evaluation order, libm's sin), so a rollout here is bit-identical to
-`flexarm_drake.model.dynamics.rollout`; tests/test_newton.py checks it.
-
-Array conventions: signals (n, TT) as in the rest of the package, matrix stacks
-(TT, rows, cols); gains are passed as (TT, 4) and inputs as (1, TT).
+What runs step by step along the horizon: the backward pass (costate, gradient, the
+Riccati recursion of the affine LQ problem) and the open- and closed-loop rollouts. The
+kernels trust their inputs (checked by `flexarm_drake.control.newton.solve_trajectory`)
+and specialise to the arm's one input, so R, H and B^T P B are scalars. The model enters
+as ``c``, a `flexarm_drake.model.dynamics.ModelCoefficients` of floats, through that
+module's own `accelerations` and `acceleration_jacobian`, compiled here; a rollout is
+bit-identical to `flexarm_drake.model.dynamics.rollout` (tests/test_newton.py). Gains
+are passed as (TT, 4), inputs as (1, TT).
 """
 
 from __future__ import annotations
@@ -24,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from flexarm_drake.model.dynamics import _accelerations, acceleration_jacobian
+from flexarm_drake.model.dynamics import acceleration_jacobian, accelerations
 
 EULER = 0
 RK4 = 1
@@ -41,7 +34,8 @@ def _cos(angle):
     return math.cos(angle)
 
 
-_compiled_accelerations = njit(cache=True)(_accelerations)
+_compiled_accelerations = njit(cache=True)(accelerations)
+_acceleration_jacobian = njit(cache=True)(acceleration_jacobian)
 
 
 @njit(cache=True, inline="always")
@@ -183,21 +177,13 @@ def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT
     return cost, change
 
 
-# ----------------------------------------------------------------------------------
-# Second derivatives of the discrete map, by the complex step on its Jacobian
-# ----------------------------------------------------------------------------------
-
 COMPLEX_STEP = 1e-30
-
-
-# The hand-written Jacobian of `flexarm_drake.model.dynamics`, compiled for complex
-# arguments so that a complex step differentiates it once more.
-_acceleration_jacobian = njit(cache=True)(acceleration_jacobian)
 
 
 @njit(cache=True)
 def _continuous_jacobian(z, c, f, J):
-    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex."""
+    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex (so
+    that a complex step differentiates it once more)."""
     acc1, acc2, row1, row2 = _acceleration_jacobian(z[0], z[1], z[2], z[3], z[4], c)
     for j in range(5):
         J[0, j] = 0.0

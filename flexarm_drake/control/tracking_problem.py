@@ -1,20 +1,11 @@
-"""Data of a tracking study: the reference to follow, the cost weights, the logged run
-and its metrics.
+"""Data of a tracking study: the reference to follow, the cost weights, the logged run.
 
-- `TrackingReference` holds a reference trajectory (x_ref (4, TT), u_ref (1, TT),
-  t (TT,) uniformly spaced from 0 with step dt) and the model it is a trajectory of
-  (parameters and discretization), and computes its linearization once
-  (`TrackingReference.jacobians`) for every controller designed along it. Build one
-  with `TrackingReference.from_arrays` or `TrackingReference.from_npz` (the Task 2
-  result has the keys x, u and t), or `as_tracking_reference` from any of the forms
-  the package passes around.
-- The study's cost weights (`STATE_WEIGHT_DIAGONAL`, `TVLQR_INPUT_WEIGHT`,
-  `MPC_INPUT_WEIGHT`) and the checks of weights at the model's sizes.
-- `TrackingLog` is what a closed-loop run returns: the logged signals and
-  `TrackingMetrics`, computed by `tracking_metrics`.
-- `equilibrium_transition_reference` builds a reference that is an exact trajectory of
-  the discrete model (a smooth swing between two equilibria, rolled out through the
-  dynamics), for tests and benchmarks that need an exact answer.
+`TrackingReference` holds a reference trajectory and the model it belongs to, and
+linearizes it once (`TrackingReference.jacobians`) for every controller designed along
+it; `as_tracking_reference` converts the forms the package passes around.
+`default_weights` gives the study's weights. `TrackingLog` is what a closed-loop run
+returns, with its `TrackingMetrics`. `equilibrium_transition_reference` builds an exact
+trajectory of the discrete model, for tests and benchmarks that need an exact answer.
 """
 
 from __future__ import annotations
@@ -28,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake.checks import check_dt, check_finite, check_weight
+from flexarm_drake.checks import check_dt, check_finite, check_signal, check_weight
 from flexarm_drake.model.dynamics import (
     DEFAULT_DT,
     NUM_INPUTS,
@@ -43,46 +34,41 @@ from flexarm_drake.model.params import ArmParameters, check_params
 
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
-# The study's weights (report, Tasks 3 and 4): Q = diag(16, 16, 6, 6) for TVLQR and the
-# MPC, R = 1e-3 for TVLQR and 1e-4 for the MPC.
+# The study's weights (report, Tasks 3 and 4): Q = diag(16, 16, 6, 6) for both
+# controllers, R = 1e-3 for TVLQR and 1e-4 for the MPC.
 STATE_WEIGHT_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
-TVLQR_INPUT_WEIGHT = 1e-3
-MPC_INPUT_WEIGHT = 1e-4
+INPUT_WEIGHTS = {"tvlqr": 1e-3, "mpc": 1e-4}
 
 # Relative tolerance on the spacing of the time stamps of a reference.
 _TIME_GRID_TOLERANCE = 1e-9
 
 
+def default_weights(controller: str) -> tuple[np.ndarray, np.ndarray]:
+    """The study's weights (Q (4, 4), R (1, 1)) of "tvlqr" or "mpc", fresh arrays."""
+    return np.diag(STATE_WEIGHT_DIAGONAL), np.array([[INPUT_WEIGHTS[controller]]])
+
+
 def check_state_weight(value, name: str = "Q") -> np.ndarray:
-    """Return ``value`` as a symmetric positive semidefinite (4, 4) array
-    (`flexarm_drake.checks.check_weight` at the model's state size)."""
+    """Return ``value`` as a symmetric positive semidefinite (4, 4) array."""
     return check_weight(value, name, NUM_STATES)
 
 
 def check_input_weight(value, name: str = "R") -> np.ndarray:
-    """Return ``value`` (a scalar or a (1, 1) matrix) as a positive definite (1, 1) array
-    (`flexarm_drake.checks.check_weight` at the model's input size)."""
+    """Return ``value`` (a scalar or a (1, 1) matrix) as a positive definite (1, 1) array."""
     return check_weight(value, name, NUM_INPUTS, definite=True)
 
 
 def check_reference(x_ref, u_ref) -> tuple[np.ndarray, np.ndarray]:
-    """Return (x_ref (4, TT), u_ref (1, TT)) as float arrays, checked.
-
-    ``u_ref`` may also be given as a 1-D array of length TT.
+    """Return (x_ref (4, TT), u_ref (1, TT) or (TT,)) as float arrays (4, TT), (1, TT).
 
     Raises
     ------
     ValueError
         If the shapes are wrong or disagree in TT, TT < 2, or a value is not finite.
     """
-    x_ref = np.asarray(x_ref, dtype=float)
+    x_ref = check_signal(x_ref, "x_ref", NUM_STATES)
     u_ref = np.asarray(u_ref, dtype=float)
-    if u_ref.ndim == 1:
-        u_ref = u_ref[None, :]
-    if x_ref.ndim != 2 or x_ref.shape[0] != NUM_STATES:
-        raise ValueError(f"x_ref must have shape (4, TT); got shape {x_ref.shape}")
-    if u_ref.ndim != 2 or u_ref.shape[0] != NUM_INPUTS:
-        raise ValueError(f"u_ref must have shape (1, TT) or (TT,); got shape {u_ref.shape}")
+    u_ref = check_signal(u_ref[None, :] if u_ref.ndim == 1 else u_ref, "u_ref", NUM_INPUTS)
     if x_ref.shape[1] != u_ref.shape[1]:
         raise ValueError(
             "x_ref and u_ref must have the same number of time steps; got "
@@ -90,8 +76,6 @@ def check_reference(x_ref, u_ref) -> tuple[np.ndarray, np.ndarray]:
         )
     if x_ref.shape[1] < 2:
         raise ValueError(f"the reference needs at least 2 time steps; got {x_ref.shape[1]}")
-    if not (np.all(np.isfinite(x_ref)) and np.all(np.isfinite(u_ref))):
-        raise ValueError("x_ref and u_ref must be finite; they contain NaN or inf")
     return x_ref, u_ref
 
 
@@ -116,11 +100,11 @@ class TrackingReference:
     dt : float
         Sample period [s].
     params : ArmParameters
-        The model the reference belongs to; the controllers linearize this model.
+        The model the reference belongs to, which the controllers linearize.
     method : str
-        Its discretization, "euler" (the report's) or "rk4".
+        Its discretization, "euler" or "rk4".
 
-    Use `from_arrays` or `from_npz` rather than the constructor: they check the data.
+    Build one with `from_arrays` or `from_npz`, which check the data.
     """
 
     x_ref: np.ndarray
@@ -132,9 +116,8 @@ class TrackingReference:
 
     @functools.cached_property
     def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A (TT, 4, 4), B (TT, 4, 1)), read-only: the Jacobians of the discrete model
-        along the reference (`flexarm_drake.model.dynamics.discrete_jacobians`),
-        computed on first use and shared by every controller designed along it."""
+        """(A (TT, 4, 4), B (TT, 4, 1)), read-only: `discrete_jacobians` along the
+        reference, computed on first use."""
         A, B = discrete_jacobians_unchecked(
             self.x_ref, self.u_ref, self.params, self.dt, self.method
         )
@@ -144,7 +127,7 @@ class TrackingReference:
 
     def __getstate__(self) -> dict:
         # Pickles (to a campaign's workers) leave the linearization behind: cheaper to
-        # recompute there than to ship.
+        # recompute than to ship.
         state = self.__dict__.copy()
         state.pop("jacobians", None)
         return state
@@ -265,22 +248,14 @@ class TrackingMetrics:
 
     Attributes
     ----------
-    state_max_error : numpy.ndarray, shape (4,)
-        max_t |x_i - x_ref,i| per state [rad, rad/s].
-    state_rms_error : numpy.ndarray, shape (4,)
-        Root mean square of x_i - x_ref,i over the run.
-    state_final_error : numpy.ndarray, shape (4,)
-        |x_i - x_ref,i| at the last sample.
-    input_rms_error : float
-        Root mean square of u - u_ref [N m].
-    input_max_abs : float
-        max_t |u| [N m].
-    initial_error_norm : float
-        Euclidean norm of x - x_ref at the first sample.
-    final_error_norm : float
-        Euclidean norm of x - x_ref at the last sample.
-    max_error_norm : float
-        Largest Euclidean norm of x - x_ref over the run.
+    state_max_error, state_rms_error, state_final_error : numpy.ndarray, shape (4,)
+        Per state [rad, rad/s]: max_t |x_i - x_ref,i|, its root mean square over the
+        run and its value at the last sample.
+    input_rms_error, input_max_abs : float
+        Root mean square of u - u_ref and max_t |u| [N m].
+    initial_error_norm, final_error_norm, max_error_norm : float
+        The Euclidean norm of x - x_ref at the first and the last sample, and its
+        largest value.
     """
 
     state_max_error: np.ndarray
@@ -293,18 +268,10 @@ class TrackingMetrics:
     max_error_norm: float
 
     def as_dict(self) -> dict:
-        """Plain floats and lists, keyed by state name where per state (for JSON)."""
-        per_state = {
-            field: dict(zip(STATE_NAMES, getattr(self, field).tolist()))
-            for field in ("state_max_error", "state_rms_error", "state_final_error")
-        }
+        """Plain floats, keyed by state name where per state (for JSON)."""
         return {
-            **per_state,
-            "input_rms_error": self.input_rms_error,
-            "input_max_abs": self.input_max_abs,
-            "initial_error_norm": self.initial_error_norm,
-            "final_error_norm": self.final_error_norm,
-            "max_error_norm": self.max_error_norm,
+            key: dict(zip(STATE_NAMES, value.tolist())) if isinstance(value, np.ndarray) else value
+            for key, value in dataclasses.asdict(self).items()
         }
 
 

@@ -6,7 +6,7 @@ rad/s; theta1 from the downward vertical, theta2 relative to the first link) and
 torque on the first joint (N m). The parameters enter only through the seven
 `ModelCoefficients` that `model_coefficients` derives.
 
-The equations are written twice. `_accelerations` is the formulation for any scalar type
+The equations are written twice. `accelerations` is the formulation for any scalar type
 (floats, arrays over time, AutoDiffXd, symbolic Expression) behind the dynamics, the
 rollout and the Drake plants; `acceleration_jacobian` differentiates it by hand, behind
 `discrete_jacobians` and, compiled for complex arguments, the exact Hessians of
@@ -62,7 +62,7 @@ def model_coefficients(p) -> ModelCoefficients:
     )
 
 
-def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
+def accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
     """Joint accelerations, for any scalar type (``sin``, ``cos`` the matching functions)."""
     s2 = sin(theta2)
     c2 = cos(theta2)
@@ -135,7 +135,7 @@ def acceleration_jacobian(theta1, theta2, w1, w2, u, c):
 
 def coefficient_state_derivative(x, u, c: ModelCoefficients, sin, cos):
     """xdot = f(x, u) as a 4-tuple from the coefficients ``c``, for any scalar type."""
-    acc1, acc2 = _accelerations(x[0], x[1], x[2], x[3], u, c, sin, cos)
+    acc1, acc2 = accelerations(x[0], x[1], x[2], x[3], u, c, sin, cos)
     return (x[2], x[3], acc1, acc2)
 
 

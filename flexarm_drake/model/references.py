@@ -47,11 +47,6 @@ TASK2_THETA1_DEG = (60.0, 60.0, -30.0, 45.0, 90.0, 60.0, 60.0)
 TASK2_KNOT_TIMES = (0.0, 5.0, 9.0, 13.0, 17.0, 21.0, 26.0)
 
 
-# ----------------------------------------------------------------------------------
-# Segment shapes
-# ----------------------------------------------------------------------------------
-
-
 def _logistic(z):
     # 1 / (1 + exp(z)) without overflow warnings for large |z|.
     z = np.clip(z, -700.0, 700.0)
@@ -138,11 +133,6 @@ def tune_exponential_shape(bounds: tuple[float, float] = (0.05, 10.0)) -> float:
         options={"xatol": 1e-6},
     )
     return float(result.x)
-
-
-# ----------------------------------------------------------------------------------
-# Interpolation
-# ----------------------------------------------------------------------------------
 
 
 def _check_knots(knots, t_knots, curve_types, name: str):
@@ -243,11 +233,6 @@ def generate_curve_derivatives(x_knots, t_knots, curve_types, dt: float = DEFAUL
     values, times, types = _check_knots(x_knots, t_knots, curve_types, "x_knots")
     t = _sample_times(times[-1], dt)
     return _interpolate(values, times, types, t)[1]
-
-
-# ----------------------------------------------------------------------------------
-# The study's references
-# ----------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
