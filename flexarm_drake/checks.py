@@ -1,14 +1,10 @@
 """Argument checks shared by the layers: a number, an integer, a signal over time, a cost
 weight, a pair of bounds and a control period.
 
-Each check takes the value and the name its error gives it, returns the value in the
-form the code uses (a float, an int, a float array) and otherwise raises ValueError
-naming the argument and what was expected. Public functions call them on their
-arguments; internal functions trust their callers. Like `flexarm_drake.io`, this module
-is below every layer: it knows numbers and arrays, not the arm. A check that needs a
-layer's knowledge stays in that layer (`flexarm_drake.model.params.check_params`,
-`flexarm_drake.model.dynamics.check_method`, the reference and weight checks of
-`flexarm_drake.control.tracking_problem`, the MPC's in `flexarm_drake.control.mpc_qp`).
+Each takes the value and the name its error gives it, returns the value in the form the
+code uses and otherwise raises ValueError naming the argument and what was expected.
+Public functions call them; internal functions trust their callers. This module knows
+numbers and arrays, not the arm: checks that need a layer's knowledge stay there.
 """
 
 from __future__ import annotations
@@ -17,11 +13,6 @@ import math
 import operator
 
 import numpy as np
-
-
-def is_real_number(value) -> bool:
-    """True for an int or a float (numpy's included); False for a bool or anything else."""
-    return not isinstance(value, bool) and isinstance(value, (int, float, np.floating, np.integer))
 
 
 def check_number(
@@ -35,23 +26,18 @@ def check_number(
 ) -> float:
     """Return ``value`` as a float.
 
-    Parameters
-    ----------
-    value : int or float
-    name : str
-        The argument's name, for the message.
-    above, at_least, below : float, optional
-        A strict or an inclusive lower bound, a strict upper bound.
-    expected : str, optional
-        What it must be, for the message; by default "a finite number" with its bound.
+    ``above``, ``at_least`` and ``below`` are a strict or an inclusive lower bound and a
+    strict upper bound; ``expected`` is what it must be, for the message (by default
+    "a finite number" with its bounds).
 
     Raises
     ------
     ValueError
         "{name} must be {expected}; got {value!r}" unless ``value`` is a finite real
-        number within the bound.
+        number (not a bool) within the bounds.
     """
-    valid = is_real_number(value) and math.isfinite(value)
+    real = isinstance(value, (int, float, np.floating, np.integer))
+    valid = real and not isinstance(value, bool) and math.isfinite(value)
     bounds = ((above, ">", operator.gt), (at_least, ">=", operator.ge), (below, "<", operator.lt))
     valid = valid and all(bound is None or test(value, bound) for bound, _, test in bounds)
     if not valid:
@@ -70,14 +56,12 @@ def check_real(value, name: str, unit: str) -> float:
 
 
 def check_positive(value, name: str, description: str = "a positive number") -> float:
-    """Return ``value`` (a duration, a rate, a tolerance) as a float; ValueError with
-    "{name} must be {description}" unless it is a finite number > 0."""
+    """Return ``value`` as a float; ValueError "{name} must be {description}" unless > 0."""
     return check_number(value, name, above=0.0, expected=description)
 
 
 def check_non_negative(value, name: str) -> float:
-    """Return ``value`` (a level, fraction or gain) as a float; ValueError unless it is a
-    finite number >= 0."""
+    """Return ``value`` as a float; ValueError unless it is a finite number >= 0."""
     return check_number(value, name, at_least=0.0)
 
 
@@ -94,24 +78,13 @@ def check_time_step(time_step) -> float:
 
 
 def check_int(value, name: str, minimum: int = 0) -> int:
-    """Return ``value`` as an int; ValueError unless it is an integer >= ``minimum`` (not
-    a bool)."""
+    """Return ``value`` as an int; ValueError unless an integer (not a bool) >= minimum."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         kind = {0: "a non-negative integer", 1: "a positive integer"}.get(
             minimum, f"an integer >= {minimum}"
         )
         raise ValueError(f"{name} must be {kind}; got {value!r}")
     return int(value)
-
-
-def check_positive_int(value, name: str) -> int:
-    """`check_int` with minimum 1."""
-    return check_int(value, name, 1)
-
-
-def check_non_negative_int(value, name: str) -> int:
-    """`check_int` with minimum 0."""
-    return check_int(value, name, 0)
 
 
 def check_seed(seed) -> int:
@@ -139,23 +112,10 @@ def check_signal(
 ) -> np.ndarray:
     """Return ``value`` as a float array of shape (rows, TT): a signal over time.
 
-    Parameters
-    ----------
-    value : array_like
-    name : str
-        The argument's name, for the message.
-    rows : int, optional
-        The signal's size (4 for a state, 1 for the torque); None accepts any.
-    length : int, optional
-        TT, when it must match another signal; None accepts any.
-    single : bool
-        Also accept one sample, shape (rows,) (a scalar when rows is 1).
-    min_length : int
-        The fewest time steps a signal of shape (rows, TT) may have.
-    finite : bool
-        Refuse NaN and infinite entries.
-    copy : bool
-        Return a new array; otherwise a float array ``value`` comes back itself.
+    ``rows`` is the signal's size (None: any), ``length`` the TT it must have (None:
+    any), ``min_length`` the fewest time steps; ``single`` also accepts one sample of
+    shape (rows,) (a scalar when rows is 1); ``finite`` refuses NaN and infinities;
+    ``copy`` returns a new array (otherwise a float array comes back itself).
 
     Raises
     ------
@@ -189,26 +149,12 @@ def check_signal(
 def check_weight(
     value, name: str, size: int, *, definite: bool = False, length: int | None = None
 ) -> np.ndarray:
-    """Return a cost weight as a symmetric (size, size) float array, or a stack of them.
+    """Return a cost weight as a new symmetric (size, size) float array, (W + W') / 2.
 
-    Parameters
-    ----------
-    value : array_like, shape (size, size), or (length, size, size) with ``length``
-        The weight (a number when size is 1), or one per time step.
-    name : str
-        The argument's name, for the message.
-    size : int
-        The matrices' size.
-    definite : bool
-        Positive definite (an input weight R) rather than semidefinite (Q).
-    length : int, optional
-        Return a C-contiguous (length, size, size) stack: the one weight repeated, or
-        the stack given.
-
-    Returns
-    -------
-    numpy.ndarray
-        (value + value') / 2, a new array.
+    ``value`` is the matrix (a number when size is 1), or with ``length`` also a
+    (length, size, size) stack, one per time step; with ``length`` a C-contiguous stack
+    comes back (the one weight repeated). ``definite`` asks for positive definite (an
+    input weight R) rather than semidefinite (Q).
 
     Raises
     ------

@@ -31,8 +31,8 @@ def test_numbers_come_back_as_floats_and_ints():
     assert checks.check_time_step(0) == 0.0  # 0: continuous time
     assert checks.check_non_negative(0, "level") == 0.0
     assert checks.check_positive(2, "duration") == 2.0
-    assert type(checks.check_positive_int(np.int64(4), "max_iterations")) is int
-    assert checks.check_non_negative_int(0, "line_search_curve_samples") == 0
+    assert type(checks.check_int(np.int64(4), "max_iterations", 1)) is int
+    assert checks.check_int(0, "line_search_curve_samples") == 0
     assert checks.check_seed(np.uint32(2828)) == 2828
 
 
@@ -51,7 +51,7 @@ def test_signs_and_integers_are_checked():
         checks.check_positive(0, "publish_period", "positive")
     for value in (0, True, 1.0):
         with pytest.raises(ValueError, match="^max_iterations must be a positive integer"):
-            checks.check_positive_int(value, "max_iterations")
+            checks.check_int(value, "max_iterations", 1)
     with pytest.raises(ValueError, match="^seed must be a non-negative integer; got -1"):
         checks.check_seed(-1)
 

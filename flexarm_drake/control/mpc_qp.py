@@ -1,23 +1,18 @@
 """The MPC's tracking QP along a reference: move blocking and condensing.
 
-Over a horizon of N steps along the linearization (A_t, B_t) of the discrete model about
-the reference (`flexarm_drake.model.dynamics.discrete_jacobians`) the MPC of
-`flexarm_drake.systems.mpc` solves, at every control sample k,
+Over a horizon of N steps along the linearization (A_t, B_t) of the reference, the MPC
+of `flexarm_drake.systems.mpc` solves at every control sample k
 
     min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
     s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
           du_j = v_b for every step j of move block b            (move blocking)
 
 with bounds on the inputs (and optionally the states at the block ends). This module
-holds the numerics that depend only on the reference: the move blocks
-(`geometric_move_blocks`), the condensed Hessians and linear maps of the QP in the
-block inputs for every start sample (`condense_tracking_qp`, compiled kernels), the
-minimizer of the QP without bounds, and the block bounds of the inputs and the
-block-end state maps a solve needs; and what the exact (unblocked) MPC of
-`flexarm_drake.systems.mpc_exact` shares with it: the checks of the weights
-(`check_tracking_weights`) and the linearization with the terminal weight of every
-horizon (`horizon_linearization`). See `flexarm_drake.systems.mpc` for the controller
-(the Drake system that solves it with OSQP).
+holds what depends only on the reference: the move blocks, the condensed Hessians and
+linear maps for every start sample (`condense_tracking_qp`, compiled kernels), the
+block bounds and block-end state maps, and what the exact MPC of
+`flexarm_drake.systems.mpc_exact` shares (`check_tracking_weights`,
+`horizon_linearization`).
 """
 
 from __future__ import annotations
@@ -131,6 +126,12 @@ def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
     return lengths
 
 
+@njit(cache=True, inline="always")
+def _row_times(W, r, M, c):
+    """(W @ M)[r, c] for a (4, 4) W and a (4, n) M."""
+    return W[r, 0] * M[0, c] + W[r, 1] * M[1, c] + W[r, 2] * M[2, c] + W[r, 3] * M[3, c]
+
+
 @njit(cache=True)
 def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blocks, N, T):
     """Condensed Hessians H (T, nb, nb) and linear maps F (T, nb, 4) for every start k.
@@ -164,26 +165,18 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
             col = 4 + block_of_step[j]
             if col + 1 > active:
                 active = col + 1
+            current = M[j]
             for r in range(4):
                 for c in range(active):
-                    M[j + 1, r, c] = (
-                        a[r, 0] * M[j, 0, c]
-                        + a[r, 1] * M[j, 1, c]
-                        + a[r, 2] * M[j, 2, c]
-                        + a[r, 3] * M[j, 3, c]
-                    )
+                    M[j + 1, r, c] = _row_times(a, r, current, c)
                 for c in range(active, nz):
                     M[j + 1, r, c] = 0.0
                 M[j + 1, r, col] += bj[r]
         Pt = terminal[k]
+        last = M[N]
         for r in range(4):
             for c in range(nz):
-                lam[r, c] = (
-                    Pt[r, 0] * M[N, 0, c]
-                    + Pt[r, 1] * M[N, 1, c]
-                    + Pt[r, 2] * M[N, 2, c]
-                    + Pt[r, 3] * M[N, 3, c]
-                )
+                lam[r, c] = _row_times(Pt, r, last, c)
         S[:, :] = 0.0
         for j in range(N - 1, -1, -1):
             a = A[k + j]
@@ -195,13 +188,11 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
                 )
             if j == 0:
                 break  # Lambda_0 only feeds rows of dx_0, which are not needed
+            current = M[j]
             for r in range(4):
                 for c in range(nz):
                     lam_next[r, c] = (
-                        Q[r, 0] * M[j, 0, c]
-                        + Q[r, 1] * M[j, 1, c]
-                        + Q[r, 2] * M[j, 2, c]
-                        + Q[r, 3] * M[j, 3, c]
+                        _row_times(Q, r, current, c)
                         + a[0, r] * lam[0, c]
                         + a[1, r] * lam[1, c]
                         + a[2, r] * lam[2, c]
@@ -239,12 +230,7 @@ def block_end_maps(A, B, k, block_of_step, block_lengths, num_blocks, N):
         bj = B[k + j]
         for r in range(4):
             for c in range(nz):
-                following[r, c] = (
-                    a[r, 0] * current[0, c]
-                    + a[r, 1] * current[1, c]
-                    + a[r, 2] * current[2, c]
-                    + a[r, 3] * current[3, c]
-                )
+                following[r, c] = _row_times(a, r, current, c)
             following[r, 4 + block_of_step[j]] += bj[r]
         for r in range(4):
             for c in range(nz):
@@ -476,21 +462,9 @@ def condense_tracking_qp(
     linear_maps *= scales[:, :, None]
     # The minimizer of the unconstrained QP, w* = -H^-1 F dx_0, as a gain per start k.
     unconstrained_gains = -np.linalg.solve(hessians, linear_maps)
-    arrays = [
-        hessians,
-        linear_maps,
-        unconstrained_gains,
-        scales,
-        terminal_weights,
-        A_ext,
-        B_ext,
-        block_of_step,
-    ]
     u_ref_extended = extend_last(np.asarray(reference.u_ref[0]), horizon)
-    arrays.append(u_ref_extended)
-    if gains is not None:
-        arrays.append(gains)
-    for array in arrays:
+    arrays = [hessians, linear_maps, unconstrained_gains, scales, terminal_weights, A_ext, B_ext]
+    for array in arrays + [block_of_step, u_ref_extended] + ([] if gains is None else [gains]):
         array.setflags(write=False)
     return CondensedTrackingQp(
         reference=reference,

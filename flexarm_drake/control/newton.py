@@ -29,9 +29,8 @@ import numpy as np
 
 from flexarm_drake.checks import (
     check_dt,
-    check_non_negative_int,
+    check_int,
     check_positive,
-    check_positive_int,
     check_signal,
     check_weight,
 )
@@ -222,10 +221,10 @@ def check_settings(
     if hessian not in HESSIANS:
         raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
     return Settings(
-        max_iterations=check_positive_int(max_iterations, "max_iterations"),
+        max_iterations=check_int(max_iterations, "max_iterations", 1),
         tolerance=check_positive(tolerance, "tolerance"),
         line_search=line_search,
-        line_search_curve_samples=check_non_negative_int(
+        line_search_curve_samples=check_int(
             line_search_curve_samples, "line_search_curve_samples"
         ),
         hessian=hessian,
