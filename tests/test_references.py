@@ -35,12 +35,28 @@ def test_exponential_shape_is_the_documented_formula():
     np.testing.assert_allclose(references.segment_shape(s, "exponential")[0], expected, rtol=1e-14)
 
 
+def normalized_curvature_variance(alpha: float, samples: int = 20001) -> float:
+    """Var(kappa) / mean(kappa)^2 of the unit exponential spline, kappa(s) = |phi''(s)| /
+    (1 + phi'(s)^2)^(3/2) on a uniform grid of [0, 1]: the report's tuning criterion."""
+    s = np.linspace(0.0, 1.0, samples)
+    _, d1, d2 = references.segment_shape(s, "exponential", alpha)
+    kappa = np.abs(d2) / (1.0 + d1**2) ** 1.5
+    return float(np.var(kappa) / np.mean(kappa) ** 2)
+
+
 def test_exponential_shape_parameter_minimizes_normalized_curvature_variance():
-    tuned = references.tune_exponential_shape()
+    from scipy.optimize import minimize_scalar
+
+    tuned = minimize_scalar(
+        normalized_curvature_variance,
+        bounds=(0.05, 10.0),
+        method="bounded",
+        options={"xatol": 1e-6},
+    ).x
     assert tuned == pytest.approx(references.EXPONENTIAL_SHAPE, abs=1e-3)
-    best = references.normalized_curvature_variance(references.EXPONENTIAL_SHAPE)
+    best = normalized_curvature_variance(references.EXPONENTIAL_SHAPE)
     for other in (0.8 * tuned, 1.2 * tuned):
-        assert references.normalized_curvature_variance(other) > best
+        assert normalized_curvature_variance(other) > best
 
 
 def test_generate_curves_shapes_knots_and_per_segment_types():

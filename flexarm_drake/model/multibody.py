@@ -48,6 +48,15 @@ def _visuals(length: float, rgba: tuple[float, float, float, float], name: str) 
     )
 
 
+def _joint(name: str, parent: str, child: str, offset_z: float, damping: float) -> str:
+    # Revolute about -y: a positive angle swings the child toward +x.
+    return (
+        f'<joint name="{name}" type="continuous"><parent link="{parent}"/>'
+        f'<child link="{child}"/><origin xyz="0 0 {offset_z!r}"/><axis xyz="0 -1 0"/>'
+        f'<dynamics damping="{damping!r}"/></joint>'
+    )
+
+
 def arm_urdf(
     params: ArmParameters | None = None,
     *,
@@ -84,19 +93,8 @@ def arm_urdf(
     {_inertial(p.m2, -p.r2, p.I2)}
     {_visuals(p.l2, rgba, "link2")}
   </link>
-  <joint name="joint1" type="continuous">
-    <parent link="world"/>
-    <child link="link1"/>
-    <axis xyz="0 -1 0"/>
-    <dynamics damping="{p.f1!r}"/>
-  </joint>
-  <joint name="joint2" type="continuous">
-    <parent link="link1"/>
-    <child link="link2"/>
-    <origin xyz="0 0 {-p.l1!r}"/>
-    <axis xyz="0 -1 0"/>
-    <dynamics damping="{p.f2!r}"/>
-  </joint>
+  {_joint("joint1", "world", "link1", 0.0, p.f1)}
+  {_joint("joint2", "link1", "link2", -p.l1, p.f2)}
   <transmission name="joint1_transmission" type="SimpleTransmission">
     <actuator name="joint1_motor"/>
     <joint name="joint1"/>

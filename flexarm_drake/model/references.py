@@ -1,28 +1,22 @@
 """Desired curves for trajectory generation: segment shapes, interpolation, the study's
 two references.
 
-A curve passes through knot values v_0 .. v_{p-1} at knot times t_0 = 0 < ... <
-t_{p-1}; on segment i it is v_i + (v_{i+1} - v_i) phi(s) with s = (t - t_i) / (t_{i+1}
-- t_i) in [0, 1) and phi one of the shapes of `CURVE_TYPES`, each rising from
-phi(0) = 0 to phi(1) = 1 with zero slope at both ends (so holds join smoothly):
-
-- ``"sigmoid"``: a logistic step of steepness `SIGMOID_STEEPNESS`, rescaled to hit 0
-  and 1 exactly at the ends (slopes there are small, not exactly zero);
-- ``"cubic"``: 3 s^2 - 2 s^3;
-- ``"exponential"``: the report's exponential spline, here the smooth (C-infinity)
-  transition phi(s) = 1 / (1 + exp(alpha (1 - 2 s) / (s (1 - s)))), whose one shape
-  parameter alpha is `EXPONENTIAL_SHAPE` (see `tune_exponential_shape`).
-
-`generate_curves` interpolates knot values of any number of signals (the report's
-``generateCurves``); `equilibrium_reference`, `task1_reference` and `task2_reference`
-build the study's desired state-input curves through equilibria with the second link
-hanging down.
+A curve passes through knot values v_i at knot times t_0 = 0 < ... < t_{p-1}; on
+segment i it is v_i + (v_{i+1} - v_i) phi(s), s = (t - t_i) / (t_{i+1} - t_i), with phi
+one of `CURVE_TYPES`, rising from phi(0) = 0 to phi(1) = 1 with zero slope at both ends:
+``"sigmoid"`` (a logistic step of steepness `SIGMOID_STEEPNESS`, rescaled to hit 0 and 1
+at the ends), ``"cubic"`` (3 s^2 - 2 s^3) or ``"exponential"`` (the report's exponential
+spline, phi(s) = 1 / (1 + exp(alpha (1 - 2 s) / (s (1 - s)))), alpha =
+`EXPONENTIAL_SHAPE`). `generate_curves` interpolates knot values (the report's
+``generateCurves``); `equilibrium_reference` and the task references build desired
+curves through equilibria with the second link hanging down.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 
 import numpy as np
 
@@ -36,9 +30,9 @@ VELOCITY_MODES = ("derivative", "zero")
 
 SIGMOID_STEEPNESS = 12.0
 
-# alpha minimizing Var(kappa) / mean(kappa)^2 of the unit exponential spline, where
-# kappa(s) = |phi''(s)| / (1 + phi'(s)^2)^(3/2) on s in [0, 1]; recomputed by
-# `tune_exponential_shape` (tests/test_references.py checks the two agree).
+# alpha minimizing Var(kappa) / mean(kappa)^2 of the unit exponential spline, kappa(s) =
+# |phi''(s)| / (1 + phi'(s)^2)^(3/2) on [0, 1] (the report's tuning rule; recomputed by
+# tests/test_references.py).
 EXPONENTIAL_SHAPE = 1.3626
 
 TASK1_THETA1_DEG = (60.0, 60.0, -60.0, -60.0)
@@ -103,36 +97,6 @@ def segment_shape(s, curve_type: str, alpha: float = EXPONENTIAL_SHAPE):
     if curve_type == "exponential":
         return _exponential_shape(s, alpha)
     raise ValueError(f"curve type must be one of {CURVE_TYPES}; got {curve_type!r}")
-
-
-def normalized_curvature_variance(alpha: float, samples: int = 20001) -> float:
-    """Var(kappa) / mean(kappa)^2 of the unit exponential spline with parameter alpha.
-
-    kappa(s) = |phi''(s)| / (1 + phi'(s)^2)^(3/2) is the curvature of the graph of phi
-    on a uniform grid of ``samples`` points of [0, 1].
-    """
-    s = np.linspace(0.0, 1.0, samples)
-    _, d1, d2 = _exponential_shape(s, alpha)
-    kappa = np.abs(d2) / (1.0 + d1**2) ** 1.5
-    return float(np.var(kappa) / np.mean(kappa) ** 2)
-
-
-def tune_exponential_shape(bounds: tuple[float, float] = (0.05, 10.0)) -> float:
-    """The shape parameter alpha that minimizes `normalized_curvature_variance`.
-
-    This is the report's tuning rule (the variance of the curvature normalized by its
-    mean, made as small as possible: the bend is spread as evenly as the shape allows).
-    The result, about 1.3626, is stored as `EXPONENTIAL_SHAPE`.
-    """
-    from scipy.optimize import minimize_scalar
-
-    result = minimize_scalar(
-        normalized_curvature_variance,
-        bounds=bounds,
-        method="bounded",
-        options={"xatol": 1e-6},
-    )
-    return float(result.x)
 
 
 def _check_knots(knots, t_knots, curve_types, name: str):
@@ -227,14 +191,6 @@ def generate_curves(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT, u_kno
     return x, u, t
 
 
-def generate_curve_derivatives(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT):
-    """Time derivatives of the curves of `generate_curves` (same arguments), (ns, TT)."""
-    dt = check_dt(dt)
-    values, times, types = _check_knots(x_knots, t_knots, curve_types, "x_knots")
-    t = _sample_times(times[-1], dt)
-    return _interpolate(values, times, types, t)[1]
-
-
 @dataclasses.dataclass(frozen=True)
 class Reference:
     """A desired state-input curve.
@@ -298,11 +254,10 @@ def equilibrium_reference(
         raise ValueError(f"velocities must be one of {VELOCITY_MODES}; got {velocities!r}")
     params = params or ArmParameters()
     knots_rad = np.radians(np.asarray(theta1_knots_deg, dtype=float))
-    theta1, _, t = generate_curves(knots_rad, t_knots, curve_types, dt)
-    theta1 = theta1[0]
-    if velocities == "derivative":
-        rate = generate_curve_derivatives(knots_rad, t_knots, curve_types, dt)[0]
-    else:
+    values, times, types = _check_knots(knots_rad, t_knots, curve_types, "theta1_knots_deg")
+    t = _sample_times(times[-1], check_dt(dt))
+    (theta1,), (rate,) = _interpolate(values, times, types, t)
+    if velocities == "zero":
         rate = np.zeros_like(theta1)
     x = np.array([theta1, -theta1, rate, -rate])
     # Holds repeat the same angles: evaluate each distinct angle once.
@@ -321,37 +276,13 @@ def equilibrium_reference(
     return Reference(x=x, u=u, t=t, settings=settings)
 
 
-def task1_reference(
-    *,
-    params: ArmParameters | None = None,
-    dt: float = DEFAULT_DT,
-    curve_types="exponential",
-    velocities: str = "derivative",
-) -> Reference:
-    """Task 1: theta1 from +60 deg to -60 deg, knots t = [0, 5, 11, 16] s."""
-    return equilibrium_reference(
-        TASK1_THETA1_DEG,
-        TASK1_KNOT_TIMES,
-        curve_types,
-        params=params,
-        dt=dt,
-        velocities=velocities,
-    )
+def task1_reference(**options: typing.Any) -> Reference:
+    """Task 1: theta1 from +60 deg to -60 deg, knots t = [0, 5, 11, 16] s; ``options``
+    (params, dt, curve_types, velocities) as for `equilibrium_reference`."""
+    return equilibrium_reference(TASK1_THETA1_DEG, TASK1_KNOT_TIMES, **options)
 
 
-def task2_reference(
-    *,
-    params: ArmParameters | None = None,
-    dt: float = DEFAULT_DT,
-    curve_types="exponential",
-    velocities: str = "derivative",
-) -> Reference:
-    """Task 2: theta1 through 60, -30, 45, 90, 60 deg, knots t = [0, 5, 9, 13, 17, 21, 26] s."""
-    return equilibrium_reference(
-        TASK2_THETA1_DEG,
-        TASK2_KNOT_TIMES,
-        curve_types,
-        params=params,
-        dt=dt,
-        velocities=velocities,
-    )
+def task2_reference(**options: typing.Any) -> Reference:
+    """Task 2: theta1 through 60, -30, 45, 90, 60 deg, knots t = [0, 5, 9, 13, 17, 21, 26]
+    s; ``options`` as for `equilibrium_reference`."""
+    return equilibrium_reference(TASK2_THETA1_DEG, TASK2_KNOT_TIMES, **options)
