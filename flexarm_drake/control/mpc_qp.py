@@ -357,24 +357,12 @@ def horizon_linearization(
 ):
     """The linearization along ``reference`` and the terminal weight of every horizon.
 
-    Parameters
-    ----------
-    reference : TrackingReference
-    horizon : int
-        N, prediction steps.
-    Q, R, terminal, terminal_matrix
-        As `check_tracking_weights` returns them.
-
-    Returns
-    -------
-    A : numpy.ndarray, shape (TT + N, 4, 4)
-    B : numpy.ndarray, shape (TT + N, 4)
-        `discrete_jacobians` along the reference, the last sample repeated N times.
-    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
-        P_T of the horizon starting at k: the TVLQR cost-to-go P_{k+N} of Q and R
-        ("lqr", the final one, the DARE solution, held beyond the end) or the matrix.
-    gains : numpy.ndarray, shape (TT, 1, 4), or None
-        The TVLQR gains of Q and R when ``terminal`` is "lqr".
+    ``Q``, ``R``, ``terminal`` and ``terminal_matrix`` are as `check_tracking_weights`
+    returns them. Returns A (TT + N, 4, 4) and B (TT + N, 4), the reference's Jacobians
+    with the last sample repeated N times; the terminal weights (TT, 4, 4) of the
+    horizons starting at each k: the TVLQR cost-to-go P_{k+N} of Q and R ("lqr", the
+    final DARE solution held beyond the end) or the matrix; and the TVLQR gains
+    (TT, 1, 4) for "lqr", else None.
     """
     A, B = reference.jacobians
     gains = None
@@ -416,13 +404,11 @@ def condense_tracking_qp(
     reference : TrackingReference or anything `as_tracking_reference` accepts
     horizon : int
         N >= 1 prediction steps.
-    Q : array_like (4, 4), optional
-        Symmetric PSD stage weight; None means the report's diag(16, 16, 6, 6).
-    R : float or array_like (1, 1), optional
-        Positive input weight; None means the report's 1e-4.
+    Q, R : array_like, shapes (4, 4) and (1, 1), optional
+        Stage weights, symmetric PSD and positive; None means the study's MPC weights.
     terminal : {"lqr", "Q"} or array_like (4, 4)
-        "lqr": the TVLQR cost-to-go of the same Q, R at the horizon's end; "Q": Q; or a
-        symmetric PSD matrix.
+        The TVLQR cost-to-go of the same Q, R at the horizon's end, Q, or a symmetric
+        PSD matrix.
     move_blocks : None, int or sequence of int
         See `check_move_blocks`.
 

@@ -73,31 +73,23 @@ class NewtonResult:
     Attributes
     ----------
     x : numpy.ndarray, shape (4, TT)
-        Final state trajectory, the rollout of u from x0 by the compiled kernel, which
-        is bit-identical to `flexarm_drake.model.dynamics.rollout`: x[:, t+1] =
-        discrete_dynamics(x[:, t], u[:, t]) holds exactly.
+        Final state trajectory, the rollout of u from x0 (bit-identical to
+        `flexarm_drake.model.dynamics.rollout`).
     u : numpy.ndarray, shape (1, TT)
-        Final inputs [N m]; u[:, -1] = u_des[:, -1] (the terminal equilibrium input for
-        the study's references; it drives no step and has no cost).
+        Final inputs [N m]; u[:, -1] = u_des[:, -1] (it drives no step, has no cost).
     K : numpy.ndarray, shape (TT, 1, 4)
-        Feedback gains of the regularized LQ problem at the final iterate (the
-        time-varying LQR gains of Q, R and QT along the trajectory), in the report's
-        sign convention u = u_ref + K (x - x_ref); K[-1] is the one-step gain of QT.
+        Gains of the regularized LQ problem at the final iterate (the TVLQR gains of Q,
+        R and QT along the trajectory, u = u_ref + K (x - x_ref)); K[-1] is the one-step
+        gain of QT.
     gradient : numpy.ndarray, shape (1, TT)
-        dJ/du at the final iterate (last entry 0: u[:, -1] is not a variable).
+        dJ/du at the final iterate (last entry 0).
     QT : numpy.ndarray, shape (4, 4)
         Terminal weight used (the DARE solution when none was given).
-    converged : bool
-        True when ||grad J|| < tolerance.
-    status : str
-        What happened, in words.
-    iterations : int
-        Number of Newton steps taken.
-    costs, grad_norms : numpy.ndarray, shape (iterations + 1,)
-        J and ||grad J|| at every iterate, the initial guess first.
-    descent_norms : numpy.ndarray, shape (iterations + 1,)
-        ||delta u||, the 2-norm of the descent direction computed at every iterate
-        (the report's figures 2.10 and 3.9); NaN where none was computed.
+    converged, status, iterations
+        ||grad J|| < tolerance; what happened, in words; the Newton steps taken.
+    costs, grad_norms, descent_norms : numpy.ndarray, shape (iterations + 1,)
+        J, ||grad J|| and ||delta u|| (the report's figures 2.10 and 3.9; NaN where
+        none was computed) at every iterate, the initial guess first.
     step_sizes : numpy.ndarray, shape (iterations,)
         Accepted step size of each iteration.
     hessians : tuple of str
@@ -440,22 +432,14 @@ def solve_trajectory(
     x_des : array_like, shape (4, TT)
         Desired states (rad, rad/s), TT >= 2.
     u_des : array_like, shape (1, TT)
-        Desired inputs [N m]. u_des[:, -1] becomes the last input sample of the result
-        (for the study's references, the equilibrium input of the final point).
-    Q : array_like, shape (4, 4) or (TT, 4, 4)
-        Stage state weights, symmetric positive semidefinite.
-    R : array_like, shape (1, 1) or (TT, 1, 1)
-        Stage input weights, positive definite.
+        Desired inputs [N m]; u_des[:, -1] becomes the result's last input sample.
+    Q, R : array_like, shapes (4, 4) and (1, 1), or one per sample (TT, ., .)
+        Stage weights, symmetric positive semidefinite (Q) and positive definite (R).
     QT : array_like, shape (4, 4), optional
-        Terminal weight, symmetric positive semidefinite. None means the DARE solution
-        of the linearization at (x_des[:, -1], u_des[:, -1]) with Q and R of the last
-        sample.
-    params : ArmParameters, optional
-        None means set 3.
-    dt : float
-        Time step [s].
-    method : {"euler", "rk4"}
-        Discretization, as in `flexarm_drake.model.dynamics.discrete_dynamics`.
+        Terminal weight, symmetric positive semidefinite; None means the DARE solution
+        at (x_des[:, -1], u_des[:, -1]) with the last Q and R.
+    params, dt, method
+        The model, as for `flexarm_drake.model.dynamics.discrete_dynamics`.
     x0 : array_like, shape (4,), optional
         Initial state; None means x_des[:, 0].
     u_init : array_like, shape (1, TT), optional
@@ -466,31 +450,26 @@ def solve_trajectory(
     tolerance : float
         Stop when ||grad J|| (2-norm over all input samples) < tolerance.
     line_search : ArmijoSettings or FixedStep, optional
-        None means ``ArmijoSettings()`` (c = 1e-4, beta = 0.7, 20 trials, first step
-        1); ``ArmijoSettings.seed()`` gives the report's c = 0.5; ``FixedStep(step)`` the
-        report's fixed step size, with no decrease test.
+        None means ``ArmijoSettings()``; ``ArmijoSettings.seed()`` is the report's
+        c = 0.5, ``FixedStep(step)`` its fixed step size.
     line_search_curve_samples : int
         When > 0, also evaluate J on that many step sizes in [0, initial_step] at every
-        iteration (for the Armijo plots; costs one rollout each).
+        iteration (for the Armijo plots; one rollout each).
     keep_iterates : bool
-        Keep every iterate (x, u) in the result, for plots of intermediate iterates.
+        Keep every iterate (x, u) in the result.
     hessian : {"regularized", "exact"}
-        The Hessian of the LQ problem giving the descent direction. "regularized" (the
-        report's) keeps Q, R and QT and drops the dynamics' second derivatives: always
-        convex, converges linearly near the optimum. "exact" adds the costate-weighted
-        second derivatives lambda_{t+1}^T d^2 f / d(x, u)^2 (by the complex step, see
-        `flexarm_drake.control.newton_kernels`), which is Newton's method on J(u) and
-        converges quadratically; at iterates where that LQ problem is not convex
-        (far from the optimum) the regularized step is taken instead.
+        The LQ problem's Hessian: the report's, which keeps Q, R and QT (always convex,
+        converges linearly), or the exact one, adding lambda_{t+1}^T d^2 f / d(x, u)^2 by
+        the complex step (Newton's method, quadratic; the regularized step is taken
+        where it is not convex).
     callback : callable(iteration, cost, grad_norm), optional
-        Called once per iteration with the iterate's cost and gradient norm (for
-        progress reports); its return value is ignored.
+        Called once per iteration (for progress reports).
 
     Returns
     -------
     NewtonResult
-        ``converged`` False with a ``status`` on an iteration limit, a line search
-        that found no decrease, or non-finite values.
+        ``converged`` False with a ``status`` on an iteration limit, a failed line
+        search or non-finite values.
 
     Raises
     ------

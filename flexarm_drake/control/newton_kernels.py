@@ -280,34 +280,15 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
 def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, method):
     """Costate, gradient and the affine LQ descent direction at (x, u).
 
-    With ``second_order`` False the LQ Hessian keeps only Q, R and QT (the report's
-    regularization: the dynamics' second derivatives dropped); with True it is the
-    exact Hessian of J(u), adding lambda_{t+1}^T d^2 f / d(x, u)^2 to each stage. The
-    exact LQ problem can be non-convex far from the optimum: then ``ok`` is False.
+    A (TT, 4, 4) and B (TT, 4) are the Jacobians along (x, u), Q (TT, 4, 4), R (TT,).
+    With ``second_order`` each stage adds lambda_{t+1}^T d^2 f / d(x, u)^2 (the exact
+    Hessian of J(u)); without, the LQ Hessian keeps only Q, R and QT.
 
-    Parameters
-    ----------
-    A : (TT, 4, 4) and B : (TT, 4)
-        Jacobians of the discrete map along (x, u).
-    x, u, x_des, u_des : (4, TT), (1, TT)
-    Q : (TT, 4, 4), R : (TT,), QT : (4, 4)
-
-    Returns
-    -------
-    gradient : (TT,)
-        dJ/du_t for t < TT-1 (R e_u + B^T lambda_{t+1}); entry TT-1 is 0 (no variable).
-    K : (TT, 4)
-        Feedback gains of the LQ problem (entry TT-1: the one-step gain of QT).
-    sigma : (TT,)
-        Feedforward terms (entry TT-1 is 0).
-    delta_u : (TT,)
-        The descent direction, delta_u_t = K_t delta_x_t + sigma_t along the linear
-        dynamics from delta_x_0 = 0.
-    slope : float
-        The directional derivative gradient . delta_u (negative).
-    ok : bool
-        False when some LQ Hessian R + B^T P B was not positive (only possible with
-        ``second_order``); the other outputs are then meaningless.
+    Returns the gradient (TT,) (dJ/du_t = R e_u + B^T lambda_{t+1}, last entry 0), the
+    gains K (TT, 4) (the last: the one-step gain of QT), sigma (TT,) (last 0), the
+    descent direction delta_u_t = K_t delta_x_t + sigma_t from delta_x_0 = 0 (TT,), the
+    slope gradient . delta_u, and ``ok``: False when some R + B^T P B was not positive
+    (only with ``second_order``, far from the optimum; the rest is then meaningless).
     """
     n = x.shape[1]
     T = n - 1

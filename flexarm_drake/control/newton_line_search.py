@@ -1,9 +1,7 @@
-"""The line search of the Newton's-like method: its settings, its record, the search.
-
-Each iteration of `flexarm_drake.control.newton.solve_trajectory` searches along the
-report's closed-loop update u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, either
-with a fixed step (`FixedStep`, the report's ``fixedStepsize``) or by backtracking
-(`ArmijoSettings`), and records what it tried (`LineSearchRecord`).
+"""The line search of the Newton's-like method along the closed-loop update u+_t = u_t
++ K_t (x+_t - x_t) + gamma sigma_t: a fixed step (`FixedStep`, the report's
+``fixedStepsize``) or backtracking (`ArmijoSettings`), and what it tried
+(`LineSearchRecord`).
 """
 
 from __future__ import annotations
@@ -21,21 +19,14 @@ from flexarm_drake.checks import check_int, check_number
 class ArmijoSettings:
     """Backtracking (Armijo) line search along the closed-loop update.
 
-    A step gamma is accepted when J(gamma) <= J(0) + c gamma slope, with slope the
-    directional derivative of J along the descent direction (negative). Trials are
-    initial_step * beta^k, k = 0 .. max_trials - 1. The change J(gamma) - J(0) is
-    summed step by step from the differences of the two trajectories (not as the
-    difference of two totals), so it is accurate down to the round-off of the rollout
-    itself.
-
-    That round-off sets a floor: a floating-point rollout over TT steps perturbs J by
-    about 1e-14 |J|, which near the optimum is as large as the decrease a full step can
-    bring (about ||grad J||^2 / 2 at ||grad J|| ~ 1e-6). There the Armijo test cannot
-    tell a decrease from an increase, so, for the first trial only, when the
-    first-order decrease -gamma slope and the measured change are both within
-    ``cost_noise_relative |J|``, the step is accepted if it lowers ||grad J|| instead
-    (the record's ``rule`` says "round-off"). The stopping test is on the gradient,
-    which the adjoint computes without that cancellation.
+    A step gamma is accepted when J(gamma) <= J(0) + c gamma slope (slope < 0, the
+    directional derivative), trying initial_step * beta^k, k < max_trials. The change
+    J(gamma) - J(0) is summed from the differences of the two trajectories, accurate
+    down to the round-off of the rollout itself, about 1e-14 |J| over TT steps: near
+    the optimum as large as the decrease of a full step (||grad J||^2 / 2 at ||grad J||
+    ~ 1e-6). There, for the first trial only, when -gamma slope and the measured change
+    are both within ``cost_noise_relative |J|``, the step is accepted if it lowers
+    ||grad J|| instead (``rule`` "round-off").
 
     Attributes
     ----------
@@ -50,8 +41,7 @@ class ArmijoSettings:
     initial_step : float
         First step size tried, > 0.
     cost_noise_relative : float
-        Relative size of the round-off of J, in [0, 1e-3) (0 disables the round-off
-        rule).
+        Relative round-off of J, in [0, 1e-3) (0 disables the round-off rule).
     """
 
     c: float = 1e-4

@@ -364,15 +364,10 @@ def equilibrium_transition_reference(
     """An exact trajectory of the discrete model swinging between two equilibria.
 
     theta1 follows a smoothstep (5th-order polynomial) from ``theta1_start`` to
-    ``theta1_end`` between ``rest_before`` and ``duration - rest_after``; u_ref is the
-    equilibrium torque of theta1 at each sample, and x_ref the rollout of the discrete
-    model under u_ref from the first equilibrium. Hence (x_ref, u_ref) satisfies the
-    discrete dynamics to rounding, which makes exact-tracking tests possible.
-
-    Returns
-    -------
-    TrackingReference
-        TT = round(duration / dt) samples.
+    ``theta1_end`` [rad] between ``rest_before`` and ``duration - rest_after`` [s];
+    u_ref is the equilibrium torque of theta1, x_ref the rollout under u_ref from the
+    first equilibrium, so (x_ref, u_ref) satisfies the discrete dynamics to rounding.
+    TT = round(duration / dt) samples.
     """
     p = check_params(params)
     dt = check_dt(dt)
