@@ -235,40 +235,27 @@ class BackwardPass(typing.NamedTuple):
 
 
 class Kernels:
-    """The compiled passes of the method on one checked `Problem`: rollouts and
-    backward passes, with the model's coefficients as the kernels take them."""
+    """The compiled passes of the method on one checked `Problem`, with the model and
+    the weights as the kernels take them."""
 
     def __init__(self, problem: Problem):
         self.problem = problem
-        self.coefficients = model_coefficients(problem.params)
-        self.method_code = newton_kernels.METHOD_CODES[problem.method]
+        method_code = newton_kernels.METHOD_CODES[problem.method]
+        self.model = (model_coefficients(problem.params), problem.dt, method_code)
         R_scalars = np.ascontiguousarray(problem.R[:, 0, 0])
         self.weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)
 
     def rollout(self, x0, u):
         """(J, x) of the open-loop rollout of u from x0."""
         x = np.empty((NUM_STATES, u.shape[1]))
-        cost = newton_kernels.rollout_cost(
-            x0, u, self.coefficients, self.problem.dt, self.method_code, *self.weights, x
-        )
-        return cost, x
+        return newton_kernels.rollout_cost(x0, u, *self.model, *self.weights, x), x
 
     def closed_loop(self, x, u, K, sigma, step):
         """(J, J - J(x, u), x_new, u_new) of the report's closed-loop update of size step."""
         x_new = np.empty_like(x)
         u_new = np.empty_like(u)
         cost, change = newton_kernels.closed_loop_cost(
-            x,
-            u,
-            K,
-            sigma,
-            step,
-            self.coefficients,
-            self.problem.dt,
-            self.method_code,
-            *self.weights,
-            x_new,
-            u_new,
+            x, u, K, sigma, step, *self.model, *self.weights, x_new, u_new
         )
         return cost, change, x_new, u_new
 
@@ -276,18 +263,9 @@ class Kernels:
         """The backward pass at (x, u), with the exact Hessian when second_order."""
         problem = self.problem
         A, B = discrete_jacobians_unchecked(x, u, problem.params, problem.dt, problem.method)
+        B = np.ascontiguousarray(B[:, :, 0])
         return BackwardPass(
-            *newton_kernels.backward_pass(
-                A,
-                np.ascontiguousarray(B[:, :, 0]),
-                x,
-                u,
-                *self.weights,
-                second_order,
-                self.coefficients,
-                problem.dt,
-                self.method_code,
-            )
+            *newton_kernels.backward_pass(A, B, x, u, *self.weights, second_order, *self.model)
         )
 
 
@@ -488,7 +466,10 @@ def solve_trajectory(
     if settings.hessian == "exact" and math.isfinite(run.cost):
         # Report the regularized gains (the tracking LQR of Q, R, QT) in either mode.
         K = kernels.linearize(run.x, run.u, False).K
-    padding = [math.nan] * (len(run.costs) - len(run.grad_norms))
+
+    def padded(values: list) -> np.ndarray:  # NaN for the iterates without a value
+        return np.array(values + [math.nan] * (len(run.costs) - len(values)))
+
     return NewtonResult(
         x=run.x,
         u=run.u,
@@ -499,10 +480,8 @@ def solve_trajectory(
         status=run.status,
         iterations=run.iteration,
         costs=np.array(run.costs),
-        grad_norms=np.array(run.grad_norms + padding),
-        descent_norms=np.array(
-            run.descent_norms + [math.nan] * (len(run.costs) - len(run.descent_norms))
-        ),
+        grad_norms=padded(run.grad_norms),
+        descent_norms=padded(run.descent_norms),
         step_sizes=np.array(run.step_sizes),
         hessians=tuple(run.hessians),
         line_searches=tuple(run.line_searches),

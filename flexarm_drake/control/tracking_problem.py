@@ -168,15 +168,13 @@ class TrackingReference:
 
         Parameters
         ----------
-        x_ref : array_like, shape (4, TT)
-        u_ref : array_like, shape (1, TT) or (TT,)
+        x_ref, u_ref : array_like, shapes (4, TT) and (1, TT) or (TT,)
         t : array_like, shape (TT,), optional
-            Sample times, uniformly spaced from 0. None means k dt.
+            Sample times, uniformly spaced from 0; None means k dt.
         dt : float, optional
-            Sample period [s]; None means t[1] - t[0] (or 1e-3 when t is None too).
-        params : ArmParameters, optional
-            None means set 3.
-        method : {"euler", "rk4"}
+            Sample period [s]; None means t[1] - t[0] (1e-3 when t is None too).
+        params, method
+            The model: an ArmParameters (None means set 3), "euler" or "rk4".
 
         Raises
         ------
@@ -320,8 +318,7 @@ class TrackingLog:
     u : numpy.ndarray, shape (1, TT)
         Torque applied to the plant [N m] (after saturation, if any); u[:, k] acts
         from t[k] to t[k + 1].
-    x_ref : numpy.ndarray, shape (4, TT)
-    u_ref : numpy.ndarray, shape (1, TT)
+    x_ref, u_ref : numpy.ndarray, shapes (4, TT), (1, TT)
         The reference, as logged from the diagram's trajectory sources.
     metrics : TrackingMetrics
     x0 : numpy.ndarray, shape (4,)
@@ -329,8 +326,7 @@ class TrackingLog:
     wall_time_s : float
         Wall time of the simulation alone (Simulator.AdvanceTo) [s].
     extras : Mapping
-        Controller-specific records (read-only mapping; for example an MPC's
-        per-solve times); empty for LQR.
+        Controller-specific records, read-only (an MPC's solve records); empty for LQR.
     """
 
     t: np.ndarray

@@ -1,12 +1,6 @@
-"""Physical parameters of the flexible arm.
-
-`ArmParameters` is a frozen dataclass holding the eleven numbers of the report's
-parameter table (masses, link lengths, centre-of-mass distances, inertias about the
-centres of mass, gravity and viscous joint friction). Its defaults are set 3, the one
-the project uses; `ArmParameters.from_set(n)` gives the three sets of the table.
-`check_params` is the argument check of every function that takes ``params`` (None
-meaning set 3). The equations see the parameters only through
-`flexarm_drake.model.dynamics.model_coefficients`.
+"""Physical parameters of the flexible arm: `ArmParameters`, the eleven numbers of the
+report's parameter table (set 3 by default, `ArmParameters.from_set(n)` for the three
+sets), and `check_params`, the check of every ``params`` argument (None meaning set 3).
 """
 
 from __future__ import annotations
