@@ -123,25 +123,16 @@ def tvlqr_gains(
     Parameters
     ----------
     x_ref : TrackingReference or array_like, shape (4, TT)
-        The reference (then ``u_ref``, ``params``, ``dt`` and ``method`` are its own and
-        not given), or its states [rad, rad/s].
+        The reference (which then brings u_ref and the model), or its states.
     u_ref : array_like, shape (1, TT) or (TT,)
         Reference torques [N m], with states x_ref.
-    Q : array_like, shape (4, 4), optional
-        Stage state weight, symmetric positive semidefinite; None means the report's
-        diag(16, 16, 6, 6).
-    R : float or array_like, shape (1, 1), optional
-        Stage input weight, positive; None means the report's 0.001.
+    Q, R : array_like, shapes (4, 4) and (1, 1) (or a number), optional
+        Stage weights, symmetric PSD and positive; None means the study's TVLQR weights.
     QT : array_like, shape (4, 4), optional
-        Terminal weight, symmetric positive semidefinite; None means the stabilizing
-        solution of the discrete algebraic Riccati equation (``control.dare``) of the
-        linearization at the final reference point (x_ref[:, -1], u_ref[:, -1]).
-    params : ArmParameters, optional
-        Model parameters of reference arrays; None means set 3.
-    dt : float, optional
-        Time step of the discrete model [s] of reference arrays; None means 1e-3.
-    method : {"euler", "rk4"}, optional
-        Discretization of the model of reference arrays; None means "euler".
+        Terminal weight, symmetric PSD; None means the stabilizing DARE solution
+        (``control.dare``) of the linearization at the final reference point.
+    params, dt, method : optional
+        The model of reference arrays; None means set 3, 1e-3 s and "euler".
 
     Returns
     -------
@@ -154,9 +145,7 @@ def tvlqr_gains(
     Raises
     ------
     ValueError
-        If the reference shapes disagree, a weight has the wrong shape or is not
-        symmetric PSD (Q, QT) or PD (R), dt or method is invalid, or a model argument
-        comes with a TrackingReference.
+        On a bad reference or weight, or a model argument with a TrackingReference.
     """
     if isinstance(x_ref, TrackingReference):
         if not (u_ref is None and params is None and dt is None and method is None):

@@ -90,19 +90,11 @@ def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
 
 
 def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
-    """Interpret ``move_blocks`` for a horizon of ``horizon`` steps.
+    """Block lengths of ``move_blocks`` for a horizon of ``horizon`` steps.
 
-    Parameters
-    ----------
-    move_blocks : None, int or sequence of int
-        None: `geometric_move_blocks` with `DEFAULT_NUM_BLOCKS` blocks; an int: that
-        many geometric blocks (``horizon`` or more means no blocking); a sequence:
-        the block lengths, positive integers summing to ``horizon``.
-
-    Raises
-    ------
-    ValueError
-        If the value has none of these forms.
+    None means `DEFAULT_NUM_BLOCKS` geometric blocks, an int that many (``horizon`` or
+    more: no blocking), a sequence the lengths themselves (positive, summing to
+    ``horizon``); ValueError for anything else.
     """
     if move_blocks is None:
         return geometric_move_blocks(horizon, DEFAULT_NUM_BLOCKS)
@@ -277,12 +269,9 @@ class CondensedTrackingQp:
     Attributes
     ----------
     reference : TrackingReference
-    horizon : int
-        N, prediction steps.
-    block_lengths : tuple of int
-        Move blocks (sum N); nb = len(block_lengths).
-    block_of_step : numpy.ndarray, shape (N,)
-        Block index of each prediction step.
+    horizon, block_lengths, block_of_step : int, tuple of int, numpy.ndarray (N,)
+        N prediction steps, the move blocks (sum N, nb = len(block_lengths)) and the
+        block of each step.
     hessians : numpy.ndarray, shape (TT, nb, nb)
         D_k H_k D_k: the Hessian of the cost 0.5 w' (D H D) w + (D F dx_0)' w in the
         scaled variables w = v / d_k (unit diagonal).
@@ -293,16 +282,13 @@ class CondensedTrackingQp:
         unconstrained_gains[k] @ dx_0.
     variable_scales : numpy.ndarray, shape (TT, nb)
         d_k = 1 / sqrt(diag H_k): v = d_k * w.
-    Q, R : numpy.ndarray
-        Stage weights (4, 4) and (1, 1).
-    terminal : str
-        "lqr", "Q" or "matrix".
+    Q, R, terminal : numpy.ndarray (4, 4), numpy.ndarray (1, 1), str
+        Stage weights and the terminal choice, "lqr", "Q" or "matrix".
     terminal_weights : numpy.ndarray, shape (TT, 4, 4)
         P_T used for the horizon starting at k.
-    A, B : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4)
-        The linearization along the reference, the last sample repeated N times.
-    u_ref_extended : numpy.ndarray, shape (TT + N,)
-        u_ref with the last sample repeated N times.
+    A, B, u_ref_extended : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4), (TT + N,)
+        The linearization and u_ref along the reference, the last sample repeated N
+        times.
     tvlqr_gains : numpy.ndarray or None, shape (TT, 1, 4)
         The TVLQR gains of the same weights when terminal is "lqr" (for comparisons).
     """

@@ -98,24 +98,18 @@ class LineSearchRecord:
     ----------
     iteration : int
         Index k of the iterate the search started from (0 = the initial guess).
-    cost : float
-        J at the start of the search, J(0).
-    slope : float
-        Directional derivative of J along the descent direction at step 0 (< 0).
+    cost, slope : float
+        J(0) and the directional derivative of J along the descent direction (< 0).
     c : float
         Sufficient-decrease constant used (0 for a fixed step).
-    step_sizes : numpy.ndarray
-        Step sizes tried, in order.
-    costs : numpy.ndarray
-        Cost of the closed-loop update at each tried step (NaN where it diverged).
-    changes : numpy.ndarray
-        J(step) - J(0) at each tried step, summed from the trajectory differences
-        (what the Armijo test compares with c step slope).
+    step_sizes, costs, changes : numpy.ndarray
+        Each step size tried, in order, with its cost (NaN where it diverged) and
+        J(step) - J(0) summed from the trajectory differences (what the Armijo test
+        compares with c step slope).
     accepted : bool
         True when the last trial was accepted.
     rule : str
-        "armijo", "round-off" (see `ArmijoSettings`), "fixed" (a `FixedStep`) or ""
-        when nothing was accepted.
+        "armijo", "round-off" (see `ArmijoSettings`), "fixed" or "" (none accepted).
     curve_step_sizes, curve_costs : numpy.ndarray
         Extra samples of J(gamma) on a grid, for plots (empty unless requested).
     """

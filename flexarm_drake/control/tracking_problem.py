@@ -222,12 +222,8 @@ class TrackingReference:
     ) -> TrackingReference:
         """Load a reference from an ``.npz`` archive with arrays x (4, TT), u (1, TT), t (TT,).
 
-        Raises
-        ------
-        ValueError
-            If a key is missing or the arrays fail the checks of `from_arrays`.
-        FileNotFoundError
-            If the file does not exist.
+        Raises FileNotFoundError for a missing file, ValueError if a key is missing or the
+        arrays fail the checks of `from_arrays`.
         """
         path = Path(path)
         with np.load(path, allow_pickle=False) as archive:

@@ -202,7 +202,7 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
     u : array_like, shape (1,) or (1, TT)
         Torque on the first joint [N m].
     params : ArmParameters, optional
-        Physical parameters; None means set 3.
+        None means set 3.
 
     Returns
     -------
@@ -226,12 +226,8 @@ def discrete_dynamics(
 
     Parameters
     ----------
-    x : array_like, shape (4,) or (4, TT)
-        State(s) at time t (rad, rad/s).
-    u : array_like, shape (1,) or (1, TT)
-        Torque(s) at time t [N m], held over the step.
-    params : ArmParameters, optional
-        None means set 3.
+    x, u, params
+        As for `continuous_dynamics`; u is held over the step.
     dt : float
         Time step [s], > 0.
     method : {"euler", "rk4"}

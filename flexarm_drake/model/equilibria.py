@@ -48,16 +48,8 @@ def equilibrium(theta1: float, params: ArmParameters | None = None):
 
 @dataclasses.dataclass(frozen=True)
 class StabilityReport:
-    """Eigenvalues of the discrete linearization A = dx_next/dx at a point.
-
-    Attributes
-    ----------
-    eigenvalues : numpy.ndarray, shape (4,), complex
-    spectral_radius : float
-        max |eigenvalue|.
-    stable : bool
-        True when every eigenvalue lies strictly inside the unit circle.
-    """
+    """Eigenvalues (4,) of the discrete linearization A = dx_next/dx at a point, their
+    largest modulus, and whether all lie strictly inside the unit circle."""
 
     eigenvalues: np.ndarray
     spectral_radius: float

@@ -95,13 +95,8 @@ class ArmParameters:
 
     @classmethod
     def from_vector(cls, values) -> ArmParameters:
-        """The parameters from values in `PARAMETER_NAMES` order, validated.
-
-        Raises
-        ------
-        ValueError
-            If there are not eleven values or one is out of range (naming it).
-        """
+        """The parameters from values in `PARAMETER_NAMES` order; ValueError unless
+        there are eleven, each in range (naming it)."""
         values = [float(value) for value in values]
         if len(values) != len(PARAMETER_NAMES):
             raise ValueError(
@@ -116,13 +111,8 @@ class ArmParameters:
 
 
 def check_params(params, name: str = "params") -> ArmParameters:
-    """Return ``params``, or set 3 (``ArmParameters()``) for None.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, unless ``params`` is an `ArmParameters` or None.
-    """
+    """Return ``params``, or set 3 for None; ValueError naming ``name`` for anything but
+    an `ArmParameters` or None."""
     if params is None:
         return ArmParameters()
     if not isinstance(params, ArmParameters):

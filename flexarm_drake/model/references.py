@@ -197,12 +197,9 @@ class Reference:
 
     Attributes
     ----------
-    x : numpy.ndarray, shape (4, TT)
-        Desired states [theta1, theta2, theta1_dot, theta2_dot] (rad, rad/s).
-    u : numpy.ndarray, shape (1, TT)
-        Desired input [N m]: the equilibrium input of theta1(t).
-    t : numpy.ndarray, shape (TT,)
-        Sample times [s].
+    x, u, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
+        Desired states (rad, rad/s), the equilibrium input of theta1(t) [N m] and the
+        sample times [s].
     settings : dict
         What produced it (knots in degrees, knot times, curve types, velocities, dt),
         JSON-serializable.
@@ -231,12 +228,9 @@ def equilibrium_reference(
 
     Parameters
     ----------
-    theta1_knots_deg : sequence of float
-        First-link angle at the knots [deg].
-    t_knots : sequence of float
-        Knot times [s], from 0, strictly increasing.
-    curve_types : str or sequence of str
-        Segment shapes (`CURVE_TYPES`).
+    theta1_knots_deg, t_knots, curve_types
+        First-link angle at the knots [deg], the knot times [s] and the segment
+        shapes, as for `generate_curves`.
     params : ArmParameters, optional
         None means set 3.
     dt : float
