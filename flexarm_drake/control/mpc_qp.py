@@ -1,23 +1,18 @@
 """The MPC's tracking QP along a reference: move blocking and condensing.
 
-Over a horizon of N steps along the linearization (A_t, B_t) of the discrete model about
-the reference (`flexarm_drake.model.dynamics.discrete_jacobians`) the MPC of
-`flexarm_drake.systems.mpc` solves, at every control sample k,
+Over a horizon of N steps along the linearization (A_t, B_t) of the reference, the MPC
+of `flexarm_drake.systems.mpc` solves at every control sample k
 
     min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
     s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
           du_j = v_b for every step j of move block b            (move blocking)
 
 with bounds on the inputs (and optionally the states at the block ends). This module
-holds the numerics that depend only on the reference: the move blocks
-(`geometric_move_blocks`), the condensed Hessians and linear maps of the QP in the
-block inputs for every start sample (`condense_tracking_qp`, compiled kernels), the
-minimizer of the QP without bounds, and the block bounds of the inputs and the
-block-end state maps a solve needs; and what the exact (unblocked) MPC of
-`flexarm_drake.systems.mpc_exact` shares with it: the checks of the weights
-(`check_tracking_weights`) and the linearization with the terminal weight of every
-horizon (`horizon_linearization`). See `flexarm_drake.systems.mpc` for the controller
-(the Drake system that solves it with OSQP).
+holds what depends only on the reference: the move blocks, the condensed Hessians and
+linear maps for every start sample (`condense_tracking_qp`, compiled kernels), the
+block bounds and block-end state maps, and what the exact MPC of
+`flexarm_drake.systems.mpc_exact` shares (`check_tracking_weights`,
+`horizon_linearization`).
 """
 
 from __future__ import annotations
@@ -31,12 +26,11 @@ from numba import njit
 from flexarm_drake.checks import check_int
 from flexarm_drake.control.lqr import tvlqr_gains_unchecked
 from flexarm_drake.control.tracking_problem import (
-    MPC_INPUT_WEIGHT,
-    STATE_WEIGHT_DIAGONAL,
     TrackingReference,
     as_tracking_reference,
     check_input_weight,
     check_state_weight,
+    default_weights,
 )
 from flexarm_drake.model.dynamics import NUM_STATES
 
@@ -44,21 +38,6 @@ DEFAULT_HORIZON = 400  # the report's: 400 steps at 1 kHz
 # Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
 DEFAULT_NUM_BLOCKS = 16
 TERMINAL_CHOICES = ("lqr", "Q")
-
-
-def default_mpc_state_weight() -> np.ndarray:
-    """The report's MPC state weight Q = diag(16, 16, 6, 6), a fresh (4, 4) array."""
-    return np.diag(STATE_WEIGHT_DIAGONAL)
-
-
-def default_mpc_input_weight() -> np.ndarray:
-    """The report's MPC input weight R = 1e-4, a fresh (1, 1) array."""
-    return np.array([[MPC_INPUT_WEIGHT]])
-
-
-# ----------------------------------------------------------------------------------
-# Move blocking
-# ----------------------------------------------------------------------------------
 
 
 def check_horizon(horizon) -> int:
@@ -111,19 +90,11 @@ def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
 
 
 def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
-    """Interpret ``move_blocks`` for a horizon of ``horizon`` steps.
+    """Block lengths of ``move_blocks`` for a horizon of ``horizon`` steps.
 
-    Parameters
-    ----------
-    move_blocks : None, int or sequence of int
-        None: `geometric_move_blocks` with `DEFAULT_NUM_BLOCKS` blocks; an int: that
-        many geometric blocks (``horizon`` or more means no blocking); a sequence:
-        the block lengths, positive integers summing to ``horizon``.
-
-    Raises
-    ------
-    ValueError
-        If the value has none of these forms.
+    None means `DEFAULT_NUM_BLOCKS` geometric blocks, an int that many (``horizon`` or
+    more: no blocking), a sequence the lengths themselves (positive, summing to
+    ``horizon``); ValueError for anything else.
     """
     if move_blocks is None:
         return geometric_move_blocks(horizon, DEFAULT_NUM_BLOCKS)
@@ -147,9 +118,10 @@ def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
     return lengths
 
 
-# ----------------------------------------------------------------------------------
-# Compiled kernels
-# ----------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _row_times(W, r, M, c):
+    """(W @ M)[r, c] for a (4, 4) W and a (4, n) M."""
+    return W[r, 0] * M[0, c] + W[r, 1] * M[1, c] + W[r, 2] * M[2, c] + W[r, 3] * M[3, c]
 
 
 @njit(cache=True)
@@ -185,26 +157,18 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
             col = 4 + block_of_step[j]
             if col + 1 > active:
                 active = col + 1
+            current = M[j]
             for r in range(4):
                 for c in range(active):
-                    M[j + 1, r, c] = (
-                        a[r, 0] * M[j, 0, c]
-                        + a[r, 1] * M[j, 1, c]
-                        + a[r, 2] * M[j, 2, c]
-                        + a[r, 3] * M[j, 3, c]
-                    )
+                    M[j + 1, r, c] = _row_times(a, r, current, c)
                 for c in range(active, nz):
                     M[j + 1, r, c] = 0.0
                 M[j + 1, r, col] += bj[r]
         Pt = terminal[k]
+        last = M[N]
         for r in range(4):
             for c in range(nz):
-                lam[r, c] = (
-                    Pt[r, 0] * M[N, 0, c]
-                    + Pt[r, 1] * M[N, 1, c]
-                    + Pt[r, 2] * M[N, 2, c]
-                    + Pt[r, 3] * M[N, 3, c]
-                )
+                lam[r, c] = _row_times(Pt, r, last, c)
         S[:, :] = 0.0
         for j in range(N - 1, -1, -1):
             a = A[k + j]
@@ -216,13 +180,11 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
                 )
             if j == 0:
                 break  # Lambda_0 only feeds rows of dx_0, which are not needed
+            current = M[j]
             for r in range(4):
                 for c in range(nz):
                     lam_next[r, c] = (
-                        Q[r, 0] * M[j, 0, c]
-                        + Q[r, 1] * M[j, 1, c]
-                        + Q[r, 2] * M[j, 2, c]
-                        + Q[r, 3] * M[j, 3, c]
+                        _row_times(Q, r, current, c)
                         + a[0, r] * lam[0, c]
                         + a[1, r] * lam[1, c]
                         + a[2, r] * lam[2, c]
@@ -260,12 +222,7 @@ def block_end_maps(A, B, k, block_of_step, block_lengths, num_blocks, N):
         bj = B[k + j]
         for r in range(4):
             for c in range(nz):
-                following[r, c] = (
-                    a[r, 0] * current[0, c]
-                    + a[r, 1] * current[1, c]
-                    + a[r, 2] * current[2, c]
-                    + a[r, 3] * current[3, c]
-                )
+                following[r, c] = _row_times(a, r, current, c)
             following[r, 4 + block_of_step[j]] += bj[r]
         for r in range(4):
             for c in range(nz):
@@ -299,11 +256,6 @@ def block_input_bounds(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T)
     return lower, upper
 
 
-# ----------------------------------------------------------------------------------
-# The condensed problem along a reference
-# ----------------------------------------------------------------------------------
-
-
 def extend_last(values: np.ndarray, extra: int) -> np.ndarray:
     """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
     tail = np.repeat(values[-1:], extra, axis=0)
@@ -317,12 +269,9 @@ class CondensedTrackingQp:
     Attributes
     ----------
     reference : TrackingReference
-    horizon : int
-        N, prediction steps.
-    block_lengths : tuple of int
-        Move blocks (sum N); nb = len(block_lengths).
-    block_of_step : numpy.ndarray, shape (N,)
-        Block index of each prediction step.
+    horizon, block_lengths, block_of_step : int, tuple of int, numpy.ndarray (N,)
+        N prediction steps, the move blocks (sum N, nb = len(block_lengths)) and the
+        block of each step.
     hessians : numpy.ndarray, shape (TT, nb, nb)
         D_k H_k D_k: the Hessian of the cost 0.5 w' (D H D) w + (D F dx_0)' w in the
         scaled variables w = v / d_k (unit diagonal).
@@ -333,16 +282,13 @@ class CondensedTrackingQp:
         unconstrained_gains[k] @ dx_0.
     variable_scales : numpy.ndarray, shape (TT, nb)
         d_k = 1 / sqrt(diag H_k): v = d_k * w.
-    Q, R : numpy.ndarray
-        Stage weights (4, 4) and (1, 1).
-    terminal : str
-        "lqr", "Q" or "matrix".
+    Q, R, terminal : numpy.ndarray (4, 4), numpy.ndarray (1, 1), str
+        Stage weights and the terminal choice, "lqr", "Q" or "matrix".
     terminal_weights : numpy.ndarray, shape (TT, 4, 4)
         P_T used for the horizon starting at k.
-    A, B : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4)
-        The linearization along the reference, the last sample repeated N times.
-    u_ref_extended : numpy.ndarray, shape (TT + N,)
-        u_ref with the last sample repeated N times.
+    A, B, u_ref_extended : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4), (TT + N,)
+        The linearization and u_ref along the reference, the last sample repeated N
+        times.
     tvlqr_gains : numpy.ndarray or None, shape (TT, 1, 4)
         The TVLQR gains of the same weights when terminal is "lqr" (for comparisons).
     """
@@ -378,11 +324,11 @@ class CondensedTrackingQp:
 def check_tracking_weights(Q, R, terminal):
     """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
 
-    None for Q or R means the report's MPC weights (`default_mpc_state_weight`,
-    `default_mpc_input_weight`); ``terminal`` as for `check_terminal`.
+    None for Q or R means the study's MPC weights; ``terminal`` as for `check_terminal`.
     """
-    Q = default_mpc_state_weight() if Q is None else check_state_weight(Q, "Q")
-    R = default_mpc_input_weight() if R is None else check_input_weight(R, "R")
+    default_Q, default_R = default_weights("mpc")
+    Q = default_Q if Q is None else check_state_weight(Q, "Q")
+    R = default_R if R is None else check_input_weight(R, "R")
     terminal_name, terminal_matrix = check_terminal(terminal, Q)
     return Q, R, terminal_name, terminal_matrix
 
@@ -397,24 +343,12 @@ def horizon_linearization(
 ):
     """The linearization along ``reference`` and the terminal weight of every horizon.
 
-    Parameters
-    ----------
-    reference : TrackingReference
-    horizon : int
-        N, prediction steps.
-    Q, R, terminal, terminal_matrix
-        As `check_tracking_weights` returns them.
-
-    Returns
-    -------
-    A : numpy.ndarray, shape (TT + N, 4, 4)
-    B : numpy.ndarray, shape (TT + N, 4)
-        `discrete_jacobians` along the reference, the last sample repeated N times.
-    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
-        P_T of the horizon starting at k: the TVLQR cost-to-go P_{k+N} of Q and R
-        ("lqr", the final one, the DARE solution, held beyond the end) or the matrix.
-    gains : numpy.ndarray, shape (TT, 1, 4), or None
-        The TVLQR gains of Q and R when ``terminal`` is "lqr".
+    ``Q``, ``R``, ``terminal`` and ``terminal_matrix`` are as `check_tracking_weights`
+    returns them. Returns A (TT + N, 4, 4) and B (TT + N, 4), the reference's Jacobians
+    with the last sample repeated N times; the terminal weights (TT, 4, 4) of the
+    horizons starting at each k: the TVLQR cost-to-go P_{k+N} of Q and R ("lqr", the
+    final DARE solution held beyond the end) or the matrix; and the TVLQR gains
+    (TT, 1, 4) for "lqr", else None.
     """
     A, B = reference.jacobians
     gains = None
@@ -456,13 +390,11 @@ def condense_tracking_qp(
     reference : TrackingReference or anything `as_tracking_reference` accepts
     horizon : int
         N >= 1 prediction steps.
-    Q : array_like (4, 4), optional
-        Symmetric PSD stage weight; None means the report's diag(16, 16, 6, 6).
-    R : float or array_like (1, 1), optional
-        Positive input weight; None means the report's 1e-4.
+    Q, R : array_like, shapes (4, 4) and (1, 1), optional
+        Stage weights, symmetric PSD and positive; None means the study's MPC weights.
     terminal : {"lqr", "Q"} or array_like (4, 4)
-        "lqr": the TVLQR cost-to-go of the same Q, R at the horizon's end; "Q": Q; or a
-        symmetric PSD matrix.
+        The TVLQR cost-to-go of the same Q, R at the horizon's end, Q, or a symmetric
+        PSD matrix.
     move_blocks : None, int or sequence of int
         See `check_move_blocks`.
 
@@ -502,21 +434,9 @@ def condense_tracking_qp(
     linear_maps *= scales[:, :, None]
     # The minimizer of the unconstrained QP, w* = -H^-1 F dx_0, as a gain per start k.
     unconstrained_gains = -np.linalg.solve(hessians, linear_maps)
-    arrays = [
-        hessians,
-        linear_maps,
-        unconstrained_gains,
-        scales,
-        terminal_weights,
-        A_ext,
-        B_ext,
-        block_of_step,
-    ]
     u_ref_extended = extend_last(np.asarray(reference.u_ref[0]), horizon)
-    arrays.append(u_ref_extended)
-    if gains is not None:
-        arrays.append(gains)
-    for array in arrays:
+    arrays = [hessians, linear_maps, unconstrained_gains, scales, terminal_weights, A_ext, B_ext]
+    for array in arrays + [block_of_step, u_ref_extended] + ([] if gains is None else [gains]):
         array.setflags(write=False)
     return CondensedTrackingQp(
         reference=reference,

@@ -6,30 +6,16 @@
                              + 1/2 (u_t - u_des,t)^T R_t (u_t - u_des,t)]
            + 1/2 (x_{TT-1} - x_des,TT-1)^T QT (x_{TT-1} - x_des,TT-1)
 
-over the inputs u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamics of
-`flexarm_drake.model.dynamics` and x_0 fixed. Each iteration solves the costate equation
-backwards, which gives the gradient dJ/du_t = R_t (u_t - u_des,t) + B_t^T lambda_{t+1};
-takes the descent direction from the affine LQ problem whose Hessian keeps Q, R and QT
-and drops the dynamics' second derivatives (the report's regularization, so the LQ
-problem is convex); and searches along the report's closed-loop update
-u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, x+ rolled out through the nonlinear
-dynamics, so every iterate is dynamically feasible
-(`flexarm_drake.control.newton_line_search`). It stops when the 2-norm of the gradient
-over all input samples falls below the tolerance.
-
-Two choices go beyond the report, both options: ``hessian="exact"`` adds the dynamics'
-second derivatives weighted by the costate to the LQ problem wherever that keeps it
-convex, which is Newton's method proper and converges quadratically (the report's
-regularized Hessian, the default, converges linearly); and the Armijo search accepts
-a full step that lowers ||grad J|| when the decrease it predicts is below the
-round-off of J itself (`ArmijoSettings`), without which no line search reaches
-||grad J|| ~ 1e-6 on the study's 16,000- and 26,000-step problems.
-
-The sequential passes run in `flexarm_drake.control.newton_kernels` (numba, compiled once and
-cached on disk); the Jacobians along the trajectory come vectorized from
-`flexarm_drake.model.dynamics`. Failures (no decrease found, iteration limit,
-non-finite values) are reported in `NewtonResult.status`; bad arguments raise
-ValueError.
+over u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamics and x_0 fixed.
+Each iteration solves the costate equation backwards for the gradient, takes the descent
+direction of the affine LQ problem (its Hessian keeps Q, R, QT and drops the dynamics'
+second derivatives: the report's regularization; ``hessian="exact"`` adds them where
+that stays convex, Newton's method proper) and searches along the closed-loop update
+u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, so every iterate is dynamically feasible
+(`flexarm_drake.control.newton_line_search`). It stops when ||grad J|| (2-norm over all
+input samples) falls below the tolerance. The sequential passes are compiled
+(`flexarm_drake.control.newton_kernels`); failures are reported in
+`NewtonResult.status`.
 """
 
 from __future__ import annotations
@@ -43,9 +29,8 @@ import numpy as np
 
 from flexarm_drake.checks import (
     check_dt,
-    check_non_negative_int,
+    check_int,
     check_positive,
-    check_positive_int,
     check_signal,
     check_weight,
 )
@@ -88,31 +73,23 @@ class NewtonResult:
     Attributes
     ----------
     x : numpy.ndarray, shape (4, TT)
-        Final state trajectory, the rollout of u from x0 by the compiled kernel, which
-        is bit-identical to `flexarm_drake.model.dynamics.rollout`: x[:, t+1] =
-        discrete_dynamics(x[:, t], u[:, t]) holds exactly.
+        Final state trajectory, the rollout of u from x0 (bit-identical to
+        `flexarm_drake.model.dynamics.rollout`).
     u : numpy.ndarray, shape (1, TT)
-        Final inputs [N m]; u[:, -1] = u_des[:, -1] (the terminal equilibrium input for
-        the study's references; it drives no step and has no cost).
+        Final inputs [N m]; u[:, -1] = u_des[:, -1] (it drives no step, has no cost).
     K : numpy.ndarray, shape (TT, 1, 4)
-        Feedback gains of the regularized LQ problem at the final iterate (the
-        time-varying LQR gains of Q, R and QT along the trajectory), in the report's
-        sign convention u = u_ref + K (x - x_ref); K[-1] is the one-step gain of QT.
+        Gains of the regularized LQ problem at the final iterate (the TVLQR gains of Q,
+        R and QT along the trajectory, u = u_ref + K (x - x_ref)); K[-1] is the one-step
+        gain of QT.
     gradient : numpy.ndarray, shape (1, TT)
-        dJ/du at the final iterate (last entry 0: u[:, -1] is not a variable).
+        dJ/du at the final iterate (last entry 0).
     QT : numpy.ndarray, shape (4, 4)
         Terminal weight used (the DARE solution when none was given).
-    converged : bool
-        True when ||grad J|| < tolerance.
-    status : str
-        What happened, in words.
-    iterations : int
-        Number of Newton steps taken.
-    costs, grad_norms : numpy.ndarray, shape (iterations + 1,)
-        J and ||grad J|| at every iterate, the initial guess first.
-    descent_norms : numpy.ndarray, shape (iterations + 1,)
-        ||delta u||, the 2-norm of the descent direction computed at every iterate
-        (the report's figures 2.10 and 3.9); NaN where none was computed.
+    converged, status, iterations
+        ||grad J|| < tolerance; what happened, in words; the Newton steps taken.
+    costs, grad_norms, descent_norms : numpy.ndarray, shape (iterations + 1,)
+        J, ||grad J|| and ||delta u|| (the report's figures 2.10 and 3.9; NaN where
+        none was computed) at every iterate, the initial guess first.
     step_sizes : numpy.ndarray, shape (iterations,)
         Accepted step size of each iteration.
     hessians : tuple of str
@@ -151,11 +128,6 @@ class NewtonResult:
     def grad_norm(self) -> float:
         """||grad J|| of the returned trajectory."""
         return float(self.grad_norms[-1])
-
-
-# ----------------------------------------------------------------------------------
-# The problem, checked once
-# ----------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,19 +213,14 @@ def check_settings(
     if hessian not in HESSIANS:
         raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
     return Settings(
-        max_iterations=check_positive_int(max_iterations, "max_iterations"),
+        max_iterations=check_int(max_iterations, "max_iterations", 1),
         tolerance=check_positive(tolerance, "tolerance"),
         line_search=line_search,
-        line_search_curve_samples=check_non_negative_int(
+        line_search_curve_samples=check_int(
             line_search_curve_samples, "line_search_curve_samples"
         ),
         hessian=hessian,
     )
-
-
-# ----------------------------------------------------------------------------------
-# The compiled passes on one problem
-# ----------------------------------------------------------------------------------
 
 
 class BackwardPass(typing.NamedTuple):
@@ -268,40 +235,27 @@ class BackwardPass(typing.NamedTuple):
 
 
 class Kernels:
-    """The compiled passes of the method on one checked `Problem`: rollouts and
-    backward passes, with the model's coefficients as the kernels take them."""
+    """The compiled passes of the method on one checked `Problem`, with the model and
+    the weights as the kernels take them."""
 
     def __init__(self, problem: Problem):
         self.problem = problem
-        self.coefficients = np.array(model_coefficients(problem.params), dtype=float)
-        self.method_code = newton_kernels.METHOD_CODES[problem.method]
+        method_code = newton_kernels.METHOD_CODES[problem.method]
+        self.model = (model_coefficients(problem.params), problem.dt, method_code)
         R_scalars = np.ascontiguousarray(problem.R[:, 0, 0])
         self.weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)
 
     def rollout(self, x0, u):
         """(J, x) of the open-loop rollout of u from x0."""
         x = np.empty((NUM_STATES, u.shape[1]))
-        cost = newton_kernels.rollout_cost(
-            x0, u, self.coefficients, self.problem.dt, self.method_code, *self.weights, x
-        )
-        return cost, x
+        return newton_kernels.rollout_cost(x0, u, *self.model, *self.weights, x), x
 
     def closed_loop(self, x, u, K, sigma, step):
         """(J, J - J(x, u), x_new, u_new) of the report's closed-loop update of size step."""
         x_new = np.empty_like(x)
         u_new = np.empty_like(u)
         cost, change = newton_kernels.closed_loop_cost(
-            x,
-            u,
-            K,
-            sigma,
-            step,
-            self.coefficients,
-            self.problem.dt,
-            self.method_code,
-            *self.weights,
-            x_new,
-            u_new,
+            x, u, K, sigma, step, *self.model, *self.weights, x_new, u_new
         )
         return cost, change, x_new, u_new
 
@@ -309,18 +263,9 @@ class Kernels:
         """The backward pass at (x, u), with the exact Hessian when second_order."""
         problem = self.problem
         A, B = discrete_jacobians_unchecked(x, u, problem.params, problem.dt, problem.method)
+        B = np.ascontiguousarray(B[:, :, 0])
         return BackwardPass(
-            *newton_kernels.backward_pass(
-                A,
-                np.ascontiguousarray(B[:, :, 0]),
-                x,
-                u,
-                *self.weights,
-                second_order,
-                self.coefficients,
-                problem.dt,
-                self.method_code,
-            )
+            *newton_kernels.backward_pass(A, B, x, u, *self.weights, second_order, *self.model)
         )
 
 
@@ -336,11 +281,6 @@ def _descent_direction(kernels: Kernels, x, u, hessian: str, pending: BackwardPa
         if exact.convex and exact.slope < 0.0:
             return exact, "exact"
     return (pending if pending is not None else kernels.linearize(x, u, False)), "regularized"
-
-
-# ----------------------------------------------------------------------------------
-# The iterations
-# ----------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass
@@ -470,22 +410,14 @@ def solve_trajectory(
     x_des : array_like, shape (4, TT)
         Desired states (rad, rad/s), TT >= 2.
     u_des : array_like, shape (1, TT)
-        Desired inputs [N m]. u_des[:, -1] becomes the last input sample of the result
-        (for the study's references, the equilibrium input of the final point).
-    Q : array_like, shape (4, 4) or (TT, 4, 4)
-        Stage state weights, symmetric positive semidefinite.
-    R : array_like, shape (1, 1) or (TT, 1, 1)
-        Stage input weights, positive definite.
+        Desired inputs [N m]; u_des[:, -1] becomes the result's last input sample.
+    Q, R : array_like, shapes (4, 4) and (1, 1), or one per sample (TT, ., .)
+        Stage weights, symmetric positive semidefinite (Q) and positive definite (R).
     QT : array_like, shape (4, 4), optional
-        Terminal weight, symmetric positive semidefinite. None means the DARE solution
-        of the linearization at (x_des[:, -1], u_des[:, -1]) with Q and R of the last
-        sample.
-    params : ArmParameters, optional
-        None means set 3.
-    dt : float
-        Time step [s].
-    method : {"euler", "rk4"}
-        Discretization, as in `flexarm_drake.model.dynamics.discrete_dynamics`.
+        Terminal weight, symmetric positive semidefinite; None means the DARE solution
+        at (x_des[:, -1], u_des[:, -1]) with the last Q and R.
+    params, dt, method
+        The model, as for `flexarm_drake.model.dynamics.discrete_dynamics`.
     x0 : array_like, shape (4,), optional
         Initial state; None means x_des[:, 0].
     u_init : array_like, shape (1, TT), optional
@@ -496,31 +428,26 @@ def solve_trajectory(
     tolerance : float
         Stop when ||grad J|| (2-norm over all input samples) < tolerance.
     line_search : ArmijoSettings or FixedStep, optional
-        None means ``ArmijoSettings()`` (c = 1e-4, beta = 0.7, 20 trials, first step
-        1); ``ArmijoSettings.seed()`` gives the report's c = 0.5; ``FixedStep(step)`` the
-        report's fixed step size, with no decrease test.
+        None means ``ArmijoSettings()``; ``ArmijoSettings.seed()`` is the report's
+        c = 0.5, ``FixedStep(step)`` its fixed step size.
     line_search_curve_samples : int
         When > 0, also evaluate J on that many step sizes in [0, initial_step] at every
-        iteration (for the Armijo plots; costs one rollout each).
+        iteration (for the Armijo plots; one rollout each).
     keep_iterates : bool
-        Keep every iterate (x, u) in the result, for plots of intermediate iterates.
+        Keep every iterate (x, u) in the result.
     hessian : {"regularized", "exact"}
-        The Hessian of the LQ problem giving the descent direction. "regularized" (the
-        report's) keeps Q, R and QT and drops the dynamics' second derivatives: always
-        convex, converges linearly near the optimum. "exact" adds the costate-weighted
-        second derivatives lambda_{t+1}^T d^2 f / d(x, u)^2 (by the complex step, see
-        `flexarm_drake.control.newton_kernels`), which is Newton's method on J(u) and
-        converges quadratically; at iterates where that LQ problem is not convex
-        (far from the optimum) the regularized step is taken instead.
+        The LQ problem's Hessian: the report's, which keeps Q, R and QT (always convex,
+        converges linearly), or the exact one, adding lambda_{t+1}^T d^2 f / d(x, u)^2 by
+        the complex step (Newton's method, quadratic; the regularized step is taken
+        where it is not convex).
     callback : callable(iteration, cost, grad_norm), optional
-        Called once per iteration with the iterate's cost and gradient norm (for
-        progress reports); its return value is ignored.
+        Called once per iteration (for progress reports).
 
     Returns
     -------
     NewtonResult
-        ``converged`` False with a ``status`` on an iteration limit, a line search
-        that found no decrease, or non-finite values.
+        ``converged`` False with a ``status`` on an iteration limit, a failed line
+        search or non-finite values.
 
     Raises
     ------
@@ -539,7 +466,10 @@ def solve_trajectory(
     if settings.hessian == "exact" and math.isfinite(run.cost):
         # Report the regularized gains (the tracking LQR of Q, R, QT) in either mode.
         K = kernels.linearize(run.x, run.u, False).K
-    padding = [math.nan] * (len(run.costs) - len(run.grad_norms))
+
+    def padded(values: list) -> np.ndarray:  # NaN for the iterates without a value
+        return np.array(values + [math.nan] * (len(run.costs) - len(values)))
+
     return NewtonResult(
         x=run.x,
         u=run.u,
@@ -550,10 +480,8 @@ def solve_trajectory(
         status=run.status,
         iterations=run.iteration,
         costs=np.array(run.costs),
-        grad_norms=np.array(run.grad_norms + padding),
-        descent_norms=np.array(
-            run.descent_norms + [math.nan] * (len(run.costs) - len(run.descent_norms))
-        ),
+        grad_norms=padded(run.grad_norms),
+        descent_norms=padded(run.descent_norms),
         step_sizes=np.array(run.step_sizes),
         hessians=tuple(run.hessians),
         line_searches=tuple(run.line_searches),

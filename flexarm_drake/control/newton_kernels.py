@@ -1,20 +1,13 @@
 """Compiled sequential kernels of the Newton's-like method (numba, cached on disk).
 
-The parts of `flexarm_drake.control.newton` that run step by step along the horizon cannot be
-vectorized: the backward pass (costate, gradient and the Riccati recursion of the
-affine LQ problem) and the forward rollouts (open loop for the initial guess, closed
-loop inside the line search). Compiled, they cost about as much as one vectorized
-numpy pass. The functions here trust their inputs (checked by `solve_trajectory`) and
-specialise to the arm's one input, so every "matrix" R, H and B^T P B is a scalar.
-
-The model enters as ``c``, the array of `flexarm_drake.model.dynamics.ModelCoefficients`
-(``np.array(model_coefficients(params))``: a, b, d, gravity1, gravity2, f1, f2). The
-dynamics kernel repeats the arithmetic of `flexarm_drake.model.dynamics` operation for
-operation (same evaluation order, libm's sin), so a rollout here is bit-identical to
-`flexarm_drake.model.dynamics.rollout`; tests/test_newton.py checks it.
-
-Array conventions: signals (n, TT) as in the rest of the package, matrix stacks
-(TT, rows, cols); gains are passed as (TT, 4) and inputs as (1, TT).
+What runs step by step along the horizon: the backward pass (costate, gradient, the
+Riccati recursion of the affine LQ problem) and the open- and closed-loop rollouts. The
+kernels trust their inputs (checked by `flexarm_drake.control.newton.solve_trajectory`)
+and specialise to the arm's one input, so R, H and B^T P B are scalars. The model enters
+as ``c``, a `flexarm_drake.model.dynamics.ModelCoefficients` of floats, through that
+module's own `accelerations` and `acceleration_jacobian`, compiled here; a rollout is
+bit-identical to `flexarm_drake.model.dynamics.rollout` (tests/test_newton.py). Gains
+are passed as (TT, 4), inputs as (1, TT).
 """
 
 from __future__ import annotations
@@ -24,49 +17,48 @@ import math
 import numpy as np
 from numba import njit
 
+from flexarm_drake.model.dynamics import acceleration_jacobian, accelerations
+
 EULER = 0
 RK4 = 1
 METHOD_CODES = {"euler": EULER, "rk4": RK4}
 
 
-# The equations of `flexarm_drake.model.dynamics._accelerations`, repeated operation for
-# operation as compiled scalar code (see the module docstring).
-@njit(cache=True)
-def _accelerations(theta1, theta2, w1, w2, u, c):
-    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    s2 = math.sin(theta2)
-    c2 = math.cos(theta2)
-    s1 = math.sin(theta1)
-    s12 = math.sin(theta1 + theta2)
-    m11 = a + 2.0 * b * c2
-    m12 = d + b * c2
-    m22 = d
-    gravity1 = g1 * s1 + g2 * s12
-    gravity2 = g2 * s12
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - gravity1
-    tau2 = -b * s2 * w1 * w1 - f2 * w2 - gravity2
-    det = m11 * m22 - m12 * m12
-    acc1 = (m22 * tau1 - m12 * tau2) / det
-    acc2 = (m11 * tau2 - m12 * tau1) / det
-    return acc1, acc2
+@njit(cache=True, inline="always")
+def _sin(angle):
+    return math.sin(angle)
+
+
+@njit(cache=True, inline="always")
+def _cos(angle):
+    return math.cos(angle)
+
+
+_compiled_accelerations = njit(cache=True)(accelerations)
+_acceleration_jacobian = njit(cache=True)(acceleration_jacobian)
+
+
+@njit(cache=True, inline="always")
+def _accelerations_of(theta1, theta2, w1, w2, u, c):
+    return _compiled_accelerations(theta1, theta2, w1, w2, u, c, _sin, _cos)
 
 
 @njit(cache=True)
 def discrete_step(x0, x1, x2, x3, u, c, dt, method):
     """One step of the discrete map for one sample; returns four floats."""
-    a1, a2 = _accelerations(x0, x1, x2, x3, u, c)
+    a1, a2 = _accelerations_of(x0, x1, x2, x3, u, c)
     if method == EULER:
         return x0 + dt * x2, x1 + dt * x3, x2 + dt * a1, x3 + dt * a2
     half = 0.5 * dt
     # k1 = (x2, x3, a1, a2)
     y0, y1, y2, y3 = x0 + half * x2, x1 + half * x3, x2 + half * a1, x3 + half * a2
-    b1, b2 = _accelerations(y0, y1, y2, y3, u, c)
+    b1, b2 = _accelerations_of(y0, y1, y2, y3, u, c)
     # k2 = (y2, y3, b1, b2)
     z0, z1, z2, z3 = x0 + half * y2, x1 + half * y3, x2 + half * b1, x3 + half * b2
-    c1, c2 = _accelerations(z0, z1, z2, z3, u, c)
+    c1, c2 = _accelerations_of(z0, z1, z2, z3, u, c)
     # k3 = (z2, z3, c1, c2)
     v0, v1, v2, v3 = x0 + dt * z2, x1 + dt * z3, x2 + dt * c1, x3 + dt * c2
-    d1, d2 = _accelerations(v0, v1, v2, v3, u, c)
+    d1, d2 = _accelerations_of(v0, v1, v2, v3, u, c)
     # k4 = (v2, v3, d1, d2)
     sixth = dt / 6.0
     return (
@@ -185,70 +177,23 @@ def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT
     return cost, change
 
 
-# ----------------------------------------------------------------------------------
-# Second derivatives of the discrete map, by the complex step on its Jacobian
-# ----------------------------------------------------------------------------------
-
 COMPLEX_STEP = 1e-30
 
 
-# The Jacobian below is a deliberate copy of the vectorized numpy one of
-# `flexarm_drake.model.dynamics` (`_continuous_derivative_and_jacobians`): numba needs
-# it as scalar code, and for complex arguments, so that the complex step differentiates
-# it once more; the numpy version serves every other caller vectorized over time.
-# tests/test_newton.py checks the two against each other.
 @njit(cache=True)
 def _continuous_jacobian(z, c, f, J):
-    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex.
-
-    The analytic Jacobian of `flexarm_drake.model.dynamics` written for complex arguments,
-    so that a complex step on z differentiates it once more, exactly.
-    """
-    a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    th1, th2, w1, w2, u = z[0], z[1], z[2], z[3], z[4]
-    s2 = np.sin(th2)
-    c2 = np.cos(th2)
-    s1 = np.sin(th1)
-    c1 = np.cos(th1)
-    s12 = np.sin(th1 + th2)
-    c12 = np.cos(th1 + th2)
-    m11 = a + 2.0 * b * c2
-    m12 = d + b * c2
-    m22 = d
-    det = m11 * m22 - m12 * m12
-    inv11 = m22 / det
-    inv12 = -m12 / det
-    inv22 = m11 / det
-    tau1 = u + b * s2 * w2 * (w2 + 2.0 * w1) - f1 * w1 - g1 * s1 - g2 * s12
-    tau2 = -b * s2 * w1 * w1 - f2 * w2 - g2 * s12
-    acc1 = inv11 * tau1 + inv12 * tau2
-    acc2 = inv12 * tau1 + inv22 * tau2
-    dm11 = -2.0 * b * s2
-    dm12 = -b * s2
+    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex (so
+    that a complex step differentiates it once more)."""
+    acc1, acc2, row1, row2 = _acceleration_jacobian(z[0], z[1], z[2], z[3], z[4], c)
     for j in range(5):
-        if j == 0:
-            v1 = -g1 * c1 - g2 * c12
-            v2 = -g2 * c12
-        elif j == 1:
-            v1 = b * c2 * w2 * (w2 + 2.0 * w1) - g2 * c12 - (dm11 * acc1 + dm12 * acc2)
-            v2 = -b * c2 * w1 * w1 - g2 * c12 - dm12 * acc1
-        elif j == 2:
-            v1 = 2.0 * b * s2 * w2 - f1 + 0.0 * th1
-            v2 = -2.0 * b * s2 * w1
-        elif j == 3:
-            v1 = 2.0 * b * s2 * (w1 + w2)
-            v2 = -f2 + 0.0 * th1
-        else:
-            v1 = 1.0 + 0.0 * th1
-            v2 = 0.0 * th1
         J[0, j] = 0.0
         J[1, j] = 0.0
-        J[2, j] = inv11 * v1 + inv12 * v2
-        J[3, j] = inv12 * v1 + inv22 * v2
+        J[2, j] = row1[j]
+        J[3, j] = row2[j]
     J[0, 2] = 1.0
     J[1, 3] = 1.0
-    f[0] = w1
-    f[1] = w2
+    f[0] = z[2]
+    f[1] = z[3]
     f[2] = acc1
     f[3] = acc2
 
@@ -335,34 +280,15 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
 def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, method):
     """Costate, gradient and the affine LQ descent direction at (x, u).
 
-    With ``second_order`` False the LQ Hessian keeps only Q, R and QT (the report's
-    regularization: the dynamics' second derivatives dropped); with True it is the
-    exact Hessian of J(u), adding lambda_{t+1}^T d^2 f / d(x, u)^2 to each stage. The
-    exact LQ problem can be non-convex far from the optimum: then ``ok`` is False.
+    A (TT, 4, 4) and B (TT, 4) are the Jacobians along (x, u), Q (TT, 4, 4), R (TT,).
+    With ``second_order`` each stage adds lambda_{t+1}^T d^2 f / d(x, u)^2 (the exact
+    Hessian of J(u)); without, the LQ Hessian keeps only Q, R and QT.
 
-    Parameters
-    ----------
-    A : (TT, 4, 4) and B : (TT, 4)
-        Jacobians of the discrete map along (x, u).
-    x, u, x_des, u_des : (4, TT), (1, TT)
-    Q : (TT, 4, 4), R : (TT,), QT : (4, 4)
-
-    Returns
-    -------
-    gradient : (TT,)
-        dJ/du_t for t < TT-1 (R e_u + B^T lambda_{t+1}); entry TT-1 is 0 (no variable).
-    K : (TT, 4)
-        Feedback gains of the LQ problem (entry TT-1: the one-step gain of QT).
-    sigma : (TT,)
-        Feedforward terms (entry TT-1 is 0).
-    delta_u : (TT,)
-        The descent direction, delta_u_t = K_t delta_x_t + sigma_t along the linear
-        dynamics from delta_x_0 = 0.
-    slope : float
-        The directional derivative gradient . delta_u (negative).
-    ok : bool
-        False when some LQ Hessian R + B^T P B was not positive (only possible with
-        ``second_order``); the other outputs are then meaningless.
+    Returns the gradient (TT,) (dJ/du_t = R e_u + B^T lambda_{t+1}, last entry 0), the
+    gains K (TT, 4) (the last: the one-step gain of QT), sigma (TT,) (last 0), the
+    descent direction delta_u_t = K_t delta_x_t + sigma_t from delta_x_0 = 0 (TT,), the
+    slope gradient . delta_u, and ``ok``: False when some R + B^T P B was not positive
+    (only with ``second_order``, far from the optimum; the rest is then meaningless).
     """
     n = x.shape[1]
     T = n - 1

@@ -1,12 +1,6 @@
-"""Physical parameters of the flexible arm.
-
-`ArmParameters` is a frozen dataclass holding the eleven numbers of the report's
-parameter table (masses, link lengths, centre-of-mass distances, inertias about the
-centres of mass, gravity and viscous joint friction). Its defaults are set 3, the one
-the project uses; `ArmParameters.from_set(n)` gives the three sets of the table.
-`check_params` is the argument check of every function that takes ``params`` (None
-meaning set 3). The equations see the parameters only through
-`flexarm_drake.model.dynamics.model_coefficients`.
+"""Physical parameters of the flexible arm: `ArmParameters`, the eleven numbers of the
+report's parameter table (set 3 by default, `ArmParameters.from_set(n)` for the three
+sets), and `check_params`, the check of every ``params`` argument (None meaning set 3).
 """
 
 from __future__ import annotations
@@ -101,13 +95,8 @@ class ArmParameters:
 
     @classmethod
     def from_vector(cls, values) -> ArmParameters:
-        """The parameters from values in `PARAMETER_NAMES` order, validated.
-
-        Raises
-        ------
-        ValueError
-            If there are not eleven values or one is out of range (naming it).
-        """
+        """The parameters from values in `PARAMETER_NAMES` order; ValueError unless
+        there are eleven, each in range (naming it)."""
         values = [float(value) for value in values]
         if len(values) != len(PARAMETER_NAMES):
             raise ValueError(
@@ -122,13 +111,8 @@ class ArmParameters:
 
 
 def check_params(params, name: str = "params") -> ArmParameters:
-    """Return ``params``, or set 3 (``ArmParameters()``) for None.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, unless ``params`` is an `ArmParameters` or None.
-    """
+    """Return ``params``, or set 3 for None; ValueError naming ``name`` for anything but
+    an `ArmParameters` or None."""
     if params is None:
         return ArmParameters()
     if not isinstance(params, ArmParameters):
