@@ -1,6 +1,6 @@
 """Time the Task 6 robustness campaign on Dask: wall time, speed-up, overhead, memory.
 
-Targets (issue 14, 2-core machine): the default campaign (500 TVLQR + 100 MPC draws on
+Targets (2-core machine): the default campaign (500 TVLQR + 100 MPC draws on
 the 26 s Task 2 trajectory, 400-step MPC horizon) in at most 200 s wall with 2 local
 workers; a speed-up from 1 to 2 workers of at least 1.8; Dask's overhead below 5 % of
 the campaign's time; peak memory per worker flat over the campaign (no growth per draw

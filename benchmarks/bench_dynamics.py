@@ -1,6 +1,6 @@
 """Time discrete_dynamics + discrete_jacobians over one Task 2 horizon (26,000 steps).
 
-Target (issue 2): under 20 ms on the 2-core machine for both calls together.
+Target: under 20 ms on the 2-core machine for both calls together.
 Run: .venv/bin/python benchmarks/bench_dynamics.py
 """
 

@@ -1,11 +1,6 @@
-"""Time and size the exact (unblocked) MPC against the blocked one (issue 13).
+"""Time and size the exact (unblocked) MPC against the blocked one.
 
-Setting: the Task 2 trajectory (computed or reused under ``--out``; the equilibrium
-transition of `flexarm_drake.control.tracking_problem` when that fails), 400-step horizon, Q =
-diag(16,
-16, 6, 6), R = 1e-4, TVLQR terminal weight, bounds [-30, 60] N m, the saturated 0.4
-initial perturbation of Task 4.
-
+Setting: Task 4's (`mpc_setting`).
 Printed:
 
 - per-solve wall time of the exact sparse QP (`ExactTrackingQp`, Clarabel, the
@@ -13,8 +8,8 @@ Printed:
   the blocked closed loop, beside the blocked condensed QP (`MpcController`, OSQP,
   16 blocks) at the same states: medians and p99 over the samples, Clarabel
   iterations;
-- the closed-loop window of each (`flexarm_drake.diagrams.mpc_tracking.simulate_mpc_window`): wall
-  time, number of Clarabel solves (the rest certified unconstrained);
+- the closed-loop window of each (`mpc_tracking.simulate_mpc_window`): wall time,
+  number of Clarabel solves (the rest certified unconstrained);
 - memory: the exact program and its data along the reference against the condensed
   precompute (TT nb^2 Hessians), and what an unblocked condensed precompute would need.
 
@@ -36,16 +31,14 @@ from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.systems.mpc import MpcController
 from flexarm_drake.systems.mpc_exact import ExactTrackingQp
 
-SEED = 2828
-GAIN = 2.0
-
 
 def blocked_solve_time(controller, k: int, x: np.ndarray) -> float:
     """Wall time of one blocked solve (no warm start: a fresh context) [s]."""
     context = controller.CreateDefaultContext()
     context.SetTime(k * controller.dt)
-    controller.get_measured_state_input_port().FixValue(context, x)
-    return float(controller.get_solve_record_output_port().Eval(context)[1])
+    controller.GetInputPort("measured_state").FixValue(context, x)
+    controller.GetInputPort("u_bounds").FixValue(context, U_BOUNDS)
+    return float(controller.GetOutputPort("solve_record").Eval(context)[1])
 
 
 def condensed_bytes(condensed) -> int:
@@ -80,13 +73,17 @@ def main() -> None:
     certified_qp.solve(0, reference.x_ref[:, 0])  # compile (or load) the Riccati kernel
 
     samples = max(2, round(args.window / reference.dt))
-    x0 = perturbed_initial_state(reference, LEVEL, seed=SEED, gain=GAIN)
-    blocked_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
-    exact_diagram = mpc_tracking.build_exact_mpc_tracking_diagram(reference, qp=certified_qp)
-    blocked = mpc_tracking.simulate_mpc_window(blocked_diagram, x0, samples, u_bounds=U_BOUNDS)
-    exact = mpc_tracking.simulate_mpc_window(exact_diagram, x0, samples, u_bounds=U_BOUNDS)
+    x0 = perturbed_initial_state(reference, LEVEL)
+    blocked_diagram = mpc_tracking.build_mpc_tracking_diagram(
+        reference, precomputed=condensed, u_bounds=U_BOUNDS
+    )
+    exact_diagram = mpc_tracking.build_mpc_tracking_diagram(
+        reference, exact=True, precomputed=certified_qp, u_bounds=U_BOUNDS
+    )
+    blocked = mpc_tracking.simulate_mpc_window(blocked_diagram, x0, samples)
+    exact = mpc_tracking.simulate_mpc_window(exact_diagram, x0, samples)
 
-    controller = MpcController(condensed=condensed, u_bounds=U_BOUNDS)
+    controller = MpcController(condensed=condensed)
     exact_times, iterations, blocked_times = [], [], []
     for k in np.linspace(0, samples - 1, min(args.samples, samples)).astype(int):
         x = blocked.x[:, k]

@@ -1,79 +1,96 @@
-"""Time the TVLQR tracking study on one Task 2 horizon (26 s, 26,000 steps at 1 kHz).
+"""Time the TVLQR tracking study on one Task 2 horizon (26 s, 26,000 steps at 1 kHz),
+on this tree and on a baseline revision.
 
-Target (issue 4): one 26 s closed-loop simulation in at most 1.0 s wall on the 2-core
-machine (the report's numpy loop takes 1.6 s). Printed: the gains (Riccati recursion
-along the reference, including the Jacobians and the DARE), the diagram build, and the
-simulation alone (Simulator.AdvanceTo) for the undisturbed run, the 0.4 perturbation
-with measurement noise, and the continuous-time plant; medians of a few runs.
+Target (2-core machine): one 26 s closed-loop simulation in at most 1.0 s wall (the
+report's numpy loop takes 1.6 s). Printed: the gains (Riccati recursion along the
+equilibrium transition of the Task 2 horizon, Jacobians and DARE included), then for the
+undisturbed run, the 0.4 perturbation with sensor noise and the continuous-time plant:
+the diagram build, the simulation alone (the log's wall time: Initialize and AdvanceTo)
+and both with the initial state. After one warm-up, medians of ``--repeats`` runs in a
+child process per tree (`code_tree`), the best of ``--rounds`` alternations; without
+``--baseline`` on this tree only.
 
-Run: .venv/bin/python benchmarks/bench_lqr_tracking.py
+Run: .venv/bin/python benchmarks/bench_lqr_tracking.py [--baseline REV] [--repeats 5]
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
+import code_tree  # this folder is on sys.path
 import numpy as np
-from flexarm_drake.diagrams import lqr_tracking
-from flexarm_drake.diagrams.tracking import simulate_tracking
 
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
-from flexarm_drake.systems.noise import initial_state_perturbation
-from flexarm_drake.systems.plant import FlexibleArm
-
-REPEATS = 5
 TARGET_S = 1.0
+CASES = {  # name: (initial perturbation level, sensor noise, plant time step or None)
+    "undisturbed": (0.0, 0.0, None),
+    "0.4 + noise": (0.4, 0.002, None),
+    "continuous plant": (0.0, 0.0, 0.0),
+}
 
 
-def _median_ms(times) -> str:
-    times = np.array(times) * 1e3
-    return f"median {np.median(times):7.1f} ms, min {times.min():7.1f} ms"
+def _child(repeats: int) -> None:
+    from flexarm_drake.diagrams import lqr_tracking
+    from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 
+    from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+    from flexarm_drake.systems.plant import FlexibleArm
 
-def main() -> None:
-    reference = equilibrium_transition_reference()  # 26 s, the Task 2 horizon
-    print(f"TVLQR tracking, {reference.num_steps} steps of {reference.dt:g} s, {REPEATS} repeats")
-
+    reference = equilibrium_transition_reference()
+    results = {}
+    lqr_tracking.compute_gains(reference)  # warm-up: numba's compile or cache load
     times = []
-    for _ in range(REPEATS):
+    for _ in range(repeats):
         start = time.perf_counter()
         gains = lqr_tracking.compute_gains(reference)
         times.append(time.perf_counter() - start)
-    print(f"  gains (Jacobians + DARE + Riccati): {_median_ms(times)}")
-
-    cases = {
-        "undisturbed": dict(level=0.0, noise=0.0, plant=None),
-        "0.4 perturbation + noise": dict(level=0.4, noise=0.002, plant=None),
-        "continuous plant": dict(level=0.0, noise=0.0, plant=0.0),
-    }
-    for name, case in cases.items():
-        build_times, simulation_times, total_times = [], [], []
-        for _ in range(REPEATS):
+    results["gains"] = float(np.median(times))
+    for name, (level, noise, time_step) in CASES.items():
+        build, simulation, total = [], [], []
+        for _ in range(repeats):
             start = time.perf_counter()
-            plant = None
-            if case["plant"] is not None:
-                plant = FlexibleArm(reference.params, time_step=case["plant"])
+            plant = (
+                None if time_step is None else FlexibleArm(reference.params, time_step=time_step)
+            )
             tracking = lqr_tracking.build_lqr_tracking_diagram(
-                reference,
-                gains=gains,
-                plant=plant,
+                reference, gains=gains, plant=plant, sensor_noise=noise > 0.0
             )
             built = time.perf_counter()
-            x0 = reference.x_ref[:, 0] + initial_state_perturbation(reference.x_ref, case["level"])
-            log = simulate_tracking(tracking, x0, measurement_noise=case["noise"])
-            total_times.append(time.perf_counter() - start)
-            build_times.append(built - start)
-            simulation_times.append(log.wall_time_s)
-        target = f"  (target <= {TARGET_S:g} s)" if case["plant"] is None else ""
-        print(f"  {name}:")
-        print(f"    build      {_median_ms(build_times)}")
-        print(f"    simulation {_median_ms(simulation_times)}{target}")
-        print(f"    total      {_median_ms(total_times)}")
-        per_step_us = np.median(simulation_times) / reference.num_steps * 1e6
-        print(
-            f"    {per_step_us:.1f} us per step, final error norm "
-            f"{log.metrics.final_error_norm:.3g}"
-        )
+            x0 = perturbed_initial_state(reference, level)
+            log = simulate_tracking(tracking, x0, measurement_noise=noise)
+            total.append(time.perf_counter() - start)
+            build.append(built - start)
+            simulation.append(log.wall_time_s)
+        results[f"{name} build"] = float(np.median(build))
+        results[f"{name} simulation"] = float(np.median(simulation))
+        results[f"{name} total"] = float(np.median(total))
+        results[f"{name} final error"] = float(log.metrics.final_error_norm)
+    code_tree.report(results)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    code_tree.add_arguments(parser, rounds=1)
+    args = parser.parse_args()
+    if args.child is not None:
+        _child(args.repeats)
+        return
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    runs = code_tree.alternate(__file__, args.baseline, args.rounds, "--repeats", args.repeats)
+    rows = [("gains (Jacobians + DARE + Riccati) [s]", "gains", "")]
+    for name, (_, _, time_step) in CASES.items():
+        target = f"<= {TARGET_S:g}" if time_step is None else ""
+        rows += [
+            (f"{name}: build [s]", f"{name} build", ""),
+            (f"{name}: simulation [s]", f"{name} simulation", target),
+            (f"{name}: total [s]", f"{name} total", ""),
+            (f"{name}: final error norm", f"{name} final error", ""),
+        ]
+    code_tree.print_table(
+        f"TVLQR tracking, 26 s at 1 kHz, medians of {args.repeats} runs (best round)", runs, rows
+    )
 
 
 if __name__ == "__main__":

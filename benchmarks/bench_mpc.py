@@ -1,77 +1,107 @@
-"""Time the MPC tracking of the full 26 s task in the report's setting (issue 5).
+"""Time the MPC tracking of the full 26 s task in Task 4's setting, on this tree and on a
+baseline revision.
 
-Setting: 1 kHz control, 400-step horizon (16 geometric move blocks), Q = diag(16, 16,
-6, 6), R = 1e-4, terminal weight the TVLQR cost-to-go; the Task 2 trajectory as
-reference (computed or reused under the given output folder), or the exact
-equilibrium transition of `flexarm_drake.control.tracking_problem` when that fails. Runs: the
-bigger
-initial disturbance (0.4) without and with the Task 4 bounds [-30, 60] N m.
+Setting: 1 kHz control, 400-step horizon (16 geometric move blocks), the report's MPC
+weights, terminal weight the TVLQR cost-to-go; the Task 2 trajectory as reference
+(solved once per tree into a scratch folder); from the 0.4 initial perturbation,
+without and with the bounds [-30, 60] N m.
 
-Targets: the 26 s run (26,000 solves) in at most 26 s wall; per-solve median <= 0.5 ms,
-p99 <= 2 ms. Printed: the one-off precomputation (condensing), the simulation wall
-time, the per-solve wall time (coefficient update + OsqpSolver.Solve) median / p99 /
-max, OSQP's own run time and its iterations. Medians over ``--repeats`` runs.
+Targets (2-core machine): the 26 s run (26,000 solves) in at most 26 s wall; per-solve
+median <= 0.5 ms, p99 <= 2 ms. Printed: the one-off precomputation (condensing), the
+simulation wall time, the per-solve wall time (every sample: the coefficient update, the
+unconstrained optimum and, where a bound binds, the QP), and over the samples that
+called the QP solver: their number, the solver's own run time and its iterations. After
+one warm-up run, medians of ``--repeats`` runs in a child process per tree
+(`code_tree`), the best of ``--rounds`` alternations; without ``--baseline`` on this
+tree only.
 
-Run: .venv/bin/python benchmarks/bench_mpc.py [--repeats 3] [--out outputs]
+Run: .venv/bin/python benchmarks/bench_mpc.py [--baseline REV] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
+import code_tree  # this folder is on sys.path
 import numpy as np
-from flexarm_drake.diagrams import mpc_tracking
-from mpc_setting import HORIZON, LEVEL, U_BOUNDS, load_reference
 
-from flexarm_drake.control.mpc_qp import condense_tracking_qp
+HORIZON = 400
+U_BOUNDS = (-30.0, 60.0)
+LEVEL = 0.4
+CASES = {"unbounded": None, "bounds [-30, 60]": U_BOUNDS}
+
+
+def _child(scratch, repeats: int) -> None:
+    import tree_api
+
+    from flexarm_drake.control.mpc_qp import condense_tracking_qp
+
+    reference = tree_api.task2_reference(scratch)
+    condense_tracking_qp(reference, horizon=5)  # numba's compile or cache load
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        condensed = condense_tracking_qp(reference, horizon=HORIZON)
+        times.append(time.perf_counter() - start)
+    results = {"condensing": float(np.median(times))}
+
+    def median(values):
+        return float(np.median(values)) if len(values) else float("nan")
+
+    tree_api.run_mpc(reference, condensed, LEVEL, u_bounds=U_BOUNDS)  # warm-up
+    for name, bounds in CASES.items():
+        samples = {key: [] for key in ("wall", "median", "p99", "max", "qp", "run", "fallbacks")}
+        iterations = []
+        for _ in range(repeats):
+            log = tree_api.run_mpc(reference, condensed, LEVEL, u_bounds=bounds)
+            extras = log.extras
+            times = extras["solve_time_s"][extras["solved"]] * 1e3
+            qp = tree_api.qp_solves(extras)
+            samples["wall"].append(log.wall_time_s)
+            samples["median"].append(np.median(times))
+            samples["p99"].append(np.percentile(times, 99))
+            samples["max"].append(times.max())
+            samples["qp"].append(np.count_nonzero(qp))
+            samples["run"].append(median(tree_api.solver_run_time_s(extras)[qp] * 1e3))
+            samples["fallbacks"].append(extras["summary"]["fallback_count"])
+            iterations.append(extras["iterations"][qp])
+        iterations = np.concatenate(iterations)
+        results |= {f"{name} {key}": median(values) for key, values in samples.items()}
+        results[f"{name} iterations"] = median(iterations)
+        results[f"{name} iterations max"] = float(iterations.max()) if iterations.size else 0.0
+    code_tree.report(results)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--out", type=Path, default=Path("outputs"))
+    code_tree.add_arguments(parser, rounds=1)
     args = parser.parse_args()
-
-    reference, name = load_reference(args.out)
-    print(f"reference: {name}, {reference.num_steps} samples, dt {reference.dt:g} s")
-    # Compile (or load from numba's cache) the kernels outside the timings.
-    condense_tracking_qp(reference, horizon=5)
-    condense_times = []
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        condensed = condense_tracking_qp(reference, horizon=HORIZON)
-        condense_times.append(time.perf_counter() - start)
-    print(
-        f"condensing ({HORIZON} steps, {condensed.num_blocks} blocks "
-        f"{list(condensed.block_lengths)}): median {np.median(condense_times):.2f} s"
+    if args.child is not None:
+        _child(args.child, args.repeats)
+        return
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    runs = code_tree.alternate(__file__, args.baseline, args.rounds, "--repeats", args.repeats)
+    rows = [(f"condensing ({HORIZON} steps) [s]", "condensing", "")]
+    for name in CASES:
+        rows += [
+            (f"{name}: simulation [s]", f"{name} wall", "<= 26"),
+            (f"{name}: per solve, median [ms]", f"{name} median", "<= 0.5"),
+            (f"{name}: per solve, p99 [ms]", f"{name} p99", "<= 2"),
+            (f"{name}: per solve, max [ms]", f"{name} max", ""),
+            (f"{name}: QP solves", f"{name} qp", ""),
+            (f"{name}: QP solver run time, median [ms]", f"{name} run", ""),
+            (f"{name}: QP iterations, median", f"{name} iterations", ""),
+            (f"{name}: QP iterations, max", f"{name} iterations max", ""),
+            (f"{name}: fallbacks", f"{name} fallbacks", "0"),
+        ]
+    code_tree.print_table(
+        f"MPC, 26 s from the {LEVEL:g} perturbation, medians of {args.repeats} runs (best round)",
+        runs,
+        rows,
     )
-    for label, bounds in (("unbounded", None), (f"bounds {list(U_BOUNDS)} N m", U_BOUNDS)):
-        walls, medians, p99s, maxima, osqp, iterations, fallbacks = [], [], [], [], [], [], []
-        for _ in range(args.repeats):
-            log = mpc_tracking.run(
-                reference, condensed=condensed, u_bounds=bounds, x0_perturbation_level=LEVEL
-            )
-            times = log.extras["solve_time_s"][log.extras["solved"]] * 1e3
-            walls.append(log.wall_time_s)
-            medians.append(np.median(times))
-            p99s.append(np.percentile(times, 99))
-            maxima.append(times.max())
-            osqp.append(np.median(log.extras["osqp_run_time_s"][log.extras["solved"]]) * 1e3)
-            iterations.append(log.extras["iterations"][log.extras["solved"]])
-            fallbacks.append(log.extras["summary"]["fallback_count"])
-        iters = np.concatenate(iterations)
-        print(
-            f"{label}, x0 perturbation {LEVEL:g}: {times.size} solves\n"
-            f"  simulation wall  median {np.median(walls):6.2f} s  (target <= "
-            f"{reference.duration:.0f} s; real time {reference.duration:.0f} s)\n"
-            f"  per solve        median {np.median(medians):.3f} ms (target <= 0.5), "
-            f"p99 {np.median(p99s):.3f} ms (target <= 2), max {np.median(maxima):.2f} ms\n"
-            f"  OSQP run time    median {np.median(osqp):.3f} ms; iterations median "
-            f"{np.median(iters):.0f}, p99 {np.percentile(iters, 99):.0f}, max {iters.max()}\n"
-            f"  fallbacks        {fallbacks}"
-        )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Benchmark of the Newton's-like trajectory solver on Tasks 1 and 2 (issue 3 targets).
+"""Benchmark of the Newton's-like trajectory solver on Tasks 1 and 2.
 
 Runs the measurements in a fresh Python subprocess, so that the one-time cost (numba
 cache load or compile, python-control import) and the peak memory (ru_maxrss of that

@@ -6,11 +6,11 @@ every run. Measured on the Task 2 trajectory (or the exact equilibrium transitio
 when it cannot be had), from the 0.4 initial perturbation with measurement noise:
 
 - the resident memory after 1 and after ``--reruns`` (50) reruns of one TVLQR diagram,
-  beside ``--fresh`` (10) runs that each build a new diagram (the old way);
+  beside ``--fresh`` (10) runs that each build a new diagram;
 - one 26 s TVLQR run and one 26 s MPC run (400 steps, bounds [-30, 60] N m) on a
   reused diagram beside the same run on a freshly built one (medians of ``--repeats``).
 
-Targets (issue 10): < 1 MB of resident memory per rerun; TVLQR <= 0.7 s and MPC
+Targets: < 1 MB of resident memory per rerun; TVLQR <= 0.7 s and MPC
 <= 4.2 s, neither slower on the reused diagram.
 
 Run: .venv/bin/python benchmarks/bench_rerun.py [--reruns 50] [--fresh 10] [--repeats 3]
@@ -95,14 +95,18 @@ def main() -> None:
     )
 
     condensed = condense_tracking_qp(reference, horizon=HORIZON)
-    mpc = mpc_tracking.build_mpc_tracking_diagram(reference, condensed=condensed)
+    mpc = mpc_tracking.build_mpc_tracking_diagram(
+        reference, precomputed=condensed, u_bounds=U_BOUNDS, sensor_noise=False
+    )
     reused, fresh, fallbacks = [], [], []
     for _ in range(args.repeats):
-        log = mpc_tracking.simulate_mpc_tracking(mpc, x0, u_bounds=U_BOUNDS)
+        log = mpc_tracking.simulate_mpc_tracking(mpc, x0)
         reused.append(log.wall_time_s)
         fallbacks.append(log.extras["summary"]["fallback_count"])
         start = time.perf_counter()
-        mpc_tracking.run(reference, condensed=condensed, u_bounds=U_BOUNDS, x0_perturbation_level=LEVEL)
+        mpc_tracking.run(
+            reference, precomputed=condensed, u_bounds=U_BOUNDS, x0_perturbation_level=LEVEL
+        )
         fresh.append(time.perf_counter() - start)
     print(
         f"MPC {reference.duration:g} s run ({HORIZON} steps, bounds {list(U_BOUNDS)} N m): "

@@ -3,8 +3,8 @@
 Runs the CLI in a child process into a temporary folder and prints its wall time, the
 sum of the task times of Tasks 0-5 (from `metrics.json`) and the peak resident memory
 (the largest maximum RSS among the child and its descendants, the Dask workers
-included). Targets on the 2-core machine: Tasks 0-5 together <= 45 s and <= 1 GB
-(issue 13); the whole run, Task 6's campaign included, <= 4.5 min (issue 14).
+included). Targets on the 2-core machine: Tasks 0-5 together <= 45 s and <= 1 GB;
+the whole run, Task 6's campaign included, <= 4.5 min.
 
     .venv/bin/python benchmarks/bench_study.py [--quick] [--keep DIR]
 """

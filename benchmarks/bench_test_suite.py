@@ -1,15 +1,12 @@
-"""Time the test suite (`make test`'s pytest run) beside a baseline commit's (issue 13).
+"""Time the test suite (`make test`'s pytest run) on this tree and on a baseline revision.
 
-Target (issue 13, 2-core machine): ``make test`` <= 75 s.
+Target (2-core machine): ``make test`` <= 75 s.
 
 The suite runs as `make test` runs it (pyproject's addopts: two xdist workers) on this
-tree and on a git worktree of the baseline (default 55fc93e, main before the tests read
-the session's quick study), the two alternating ``--rounds`` times, so both see the same
-machine. Printed: each run's wall time and the pytest summary line, then the best of
-each tree.
-
-Each run imports its tree's own code (`code_tree.environment`); both use this
-repository's ``.venv``.
+tree and on a scratch worktree of ``--baseline`` (any git revision; without it, this
+tree only), the trees alternating ``--rounds`` times so that both see the same machine
+load. Each run imports its tree's own code (`code_tree.environment`). Printed: each
+run's wall time and the pytest summary line, then the best of each tree.
 
 Run: .venv/bin/python benchmarks/bench_test_suite.py [--baseline REV] [--rounds 1]
 """
@@ -64,23 +61,20 @@ def run_suite(tree: Path, scratch: Path) -> tuple[float, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--baseline", default="55fc93e", help="git revision to compare with")
-    parser.add_argument("--rounds", type=int, default=1, help="alternations of the two trees")
+    code_tree.add_arguments(parser, rounds=1)
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error("--rounds must be >= 1")
 
-    walls = {"baseline": [], "this tree": []}
-    with tempfile.TemporaryDirectory() as scratch, code_tree.worktree(args.baseline) as baseline:
+    with tempfile.TemporaryDirectory() as scratch, code_tree.trees(args.baseline) as trees:
+        walls = {label: [] for label in trees}
         for round_number in range(1, args.rounds + 1):
-            for name, tree in (("baseline", baseline), ("this tree", code_tree.REPOSITORY)):
-                wall, summary = run_suite(tree, Path(scratch) / name)
-                walls[name].append(wall)
-                print(f"round {round_number}, {name:9s}: {wall:6.1f} s  {summary}", flush=True)
-    print(
-        f"best: baseline {args.baseline} {min(walls['baseline']):.1f} s, this tree "
-        f"{min(walls['this tree']):.1f} s (target <= {TARGET_S:g} s)"
-    )
+            for index, (label, tree) in enumerate(trees.items()):
+                wall, summary = run_suite(tree, Path(scratch) / f"tree{index}")
+                walls[label].append(wall)
+                print(f"round {round_number}, {label}: {wall:6.1f} s  {summary}", flush=True)
+    best = ", ".join(f"{label} {min(values):.1f} s" for label, values in walls.items())
+    print(f"best: {best} (target <= {TARGET_S:g} s)")
 
 
 if __name__ == "__main__":

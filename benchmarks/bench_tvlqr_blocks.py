@@ -1,4 +1,4 @@
-"""What each block of the 26 s TVLQR closed loop costs (issue 13's 0.2 s target).
+"""What each block of the 26 s TVLQR closed loop costs (the 0.2 s target of a run).
 
 The default TVLQR tracking diagram runs no Python per step, so its time is the sum of
 Drake's per-step work for each block. This script builds the loop one block at a time
@@ -7,18 +7,18 @@ equilibrium transition of the Task 2 horizon, 0.4 initial perturbation):
 
 1. the plant alone (`SymbolicFlexibleArm`, constant torque): Drake's expression
    evaluator on the arm's equations, plus the Simulator's step;
-2. + the TVLQR controller fed the true state (`AffineTvlqrController`: a
-   `TrajectoryAffineSystem` law and a `SymbolicVectorSystem` clip, a nested diagram);
-3. + the loop's logger (`Multiplexer` [x; x_meas; u] into a `VectorLogSink`);
-4. the package's tracking diagram with a perfect sensor (``sensor_noise=False``: what
-   `lqr_tracking.run` builds for a run without sensor noise);
-5. the package's tracking diagram with its sensor, noise off (sigma 0: the noise blocks
-   still run);
+2. + the TVLQR law fed the true state (`TimeVaryingLqrController`: a
+   `TrajectoryAffineSystem`);
+3. + the torque limiter and its bounds source (`add_tracking_loop` with a perfect
+   sensor);
+4. + the loggers: the package's tracking diagram with a perfect sensor
+   (``sensor_noise=False``, what `lqr_tracking.run` builds for a run without noise);
+5. + the sensor, noise off (sigma 0: the noise blocks still run): `RandomSource`, its
+   hold, the scaling;
 6. the same with the report's sensor noise 0.002.
 
 Printed: the median of ``--repeats`` runs of each stage and its increment over the
-previous one. Stage 5's increment is the measurement noise chain (`RandomSource`, its
-hold, the scaling, a nested diagram).
+previous one.
 
 Run: .venv/bin/python benchmarks/bench_tvlqr_blocks.py [--repeats 5]
 """
@@ -30,17 +30,17 @@ import time
 
 import numpy as np
 from flexarm_drake.diagrams import lqr_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
+from flexarm_drake.diagrams.tracking import (
+    add_tracking_loop,
+    perturbed_initial_state,
+    simulate_tracking,
+)
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import (
-    ConstantVectorSource,
-    LogVectorOutput,
-    Multiplexer,
-)
+from pydrake.systems.primitives import ConstantVectorSource
 
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
-from flexarm_drake.systems.controllers import AffineTvlqrController
+from flexarm_drake.systems.controllers import TimeVaryingLqrController
 from flexarm_drake.systems.plant import SymbolicFlexibleArm
 
 TARGET_S = 0.2
@@ -56,25 +56,26 @@ def _median_of(run, repeats: int) -> float:
     return float(np.median(walls))
 
 
-def _stage(reference, x0, gains, *, controlled: bool, logger: bool):
-    """A run of the plant under the TVLQR controller (or a constant torque), with or
-    without the loop's logger."""
+def _stage(reference, x0, gains, *, law: bool, loop: bool):
+    """A run of the plant under a constant torque, the bare TVLQR law or the whole loop
+    of `add_tracking_loop` (law, limiter and bounds, a perfect sensor)."""
     builder = DiagramBuilder()
-    plant = builder.AddSystem(SymbolicFlexibleArm(reference.params, reference.dt))
-    controller = AffineTvlqrController(gains.K, reference.x_ref, reference.u_ref, reference.dt)
-    if not controlled:
-        torque = builder.AddSystem(ConstantVectorSource([reference.u_ref[0, 0]])).get_output_port()
+    plant = SymbolicFlexibleArm(reference.params, reference.dt)
+    controller = TimeVaryingLqrController(gains.K, reference.x_ref, reference.u_ref, reference.dt)
+    if loop:
+        add_tracking_loop(builder, reference, controller, plant=plant, sensor_noise=False)
     else:
-        builder.AddSystem(controller)
-        builder.Connect(plant.get_state_output_port(), controller.get_input_port(0))
-        torque = controller.get_output_port(0)
-    builder.Connect(torque, plant.get_torque_input_port())
-    if logger:
-        signals = builder.AddSystem(Multiplexer([4, 4, 1]))
-        builder.Connect(plant.get_state_output_port(), signals.get_input_port(0))
-        builder.Connect(plant.get_state_output_port(), signals.get_input_port(1))
-        builder.Connect(torque, signals.get_input_port(2))
-        log = LogVectorOutput(signals.get_output_port(), builder, reference.dt)
+        builder.AddSystem(plant)
+        if law:
+            builder.AddSystem(controller)
+            builder.Connect(
+                plant.get_state_output_port(), controller.GetInputPort("measured_state")
+            )
+            torque = controller.GetOutputPort("torque")
+        else:
+            source = ConstantVectorSource([reference.u_ref[0, 0]])
+            torque = builder.AddSystem(source).get_output_port()
+        builder.Connect(torque, plant.get_torque_input_port())
     diagram = builder.Build()
     simulator = Simulator(diagram)
 
@@ -82,13 +83,7 @@ def _stage(reference, x0, gains, *, controlled: bool, logger: bool):
         context = simulator.get_mutable_context()
         context.SetTime(0.0)
         diagram.SetDefaultContext(context)
-        if logger:
-            log.FindMutableLog(context).Clear()
-        plant_context = plant.GetMyMutableContextFromRoot(context)
-        plant.set_parameters(plant_context)
-        plant.set_state(plant_context, x0)
-        if controlled:
-            controller.set_input_bounds(controller.GetMyMutableContextFromRoot(context), None)
+        plant.set_state(plant.GetMyMutableContextFromRoot(context), x0)
         simulator.Initialize()
         simulator.AdvanceTo(reference.t[-1])
 
@@ -108,13 +103,11 @@ def main() -> None:
     tracking = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains)
     perfect = lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains, sensor_noise=False)
     stages = {
-        "plant alone": _stage(reference, x0, gains, controlled=False, logger=False),
-        "+ TVLQR controller (law and limits)": _stage(
-            reference, x0, gains, controlled=True, logger=False
-        ),
-        "+ loop logger": _stage(reference, x0, gains, controlled=True, logger=True),
-        "tracking diagram, perfect sensor": lambda: simulate_tracking(perfect, x0),
-        "tracking diagram with sensor, noise off": lambda: simulate_tracking(tracking, x0),
+        "plant alone": _stage(reference, x0, gains, law=False, loop=False),
+        "+ TVLQR law": _stage(reference, x0, gains, law=True, loop=False),
+        "+ torque limiter and bounds": _stage(reference, x0, gains, law=True, loop=True),
+        "+ loggers (tracking diagram, perfect sensor)": lambda: simulate_tracking(perfect, x0),
+        "+ sensor, noise off": lambda: simulate_tracking(tracking, x0),
         "tracking diagram, noise 0.002": lambda: simulate_tracking(
             tracking, x0, measurement_noise=0.002
         ),

@@ -3,11 +3,11 @@
 A child of `code_tree` imports one tree's package; where the API changed, these
 functions call what that tree has, told apart by its signatures:
 
-- the initial-state perturbation keywords ``x0_perturbation_level``/``_gain`` (before:
-  ``x0_noise_level``/``_gain``);
-- the MPC's precomputed QP data ``precomputed=`` (before: ``condensed=``), the torque
-  limits ``u_bounds=`` of the tracking diagram either way;
-- the MPC record field ``solver_run_time_s`` (before: ``osqp_run_time_s``).
+- the initial-state perturbation keyword ``x0_perturbation_level`` (an older tree's
+  ``x0_noise_level``);
+- the MPC's precomputed QP data ``precomputed=`` (an older tree's ``condensed=``); the
+  torque limits are ``u_bounds=`` of the builder on either;
+- the MPC record field ``solver_run_time_s`` (an older tree's ``osqp_run_time_s``).
 """
 
 from __future__ import annotations
