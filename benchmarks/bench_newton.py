@@ -34,12 +34,12 @@ def _child(repeats: int) -> None:
     params = ArmParameters()
     first = True
     for name in ("task2", "task1"):
-        for hessian in ("exact", "regularized", "seed line search"):
+        for hessian in ("exact", "regularized", "report line search"):
             overrides = {"hessian": "regularized" if hessian != "exact" else "exact"}
             settings = problem_settings(name, params, overrides)
             settings["line_search_curve_samples"] = 0
             reference, arguments = build_problem(settings)
-            if hessian == "seed line search":
+            if hessian == "report line search":
                 arguments["line_search"] = newton.ArmijoSettings.seed()
             if first:
                 t0 = time.perf_counter()

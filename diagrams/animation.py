@@ -5,14 +5,12 @@
     TrajectorySource(x) ----------> add_arm_visualization -> SceneGraph -> MeshcatVisualizer
     TrajectorySource(x_ref) -(ghost)-^
 
-records Meshcat's animation at a chosen frame rate of simulated time (not one frame per
-1 ms step) and saves `Meshcat.StaticHtml()`, a page that plays offline with Meshcat's
-animation controls. Replaying the log, rather than re-running the controller, keeps the
-animation exactly the motion that was logged and costs one publish per frame; and,
-unlike a diagram holding Python systems (never freed: drake#22515), this one is freed
-with its Meshcat server as soon as the page is saved, so no port stays open.
-
-The matplotlib previews (GIF and stills) are `flexarm_drake.study.animation_preview`.
+records Meshcat's animation at a frame rate of simulated time and saves
+`Meshcat.StaticHtml()`, a page that plays offline. Replaying the log keeps the animation
+exactly the logged motion at one publish per frame; unlike a diagram holding Python
+systems (never freed: drake#22515), this one is freed with its Meshcat server as soon as
+the page is saved, so no port stays open. The matplotlib previews are
+`flexarm_drake.study.animation_preview`.
 """
 
 from __future__ import annotations
@@ -43,27 +41,13 @@ DEFAULT_FPS = 50.0
 
 @dataclasses.dataclass(frozen=True)
 class RecordingSummary:
-    """What `record_animation` wrote.
+    """What `record_animation` wrote."""
 
-    Attributes
-    ----------
-    path : Path
-        The HTML file.
-    frames : int
-        Number of recorded animation frames.
-    fps : float
-        Frames per second of simulated time.
-    duration_s : float
-        Simulated time covered [s].
-    bytes : int
-        Size of the HTML file.
-    """
-
-    path: Path
-    frames: int
-    fps: float
-    duration_s: float
-    bytes: int
+    path: Path  # the HTML file
+    frames: int  # recorded animation frames
+    fps: float  # frames per second of simulated time
+    duration_s: float  # simulated time covered [s]
+    bytes: int  # size of the HTML file
 
 
 def check_log_arrays(t, x, x_ref=None):
@@ -123,12 +107,9 @@ def record_animation(
 
     Parameters
     ----------
-    t : array_like, shape (TT,)
-        Sample times of the log [s], increasing.
-    x : array_like, shape (4, TT)
-        Logged states of the arm.
-    x_ref : array_like, shape (4, TT), optional
-        Reference states, drawn as the translucent ghost arm.
+    t, x, x_ref
+        The log: times (TT,) [s], states (4, TT) and (optional) the reference states
+        drawn as the translucent ghost arm.
     html_path : path
         Where the HTML goes (written atomically).
     params : ArmParameters, optional
@@ -154,9 +135,8 @@ def record_animation(
     t, x, x_ref = check_log_arrays(t, x, x_ref)
     check_positive(fps, "fps", "a positive frame rate")
     html, frames, server = _record_html(t, x, x_ref, params, fps, show_tip_path, port)
-    # The diagram's systems and ports hold reference cycles (pydrake's keep-alive
-    # links): collecting them shuts the Meshcat server down. They are young, so a
-    # collection of the youngest generation usually suffices; a full one is the fallback.
+    # pydrake's keep-alive links make reference cycles: collecting them (the youngest
+    # generation usually suffices) shuts the Meshcat server down.
     gc.collect(0)
     if server() is not None:
         gc.collect()
@@ -173,8 +153,7 @@ def record_animation(
 def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
     duration = float(t[-1] - t[0])
     frames = expected_frame_count(duration, fps)
-    # The log interpolated linearly at the frame times k / fps (and at its end), held
-    # to first order between them: a knot per frame rather than per 1 ms sample.
+    # The log interpolated at the frame times k / fps (and its end): a knot per frame.
     knots = np.arange(frames) / fps
     if knots[-1] < duration:
         knots = np.append(knots, duration)
@@ -199,9 +178,8 @@ def _record_html(t, x, x_ref, params, fps, show_tip_path, port):
     )
     diagram = builder.Build()
     show_motion(meshcat, params, x, x_ref, tip_paths=show_tip_path)
-    # One forced publish per frame, at a time whose frame index Meshcat computes as k:
-    # Meshcat files a pose under frame floor(t * fps), and k / fps in floating point can
-    # fall just below k / fps exactly (periodic publishing then drops frames).
+    # One forced publish per frame at `frame_time` (periodic publishing drops frames:
+    # Meshcat files a pose under floor(t * fps), and k / fps may round below k).
     simulator = Simulator(diagram)
     simulator.Initialize()
     context = simulator.get_mutable_context()

@@ -1,6 +1,6 @@
-"""The arm driven by a given input signal, with its state logged: Task 0's diagram.
+"""The arm under a constant torque, its state logged: Task 0's diagram.
 
-input source (constant or piecewise-constant samples) -> FlexibleArm -> VectorLogSink
+ConstantVectorSource -> FlexibleArm -> VectorLogSink
 """
 
 from __future__ import annotations
@@ -25,47 +25,6 @@ class OpenLoopLog:
     x: np.ndarray
 
 
-def build_open_loop_diagram(
-    torque,
-    *,
-    params: ArmParameters | None = None,
-    time_step: float = 1e-3,
-    method: str = "euler",
-    sample_period: float | None = None,
-):
-    """Wire a constant torque source, the FlexibleArm and a state logger.
-
-    Parameters
-    ----------
-    torque : array_like, shape (1,)
-        Constant torque on the first joint [N m].
-    params, time_step, method
-        Passed to `FlexibleArm`.
-    sample_period : float, optional
-        Logging period [s]; None logs the discrete plant's state once per step, and a
-        continuous plant at every integrator step.
-
-    Returns
-    -------
-    diagram, arm, logger
-    """
-    torque = np.asarray(torque, dtype=float).reshape(-1)
-    if torque.shape != (1,) or not np.all(np.isfinite(torque)):
-        raise ValueError(f"torque must be a finite array of shape (1,); got {torque!r}")
-    builder = DiagramBuilder()
-    arm = builder.AddNamedSystem("arm", FlexibleArm(params, time_step, method))
-    source = builder.AddNamedSystem("torque", ConstantVectorSource(torque))
-    builder.Connect(source.get_output_port(), arm.get_input_port(0))
-    if sample_period is None and time_step > 0.0:
-        sample_period = time_step
-    if sample_period is None:
-        logger = builder.AddNamedSystem("state_log", VectorLogSink(4))
-    else:
-        logger = builder.AddNamedSystem("state_log", VectorLogSink(4, sample_period))
-    builder.Connect(arm.get_output_port(0), logger.get_input_port())
-    return builder.Build(), arm, logger
-
-
 def simulate_open_loop(
     x0,
     torque,
@@ -78,18 +37,46 @@ def simulate_open_loop(
 ) -> OpenLoopLog:
     """Simulate the arm from ``x0`` under a constant torque for ``duration`` seconds.
 
+    Parameters
+    ----------
+    x0 : array_like, shape (4,)
+    torque : array_like, shape (1,)
+        Constant torque on the first joint [N m].
+    duration : float
+        Simulated time [s], > 0.
+    params, time_step, method
+        Passed to `FlexibleArm` (time_step 0: the continuous plant).
+    sample_period : float, optional
+        Logging period [s]; None logs the discrete plant's state once per step, and a
+        continuous plant at every integrator step.
+
     Returns
     -------
     OpenLoopLog
         The logged times and states (the first sample is x0 at t = 0).
+
+    Raises
+    ------
+    ValueError
+        On a torque that is not one finite value, a bad duration or a bad plant argument.
     """
+    torque = np.asarray(torque, dtype=float).reshape(-1)
+    if torque.shape != (1,) or not np.all(np.isfinite(torque)):
+        raise ValueError(f"torque must be a finite array of shape (1,); got {torque!r}")
     check_positive(duration, "duration", "a positive number of seconds")
-    diagram, arm, logger = build_open_loop_diagram(
-        torque, params=params, time_step=time_step, method=method, sample_period=sample_period
+    builder = DiagramBuilder()
+    arm = builder.AddNamedSystem("arm", FlexibleArm(params, time_step, method))
+    source = builder.AddNamedSystem("torque", ConstantVectorSource(torque))
+    builder.Connect(source.get_output_port(), arm.get_torque_input_port())
+    if sample_period is None and time_step > 0.0:
+        sample_period = time_step
+    logger = builder.AddNamedSystem(
+        "state_log", VectorLogSink(4) if sample_period is None else VectorLogSink(4, sample_period)
     )
-    simulator = Simulator(diagram)
+    builder.Connect(arm.get_state_output_port(), logger.get_input_port())
+    simulator = Simulator(builder.Build())
     context = simulator.get_mutable_context()
-    arm.set_state(arm.GetMyContextFromRoot(context), x0)
+    arm.set_state(arm.GetMyMutableContextFromRoot(context), x0)
     simulator.AdvanceTo(duration)
     log = logger.FindLog(context)
     return OpenLoopLog(t=log.sample_times().copy(), x=log.data().copy())

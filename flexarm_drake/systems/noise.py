@@ -1,15 +1,10 @@
 """Disturbances of the tracking study, reproducible under a seed.
 
-- `initial_state_perturbation` is the report's perturbation of the initial state (seed
-  report, Task 3, generateInitialStateNoise): for each state i,
-  dx0_i = z_i * level * std_t(x_ref,i) * gain with z ~ N(0, 1) drawn from
-  ``numpy.random.default_rng(seed)``; the report's seed 2828, gain 2, levels 0, 0.2, 0.4.
-- The sensor noise of every step is n_t,i = N(0, 1) * fraction * max_t |x_ref,i(t)|
-  (the report's fraction 0.002; `measurement_noise_scale` gives the standard deviations).
-  `GaussianMeasurementNoise` is the Drake system that adds it to the state it receives,
-  in Drake's C++ blocks: a `RandomSource` whose stream is Context state, seeded per run,
-  so one built diagram runs any noise level and seed, bit-reproducibly, without a
-  Python call per step.
+`initial_state_perturbation` is the report's perturbation of the initial state (Task 3's
+generateInitialStateNoise); the sensor noise of every step is N(0, 1) * fraction *
+max_t |x_ref,i(t)| (the report's fraction 0.002), added by `GaussianMeasurementNoise`
+in Drake's C++ blocks, its stream Context state seeded per run: one built diagram runs
+any noise level and seed, bit-reproducibly, without a Python call per step.
 """
 
 from __future__ import annotations
@@ -31,14 +26,13 @@ from flexarm_drake.checks import check_seed, check_signal
 
 DEFAULT_SEED = 2828
 DEFAULT_PERTURBATION_GAIN = 2.0
-INITIAL_PERTURBATION_LEVELS = (0.0, 0.2, 0.4)
-DEFAULT_MEASUREMENT_NOISE_FRACTION = 0.002
 
 
 def initial_state_perturbation(
     x_ref, level: float, *, seed: int = DEFAULT_SEED, gain: float = DEFAULT_PERTURBATION_GAIN
 ) -> np.ndarray:
-    """The report's random perturbation of the initial state.
+    """The report's random perturbation of the initial state, z * level * std_t(x_ref)
+    * gain with z ~ N(0, I) from ``numpy.random.default_rng(seed)``.
 
     Parameters
     ----------
@@ -54,7 +48,6 @@ def initial_state_perturbation(
     Returns
     -------
     numpy.ndarray, shape (n,)
-        z * level * std(x_ref, axis=1) * gain with z ~ N(0, I); zeros when level is 0.
 
     Raises
     ------
@@ -89,22 +82,13 @@ def measurement_noise_scale(x_ref, fraction: float) -> np.ndarray:
 
 
 class GaussianMeasurementNoise(Diagram):
-    """A sensor in Drake's C++ blocks: measured_state = state + diag(sigma) w[k].
+    """A sensor in Drake's C++ blocks: "measured_state" = "state" + diag(sigma) w[k].
 
-    w[k] ~ N(0, I) is drawn by Drake's `RandomSource` (its stream is Context state,
-    seeded with `set_noise`; w[0] is the sample seeding gives), held for one sample by
-    a `ZeroOrderHold`, and scaled and
-    added by a `LinearTransformDensity` whose scale matrix comes from a
-    `ConstantVectorSource` (a Context parameter). No Python runs per step.
-
-    Timing. Drake applies the source's unrestricted update at t_k before the discrete
-    updates of t_k, so the hold (a discrete update, like the plant's) makes the sample
-    that the plant's update at t_k sees the same one the loggers record at t_k.
-
-    A run is reproducible from its seed: two Contexts with the same seed give the same
-    noise, whatever else they hold.
-
-    Input port "state" and output port "measured_state", both of size n.
+    w[k] ~ N(0, I) comes from a `RandomSource` (seeded by `set_noise`), held for one
+    sample by a `ZeroOrderHold` and scaled by a `LinearTransformDensity` whose matrix
+    is a `ConstantVectorSource` (Context data; zero by default). Drake applies the
+    source's update at t_k before the discrete updates of t_k, so the hold makes the
+    plant's update at t_k and the loggers at t_k see the same sample.
 
     Parameters
     ----------
@@ -142,14 +126,8 @@ class GaussianMeasurementNoise(Diagram):
         self.set_name("measurement_noise")
 
     def set_noise(self, context, sigma, seed: int) -> None:
-        """Give ``context`` (this system's) the noise standard deviations and stream seed.
-
-        Parameters
-        ----------
-        sigma : array_like, shape (n,)
-            Standard deviation of each component's noise, finite and >= 0.
-        seed : int
-            Seed of the stream, an integer in [0, 2**32).
+        """Give ``context`` (this system's) the noise standard deviations ``sigma`` (n,),
+        finite and >= 0, and the stream's ``seed`` in [0, 2**32).
 
         Raises
         ------
@@ -171,7 +149,7 @@ class GaussianMeasurementNoise(Diagram):
         self.GetMutableSubsystemContext(self._hold, context).SetDiscreteState(first)
 
     def sigma(self, context) -> np.ndarray:
-        """The noise standard deviations (n,) of ``context``, this system's context."""
+        """The noise standard deviations (n,) in ``context`` (this system's)."""
         scale = self.GetSubsystemContext(self._scale, context)
         matrix = self._scale.get_source_value(scale).value().reshape(self._size, self._size)
         return np.diag(matrix).copy()

@@ -1,11 +1,8 @@
-"""Sampled signals as Drake trajectories that are robust to floating-point time.
+"""Sampled signals s[:, k] at t_k = k dt read robustly at floating-point times.
 
-A signal sampled every dt, s[:, k] at t_k = k dt, is turned into a zero-order hold
-whose k-th segment spans [(k - 1/2) dt, (k + 1/2) dt). A Drake
-system evaluating it at a sample time, which the simulator computes as k dt up to
-rounding, therefore reads s[:, k] exactly, never its neighbour: the same rule as the
-index k = round(t / dt) of the Python controllers. Before the first sample the first
-one is held, after the last sample the last one.
+The hold's k-th segment spans [(k - 1/2) dt, (k + 1/2) dt), so a Drake system reading
+it at a simulator's t_k (k dt up to rounding) gets s[:, k], never its neighbour: the
+rule k = round(t / dt) of `sample_index`. Both ends are held.
 """
 
 from __future__ import annotations
@@ -24,25 +21,12 @@ def sample_index(t: float, dt: float, num_samples: int) -> int:
 
 
 def centered_hold_trajectory(samples, dt: float) -> BsplineTrajectory:
-    """A zero-order hold of ``samples`` (n, TT) with segments centred on the samples.
+    """A zero-order hold of ``samples`` (n, TT), values at t_k = k dt (dt > 0 [s]), with
+    segments centred on the samples, clamped beyond both ends.
 
-    It is an order-1 (piecewise-constant) B-spline: the same values as
-    `PiecewisePolynomial.ZeroOrderHold` on the same breaks, in a fraction of the memory
-    (a 4 x 26,000 hold takes about 13 MB as a PiecewisePolynomial, under 1 MB as a
-    B-spline), which matters because pydrake keeps every tracking diagram alive (see
-    the README's known limitations).
-
-    Parameters
-    ----------
-    samples : array_like, shape (n, TT)
-        Values at t_k = k dt.
-    dt : float
-        Sample period [s], > 0.
-
-    Returns
-    -------
-    pydrake.trajectories.BsplineTrajectory
-        Equal to samples[:, k] on [(k - 1/2) dt, (k + 1/2) dt), clamped beyond both ends.
+    An order-1 B-spline: the values of `PiecewisePolynomial.ZeroOrderHold` on the same
+    breaks in under 1 MB for 4 x 26,000 samples (13 MB as a PiecewisePolynomial), which
+    matters because pydrake keeps every tracking diagram alive.
     """
     samples = np.asarray(samples, dtype=float)
     if samples.ndim != 2 or samples.shape[1] < 1:

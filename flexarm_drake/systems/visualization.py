@@ -1,16 +1,11 @@
-"""Showing the arm in Meshcat: geometry posed from FlexibleArm's "state" output.
+"""Showing the arm in Meshcat: geometry posed from a 4-vector state output.
 
-`add_arm_visualization` adds to a DiagramBuilder a SceneGraph holding the arm of the
-project's URDF (`flexarm_drake.model.multibody`) and, optionally, a translucent "ghost"
-posed by a reference state; a `MultibodyPositionToGeometryPose` turns the positions into
-geometry poses and Drake's `MeshcatVisualizer` draws them. The MultibodyPlant is only a
-geometry model: it is not added to the diagram, so it adds no state and no dynamics.
-
-`open_meshcat` starts a Meshcat server on localhost (or says why it could not).
-`workspace_box` is the rectangle of the arm's plane that every view frames (Meshcat's
-and the matplotlib previews'); `set_side_view` points Meshcat's camera at it along the
-joint axis and `show_motion` also draws the tip paths. `tip_positions` and `arm_points`
-are the forward kinematics the views share.
+`add_arm_visualization` adds a SceneGraph with the arm of the project's URDF (and
+optionally a translucent "ghost" posed by a reference state) and a `MeshcatVisualizer`;
+the MultibodyPlant is only a geometry model, not part of the diagram (no state, no
+dynamics). `workspace_box` is the rectangle of the arm's plane that every view frames
+(Meshcat's and the matplotlib previews'); `tip_positions` and `arm_points` are the
+forward kinematics the views share.
 """
 
 from __future__ import annotations
@@ -39,15 +34,14 @@ ARM_NAME = "flexible_arm"
 GHOST_NAME = "reference_arm"
 GHOST_RGBA = (0.95, 0.55, 0.1, 0.35)
 GHOST_PATH_RGBA = (0.95, 0.55, 0.1, 0.8)
+ARM_PATH_RGBA = (0.1, 0.6, 0.2, 1.0)
 VISUALIZER_PREFIX = "visualizer"
 # The framed workspace: the reach L = l1 + l2 on both sides of the pivot and below it,
 # plus a margin, and WORKSPACE_TOP_FRACTION * L above the pivot (the arm hangs).
 WORKSPACE_MARGIN_FRACTION = 0.1
 WORKSPACE_TOP_FRACTION = 0.25
-# Meshcat's side view: a narrow perspective camera far along -y (nearly orthographic),
-# framing the workspace in any window at least SIDE_VIEW_MIN_ASPECT wide per unit of
-# height. (An orthographic camera is no use here: Meshcat keeps its left edge where it
-# was set and gives all extra window width to the right, off-centring the arm.)
+# Meshcat's side view: a narrow perspective camera far along -y, nearly orthographic
+# (Meshcat gives an orthographic camera's extra window width all to the right).
 SIDE_VIEW_FOV_DEG = 20.0
 SIDE_VIEW_MIN_ASPECT = 4.0 / 3.0
 CAMERA_PATH = "/Cameras/default/rotated"
@@ -58,10 +52,9 @@ class MeshcatUnavailableError(RuntimeError):
 
 
 def open_meshcat(port: int | None = None) -> Meshcat:
-    """Start a Meshcat server on localhost.
+    """Start a Meshcat server on localhost (``port`` None: the first free one from 7000).
 
-    ``port`` None lets Drake take the first free port from 7000. Raises
-    `MeshcatUnavailableError`, with Drake's reason, if the server cannot start.
+    Raises `MeshcatUnavailableError`, with Drake's reason, if the server cannot start.
     """
     params = MeshcatParams()
     params.host = "localhost"
@@ -78,10 +71,8 @@ def open_meshcat(port: int | None = None) -> Meshcat:
 
 @dataclasses.dataclass(frozen=True)
 class ArmVisualization:
-    """What `add_arm_visualization` added: keep it alive as long as the diagram.
-
-    ``plant`` is the geometry model of the arm (and ghost), not part of the diagram.
-    """
+    """What `add_arm_visualization` added (``plant``: the geometry model, not part of
+    the diagram); keep it alive as long as the diagram."""
 
     plant: MultibodyPlant
     scene_graph: SceneGraph
@@ -103,11 +94,9 @@ def add_arm_visualization(
     ----------
     builder : DiagramBuilder
     meshcat : Meshcat
-    arm_state_port : OutputPort
-        A 4-vector output [theta1, theta2, theta1_dot, theta2_dot], e.g. FlexibleArm's
-        "state".
-    reference_state_port : OutputPort, optional
-        A 4-vector reference state drawn as the translucent ghost arm.
+    arm_state_port, reference_state_port : OutputPort
+        4-vector states [theta1, theta2, theta1_dot, theta2_dot] of the arm and
+        (optional) of the translucent ghost.
     params : ArmParameters, optional
         Geometry of the arm; None means set 3.
     publish_period : float
@@ -180,18 +169,7 @@ def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
 
     The hanging arm's workspace with L = l1 + l2: x in [-1.1 L, 1.1 L], z in
     [-1.1 L, 0.25 L] (the pivot at the origin), grown with the same margin to hold the
-    elbow and tip of every state given, so that a motion above the pivot stays in view.
-
-    Parameters
-    ----------
-    params : ArmParameters, optional
-        Geometry of the arm; None means set 3.
-    *states : array_like, shape (4,) or (4, TT)
-        Logged states (arm, reference, ...); None entries are skipped.
-
-    Returns
-    -------
-    ViewBox
+    elbow and tip of every state given (shape (4,) or (4, TT); None skipped).
 
     Raises
     ------
@@ -212,9 +190,7 @@ def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
                 f"states[{index}] must be a finite array of shape (4,) or (4, TT); "
                 f"got shape {x.shape}"
             )
-        (elbow_x, elbow_z), (tip_x, tip_z) = _elbow_and_tip(x.reshape(4, -1), p)
-        points_x = np.concatenate([elbow_x, tip_x])
-        points_z = np.concatenate([elbow_z, tip_z])
+        points_x, points_z = arm_points(x.reshape(4, -1), p)[:, 1:]  # elbows and tips
         xmin = min(xmin, points_x.min() - margin)
         xmax = max(xmax, points_x.max() + margin)
         zmin = min(zmin, points_z.min() - margin)
@@ -223,12 +199,8 @@ def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
 
 
 def side_view_distance(box: ViewBox, min_aspect: float = SIDE_VIEW_MIN_ASPECT) -> float:
-    """Distance [m] from the arm's plane of a `SIDE_VIEW_FOV_DEG` camera framing ``box``.
-
-    The camera's field of view is vertical: it sees the box's height, or its width over
-    ``min_aspect`` if that is more, so that the box fits in any window at least
-    ``min_aspect`` times as wide as it is tall.
-    """
+    """Distance [m] from the arm's plane of a `SIDE_VIEW_FOV_DEG` camera that frames
+    ``box`` in any window at least ``min_aspect`` times as wide as it is tall."""
     visible_height = max(box.height, box.width / min_aspect)
     return 0.5 * visible_height / math.tan(math.radians(0.5 * SIDE_VIEW_FOV_DEG))
 
@@ -236,13 +208,9 @@ def side_view_distance(box: ViewBox, min_aspect: float = SIDE_VIEW_MIN_ASPECT) -
 def set_side_view(
     meshcat: Meshcat, params: ArmParameters | None = None, box: ViewBox | None = None
 ) -> None:
-    """Point Meshcat's camera at the arm's plane along the joint axis, framing ``box``.
-
-    The camera sits on -y looking along +y, world z up and +x to the right (as in the
-    matplotlib previews), centred on ``box`` (None: `workspace_box` of ``params``); the
-    grid, axes and background, seen edge-on or behind the arm, are hidden. The settings
-    are part of the scene, so `Meshcat.StaticHtml` pages open with this view.
-    """
+    """Point Meshcat's camera along +y at ``box`` (None: `workspace_box` of ``params``),
+    z up and x to the right as in the previews; hide the grid, axes and background.
+    The settings are part of the scene, so `Meshcat.StaticHtml` pages open this view."""
     box = box or workspace_box(params)
     distance = side_view_distance(box)
     camera = Meshcat.PerspectiveCamera()
@@ -258,40 +226,24 @@ def set_side_view(
         meshcat.SetProperty(path, "visible", False)
 
 
-def _elbow_and_tip(x, p: ArmParameters):
-    """(x, z) of the elbow and of the tip [m] for states x (4, N)."""
-    theta1, absolute2 = x[0], x[0] + x[1]
-    elbow_x, elbow_z = p.l1 * np.sin(theta1), -p.l1 * np.cos(theta1)
-    return (elbow_x, elbow_z), (
-        elbow_x + p.l2 * np.sin(absolute2),
-        elbow_z - p.l2 * np.cos(absolute2),
-    )
-
-
-def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
-    """World positions (3, TT) of the tip of the second link for states x (4, TT)."""
-    x = np.asarray(x, dtype=float).reshape(4, -1)
-    _, (tip_x, tip_z) = _elbow_and_tip(x, params or ArmParameters())
-    return np.vstack([tip_x, np.zeros_like(tip_x), tip_z])
-
-
 def arm_points(x, params: ArmParameters | None = None) -> np.ndarray:
     """x and z [m] of the shoulder, elbow and tip for states (4, N): shape (2, 3, N)."""
-    (elbow_x, elbow_z), (tip_x, tip_z) = _elbow_and_tip(x, params or ArmParameters())
+    p = params or ArmParameters()
+    theta1, absolute2 = x[0], x[0] + x[1]
+    elbow_x, elbow_z = p.l1 * np.sin(theta1), -p.l1 * np.cos(theta1)
+    tip_x, tip_z = elbow_x + p.l2 * np.sin(absolute2), elbow_z - p.l2 * np.cos(absolute2)
     zero = np.zeros_like(elbow_x)
     return np.array([[zero, elbow_x, tip_x], [zero, elbow_z, tip_z]])
 
 
-def draw_tip_path(
-    meshcat: Meshcat,
-    x,
-    params: ArmParameters | None = None,
-    *,
-    path: str = "tip_path",
-    rgba=(0.1, 0.6, 0.2, 1.0),
-    max_points: int = 2000,
-) -> None:
-    """Draw the path of the tip for the states x (4, TT) as a line in Meshcat."""
+def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
+    """World positions (3, TT) of the tip of the second link for states x (4, TT)."""
+    tip_x, tip_z = arm_points(np.asarray(x, dtype=float).reshape(4, -1), params)[:, 2]
+    return np.vstack([tip_x, np.zeros_like(tip_x), tip_z])
+
+
+def _draw_tip_path(meshcat: Meshcat, x, params, path: str, rgba, max_points: int = 2000):
+    """Draw the path of the tip for the states x (4, TT) as a line (<= max_points)."""
     points = tip_positions(x, params)
     stride = max(1, math.ceil(points.shape[1] / max_points))
     meshcat.SetLine(path, points[:, ::stride], 2.0, Rgba(*rgba))
@@ -303,6 +255,6 @@ def show_motion(
     """Frame the side view on the motion x (and x_ref), and draw their tip paths."""
     set_side_view(meshcat, params, workspace_box(params, x, x_ref))
     if tip_paths:
-        draw_tip_path(meshcat, x, params, path="tip_path/arm")
+        _draw_tip_path(meshcat, x, params, "tip_path/arm", ARM_PATH_RGBA)
         if x_ref is not None:
-            draw_tip_path(meshcat, x_ref, params, path="tip_path/reference", rgba=GHOST_PATH_RGBA)
+            _draw_tip_path(meshcat, x_ref, params, "tip_path/reference", GHOST_PATH_RGBA)
