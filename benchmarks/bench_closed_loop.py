@@ -18,7 +18,6 @@ Run: .venv/bin/python benchmarks/bench_closed_loop.py [--baseline REV] [--repeat
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import code_tree  # this folder is on sys.path
@@ -74,16 +73,10 @@ def _child(scratch, repeats: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
-    code_tree.add_arguments(parser)
-    args = parser.parse_args()
-    if args.child is not None:
-        _child(args.child, args.repeats)
+    compared = code_tree.compare(__doc__, __file__, _child, repeats=3, rounds=2)
+    if compared is None:
         return
-    if args.repeats < 1:
-        parser.error("--repeats must be >= 1")
-    runs = code_tree.alternate(__file__, args.baseline, args.rounds, "--repeats", args.repeats)
+    args, runs = compared
     code_tree.print_table(
         f"26 s closed loops, {args.rounds} rounds x {args.repeats} runs (medians, best round)",
         runs,

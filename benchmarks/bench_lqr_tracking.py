@@ -15,7 +15,6 @@ Run: .venv/bin/python benchmarks/bench_lqr_tracking.py [--baseline REV] [--repea
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import code_tree  # this folder is on sys.path
@@ -29,7 +28,7 @@ CASES = {  # name: (initial perturbation level, sensor noise, plant time step or
 }
 
 
-def _child(repeats: int) -> None:
+def _child(scratch, repeats: int) -> None:
     from flexarm_drake.diagrams import lqr_tracking
     from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 
@@ -69,16 +68,10 @@ def _child(repeats: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    code_tree.add_arguments(parser, rounds=1)
-    args = parser.parse_args()
-    if args.child is not None:
-        _child(args.repeats)
+    compared = code_tree.compare(__doc__, __file__, _child, repeats=5, rounds=1)
+    if compared is None:
         return
-    if args.repeats < 1:
-        parser.error("--repeats must be >= 1")
-    runs = code_tree.alternate(__file__, args.baseline, args.rounds, "--repeats", args.repeats)
+    args, runs = compared
     rows = [("gains (Jacobians + DARE + Riccati) [s]", "gains", "")]
     for name, (_, _, time_step) in CASES.items():
         target = f"<= {TARGET_S:g}" if time_step is None else ""

@@ -20,7 +20,6 @@ Run: .venv/bin/python benchmarks/bench_mpc.py [--baseline REV] [--repeats 3]
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import code_tree  # this folder is on sys.path
@@ -74,16 +73,10 @@ def _child(scratch, repeats: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
-    code_tree.add_arguments(parser, rounds=1)
-    args = parser.parse_args()
-    if args.child is not None:
-        _child(args.child, args.repeats)
+    compared = code_tree.compare(__doc__, __file__, _child, repeats=3, rounds=1)
+    if compared is None:
         return
-    if args.repeats < 1:
-        parser.error("--repeats must be >= 1")
-    runs = code_tree.alternate(__file__, args.baseline, args.rounds, "--repeats", args.repeats)
+    args, runs = compared
     rows = [(f"condensing ({HORIZON} steps) [s]", "condensing", "")]
     for name in CASES:
         rows += [

@@ -176,6 +176,22 @@ def alternate(script: str, baseline: str | None, rounds: int, *arguments) -> dic
         return runs
 
 
+def compare(doc: str, script: str, child, *, repeats: int, rounds: int):
+    """The command line of a comparing script: ``--repeats`` (default ``repeats``) and
+    `add_arguments`'s. As a child, run ``child(scratch, repeats)`` and return None; else
+    return (arguments, `alternate`'s runs)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=repeats, help="runs per tree and round")
+    add_arguments(parser, rounds=rounds)
+    args = parser.parse_args()
+    if args.child is not None:
+        child(args.child, args.repeats)
+        return None
+    if args.repeats < 1 or args.rounds < 1:
+        parser.error("--repeats and --rounds must be >= 1")
+    return args, alternate(script, args.baseline, args.rounds, "--repeats", args.repeats)
+
+
 def print_table(title: str, runs: dict, rows, *, best=min) -> None:
     """Print ``rows`` ((label, key, target) triples) with one column per tree: the
     ``best`` over the rounds of each tree's ``key``."""
