@@ -40,7 +40,7 @@ def _child(repeats: int) -> None:
             settings["line_search_curve_samples"] = 0
             reference, arguments = build_problem(settings)
             if hessian == "report line search":
-                arguments["line_search"] = newton.ArmijoSettings.seed()
+                arguments["line_search"] = newton.ArmijoSettings.report()
             if first:
                 t0 = time.perf_counter()
                 newton.solve_trajectory(reference.x, reference.u, **arguments)

@@ -288,7 +288,7 @@ def test_line_search_curves_sample_the_cost_along_the_update(window):
 def test_seed_line_search_and_failure_statuses(window):
     x_des, u_des = window
     seed = newton.solve_trajectory(
-        x_des, u_des, Q2, R, line_search=newton.ArmijoSettings.seed(), max_iterations=30
+        x_des, u_des, Q2, R, line_search=newton.ArmijoSettings.report(), max_iterations=30
     )
     assert seed.line_searches[0].c == 0.5
     assert seed.converged, seed.status

@@ -428,7 +428,7 @@ def solve_trajectory(
     tolerance : float
         Stop when ||grad J|| (2-norm over all input samples) < tolerance.
     line_search : ArmijoSettings or FixedStep, optional
-        None means ``ArmijoSettings()``; ``ArmijoSettings.seed()`` is the report's
+        None means ``ArmijoSettings()``; ``ArmijoSettings.report()`` is the report's
         c = 0.5, ``FixedStep(step)`` its fixed step size.
     line_search_curve_samples : int
         When > 0, also evaluate J on that many step sizes in [0, initial_step] at every

@@ -64,7 +64,7 @@ class ArmijoSettings:
         return dataclasses.asdict(self)
 
     @classmethod
-    def seed(cls) -> ArmijoSettings:
+    def report(cls) -> ArmijoSettings:
         """The report's line search: c = 0.5, beta = 0.7, 20 trials, first step 1."""
         return cls(c=0.5)
 
