@@ -242,7 +242,9 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
     # blockings to compare, one block per step, the condensed form of the very problem
     # the exact MPC solves, which must agree with it in closed loop too.
     config = Task4Settings(
-        mpc=MpcSettings(R=1e-4, terminal="lqr", u_bounds_nm=U_BOUNDS, move_blocks=3),
+        mpc=MpcSettings(
+            R=1e-4, terminal="lqr", u_bounds_nm=U_BOUNDS, move_blocks=3, horizon_steps=HORIZON
+        ),
         seed=2828,
         x0_perturbation_gain=2.0,
         exact_comparison_levels=(0.4,),
@@ -258,9 +260,7 @@ def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(ref
     x0 = perturbed_initial_state(reference, 0.4, seed=2828, gain=2.0)
     logs = {name: mpc_tracking.simulate_mpc_tracking(tracking, x0, u_bounds=U_BOUNDS)}
     _, P = tvlqr_gains(reference.x_ref, reference.u_ref, Q, R)
-    summary, inputs = compare_exact_and_blocked(
-        reference, config, (Q, R), scenarios, logs, P, HORIZON, silent()
-    )
+    summary, inputs = compare_exact_and_blocked(reference, config, scenarios, logs, P, silent())
     rows = {row["controller"]: row for row in summary["rows"]}
     assert set(rows) == {"exact MPC", "MPC 3 blocks (Task 4)", f"MPC {HORIZON} blocks"}
     assert summary["exact"][name]["qp_solves"] > 0  # the bounds bind

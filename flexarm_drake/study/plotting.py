@@ -67,12 +67,13 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
     return t[picks], y[picks]
 
 
-def new_figure(width: float, height: float):
-    """A Figure with the Agg canvas attached: no pyplot, no backend switch, no leak."""
+def new_figure(width: float, height: float, **options):
+    """A Figure of ``width`` x ``height`` inches (``options``: more `Figure` arguments)
+    with the Agg canvas attached: no pyplot, no backend switch, no leak."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(width, height))
+    figure = Figure(figsize=(width, height), **options)
     FigureCanvasAgg(figure)
     return figure
 

@@ -1,18 +1,18 @@
 """The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
 each a module with a ``run`` function.
 
-Every task module exposes ``run(out_dir, *, params, settings=None, reporter=None) ->
-TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
-task's table of the study configuration: its settings class of
-`flexarm_drake.study.settings` (``Task4Settings``, ...) or a mapping overriding any
-subset of its defaults, checked there before any work; None means the defaults. The
-tracking tasks (3-6) take the ``[task2]`` settings of the trajectory they track too.
+A task's ``run(out_dir, *, params, settings=None, reporter=None) -> TaskResult`` writes
+its files under ``out_dir/<task name>/``; ``settings`` is its settings class of
+`flexarm_drake.study.settings` or a mapping overriding any subset of its defaults
+(None: the defaults), checked before any work. The tracking tasks (3-6) take the
+``[task2]`` settings of the trajectory they track too (``trajectory_settings``).
 `TASKS` lists them in study order; the CLI and the benchmarks call them through
 `run_task`.
 """
 
 from __future__ import annotations
 
+import importlib
 import time
 from pathlib import Path
 
@@ -39,23 +39,9 @@ def task_module(name: str):
     ValueError
         On an unknown task name.
     """
-    if name == "task0":
-        from flexarm_drake.study.tasks import task0 as module
-    elif name == "task1":
-        from flexarm_drake.study.tasks import task1 as module
-    elif name == "task2":
-        from flexarm_drake.study.tasks import task2 as module
-    elif name == "task3":
-        from flexarm_drake.study.tasks import task3 as module
-    elif name == "task4":
-        from flexarm_drake.study.tasks import task4 as module
-    elif name == "task5":
-        from flexarm_drake.study.tasks import task5 as module
-    elif name == "task6":
-        from flexarm_drake.study.tasks import task6 as module
-    else:
+    if name not in TASKS:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
-    return module
+    return importlib.import_module(f"{__name__}.{name}")
 
 
 def run_task(

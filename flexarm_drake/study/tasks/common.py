@@ -1,17 +1,24 @@
-"""What the tasks share: what a task returns to the CLI (`TaskResult`: its status, one
-headline metric and its files), the run conditions of a tracking scenario (`Scenario`,
-Tasks 3 and 4), the loading of the tracked trajectory and the designs' weights."""
+"""What the tasks share: what a task returns to the CLI (`TaskResult`), the run
+conditions of a tracking scenario (`Scenario`), a task's ``run`` around its body
+(`study_task`: settings checked, the tracked trajectory loaded) and the controller
+designs as keyword arguments (`tvlqr_design`, `mpc_design`)."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.progress import Progress, silent
 from flexarm_drake.study.settings import MpcSettings, Task2Settings, TvlqrSettings
+
+# A closed loop that ends farther from the reference than it started, and farther than
+# this (norm of the state error, rad and rad/s), did not track: it diverged.
+DIVERGENCE_FLOOR = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,11 +79,6 @@ class Scenario:
     plant_time_step: float | None = None
     plant_label: str | None = None
 
-    @property
-    def saturated(self) -> bool:
-        """Whether the run has input bounds."""
-        return self.u_bounds is not None
-
     def run_conditions(self, reference, *, seed: int, gain: float) -> dict:
         """Keyword arguments of `flexarm_drake.diagrams.tracking.simulate_tracking`."""
         from flexarm_drake.diagrams.tracking import NO_BOUNDS, perturbed_initial_state
@@ -92,17 +94,14 @@ class Scenario:
         }
 
 
-# A closed loop that ends farther from the reference than it started, and farther than
-# this (norm of the state error, rad and rad/s), did not track: it diverged.
-DIVERGENCE_FLOOR = 1.0
+def perturbation_scenario(level: float) -> str:
+    """The name of the scenario of initial perturbation ``level`` (0: no disturbance)."""
+    return "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
 
 
 def diverged_runs(logs: Mapping) -> dict[str, str]:
-    """{scenario: reason} of the tracking runs whose final error grew past the floor.
-
-    ``logs`` maps scenario names to logs with ``metrics.initial_error_norm`` and
-    ``metrics.final_error_norm``.
-    """
+    """{scenario: reason} of the tracking runs (`TrackingLog` by scenario name) whose
+    final error grew past `DIVERGENCE_FLOOR` and its initial error."""
     diverged = {}
     for name, log in logs.items():
         start, end = log.metrics.initial_error_norm, log.metrics.final_error_norm
@@ -111,20 +110,31 @@ def diverged_runs(logs: Mapping) -> dict[str, str]:
     return diverged
 
 
-def tvlqr_weights(design: TvlqrSettings) -> dict:
+def tvlqr_design(design: TvlqrSettings) -> dict:
     """Q, R and QT (None: the DARE solution) of a TVLQR design, as keyword arguments."""
     QT = None if design.QT == "dare" else np.diag(design.QT)
     return {"Q": np.diag(design.Q_diagonal), "R": np.array([[design.R]]), "QT": QT}
 
 
-def mpc_weights(design: MpcSettings) -> tuple[np.ndarray, np.ndarray]:
-    """(Q, R) of an MPC design as matrices."""
-    return np.diag(design.Q_diagonal), np.array([[design.R]])
+def mpc_design(design: MpcSettings) -> dict:
+    """horizon, Q, R, terminal and move_blocks of an MPC design, as keyword arguments."""
+    return {
+        "horizon": design.horizon_steps,
+        "Q": np.diag(design.Q_diagonal),
+        "R": np.array([[design.R]]),
+        "terminal": design.terminal,
+        "move_blocks": design.move_blocks,
+    }
 
 
 def tracked_part(reference, duration_s):
     """The first ``duration_s`` seconds of ``reference`` ("all": all of it)."""
     return reference if duration_s == "all" else reference.truncated(duration_s)
+
+
+def relative_path(path, out_dir):
+    """``path`` relative to ``out_dir``, as POSIX text (None: None)."""
+    return None if path is None else Path(path).relative_to(out_dir).as_posix()
 
 
 def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
@@ -162,5 +172,62 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     return stored, as_tracking_reference(stored)
 
 
+def study_task(name: str, settings_class: type, *, tracking: bool = False):
+    """Decorator: the ``run`` of task ``name`` around its body.
+
+    ``run(out_dir, *, params, settings=None, trajectory_settings=None, reporter=None)``
+    checks ``settings`` (a ``settings_class``, a mapping of overrides of its defaults,
+    or None: the defaults) before any work and returns ``body(config, out_dir / name,
+    params, reporter)``; a ``tracking`` task's body also gets the tracked trajectory,
+    ``stored`` and ``reference`` (`load_tracked_trajectory` of ``trajectory_settings``).
+    """
+
+    def decorate(body):
+        @functools.wraps(body, assigned=("__module__", "__name__", "__qualname__", "__doc__"))
+        def run(
+            out_dir: Path,
+            *,
+            params: ArmParameters,
+            settings=None,
+            trajectory_settings=None,
+            reporter: Progress | None = None,
+        ) -> TaskResult:
+            config = settings_class.from_mapping(settings)
+            out_dir, reporter = Path(out_dir), reporter or silent()
+            if not tracking:
+                if trajectory_settings is not None:
+                    raise ValueError(
+                        f"{name} tracks no trajectory; trajectory_settings must be None"
+                    )
+                return body(config, out_dir / name, params, reporter)
+            stored, reference = load_tracked_trajectory(
+                out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
+            )
+            return body(config, out_dir / name, params, reporter, stored, reference)
+
+        del run.__wrapped__  # the signature is run's, not the body's
+        return run
+
+    return decorate
+
+
 class UnconvergedTrajectoryError(RuntimeError):
     """A tracking task was given a Task 2 trajectory that did not converge."""
+
+
+def write_tracking_figures(task_dir, logs, scenarios, *, title, errors_title, label="LQR"):
+    """``tracking_<scenario>.png`` of every run (`plot_tracking`, titled
+    ``title(scenario)``, its bounds drawn) and, if any, ``tracking_errors.png``."""
+    from flexarm_drake.study.plotting import plot_tracking, plot_tracking_errors
+
+    files = []
+    for name, log in logs.items():
+        spec = scenarios[name]
+        path = task_dir / f"tracking_{name}.png"
+        files.append(
+            plot_tracking(log, path, title=title(spec), u_bounds=spec.u_bounds, label=label)
+        )
+    if logs:
+        path = task_dir / "tracking_errors.png"
+        files.append(plot_tracking_errors(logs, path, title=errors_title))
+    return files

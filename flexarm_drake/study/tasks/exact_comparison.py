@@ -1,29 +1,16 @@
 """Task 4's price of move blocking: the exact, unblocked MPC beside the blocked one.
 
-On the saturated transients of Task 4 (the first ``exact_comparison_window_s`` seconds
-of the saturated initial-perturbation scenarios, with Task 4's input bounds), the
-exact MPC (`flexarm_drake.systems.mpc_exact`: the sparse N-step QP with the input bounds at
-every step, Clarabel) runs in closed loop beside the blocked MPC of Task 4 and, when
-``exact_comparison_move_blocks`` asks for them, beside blocked MPCs with other numbers
-of geometric move blocks. All of them plan along the whole reference; only the window
-is simulated (`flexarm_drake.diagrams.mpc_tracking.simulate_mpc_window`).
-
-What is compared, per scenario and blocking:
-
-- the applied inputs: max_k |u_blocked[k] - u_exact[k]| over the window (two closed
-  loops, so the states differ too);
-- the tracking cost, `quadratic_tracking_cost` with the MPC's weights (the
-  ``tracking_cost`` column of the Task 4 table, over the window) plus the TVLQR
-  cost-to-go dx_K' P_K dx_K of the state the window ends in, so that a law cannot look
-  cheaper by leaving its error for after the window; and its difference relative to
-  the exact MPC's, in percent.
-
-The exact controller first certifies the unconstrained optimum (a Riccati sweep) and
-calls Clarabel only while a bound would be active within the horizon, the first tenths
-of a second of these transients, so a closed loop over the window is affordable.
-``exact_comparison_move_blocks`` is empty by default: each blocking compared costs a
-condensing over the whole reference besides its run. Measurements of both are in
-``docs/benchmarks.md``.
+Over the first ``exact_comparison_window_s`` seconds of Task 4's saturated
+initial-perturbation scenarios, the exact MPC (`flexarm_drake.systems.mpc_exact`: the
+sparse N-step QP with the input bounds at every step, Clarabel) runs in closed loop
+beside Task 4's blocked MPC and the blockings ``exact_comparison_move_blocks`` asks for;
+all plan along the whole reference, only the window is simulated. Compared per scenario
+and blocking: max_k |u_blocked[k] - u_exact[k]| of the applied inputs, and the tracking
+cost (`quadratic_tracking_cost` with the MPC's weights over the window, plus the TVLQR
+cost-to-go of the state the window ends in, so that no law looks cheaper by leaving its
+error for after the window) against the exact MPC's, in percent. The exact controller
+calls Clarabel only while a bound would be active within the horizon (it certifies the
+unconstrained optimum first), so a closed loop over the window is affordable.
 """
 
 from __future__ import annotations
@@ -39,7 +26,8 @@ from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import mpc_tracking
 from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.io import save_figure_atomic, write_json_atomic, write_text_atomic
-from flexarm_drake.study.plotting import metrics_markdown
+from flexarm_drake.study.plotting import metrics_markdown, new_figure
+from flexarm_drake.study.tasks.common import mpc_design
 from flexarm_drake.systems.mpc_exact import STATUS_UNCONSTRAINED, ExactTrackingQp
 
 EXACT = "exact MPC"
@@ -152,9 +140,7 @@ def _solve_statistics(records, dt: float) -> dict:
     return stats
 
 
-def compare_exact_and_blocked(
-    reference, config, weights, scenarios: dict, mpc_logs: dict, P, horizon: int, reporter
-) -> dict:
+def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict, P, reporter):
     """Run the comparison (see the module docstring).
 
     Parameters
@@ -164,14 +150,10 @@ def compare_exact_and_blocked(
     config : flexarm_drake.study.settings.Task4Settings
         Task 4's settings (its MPC design, seed, gain, the ``exact_comparison_*`` and
         ``blocking_cost_tolerance_percent`` entries).
-    weights : (numpy.ndarray, numpy.ndarray)
-        The MPC's Q (4, 4) and R (1, 1).
     scenarios, mpc_logs : dict
         Task 4's scenarios and the blocked MPC's logs, by scenario name.
     P : numpy.ndarray, shape (TT, 4, 4)
         The TVLQR cost-to-go of the MPC's weights (the tail of the cost).
-    horizon : int
-        The MPC's horizon N.
     reporter : Progress
 
     Returns
@@ -190,11 +172,12 @@ def compare_exact_and_blocked(
         and spec.x0_perturbation_level in config.exact_comparison_levels
         and name in mpc_logs
     ]
+    design = mpc_design(config.mpc)
     samples = min(round(config.exact_comparison_window_s / reference.dt), reference.num_steps - 1)
-    window = _Window(reference, samples, weights, P[samples])
+    window = _Window(reference, samples, (design["Q"], design["R"]), P[samples])
     result = {
         "window_s": window.duration,
-        "horizon_steps": horizon,
+        "horizon_steps": design["horizon"],
         "tolerance_percent": config.blocking_cost_tolerance_percent,
         "scenarios": names,
         "rows": [],
@@ -203,14 +186,17 @@ def compare_exact_and_blocked(
     if not names or samples < 1:
         result["verdict"] = {"text": "no saturated perturbation scenario to compare"}
         return result, {}
-    Q, R = weights
-    qp = ExactTrackingQp(reference, horizon=horizon, Q=Q, R=R, terminal=config.mpc.terminal)
+    exact_design = {key: design[key] for key in ("horizon", "Q", "R", "terminal")}
+    qp = ExactTrackingQp(reference, **exact_design)
     result["exact_memory_bytes"] = qp.memory_bytes()
     exact_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, precomputed=qp)
     # The task's own blocking first (its logs are Task 4's), then the others asked for.
     blockings = list(dict.fromkeys([config.mpc.move_blocks, *config.exact_comparison_move_blocks]))
     diagrams = {
-        blocks: _blocked_diagram(reference, config, weights, horizon, blocks)
+        blocks: mpc_tracking.build_mpc_tracking_diagram(
+            reference,
+            precomputed=condense_tracking_qp(reference, **design | {"move_blocks": blocks}),
+        )
         for blocks in blockings[1:]
     }
     inputs = {}
@@ -251,15 +237,6 @@ def compare_exact_and_blocked(
         result["rows"], config.mpc.move_blocks, config.blocking_cost_tolerance_percent
     )
     return result, inputs
-
-
-def _blocked_diagram(reference, config, weights, horizon: int, blocks: int):
-    """The MPC tracking diagram of another number of geometric move blocks."""
-    Q, R = weights
-    condensed = condense_tracking_qp(
-        reference, horizon=horizon, Q=Q, R=R, terminal=config.mpc.terminal, move_blocks=blocks
-    )
-    return mpc_tracking.build_mpc_tracking_diagram(reference, precomputed=condensed)
 
 
 def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:
@@ -323,11 +300,7 @@ def _exact_markdown(comparison: dict) -> str:
 
 def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
     """Torques of the exact and blocked MPCs over the window, and their differences."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(10.0, 3.2 * len(inputs) + 0.6), layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(10.0, 3.2 * len(inputs) + 0.6, layout="constrained")
     axes = figure.subplots(len(inputs), 2, squeeze=False)
     for (name, torques), (left, right) in zip(inputs.items(), axes):
         exact = torques[EXACT]
@@ -358,14 +331,7 @@ def write_exact_comparison(task_dir: Path, setup, logs, reporter):
     exact_inputs = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
-            setup.reference,
-            setup.config,
-            (setup.Q, setup.R),
-            setup.scenarios,
-            logs.mpc,
-            setup.gains.P,
-            setup.horizon,
-            reporter,
+            setup.reference, setup.config, setup.scenarios, logs.mpc, setup.gains.P, reporter
         )
     except FloatingPointError as error:
         logs.failures["exact MPC comparison"] = str(error)

@@ -20,30 +20,17 @@ from flexarm_drake.diagrams.open_loop import simulate_open_loop
 from flexarm_drake.io import save_figure_atomic, write_json_atomic
 from flexarm_drake.model.equilibria import equilibrium, linearization_stability
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.plotting import new_figure
 from flexarm_drake.study.progress import Progress
 from flexarm_drake.study.settings import Task0Settings
-from flexarm_drake.study.tasks.common import TaskResult
+from flexarm_drake.study.tasks.common import TaskResult, study_task
 
 
-def run(
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings=None,
-    reporter: Progress | None = None,
-) -> TaskResult:
+@study_task("task0", Task0Settings)
+def run(config: Task0Settings, task_dir: Path, params: ArmParameters, reporter: Progress):
     """Simulate the perturbed equilibrium and write ``task0/free_response.png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    config = Task0Settings.from_mapping(settings)
-    theta1_deg = config.theta1_deg
-    perturbation_deg = config.theta2_perturbation_deg
-    duration = config.duration_s
-    dt = config.dt_s
-    method = config.method
+    theta1_deg, perturbation_deg = config.theta1_deg, config.theta2_perturbation_deg
+    duration, dt, method = config.duration_s, config.dt_s, config.method
     x_eq, u_eq = equilibrium(math.radians(theta1_deg), params)
     x0 = x_eq + np.array([0.0, math.radians(perturbation_deg), 0.0, 0.0])
     discrete = simulate_open_loop(x0, u_eq, duration, params=params, time_step=dt, method=method)
@@ -53,7 +40,8 @@ def run(
     # The discrete plant simulated above: its own time step and integration method.
     stability = linearization_stability(x_eq, u_eq, params, dt=dt, method=method)
 
-    figure, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    figure = new_figure(9, 6)
+    axes = figure.subplots(2, 1, sharex=True)
     for index, label in enumerate([r"$\theta_1$", r"$\theta_2$"]):
         axis = axes[index]
         axis.plot(discrete.t, np.degrees(discrete.x[index]), label=f"discrete ({method})")
@@ -72,9 +60,7 @@ def run(
         f"Free response from the equilibrium at θ1 = {theta1_deg:g}° with θ2 perturbed by "
         f"{perturbation_deg:g}°, u = {u_eq[0]:.2f} N·m held"
     )
-    task_dir = out_dir / "task0"
     figure_path = save_figure_atomic(figure, task_dir / "free_response.png")
-    plt.close(figure)
 
     common = min(discrete.x.shape[1], continuous.x.shape[1])
     gap = float(np.max(np.abs(discrete.x[:, :common] - continuous.x[:, :common])))

@@ -18,41 +18,27 @@ from pathlib import Path
 
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study import newton_plots
 from flexarm_drake.study.progress import Progress
-from flexarm_drake.study.tasks.common import TaskResult
-from flexarm_drake.study.trajectories import SETTINGS, load_or_compute, ratios
+from flexarm_drake.study.settings import Task1Settings, TrajectorySettings
+from flexarm_drake.study.tasks.common import TaskResult, relative_path, study_task
+from flexarm_drake.study.trajectories import load_or_compute, ratios
 
 
 def run_trajectory_task(
-    name: str,
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings,
-    reporter: Progress | None = None,
+    config: TrajectorySettings, task_dir: Path, params: ArmParameters, reporter: Progress
 ) -> TaskResult:
-    """Shared body of Tasks 1 and 2: solve or reuse, plot, summarize.
-
-    ``settings``: the task's `Task1Settings` / `Task2Settings`, or a mapping of
-    overrides of their defaults (None: the defaults).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from flexarm_drake.study import newton_plots
-
-    config = SETTINGS[name].from_mapping(settings)
+    """Solve (or reuse) the trajectory of Task 1 or 2 and write its figures and summary."""
+    name, out_dir = task_dir.name, task_dir.parent
     messages = []
 
     def log(message):
         messages.append(message)
-        if reporter is not None:
-            reporter.detail(message)
+        reporter.detail(message)
 
     # The quick study changes nothing in the problem (it solves in well under a second),
     # so the stored trajectory is shared with the full run and with Tasks 3-6.
     stored = load_or_compute(name, out_dir, params=params, settings=config, log=log)
-    task_dir = Path(out_dir) / name
     files = list(newton_plots.write_figures(stored, task_dir, config.armijo_plot_iterations))
     grad_norms = [float(g) for g in stored.grad_norms]
     summary = {
@@ -69,9 +55,7 @@ def run_trajectory_task(
         "armijo_rules": [str(r) for r in stored.history["armijo_rule"]],
         "solve_wall_time_s": stored.wall_time_s,
         "reused_stored_trajectory": stored.reused,
-        "trajectory_file": (
-            stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
-        ),
+        "trajectory_file": relative_path(stored.path, out_dir),
         "log": messages,
         "settings": stored.settings,
     }
@@ -87,14 +71,4 @@ def run_trajectory_task(
     )
 
 
-def run(
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings=None,
-    reporter: Progress | None = None,
-) -> TaskResult:
-    """Solve (or reuse) the Task 1 trajectory and write its figures and summary."""
-    return run_trajectory_task(
-        "task1", out_dir, params=params, settings=settings, reporter=reporter
-    )
+run = study_task("task1", Task1Settings)(run_trajectory_task)

@@ -12,24 +12,8 @@ optimal states and input, intermediate iterates, and the cost and ||grad J|| per
 iteration; ``task2/summary.json`` gives the convergence history and timing.
 """
 
-from __future__ import annotations
-
-from pathlib import Path
-
-from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.progress import Progress
-from flexarm_drake.study.tasks.common import TaskResult
+from flexarm_drake.study.settings import Task2Settings
+from flexarm_drake.study.tasks.common import study_task
 from flexarm_drake.study.tasks.task1 import run_trajectory_task
 
-
-def run(
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings=None,
-    reporter: Progress | None = None,
-) -> TaskResult:
-    """Solve (or reuse) the Task 2 trajectory and write its figures and summary."""
-    return run_trajectory_task(
-        "task2", out_dir, params=params, settings=settings, reporter=reporter
-    )
+run = study_task("task2", Task2Settings)(run_trajectory_task)

@@ -1,24 +1,20 @@
 """Task 3: tracking the Task 2 optimal trajectory with time-varying LQR, as a Drake diagram.
 
-The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute`, computed
-once and cached) is the reference. TVLQR gains along it come from the Riccati difference
-equation of the discrete model with the ``[tvlqr]`` design (the report's weights Q =
-diag(16, 16, 6, 6), R = 0.001 and the DARE solution at the final point as terminal
-weight). The closed-loop diagram (`flexarm_drake.diagrams.lqr_tracking`) is simulated by
-Drake in the report's scenarios (no disturbance, the 0.2 and 0.4 initial-state
-perturbations, measurement noise) and in two robustness
-cases the report did not run (a plant whose link masses are 10 % heavier than the model's,
-and the continuous-time plant integrated by Drake behind a zero-order hold); with
-``saturated_case`` set, a last scenario applies the biggest perturbation under the
-torque saturation ``u_bounds_nm``. Files under ``task3/``: one figure of states and
-torque per scenario, the tracking error of all scenarios on a log scale, a metrics table
-(``metrics.md``, ``metrics.json``), the logged runs (``runs.npz``), the diagram's
-Graphviz graph (``lqr_diagram.dot``, the same text on every run, and ``.svg`` when the
-Graphviz ``dot`` program is installed) and ``summary.json``.
+TVLQR gains of the ``[tvlqr]`` design (the report's Q = diag(16, 16, 6, 6), R = 1e-3,
+the DARE solution as terminal weight) along the Task 2 trajectory; the closed-loop
+diagram (`flexarm_drake.diagrams.lqr_tracking`) runs the report's scenarios (no
+disturbance, the initial-state perturbations, measurement noise), two robustness
+cases (link masses off by ``mass_error_fraction``, the continuous-time plant behind a
+zero-order hold) and, with ``saturated_case``, the biggest perturbation under the
+torque limits ``u_bounds_nm``. Files under ``task3/``: a figure per scenario, the
+tracking errors, ``metrics.md`` / ``.json``, ``runs.npz``, the diagram's Graphviz
+graph (``lqr_diagram.dot``, the same text on every run; ``.svg`` when Graphviz
+``dot`` is installed) and ``summary.json``.
 """
 
 from __future__ import annotations
 
+import functools
 import shutil
 import subprocess
 import time
@@ -34,20 +30,16 @@ from flexarm_drake.io import (
 )
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.graphviz import diagram_graphviz
-from flexarm_drake.study.plotting import (
-    metrics_markdown,
-    metrics_rows,
-    plot_tracking,
-    plot_tracking_errors,
-)
-from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.plotting import metrics_markdown, metrics_rows
 from flexarm_drake.study.settings import Task3Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
     TaskResult,
     diverged_runs,
-    load_tracked_trajectory,
-    tvlqr_weights,
+    perturbation_scenario,
+    study_task,
+    tvlqr_design,
+    write_tracking_figures,
 )
 from flexarm_drake.systems.plant import FlexibleArm
 
@@ -56,11 +48,7 @@ from flexarm_drake.systems.plant import FlexibleArm
 EXACT_TRACKING_TOLERANCE = 1e-9
 
 
-def _scenario_name(level: float) -> str:
-    return "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
-
-
-def _scenario_title(name: str, spec: Scenario) -> str:
+def _scenario_title(spec: Scenario) -> str:
     parts = []
     if spec.x0_perturbation_level > 0.0:
         parts.append(f"initial perturbation level {spec.x0_perturbation_level:g}")
@@ -79,7 +67,7 @@ def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenar
     """Scenario name -> its run conditions (and label)."""
     scenarios = {}
     for level in config.x0_perturbation_levels:
-        scenarios[_scenario_name(level)] = Scenario(x0_perturbation_level=level)
+        scenarios[perturbation_scenario(level)] = Scenario(x0_perturbation_level=level)
     noise = config.measurement_noise_fraction
     if noise > 0.0:
         scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
@@ -103,34 +91,21 @@ def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenar
     return scenarios
 
 
-class _TrackingDiagrams:
-    """The TVLQR tracking diagrams of the task, each built once and reused.
-
-    One diagram with the discrete plant runs every scenario but the continuous-plant
-    one (mass errors and bounds are Context data); that one gets its own diagram.
+def _diagrams(reference, gains):
+    """Scenario -> its TVLQR tracking diagram, each built once: the discrete plant's runs
+    every scenario but the continuous-plant one (mass errors and bounds are Context data).
     """
 
-    def __init__(self, reference, gains):
-        self._reference = reference
-        self._gains = gains
-        self._built = {}
+    @functools.cache
+    def build(time_step: float):
+        plant = None  # the reference's own discrete model, in Drake's C++ blocks
+        if time_step != reference.dt:
+            plant = FlexibleArm(reference.params, time_step, reference.method)
+        return lqr_tracking.build_lqr_tracking_diagram(reference, gains=gains, plant=plant)
 
-    def for_scenario(self, spec: Scenario):
-        time_step = self._reference.dt if spec.plant_time_step is None else spec.plant_time_step
-        if time_step not in self._built:
-            plant = None  # the reference's own discrete model, in Drake's C++ blocks
-            if time_step != self._reference.dt:
-                plant = FlexibleArm(self._reference.params, time_step, self._reference.method)
-            self._built[time_step] = lqr_tracking.build_lqr_tracking_diagram(
-                self._reference, gains=self._gains, plant=plant
-            )
-        return self._built[time_step]
-
-
-def _simulate(tracking, reference, spec: Scenario, config: Task3Settings, on_progress):
-    """One scenario on a built diagram."""
-    conditions = spec.run_conditions(reference, seed=config.seed, gain=config.x0_perturbation_gain)
-    return simulate_tracking(tracking, on_progress=on_progress, **conditions)
+    return lambda spec: build(
+        reference.dt if spec.plant_time_step is None else spec.plant_time_step
+    )
 
 
 def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
@@ -148,36 +123,18 @@ def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
     return files
 
 
-def run(
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
-    reporter: Progress | None = None,
-) -> TaskResult:
+@study_task("task3", Task3Settings, tracking=True)
+def run(config: Task3Settings, task_dir: Path, params: ArmParameters, reporter, _, reference):
     """Track the Task 2 trajectory with TVLQR in every scenario and write ``task3/``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-
-    config = Task3Settings.from_mapping(settings)
-    out_dir = Path(out_dir)
-    task_dir = out_dir / "task3"
-
-    reporter = reporter or silent()
-    _, reference = load_tracked_trajectory(
-        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
-    )
     start = time.perf_counter()
-    gains = lqr_tracking.compute_gains(reference, **tvlqr_weights(config.tvlqr))
+    gains = lqr_tracking.compute_gains(reference, **tvlqr_design(config.tvlqr))
     gains_time = time.perf_counter() - start
 
     scenarios = _scenarios(config, params)
-    built = _TrackingDiagrams(reference, gains)
-    logs, failures = _simulate_scenarios(built, reference, scenarios, config, reporter)
-
-    files = _write_outputs(task_dir, reference, scenarios, logs, failures, built)
+    diagram_for = _diagrams(reference, gains)
+    logs, failures = _simulate_scenarios(diagram_for, reference, scenarios, config, reporter)
+    files = _write_outputs(task_dir, reference, scenarios, logs, failures)
+    files += _write_diagram_graph(task_dir, diagram_for(Scenario()))
 
     ok, status, key_parts = _verdict(logs, failures, scenarios)
     summary = {
@@ -216,58 +173,43 @@ def run(
     )
 
 
-def _simulate_scenarios(built, reference, scenarios, config, reporter):
+def _simulate_scenarios(diagram_for, reference, scenarios, config: Task3Settings, reporter):
     """Every scenario on its (reused) diagram; returns (logs, failures)."""
-    logs = {}
-    failures = {}
+    logs, failures = {}, {}
     for name, spec in scenarios.items():
+        conditions = spec.run_conditions(
+            reference, seed=config.seed, gain=config.x0_perturbation_gain
+        )
         bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
         try:
             with bar:
-                tracking = built.for_scenario(spec)
-                logs[name] = _simulate(tracking, reference, spec, config, bar.update)
+                tracking = diagram_for(spec)
+                logs[name] = simulate_tracking(tracking, on_progress=bar.update, **conditions)
         except FloatingPointError as error:  # a diverged closed loop is a result
             failures[name] = str(error)
     failures |= diverged_runs(logs)
     return logs, failures
 
 
-def _write_outputs(task_dir, reference, scenarios, logs, failures, built) -> list[Path]:
-    """The figures, the metrics table, the runs file and the diagram's graph."""
-    files = []
-    for name, log in logs.items():
-        spec = scenarios[name]
-        files.append(
-            plot_tracking(
-                log,
-                task_dir / f"tracking_{name}.png",
-                title=_scenario_title(name, spec),
-                u_bounds=spec.u_bounds,
-            )
-        )
-    if logs:
-        files.append(
-            plot_tracking_errors(
-                logs,
-                task_dir / "tracking_errors.png",
-                title="TVLQR tracking error of the Task 2 trajectory per scenario",
-            )
-        )
+def _write_outputs(task_dir, reference, scenarios, logs, failures) -> list[Path]:
+    """The figures, the metrics table and the runs file."""
+    files = write_tracking_figures(
+        task_dir,
+        logs,
+        scenarios,
+        title=_scenario_title,
+        errors_title="TVLQR tracking error of the Task 2 trajectory per scenario",
+    )
     rows = metrics_rows(logs) if logs else []
     if logs:
         files.append(write_text_atomic(task_dir / "metrics.md", metrics_markdown(rows)))
-    files.append(
-        write_json_atomic(
-            task_dir / "metrics.json",
-            {"scenarios": rows, "failed": failures},
-        )
-    )
+    metrics = {"scenarios": rows, "failed": failures}
+    files.append(write_json_atomic(task_dir / "metrics.json", metrics))
     runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
     for name, log in logs.items():
         runs[f"x_{name}"] = log.x
         runs[f"u_{name}"] = log.u
     files.append(save_npz_atomic(task_dir / "runs.npz", **runs))
-    files.extend(_write_diagram_graph(task_dir, built.for_scenario(Scenario())))
     return files
 
 
@@ -291,7 +233,7 @@ def _verdict(logs, failures, scenarios):
     if undisturbed is not None:
         key_parts.append(f"undisturbed error {undisturbed.metrics.max_error_norm:.2g}")
     biggest = max((spec.x0_perturbation_level for spec in scenarios.values()), default=0.0)
-    perturbed = logs.get(_scenario_name(biggest)) if biggest > 0.0 else None
+    perturbed = logs.get(perturbation_scenario(biggest)) if biggest > 0.0 else None
     if perturbed is not None:
         key_parts.append(
             f"{biggest:g} perturbation error {perturbed.metrics.initial_error_norm:.3g} -> "

@@ -1,31 +1,18 @@
 """Task 4: tracking the Task 2 optimal trajectory with MPC (OSQP through Drake).
 
-The Task 2 optimal trajectory (`flexarm_drake.study.trajectories.load_or_compute`) is the
-reference. The MPC of the ``[mpc]`` design (`flexarm_drake.systems.mpc`, diagram
-`flexarm_drake.diagrams.mpc_tracking`) solves at every 1 ms control period the condensed,
-move-blocked linear time-varying tracking QP over a 400-step horizon with the weights
-Q = diag(16, 16, 6, 6), R = 1e-4 and the TVLQR cost-to-go as terminal weight; the QP
-data of all start samples are computed once and shared by the scenarios. The report's
-scenarios are run: no disturbance, the 0.2 and 0.4 initial-state perturbations, each
-within the input bounds ``mpc.u_bounds_nm`` too (``saturated_*``), measurement noise,
-and bounds with measurement noise. TVLQR with the MPC's weights, its input clipped to
-the same bounds, runs every scenario for comparison. One diagram per controller serves
-every scenario: bounds, initial state and noise are Context data.
-
-Input bounds: the Task 2 reference input spans about [-20.7, 46.3] N m; the default
-bounds [-30, 60] N m contain it with a margin of more than 9 N m, so the undisturbed run
-never touches them, while the disturbed transients saturate. One more scenario,
-``tight_bounds_x0_perturbation_<biggest level>``, uses ``tight_u_bounds_nm`` ([-15, 40]
-N m), which cut into the reference torque: there the bounds bind for seconds, which is
-where the MPC's knowledge of them matters.
-
-Files under ``task4/``: ``tracking_<scenario>.png``, ``tracking_errors.png``,
-``mpc_vs_lqr_errors.png`` and ``mpc_vs_lqr_input.png`` (the biggest saturated
-perturbation), ``solve_times.png``, ``comparison.md`` / ``.json`` (LQR vs MPC in every
-scenario: errors, tracking cost, input effort, time at the bound, solve times,
-fallbacks), the exact against the blocked MPC (`flexarm_drake.study.tasks.
-exact_comparison`: ``exact_vs_blocked.md`` / ``.json`` / ``_input.png``), ``runs.npz``
-and ``summary.json``.
+The MPC of the ``[mpc]`` design (`flexarm_drake.diagrams.mpc_tracking`) solves at every
+control period the condensed, move-blocked tracking QP along the Task 2 trajectory, the
+QP data of all start samples computed once and shared by the scenarios: the report's
+(no disturbance, the initial-state perturbations, measurement noise), each within the
+input bounds ``mpc.u_bounds_nm`` too (``saturated_*``: they contain the reference torque,
+so only the disturbed transients saturate), and the biggest perturbation within
+``tight_u_bounds_nm``, which cut into the reference torque and bind for seconds. TVLQR
+of the MPC's weights, clipped to the same bounds, runs every scenario for comparison;
+one diagram per controller serves them all (bounds, initial state and noise are
+Context data). Files under ``task4/``: a figure per scenario, the tracking errors, MPC
+against LQR (``mpc_vs_lqr_*.png``), ``solve_times.png``, ``comparison.md`` / ``.json``,
+the exact against the blocked MPC (`flexarm_drake.study.tasks.exact_comparison`),
+``runs.npz`` and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -47,15 +34,21 @@ from flexarm_drake.io import (
     write_text_atomic,
 )
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
-from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.plotting import (
+    metrics_markdown,
+    metrics_rows,
+    new_figure,
+    plot_tracking_errors,
+)
 from flexarm_drake.study.settings import Task4Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
     TaskResult,
-    load_tracked_trajectory,
-    mpc_weights,
+    mpc_design,
+    perturbation_scenario,
+    study_task,
     tracked_part,
+    write_tracking_figures,
 )
 from flexarm_drake.study.tasks.exact_comparison import (
     EXACT,
@@ -65,11 +58,20 @@ from flexarm_drake.study.tasks.exact_comparison import (
 
 # A sample counts as "at the bound" within this distance of it [N m].
 AT_BOUND_TOLERANCE = 1e-6
-# Per-solve time targets [ms] of benchmarks/bench_mpc.py (README, Benchmarks), drawn
-# on the histogram.
+# Per-solve time targets [ms] of benchmarks/bench_mpc.py (docs/benchmarks.md), drawn on
+# the histogram.
 SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
 # Span of the torque plot of the saturated transient [s].
 TRANSIENT_WINDOW_S = 0.5
+# The columns of a comparison row taken from `metrics_rows`, and from an MPC's summary.
+_COMPARED_METRICS = (
+    "initial_error_norm", "max_error_norm", "final_error_norm", "rms_error_theta1_deg",
+    "rms_error_theta2_deg", "max_error_theta2_deg",
+)  # fmt: skip
+_SOLVE_STATISTICS = (
+    "solve_time_median_ms", "solve_time_p99_ms", "solve_time_max_ms", "iterations_median",
+    "fallback_count",
+)  # fmt: skip
 
 
 def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
@@ -82,8 +84,9 @@ def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
         ("saturated_", config.saturated_x0_perturbation_levels, bounds),
     ):
         for level in levels:
-            name = "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
-            scenarios[prefix + name] = Scenario(x0_perturbation_level=level, u_bounds=u_bounds)
+            scenarios[prefix + perturbation_scenario(level)] = Scenario(
+                x0_perturbation_level=level, u_bounds=u_bounds
+            )
     if noise > 0.0:
         scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
         scenarios["saturated_measurement_noise"] = Scenario(
@@ -102,7 +105,7 @@ def _title(controller: str, spec: Scenario) -> str:
         parts.append(f"initial perturbation {spec.x0_perturbation_level:g}")
     if spec.measurement_noise > 0.0:
         parts.append(f"measurement noise {spec.measurement_noise:g}")
-    if spec.saturated:
+    if spec.u_bounds is not None:
         parts.append(f"u in [{spec.u_bounds[0]:g}, {spec.u_bounds[1]:g}] N·m")
     return f"{controller} tracking of the Task 2 trajectory: " + (
         ", ".join(parts) if parts else "no disturbance"
@@ -133,45 +136,23 @@ def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
     }
 
 
-def comparison_row(
-    scenario: str, controller: str, log, dt: float, u_bounds, *, weights=None
-) -> dict:
-    """One row of the LQR vs MPC table.
-
-    ``weights`` (Q, R) adds ``tracking_cost``, `quadratic_tracking_cost` of the run:
-    sum over the samples of dx' Q dx + du' R du.
-    """
-    m = log.metrics
-    error_deg = np.degrees(m.state_max_error)
-    rms_deg = np.degrees(m.state_rms_error)
-    row = {
-        "scenario": scenario,
-        "controller": controller,
-        "initial_error_norm": m.initial_error_norm,
-        "max_error_norm": m.max_error_norm,
-        "final_error_norm": m.final_error_norm,
-        "rms_error_theta1_deg": float(rms_deg[0]),
-        "rms_error_theta2_deg": float(rms_deg[1]),
-        "max_error_theta2_deg": float(error_deg[1]),
+def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds, weights) -> dict:
+    """One row of the LQR vs MPC table; ``tracking_cost`` is `quadratic_tracking_cost`
+    of the run with ``weights`` (Q, R): sum over the samples of dx' Q dx + du' R du."""
+    metrics = metrics_rows({scenario: log})[0]
+    row = {"scenario": scenario, "controller": controller}
+    row |= {key: metrics[key] for key in _COMPARED_METRICS}
+    row |= {
         "input_rms_nm": float(np.sqrt(np.mean(log.u**2))),
-        "input_rms_error_nm": m.input_rms_error,
-        "input_max_abs_nm": m.input_max_abs,
+        "input_rms_error_nm": metrics["input_rms_error_nm"],
+        "input_max_abs_nm": metrics["input_max_abs_nm"],
         **bound_statistics(log.u[0], dt, u_bounds),
-        "simulation_wall_time_s": float(log.wall_time_s),
+        "simulation_wall_time_s": metrics["wall_time_s"],
+        "tracking_cost": quadratic_tracking_cost(log.x, log.u, log.x_ref, log.u_ref, *weights),
     }
-    if weights is not None:
-        row["tracking_cost"] = quadratic_tracking_cost(
-            log.x, log.u, log.x_ref, log.u_ref, *weights
-        )
     summary = log.extras.get("summary")
     if summary is not None:
-        row |= {
-            "solve_time_median_ms": summary.get("solve_time_median_ms"),
-            "solve_time_p99_ms": summary.get("solve_time_p99_ms"),
-            "solve_time_max_ms": summary.get("solve_time_max_ms"),
-            "iterations_median": summary.get("iterations_median"),
-            "fallback_count": summary.get("fallback_count"),
-        }
+        row |= {key: summary.get(key) for key in _SOLVE_STATISTICS}
     return row
 
 
@@ -187,16 +168,17 @@ def _markdown(rows: list[dict]) -> str:
     return metrics_markdown(compact)
 
 
-def _plot_solve_times(logs: dict, path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(9.0, 5.0))
-    FigureCanvasAgg(figure)
-    axis = figure.add_subplot(1, 1, 1)
-    everything = np.concatenate(
-        [log.extras["solve_time_s"][log.extras["solved"]] for log in logs.values()]
+def _solve_times(mpc_logs) -> np.ndarray:
+    """The wall times [s] of the solved QPs of every MPC run."""
+    return np.concatenate(
+        [log.extras["solve_time_s"][log.extras["solved"]] for log in mpc_logs.values()]
     )
+
+
+def _plot_solve_times(logs: dict, path: Path) -> Path:
+    figure = new_figure(9.0, 5.0)
+    axis = figure.add_subplot(1, 1, 1)
+    everything = _solve_times(logs)
     bins = np.logspace(
         np.log10(max(everything.min(), 1e-6) * 1e3), np.log10(everything.max() * 1e3), 60
     )
@@ -222,11 +204,7 @@ def _plot_solve_times(logs: dict, path: Path) -> Path:
 
 
 def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(10.0, 6.5), layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(10.0, 6.5, layout="constrained")
     top, bottom = figure.subplots(2, 1)
     t = mpc_log.t
     window = t <= min(t[-1], TRANSIENT_WINDOW_S)  # the saturated transient
@@ -255,18 +233,14 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
 
 @dataclasses.dataclass(frozen=True)
 class _Setup:
-    """What every scenario of a run shares: the tracked reference and both controllers' data.
-
-    ``reference`` is the tracked part (the first ``duration_s``); ``full_range`` is the
-    torque range of the whole Task 2 reference [N m].
-    """
+    """What every scenario of a run shares: the tracked reference (the first
+    ``duration_s``) and both controllers' data; ``full_range`` is the torque range of
+    the whole Task 2 reference [N m]."""
 
     config: Task4Settings
     reference: TrackingReference
     scenarios: dict
-    horizon: int
-    Q: np.ndarray
-    R: np.ndarray
+    design: dict  # `mpc_design` of the task's MPC
     condensed: CondensedTrackingQp
     condense_time_s: float
     gains: lqr_tracking.LqrGains
@@ -291,26 +265,9 @@ class _Logs:
     failures: dict
 
 
-def run(
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
-    reporter: Progress | None = None,
-) -> TaskResult:
+@study_task("task4", Task4Settings, tracking=True)
+def run(config: Task4Settings, task_dir: Path, params: ArmParameters, reporter, _, reference):
     """Track the Task 2 trajectory with MPC and LQR in every scenario; write ``task4/``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-
-    config = Task4Settings.from_mapping(settings)
-    out_dir = Path(out_dir)
-    task_dir = out_dir / "task4"
-    reporter = reporter or silent()
-    _, reference = load_tracked_trajectory(
-        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
-    )
     setup = _set_up(config, reference)
     logs = _simulate_scenarios(setup, reporter)
 
@@ -329,7 +286,7 @@ def run(
         "params": params.as_dict(),
         "reference": _reference_summary(setup),
         "mpc": {
-            "horizon_steps": setup.horizon,
+            "horizon_steps": config.mpc.horizon_steps,
             "block_lengths": list(setup.condensed.block_lengths),
             "terminal": config.mpc.terminal,
             "condense_time_s": setup.condense_time_s,
@@ -344,37 +301,25 @@ def run(
         "status": status,
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
-    return TaskResult(
-        name="task4", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
-    )
+    return TaskResult("task4", ok, status, key_metric=key_metric, files=tuple(files))
 
 
 def _set_up(config: Task4Settings, reference) -> _Setup:
     """The scenarios, the condensed QP data and the TVLQR gains of a run."""
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
     reference = tracked_part(reference, config.duration_s)
-    horizon = config.mpc.horizon_steps
-    Q, R = mpc_weights(config.mpc)
+    design = mpc_design(config.mpc)
     start = time.perf_counter()
-    condensed = condense_tracking_qp(
-        reference,
-        horizon=horizon,
-        Q=Q,
-        R=R,
-        terminal=config.mpc.terminal,
-        move_blocks=config.mpc.move_blocks,
-    )
+    condensed = condense_tracking_qp(reference, **design)
     condense_time = time.perf_counter() - start
     return _Setup(
         config=config,
         reference=reference,
         scenarios=_scenarios(config),
-        horizon=horizon,
-        Q=Q,
-        R=R,
+        design=design,
         condensed=condensed,
         condense_time_s=condense_time,
-        gains=lqr_tracking.compute_gains(reference, Q=Q, R=R),
+        gains=lqr_tracking.compute_gains(reference, Q=design["Q"], R=design["R"]),
         full_range=full_range,
     )
 
@@ -394,10 +339,8 @@ def _reference_summary(setup: _Setup) -> dict:
 
 
 def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
-    """Run every scenario with both controllers."""
+    """Run every scenario with both controllers, on one diagram per controller."""
     reference, config = setup.reference, setup.config
-    # One diagram per controller, reused by every scenario (bounds, initial state and
-    # noise are Context data).
     mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, precomputed=setup.condensed)
     lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=setup.gains)
     logs = _Logs(mpc={}, lqr={}, failures={})
@@ -421,27 +364,16 @@ def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
 
 def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
     """The tracking, error, solve-time and MPC-vs-LQR figures; returns (files, saturated)."""
-    files = []
-    scenarios, horizon = setup.scenarios, setup.horizon
-    for name, log in logs.mpc.items():
-        spec = scenarios[name]
-        files.append(
-            plot_tracking(
-                log,
-                task_dir / f"tracking_{name}.png",
-                title=_title(f"MPC ({horizon} steps)", spec),
-                u_bounds=spec.u_bounds,
-                label="MPC",
-            )
-        )
+    scenarios, horizon = setup.scenarios, setup.config.mpc.horizon_steps
+    files = write_tracking_figures(
+        task_dir,
+        logs.mpc,
+        scenarios,
+        title=lambda spec: _title(f"MPC ({horizon} steps)", spec),
+        errors_title=f"MPC ({horizon}-step horizon) tracking error per scenario",
+        label="MPC",
+    )
     if logs.mpc:
-        files.append(
-            plot_tracking_errors(
-                logs.mpc,
-                task_dir / "tracking_errors.png",
-                title=f"MPC ({horizon}-step horizon) tracking error per scenario",
-            )
-        )
         files.append(_plot_solve_times(logs.mpc, task_dir / "solve_times.png"))
     saturated = [name for name in logs.mpc if name.startswith("saturated_x0") and name in logs.lqr]
     if saturated:
@@ -468,26 +400,16 @@ def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
 
 def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
     """comparison.md and comparison.json: one row per scenario and controller."""
-    files = []
-    rows = []
-    for name, spec in setup.scenarios.items():
-        for controller, runs in (("LQR", logs.lqr), ("MPC", logs.mpc)):
-            if name in runs:
-                rows.append(
-                    comparison_row(
-                        name,
-                        controller,
-                        runs[name],
-                        setup.reference.dt,
-                        spec.u_bounds,
-                        weights=(setup.Q, setup.R),
-                    )
-                )
-    if rows:
-        files.append(write_text_atomic(task_dir / "comparison.md", _markdown(rows)))
-    files.append(
-        write_json_atomic(task_dir / "comparison.json", {"rows": rows, "failed": logs.failures})
-    )
+    weights = (setup.design["Q"], setup.design["R"])
+    rows = [
+        comparison_row(name, controller, runs[name], setup.reference.dt, spec.u_bounds, weights)
+        for name, spec in setup.scenarios.items()
+        for controller, runs in (("LQR", logs.lqr), ("MPC", logs.mpc))
+        if name in runs
+    ]
+    files = [write_text_atomic(task_dir / "comparison.md", _markdown(rows))] if rows else []
+    table = {"rows": rows, "failed": logs.failures}
+    files.append(write_json_atomic(task_dir / "comparison.json", table))
     return files
 
 
@@ -508,13 +430,12 @@ def _save_runs(task_dir, reference, logs: _Logs, exact_inputs) -> Path:
 
 def _problems(setup: _Setup, logs: _Logs, exact) -> list[str]:
     """What makes the task fail: failed runs, fallbacks, bounds left."""
-    scenarios = setup.scenarios
     problems = [f"{name}: {reason}" for name, reason in logs.failures.items()]
     for name, log in logs.mpc.items():
         summary = log.extras["summary"]
         if summary["fallback_count"]:
             problems.append(f"MPC {name}: {summary['fallback_count']} fallback inputs")
-        bounds = scenarios[name].u_bounds
+        bounds = setup.scenarios[name].u_bounds
         if bounds is not None and (log.u.min() < bounds[0] or log.u.max() > bounds[1]):
             problems.append(f"MPC {name} left the input bounds")
     for name, stats in exact["exact"].items():
@@ -527,21 +448,13 @@ def _problems(setup: _Setup, logs: _Logs, exact) -> list[str]:
 
 def _key_metric(setup: _Setup, mpc_logs, saturated, exact):
     """(median solve ms, p99 solve ms, the task's key metric line)."""
-    scenarios, config = setup.scenarios, setup.config
-    all_times = (
-        np.concatenate(
-            [log.extras["solve_time_s"][log.extras["solved"]] for log in mpc_logs.values()]
-        )
-        if mpc_logs
-        else np.array([np.nan])
-    )
+    all_times = _solve_times(mpc_logs) if mpc_logs else np.array([np.nan])
     median_ms = float(np.median(all_times) * 1e3)
     p99_ms = float(np.percentile(all_times, 99) * 1e3)
     key_metric = f"solve median {median_ms:.3f} ms, p99 {p99_ms:.3f} ms"
-    biggest_saturated = saturated[-1] if saturated else None
-    if biggest_saturated is not None:
-        m = mpc_logs[biggest_saturated].metrics
-        level = scenarios[biggest_saturated].x0_perturbation_level
+    if saturated:
+        m = mpc_logs[saturated[-1]].metrics
+        level = setup.scenarios[saturated[-1]].x0_perturbation_level
         key_metric += (
             f"; saturated {level:g} perturbation error "
             f"{m.initial_error_norm:.3g} -> {m.final_error_norm:.3g}"
@@ -549,7 +462,7 @@ def _key_metric(setup: _Setup, mpc_logs, saturated, exact):
     if exact["rows"]:
         task_rows = [row for row in exact["rows"] if row["controller"].endswith("(Task 4)")]
         key_metric += (
-            f"; {config.mpc.move_blocks} blocks vs exact: cost "
+            f"; {setup.config.mpc.move_blocks} blocks vs exact: cost "
             f"{max((row['cost_increase_percent'] for row in task_rows), key=abs):+.2g} %, "
             "max |Δu| "
             f"{max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"

@@ -20,42 +20,27 @@ from pathlib import Path
 
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.study.progress import Progress, silent
 from flexarm_drake.study.settings import Task5Settings
 from flexarm_drake.study.tasks.common import (
     TaskResult,
-    load_tracked_trajectory,
-    mpc_weights,
+    mpc_design,
+    relative_path,
+    study_task,
     tracked_part,
-    tvlqr_weights,
+    tvlqr_design,
 )
 
 
-def run(
-    out_dir: Path,
-    *,
-    params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
-    reporter: Progress | None = None,
-) -> TaskResult:
+@study_task("task5", Task5Settings, tracking=True)
+def run(config: Task5Settings, task_dir: Path, params: ArmParameters, reporter, stored, reference):
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
-    config = Task5Settings.from_mapping(settings)
-    task_dir = Path(out_dir) / "task5"
-    reporter = reporter or silent()
-    stored, reference = load_tracked_trajectory(
-        out_dir, params=params, trajectory_settings=trajectory_settings, reporter=reporter
-    )
-    reference = tracked_part(reference, config.duration_s)
-    runs = _simulate_runs(reference, config, reporter)
+    runs = _simulate_runs(tracked_part(reference, config.duration_s), config, reporter)
     files, notes, animations = _animate_runs(runs, task_dir, params, config, reporter)
     summary = {
         "settings": config.as_dict(),
         "trajectory": {
             "reused": stored.reused,
-            "path": (
-                stored.path.relative_to(out_dir).as_posix() if stored.path is not None else None
-            ),
+            "path": relative_path(stored.path, task_dir.parent),
         },
         "animations": animations,
     }
@@ -66,13 +51,8 @@ def run(
     else:
         status = f"recorded {len(recorded)} Meshcat animations at {config.fps:g} fps"
     frames = sum(entry["frames"] for entry in recorded)
-    return TaskResult(
-        name="task5",
-        ok=not notes,
-        status=status,
-        key_metric=f"{frames} frames in {len(recorded)} HTML files",
-        files=tuple(files),
-    )
+    key_metric = f"{frames} frames in {len(recorded)} HTML files"
+    return TaskResult("task5", not notes, status, key_metric=key_metric, files=tuple(files))
 
 
 def _simulate_runs(reference, config: Task5Settings, reporter) -> dict:
@@ -80,41 +60,33 @@ def _simulate_runs(reference, config: Task5Settings, reporter) -> dict:
     from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
     u_bounds, horizon = config.mpc.u_bounds_nm, config.mpc.horizon_steps
-    Q, R = mpc_weights(config.mpc)
-    level, seed, gain = config.x0_perturbation_level, config.seed, config.x0_perturbation_gain
+    level = config.x0_perturbation_level
+    conditions = {
+        "x0_perturbation_level": level,
+        "x0_perturbation_gain": config.x0_perturbation_gain,
+        "seed": config.seed,
+    }
     with reporter.bar(f"LQR, initial disturbance {level:g}", reference.duration, "s") as bar:
         lqr_log = lqr_tracking.run(
-            reference,
-            **tvlqr_weights(config.tvlqr),
-            x0_perturbation_level=level,
-            x0_perturbation_gain=gain,
-            seed=seed,
-            on_progress=bar.update,
+            reference, **tvlqr_design(config.tvlqr), **conditions, on_progress=bar.update
         )
     mpc_label = f"MPC ({horizon} steps, u in {list(u_bounds)} N m)"
     with reporter.bar(mpc_label, reference.duration, "s") as bar:
         mpc_log = mpc_tracking.run(
             reference,
-            horizon=horizon,
-            move_blocks=config.mpc.move_blocks,
-            Q=Q,
-            R=R,
-            terminal=config.mpc.terminal,
+            **mpc_design(config.mpc),
             u_bounds=u_bounds,
-            x0_perturbation_level=level,
-            x0_perturbation_gain=gain,
-            seed=seed,
+            **conditions,
             on_progress=bar.update,
         )
-    runs = {
+    mpc_title = (
+        f"MPC ({horizon} steps), |u| in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m, "
+        f"initial disturbance {level:g}"
+    )
+    return {
         "lqr_tracking": (lqr_log, f"TVLQR, initial disturbance {level:g}"),
-        "mpc_tracking": (
-            mpc_log,
-            f"MPC ({horizon} steps), |u| in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m, "
-            f"initial disturbance {level:g}",
-        ),
+        "mpc_tracking": (mpc_log, mpc_title),
     }
-    return runs
 
 
 def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
@@ -122,10 +94,7 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
     from flexarm_drake.study.animation_preview import animate_log, preview_frame_times
 
     fps, preview_fps, preview_speedup = config.fps, config.preview_fps, config.preview_speedup
-
-    files = []
-    notes = []
-    animations = {}
+    files, notes, animations = [], [], {}
     for name, (log, title) in runs.items():
         reporter.detail(f"recording {name}.html at {fps:g} fps and its preview")
         outputs = animate_log(
