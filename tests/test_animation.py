@@ -279,7 +279,7 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from flexarm_drake.study.animation_preview import _render_gif_frames
+    from flexarm_drake.study.animation_preview import _render_gif_frames, _setup_preview_axis
 
     params = ArmParameters()
     times = preview_frame_times(short_log.t, 10.0, 2.0)
@@ -290,12 +290,7 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     figure = Figure(figsize=(width / 70, height / 70), dpi=70)
     canvas = FigureCanvasAgg(figure)
     axis = figure.subplots()
-    axis.set_xlim(view.xmin, view.xmax)
-    axis.set_ylim(view.zmin, view.zmax)
-    axis.set_aspect("equal")
-    axis.set_xlabel("x [m]")
-    axis.set_ylabel("z [m]")
-    axis.grid(True, alpha=0.3)
+    _setup_preview_axis(axis, view)
     seen = short_log.t <= times[index]
     tip = tip_positions(short_log.x[:, seen], params)
     axis.plot(tip[0], tip[2], color="tab:green", lw=0.8)

@@ -10,7 +10,6 @@ import pytest
 from flexarm_drake.study.cli import main
 from flexarm_drake.study.config import (
     SCHEMA,
-    check_value,
     load_config,
     shipped,
     task_defaults,
@@ -19,6 +18,12 @@ from flexarm_drake.study.config import (
 )
 from flexarm_drake.study.schema import Limits, describe
 from flexarm_drake.study.settings import MAX_TIME_STEPS
+
+
+def check_value(name: str, value):
+    """``value`` checked against the `Setting` of ``name`` ("table.key")."""
+    table, _, key = name.partition(".")
+    return SCHEMA[table][key].check(name, value)
 
 
 def write(tmp_path, text):

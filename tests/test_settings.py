@@ -221,8 +221,8 @@ def test_the_settings_and_the_configuration_load_without_drake():
         "from flexarm_drake.study import config\n"
         "config.load_config()\n"
         "config.load_config(quick=True)\n"
-        "loaded = [m for m in sys.modules if m.startswith(('pydrake', 'numba', "
-        "'flexarm_drake.study.tasks', 'flexarm_drake.control'))]\n"
-        "assert not loaded, loaded\n"
+        "loaded = [m for m in sys.modules if m.startswith(('pydrake', 'numba', 'scipy', "
+        "'flexarm_drake.study.tasks', 'flexarm_drake.control.'))]\n"
+        "assert loaded == ['flexarm_drake.control.tracking_problem'], loaded\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

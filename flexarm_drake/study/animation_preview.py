@@ -2,13 +2,10 @@
 
 `animate_log` writes, for a logged run, the Meshcat recording
 (`flexarm_drake.diagrams.animation.record_animation`) and its preview (`write_preview`):
-a short looping GIF and a still PNG of three frames (the report's figures 6.1-6.3).
-When Meshcat cannot start it writes the preview alone and says so.
-
-The GIF plays at ``preview_fps`` frames per second (100 / n: GIF delays are whole
-centiseconds, `gif_frame_delay_cs`), ``speedup`` times faster than the simulation
-(`preview_frame_times`). Its frames are blitted (the axes, grid and title are drawn
-once; only the moving lines are drawn per frame) and Pillow encodes them.
+a looping GIF, ``speedup`` times faster than the simulation at ``preview_fps`` frames
+per second (100 / n: `flexarm_drake.study.settings.gif_frame_delay_cs`), its frames
+blitted (only the moving lines are drawn per frame), and a still PNG of three frames
+(the report's figures 6.1-6.3). When Meshcat cannot start it writes the preview alone.
 """
 
 from __future__ import annotations
@@ -30,6 +27,8 @@ from flexarm_drake.diagrams.animation import (
 )
 from flexarm_drake.io import save_figure_atomic, write_bytes_atomic
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.plotting import new_figure
+from flexarm_drake.study.settings import gif_frame_delay_cs
 from flexarm_drake.systems.visualization import (
     MeshcatUnavailableError,
     ViewBox,
@@ -52,6 +51,7 @@ STILLS_MARGINS_IN = (0.6, 0.12, 0.5, 0.35, 0.7)
 STILLS_GAP_IN = 0.6
 # The GIF's tip path: at most this many samples (a 360 px image shows no more).
 PREVIEW_PATH_POINTS = 2000
+# The GIF's clock: font size [pt] and inset from the axes' top right corner [px].
 CLOCK_POINTS = 10.0
 CLOCK_INSET_PX = 4
 
@@ -68,37 +68,13 @@ class AnimationOutputs:
 
 
 def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:
-    """Simulated times [s] of the GIF preview's frames for sample times ``t``.
-
-    One frame every ``speedup / preview_fps`` seconds of simulated time from ``t[0]``,
-    up to ``t[-1]``, so that the GIF, played at ``preview_fps``, runs ``speedup``
-    times faster than the simulation.
-    """
+    """Simulated times [s] of the GIF preview's frames for sample times ``t``: one every
+    ``speedup / preview_fps`` seconds from ``t[0]`` to ``t[-1]``, so that the GIF,
+    played at ``preview_fps``, runs ``speedup`` times faster than the simulation."""
     t = np.asarray(t, dtype=float).reshape(-1)
     step = speedup / preview_fps
     count = int(math.floor((t[-1] - t[0]) / step + 1e-9)) + 1
     return t[0] + step * np.arange(count)
-
-
-def gif_frame_delay_cs(preview_fps: float) -> int:
-    """The GIF frame delay [1/100 s] that plays at ``preview_fps`` frames per second.
-
-    GIF89a stores frame delays in whole centiseconds, so only 100 / n frames per second
-    (n = 2, 3, 4, ...: 50, 33.3, 25, 20, 12.5, 10, ...) play at the rate asked for;
-    browsers show delays under 2 cs as 10 cs.
-
-    Raises
-    ------
-    ValueError
-        If 100 / ``preview_fps`` is not a whole number of at least 2.
-    """
-    delay = 100.0 / preview_fps if math.isfinite(preview_fps) and preview_fps > 0.0 else 0.0
-    if round(delay) < 2 or abs(delay - round(delay)) > 1e-9 * delay:
-        raise ValueError(
-            "preview_fps must be 100 / n frames per second for a whole n >= 2 (GIF delays "
-            f"are whole centiseconds: 50, 25, 20, 12.5, 10, ...); got {preview_fps!r}"
-        )
-    return round(delay)
 
 
 def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
@@ -151,15 +127,13 @@ def write_preview(
     params: ArmParameters | None = None,
     preview_fps: float = DEFAULT_PREVIEW_FPS,
     speedup: float = DEFAULT_PREVIEW_SPEEDUP,
-    still_times=None,
     title: str = "",
 ) -> tuple[Path, Path]:
     """Draw the motion with matplotlib: a looping GIF and a still PNG of three frames.
 
-    The GIF has one frame per `preview_frame_times`, each showing the clock, and is
-    ``GIF_WIDTH_PX`` wide, as high as `gif_layout` makes it for the framed
-    `workspace_box`; the stills show the arm, its tip path so far and the reference
-    ghost at three times.
+    The GIF has a frame per `preview_frame_times`, each with the clock, sized by
+    `gif_layout` for the framed `workspace_box`; the stills show the arm, its tip path
+    so far and the reference ghost at three times.
 
     Parameters
     ----------
@@ -173,8 +147,6 @@ def write_preview(
         Frames per second of the GIF: 100 / n for a whole n >= 2.
     speedup : float
         Playback speed of the GIF relative to simulated time.
-    still_times : sequence of 3 floats, optional
-        Times [s] of the stills; default: early, middle and late in the run.
     title : str
         Title drawn above the stills and the GIF.
 
@@ -192,24 +164,20 @@ def write_preview(
     delay_cs = gif_frame_delay_cs(preview_fps)
     check_positive(speedup, "speedup", "a positive playback speed")
     p = params or ArmParameters()
-    frames_png = _write_still(t, x, x_ref, frames_png_path, p, still_times, title)
+    frames_png = _write_still(t, x, x_ref, frames_png_path, p, title)
     frame_times = preview_frame_times(t, preview_fps, speedup)
     return _write_gif(t, x, x_ref, gif_path, p, frame_times, delay_cs, title), frames_png
 
 
-def _write_still(t, x, x_ref, path, p: ArmParameters, still_times, title: str) -> Path:
-    # A Figure of its own canvas, not pyplot's: no global backend or figure state.
-    from matplotlib.figure import Figure
-
-    if still_times is None:
-        still_times = [t[0] + fraction * (t[-1] - t[0]) for fraction in (0.05, 0.45, 0.85)]
-    still_times = np.asarray(still_times, dtype=float)
+def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
+    """The stills: early, middle and late in the run."""
+    still_times = np.array([t[0] + fraction * (t[-1] - t[0]) for fraction in (0.05, 0.45, 0.85)])
     tip = tip_positions(x, p)
     arms = arm_points(interpolate_states(x, t, still_times), p)
     ghosts = None if x_ref is None else arm_points(interpolate_states(x_ref, t, still_times), p)
     box = workspace_box(p, x, x_ref)
     size, margins = _stills_layout(box, bool(title))
-    figure = Figure(figsize=size)
+    figure = new_figure(*size)
     axes = figure.subplots(1, 3)
     for index, (axis, time) in enumerate(zip(axes, still_times)):
         _setup_preview_axis(axis, box)
@@ -237,14 +205,12 @@ def _write_gif(t, x, x_ref, path, p, frame_times, delay_cs: int, title: str) -> 
 def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     """The GIF's frames as RGB PIL images, drawn by blitting on an Agg canvas."""
     from matplotlib import font_manager
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from PIL import Image, ImageDraw, ImageFont
 
     box = workspace_box(p, x, x_ref)
     (width_px, height_px), margins = gif_layout(box)
-    figure = Figure(figsize=(width_px / GIF_DPI, height_px / GIF_DPI), dpi=GIF_DPI)
-    canvas = FigureCanvasAgg(figure)
+    figure = new_figure(width_px / GIF_DPI, height_px / GIF_DPI, dpi=GIF_DPI)
+    canvas = figure.canvas
     axis = figure.subplots()
     _setup_preview_axis(axis, box)
     if title:
@@ -331,17 +297,16 @@ def animate_log(
         A TrackingLog, or any object with arrays ``t`` (TT,), ``x`` (4, TT) and
         ``x_ref`` (4, TT).
     out_dir : path
-        Folder for the files.
+        Folder for the files, named ``name`` + suffix.
     name : str
-        Base name of the files.
     params, fps, port
         As for `flexarm_drake.diagrams.animation.record_animation`.
     title : str
         Title of the preview.
     preview : bool
-        Also write the preview (it is written anyway when Meshcat cannot start).
+        Also write the preview (written anyway when Meshcat cannot start).
     preview_fps, preview_speedup : float
-        Frame rate and playback speed of the GIF (see `write_preview`).
+        As for `write_preview`.
 
     Returns
     -------

@@ -1,23 +1,17 @@
 """The study's configuration: every number of Tasks 0-6 in one TOML file, checked up front.
 
-The configuration has a ``[study]`` table (the parameter set), one table per task and
-the controller designs that tasks share, ``[tvlqr]`` (Tasks 3, 5, 6) and ``[mpc]``
-(Tasks 4, 5, 6). A task's sub-table (``[task6.mpc]``) overrides a design's keys for that
-task alone. `flexarm_drake.study.settings` declares each table as a frozen dataclass,
-the single source of every default and of what each key accepts; the shipped
+The tables are ``[study]`` (the parameter set), one per task and the designs that
+tasks share, ``[tvlqr]`` and ``[mpc]``; a task's sub-table (``[task6.mpc]``) overrides
+a design's keys for that task alone. `flexarm_drake.study.settings` declares them, the
+one source of every default and of what each key accepts; the shipped
 ``default_study.toml`` holds the same defaults, commented (a test keeps them equal).
-`load_config` overlays, in order, the shipped ``quick_study.toml`` (``--quick``: shorter
-runs, fewer scenarios) and a user's file (``--config FILE``), then checks the whole
-configuration before any task runs:
-
-- a table or key the study does not have is rejected (a key of an older configuration
-  with where it went);
-- every value must match its key's type and limits, and each table its own rules
-  across keys (knots and times, the number of time steps, bounds in order, draws);
-- `check_study` then checks what involves several tables or the model: input bounds
-  that must contain the reference torque, the memory of the MPC's precomputed QP data.
-
-Every error is a ValueError that names the offending key as ``table.key``.
+`load_config` overlays the shipped ``quick_study.toml`` (``--quick``) and a user's file
+(``--config FILE``) on the defaults, then checks the whole configuration before any
+task runs: unknown tables and keys (a key of an older configuration with where it
+went), each value's type and limits, each table's rules across its keys, and
+(`check_study`) what involves several tables or the model: input bounds that must
+contain the reference torque, the memory of the MPC's precomputed QP data. Every error
+is a ValueError naming the key as ``table.key``.
 """
 
 from __future__ import annotations
@@ -145,19 +139,6 @@ def check_config(config: Mapping) -> dict:
                 checked[table][design] = {key: resolved[key] for key in overrides}
     check_study(checked)
     return checked
-
-
-def check_value(name: str, value):
-    """``value`` checked against the `Setting` of ``name`` ("table.key")."""
-    table, _, key = name.partition(".")
-    if key not in SCHEMA.get(table, {}):
-        raise ValueError(f"unknown key {name}")
-    return SCHEMA[table][key].check(name, value)
-
-
-# ----------------------------------------------------------------------------------
-# Checks across tables
-# ----------------------------------------------------------------------------------
 
 
 def reference_torque_range(config: Mapping) -> tuple[float, float]:

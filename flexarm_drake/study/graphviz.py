@@ -1,13 +1,11 @@
 """Graphviz text of a Drake diagram that is the same for every build of the diagram.
 
 `Diagram.GetGraphvizString` names each system by its `SystemId` (``s14``,
-``cluster15diagram``, ``digraph _25``), a process-wide counter, so the names depend on
-how many systems were built before; and it writes a diagram's edges in the order of
-its connection map, a ``std::map`` keyed by the address of the input port's system, so
-their order changes from run to run. `canonical_graphviz` renames the systems in the
-order they are declared (deterministic: the order they were added to their builders)
-and sorts each block of edges; nodes, edges, labels and attributes are unchanged, so
-the graph is the same. `diagram_graphviz` applies it to a diagram.
+``cluster15diagram``), a process-wide counter, and writes a diagram's edges in the order
+of a ``std::map`` keyed by the address of the input port's system, which changes from
+run to run. `canonical_graphviz` renames the systems in the order they are declared
+(the order they were added to their builders) and sorts each block of edges: the same
+graph, the same text. `diagram_graphviz` applies it to a diagram.
 """
 
 from __future__ import annotations
@@ -39,9 +37,8 @@ def canonical_graphviz(dot_text: str) -> str:
     Returns
     -------
     str
-        The same graph: system ids replaced by 0, 1, 2, ... in the order the systems
-        are first declared, and every run of consecutive edge lines (the edges of one
-        diagram) sorted by its source and destination.
+        The same graph, system ids replaced by 0, 1, 2, ... in declaration order and
+        each run of consecutive edge lines (one diagram's edges) sorted.
 
     Raises
     ------

@@ -1,12 +1,10 @@
 """Figures and tables of the tracking studies (TVLQR of Task 3, MPC of Task 4).
 
-`plot_tracking` draws one closed-loop run against its reference (joint angles [deg],
-rates [deg/s], torque [N m] with its limits); `plot_tracking_errors` compares scenarios
-by ||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` of
-several runs into table rows (angles in degrees) and `metrics_markdown` renders them.
-
-Figures are `matplotlib.figure.Figure` objects on the Agg canvas (`new_figure`), without
-pyplot: no global figure state, whatever matplotlib backend is selected.
+`plot_tracking` draws one closed-loop run against its reference (angles [deg], rates
+[deg/s], torque [N m] with its limits); `plot_tracking_errors` compares scenarios by
+||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` of runs into
+table rows (angles in degrees) and `metrics_markdown` renders them. Figures are drawn
+on the Agg canvas (`new_figure`) without pyplot: no global figure state.
 """
 
 from __future__ import annotations
@@ -38,11 +36,9 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
     """The samples of the line (t, y) that a plot of it shows, for long signals.
 
     Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
-    largest and the last (in time order; NaN samples are kept as gaps only when a whole
-    run is NaN). Drawn from its envelope, a long signal looks the same at the figures'
-    resolution and costs matplotlib far less (the legend's placement and the tight
-    bounding box visit every vertex). Signals of at most 4 x ``buckets`` samples are
-    returned unchanged.
+    largest and the last (in time order; a run all NaN stays a gap). A long signal drawn
+    from its envelope looks the same at the figures' resolution and costs matplotlib far
+    less. Signals of at most 4 x ``buckets`` samples are returned unchanged.
     """
     t = np.asarray(t)
     y = np.asarray(y, dtype=float)
@@ -105,20 +101,17 @@ def plot_tracking(
     Parameters
     ----------
     log : TrackingLog
-        The run.
     path : path-like
         Output file; the format follows the suffix (``.png``).
     title : str
-        Figure title (the scenario).
     u_bounds : (float, float), optional
-        Torque limits [N m], drawn as dashed horizontal lines on the torque axis.
+        Torque limits [N m], drawn as dashed lines on the torque axis.
     label : str
         Legend name of the controlled run ("LQR", "MPC").
 
     Returns
     -------
     pathlib.Path
-        The written file.
 
     Raises
     ------
@@ -133,21 +126,11 @@ def plot_tracking(
     for index, (symbol, unit) in enumerate(STATE_LABELS):
         axis = figure.add_subplot(grid[index // 2, index % 2])
         if noisy:
-            axis.plot(
-                *envelope(t, np.degrees(log.x_meas[index])),
-                color="0.6",
-                lw=0.5,
-                alpha=0.7,
-                label="measured",
-            )
+            measured = envelope(t, np.degrees(log.x_meas[index]))
+            axis.plot(*measured, color="0.6", lw=0.5, alpha=0.7, label="measured")
         axis.plot(*envelope(t, np.degrees(log.x[index])), color="C0", lw=1.3, label=label)
-        axis.plot(
-            *envelope(t, np.degrees(log.x_ref[index])),
-            "--",
-            color="C1",
-            lw=1.1,
-            label="reference",
-        )
+        reference = envelope(t, np.degrees(log.x_ref[index]))
+        axis.plot(*reference, "--", color="C1", lw=1.1, label="reference")
         axis.set_ylabel(f"{symbol} [{unit}]")
         axis.grid(True, alpha=0.3)
         if index == 0:
@@ -155,12 +138,10 @@ def plot_tracking(
     axis = figure.add_subplot(grid[2, :])
     axis.plot(*envelope(t, log.u[0]), color="C0", lw=1.3, label=f"{label} torque")
     axis.plot(*envelope(t, log.u_ref[0]), "--", color="C1", lw=1.1, label="reference torque")
-    if u_bounds is not None:
-        u_min, u_max = (float(value) for value in u_bounds)
-        finite = [value for value in (u_min, u_max) if math.isfinite(value)]
-        for number, value in enumerate(finite):
-            label_bound = "input bounds" if number == 0 else None
-            axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
+    finite = [float(value) for value in u_bounds or () if math.isfinite(value)]
+    for number, value in enumerate(finite):
+        label_bound = "input bounds" if number == 0 else None
+        axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
     axis.set_xlabel("time [s]")
     axis.set_ylabel("u [N m]")
     axis.grid(True, alpha=0.3)
@@ -177,18 +158,15 @@ def error_norm(log: TrackingLog) -> np.ndarray:
 def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -> Path:
     """Plot ||x - x_ref|| of every scenario on a log scale and save it to ``path``.
 
-    Samples where the error is exactly zero cannot be drawn on a log axis; a run that
-    tracks exactly throughout is noted in its legend entry instead. The axis spans at
-    most 8 decades below the largest error.
+    A run that tracks exactly throughout (no positive error to draw on a log axis) is
+    noted in its legend entry. The axis spans at most 8 decades below the largest error.
 
     Parameters
     ----------
     logs : Mapping[str, TrackingLog]
         Runs by scenario name (legend entries, in the mapping's order).
     path : path-like
-        Output file.
     title : str
-        Figure title.
 
     Returns
     -------
@@ -232,12 +210,7 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -
 def metrics_rows(logs: Mapping[str, TrackingLog]) -> list[dict]:
     """One table row per run: its scenario name and its tracking metrics.
 
-    Angles and rates are converted to degrees; norms stay in the code's units (rad and
-    rad/s mixed). Keys: scenario, initial_error_norm, final_error_norm, max_error_norm,
-    max_error_theta1_deg, max_error_theta2_deg, rms_error_theta1_deg,
-    rms_error_theta2_deg, final_error_theta1_deg, final_error_theta2_deg,
-    max_error_theta1_dot_deg_s, max_error_theta2_dot_deg_s, input_rms_error_nm,
-    input_max_abs_nm, wall_time_s.
+    Angles and rates in degrees; norms in the code's units (rad and rad/s mixed).
 
     Raises
     ------
@@ -284,11 +257,11 @@ def _format_cell(value) -> str:
     return f"{value:.3g}"
 
 
-def metrics_markdown(rows: Sequence[Mapping]) -> str:
+def metrics_markdown(rows: Sequence[Mapping], columns: Sequence[str] | None = None) -> str:
     """Render table rows (from `metrics_rows`, possibly with extra keys) as markdown.
 
-    Columns are the union of the rows' keys in order of first appearance; a row without
-    a column shows an empty cell. Numbers are printed with 3 significant digits.
+    ``columns`` defaults to the rows' keys in order of first appearance; a row without
+    a column shows an empty cell. Numbers with 3 significant digits.
 
     Raises
     ------
@@ -297,9 +270,8 @@ def metrics_markdown(rows: Sequence[Mapping]) -> str:
     """
     if not rows or any(not isinstance(row, Mapping) for row in rows):
         raise ValueError("rows must be a non-empty sequence of mappings")
-    columns: list[str] = []
-    for row in rows:
-        columns.extend(key for key in row if key not in columns)
+    if columns is None:
+        columns = list(dict.fromkeys(key for row in rows for key in row))
     lines = [
         "| " + " | ".join(columns) + " |",
         "|" + "|".join("---" for _ in columns) + "|",

@@ -21,12 +21,8 @@ class Bar:
     """One unit of long work with a known total; use as a context manager."""
 
     def __init__(self, reporter: Progress, label: str, total: float, unit: str):
-        self._reporter = reporter
-        self.label = label
-        self.total = float(total)
-        self.unit = unit
-        self.done = 0.0
-        self._start = self._last_draw = 0.0
+        self._reporter, self.label, self.total, self.unit = reporter, label, float(total), unit
+        self.done = self._start = self._last_draw = 0.0
 
     def __enter__(self) -> Bar:
         self._start = time.perf_counter()

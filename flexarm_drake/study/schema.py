@@ -115,12 +115,6 @@ def setting(default, limits: Limits = Limits()):
     return dataclasses.field(default=default, metadata={"limits": limits})
 
 
-def with_default(table: type, name: str, default):
-    """The field ``name`` of ``table`` with another default (a subclass's own value)."""
-    field = next(field for field in dataclasses.fields(table) if field.name == name)
-    return setting(default, field.metadata["limits"])
-
-
 @dataclasses.dataclass(frozen=True)
 class Setting:
     """What one key accepts: its type (the field's annotation) and its `Limits`."""
@@ -159,11 +153,8 @@ class SettingsTable:
 
     def _validate(self, table: str) -> None:
         for field in dataclasses.fields(self):
-            kind, value, name = (
-                _kinds(type(self))[field.name],
-                getattr(self, field.name),
-                field.name,
-            )
+            name = field.name
+            kind, value = _kinds(type(self))[name], getattr(self, name)
             if _is_table(kind):
                 value = kind.from_mapping(value, table=f"{table}.{name}")
             else:

@@ -1,32 +1,33 @@
 """The study's settings: one frozen dataclass per table of the configuration.
 
 `StudySettings` (``[study]``), `Task0Settings` ... `Task6Settings` (``[task0]`` ...) and
-the controller designs that several tasks share, `TvlqrSettings` (``[tvlqr]``) and
-`MpcSettings` (``[mpc]``), declare every setting of the study. A field's default is the
-study's value, its type is its annotation (``float``, ``int``, ``bool``, ``str``, a
-``Literal`` of words, ``tuple[float, ...]`` for a list, a union for a key that takes two
-forms) and its `Limits`, given with `setting`, hold what the type does not say: range,
-unit, length of a list. A field whose type is a design (``mpc: MpcSettings``) is the
-task's copy of that table, which `flexarm_drake.study.config` resolves from ``[mpc]``
-and the task's own overrides (``[task6.mpc]``).
-
-An instance is always checked: making one (directly, with `dataclasses.replace` or with
-`SettingsTable.from_mapping`) checks every field, then the table's rules across its keys
-(``check``). Errors are ValueErrors that name the key as ``table.key``; a key of an
-older configuration names its new place. This module imports neither pydrake nor a task
-module: the command line checks a configuration before Drake loads.
+the designs that several tasks share, `TvlqrSettings` (``[tvlqr]``) and `MpcSettings`
+(``[mpc]``), declare every setting of the study: a field's default is the study's value,
+its type its annotation, and its `Limits` (`flexarm_drake.study.schema`) the range, unit
+and list length. A field whose type is a design (``mpc: MpcSettings``) is the task's
+copy of that table, resolved by `flexarm_drake.study.config` from ``[mpc]`` and the
+task's overrides (``[task6.mpc]``). Every instance is checked however it is made, with
+ValueErrors naming ``table.key``; a key of an older configuration names its new place.
+This module imports neither pydrake nor a task module: the command line checks a
+configuration before Drake loads.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Literal
 
+from flexarm_drake.control.tracking_problem import (
+    MPC_INPUT_WEIGHT,
+    STATE_WEIGHT_DIAGONAL,
+    TVLQR_INPUT_WEIGHT,
+)
 from flexarm_drake.model import references
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET
-from flexarm_drake.study.schema import Limits, SettingsTable, setting, with_default
+from flexarm_drake.study.schema import Limits, SettingsTable, setting
 
-# Documented upper limits (README, "Configuration"): what a run may ask for.
+# Documented upper limits (docs/configuration.md): what a run may ask for.
 MAX_TIME_STEPS = 200_000  # per simulation or trajectory (26,000 by default)
 MAX_DURATION_S = 120.0  # of a trajectory, a free response or a tracked stretch
 MAX_HORIZON_STEPS = 2_000  # MPC horizon (400 by default)
@@ -42,10 +43,6 @@ _QUICK = "moved to the --quick overlay, flexarm_drake/study/quick_study.toml"
 Method = Literal["euler", "rk4"]
 CurveType = Literal["sigmoid", "cubic", "exponential"]
 WholeOrSeconds = Literal["all"] | float
-
-
-def _time_steps(duration_s: float, dt_s: float) -> int:
-    return round(duration_s / dt_s)
 
 
 def _check_bounds_order(name: str, bounds) -> None:
@@ -72,6 +69,9 @@ FRAME_RATE = Limits(1.0, 256.0, unit="frames per second")
 DRAWS = Limits(1, MAX_DRAWS, unit="draws")
 ERROR_NORM = Limits(0.0, 1e3, low_open=True)
 UNIT_INTERVAL_OPEN = Limits(0.0, 1.0, low_open=True, high_open=True)
+KNOT_ANGLES = Limits(-180.0, 180.0, unit="deg", min_length=2)
+KNOT_TIMES = Limits(0.0, MAX_DURATION_S, unit="s", min_length=2)
+PLOT_ITERATIONS = Limits(0, 1000)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -97,7 +97,7 @@ class Task0Settings(SettingsTable):
     method: Method = setting("euler")
 
     def check(self, table: str) -> None:
-        steps = _time_steps(self.duration_s, self.dt_s)
+        steps = round(self.duration_s / self.dt_s)
         if steps > MAX_TIME_STEPS:
             raise ValueError(
                 f"{table}.duration_s / {table}.dt_s is {steps} time steps; at most "
@@ -114,12 +114,8 @@ class TrajectorySettings(SettingsTable):
     `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the optimum.
     """
 
-    theta1_knots_deg: tuple[float, ...] = setting(
-        dataclasses.MISSING, Limits(-180.0, 180.0, unit="deg", min_length=2)
-    )
-    knot_times_s: tuple[float, ...] = setting(
-        dataclasses.MISSING, Limits(0.0, MAX_DURATION_S, unit="s", min_length=2)
-    )
+    theta1_knots_deg: tuple[float, ...] = setting(dataclasses.MISSING, KNOT_ANGLES)
+    knot_times_s: tuple[float, ...] = setting(dataclasses.MISSING, KNOT_TIMES)
     state_weights: tuple[float, ...] = setting(dataclasses.MISSING, WEIGHTS)
     input_weight: float = setting(0.001, POSITIVE_WEIGHT)
     curve_types: CurveType | tuple[CurveType, ...] = setting("exponential", Limits(min_length=1))
@@ -147,7 +143,7 @@ class TrajectorySettings(SettingsTable):
             raise ValueError(
                 f"{table}.knot_times_s must start at 0 and increase; got {list(times)}"
             )
-        steps = _time_steps(times[-1], self.dt_s)
+        steps = round(times[-1] / self.dt_s)
         if steps > MAX_TIME_STEPS:
             raise ValueError(
                 f"{table}.knot_times_s and {table}.dt_s give {steps} time steps; at most "
@@ -165,9 +161,6 @@ class TrajectorySettings(SettingsTable):
         return {field.name: values[field.name] for field in dataclasses.fields(TrajectorySettings)}
 
 
-PLOT_ITERATIONS = Limits(0, 1000)
-
-
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task1Settings(TrajectorySettings):
     """``[task1]``: the optimal transition from +60 to -60 deg (16 s); positions and
@@ -175,15 +168,9 @@ class Task1Settings(TrajectorySettings):
 
     TABLE = "task1"
 
-    theta1_knots_deg: tuple[float, ...] = with_default(
-        TrajectorySettings, "theta1_knots_deg", references.TASK1_THETA1_DEG
-    )
-    knot_times_s: tuple[float, ...] = with_default(
-        TrajectorySettings, "knot_times_s", references.TASK1_KNOT_TIMES
-    )
-    state_weights: tuple[float, ...] = with_default(
-        TrajectorySettings, "state_weights", (12.0, 12.0, 12.0, 12.0)
-    )
+    theta1_knots_deg: tuple[float, ...] = setting(references.TASK1_THETA1_DEG, KNOT_ANGLES)
+    knot_times_s: tuple[float, ...] = setting(references.TASK1_KNOT_TIMES, KNOT_TIMES)
+    state_weights: tuple[float, ...] = setting((12.0, 12.0, 12.0, 12.0), WEIGHTS)
     armijo_plot_iterations: tuple[int, ...] = setting((0, 2, 4), PLOT_ITERATIONS)
 
 
@@ -194,15 +181,9 @@ class Task2Settings(TrajectorySettings):
 
     TABLE = "task2"
 
-    theta1_knots_deg: tuple[float, ...] = with_default(
-        TrajectorySettings, "theta1_knots_deg", references.TASK2_THETA1_DEG
-    )
-    knot_times_s: tuple[float, ...] = with_default(
-        TrajectorySettings, "knot_times_s", references.TASK2_KNOT_TIMES
-    )
-    state_weights: tuple[float, ...] = with_default(
-        TrajectorySettings, "state_weights", (16.0, 16.0, 6.0, 6.0)
-    )
+    theta1_knots_deg: tuple[float, ...] = setting(references.TASK2_THETA1_DEG, KNOT_ANGLES)
+    knot_times_s: tuple[float, ...] = setting(references.TASK2_KNOT_TIMES, KNOT_TIMES)
+    state_weights: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS)
     armijo_plot_iterations: tuple[int, ...] = setting((1, 2, 3), PLOT_ITERATIONS)
     track_unconverged: bool = setting(False)
 
@@ -213,8 +194,8 @@ class TvlqrSettings(SettingsTable):
 
     TABLE = "tvlqr"
 
-    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS)
-    R: float = setting(0.001, POSITIVE_WEIGHT)
+    Q_diagonal: tuple[float, ...] = setting(STATE_WEIGHT_DIAGONAL, WEIGHTS)
+    R: float = setting(TVLQR_INPUT_WEIGHT, POSITIVE_WEIGHT)
     QT: Literal["dare"] | tuple[float, ...] = setting("dare", WEIGHTS)
 
 
@@ -225,8 +206,8 @@ class MpcSettings(SettingsTable):
 
     TABLE = "mpc"
 
-    Q_diagonal: tuple[float, ...] = setting((16.0, 16.0, 6.0, 6.0), WEIGHTS)
-    R: float = setting(0.0001, POSITIVE_WEIGHT)
+    Q_diagonal: tuple[float, ...] = setting(STATE_WEIGHT_DIAGONAL, WEIGHTS)
+    R: float = setting(MPC_INPUT_WEIGHT, POSITIVE_WEIGHT)
     horizon_steps: int = setting(400, HORIZON)
     move_blocks: int = setting(16, BLOCKS)
     terminal: Literal["lqr", "Q"] = setting("lqr")
@@ -301,15 +282,25 @@ class Task4Settings(SettingsTable):
         _check_bounds_order(f"{table}.tight_u_bounds_nm", self.tight_u_bounds_nm)
 
 
-def check_gif_frame_rate(name: str, fps: float) -> None:
-    """ValueError naming ``name`` unless ``fps`` is 100 / n frames per second."""
-    # GIF89a stores frame delays in whole centiseconds (diagrams.animation.gif_frame_delay_cs).
-    delay = 100.0 / fps
-    if abs(delay - round(delay)) > 1e-9 * delay:
+def gif_frame_delay_cs(fps: float, name: str = "preview_fps") -> int:
+    """The GIF frame delay [1/100 s] that plays at ``fps`` frames per second.
+
+    GIF89a stores frame delays in whole centiseconds, so only 100 / n frames per second
+    (n = 2, 3, 4, ...: 50, 33.3, 25, 20, 12.5, 10, ...) play at the rate asked for;
+    browsers show delays under 2 cs as 10 cs.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, if 100 / ``fps`` is not a whole number of at least 2.
+    """
+    delay = 100.0 / fps if math.isfinite(fps) and fps > 0.0 else 0.0
+    if round(delay) < 2 or abs(delay - round(delay)) > 1e-9 * delay:
         raise ValueError(
-            f"{name} must be 100 / n frames per second for a whole n (GIF delays are whole "
-            f"centiseconds: 50, 25, 20, 12.5, 10, ...); got {fps:g}"
+            f"{name} must be 100 / n frames per second for a whole n >= 2 (GIF delays are "
+            f"whole centiseconds: 50, 25, 20, 12.5, 10, ...); got {fps!r}"
         )
+    return round(delay)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -341,7 +332,7 @@ class Task5Settings(SettingsTable):
     mpc: MpcSettings = setting(MpcSettings())
 
     def check(self, table: str) -> None:
-        check_gif_frame_rate(f"{table}.preview_fps", self.preview_fps)
+        gif_frame_delay_cs(self.preview_fps, f"{table}.preview_fps")
 
 
 def check_scheduler_address(address: str) -> str:

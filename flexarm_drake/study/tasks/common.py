@@ -23,25 +23,11 @@ DIVERGENCE_FLOOR = 1.0
 
 @dataclasses.dataclass(frozen=True)
 class TaskResult:
-    """Outcome of one task of the study.
+    """Outcome of one task of the study: whether it did what it set out to do (``ok``,
+    e.g. Newton converged), why in words (``status``), one headline figure for the
+    summary table, the files it wrote and its wall time [s] (filled in by `run_task`)."""
 
-    Attributes
-    ----------
-    name : str
-        Task name, e.g. "task2".
-    ok : bool
-        True when the task did what it set out to do (e.g. Newton converged).
-    status : str
-        A reason in words ("converged in 5 iterations", "iteration limit reached").
-    key_metric : str
-        One headline figure for the summary table.
-    files : tuple of Path
-        Files the task wrote.
-    wall_time_s : float
-        Wall time of the task [s] (filled in by `run_task`).
-    """
-
-    name: str
+    name: str  # "task2"
     ok: bool
     status: str
     key_metric: str = ""
@@ -54,30 +40,14 @@ class TaskResult:
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
-    """The conditions of one closed-loop run of a tracking task (Tasks 3 and 4).
+    """The conditions of one closed-loop run of a tracking task (Tasks 3 and 4)."""
 
-    Attributes
-    ----------
-    x0_perturbation_level : float
-        Level of the report's initial-state perturbation (0: none).
-    measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (0: none).
-    u_bounds : (float, float) or None
-        Torque limits of the run [N m]; None: unbounded.
-    plant_params : ArmParameters or None
-        The simulated plant's parameters (a model mismatch); None: the model's.
-    plant_time_step : float or None
-        The simulated plant's time step [s] (0: continuous time); None: the reference's.
-    plant_label : str or None
-        How a title names a plant that is not the model.
-    """
-
-    x0_perturbation_level: float = 0.0
-    measurement_noise: float = 0.0
-    u_bounds: tuple[float, float] | None = None
-    plant_params: ArmParameters | None = None
-    plant_time_step: float | None = None
-    plant_label: str | None = None
+    x0_perturbation_level: float = 0.0  # of the report's initial perturbation (0: none)
+    measurement_noise: float = 0.0  # sensor noise, a fraction of max |x_ref,i| (0: none)
+    u_bounds: tuple[float, float] | None = None  # torque limits [N m] (None: unbounded)
+    plant_params: ArmParameters | None = None  # a model mismatch (None: the model's)
+    plant_time_step: float | None = None  # [s], 0: continuous time (None: the reference's)
+    plant_label: str | None = None  # how a title names a plant that is not the model
 
     def run_conditions(self, reference, *, seed: int, gain: float) -> dict:
         """Keyword arguments of `flexarm_drake.diagrams.tracking.simulate_tracking`."""
@@ -92,6 +62,29 @@ class Scenario:
             "plant_params": self.plant_params,
             "u_bounds": NO_BOUNDS if self.u_bounds is None else tuple(self.u_bounds),
         }
+
+
+# How a figure's title words a scenario's conditions (`scenario_title`).
+TITLE_WORDING = {
+    "level": "initial perturbation {:g}",
+    "noise": "measurement noise {:g}",
+    "bounds": "u in [{:g}, {:g}] N·m",
+}
+
+
+def scenario_title(controller: str, spec: Scenario, wording=TITLE_WORDING) -> str:
+    """ "<controller> tracking of the Task 2 trajectory: <conditions>", in ``wording``."""
+    parts = []
+    if spec.x0_perturbation_level > 0.0:
+        parts.append(wording["level"].format(spec.x0_perturbation_level))
+    if spec.measurement_noise > 0.0:
+        parts.append(wording["noise"].format(spec.measurement_noise))
+    if spec.plant_label is not None:
+        parts.append(spec.plant_label)
+    if spec.u_bounds is not None:
+        parts.append(wording["bounds"].format(*spec.u_bounds))
+    conditions = ", ".join(parts) if parts else "no disturbance"
+    return f"{controller} tracking of the Task 2 trajectory: {conditions}"
 
 
 def perturbation_scenario(level: float) -> str:

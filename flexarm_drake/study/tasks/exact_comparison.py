@@ -83,14 +83,10 @@ class _Window:
 
     def cost(self, x, u) -> float:
         """The tracking cost of a run over the window, its last state's cost-to-go added."""
-        K = self.samples
+        K, reference = self.samples, self.reference
+        x_ref, u_ref = reference.x_ref[:, : K + 1], reference.u_ref[:, :K]
         return quadratic_tracking_cost(
-            x[:, : K + 1],
-            u[:, :K],
-            self.reference.x_ref[:, : K + 1],
-            self.reference.u_ref[:, :K],
-            *self.weights,
-            self.P_end,
+            x[:, : K + 1], u[:, :K], x_ref, u_ref, *self.weights, self.P_end
         )
 
     def row(self, scenario, controller, blocks, x, u, exact) -> dict:
@@ -201,11 +197,9 @@ def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict
     }
     inputs = {}
     for name in names:
+        level = scenarios[name].x0_perturbation_level
         x0 = perturbed_initial_state(
-            reference,
-            scenarios[name].x0_perturbation_level,
-            seed=config.seed,
-            gain=config.x0_perturbation_gain,
+            reference, level, seed=config.seed, gain=config.x0_perturbation_gain
         )
         bar = reporter.bar(f"exact MPC {name}", total=window.duration, unit="s")
         with bar:
@@ -281,11 +275,11 @@ def _exact_markdown(comparison: dict) -> str:
         "time_of_max_du_s", "rms_du_nm", "qp_solves", "solve_time_median_ms",
         "solve_time_p99_ms", "iterations_median", "simulation_wall_time_s",
     )  # fmt: skip
-    rows = []
-    for row in comparison["rows"]:
-        extra = comparison["exact"].get(row["scenario"], {}) if row["controller"] == EXACT else {}
-        merged = row | extra
-        rows.append({key: merged.get(key, "") for key in columns})
+    exact = comparison["exact"]
+    rows = [
+        row | (exact.get(row["scenario"], {}) if row["controller"] == EXACT else {})
+        for row in comparison["rows"]
+    ]
     lead = (
         f"Exact (unblocked, {comparison['horizon_steps']}-step, Clarabel) MPC against move "
         f"blocking, closed loop over the first {comparison['window_s']:g} s of the saturated "
@@ -295,7 +289,7 @@ def _exact_markdown(comparison: dict) -> str:
         + comparison["verdict"]["text"]
         + "."
     )
-    return lead + "\n\n" + metrics_markdown(rows)
+    return lead + "\n\n" + metrics_markdown(rows, columns)
 
 
 def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:

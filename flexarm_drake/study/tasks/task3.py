@@ -37,6 +37,7 @@ from flexarm_drake.study.tasks.common import (
     TaskResult,
     diverged_runs,
     perturbation_scenario,
+    scenario_title,
     study_task,
     tvlqr_design,
     write_tracking_figures,
@@ -46,21 +47,11 @@ from flexarm_drake.systems.plant import FlexibleArm
 # What an undisturbed run of the discrete model may deviate from a reference that is an
 # exact trajectory of that model (Newton's closed-loop rollout): rounding only.
 EXACT_TRACKING_TOLERANCE = 1e-9
-
-
-def _scenario_title(spec: Scenario) -> str:
-    parts = []
-    if spec.x0_perturbation_level > 0.0:
-        parts.append(f"initial perturbation level {spec.x0_perturbation_level:g}")
-    if spec.measurement_noise > 0.0:
-        parts.append(f"measurement noise {spec.measurement_noise:g} of max |x_ref|")
-    if spec.plant_label is not None:
-        parts.append(spec.plant_label)
-    if spec.u_bounds is not None:
-        parts.append(f"torque within [{spec.u_bounds[0]:g}, {spec.u_bounds[1]:g}] N m")
-    return "TVLQR tracking of the Task 2 trajectory: " + (
-        ", ".join(parts) if parts else "no disturbance"
-    )
+_WORDING = {
+    "level": "initial perturbation level {:g}",
+    "noise": "measurement noise {:g} of max |x_ref|",
+    "bounds": "torque within [{:g}, {:g}] N m",
+}
 
 
 def _scenarios(config: Task3Settings, params: ArmParameters) -> dict[str, Scenario]:
@@ -197,7 +188,7 @@ def _write_outputs(task_dir, reference, scenarios, logs, failures) -> list[Path]
         task_dir,
         logs,
         scenarios,
-        title=_scenario_title,
+        title=lambda spec: scenario_title("TVLQR", spec, _WORDING),
         errors_title="TVLQR tracking error of the Task 2 trajectory per scenario",
     )
     rows = metrics_rows(logs) if logs else []

@@ -46,6 +46,7 @@ from flexarm_drake.study.tasks.common import (
     TaskResult,
     mpc_design,
     perturbation_scenario,
+    scenario_title,
     study_task,
     tracked_part,
     write_tracking_figures,
@@ -72,21 +73,26 @@ _SOLVE_STATISTICS = (
     "solve_time_median_ms", "solve_time_p99_ms", "solve_time_max_ms", "iterations_median",
     "fallback_count",
 )  # fmt: skip
+# The columns of comparison.md.
+_TABLE_COLUMNS = (
+    "scenario", "controller", "max_error_norm", "final_error_norm", "rms_error_theta1_deg",
+    "rms_error_theta2_deg", "tracking_cost", "input_rms_nm", "input_max_abs_nm",
+    "time_at_bound_s", "intervals_at_bound", "solve_time_median_ms", "solve_time_p99_ms",
+    "fallback_count", "simulation_wall_time_s",
+)  # fmt: skip
 
 
 def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
     """Scenario name -> its run conditions (bounded ones with the task's or their own bounds)."""
-    bounds = config.mpc.u_bounds_nm
-    noise = config.measurement_noise_fraction
+    bounds, noise = config.mpc.u_bounds_nm, config.measurement_noise_fraction
     scenarios = {}
     for prefix, levels, u_bounds in (
         ("", config.x0_perturbation_levels, None),
         ("saturated_", config.saturated_x0_perturbation_levels, bounds),
     ):
         for level in levels:
-            scenarios[prefix + perturbation_scenario(level)] = Scenario(
-                x0_perturbation_level=level, u_bounds=u_bounds
-            )
+            spec = Scenario(x0_perturbation_level=level, u_bounds=u_bounds)
+            scenarios[prefix + perturbation_scenario(level)] = spec
     if noise > 0.0:
         scenarios["measurement_noise"] = Scenario(measurement_noise=noise)
         scenarios["saturated_measurement_noise"] = Scenario(
@@ -99,30 +105,11 @@ def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
     return scenarios
 
 
-def _title(controller: str, spec: Scenario) -> str:
-    parts = []
-    if spec.x0_perturbation_level > 0.0:
-        parts.append(f"initial perturbation {spec.x0_perturbation_level:g}")
-    if spec.measurement_noise > 0.0:
-        parts.append(f"measurement noise {spec.measurement_noise:g}")
-    if spec.u_bounds is not None:
-        parts.append(f"u in [{spec.u_bounds[0]:g}, {spec.u_bounds[1]:g}] N·m")
-    return f"{controller} tracking of the Task 2 trajectory: " + (
-        ", ".join(parts) if parts else "no disturbance"
-    )
-
-
 def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
-    """How often and how long the input ``u`` (TT,) sat at a bound (within 1e-6 N m)."""
-    if u_bounds is None:
-        return {
-            "time_at_bound_s": 0.0,
-            "fraction_at_bound": 0.0,
-            "intervals_at_bound": 0,
-            "longest_interval_at_bound_s": 0.0,
-            "last_time_at_bound_s": None,
-        }
-    at = (u <= u_bounds[0] + AT_BOUND_TOLERANCE) | (u >= u_bounds[1] - AT_BOUND_TOLERANCE)
+    """How often and how long the input ``u`` (TT,) sat at a bound (within 1e-6 N m);
+    ``u_bounds`` None: never."""
+    low, high = (-np.inf, np.inf) if u_bounds is None else u_bounds
+    at = (u <= low + AT_BOUND_TOLERANCE) | (u >= high - AT_BOUND_TOLERANCE)
     edges = np.diff(np.concatenate([[0], at.astype(np.int8), [0]]))
     starts = np.nonzero(edges == 1)[0]
     ends = np.nonzero(edges == -1)[0]
@@ -154,18 +141,6 @@ def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds, wei
     if summary is not None:
         row |= {key: summary.get(key) for key in _SOLVE_STATISTICS}
     return row
-
-
-def _markdown(rows: list[dict]) -> str:
-    columns = (
-        "scenario", "controller", "max_error_norm", "final_error_norm",
-        "rms_error_theta1_deg", "rms_error_theta2_deg", "tracking_cost", "input_rms_nm",
-        "input_max_abs_nm",
-        "time_at_bound_s", "intervals_at_bound", "solve_time_median_ms", "solve_time_p99_ms",
-        "fallback_count", "simulation_wall_time_s",
-    )  # fmt: skip
-    compact = [{key: row.get(key, "") for key in columns} for row in rows]
-    return metrics_markdown(compact)
 
 
 def _solve_times(mpc_logs) -> np.ndarray:
@@ -369,7 +344,7 @@ def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
         task_dir,
         logs.mpc,
         scenarios,
-        title=lambda spec: _title(f"MPC ({horizon} steps)", spec),
+        title=lambda spec: scenario_title(f"MPC ({horizon} steps)", spec),
         errors_title=f"MPC ({horizon}-step horizon) tracking error per scenario",
         label="MPC",
     )
@@ -384,7 +359,7 @@ def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
                 logs.lqr[name],
                 setup.u_bounds,
                 task_dir / "mpc_vs_lqr_input.png",
-                title=f"MPC vs LQR, {_title('', scenarios[name]).split(': ')[1]}",
+                title=f"MPC vs LQR, {scenario_title('', scenarios[name]).split(': ')[1]}",
             )
         )
         files.append(
@@ -407,7 +382,11 @@ def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
         for controller, runs in (("LQR", logs.lqr), ("MPC", logs.mpc))
         if name in runs
     ]
-    files = [write_text_atomic(task_dir / "comparison.md", _markdown(rows))] if rows else []
+    files = (
+        [write_text_atomic(task_dir / "comparison.md", metrics_markdown(rows, _TABLE_COLUMNS))]
+        if rows
+        else []
+    )
     table = {"rows": rows, "failed": logs.failures}
     files.append(write_json_atomic(task_dir / "comparison.json", table))
     return files

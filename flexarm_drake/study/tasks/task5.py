@@ -93,26 +93,19 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
     """Record every run's Meshcat page and previews; returns (files, notes, animations)."""
     from flexarm_drake.study.animation_preview import animate_log, preview_frame_times
 
-    fps, preview_fps, preview_speedup = config.fps, config.preview_fps, config.preview_speedup
+    preview = {"preview_fps": config.preview_fps, "preview_speedup": config.preview_speedup}
     files, notes, animations = [], [], {}
     for name, (log, title) in runs.items():
-        reporter.detail(f"recording {name}.html at {fps:g} fps and its preview")
+        reporter.detail(f"recording {name}.html at {config.fps:g} fps and its preview")
         outputs = animate_log(
-            log,
-            task_dir,
-            name,
-            params=params,
-            fps=fps,
-            title=title,
-            preview_fps=preview_fps,
-            preview_speedup=preview_speedup,
+            log, task_dir, name, params=params, fps=config.fps, title=title, **preview
         )
         files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
         entry = {
             "title": title,
             "gif": outputs.gif.name,
-            "gif_frames": int(preview_frame_times(log.t, preview_fps, preview_speedup).size),
-            "gif_fps": preview_fps,
+            "gif_frames": int(preview_frame_times(log.t, *preview.values()).size),
+            "gif_fps": config.preview_fps,
             "frames_png": outputs.frames_png.name,
         }
         if outputs.html is not None:
