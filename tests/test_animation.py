@@ -146,24 +146,21 @@ def saved_camera(html: str):
     """The view a page opens with: camera position and target in Drake's world frame
     [m], vertical field of view [rad] and camera type, from the page's scene commands."""
     commands = meshcat_commands(html)
-    (camera,) = [
-        c["object"]["object"]
-        for c in commands
-        if c.get("type") == "set_object" and c["path"] == "/Cameras/default/rotated"
-    ]
-    (frame,) = [
-        c["matrix"]
-        for c in commands
-        if c.get("type") == "set_transform" and c["path"] == "/Cameras/default"
-    ]
-    (position,) = [
-        c["value"]
-        for c in commands
-        if c.get("type") == "set_property"
-        and c["path"] == "/Cameras/default/rotated/<object>"
-        and c["property"] == "position"
-    ]
-    (target,) = [c["value"] for c in commands if c.get("type") == "set_target"]
+
+    def only(kind, path=None, prop=None):
+        (command,) = [
+            c
+            for c in commands
+            if c.get("type") == kind
+            and path in (None, c.get("path"))
+            and prop in (None, c.get("property"))
+        ]
+        return command
+
+    camera = only("set_object", "/Cameras/default/rotated")["object"]["object"]
+    frame = only("set_transform", "/Cameras/default")["matrix"]
+    position = only("set_property", "/Cameras/default/rotated/<object>", "position")["value"]
+    target = only("set_target")["value"]
     np.testing.assert_array_equal(frame, np.eye(4).reshape(-1))
     # Meshcat's "rotated" camera node is three.js's y-up frame: (x, z, -y) of Drake's.
     x, y, z = position

@@ -141,7 +141,10 @@ def test_every_key_with_a_bad_value_exits_2_before_any_task(tmp_path, capsys, ta
         ("[task2]\ndt_s = 1e-6\n", rf"task2\.knot_times_s and task2\.dt_s .* {MAX_TIME_STEPS}"),
         ("[task1]\nknot_times_s = [0.0, 5.0, 4.0, 16.0]\n", r"task1\.knot_times_s must start"),
         ("[task1]\nknot_times_s = [0.0, 16.0]\n", r"task1\.knot_times_s must have one time"),
-        ("[task0]\nduration_s = 100.0\ndt_s = 1e-4\n", r"task0\.duration_s / task0\.dt_s"),
+        (
+            "[task0]\nduration_s = 100.0\ndt_s = 1e-4\n",
+            r"task0\.duration_s and task0\.dt_s give 1000000 time",
+        ),
         ("[study]\nparams_set = 4\n", r"study\.params_set must be an integer in \[1, 3\]"),
         ("task0 = 3\n", r"task0 .* must be a table"),
         ("[task0\n", r"not valid TOML"),

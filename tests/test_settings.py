@@ -132,7 +132,7 @@ def test_from_mapping_names_the_key(values, message):
         (Task5Settings, {"preview_fps": 30.0}, r"task5\.preview_fps must be 100 / n"),
         (Task6Settings, {"mpc_draws": 600}, r"task6\.mpc_draws must be in \[0, draws = 500\]"),
         (Task6Settings, {"u_margin_tight_nm": 40.0}, r"task6\.u_margin_tight_nm \(40\) must"),
-        (Task6Settings, {"scheduler": "localhost"}, r"task6\.scheduler: scheduler must be an"),
+        (Task6Settings, {"scheduler": "localhost"}, r"task6\.scheduler must be an address"),
     ],
 )
 def test_rules_across_keys_of_a_table(settings, values, message):

@@ -26,28 +26,20 @@ def plot_line_search(stored, row: int, path: Path) -> Path:
     """The Armijo search of one iteration: J(gamma) - J(0) against gamma."""
     h = stored.history
     iteration = int(h["armijo_iteration"][row])
-    base = float(h["armijo_cost"][row])
-    slope = float(h["armijo_slope"][row])
-    c = float(h["armijo_c"][row])
-    steps = h["armijo_step_sizes"][row]
-    changes = h["armijo_changes"][row]
+    base, slope, c = (float(h[key][row]) for key in ("armijo_cost", "armijo_slope", "armijo_c"))
+    steps, changes = h["armijo_step_sizes"][row], h["armijo_changes"][row]
     tried = np.isfinite(steps)
     steps, changes = steps[tried], changes[tried]
-    curve_steps = h["armijo_curve_step_sizes"][row]
-    curve_costs = h["armijo_curve_costs"][row]
+    curve_steps, curve_costs = h["armijo_curve_step_sizes"][row], h["armijo_curve_costs"][row]
     shown = np.isfinite(curve_steps) & np.isfinite(curve_costs)
     top = max(1.0, float(np.max(steps)) if steps.size else 1.0)
     grid = np.linspace(0.0, top, 50)
 
     figure = new_figure(7.5, 4.5)
     axis = figure.subplots()
+    curve_label = r"$J(\gamma) - J(0)$ along the closed-loop update"
     if np.any(shown):
-        axis.plot(
-            curve_steps[shown],
-            curve_costs[shown] - base,
-            color="C0",
-            label=r"$J(\gamma) - J(0)$ along the closed-loop update",
-        )
+        axis.plot(curve_steps[shown], curve_costs[shown] - base, color="C0", label=curve_label)
     axis.plot(grid, slope * grid, "--", color="C1", label=r"first order: $\gamma\,\nabla J^T d$")
     axis.plot(grid, c * slope * grid, ":", color="C2", label=f"Armijo line: c = {c:g}")
     if steps.size:
@@ -55,15 +47,8 @@ def plot_line_search(stored, row: int, path: Path) -> Path:
         rejected = slice(None, -1) if accepted else slice(None)
         axis.plot(steps[rejected], changes[rejected], "x", color="C3", label="rejected trials")
         if accepted:
-            rule = str(h["armijo_rule"][row])
-            axis.plot(
-                steps[-1:],
-                changes[-1:],
-                "o",
-                color="C2",
-                markersize=8,
-                label=f"accepted step {steps[-1]:.3g} ({rule})",
-            )
+            label = f"accepted step {steps[-1]:.3g} ({h['armijo_rule'][row]})"
+            axis.plot(steps[-1:], changes[-1:], "o", color="C2", markersize=8, label=label)
     axis.axhline(0.0, color="gray", lw=0.6)
     axis.set_xlabel(r"step size $\gamma$ [-]")
     axis.set_ylabel(r"cost change $J(\gamma) - J(0)$ [-]")

@@ -45,6 +45,12 @@ CurveType = Literal["sigmoid", "cubic", "exponential"]
 WholeOrSeconds = Literal["all"] | float
 
 
+def _check_time_steps(keys: str, duration_s: float, dt_s: float) -> None:
+    steps = round(duration_s / dt_s)
+    if steps > MAX_TIME_STEPS:
+        raise ValueError(f"{keys} give {steps} time steps; at most {MAX_TIME_STEPS} are allowed")
+
+
 def _check_bounds_order(name: str, bounds) -> None:
     if not bounds[0] < bounds[1]:
         raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {list(bounds)}")
@@ -97,12 +103,7 @@ class Task0Settings(SettingsTable):
     method: Method = setting("euler")
 
     def check(self, table: str) -> None:
-        steps = round(self.duration_s / self.dt_s)
-        if steps > MAX_TIME_STEPS:
-            raise ValueError(
-                f"{table}.duration_s / {table}.dt_s is {steps} time steps; at most "
-                f"{MAX_TIME_STEPS}"
-            )
+        _check_time_steps(f"{table}.duration_s and {table}.dt_s", self.duration_s, self.dt_s)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -143,12 +144,7 @@ class TrajectorySettings(SettingsTable):
             raise ValueError(
                 f"{table}.knot_times_s must start at 0 and increase; got {list(times)}"
             )
-        steps = round(times[-1] / self.dt_s)
-        if steps > MAX_TIME_STEPS:
-            raise ValueError(
-                f"{table}.knot_times_s and {table}.dt_s give {steps} time steps; at most "
-                f"{MAX_TIME_STEPS} are allowed"
-            )
+        _check_time_steps(f"{table}.knot_times_s and {table}.dt_s", times[-1], self.dt_s)
         if isinstance(self.curve_types, tuple) and len(self.curve_types) != len(times) - 1:
             raise ValueError(
                 f"{table}.curve_types must be one word or {len(times) - 1} (one per segment); "
@@ -335,14 +331,6 @@ class Task5Settings(SettingsTable):
         gif_frame_delay_cs(self.preview_fps, f"{table}.preview_fps")
 
 
-def check_scheduler_address(address: str) -> str:
-    """Return ``address`` if it reads "tcp://HOST:PORT", else raise ValueError."""
-    host, _, port = address.removeprefix("tcp://").rpartition(":")
-    if not (address.startswith("tcp://") and host and port.isdigit() and 0 < int(port) < 65536):
-        raise ValueError(f"scheduler must be an address tcp://HOST:PORT; got {address!r}")
-    return address
-
-
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Task6Settings(SettingsTable):
     """``[task6]``: the Monte Carlo robustness campaign, TVLQR (clipped) against bounded
@@ -399,11 +387,13 @@ class Task6Settings(SettingsTable):
                 f"{table}.u_margin_tight_nm ({self.u_margin_tight_nm:g}) must not exceed "
                 f"{table}.u_margin_loose_nm ({self.u_margin_loose_nm:g})"
             )
-        if self.scheduler:
-            try:
-                check_scheduler_address(self.scheduler)
-            except ValueError as error:
-                raise ValueError(f"{table}.scheduler: {error}") from None
+        address = self.scheduler
+        host, _, port = address.removeprefix("tcp://").rpartition(":")
+        valid = address.startswith("tcp://") and host and port.isdigit() and 0 < int(port) < 65536
+        if address and not valid:
+            raise ValueError(
+                f"{table}.scheduler must be an address tcp://HOST:PORT; got {address!r}"
+            )
 
 
 # The configuration's tables, in the order of the file.

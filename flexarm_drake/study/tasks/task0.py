@@ -42,15 +42,10 @@ def run(config: Task0Settings, task_dir: Path, params: ArmParameters, reporter: 
 
     figure = new_figure(9, 6)
     axes = figure.subplots(2, 1, sharex=True)
-    for index, label in enumerate([r"$\theta_1$", r"$\theta_2$"]):
-        axis = axes[index]
+    for index, (axis, label) in enumerate(zip(axes, [r"$\theta_1$", r"$\theta_2$"])):
         axis.plot(discrete.t, np.degrees(discrete.x[index]), label=f"discrete ({method})")
-        axis.plot(
-            continuous.t,
-            np.degrees(continuous.x[index]),
-            "--",
-            label="continuous (Drake integrator)",
-        )
+        continuous_angle = np.degrees(continuous.x[index])
+        axis.plot(continuous.t, continuous_angle, "--", label="continuous (Drake integrator)")
         axis.axhline(np.degrees(x_eq[index]), color="gray", lw=0.8, label="equilibrium")
         axis.set_ylabel(f"{label} [deg]")
         axis.grid(True, alpha=0.3)
@@ -90,11 +85,9 @@ def run(config: Task0Settings, task_dir: Path, params: ArmParameters, reporter: 
         )
     else:
         status = "simulated"
-    return TaskResult(
-        name="task0",
-        ok=finite and stability.stable,
-        status=status,
-        key_metric=f"spectral radius {stability.spectral_radius:.7f}, "
-        f"Euler vs continuous gap {math.degrees(gap):.3f} deg",
-        files=(figure_path, summary_path),
+    metric = (
+        f"spectral radius {stability.spectral_radius:.7f}, "
+        f"Euler vs continuous gap {math.degrees(gap):.3f} deg"
     )
+    files = (figure_path, summary_path)
+    return TaskResult("task0", finite and stability.stable, status, metric, files)

@@ -1,15 +1,14 @@
 """Task 1: the optimal transition between two equilibria (report, Task 1).
 
 The desired curve holds theta1 at +60 deg for 5 s, moves to -60 deg along an
-exponential spline from 5 s to 11 s and holds it to 16 s, with the second link
-hanging down and the desired input the equilibrium input of theta1(t)
-(`flexarm_drake.model.references.task1_reference`); positions and velocities weigh the same,
-Q = 12 I, R = 1e-3. The Newton's-like method (`flexarm_drake.control.newton.solve_trajectory`)
-computes the optimal feasible trajectory, stored as ``trajectories/task1.npz``
-(`flexarm_drake.study.trajectories`). Figures under ``task1/``: Armijo line searches of
-selected iterations, desired and optimal states and input, intermediate iterates,
-and the cost and ||grad J|| per iteration; ``task1/summary.json`` gives the
-convergence history (with the ratios of successive gradient norms) and timing.
+exponential spline from 5 s to 11 s and holds it to 16 s, the second link hanging down
+and the desired input the equilibrium input of theta1(t)
+(`flexarm_drake.model.references.task1_reference`); Q = 12 I, R = 1e-3. The Newton's-like
+method (`flexarm_drake.control.newton.solve_trajectory`) computes the optimal trajectory,
+stored as ``trajectories/task1.npz`` (`flexarm_drake.study.trajectories`).
+`run_trajectory_task`, which Task 2 shares, writes under ``task1/`` the figures of
+`flexarm_drake.study.newton_plots` and ``summary.json`` (the convergence history, with
+the ratios of successive gradient norms, and timing).
 """
 
 from __future__ import annotations
@@ -60,15 +59,8 @@ def run_trajectory_task(
         "settings": stored.settings,
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
-    return TaskResult(
-        name=name,
-        ok=stored.converged,
-        status=stored.status,
-        key_metric=(
-            f"||∇J|| {stored.grad_norm:.2g} in {stored.iterations} it, {stored.wall_time_s:.2f} s"
-        ),
-        files=tuple(files),
-    )
+    metric = f"||∇J|| {stored.grad_norm:.2g} in {stored.iterations} it, {stored.wall_time_s:.2f} s"
+    return TaskResult(name, stored.converged, stored.status, metric, tuple(files))
 
 
 run = study_task("task1", Task1Settings)(run_trajectory_task)

@@ -155,13 +155,7 @@ def run(config: Task3Settings, task_dir: Path, params: ArmParameters, reporter, 
         "status": status,
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
-    return TaskResult(
-        name="task3",
-        ok=ok,
-        status=status,
-        key_metric="; ".join(key_parts),
-        files=tuple(files),
-    )
+    return TaskResult("task3", ok, status, "; ".join(key_parts), tuple(files))
 
 
 def _simulate_scenarios(diagram_for, reference, scenarios, config: Task3Settings, reporter):

@@ -1,17 +1,11 @@
 """Task 5: animations of the arm tracking the Task 2 trajectory, recorded in Meshcat.
 
-Two runs are animated, each as a self-contained Meshcat HTML page (the arm, a
-translucent ghost of the reference and the tip paths, recorded at ``fps`` frames per
-second of simulated time, every frame of the run) and a matplotlib preview (a GIF at
-``preview_fps`` frames per second, playing ``preview_speedup`` times faster than the
-simulation, and a still of three frames):
-
-- ``task5/lqr_tracking.*``: TVLQR (the ``[tvlqr]`` design) from the bigger initial
-  disturbance (level 0.4);
-- ``task5/mpc_tracking.*``: MPC (the ``[mpc]`` design) within its input bounds from the
-  same disturbance.
-
-When Meshcat cannot start, the task writes the previews only and says so in its status.
+TVLQR (the ``[tvlqr]`` design, ``task5/lqr_tracking.*``) and the MPC within its input
+bounds (the ``[mpc]`` design, ``task5/mpc_tracking.*``), from the initial perturbation
+``x0_perturbation_level``, each as a self-contained Meshcat HTML page (the arm, a ghost
+of the reference and the tip paths, every frame at ``fps``) and a matplotlib preview (a
+GIF and a still of three frames, `flexarm_drake.study.animation_preview`). When Meshcat
+cannot start, the task writes the previews only and says so in its status.
 """
 
 from __future__ import annotations
