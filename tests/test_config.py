@@ -32,23 +32,16 @@ def write(tmp_path, text):
     return path
 
 
-def test_shipped_file_equals_the_schemas_defaults():
-    # Every table and key, in the same order, with equal values of the same types.
+def test_shipped_file_equals_the_schemas_defaults_and_is_accepted():
+    # Every table and key of the schema, in the same order, equal values of the same types.
     file, defaults = shipped(), task_defaults()
-    assert list(file) == list(defaults)
+    assert list(file) == list(defaults) == list(SCHEMA)
     for table, values in defaults.items():
-        assert list(file[table]) == list(values), table
+        assert list(file[table]) == list(values) == list(SCHEMA[table]), table
         for key, value in values.items():
             assert file[table][key] == value, f"{table}.{key}"
             assert type(file[table][key]) is type(value), f"{table}.{key}"
-
-
-def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
-    defaults = shipped()
-    assert set(SCHEMA) == set(defaults)
-    for table, values in defaults.items():
-        assert set(SCHEMA[table]) == set(values), table
-    assert load_config(None) == defaults
+    assert load_config(None) == file
 
 
 def test_shipped_file_round_trips_through_to_toml():
@@ -64,11 +57,6 @@ def test_a_file_overrides_a_subset(tmp_path):
     assert duration == 3.0 and isinstance(duration, float)
     assert config["task3"]["x0_perturbation_levels"] == [0.1]
     assert config["task3"]["seed"] == 2828
-
-
-def test_knot_times_accept_their_default(tmp_path):
-    path = write(tmp_path, "[task1]\nknot_times_s = [0.0, 5.0, 11.0, 16.0]\n")
-    assert load_config(path)["task1"]["knot_times_s"] == [0.0, 5.0, 11.0, 16.0]
 
 
 def _bad_value(setting):

@@ -77,35 +77,32 @@ def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:
     return t[0] + step * np.arange(count)
 
 
+def _layout(box: ViewBox, width, margins, panels: int = 1, gap: float = 0.0, pixels=False):
+    """Figure size (``width``, height) and `Figure.subplots_adjust` margins that give
+    ``panels`` axes side by side ``box``'s aspect; ``margins`` (left, right, bottom, top)
+    and ``gap`` are in the unit of ``width`` (``pixels``: a whole height)."""
+    left, right, bottom, top = margins
+    axes_width = (width - left - right - (panels - 1) * gap) / panels
+    axes_height = axes_width * box.height / box.width
+    height = bottom + top + (round(axes_height) if pixels else axes_height)
+    adjust = dict(left=left / width, right=1.0 - right / width)
+    adjust |= dict(bottom=bottom / height, top=1.0 - top / height)
+    if panels > 1:
+        adjust["wspace"] = gap / axes_width
+    return (width, height), adjust
+
+
 def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
     """Size (width, height) [px] of the GIF preview framing ``box``, and the figure
     margins (`Figure.subplots_adjust` arguments) that give its axes ``box``'s aspect."""
-    left, right, bottom, top = GIF_MARGINS_PX
-    axes_width = GIF_WIDTH_PX - left - right
-    height = bottom + top + round(axes_width * box.height / box.width)
-    margins = dict(
-        left=left / GIF_WIDTH_PX,
-        right=1.0 - right / GIF_WIDTH_PX,
-        bottom=bottom / height,
-        top=1.0 - top / height,
-    )
-    return (GIF_WIDTH_PX, height), margins
+    return _layout(box, GIF_WIDTH_PX, GIF_MARGINS_PX, pixels=True)
 
 
 def _stills_layout(box: ViewBox, title: bool) -> tuple[tuple[float, float], dict]:
     """Figure size [in] and margins of the three stills, each axes of ``box``'s aspect."""
     left, right, bottom, top, top_with_title = STILLS_MARGINS_IN
-    top = top_with_title if title else top
-    axes_width = (STILLS_WIDTH_IN - left - right - 2 * STILLS_GAP_IN) / 3
-    height = bottom + top + axes_width * box.height / box.width
-    margins = dict(
-        left=left / STILLS_WIDTH_IN,
-        right=1.0 - right / STILLS_WIDTH_IN,
-        bottom=bottom / height,
-        top=1.0 - top / height,
-        wspace=STILLS_GAP_IN / axes_width,
-    )
-    return (STILLS_WIDTH_IN, height), margins
+    margins = (left, right, bottom, top_with_title if title else top)
+    return _layout(box, STILLS_WIDTH_IN, margins, panels=3, gap=STILLS_GAP_IN)
 
 
 def _setup_preview_axis(axis, box: ViewBox) -> None:
@@ -265,14 +262,8 @@ def _encode_gif(frames, delay_cs: int) -> bytes:
         for frame in frames
     ]
     buffer = io.BytesIO()
-    indexed[0].save(
-        buffer,
-        format="GIF",
-        save_all=True,
-        append_images=indexed[1:],
-        duration=10 * delay_cs,
-        loop=0,
-    )
+    options = {"save_all": True, "append_images": indexed[1:], "duration": 10 * delay_cs}
+    indexed[0].save(buffer, format="GIF", loop=0, **options)
     return buffer.getvalue()
 
 
@@ -319,31 +310,21 @@ def animate_log(
         On bad arrays, frame rates or speedup.
     """
     out_dir = Path(out_dir)
+    paths = {
+        "gif_path": out_dir / f"{name}.gif",
+        "frames_png_path": out_dir / f"{name}_frames.png",
+    }
+    options = {"preview_fps": preview_fps, "speedup": preview_speedup, "title": title}
 
     def write_files():
-        return write_preview(
-            log.t,
-            log.x,
-            log.x_ref,
-            gif_path=out_dir / f"{name}.gif",
-            frames_png_path=out_dir / f"{name}_frames.png",
-            params=params,
-            preview_fps=preview_fps,
-            speedup=preview_speedup,
-            title=title,
-        )
+        return write_preview(log.t, log.x, log.x_ref, params=params, **paths, **options)
 
     gif, frames_png = write_files() if preview else (None, None)
     note = ""
     try:
+        html_path = out_dir / f"{name}.html"
         html = record_animation(
-            log.t,
-            log.x,
-            log.x_ref,
-            html_path=out_dir / f"{name}.html",
-            params=params,
-            fps=fps,
-            port=port,
+            log.t, log.x, log.x_ref, html_path=html_path, params=params, fps=fps, port=port
         )
     except MeshcatUnavailableError as error:
         html = None

@@ -147,10 +147,8 @@ def reference_torque_range(config: Mapping) -> tuple[float, float]:
     from flexarm_drake.model.params import ArmParameters
 
     params = ArmParameters.from_set(config["study"]["params_set"])
-    torques = [
-        float(equilibrium(math.radians(angle), params)[1][0])
-        for angle in config["task2"]["theta1_knots_deg"]
-    ]
+    angles = config["task2"]["theta1_knots_deg"]
+    torques = [float(equilibrium(math.radians(angle), params)[1][0]) for angle in angles]
     return min(torques), max(torques)
 
 
@@ -187,7 +185,7 @@ def check_study(config: Mapping) -> None:
         # that Task 4 compares with the exact MPC too.
         duration = config[task]["duration_s"]
         steps = round((reference_s if duration == "all" else min(duration, reference_s)) / dt)
-        blockings = [("move_blocks", mpc.move_blocks)]
+        blockings = [(_design_key(config, task, "mpc", "move_blocks"), mpc.move_blocks)]
         if task == "task4":
             blocks = config[task]["exact_comparison_move_blocks"]
             blockings += [("task4.exact_comparison_move_blocks", value) for value in blocks]
@@ -195,8 +193,6 @@ def check_study(config: Mapping) -> None:
             blocks = min(value, mpc.horizon_steps)
             size = steps * blocks**2 * 8
             if size > MAX_MPC_PRECOMPUTE_BYTES:
-                if key == "move_blocks":
-                    key = _design_key(config, task, "mpc", key)
                 raise ValueError(
                     f"{key} ({blocks} blocks of the {mpc.horizon_steps}-step horizon) over "
                     f"{steps} steps needs {size / 1024**3:.1f} GB of QP data for {task}; at "

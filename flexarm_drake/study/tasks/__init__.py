@@ -12,7 +12,6 @@ its files under ``out_dir/<task name>/``; ``settings`` is its settings class of
 
 from __future__ import annotations
 
-import importlib
 import time
 from pathlib import Path
 
@@ -39,9 +38,23 @@ def task_module(name: str):
     ValueError
         On an unknown task name.
     """
-    if name not in TASKS:
+    if name == "task0":
+        from flexarm_drake.study.tasks import task0 as module
+    elif name == "task1":
+        from flexarm_drake.study.tasks import task1 as module
+    elif name == "task2":
+        from flexarm_drake.study.tasks import task2 as module
+    elif name == "task3":
+        from flexarm_drake.study.tasks import task3 as module
+    elif name == "task4":
+        from flexarm_drake.study.tasks import task4 as module
+    elif name == "task5":
+        from flexarm_drake.study.tasks import task5 as module
+    elif name == "task6":
+        from flexarm_drake.study.tasks import task6 as module
+    else:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
-    return importlib.import_module(f"{__name__}.{name}")
+    return module
 
 
 def run_task(

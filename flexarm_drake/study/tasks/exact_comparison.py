@@ -195,6 +195,11 @@ def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict
         )
         for blocks in blockings[1:]
     }
+    low, high = bounds = config.mpc.u_bounds_nm
+
+    def closed_loop(diagram, x0):
+        return mpc_tracking.simulate_mpc_window(diagram, x0, samples + 1, u_bounds=bounds)
+
     inputs = {}
     for name in names:
         level = scenarios[name].x0_perturbation_level
@@ -203,12 +208,9 @@ def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict
         )
         bar = reporter.bar(f"exact MPC {name}", total=window.duration, unit="s")
         with bar:
-            run = mpc_tracking.simulate_mpc_window(
-                exact_diagram, x0, samples + 1, u_bounds=config.mpc.u_bounds_nm
-            )
+            run = closed_loop(exact_diagram, x0)
             bar.update(window.duration)
         exact = {"u": run.u, "cost": window.cost(run.x, run.u)}
-        low, high = config.mpc.u_bounds_nm
         result["exact"][name] = _solve_statistics(run.records, reference.dt) | {
             "simulation_wall_time_s": run.wall_time_s,
             "bounds_held": bool(np.all(run.u >= low) and np.all(run.u <= high)),
@@ -216,13 +218,8 @@ def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict
         result["rows"].append(window.row(name, EXACT, "none", run.x, run.u, None))
         inputs[name] = {EXACT: run.u[0, :samples]}
         for blocks in blockings:
-            if blocks in diagrams:
-                blocked = mpc_tracking.simulate_mpc_window(
-                    diagrams[blocks], x0, samples + 1, u_bounds=config.mpc.u_bounds_nm
-                )
-                x, u = blocked.x, blocked.u
-            else:
-                x, u = mpc_logs[name].x, mpc_logs[name].u
+            blocked = closed_loop(diagrams[blocks], x0) if blocks in diagrams else mpc_logs[name]
+            x, u = blocked.x, blocked.u
             own = " (Task 4)" if blocks == config.mpc.move_blocks else ""
             controller = f"MPC {blocks} blocks{own}"
             result["rows"].append(window.row(name, controller, blocks, x, u, exact))
@@ -333,13 +330,7 @@ def write_exact_comparison(task_dir: Path, setup, logs, reporter):
     exact["wall_time_s"] = time.perf_counter() - start
     if exact["rows"]:
         files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))
-        files.append(
-            _plot_exact_inputs(
-                exact_inputs,
-                setup.reference.dt,
-                setup.u_bounds,
-                task_dir / "exact_vs_blocked_input.png",
-            )
-        )
+        path = task_dir / "exact_vs_blocked_input.png"
+        files.append(_plot_exact_inputs(exact_inputs, setup.reference.dt, setup.u_bounds, path))
     files.append(write_json_atomic(task_dir / "exact_vs_blocked.json", exact))
     return exact, exact_inputs, files

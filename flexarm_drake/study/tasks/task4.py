@@ -287,15 +287,10 @@ def _set_up(config: Task4Settings, reference) -> _Setup:
     start = time.perf_counter()
     condensed = condense_tracking_qp(reference, **design)
     condense_time = time.perf_counter() - start
+    gains = lqr_tracking.compute_gains(reference, Q=design["Q"], R=design["R"])
+    scenarios = _scenarios(config)
     return _Setup(
-        config=config,
-        reference=reference,
-        scenarios=_scenarios(config),
-        design=design,
-        condensed=condensed,
-        condense_time_s=condense_time,
-        gains=lqr_tracking.compute_gains(reference, Q=design["Q"], R=design["R"]),
-        full_range=full_range,
+        config, reference, scenarios, design, condensed, condense_time, gains, full_range
     )
 
 
@@ -353,23 +348,15 @@ def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
     saturated = [name for name in logs.mpc if name.startswith("saturated_x0") and name in logs.lqr]
     if saturated:
         name = saturated[-1]  # the biggest saturated disturbance
+        title = f"MPC vs LQR, {scenario_title('', scenarios[name]).split(': ')[1]}"
+        path = task_dir / "mpc_vs_lqr_input.png"
         files.append(
-            _plot_input_comparison(
-                logs.mpc[name],
-                logs.lqr[name],
-                setup.u_bounds,
-                task_dir / "mpc_vs_lqr_input.png",
-                title=f"MPC vs LQR, {scenario_title('', scenarios[name]).split(': ')[1]}",
-            )
+            _plot_input_comparison(logs.mpc[name], logs.lqr[name], setup.u_bounds, path, title)
         )
-        files.append(
-            plot_tracking_errors(
-                {f"MPC {n}": logs.mpc[n] for n in saturated}
-                | {f"LQR {n}": logs.lqr[n] for n in saturated},
-                task_dir / "mpc_vs_lqr_errors.png",
-                title="Tracking error under input saturation: MPC vs LQR (clipped)",
-            )
-        )
+        both = {f"MPC {n}": logs.mpc[n] for n in saturated}
+        both |= {f"LQR {n}": logs.lqr[n] for n in saturated}
+        title = "Tracking error under input saturation: MPC vs LQR (clipped)"
+        files.append(plot_tracking_errors(both, task_dir / "mpc_vs_lqr_errors.png", title=title))
     return files, saturated
 
 
