@@ -1,15 +1,9 @@
 """Progress of long work: bars on a terminal, plain log lines elsewhere (CI, files).
 
-The reporter is passed explicitly, from the CLI down to the tasks; the numerical code
-never sees it, it only takes callbacks (a simulation's ``on_progress(t)``, a Newton
-solve's ``callback``):
-
-    reporter = Progress(sys.stderr)
-    with reporter.bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
-        lqr_tracking.run(reference, x0_perturbation_level=0.4, on_progress=bar.update)
-
-On a terminal a bar redraws in place (at most 10 times a second); otherwise a bar
-prints one line when it starts and one when it ends, with its wall time.
+The reporter is passed explicitly from the CLI down to the tasks; the numerical code
+only takes callbacks (``on_progress=bar.update``). On a terminal a bar redraws in place
+(at most 10 times a second); elsewhere it prints a line when it starts and one, with
+its wall time, when it ends.
 """
 
 from __future__ import annotations

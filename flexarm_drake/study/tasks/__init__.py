@@ -12,6 +12,7 @@ its files under ``out_dir/<task name>/``; ``settings`` is its settings class of
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -70,10 +71,9 @@ def run_task(
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in).
 
-    ``settings`` overrides the task's defaults (None and ``quick``: the task's settings
-    of the quick study, `flexarm_drake.study.config.load_config` with ``quick=True``);
-    ``trajectory_settings`` (Tasks 3-6 only) the Task 2 problem they track;
-    ``resume_dir`` (Task 6 only) where its work in progress is kept (None: inside
+    ``settings`` overrides the task's defaults (None and ``quick``: its settings of the
+    quick study); ``trajectory_settings`` (Tasks 3-6) the Task 2 problem they track;
+    ``resume_dir`` (Task 6) where its work in progress is kept (None: inside
     ``out_dir``); ``reporter`` receives progress (None: silent).
     """
     module = task_module(name)
@@ -88,7 +88,7 @@ def run_task(
         arguments["resume_dir"] = resume_dir
     start = time.perf_counter()
     result = module.run(Path(out_dir), reporter=reporter, **arguments)
-    return result.with_wall_time(time.perf_counter() - start)
+    return dataclasses.replace(result, wall_time_s=time.perf_counter() - start)
 
 
 __all__ = [

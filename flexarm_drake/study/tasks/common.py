@@ -34,9 +34,6 @@ class TaskResult:
     files: tuple[Path, ...] = ()
     wall_time_s: float = 0.0
 
-    def with_wall_time(self, seconds: float) -> TaskResult:
-        return dataclasses.replace(self, wall_time_s=float(seconds))
-
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
