@@ -146,24 +146,21 @@ def saved_camera(html: str):
     """The view a page opens with: camera position and target in Drake's world frame
     [m], vertical field of view [rad] and camera type, from the page's scene commands."""
     commands = meshcat_commands(html)
-    (camera,) = [
-        c["object"]["object"]
-        for c in commands
-        if c.get("type") == "set_object" and c["path"] == "/Cameras/default/rotated"
-    ]
-    (frame,) = [
-        c["matrix"]
-        for c in commands
-        if c.get("type") == "set_transform" and c["path"] == "/Cameras/default"
-    ]
-    (position,) = [
-        c["value"]
-        for c in commands
-        if c.get("type") == "set_property"
-        and c["path"] == "/Cameras/default/rotated/<object>"
-        and c["property"] == "position"
-    ]
-    (target,) = [c["value"] for c in commands if c.get("type") == "set_target"]
+
+    def only(kind, path=None, prop=None):
+        (command,) = [
+            c
+            for c in commands
+            if c.get("type") == kind
+            and path in (None, c.get("path"))
+            and prop in (None, c.get("property"))
+        ]
+        return command
+
+    camera = only("set_object", "/Cameras/default/rotated")["object"]["object"]
+    frame = only("set_transform", "/Cameras/default")["matrix"]
+    position = only("set_property", "/Cameras/default/rotated/<object>", "position")["value"]
+    target = only("set_target")["value"]
     np.testing.assert_array_equal(frame, np.eye(4).reshape(-1))
     # Meshcat's "rotated" camera node is three.js's y-up frame: (x, z, -y) of Drake's.
     x, y, z = position
@@ -279,7 +276,7 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from flexarm_drake.study.animation_preview import _render_gif_frames
+    from flexarm_drake.study.animation_preview import _render_gif_frames, _setup_preview_axis
 
     params = ArmParameters()
     times = preview_frame_times(short_log.t, 10.0, 2.0)
@@ -290,12 +287,7 @@ def test_gif_frames_are_full_redraws(short_log, tmp_path):
     figure = Figure(figsize=(width / 70, height / 70), dpi=70)
     canvas = FigureCanvasAgg(figure)
     axis = figure.subplots()
-    axis.set_xlim(view.xmin, view.xmax)
-    axis.set_ylim(view.zmin, view.zmax)
-    axis.set_aspect("equal")
-    axis.set_xlabel("x [m]")
-    axis.set_ylabel("z [m]")
-    axis.grid(True, alpha=0.3)
+    _setup_preview_axis(axis, view)
     seen = short_log.t <= times[index]
     tip = tip_positions(short_log.x[:, seen], params)
     axis.plot(tip[0], tip[2], color="tab:green", lw=0.8)

@@ -10,7 +10,6 @@ import pytest
 from flexarm_drake.study.cli import main
 from flexarm_drake.study.config import (
     SCHEMA,
-    check_value,
     load_config,
     shipped,
     task_defaults,
@@ -21,29 +20,28 @@ from flexarm_drake.study.schema import Limits, describe
 from flexarm_drake.study.settings import MAX_TIME_STEPS
 
 
+def check_value(name: str, value):
+    """``value`` checked against the `Setting` of ``name`` ("table.key")."""
+    table, _, key = name.partition(".")
+    return SCHEMA[table][key].check(name, value)
+
+
 def write(tmp_path, text):
     path = tmp_path / "study.toml"
     path.write_text(text)
     return path
 
 
-def test_shipped_file_equals_the_schemas_defaults():
-    # Every table and key, in the same order, with equal values of the same types.
+def test_shipped_file_equals_the_schemas_defaults_and_is_accepted():
+    # Every table and key of the schema, in the same order, equal values of the same types.
     file, defaults = shipped(), task_defaults()
-    assert list(file) == list(defaults)
+    assert list(file) == list(defaults) == list(SCHEMA)
     for table, values in defaults.items():
-        assert list(file[table]) == list(values), table
+        assert list(file[table]) == list(values) == list(SCHEMA[table]), table
         for key, value in values.items():
             assert file[table][key] == value, f"{table}.{key}"
             assert type(file[table][key]) is type(value), f"{table}.{key}"
-
-
-def test_schema_has_exactly_the_keys_of_the_defaults_and_accepts_them():
-    defaults = shipped()
-    assert set(SCHEMA) == set(defaults)
-    for table, values in defaults.items():
-        assert set(SCHEMA[table]) == set(values), table
-    assert load_config(None) == defaults
+    assert load_config(None) == file
 
 
 def test_shipped_file_round_trips_through_to_toml():
@@ -59,11 +57,6 @@ def test_a_file_overrides_a_subset(tmp_path):
     assert duration == 3.0 and isinstance(duration, float)
     assert config["task3"]["x0_perturbation_levels"] == [0.1]
     assert config["task3"]["seed"] == 2828
-
-
-def test_knot_times_accept_their_default(tmp_path):
-    path = write(tmp_path, "[task1]\nknot_times_s = [0.0, 5.0, 11.0, 16.0]\n")
-    assert load_config(path)["task1"]["knot_times_s"] == [0.0, 5.0, 11.0, 16.0]
 
 
 def _bad_value(setting):
@@ -136,7 +129,10 @@ def test_every_key_with_a_bad_value_exits_2_before_any_task(tmp_path, capsys, ta
         ("[task2]\ndt_s = 1e-6\n", rf"task2\.knot_times_s and task2\.dt_s .* {MAX_TIME_STEPS}"),
         ("[task1]\nknot_times_s = [0.0, 5.0, 4.0, 16.0]\n", r"task1\.knot_times_s must start"),
         ("[task1]\nknot_times_s = [0.0, 16.0]\n", r"task1\.knot_times_s must have one time"),
-        ("[task0]\nduration_s = 100.0\ndt_s = 1e-4\n", r"task0\.duration_s / task0\.dt_s"),
+        (
+            "[task0]\nduration_s = 100.0\ndt_s = 1e-4\n",
+            r"task0\.duration_s and task0\.dt_s give 1000000 time",
+        ),
         ("[study]\nparams_set = 4\n", r"study\.params_set must be an integer in \[1, 3\]"),
         ("task0 = 3\n", r"task0 .* must be a table"),
         ("[task0\n", r"not valid TOML"),

@@ -132,7 +132,7 @@ def test_from_mapping_names_the_key(values, message):
         (Task5Settings, {"preview_fps": 30.0}, r"task5\.preview_fps must be 100 / n"),
         (Task6Settings, {"mpc_draws": 600}, r"task6\.mpc_draws must be in \[0, draws = 500\]"),
         (Task6Settings, {"u_margin_tight_nm": 40.0}, r"task6\.u_margin_tight_nm \(40\) must"),
-        (Task6Settings, {"scheduler": "localhost"}, r"task6\.scheduler: scheduler must be an"),
+        (Task6Settings, {"scheduler": "localhost"}, r"task6\.scheduler must be an address"),
     ],
 )
 def test_rules_across_keys_of_a_table(settings, values, message):
@@ -221,8 +221,8 @@ def test_the_settings_and_the_configuration_load_without_drake():
         "from flexarm_drake.study import config\n"
         "config.load_config()\n"
         "config.load_config(quick=True)\n"
-        "loaded = [m for m in sys.modules if m.startswith(('pydrake', 'numba', "
-        "'flexarm_drake.study.tasks', 'flexarm_drake.control'))]\n"
-        "assert not loaded, loaded\n"
+        "loaded = [m for m in sys.modules if m.startswith(('pydrake', 'numba', 'scipy', "
+        "'flexarm_drake.study.tasks', 'flexarm_drake.control.'))]\n"
+        "assert loaded == ['flexarm_drake.control.tracking_problem'], loaded\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -2,13 +2,10 @@
 
 `animate_log` writes, for a logged run, the Meshcat recording
 (`flexarm_drake.diagrams.animation.record_animation`) and its preview (`write_preview`):
-a short looping GIF and a still PNG of three frames (the report's figures 6.1-6.3).
-When Meshcat cannot start it writes the preview alone and says so.
-
-The GIF plays at ``preview_fps`` frames per second (100 / n: GIF delays are whole
-centiseconds, `gif_frame_delay_cs`), ``speedup`` times faster than the simulation
-(`preview_frame_times`). Its frames are blitted (the axes, grid and title are drawn
-once; only the moving lines are drawn per frame) and Pillow encodes them.
+a looping GIF, ``speedup`` times faster than the simulation at ``preview_fps`` frames
+per second (100 / n: `flexarm_drake.study.settings.gif_frame_delay_cs`), its frames
+blitted (only the moving lines are drawn per frame), and a still PNG of three frames
+(the report's figures 6.1-6.3). When Meshcat cannot start it writes the preview alone.
 """
 
 from __future__ import annotations
@@ -30,6 +27,8 @@ from flexarm_drake.diagrams.animation import (
 )
 from flexarm_drake.io import save_figure_atomic, write_bytes_atomic
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.plotting import new_figure
+from flexarm_drake.study.settings import gif_frame_delay_cs
 from flexarm_drake.systems.visualization import (
     MeshcatUnavailableError,
     ViewBox,
@@ -52,6 +51,7 @@ STILLS_MARGINS_IN = (0.6, 0.12, 0.5, 0.35, 0.7)
 STILLS_GAP_IN = 0.6
 # The GIF's tip path: at most this many samples (a 360 px image shows no more).
 PREVIEW_PATH_POINTS = 2000
+# The GIF's clock: font size [pt] and inset from the axes' top right corner [px].
 CLOCK_POINTS = 10.0
 CLOCK_INSET_PX = 4
 
@@ -68,68 +68,41 @@ class AnimationOutputs:
 
 
 def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:
-    """Simulated times [s] of the GIF preview's frames for sample times ``t``.
-
-    One frame every ``speedup / preview_fps`` seconds of simulated time from ``t[0]``,
-    up to ``t[-1]``, so that the GIF, played at ``preview_fps``, runs ``speedup``
-    times faster than the simulation.
-    """
+    """Simulated times [s] of the GIF preview's frames for sample times ``t``: one every
+    ``speedup / preview_fps`` seconds from ``t[0]`` to ``t[-1]``, so that the GIF,
+    played at ``preview_fps``, runs ``speedup`` times faster than the simulation."""
     t = np.asarray(t, dtype=float).reshape(-1)
     step = speedup / preview_fps
     count = int(math.floor((t[-1] - t[0]) / step + 1e-9)) + 1
     return t[0] + step * np.arange(count)
 
 
-def gif_frame_delay_cs(preview_fps: float) -> int:
-    """The GIF frame delay [1/100 s] that plays at ``preview_fps`` frames per second.
-
-    GIF89a stores frame delays in whole centiseconds, so only 100 / n frames per second
-    (n = 2, 3, 4, ...: 50, 33.3, 25, 20, 12.5, 10, ...) play at the rate asked for;
-    browsers show delays under 2 cs as 10 cs.
-
-    Raises
-    ------
-    ValueError
-        If 100 / ``preview_fps`` is not a whole number of at least 2.
-    """
-    delay = 100.0 / preview_fps if math.isfinite(preview_fps) and preview_fps > 0.0 else 0.0
-    if round(delay) < 2 or abs(delay - round(delay)) > 1e-9 * delay:
-        raise ValueError(
-            "preview_fps must be 100 / n frames per second for a whole n >= 2 (GIF delays "
-            f"are whole centiseconds: 50, 25, 20, 12.5, 10, ...); got {preview_fps!r}"
-        )
-    return round(delay)
+def _layout(box: ViewBox, width, margins, panels: int = 1, gap: float = 0.0, pixels=False):
+    """Figure size (``width``, height) and `Figure.subplots_adjust` margins that give
+    ``panels`` axes side by side ``box``'s aspect; ``margins`` (left, right, bottom, top)
+    and ``gap`` are in the unit of ``width`` (``pixels``: a whole height)."""
+    left, right, bottom, top = margins
+    axes_width = (width - left - right - (panels - 1) * gap) / panels
+    axes_height = axes_width * box.height / box.width
+    height = bottom + top + (round(axes_height) if pixels else axes_height)
+    adjust = dict(left=left / width, right=1.0 - right / width)
+    adjust |= dict(bottom=bottom / height, top=1.0 - top / height)
+    if panels > 1:
+        adjust["wspace"] = gap / axes_width
+    return (width, height), adjust
 
 
 def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
     """Size (width, height) [px] of the GIF preview framing ``box``, and the figure
     margins (`Figure.subplots_adjust` arguments) that give its axes ``box``'s aspect."""
-    left, right, bottom, top = GIF_MARGINS_PX
-    axes_width = GIF_WIDTH_PX - left - right
-    height = bottom + top + round(axes_width * box.height / box.width)
-    margins = dict(
-        left=left / GIF_WIDTH_PX,
-        right=1.0 - right / GIF_WIDTH_PX,
-        bottom=bottom / height,
-        top=1.0 - top / height,
-    )
-    return (GIF_WIDTH_PX, height), margins
+    return _layout(box, GIF_WIDTH_PX, GIF_MARGINS_PX, pixels=True)
 
 
 def _stills_layout(box: ViewBox, title: bool) -> tuple[tuple[float, float], dict]:
     """Figure size [in] and margins of the three stills, each axes of ``box``'s aspect."""
     left, right, bottom, top, top_with_title = STILLS_MARGINS_IN
-    top = top_with_title if title else top
-    axes_width = (STILLS_WIDTH_IN - left - right - 2 * STILLS_GAP_IN) / 3
-    height = bottom + top + axes_width * box.height / box.width
-    margins = dict(
-        left=left / STILLS_WIDTH_IN,
-        right=1.0 - right / STILLS_WIDTH_IN,
-        bottom=bottom / height,
-        top=1.0 - top / height,
-        wspace=STILLS_GAP_IN / axes_width,
-    )
-    return (STILLS_WIDTH_IN, height), margins
+    margins = (left, right, bottom, top_with_title if title else top)
+    return _layout(box, STILLS_WIDTH_IN, margins, panels=3, gap=STILLS_GAP_IN)
 
 
 def _setup_preview_axis(axis, box: ViewBox) -> None:
@@ -151,15 +124,13 @@ def write_preview(
     params: ArmParameters | None = None,
     preview_fps: float = DEFAULT_PREVIEW_FPS,
     speedup: float = DEFAULT_PREVIEW_SPEEDUP,
-    still_times=None,
     title: str = "",
 ) -> tuple[Path, Path]:
     """Draw the motion with matplotlib: a looping GIF and a still PNG of three frames.
 
-    The GIF has one frame per `preview_frame_times`, each showing the clock, and is
-    ``GIF_WIDTH_PX`` wide, as high as `gif_layout` makes it for the framed
-    `workspace_box`; the stills show the arm, its tip path so far and the reference
-    ghost at three times.
+    The GIF has a frame per `preview_frame_times`, each with the clock, sized by
+    `gif_layout` for the framed `workspace_box`; the stills show the arm, its tip path
+    so far and the reference ghost at three times.
 
     Parameters
     ----------
@@ -173,8 +144,6 @@ def write_preview(
         Frames per second of the GIF: 100 / n for a whole n >= 2.
     speedup : float
         Playback speed of the GIF relative to simulated time.
-    still_times : sequence of 3 floats, optional
-        Times [s] of the stills; default: early, middle and late in the run.
     title : str
         Title drawn above the stills and the GIF.
 
@@ -192,24 +161,20 @@ def write_preview(
     delay_cs = gif_frame_delay_cs(preview_fps)
     check_positive(speedup, "speedup", "a positive playback speed")
     p = params or ArmParameters()
-    frames_png = _write_still(t, x, x_ref, frames_png_path, p, still_times, title)
+    frames_png = _write_still(t, x, x_ref, frames_png_path, p, title)
     frame_times = preview_frame_times(t, preview_fps, speedup)
     return _write_gif(t, x, x_ref, gif_path, p, frame_times, delay_cs, title), frames_png
 
 
-def _write_still(t, x, x_ref, path, p: ArmParameters, still_times, title: str) -> Path:
-    # A Figure of its own canvas, not pyplot's: no global backend or figure state.
-    from matplotlib.figure import Figure
-
-    if still_times is None:
-        still_times = [t[0] + fraction * (t[-1] - t[0]) for fraction in (0.05, 0.45, 0.85)]
-    still_times = np.asarray(still_times, dtype=float)
+def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
+    """The stills: early, middle and late in the run."""
+    still_times = np.array([t[0] + fraction * (t[-1] - t[0]) for fraction in (0.05, 0.45, 0.85)])
     tip = tip_positions(x, p)
     arms = arm_points(interpolate_states(x, t, still_times), p)
     ghosts = None if x_ref is None else arm_points(interpolate_states(x_ref, t, still_times), p)
     box = workspace_box(p, x, x_ref)
     size, margins = _stills_layout(box, bool(title))
-    figure = Figure(figsize=size)
+    figure = new_figure(*size)
     axes = figure.subplots(1, 3)
     for index, (axis, time) in enumerate(zip(axes, still_times)):
         _setup_preview_axis(axis, box)
@@ -237,14 +202,12 @@ def _write_gif(t, x, x_ref, path, p, frame_times, delay_cs: int, title: str) -> 
 def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     """The GIF's frames as RGB PIL images, drawn by blitting on an Agg canvas."""
     from matplotlib import font_manager
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from PIL import Image, ImageDraw, ImageFont
 
     box = workspace_box(p, x, x_ref)
     (width_px, height_px), margins = gif_layout(box)
-    figure = Figure(figsize=(width_px / GIF_DPI, height_px / GIF_DPI), dpi=GIF_DPI)
-    canvas = FigureCanvasAgg(figure)
+    figure = new_figure(width_px / GIF_DPI, height_px / GIF_DPI, dpi=GIF_DPI)
+    canvas = figure.canvas
     axis = figure.subplots()
     _setup_preview_axis(axis, box)
     if title:
@@ -299,14 +262,8 @@ def _encode_gif(frames, delay_cs: int) -> bytes:
         for frame in frames
     ]
     buffer = io.BytesIO()
-    indexed[0].save(
-        buffer,
-        format="GIF",
-        save_all=True,
-        append_images=indexed[1:],
-        duration=10 * delay_cs,
-        loop=0,
-    )
+    options = {"save_all": True, "append_images": indexed[1:], "duration": 10 * delay_cs}
+    indexed[0].save(buffer, format="GIF", loop=0, **options)
     return buffer.getvalue()
 
 
@@ -331,17 +288,16 @@ def animate_log(
         A TrackingLog, or any object with arrays ``t`` (TT,), ``x`` (4, TT) and
         ``x_ref`` (4, TT).
     out_dir : path
-        Folder for the files.
+        Folder for the files, named ``name`` + suffix.
     name : str
-        Base name of the files.
     params, fps, port
         As for `flexarm_drake.diagrams.animation.record_animation`.
     title : str
         Title of the preview.
     preview : bool
-        Also write the preview (it is written anyway when Meshcat cannot start).
+        Also write the preview (written anyway when Meshcat cannot start).
     preview_fps, preview_speedup : float
-        Frame rate and playback speed of the GIF (see `write_preview`).
+        As for `write_preview`.
 
     Returns
     -------
@@ -354,31 +310,21 @@ def animate_log(
         On bad arrays, frame rates or speedup.
     """
     out_dir = Path(out_dir)
+    paths = {
+        "gif_path": out_dir / f"{name}.gif",
+        "frames_png_path": out_dir / f"{name}_frames.png",
+    }
+    options = {"preview_fps": preview_fps, "speedup": preview_speedup, "title": title}
 
     def write_files():
-        return write_preview(
-            log.t,
-            log.x,
-            log.x_ref,
-            gif_path=out_dir / f"{name}.gif",
-            frames_png_path=out_dir / f"{name}_frames.png",
-            params=params,
-            preview_fps=preview_fps,
-            speedup=preview_speedup,
-            title=title,
-        )
+        return write_preview(log.t, log.x, log.x_ref, params=params, **paths, **options)
 
     gif, frames_png = write_files() if preview else (None, None)
     note = ""
     try:
+        html_path = out_dir / f"{name}.html"
         html = record_animation(
-            log.t,
-            log.x,
-            log.x_ref,
-            html_path=out_dir / f"{name}.html",
-            params=params,
-            fps=fps,
-            port=port,
+            log.t, log.x, log.x_ref, html_path=html_path, params=params, fps=fps, port=port
         )
     except MeshcatUnavailableError as error:
         html = None

@@ -1,23 +1,17 @@
 """The study's configuration: every number of Tasks 0-6 in one TOML file, checked up front.
 
-The configuration has a ``[study]`` table (the parameter set), one table per task and
-the controller designs that tasks share, ``[tvlqr]`` (Tasks 3, 5, 6) and ``[mpc]``
-(Tasks 4, 5, 6). A task's sub-table (``[task6.mpc]``) overrides a design's keys for that
-task alone. `flexarm_drake.study.settings` declares each table as a frozen dataclass,
-the single source of every default and of what each key accepts; the shipped
+The tables are ``[study]`` (the parameter set), one per task and the designs that
+tasks share, ``[tvlqr]`` and ``[mpc]``; a task's sub-table (``[task6.mpc]``) overrides
+a design's keys for that task alone. `flexarm_drake.study.settings` declares them, the
+one source of every default and of what each key accepts; the shipped
 ``default_study.toml`` holds the same defaults, commented (a test keeps them equal).
-`load_config` overlays, in order, the shipped ``quick_study.toml`` (``--quick``: shorter
-runs, fewer scenarios) and a user's file (``--config FILE``), then checks the whole
-configuration before any task runs:
-
-- a table or key the study does not have is rejected (a key of an older configuration
-  with where it went);
-- every value must match its key's type and limits, and each table its own rules
-  across keys (knots and times, the number of time steps, bounds in order, draws);
-- `check_study` then checks what involves several tables or the model: input bounds
-  that must contain the reference torque, the memory of the MPC's precomputed QP data.
-
-Every error is a ValueError that names the offending key as ``table.key``.
+`load_config` overlays the shipped ``quick_study.toml`` (``--quick``) and a user's file
+(``--config FILE``) on the defaults, then checks the whole configuration before any
+task runs: unknown tables and keys (a key of an older configuration with where it
+went), each value's type and limits, each table's rules across its keys, and
+(`check_study`) what involves several tables or the model: input bounds that must
+contain the reference torque, the memory of the MPC's precomputed QP data. Every error
+is a ValueError naming the key as ``table.key``.
 """
 
 from __future__ import annotations
@@ -147,29 +141,14 @@ def check_config(config: Mapping) -> dict:
     return checked
 
 
-def check_value(name: str, value):
-    """``value`` checked against the `Setting` of ``name`` ("table.key")."""
-    table, _, key = name.partition(".")
-    if key not in SCHEMA.get(table, {}):
-        raise ValueError(f"unknown key {name}")
-    return SCHEMA[table][key].check(name, value)
-
-
-# ----------------------------------------------------------------------------------
-# Checks across tables
-# ----------------------------------------------------------------------------------
-
-
 def reference_torque_range(config: Mapping) -> tuple[float, float]:
     """The range [N m] of the Task 2 reference's desired torque (equilibria along theta1)."""
     from flexarm_drake.model.equilibria import equilibrium
     from flexarm_drake.model.params import ArmParameters
 
     params = ArmParameters.from_set(config["study"]["params_set"])
-    torques = [
-        float(equilibrium(math.radians(angle), params)[1][0])
-        for angle in config["task2"]["theta1_knots_deg"]
-    ]
+    angles = config["task2"]["theta1_knots_deg"]
+    torques = [float(equilibrium(math.radians(angle), params)[1][0]) for angle in angles]
     return min(torques), max(torques)
 
 
@@ -206,7 +185,7 @@ def check_study(config: Mapping) -> None:
         # that Task 4 compares with the exact MPC too.
         duration = config[task]["duration_s"]
         steps = round((reference_s if duration == "all" else min(duration, reference_s)) / dt)
-        blockings = [("move_blocks", mpc.move_blocks)]
+        blockings = [(_design_key(config, task, "mpc", "move_blocks"), mpc.move_blocks)]
         if task == "task4":
             blocks = config[task]["exact_comparison_move_blocks"]
             blockings += [("task4.exact_comparison_move_blocks", value) for value in blocks]
@@ -214,8 +193,6 @@ def check_study(config: Mapping) -> None:
             blocks = min(value, mpc.horizon_steps)
             size = steps * blocks**2 * 8
             if size > MAX_MPC_PRECOMPUTE_BYTES:
-                if key == "move_blocks":
-                    key = _design_key(config, task, "mpc", key)
                 raise ValueError(
                     f"{key} ({blocks} blocks of the {mpc.horizon_steps}-step horizon) over "
                     f"{steps} steps needs {size / 1024**3:.1f} GB of QP data for {task}; at "

@@ -1,15 +1,9 @@
 """Progress of long work: bars on a terminal, plain log lines elsewhere (CI, files).
 
-The reporter is passed explicitly, from the CLI down to the tasks; the numerical code
-never sees it, it only takes callbacks (a simulation's ``on_progress(t)``, a Newton
-solve's ``callback``):
-
-    reporter = Progress(sys.stderr)
-    with reporter.bar("LQR, disturbance 0.4", total=26.0, unit="s") as bar:
-        lqr_tracking.run(reference, x0_perturbation_level=0.4, on_progress=bar.update)
-
-On a terminal a bar redraws in place (at most 10 times a second); otherwise a bar
-prints one line when it starts and one when it ends, with its wall time.
+The reporter is passed explicitly from the CLI down to the tasks; the numerical code
+only takes callbacks (``on_progress=bar.update``). On a terminal a bar redraws in place
+(at most 10 times a second); elsewhere it prints a line when it starts and one, with
+its wall time, when it ends.
 """
 
 from __future__ import annotations
@@ -21,12 +15,8 @@ class Bar:
     """One unit of long work with a known total; use as a context manager."""
 
     def __init__(self, reporter: Progress, label: str, total: float, unit: str):
-        self._reporter = reporter
-        self.label = label
-        self.total = float(total)
-        self.unit = unit
-        self.done = 0.0
-        self._start = self._last_draw = 0.0
+        self._reporter, self.label, self.total, self.unit = reporter, label, float(total), unit
+        self.done = self._start = self._last_draw = 0.0
 
     def __enter__(self) -> Bar:
         self._start = time.perf_counter()

@@ -1,18 +1,18 @@
 """The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
 each a module with a ``run`` function.
 
-Every task module exposes ``run(out_dir, *, params, settings=None, reporter=None) ->
-TaskResult`` and writes its files under ``out_dir/<task name>/``. ``settings`` is the
-task's table of the study configuration: its settings class of
-`flexarm_drake.study.settings` (``Task4Settings``, ...) or a mapping overriding any
-subset of its defaults, checked there before any work; None means the defaults. The
-tracking tasks (3-6) take the ``[task2]`` settings of the trajectory they track too.
+A task's ``run(out_dir, *, params, settings=None, reporter=None) -> TaskResult`` writes
+its files under ``out_dir/<task name>/``; ``settings`` is its settings class of
+`flexarm_drake.study.settings` or a mapping overriding any subset of its defaults
+(None: the defaults), checked before any work. The tracking tasks (3-6) take the
+``[task2]`` settings of the trajectory they track too (``trajectory_settings``).
 `TASKS` lists them in study order; the CLI and the benchmarks call them through
 `run_task`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -71,10 +71,9 @@ def run_task(
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in).
 
-    ``settings`` overrides the task's defaults (None and ``quick``: the task's settings
-    of the quick study, `flexarm_drake.study.config.load_config` with ``quick=True``);
-    ``trajectory_settings`` (Tasks 3-6 only) the Task 2 problem they track;
-    ``resume_dir`` (Task 6 only) where its work in progress is kept (None: inside
+    ``settings`` overrides the task's defaults (None and ``quick``: its settings of the
+    quick study); ``trajectory_settings`` (Tasks 3-6) the Task 2 problem they track;
+    ``resume_dir`` (Task 6) where its work in progress is kept (None: inside
     ``out_dir``); ``reporter`` receives progress (None: silent).
     """
     module = task_module(name)
@@ -89,7 +88,7 @@ def run_task(
         arguments["resume_dir"] = resume_dir
     start = time.perf_counter()
     result = module.run(Path(out_dir), reporter=reporter, **arguments)
-    return result.with_wall_time(time.perf_counter() - start)
+    return dataclasses.replace(result, wall_time_s=time.perf_counter() - start)
 
 
 __all__ = [
