@@ -185,7 +185,7 @@ def test_the_loop_composes_into_a_users_builder(reference):
         TimeVaryingLqrController(
             lqr_tracking.compute_gains(reference).K, reference.x_ref, reference.u_ref, reference.dt
         ),
-        u_bounds=BOUNDS,
+        u_bounds=(-60.0, 60.0),
     )
     my_logger = LogVectorOutput(loop.torque, builder, reference.dt)
     diagram = builder.Build()
@@ -196,7 +196,7 @@ def test_the_loop_composes_into_a_users_builder(reference):
     )
     simulator.AdvanceTo(reference.t[-1])
     u = my_logger.FindLog(simulator.get_context()).data()
-    expected = lqr_tracking.run(reference, x0_perturbation_level=0.4, u_bounds=BOUNDS)
+    expected = lqr_tracking.run(reference, x0_perturbation_level=0.4, u_bounds=(-60.0, 60.0))
     np.testing.assert_allclose(u, expected.u, rtol=0.0, atol=1e-12)
 
 
