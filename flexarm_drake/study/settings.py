@@ -19,9 +19,8 @@ import math
 from typing import Literal
 
 from flexarm_drake.control.tracking_problem import (
-    MPC_INPUT_WEIGHT,
+    INPUT_WEIGHTS,
     STATE_WEIGHT_DIAGONAL,
-    TVLQR_INPUT_WEIGHT,
 )
 from flexarm_drake.model import references
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET
@@ -191,7 +190,7 @@ class TvlqrSettings(SettingsTable):
     TABLE = "tvlqr"
 
     Q_diagonal: tuple[float, ...] = setting(STATE_WEIGHT_DIAGONAL, WEIGHTS)
-    R: float = setting(TVLQR_INPUT_WEIGHT, POSITIVE_WEIGHT)
+    R: float = setting(INPUT_WEIGHTS["tvlqr"], POSITIVE_WEIGHT)
     QT: Literal["dare"] | tuple[float, ...] = setting("dare", WEIGHTS)
 
 
@@ -203,7 +202,7 @@ class MpcSettings(SettingsTable):
     TABLE = "mpc"
 
     Q_diagonal: tuple[float, ...] = setting(STATE_WEIGHT_DIAGONAL, WEIGHTS)
-    R: float = setting(MPC_INPUT_WEIGHT, POSITIVE_WEIGHT)
+    R: float = setting(INPUT_WEIGHTS["mpc"], POSITIVE_WEIGHT)
     horizon_steps: int = setting(400, HORIZON)
     move_blocks: int = setting(16, BLOCKS)
     terminal: Literal["lqr", "Q"] = setting("lqr")
