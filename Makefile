@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench gallery clean
+.PHONY: run test lint typecheck format bench gallery clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,18 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+# mypy on the package as installed: diagrams/ is flexarm_drake.diagrams, which mypy cannot
+# see from the source tree (it ignores setuptools' package-dir), so it checks a tree of
+# links under build/ and reports the errors under their source paths.
+TYPECHECK := build/typecheck
+typecheck: $(STAMP)
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)
+	cp -rs $(CURDIR)/flexarm_drake $(TYPECHECK)/
+	ln -s $(CURDIR)/diagrams $(TYPECHECK)/flexarm_drake/diagrams
+	$(BIN)/mypy $(TYPECHECK)/flexarm_drake > $(TYPECHECK).log; status=$$?; \
+	sed -e 's|^$(TYPECHECK)/flexarm_drake/diagrams/|diagrams/|' -e 's|^$(TYPECHECK)/||' \
+		$(TYPECHECK).log; exit $$status
 
 format: $(STAMP)
 	$(BIN)/ruff format .
@@ -42,4 +54,4 @@ gallery:
 	for file in $(GALLERY); do cp outputs/$$file docs/gallery/$$(echo $$file | tr / _) || exit 1; done
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
