@@ -418,7 +418,7 @@ def horizon_linearization(
     """
     A, B = reference.jacobians
     gains = None
-    if terminal == "lqr":
+    if terminal_matrix is None:  # terminal "lqr"
         gains, P = tvlqr_gains_unchecked(reference, Q, R)
         terminal_weights = extend_last(P, horizon)[horizon:]
     else:

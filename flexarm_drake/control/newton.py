@@ -400,7 +400,7 @@ def _iterate(kernels: Kernels, settings: Settings, keep_iterates: bool, callback
     if not math.isfinite(cost):
         run.status = "non-finite values: the initial guess diverges in the rollout"
         run.grad_norms.append(math.nan)
-    pending = None  # the regularized backward pass of an accepted trial, reused
+    pending: BackwardPass | None = None  # the regularized pass of an accepted trial, reused
     while not run.status:
         direction, used = _descent_direction(kernels, run.x, run.u, settings.hessian, pending)
         run.gradient, run.K = direction.gradient, direction.K

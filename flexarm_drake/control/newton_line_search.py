@@ -11,10 +11,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from flexarm_drake.checks import check_int, check_number
+
+if TYPE_CHECKING:  # newton imports this module
+    from flexarm_drake.control.newton import BackwardPass, Kernels
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,15 +153,15 @@ class LineSearchOutcome:
 
     record: LineSearchRecord
     accepted: tuple | None  # (cost, x, u) of the accepted trial
-    pending: object | None  # the regularized backward pass computed for a round-off step
+    pending: BackwardPass | None  # the regularized backward pass computed for a round-off step
     plot_time_s: float  # spent sampling J(gamma) for plots, not part of the solve
 
 
 def line_search(
-    kernels,
-    x,
-    u,
-    direction,
+    kernels: Kernels,
+    x: np.ndarray,
+    u: np.ndarray,
+    direction: BackwardPass,
     cost: float,
     grad_norm: float,
     iteration: int,
@@ -176,27 +180,29 @@ def line_search(
     accepted = None
     pending = None
     rule = ""
-    armijo = isinstance(settings, ArmijoSettings)
-    if not armijo:
+    if isinstance(settings, FixedStep):
         trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, settings.step)
         trial_steps.append(settings.step)
         trial_costs.append(trial_cost)
         trial_changes.append(change)
         if math.isfinite(trial_cost):
             accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
-    # Below this size a change of J is round-off of the rollout and its sum, so the
-    # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
-    noise = settings.cost_noise_relative * max(abs(cost), 1.0) if armijo else 0.0
-    step = settings.initial_step if armijo else 1.0
-    for trial in range(settings.max_trials if armijo else 0):
+        noise, step, max_trials, c, beta, curve_end = 0.0, 1.0, 0, 0.0, 1.0, settings.step
+    else:
+        # Below this size a change of J is round-off of the rollout and its sum, so the
+        # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
+        noise = settings.cost_noise_relative * max(abs(cost), 1.0)
+        step, max_trials = settings.initial_step, settings.max_trials
+        c, beta, curve_end = settings.c, settings.beta, settings.initial_step
+    for trial in range(max_trials):
         trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, step)
         trial_steps.append(step)
         trial_costs.append(trial_cost)
         trial_changes.append(change)
         if not math.isfinite(trial_cost):
-            step *= settings.beta
+            step *= beta
             continue
-        if change <= settings.c * step * slope:
+        if change <= c * step * slope:
             accepted, rule = (trial_cost, x_trial, u_trial), "armijo"
             break
         if trial == 0 and -slope * step <= noise and change <= noise:
@@ -205,9 +211,8 @@ def line_search(
                 accepted, rule = (trial_cost, x_trial, u_trial), "round-off"
                 pending = trial_pass
                 break
-        step *= settings.beta
+        step *= beta
     curve_start = time.perf_counter()
-    curve_end = settings.initial_step if armijo else settings.step
     curve_steps = np.linspace(0.0, curve_end, curve_samples)
     curve_costs = np.array([kernels.closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
     plot_time = time.perf_counter() - curve_start
@@ -215,7 +220,7 @@ def line_search(
         iteration=iteration,
         cost=cost,
         slope=slope,
-        c=settings.c if armijo else 0.0,
+        c=c,
         step_sizes=np.array(trial_steps),
         costs=np.array(trial_costs),
         changes=np.array(trial_changes),
@@ -227,7 +232,9 @@ def line_search(
     return LineSearchOutcome(record, accepted, pending, plot_time)
 
 
-def failed_search_status(record: LineSearchRecord, settings, iteration: int) -> str:
+def failed_search_status(
+    record: LineSearchRecord, settings: ArmijoSettings | FixedStep, iteration: int
+) -> str:
     """The status of a run whose line search accepted no step."""
     if isinstance(settings, FixedStep):
         return (

@@ -60,9 +60,9 @@ def canonical_graphviz(dot_text: str) -> str:
     def number(system_id: str) -> int:
         return numbers.setdefault(system_id, len(numbers))
 
-    for line in lines:
+    for text in lines:
         for pattern, group in ((_DIGRAPH, 1), (_CLUSTER, 2), (_NODE, 1)):
-            match = pattern.match(line)
+            match = pattern.match(text)
             if match:
                 number(match.group(group))
 

@@ -116,7 +116,7 @@ class FaultInjector:
         self.at = int(value) if kind in ("kill", "oserror") and value.isdigit() else None
         self.count_file = value if kind == "count" else None
         self.steps = 0
-        self.swap_step = None
+        self.swap_step: int | None = None
 
     def step(self, what: str) -> None:
         self.steps += 1
@@ -185,8 +185,7 @@ def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
     for entry in sorted(out_dir.parent.iterdir()):
         match = pattern.fullmatch(entry.name)
         # This process's own can only be a leftover: its new staging comes after this.
-        pid = int(match.group(1)) if match is not None else None
-        if match is None or (pid != os.getpid() and _alive(pid)):
+        if match is None or (int(match.group(1)) != os.getpid() and _alive(int(match.group(1)))):
             continue
         if not entry.is_dir() or entry.is_symlink():
             continue

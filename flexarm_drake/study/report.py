@@ -18,6 +18,7 @@ import platform
 import time
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 from flexarm_drake.io import write_json_atomic, write_text_atomic
 from flexarm_drake.study.config import to_toml
@@ -155,7 +156,7 @@ def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -
     out_dir = Path(out_dir)
     versions = _software_versions()
     names = [result.name for result in results]
-    metrics = {
+    metrics: dict[str, Any] = {
         "generated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "wall_time_s": wall_time_s,
         "quick": quick,

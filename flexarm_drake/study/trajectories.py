@@ -47,7 +47,10 @@ MAX_STORED_BYTES = 1 << 30
 LINE_SEARCH_CURVE_SAMPLES = 41
 
 # The settings of each trajectory: `TrajectorySettings` holds what determines it.
-SETTINGS = {"task1": Task1Settings, "task2": Task2Settings}
+SETTINGS: dict[str, type[Task1Settings] | type[Task2Settings]] = {
+    "task1": Task1Settings,
+    "task2": Task2Settings,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,6 +186,7 @@ def build_problem(settings: dict):
         dt=settings["dt_s"],
         velocities="zero" if zero else "derivative",
     )
+    line_search: newton.FixedStep | newton.ArmijoSettings
     if settings["fixed_step"]:
         line_search = newton.FixedStep(settings["fixed_step"])
     else:
@@ -259,7 +263,7 @@ def _line_search_arrays(result: newton.NewtonResult) -> dict:
     return arrays
 
 
-def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict) -> Path:
+def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict) -> Path | None:
     """Save a solved trajectory, its reference, settings and history to ``path`` (.npz).
 
     Parameters

@@ -31,6 +31,7 @@ nominal arm as its default). The tracking diagrams use it by default; a run agre
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pydrake.math as drake_math
@@ -59,6 +60,16 @@ STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 class _ArmPorts:
     """What both plants offer under the same names: their two ports and `set_state`."""
 
+    # Drake's (the plants derive from a System too) and the constructors'.
+    get_input_port: Any
+    get_output_port: Any
+    time_step: float
+
+    @property
+    def is_discrete(self) -> bool:
+        """True when the plant's state is discrete (time_step > 0)."""
+        return self.time_step > 0.0
+
     def get_torque_input_port(self):
         return self.get_input_port(0)
 
@@ -83,10 +94,9 @@ class _FlexibleArmMethods(_ArmPorts):
     ``_is_float`` and ``_parameter_index``.
     """
 
-    @property
-    def is_discrete(self) -> bool:
-        """True when the plant's state is discrete (time_step > 0)."""
-        return self.time_step > 0.0
+    method: str
+    _is_float: bool
+    _parameter_index: int
 
     def _parameter_values(self, context) -> ParameterValues:
         parameter = context.get_numeric_parameter(self._parameter_index)
@@ -297,11 +307,6 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         self.params = params
         self.time_step = time_step
         self.method = "euler"
-
-    @property
-    def is_discrete(self) -> bool:
-        """True: the symbolic plant is always discrete."""
-        return True
 
     def set_parameters(self, context, params: ArmParameters) -> None:
         """Make the plant of ``context`` (this system's) the arm with ``params``."""
