@@ -46,7 +46,7 @@ import warnings
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -132,14 +132,14 @@ class TrackingLoop:
     """
 
     reference: TrackingReference
-    plant: object
-    controller: object
+    plant: System
+    controller: System
     noise: GaussianMeasurementNoise | None
-    u_bounds_source: object
+    u_bounds_source: ConstantVectorSource
     default_u_bounds: tuple[float, float]
-    state: object
-    measured_state: object
-    torque: object
+    state: OutputPort
+    measured_state: OutputPort
+    torque: OutputPort
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,7 +160,7 @@ class TrackingDiagram:
         diagram was built with a Meshcat.
     """
 
-    diagram: object
+    diagram: Diagram
     loop: TrackingLoop
     loggers: types.MappingProxyType
     visualization: ArmVisualization | None = None

@@ -266,8 +266,8 @@ def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     font = ImageFont.truetype(
         font_manager.findfont(font_manager.FontProperties()), round(CLOCK_POINTS * GIF_DPI / 72)
     )
-    box = axis.get_window_extent()
-    clock_anchor = (box.x1 - CLOCK_INSET_PX, height - box.y1 + CLOCK_INSET_PX)
+    extent = axis.get_window_extent()
+    clock_anchor = (extent.x1 - CLOCK_INSET_PX, height - extent.y1 + CLOCK_INSET_PX)
     stride = max(1, math.ceil(t.size / PREVIEW_PATH_POINTS))
     tip = tip_positions(x[:, ::stride], p)
     seen = np.searchsorted(t[::stride], frame_times, side="right")

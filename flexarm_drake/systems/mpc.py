@@ -65,7 +65,14 @@ import time
 import types
 
 import numpy as np
-from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.solvers import (
+    BoundingBoxConstraint,
+    LinearConstraint,
+    MathematicalProgram,
+    OsqpSolver,
+    QuadraticCost,
+    SolverOptions,
+)
 from pydrake.systems.framework import (
     BasicVector,
     Diagram,
@@ -346,8 +353,8 @@ class MpcLaw(LeafSystem):
             )
 
     def _build_programs(self) -> None:
-        self._scratch_lock = threading.Lock()
         """The QPs, built once: without and with the input box; solves only update them."""
+        self._scratch_lock = threading.Lock()
         num_blocks = self._data.num_blocks
         self._programs = {}
         for boxed in (False, True):
@@ -483,7 +490,7 @@ class MpcLaw(LeafSystem):
         # under the lock, so that Contexts simulated in other threads wait.
         with self._scratch_lock:
             program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
-            if bounded:
+            if program.box is not None:  # the bounded program
                 lower, upper = box
                 program.box.set_bounds(lower[k], upper[k])
             if program.state_constraint is not None:
@@ -674,6 +681,6 @@ class _Program:
 
     prog: MathematicalProgram
     v: np.ndarray
-    cost: object
-    box: object
-    state_constraint: object
+    cost: QuadraticCost
+    box: BoundingBoxConstraint | None
+    state_constraint: LinearConstraint | None

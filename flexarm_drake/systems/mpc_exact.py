@@ -296,12 +296,12 @@ class ExactTrackingQp:
         j, i, c = np.meshgrid(np.arange(N), np.arange(n), np.arange(n), indexing="ij")
         rows.append((n * (j + 1) + i).reshape(-1))
         cols.append((n * j + c).reshape(-1))
-        j, i = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
-        rows.append((n * (j + 1) + i).reshape(-1))
-        cols.append((n * (N + 1) + j).reshape(-1))
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        steps, states = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
+        rows.append((n * (steps + 1) + states).reshape(-1))
+        cols.append((n * (N + 1) + steps).reshape(-1))
+        row, col = np.concatenate(rows), np.concatenate(cols)
         order = scipy.sparse.csc_matrix(
-            (np.arange(1, rows.size + 1, dtype=float), (rows, cols)),
+            (np.arange(1, row.size + 1, dtype=float), (row, col)),
             shape=(n * (N + 1), variables.size),
         )
         self._csc_indices = order.indices.copy()
