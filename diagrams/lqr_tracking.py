@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 from flexarm_drake.diagrams.tracking import TrackingDiagram, build_tracking_diagram, run_tracking
 
 from flexarm_drake.control.lqr import tvlqr_gains
@@ -23,8 +24,8 @@ from flexarm_drake.systems.controllers import TimeVaryingLqrController
 class LqrGains:
     """TVLQR gains along a reference: K (TT, 1, 4) of u = u_ref + K dx, P (TT, 4, 4)."""
 
-    K: object
-    P: object
+    K: np.ndarray
+    P: np.ndarray
 
 
 def compute_gains(reference, *, Q=None, R=None, QT=None) -> LqrGains:

@@ -22,7 +22,8 @@ DEFAULT_PARAMETER_SET = 3
 # The field order of ArmParameters: the layout of the plant's numeric parameter vector.
 PARAMETER_NAMES = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "g", "f1", "f2")
 
-ParameterValues = collections.namedtuple("ParameterValues", PARAMETER_NAMES)
+# The names stated once, in PARAMETER_NAMES: mypy, which wants them literal, takes Any.
+ParameterValues = collections.namedtuple("ParameterValues", PARAMETER_NAMES)  # type: ignore[misc]
 ParameterValues.__doc__ = """The parameters as plain values of any scalar type, unchecked:
 a Drake plant's numeric parameter vector read by field name (`model_coefficients`
 takes it like an `ArmParameters`)."""

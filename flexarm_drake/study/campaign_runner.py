@@ -10,6 +10,7 @@ each run. `DrawRunner.simulate` is the one place that turns a draw into a simula
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class DrawRunner:
             If the closed loop diverged to a non-finite state.
         """
         tracking = self._diagram(controller)
-        conditions = {
+        conditions: dict[str, Any] = {
             "measurement_noise": draw.noise_fraction,
             "noise_seed": draw.noise_seed,
             "plant_params": draw.plant_parameters(self.spec.reference.params),

@@ -170,7 +170,7 @@ class Terminated(BaseException):
     handler raises it)."""
 
 
-def _interruption_behind(error: Exception) -> BaseException | None:
+def _interruption_behind(error: BaseException) -> BaseException | None:
     """The interruption (KeyboardInterrupt, `Terminated`) that ``error`` stands for.
 
     A signal that lands while an extension module initializes (pydrake's, on a task's
@@ -180,7 +180,7 @@ def _interruption_behind(error: Exception) -> BaseException | None:
     connecting raises an OSError whose context is asyncio's CancelledError.
     """
     seen = set()
-    cause = error
+    cause: BaseException | None = error
     while cause is not None and id(cause) not in seen:
         if isinstance(cause, (KeyboardInterrupt, Terminated)):
             return cause

@@ -13,7 +13,9 @@ tracking tasks (3-6) take the ``[task2]`` settings of the trajectory they track 
 
 from __future__ import annotations
 
+import importlib
 import time
+import types
 from pathlib import Path
 
 from flexarm_drake.model.params import ArmParameters
@@ -30,7 +32,7 @@ TRACKING_TASKS = ("task3", "task4", "task5", "task6")
 RESUMABLE_TASKS = ("task6",)
 
 
-def task_module(name: str):
+def task_module(name: str) -> types.ModuleType:
     """The module implementing task ``name``, imported on first use (a run of one task
     does not import the libraries of the others: Dask for Task 6, Meshcat for Task 5).
 
@@ -39,23 +41,9 @@ def task_module(name: str):
     ValueError
         On an unknown task name.
     """
-    if name == "task0":
-        from flexarm_drake.study.tasks import task0 as module
-    elif name == "task1":
-        from flexarm_drake.study.tasks import task1 as module
-    elif name == "task2":
-        from flexarm_drake.study.tasks import task2 as module
-    elif name == "task3":
-        from flexarm_drake.study.tasks import task3 as module
-    elif name == "task4":
-        from flexarm_drake.study.tasks import task4 as module
-    elif name == "task5":
-        from flexarm_drake.study.tasks import task5 as module
-    elif name == "task6":
-        from flexarm_drake.study.tasks import task6 as module
-    else:
+    if name not in TASKS:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
-    return module
+    return importlib.import_module(f"{__name__}.{name}")
 
 
 def run_task(

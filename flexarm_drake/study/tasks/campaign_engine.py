@@ -32,10 +32,14 @@ import os
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from distributed import WorkerPlugin
 
 from flexarm_drake.study.campaign import CONTROLLERS, CampaignSpec, EngineSettings
+
+if TYPE_CHECKING:  # imported by the first batch: the drivers need no Drake
+    from flexarm_drake.study.campaign_runner import DrawRunner
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,10 +102,10 @@ class CampaignPlugin(WorkerPlugin):
     def __init__(self, spec: CampaignSpec):
         self.spec = spec
         self.name = f"flexarm-campaign-{spec.key}"
-        self._runner = None
+        self._runner: DrawRunner | None = None
         self._runner_lock = threading.Lock()
 
-    def runner(self):
+    def runner(self) -> DrawRunner:
         # Built on the first batch (in the task's thread, not the worker's event loop),
         # once, however many threads the worker runs batches in.
         with self._runner_lock:
@@ -140,7 +144,7 @@ def run_batch(plugin_name: str, indices) -> dict:
     from distributed import get_worker
 
     worker = get_worker()
-    records, busy = _run_indices(worker.plugins[plugin_name], indices)
+    records, busy = _run_indices(cast(CampaignPlugin, worker.plugins[plugin_name]), indices)
     return {
         "records": records,
         "report": BatchReport(
@@ -176,7 +180,7 @@ def read_partial(path, spec: CampaignSpec) -> dict[int, list]:
     the controllers that run that draw now; a torn last line is ignored.
     """
     path = Path(path)
-    done = {}
+    done: dict[int, list] = {}
     if not path.is_file():
         return done
     for line in path.read_text().splitlines():

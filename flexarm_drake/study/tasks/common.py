@@ -67,7 +67,7 @@ class Scenario:
 
     x0_perturbation_level: float = 0.0
     measurement_noise: float = 0.0
-    u_bounds: tuple[float, float] | None = None
+    u_bounds: tuple[float, ...] | None = None  # (u_min, u_max)
     plant_params: ArmParameters | None = None
     plant_time_step: float | None = None
     plant_label: str | None = None

@@ -32,14 +32,19 @@ import dataclasses
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference
 from flexarm_drake.diagrams import mpc_tracking
 from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.io import save_figure_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.study.plotting import metrics_markdown
+from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.settings import Task4Settings
+from flexarm_drake.study.tasks.common import Scenario
 from flexarm_drake.systems.mpc_exact import STATUS_UNCONSTRAINED, ExactTrackingQp
 
 EXACT = "exact MPC"
@@ -84,9 +89,9 @@ class _Window:
     """The compared stretch: samples k = 0 .. K - 1 of ``reference``, costed with the
     MPC's ``weights`` (Q, R) and the TVLQR cost-to-go ``P_end`` of the state x[K]."""
 
-    reference: object
+    reference: TrackingReference
     samples: int
-    weights: tuple
+    weights: tuple[np.ndarray, np.ndarray]
     P_end: np.ndarray
 
     @property
@@ -153,8 +158,15 @@ def _solve_statistics(records, dt: float) -> dict:
 
 
 def compare_exact_and_blocked(
-    reference, config, weights, scenarios: dict, mpc_logs: dict, P, horizon: int, reporter
-) -> dict:
+    reference: TrackingReference,
+    config: Task4Settings,
+    weights: tuple[np.ndarray, np.ndarray],
+    scenarios: dict[str, Scenario],
+    mpc_logs: dict[str, TrackingLog],
+    P: np.ndarray,
+    horizon: int,
+    reporter: Progress,
+) -> tuple[dict, dict]:
     """Run the comparison (see the module docstring).
 
     Parameters
@@ -192,7 +204,7 @@ def compare_exact_and_blocked(
     ]
     samples = min(round(config.exact_comparison_window_s / reference.dt), reference.num_steps - 1)
     window = _Window(reference, samples, weights, P[samples])
-    result = {
+    result: dict[str, Any] = {
         "window_s": window.duration,
         "horizon_steps": horizon,
         "tolerance_percent": config.blocking_cost_tolerance_percent,
@@ -265,7 +277,7 @@ def _blocked_diagram(reference, config, weights, horizon: int, blocks: int):
 def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:
     """Whether the task's blocking is within ``tolerance`` percent of the exact cost in
     every scenario, and the coarsest compared blocking that is."""
-    worst = {}
+    worst: dict[int, float] = {}
     for row in rows:
         if row["controller"] != EXACT:
             blocks = row["move_blocks"]
@@ -355,7 +367,7 @@ def write_exact_comparison(task_dir: Path, setup, logs, reporter):
     returns (comparison, exact inputs, files)."""
     files = []
     start = time.perf_counter()
-    exact_inputs = {}
+    exact_inputs: dict[str, dict[str, np.ndarray]] = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
             setup.reference,

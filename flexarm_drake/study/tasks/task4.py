@@ -102,7 +102,7 @@ def _title(controller: str, spec: Scenario) -> str:
         parts.append(f"initial perturbation {spec.x0_perturbation_level:g}")
     if spec.measurement_noise > 0.0:
         parts.append(f"measurement noise {spec.measurement_noise:g}")
-    if spec.saturated:
+    if spec.u_bounds is not None:
         parts.append(f"u in [{spec.u_bounds[0]:g}, {spec.u_bounds[1]:g}] N·m")
     return f"{controller} tracking of the Task 2 trajectory: " + (
         ", ".join(parts) if parts else "no disturbance"
@@ -202,7 +202,7 @@ def _plot_solve_times(logs: dict, path: Path) -> Path:
     )
     for name, log in logs.items():
         times_ms = log.extras["solve_time_s"][log.extras["solved"]] * 1e3
-        axis.hist(times_ms, bins=bins, histtype="step", lw=1.1, label=name)
+        axis.hist(times_ms, bins=bins.tolist(), histtype="step", lw=1.1, label=name)
     for label, value in SOLVE_TIME_TARGETS_MS.items():
         axis.axvline(value, color="C3", ls="--" if label == "median" else ":", lw=1.0,
                      label=f"target {label} {value:g} ms")  # fmt: skip

@@ -138,13 +138,15 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
             preview_fps=preview_fps,
             preview_speedup=preview_speedup,
         )
-        files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
+        gif, frames_png = outputs.gif, outputs.frames_png
+        assert gif is not None and frames_png is not None  # written with preview=True
+        files += [gif, frames_png]
         entry = {
             "title": title,
-            "gif": outputs.gif.name,
+            "gif": gif.name,
             "gif_frames": int(preview_frame_times(log.t, preview_fps, preview_speedup).size),
             "gif_fps": preview_fps,
-            "frames_png": outputs.frames_png.name,
+            "frames_png": frames_png.name,
         }
         if outputs.html is not None:
             files.append(outputs.html.path)

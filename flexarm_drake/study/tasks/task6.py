@@ -33,6 +33,7 @@ import dataclasses
 import io
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -213,7 +214,7 @@ def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter):
         runner = runner or DrawRunner(spec)
         draw = draw_scenario(spec, index)
         outcome, log = runner.outcome(controller, draw)
-        entry = {"draw": index, "max_error_norm": float(row["max_error_norm"])}
+        entry: dict[str, Any] = {"draw": index, "max_error_norm": float(row["max_error_norm"])}
         entry["replay_equals_table"] = bool(outcome["max_error_norm"] == row["max_error_norm"])
         if log is not None:
             title = (
@@ -330,7 +331,7 @@ def _retire_partial(partial: Path) -> None:
 
 def _engine_summary(campaign, engine) -> dict:
     """Timing and per-worker memory of the campaign (not part of the table)."""
-    per_worker = {}
+    per_worker: dict[str, list[list[int]]] = {}
     for report in campaign.batches:
         entry = per_worker.setdefault(f"{report.worker} (pid {report.pid})", [])
         entry.append([len(report.indices), report.rss_bytes])
