@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import math
 import operator
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def is_real_number(value) -> bool:
+def is_real_number(value: Any) -> bool:
     """True for an int or a float (numpy's included); False for a bool or anything else."""
     return not isinstance(value, bool) and isinstance(value, (int, float, np.floating, np.integer))
 
 
 def check_number(
-    value,
+    value: Any,
     name: str,
     *,
     above: float | None = None,
@@ -64,36 +66,36 @@ def check_number(
     return float(value)
 
 
-def check_real(value, name: str, unit: str) -> float:
+def check_real(value: Any, name: str, unit: str) -> float:
     """Return ``value`` as a float; ValueError unless it is a finite real number [unit]."""
     return check_number(value, name, expected=f"a finite real number ({unit})")
 
 
-def check_positive(value, name: str, description: str = "a positive number") -> float:
+def check_positive(value: Any, name: str, description: str = "a positive number") -> float:
     """Return ``value`` (a duration, a rate, a tolerance) as a float; ValueError with
     "{name} must be {description}" unless it is a finite number > 0."""
     return check_number(value, name, above=0.0, expected=description)
 
 
-def check_non_negative(value, name: str) -> float:
+def check_non_negative(value: Any, name: str) -> float:
     """Return ``value`` (a level, fraction or gain) as a float; ValueError unless it is a
     finite number >= 0."""
     return check_number(value, name, at_least=0.0)
 
 
-def check_dt(dt) -> float:
+def check_dt(dt: Any) -> float:
     """Return the sample period ``dt`` [s] as a float; ValueError unless finite and > 0."""
     return check_positive(dt, "dt", "a finite positive number of seconds")
 
 
-def check_time_step(time_step) -> float:
+def check_time_step(time_step: Any) -> float:
     """Return a system's update period ``time_step`` [s] as a float; 0 means continuous."""
     return check_number(
         time_step, "time_step", at_least=0.0, expected="finite and >= 0 (0 means continuous time)"
     )
 
 
-def check_int(value, name: str, minimum: int = 0) -> int:
+def check_int(value: Any, name: str, minimum: int = 0) -> int:
     """Return ``value`` as an int; ValueError unless it is an integer >= ``minimum`` (not
     a bool)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
@@ -104,17 +106,17 @@ def check_int(value, name: str, minimum: int = 0) -> int:
     return int(value)
 
 
-def check_positive_int(value, name: str) -> int:
+def check_positive_int(value: Any, name: str) -> int:
     """`check_int` with minimum 1."""
     return check_int(value, name, 1)
 
 
-def check_non_negative_int(value, name: str) -> int:
+def check_non_negative_int(value: Any, name: str) -> int:
     """`check_int` with minimum 0."""
     return check_int(value, name, 0)
 
 
-def check_seed(seed) -> int:
+def check_seed(seed: Any) -> int:
     """Return the random seed ``seed`` as an int; ValueError unless it is an integer >= 0."""
     return check_int(seed, "seed", 0)
 
@@ -127,7 +129,7 @@ def check_finite(array: np.ndarray, name: str) -> np.ndarray:
 
 
 def check_signal(
-    value,
+    value: ArrayLike,
     name: str,
     rows: int | None = None,
     *,
@@ -187,7 +189,7 @@ def check_signal(
 
 
 def check_weight(
-    value, name: str, size: int, *, definite: bool = False, length: int | None = None
+    value: ArrayLike, name: str, size: int, *, definite: bool = False, length: int | None = None
 ) -> np.ndarray:
     """Return a cost weight as a symmetric (size, size) float array, or a stack of them.
 
@@ -242,7 +244,7 @@ def check_weight(
     return matrix
 
 
-def check_bounds_pair(bounds, name: str, size: int):
+def check_bounds_pair(bounds: Any, name: str, size: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Return (lower, upper) float arrays of shape (size,), or None for no bounds.
 
     Raises
@@ -266,14 +268,14 @@ def check_bounds_pair(bounds, name: str, size: int):
     return lower, upper
 
 
-def check_input_bounds(u_bounds) -> tuple[float, float] | None:
+def check_input_bounds(u_bounds: Any) -> tuple[float, float] | None:
     """Return the torque limits ``u_bounds`` as (u_min, u_max) floats [N m], or None
     (`check_bounds_pair` of one input)."""
     bounds = check_bounds_pair(u_bounds, "u_bounds", 1)
     return None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
 
 
-def check_control_period(control_period, dt: float) -> int:
+def check_control_period(control_period: Any, dt: float) -> int:
     """The number of samples of period ``dt`` [s] in ``control_period`` [s] (None: 1).
 
     Raises

@@ -527,6 +527,7 @@ class MpcLaw(LeafSystem):
         steps = np.minimum(k + self._block_end_steps, self._num_samples - 1)
         x_ref_ends = self._x_ref[steps]  # (nb, 4)
         free = Phi @ dx  # (nb, 4)
+        assert self._x_bounds is not None  # called for a QP with state bounds only
         x_min, x_max = self._x_bounds
         lower = (x_min - x_ref_ends - free).reshape(-1)
         upper = (x_max - x_ref_ends - free).reshape(-1)

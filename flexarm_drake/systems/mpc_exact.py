@@ -51,7 +51,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from flexarm_drake.checks import check_bounds_pair, check_control_period
+from flexarm_drake.checks import check_bounds_pair, check_control_period, check_input_bounds
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     check_horizon,
@@ -423,6 +423,7 @@ class ExactTrackingQp:
 
     def _state_limits(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         x_ref = self._x_ref[k + 1 : k + self._horizon + 1]
+        assert self._x_bounds is not None  # called for a QP with state bounds only
         x_min, x_max = self._x_bounds
         return (x_min - x_ref), (x_max - x_ref)
 
@@ -475,11 +476,9 @@ class ExactTrackingQp:
             On a bad k, x or u_bounds, naming it.
         """
         k, x = self.check_start(k, x)
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
-        if bounds is not None:
-            bounds = (float(bounds[0][0]), float(bounds[1][0]))
-            if not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
-                bounds = None
+        bounds = check_input_bounds(u_bounds)
+        if bounds is not None and not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
+            bounds = None
         return self._solve(k, x, bounds)
 
     def _solve(self, k: int, x: np.ndarray, u_bounds) -> ExactSolution:
