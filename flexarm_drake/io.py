@@ -13,11 +13,19 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # matplotlib is imported by the callers that plot
+    from matplotlib.figure import Figure
+
+# A file system path argument: a string or an os.PathLike (a Path).
+StrPath = str | os.PathLike[str]
 
 
-def write_bytes_atomic(path, data: bytes) -> Path:
+def write_bytes_atomic(path: StrPath, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (temporary file + rename); return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -43,24 +51,24 @@ def _current_umask() -> int:
     return mask
 
 
-def write_text_atomic(path, text: str) -> Path:
+def write_text_atomic(path: StrPath, text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return write_bytes_atomic(path, text.encode("utf-8"))
 
 
-def write_json_atomic(path, data) -> Path:
+def write_json_atomic(path: StrPath, data: object) -> Path:
     """Write ``data`` as indented JSON to ``path`` atomically."""
     return write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
-def save_npz_atomic(path, **arrays) -> Path:
+def save_npz_atomic(path: StrPath, **arrays: ArrayLike) -> Path:
     """Save arrays to a compressed ``.npz`` at ``path`` atomically."""
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
+    np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]  # (its stub: a bool)
     return write_bytes_atomic(path, buffer.getvalue())
 
 
-def save_figure_atomic(figure, path, **savefig_kwargs) -> Path:
+def save_figure_atomic(figure: Figure, path: StrPath, **savefig_kwargs: Any) -> Path:
     """Render a matplotlib figure to ``path`` (format from the suffix) atomically."""
     path = Path(path)
     buffer = io.BytesIO()

@@ -37,11 +37,19 @@ from __future__ import annotations
 
 import math
 import typing
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_dt, check_signal
-from flexarm_drake.model.params import ArmParameters, check_params
+from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
+
+# The generic equations' state (four components of any scalar type, or arrays over time)
+# and the sin or cos of that type (math's, numpy's, pydrake's).
+Signal = Sequence[Any] | np.ndarray
+Function = Callable[[Any], Any]
 
 NUM_STATES = 4
 NUM_INPUTS = 1
@@ -66,7 +74,7 @@ class ModelCoefficients(typing.NamedTuple):
     f2: float
 
 
-def model_coefficients(p) -> ModelCoefficients:
+def model_coefficients(p: ArmParameters | ParameterValues) -> ModelCoefficients:
     """The `ModelCoefficients` of the parameters ``p`` (an `ArmParameters` or anything
     with its fields, of any scalar type; unchecked)."""
     return ModelCoefficients(
@@ -108,13 +116,23 @@ def _accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
     return acc1, acc2
 
 
-def coefficient_state_derivative(x, u, c: ModelCoefficients, sin, cos):
+def coefficient_state_derivative(
+    x: Signal, u: Any, c: ModelCoefficients, sin: Function, cos: Function
+) -> tuple[Any, ...]:
     """xdot = f(x, u) from the `ModelCoefficients` ``c``, for any scalar type."""
     acc1, acc2 = _accelerations(x[0], x[1], x[2], x[3], u, c, sin, cos)
     return (x[2], x[3], acc1, acc2)
 
 
-def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str, sin, cos):
+def coefficient_discrete_step(
+    x: Signal,
+    u: Any,
+    c: ModelCoefficients,
+    dt: float,
+    method: str,
+    sin: Function,
+    cos: Function,
+) -> tuple[Any, ...]:
     """One step of the discrete map from the `ModelCoefficients` ``c`` (any scalar type).
 
     ``method`` is "euler" (x + dt f(x, u)) or "rk4" (classical Runge-Kutta with u held
@@ -137,19 +155,31 @@ def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str
     )
 
 
-def state_derivative_generic(x, u, p, sin, cos):
+def state_derivative_generic(
+    x: Signal, u: Any, p: ArmParameters | ParameterValues, sin: Function, cos: Function
+) -> tuple[Any, ...]:
     """xdot = f(x, u) as a tuple of four components from the parameters ``p`` (any
     scalar type: floats, arrays over time, AutoDiffXd or Expression; unchecked)."""
     return coefficient_state_derivative(x, u, model_coefficients(p), sin, cos)
 
 
-def discrete_step_generic(x, u, p, dt: float, method: str, sin, cos):
+def discrete_step_generic(
+    x: Signal,
+    u: Any,
+    p: ArmParameters | ParameterValues,
+    dt: float,
+    method: str,
+    sin: Function,
+    cos: Function,
+) -> tuple[Any, ...]:
     """One step of the discrete map as a tuple of four components from the parameters
     ``p`` (any scalar type; unchecked)."""
     return coefficient_discrete_step(x, u, model_coefficients(p), dt, method, sin, cos)
 
 
-def discrete_dynamics_unchecked(x, u: float, p, dt: float, method: str):
+def discrete_dynamics_unchecked(
+    x: Sequence[float], u: float, p: ArmParameters | ParameterValues, dt: float, method: str
+) -> tuple[float, ...]:
     """One step of the discrete map for one float sample, as a tuple of four floats:
     the arithmetic of `discrete_dynamics` without its checks."""
     return discrete_step_generic(x, u, p, dt, method, math.sin, math.cos)
@@ -160,7 +190,7 @@ def discrete_dynamics_unchecked(x, u: float, p, dt: float, method: str):
 # ----------------------------------------------------------------------------------
 
 
-def check_method(method) -> str:
+def check_method(method: Any) -> str:
     """Return ``method`` or raise ValueError unless it is one of METHODS."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
@@ -178,7 +208,9 @@ def _check_state_and_input(x, u) -> tuple[np.ndarray, np.ndarray]:
     return x, u
 
 
-def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray:
+def continuous_dynamics(
+    x: ArrayLike, u: ArrayLike, params: ArmParameters | None = None
+) -> np.ndarray:
     """Time derivative of the state, xdot = f(x, u).
 
     Parameters
@@ -208,7 +240,11 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
 
 
 def discrete_dynamics(
-    x, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x: ArrayLike,
+    u: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> np.ndarray:
     """State at the next time step, x_next = f_d(x, u).
 
@@ -319,7 +355,7 @@ def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients
 
 def discrete_jacobians_unchecked(
     x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str
-):
+) -> tuple[np.ndarray, np.ndarray]:
     """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` along a float trajectory
     x (4, TT), u (1, TT), for callers that have checked their arguments."""
     c = model_coefficients(p)
@@ -347,7 +383,11 @@ def discrete_jacobians_unchecked(
 
 
 def discrete_jacobians(
-    x, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x: ArrayLike,
+    u: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Analytic Jacobians of `discrete_dynamics`: A = dx_next/dx and B = dx_next/du.
 
@@ -377,7 +417,11 @@ def discrete_jacobians(
 
 
 def rollout(
-    x0, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x0: ArrayLike,
+    u: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> np.ndarray:
     """Simulate the discrete map from ``x0`` under the input sequence ``u``.
 

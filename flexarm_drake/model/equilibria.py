@@ -13,13 +13,16 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_real
 from flexarm_drake.model.dynamics import DEFAULT_DT, discrete_jacobians, model_coefficients
 from flexarm_drake.model.params import ArmParameters, check_params
 
 
-def equilibrium(theta1: float, params: ArmParameters | None = None):
+def equilibrium(
+    theta1: float, params: ArmParameters | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Equilibrium with the second link hanging down, theta2 = -theta1.
 
     Parameters
@@ -65,7 +68,11 @@ class StabilityReport:
 
 
 def linearization_stability(
-    x_eq, u_eq, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x_eq: ArrayLike,
+    u_eq: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> StabilityReport:
     """Eigenvalues and stability of the discrete linearization at (x_eq, u_eq); the
     arguments as for `flexarm_drake.model.dynamics.discrete_jacobians`."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
 
 from flexarm_drake.model.params import ArmParameters
 
@@ -111,8 +112,8 @@ def add_arm(
     params: ArmParameters | None = None,
     *,
     name: str = "flexible_arm",
-    rgba=DEFAULT_RGBA,
-):
+    rgba: tuple[float, float, float, float] = DEFAULT_RGBA,
+) -> ModelInstanceIndex:
     """Add the arm to ``plant`` (not finalized) and return its ModelInstanceIndex."""
     (instance,) = Parser(plant).AddModelsFromString(arm_urdf(params, name=name, rgba=rgba), "urdf")
     return instance

@@ -11,22 +11,37 @@ meaning set 3). The equations see the parameters only through
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import numbers
+import typing
+from collections.abc import Iterable
+from typing import Any
 
 from flexarm_drake.checks import check_number
 
 DEFAULT_PARAMETER_SET = 3
 
-# The field order of ArmParameters: the layout of the plant's numeric parameter vector.
-PARAMETER_NAMES = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "g", "f1", "f2")
 
-# The names stated once, in PARAMETER_NAMES: mypy, which wants them literal, takes Any.
-ParameterValues = collections.namedtuple("ParameterValues", PARAMETER_NAMES)  # type: ignore[misc]
-ParameterValues.__doc__ = """The parameters as plain values of any scalar type, unchecked:
-a Drake plant's numeric parameter vector read by field name (`model_coefficients`
-takes it like an `ArmParameters`)."""
+class ParameterValues(typing.NamedTuple):
+    """The parameters as plain values of any scalar type, unchecked: a Drake plant's
+    numeric parameter vector read by field name (`model_coefficients` takes it like an
+    `ArmParameters`)."""
+
+    m1: Any
+    m2: Any
+    l1: Any
+    l2: Any
+    r1: Any
+    r2: Any
+    I1: Any
+    I2: Any
+    g: Any
+    f1: Any
+    f2: Any
+
+
+# The field order of ArmParameters: the layout of the plant's numeric parameter vector.
+PARAMETER_NAMES = ParameterValues._fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +107,7 @@ class ArmParameters:
             raise ValueError(f"parameter set must be one of [1, 2, 3]; got {n!r}")
         return cls(**_OTHER_SETS[n]) if n in _OTHER_SETS else cls()
 
-    def replace(self, **changes) -> ArmParameters:
+    def replace(self, **changes: float) -> ArmParameters:
         """Return a copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
 
@@ -101,7 +116,7 @@ class ArmParameters:
         return tuple(getattr(self, name) for name in PARAMETER_NAMES)
 
     @classmethod
-    def from_vector(cls, values) -> ArmParameters:
+    def from_vector(cls, values: Iterable[float]) -> ArmParameters:
         """The parameters from values in `PARAMETER_NAMES` order, validated.
 
         Raises
@@ -122,7 +137,7 @@ class ArmParameters:
         return dataclasses.asdict(self)
 
 
-def check_params(params, name: str = "params") -> ArmParameters:
+def check_params(params: object, name: str = "params") -> ArmParameters:
     """Return ``params``, or set 3 (``ArmParameters()``) for None.
 
     Raises
