@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from flexarm_drake.control.tracking_problem import (
     STATE_WEIGHT_DIAGONAL,
@@ -29,6 +30,7 @@ from flexarm_drake.control.tracking_problem import (
 )
 from flexarm_drake.control.tracking_problem import check_reference as check_reference
 from flexarm_drake.model.dynamics import DEFAULT_DT
+from flexarm_drake.model.params import ArmParameters
 
 
 def default_state_weight() -> np.ndarray:
@@ -41,7 +43,9 @@ def default_input_weight() -> np.ndarray:
     return np.array([[TVLQR_INPUT_WEIGHT]])
 
 
-def riccati_recursion(A, B, Q, R, QT) -> tuple[np.ndarray, np.ndarray]:
+def riccati_recursion(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, QT: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Solve the Riccati difference equation of a time-varying LQ problem with one input
     backwards.
 
@@ -129,13 +133,13 @@ def _single_input_riccati(A, b, Q, r, QT):
 
 
 def tvlqr_gains(
-    x_ref,
-    u_ref=None,
-    Q=None,
-    R=None,
-    QT=None,
+    x_ref: TrackingReference | ArrayLike,
+    u_ref: ArrayLike | None = None,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    QT: ArrayLike | None = None,
     *,
-    params=None,
+    params: ArmParameters | None = None,
     dt: float | None = None,
     method: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +191,8 @@ def tvlqr_gains(
             )
         reference = x_ref
     else:
+        if u_ref is None:
+            raise ValueError("u_ref must be given with reference arrays x_ref; got None")
         reference = TrackingReference.from_arrays(
             x_ref,
             u_ref,
@@ -200,7 +206,9 @@ def tvlqr_gains(
     return tvlqr_gains_unchecked(reference, Q, R, QT)
 
 
-def tvlqr_gains_unchecked(reference: TrackingReference, Q, R, QT=None):
+def tvlqr_gains_unchecked(
+    reference: TrackingReference, Q: np.ndarray, R: np.ndarray, QT: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """`tvlqr_gains` along ``reference`` with checked weights Q (4, 4), R (1, 1) and QT
     (4, 4) or None (the DARE solution at the final reference point)."""
     A, B = reference.jacobians
@@ -209,7 +217,9 @@ def tvlqr_gains_unchecked(reference: TrackingReference, Q, R, QT=None):
     return riccati_recursion(A, B, Q, R, QT)
 
 
-def terminal_weight_from_dare(A, B, Q, R) -> np.ndarray:
+def terminal_weight_from_dare(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> np.ndarray:
     """Stabilizing solution P of the DARE A'PA - P - A'PB (R + B'PB)^-1 B'PA + Q = 0.
 
     Raises

@@ -24,15 +24,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_int
 from flexarm_drake.control.lqr import tvlqr_gains_unchecked
 from flexarm_drake.control.tracking_problem import (
     MPC_INPUT_WEIGHT,
     STATE_WEIGHT_DIAGONAL,
+    ReferenceLike,
     TrackingReference,
     as_tracking_reference,
     check_input_weight,
@@ -61,7 +65,7 @@ def default_mpc_input_weight() -> np.ndarray:
 # ----------------------------------------------------------------------------------
 
 
-def check_horizon(horizon) -> int:
+def check_horizon(horizon: Any) -> int:
     """Return ``horizon`` (prediction steps) as an int; ValueError unless an integer >= 1."""
     return check_int(horizon, "horizon", 1)
 
@@ -110,7 +114,7 @@ def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
     return tuple(lengths)
 
 
-def check_move_blocks(move_blocks, horizon: int) -> tuple[int, ...]:
+def check_move_blocks(move_blocks: Any, horizon: int) -> tuple[int, ...]:
     """Interpret ``move_blocks`` for a horizon of ``horizon`` steps.
 
     Parameters
@@ -241,7 +245,15 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
 
 
 @njit(cache=True)
-def block_end_maps(A, B, k, block_of_step, block_lengths, num_blocks, N):
+def block_end_maps(
+    A: np.ndarray,
+    B: np.ndarray,
+    k: int,
+    block_of_step: np.ndarray,
+    block_lengths: np.ndarray,
+    num_blocks: int,
+    N: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """Predicted deviations at the block ends for start k: dx = Phi dx_0 + G v.
 
     Returns Phi (nb, 4, 4) and G (nb, 4, nb), the rows of M_j at j = end of each block.
@@ -282,7 +294,15 @@ def block_end_maps(A, B, k, block_of_step, block_lengths, num_blocks, N):
 
 
 @njit(cache=True)
-def block_input_bounds(u_ref_ext, u_min, u_max, block_of_step, num_blocks, N, T):
+def block_input_bounds(
+    u_ref_ext: np.ndarray,
+    u_min: float,
+    u_max: float,
+    block_of_step: np.ndarray,
+    num_blocks: int,
+    N: int,
+    T: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """Box of the block inputs for every start k: the intersection over each block of
     u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
     lower = np.full((T, num_blocks), -np.inf)
@@ -375,7 +395,9 @@ class CondensedTrackingQp:
         return np.concatenate([[0], np.cumsum(self.block_lengths)[:-1]]).astype(np.int64)
 
 
-def check_tracking_weights(Q, R, terminal):
+def check_tracking_weights(
+    Q: ArrayLike | None, R: ArrayLike | None, terminal: str | ArrayLike
+) -> tuple[np.ndarray, np.ndarray, str, np.ndarray | None]:
     """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
 
     None for Q or R means the report's MPC weights (`default_mpc_state_weight`,
@@ -394,7 +416,7 @@ def horizon_linearization(
     R: np.ndarray,
     terminal: str,
     terminal_matrix: np.ndarray | None,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """The linearization along ``reference`` and the terminal weight of every horizon.
 
     Parameters
@@ -429,7 +451,7 @@ def horizon_linearization(
     return extend_last(A, horizon), extend_last(B[:, :, 0], horizon), terminal_weights, gains
 
 
-def check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
+def check_terminal(terminal: str | ArrayLike, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
     """(name, matrix) of a terminal-weight choice: "lqr" (matrix None), "Q" or a 4x4 matrix."""
     if isinstance(terminal, str):
         if terminal not in TERMINAL_CHOICES:
@@ -441,13 +463,13 @@ def check_terminal(terminal, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
 
 
 def condense_tracking_qp(
-    reference,
+    reference: ReferenceLike,
     *,
     horizon: int = DEFAULT_HORIZON,
-    Q=None,
-    R=None,
-    terminal="lqr",
-    move_blocks=None,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    terminal: str | ArrayLike = "lqr",
+    move_blocks: int | Sequence[int] | None = None,
 ) -> CondensedTrackingQp:
     """Precompute the condensed MPC problem for every start sample of ``reference``.
 
@@ -538,7 +560,9 @@ def condense_tracking_qp(
     )
 
 
-def block_reference_extrema(u_ref_extended, block_starts, block_lengths, steps):
+def block_reference_extrema(
+    u_ref_extended: np.ndarray, block_starts: np.ndarray, block_lengths: np.ndarray, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
     """max and min of u_ref[k + j] over the steps j of each block, for every start k.
 
     Returns two arrays of shape (TT, nb): the input bounds of block b at start k are

@@ -22,11 +22,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import types
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_dt, check_finite, check_weight
 from flexarm_drake.model.dynamics import (
@@ -49,23 +52,26 @@ STATE_WEIGHT_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
 TVLQR_INPUT_WEIGHT = 1e-3
 MPC_INPUT_WEIGHT = 1e-4
 
+# What `as_tracking_reference` accepts (see there): to the type checker, anything.
+ReferenceLike = Any
+
 # Relative tolerance on the spacing of the time stamps of a reference.
 _TIME_GRID_TOLERANCE = 1e-9
 
 
-def check_state_weight(value, name: str = "Q") -> np.ndarray:
+def check_state_weight(value: ArrayLike, name: str = "Q") -> np.ndarray:
     """Return ``value`` as a symmetric positive semidefinite (4, 4) array
     (`flexarm_drake.checks.check_weight` at the model's state size)."""
     return check_weight(value, name, NUM_STATES)
 
 
-def check_input_weight(value, name: str = "R") -> np.ndarray:
+def check_input_weight(value: ArrayLike, name: str = "R") -> np.ndarray:
     """Return ``value`` (a scalar or a (1, 1) matrix) as a positive definite (1, 1) array
     (`flexarm_drake.checks.check_weight` at the model's input size)."""
     return check_weight(value, name, NUM_INPUTS, definite=True)
 
 
-def check_reference(x_ref, u_ref) -> tuple[np.ndarray, np.ndarray]:
+def check_reference(x_ref: ArrayLike, u_ref: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Return (x_ref (4, TT), u_ref (1, TT)) as float arrays, checked.
 
     ``u_ref`` may also be given as a 1-D array of length TT.
@@ -173,9 +179,9 @@ class TrackingReference:
     @classmethod
     def from_arrays(
         cls,
-        x_ref,
-        u_ref,
-        t=None,
+        x_ref: ArrayLike,
+        u_ref: ArrayLike,
+        t: ArrayLike | None = None,
         *,
         dt: float | None = None,
         params: ArmParameters | None = None,
@@ -237,7 +243,11 @@ class TrackingReference:
 
     @classmethod
     def from_npz(
-        cls, path, *, params: ArmParameters | None = None, method: str = "euler"
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        params: ArmParameters | None = None,
+        method: str = "euler",
     ) -> TrackingReference:
         """Load a reference from an ``.npz`` archive with arrays x (4, TT), u (1, TT), t (TT,).
 
@@ -308,7 +318,9 @@ class TrackingMetrics:
         }
 
 
-def tracking_metrics(x, u, x_ref, u_ref) -> TrackingMetrics:
+def tracking_metrics(
+    x: ArrayLike, u: ArrayLike, x_ref: ArrayLike, u_ref: ArrayLike
+) -> TrackingMetrics:
     """Metrics of a run: x (4, TT), u (1, TT) against x_ref (4, TT), u_ref (1, TT).
 
     Raises
@@ -422,7 +434,7 @@ def equilibrium_transition_reference(
     return TrackingReference.from_arrays(x_ref, u_ref, t, params=p, method=method)
 
 
-def as_tracking_reference(reference) -> TrackingReference:
+def as_tracking_reference(reference: ReferenceLike) -> TrackingReference:
     """Interpret ``reference`` as a `TrackingReference`.
 
     Accepted: a `TrackingReference`; a mapping with keys x, u, t (an ``np.load``

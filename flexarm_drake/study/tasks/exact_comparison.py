@@ -367,6 +367,7 @@ def write_exact_comparison(task_dir: Path, setup, logs, reporter):
     returns (comparison, exact inputs, files)."""
     files = []
     start = time.perf_counter()
+    exact: dict[str, Any]
     exact_inputs: dict[str, dict[str, np.ndarray]] = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
