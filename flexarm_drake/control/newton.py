@@ -38,8 +38,10 @@ import dataclasses
 import math
 import time
 import typing
+from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import (
     check_dt,
@@ -174,7 +176,18 @@ class Problem:
     method: str
 
 
-def check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init) -> Problem:
+def check_problem(
+    x_des: ArrayLike,
+    u_des: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    QT: ArrayLike | None,
+    params: ArmParameters | None,
+    dt: float,
+    method: str,
+    x0: ArrayLike | None,
+    u_init: ArrayLike | None,
+) -> Problem:
     """The data arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
     params = check_params(params)
     dt = check_dt(dt)
@@ -228,7 +241,11 @@ class Settings:
 
 
 def check_settings(
-    max_iterations, tolerance, line_search, line_search_curve_samples, hessian
+    max_iterations: int,
+    tolerance: float,
+    line_search: ArmijoSettings | FixedStep | None,
+    line_search_curve_samples: int,
+    hessian: str,
 ) -> Settings:
     """The settings arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
     if line_search is None:
@@ -278,7 +295,7 @@ class Kernels:
         R_scalars = np.ascontiguousarray(problem.R[:, 0, 0])
         self.weights = (problem.x_des, problem.u_des, problem.Q, R_scalars, problem.QT)
 
-    def rollout(self, x0, u):
+    def rollout(self, x0: np.ndarray, u: np.ndarray) -> tuple[float, np.ndarray]:
         """(J, x) of the open-loop rollout of u from x0."""
         x = np.empty((NUM_STATES, u.shape[1]))
         cost = newton_kernels.rollout_cost(
@@ -286,7 +303,9 @@ class Kernels:
         )
         return cost, x
 
-    def closed_loop(self, x, u, K, sigma, step):
+    def closed_loop(
+        self, x: np.ndarray, u: np.ndarray, K: np.ndarray, sigma: np.ndarray, step: float
+    ) -> tuple[float, float, np.ndarray, np.ndarray]:
         """(J, J - J(x, u), x_new, u_new) of the report's closed-loop update of size step."""
         x_new = np.empty_like(x)
         u_new = np.empty_like(u)
@@ -305,7 +324,7 @@ class Kernels:
         )
         return cost, change, x_new, u_new
 
-    def linearize(self, x, u, second_order: bool) -> BackwardPass:
+    def linearize(self, x: np.ndarray, u: np.ndarray, second_order: bool) -> BackwardPass:
         """The backward pass at (x, u), with the exact Hessian when second_order."""
         problem = self.problem
         A, B = discrete_jacobians_unchecked(x, u, problem.params, problem.dt, problem.method)
@@ -444,24 +463,24 @@ def _iterate(kernels: Kernels, settings: Settings, keep_iterates: bool, callback
 
 
 def solve_trajectory(
-    x_des,
-    u_des,
-    Q,
-    R,
-    QT=None,
+    x_des: ArrayLike,
+    u_des: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    QT: ArrayLike | None = None,
     *,
     params: ArmParameters | None = None,
     dt: float = DEFAULT_DT,
     method: str = "euler",
-    x0=None,
-    u_init=None,
+    x0: ArrayLike | None = None,
+    u_init: ArrayLike | None = None,
     max_iterations: int = 50,
     tolerance: float = 1e-6,
     line_search: ArmijoSettings | FixedStep | None = None,
     line_search_curve_samples: int = 0,
     keep_iterates: bool = True,
     hessian: str = "regularized",
-    callback=None,
+    callback: Callable[[int, float, float], object] | None = None,
 ) -> NewtonResult:
     """Optimal trajectory tracking a desired curve, by the Newton's-like method.
 

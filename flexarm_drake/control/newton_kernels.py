@@ -28,6 +28,8 @@ EULER = 0
 RK4 = 1
 METHOD_CODES = {"euler": EULER, "rk4": RK4}
 
+Array = np.ndarray  # (the kernels' arrays: float64, C-contiguous)
+
 
 # The equations of `flexarm_drake.model.dynamics._accelerations`, repeated operation for
 # operation as compiled scalar code (see the module docstring).
@@ -52,7 +54,9 @@ def _accelerations(theta1, theta2, w1, w2, u, c):
 
 
 @njit(cache=True)
-def discrete_step(x0, x1, x2, x3, u, c, dt, method):
+def discrete_step(
+    x0: float, x1: float, x2: float, x3: float, u: float, c: Array, dt: float, method: int
+) -> tuple[float, float, float, float]:
     """One step of the discrete map for one sample; returns four floats."""
     a1, a2 = _accelerations(x0, x1, x2, x3, u, c)
     if method == EULER:
@@ -106,7 +110,10 @@ def _store_state(x_out, t, s0, s1, s2, s3):
 
 
 @njit(cache=True)
-def rollout_cost(x0, u, c, dt, method, x_des, u_des, Q, R, QT, x_out):
+def rollout_cost(
+    x0: Array, u: Array, c: Array, dt: float, method: int,
+    x_des: Array, u_des: Array, Q: Array, R: Array, QT: Array, x_out: Array,
+) -> float:  # fmt: skip
     """Open-loop rollout from ``x0`` under ``u`` into ``x_out``; return the cost J.
 
     Returns NaN (and stops) as soon as the state is no longer finite.
@@ -131,7 +138,10 @@ def rollout_cost(x0, u, c, dt, method, x_des, u_des, Q, R, QT, x_out):
 
 
 @njit(cache=True)
-def closed_loop_cost(x, u, K, sigma, step, c, dt, method, x_des, u_des, Q, R, QT, x_out, u_out):
+def closed_loop_cost(
+    x: Array, u: Array, K: Array, sigma: Array, step: float, c: Array, dt: float, method: int,
+    x_des: Array, u_des: Array, Q: Array, R: Array, QT: Array, x_out: Array, u_out: Array,
+) -> tuple[float, float]:  # fmt: skip
     """The report's closed-loop update along the direction (K, sigma) with step ``step``.
 
     u_out[t] = u[t] + K[t] (x_out[t] - x[t]) + step * sigma[t], x_out[t+1] =
@@ -332,7 +342,10 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
 
 
 @njit(cache=True)
-def backward_pass(A, B, x, u, x_des, u_des, Q, R, QT, second_order, c, dt, method):
+def backward_pass(
+    A: Array, B: Array, x: Array, u: Array, x_des: Array, u_des: Array, Q: Array, R: Array,
+    QT: Array, second_order: bool, c: Array, dt: float, method: int,
+) -> tuple[Array, Array, Array, Array, float, bool]:  # fmt: skip
     """Costate, gradient and the affine LQ descent direction at (x, u).
 
     With ``second_order`` False the LQ Hessian keeps only Q, R and QT (the report's
