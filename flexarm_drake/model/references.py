@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_dt
 from flexarm_drake.model.dynamics import DEFAULT_DT
@@ -78,7 +80,9 @@ def _exponential_shape(s: np.ndarray, alpha: float):
     return phi, d1, d2
 
 
-def segment_shape(s, curve_type: str, alpha: float = EXPONENTIAL_SHAPE):
+def segment_shape(
+    s: ArrayLike, curve_type: str, alpha: float = EXPONENTIAL_SHAPE
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit segment shape phi(s) and its first two derivatives with respect to s.
 
     Parameters
@@ -197,7 +201,13 @@ def _sample_times(t_final: float, dt: float) -> np.ndarray:
     return np.arange(count) * dt
 
 
-def generate_curves(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT, u_knots=None):
+def generate_curves(
+    x_knots: ArrayLike,
+    t_knots: ArrayLike,
+    curve_types: str | Sequence[str],
+    dt: float = DEFAULT_DT,
+    u_knots: ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Interpolate knot values into sampled curves (the report's ``generateCurves``).
 
     Parameters
@@ -237,7 +247,12 @@ def generate_curves(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT, u_kno
     return x, u, t
 
 
-def generate_curve_derivatives(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT):
+def generate_curve_derivatives(
+    x_knots: ArrayLike,
+    t_knots: ArrayLike,
+    curve_types: str | Sequence[str],
+    dt: float = DEFAULT_DT,
+) -> np.ndarray:
     """Time derivatives of the curves of `generate_curves` (same arguments), (ns, TT)."""
     dt = check_dt(dt)
     values, times, types = _check_knots(x_knots, t_knots, curve_types, "x_knots")
@@ -274,9 +289,9 @@ class Reference:
 
 
 def equilibrium_reference(
-    theta1_knots_deg,
-    t_knots,
-    curve_types="exponential",
+    theta1_knots_deg: ArrayLike,
+    t_knots: ArrayLike,
+    curve_types: str | Sequence[str] = "exponential",
     *,
     params: ArmParameters | None = None,
     dt: float = DEFAULT_DT,
@@ -340,7 +355,7 @@ def task1_reference(
     *,
     params: ArmParameters | None = None,
     dt: float = DEFAULT_DT,
-    curve_types="exponential",
+    curve_types: str | Sequence[str] = "exponential",
     velocities: str = "derivative",
 ) -> Reference:
     """Task 1: theta1 from +60 deg to -60 deg, knots t = [0, 5, 11, 16] s."""
@@ -358,7 +373,7 @@ def task2_reference(
     *,
     params: ArmParameters | None = None,
     dt: float = DEFAULT_DT,
-    curve_types="exponential",
+    curve_types: str | Sequence[str] = "exponential",
     velocities: str = "derivative",
 ) -> Reference:
     """Task 2: theta1 through 60, -30, 45, 90, 60 deg, knots t = [0, 5, 9, 13, 17, 21, 26] s."""

@@ -27,6 +27,7 @@ Drake's C++ `TrajectoryAffineSystem`, with the gains of
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake import symbolic
 from pydrake.math import BsplineBasis
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
@@ -49,7 +50,7 @@ def _ports(system, kind: str) -> dict:
     return {port.get_name(): port for port in ports}
 
 
-def check_tracking_controller(controller) -> None:
+def check_tracking_controller(controller: System) -> None:
     """Raise ValueError listing everything ``controller`` lacks as a tracking controller.
 
     See the module docstring for the interface.
@@ -116,7 +117,13 @@ def _port_index(system, kind: str, port, argument: str) -> int:
     return port.get_index()
 
 
-def as_tracking_controller(system, *, measured_state=0, torque=0, u_bounds=None) -> Diagram:
+def as_tracking_controller(
+    system: System,
+    *,
+    measured_state: int | str = 0,
+    torque: int | str = 0,
+    u_bounds: int | str | None = None,
+) -> Diagram:
     """``system`` as a tracking controller: its ports exported under the interface's names.
 
     Parameters
@@ -214,7 +221,7 @@ class TimeVaryingLqrController(Diagram):
     Ports: input "measured_state" (4), output "torque" (1).
     """
 
-    def __init__(self, K, x_ref, u_ref, dt: float):
+    def __init__(self, K: np.ndarray, x_ref: ArrayLike, u_ref: ArrayLike, dt: float):
         Diagram.__init__(self)
         x_ref, u_ref = check_reference(x_ref, u_ref)
         K = np.asarray(K, dtype=float)

@@ -63,8 +63,10 @@ import math
 import threading
 import time
 import types
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.solvers import (
     BoundingBoxConstraint,
     LinearConstraint,
@@ -75,9 +77,12 @@ from pydrake.solvers import (
 )
 from pydrake.systems.framework import (
     BasicVector,
+    Context,
     Diagram,
     DiagramBuilder,
+    InputPort,
     LeafSystem,
+    OutputPort,
 )
 from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
 
@@ -90,6 +95,7 @@ from flexarm_drake.control.mpc_qp import (
     block_reference_extrema,
     condense_tracking_qp,
 )
+from flexarm_drake.control.tracking_problem import ReferenceLike
 from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.signals import sample_index
 
@@ -231,7 +237,7 @@ RECORD_FIELDS = (
 )
 
 
-def records_from_log(data) -> MpcSolveRecords:
+def records_from_log(data: ArrayLike) -> MpcSolveRecords:
     """`MpcSolveRecords` from the logged "solve_record" port, data (8, TT)."""
     data = np.asarray(data, dtype=float)
     if data.ndim != 2 or data.shape[0] != len(RECORD_FIELDS):
@@ -279,7 +285,7 @@ class MpcLaw(LeafSystem):
         self,
         condensed: CondensedTrackingQp,
         *,
-        x_bounds=None,
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
     ):
@@ -332,14 +338,14 @@ class MpcLaw(LeafSystem):
 
     # -- construction helpers ---------------------------------------------------------
 
-    def input_bounds(self, context) -> tuple[float, float]:
+    def input_bounds(self, context: Context) -> tuple[float, float]:
         """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
         if not self._u_bounds.HasValue(context):
             return (-math.inf, math.inf)
         values = self._u_bounds.Eval(context)
         return float(values[0]), float(values[1])
 
-    def check_u_bounds(self, bounds) -> None:
+    def check_u_bounds(self, bounds: tuple[float, float]) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
         u_min, u_max = bounds  # u_min < u_max: the caller checked them
         empty = np.nonzero(
@@ -601,14 +607,14 @@ class MpcController(Diagram):
 
     def __init__(
         self,
-        reference=None,
+        reference: ReferenceLike = None,
         *,
         horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        move_blocks=None,
-        x_bounds=None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        terminal: str | ArrayLike = "lqr",
+        move_blocks: int | Sequence[int] | None = None,
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         control_period: float | None = None,
         condensed: CondensedTrackingQp | None = None,
         solver_options: SolverOptions | None = None,
@@ -654,20 +660,20 @@ class MpcController(Diagram):
     def dt(self) -> float:
         return self._law.dt
 
-    def get_measured_state_input_port(self):
+    def get_measured_state_input_port(self) -> InputPort:
         return self.GetInputPort("measured_state")
 
-    def get_torque_output_port(self):
+    def get_torque_output_port(self) -> OutputPort:
         return self.GetOutputPort("torque")
 
-    def get_solve_record_output_port(self):
+    def get_solve_record_output_port(self) -> OutputPort:
         return self.GetOutputPort("solve_record")
 
-    def check_u_bounds(self, u_bounds) -> None:
+    def check_u_bounds(self, u_bounds: tuple[float, float]) -> None:
         """Raise ValueError if a move block cannot keep u within ``u_bounds`` somewhere."""
         self._law.check_u_bounds(u_bounds)
 
-    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+    def last_plan(self, context: Context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan held in ``context``: du (N,) the planned u - u_ref[k + j]."""
         hold = self.GetSubsystemContext(self._plan_hold, context)
         state = hold.get_discrete_state_vector().value()

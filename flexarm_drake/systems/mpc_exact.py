@@ -47,9 +47,17 @@ import typing
 import numpy as np
 import scipy.sparse
 from numba import njit
+from numpy.typing import ArrayLike
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    InputPort,
+    LeafSystem,
+    OutputPort,
+    ValueProducer,
+)
 
 from flexarm_drake.checks import check_bounds_pair, check_control_period, check_input_bounds
 from flexarm_drake.control.mpc_qp import (
@@ -59,7 +67,11 @@ from flexarm_drake.control.mpc_qp import (
     extend_last,
     horizon_linearization,
 )
-from flexarm_drake.control.tracking_problem import as_tracking_reference
+from flexarm_drake.control.tracking_problem import (
+    ReferenceLike,
+    TrackingReference,
+    as_tracking_reference,
+)
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.systems.mpc import RECORD_FIELDS
 from flexarm_drake.systems.signals import sample_index
@@ -237,13 +249,13 @@ class ExactTrackingQp:
 
     def __init__(
         self,
-        reference,
+        reference: ReferenceLike,
         *,
         horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        x_bounds=None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        terminal: str | ArrayLike = "lqr",
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         solver_options: SolverOptions | None = None,
         unconstrained_first: bool = True,
     ):
@@ -356,7 +368,7 @@ class ExactTrackingQp:
     # -- accessors ------------------------------------------------------------------
 
     @property
-    def reference(self):
+    def reference(self) -> TrackingReference:
         """The `TrackingReference`."""
         return self._reference
 
@@ -374,7 +386,7 @@ class ExactTrackingQp:
         return self._R.copy()
 
     @property
-    def x_bounds(self):
+    def x_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(x_min, x_max) on the predicted states, or None."""
         return self._x_bounds
 
@@ -438,7 +450,7 @@ class ExactTrackingQp:
                 return False
         return True
 
-    def check_start(self, k, x) -> tuple[int, np.ndarray]:
+    def check_start(self, k: int, x: ArrayLike) -> tuple[int, np.ndarray]:
         """(k, x) checked: k an integer sample in [0, TT), x a finite (4,) state."""
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
             raise ValueError(f"k must be an integer sample index; got {k!r}")
@@ -451,7 +463,9 @@ class ExactTrackingQp:
             raise ValueError(f"x must be a finite state of shape (4,); got {x!r}")
         return int(k), x
 
-    def solve(self, k, x, u_bounds=None) -> ExactSolution:
+    def solve(
+        self, k: int, x: ArrayLike, u_bounds: tuple[float, float] | None = None
+    ) -> ExactSolution:
         """Solve the QP of start sample k for the measured state x.
 
         Parameters
@@ -619,13 +633,13 @@ class ExactMpcController(LeafSystem):
 
     def __init__(
         self,
-        reference=None,
+        reference: ReferenceLike = None,
         *,
         horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        x_bounds=None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        terminal: str | ArrayLike = "lqr",
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
         unconstrained_first: bool = True,
@@ -701,23 +715,23 @@ class ExactMpcController(LeafSystem):
     def dt(self) -> float:
         return self._dt
 
-    def get_measured_state_input_port(self):
+    def get_measured_state_input_port(self) -> InputPort:
         return self._measured_state
 
-    def get_torque_output_port(self):
+    def get_torque_output_port(self) -> OutputPort:
         return self.GetOutputPort("torque")
 
-    def get_solve_record_output_port(self):
+    def get_solve_record_output_port(self) -> OutputPort:
         return self.GetOutputPort("solve_record")
 
-    def input_bounds(self, context) -> tuple[float, float]:
+    def input_bounds(self, context: Context) -> tuple[float, float]:
         """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
         if not self._u_bounds.HasValue(context):
             return (-math.inf, math.inf)
         values = self._u_bounds.Eval(context)
         return float(values[0]), float(values[1])
 
-    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+    def last_plan(self, context: Context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""
         state = context.get_discrete_state(self._plan_index).value()
         if state[0] < 0:

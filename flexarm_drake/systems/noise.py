@@ -17,8 +17,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.common import RandomDistribution, RandomGenerator
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LinearTransformDensity,
@@ -36,7 +37,11 @@ DEFAULT_MEASUREMENT_NOISE_FRACTION = 0.002
 
 
 def initial_state_perturbation(
-    x_ref, level: float, *, seed: int = DEFAULT_SEED, gain: float = DEFAULT_PERTURBATION_GAIN
+    x_ref: ArrayLike,
+    level: float,
+    *,
+    seed: int = DEFAULT_SEED,
+    gain: float = DEFAULT_PERTURBATION_GAIN,
 ) -> np.ndarray:
     """The report's random perturbation of the initial state.
 
@@ -76,7 +81,7 @@ def initial_state_perturbation(
     return z * (level * gain) * np.std(x_ref, axis=1)
 
 
-def measurement_noise_scale(x_ref, fraction: float) -> np.ndarray:
+def measurement_noise_scale(x_ref: ArrayLike, fraction: float) -> np.ndarray:
     """The standard deviation of each state's sensor noise, fraction * max_t |x_ref,i|.
 
     Raises
@@ -141,7 +146,7 @@ class GaussianMeasurementNoise(Diagram):
         builder.BuildInto(self)
         self.set_name("measurement_noise")
 
-    def set_noise(self, context, sigma, seed: int) -> None:
+    def set_noise(self, context: Context, sigma: ArrayLike, seed: int) -> None:
         """Give ``context`` (this system's) the noise standard deviations and stream seed.
 
         Parameters
@@ -170,7 +175,7 @@ class GaussianMeasurementNoise(Diagram):
         first = self._source.get_output_port().Eval(source)
         self.GetMutableSubsystemContext(self._hold, context).SetDiscreteState(first)
 
-    def sigma(self, context) -> np.ndarray:
+    def sigma(self, context: Context) -> np.ndarray:
         """The noise standard deviations (n,) of ``context``, this system's context."""
         scale = self.GetSubsystemContext(self._scale, context)
         matrix = self._scale.get_source_value(scale).value().reshape(self._size, self._size)

@@ -35,8 +35,17 @@ from typing import Any
 
 import numpy as np
 import pydrake.math as drake_math
+from numpy.typing import ArrayLike
 from pydrake import symbolic
-from pydrake.systems.framework import BasicVector_, Diagram, DiagramBuilder, LeafSystem_
+from pydrake.systems.framework import (
+    BasicVector_,
+    Context,
+    Diagram,
+    DiagramBuilder,
+    InputPort,
+    LeafSystem_,
+    OutputPort,
+)
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -70,13 +79,13 @@ class _ArmPorts:
         """True when the plant's state is discrete (time_step > 0)."""
         return self.time_step > 0.0
 
-    def get_torque_input_port(self):
+    def get_torque_input_port(self) -> InputPort:
         return self.get_input_port(0)
 
-    def get_state_output_port(self):
+    def get_state_output_port(self) -> OutputPort:
         return self.get_output_port(0)
 
-    def set_state(self, context, x) -> None:
+    def set_state(self, context: Context, x: ArrayLike) -> None:
         """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (4,) or not np.all(np.isfinite(x)):
@@ -128,7 +137,7 @@ class _FlexibleArmMethods(_ArmPorts):
             xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
         derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
 
-    def get_parameters(self, context) -> ArmParameters:
+    def get_parameters(self, context: Context) -> ArmParameters:
         """The physical parameters ``context`` holds (float plants only).
 
         Raises
@@ -139,7 +148,7 @@ class _FlexibleArmMethods(_ArmPorts):
         values = context.get_numeric_parameter(self._parameter_index).value()
         return ArmParameters.from_vector(values)
 
-    def set_parameters(self, context, params: ArmParameters) -> None:
+    def set_parameters(self, context: Context, params: ArmParameters) -> None:
         """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
         if not isinstance(params, ArmParameters):
             raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
@@ -147,13 +156,13 @@ class _FlexibleArmMethods(_ArmPorts):
             np.array(params.as_vector())
         )
 
-    def validate_parameters(self, context) -> None:
+    def validate_parameters(self, context: Context) -> None:
         """Raise ValueError naming the first parameter of ``context`` out of range."""
         self.get_parameters(context)
 
 
 @TemplateSystem.define("FlexibleArm_")
-def FlexibleArm_(T):
+def FlexibleArm_(T: type) -> type:
     class Impl(_FlexibleArmMethods, LeafSystem_[T]):
         """The flexible arm plant; see the module docstring.
 
@@ -208,7 +217,9 @@ def FlexibleArm_(T):
 FlexibleArm = FlexibleArm_[None]
 
 
-def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler"):
+def symbolic_discrete_update(
+    time_step: float = DEFAULT_DT, method: str = "euler"
+) -> tuple[list[symbolic.Variable], symbolic.Variable, list[symbolic.Variable], list[Any]]:
     """The plant's discrete update as symbolic expressions of its state, input and coefficients.
 
     The expressions come from `flexarm_drake.model.dynamics.coefficient_discrete_step`, the
@@ -271,7 +282,12 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         finite, or a method other than "euler".
     """
 
-    def __init__(self, params=None, time_step=DEFAULT_DT, method="euler"):
+    def __init__(
+        self,
+        params: ArmParameters | None = None,
+        time_step: float = DEFAULT_DT,
+        method: str = "euler",
+    ):
         Diagram.__init__(self)
         params = check_params(params)
         time_step = check_time_step(time_step)
@@ -308,7 +324,7 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         self.time_step = time_step
         self.method = "euler"
 
-    def set_parameters(self, context, params: ArmParameters) -> None:
+    def set_parameters(self, context: Context, params: ArmParameters) -> None:
         """Make the plant of ``context`` (this system's) the arm with ``params``."""
         if not isinstance(params, ArmParameters):
             raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
@@ -317,12 +333,12 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
             np.array(model_coefficients(params), dtype=float)
         )
 
-    def get_coefficients(self, context) -> ModelCoefficients:
+    def get_coefficients(self, context: Context) -> ModelCoefficients:
         """The `ModelCoefficients` ``context`` (this system's) holds."""
         source = self.GetSubsystemContext(self._coefficients, context)
         return ModelCoefficients(*self._coefficients.get_source_value(source).value().tolist())
 
-    def validate_parameters(self, context) -> None:
+    def validate_parameters(self, context: Context) -> None:
         """Raise ValueError unless ``context`` holds coefficients of a physical arm.
 
         Finite values, a mass matrix positive definite at every angle (d > 0 and

@@ -11,6 +11,7 @@ one is held, after the last sample the last one.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.math import BsplineBasis
 from pydrake.trajectories import BsplineTrajectory
 
@@ -23,7 +24,7 @@ def sample_index(t: float, dt: float, num_samples: int) -> int:
     return k if k < num_samples else num_samples - 1
 
 
-def centered_hold_trajectory(samples, dt: float) -> BsplineTrajectory:
+def centered_hold_trajectory(samples: ArrayLike, dt: float) -> BsplineTrajectory:
     """A zero-order hold of ``samples`` (n, TT) with segments centred on the samples.
 
     It is an order-1 (piecewise-constant) B-spline: the same values as

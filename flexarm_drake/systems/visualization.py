@@ -19,6 +19,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.geometry import (
     Meshcat,
     MeshcatParams,
@@ -28,6 +29,7 @@ from pydrake.geometry import (
     SceneGraph,
 )
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
@@ -89,10 +91,10 @@ class ArmVisualization:
 
 
 def add_arm_visualization(
-    builder,
+    builder: DiagramBuilder,
     meshcat: Meshcat,
-    arm_state_port,
-    reference_state_port=None,
+    arm_state_port: OutputPort,
+    reference_state_port: OutputPort | None = None,
     *,
     params: ArmParameters | None = None,
     publish_period: float = 1.0 / 60.0,
@@ -175,7 +177,7 @@ class ViewBox:
         return 0.5 * (self.xmin + self.xmax), 0.5 * (self.zmin + self.zmax)
 
 
-def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
+def workspace_box(params: ArmParameters | None = None, *states: np.ndarray | None) -> ViewBox:
     """The part of the arm's plane that a view of it should frame.
 
     The hanging arm's workspace with L = l1 + l2: x in [-1.1 L, 1.1 L], z in
@@ -268,14 +270,14 @@ def _elbow_and_tip(x, p: ArmParameters):
     )
 
 
-def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
+def tip_positions(x: ArrayLike, params: ArmParameters | None = None) -> np.ndarray:
     """World positions (3, TT) of the tip of the second link for states x (4, TT)."""
     x = np.asarray(x, dtype=float).reshape(4, -1)
     _, (tip_x, tip_z) = _elbow_and_tip(x, params or ArmParameters())
     return np.vstack([tip_x, np.zeros_like(tip_x), tip_z])
 
 
-def arm_points(x, params: ArmParameters | None = None) -> np.ndarray:
+def arm_points(x: ArrayLike, params: ArmParameters | None = None) -> np.ndarray:
     """x and z [m] of the shoulder, elbow and tip for states (4, N): shape (2, 3, N)."""
     (elbow_x, elbow_z), (tip_x, tip_z) = _elbow_and_tip(x, params or ArmParameters())
     zero = np.zeros_like(elbow_x)
@@ -284,11 +286,11 @@ def arm_points(x, params: ArmParameters | None = None) -> np.ndarray:
 
 def draw_tip_path(
     meshcat: Meshcat,
-    x,
+    x: ArrayLike,
     params: ArmParameters | None = None,
     *,
     path: str = "tip_path",
-    rgba=(0.1, 0.6, 0.2, 1.0),
+    rgba: tuple[float, float, float, float] = (0.1, 0.6, 0.2, 1.0),
     max_points: int = 2000,
 ) -> None:
     """Draw the path of the tip for the states x (4, TT) as a line in Meshcat."""
@@ -298,7 +300,12 @@ def draw_tip_path(
 
 
 def show_motion(
-    meshcat: Meshcat, params: ArmParameters | None, x, x_ref=None, *, tip_paths: bool = True
+    meshcat: Meshcat,
+    params: ArmParameters | None,
+    x: np.ndarray,
+    x_ref: np.ndarray | None = None,
+    *,
+    tip_paths: bool = True,
 ) -> None:
     """Frame the side view on the motion x (and x_ref), and draw their tip paths."""
     set_side_view(meshcat, params, workspace_box(params, x, x_ref))
