@@ -289,8 +289,8 @@ class Reference:
 
 
 def equilibrium_reference(
-    theta1_knots_deg: ArrayLike,
-    t_knots: ArrayLike,
+    theta1_knots_deg: Sequence[float] | np.ndarray,
+    t_knots: Sequence[float] | np.ndarray,
     curve_types: str | Sequence[str] = "exponential",
     *,
     params: ArmParameters | None = None,
