@@ -20,10 +20,12 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import os
 import weakref
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
@@ -66,7 +68,9 @@ class RecordingSummary:
     bytes: int
 
 
-def check_log_arrays(t, x, x_ref=None):
+def check_log_arrays(
+    t: ArrayLike, x: ArrayLike, x_ref: ArrayLike | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``t`` (TT,), ``x`` (4, TT) and ``x_ref`` (4, TT) or None as float arrays.
 
     Raises
@@ -90,7 +94,7 @@ def check_log_arrays(t, x, x_ref=None):
     return t, x, x_ref
 
 
-def interpolate_states(signal, t, times) -> np.ndarray:
+def interpolate_states(signal: np.ndarray, t: np.ndarray, times: np.ndarray) -> np.ndarray:
     """Linear interpolation of ``signal`` (4, TT), sampled at ``t``, at ``times``."""
     return np.array([np.interp(times, t, row) for row in signal])
 
@@ -109,11 +113,11 @@ def frame_time(frame: int, fps: float) -> float:
 
 
 def record_animation(
-    t,
-    x,
-    x_ref=None,
+    t: ArrayLike,
+    x: ArrayLike,
+    x_ref: ArrayLike | None = None,
     *,
-    html_path,
+    html_path: str | os.PathLike[str],
     params: ArmParameters | None = None,
     fps: float = DEFAULT_FPS,
     show_tip_path: bool = True,

@@ -11,12 +11,18 @@ scenario; `run` is the one-run shortcut under the report's disturbances.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 from flexarm_drake.diagrams.tracking import TrackingDiagram, build_tracking_diagram, run_tracking
+from numpy.typing import ArrayLike
 
 from flexarm_drake.control.lqr import tvlqr_gains
-from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
+from flexarm_drake.control.tracking_problem import (
+    ReferenceLike,
+    TrackingLog,
+    as_tracking_reference,
+)
 from flexarm_drake.systems.controllers import TimeVaryingLqrController
 
 
@@ -28,7 +34,13 @@ class LqrGains:
     P: np.ndarray
 
 
-def compute_gains(reference, *, Q=None, R=None, QT=None) -> LqrGains:
+def compute_gains(
+    reference: ReferenceLike,
+    *,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    QT: ArrayLike | None = None,
+) -> LqrGains:
     """TVLQR gains along ``reference`` for its own model (see `tvlqr_gains`)."""
     reference = as_tracking_reference(reference)
     K, P = tvlqr_gains(
@@ -45,13 +57,13 @@ def compute_gains(reference, *, Q=None, R=None, QT=None) -> LqrGains:
 
 
 def build_lqr_tracking_diagram(
-    reference,
+    reference: ReferenceLike,
     *,
     gains: LqrGains | None = None,
-    Q=None,
-    R=None,
-    QT=None,
-    **diagram_options,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    QT: ArrayLike | None = None,
+    **diagram_options: Any,
 ) -> TrackingDiagram:
     """Build the TVLQR tracking diagram.
 
@@ -78,7 +90,7 @@ def build_lqr_tracking_diagram(
     return build_tracking_diagram(reference, controller, **diagram_options)
 
 
-def run(reference, **conditions_and_design) -> TrackingLog:
+def run(reference: ReferenceLike, **conditions_and_design: Any) -> TrackingLog:
     """Simulate TVLQR tracking of ``reference`` over its whole duration.
 
     Parameters

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from flexarm_drake.diagrams.tracking import (
@@ -34,10 +36,16 @@ from flexarm_drake.diagrams.tracking import (
     simulate_tracking,
     validate_run_conditions,
 )
+from numpy.typing import ArrayLike
+from pydrake.solvers import SolverOptions
 from pydrake.systems.analysis import Simulator
 
 from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON, CondensedTrackingQp
-from flexarm_drake.control.tracking_problem import TrackingLog, as_tracking_reference
+from flexarm_drake.control.tracking_problem import (
+    ReferenceLike,
+    TrackingLog,
+    as_tracking_reference,
+)
 from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.mpc import MpcController, records_from_log
 from flexarm_drake.systems.mpc_exact import ExactMpcController, ExactTrackingQp
@@ -55,19 +63,19 @@ def _check_same_reference(other, reference, what: str) -> None:
 
 
 def build_mpc_tracking_diagram(
-    reference,
+    reference: ReferenceLike,
     *,
     exact: bool = False,
     horizon: int = DEFAULT_HORIZON,
-    Q=None,
-    R=None,
-    terminal="lqr",
-    move_blocks=None,
-    x_bounds=None,
-    control_period=None,
-    precomputed=None,
-    solver_options=None,
-    **diagram_options,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    terminal: str | ArrayLike = "lqr",
+    move_blocks: int | Sequence[int] | None = None,
+    x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
+    control_period: float | None = None,
+    precomputed: CondensedTrackingQp | ExactTrackingQp | None = None,
+    solver_options: SolverOptions | None = None,
+    **diagram_options: Any,
 ) -> TrackingDiagram:
     """Build the MPC tracking diagram: the blocked MPC by default, or the exact one.
 
@@ -172,7 +180,9 @@ class WindowLog:
     wall_time_s: float
 
 
-def simulate_mpc_window(tracking: TrackingDiagram, x0, num_samples: int, **conditions):
+def simulate_mpc_window(
+    tracking: TrackingDiagram, x0: ArrayLike, num_samples: int, **conditions: Any
+) -> WindowLog:
     """Simulate an MPC tracking diagram over its first ``num_samples`` samples only.
 
     Parameters
@@ -238,13 +248,15 @@ def mpc_run_log(log: TrackingLog) -> TrackingLog:
     return dataclasses.replace(log, extras=records.as_mapping())
 
 
-def simulate_mpc_tracking(tracking: TrackingDiagram, x0, **conditions) -> TrackingLog:
+def simulate_mpc_tracking(
+    tracking: TrackingDiagram, x0: ArrayLike, **conditions: Any
+) -> TrackingLog:
     """`flexarm_drake.diagrams.tracking.simulate_tracking` of an MPC diagram, records in
     ``extras``."""
     return mpc_run_log(simulate_tracking(tracking, x0, **conditions))
 
 
-def run(reference, **conditions_and_design) -> TrackingLog:
+def run(reference: ReferenceLike, **conditions_and_design: Any) -> TrackingLog:
     """Simulate MPC tracking of ``reference`` over its whole duration.
 
     Parameters

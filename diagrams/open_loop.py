@@ -8,8 +8,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from flexarm_drake.checks import check_positive
@@ -26,13 +27,13 @@ class OpenLoopLog:
 
 
 def build_open_loop_diagram(
-    torque,
+    torque: ArrayLike,
     *,
     params: ArmParameters | None = None,
     time_step: float = 1e-3,
     method: str = "euler",
     sample_period: float | None = None,
-):
+) -> tuple[Diagram, System, VectorLogSink]:
     """Wire a constant torque source, the FlexibleArm and a state logger.
 
     Parameters
@@ -67,8 +68,8 @@ def build_open_loop_diagram(
 
 
 def simulate_open_loop(
-    x0,
-    torque,
+    x0: ArrayLike,
+    torque: ArrayLike,
     duration: float,
     *,
     params: ArmParameters | None = None,

@@ -43,10 +43,14 @@ import math
 import time
 import types
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort, System
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -57,6 +61,7 @@ from pydrake.systems.primitives import (
 
 from flexarm_drake.checks import check_input_bounds, check_non_negative, check_seed
 from flexarm_drake.control.tracking_problem import (
+    ReferenceLike,
     TrackingLog,
     TrackingReference,
     as_tracking_reference,
@@ -170,11 +175,11 @@ class TrackingDiagram:
         return self.loop.reference
 
     @property
-    def plant(self):
+    def plant(self) -> System:
         return self.loop.plant
 
     @property
-    def controller(self):
+    def controller(self) -> System:
         return self.loop.controller
 
     @property
@@ -188,7 +193,7 @@ class TrackingDiagram:
         return None if bounds == NO_BOUNDS else bounds
 
 
-def default_plant(reference: TrackingReference):
+def default_plant(reference: TrackingReference) -> System:
     """The plant the reference is a trajectory of: the discrete model itself.
 
     A `SymbolicFlexibleArm` (the model in Drake's C++ blocks) for the report's forward
@@ -226,11 +231,11 @@ def _check_u_bounds_for(controller, u_bounds) -> tuple[float, float]:
 
 def add_tracking_loop(
     builder: DiagramBuilder,
-    reference,
-    controller,
+    reference: ReferenceLike,
+    controller: System,
     *,
-    plant=None,
-    u_bounds=None,
+    plant: System | None = None,
+    u_bounds: tuple[float, float] | None = None,
     sensor_noise: bool = True,
 ) -> TrackingLoop:
     """Add the closed loop around ``controller`` to ``builder`` (a user's DiagramBuilder).
@@ -315,13 +320,13 @@ def add_tracking_loop(
 
 
 def build_tracking_diagram(
-    reference,
-    controller,
+    reference: ReferenceLike,
+    controller: System,
     *,
-    plant=None,
-    u_bounds=None,
+    plant: System | None = None,
+    u_bounds: tuple[float, float] | None = None,
     sensor_noise: bool = True,
-    meshcat=None,
+    meshcat: Meshcat | None = None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
     """The tracking diagram: `add_tracking_loop`, loggers at every t_k, and Meshcat.
@@ -398,7 +403,9 @@ class BoundsCutReferenceWarning(UserWarning):
     """The torque limits exclude part of the reference torque: it cannot be tracked."""
 
 
-def warn_if_bounds_cut_reference(reference: TrackingReference, u_bounds) -> None:
+def warn_if_bounds_cut_reference(
+    reference: TrackingReference, u_bounds: tuple[float, float] | None
+) -> None:
     """Warn (`BoundsCutReferenceWarning`) if ``u_bounds`` exclude part of u_ref.
 
     The reference itself is then infeasible where it leaves the bounds: the tracking
@@ -440,13 +447,13 @@ def perturbed_initial_state(
 
 def set_run_conditions(
     tracking: TrackingDiagram,
-    context,
-    x0,
+    context: Context,
+    x0: ArrayLike,
     *,
     measurement_noise: float = 0.0,
     noise_seed: int = DEFAULT_SEED,
     plant_params: ArmParameters | None = None,
-    u_bounds=None,
+    u_bounds: tuple[float, float] | None = None,
 ) -> None:
     """Write one run's conditions into ``context``, a root context of the diagram.
 
@@ -520,7 +527,7 @@ def set_run_conditions(
         loop.noise.set_noise(loop.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed)
 
 
-def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
+def validate_run_conditions(tracking: TrackingDiagram, context: Context) -> None:
     """Raise ValueError if ``context`` holds values no run may start from.
 
     Checks what a user may have written into the Context directly: the plant's
@@ -541,7 +548,9 @@ def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
         raise ValueError(f"the plant's initial state must be finite; got {state!r}")
 
 
-def read_tracking_log(tracking: TrackingDiagram, context, *, wall_time_s: float = 0.0):
+def read_tracking_log(
+    tracking: TrackingDiagram, context: Context, *, wall_time_s: float = 0.0
+) -> TrackingLog:
     """The `TrackingLog` of the run recorded in ``context`` (after the simulation).
 
     Controller outputs other than the torque are in ``extras`` by port name, as
@@ -585,13 +594,13 @@ def read_tracking_log(tracking: TrackingDiagram, context, *, wall_time_s: float 
 
 def simulate_tracking(
     tracking: TrackingDiagram,
-    x0,
+    x0: ArrayLike,
     *,
     measurement_noise: float = 0.0,
     noise_seed: int = DEFAULT_SEED,
     plant_params: ArmParameters | None = None,
-    u_bounds=None,
-    on_progress=None,
+    u_bounds: tuple[float, float] | None = None,
+    on_progress: Callable[[float], object] | None = None,
 ) -> TrackingLog:
     """Simulate a tracking diagram from ``x0`` over the reference's duration.
 
@@ -659,16 +668,16 @@ def simulate_tracking(
 
 
 def run_tracking(
-    build,
-    reference,
+    build: Callable[..., TrackingDiagram],
+    reference: ReferenceLike,
     *,
     x0_perturbation_level: float = 0.0,
     x0_perturbation_gain: float = DEFAULT_PERTURBATION_GAIN,
     measurement_noise: float = 0.0,
     seed: int = DEFAULT_SEED,
     plant_params: ArmParameters | None = None,
-    on_progress=None,
-    **design,
+    on_progress: Callable[[float], object] | None = None,
+    **design: Any,
 ) -> TrackingLog:
     """Build a tracking diagram with ``build`` and simulate one run of the report's kind.
 
