@@ -102,7 +102,9 @@ def main() -> None:
         reused.append(log.wall_time_s)
         fallbacks.append(log.extras["summary"]["fallback_count"])
         start = time.perf_counter()
-        mpc_tracking.run(reference, condensed=condensed, u_bounds=U_BOUNDS, x0_perturbation_level=LEVEL)
+        mpc_tracking.run(
+            reference, condensed=condensed, u_bounds=U_BOUNDS, x0_perturbation_level=LEVEL
+        )
         fresh.append(time.perf_counter() - start)
     print(
         f"MPC {reference.duration:g} s run ({HORIZON} steps, bounds {list(U_BOUNDS)} N m): "

@@ -32,7 +32,9 @@ def gains(reference):
 
 @pytest.fixture(scope="module")
 def perturbed_noisy_log(reference, gains):
-    return lqr_tracking.run(reference, x0_perturbation_level=0.4, measurement_noise=0.002, gains=gains)
+    return lqr_tracking.run(
+        reference, x0_perturbation_level=0.4, measurement_noise=0.002, gains=gains
+    )
 
 
 def test_exact_tracking_without_disturbances(reference, gains):
@@ -139,7 +141,9 @@ def test_saturation_is_respected(short_reference, short_gains):
     bounds = (-45.0, 45.0)
     free = lqr_tracking.run(short_reference, x0_perturbation_level=0.4, gains=short_gains)
     assert free.metrics.input_max_abs > 60.0  # the unbounded law asks for more
-    log = lqr_tracking.run(short_reference, x0_perturbation_level=0.4, gains=short_gains, u_bounds=bounds)
+    log = lqr_tracking.run(
+        short_reference, x0_perturbation_level=0.4, gains=short_gains, u_bounds=bounds
+    )
     assert np.min(log.u) >= bounds[0] and np.max(log.u) <= bounds[1]
     assert np.sum(np.isclose(np.abs(log.u), 45.0, rtol=0.0, atol=1e-12)) > 10
     # Inside the bounds the applied torque is the unsaturated law.

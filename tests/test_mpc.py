@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from flexarm_drake.control.mpc_qp import (
@@ -19,7 +20,6 @@ from flexarm_drake.control.mpc_qp import (
 )
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_jacobians
-from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from flexarm_drake.systems.mpc import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM, MpcController
 
 OSQP_PRIMAL_INFEASIBLE = 3

@@ -92,7 +92,9 @@ def test_bounded_runs_never_leave_the_bounds(short_reference):
 
 def test_bounded_big_disturbance_stays_stable_and_error_decays(full_reference):
     u_bounds = bounds_of(full_reference)
-    log = mpc_tracking.run(full_reference, horizon=50, u_bounds=u_bounds, x0_perturbation_level=0.4)
+    log = mpc_tracking.run(
+        full_reference, horizon=50, u_bounds=u_bounds, x0_perturbation_level=0.4
+    )
     assert_within_bounds(log, u_bounds)
     error = np.linalg.norm(log.error, axis=0)
     assert np.all(np.isfinite(error))
