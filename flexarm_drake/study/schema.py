@@ -42,7 +42,7 @@ def _format(number, integer: bool) -> str:
     return str(int(number)) if integer else f"{number:g}"
 
 
-def describe(kind, limits: Limits) -> str:
+def describe(kind: Any, limits: Limits) -> str:
     """The values of type ``kind`` within ``limits``, in words."""
     origin = typing.get_origin(kind)
     if origin in _UNIONS:
@@ -68,7 +68,7 @@ def describe(kind, limits: Limits) -> str:
     return text
 
 
-def check(kind, limits: Limits, name: str, value):
+def check(kind: Any, limits: Limits, name: str, value: Any) -> Any:
     """``value`` as a JSON value if it is of type ``kind`` within ``limits`` (an integer
     for a float becomes a float, a tuple a list); else ValueError naming ``name``."""
     origin = typing.get_origin(kind)
@@ -109,13 +109,13 @@ def check(kind, limits: Limits, name: str, value):
     return kind(value)
 
 
-def setting(default, limits: Limits = Limits()):
+def setting(default: Any, limits: Limits = Limits()) -> Any:
     """A dataclass field: its ``default`` (a tuple for a list) and its `Limits`
     (``metadata["limits"]``). What a key means is said in ``default_study.toml``."""
     return dataclasses.field(default=default, metadata={"limits": limits})
 
 
-def with_default(table: type, name: str, default):
+def with_default(table: type, name: str, default: Any) -> Any:
     """The field ``name`` of ``table`` with another default (a subclass's own value)."""
     field = next(field for field in dataclasses.fields(table) if field.name == name)
     return setting(default, field.metadata["limits"])
@@ -131,7 +131,7 @@ class Setting:
     def describe(self) -> str:
         return describe(self.kind, self.limits)
 
-    def check(self, name: str, value):
+    def check(self, name: str, value: Any) -> Any:
         return check(self.kind, self.limits, name, value)
 
 
@@ -246,3 +246,7 @@ class SettingsTable:
                 value = value.as_dict()
             values[field.name] = list(value) if isinstance(value, tuple) else value
         return values
+
+
+# What a task or `from_mapping` takes as settings: an instance, overrides or None.
+SettingsLike = SettingsTable | Mapping[str, Any] | None

@@ -18,8 +18,10 @@ import time
 import types
 from pathlib import Path
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.tasks.common import TaskResult
 
 # The task names, in the order `flexarm run all` runs them.
@@ -48,13 +50,13 @@ def task_module(name: str) -> types.ModuleType:
 
 def run_task(
     name: str,
-    out_dir,
+    out_dir: StrPath,
     *,
     params: ArmParameters | None = None,
     quick: bool = False,
-    settings=None,
-    trajectory_settings=None,
-    resume_dir=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
+    resume_dir: StrPath | None = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in).

@@ -4,6 +4,15 @@ Tasks 3 and 4), the loading of the tracked trajectory and the designs' weights."
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Literal
+
+from flexarm_drake.control.tracking_problem import TrackingReference
+from flexarm_drake.io import StrPath
+from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.schema import SettingsLike
+
+if TYPE_CHECKING:
+    from flexarm_drake.study.trajectories import StoredTrajectory
 import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
@@ -77,7 +86,7 @@ class Scenario:
         """Whether the run has input bounds."""
         return self.u_bounds is not None
 
-    def run_conditions(self, reference, *, seed: int, gain: float) -> dict:
+    def run_conditions(self, reference: TrackingReference, *, seed: int, gain: float) -> dict:
         """Keyword arguments of `flexarm_drake.diagrams.tracking.simulate_tracking`."""
         from flexarm_drake.diagrams.tracking import NO_BOUNDS, perturbed_initial_state
 
@@ -122,12 +131,20 @@ def mpc_weights(design: MpcSettings) -> tuple[np.ndarray, np.ndarray]:
     return np.diag(design.Q_diagonal), np.array([[design.R]])
 
 
-def tracked_part(reference, duration_s):
+def tracked_part(
+    reference: TrackingReference, duration_s: float | Literal["all"]
+) -> TrackingReference:
     """The first ``duration_s`` seconds of ``reference`` ("all": all of it)."""
     return reference if duration_s == "all" else reference.truncated(duration_s)
 
 
-def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
+def load_tracked_trajectory(
+    out_dir: StrPath,
+    *,
+    params: ArmParameters,
+    trajectory_settings: SettingsLike,
+    reporter: Progress,
+) -> tuple[StoredTrajectory, TrackingReference]:
     """The Task 2 trajectory that Tasks 3-6 track, stored or solved, and as a reference.
 
     Parameters

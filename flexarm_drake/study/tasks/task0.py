@@ -21,6 +21,7 @@ from flexarm_drake.io import save_figure_atomic, write_json_atomic
 from flexarm_drake.model.equilibria import equilibrium, linearization_stability
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task0Settings
 from flexarm_drake.study.tasks.common import TaskResult
 
@@ -29,7 +30,7 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
+    settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Simulate the perturbed equilibrium and write ``task0/free_response.png``."""

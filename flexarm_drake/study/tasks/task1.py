@@ -19,6 +19,7 @@ from pathlib import Path
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.tasks.common import TaskResult
 from flexarm_drake.study.trajectories import SETTINGS, load_or_compute, ratios
 
@@ -28,7 +29,7 @@ def run_trajectory_task(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings,
+    settings: SettingsLike,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Shared body of Tasks 1 and 2: solve or reuse, plot, summarize.
@@ -91,7 +92,7 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
+    settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Solve (or reuse) the Task 1 trajectory and write its figures and summary."""

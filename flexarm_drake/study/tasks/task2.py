@@ -18,6 +18,7 @@ from pathlib import Path
 
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.tasks.common import TaskResult
 from flexarm_drake.study.tasks.task1 import run_trajectory_task
 
@@ -26,7 +27,7 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
+    settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Solve (or reuse) the Task 2 trajectory and write its figures and summary."""

@@ -41,6 +41,7 @@ from flexarm_drake.study.plotting import (
     plot_tracking_errors,
 )
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task3Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
@@ -152,8 +153,8 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Track the Task 2 trajectory with TVLQR in every scenario and write ``task3/``."""

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from flexarm_drake.control.mpc_qp import CondensedTrackingQp, condense_tracking_qp
-from flexarm_drake.control.tracking_problem import TrackingReference
+from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.io import (
@@ -49,6 +49,7 @@ from flexarm_drake.io import (
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.plotting import metrics_markdown, plot_tracking, plot_tracking_errors
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task4Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
@@ -109,7 +110,7 @@ def _title(controller: str, spec: Scenario) -> str:
     )
 
 
-def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
+def bound_statistics(u: np.ndarray, dt: float, u_bounds: tuple[float, float] | None) -> dict:
     """How often and how long the input ``u`` (TT,) sat at a bound (within 1e-6 N m)."""
     if u_bounds is None:
         return {
@@ -134,7 +135,13 @@ def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
 
 
 def comparison_row(
-    scenario: str, controller: str, log, dt: float, u_bounds, *, weights=None
+    scenario: str,
+    controller: str,
+    log: TrackingLog,
+    dt: float,
+    u_bounds: tuple[float, float] | None,
+    *,
+    weights: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """One row of the LQR vs MPC table.
 
@@ -295,8 +302,8 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Track the Task 2 trajectory with MPC and LQR in every scenario; write ``task4/``."""

@@ -21,6 +21,7 @@ from pathlib import Path
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task5Settings
 from flexarm_drake.study.tasks.common import (
     TaskResult,
@@ -35,8 +36,8 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""

@@ -29,6 +29,13 @@ controller replayed: ``worst_<controller>.png`` and its animation
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where used: the campaign's libraries load with it
+    import pandas as pd
+
+    from flexarm_drake.control.tracking_problem import TrackingReference
+    from flexarm_drake.study.campaign import CampaignSpec, EngineSettings
 import dataclasses
 import io
 import math
@@ -37,16 +44,17 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_drake.io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from flexarm_drake.io import StrPath, write_bytes_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task6Settings
 from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, tracked_part
 
 BINS = 5
 
 
-def engine_settings(config: Task6Settings):
+def engine_settings(config: Task6Settings) -> EngineSettings:
     """Where the campaign's draws run (`flexarm_drake.study.campaign.EngineSettings`): the
     cluster of ``scheduler`` when one is set, else ``engine`` ("local" or "serial")."""
     from flexarm_drake.study.campaign import EngineSettings
@@ -59,7 +67,7 @@ def engine_settings(config: Task6Settings):
     )
 
 
-def campaign_spec(config: Task6Settings, reference):
+def campaign_spec(config: Task6Settings, reference: TrackingReference) -> CampaignSpec:
     """The CampaignSpec of the settings for ``reference`` (the tracked part)."""
     from flexarm_drake.study.campaign import CampaignSpec, SuccessCriterion
 
@@ -90,7 +98,7 @@ def campaign_spec(config: Task6Settings, reference):
     )
 
 
-def table_frame(rows):
+def table_frame(rows: list[dict]) -> pd.DataFrame:
     """The campaign table as a DataFrame with fixed column types (nullable where a
     failed run has no value), so every route to it gives identical frames."""
     import pandas as pd
@@ -111,14 +119,14 @@ def table_frame(rows):
     return frame
 
 
-def write_table(frame, path) -> Path:
+def write_table(frame: pd.DataFrame, path: StrPath) -> Path:
     """``frame`` as Parquet (pyarrow), written atomically."""
     buffer = io.BytesIO()
     frame.to_parquet(buffer, engine="pyarrow", index=False)
     return write_bytes_atomic(path, buffer.getvalue())
 
 
-def summarize(frame, spec) -> dict:
+def summarize(frame: pd.DataFrame, spec: CampaignSpec) -> dict:
     """Success rates (Wilson 95 %), error quantiles and the paired comparison."""
     from flexarm_drake.study.campaign import error_quantiles, success_rate
 
@@ -253,9 +261,9 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
-    resume_dir=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
+    resume_dir: StrPath | None = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Run the campaign and write ``task6/``.
