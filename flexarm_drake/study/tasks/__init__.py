@@ -13,7 +13,6 @@ tracking tasks (3-6) take the ``[task2]`` settings of the trajectory they track 
 
 from __future__ import annotations
 
-import importlib
 import time
 import types
 from pathlib import Path
@@ -43,9 +42,24 @@ def task_module(name: str) -> types.ModuleType:
     ValueError
         On an unknown task name.
     """
-    if name not in TASKS:
+    module: types.ModuleType
+    if name == "task0":
+        from flexarm_drake.study.tasks import task0 as module
+    elif name == "task1":
+        from flexarm_drake.study.tasks import task1 as module
+    elif name == "task2":
+        from flexarm_drake.study.tasks import task2 as module
+    elif name == "task3":
+        from flexarm_drake.study.tasks import task3 as module
+    elif name == "task4":
+        from flexarm_drake.study.tasks import task4 as module
+    elif name == "task5":
+        from flexarm_drake.study.tasks import task5 as module
+    elif name == "task6":
+        from flexarm_drake.study.tasks import task6 as module
+    else:
         raise ValueError(f"task must be one of {list(TASKS)}; got {name!r}")
-    return importlib.import_module(f"{__name__}.{name}")
+    return module
 
 
 def run_task(
