@@ -16,6 +16,7 @@ import argparse
 import math
 import signal
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET, ArmParameters
@@ -146,7 +147,7 @@ def _raise_terminated(signum, frame):
     raise Terminated()
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``flexarm`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _raise_terminated)

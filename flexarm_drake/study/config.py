@@ -27,7 +27,9 @@ import sys
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.study.settings import MAX_MPC_PRECOMPUTE_BYTES, TABLES
 
 if sys.version_info >= (3, 11):
@@ -52,7 +54,7 @@ def _own_keys(settings) -> dict:
     return {key: values[key] for key in SCHEMA[settings.TABLE]}
 
 
-def read_toml(path) -> dict:
+def read_toml(path: StrPath) -> dict:
     """Parse a TOML file; a syntax error becomes a ValueError naming the file."""
     path = Path(path)
     try:
@@ -69,7 +71,9 @@ def shipped(name: str = DEFAULT_STUDY_FILE) -> dict:
     return tomllib.loads(resources.files("flexarm_drake.study").joinpath(name).read_text())
 
 
-def load_config(path=None, *, params_set: int | None = None, quick: bool = False) -> dict:
+def load_config(
+    path: StrPath | None = None, *, params_set: int | None = None, quick: bool = False
+) -> dict:
     """The study configuration: the defaults, the quick overlay when ``quick``, then the
     file at ``path``.
 
@@ -120,7 +124,7 @@ def _overlay(config: dict, overrides: Mapping, source) -> None:
                 config[table][key] = value
 
 
-def task_settings(config: Mapping, name: str):
+def task_settings(config: Mapping, name: str) -> Any:
     """The settings of table ``name`` of a configuration: a task's designs resolved
     (``[mpc]`` overridden by ``[<name>.mpc]``)."""
     values = dict(config.get(name, {}))
@@ -148,7 +152,7 @@ def check_config(config: Mapping) -> dict:
     return checked
 
 
-def check_value(name: str, value):
+def check_value(name: str, value: Any) -> Any:
     """``value`` checked against the `Setting` of ``name`` ("table.key")."""
     table, _, key = name.partition(".")
     if key not in SCHEMA.get(table, {}):

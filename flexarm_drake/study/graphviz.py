@@ -12,6 +12,10 @@ the graph is the same. `diagram_graphviz` applies it to a diagram.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # a diagram's text needs no Drake import here
+    from pydrake.systems.framework import Diagram
 import re
 
 # The lines of Drake's Graphviz output that name a system by its id; labels (system
@@ -95,6 +99,6 @@ def canonical_graphviz(dot_text: str) -> str:
     return "\n".join(output)
 
 
-def diagram_graphviz(diagram, max_depth: int = 2) -> str:
+def diagram_graphviz(diagram: Diagram, max_depth: int = 2) -> str:
     """`canonical_graphviz` of ``diagram.GetGraphvizString(max_depth=max_depth)``."""
     return canonical_graphviz(diagram.GetGraphvizString(max_depth=max_depth))

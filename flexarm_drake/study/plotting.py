@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from flexarm_drake.control.tracking_problem import TrackingLog
-from flexarm_drake.io import save_figure_atomic
+from flexarm_drake.io import StrPath, save_figure_atomic
 
 STATE_LABELS = (
     (r"$\theta_1$", "deg"),
@@ -93,7 +93,7 @@ def _check_logs(logs) -> Mapping[str, TrackingLog]:
 
 def plot_tracking(
     log: TrackingLog,
-    path,
+    path: StrPath,
     *,
     title: str,
     u_bounds: Sequence[float] | None = None,
@@ -173,7 +173,7 @@ def error_norm(log: TrackingLog) -> np.ndarray:
     return np.linalg.norm(log.error, axis=0)
 
 
-def plot_tracking_errors(logs: Mapping[str, TrackingLog], path, *, title: str) -> Path:
+def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, title: str) -> Path:
     """Plot ||x - x_ref|| of every scenario on a log scale and save it to ``path``.
 
     Samples where the error is exactly zero cannot be drawn on a log axis; a run that

@@ -171,7 +171,7 @@ def _fsync_folder(folder: Path) -> None:
         os.close(descriptor)
 
 
-def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
+def clean_stale(out_dir: Path, faults: FaultInjector, log: Callable[[str], None]) -> None:
     """Empty the staging folders of dead runs into ``out_dir`` (what they prove is flexarm's).
 
     A run killed in the middle of the two-rename swap (where RENAME_EXCHANGE is
@@ -244,7 +244,9 @@ def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
     return not folder.exists()
 
 
-def prepare(out_dir: Path, *, replaced: Callable[[str], bool], log) -> Staging:
+def prepare(
+    out_dir: Path, *, replaced: Callable[[str], bool], log: Callable[[str], None]
+) -> Staging:
     """Create the staging folder of ``out_dir`` (which need not exist), holding what
     the new tree keeps: every entry but flexarm's files for which ``replaced(relative
     path)`` is True (those this run rewrites or drops: its tasks' folders, the report).

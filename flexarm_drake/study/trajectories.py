@@ -28,15 +28,17 @@ import json
 import math
 import os
 import stat
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from flexarm_drake import __version__
 from flexarm_drake.control import newton
-from flexarm_drake.io import save_npz_atomic
+from flexarm_drake.io import StrPath, save_npz_atomic
 from flexarm_drake.model import references
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task1Settings, Task2Settings
 
 FORMAT_VERSION = 2
@@ -128,7 +130,7 @@ class StoredTrajectory:
 # ----------------------------------------------------------------------------------
 
 
-def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
+def problem_settings(name: str, params: ArmParameters, settings: SettingsLike = None) -> dict:
     """The settings that determine trajectory ``name``, as JSON values.
 
     Parameters
@@ -159,7 +161,7 @@ def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
     return json.loads(json.dumps(chosen))
 
 
-def build_problem(settings: dict):
+def build_problem(settings: dict) -> tuple[references.Reference, dict]:
     """The reference and the `solve_trajectory` keyword arguments of some settings.
 
     Parameters
@@ -212,7 +214,9 @@ def build_problem(settings: dict):
     return reference, arguments
 
 
-def solve_problem(settings: dict, log=None) -> tuple[newton.NewtonResult, references.Reference]:
+def solve_problem(
+    settings: dict, log: Callable[[str], object] | None = None
+) -> tuple[newton.NewtonResult, references.Reference]:
     """Build and solve the problem described by ``settings`` (see `problem_settings`);
     ``log`` (a callable(str), optional) is told each Newton iteration."""
     reference, arguments = build_problem(settings)
@@ -263,7 +267,12 @@ def _line_search_arrays(result: newton.NewtonResult) -> dict:
     return arrays
 
 
-def save_trajectory(path, result: newton.NewtonResult, reference, settings: dict) -> Path | None:
+def save_trajectory(
+    path: StrPath | io.BytesIO,
+    result: newton.NewtonResult,
+    reference: references.Reference,
+    settings: dict,
+) -> Path | None:
     """Save a solved trajectory, its reference, settings and history to ``path`` (.npz).
 
     Parameters
@@ -342,7 +351,7 @@ def _read_regular_file(path: Path) -> bytes:
         return stream.read()
 
 
-def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
+def load_trajectory(path: StrPath, *, reused: bool = True) -> StoredTrajectory:
     """Load a trajectory saved by `save_trajectory` (no pickle, links not followed).
 
     Raises
@@ -441,7 +450,14 @@ def _difference(stored: dict, requested: dict) -> str:
     return shown + more
 
 
-def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None, log=None):
+def load_or_compute(
+    name: str,
+    out_dir: StrPath,
+    *,
+    params: ArmParameters,
+    settings: SettingsLike = None,
+    log: Callable[[str], object] | None = None,
+) -> StoredTrajectory:
     """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
 
     Parameters
@@ -508,7 +524,7 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     return dataclasses.replace(load_trajectory(path), reused=False)
 
 
-def ratios(values) -> list[float]:
+def ratios(values: Sequence[float]) -> list[float]:
     """Ratios of successive entries (for convergence rates); NaN where undefined."""
     values = [float(v) for v in values]
     return [

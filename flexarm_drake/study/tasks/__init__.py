@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 import types
 from pathlib import Path
+from typing import Any
 
 from flexarm_drake.io import StrPath
 from flexarm_drake.model.params import ArmParameters
@@ -86,7 +87,7 @@ def run_task(
         from flexarm_drake.study.config import load_config, task_settings
 
         settings = task_settings(load_config(quick=True), name)
-    arguments = {"params": params or ArmParameters(), "settings": settings}
+    arguments: dict[str, Any] = {"params": params or ArmParameters(), "settings": settings}
     if name in TRACKING_TASKS:
         arguments["trajectory_settings"] = trajectory_settings
     if name in RESUMABLE_TASKS:

@@ -31,11 +31,13 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
 from distributed import WorkerPlugin
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.study.campaign import CONTROLLERS, CampaignSpec, EngineSettings
 
 if TYPE_CHECKING:  # imported by the first batch: the drivers need no Drake
@@ -139,7 +141,7 @@ def _run_indices(plugin: CampaignPlugin, indices) -> tuple[list, float]:
     return records, busy
 
 
-def run_batch(plugin_name: str, indices) -> dict:
+def run_batch(plugin_name: str, indices: Sequence[int]) -> dict:
     """On a Dask worker: run the draws ``indices``; return their rows and the timing."""
     from distributed import get_worker
 
@@ -168,12 +170,12 @@ def _batches(spec: CampaignSpec, pending, batch_draws: int) -> list[tuple[int, .
 # ----------------------------------------------------------------------------------
 
 
-def partial_path(folder, spec: CampaignSpec) -> Path:
+def partial_path(folder: StrPath, spec: CampaignSpec) -> Path:
     """The partial file of ``spec`` in ``folder``: named by the spec's key."""
     return Path(folder) / f"draws-{spec.key}.partial.jsonl"
 
 
-def read_partial(path, spec: CampaignSpec) -> dict[int, list]:
+def read_partial(path: StrPath, spec: CampaignSpec) -> dict[int, list]:
     """{draw: rows} of the complete records in the partial file (none if missing).
 
     A record counts when its draw is in the campaign and it has a row for exactly
