@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
@@ -26,8 +27,8 @@ class OpenLoopLog:
 
 
 def simulate_open_loop(
-    x0,
-    torque,
+    x0: ArrayLike,
+    torque: ArrayLike,
     duration: float,
     *,
     params: ArmParameters | None = None,

@@ -26,10 +26,14 @@ import math
 import time
 import types
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     LogVectorOutput,
@@ -40,6 +44,7 @@ from pydrake.systems.primitives import (
 
 from flexarm_drake.checks import check_input_bounds, check_non_negative, check_seed
 from flexarm_drake.control.tracking_problem import (
+    ReferenceLike,
     TrackingLog,
     TrackingReference,
     as_tracking_reference,
@@ -84,14 +89,14 @@ class TrackingLoop:
     """
 
     reference: TrackingReference
-    plant: object
-    controller: object
+    plant: System
+    controller: System
     noise: GaussianMeasurementNoise | None
-    u_bounds_source: object
+    u_bounds_source: ConstantVectorSource
     default_u_bounds: tuple[float, float]
-    state: object
-    measured_state: object
-    torque: object
+    state: OutputPort
+    measured_state: OutputPort
+    torque: OutputPort
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +108,7 @@ class TrackingDiagram:
     the diagram was built with a Meshcat.
     """
 
-    diagram: object
+    diagram: Diagram
     loop: TrackingLoop
     loggers: types.MappingProxyType
     visualization: ArmVisualization | None = None
@@ -113,11 +118,11 @@ class TrackingDiagram:
         return self.loop.reference
 
     @property
-    def plant(self):
+    def plant(self) -> System:
         return self.loop.plant
 
     @property
-    def controller(self):
+    def controller(self) -> System:
         return self.loop.controller
 
     @property
@@ -131,7 +136,7 @@ class TrackingDiagram:
         return None if bounds == NO_BOUNDS else bounds
 
 
-def default_plant(reference: TrackingReference):
+def default_plant(reference: TrackingReference) -> System:
     """The reference's own discrete model: `SymbolicFlexibleArm` for forward Euler, a
     `FlexibleArm` for Runge-Kutta."""
     if reference.method == "euler":
@@ -166,11 +171,11 @@ def _check_u_bounds_for(controller, u_bounds) -> tuple[float, float]:
 
 def add_tracking_loop(
     builder: DiagramBuilder,
-    reference,
-    controller,
+    reference: ReferenceLike,
+    controller: System,
     *,
-    plant=None,
-    u_bounds=None,
+    plant: System | None = None,
+    u_bounds: tuple[float, float] | None = None,
     sensor_noise: bool = True,
 ) -> TrackingLoop:
     """Add the closed loop around ``controller`` to ``builder`` (a user's DiagramBuilder).
@@ -252,13 +257,13 @@ def add_tracking_loop(
 
 
 def build_tracking_diagram(
-    reference,
-    controller,
+    reference: ReferenceLike,
+    controller: System,
     *,
-    plant=None,
-    u_bounds=None,
+    plant: System | None = None,
+    u_bounds: tuple[float, float] | None = None,
     sensor_noise: bool = True,
-    meshcat=None,
+    meshcat: Meshcat | None = None,
     visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
 ) -> TrackingDiagram:
     """The tracking diagram: `add_tracking_loop`, loggers at every t_k, and Meshcat.
@@ -318,7 +323,9 @@ class BoundsCutReferenceWarning(UserWarning):
     """The torque limits exclude part of the reference torque: it cannot be tracked."""
 
 
-def warn_if_bounds_cut_reference(reference: TrackingReference, u_bounds) -> None:
+def warn_if_bounds_cut_reference(
+    reference: TrackingReference, u_bounds: tuple[float, float] | None
+) -> None:
     """Warn (`BoundsCutReferenceWarning`) if ``u_bounds`` exclude part of u_ref.
 
     The reference itself is then infeasible where it leaves the bounds: the tracking
@@ -354,13 +361,13 @@ def perturbed_initial_state(
 
 def set_run_conditions(
     tracking: TrackingDiagram,
-    context,
-    x0,
+    context: Context,
+    x0: ArrayLike,
     *,
     measurement_noise: float = 0.0,
     noise_seed: int = DEFAULT_SEED,
     plant_params: ArmParameters | None = None,
-    u_bounds=None,
+    u_bounds: tuple[float, float] | None = None,
 ) -> None:
     """Reset ``context`` (a root context of the diagram) and write one run's conditions.
 
@@ -427,7 +434,7 @@ def set_run_conditions(
         loop.noise.set_noise(loop.noise.GetMyMutableContextFromRoot(context), sigma, noise_seed)
 
 
-def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
+def validate_run_conditions(tracking: TrackingDiagram, context: Context) -> None:
     """Raise ValueError if ``context`` holds what no run may start from (written into it
     directly): unphysical plant parameters, unusable bounds, a non-finite state."""
     loop = tracking.loop
@@ -445,7 +452,9 @@ def validate_run_conditions(tracking: TrackingDiagram, context) -> None:
         raise ValueError(f"the plant's initial state must be finite; got {state!r}")
 
 
-def read_tracking_log(tracking: TrackingDiagram, context, *, wall_time_s: float = 0.0):
+def read_tracking_log(
+    tracking: TrackingDiagram, context: Context, *, wall_time_s: float = 0.0
+) -> TrackingLog:
     """The `TrackingLog` of the run recorded in ``context`` (after the simulation).
 
     Controller outputs other than the torque are in ``extras`` by port name, as
@@ -489,13 +498,13 @@ def read_tracking_log(tracking: TrackingDiagram, context, *, wall_time_s: float 
 
 def simulate_tracking(
     tracking: TrackingDiagram,
-    x0,
+    x0: ArrayLike,
     *,
     measurement_noise: float = 0.0,
     noise_seed: int = DEFAULT_SEED,
     plant_params: ArmParameters | None = None,
-    u_bounds=None,
-    on_progress=None,
+    u_bounds: tuple[float, float] | None = None,
+    on_progress: Callable[[float], object] | None = None,
 ) -> TrackingLog:
     """Simulate ``tracking`` from ``x0`` over the reference, in a new `Simulator`.
 
@@ -539,16 +548,16 @@ def simulate_tracking(
 
 
 def run_tracking(
-    build,
-    reference,
+    build: Callable[..., TrackingDiagram],
+    reference: ReferenceLike,
     *,
     x0_perturbation_level: float = 0.0,
     x0_perturbation_gain: float = DEFAULT_PERTURBATION_GAIN,
     measurement_noise: float = 0.0,
     seed: int = DEFAULT_SEED,
     plant_params: ArmParameters | None = None,
-    on_progress=None,
-    **design,
+    on_progress: Callable[[float], object] | None = None,
+    **design: Any,
 ) -> TrackingLog:
     """Build a diagram with ``build`` and simulate one run under the report's disturbances.
 

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import math
 import operator
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def check_number(
-    value,
+    value: Any,
     name: str,
     *,
     above: float | None = None,
@@ -50,34 +52,34 @@ def check_number(
     return float(value)
 
 
-def check_real(value, name: str, unit: str) -> float:
+def check_real(value: Any, name: str, unit: str) -> float:
     """Return ``value`` as a float; ValueError unless it is a finite real number [unit]."""
     return check_number(value, name, expected=f"a finite real number ({unit})")
 
 
-def check_positive(value, name: str, description: str = "a positive number") -> float:
+def check_positive(value: Any, name: str, description: str = "a positive number") -> float:
     """Return ``value`` as a float; ValueError "{name} must be {description}" unless > 0."""
     return check_number(value, name, above=0.0, expected=description)
 
 
-def check_non_negative(value, name: str) -> float:
+def check_non_negative(value: Any, name: str) -> float:
     """Return ``value`` as a float; ValueError unless it is a finite number >= 0."""
     return check_number(value, name, at_least=0.0)
 
 
-def check_dt(dt) -> float:
+def check_dt(dt: Any) -> float:
     """Return the sample period ``dt`` [s] as a float; ValueError unless finite and > 0."""
     return check_positive(dt, "dt", "a finite positive number of seconds")
 
 
-def check_time_step(time_step) -> float:
+def check_time_step(time_step: Any) -> float:
     """Return a system's update period ``time_step`` [s] as a float; 0 means continuous."""
     return check_number(
         time_step, "time_step", at_least=0.0, expected="finite and >= 0 (0 means continuous time)"
     )
 
 
-def check_int(value, name: str, minimum: int = 0) -> int:
+def check_int(value: Any, name: str, minimum: int = 0) -> int:
     """Return ``value`` as an int; ValueError unless an integer (not a bool) >= minimum."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         kind = {0: "a non-negative integer", 1: "a positive integer"}.get(
@@ -87,7 +89,7 @@ def check_int(value, name: str, minimum: int = 0) -> int:
     return int(value)
 
 
-def check_seed(seed) -> int:
+def check_seed(seed: Any) -> int:
     """Return the random seed ``seed`` as an int; ValueError unless it is an integer >= 0."""
     return check_int(seed, "seed", 0)
 
@@ -100,7 +102,7 @@ def check_finite(array: np.ndarray, name: str) -> np.ndarray:
 
 
 def check_signal(
-    value,
+    value: ArrayLike,
     name: str,
     rows: int | None = None,
     *,
@@ -147,7 +149,7 @@ def check_signal(
 
 
 def check_weight(
-    value, name: str, size: int, *, definite: bool = False, length: int | None = None
+    value: ArrayLike, name: str, size: int, *, definite: bool = False, length: int | None = None
 ) -> np.ndarray:
     """Return a cost weight as a new symmetric (size, size) float array, (W + W') / 2.
 
@@ -188,7 +190,7 @@ def check_weight(
     return matrix
 
 
-def check_bounds_pair(bounds, name: str, size: int):
+def check_bounds_pair(bounds: Any, name: str, size: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Return (lower, upper) float arrays of shape (size,), or None for no bounds.
 
     Raises
@@ -212,14 +214,14 @@ def check_bounds_pair(bounds, name: str, size: int):
     return lower, upper
 
 
-def check_input_bounds(u_bounds) -> tuple[float, float] | None:
+def check_input_bounds(u_bounds: Any) -> tuple[float, float] | None:
     """Return the torque limits ``u_bounds`` as (u_min, u_max) floats [N m], or None
     (`check_bounds_pair` of one input)."""
     bounds = check_bounds_pair(u_bounds, "u_bounds", 1)
     return None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
 
 
-def check_control_period(control_period, dt: float) -> int:
+def check_control_period(control_period: Any, dt: float) -> int:
     """The number of samples of period ``dt`` [s] in ``control_period`` [s] (None: 1).
 
     Raises

@@ -23,9 +23,10 @@ import typing
 import numpy as np
 import scipy.sparse
 from numba import njit
+from numpy.typing import ArrayLike
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
-from flexarm_drake.checks import check_bounds_pair
+from flexarm_drake.checks import check_bounds_pair, check_input_bounds
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     check_horizon,
@@ -33,8 +34,12 @@ from flexarm_drake.control.mpc_qp import (
     extend_last,
     horizon_linearization,
 )
-from flexarm_drake.control.tracking_problem import as_tracking_reference
-from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
+from flexarm_drake.control.tracking_problem import (
+    ReferenceLike,
+    TrackingReference,
+    as_tracking_reference,
+)
+from flexarm_drake.model.dynamics import NUM_STATES
 
 # Codes of the "status" record field (Clarabel reports a status name; these follow the
 # signs of OSQP's status_val that `flexarm_drake.systems.mpc` records: > 0 solved).
@@ -206,13 +211,13 @@ class ExactTrackingQp:
 
     def __init__(
         self,
-        reference,
+        reference: ReferenceLike,
         *,
         horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        x_bounds=None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        terminal: str | ArrayLike = "lqr",
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         solver_options: SolverOptions | None = None,
         unconstrained_first: bool = True,
     ):
@@ -265,12 +270,12 @@ class ExactTrackingQp:
         j, i, c = np.meshgrid(np.arange(N), np.arange(n), np.arange(n), indexing="ij")
         rows.append((n * (j + 1) + i).reshape(-1))
         cols.append((n * j + c).reshape(-1))
-        j, i = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
-        rows.append((n * (j + 1) + i).reshape(-1))
-        cols.append((n * (N + 1) + j).reshape(-1))
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        steps, states = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
+        rows.append((n * (steps + 1) + states).reshape(-1))
+        cols.append((n * (N + 1) + steps).reshape(-1))
+        row, col = np.concatenate(rows), np.concatenate(cols)
         order = scipy.sparse.csc_matrix(
-            (np.arange(1, rows.size + 1, dtype=float), (rows, cols)),
+            (np.arange(1, row.size + 1, dtype=float), (row, col)),
             shape=(n * (N + 1), variables.size),
         )
         self._csc_indices = order.indices.copy()
@@ -325,7 +330,7 @@ class ExactTrackingQp:
     # -- accessors ------------------------------------------------------------------
 
     @property
-    def reference(self):
+    def reference(self) -> TrackingReference:
         """The `TrackingReference`."""
         return self._reference
 
@@ -343,7 +348,7 @@ class ExactTrackingQp:
         return self._R.copy()
 
     @property
-    def x_bounds(self):
+    def x_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(x_min, x_max) on the predicted states, or None."""
         return self._x_bounds
 
@@ -392,6 +397,7 @@ class ExactTrackingQp:
 
     def _state_limits(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         x_ref = self._x_ref[k + 1 : k + self._horizon + 1]
+        assert self._x_bounds is not None  # called for a QP with state bounds only
         x_min, x_max = self._x_bounds
         return (x_min - x_ref), (x_max - x_ref)
 
@@ -406,7 +412,7 @@ class ExactTrackingQp:
                 return False
         return True
 
-    def check_start(self, k, x) -> tuple[int, np.ndarray]:
+    def check_start(self, k: int, x: ArrayLike) -> tuple[int, np.ndarray]:
         """(k, x) checked: k an integer sample in [0, TT), x a finite (4,) state."""
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
             raise ValueError(f"k must be an integer sample index; got {k!r}")
@@ -419,7 +425,9 @@ class ExactTrackingQp:
             raise ValueError(f"x must be a finite state of shape (4,); got {x!r}")
         return int(k), x
 
-    def solve(self, k, x, u_bounds=None) -> ExactSolution:
+    def solve(
+        self, k: int, x: ArrayLike, u_bounds: tuple[float, float] | None = None
+    ) -> ExactSolution:
         """Solve the QP of start sample k for the measured state x.
 
         Parameters
@@ -444,11 +452,9 @@ class ExactTrackingQp:
             On a bad k, x or u_bounds, naming it.
         """
         k, x = self.check_start(k, x)
-        bounds = check_bounds_pair(u_bounds, "u_bounds", NUM_INPUTS)
-        if bounds is not None:
-            bounds = (float(bounds[0][0]), float(bounds[1][0]))
-            if not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
-                bounds = None
+        bounds = check_input_bounds(u_bounds)
+        if bounds is not None and not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
+            bounds = None
         return self._solve(k, x, bounds)
 
     def _solve(self, k: int, x: np.ndarray, u_bounds) -> ExactSolution:

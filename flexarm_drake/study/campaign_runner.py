@@ -9,6 +9,7 @@ changes (plant parameters, bounds, noise, initial state) is Context data of each
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class DrawRunner:
         FloatingPointError
             If the closed loop diverged to a non-finite state.
         """
-        conditions = {
+        conditions: dict[str, Any] = {
             "measurement_noise": draw.noise_fraction,
             "noise_seed": draw.noise_seed,
             "plant_params": draw.plant_parameters(self.spec.reference.params),

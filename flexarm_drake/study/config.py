@@ -23,15 +23,18 @@ Every error is a ValueError that names the offending key as ``table.key``.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.study.settings import MAX_MPC_PRECOMPUTE_BYTES, TABLES
 
-try:  # Python >= 3.11
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser, packaged as tomli
+else:  # Python 3.10: the same parser, packaged as tomli
     import tomli as tomllib
 
 DEFAULT_STUDY_FILE = "default_study.toml"
@@ -51,7 +54,7 @@ def _own_keys(settings) -> dict:
     return {key: values[key] for key in SCHEMA[settings.TABLE]}
 
 
-def read_toml(path) -> dict:
+def read_toml(path: StrPath) -> dict:
     """Parse a TOML file; a syntax error becomes a ValueError naming the file."""
     path = Path(path)
     try:
@@ -68,7 +71,9 @@ def shipped(name: str = DEFAULT_STUDY_FILE) -> dict:
     return tomllib.loads(resources.files("flexarm_drake.study").joinpath(name).read_text())
 
 
-def load_config(path=None, *, params_set: int | None = None, quick: bool = False) -> dict:
+def load_config(
+    path: StrPath | None = None, *, params_set: int | None = None, quick: bool = False
+) -> dict:
     """The study configuration: the defaults, the quick overlay when ``quick``, then the
     file at ``path``.
 
@@ -119,7 +124,7 @@ def _overlay(config: dict, overrides: Mapping, source) -> None:
                 config[table][key] = value
 
 
-def task_settings(config: Mapping, name: str):
+def task_settings(config: Mapping, name: str) -> Any:
     """The settings of table ``name`` of a configuration: a task's designs resolved
     (``[mpc]`` overridden by ``[<name>.mpc]``)."""
     values = dict(config.get(name, {}))
@@ -147,7 +152,7 @@ def check_config(config: Mapping) -> dict:
     return checked
 
 
-def check_value(name: str, value):
+def check_value(name: str, value: Any) -> Any:
     """``value`` checked against the `Setting` of ``name`` ("table.key")."""
     table, _, key = name.partition(".")
     if key not in SCHEMA.get(table, {}):

@@ -116,7 +116,7 @@ class FaultInjector:
         self.at = int(value) if kind in ("kill", "oserror") and value.isdigit() else None
         self.count_file = value if kind == "count" else None
         self.steps = 0
-        self.swap_step = None
+        self.swap_step: int | None = None
 
     def step(self, what: str) -> None:
         self.steps += 1
@@ -171,7 +171,7 @@ def _fsync_folder(folder: Path) -> None:
         os.close(descriptor)
 
 
-def clean_stale(out_dir: Path, faults: FaultInjector, log) -> None:
+def clean_stale(out_dir: Path, faults: FaultInjector, log: Callable[[str], None]) -> None:
     """Empty the staging folders of dead runs of ``out_dir`` (of what is proven flexarm's).
 
     A run killed in the middle of the two-rename swap (where RENAME_EXCHANGE is
@@ -244,7 +244,9 @@ def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
     return not folder.exists()
 
 
-def prepare(out_dir: Path, *, replaced: Callable[[str], bool], log) -> Staging:
+def prepare(
+    out_dir: Path, *, replaced: Callable[[str], bool], log: Callable[[str], None]
+) -> Staging:
     """Create the staging folder of ``out_dir`` (which need not exist), holding what
     the new tree keeps: every entry but flexarm's files for which ``replaced(relative
     path)`` is True (those this run rewrites or drops). ``log`` takes one line a note."""

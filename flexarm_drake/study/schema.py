@@ -16,7 +16,7 @@ import math
 import types
 import typing
 from collections.abc import Mapping
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal, TypeVar
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +42,7 @@ def _format(number, integer: bool) -> str:
     return str(int(number)) if integer else f"{number:g}"
 
 
-def describe(kind, limits: Limits) -> str:
+def describe(kind: Any, limits: Limits) -> str:
     """The values of type ``kind`` within ``limits``, in words."""
     origin = typing.get_origin(kind)
     if origin in _UNIONS:
@@ -68,7 +68,7 @@ def describe(kind, limits: Limits) -> str:
     return text
 
 
-def check(kind, limits: Limits, name: str, value):
+def check(kind: Any, limits: Limits, name: str, value: Any) -> Any:
     """``value`` as a JSON value if it is of type ``kind`` within ``limits`` (an integer
     for a float becomes a float, a tuple a list); else ValueError naming ``name``."""
     origin = typing.get_origin(kind)
@@ -109,13 +109,13 @@ def check(kind, limits: Limits, name: str, value):
     return kind(value)
 
 
-def setting(default, limits: Limits = Limits()):
+def setting(default: Any, limits: Limits = Limits()) -> Any:
     """A dataclass field: its ``default`` (a tuple for a list) and its `Limits`
     (``metadata["limits"]``). What a key means is said in ``default_study.toml``."""
     return dataclasses.field(default=default, metadata={"limits": limits})
 
 
-def with_default(table: type, name: str, default):
+def with_default(table: type, name: str, default: Any) -> Any:
     """The field ``name`` of ``table`` with another default (a subclass's own value)."""
     field = next(field for field in dataclasses.fields(table) if field.name == name)
     return setting(default, field.metadata["limits"])
@@ -131,7 +131,7 @@ class Setting:
     def describe(self) -> str:
         return describe(self.kind, self.limits)
 
-    def check(self, name: str, value):
+    def check(self, name: str, value: Any) -> Any:
         return check(self.kind, self.limits, name, value)
 
 
@@ -139,11 +139,7 @@ def _is_table(kind) -> bool:
     return isinstance(kind, type) and issubclass(kind, SettingsTable)
 
 
-@functools.cache
-def _kinds(table: type) -> dict:
-    """{key: annotation} of the dataclass ``table``, its annotations evaluated."""
-    hints = typing.get_type_hints(table)
-    return {field.name: hints[field.name] for field in dataclasses.fields(table)}
+_Table = TypeVar("_Table", bound="SettingsTable")
 
 
 class SettingsTable:
@@ -153,6 +149,16 @@ class SettingsTable:
     TABLE: ClassVar[str] = ""
     # Keys of older configurations: {key: where it went}, the error's advice.
     RETIRED: ClassVar[dict[str, str]] = {}
+    # Declared for the type checker: every subclass is a dataclass.
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+
+    # A classmethod: mypy refuses a class as the argument of a cached function (a bug).
+    @classmethod
+    @functools.cache
+    def _kinds(cls) -> dict[str, Any]:
+        """{key: annotation} of the dataclass, its annotations evaluated."""
+        hints = typing.get_type_hints(cls)
+        return {field.name: hints[field.name] for field in dataclasses.fields(cls)}
 
     def __post_init__(self):
         self._validate(self.TABLE)
@@ -160,7 +166,7 @@ class SettingsTable:
     def _validate(self, table: str) -> None:
         for field in dataclasses.fields(self):
             kind, value, name = (
-                _kinds(type(self))[field.name],
+                self._kinds()[field.name],
                 getattr(self, field.name),
                 field.name,
             )
@@ -179,18 +185,20 @@ class SettingsTable:
     def schema(cls) -> dict[str, Setting]:
         """{key: Setting} of the table's own keys (designs aside), in the file's order."""
         return {
-            field.name: Setting(_kinds(cls)[field.name], field.metadata["limits"])
+            field.name: Setting(cls._kinds()[field.name], field.metadata["limits"])
             for field in dataclasses.fields(cls)
-            if not _is_table(_kinds(cls)[field.name])
+            if not _is_table(cls._kinds()[field.name])
         }
 
     @classmethod
     def designs(cls) -> tuple[str, ...]:
         """The shared designs the table holds its copy of ("tvlqr", "mpc")."""
-        return tuple(name for name, kind in _kinds(cls).items() if _is_table(kind))
+        return tuple(name for name, kind in cls._kinds().items() if _is_table(kind))
 
     @classmethod
-    def from_mapping(cls, values=None, *, table: str | None = None):
+    def from_mapping(
+        cls: type[_Table], values: object = None, *, table: str | None = None
+    ) -> _Table:
         """The table's settings: the defaults overridden by ``values``.
 
         Parameters
@@ -238,3 +246,7 @@ class SettingsTable:
                 value = value.as_dict()
             values[field.name] = list(value) if isinstance(value, tuple) else value
         return values
+
+
+# What a task or `from_mapping` takes as settings: an instance, overrides or None.
+SettingsLike = SettingsTable | Mapping[str, Any] | None

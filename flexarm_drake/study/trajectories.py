@@ -24,15 +24,17 @@ import json
 import math
 import os
 import stat
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from flexarm_drake import __version__
 from flexarm_drake.control import newton
-from flexarm_drake.io import save_npz_atomic
+from flexarm_drake.io import StrPath, save_npz_atomic
 from flexarm_drake.model import references
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task1Settings, Task2Settings
 
 FORMAT_VERSION = 2
@@ -43,7 +45,10 @@ MAX_STORED_BYTES = 1 << 30
 LINE_SEARCH_CURVE_SAMPLES = 41
 
 # The settings of each trajectory: `TrajectorySettings` holds what determines it.
-SETTINGS = {"task1": Task1Settings, "task2": Task2Settings}
+SETTINGS: dict[str, type[Task1Settings] | type[Task2Settings]] = {
+    "task1": Task1Settings,
+    "task2": Task2Settings,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +112,7 @@ class StoredTrajectory:
         return float(self.grad_norms[-1])
 
 
-def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
+def problem_settings(name: str, params: ArmParameters, settings: SettingsLike = None) -> dict:
     """The settings that determine trajectory ``name``, as JSON values.
 
     ``settings`` (a `Task1Settings` or `Task2Settings`, a mapping overriding their
@@ -129,7 +134,7 @@ def problem_settings(name: str, params: ArmParameters, settings=None) -> dict:
     return json.loads(json.dumps(chosen))
 
 
-def build_problem(settings: dict):
+def build_problem(settings: dict) -> tuple[references.Reference, dict]:
     """The reference and the `flexarm_drake.control.newton.solve_trajectory` keyword
     arguments (all but x_des, u_des) of settings from `problem_settings`."""
     params = ArmParameters(**settings["params"])
@@ -143,6 +148,7 @@ def build_problem(settings: dict):
         dt=settings["dt_s"],
         velocities="zero" if zero else "derivative",
     )
+    line_search: newton.FixedStep | newton.ArmijoSettings
     if settings["fixed_step"]:
         line_search = newton.FixedStep(settings["fixed_step"])
     else:
@@ -168,7 +174,9 @@ def build_problem(settings: dict):
     return reference, arguments
 
 
-def solve_problem(settings: dict, log) -> tuple[newton.NewtonResult, references.Reference]:
+def solve_problem(
+    settings: dict, log: Callable[[str], object]
+) -> tuple[newton.NewtonResult, references.Reference]:
     """Build and solve the problem of ``settings`` (from `problem_settings`); ``log``
     (a callable(str)) is told each Newton iteration."""
     reference, arguments = build_problem(settings)
@@ -279,7 +287,7 @@ def _read_regular_file(path: Path) -> bytes:
         return stream.read()
 
 
-def load_trajectory(path, *, reused: bool = True) -> StoredTrajectory:
+def load_trajectory(path: StrPath, *, reused: bool = True) -> StoredTrajectory:
     """Load a stored trajectory (no pickle, links not followed).
 
     Raises
@@ -373,7 +381,14 @@ def _difference(stored: dict, requested: dict) -> str:
     return shown + more
 
 
-def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None, log=None):
+def load_or_compute(
+    name: str,
+    out_dir: StrPath,
+    *,
+    params: ArmParameters,
+    settings: SettingsLike = None,
+    log: Callable[[str], object] | None = None,
+) -> StoredTrajectory:
     """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
 
     Parameters
@@ -432,7 +447,7 @@ def load_or_compute(name: str, out_dir, *, params: ArmParameters, settings=None,
     return dataclasses.replace(load_trajectory(path), reused=False)
 
 
-def ratios(values) -> list[float]:
+def ratios(values: Sequence[float]) -> list[float]:
     """Ratios of successive entries (for convergence rates); NaN where undefined."""
     values = [float(v) for v in values]
     return [

@@ -12,9 +12,17 @@ import math
 import typing
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import SolverOptions
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    InputPort,
+    LeafSystem,
+    OutputPort,
+    ValueProducer,
+)
 
 from flexarm_drake.checks import check_control_period
 from flexarm_drake.control.exact_qp import (
@@ -25,6 +33,7 @@ from flexarm_drake.control.exact_qp import (
     default_solver_options,
 )
 from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON
+from flexarm_drake.control.tracking_problem import ReferenceLike
 from flexarm_drake.model.dynamics import NUM_INPUTS, NUM_STATES
 from flexarm_drake.systems.mpc import RECORD_FIELDS
 from flexarm_drake.systems.signals import sample_index
@@ -99,13 +108,13 @@ class ExactMpcController(LeafSystem):
 
     def __init__(
         self,
-        reference=None,
+        reference: ReferenceLike = None,
         *,
         horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        x_bounds=None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        terminal: str | ArrayLike = "lqr",
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
         unconstrained_first: bool = True,
@@ -181,23 +190,23 @@ class ExactMpcController(LeafSystem):
     def dt(self) -> float:
         return self._dt
 
-    def get_measured_state_input_port(self):
+    def get_measured_state_input_port(self) -> InputPort:
         return self._measured_state
 
-    def get_torque_output_port(self):
+    def get_torque_output_port(self) -> OutputPort:
         return self.GetOutputPort("torque")
 
-    def get_solve_record_output_port(self):
+    def get_solve_record_output_port(self) -> OutputPort:
         return self.GetOutputPort("solve_record")
 
-    def input_bounds(self, context) -> tuple[float, float]:
+    def input_bounds(self, context: Context) -> tuple[float, float]:
         """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
         if not self._u_bounds.HasValue(context):
             return (-math.inf, math.inf)
         values = self._u_bounds.Eval(context)
         return float(values[0]), float(values[1])
 
-    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+    def last_plan(self, context: Context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan stored in ``context``: du (N,) the planned u - u_ref[k + j]."""
         state = context.get_discrete_state(self._plan_index).value()
         if state[0] < 0:

@@ -19,11 +19,21 @@ tracking diagrams' default; a run agrees with `FlexibleArm`'s to rounding.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pydrake.math as drake_math
+from numpy.typing import ArrayLike
 from pydrake import symbolic
-from pydrake.systems.framework import BasicVector_, Diagram, DiagramBuilder, LeafSystem_
+from pydrake.systems.framework import (
+    BasicVector_,
+    Context,
+    Diagram,
+    DiagramBuilder,
+    InputPort,
+    LeafSystem_,
+    OutputPort,
+)
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -47,13 +57,23 @@ STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 class _ArmPorts:
     """What both plants offer under the same names: their two ports and `set_state`."""
 
-    def get_torque_input_port(self):
+    # Drake's (the plants derive from a System too) and the constructors'.
+    get_input_port: Any
+    get_output_port: Any
+    time_step: float
+
+    @property
+    def is_discrete(self) -> bool:
+        """True when the plant's state is discrete (time_step > 0)."""
+        return self.time_step > 0.0
+
+    def get_torque_input_port(self) -> InputPort:
         return self.get_input_port(0)
 
-    def get_state_output_port(self):
+    def get_state_output_port(self) -> OutputPort:
         return self.get_output_port(0)
 
-    def set_state(self, context, x) -> None:
+    def set_state(self, context: Context, x: ArrayLike) -> None:
         """Set the plant's state in ``context`` to ``x`` (shape (4,))."""
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (4,) or not np.all(np.isfinite(x)):
@@ -71,10 +91,9 @@ class _FlexibleArmMethods(_ArmPorts):
     ``_is_float`` and ``_parameter_index``.
     """
 
-    @property
-    def is_discrete(self) -> bool:
-        """True when the plant's state is discrete (time_step > 0)."""
-        return self.time_step > 0.0
+    method: str
+    _is_float: bool
+    _parameter_index: int
 
     def _parameter_values(self, context) -> ParameterValues:
         parameter = context.get_numeric_parameter(self._parameter_index)
@@ -106,7 +125,7 @@ class _FlexibleArmMethods(_ArmPorts):
             xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
         derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
 
-    def get_parameters(self, context) -> ArmParameters:
+    def get_parameters(self, context: Context) -> ArmParameters:
         """The physical parameters ``context`` holds (float plants only).
 
         Raises
@@ -117,7 +136,7 @@ class _FlexibleArmMethods(_ArmPorts):
         values = context.get_numeric_parameter(self._parameter_index).value()
         return ArmParameters.from_vector(values)
 
-    def set_parameters(self, context, params: ArmParameters) -> None:
+    def set_parameters(self, context: Context, params: ArmParameters) -> None:
         """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
         if not isinstance(params, ArmParameters):
             raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
@@ -125,13 +144,13 @@ class _FlexibleArmMethods(_ArmPorts):
             np.array(params.as_vector())
         )
 
-    def validate_parameters(self, context) -> None:
+    def validate_parameters(self, context: Context) -> None:
         """Raise ValueError naming the first parameter of ``context`` out of range."""
         self.get_parameters(context)
 
 
 @TemplateSystem.define("FlexibleArm_")
-def FlexibleArm_(T):
+def FlexibleArm_(T: type) -> type:
     class Impl(_FlexibleArmMethods, LeafSystem_[T]):
         """The flexible arm plant; see the module docstring.
 
@@ -186,7 +205,9 @@ def FlexibleArm_(T):
 FlexibleArm = FlexibleArm_[None]
 
 
-def symbolic_discrete_update(time_step: float = DEFAULT_DT, method: str = "euler"):
+def symbolic_discrete_update(
+    time_step: float = DEFAULT_DT, method: str = "euler"
+) -> tuple[list[symbolic.Variable], symbolic.Variable, list[symbolic.Variable], list[Any]]:
     """The plant's discrete update as symbolic expressions of its state, input and coefficients.
 
     The expressions come from `flexarm_drake.model.dynamics.coefficient_discrete_step`, the
@@ -249,7 +270,12 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         finite, or a method other than "euler".
     """
 
-    def __init__(self, params=None, time_step=DEFAULT_DT, method="euler"):
+    def __init__(
+        self,
+        params: ArmParameters | None = None,
+        time_step: float = DEFAULT_DT,
+        method: str = "euler",
+    ):
         Diagram.__init__(self)
         params = check_params(params)
         time_step = check_time_step(time_step)
@@ -286,12 +312,7 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         self.time_step = time_step
         self.method = "euler"
 
-    @property
-    def is_discrete(self) -> bool:
-        """True: the symbolic plant is always discrete."""
-        return True
-
-    def set_parameters(self, context, params: ArmParameters) -> None:
+    def set_parameters(self, context: Context, params: ArmParameters) -> None:
         """Make the plant of ``context`` (this system's) the arm with ``params``."""
         if not isinstance(params, ArmParameters):
             raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
@@ -300,12 +321,12 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
             np.array(model_coefficients(params), dtype=float)
         )
 
-    def get_coefficients(self, context) -> ModelCoefficients:
+    def get_coefficients(self, context: Context) -> ModelCoefficients:
         """The `ModelCoefficients` ``context`` (this system's) holds."""
         source = self.GetSubsystemContext(self._coefficients, context)
         return ModelCoefficients(*self._coefficients.get_source_value(source).value().tolist())
 
-    def validate_parameters(self, context) -> None:
+    def validate_parameters(self, context: Context) -> None:
         """Raise ValueError unless ``context`` holds coefficients of a physical arm.
 
         Finite values, a mass matrix positive definite at every angle (d > 0 and

@@ -8,6 +8,7 @@ rule k = round(t / dt) of `sample_index`. Both ends are held.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.math import BsplineBasis
 from pydrake.trajectories import BsplineTrajectory
 
@@ -20,7 +21,7 @@ def sample_index(t: float, dt: float, num_samples: int) -> int:
     return k if k < num_samples else num_samples - 1
 
 
-def centered_hold_trajectory(samples, dt: float) -> BsplineTrajectory:
+def centered_hold_trajectory(samples: ArrayLike, dt: float) -> BsplineTrajectory:
     """A zero-order hold of ``samples`` (n, TT), values at t_k = k dt (dt > 0 [s]), with
     segments centred on the samples, clamped beyond both ends.
 

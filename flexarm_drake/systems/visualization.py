@@ -14,6 +14,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydrake.geometry import (
     Meshcat,
     MeshcatParams,
@@ -23,6 +24,7 @@ from pydrake.geometry import (
     SceneGraph,
 )
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
@@ -80,10 +82,10 @@ class ArmVisualization:
 
 
 def add_arm_visualization(
-    builder,
+    builder: DiagramBuilder,
     meshcat: Meshcat,
-    arm_state_port,
-    reference_state_port=None,
+    arm_state_port: OutputPort,
+    reference_state_port: OutputPort | None = None,
     *,
     params: ArmParameters | None = None,
     publish_period: float = 1.0 / 60.0,
@@ -164,7 +166,7 @@ class ViewBox:
         return 0.5 * (self.xmin + self.xmax), 0.5 * (self.zmin + self.zmax)
 
 
-def workspace_box(params: ArmParameters | None = None, *states) -> ViewBox:
+def workspace_box(params: ArmParameters | None = None, *states: np.ndarray | None) -> ViewBox:
     """The part of the arm's plane that a view of it should frame.
 
     The hanging arm's workspace with L = l1 + l2: x in [-1.1 L, 1.1 L], z in
@@ -226,7 +228,7 @@ def set_side_view(
         meshcat.SetProperty(path, "visible", False)
 
 
-def arm_points(x, params: ArmParameters | None = None) -> np.ndarray:
+def arm_points(x: np.ndarray, params: ArmParameters | None = None) -> np.ndarray:
     """x and z [m] of the shoulder, elbow and tip for states (4, N): shape (2, 3, N)."""
     p = params or ArmParameters()
     theta1, absolute2 = x[0], x[0] + x[1]
@@ -236,7 +238,7 @@ def arm_points(x, params: ArmParameters | None = None) -> np.ndarray:
     return np.array([[zero, elbow_x, tip_x], [zero, elbow_z, tip_z]])
 
 
-def tip_positions(x, params: ArmParameters | None = None) -> np.ndarray:
+def tip_positions(x: ArrayLike, params: ArmParameters | None = None) -> np.ndarray:
     """World positions (3, TT) of the tip of the second link for states x (4, TT)."""
     tip_x, tip_z = arm_points(np.asarray(x, dtype=float).reshape(4, -1), params)[:, 2]
     return np.vstack([tip_x, np.zeros_like(tip_x), tip_z])
@@ -250,7 +252,12 @@ def _draw_tip_path(meshcat: Meshcat, x, params, path: str, rgba, max_points: int
 
 
 def show_motion(
-    meshcat: Meshcat, params: ArmParameters | None, x, x_ref=None, *, tip_paths: bool = True
+    meshcat: Meshcat,
+    params: ArmParameters | None,
+    x: np.ndarray,
+    x_ref: np.ndarray | None = None,
+    *,
+    tip_paths: bool = True,
 ) -> None:
     """Frame the side view on the motion x (and x_ref), and draw their tip paths."""
     set_side_view(meshcat, params, workspace_box(params, x, x_ref))

@@ -14,10 +14,14 @@ tracking tasks (3-6) take the ``[task2]`` settings of the trajectory they track 
 from __future__ import annotations
 
 import time
+import types
 from pathlib import Path
+from typing import Any
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.tasks.common import TaskResult
 
 # The task names, in the order `flexarm run all` runs them.
@@ -30,7 +34,7 @@ TRACKING_TASKS = ("task3", "task4", "task5", "task6")
 RESUMABLE_TASKS = ("task6",)
 
 
-def task_module(name: str):
+def task_module(name: str) -> types.ModuleType:
     """The module implementing task ``name``, imported on first use (a run of one task
     does not import the libraries of the others: Dask for Task 6, Meshcat for Task 5).
 
@@ -39,6 +43,7 @@ def task_module(name: str):
     ValueError
         On an unknown task name.
     """
+    module: types.ModuleType
     if name == "task0":
         from flexarm_drake.study.tasks import task0 as module
     elif name == "task1":
@@ -60,13 +65,13 @@ def task_module(name: str):
 
 def run_task(
     name: str,
-    out_dir,
+    out_dir: StrPath,
     *,
     params: ArmParameters | None = None,
     quick: bool = False,
-    settings=None,
-    trajectory_settings=None,
-    resume_dir=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
+    resume_dir: StrPath | None = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Run the task called ``name`` and return its result (wall time filled in).
@@ -82,7 +87,7 @@ def run_task(
         from flexarm_drake.study.config import load_config, task_settings
 
         settings = task_settings(load_config(quick=True), name)
-    arguments = {"params": params or ArmParameters(), "settings": settings}
+    arguments: dict[str, Any] = {"params": params or ArmParameters(), "settings": settings}
     if name in TRACKING_TASKS:
         arguments["trajectory_settings"] = trajectory_settings
     if name in RESUMABLE_TASKS:

@@ -21,6 +21,7 @@ from pathlib import Path
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task5Settings
 from flexarm_drake.study.tasks.common import (
     TaskResult,
@@ -35,8 +36,8 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
@@ -138,13 +139,15 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
             preview_fps=preview_fps,
             preview_speedup=preview_speedup,
         )
-        files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
+        gif, frames_png = outputs.gif, outputs.frames_png
+        assert gif is not None and frames_png is not None  # written with preview=True
+        files += [gif, frames_png]
         entry = {
             "title": title,
-            "gif": outputs.gif.name,
+            "gif": gif.name,
             "gif_frames": int(preview_frame_times(log.t, preview_fps, preview_speedup).size),
             "gif_fps": preview_fps,
-            "frames_png": outputs.frames_png.name,
+            "frames_png": frames_png.name,
         }
         if outputs.html is not None:
             files.append(outputs.html.path)

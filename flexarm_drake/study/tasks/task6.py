@@ -25,10 +25,11 @@ import dataclasses
 import io
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flexarm_drake.io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from flexarm_drake.io import StrPath, write_bytes_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.campaign import (
     CampaignSpec,
@@ -40,10 +41,16 @@ from flexarm_drake.study.campaign import (
 )
 from flexarm_drake.study.campaign_runner import DrawRunner
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsLike
 from flexarm_drake.study.settings import Task6Settings
 from flexarm_drake.study.tasks.campaign_engine import dask_client, partial_path, run_campaign
 from flexarm_drake.study.tasks.campaign_plots import plot_error_ecdfs, plot_success_against
 from flexarm_drake.study.tasks.common import TaskResult, load_tracked_trajectory, tracked_part
+
+if TYPE_CHECKING:  # pandas is imported where used: the campaign's libraries load with it
+    import pandas as pd
+
+    from flexarm_drake.control.tracking_problem import TrackingReference
 
 BINS = 5
 # The types of the table's columns that are not floats.
@@ -63,7 +70,7 @@ def engine_settings(config: Task6Settings) -> EngineSettings:
     )
 
 
-def campaign_spec(config: Task6Settings, reference) -> CampaignSpec:
+def campaign_spec(config: Task6Settings, reference: TrackingReference) -> CampaignSpec:
     """The CampaignSpec of the settings for ``reference`` (the tracked part)."""
     return CampaignSpec(
         reference=reference,
@@ -86,7 +93,7 @@ def campaign_spec(config: Task6Settings, reference) -> CampaignSpec:
     )
 
 
-def table_frame(rows):
+def table_frame(rows: list[dict]) -> pd.DataFrame:
     """The campaign table as a DataFrame with fixed column types (nullable where a
     failed run has no value), so every route to it gives identical frames."""
     import pandas as pd
@@ -95,14 +102,14 @@ def table_frame(rows):
     return frame.astype({column: TABLE_TYPES.get(column, "float64") for column in frame})
 
 
-def write_table(frame, path) -> Path:
+def write_table(frame: pd.DataFrame, path: StrPath) -> Path:
     """``frame`` as Parquet (pyarrow), written atomically."""
     buffer = io.BytesIO()
     frame.to_parquet(buffer, engine="pyarrow", index=False)
     return write_bytes_atomic(path, buffer.getvalue())
 
 
-def summarize(frame) -> dict:
+def summarize(frame: pd.DataFrame) -> dict:
     """Success rates (Wilson 95 %), error quantiles and the paired comparison."""
     controllers = {}
     for controller in ("lqr", "mpc"):
@@ -223,9 +230,9 @@ def run(
     out_dir: Path,
     *,
     params: ArmParameters,
-    settings=None,
-    trajectory_settings=None,
-    resume_dir=None,
+    settings: SettingsLike = None,
+    trajectory_settings: SettingsLike = None,
+    resume_dir: StrPath | None = None,
     reporter: Progress | None = None,
 ) -> TaskResult:
     """Run the campaign and write ``task6/``.
