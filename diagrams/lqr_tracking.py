@@ -81,7 +81,7 @@ def build_lqr_tracking_diagram(
     return build_tracking_diagram(reference, controller, **diagram_options)
 
 
-def run(reference, **conditions_and_design) -> TrackingLog:
+def run(reference: ReferenceLike, **conditions_and_design: Any) -> TrackingLog:
     """Simulate TVLQR tracking of ``reference`` (e.g. the Task 2 result) over its duration.
 
     ``conditions_and_design`` are the run's conditions as for

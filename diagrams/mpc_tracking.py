@@ -113,7 +113,7 @@ def build_mpc_tracking_diagram(
                 f"{'exact' if exact else 'blocked'} MPC; got {type(precomputed).__name__}"
             )
         _check_same_reference(precomputed.reference, reference, "precomputed data are")
-    options = dict(
+    options: dict[str, Any] = dict(
         horizon=horizon,
         Q=Q,
         R=R,
@@ -123,8 +123,10 @@ def build_mpc_tracking_diagram(
         solver_options=solver_options,
     )
     if exact:
+        assert not isinstance(precomputed, CondensedTrackingQp)  # refused above
         controller = ExactMpcController(reference, qp=precomputed, **options)
     else:
+        assert not isinstance(precomputed, ExactTrackingQp)  # refused above
         controller = MpcController(
             reference, move_blocks=move_blocks, condensed=precomputed, **options
         )

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from flexarm_drake.model.dynamics import acceleration_jacobian, accelerations
+from flexarm_drake.model.dynamics import ModelCoefficients, acceleration_jacobian, accelerations
 
 EULER = 0
 RK4 = 1
@@ -47,8 +47,9 @@ def _accelerations_of(theta1, theta2, w1, w2, u, c):
 
 @njit(cache=True)
 def discrete_step(
-    x0: float, x1: float, x2: float, x3: float, u: float, c: Array, dt: float, method: int
-) -> tuple[float, float, float, float]:
+    x0: float, x1: float, x2: float, x3: float, u: float,
+    c: ModelCoefficients, dt: float, method: int,
+) -> tuple[float, float, float, float]:  # fmt: skip
     """One step of the discrete map for one sample; returns four floats."""
     a1, a2 = _accelerations_of(x0, x1, x2, x3, u, c)
     if method == EULER:
@@ -103,7 +104,7 @@ def _store_state(x_out, t, s0, s1, s2, s3):
 
 @njit(cache=True)
 def rollout_cost(
-    x0: Array, u: Array, c: Array, dt: float, method: int,
+    x0: Array, u: Array, c: ModelCoefficients, dt: float, method: int,
     x_des: Array, u_des: Array, Q: Array, R: Array, QT: Array, x_out: Array,
 ) -> float:  # fmt: skip
     """Open-loop rollout from ``x0`` under ``u`` into ``x_out``; return the cost J.
@@ -131,7 +132,8 @@ def rollout_cost(
 
 @njit(cache=True)
 def closed_loop_cost(
-    x: Array, u: Array, K: Array, sigma: Array, step: float, c: Array, dt: float, method: int,
+    x: Array, u: Array, K: Array, sigma: Array, step: float,
+    c: ModelCoefficients, dt: float, method: int,
     x_des: Array, u_des: Array, Q: Array, R: Array, QT: Array, x_out: Array, u_out: Array,
 ) -> tuple[float, float]:  # fmt: skip
     """The report's closed-loop update along the direction (K, sigma) with step ``step``.
@@ -289,7 +291,7 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
 @njit(cache=True)
 def backward_pass(
     A: Array, B: Array, x: Array, u: Array, x_des: Array, u_des: Array, Q: Array, R: Array,
-    QT: Array, second_order: bool, c: Array, dt: float, method: int,
+    QT: Array, second_order: bool, c: ModelCoefficients, dt: float, method: int,
 ) -> tuple[Array, Array, Array, Array, float, bool]:  # fmt: skip
     """Costate, gradient and the affine LQ descent direction at (x, u).
 

@@ -73,7 +73,10 @@ def model_coefficients(p: ParamsLike) -> ModelCoefficients:
     )
 
 
-def accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
+def accelerations(
+    theta1: Any, theta2: Any, w1: Any, w2: Any, u: Any,
+    c: ModelCoefficients, sin: Function, cos: Function,
+) -> tuple[Any, Any]:  # fmt: skip
     """Joint accelerations, for any scalar type (``sin``, ``cos`` the matching functions)."""
     s2 = sin(theta2)
     c2 = cos(theta2)
@@ -92,7 +95,9 @@ def accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
     return acc1, acc2
 
 
-def acceleration_jacobian(theta1, theta2, w1, w2, u, c):
+def acceleration_jacobian(
+    theta1: Any, theta2: Any, w1: Any, w2: Any, u: Any, c: ModelCoefficients | np.ndarray
+) -> tuple[Any, Any, Step, Step]:
     """The accelerations and their derivatives with respect to z = (x, u), by hand.
 
     Written with numpy's sin and cos on float or complex scalars or arrays over time;

@@ -25,7 +25,7 @@ import dataclasses
 import io
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -54,7 +54,7 @@ if TYPE_CHECKING:  # pandas is imported where used: the campaign's libraries loa
 
 BINS = 5
 # The types of the table's columns that are not floats.
-TABLE_TYPES = {"draw": "int64", "noise_seed": "int64", "fallback_count": "Int64"}
+TABLE_TYPES: dict[str, Any] = {"draw": "int64", "noise_seed": "int64", "fallback_count": "Int64"}
 TABLE_TYPES |= dict.fromkeys(("success", "diverged"), bool)
 TABLE_TYPES |= dict.fromkeys(("controller", "status", "reason"), str)
 
@@ -195,11 +195,12 @@ def _replay_worst(spec, frame, task_dir: Path, config: Task6Settings, reporter):
         runner = runner or DrawRunner(spec)
         draw = draw_scenario(spec, index)
         outcome, log = runner.outcome(controller, draw)
-        worst[controller] = entry = {
+        entry: dict[str, Any] = {
             "draw": index,
             "max_error_norm": float(row["max_error_norm"]),
             "replay_equals_table": bool(outcome["max_error_norm"] == row["max_error_norm"]),
         }
+        worst[controller] = entry
         if log is None:
             continue
         title = (
@@ -299,7 +300,7 @@ def run(
 
 def _engine_summary(campaign, engine: EngineSettings) -> dict:
     """Timing and per-worker memory of the campaign (not part of the table)."""
-    memory = {}
+    memory: dict[str, dict[str, float]] = {}
     for report in campaign.batches:
         rss_mb = report.rss_bytes / 2**20
         entry = memory.setdefault(
@@ -327,7 +328,7 @@ def _engine_summary(campaign, engine: EngineSettings) -> dict:
 def _run_with_progress(spec, engine, partial, config: Task6Settings, reporter):
     """Run the campaign on ``engine`` with a progress bar; returns the engine's run."""
     with contextlib.ExitStack() as stack:
-        progress = {}
+        progress: dict[str, Any] = {}
 
         def on_start(total, resumed):
             if resumed:
