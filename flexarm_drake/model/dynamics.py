@@ -20,11 +20,22 @@ from __future__ import annotations
 
 import math
 import typing
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_dt, check_signal
-from flexarm_drake.model.params import ArmParameters, check_params
+from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
+
+# The generic equations' state (four components of any scalar type, or arrays over time)
+# and the sin or cos of that type (math's, numpy's, pydrake's).
+Signal = Sequence[Any] | np.ndarray
+Function = Callable[[Any], Any]
+# What the generic equations take as parameters (`model_coefficients` reads the fields).
+ParamsLike = ArmParameters | ParameterValues
+Step = tuple[Any, ...]
 
 NUM_STATES = 4
 NUM_INPUTS = 1
@@ -49,7 +60,7 @@ class ModelCoefficients(typing.NamedTuple):
     f2: float
 
 
-def model_coefficients(p) -> ModelCoefficients:
+def model_coefficients(p: ParamsLike) -> ModelCoefficients:
     """The `ModelCoefficients` of ``p``, an `ArmParameters` or anything with its fields."""
     return ModelCoefficients(
         a=p.I1 + p.I2 + p.m1 * p.r1**2 + p.m2 * (p.l1**2 + p.r2**2),
@@ -62,7 +73,10 @@ def model_coefficients(p) -> ModelCoefficients:
     )
 
 
-def accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
+def accelerations(
+    theta1: Any, theta2: Any, w1: Any, w2: Any, u: Any,
+    c: ModelCoefficients, sin: Function, cos: Function,
+) -> tuple[Any, Any]:  # fmt: skip
     """Joint accelerations, for any scalar type (``sin``, ``cos`` the matching functions)."""
     s2 = sin(theta2)
     c2 = cos(theta2)
@@ -81,7 +95,9 @@ def accelerations(theta1, theta2, w1, w2, u, c: ModelCoefficients, sin, cos):
     return acc1, acc2
 
 
-def acceleration_jacobian(theta1, theta2, w1, w2, u, c):
+def acceleration_jacobian(
+    theta1: Any, theta2: Any, w1: Any, w2: Any, u: Any, c: ModelCoefficients | np.ndarray
+) -> tuple[Any, Any, Step, Step]:
     """The accelerations and their derivatives with respect to z = (x, u), by hand.
 
     Written with numpy's sin and cos on float or complex scalars or arrays over time;
@@ -133,13 +149,17 @@ def acceleration_jacobian(theta1, theta2, w1, w2, u, c):
     return acc1, acc2, row1, row2
 
 
-def coefficient_state_derivative(x, u, c: ModelCoefficients, sin, cos):
+def coefficient_state_derivative(
+    x: Signal, u: Any, c: ModelCoefficients, sin: Function, cos: Function
+) -> Step:
     """xdot = f(x, u) as a 4-tuple from the coefficients ``c``, for any scalar type."""
     acc1, acc2 = accelerations(x[0], x[1], x[2], x[3], u, c, sin, cos)
     return (x[2], x[3], acc1, acc2)
 
 
-def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str, sin, cos):
+def coefficient_discrete_step(
+    x: Signal, u: Any, c: ModelCoefficients, dt: float, method: str, sin: Function, cos: Function
+) -> Step:
     """One step of the discrete map as a 4-tuple, for any scalar type: forward Euler
     ("euler") or classical Runge-Kutta with u held over the step ("rk4")."""
     k1 = coefficient_state_derivative(x, u, c, sin, cos)
@@ -159,22 +179,28 @@ def coefficient_discrete_step(x, u, c: ModelCoefficients, dt: float, method: str
     )
 
 
-def state_derivative_generic(x, u, p, sin, cos):
+def state_derivative_generic(
+    x: Signal, u: Any, p: ParamsLike, sin: Function, cos: Function
+) -> Step:
     """`coefficient_state_derivative` from the parameters ``p`` (unchecked)."""
     return coefficient_state_derivative(x, u, model_coefficients(p), sin, cos)
 
 
-def discrete_step_generic(x, u, p, dt: float, method: str, sin, cos):
+def discrete_step_generic(
+    x: Signal, u: Any, p: ParamsLike, dt: float, method: str, sin: Function, cos: Function
+) -> Step:
     """`coefficient_discrete_step` from the parameters ``p`` (unchecked)."""
     return coefficient_discrete_step(x, u, model_coefficients(p), dt, method, sin, cos)
 
 
-def discrete_dynamics_unchecked(x, u: float, p, dt: float, method: str):
+def discrete_dynamics_unchecked(
+    x: Sequence[float], u: float, p: ParamsLike, dt: float, method: str
+) -> tuple[float, ...]:
     """One step of `discrete_dynamics` for one float sample, unchecked, as a 4-tuple."""
     return discrete_step_generic(x, u, p, dt, method, math.sin, math.cos)
 
 
-def check_method(method) -> str:
+def check_method(method: Any) -> str:
     """Return ``method`` or raise ValueError unless it is one of METHODS."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
@@ -192,7 +218,9 @@ def _check_arguments(x, u, params, dt=DEFAULT_DT, method="euler"):
     return x, u, check_params(params), check_dt(dt), check_method(method)
 
 
-def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray:
+def continuous_dynamics(
+    x: ArrayLike, u: ArrayLike, params: ArmParameters | None = None
+) -> np.ndarray:
     """Time derivative of the state, xdot = f(x, u).
 
     Parameters
@@ -220,7 +248,11 @@ def continuous_dynamics(x, u, params: ArmParameters | None = None) -> np.ndarray
 
 
 def discrete_dynamics(
-    x, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x: ArrayLike,
+    u: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> np.ndarray:
     """State at the next time step, x_next = f_d(x, u), for every column at once.
 
@@ -280,7 +312,7 @@ def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients
 
 def discrete_jacobians_unchecked(
     x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str
-):
+) -> tuple[np.ndarray, np.ndarray]:
     """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` for x (4, TT), u (1, TT),
     unchecked."""
     c = model_coefficients(p)
@@ -307,7 +339,11 @@ def discrete_jacobians_unchecked(
 
 
 def discrete_jacobians(
-    x, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x: ArrayLike,
+    u: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Analytic Jacobians of `discrete_dynamics`: A = dx_next/dx and B = dx_next/du.
 
@@ -334,7 +370,11 @@ def discrete_jacobians(
 
 
 def rollout(
-    x0, u, params: ArmParameters | None = None, dt: float = DEFAULT_DT, method: str = "euler"
+    x0: ArrayLike,
+    u: ArrayLike,
+    params: ArmParameters | None = None,
+    dt: float = DEFAULT_DT,
+    method: str = "euler",
 ) -> np.ndarray:
     """Simulate the discrete map from ``x0`` under the input sequence ``u``.
 

@@ -17,8 +17,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_dt
 from flexarm_drake.model.dynamics import DEFAULT_DT
@@ -67,7 +69,9 @@ def _exponential_shape(s: np.ndarray, alpha: float):
     return phi, d1, d2
 
 
-def segment_shape(s, curve_type: str, alpha: float = EXPONENTIAL_SHAPE):
+def segment_shape(
+    s: ArrayLike, curve_type: str, alpha: float = EXPONENTIAL_SHAPE
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit segment shape phi(s) and its first two derivatives with respect to s.
 
     Parameters
@@ -151,7 +155,13 @@ def _sample_times(t_final: float, dt: float) -> np.ndarray:
     return np.arange(count) * dt
 
 
-def generate_curves(x_knots, t_knots, curve_types, dt: float = DEFAULT_DT, u_knots=None):
+def generate_curves(
+    x_knots: ArrayLike,
+    t_knots: ArrayLike,
+    curve_types: str | Sequence[str],
+    dt: float = DEFAULT_DT,
+    u_knots: ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Interpolate knot values into sampled curves (the report's ``generateCurves``).
 
     Parameters
@@ -212,9 +222,9 @@ class Reference:
 
 
 def equilibrium_reference(
-    theta1_knots_deg,
-    t_knots,
-    curve_types="exponential",
+    theta1_knots_deg: Sequence[float] | np.ndarray,
+    t_knots: Sequence[float] | np.ndarray,
+    curve_types: str | Sequence[str] = "exponential",
     *,
     params: ArmParameters | None = None,
     dt: float = DEFAULT_DT,

@@ -160,7 +160,7 @@ class Terminated(BaseException):
     handler raises it)."""
 
 
-def _interruption_behind(error: Exception) -> BaseException | None:
+def _interruption_behind(error: BaseException) -> BaseException | None:
     """The interruption (KeyboardInterrupt, `Terminated`) that ``error`` stands for.
 
     A signal that lands while pydrake initializes comes back as ImportError caused by
@@ -168,7 +168,7 @@ def _interruption_behind(error: Exception) -> BaseException | None:
     interruptions (asyncio's CancelledError behind a Dask connection timeout).
     """
     seen = set()
-    cause = error
+    cause: BaseException | None = error
     while cause is not None and id(cause) not in seen:
         if isinstance(cause, (KeyboardInterrupt, Terminated)):
             return cause

@@ -44,14 +44,26 @@ import math
 import threading
 import time
 import types
+from collections.abc import Sequence
 
 import numpy as np
-from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from numpy.typing import ArrayLike
+from pydrake.solvers import (
+    BoundingBoxConstraint,
+    LinearConstraint,
+    MathematicalProgram,
+    OsqpSolver,
+    QuadraticCost,
+    SolverOptions,
+)
 from pydrake.systems.framework import (
     BasicVector,
+    Context,
     Diagram,
     DiagramBuilder,
+    InputPort,
     LeafSystem,
+    OutputPort,
 )
 from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
 
@@ -64,6 +76,7 @@ from flexarm_drake.control.mpc_qp import (
     block_reference_extrema,
     condense_tracking_qp,
 )
+from flexarm_drake.control.tracking_problem import ReferenceLike
 from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.signals import sample_index
 
@@ -205,7 +218,7 @@ RECORD_FIELDS = (
 )
 
 
-def records_from_log(data) -> MpcSolveRecords:
+def records_from_log(data: ArrayLike) -> MpcSolveRecords:
     """`MpcSolveRecords` from the logged "solve_record" port, data (8, TT)."""
     data = np.asarray(data, dtype=float)
     if data.ndim != 2 or data.shape[0] != len(RECORD_FIELDS):
@@ -238,7 +251,7 @@ class MpcLaw(LeafSystem):
         self,
         condensed: CondensedTrackingQp,
         *,
-        x_bounds=None,
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
     ):
@@ -291,14 +304,14 @@ class MpcLaw(LeafSystem):
 
     # -- construction helpers ---------------------------------------------------------
 
-    def input_bounds(self, context) -> tuple[float, float]:
+    def input_bounds(self, context: Context) -> tuple[float, float]:
         """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
         if not self._u_bounds.HasValue(context):
             return (-math.inf, math.inf)
         values = self._u_bounds.Eval(context)
         return float(values[0]), float(values[1])
 
-    def check_u_bounds(self, bounds) -> None:
+    def check_u_bounds(self, bounds: tuple[float, float]) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
         u_min, u_max = bounds  # u_min < u_max: the caller checked them
         empty = np.nonzero(
@@ -449,7 +462,7 @@ class MpcLaw(LeafSystem):
         # under the lock, so that Contexts simulated in other threads wait.
         with self._scratch_lock:
             program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
-            if bounded:
+            if program.box is not None:  # the bounded program
                 lower, upper = box
                 program.box.set_bounds(lower[k], upper[k])
             if program.state_constraint is not None:
@@ -486,6 +499,7 @@ class MpcLaw(LeafSystem):
         steps = np.minimum(k + self._block_end_steps, self._num_samples - 1)
         x_ref_ends = self._x_ref[steps]  # (nb, 4)
         free = Phi @ dx  # (nb, 4)
+        assert self._x_bounds is not None  # called for a QP with state bounds only
         x_min, x_max = self._x_bounds
         lower = (x_min - x_ref_ends - free).reshape(-1)
         upper = (x_max - x_ref_ends - free).reshape(-1)
@@ -552,14 +566,14 @@ class MpcController(Diagram):
 
     def __init__(
         self,
-        reference=None,
+        reference: ReferenceLike = None,
         *,
         horizon: int = DEFAULT_HORIZON,
-        Q=None,
-        R=None,
-        terminal="lqr",
-        move_blocks=None,
-        x_bounds=None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        terminal: str | ArrayLike = "lqr",
+        move_blocks: int | Sequence[int] | None = None,
+        x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
         control_period: float | None = None,
         condensed: CondensedTrackingQp | None = None,
         solver_options: SolverOptions | None = None,
@@ -605,20 +619,20 @@ class MpcController(Diagram):
     def dt(self) -> float:
         return self._law.dt
 
-    def get_measured_state_input_port(self):
+    def get_measured_state_input_port(self) -> InputPort:
         return self.GetInputPort("measured_state")
 
-    def get_torque_output_port(self):
+    def get_torque_output_port(self) -> OutputPort:
         return self.GetOutputPort("torque")
 
-    def get_solve_record_output_port(self):
+    def get_solve_record_output_port(self) -> OutputPort:
         return self.GetOutputPort("solve_record")
 
-    def check_u_bounds(self, u_bounds) -> None:
+    def check_u_bounds(self, u_bounds: tuple[float, float]) -> None:
         """Raise ValueError if a move block cannot keep u within ``u_bounds`` somewhere."""
         self._law.check_u_bounds(u_bounds)
 
-    def last_plan(self, context) -> tuple[int, np.ndarray] | None:
+    def last_plan(self, context: Context) -> tuple[int, np.ndarray] | None:
         """(k, du) of the plan held in ``context``: du (N,) the planned u - u_ref[k + j]."""
         hold = self.GetSubsystemContext(self._plan_hold, context)
         state = hold.get_discrete_state_vector().value()
@@ -633,6 +647,6 @@ class _Program:
 
     prog: MathematicalProgram
     v: np.ndarray
-    cost: object
-    box: object
-    state_constraint: object
+    cost: QuadraticCost
+    box: BoundingBoxConstraint | None
+    state_constraint: LinearConstraint | None

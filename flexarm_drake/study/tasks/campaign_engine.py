@@ -24,11 +24,17 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from distributed import WorkerPlugin
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.study.campaign import CampaignSpec, EngineSettings
+
+if TYPE_CHECKING:  # imported by the first batch: the drivers need no Drake
+    from flexarm_drake.study.campaign_runner import DrawRunner
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,10 +82,10 @@ class CampaignPlugin(WorkerPlugin):
     def __init__(self, spec: CampaignSpec):
         self.spec = spec
         self.name = f"flexarm-campaign-{spec.key}"
-        self._runner = None
+        self._runner: DrawRunner | None = None
         self._runner_lock = threading.Lock()
 
-    def runner(self):
+    def runner(self) -> DrawRunner:
         # Built on the first batch, in the task's thread (not the worker's event loop).
         with self._runner_lock:
             if self._runner is None:
@@ -103,12 +109,12 @@ def _run_indices(plugin: CampaignPlugin, indices, worker: str) -> tuple[list, Ba
     return records, BatchReport(tuple(indices), busy, worker, os.getpid(), rss)
 
 
-def run_batch(plugin_name: str, indices) -> tuple[list, BatchReport]:
+def run_batch(plugin_name: str, indices: Sequence[int]) -> tuple[list, BatchReport]:
     """On a Dask worker: run the draws ``indices``; return their records and report."""
     from distributed import get_worker
 
     worker = get_worker()
-    return _run_indices(worker.plugins[plugin_name], indices, worker.address)
+    return _run_indices(cast(CampaignPlugin, worker.plugins[plugin_name]), indices, worker.address)
 
 
 def _batches(spec: CampaignSpec, pending, batch_draws: int) -> list[tuple[int, ...]]:
@@ -121,19 +127,19 @@ def _batches(spec: CampaignSpec, pending, batch_draws: int) -> list[tuple[int, .
     return batches
 
 
-def partial_path(folder, spec: CampaignSpec) -> Path:
+def partial_path(folder: StrPath, spec: CampaignSpec) -> Path:
     """The partial file of ``spec`` in ``folder``: named by the spec's key."""
     return Path(folder) / f"draws-{spec.key}.partial.jsonl"
 
 
-def read_partial(path, spec: CampaignSpec) -> dict[int, list]:
+def read_partial(path: StrPath, spec: CampaignSpec) -> dict[int, list]:
     """{draw: rows} of the complete records in the partial file (none if missing).
 
     A record counts when its draw is in the campaign and it has a row for exactly
     the controllers that run that draw now; a torn last line is ignored.
     """
     path = Path(path)
-    done = {}
+    done: dict[int, list] = {}
     if not path.is_file():
         return done
     for line in path.read_text().splitlines():
