@@ -14,6 +14,7 @@ import dataclasses
 import io
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -310,11 +311,15 @@ def animate_log(
         On bad arrays, frame rates or speedup.
     """
     out_dir = Path(out_dir)
-    paths = {
+    paths: dict[str, Any] = {
         "gif_path": out_dir / f"{name}.gif",
         "frames_png_path": out_dir / f"{name}_frames.png",
     }
-    options = {"preview_fps": preview_fps, "speedup": preview_speedup, "title": title}
+    options: dict[str, Any] = {
+        "preview_fps": preview_fps,
+        "speedup": preview_speedup,
+        "title": title,
+    }
 
     def write_files():
         return write_preview(log.t, log.x, log.x_ref, params=params, **paths, **options)

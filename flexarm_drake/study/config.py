@@ -17,15 +17,16 @@ is a ValueError naming the key as ``table.key``.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 
 from flexarm_drake.study.settings import MAX_MPC_PRECOMPUTE_BYTES, TABLES
 
-try:  # Python >= 3.11
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser, packaged as tomli
+else:  # Python 3.10: the same parser, packaged as tomli
     import tomli as tomllib
 
 DEFAULT_STUDY_FILE = "default_study.toml"

@@ -16,7 +16,7 @@ import math
 import types
 import typing
 from collections.abc import Mapping
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal, TypeVar
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,11 +133,7 @@ def _is_table(kind) -> bool:
     return isinstance(kind, type) and issubclass(kind, SettingsTable)
 
 
-@functools.cache
-def _kinds(table: type) -> dict:
-    """{key: annotation} of the dataclass ``table``, its annotations evaluated."""
-    hints = typing.get_type_hints(table)
-    return {field.name: hints[field.name] for field in dataclasses.fields(table)}
+_Table = TypeVar("_Table", bound="SettingsTable")
 
 
 class SettingsTable:
@@ -147,6 +143,16 @@ class SettingsTable:
     TABLE: ClassVar[str] = ""
     # Keys of older configurations: {key: where it went}, the error's advice.
     RETIRED: ClassVar[dict[str, str]] = {}
+    # Declared for the type checker: every subclass is a dataclass.
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+
+    # A classmethod: mypy refuses a class as the argument of a cached function (a bug).
+    @classmethod
+    @functools.cache
+    def _kinds(cls) -> dict[str, Any]:
+        """{key: annotation} of the dataclass, its annotations evaluated."""
+        hints = typing.get_type_hints(cls)
+        return {field.name: hints[field.name] for field in dataclasses.fields(cls)}
 
     def __post_init__(self):
         self._validate(self.TABLE)
@@ -154,7 +160,7 @@ class SettingsTable:
     def _validate(self, table: str) -> None:
         for field in dataclasses.fields(self):
             name = field.name
-            kind, value = _kinds(type(self))[name], getattr(self, name)
+            kind, value = self._kinds()[name], getattr(self, name)
             if _is_table(kind):
                 value = kind.from_mapping(value, table=f"{table}.{name}")
             else:
@@ -170,18 +176,20 @@ class SettingsTable:
     def schema(cls) -> dict[str, Setting]:
         """{key: Setting} of the table's own keys (designs aside), in the file's order."""
         return {
-            field.name: Setting(_kinds(cls)[field.name], field.metadata["limits"])
+            field.name: Setting(cls._kinds()[field.name], field.metadata["limits"])
             for field in dataclasses.fields(cls)
-            if not _is_table(_kinds(cls)[field.name])
+            if not _is_table(cls._kinds()[field.name])
         }
 
     @classmethod
     def designs(cls) -> tuple[str, ...]:
         """The shared designs the table holds its copy of ("tvlqr", "mpc")."""
-        return tuple(name for name, kind in _kinds(cls).items() if _is_table(kind))
+        return tuple(name for name, kind in cls._kinds().items() if _is_table(kind))
 
     @classmethod
-    def from_mapping(cls, values=None, *, table: str | None = None):
+    def from_mapping(
+        cls: type[_Table], values: object = None, *, table: str | None = None
+    ) -> _Table:
         """The table's settings: the defaults overridden by ``values``.
 
         Parameters
@@ -229,3 +237,7 @@ class SettingsTable:
                 value = value.as_dict()
             values[field.name] = list(value) if isinstance(value, tuple) else value
         return values
+
+
+# What a task or `from_mapping` takes as settings: an instance, overrides or None.
+SettingsLike = SettingsTable | Mapping[str, Any] | None

@@ -14,6 +14,7 @@ import numpy as np
 
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
+from flexarm_drake.study.schema import SettingsTable
 from flexarm_drake.study.settings import MpcSettings, Task2Settings, TvlqrSettings
 
 # A closed loop that ends farther from the reference than it started, and farther than
@@ -41,7 +42,7 @@ class Scenario:
 
     x0_perturbation_level: float = 0.0  # of the report's initial perturbation (0: none)
     measurement_noise: float = 0.0  # sensor noise, a fraction of max |x_ref,i| (0: none)
-    u_bounds: tuple[float, float] | None = None  # torque limits [N m] (None: unbounded)
+    u_bounds: tuple[float, ...] | None = None  # torque limits [N m] (None: unbounded)
     plant_params: ArmParameters | None = None  # a model mismatch (None: the model's)
     plant_time_step: float | None = None  # [s], 0: continuous time (None: the reference's)
     plant_label: str | None = None  # how a title names a plant that is not the model
@@ -162,7 +163,7 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     return stored, as_tracking_reference(stored)
 
 
-def study_task(name: str, settings_class: type, *, tracking: bool = False):
+def study_task(name: str, settings_class: type[SettingsTable], *, tracking: bool = False):
     """Decorator: the ``run`` of task ``name`` around its body.
 
     ``run(out_dir, *, params, settings=None, trajectory_settings=None, reporter=None)``

@@ -19,6 +19,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -72,9 +73,9 @@ class _Window:
     """The compared stretch: samples k = 0 .. K - 1 of ``reference``, costed with the
     MPC's ``weights`` (Q, R) and the TVLQR cost-to-go ``P_end`` of the state x[K]."""
 
-    reference: object
+    reference: Any
     samples: int
-    weights: tuple
+    weights: tuple[Any, Any]
     P_end: np.ndarray
 
     @property
@@ -233,7 +234,7 @@ def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict
 def _verdict(rows: list[dict], task_blocks: int, tolerance: float) -> dict:
     """Whether the task's blocking is within ``tolerance`` percent of the exact cost in
     every scenario, and the coarsest compared blocking that is."""
-    worst = {}
+    worst: dict[int, float] = {}
     for row in rows:
         if row["controller"] != EXACT:
             blocks = row["move_blocks"]
@@ -319,6 +320,7 @@ def write_exact_comparison(task_dir: Path, setup, logs, reporter):
     returns (comparison, exact inputs, files)."""
     files = []
     start = time.perf_counter()
+    exact: dict[str, Any]
     exact_inputs = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
@@ -326,7 +328,11 @@ def write_exact_comparison(task_dir: Path, setup, logs, reporter):
         )
     except FloatingPointError as error:
         logs.failures["exact MPC comparison"] = str(error)
-        exact = {"rows": [], "exact": {}, "verdict": {"text": f"failed: {error}"}}
+        exact = {
+            "rows": [],
+            "exact": {},
+            "verdict": {"text": f"failed: {error}"},
+        }
     exact["wall_time_s"] = time.perf_counter() - start
     if exact["rows"]:
         files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))

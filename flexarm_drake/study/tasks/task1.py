@@ -19,13 +19,16 @@ from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study import newton_plots
 from flexarm_drake.study.progress import Progress
-from flexarm_drake.study.settings import Task1Settings, TrajectorySettings
+from flexarm_drake.study.settings import Task1Settings, Task2Settings
 from flexarm_drake.study.tasks.common import TaskResult, relative_path, study_task
 from flexarm_drake.study.trajectories import load_or_compute, ratios
 
 
 def run_trajectory_task(
-    config: TrajectorySettings, task_dir: Path, params: ArmParameters, reporter: Progress
+    config: Task1Settings | Task2Settings,
+    task_dir: Path,
+    params: ArmParameters,
+    reporter: Progress,
 ) -> TaskResult:
     """Solve (or reuse) the trajectory of Task 1 or 2 and write its figures and summary."""
     name, out_dir = task_dir.name, task_dir.parent

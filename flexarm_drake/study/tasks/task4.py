@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -127,7 +128,7 @@ def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds, wei
     """One row of the LQR vs MPC table; ``tracking_cost`` is `quadratic_tracking_cost`
     of the run with ``weights`` (Q, R): sum over the samples of dx' Q dx + du' R du."""
     metrics = metrics_rows({scenario: log})[0]
-    row = {"scenario": scenario, "controller": controller}
+    row: dict[str, Any] = {"scenario": scenario, "controller": controller}
     row |= {key: metrics[key] for key in _COMPARED_METRICS}
     row |= {
         "input_rms_nm": float(np.sqrt(np.mean(log.u**2))),

@@ -11,6 +11,7 @@ cannot start, the task writes the previews only and says so in its status.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
@@ -87,14 +88,18 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
     """Record every run's Meshcat page and previews; returns (files, notes, animations)."""
     from flexarm_drake.study.animation_preview import animate_log, preview_frame_times
 
-    preview = {"preview_fps": config.preview_fps, "preview_speedup": config.preview_speedup}
+    preview: dict[str, Any] = {
+        "preview_fps": config.preview_fps,
+        "preview_speedup": config.preview_speedup,
+    }
     files, notes, animations = [], [], {}
     for name, (log, title) in runs.items():
         reporter.detail(f"recording {name}.html at {config.fps:g} fps and its preview")
         outputs = animate_log(
             log, task_dir, name, params=params, fps=config.fps, title=title, **preview
         )
-        files += [path for path in (outputs.gif, outputs.frames_png) if path is not None]
+        assert outputs.gif is not None and outputs.frames_png is not None  # preview on
+        files += [outputs.gif, outputs.frames_png]
         entry = {
             "title": title,
             "gif": outputs.gif.name,
