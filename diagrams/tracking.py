@@ -455,18 +455,9 @@ def validate_run_conditions(tracking: TrackingDiagram, context: Context) -> None
 def read_tracking_log(
     tracking: TrackingDiagram, context: Context, *, wall_time_s: float = 0.0
 ) -> TrackingLog:
-    """The `TrackingLog` of the run recorded in ``context`` (after the simulation).
-
-    Controller outputs other than the torque are in ``extras`` by port name, as
-    (n, TT) arrays.
-
-    Raises
-    ------
-    RuntimeError
-        If the loggers did not record one sample per reference sample.
-    FloatingPointError
-        If the state became non-finite.
-    """
+    """The `TrackingLog` of the run recorded in ``context``; the controller's other
+    outputs are in ``extras`` by port name, (n, TT). Raises RuntimeError unless every
+    sample was logged, FloatingPointError if the state became non-finite."""
     reference = tracking.reference
     logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}
     t = logs["signals"].sample_times().copy()

@@ -1,0 +1,144 @@
+"""What the MPC controllers record per control sample: `MpcSolveRecords`.
+
+Both MPCs (`flexarm_drake.systems.mpc.MpcController`, the exact
+`flexarm_drake.systems.mpc_exact.ExactMpcController`) output one record per sample on
+their "solve_record" port, in the layout `RECORD_FIELDS`; `records_from_log` reads a
+logged run back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+# The status recorded when the QP's unconstrained minimizer met the input bounds, so it
+# is the solution and no QP solver was called (OSQP's own codes are -10 .. 4).
+UNCONSTRAINED_OPTIMUM = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class MpcSolveRecords:
+    """What the controller recorded, one entry per control sample k (arrays of length TT).
+
+    Attributes
+    ----------
+    solved : numpy.ndarray of bool
+        Whether the law was solved at sample k (every sample when the control period
+        is dt).
+    solve_time_s : numpy.ndarray
+        Wall time of the solve: the unconstrained minimizer, and where it left the
+        bounds the coefficient update and the QP solver's `Solve` [s]; NaN if not solved.
+    solver_run_time_s : numpy.ndarray
+        The QP solver's own run time (OSQP's setup, solve and polish from
+        `OsqpSolverDetails`; Clarabel's solve time) [s]; 0 where the solver was not
+        called, NaN if not solved.
+    iterations : numpy.ndarray of int
+        QP solver iterations; 0 where it was not called, -1 if not solved.
+    status : numpy.ndarray of int
+        The solver's status (OSQP's status_val: 1 solved, 2 solved inaccurate, -2
+        iteration limit, -3 primal infeasible, ...); `UNCONSTRAINED_OPTIMUM` (10) when
+        the minimizer without bounds met them and no QP solver was called; 0 if not
+        solved.
+    fallback : numpy.ndarray of bool
+        Whether the fallback input was applied.
+    qp_bound_violation : numpy.ndarray
+        By how much the QP solution's first input u_ref[k] + du_0 left the input
+        bounds [N m], before the controller projects it onto them (the torque it
+        outputs is always within the bounds); 0 inside, NaN when not solved or
+        unbounded.
+    u_command : numpy.ndarray
+        Torque the controller output at sample k [N m].
+    """
+
+    solved: np.ndarray
+    solve_time_s: np.ndarray
+    solver_run_time_s: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    qp_bound_violation: np.ndarray
+    u_command: np.ndarray
+
+    @property
+    def num_solves(self) -> int:
+        return int(np.count_nonzero(self.solved))
+
+    @property
+    def fallback_count(self) -> int:
+        return int(np.count_nonzero(self.fallback))
+
+    def summary(self) -> dict:
+        """Counts and solve-time statistics as plain numbers (for JSON).
+
+        The ``qp_*`` and ``solver_run_time_median_ms`` statistics are over the solves
+        that called the QP solver only (None when none did); the others over every solve.
+        """
+        times = self.solve_time_s[self.solved]
+        iterations = self.iterations[self.solved]
+        if times.size == 0:
+            return {"num_solves": 0, "fallback_count": self.fallback_count}
+        qp = self.solved & (self.status != UNCONSTRAINED_OPTIMUM)
+        violations = self.qp_bound_violation[qp]
+        violations = violations[np.isfinite(violations)]
+
+        def median_ms(values):
+            return float(np.median(values) * 1e3) if values.size else None
+
+        return {
+            "num_solves": int(times.size),
+            "qp_solve_count": int(np.count_nonzero(qp)),
+            "qp_solve_time_median_ms": median_ms(self.solve_time_s[qp]),
+            "solver_run_time_median_ms": median_ms(self.solver_run_time_s[qp]),
+            "qp_bound_violation_max": float(violations.max()) if violations.size else None,
+            "fallback_count": self.fallback_count,
+            "solve_time_median_ms": float(np.median(times) * 1e3),
+            "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
+            "solve_time_max_ms": float(np.max(times) * 1e3),
+            "iterations_median": float(np.median(iterations)),
+            "iterations_max": int(np.max(iterations)),
+            "status_counts": {
+                str(int(value)): int(count)
+                for value, count in zip(*np.unique(self.status[self.solved], return_counts=True))
+            },
+        }
+
+    def as_mapping(self) -> types.MappingProxyType:
+        """The arrays by field name, plus the summary (for `TrackingLog.extras`)."""
+        fields = {field.name: getattr(self, field.name) for field in dataclasses.fields(self)}
+        return types.MappingProxyType({**fields, "summary": self.summary()})
+
+
+# Layout of the "solve_record" output port (one entry per control sample).
+RECORD_FIELDS = (
+    "solved",
+    "solve_time_s",
+    "solver_run_time_s",
+    "iterations",
+    "status",
+    "fallback",
+    "qp_bound_violation",
+    "u_command",
+)
+
+
+def records_from_log(data: ArrayLike) -> MpcSolveRecords:
+    """`MpcSolveRecords` from the logged "solve_record" port, data (8, TT)."""
+    data = np.asarray(data, dtype=float)
+    if data.ndim != 2 or data.shape[0] != len(RECORD_FIELDS):
+        raise ValueError(
+            f"solve record data must have shape ({len(RECORD_FIELDS)}, TT); got {data.shape}"
+        )
+    rows = dict(zip(RECORD_FIELDS, data))
+    return MpcSolveRecords(
+        solved=rows["solved"] > 0.5,
+        solve_time_s=rows["solve_time_s"].copy(),
+        solver_run_time_s=rows["solver_run_time_s"].copy(),
+        iterations=rows["iterations"].astype(np.int64),
+        status=rows["status"].astype(np.int64),
+        fallback=rows["fallback"] > 0.5,
+        qp_bound_violation=rows["qp_bound_violation"].copy(),
+        u_command=rows["u_command"].copy(),
+    )
