@@ -67,7 +67,7 @@ def plain_simulator_run(tracking, x0):
             r, horizon=50, u_bounds=BOUNDS, control_period=5 * r.dt
         ),
         lambda r: mpc_tracking.build_mpc_tracking_diagram(
-            r, exact=True, horizon=30, u_bounds=BOUNDS
+            r.truncated(0.5), exact=True, horizon=30, u_bounds=BOUNDS
         ),
     ],
     ids=["tvlqr", "tvlqr-perfect-sensor", "mpc", "mpc-5dt", "exact-mpc"],

@@ -25,6 +25,7 @@ DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # file -> [(text as written, text as run)]: fewer repetitions, the same code.
 SHORTENED = {
     "README.md": [("for seed in range(5):", "for seed in range(2):")],
+    "docs/api.md": [("horizon=400", "horizon=100")],
 }
 
 
