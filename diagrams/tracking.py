@@ -177,6 +177,7 @@ def add_tracking_loop(
     plant: System | None = None,
     u_bounds: tuple[float, float] | None = None,
     sensor_noise: bool = True,
+    prefix: str = "",
 ) -> TrackingLoop:
     """Add the closed loop around ``controller`` to ``builder`` (a user's DiagramBuilder).
 
@@ -198,6 +199,9 @@ def add_tracking_loop(
     sensor_noise : bool
         True: a `GaussianMeasurementNoise` whose level and seed each run sets (none in
         a default Context). False: a perfect sensor.
+    prefix : str
+        Prepended to the names of the systems added ("arm", "u_bounds", ...), so that
+        several loops fit in one builder.
 
     Returns
     -------
@@ -217,29 +221,33 @@ def add_tracking_loop(
     bounds = _check_u_bounds_for(controller, u_bounds)
     dt = reference.dt
 
-    builder.AddNamedSystem("arm", plant)
+    builder.AddNamedSystem(prefix + "arm", plant)
     builder.AddSystem(controller)
+    controller.set_name(prefix + controller.get_name())
     noise = None
     measured = plant.get_state_output_port()
     if sensor_noise:
         noise = builder.AddSystem(GaussianMeasurementNoise(NUM_STATES, dt))
+        noise.set_name(prefix + noise.get_name())
         builder.Connect(measured, noise.GetInputPort("state"))
         measured = noise.GetOutputPort("measured_state")
     builder.Connect(measured, controller.GetInputPort("measured_state"))
-    source = builder.AddNamedSystem("u_bounds", ConstantVectorSource(np.array(bounds)))
+    source = builder.AddNamedSystem(prefix + "u_bounds", ConstantVectorSource(np.array(bounds)))
     if controller.HasInputPort("u_bounds"):
         builder.Connect(source.get_output_port(), controller.GetInputPort("u_bounds"))
-    limiter_inputs = builder.AddNamedSystem("torque_and_bounds", Multiplexer([NUM_INPUTS, 2]))
+    limiter_inputs = builder.AddNamedSystem(
+        prefix + "torque_and_bounds", Multiplexer([NUM_INPUTS, 2])
+    )
     builder.Connect(controller.GetOutputPort("torque"), limiter_inputs.get_input_port(0))
     builder.Connect(source.get_output_port(), limiter_inputs.get_input_port(1))
     limiter = builder.AddNamedSystem(
-        "torque_limiter", torque_limiter(continuous=not plant.is_discrete)
+        prefix + "torque_limiter", torque_limiter(continuous=not plant.is_discrete)
     )
     builder.Connect(limiter_inputs.get_output_port(), limiter.get_input_port())
     torque = limiter.get_output_port()
     applied = torque
     if not plant.is_discrete:
-        hold = builder.AddNamedSystem("zero_order_hold", ZeroOrderHold(dt, NUM_INPUTS))
+        hold = builder.AddNamedSystem(prefix + "zero_order_hold", ZeroOrderHold(dt, NUM_INPUTS))
         builder.Connect(torque, hold.get_input_port())
         applied = hold.get_output_port()
     builder.Connect(applied, plant.get_torque_input_port())

@@ -200,6 +200,36 @@ def test_the_loop_composes_into_a_users_builder(reference):
     np.testing.assert_allclose(u, expected.u, rtol=0.0, atol=1e-12)
 
 
+def test_two_loops_fit_in_one_builder(reference):
+    """With a prefix each, two closed loops share a builder and run independently."""
+    builder = DiagramBuilder()
+    gains = lqr_tracking.compute_gains(reference)
+    loops = {}
+    for prefix, level in (("calm_", 0.2), ("perturbed_", 0.4)):
+        controller = TimeVaryingLqrController(
+            gains.K, reference.x_ref, reference.u_ref, reference.dt
+        )
+        loop = add_tracking_loop(
+            builder,
+            reference,
+            controller,
+            u_bounds=(-60.0, 60.0),
+            sensor_noise=False,
+            prefix=prefix,
+        )
+        loops[level] = (loop, LogVectorOutput(loop.state, builder, reference.dt))
+    assert builder.GetSubsystemByName("perturbed_arm") is loops[0.4][0].plant
+    simulator = Simulator(builder.Build())
+    for level, (loop, _) in loops.items():
+        plant_context = loop.plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        loop.plant.set_state(plant_context, perturbed_initial_state(reference, level))
+    simulator.AdvanceTo(reference.t[-1])
+    for level, (_, logger) in loops.items():
+        expected = lqr_tracking.run(reference, x0_perturbation_level=level, u_bounds=(-60, 60))
+        x = logger.FindLog(simulator.get_context()).data()
+        np.testing.assert_allclose(x, expected.x, rtol=0.0, atol=1e-12)
+
+
 def test_every_builder_takes_the_same_reference_types(reference):
     forms = [
         reference,
