@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from flexarm_drake.diagrams.tracking import (
+    DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
     build_tracking_diagram,
     run_tracking,
@@ -27,11 +27,12 @@ from flexarm_drake.diagrams.tracking import (
     validate_run_conditions,
 )
 from numpy.typing import ArrayLike
-from pydrake.solvers import SolverOptions
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import System
 
 from flexarm_drake.control.exact_qp import ExactTrackingQp
-from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON, CondensedTrackingQp
+from flexarm_drake.control.mpc_qp import CondensedTrackingQp
 from flexarm_drake.control.tracking_problem import (
     ReferenceLike,
     TrackingLog,
@@ -57,16 +58,13 @@ def build_mpc_tracking_diagram(
     reference: ReferenceLike,
     *,
     exact: bool = False,
-    horizon: int = DEFAULT_HORIZON,
-    Q: ArrayLike | None = None,
-    R: ArrayLike | None = None,
-    terminal: str | ArrayLike = "lqr",
-    move_blocks: int | Sequence[int] | None = None,
-    x_bounds: tuple[ArrayLike, ArrayLike] | None = None,
-    control_period: float | None = None,
     precomputed: CondensedTrackingQp | ExactTrackingQp | None = None,
-    solver_options: SolverOptions | None = None,
-    **diagram_options: Any,
+    plant: System | None = None,
+    u_bounds: tuple[float, float] | None = None,
+    sensor_noise: bool = True,
+    meshcat: Meshcat | None = None,
+    visualization_period: float = DEFAULT_VISUALIZATION_PERIOD,
+    **controller_options: Any,
 ) -> TrackingDiagram:
     """Build the MPC tracking diagram: the blocked MPC by default, or the exact one.
 
@@ -78,59 +76,50 @@ def build_mpc_tracking_diagram(
         blocking, OSQP), the study's MPC. True:
         `flexarm_drake.systems.mpc_exact.ExactMpcController` (the sparse QP without
         blocking, Clarabel), milliseconds a solve: for comparisons on short windows.
-    horizon, Q, R, terminal, x_bounds, control_period, solver_options
-        As for the controller (None weights: the report's MPC weights
-        Q = diag(16, 16, 6, 6), R = 1e-4).
-    move_blocks
-        As for `MpcController`; must be None when ``exact``.
     precomputed : CondensedTrackingQp or ExactTrackingQp, optional
         The controller's QP data, reused across diagrams of the same reference and
-        weights (then horizon, Q, R, terminal, move_blocks and x_bounds of the exact
-        MPC are the data's).
-    **diagram_options
-        ``plant``, ``u_bounds`` (the default torque limits: constraints of the QP),
-        ``sensor_noise``, ``meshcat``, ``visualization_period``: as for
-        `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
-
-    Returns
-    -------
-    TrackingDiagram
+        weights (the controller's ``condensed`` or ``qp``).
+    plant, u_bounds, sensor_noise, meshcat, visualization_period
+        As for `flexarm_drake.diagrams.tracking.build_tracking_diagram`; the torque
+        limits are constraints of the QP.
+    **controller_options
+        The controller's keyword arguments (``horizon``, ``Q``, ``R``, ``terminal``,
+        ``x_bounds``, ``control_period``, ``solver_options``; ``move_blocks`` for the
+        blocked MPC). None weights are the report's MPC weights.
 
     Raises
     ------
     ValueError
-        On any bad argument of the controller, ``precomputed`` data of another kind or
-        another reference, or move blocks for the exact MPC.
+        On any bad argument of the controller or the diagram, or ``precomputed`` data
+        of another kind or another reference.
     """
     reference = as_tracking_reference(reference)
-    data_type = ExactTrackingQp if exact else CondensedTrackingQp
-    if exact and move_blocks is not None:
-        raise ValueError("move_blocks must be None for the exact MPC (it has no blocking)")
     if precomputed is not None:
+        data_type = ExactTrackingQp if exact else CondensedTrackingQp
         if not isinstance(precomputed, data_type):
             raise ValueError(
-                f"precomputed must be a {data_type.__name__} for the "
+                f"precomputed must be {data_type.__name__} data for the "
                 f"{'exact' if exact else 'blocked'} MPC; got {type(precomputed).__name__}"
             )
         _check_same_reference(precomputed.reference, reference, "precomputed data are")
-    options: dict[str, Any] = dict(
-        horizon=horizon,
-        Q=Q,
-        R=R,
-        terminal=terminal,
-        x_bounds=x_bounds,
-        control_period=control_period,
-        solver_options=solver_options,
-    )
+    controller: System
     if exact:
+        if "move_blocks" in controller_options:
+            raise ValueError("move_blocks is not an option of the exact MPC (it has no blocking)")
         assert not isinstance(precomputed, CondensedTrackingQp)  # refused above
-        controller = ExactMpcController(reference, qp=precomputed, **options)
+        controller = ExactMpcController(reference, qp=precomputed, **controller_options)
     else:
         assert not isinstance(precomputed, ExactTrackingQp)  # refused above
-        controller = MpcController(
-            reference, move_blocks=move_blocks, condensed=precomputed, **options
-        )
-    return build_tracking_diagram(reference, controller, **diagram_options)
+        controller = MpcController(reference, condensed=precomputed, **controller_options)
+    return build_tracking_diagram(
+        reference,
+        controller,
+        plant=plant,
+        u_bounds=u_bounds,
+        sensor_noise=sensor_noise,
+        meshcat=meshcat,
+        visualization_period=visualization_period,
+    )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -30,6 +30,7 @@ from pydrake.systems.controllers import (
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Linearize, LogVectorOutput
 
+from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import TrackingReference, as_tracking_reference
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.model.equilibria import equilibrium
@@ -228,6 +229,16 @@ def test_two_loops_fit_in_one_builder(reference):
         expected = lqr_tracking.run(reference, x0_perturbation_level=level, u_bounds=(-60, 60))
         x = logger.FindLog(simulator.get_context()).data()
         np.testing.assert_allclose(x, expected.x, rtol=0.0, atol=1e-12)
+
+
+def test_the_mpc_builder_refuses_options_of_the_other_mpc(reference):
+    with pytest.raises(ValueError, match="move_blocks is not an option of the exact MPC"):
+        mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, move_blocks=3)
+    blocked_data = condense_tracking_qp(reference, horizon=20)
+    with pytest.raises(ValueError, match="precomputed must be ExactTrackingQp data"):
+        mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, precomputed=blocked_data)
+    with pytest.raises(ValueError, match="precomputed data are for another reference"):
+        mpc_tracking.build_mpc_tracking_diagram(reference.truncated(1.0), precomputed=blocked_data)
 
 
 def test_every_builder_takes_the_same_reference_types(reference):
