@@ -1,15 +1,11 @@
 """Time-varying LQR gains for tracking a reference trajectory of the discrete arm.
 
-Along a reference the deviations obey dx[t+1] = A_t dx[t] + B_t du[t] (report, Task 3),
-the linearization the reference carries (`TrackingReference.jacobians`). `tvlqr_gains`
-solves the Riccati difference equation of
-
-    min sum_{t=0}^{TT-2} dx_t' Q dx_t + du_t' R du_t + dx_{TT-1}' QT dx_{TT-1}
-
-backwards and returns the gains K_t of u = u_ref + K (x - x_ref) with the cost-to-go
-P_t. Without a terminal weight QT is the DARE solution (python-control's ``dare``) at
-the final reference point, so the last gain is the infinite-horizon LQR gain of the
-final equilibrium and holding it after the reference's end keeps the arm there.
+`tvlqr_gains` solves the Riccati difference equation of min sum_{t<TT-1} dx_t' Q dx_t +
+du_t' R du_t + dx_{TT-1}' QT dx_{TT-1} for dx[t+1] = A_t dx[t] + B_t du[t], the
+linearization along the reference (`TrackingReference.jacobians`), and returns the gains
+of u = u_ref + K (x - x_ref) with the cost-to-go. The default QT is the DARE solution at
+the final reference point, so holding the last gain after the reference's end keeps the
+arm at the final equilibrium.
 """
 
 from __future__ import annotations
@@ -25,23 +21,20 @@ from flexarm_drake.control.tracking_problem import (
     default_weights,
 )
 from flexarm_drake.control.tracking_problem import check_reference as check_reference
-from flexarm_drake.model.dynamics import DEFAULT_DT
 from flexarm_drake.model.params import ArmParameters
 
 
 def riccati_recursion(
     A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, QT: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the Riccati difference equation of a time-varying LQ problem with one input
-    backwards.
+    """Solve the Riccati difference equation of a one-input time-varying LQ problem.
 
     Parameters
     ----------
-    A : numpy.ndarray, shape (TT, n, n)
-    B : numpy.ndarray, shape (TT, n, 1)
-        The linear time-varying dynamics dx[t+1] = A_t dx[t] + B_t du[t].
+    A, B : numpy.ndarray, shapes (TT, n, n) and (TT, n, 1)
+        The dynamics dx[t+1] = A_t dx[t] + B_t du[t].
     Q, R, QT : numpy.ndarray, shapes (n, n), (1, 1), (n, n)
-        Stage and terminal weights (checked by the caller).
+        Stage and terminal weights (unchecked).
 
     Returns
     -------
@@ -62,7 +55,7 @@ def riccati_recursion(
 
 @njit(cache=True)
 def _single_input_riccati(A, b, Q, r, QT):
-    # Explicit loops, compiled: numpy calls on 4x4 arrays would cost ~100 times more.
+    # Explicit loops, compiled: on 4x4 arrays numpy's per-call overhead would dominate.
     steps, n, _ = A.shape
     K = np.empty((steps, 1, n))
     P = np.empty((steps, n, n))
@@ -127,9 +120,9 @@ def tvlqr_gains(
     Parameters
     ----------
     x_ref : TrackingReference or array_like, shape (4, TT)
-        The reference (which then brings u_ref and the model), or its states.
+        The reference (with u_ref and the model), or its states.
     u_ref : array_like, shape (1, TT) or (TT,)
-        Reference torques [N m], with states x_ref.
+        Reference torques [N m], with reference states.
     Q, R : array_like, shapes (4, 4) and (1, 1) (or a number), optional
         Stage weights, symmetric PSD and positive; None means the study's TVLQR weights.
     QT : array_like, shape (4, 4), optional
@@ -162,11 +155,7 @@ def tvlqr_gains(
         if u_ref is None:
             raise ValueError("u_ref must be given with reference arrays x_ref; got None")
         reference = TrackingReference.from_arrays(
-            x_ref,
-            u_ref,
-            dt=DEFAULT_DT if dt is None else dt,
-            params=params,
-            method="euler" if method is None else method,
+            x_ref, u_ref, dt=dt, params=params, method="euler" if method is None else method
         )
     default_Q, default_R = default_weights("tvlqr")
     Q = default_Q if Q is None else check_state_weight(Q, "Q")
@@ -178,8 +167,7 @@ def tvlqr_gains(
 def tvlqr_gains_unchecked(
     reference: TrackingReference, Q: np.ndarray, R: np.ndarray, QT: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`tvlqr_gains` along ``reference`` with checked weights Q (4, 4), R (1, 1) and QT
-    (4, 4) or None (the DARE solution at the final reference point)."""
+    """`tvlqr_gains` with checked weights Q (4, 4), R (1, 1), QT (4, 4) or None."""
     A, B = reference.jacobians
     if QT is None:
         QT = terminal_weight_from_dare(A[-1], B[-1], Q, R)

@@ -1,21 +1,13 @@
 """Optimal trajectories by the report's Newton's-like method in closed-loop form.
 
-`solve_trajectory` minimizes the report's tracking cost
-
-    J(u) = sum_{t=0}^{TT-2} [1/2 (x_t - x_des,t)^T Q_t (x_t - x_des,t)
-                             + 1/2 (u_t - u_des,t)^T R_t (u_t - u_des,t)]
-           + 1/2 (x_{TT-1} - x_des,TT-1)^T QT (x_{TT-1} - x_des,TT-1)
-
-over u_0 .. u_{TT-2}, with x_{t+1} = f(x_t, u_t) the discrete dynamics and x_0 fixed.
-Each iteration solves the costate equation backwards for the gradient, takes the descent
-direction of the affine LQ problem (its Hessian keeps Q, R, QT and drops the dynamics'
-second derivatives: the report's regularization; ``hessian="exact"`` adds them where
-that stays convex, Newton's method proper) and searches along the closed-loop update
-u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t, so every iterate is dynamically feasible
-(`flexarm_drake.control.newton_line_search`). It stops when ||grad J|| (2-norm over all
-input samples) falls below the tolerance. The sequential passes are compiled
-(`flexarm_drake.control.newton_kernels`); failures are reported in
-`NewtonResult.status`.
+`solve_trajectory` minimizes J(u) = sum_{t<TT-1} [1/2 e_t' Q_t e_t + 1/2 e_u,t' R_t e_u,t]
++ 1/2 e_{TT-1}' QT e_{TT-1} (e = x - x_des, e_u = u - u_des) subject to the discrete
+dynamics from a fixed x_0. Each iteration takes the gradient from the costate, the descent
+direction of the affine LQ problem (the report's Hessian keeps Q, R, QT; ``hessian="exact"``
+adds the dynamics' second derivatives where that stays convex) and searches along the
+closed-loop update u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t (`newton_line_search`),
+so every iterate is dynamically feasible. The sequential passes are compiled in
+`newton_kernels`; failures are reported in `NewtonResult.status`.
 """
 
 from __future__ import annotations
@@ -29,14 +21,9 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from flexarm_drake.checks import (
-    check_dt,
-    check_int,
-    check_positive,
-    check_signal,
-    check_weight,
-)
+from flexarm_drake.checks import check_dt, check_int, check_positive, check_signal, check_weight
 from flexarm_drake.control import newton_kernels
+from flexarm_drake.control.lqr import terminal_weight_from_dare
 from flexarm_drake.control.newton_line_search import (
     ArmijoSettings,
     FixedStep,
@@ -74,15 +61,12 @@ class NewtonResult:
 
     Attributes
     ----------
-    x : numpy.ndarray, shape (4, TT)
-        Final state trajectory, the rollout of u from x0 (bit-identical to
-        `flexarm_drake.model.dynamics.rollout`).
-    u : numpy.ndarray, shape (1, TT)
-        Final inputs [N m]; u[:, -1] = u_des[:, -1] (it drives no step, has no cost).
+    x, u : numpy.ndarray, shapes (4, TT), (1, TT)
+        Final states, the rollout of u from x0, and inputs [N m]; u[:, -1] = u_des[:, -1]
+        (it drives no step and has no cost).
     K : numpy.ndarray, shape (TT, 1, 4)
-        Gains of the regularized LQ problem at the final iterate (the TVLQR gains of Q,
-        R and QT along the trajectory, u = u_ref + K (x - x_ref)); K[-1] is the one-step
-        gain of QT.
+        TVLQR gains of Q, R and QT along the result, u = u_ref + K (x - x_ref) (those of
+        the regularized LQ problem); K[-1] is the one-step gain of QT.
     gradient : numpy.ndarray, shape (1, TT)
         dJ/du at the final iterate (last entry 0).
     QT : numpy.ndarray, shape (4, 4)
@@ -90,18 +74,16 @@ class NewtonResult:
     converged, status, iterations
         ||grad J|| < tolerance; what happened, in words; the Newton steps taken.
     costs, grad_norms, descent_norms : numpy.ndarray, shape (iterations + 1,)
-        J, ||grad J|| and ||delta u|| (the report's figures 2.10 and 3.9; NaN where
-        none was computed) at every iterate, the initial guess first.
+        J, ||grad J|| and ||delta u|| at every iterate from the initial guess (NaN where
+        none was computed).
     step_sizes : numpy.ndarray, shape (iterations,)
         Accepted step size of each iteration.
-    hessians : tuple of str
-        The LQ Hessian each step used, "regularized" or "exact".
-    line_searches : tuple of LineSearchRecord
-        Every line search, including a final failed one.
-    iterates : tuple of Iterate
-        Every iterate (empty when ``keep_iterates`` is False).
+    hessians, line_searches, iterates : tuples
+        Per step the LQ Hessian used ("regularized" or "exact"); every
+        `LineSearchRecord`, a final failed one included; every `Iterate` (none unless
+        ``keep_iterates``).
     wall_time_s : float
-        Wall time of the solve [s], without the optional line-search curve samples.
+        Wall time of the solve [s], without the line-search curve samples.
     """
 
     x: np.ndarray
@@ -134,12 +116,12 @@ class NewtonResult:
 
 @dataclasses.dataclass(frozen=True)
 class Problem:
-    """The checked data of `solve_trajectory`: the cost, the model, the initial guess."""
+    """The checked data of `solve_trajectory`; Q (TT, 4, 4), R (TT, 1, 1)."""
 
     x_des: np.ndarray
     u_des: np.ndarray
-    Q: np.ndarray  # (TT, 4, 4)
-    R: np.ndarray  # (TT, 1, 1)
+    Q: np.ndarray
+    R: np.ndarray
     QT: np.ndarray
     x0: np.ndarray
     u_init: np.ndarray
@@ -169,8 +151,15 @@ def check_problem(
     u_des = check_signal(u_des, "u_des", NUM_INPUTS, length=n, copy=True)
     Q = check_weight(Q, "Q", NUM_STATES, length=n)
     R = check_weight(R, "R", NUM_INPUTS, definite=True, length=n)
-    if QT is None:
-        QT = _final_point_terminal_weight(x_des, u_des, Q[-1], R[-1], params, dt, method)
+    if QT is None:  # the report's: the DARE solution at the final desired point
+        A, B = discrete_jacobians_unchecked(x_des[:, -1:], u_des[:, -1:], params, dt, method)
+        try:
+            QT = terminal_weight_from_dare(A[0], B[0], Q[-1], R[-1])
+        except ValueError as error:
+            raise ValueError(
+                f"QT=None needs the DARE at the final desired point, which failed ({error}); "
+                "pass QT explicitly"
+            ) from None
     QT = check_weight(QT, "QT", NUM_STATES)
     if x0 is None:
         x0 = x_des[:, 0].copy()
@@ -184,21 +173,6 @@ def check_problem(
         u = check_signal(u_init, "u_init", NUM_INPUTS, length=n, copy=True)
     u[:, -1] = u_des[:, -1]
     return Problem(x_des, u_des, Q, R, QT, x0, u, params, dt, method)
-
-
-def _final_point_terminal_weight(x_des, u_des, Q, R, params, dt, method) -> np.ndarray:
-    """The report's terminal cost: the DARE solution of the linearization at the final
-    desired point (x_des[:, -1], u_des[:, -1]) with the last Q and R."""
-    from flexarm_drake.control import lqr  # here: python-control is slow to import
-
-    A, B = discrete_jacobians_unchecked(x_des[:, -1:], u_des[:, -1:], params, dt, method)
-    try:
-        return lqr.terminal_weight_from_dare(A[0], B[0], Q, R)
-    except ValueError as error:
-        raise ValueError(
-            f"QT=None needs the DARE at the final desired point, which failed ({error}); "
-            "pass QT explicitly"
-        ) from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,7 +193,7 @@ def check_settings(
     line_search_curve_samples: int,
     hessian: str,
 ) -> Settings:
-    """The settings arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
+    """The settings arguments of `solve_trajectory`, checked."""
     if line_search is None:
         line_search = ArmijoSettings()
     if not isinstance(line_search, (ArmijoSettings, FixedStep)):
@@ -241,7 +215,7 @@ def check_settings(
 
 
 class BackwardPass(typing.NamedTuple):
-    """What `newton_kernels.backward_pass` returns, by name (see there for the shapes)."""
+    """What `newton_kernels.backward_pass` returns, by name."""
 
     gradient: np.ndarray
     K: np.ndarray
@@ -252,10 +226,9 @@ class BackwardPass(typing.NamedTuple):
 
 
 class Kernels:
-    """The compiled passes of the method on one checked `Problem`, with the model and
-    the weights as the kernels take them."""
+    """The compiled passes of the method on one checked `Problem`."""
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem) -> None:
         self.problem = problem
         method_code = newton_kernels.METHOD_CODES[problem.method]
         self.model = (model_coefficients(problem.params), problem.dt, method_code)
@@ -271,15 +244,14 @@ class Kernels:
         self, x: np.ndarray, u: np.ndarray, K: np.ndarray, sigma: np.ndarray, step: float
     ) -> tuple[float, float, np.ndarray, np.ndarray]:
         """(J, J - J(x, u), x_new, u_new) of the report's closed-loop update of size step."""
-        x_new = np.empty_like(x)
-        u_new = np.empty_like(u)
+        x_new, u_new = np.empty_like(x), np.empty_like(u)
         cost, change = newton_kernels.closed_loop_cost(
             x, u, K, sigma, step, *self.model, *self.weights, x_new, u_new
         )
         return cost, change, x_new, u_new
 
     def linearize(self, x: np.ndarray, u: np.ndarray, second_order: bool) -> BackwardPass:
-        """The backward pass at (x, u), with the exact Hessian when second_order."""
+        """The backward pass at (x, u), with the exact Hessian if second_order."""
         problem = self.problem
         A, B = discrete_jacobians_unchecked(x, u, problem.params, problem.dt, problem.method)
         B = np.ascontiguousarray(B[:, :, 0])
@@ -289,11 +261,8 @@ class Kernels:
 
 
 def _descent_direction(kernels: Kernels, x, u, hessian: str, pending: BackwardPass | None):
-    """(backward pass, Hessian used) of the iterate (x, u).
-
-    Newton's step where the exact LQ problem is convex (every pivot R + B^T P B > 0 means
-    the reduced Hessian is positive definite); the regularized step elsewhere (far from
-    the optimum), reusing ``pending`` (the regularized pass of an accepted trial) if any.
+    """(backward pass, Hessian used) at (x, u): Newton's step where the exact LQ problem
+    is convex (every pivot R + B^T P B > 0), else the regularized one (``pending`` if any).
     """
     if hessian == "exact":
         exact = kernels.linearize(x, u, True)
@@ -304,13 +273,13 @@ def _descent_direction(kernels: Kernels, x, u, hessian: str, pending: BackwardPa
 
 @dataclasses.dataclass
 class _Iterations:
-    """What the iterations of `solve_trajectory` reach and record (see `NewtonResult`)."""
+    """What the iterations reach and record (see `NewtonResult`); K is (TT, 4)."""
 
     x: np.ndarray
     u: np.ndarray
     cost: float
     gradient: np.ndarray
-    K: np.ndarray  # (TT, 4)
+    K: np.ndarray
     costs: list
     grad_norms: list = dataclasses.field(default_factory=list)
     descent_norms: list = dataclasses.field(default_factory=list)
@@ -344,22 +313,15 @@ def _stop_status(grad_norm: float, slope: float, iteration: int, settings: Setti
 
 
 def _iterate(kernels: Kernels, settings: Settings, keep_iterates: bool, callback) -> _Iterations:
-    """Newton steps from the initial guess until the method stops (`_Iterations.status`)."""
+    """Newton steps from the initial guess until the method stops."""
     problem = kernels.problem
     n = problem.x_des.shape[1]
     cost, x = kernels.rollout(problem.x0, problem.u_init)
-    run = _Iterations(
-        x=x,
-        u=problem.u_init,
-        cost=cost,
-        gradient=np.zeros(n),
-        K=np.zeros((n, NUM_STATES)),
-        costs=[cost],
-    )
+    run = _Iterations(x, problem.u_init, cost, np.zeros(n), np.zeros((n, NUM_STATES)), [cost])
     if not math.isfinite(cost):
         run.status = "non-finite values: the initial guess diverges in the rollout"
         run.grad_norms.append(math.nan)
-    pending: BackwardPass | None = None  # the regularized pass of an accepted trial, reused
+    pending: BackwardPass | None = None  # the regularized pass of an accepted trial
     while not run.status:
         direction, used = _descent_direction(kernels, run.x, run.u, settings.hessian, pending)
         run.gradient, run.K = direction.gradient, direction.K
@@ -426,39 +388,36 @@ def solve_trajectory(
 
     Parameters
     ----------
-    x_des : array_like, shape (4, TT)
-        Desired states (rad, rad/s), TT >= 2.
-    u_des : array_like, shape (1, TT)
-        Desired inputs [N m]; u_des[:, -1] becomes the result's last input sample.
+    x_des, u_des : array_like, shapes (4, TT) and (1, TT)
+        Desired states [rad, rad/s], TT >= 2, and inputs [N m]; u_des[:, -1] becomes the
+        result's last input sample.
     Q, R : array_like, shapes (4, 4) and (1, 1), or one per sample (TT, ., .)
         Stage weights, symmetric positive semidefinite (Q) and positive definite (R).
     QT : array_like, shape (4, 4), optional
-        Terminal weight, symmetric positive semidefinite; None means the DARE solution
-        at (x_des[:, -1], u_des[:, -1]) with the last Q and R.
+        Terminal weight, symmetric PSD; None means the DARE solution at
+        (x_des[:, -1], u_des[:, -1]) with the last Q and R.
     params, dt, method
         The model, as for `flexarm_drake.model.dynamics.discrete_dynamics`.
     x0 : array_like, shape (4,), optional
         Initial state; None means x_des[:, 0].
     u_init : array_like, shape (1, TT), optional
-        Initial input guess; None means the report's guess, the constant u_des[:, 0].
-        Its last sample is replaced by u_des[:, -1].
-    max_iterations : int
-        Largest number of Newton steps.
-    tolerance : float
-        Stop when ||grad J|| (2-norm over all input samples) < tolerance.
+        Initial guess; None means the report's, the constant u_des[:, 0]. Its last
+        sample is replaced by u_des[:, -1].
+    max_iterations, tolerance
+        Largest number of Newton steps; stop when ||grad J|| (2-norm over all input
+        samples) < tolerance.
     line_search : ArmijoSettings or FixedStep, optional
         None means ``ArmijoSettings()``; ``ArmijoSettings.report()`` is the report's
         c = 0.5, ``FixedStep(step)`` its fixed step size.
     line_search_curve_samples : int
         When > 0, also evaluate J on that many step sizes in [0, initial_step] at every
-        iteration (for the Armijo plots; one rollout each).
+        iteration (for the Armijo plots).
     keep_iterates : bool
         Keep every iterate (x, u) in the result.
     hessian : {"regularized", "exact"}
-        The LQ problem's Hessian: the report's, which keeps Q, R and QT (always convex,
-        converges linearly), or the exact one, adding lambda_{t+1}^T d^2 f / d(x, u)^2 by
-        the complex step (Newton's method, quadratic; the regularized step is taken
-        where it is not convex).
+        The report's LQ Hessian, which keeps Q, R and QT (always convex, linear
+        convergence), or the exact one, adding lambda_{t+1}^T d^2 f / d(x, u)^2 by the
+        complex step (quadratic; the regularized step where it is not convex).
     callback : callable(iteration, cost, grad_norm), optional
         Called once per iteration (for progress reports).
 
@@ -471,8 +430,8 @@ def solve_trajectory(
     Raises
     ------
     ValueError
-        When shapes disagree, Q or QT is not symmetric positive semidefinite, R is not
-        positive definite, data are not finite, or a setting is out of range.
+        When shapes disagree, a weight is not symmetric PSD (R: not positive definite),
+        data are not finite, or a setting is out of range.
     """
     start_time = time.perf_counter()
     problem = check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init)

@@ -1,13 +1,11 @@
 """Compiled sequential kernels of the Newton's-like method (numba, cached on disk).
 
-What runs step by step along the horizon: the backward pass (costate, gradient, the
-Riccati recursion of the affine LQ problem) and the open- and closed-loop rollouts. The
-kernels trust their inputs (checked by `flexarm_drake.control.newton.solve_trajectory`)
-and specialise to the arm's one input, so R, H and B^T P B are scalars. The model enters
-as ``c``, a `flexarm_drake.model.dynamics.ModelCoefficients` of floats, through that
-module's own `accelerations` and `acceleration_jacobian`, compiled here; a rollout is
-bit-identical to `flexarm_drake.model.dynamics.rollout` (tests/test_newton.py). Gains
-are passed as (TT, 4), inputs as (1, TT).
+The backward pass (costate, gradient, Riccati recursion of the affine LQ problem) and
+the open- and closed-loop rollouts. They trust their inputs (checked by `newton`) and
+specialise to the arm's one input, so R, H and B^T P B are scalars. The model enters as
+``c``, a `ModelCoefficients`, through `flexarm_drake.model.dynamics`' own
+`accelerations` and `acceleration_jacobian`, compiled here, so a rollout is
+bit-identical to `flexarm_drake.model.dynamics.rollout`. Gains are (TT, 4), inputs (1, TT).
 """
 
 from __future__ import annotations
@@ -50,21 +48,19 @@ def discrete_step(
     x0: float, x1: float, x2: float, x3: float, u: float,
     c: ModelCoefficients, dt: float, method: int,
 ) -> tuple[float, float, float, float]:  # fmt: skip
-    """One step of the discrete map for one sample; returns four floats."""
+    """One step of the discrete map: the next state's four floats."""
     a1, a2 = _accelerations_of(x0, x1, x2, x3, u, c)
     if method == EULER:
         return x0 + dt * x2, x1 + dt * x3, x2 + dt * a1, x3 + dt * a2
+    # The stages' slopes: k1 = (x2, x3, a1, a2), k2 = (y2, y3, b1, b2), k3 = (z2, z3,
+    # c1, c2), k4 = (v2, v3, d1, d2).
     half = 0.5 * dt
-    # k1 = (x2, x3, a1, a2)
     y0, y1, y2, y3 = x0 + half * x2, x1 + half * x3, x2 + half * a1, x3 + half * a2
     b1, b2 = _accelerations_of(y0, y1, y2, y3, u, c)
-    # k2 = (y2, y3, b1, b2)
     z0, z1, z2, z3 = x0 + half * y2, x1 + half * y3, x2 + half * b1, x3 + half * b2
     c1, c2 = _accelerations_of(z0, z1, z2, z3, u, c)
-    # k3 = (z2, z3, c1, c2)
     v0, v1, v2, v3 = x0 + dt * z2, x1 + dt * z3, x2 + dt * c1, x3 + dt * c2
     d1, d2 = _accelerations_of(v0, v1, v2, v3, u, c)
-    # k4 = (v2, v3, d1, d2)
     sixth = dt / 6.0
     return (
         x0 + sixth * (x2 + 2.0 * y2 + 2.0 * z2 + v2),
@@ -92,7 +88,7 @@ def _stage_cost(e, du, Qt, Rt):
     return _bilinear(e, e, Qt) + 0.5 * Rt * du * du
 
 
-@njit(cache=True, inline="always")  # inlined by numba, as the steps of backward_pass
+@njit(cache=True, inline="always")
 def _store_state(x_out, t, s0, s1, s2, s3):
     """Write the state (s0 .. s3) into column t of x_out; False if it is not finite."""
     x_out[0, t] = s0
@@ -107,10 +103,8 @@ def rollout_cost(
     x0: Array, u: Array, c: ModelCoefficients, dt: float, method: int,
     x_des: Array, u_des: Array, Q: Array, R: Array, QT: Array, x_out: Array,
 ) -> float:  # fmt: skip
-    """Open-loop rollout from ``x0`` under ``u`` into ``x_out``; return the cost J.
-
-    Returns NaN (and stops) as soon as the state is no longer finite.
-    """
+    """Open-loop rollout from ``x0`` under ``u`` into ``x_out``; the cost J (NaN, and
+    stop, once the state is not finite)."""
     n = u.shape[1]
     s0, s1, s2, s3 = x0[0], x0[1], x0[2], x0[3]
     e = np.empty(4)
@@ -136,21 +130,14 @@ def closed_loop_cost(
     c: ModelCoefficients, dt: float, method: int,
     x_des: Array, u_des: Array, Q: Array, R: Array, QT: Array, x_out: Array, u_out: Array,
 ) -> tuple[float, float]:  # fmt: skip
-    """The report's closed-loop update along the direction (K, sigma) with step ``step``.
+    """The closed-loop update u_out[t] = u[t] + K[t] (x_out[t] - x[t]) + step sigma[t],
+    x_out[t+1] = f(x_out[t], u_out[t]) from x_out[0] = x[0], u_out[-1] = u[-1].
 
-    u_out[t] = u[t] + K[t] (x_out[t] - x[t]) + step * sigma[t], x_out[t+1] =
-    f(x_out[t], u_out[t]), x_out[0] = x[0], u_out[-1] = u[-1].
-
-    Returns
-    -------
-    cost : float
-        J of (x_out, u_out), or NaN as soon as the state is no longer finite.
-    change : float
-        J(x_out, u_out) - J(x, u) summed from the per-step differences
-        1/2 dx^T Q (dx + 2 e) + 1/2 R du (du + 2 e_u), dx = x_out - x, e = x - x_des:
-        accurate to round-off of the *change*, where the difference of the two
-        totals would lose it in the round-off of J itself (this is what lets the
-        Armijo test work near the optimum).
+    Returns (cost, change): J(x_out, u_out) (NaN once the state is not finite) and
+    J(x_out, u_out) - J(x, u) summed from the per-step differences 1/2 dx^T Q (dx + 2 e)
+    + 1/2 R du (du + 2 e_u) (dx = x_out - x, e = x - x_des): accurate to the round-off of
+    the change, which the difference of the totals would lose in that of J (this lets
+    the Armijo test work near the optimum).
     """
     n = u.shape[1]
     s0, s1, s2, s3 = x[0, 0], x[1, 0], x[2, 0], x[3, 0]
@@ -194,8 +181,7 @@ COMPLEX_STEP = 1e-30
 
 @njit(cache=True)
 def _continuous_jacobian(z, c, f, J):
-    """f(x, u) into f (4,) and its Jacobian d f / d (x, u) into J (4, 5), complex (so
-    that a complex step differentiates it once more)."""
+    """f(x, u) into f (4,) and d f / d (x, u) into J (4, 5), complex (for the complex step)."""
     acc1, acc2, row1, row2 = _acceleration_jacobian(z[0], z[1], z[2], z[3], z[4], c)
     for j in range(5):
         J[0, j] = 0.0
@@ -224,14 +210,12 @@ def _discrete_jacobian(z, c, dt, method, Jd):
         return
     # Runge-Kutta: stage k depends on (x, u) through its argument y_k = x + h k_{k-1}.
     half = 0.5 * dt
-    total = np.empty((4, 5), dtype=np.complex128)
-    dk = np.empty((4, 5), dtype=np.complex128)
+    total = J.copy()
+    dk = J.copy()
     dy = np.zeros((5, 5), dtype=np.complex128)
+    dy[4, 4] = 1.0  # the input's row; rows 0-3 are set per stage
     y = np.empty(5, dtype=np.complex128)
-    for i in range(4):
-        for j in range(5):
-            dk[i, j] = J[i, j]
-            total[i, j] = J[i, j]
+    y[4] = z[4]
     for stage in range(3):
         weight = 2.0 if stage < 2 else 1.0
         h = half if stage < 2 else dt
@@ -240,10 +224,6 @@ def _discrete_jacobian(z, c, dt, method, Jd):
             for j in range(5):
                 dy[i, j] = h * dk[i, j]
             dy[i, i] += 1.0
-        y[4] = z[4]
-        for j in range(5):
-            dy[4, j] = 0.0
-        dy[4, 4] = 1.0
         _continuous_jacobian(y, c, f, J)
         for i in range(4):
             for j in range(5):
@@ -261,11 +241,8 @@ def _discrete_jacobian(z, c, dt, method, Jd):
 
 @njit(cache=True)
 def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
-    """W (5, 5) = sum_i lam_i d^2 x_next,i / d(x, u)^2 at one sample.
-
-    Column j is Im(lam^T Jd(z + i h e_j)) / h with the complex step h = 1e-30, exact
-    to round-off because Jd is analytic in z.
-    """
+    """W (5, 5) = sum_i lam_i d^2 x_next,i / d(x, u)^2 at one sample: column j is
+    Im(lam^T Jd(z + i h e_j)) / h, h = 1e-30, exact to round-off as Jd is analytic."""
     z = np.empty(5, dtype=np.complex128)
     Jd = np.empty((4, 5), dtype=np.complex128)
     for j in range(5):
@@ -295,15 +272,12 @@ def backward_pass(
 ) -> tuple[Array, Array, Array, Array, float, bool]:  # fmt: skip
     """Costate, gradient and the affine LQ descent direction at (x, u).
 
-    A (TT, 4, 4) and B (TT, 4) are the Jacobians along (x, u), Q (TT, 4, 4), R (TT,).
-    With ``second_order`` each stage adds lambda_{t+1}^T d^2 f / d(x, u)^2 (the exact
-    Hessian of J(u)); without, the LQ Hessian keeps only Q, R and QT.
-
-    Returns the gradient (TT,) (dJ/du_t = R e_u + B^T lambda_{t+1}, last entry 0), the
-    gains K (TT, 4) (the last: the one-step gain of QT), sigma (TT,) (last 0), the
-    descent direction delta_u_t = K_t delta_x_t + sigma_t from delta_x_0 = 0 (TT,), the
-    slope gradient . delta_u, and ``ok``: False when some R + B^T P B was not positive
-    (only with ``second_order``, far from the optimum; the rest is then meaningless).
+    A (TT, 4, 4), B (TT, 4): the Jacobians along (x, u); Q (TT, 4, 4), R (TT,). With
+    ``second_order`` each stage adds lambda_{t+1}^T d^2 f / d(x, u)^2 (the exact Hessian).
+    Returns the gradient (TT,) (R e_u + B^T lambda_{t+1}, last 0), the gains K (TT, 4)
+    (the last: the one-step gain of QT), sigma (TT,) (last 0), delta_u (TT,) (K_t
+    delta_x_t + sigma_t from delta_x_0 = 0), the slope gradient . delta_u, and False if
+    some R + B^T P B was not positive (only with ``second_order``; the rest is then void).
     """
     n = x.shape[1]
     T = n - 1
@@ -355,8 +329,7 @@ def backward_pass(
 # separate calls, one of each per time step, they would dominate its time.
 @njit(cache=True, inline="always")
 def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
-    """The costate lambda_T = QT e_T, the cost-to-go P = QT and p = QT e_T at the last
-    sample T, and K[T], the one-step gain of the terminal cost (kept for tracking use)."""
+    """lambda_T = p = QT e_T, P = QT and K[T], the one-step gain of QT, at the last sample."""
     T = x.shape[1] - 1
     for i in range(4):
         e[i] = x[i, T] - x_des[i, T]
@@ -384,8 +357,7 @@ def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
 
 @njit(cache=True, inline="always")
 def _gradient_and_costate(At, Bt, Q_t, e, r, lam, lam_new):
-    """dJ/du_t = r + B_t^T lambda_{t+1} (returned) and lambda_t = Q_t e + A_t^T
-    lambda_{t+1} (into lam_new), with lam holding lambda_{t+1}."""
+    """Return dJ/du_t = r + B_t^T lam; lambda_t = Q_t e + A_t^T lam into lam_new."""
     acc = r
     for i in range(4):
         acc += Bt[i] * lam[i]
@@ -403,13 +375,9 @@ def _gradient_and_costate(At, Bt, Q_t, e, r, lam, lam_new):
 
 @njit(cache=True, inline="always")
 def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_new, K, sigma):
-    """One step back of the Riccati recursion of the affine LQ problem at sample t.
-
-    From the cost-to-go (P, p) of t + 1 and the stage weights (Q_t + W, R_t + W_uu,
-    cross terms W_ux) it writes the gain K[t], the feedforward sigma[t] and the
-    cost-to-go of t into (P_new, p_new) (the upper triangle of P_new). Returns False
-    when the stage's Hessian R + B^T P B is not positive (nothing is written then).
-    """
+    """One Riccati step back at t: from (P, p) of t + 1 and the stage weights (Q_t + W,
+    R_t + W_uu, W_ux) write K[t], sigma[t] and (P_new (upper triangle), p_new) of t.
+    False, writing nothing, if R + B^T P B is not positive."""
     for i in range(4):
         for j in range(4):
             Qt[i, j] = Q_t[i, j] + W[i, j]
@@ -456,8 +424,7 @@ def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_ne
 
 @njit(cache=True, inline="always")
 def _forward_direction(A, B, K, sigma, gradient, delta_u):
-    """The LQ solution forward from delta_x_0 = 0: delta_u_t = K_t delta_x_t + sigma_t
-    into delta_u; returns the slope gradient . delta_u."""
+    """delta_u_t = K_t delta_x_t + sigma_t forward from delta_x_0 = 0; the slope."""
     T = K.shape[0] - 1
     dx = np.zeros(4)
     dx_new = np.empty(4)

@@ -1,6 +1,5 @@
-"""The line search of the Newton's-like method along the closed-loop update u+_t = u_t
-+ K_t (x+_t - x_t) + gamma sigma_t: a fixed step (`FixedStep`, the report's
-``fixedStepsize``) or backtracking (`ArmijoSettings`), and what it tried
+"""The line search of the Newton's-like method along the closed-loop update: a fixed
+step (`FixedStep`) or backtracking (`ArmijoSettings`), and what it tried
 (`LineSearchRecord`).
 """
 
@@ -23,14 +22,12 @@ if TYPE_CHECKING:  # newton imports this module
 class ArmijoSettings:
     """Backtracking (Armijo) line search along the closed-loop update.
 
-    A step gamma is accepted when J(gamma) <= J(0) + c gamma slope (slope < 0, the
-    directional derivative), trying initial_step * beta^k, k < max_trials. The change
-    J(gamma) - J(0) is summed from the differences of the two trajectories, accurate
-    down to the round-off of the rollout itself, about 1e-14 |J| over TT steps: near
-    the optimum as large as the decrease of a full step (||grad J||^2 / 2 at ||grad J||
-    ~ 1e-6). There, for the first trial only, when -gamma slope and the measured change
-    are both within ``cost_noise_relative |J|``, the step is accepted if it lowers
-    ||grad J|| instead (``rule`` "round-off").
+    A step gamma = initial_step * beta^k, k < max_trials, is accepted when J(gamma) <=
+    J(0) + c gamma slope (slope < 0). The change J(gamma) - J(0), summed from the
+    trajectories' differences, is accurate to the rollout's round-off, about 1e-14 |J|:
+    near the optimum as large as a full step's decrease (||grad J||^2 / 2 at ||grad J||
+    ~ 1e-6). So when -gamma slope and the change are both within ``cost_noise_relative
+    |J|``, the first trial is accepted if it lowers ||grad J|| instead ("round-off").
 
     Attributes
     ----------
@@ -77,8 +74,8 @@ class ArmijoSettings:
 class FixedStep:
     """A fixed step size instead of a line search (the report's ``fixedStepsize``).
 
-    Every iteration takes u+ = u + K (x+ - x) + step sigma with no decrease test, so the
-    cost need not fall; a step whose rollout is not finite ends the solve with a status.
+    No decrease test, so the cost need not fall; a step whose rollout is not finite ends
+    the solve with a status.
 
     Attributes
     ----------
@@ -133,12 +130,13 @@ class LineSearchRecord:
 
 @dataclasses.dataclass
 class LineSearchOutcome:
-    """What one line search found: its record, the accepted iterate, timing."""
+    """What one line search found: its record, the accepted (cost, x, u), the regularized
+    backward pass of a round-off step, the time spent on the plots' curve samples."""
 
     record: LineSearchRecord
-    accepted: tuple | None  # (cost, x, u) of the accepted trial
-    pending: BackwardPass | None  # the regularized backward pass computed for a round-off step
-    plot_time_s: float  # spent sampling J(gamma) for plots, not part of the solve
+    accepted: tuple | None
+    pending: BackwardPass | None
+    plot_time_s: float
 
 
 def line_search(
@@ -152,32 +150,24 @@ def line_search(
     settings: ArmijoSettings | FixedStep,
     curve_samples: int,
 ) -> LineSearchOutcome:
-    """Search along the closed-loop update of ``direction`` (a backward pass with K,
-    sigma and slope) from the iterate (x, u): a fixed step or Armijo's backtracking.
+    """Search along the closed-loop update of ``direction`` from the iterate (x, u).
 
-    ``kernels`` evaluates trials (`closed_loop`) and, for the round-off rule, the
-    gradient at a trial (`linearize`); ``curve_samples`` > 0 also samples J(gamma) on a
-    grid for plots.
+    ``kernels`` evaluates trials and, for the round-off rule, their gradient;
+    ``curve_samples`` > 0 also samples J(gamma) on a grid for plots.
     """
     K, sigma, slope = direction.K, direction.sigma, direction.slope
-    trial_steps, trial_costs, trial_changes = [], [], []
-    accepted = None
-    pending = None
-    rule = ""
-    if isinstance(settings, FixedStep):
-        trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, settings.step)
-        trial_steps.append(settings.step)
-        trial_costs.append(trial_cost)
-        trial_changes.append(change)
-        if math.isfinite(trial_cost):
-            accepted, rule = (trial_cost, x_trial, u_trial), "fixed"
-        noise, step, max_trials, c, beta, curve_end = 0.0, 1.0, 0, 0.0, 1.0, settings.step
+    fixed = isinstance(settings, FixedStep)
+    if fixed:
+        noise, step, max_trials, c, beta = 0.0, settings.step, 1, 0.0, 1.0
+        curve_end = settings.step
     else:
         # Below this size a change of J is round-off of the rollout and its sum, so the
         # Armijo test cannot tell a decrease from an increase (see ArmijoSettings).
         noise = settings.cost_noise_relative * max(abs(cost), 1.0)
         step, max_trials = settings.initial_step, settings.max_trials
         c, beta, curve_end = settings.c, settings.beta, settings.initial_step
+    trial_steps, trial_costs, trial_changes = [], [], []
+    accepted, pending, rule = None, None, ""
     for trial in range(max_trials):
         trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, step)
         trial_steps.append(step)
@@ -186,8 +176,8 @@ def line_search(
         if not math.isfinite(trial_cost):
             step *= beta
             continue
-        if change <= c * step * slope:
-            accepted, rule = (trial_cost, x_trial, u_trial), "armijo"
+        if fixed or change <= c * step * slope:
+            accepted, rule = (trial_cost, x_trial, u_trial), "fixed" if fixed else "armijo"
             break
         if trial == 0 and -slope * step <= noise and change <= noise:
             trial_pass = kernels.linearize(x_trial, u_trial, False)

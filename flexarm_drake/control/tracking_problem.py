@@ -1,11 +1,10 @@
 """Data of a tracking study: the reference to follow, the cost weights, the logged run.
 
-`TrackingReference` holds a reference trajectory and the model it belongs to, and
-linearizes it once (`TrackingReference.jacobians`) for every controller designed along
-it; `as_tracking_reference` converts the forms the package passes around.
-`default_weights` gives the study's weights. `TrackingLog` is what a closed-loop run
-returns, with its `TrackingMetrics`. `equilibrium_transition_reference` builds an exact
-trajectory of the discrete model, for tests and benchmarks that need an exact answer.
+`TrackingReference` holds a reference and its model and linearizes it once for every
+controller designed along it (`as_tracking_reference` converts the other forms);
+`default_weights` gives the study's weights; `TrackingLog` is a closed-loop run with its
+`TrackingMetrics`; `equilibrium_transition_reference` is an exact trajectory of the
+discrete model, for tests and benchmarks.
 """
 
 from __future__ import annotations
@@ -42,11 +41,8 @@ STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 STATE_WEIGHT_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
 INPUT_WEIGHTS = {"tvlqr": 1e-3, "mpc": 1e-4}
 
-# What `as_tracking_reference` accepts (see there): to the type checker, anything.
-ReferenceLike = Any
-
-# Relative tolerance on the spacing of the time stamps of a reference.
-_TIME_GRID_TOLERANCE = 1e-9
+ReferenceLike = Any  # what `as_tracking_reference` accepts
+_TIME_GRID_TOLERANCE = 1e-9  # relative, on the spacing of a reference's time stamps
 
 
 def default_weights(controller: str) -> tuple[np.ndarray, np.ndarray]:
@@ -55,7 +51,7 @@ def default_weights(controller: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def check_state_weight(value: ArrayLike, name: str = "Q") -> np.ndarray:
-    """Return ``value`` as a symmetric positive semidefinite (4, 4) array."""
+    """Return ``value`` as a symmetric PSD (4, 4) array."""
     return check_weight(value, name, NUM_STATES)
 
 
@@ -67,10 +63,7 @@ def check_input_weight(value: ArrayLike, name: str = "R") -> np.ndarray:
 def check_reference(x_ref: ArrayLike, u_ref: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Return (x_ref (4, TT), u_ref (1, TT) or (TT,)) as float arrays (4, TT), (1, TT).
 
-    Raises
-    ------
-    ValueError
-        If the shapes are wrong or disagree in TT, TT < 2, or a value is not finite.
+    ValueError if the shapes are wrong or disagree in TT, TT < 2, or a value is not finite.
     """
     x_ref = check_signal(x_ref, "x_ref", NUM_STATES)
     u_ref = np.asarray(u_ref, dtype=float)
@@ -97,18 +90,13 @@ class TrackingReference:
 
     Attributes
     ----------
-    x_ref : numpy.ndarray, shape (4, TT)
-        Reference states [rad, rad/s] (read-only).
-    u_ref : numpy.ndarray, shape (1, TT)
-        Reference torques [N m] (read-only).
-    t : numpy.ndarray, shape (TT,)
-        Sample times k dt [s] (read-only).
+    x_ref, u_ref, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
+        Reference states [rad, rad/s], torques [N m] and sample times k dt [s]
+        (read-only).
     dt : float
         Sample period [s].
-    params : ArmParameters
-        The model the reference belongs to, which the controllers linearize.
-    method : str
-        Its discretization, "euler" or "rk4".
+    params, method
+        The model the controllers linearize: an ArmParameters, "euler" or "rk4".
 
     Build one with `from_arrays` or `from_npz`, which check the data.
     """
@@ -122,8 +110,7 @@ class TrackingReference:
 
     @functools.cached_property
     def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A (TT, 4, 4), B (TT, 4, 1)), read-only: `discrete_jacobians` along the
-        reference, computed on first use."""
+        """(A (TT, 4, 4), B (TT, 4, 1)) along the reference, read-only, on first use."""
         A, B = discrete_jacobians_unchecked(
             self.x_ref, self.u_ref, self.params, self.dt, self.method
         )
@@ -170,23 +157,12 @@ class TrackingReference:
         params: ArmParameters | None = None,
         method: str = "euler",
     ) -> TrackingReference:
-        """Check and wrap reference arrays.
+        """Check and wrap reference arrays x_ref (4, TT) and u_ref (1, TT) or (TT,).
 
-        Parameters
-        ----------
-        x_ref, u_ref : array_like, shapes (4, TT) and (1, TT) or (TT,)
-        t : array_like, shape (TT,), optional
-            Sample times, uniformly spaced from 0; None means k dt.
-        dt : float, optional
-            Sample period [s]; None means t[1] - t[0] (1e-3 when t is None too).
-        params, method
-            The model: an ArmParameters (None means set 3), "euler" or "rk4".
-
-        Raises
-        ------
-        ValueError
-            If the shapes of x_ref, u_ref and t disagree, a value is not finite, t does
-            not start at 0 or is not uniformly spaced by dt, or dt or method is invalid.
+        ``t`` (TT,) are sample times uniformly spaced from 0 (None: k dt); ``dt`` [s]
+        defaults to t[1] - t[0] (1e-3 without t); ``params`` (None: set 3) and
+        ``method`` are the model. ValueError if the shapes disagree, a value is not
+        finite, t is not k dt, or dt or method is invalid.
         """
         x_ref, u_ref = check_reference(x_ref, u_ref)
         steps = x_ref.shape[1]
@@ -206,21 +182,14 @@ class TrackingReference:
             check_finite(t, "t")
             dt = check_dt(float(t[1] - t[0]) if dt is None else dt)
             expected = np.arange(steps) * dt
-            if np.max(np.abs(t - expected)) > _TIME_GRID_TOLERANCE * max(1.0, expected[-1]):
+            deviation = np.max(np.abs(t - expected))
+            if deviation > _TIME_GRID_TOLERANCE * max(1.0, expected[-1]):
                 raise ValueError(
                     f"t must be uniformly spaced by dt = {dt:g} s starting at 0; got "
-                    f"t[0] = {t[0]:g}, largest deviation from k dt "
-                    f"{np.max(np.abs(t - expected)):.3g} s"
+                    f"t[0] = {t[0]:g}, largest deviation from k dt {deviation:.3g} s"
                 )
             t = expected
-        return cls(
-            x_ref=_readonly(x_ref),
-            u_ref=_readonly(u_ref),
-            t=_readonly(t),
-            dt=float(dt),
-            params=params,
-            method=method,
-        )
+        return cls(_readonly(x_ref), _readonly(u_ref), _readonly(t), float(dt), params, method)
 
     @classmethod
     def from_npz(
@@ -230,10 +199,9 @@ class TrackingReference:
         params: ArmParameters | None = None,
         method: str = "euler",
     ) -> TrackingReference:
-        """Load a reference from an ``.npz`` archive with arrays x (4, TT), u (1, TT), t (TT,).
+        """Load a reference from an ``.npz`` with arrays x (4, TT), u (1, TT), t (TT,).
 
-        Raises FileNotFoundError for a missing file, ValueError if a key is missing or the
-        arrays fail the checks of `from_arrays`.
+        FileNotFoundError for a missing file, ValueError for a missing key or bad arrays.
         """
         path = Path(path)
         with np.load(path, allow_pickle=False) as archive:
@@ -253,13 +221,11 @@ class TrackingMetrics:
     Attributes
     ----------
     state_max_error, state_rms_error, state_final_error : numpy.ndarray, shape (4,)
-        Per state [rad, rad/s]: max_t |x_i - x_ref,i|, its root mean square over the
-        run and its value at the last sample.
+        Per state [rad, rad/s]: max_t |x_i - x_ref,i|, its RMS and its last value.
     input_rms_error, input_max_abs : float
-        Root mean square of u - u_ref and max_t |u| [N m].
+        RMS of u - u_ref and max_t |u| [N m].
     initial_error_norm, final_error_norm, max_error_norm : float
-        The Euclidean norm of x - x_ref at the first and the last sample, and its
-        largest value.
+        ||x - x_ref|| at the first and the last sample, and its largest value.
     """
 
     state_max_error: np.ndarray
@@ -282,13 +248,8 @@ class TrackingMetrics:
 def tracking_metrics(
     x: ArrayLike, u: ArrayLike, x_ref: ArrayLike, u_ref: ArrayLike
 ) -> TrackingMetrics:
-    """Metrics of a run: x (4, TT), u (1, TT) against x_ref (4, TT), u_ref (1, TT).
-
-    Raises
-    ------
-    ValueError
-        If the shapes disagree.
-    """
+    """Metrics of x (4, TT), u (1, TT) against x_ref (4, TT), u_ref (1, TT); ValueError
+    if the shapes disagree."""
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     x_ref, u_ref = check_reference(x_ref, u_ref)
@@ -319,20 +280,18 @@ class TrackingLog:
     ----------
     t : numpy.ndarray, shape (TT,)
         Log times [s] (the reference's sample times).
-    x : numpy.ndarray, shape (4, TT)
-        True plant state.
-    x_meas : numpy.ndarray, shape (4, TT)
-        What the controller measured (x plus measurement noise).
+    x, x_meas : numpy.ndarray, shape (4, TT)
+        True plant state and what the controller measured (with measurement noise).
     u : numpy.ndarray, shape (1, TT)
-        Torque applied to the plant [N m] (after saturation, if any); u[:, k] acts
-        from t[k] to t[k + 1].
+        Torque applied to the plant [N m] (after any saturation), u[:, k] from t[k] to
+        t[k + 1].
     x_ref, u_ref : numpy.ndarray, shapes (4, TT), (1, TT)
         The reference, as logged from the diagram's trajectory sources.
     metrics : TrackingMetrics
     x0 : numpy.ndarray, shape (4,)
         Initial state of the plant.
     wall_time_s : float
-        Wall time of the simulation alone (Simulator.AdvanceTo) [s].
+        Wall time of Simulator.AdvanceTo alone [s].
     extras : Mapping
         Controller-specific records, read-only (an MPC's solve records); empty for LQR.
     """
@@ -367,11 +326,10 @@ def equilibrium_transition_reference(
 ) -> TrackingReference:
     """An exact trajectory of the discrete model swinging between two equilibria.
 
-    theta1 follows a smoothstep (5th-order polynomial) from ``theta1_start`` to
-    ``theta1_end`` [rad] between ``rest_before`` and ``duration - rest_after`` [s];
-    u_ref is the equilibrium torque of theta1, x_ref the rollout under u_ref from the
-    first equilibrium, so (x_ref, u_ref) satisfies the discrete dynamics to rounding.
-    TT = round(duration / dt) samples.
+    theta1 follows a quintic smoothstep from ``theta1_start`` to ``theta1_end`` [rad]
+    between ``rest_before`` and ``duration - rest_after`` [s]; u_ref is its equilibrium
+    torque and x_ref the rollout of u_ref from the first equilibrium, so (x_ref, u_ref)
+    obeys the discrete dynamics to rounding. TT = round(duration / dt).
     """
     p = check_params(params)
     dt = check_dt(dt)
@@ -393,12 +351,8 @@ def as_tracking_reference(reference: ReferenceLike) -> TrackingReference:
 
     Accepted: a `TrackingReference`; a mapping with keys x, u, t (an ``np.load``
     archive or a dict, as Task 2 saves it); an object with attributes x_ref, u_ref, t
-    or x, u, t (and optionally params and method).
-
-    Raises
-    ------
-    ValueError
-        If ``reference`` has none of these forms or its arrays fail the checks.
+    or x, u, t (and optionally params and method). ValueError for anything else or
+    arrays that fail the checks.
     """
     if isinstance(reference, TrackingReference):
         return reference
@@ -412,13 +366,9 @@ def as_tracking_reference(reference: ReferenceLike) -> TrackingReference:
             x, u, t = (getattr(reference, name) for name in names)
             params = getattr(reference, "params", None)
             method = getattr(reference, "method", "euler")
-            return TrackingReference.from_arrays(
-                x,
-                u,
-                t,
-                params=params if isinstance(params, ArmParameters) else None,
-                method=method if isinstance(method, str) else "euler",
-            )
+            params = params if isinstance(params, ArmParameters) else None
+            method = method if isinstance(method, str) else "euler"
+            return TrackingReference.from_arrays(x, u, t, params=params, method=method)
     raise ValueError(
         "reference must be a TrackingReference, a mapping with keys x, u, t, or an object "
         f"with attributes x_ref, u_ref, t; got {type(reference).__name__}"
