@@ -194,8 +194,7 @@ def check_settings(
     hessian: str,
 ) -> Settings:
     """The settings arguments of `solve_trajectory`, checked."""
-    if line_search is None:
-        line_search = ArmijoSettings()
+    line_search = ArmijoSettings() if line_search is None else line_search
     if not isinstance(line_search, (ArmijoSettings, FixedStep)):
         raise ValueError(
             "line_search must be an ArmijoSettings, a FixedStep or None; got "

@@ -141,9 +141,7 @@ def closed_loop_cost(
     """
     n = u.shape[1]
     s0, s1, s2, s3 = x[0, 0], x[1, 0], x[2, 0], x[3, 0]
-    e = np.empty(4)
-    dx = np.empty(4)
-    both = np.empty(4)
+    e, dx, both = np.empty(4), np.empty(4), np.empty(4)
     cost = 0.0
     change = 0.0
     for t in range(n):
@@ -199,8 +197,7 @@ def _continuous_jacobian(z, c, f, J):
 @njit(cache=True)
 def _discrete_jacobian(z, c, dt, method, Jd):
     """Jacobian d x_next / d (x, u) (4, 5) of one step at z = (x, u), complex."""
-    f = np.empty(4, dtype=np.complex128)
-    J = np.empty((4, 5), dtype=np.complex128)
+    f, J = np.empty(4, dtype=np.complex128), np.empty((4, 5), dtype=np.complex128)
     _continuous_jacobian(z, c, f, J)
     if method == EULER:
         for i in range(4):
@@ -243,8 +240,7 @@ def _discrete_jacobian(z, c, dt, method, Jd):
 def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
     """W (5, 5) = sum_i lam_i d^2 x_next,i / d(x, u)^2 at one sample: column j is
     Im(lam^T Jd(z + i h e_j)) / h, h = 1e-30, exact to round-off as Jd is analytic."""
-    z = np.empty(5, dtype=np.complex128)
-    Jd = np.empty((4, 5), dtype=np.complex128)
+    z, Jd = np.empty(5, dtype=np.complex128), np.empty((4, 5), dtype=np.complex128)
     for j in range(5):
         z[0] = x0
         z[1] = x1
@@ -281,22 +277,11 @@ def backward_pass(
     """
     n = x.shape[1]
     T = n - 1
-    gradient = np.zeros(n)
-    K = np.zeros((n, 4))
-    sigma = np.zeros(n)
-    delta_u = np.zeros(n)
-    e = np.empty(4)
-    lam = np.empty(4)
-    lam_new = np.empty(4)
-    P = np.empty((4, 4))
-    P_new = np.empty((4, 4))
-    p = np.empty(4)
-    p_new = np.empty(4)
-    PA = np.empty((4, 4))
-    PB = np.empty(4)
-    G = np.empty(4)
+    gradient, K, sigma, delta_u = np.zeros(n), np.zeros((n, 4)), np.zeros(n), np.zeros(n)
+    e, lam, lam_new, p, p_new = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    PB, G = np.empty(4), np.empty(4)
+    P, P_new, PA, Qt = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
     W = np.zeros((5, 5))
-    Qt = np.empty((4, 4))
     _terminal_step(A[T], B[T], x, x_des, R[T], QT, e, lam, P, p, PB, K)
     for t in range(T - 1, -1, -1):
         At = A[t]
@@ -426,8 +411,7 @@ def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_ne
 def _forward_direction(A, B, K, sigma, gradient, delta_u):
     """delta_u_t = K_t delta_x_t + sigma_t forward from delta_x_0 = 0; the slope."""
     T = K.shape[0] - 1
-    dx = np.zeros(4)
-    dx_new = np.empty(4)
+    dx, dx_new = np.zeros(4), np.empty(4)
     slope = 0.0
     for t in range(T):
         v = sigma[t]

@@ -1,6 +1,5 @@
-"""The line search of the Newton's-like method along the closed-loop update: a fixed
-step (`FixedStep`) or backtracking (`ArmijoSettings`), and what it tried
-(`LineSearchRecord`).
+"""The line search of the Newton's-like method along the closed-loop update: a fixed step
+(`FixedStep`) or backtracking (`ArmijoSettings`), and what it tried (`LineSearchRecord`).
 """
 
 from __future__ import annotations
@@ -32,15 +31,11 @@ class ArmijoSettings:
     Attributes
     ----------
     c : float
-        Sufficient-decrease constant, 0 < c < 1. The default 1e-4 (Nocedal & Wright)
+        Sufficient-decrease constant in (0, 1). The default 1e-4 (Nocedal & Wright)
         accepts the full Newton step near the optimum; the report's 0.5 sits exactly at
         the decrease of a full step on a quadratic, so round-off rejects it there.
-    beta : float
-        Step reduction factor, 0 < beta < 1.
-    max_trials : int
-        Largest number of step sizes tried per iteration.
-    initial_step : float
-        First step size tried, > 0.
+    beta, max_trials, initial_step
+        Step reduction factor in (0, 1), most step sizes tried per iteration, first one.
     cost_noise_relative : float
         Relative round-off of J, in [0, 1e-3) (0 disables the round-off rule).
     """
@@ -72,15 +67,8 @@ class ArmijoSettings:
 
 @dataclasses.dataclass(frozen=True)
 class FixedStep:
-    """A fixed step size instead of a line search (the report's ``fixedStepsize``).
-
-    No decrease test, so the cost need not fall; a step whose rollout is not finite ends
-    the solve with a status.
-
-    Attributes
-    ----------
-    step : float
-        The step size, 0 < step <= 1.
+    """A fixed step size in (0, 1] instead of a line search (the report's
+    ``fixedStepsize``): the cost need not fall; a rollout that is not finite ends the solve.
     """
 
     step: float
@@ -98,19 +86,16 @@ class LineSearchRecord:
     Attributes
     ----------
     iteration : int
-        Index k of the iterate the search started from (0 = the initial guess).
-    cost, slope : float
-        J(0) and the directional derivative of J along the descent direction (< 0).
-    c : float
-        Sufficient-decrease constant used (0 for a fixed step).
+        Index of the iterate the search started from (0 = the initial guess).
+    cost, slope, c : float
+        J(0), the directional derivative of J along the descent direction (< 0) and the
+        sufficient-decrease constant used (0 for a fixed step).
     step_sizes, costs, changes : numpy.ndarray
-        Each step size tried, in order, with its cost (NaN where it diverged) and
-        J(step) - J(0) summed from the trajectory differences (what the Armijo test
-        compares with c step slope).
-    accepted : bool
-        True when the last trial was accepted.
-    rule : str
-        "armijo", "round-off" (see `ArmijoSettings`), "fixed" or "" (none accepted).
+        Each step size tried, in order, its cost (NaN where it diverged) and J(step) -
+        J(0) summed from the trajectory differences (what Armijo compares with c step slope).
+    accepted, rule
+        Whether the last trial was accepted, by "armijo", "round-off" (see
+        `ArmijoSettings`) or "fixed" ("" when none was).
     curve_step_sizes, curve_costs : numpy.ndarray
         Extra samples of J(gamma) on a grid, for plots (empty unless requested).
     """

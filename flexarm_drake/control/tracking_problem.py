@@ -36,8 +36,7 @@ from flexarm_drake.model.params import ArmParameters, check_params
 
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
-# The study's weights (report, Tasks 3 and 4): Q = diag(16, 16, 6, 6) for both
-# controllers, R = 1e-3 for TVLQR and 1e-4 for the MPC.
+# The study's weights (report, Tasks 3 and 4): the same Q for both controllers.
 STATE_WEIGHT_DIAGONAL = (16.0, 16.0, 6.0, 6.0)
 INPUT_WEIGHTS = {"tvlqr": 1e-3, "mpc": 1e-4}
 
@@ -65,7 +64,7 @@ def check_reference(x_ref: ArrayLike, u_ref: ArrayLike) -> tuple[np.ndarray, np.
 
     ValueError if the shapes are wrong or disagree in TT, TT < 2, or a value is not finite.
     """
-    x_ref = check_signal(x_ref, "x_ref", NUM_STATES)
+    x_ref = check_signal(x_ref, "x_ref", NUM_STATES, min_length=2)
     u_ref = np.asarray(u_ref, dtype=float)
     u_ref = check_signal(u_ref[None, :] if u_ref.ndim == 1 else u_ref, "u_ref", NUM_INPUTS)
     if x_ref.shape[1] != u_ref.shape[1]:
@@ -73,8 +72,6 @@ def check_reference(x_ref: ArrayLike, u_ref: ArrayLike) -> tuple[np.ndarray, np.
             "x_ref and u_ref must have the same number of time steps; got "
             f"x_ref {x_ref.shape} and u_ref {u_ref.shape}"
         )
-    if x_ref.shape[1] < 2:
-        raise ValueError(f"the reference needs at least 2 time steps; got {x_ref.shape[1]}")
     return x_ref, u_ref
 
 
