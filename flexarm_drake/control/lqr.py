@@ -1,11 +1,9 @@
 """Time-varying LQR gains for tracking a reference trajectory of the discrete arm.
 
-`tvlqr_gains` solves the Riccati difference equation of min sum_{t<TT-1} dx_t' Q dx_t +
-du_t' R du_t + dx_{TT-1}' QT dx_{TT-1} for dx[t+1] = A_t dx[t] + B_t du[t], the
-linearization along the reference (`TrackingReference.jacobians`), and returns the gains
-of u = u_ref + K (x - x_ref) with the cost-to-go. The default QT is the DARE solution at
-the final reference point, so holding the last gain after the reference's end keeps the
-arm at the final equilibrium.
+`tvlqr_gains` solves the Riccati difference equation (`riccati_recursion`) along the
+reference's linearization (`TrackingReference.jacobians`). Its default terminal weight,
+the DARE solution at the final reference point, makes holding the last gain after the
+reference's end keep the arm at the final equilibrium.
 """
 
 from __future__ import annotations

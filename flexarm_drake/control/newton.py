@@ -1,13 +1,11 @@
 """Optimal trajectories by the report's Newton's-like method in closed-loop form.
 
 `solve_trajectory` minimizes J(u) = sum_{t<TT-1} [1/2 e_t' Q_t e_t + 1/2 e_u,t' R_t e_u,t]
-+ 1/2 e_{TT-1}' QT e_{TT-1} (e = x - x_des, e_u = u - u_des) subject to the discrete
-dynamics from a fixed x_0. Each iteration takes the gradient from the costate, the descent
-direction of the affine LQ problem (the report's Hessian keeps Q, R, QT; ``hessian="exact"``
-adds the dynamics' second derivatives where that stays convex) and searches along the
-closed-loop update u+_t = u_t + K_t (x+_t - x_t) + gamma sigma_t (`newton_line_search`),
-so every iterate is dynamically feasible. The sequential passes are compiled in
-`newton_kernels`; failures are reported in `NewtonResult.status`.
++ 1/2 e_{TT-1}' QT e_{TT-1} (e = x - x_des, e_u = u - u_des) along the discrete dynamics
+from a fixed x_0. Each iteration takes the gradient from the costate, the descent
+direction of the affine LQ problem and a line search along the closed-loop update u+_t =
+u_t + K_t (x+_t - x_t) + gamma sigma_t (`newton_line_search`), so every iterate is
+dynamically feasible. The sequential passes are compiled in `newton_kernels`.
 """
 
 from __future__ import annotations
@@ -403,8 +401,7 @@ def solve_trajectory(
         Initial guess; None means the report's, the constant u_des[:, 0]. Its last
         sample is replaced by u_des[:, -1].
     max_iterations, tolerance
-        Largest number of Newton steps; stop when ||grad J|| (2-norm over all input
-        samples) < tolerance.
+        Most Newton steps; stop when ||grad J|| (2-norm over all samples) < tolerance.
     line_search : ArmijoSettings or FixedStep, optional
         None means ``ArmijoSettings()``; ``ArmijoSettings.report()`` is the report's
         c = 0.5, ``FixedStep(step)`` its fixed step size.
@@ -424,7 +421,7 @@ def solve_trajectory(
     -------
     NewtonResult
         ``converged`` False with a ``status`` on an iteration limit, a failed line
-        search or non-finite values.
+        search or non-finite values (no exception).
 
     Raises
     ------

@@ -1,11 +1,10 @@
 """Compiled sequential kernels of the Newton's-like method (numba, cached on disk).
 
 The backward pass (costate, gradient, Riccati recursion of the affine LQ problem) and
-the open- and closed-loop rollouts. They trust their inputs (checked by `newton`) and
-specialise to the arm's one input, so R, H and B^T P B are scalars. The model enters as
-``c``, a `ModelCoefficients`, through `flexarm_drake.model.dynamics`' own
-`accelerations` and `acceleration_jacobian`, compiled here, so a rollout is
-bit-identical to `flexarm_drake.model.dynamics.rollout`. Gains are (TT, 4), inputs (1, TT).
+the open- and closed-loop rollouts, for the arm's one input (R, H and B^T P B are
+scalars), trusting their inputs. The model ``c`` (`ModelCoefficients`) enters through
+`flexarm_drake.model.dynamics`' own `accelerations` and `acceleration_jacobian`, compiled
+here, so a rollout is bit-identical to its `rollout`. Gains are (TT, 4), inputs (1, TT).
 """
 
 from __future__ import annotations
@@ -34,13 +33,8 @@ def _cos(angle):
     return math.cos(angle)
 
 
-_compiled_accelerations = njit(cache=True)(accelerations)
+_accelerations = njit(cache=True)(accelerations)
 _acceleration_jacobian = njit(cache=True)(acceleration_jacobian)
-
-
-@njit(cache=True, inline="always")
-def _accelerations_of(theta1, theta2, w1, w2, u, c):
-    return _compiled_accelerations(theta1, theta2, w1, w2, u, c, _sin, _cos)
 
 
 @njit(cache=True)
@@ -49,18 +43,18 @@ def discrete_step(
     c: ModelCoefficients, dt: float, method: int,
 ) -> tuple[float, float, float, float]:  # fmt: skip
     """One step of the discrete map: the next state's four floats."""
-    a1, a2 = _accelerations_of(x0, x1, x2, x3, u, c)
+    a1, a2 = _accelerations(x0, x1, x2, x3, u, c, _sin, _cos)
     if method == EULER:
         return x0 + dt * x2, x1 + dt * x3, x2 + dt * a1, x3 + dt * a2
     # The stages' slopes: k1 = (x2, x3, a1, a2), k2 = (y2, y3, b1, b2), k3 = (z2, z3,
     # c1, c2), k4 = (v2, v3, d1, d2).
     half = 0.5 * dt
     y0, y1, y2, y3 = x0 + half * x2, x1 + half * x3, x2 + half * a1, x3 + half * a2
-    b1, b2 = _accelerations_of(y0, y1, y2, y3, u, c)
+    b1, b2 = _accelerations(y0, y1, y2, y3, u, c, _sin, _cos)
     z0, z1, z2, z3 = x0 + half * y2, x1 + half * y3, x2 + half * b1, x3 + half * b2
-    c1, c2 = _accelerations_of(z0, z1, z2, z3, u, c)
+    c1, c2 = _accelerations(z0, z1, z2, z3, u, c, _sin, _cos)
     v0, v1, v2, v3 = x0 + dt * z2, x1 + dt * z3, x2 + dt * c1, x3 + dt * c2
-    d1, d2 = _accelerations_of(v0, v1, v2, v3, u, c)
+    d1, d2 = _accelerations(v0, v1, v2, v3, u, c, _sin, _cos)
     sixth = dt / 6.0
     return (
         x0 + sixth * (x2 + 2.0 * y2 + 2.0 * z2 + v2),
@@ -133,11 +127,9 @@ def closed_loop_cost(
     """The closed-loop update u_out[t] = u[t] + K[t] (x_out[t] - x[t]) + step sigma[t],
     x_out[t+1] = f(x_out[t], u_out[t]) from x_out[0] = x[0], u_out[-1] = u[-1].
 
-    Returns (cost, change): J(x_out, u_out) (NaN once the state is not finite) and
-    J(x_out, u_out) - J(x, u) summed from the per-step differences 1/2 dx^T Q (dx + 2 e)
-    + 1/2 R du (du + 2 e_u) (dx = x_out - x, e = x - x_des): accurate to the round-off of
-    the change, which the difference of the totals would lose in that of J (this lets
-    the Armijo test work near the optimum).
+    Returns (cost, change): J(x_out, u_out) (NaN once the state is not finite) and its
+    change from J(x, u) summed from the per-step differences 1/2 dx^T Q (dx + 2 e) +
+    1/2 R du (du + 2 e_u) (dx = x_out - x, e = x - x_des), not lost in J's round-off.
     """
     n = u.shape[1]
     s0, s1, s2, s3 = x[0, 0], x[1, 0], x[2, 0], x[3, 0]

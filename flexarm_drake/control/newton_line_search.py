@@ -142,7 +142,7 @@ def line_search(
     """
     K, sigma, slope = direction.K, direction.sigma, direction.slope
     fixed = isinstance(settings, FixedStep)
-    if fixed:
+    if isinstance(settings, FixedStep):  # isinstance, not `fixed`, for mypy
         noise, step, max_trials, c, beta = 0.0, settings.step, 1, 0.0, 1.0
         curve_end = settings.step
     else:

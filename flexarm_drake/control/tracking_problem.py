@@ -1,10 +1,8 @@
 """Data of a tracking study: the reference to follow, the cost weights, the logged run.
 
 `TrackingReference` holds a reference and its model and linearizes it once for every
-controller designed along it (`as_tracking_reference` converts the other forms);
-`default_weights` gives the study's weights; `TrackingLog` is a closed-loop run with its
-`TrackingMetrics`; `equilibrium_transition_reference` is an exact trajectory of the
-discrete model, for tests and benchmarks.
+controller designed along it; `TrackingLog` is a closed-loop run with its `TrackingMetrics`;
+`equilibrium_transition_reference` is an exact trajectory of the model, for tests.
 """
 
 from __future__ import annotations
@@ -280,13 +278,11 @@ class TrackingLog:
     x, x_meas : numpy.ndarray, shape (4, TT)
         True plant state and what the controller measured (with measurement noise).
     u : numpy.ndarray, shape (1, TT)
-        Torque applied to the plant [N m] (after any saturation), u[:, k] from t[k] to
-        t[k + 1].
+        Torque applied to the plant [N m] (after any saturation) from t[k] to t[k + 1].
     x_ref, u_ref : numpy.ndarray, shapes (4, TT), (1, TT)
         The reference, as logged from the diagram's trajectory sources.
-    metrics : TrackingMetrics
-    x0 : numpy.ndarray, shape (4,)
-        Initial state of the plant.
+    metrics, x0
+        The run's `TrackingMetrics` and the plant's initial state (4,).
     wall_time_s : float
         Wall time of Simulator.AdvanceTo alone [s].
     extras : Mapping
