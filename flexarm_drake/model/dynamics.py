@@ -1,19 +1,14 @@
-"""Dynamics of the flexible arm: the report's equations, their discretization, Jacobians.
+"""The arm's equations (report, eq. 1.1), their discretization and analytic Jacobians.
 
-The arm obeys (report, eq. 1.1) M(theta) theta_ddot + C(theta, theta_dot) + F theta_dot
-+ G(theta) = [u, 0], with the state x = [theta1, theta2, theta1_dot, theta2_dot] (rad,
-rad/s; theta1 from the downward vertical, theta2 relative to the first link) and u the
-torque on the first joint (N m). The parameters enter only through the seven
-`ModelCoefficients` that `model_coefficients` derives.
-
-The equations are written twice. `accelerations` is the formulation for any scalar type
-(floats, arrays over time, AutoDiffXd, symbolic Expression) behind the dynamics, the
-rollout and the Drake plants; `acceleration_jacobian` differentiates it by hand, behind
-`discrete_jacobians` and, compiled for complex arguments, the exact Hessians of
-`flexarm_drake.control.newton_kernels`. tests/test_dynamics.py checks the second against
-AutoDiffXd through the first, tests/test_multibody.py the first against Drake's
-MultibodyPlant. The public functions are vectorized: x (4,) or (4, TT) with u (1,) or
-(1, TT); matrices over time come back as (TT, rows, cols) stacks.
+M(theta) theta_ddot + C(theta, theta_dot) + F theta_dot + G(theta) = [u, 0], with the
+state x = [theta1, theta2, theta1_dot, theta2_dot] (rad, rad/s; theta1 from the downward
+vertical, theta2 relative to the first link) and u the torque on the first joint [N m];
+the parameters enter only through the seven `ModelCoefficients`. `accelerations` works
+for any scalar type (floats, arrays, AutoDiffXd, Expression) and is behind the dynamics,
+the rollout and the Drake plants; `acceleration_jacobian` differentiates it by hand
+(behind `discrete_jacobians` and `flexarm_drake.control.newton_kernels`). The public
+functions take x (4,) or (4, TT) with u (1,) or (1, TT); matrix sequences are
+(TT, rows, cols).
 """
 
 from __future__ import annotations
@@ -98,11 +93,10 @@ def accelerations(
 def acceleration_jacobian(
     theta1: Any, theta2: Any, w1: Any, w2: Any, u: Any, c: ModelCoefficients | np.ndarray
 ) -> tuple[Any, Any, Step, Step]:
-    """The accelerations and their derivatives with respect to z = (x, u), by hand.
+    """acc1, acc2 and their derivatives d acc / dz, z = (x, u), as two 5-tuples.
 
-    Written with numpy's sin and cos on float or complex scalars or arrays over time;
-    ``c`` is a `ModelCoefficients` or its array. Returns acc1, acc2 and the rows
-    d acc1 / dz and d acc2 / dz as 5-tuples.
+    numpy's sin and cos, on float or complex scalars or arrays; ``c`` is a
+    `ModelCoefficients` or its array.
     """
     a, b, d, g1, g2, f1, f2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
     s2 = np.sin(theta2)
@@ -160,8 +154,7 @@ def coefficient_state_derivative(
 def coefficient_discrete_step(
     x: Signal, u: Any, c: ModelCoefficients, dt: float, method: str, sin: Function, cos: Function
 ) -> Step:
-    """One step of the discrete map as a 4-tuple, for any scalar type: forward Euler
-    ("euler") or classical Runge-Kutta with u held over the step ("rk4")."""
+    """One step of the discrete map (forward Euler or RK4, u held) as a 4-tuple."""
     k1 = coefficient_state_derivative(x, u, c, sin, cos)
     if method == "euler":
         return tuple(xi + dt * ki for xi, ki in zip(x, k1))
@@ -191,13 +184,6 @@ def discrete_step_generic(
 ) -> Step:
     """`coefficient_discrete_step` from the parameters ``p`` (unchecked)."""
     return coefficient_discrete_step(x, u, model_coefficients(p), dt, method, sin, cos)
-
-
-def discrete_dynamics_unchecked(
-    x: Sequence[float], u: float, p: ParamsLike, dt: float, method: str
-) -> tuple[float, ...]:
-    """One step of `discrete_dynamics` for one float sample, unchecked, as a 4-tuple."""
-    return discrete_step_generic(x, u, p, dt, method, math.sin, math.cos)
 
 
 def check_method(method: Any) -> str:
@@ -256,18 +242,9 @@ def discrete_dynamics(
 ) -> np.ndarray:
     """State at the next time step, x_next = f_d(x, u), for every column at once.
 
-    Parameters
-    ----------
-    x, u, params
-        As for `continuous_dynamics`; u is held over the step.
-    dt : float
-        Time step [s], > 0.
-    method : {"euler", "rk4"}
-        Forward Euler (the report's) or classical Runge-Kutta.
-
-    Returns
-    -------
-    numpy.ndarray, shape like x
+    ``x``, ``u``, ``params`` as for `continuous_dynamics` (u held over the step); ``dt``
+    the time step [s] > 0; ``method`` "euler" (the report's) or "rk4". Returns an array
+    shaped like x.
 
     Raises
     ------
@@ -280,7 +257,9 @@ def discrete_dynamics(
         try:
             if x.ndim == 1:
                 x_next = np.array(
-                    discrete_dynamics_unchecked(x.tolist(), float(u[0]), p, dt, method)
+                    discrete_step_generic(
+                        x.tolist(), float(u[0]), p, dt, method, math.sin, math.cos
+                    )
                 )
             else:
                 x_next = np.array(discrete_step_generic(x, u[0], p, dt, method, np.sin, np.cos))
@@ -313,8 +292,7 @@ def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients
 def discrete_jacobians_unchecked(
     x: np.ndarray, u: np.ndarray, p: ArmParameters, dt: float, method: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A (TT, 4, 4) and B (TT, 4, 1) of `discrete_jacobians` for x (4, TT), u (1, TT),
-    unchecked."""
+    """`discrete_jacobians` of x (4, TT), u (1, TT), unchecked: A (TT, 4, 4), B (TT, 4, 1)."""
     c = model_coefficients(p)
     u = u[0]
     identity = np.eye(NUM_STATES)
@@ -345,22 +323,10 @@ def discrete_jacobians(
     dt: float = DEFAULT_DT,
     method: str = "euler",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic Jacobians of `discrete_dynamics`: A = dx_next/dx and B = dx_next/du.
+    """Analytic Jacobians of `discrete_dynamics` (same arguments): A = dx_next/dx of
+    shape (4, 4) or (TT, 4, 4) and B = dx_next/du of shape (4, 1) or (TT, 4, 1).
 
-    Parameters
-    ----------
-    x, u, params, dt, method
-        As for `discrete_dynamics`.
-
-    Returns
-    -------
-    A : numpy.ndarray, shape (4, 4) or (TT, 4, 4)
-    B : numpy.ndarray, shape (4, 1) or (TT, 4, 1)
-
-    Raises
-    ------
-    ValueError
-        On wrong shapes, non-finite values, dt <= 0 or an unknown method.
+    Raises ValueError on wrong shapes, non-finite values, dt <= 0 or an unknown method.
     """
     x, u, p, dt, method = _check_arguments(x, u, params, dt, method)
     if x.ndim == 1:
@@ -378,19 +344,9 @@ def rollout(
 ) -> np.ndarray:
     """Simulate the discrete map from ``x0`` under the input sequence ``u``.
 
-    Parameters
-    ----------
-    x0 : array_like, shape (4,)
-        Initial state.
-    u : array_like, shape (1, TT)
-        Inputs; u[:, t] acts from step t to t + 1 (the last one drives no step).
-    params, dt, method
-        As for `discrete_dynamics`.
-
-    Returns
-    -------
-    numpy.ndarray, shape (4, TT)
-        x[:, 0] = x0 and x[:, t + 1] = discrete_dynamics(x[:, t], u[:, t]).
+    ``x0`` (4,) is the initial state; ``u`` (1, TT) the inputs, u[:, t] acting from
+    step t to t + 1 (the last drives no step); ``params``, ``dt``, ``method`` as for
+    `discrete_dynamics`. Returns x (4, TT), x[:, 0] = x0.
 
     Raises
     ------

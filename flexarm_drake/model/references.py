@@ -3,13 +3,11 @@ two references.
 
 A curve passes through knot values v_i at knot times t_0 = 0 < ... < t_{p-1}; on
 segment i it is v_i + (v_{i+1} - v_i) phi(s), s = (t - t_i) / (t_{i+1} - t_i), with phi
-one of `CURVE_TYPES`, rising from phi(0) = 0 to phi(1) = 1 with zero slope at both ends:
-``"sigmoid"`` (a logistic step of steepness `SIGMOID_STEEPNESS`, rescaled to hit 0 and 1
-at the ends), ``"cubic"`` (3 s^2 - 2 s^3) or ``"exponential"`` (the report's exponential
-spline, phi(s) = 1 / (1 + exp(alpha (1 - 2 s) / (s (1 - s)))), alpha =
-`EXPONENTIAL_SHAPE`). `generate_curves` interpolates knot values (the report's
-``generateCurves``); `equilibrium_reference` and the task references build desired
-curves through equilibria with the second link hanging down.
+rising from 0 to 1 with zero slope at both ends: ``"sigmoid"`` (a logistic step of
+steepness `SIGMOID_STEEPNESS`, rescaled to hit 0 and 1), ``"cubic"`` (3 s^2 - 2 s^3) or
+``"exponential"`` (the report's spline, phi(s) = 1 / (1 + exp(alpha (1 - 2 s) /
+(s (1 - s)))), alpha = `EXPONENTIAL_SHAPE`). `generate_curves` interpolates knot values;
+`equilibrium_reference` builds curves through equilibria with the second link hanging.
 """
 
 from __future__ import annotations
@@ -44,9 +42,8 @@ TASK2_KNOT_TIMES = (0.0, 5.0, 9.0, 13.0, 17.0, 21.0, 26.0)
 
 
 def _logistic(z):
-    # 1 / (1 + exp(z)) without overflow warnings for large |z|.
-    z = np.clip(z, -700.0, 700.0)
-    return 1.0 / (1.0 + np.exp(z))
+    """1 / (1 + exp(z)) without overflow warnings for large |z|."""
+    return 1.0 / (1.0 + np.exp(np.clip(z, -700.0, 700.0)))
 
 
 def _exponential_shape(s: np.ndarray, alpha: float):
@@ -72,20 +69,8 @@ def _exponential_shape(s: np.ndarray, alpha: float):
 def segment_shape(
     s: ArrayLike, curve_type: str, alpha: float = EXPONENTIAL_SHAPE
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit segment shape phi(s) and its first two derivatives with respect to s.
-
-    Parameters
-    ----------
-    s : array_like
-        Normalized time within the segment, in [0, 1].
-    curve_type : {"sigmoid", "cubic", "exponential"}
-    alpha : float
-        Shape parameter of the exponential spline (ignored by the other shapes).
-
-    Returns
-    -------
-    phi, dphi, ddphi : numpy.ndarray, shaped like s
-    """
+    """phi(s), phi'(s) and phi''(s), shaped like ``s`` (normalized time in [0, 1]), for
+    one of `CURVE_TYPES`; ``alpha`` shapes the exponential spline only."""
     s = np.asarray(s, dtype=float)
     if curve_type == "cubic":
         return 3.0 * s**2 - 2.0 * s**3, 6.0 * s - 6.0 * s**2, 6.0 - 12.0 * s
@@ -179,11 +164,9 @@ def generate_curves(
 
     Returns
     -------
-    x : numpy.ndarray, shape (ns, TT)
-        TT = round(t_knots[-1] / dt) samples at t = k dt.
-    u : numpy.ndarray, shape (ni, TT), or None when u_knots is None
-    t : numpy.ndarray, shape (TT,)
-        Sample times [s].
+    x, u, t : numpy.ndarray
+        Shapes (ns, TT), (ni, TT) (None without u_knots) and (TT,): TT =
+        round(t_knots[-1] / dt) samples at t = k dt [s].
 
     Raises
     ------
@@ -238,16 +221,13 @@ def equilibrium_reference(
 
     Parameters
     ----------
-    theta1_knots_deg, t_knots, curve_types
-        First-link angle at the knots [deg], the knot times [s] and the segment
-        shapes, as for `generate_curves`.
+    theta1_knots_deg, t_knots, curve_types, dt
+        First-link angle at the knots [deg], otherwise as for `generate_curves`.
     params : ArmParameters, optional
         None means set 3.
-    dt : float
-        Sample period [s].
     velocities : {"derivative", "zero"}
-        Desired velocities as the time derivatives of the desired angles (a reference
-        consistent with its own positions), or zero (the report's choice).
+        Desired velocities as the time derivatives of the desired angles (consistent
+        with the positions), or zero (the report's choice).
 
     Raises
     ------
@@ -281,12 +261,12 @@ def equilibrium_reference(
 
 
 def task1_reference(**options: typing.Any) -> Reference:
-    """Task 1: theta1 from +60 deg to -60 deg, knots t = [0, 5, 11, 16] s; ``options``
-    (params, dt, curve_types, velocities) as for `equilibrium_reference`."""
+    """Task 1: theta1 from +60 to -60 deg (`TASK1_THETA1_DEG`, `TASK1_KNOT_TIMES`);
+    ``options`` as for `equilibrium_reference`."""
     return equilibrium_reference(TASK1_THETA1_DEG, TASK1_KNOT_TIMES, **options)
 
 
 def task2_reference(**options: typing.Any) -> Reference:
-    """Task 2: theta1 through 60, -30, 45, 90, 60 deg, knots t = [0, 5, 9, 13, 17, 21, 26]
-    s; ``options`` as for `equilibrium_reference`."""
+    """Task 2: theta1 through `TASK2_THETA1_DEG` at `TASK2_KNOT_TIMES`; ``options`` as
+    for `equilibrium_reference`."""
     return equilibrium_reference(TASK2_THETA1_DEG, TASK2_KNOT_TIMES, **options)

@@ -1,27 +1,15 @@
 """The tracking controllers' interface, the torque limiter and the time-varying LQR block.
 
-A *tracking controller* is any Drake System with
-
-- an input port ``"measured_state"`` of size 4 (what the sensor reports),
-- an output port ``"torque"`` of size 1 [N m],
-- optionally an input port ``"u_bounds"`` of size 2, (u_min, u_max) of the run, for a
-  controller that plans with the limits (the MPCs). Such a controller may also have a
-  method ``check_u_bounds(u_bounds)`` that raises ValueError for limits it cannot
-  work with; the tracking diagram calls it before a run with other limits.
-
-It has no other input ports; its other output ports are logged by the tracking
-diagram. `check_tracking_controller` lists, in one message, everything a system lacks;
-`as_tracking_controller` wraps a stock Drake system whose ports have other names (an
-`AffineSystem` from `LinearQuadraticRegulator`, ports "u0"/"y0") in one call.
-
-The torque limits are not the controller's: the tracking diagram
-(`flexarm_drake.diagrams.tracking`) holds them in one `ConstantVectorSource` (Context
-data) that feeds the controller's "u_bounds" port, if any, and the `torque_limiter`
-behind every controller, the actuator's saturation.
-
-`TimeVaryingLqrController` is the TVLQR law u = u_ref[k] + K[k] (x_meas - x_ref[k]) in
-Drake's C++ `TrajectoryAffineSystem`, with the gains of
-`flexarm_drake.control.lqr.tvlqr_gains`: no Python runs per step.
+A *tracking controller* is any Drake System with an input port ``"measured_state"`` (4),
+an output port ``"torque"`` (1, N m) and optionally an input port ``"u_bounds"`` (2,
+(u_min, u_max) of the run) if it plans with the limits; it may then have a method
+``check_u_bounds(u_bounds)`` that raises ValueError for limits it cannot work with. It
+has no other input ports; the tracking diagram logs its other output ports.
+`check_tracking_controller` lists in one message everything a system lacks;
+`as_tracking_controller` renames the ports of a stock Drake system (the "u0"/"y0" of
+`LinearQuadraticRegulator`'s `AffineSystem`). The tracking diagram holds the torque
+limits as Context data feeding "u_bounds" and the `torque_limiter` behind every
+controller. `TimeVaryingLqrController` is the TVLQR law in Drake's C++ blocks.
 """
 
 from __future__ import annotations
@@ -51,10 +39,8 @@ def _ports(system, kind: str) -> dict:
 
 
 def check_tracking_controller(controller: System) -> None:
-    """Raise ValueError listing everything ``controller`` lacks as a tracking controller.
-
-    See the module docstring for the interface.
-    """
+    """Raise ValueError listing everything ``controller`` lacks as a tracking controller
+    (the interface of the module docstring)."""
     if not isinstance(controller, System):
         raise ValueError(
             f"controller must be a Drake System; got {type(controller).__name__} (wrap a "
@@ -65,14 +51,13 @@ def check_tracking_controller(controller: System) -> None:
     for ports, (name, size), kind in (
         (inputs, REQUIRED_INPUT, "input"),
         (outputs, REQUIRED_OUTPUT, "output"),
+        (inputs, BOUNDS_INPUT, "input"),
     ):
         if name not in ports:
-            problems.append(f"no {kind} port named {name!r} (size {size})")
+            if name != BOUNDS_INPUT[0]:
+                problems.append(f"no {kind} port named {name!r} (size {size})")
         elif ports[name].size() != size:
             problems.append(f"{kind} port {name!r} has size {ports[name].size()}, not {size}")
-    name, size = BOUNDS_INPUT
-    if name in inputs and inputs[name].size() != size:
-        problems.append(f"input port {name!r} has size {inputs[name].size()}, not {size}")
     others = sorted(set(inputs) - {REQUIRED_INPUT[0], BOUNDS_INPUT[0]})
     if others:
         problems.append(
@@ -86,21 +71,6 @@ def check_tracking_controller(controller: System) -> None:
             f"{sorted(inputs) or 'none'}, outputs {sorted(outputs) or 'none'} "
             "(`as_tracking_controller` renames the ports of a stock Drake system)"
         )
-
-
-class _RenamedPorts(Diagram):
-    """A system with its ports exported under the tracking controller's names."""
-
-    def __init__(self, system, measured_state, torque, u_bounds):
-        Diagram.__init__(self)
-        builder = DiagramBuilder()
-        builder.AddSystem(system)
-        builder.ExportInput(system.get_input_port(measured_state), REQUIRED_INPUT[0])
-        if u_bounds is not None:
-            builder.ExportInput(system.get_input_port(u_bounds), BOUNDS_INPUT[0])
-        builder.ExportOutput(system.get_output_port(torque), REQUIRED_OUTPUT[0])
-        builder.BuildInto(self)
-        self.set_name(f"{system.get_name()}_controller")
 
 
 def _port_index(system, kind: str, port, argument: str) -> int:
@@ -150,12 +120,19 @@ def as_tracking_controller(
     """
     if not isinstance(system, System):
         raise ValueError(f"system must be a Drake System; got {type(system).__name__}")
-    indices = (
-        _port_index(system, "input", measured_state, "measured_state"),
-        _port_index(system, "output", torque, "torque"),
-        None if u_bounds is None else _port_index(system, "input", u_bounds, "u_bounds"),
-    )
-    return _RenamedPorts(system, *indices)
+    measured_state = _port_index(system, "input", measured_state, "measured_state")
+    torque = _port_index(system, "output", torque, "torque")
+    if u_bounds is not None:
+        u_bounds = _port_index(system, "input", u_bounds, "u_bounds")
+    builder = DiagramBuilder()
+    builder.AddSystem(system)
+    builder.ExportInput(system.get_input_port(measured_state), REQUIRED_INPUT[0])
+    if u_bounds is not None:
+        builder.ExportInput(system.get_input_port(u_bounds), BOUNDS_INPUT[0])
+    builder.ExportOutput(system.get_output_port(torque), REQUIRED_OUTPUT[0])
+    diagram = builder.Build()
+    diagram.set_name(f"{system.get_name()}_controller")
+    return diagram
 
 
 def torque_limiter(*, continuous: bool = False) -> SymbolicVectorSystem:
@@ -176,12 +153,7 @@ def torque_limiter(*, continuous: bool = False) -> SymbolicVectorSystem:
 
 
 def _held_matrices(matrices: np.ndarray, dt: float) -> BsplineTrajectory:
-    """A zero-order hold of ``matrices`` (TT, rows, cols), centred on t_k = k dt.
-
-    The matrix-valued twin of `flexarm_drake.systems.signals.centered_hold_trajectory`:
-    equal to matrices[k] on [(k - 1/2) dt, (k + 1/2) dt), so floating-point sample
-    times pick the right sample; clamped beyond both ends.
-    """
+    """`flexarm_drake.systems.signals.centered_hold_trajectory` of (TT, rows, cols)."""
     breaks = (np.arange(matrices.shape[0] + 1) - 0.5) * dt
     return BsplineTrajectory(BsplineBasis(1, breaks), list(matrices))
 
@@ -193,12 +165,11 @@ def _empty_matrix(rows: int, cols: int) -> PiecewisePolynomial:
 class TimeVaryingLqrController(Diagram):
     """Time-varying LQR tracking law u = u_ref[k] + K[k] (x_meas - x_ref[k]).
 
-    Drake's stateless `TrajectoryAffineSystem` y = D(t) x + y0(t), with D = K and
-    y0 = u_ref - K x_ref held per sample: at time t the sample k with
-    t in [(k - 1/2) dt, (k + 1/2) dt), so the floating-point times at which Drake
-    evaluates the system pick the right sample, and the last sample after the end.
-    The torque is a direct-feedthrough output; the tracking diagram evaluates it at the
-    plant's update at t_k, so x[k+1] = f(x[k], u[k]) as in the discrete model.
+    Drake's stateless `TrajectoryAffineSystem` y = D(t) x + y0(t), D = K and y0 = u_ref
+    - K x_ref held on [(k - 1/2) dt, (k + 1/2) dt) so floating-point times pick sample
+    k. The torque is direct feedthrough, evaluated at the plant's update at t_k, so
+    x[k+1] = f(x[k], u[k]) as in the discrete model. Ports: input "measured_state" (4),
+    output "torque" (1).
 
     Parameters
     ----------
@@ -215,10 +186,6 @@ class TimeVaryingLqrController(Diagram):
     ------
     ValueError
         If the shapes disagree, a value is not finite, or dt is not positive.
-
-    Notes
-    -----
-    Ports: input "measured_state" (4), output "torque" (1).
     """
 
     def __init__(self, K: np.ndarray, x_ref: ArrayLike, u_ref: ArrayLike, dt: float):

@@ -1,15 +1,12 @@
 """Disturbances of the tracking study, reproducible under a seed.
 
-`initial_state_perturbation` is the report's perturbation of the initial state (Task 3's
-generateInitialStateNoise); the sensor noise of every step is N(0, 1) * fraction *
-max_t |x_ref,i(t)| (the report's fraction 0.002), added by `GaussianMeasurementNoise`
-in Drake's C++ blocks, its stream Context state seeded per run: one built diagram runs
-any noise level and seed, bit-reproducibly, without a Python call per step.
+`initial_state_perturbation` is the report's perturbation of the initial state; the
+sensor noise of each step, N(0, 1) * fraction * max_t |x_ref,i(t)|, is added by
+`GaussianMeasurementNoise` in Drake's C++ blocks, seeded through the Context: one built
+diagram runs any noise level and seed, bit-reproducibly, with no Python per step.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -22,8 +19,8 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from flexarm_drake.checks import check_dt, check_int, check_seed, check_signal
 from flexarm_drake.checks import check_non_negative as check_noise_level
-from flexarm_drake.checks import check_seed, check_signal
 
 DEFAULT_SEED = 2828
 DEFAULT_PERTURBATION_GAIN = 2.0
@@ -36,23 +33,11 @@ def initial_state_perturbation(
     seed: int = DEFAULT_SEED,
     gain: float = DEFAULT_PERTURBATION_GAIN,
 ) -> np.ndarray:
-    """The report's random perturbation of the initial state, z * level * std_t(x_ref)
-    * gain with z ~ N(0, I) from ``numpy.random.default_rng(seed)``.
+    """The report's perturbation of the initial state, z * level * std_t(x_ref) * gain
+    with z ~ N(0, I) from ``numpy.random.default_rng(seed)``, shape (n,).
 
-    Parameters
-    ----------
-    x_ref : array_like, shape (n, TT)
-        Reference states; their standard deviations over time scale the perturbation.
-    level : float
-        Fraction of the standard deviation (the report's levels 0, 0.2, 0.4), >= 0.
-    seed : int
-        Seed of ``numpy.random.default_rng`` (the report's 2828).
-    gain : float
-        Extra factor (the report's 2), >= 0.
-
-    Returns
-    -------
-    numpy.ndarray, shape (n,)
+    ``x_ref`` (n, TT) are the reference states; ``level`` >= 0 the fraction of their
+    standard deviations (the report's 0, 0.2, 0.4); ``gain`` >= 0 an extra factor.
 
     Raises
     ------
@@ -75,13 +60,8 @@ def initial_state_perturbation(
 
 
 def measurement_noise_scale(x_ref: ArrayLike, fraction: float) -> np.ndarray:
-    """The standard deviation of each state's sensor noise, fraction * max_t |x_ref,i|.
-
-    Raises
-    ------
-    ValueError
-        On a negative or non-finite fraction.
-    """
+    """The standard deviation (n,) of each state's sensor noise, fraction *
+    max_t |x_ref,i|; ValueError on a negative or non-finite fraction."""
     fraction = check_noise_level(fraction, "measurement_noise")
     return fraction * np.max(np.abs(check_signal(x_ref, "x_ref", finite=False)), axis=1)
 
@@ -90,26 +70,16 @@ class GaussianMeasurementNoise(Diagram):
     """A sensor in Drake's C++ blocks: "measured_state" = "state" + diag(sigma) w[k].
 
     w[k] ~ N(0, I) comes from a `RandomSource` (seeded by `set_noise`), held for one
-    sample by a `ZeroOrderHold` and scaled by a `LinearTransformDensity` whose matrix
-    is a `ConstantVectorSource` (Context data; zero by default). Drake applies the
-    source's update at t_k before the discrete updates of t_k, so the hold makes the
-    plant's update at t_k and the loggers at t_k see the same sample.
-
-    Parameters
-    ----------
-    size : int
-        n, the size of the state.
-    dt : float
-        Sample period [s].
+    sample by a `ZeroOrderHold` (Drake applies the source's update at t_k before the
+    other discrete updates, so the plant and the loggers at t_k see the same sample),
+    scaled by a `LinearTransformDensity` whose matrix is Context data (zero by default).
+    ``size`` is n, the size of the state; ``dt`` the sample period [s].
     """
 
     def __init__(self, size: int, dt: float):
         Diagram.__init__(self)
-        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-            raise ValueError(f"size must be a positive integer; got {size!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
-        self._size = int(size)
+        self._size = check_int(size, "size", 1)
+        dt = check_dt(dt)
         builder = DiagramBuilder()
         self._source = builder.AddNamedSystem(
             "standard_normal", RandomSource(RandomDistribution.kGaussian, self._size, dt)
@@ -132,13 +102,7 @@ class GaussianMeasurementNoise(Diagram):
 
     def set_noise(self, context: Context, sigma: ArrayLike, seed: int) -> None:
         """Give ``context`` (this system's) the noise standard deviations ``sigma`` (n,),
-        finite and >= 0, and the stream's ``seed`` in [0, 2**32).
-
-        Raises
-        ------
-        ValueError
-            On a bad sigma or seed.
-        """
+        finite and >= 0, and the stream's ``seed`` in [0, 2**32); ValueError otherwise."""
         sigma = np.asarray(sigma, dtype=float).reshape(-1)
         if sigma.shape != (self._size,) or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
             raise ValueError(f"sigma must be {self._size} finite values >= 0; got {sigma!r}")

@@ -1,19 +1,12 @@
-"""The flexible arm as a Drake system: `FlexibleArm` (a Python LeafSystem) and
-`SymbolicFlexibleArm` (the same equations in Drake's C++ blocks), both with the input
-port "torque" (1, N m on the first joint) and the output port "state"
-(4, [theta1, theta2, theta1_dot, theta2_dot]).
+"""The flexible arm as a Drake system, with input port "torque" (1, N m on the first
+joint) and output port "state" (4, [theta1, theta2, theta1_dot, theta2_dot]).
 
-`FlexibleArm` with ``time_step > 0`` has a discrete state whose periodic update applies
-exactly the arithmetic of `flexarm_drake.model.dynamics.discrete_dynamics` (forward
-Euler or RK4); with ``time_step == 0`` Drake's integrators integrate
-`continuous_dynamics`. Its eleven physical parameters (`ArmParameters`) are a numeric
-parameter of the Context, default the construction-time ``params``: `set_parameters`
-makes one Context's plant another arm (a model-mismatch run). It is a `TemplateSystem`
-(float, AutoDiffXd, Expression), so `Linearize` and
-`FiniteHorizonLinearQuadraticRegulator` apply to it.
-
-`SymbolicFlexibleArm` is the discrete Euler plant without a Python call per step, the
-tracking diagrams' default; a run agrees with `FlexibleArm`'s to rounding.
+`FlexibleArm` is a Python `TemplateSystem` (float, AutoDiffXd, Expression): with
+``time_step > 0`` its periodic update is exactly `discrete_dynamics` (Euler or RK4),
+with ``time_step == 0`` Drake integrates `continuous_dynamics`. Its `ArmParameters` are
+a numeric parameter of the Context, so `set_parameters` makes one Context's plant another
+arm. `SymbolicFlexibleArm` is the same Euler plant in Drake's C++ blocks, no Python per
+step (the tracking diagrams' default); the two agree to rounding.
 """
 
 from __future__ import annotations
@@ -43,7 +36,6 @@ from flexarm_drake.model.dynamics import (
     ModelCoefficients,
     check_method,
     coefficient_discrete_step,
-    discrete_dynamics_unchecked,
     discrete_step_generic,
     model_coefficients,
     state_derivative_generic,
@@ -85,54 +77,35 @@ class _ArmPorts:
 
 
 class _FlexibleArmMethods(_ArmPorts):
-    """The callbacks and accessors of `FlexibleArm_` [T], the same code for every T.
-
-    They read the attributes ``_construct`` sets: ``time_step``, ``method``,
-    ``_is_float`` and ``_parameter_index``.
-    """
+    """The callbacks and accessors of `FlexibleArm_` [T], the same code for every T."""
 
     method: str
     _is_float: bool
+    _trig: tuple[Any, Any]  # sin and cos for the scalar type
     _parameter_index: int
 
-    def _parameter_values(self, context) -> ParameterValues:
+    def _arguments(self, context, state) -> tuple[list, Any, ParameterValues]:
+        """x, u and the parameters; floats take the math module's fast path."""
+        x = state.CopyToVector()
+        u = self.get_input_port(0).Eval(context)[0]
         parameter = context.get_numeric_parameter(self._parameter_index)
         if self._is_float:
-            return ParameterValues(*parameter.value().tolist())
-        return ParameterValues(*parameter.CopyToVector())
+            return x.tolist(), float(u), ParameterValues(*parameter.value().tolist())
+        return list(x), u, ParameterValues(*parameter.CopyToVector())
 
     def _discrete_update(self, context, discrete_state):
-        x = context.get_discrete_state_vector().CopyToVector()
-        u = self.get_input_port(0).Eval(context)[0]
-        params = self._parameter_values(context)
-        if self._is_float:
-            x_next = discrete_dynamics_unchecked(
-                x.tolist(), float(u), params, self.time_step, self.method
-            )
-        else:
-            x_next = discrete_step_generic(
-                list(x), u, params, self.time_step, self.method, drake_math.sin, drake_math.cos
-            )
+        x, u, params = self._arguments(context, context.get_discrete_state_vector())
+        x_next = discrete_step_generic(x, u, params, self.time_step, self.method, *self._trig)
         discrete_state.get_mutable_vector().SetFromVector(np.array(x_next))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector()
-        u = self.get_input_port(0).Eval(context)[0]
-        params = self._parameter_values(context)
-        if self._is_float:
-            xdot = state_derivative_generic(x.tolist(), float(u), params, math.sin, math.cos)
-        else:
-            xdot = state_derivative_generic(list(x), u, params, drake_math.sin, drake_math.cos)
+        x, u, params = self._arguments(context, context.get_continuous_state_vector())
+        xdot = state_derivative_generic(x, u, params, *self._trig)
         derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
 
     def get_parameters(self, context: Context) -> ArmParameters:
-        """The physical parameters ``context`` holds (float plants only).
-
-        Raises
-        ------
-        ValueError
-            If a value in the Context is out of its valid range (naming it).
-        """
+        """The parameters ``context`` holds (float plants); ValueError naming one out
+        of range."""
         values = context.get_numeric_parameter(self._parameter_index).value()
         return ArmParameters.from_vector(values)
 
@@ -160,26 +133,22 @@ def FlexibleArm_(T: type) -> type:
             Physical parameters; None means set 3.
         time_step : float
             Period of the discrete update [s]; 0 gives a continuous-time plant.
-            Default 1e-3 (the report's dt).
         method : {"euler", "rk4"}
             Discretization of the discrete plant (ignored when time_step == 0).
 
         Raises
         ------
         ValueError
-            On a time_step that is negative or not finite, an unknown method, or
-            params that are not ArmParameters.
+            On a negative or non-finite time_step, an unknown method or bad params.
         """
 
         def _construct(self, params=None, time_step=DEFAULT_DT, method="euler", converter=None):
             LeafSystem_[T].__init__(self, converter)
-            params = check_params(params)
-            self.params = params
+            self.params = params = check_params(params)
             self.time_step = check_time_step(time_step)
             self.method = check_method(method)
-            # Floats take the math-module fast path (the arithmetic of
-            # discrete_dynamics); Drake scalars go through pydrake.math.
             self._is_float = T is float
+            self._trig = (math.sin, math.cos) if T is float else (drake_math.sin, drake_math.cos)
             defaults = params.as_vector()
             if T is not float:
                 defaults = [T(value) for value in defaults]
@@ -208,20 +177,10 @@ FlexibleArm = FlexibleArm_[None]
 def symbolic_discrete_update(
     time_step: float = DEFAULT_DT, method: str = "euler"
 ) -> tuple[list[symbolic.Variable], symbolic.Variable, list[symbolic.Variable], list[Any]]:
-    """The plant's discrete update as symbolic expressions of its state, input and coefficients.
+    """`coefficient_discrete_step` (what `FlexibleArm` evaluates) on symbolic variables.
 
-    The expressions come from `flexarm_drake.model.dynamics.coefficient_discrete_step`, the
-    function `FlexibleArm` evaluates, applied to `pydrake.symbolic` variables.
-
-    Returns
-    -------
-    state : list of pydrake.symbolic.Variable
-        theta1, theta2, theta1_dot, theta2_dot.
-    torque : pydrake.symbolic.Variable
-    coefficients : list of pydrake.symbolic.Variable
-        One per field of `ModelCoefficients`, in its order.
-    next_state : list of pydrake.symbolic.Expression
-        x[k+1] as functions of the variables above.
+    Returns the state variables (`STATE_NAMES`), the torque variable, one variable per
+    `ModelCoefficients` field in its order, and the expressions of x[k+1] in them.
     """
     state = [symbolic.Variable(name) for name in STATE_NAMES]
     torque = symbolic.Variable("torque")
@@ -241,16 +200,11 @@ def symbolic_discrete_update(
 class SymbolicFlexibleArm(_ArmPorts, Diagram):
     """The discrete `FlexibleArm` in Drake's C++ blocks: no Python per step.
 
-    The equations of `symbolic_discrete_update` (the function `FlexibleArm` evaluates,
-    applied to symbolic variables) in a `SymbolicVectorSystem` "equations", whose input
-    is [torque; the seven `ModelCoefficients`]; a `ConstantVectorSource` "coefficients"
-    supplies them. The source's value is a Context parameter whose default is
-    ``model_coefficients(params)`` (a `SymbolicVectorSystem` parameter would default to
-    NaN), so a default Context simulates the nominal arm; `set_parameters(context,
-    params)` makes one Context's plant another arm. A run agrees with `FlexibleArm`'s to
-    rounding (about 1e-15). Ports "torque" (1) and "state" (4), as on `FlexibleArm`;
-    Drake's scalar conversion applies, so `Linearize` and
-    `FiniteHorizonLinearQuadraticRegulator` work on it as on `FlexibleArm`.
+    `symbolic_discrete_update` in a `SymbolicVectorSystem` "equations" whose input is
+    [torque; the seven `ModelCoefficients`], supplied by a `ConstantVectorSource`
+    "coefficients": a Context value defaulting to ``model_coefficients(params)`` (a
+    `SymbolicVectorSystem` parameter would default to NaN), which `set_parameters`
+    changes. Ports as on `FlexibleArm`; Drake's scalar conversion applies.
 
     Parameters
     ----------
@@ -259,15 +213,14 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
     time_step : float
         Period of the discrete update [s], > 0 (a continuous plant is `FlexibleArm`'s).
     method : {"euler"}
-        Forward Euler, the report's discretization. Classical Runge-Kutta nests four
-        evaluations of the equations, which Drake's expression evaluator repeats
-        without sharing (about 40 times the work of Euler): use `FlexibleArm` for it.
+        Forward Euler only: Drake's expression evaluator repeats RK4's four nested
+        evaluations without sharing (about 40 times Euler's work); use `FlexibleArm`.
 
     Raises
     ------
     ValueError
-        On params that are not ArmParameters, a time_step that is not positive and
-        finite, or a method other than "euler".
+        On bad params, a time_step that is not positive and finite, or a method other
+        than "euler".
     """
 
     def __init__(
@@ -327,11 +280,8 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         return ModelCoefficients(*self._coefficients.get_source_value(source).value().tolist())
 
     def validate_parameters(self, context: Context) -> None:
-        """Raise ValueError unless ``context`` holds coefficients of a physical arm.
-
-        Finite values, a mass matrix positive definite at every angle (d > 0 and
-        a d - d^2 - b^2 > 0), and frictions >= 0.
-        """
+        """Raise ValueError unless ``context`` holds coefficients of a physical arm:
+        finite, a mass matrix positive definite at every angle, frictions >= 0."""
         c = self.get_coefficients(context)
         if not all(math.isfinite(value) for value in c):
             raise ValueError(f"the plant's model coefficients must be finite; got {c._asdict()}")

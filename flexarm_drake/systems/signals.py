@@ -12,6 +12,8 @@ from numpy.typing import ArrayLike
 from pydrake.math import BsplineBasis
 from pydrake.trajectories import BsplineTrajectory
 
+from flexarm_drake.checks import check_dt, check_signal
+
 
 def sample_index(t: float, dt: float, num_samples: int) -> int:
     """The sample k = round(t / dt) that is current at time t, clamped to [0, TT - 1]."""
@@ -29,12 +31,7 @@ def centered_hold_trajectory(samples: ArrayLike, dt: float) -> BsplineTrajectory
     breaks in under 1 MB for 4 x 26,000 samples (13 MB as a PiecewisePolynomial), which
     matters because pydrake keeps every tracking diagram alive.
     """
-    samples = np.asarray(samples, dtype=float)
-    if samples.ndim != 2 or samples.shape[1] < 1:
-        raise ValueError(f"samples must have shape (n, TT) with TT >= 1; got {samples.shape}")
-    if not (np.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
-    steps = samples.shape[1]
-    breaks = (np.arange(steps + 1) - 0.5) * dt
-    control_points = [samples[:, k : k + 1] for k in range(steps)]
+    samples = check_signal(samples, "samples", finite=False)
+    breaks = (np.arange(samples.shape[1] + 1) - 0.5) * check_dt(dt)
+    control_points = [samples[:, k : k + 1] for k in range(samples.shape[1])]
     return BsplineTrajectory(BsplineBasis(1, breaks), control_points)

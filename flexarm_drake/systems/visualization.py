@@ -2,10 +2,9 @@
 
 `add_arm_visualization` adds a SceneGraph with the arm of the project's URDF (and
 optionally a translucent "ghost" posed by a reference state) and a `MeshcatVisualizer`;
-the MultibodyPlant is only a geometry model, not part of the diagram (no state, no
-dynamics). `workspace_box` is the rectangle of the arm's plane that every view frames
-(Meshcat's and the matplotlib previews'); `tip_positions` and `arm_points` are the
-forward kinematics the views share.
+its MultibodyPlant is only a geometry model, outside the diagram. `workspace_box` is the
+rectangle every view frames (Meshcat's and the matplotlib previews'); `arm_points` and
+`tip_positions` are the forward kinematics the views share.
 """
 
 from __future__ import annotations
@@ -90,23 +89,12 @@ def add_arm_visualization(
     params: ArmParameters | None = None,
     publish_period: float = 1.0 / 60.0,
 ) -> ArmVisualization:
-    """Wire Meshcat visualization of the arm (and a ghost of the reference) into a diagram.
+    """Wire Meshcat visualization of the arm (and a ghost of the reference) into ``builder``.
 
-    Parameters
-    ----------
-    builder : DiagramBuilder
-    meshcat : Meshcat
-    arm_state_port, reference_state_port : OutputPort
-        4-vector states [theta1, theta2, theta1_dot, theta2_dot] of the arm and
-        (optional) of the translucent ghost.
-    params : ArmParameters, optional
-        Geometry of the arm; None means set 3.
-    publish_period : float
-        Visualizer period [s] of simulation time (1 / frame rate of a recording).
-
-    Returns
-    -------
-    ArmVisualization
+    ``arm_state_port`` and the optional ``reference_state_port`` give the 4-vector
+    states of the arm and of the translucent ghost; ``params`` the geometry (None: set
+    3); ``publish_period`` the visualizer's period [s] of simulation time (1 / frame
+    rate of a recording).
     """
     check_positive(publish_period, "publish_period", "positive")
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
@@ -171,12 +159,8 @@ def workspace_box(params: ArmParameters | None = None, *states: np.ndarray | Non
 
     The hanging arm's workspace with L = l1 + l2: x in [-1.1 L, 1.1 L], z in
     [-1.1 L, 0.25 L] (the pivot at the origin), grown with the same margin to hold the
-    elbow and tip of every state given (shape (4,) or (4, TT); None skipped).
-
-    Raises
-    ------
-    ValueError
-        If a state array does not have 4 rows or is not finite.
+    elbow and tip of every state given ((4,) or (4, TT); None skipped). ValueError if a
+    state does not have 4 rows or is not finite.
     """
     p = params or ArmParameters()
     reach = p.l1 + p.l2
@@ -244,13 +228,6 @@ def tip_positions(x: ArrayLike, params: ArmParameters | None = None) -> np.ndarr
     return np.vstack([tip_x, np.zeros_like(tip_x), tip_z])
 
 
-def _draw_tip_path(meshcat: Meshcat, x, params, path: str, rgba, max_points: int = 2000):
-    """Draw the path of the tip for the states x (4, TT) as a line (<= max_points)."""
-    points = tip_positions(x, params)
-    stride = max(1, math.ceil(points.shape[1] / max_points))
-    meshcat.SetLine(path, points[:, ::stride], 2.0, Rgba(*rgba))
-
-
 def show_motion(
     meshcat: Meshcat,
     params: ArmParameters | None,
@@ -259,9 +236,13 @@ def show_motion(
     *,
     tip_paths: bool = True,
 ) -> None:
-    """Frame the side view on the motion x (and x_ref), and draw their tip paths."""
+    """Frame the side view on the motion x (and x_ref), (4, TT), and draw their tip paths
+    (lines of at most 2000 points)."""
     set_side_view(meshcat, params, workspace_box(params, x, x_ref))
-    if tip_paths:
-        _draw_tip_path(meshcat, x, params, "tip_path/arm", ARM_PATH_RGBA)
-        if x_ref is not None:
-            _draw_tip_path(meshcat, x_ref, params, "tip_path/reference", GHOST_PATH_RGBA)
+    if not tip_paths:
+        return
+    for name, states, rgba in (("arm", x, ARM_PATH_RGBA), ("reference", x_ref, GHOST_PATH_RGBA)):
+        if states is not None:
+            points = tip_positions(states, params)
+            stride = max(1, math.ceil(points.shape[1] / 2000))
+            meshcat.SetLine(f"tip_path/{name}", points[:, ::stride], 2.0, Rgba(*rgba))
