@@ -1,17 +1,11 @@
 """flexarm-drake: optimal control of an underactuated flexible two-link arm in Drake.
 
-The package is layered; each layer imports only the layers before it:
-
-- `flexarm_drake.model`: parameters, equations, equilibria, MultibodyPlant, references;
-- `flexarm_drake.control`: Newton's-like optimizer, LQR gains, the MPC's QP, the
-  tracking problem's data;
-- `flexarm_drake.systems`: the Drake systems (plant, controllers, noise, Meshcat scene);
-- `flexarm_drake.diagrams`: the assemblies (open loop, tracking, animation replay),
-  the repository's top-level ``diagrams/`` folder;
-- `flexarm_drake.study`: command line, settings, tasks, report, plots, caches.
-
-`flexarm_drake.io` (atomic file writes) is below them all. `tests/test_layers.py`
-checks the rule.
+Layers, each importing only those before it (checked by tests/test_layers.py):
+`flexarm_drake.model` (parameters, equations, equilibria, references),
+`flexarm_drake.control` (Newton's method, LQR gains, the MPC's QP),
+`flexarm_drake.systems` (the Drake systems), `flexarm_drake.diagrams` (the assemblies,
+the top-level ``diagrams/`` folder) and `flexarm_drake.study` (CLI, tasks, report).
+`flexarm_drake.io` and `flexarm_drake.checks` are below them all.
 """
 
 __version__ = "0.1.0"

@@ -1,10 +1,7 @@
-"""Argument checks shared by the layers: a number, an integer, a signal over time, a cost
-weight, a pair of bounds and a control period.
-
-Each takes the value and the name its error gives it, returns the value in the form the
-code uses and otherwise raises ValueError naming the argument and what was expected.
-Public functions call them; internal functions trust their callers. This module knows
-numbers and arrays, not the arm: checks that need a layer's knowledge stay there.
+"""Argument checks at the public boundary of every layer: a number, an integer, a signal
+over time, a cost weight, a pair of bounds, a control period. Each takes the value and
+its name, returns the value in the form the code uses, or raises ValueError naming the
+argument and what was expected. Checks that need to know the arm stay in its layers.
 """
 
 from __future__ import annotations
@@ -26,18 +23,9 @@ def check_number(
     below: float | None = None,
     expected: str | None = None,
 ) -> float:
-    """Return ``value`` as a float.
-
-    ``above``, ``at_least`` and ``below`` are a strict or an inclusive lower bound and a
-    strict upper bound; ``expected`` is what it must be, for the message (by default
-    "a finite number" with its bounds).
-
-    Raises
-    ------
-    ValueError
-        "{name} must be {expected}; got {value!r}" unless ``value`` is a finite real
-        number (not a bool) within the bounds.
-    """
+    """Return ``value`` as a float; ValueError "{name} must be {expected}; got {value!r}"
+    unless it is a finite real number (not a bool) > ``above``, >= ``at_least`` and
+    < ``below`` (``expected`` defaults to "a finite number" with those bounds)."""
     real = isinstance(value, (int, float, np.floating, np.integer))
     valid = real and not isinstance(value, bool) and math.isfinite(value)
     bounds = ((above, ">", operator.gt), (at_least, ">=", operator.ge), (below, "<", operator.lt))
@@ -114,16 +102,10 @@ def check_signal(
 ) -> np.ndarray:
     """Return ``value`` as a float array of shape (rows, TT): a signal over time.
 
-    ``rows`` is the signal's size (None: any), ``length`` the TT it must have (None:
-    any), ``min_length`` the fewest time steps; ``single`` also accepts one sample of
-    shape (rows,) (a scalar when rows is 1); ``finite`` refuses NaN and infinities;
-    ``copy`` returns a new array (otherwise a float array comes back itself).
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, on entries that are not real numbers, another shape, fewer than
-        ``min_length`` time steps or (with ``finite``) a NaN or an infinity.
+    ``rows`` is the signal's size and ``length`` its TT (None: any), ``min_length`` the
+    fewest time steps; ``single`` also accepts one sample (rows,) (a scalar when rows is
+    1); ``finite`` refuses NaN and infinities; ``copy`` returns a new array (else a float
+    array may come back itself). ValueError, naming ``name``, on anything else.
     """
     rows_text = "n" if rows is None else str(rows)
     expected = f"({rows_text}, {'TT' if length is None else length})"
@@ -153,16 +135,10 @@ def check_weight(
 ) -> np.ndarray:
     """Return a cost weight as a new symmetric (size, size) float array, (W + W') / 2.
 
-    ``value`` is the matrix (a number when size is 1), or with ``length`` also a
-    (length, size, size) stack, one per time step; with ``length`` a C-contiguous stack
-    comes back (the one weight repeated). ``definite`` asks for positive definite (an
-    input weight R) rather than semidefinite (Q).
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, if the shape is wrong, an entry is not finite, or a matrix is
-        not symmetric positive semidefinite (definite).
+    ``value`` is the matrix (a number when size is 1) or, with ``length``, also a
+    (length, size, size) stack; with ``length`` a C-contiguous stack comes back.
+    ``definite`` asks for positive definite (R) rather than semidefinite (Q). ValueError,
+    naming ``name``, on a wrong shape, a non-finite entry or a matrix that is not so.
     """
     kind = "positive definite" if definite else "positive semidefinite"
     try:
@@ -191,14 +167,9 @@ def check_weight(
 
 
 def check_bounds_pair(bounds: Any, name: str, size: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """Return (lower, upper) float arrays of shape (size,), or None for no bounds.
-
-    Raises
-    ------
-    ValueError
-        Unless ``bounds`` is None or a pair of arrays (or numbers) of the right size
-        with lower < upper elementwise (either may be infinite, neither NaN).
-    """
+    """Return (lower, upper) float arrays of shape (size,), or None for no bounds;
+    ValueError unless a pair of arrays (or numbers) with lower < upper elementwise
+    (either may be infinite, neither NaN)."""
     if bounds is None:
         return None
     try:
@@ -215,30 +186,22 @@ def check_bounds_pair(bounds: Any, name: str, size: int) -> tuple[np.ndarray, np
 
 
 def check_input_bounds(u_bounds: Any) -> tuple[float, float] | None:
-    """Return the torque limits ``u_bounds`` as (u_min, u_max) floats [N m], or None
-    (`check_bounds_pair` of one input)."""
+    """Return the torque limits ``u_bounds`` as (u_min, u_max) floats [N m], or None."""
     bounds = check_bounds_pair(u_bounds, "u_bounds", 1)
     return None if bounds is None else (float(bounds[0][0]), float(bounds[1][0]))
 
 
 def check_control_period(control_period: Any, dt: float) -> int:
-    """The number of samples of period ``dt`` [s] in ``control_period`` [s] (None: 1).
-
-    Raises
-    ------
-    ValueError
-        Unless ``control_period`` is None or a positive whole multiple of ``dt`` (to a
-        relative 1e-9).
-    """
+    """The number of samples of period ``dt`` [s] in ``control_period`` [s] (None: 1);
+    ValueError unless a positive whole multiple of ``dt`` (to a relative 1e-9)."""
     if control_period is None:
         return 1
     try:
         ratio = float(control_period) / dt
     except (TypeError, ValueError):
         ratio = math.nan
-    if not (math.isfinite(ratio) and ratio >= 1.0 - 1e-9) or abs(
-        ratio - round(ratio)
-    ) > 1e-9 * max(1.0, ratio):
+    whole = math.isfinite(ratio) and ratio >= 1.0 - 1e-9
+    if not whole or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
         raise ValueError(
             f"control_period must be a positive whole multiple of dt = "
             f"{dt:g} s; got {control_period!r}"

@@ -1,8 +1,6 @@
 """Atomic file output: every result is written to a temporary file beside its target,
-flushed, then renamed over it, so a reader never sees a half-written file.
-
-Arrays are saved as ``.npz`` of plain numeric or string arrays (loaded with
-``allow_pickle=False``); settings travel as a JSON string inside the archive.
+flushed, then renamed over it, so a reader never sees a half-written file. Arrays are
+saved as ``.npz`` of plain numeric or string arrays (loaded with ``allow_pickle=False``).
 """
 
 from __future__ import annotations
@@ -21,7 +19,6 @@ from numpy.typing import ArrayLike
 if TYPE_CHECKING:  # matplotlib is imported by the callers that plot
     from matplotlib.figure import Figure
 
-# A file system path argument: a string or an os.PathLike (a Path).
 StrPath = str | os.PathLike[str]
 
 
@@ -32,7 +29,9 @@ def write_bytes_atomic(path: StrPath, data: bytes) -> Path:
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         # mkstemp creates the file private (0600); give it the usual mode for new files.
-        os.chmod(temporary, 0o666 & ~_current_umask())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
             stream.flush()
@@ -43,12 +42,6 @@ def write_bytes_atomic(path: StrPath, data: bytes) -> Path:
             os.unlink(temporary)
         raise
     return path
-
-
-def _current_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_text_atomic(path: StrPath, text: str) -> Path:
@@ -72,7 +65,6 @@ def save_figure_atomic(figure: Figure, path: StrPath, **savefig_kwargs: Any) -> 
     """Render a matplotlib figure to ``path`` (format from the suffix) atomically."""
     path = Path(path)
     buffer = io.BytesIO()
-    savefig_kwargs.setdefault("dpi", 120)
-    savefig_kwargs.setdefault("bbox_inches", "tight")
-    figure.savefig(buffer, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
+    options = {"dpi": 120, "bbox_inches": "tight", **savefig_kwargs}
+    figure.savefig(buffer, format=path.suffix.lstrip(".") or "png", **options)
     return write_bytes_atomic(path, buffer.getvalue())

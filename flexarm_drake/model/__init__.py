@@ -1,7 +1,4 @@
-"""The arm's model: physical parameters (`params`), the report's equations, their
-discretization and analytic Jacobians (`dynamics`), equilibria in closed form
-(`equilibria`), the same arm as a Drake `MultibodyPlant` (`multibody`, the independent
-check of the equations) and the reference curves of the study (`references`).
-
-The bottom layer: it imports nothing else from the package but `flexarm_drake.io`.
+"""The arm's model, the bottom layer: parameters (`params`), equations, discretization
+and Jacobians (`dynamics`), equilibria (`equilibria`), the arm as a `MultibodyPlant`
+(`multibody`) and the study's reference curves (`references`).
 """

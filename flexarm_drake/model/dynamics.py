@@ -24,11 +24,10 @@ from numpy.typing import ArrayLike
 from flexarm_drake.checks import check_dt, check_signal
 from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
 
-# The generic equations' state (four components of any scalar type, or arrays over time)
-# and the sin or cos of that type (math's, numpy's, pydrake's).
+# The generic equations' state (any scalar type, or arrays over time), sin or cos of that
+# type, and parameters (anything with the fields `model_coefficients` reads).
 Signal = Sequence[Any] | np.ndarray
 Function = Callable[[Any], Any]
-# What the generic equations take as parameters (`model_coefficients` reads the fields).
 ParamsLike = ArmParameters | ParameterValues
 Step = tuple[Any, ...]
 
@@ -39,12 +38,9 @@ DEFAULT_DT = 1e-3
 
 
 class ModelCoefficients(typing.NamedTuple):
-    """The seven numbers the equations of motion depend on (any scalar type).
-
-    M = [[a + 2 b cos t2, d + b cos t2], [d + b cos t2, d]], the gravity torques
-    gravity1 sin t1 + gravity2 sin(t1 + t2) and gravity2 sin(t1 + t2), and the joint
-    frictions f1, f2.
-    """
+    """The seven numbers the equations depend on (any scalar type): M = [[a + 2 b cos t2,
+    d + b cos t2], [d + b cos t2, d]], the gravity torques gravity1 sin t1 + gravity2
+    sin(t1 + t2) and gravity2 sin(t1 + t2), the joint frictions f1, f2."""
 
     a: float
     b: float
@@ -207,25 +203,11 @@ def _check_arguments(x, u, params, dt=DEFAULT_DT, method="euler"):
 def continuous_dynamics(
     x: ArrayLike, u: ArrayLike, params: ArmParameters | None = None
 ) -> np.ndarray:
-    """Time derivative of the state, xdot = f(x, u).
+    """Time derivative of the state, xdot = f(x, u), shaped like x.
 
-    Parameters
-    ----------
-    x : array_like, shape (4,) or (4, TT)
-        State [theta1, theta2, theta1_dot, theta2_dot] in rad and rad/s.
-    u : array_like, shape (1,) or (1, TT)
-        Torque on the first joint [N m].
-    params : ArmParameters, optional
-        None means set 3.
-
-    Returns
-    -------
-    numpy.ndarray, shape like x
-
-    Raises
-    ------
-    ValueError
-        On wrong shapes or non-finite values.
+    ``x`` (4,) or (4, TT) is the state [theta1, theta2, theta1_dot, theta2_dot] [rad,
+    rad/s], ``u`` (1,) or (1, TT) the torque on the first joint [N m], ``params`` an
+    `ArmParameters` (None: set 3). ValueError on wrong shapes or non-finite values.
     """
     x, u, p, _, _ = _check_arguments(x, u, params)
     if x.ndim == 1:
@@ -246,23 +228,17 @@ def discrete_dynamics(
     the time step [s] > 0; ``method`` "euler" (the report's) or "rk4". Returns an array
     shaped like x.
 
-    Raises
-    ------
-    ValueError
-        On wrong shapes, non-finite values, dt <= 0, an unknown method, or a step
-        that overflows to a non-finite state.
+    ValueError on wrong shapes, non-finite values, dt <= 0, an unknown method, or a step
+    that overflows to a non-finite state.
     """
     x, u, p, dt, method = _check_arguments(x, u, params, dt, method)
     with np.errstate(over="ignore", invalid="ignore"):
         try:
-            if x.ndim == 1:
-                x_next = np.array(
-                    discrete_step_generic(
-                        x.tolist(), float(u[0]), p, dt, method, math.sin, math.cos
-                    )
-                )
-            else:
-                x_next = np.array(discrete_step_generic(x, u[0], p, dt, method, np.sin, np.cos))
+            x_next = np.array(
+                discrete_step_generic(x.tolist(), float(u[0]), p, dt, method, math.sin, math.cos)
+                if x.ndim == 1
+                else discrete_step_generic(x, u[0], p, dt, method, np.sin, np.cos)
+            )
         except (OverflowError, ValueError):  # math.sin of an overflowed angle (RK4 stages)
             x_next = np.full(x.shape, np.inf)
     if not np.all(np.isfinite(x_next)):
@@ -361,12 +337,11 @@ def rollout(
     u = check_signal(u, "u", NUM_INPUTS)
     p, dt, method = check_params(params), check_dt(dt), check_method(method)
     c = model_coefficients(p)
-    n = u.shape[1]
-    x = np.empty((NUM_STATES, n))
+    x = np.empty((NUM_STATES, u.shape[1]))
     state = x0.tolist()
     x[:, 0] = state
     inputs = u[0].tolist()
-    for t in range(n - 1):
+    for t in range(u.shape[1] - 1):
         try:
             state = coefficient_discrete_step(state, inputs[t], c, dt, method, math.sin, math.cos)
         except (OverflowError, ValueError):  # math.sin of an angle that overflowed

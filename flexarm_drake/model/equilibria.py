@@ -1,9 +1,8 @@
 """Equilibria of the arm and the stability of the discrete linearization there.
 
-At rest (zero velocities) the dynamics reduce to G(theta) = [u, 0]: the second joint
-is unactuated, so gravity must exert no torque on it, sin(theta1 + theta2) = 0. With the
-second link hanging straight down (theta1 + theta2 = 0, the report's choice) the input
-is the gravity torque on joint 1: `equilibrium` gives that point in closed form, and
+At rest G(theta) = [u, 0]: the unactuated second joint needs sin(theta1 + theta2) = 0.
+With the second link hanging straight down (theta1 + theta2 = 0, the report's choice)
+u is the gravity torque on joint 1; `equilibrium` gives that point in closed form,
 `linearization_stability` the eigenvalues of the discrete linearization at a point.
 """
 
@@ -23,26 +22,12 @@ from flexarm_drake.model.params import ArmParameters, check_params
 def equilibrium(
     theta1: float, params: ArmParameters | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Equilibrium with the second link hanging down, theta2 = -theta1.
+    """Equilibrium with the second link hanging down at the first link's angle
+    ``theta1`` [rad] from the downward vertical (``params`` None: set 3).
 
-    Parameters
-    ----------
-    theta1 : float
-        Angle of the first link from the downward vertical [rad].
-    params : ArmParameters, optional
-        None means set 3.
-
-    Returns
-    -------
-    x_eq : numpy.ndarray, shape (4,)
-        [theta1, -theta1, 0, 0].
-    u_eq : numpy.ndarray, shape (1,)
-        The torque holding it, g (m1 r1 + m2 l1) sin(theta1) [N m].
-
-    Raises
-    ------
-    ValueError
-        If theta1 is not a finite number or params not an `ArmParameters`.
+    Returns x_eq = [theta1, -theta1, 0, 0] (4,) and the torque holding it, u_eq =
+    [g (m1 r1 + m2 l1) sin(theta1)] (1,) [N m]. Raises ValueError if theta1 is not a
+    finite number or params not an `ArmParameters`.
     """
     gravity1 = model_coefficients(check_params(params)).gravity1
     theta1 = check_real(theta1, "theta1", "rad")

@@ -1,16 +1,12 @@
-"""The same arm as a MultibodyPlant model (URDF generated from ArmParameters).
+"""The same arm as a MultibodyPlant model (URDF generated from ArmParameters): Meshcat's
+geometry and the tests' independent check of `flexarm_drake.model.dynamics`.
 
-It gives Meshcat its geometry and the tests an independent check of the hand-written
-equations of `flexarm_drake.model.dynamics` (tests/test_multibody.py). Both joints are revolute
-about -y (the arm moves in the x-z plane, gravity along -z, and a positive angle swings
-the link toward +x, to the right in a side view from -y); each link hangs along -z
-of its joint frame, with its centre of mass r_i below the joint, inertia I_i about the
-centre of mass, and viscous joint damping f_i. The first joint carries the only
-actuator, so the plant's actuation input is the report's torque u.
-
-With q = [theta1, theta2] and v = q_dot, Drake's terms relate to the report's as
-M(q) = CalcMassMatrix, C(q, v) = CalcBiasTerm, G(q) = -CalcGravityGeneralizedForces;
-joint damping F v is applied in the dynamics but not part of the bias term.
+Both joints are revolute about -y (motion in the x-z plane, gravity along -z, a positive
+angle swings the link toward +x); each link hangs along -z of its joint frame, centre of
+mass r_i below the joint, inertia I_i about it, viscous joint damping f_i. The first
+joint carries the only actuator (the torque u). With q = [theta1, theta2], M(q) =
+CalcMassMatrix, C(q, v) = CalcBiasTerm, G(q) = -CalcGravityGeneralizedForces; the
+damping F v is not part of the bias term.
 """
 
 from __future__ import annotations
@@ -27,9 +23,8 @@ DEFAULT_RGBA = (0.15, 0.35, 0.75, 1.0)
 
 
 def _inertial(mass: float, com_z: float, inertia: float) -> str:
-    # A slender link about its own axis (z) has a small inertia; 1% of I keeps the
-    # rotational inertia physically valid (triangle inequality) without mattering
-    # for planar motion, which only sees iyy.
+    # Planar motion sees only iyy; izz = 1% of I keeps the inertia physically valid
+    # (triangle inequality), as for a slender link about its own axis.
     return (
         f'<inertial><origin xyz="0 0 {com_z!r}"/><mass value="{mass!r}"/>'
         f'<inertia ixx="{inertia!r}" iyy="{inertia!r}" izz="{0.01 * inertia!r}" '
@@ -50,7 +45,6 @@ def _visuals(length: float, rgba: tuple[float, float, float, float], name: str) 
 
 
 def _joint(name: str, parent: str, child: str, offset_z: float, damping: float) -> str:
-    # Revolute about -y: a positive angle swings the child toward +x.
     return (
         f'<joint name="{name}" type="continuous"><parent link="{parent}"/>'
         f'<child link="{child}"/><origin xyz="0 0 {offset_z!r}"/><axis xyz="0 -1 0"/>'
@@ -64,22 +58,11 @@ def arm_urdf(
     name: str = "flexible_arm",
     rgba: tuple[float, float, float, float] = DEFAULT_RGBA,
 ) -> str:
-    """Return a URDF description of the arm.
+    """The URDF text of the arm (``params`` None: set 3).
 
-    Parameters
-    ----------
-    params : ArmParameters, optional
-        None means set 3.
-    name : str
-        Robot (model instance) name; link names are ``link1``, ``link2``, the joints
-        ``joint1`` (actuated) and ``joint2``.
-    rgba : tuple of 4 floats
-        Colour of the visual geometry (alpha < 1 for a translucent "ghost" arm).
-
-    Returns
-    -------
-    str
-        The URDF text.
+    ``name`` is the robot (model instance) name, with links ``link1``, ``link2`` and
+    joints ``joint1`` (actuated), ``joint2``; ``rgba`` the colour of the visual geometry
+    (alpha < 1 for a translucent "ghost"). ValueError unless rgba is four numbers in [0, 1].
     """
     p = params or ArmParameters()
     if len(rgba) != 4 or not all(0.0 <= float(c) <= 1.0 for c in rgba):

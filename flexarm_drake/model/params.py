@@ -17,9 +17,8 @@ DEFAULT_PARAMETER_SET = 3
 
 
 class ParameterValues(typing.NamedTuple):
-    """The parameters as plain values of any scalar type, unchecked: a Drake plant's
-    numeric parameter vector read by field name (`model_coefficients` takes it like an
-    `ArmParameters`)."""
+    """The parameters as unchecked values of any scalar type: a plant's numeric
+    parameter vector read by field name, taken by `model_coefficients`."""
 
     m1: Any
     m2: Any
@@ -57,12 +56,8 @@ class ArmParameters:
     f1, f2 : float
         Viscous friction coefficient of each joint [N m s/rad].
 
-    Raises
-    ------
-    ValueError
-        If a value is not a finite real number, a mass, length, inertia or gravity is
-        not positive, a friction coefficient or centre-of-mass distance is negative, or
-        r_i > l_i. The message names the field.
+    ValueError, naming the field, if a value is not finite and real, a mass, length,
+    inertia or g is not > 0, a friction or r_i is < 0, or r_i > l_i.
     """
 
     m1: float = 1.5
@@ -111,8 +106,7 @@ class ArmParameters:
 
     @classmethod
     def from_vector(cls, values: Iterable[float]) -> ArmParameters:
-        """The parameters from values in `PARAMETER_NAMES` order; ValueError unless
-        there are eleven, each in range (naming it)."""
+        """The parameters from eleven values in `PARAMETER_NAMES` order (checked)."""
         values = [float(value) for value in values]
         if len(values) != len(PARAMETER_NAMES):
             raise ValueError(
@@ -127,8 +121,7 @@ class ArmParameters:
 
 
 def check_params(params: object, name: str = "params") -> ArmParameters:
-    """Return ``params``, or set 3 for None; ValueError naming ``name`` for anything but
-    an `ArmParameters` or None."""
+    """Return ``params`` (None: set 3); ValueError naming ``name`` unless an `ArmParameters`."""
     if params is None:
         return ArmParameters()
     if not isinstance(params, ArmParameters):

@@ -31,8 +31,7 @@ VELOCITY_MODES = ("derivative", "zero")
 SIGMOID_STEEPNESS = 12.0
 
 # alpha minimizing Var(kappa) / mean(kappa)^2 of the unit exponential spline, kappa(s) =
-# |phi''(s)| / (1 + phi'(s)^2)^(3/2) on [0, 1] (the report's tuning rule; recomputed by
-# tests/test_references.py).
+# |phi''(s)| / (1 + phi'(s)^2)^(3/2) on [0, 1] (the report's rule; see test_references).
 EXPONENTIAL_SHAPE = 1.3626
 
 TASK1_THETA1_DEG = (60.0, 60.0, -60.0, -60.0)
@@ -162,16 +161,9 @@ def generate_curves(
     u_knots : array_like, shape (ni, p), optional
         Input values at the knots, interpolated the same way.
 
-    Returns
-    -------
-    x, u, t : numpy.ndarray
-        Shapes (ns, TT), (ni, TT) (None without u_knots) and (TT,): TT =
-        round(t_knots[-1] / dt) samples at t = k dt [s].
-
-    Raises
-    ------
-    ValueError
-        On inconsistent shapes, unordered knot times or an unknown curve type.
+    Returns x (ns, TT), u (ni, TT) (None without u_knots) and t (TT,): TT =
+    round(t_knots[-1] / dt) samples at t = k dt [s]. ValueError on inconsistent shapes,
+    unordered knot times or an unknown curve type.
     """
     dt = check_dt(dt)
     values, times, types = _check_knots(x_knots, t_knots, curve_types, "x_knots")
@@ -186,17 +178,9 @@ def generate_curves(
 
 @dataclasses.dataclass(frozen=True)
 class Reference:
-    """A desired state-input curve.
-
-    Attributes
-    ----------
-    x, u, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
-        Desired states (rad, rad/s), the equilibrium input of theta1(t) [N m] and the
-        sample times [s].
-    settings : dict
-        What produced it (knots in degrees, knot times, curve types, velocities, dt),
-        JSON-serializable.
-    """
+    """A desired state-input curve: states ``x`` (4, TT) [rad, rad/s], the equilibrium
+    input ``u`` (1, TT) of theta1(t) [N m], sample times ``t`` (TT,) [s], and the JSON
+    ``settings`` that produced it (knots in degrees, knot times, curve types, dt...)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -229,10 +213,7 @@ def equilibrium_reference(
         Desired velocities as the time derivatives of the desired angles (consistent
         with the positions), or zero (the report's choice).
 
-    Raises
-    ------
-    ValueError
-        On bad knots, an unknown curve type or velocity mode.
+    ValueError on bad knots, an unknown curve type or velocity mode.
     """
     if velocities not in VELOCITY_MODES:
         raise ValueError(f"velocities must be one of {VELOCITY_MODES}; got {velocities!r}")

@@ -108,15 +108,8 @@ def as_tracking_controller(
     u_bounds : int, str or port, optional
         An input port that reads (u_min, u_max), if the system plans with the limits.
 
-    Returns
-    -------
-    pydrake.systems.framework.Diagram
-        Ports "measured_state", "torque" (and "u_bounds").
-
-    Raises
-    ------
-    ValueError
-        On a port that the system does not have.
+    Returns a Diagram with ports "measured_state", "torque" (and "u_bounds");
+    ValueError on a port that the system does not have.
     """
     if not isinstance(system, System):
         raise ValueError(f"system must be a Drake System; got {type(system).__name__}")
@@ -158,10 +151,6 @@ def _held_matrices(matrices: np.ndarray, dt: float) -> BsplineTrajectory:
     return BsplineTrajectory(BsplineBasis(1, breaks), list(matrices))
 
 
-def _empty_matrix(rows: int, cols: int) -> PiecewisePolynomial:
-    return PiecewisePolynomial(np.zeros((rows, cols)))
-
-
 class TimeVaryingLqrController(Diagram):
     """Time-varying LQR tracking law u = u_ref[k] + K[k] (x_meas - x_ref[k]).
 
@@ -182,10 +171,7 @@ class TimeVaryingLqrController(Diagram):
     dt : float
         Sample period [s].
 
-    Raises
-    ------
-    ValueError
-        If the shapes disagree, a value is not finite, or dt is not positive.
+    ValueError if the shapes disagree, a value is not finite, or dt is not positive.
     """
 
     def __init__(self, K: np.ndarray, x_ref: ArrayLike, u_ref: ArrayLike, dt: float):
@@ -206,10 +192,10 @@ class TimeVaryingLqrController(Diagram):
         law = builder.AddNamedSystem(
             "tvlqr_law",
             TrajectoryAffineSystem(
-                _empty_matrix(0, 0),
-                _empty_matrix(0, NUM_STATES),
-                _empty_matrix(0, 1),
-                _empty_matrix(NUM_INPUTS, 0),
+                PiecewisePolynomial(np.zeros((0, 0))),
+                PiecewisePolynomial(np.zeros((0, NUM_STATES))),
+                PiecewisePolynomial(np.zeros((0, 1))),
+                PiecewisePolynomial(np.zeros((NUM_INPUTS, 0))),
                 _held_matrices(K, self._dt),
                 _held_matrices(offsets[:, None, None], self._dt),
                 0.0,

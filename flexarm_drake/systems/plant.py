@@ -42,7 +42,6 @@ from flexarm_drake.model.dynamics import (
 )
 from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
 
-# The names of the state's components (the symbolic plant's variables).
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
 
 
@@ -136,10 +135,7 @@ def FlexibleArm_(T: type) -> type:
         method : {"euler", "rk4"}
             Discretization of the discrete plant (ignored when time_step == 0).
 
-        Raises
-        ------
-        ValueError
-            On a negative or non-finite time_step, an unknown method or bad params.
+        ValueError on a negative or non-finite time_step, an unknown method or bad params.
         """
 
         def _construct(self, params=None, time_step=DEFAULT_DT, method="euler", converter=None):
@@ -149,9 +145,7 @@ def FlexibleArm_(T: type) -> type:
             self.method = check_method(method)
             self._is_float = T is float
             self._trig = (math.sin, math.cos) if T is float else (drake_math.sin, drake_math.cos)
-            defaults = params.as_vector()
-            if T is not float:
-                defaults = [T(value) for value in defaults]
+            defaults = [T(value) for value in params.as_vector()]
             self._parameter_index = self.DeclareNumericParameter(
                 BasicVector_[T](np.array(defaults))
             )
@@ -185,14 +179,9 @@ def symbolic_discrete_update(
     state = [symbolic.Variable(name) for name in STATE_NAMES]
     torque = symbolic.Variable("torque")
     coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
+    dt, method = check_time_step(time_step), check_method(method)
     next_state = coefficient_discrete_step(
-        state,
-        torque,
-        ModelCoefficients(*coefficients),
-        check_time_step(time_step),
-        check_method(method),
-        symbolic.sin,
-        symbolic.cos,
+        state, torque, ModelCoefficients(*coefficients), dt, method, symbolic.sin, symbolic.cos
     )
     return state, torque, coefficients, list(next_state)
 
@@ -216,11 +205,8 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         Forward Euler only: Drake's expression evaluator repeats RK4's four nested
         evaluations without sharing (about 40 times Euler's work); use `FlexibleArm`.
 
-    Raises
-    ------
-    ValueError
-        On bad params, a time_step that is not positive and finite, or a method other
-        than "euler".
+    ValueError on bad params, a time_step that is not positive and finite, or a method
+    other than "euler".
     """
 
     def __init__(
@@ -251,8 +237,7 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
             ),
         )
         self._coefficients = builder.AddNamedSystem(
-            "coefficients",
-            ConstantVectorSource(np.array(model_coefficients(params), dtype=float)),
+            "coefficients", ConstantVectorSource(np.array(model_coefficients(params), dtype=float))
         )
         inputs = builder.AddNamedSystem("inputs", Multiplexer([1, len(coefficients)]))
         builder.Connect(self._coefficients.get_output_port(), inputs.get_input_port(1))

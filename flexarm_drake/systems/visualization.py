@@ -37,8 +37,6 @@ GHOST_RGBA = (0.95, 0.55, 0.1, 0.35)
 GHOST_PATH_RGBA = (0.95, 0.55, 0.1, 0.8)
 ARM_PATH_RGBA = (0.1, 0.6, 0.2, 1.0)
 VISUALIZER_PREFIX = "visualizer"
-# The framed workspace: the reach L = l1 + l2 on both sides of the pivot and below it,
-# plus a margin, and WORKSPACE_TOP_FRACTION * L above the pivot (the arm hangs).
 WORKSPACE_MARGIN_FRACTION = 0.1
 WORKSPACE_TOP_FRACTION = 0.25
 # Meshcat's side view: a narrow perspective camera far along -y, nearly orthographic
@@ -53,10 +51,8 @@ class MeshcatUnavailableError(RuntimeError):
 
 
 def open_meshcat(port: int | None = None) -> Meshcat:
-    """Start a Meshcat server on localhost (``port`` None: the first free one from 7000).
-
-    Raises `MeshcatUnavailableError`, with Drake's reason, if the server cannot start.
-    """
+    """Start a Meshcat server on localhost (``port`` None: the first free one from 7000);
+    `MeshcatUnavailableError`, with Drake's reason, if it cannot start."""
     params = MeshcatParams()
     params.host = "localhost"
     if port is not None:
@@ -177,10 +173,8 @@ def workspace_box(params: ArmParameters | None = None, *states: np.ndarray | Non
                 f"got shape {x.shape}"
             )
         points_x, points_z = arm_points(x.reshape(4, -1), p)[:, 1:]  # elbows and tips
-        xmin = min(xmin, points_x.min() - margin)
-        xmax = max(xmax, points_x.max() + margin)
-        zmin = min(zmin, points_z.min() - margin)
-        zmax = max(zmax, points_z.max() + margin)
+        xmin, xmax = min(xmin, points_x.min() - margin), max(xmax, points_x.max() + margin)
+        zmin, zmax = min(zmin, points_z.min() - margin), max(zmax, points_z.max() + margin)
     return ViewBox(float(xmin), float(xmax), float(zmin), float(zmax))
 
 
