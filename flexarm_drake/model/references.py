@@ -60,9 +60,7 @@ def _exponential_shape(s: np.ndarray, alpha: float):
     d1 = bell * w
     d2 = d1 * (1.0 - 2.0 * phi) * w + bell * dw
     phi = np.where(inside, phi, np.where(s >= 1.0, 1.0, 0.0))
-    d1 = np.where(inside, d1, 0.0)
-    d2 = np.where(inside, d2, 0.0)
-    return phi, d1, d2
+    return phi, np.where(inside, d1, 0.0), np.where(inside, d2, 0.0)
 
 
 def segment_shape(

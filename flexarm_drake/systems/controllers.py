@@ -51,13 +51,14 @@ def check_tracking_controller(controller: System) -> None:
     for ports, (name, size), kind in (
         (inputs, REQUIRED_INPUT, "input"),
         (outputs, REQUIRED_OUTPUT, "output"),
-        (inputs, BOUNDS_INPUT, "input"),
     ):
         if name not in ports:
-            if name != BOUNDS_INPUT[0]:
-                problems.append(f"no {kind} port named {name!r} (size {size})")
+            problems.append(f"no {kind} port named {name!r} (size {size})")
         elif ports[name].size() != size:
             problems.append(f"{kind} port {name!r} has size {ports[name].size()}, not {size}")
+    name, size = BOUNDS_INPUT
+    if name in inputs and inputs[name].size() != size:
+        problems.append(f"input port {name!r} has size {inputs[name].size()}, not {size}")
     others = sorted(set(inputs) - {REQUIRED_INPUT[0], BOUNDS_INPUT[0]})
     if others:
         problems.append(
