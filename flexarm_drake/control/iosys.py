@@ -35,8 +35,8 @@ from flexarm_drake.model.dynamics import (
     NUM_INPUTS,
     NUM_STATES,
     check_method,
-    discrete_dynamics_unchecked,
     discrete_jacobians,
+    discrete_step_generic,
 )
 from flexarm_drake.model.params import PARAMETER_NAMES, ArmParameters, ParameterValues
 
@@ -83,7 +83,9 @@ class ArmIOSystem(control.NonlinearIOSystem):
     ) -> np.ndarray:
         values = ParameterValues(**params)
         return np.array(
-            discrete_dynamics_unchecked(x.tolist(), float(u[0]), values, self.dt, self.method)
+            discrete_step_generic(
+                x.tolist(), float(u[0]), values, self.dt, self.method, math.sin, math.cos
+            )
         )
 
     def _update_params(self, params: Mapping[str, Any] | None) -> None:
