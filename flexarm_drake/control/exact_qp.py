@@ -1,16 +1,13 @@
 """The exact, unblocked MPC tracking QP along a reference, solved by Clarabel.
 
-The problem of `flexarm_drake.control.mpc_qp` without move blocking, with the input and
-the state bounds at every step (states j = 1 .. N) and the same terminal weights; with
-one block per step the condensed QP is the identical problem, which is how the two are
-tested against each other. `ExactTrackingQp` holds it in sparse form: states and inputs
-are the variables (5 N + 4), the dynamics 4 (N + 1) equality rows, in ONE
-`MathematicalProgram` built once; a solve for start sample k overwrites its coefficients
-and bounds and calls `ClarabelSolver` (an interior-point method: about 10 iterations
-whatever the active set; OSQP does not converge on this problem). Memory is O(N) for the
-program and O(TT) for the linearization, nothing of size TT N^2. Each solve first
-computes the *unconstrained* optimum by a Riccati sweep over the horizon and returns it
-when it meets every bound: for a convex QP that is the constrained minimizer, exactly.
+The problem of `flexarm_drake.control.mpc_qp` without move blocking, with input and
+state bounds at every step (states j = 1 .. N); with one block per step the condensed
+QP is the same problem. `ExactTrackingQp` holds it in sparse form (states and inputs as
+variables, the dynamics as equality rows) in one `MathematicalProgram` built once: a
+solve overwrites its coefficients and bounds and calls `ClarabelSolver` (OSQP does not
+converge on this problem). Memory is O(N + TT), nothing of size TT N^2. Each solve first
+computes the unconstrained optimum by a Riccati sweep and returns it when it meets
+every bound: for a convex QP that is the constrained minimizer, exactly.
 """
 
 from __future__ import annotations
@@ -26,10 +23,10 @@ from numba import njit
 from numpy.typing import ArrayLike
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
-from flexarm_drake.checks import check_bounds_pair, check_input_bounds
+from flexarm_drake.checks import check_bounds_pair, check_input_bounds, check_int
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
-    check_horizon,
+    STATUS_UNCONSTRAINED,
     check_tracking_weights,
     extend_last,
     horizon_linearization,
@@ -41,9 +38,8 @@ from flexarm_drake.control.tracking_problem import (
 )
 from flexarm_drake.model.dynamics import NUM_STATES
 
-# Codes of the "status" record field (Clarabel reports a status name; these follow the
-# signs of OSQP's status_val that `flexarm_drake.systems.mpc` records: > 0 solved).
-STATUS_UNCONSTRAINED = 10  # the unconstrained optimum met every bound; no QP solve
+# Codes of Clarabel's status names for the "status" record field, with the signs of
+# OSQP's status_val (> 0 solved); see also `STATUS_UNCONSTRAINED`.
 STATUS_CODES = {
     "Solved": 1,
     "AlmostSolved": 2,
@@ -57,17 +53,16 @@ STATUS_CODES = {
     "InsufficientProgress": -9,
 }
 STATUS_OTHER = -10  # any other status name
-# Clarabel's absolute and relative duality-gap tolerances (see default_solver_options).
-GAP_TOLERANCE = 1e-11
+GAP_TOLERANCE = 1e-11  # Clarabel's absolute and relative duality-gap tolerances
 
 
 def default_solver_options() -> SolverOptions:
     """Clarabel options of the exact MPC: quiet, at most 100 iterations.
 
-    Duality-gap tolerances 1e-11 (Clarabel's 1e-8 is relative to an objective of some
-    1e5 in a saturated transient, while with R = 1e-4 the cost is nearly flat along the
-    inputs: it leaves the first input off by up to 0.2 N m). Iterative refinement off:
-    most of the solve time, for a change of 5e-12 N m in the first input.
+    Duality-gap tolerances `GAP_TOLERANCE`: Clarabel's 1e-8 is relative to an objective
+    that is large in a saturated transient while the cost is nearly flat along the
+    inputs (R = 1e-4), which leaves the first input visibly off. Iterative refinement
+    off: most of the solve time, for no visible change in the first input.
     """
     options = SolverOptions()
     solver_id = ClarabelSolver.id()
@@ -149,24 +144,17 @@ class ExactSolution(typing.NamedTuple):
     Attributes
     ----------
     success : bool
-        Whether a plan was found (Clarabel solved the QP, or the unconstrained optimum
-        met every bound).
-    du : numpy.ndarray, shape (N,)
-        The planned deviations u - u_ref[k + j] [N m] (NaN when not successful).
-    dx : numpy.ndarray, shape (N + 1, 4)
-        The predicted deviations x - x_ref[k + j] (NaN when not successful).
+        Whether a plan was found (by Clarabel, or the unconstrained optimum).
+    du, dx : numpy.ndarray, shapes (N,) and (N + 1, 4)
+        The planned u - u_ref[k + j] [N m] and predicted x - x_ref[k + j] (NaN on failure).
     objective : float
         The QP's optimal value (the predicted cost of the plan).
-    status : int
-        `STATUS_UNCONSTRAINED`, or Clarabel's status as in `STATUS_CODES`.
-    reason : str
-        The status in words ("unconstrained optimum feasible", or Clarabel's name).
-    iterations : int
-        Clarabel's iterations (0 when it was not called).
+    status, reason : int, str
+        `STATUS_UNCONSTRAINED` or a code of `STATUS_CODES`, and the status in words.
+    iterations, solver_time_s : int, float
+        Clarabel's iterations and solve time [s] (0 when it was not called).
     solve_time_s : float
         Wall time of the whole solve (coefficient updates and solver) [s].
-    solver_time_s : float
-        Clarabel's own solve time [s] (0 when it was not called).
     """
 
     success: bool
@@ -194,8 +182,8 @@ class ExactTrackingQp:
     solver_options : pydrake.solvers.SolverOptions, optional
         Clarabel options; None means `default_solver_options()`.
     unconstrained_first : bool
-        Return the unconstrained optimum when it meets every bound (exact, and
-        microseconds instead of milliseconds); False always calls Clarabel.
+        Return the unconstrained optimum when it meets every bound (exact, and far
+        cheaper than a solve); False always calls Clarabel.
 
     Raises
     ------
@@ -222,7 +210,7 @@ class ExactTrackingQp:
         unconstrained_first: bool = True,
     ):
         self._reference = as_tracking_reference(reference)
-        self._horizon = check_horizon(horizon)
+        self._horizon = check_int(horizon, "horizon", 1)
         self._Q, self._R, self._terminal, terminal_matrix = check_tracking_weights(Q, R, terminal)
         self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
         if not isinstance(unconstrained_first, bool):
@@ -234,22 +222,17 @@ class ExactTrackingQp:
         self._solver_options = (
             default_solver_options() if solver_options is None else solver_options
         )
-        self._linearize(terminal_matrix)
+        self._A, self._B, self._terminal_weights, _ = horizon_linearization(
+            self._reference, self._horizon, self._Q, self._R, self._terminal, terminal_matrix
+        )
+        self._x_ref = extend_last(np.asarray(self._reference.x_ref.T), self._horizon + 1)
+        self._u_ref = extend_last(np.asarray(self._reference.u_ref[0]), self._horizon)
+        for array in self._along_reference():
+            array.setflags(write=False)
         self._build_program()
 
-    # -- data along the reference -------------------------------------------------
-
-    def _linearize(self, terminal_matrix) -> None:
-        reference, N = self._reference, self._horizon
-        self._A, self._B, self._terminal_weights, _ = horizon_linearization(
-            reference, N, self._Q, self._R, self._terminal, terminal_matrix
-        )
-        self._x_ref = extend_last(np.asarray(reference.x_ref.T), N + 1)
-        self._u_ref = extend_last(np.asarray(reference.u_ref[0]), N)
-        for array in (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref):
-            array.setflags(write=False)
-
-    # -- the program ----------------------------------------------------------------
+    def _along_reference(self) -> tuple[np.ndarray, ...]:
+        return (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref)
 
     def _build_program(self) -> None:
         """One MathematicalProgram with fixed sparsity; `solve` only updates it."""
@@ -310,8 +293,6 @@ class ExactTrackingQp:
                 np.full(n * N, -np.inf), np.full(n * N, np.inf), dx[n:]
             ).evaluator()
         self._prog = prog
-        self._dx_vars = dx
-        self._du_vars = du
 
     def _dynamics_matrix(self, k: int) -> scipy.sparse.csc_matrix:
         N = self._horizon
@@ -326,8 +307,6 @@ class ExactTrackingQp:
             (values[self._csc_permutation], self._csc_indices, self._csc_indptr),
             shape=self._csc_shape,
         )
-
-    # -- accessors ------------------------------------------------------------------
 
     @property
     def reference(self) -> TrackingReference:
@@ -363,8 +342,7 @@ class ExactTrackingQp:
         return self._prog
 
     def memory_bytes(self) -> dict:
-        """Bytes of the data this object holds: the program's coefficients (O(N)) and
-        the linearization along the reference (O(TT))."""
+        """Bytes held: the program's coefficients (O(N)), the data along the reference (O(TT))."""
         N, n = self._horizon, NUM_STATES
         nonzeros = self._csc_permutation.size
         program = 8 * (
@@ -377,13 +355,8 @@ class ExactTrackingQp:
             + 2 * N  # input box
             + (2 * n * N if self._x_bounds is not None else 0)
         )
-        along_reference = sum(
-            array.nbytes
-            for array in (self._terminal_weights, self._A, self._B, self._x_ref, self._u_ref)
-        )
+        along_reference = sum(array.nbytes for array in self._along_reference())
         return {"program": int(program), "reference_data": int(along_reference)}
-
-    # -- solving --------------------------------------------------------------------
 
     def objective(self, k: int, du: np.ndarray, dx: np.ndarray) -> float:
         """The QP's cost of a plan du (N,), dx (N + 1, 4) from start k."""
@@ -443,8 +416,7 @@ class ExactTrackingQp:
         -------
         ExactSolution
             A failed solve (infeasible state bounds, iteration limit, ...) has
-            ``success`` False, its status and reason, and NaN plans: it is a status to
-            act on, never a plan.
+            ``success`` False, its status and reason, and NaN plans.
 
         Raises
         ------
@@ -499,38 +471,25 @@ class ExactTrackingQp:
         status = STATUS_CODES.get(reason, STATUS_OTHER)
         # Only "Solved": Drake counts Clarabel's "AlmostSolved" as a success too, and
         # here that status came with plans of 1e10 N m on an infeasible problem.
-        if result.is_success() and reason == "Solved":
+        success = result.is_success() and reason == "Solved"
+        if success:
             # dx and du are the program's only variables, in this order.
             values = result.get_x_val()
             dx = values[: n * (N + 1)].reshape(N + 1, n)
             du = values[n * (N + 1) :]
-            if np.all(np.isfinite(du)) and np.all(np.isfinite(dx)):
-                return ExactSolution(
-                    True,
-                    du,
-                    dx,
-                    self.objective(k, du, dx),
-                    status,
-                    reason,
-                    int(details.iterations),
-                    elapsed,
-                    float(details.solve_time),
-                )
-            reason = f"{reason} with a non-finite solution"
-            status = STATUS_OTHER
+            if not (np.all(np.isfinite(du)) and np.all(np.isfinite(dx))):
+                success, reason = False, f"{reason} with a non-finite solution"
+                status = STATUS_OTHER
+        if not success:
+            du, dx = np.full(N, np.nan), np.full((N + 1, n), np.nan)
         return ExactSolution(
-            False,
-            np.full(N, np.nan),
-            np.full((N + 1, n), np.nan),
-            math.nan,
+            success,
+            du,
+            dx,
+            self.objective(k, du, dx) if success else math.nan,
             status,
             reason,
             int(details.iterations),
             elapsed,
             float(details.solve_time),
         )
-
-
-# ----------------------------------------------------------------------------------
-# The controller block
-# ----------------------------------------------------------------------------------

@@ -1,18 +1,15 @@
 """The MPC's tracking QP along a reference: move blocking and condensing.
 
-Over a horizon of N steps along the linearization (A_t, B_t) of the reference, the MPC
-of `flexarm_drake.systems.mpc` solves at every control sample k
+Over N steps of the linearization (A_t, B_t) of the reference, at every sample k,
 
     min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
     s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
           du_j = v_b for every step j of move block b            (move blocking)
 
-with bounds on the inputs (and optionally the states at the block ends). This module
-holds what depends only on the reference: the move blocks, the condensed Hessians and
-linear maps for every start sample (`condense_tracking_qp`, compiled kernels), the
-block bounds and block-end state maps, and what the exact MPC of
-`flexarm_drake.systems.mpc_exact` shares (`check_tracking_weights`,
-`horizon_linearization`).
+with input bounds (and optionally state bounds at the block ends). This module holds
+what depends only on the reference: the move blocks, the condensed Hessians and linear
+maps of every start sample (`condense_tracking_qp`), the block-end state maps, and
+what the exact MPC (`exact_qp`) shares: the weights and the horizon's linearization.
 """
 
 from __future__ import annotations
@@ -42,11 +39,9 @@ DEFAULT_HORIZON = 400  # the report's: 400 steps at 1 kHz
 # Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
 DEFAULT_NUM_BLOCKS = 16
 TERMINAL_CHOICES = ("lqr", "Q")
-
-
-def check_horizon(horizon: Any) -> int:
-    """Return ``horizon`` (prediction steps) as an int; ValueError unless an integer >= 1."""
-    return check_int(horizon, "horizon", 1)
+# The status of a solve whose unconstrained minimizer met every bound, so that no QP
+# solver was called (OSQP's codes are -10 .. 4, Clarabel's are mapped into that range).
+STATUS_UNCONSTRAINED = 10
 
 
 def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
@@ -55,13 +50,9 @@ def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
     The ratio r >= 1 is the one for which ``num_blocks`` geometric lengths starting at 1
     fill the horizon; the lengths are rounded to whole steps (at least one each) and
     stay non-decreasing. ``num_blocks >= horizon`` gives one block per step.
-
-    Raises
-    ------
-    ValueError
-        If horizon or num_blocks is not an integer >= 1.
+    ValueError unless both are integers >= 1.
     """
-    horizon = check_horizon(horizon)
+    horizon = check_int(horizon, "horizon", 1)
     num_blocks = check_int(num_blocks, "num_blocks", 1)
     if num_blocks >= horizon:
         return (1,) * horizon
@@ -250,32 +241,6 @@ def block_end_maps(
     return Phi, G
 
 
-@njit(cache=True)
-def block_input_bounds(
-    u_ref_ext: np.ndarray,
-    u_min: float,
-    u_max: float,
-    block_of_step: np.ndarray,
-    num_blocks: int,
-    N: int,
-    T: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Box of the block inputs for every start k: the intersection over each block of
-    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
-    lower = np.full((T, num_blocks), -np.inf)
-    upper = np.full((T, num_blocks), np.inf)
-    for k in range(T):
-        for j in range(N):
-            b = block_of_step[j]
-            low = u_min - u_ref_ext[k + j]
-            high = u_max - u_ref_ext[k + j]
-            if low > lower[k, b]:
-                lower[k, b] = low
-            if high < upper[k, b]:
-                upper[k, b] = high
-    return lower, upper
-
-
 def extend_last(values: np.ndarray, extra: int) -> np.ndarray:
     """values (TT, ...) followed by ``extra`` copies of its last entry (C-contiguous)."""
     tail = np.repeat(values[-1:], extra, axis=0)
@@ -344,7 +309,7 @@ class CondensedTrackingQp:
 def check_tracking_weights(
     Q: ArrayLike | None, R: ArrayLike | None, terminal: str | ArrayLike
 ) -> tuple[np.ndarray, np.ndarray, str, np.ndarray | None]:
-    """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
+    """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None), checked.
 
     None for Q or R means the study's MPC weights; ``terminal`` as for `check_terminal`.
     """
@@ -363,14 +328,12 @@ def horizon_linearization(
     terminal: str,
     terminal_matrix: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """The linearization along ``reference`` and the terminal weight of every horizon.
+    """A (TT + N, 4, 4), B (TT + N, 4), P_T (TT, 4, 4) and the TVLQR gains or None.
 
-    ``Q``, ``R``, ``terminal`` and ``terminal_matrix`` are as `check_tracking_weights`
-    returns them. Returns A (TT + N, 4, 4) and B (TT + N, 4), the reference's Jacobians
-    with the last sample repeated N times; the terminal weights (TT, 4, 4) of the
-    horizons starting at each k: the TVLQR cost-to-go P_{k+N} of Q and R ("lqr", the
-    final DARE solution held beyond the end) or the matrix; and the TVLQR gains
-    (TT, 1, 4) for "lqr", else None.
+    The reference's Jacobians with the last sample repeated N times; the terminal
+    weight of the horizon starting at each k: the TVLQR cost-to-go P_{k+N} of Q and R
+    (``terminal_matrix`` None, i.e. "lqr": the final DARE solution held beyond the end)
+    or ``terminal_matrix``; the TVLQR gains (TT, 1, 4) for "lqr".
     """
     A, B = reference.jacobians
     gains = None
@@ -420,21 +383,16 @@ def condense_tracking_qp(
     move_blocks : None, int or sequence of int
         See `check_move_blocks`.
 
-    Returns
-    -------
-    CondensedTrackingQp
-
     Raises
     ------
     ValueError
         On a bad reference, horizon, weights, terminal or move blocks.
     """
     reference = as_tracking_reference(reference)
-    horizon = check_horizon(horizon)
+    horizon = check_int(horizon, "horizon", 1)
     Q, R, terminal_name, terminal_matrix = check_tracking_weights(Q, R, terminal)
     lengths = check_move_blocks(move_blocks, horizon)
     block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)
-    steps = reference.num_steps
     A_ext, B_ext, terminal_weights, gains = horizon_linearization(
         reference, horizon, Q, R, terminal_name, terminal_matrix
     )
@@ -448,7 +406,7 @@ def condense_tracking_qp(
         np.asarray(lengths, dtype=float),
         len(lengths),
         horizon,
-        steps,
+        reference.num_steps,
     )
     scales = 1.0 / np.sqrt(np.einsum("kii->ki", hessians))
     hessians *= scales[:, :, None]

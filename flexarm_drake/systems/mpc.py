@@ -1,46 +1,29 @@
 """Linear time-varying MPC tracking of a reference, solved by OSQP through Drake.
 
-At every control sample k the `MpcController` measures x and solves, over N steps of
-the linearization (A_t, B_t) of the discrete model about the reference,
+At every control sample k the `MpcController` measures x, solves the move-blocked QP of
+`flexarm_drake.control.mpc_qp` (input bounds at every step, optional state bounds at
+the block ends) and applies u = u_ref[k] + du_0, projected onto the input bounds;
+samples beyond the last are held at it. With the default terminal weight (the TVLQR
+cost-to-go of the same Q and R) and without active constraints or blocking, the law is
+the TVLQR law; ``terminal="Q"`` is the report's choice.
 
-    min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
-    s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
-          du_j = v_b for every step j of move block b            (move blocking)
-          u_min <= u_ref[k+j] + du_j <= u_max    for j = 0 .. N-1 (optional)
-          x_min <= x_ref[k+j] + dx_j <= x_max    at the block ends j (optional)
+How it is made fast: the QP is condensed onto the nb block inputs, whose lengths grow
+geometrically along the horizon (a block's input bounds are the intersection of its
+steps', so they hold at every step); its Hessians and linear maps are precomputed for
+every k (`condense_tracking_qp`); the variables are scaled to a unit Hessian diagonal
+(with R = 1e-4 OSQP otherwise stalls); and without state bounds the unconstrained
+minimizer is tried first: when it meets the input box it is the QP's solution, exactly,
+and OSQP is not called. Otherwise a `MathematicalProgram` built once is updated and
+solved by `OsqpSolver`, warm-started with the previous plan.
 
-and applies u = u_ref[k] + du_0, projected onto the input bounds. Samples beyond the
-last are held at it. P_T is by default the TVLQR cost-to-go P_{k+N} of the same Q and R,
-so that without active constraints or blocking the law is the TVLQR law;
-``terminal="Q"`` uses Q (the report's choice), or a 4x4 matrix may be given.
-
-How it is made fast:
-
-- *Condensing.* The states are eliminated: the QP has only the nb block inputs,
-  ``min 0.5 v' H_k v + (F_k dx_0)' v`` with box bounds.
-- *Move blocking.* The N inputs form nb blocks that grow geometrically along the
-  horizon (`geometric_move_blocks`: 16 for N = 400). A block's input bounds are the
-  intersection of its steps', so the bounds hold at every step.
-- *Precomputation.* H_k and F_k depend only on the reference;
-  `flexarm_drake.control.mpc_qp.condense_tracking_qp` computes them for every k at
-  once. Per period the controller updates the coefficients of a `MathematicalProgram`
-  built once and calls `OsqpSolver`, warm-started with the previous plan.
-- *Scaling.* The variables are scaled so that OSQP's Hessian has a unit diagonal: with
-  R = 1e-4 the raw entries span decades and OSQP otherwise stalls.
-- *The unconstrained minimizer first.* Without state bounds each solve first forms
-  w* = -H_k^-1 F_k dx_0 (a precomputed gain): when it meets the input box it is the
-  QP's solution, exactly, and OSQP is not called.
-
-If a solve fails (infeasible state bounds, iteration limit, ...) the controller applies
-the previous plan's input (u_ref where no plan covers it), clipped to the bounds,
-counts the event and keeps the plan; it never outputs NaN. Every solve is recorded on
-the "solve_record" output port (`records_from_log` reads the log: `MpcSolveRecords`).
+If a solve fails the controller applies the previous plan's input (u_ref where no plan
+covers it), clipped to the bounds, and keeps the plan; it never outputs NaN. Every
+solve is recorded on the "solve_record" output port (`records_from_log`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import threading
 import time
 from collections.abc import Sequence
@@ -61,17 +44,15 @@ from pydrake.systems.framework import (
     Diagram,
     DiagramBuilder,
     InputPort,
-    LeafSystem,
     OutputPort,
 )
 from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
 
-from flexarm_drake.checks import check_bounds_pair, check_control_period
+from flexarm_drake.checks import check_bounds_pair
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     CondensedTrackingQp,
     block_end_maps,
-    block_input_bounds,
     block_reference_extrema,
     condense_tracking_qp,
 )
@@ -80,13 +61,11 @@ from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.mpc_records import (
     RECORD_FIELDS,
     UNCONSTRAINED_OPTIMUM,
+    MpcLawBase,
     MpcSolveRecords,
     records_from_log,
 )
-from flexarm_drake.systems.signals import sample_index
 
-# Block boxes kept for this many input bounds (a campaign's draws each bring theirs).
-_BOX_MEMO = 8
 __all__ = [
     "RECORD_FIELDS",
     "UNCONSTRAINED_OPTIMUM",
@@ -96,9 +75,6 @@ __all__ = [
     "default_solver_options",
     "records_from_log",
 ]
-
-# OSQP's status_val of a solved problem (osqp/include/constants.h).
-OSQP_SOLVED = 1
 
 
 def default_solver_options() -> SolverOptions:
@@ -115,7 +91,7 @@ def default_solver_options() -> SolverOptions:
     return options
 
 
-class MpcLaw(LeafSystem):
+class MpcLaw(MpcLawBase):
     """The MPC law without memory: one solve from the measurement and the last plan.
 
     The Python part of `MpcController` (use that: it checks the arguments, named as
@@ -132,15 +108,10 @@ class MpcLaw(LeafSystem):
         control_period: float | None = None,
         solver_options: SolverOptions | None = None,
     ):
-        LeafSystem.__init__(self)
-        self._x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
+        MpcLawBase.__init__(self, condensed.reference, control_period, "mpc_controller")
+        self._x_bounds = x_bounds
         self._data = condensed
-        reference = self._data.reference
-        self._dt = reference.dt
-        self._num_samples = reference.num_steps
-        self._samples_per_solve = check_control_period(control_period, self._dt)
-        self._x_ref = np.ascontiguousarray(reference.x_ref.T)
-        self._u_ref = np.ascontiguousarray(reference.u_ref[0])
+        self._x_ref = np.ascontiguousarray(condensed.reference.x_ref.T)
         self._block_lengths = np.asarray(self._data.block_lengths)
         self._block_starts = self._data.block_starts
         self._block_end_steps = self._block_starts + self._block_lengths
@@ -158,14 +129,7 @@ class MpcLaw(LeafSystem):
             default_solver_options() if solver_options is None else solver_options
         )
         self._build_programs()
-        self._boxes: dict = {}
-
-        self.set_name("mpc_controller")
         num_blocks = self._data.num_blocks
-        self._measured_state = self.DeclareVectorInputPort(
-            "measured_state", BasicVector(NUM_STATES)
-        )
-        self._u_bounds = self.DeclareVectorInputPort("u_bounds", BasicVector(2))
         self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
         self.DeclareVectorOutputPort(
             "step",
@@ -178,15 +142,6 @@ class MpcLaw(LeafSystem):
                 self.input_port_ticket(self._u_bounds.get_index()),
             },
         )
-
-    # -- construction helpers ---------------------------------------------------------
-
-    def input_bounds(self, context: Context) -> tuple[float, float]:
-        """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
-        if not self._u_bounds.HasValue(context):
-            return (-math.inf, math.inf)
-        values = self._u_bounds.Eval(context)
-        return float(values[0]), float(values[1])
 
     def check_u_bounds(self, bounds: tuple[float, float]) -> None:
         """Raise ValueError if a move block cannot keep u within ``bounds`` somewhere."""
@@ -226,20 +181,12 @@ class MpcLaw(LeafSystem):
                     np.inf * np.ones(rows),
                     v,
                 ).evaluator()
-            self._programs[boxed] = _Program(prog, v, cost, box, state_constraint)
-
-    # -- accessors ------------------------------------------------------------------
+            self._programs[boxed] = _Program(prog, cost, box, state_constraint)
 
     @property
     def condensed(self) -> CondensedTrackingQp:
         """The precomputed QP data."""
         return self._data
-
-    @property
-    def dt(self) -> float:
-        return self._dt
-
-    # -- the law ----------------------------------------------------------------------
 
     def _planned_deviation(self, plan: np.ndarray, k: int) -> float:
         """du of the held plan for sample k (0, i.e. u_ref, where no plan covers it)."""
@@ -256,92 +203,39 @@ class MpcLaw(LeafSystem):
         return plan[1:][self._shifted_blocks[shift]] / self._data.variable_scales[k]
 
     def _calc_step(self, context, output) -> None:
-        k = sample_index(context.get_time(), self._dt, self._num_samples)
-        x = self._measured_state.Eval(context)
         plan = self._plan.Eval(context)
-        u_min, u_max = self.input_bounds(context)
-        record = [0.0, math.nan, math.nan, -1.0, 0.0, 0.0, math.nan, math.nan]
-        new_plan = plan
-        if not (
-            math.isfinite(x[0])
-            and math.isfinite(x[1])
-            and math.isfinite(x[2])
-            and math.isfinite(x[3])
-        ):
-            # A non-finite measurement cannot be fed to the QP: fall back.
-            record[5] = 1.0
-            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
-        elif k % self._samples_per_solve == 0 or plan[0] < 1:
-            box = self._block_box(u_min, u_max)
-            u, solution = self._solve(k, x, plan, (u_min, u_max), record, box)
-            if solution is not None:
-                new_plan = np.concatenate([[k + 1.0], solution])
-        else:
-            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
-        u = min(max(u, u_min), u_max)
-        record[7] = u
+        k, u, record, solution = self._law_step(context, plan, plan[0] < 1)
+        new_plan = plan if solution is None else np.concatenate([[k + 1.0], solution])
         output.SetFromVector(np.concatenate([[u], record, new_plan]))
 
-    def _block_box(self, u_min: float, u_max: float):
-        """The box of the scaled block inputs for every start k, for the bounds given.
-
-        Block b's box is the intersection over its steps j of
-        u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j]; None when unbounded.
-        A pure function of the bounds, memoized (`_BOX_MEMO` entries): the bounds reach
-        the law through an input port, which Drake re-evaluates every step, while the
-        box costs O(TT N) to compute.
-        """
-        key = (u_min, u_max)
-        box = self._boxes.get(key)
-        if box is None and key not in self._boxes:
-            if math.isfinite(u_min) or math.isfinite(u_max):
-                data = self._data
-                lower, upper = block_input_bounds(
-                    data.u_ref_extended,
-                    u_min,
-                    u_max,
-                    data.block_of_step,
-                    data.num_blocks,
-                    data.horizon,
-                    self._num_samples,
-                )
-                box = (lower / data.variable_scales, upper / data.variable_scales)
-            with self._scratch_lock:  # Contexts may be simulated in several threads
-                if len(self._boxes) >= _BOX_MEMO:
-                    self._boxes.pop(next(iter(self._boxes)))
-                self._boxes[key] = box
-        return box
-
-    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounds, record: list, box):
-        """Solve the QP of sample k; returns (u before clipping, the block inputs or None).
+    def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounded: bool, bounds):
+        """(record fields 0..4, the block inputs or None) of the QP of sample k.
 
         Without state bounds, the minimizer of the QP without bounds is tried first: when
         it meets the input box it is the solution (the QP is convex), exactly, and OSQP
-        is not called (status `UNCONSTRAINED_OPTIMUM`). Otherwise OSQP solves the QP.
+        is not called (status `UNCONSTRAINED_OPTIMUM`).
         """
         data = self._data
-        u_min, u_max = bounds
-        bounded = box is not None
         program = self._programs[bounded]
         dx = x - self._x_ref[k]
+        if bounded:
+            # Block b's box is the intersection over its steps j of
+            # u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j], scaled.
+            lower = (bounds[0] - self._block_u_ref_min[k]) / data.variable_scales[k]
+            upper = (bounds[1] - self._block_u_ref_max[k]) / data.variable_scales[k]
         start = time.perf_counter()
         if program.state_constraint is None:
             free = data.unconstrained_gains[k] @ dx
-            if not bounded or ((box[0][k] <= free).all() and (free <= box[1][k]).all()):
-                solution = free * data.variable_scales[k]
+            if not bounded or ((lower <= free).all() and (free <= upper).all()):
                 elapsed = time.perf_counter() - start
-                record[0:5] = (1.0, elapsed, 0.0, 0.0, float(UNCONSTRAINED_OPTIMUM))
-                u = float(self._u_ref[k] + solution[0])
-                if bounded:
-                    record[6] = max(u - u_max, u_min - u, 0.0)
-                return u, solution
+                record = (1.0, elapsed, 0.0, 0.0, float(UNCONSTRAINED_OPTIMUM))
+                return record, free * data.variable_scales[k]
         # The program is scratch space shared by every Context: filled and solved
         # under the lock, so that Contexts simulated in other threads wait.
         with self._scratch_lock:
             program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
             if program.box is not None:  # the bounded program
-                lower, upper = box
-                program.box.set_bounds(lower[k], upper[k])
+                program.box.set_bounds(lower, upper)
             if program.state_constraint is not None:
                 self._update_state_constraint(program, k, dx)
             result = self._solver.Solve(
@@ -351,16 +245,8 @@ class MpcLaw(LeafSystem):
         details = result.get_solver_details()
         # The block inputs are the program's only decision variables, in order.
         solution = result.get_x_val() * data.variable_scales[k]
-        record[0:5] = (1.0, elapsed, details.run_time, details.iter, details.status_val)
-        if result.is_success() and np.isfinite(solution).all():
-            u = float(self._u_ref[k] + solution[0])
-            if bounded:
-                # OSQP meets the bounds to its tolerance; record by how much it missed
-                # them (the output is their projection).
-                record[6] = max(u - u_max, u_min - u, 0.0)
-            return u, solution
-        record[5] = 1.0
-        return float(self._u_ref[k]) + self._planned_deviation(plan, k), None
+        record = (1.0, elapsed, details.run_time, details.iter, details.status_val)
+        return record, solution if result.is_success() and np.isfinite(solution).all() else None
 
     def _update_state_constraint(self, program, k: int, dx: np.ndarray) -> None:
         data = self._data
@@ -432,13 +318,12 @@ class MpcController(Diagram):
     limits that a move block cannot meet.
 
     Everything that changes during a run is in the Context. The diagram holds an
-    `MpcLaw` (Python, no memory: its output "step" is [u, record, next plan] for the
-    sample k = round(t / dt)), a `Demultiplexer` into the ports above, and a
-    `ZeroOrderHold` of period dt that holds the plan [k + 1, v_0 .. v_{nb-1}] (0: none
-    yet) and feeds it back as the warm start and the fallback. The hold samples at t_k
-    like the plant, so the torque applied at t_k is the solution for x[k]. The law's
-    `MathematicalProgram`s are scratch space, overwritten and solved under a lock by
-    every solve, so Contexts of one diagram may be simulated in several threads.
+    `MpcLaw` (no memory: its output "step" is [u, record, next plan] for the sample
+    k = round(t / dt)), a `Demultiplexer` into the ports above, and a `ZeroOrderHold`
+    of period dt (sampling at t_k like the plant) that holds the plan
+    [k + 1, v_0 .. v_{nb-1}] (0: none yet) as the warm start and the fallback. The
+    law's programs are scratch space, filled and solved under a lock, so Contexts of
+    one diagram may be simulated in several threads.
     """
 
     def __init__(
@@ -523,7 +408,6 @@ class _Program:
     """One QP of the controller and the handles its solves update."""
 
     prog: MathematicalProgram
-    v: np.ndarray
     cost: QuadraticCost
     box: BoundingBoxConstraint | None
     state_constraint: LinearConstraint | None

@@ -1,22 +1,26 @@
-"""What the MPC controllers record per control sample: `MpcSolveRecords`.
+"""What the two MPC laws share: the step of one control sample and its record.
 
-Both MPCs (`flexarm_drake.systems.mpc.MpcController`, the exact
-`flexarm_drake.systems.mpc_exact.ExactMpcController`) output one record per sample on
-their "solve_record" port, in the layout `RECORD_FIELDS`; `records_from_log` reads a
-logged run back.
+`MpcLawBase` is the sample step of both MPCs (`flexarm_drake.systems.mpc`, the exact
+`flexarm_drake.systems.mpc_exact`): solve or hold the plan, fall back, project onto the
+input bounds, and record the sample in the layout `RECORD_FIELDS` of their
+"solve_record" port; `records_from_log` reads a logged run back as `MpcSolveRecords`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 
 import numpy as np
 from numpy.typing import ArrayLike
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-# The status recorded when the QP's unconstrained minimizer met the input bounds, so it
-# is the solution and no QP solver was called (OSQP's own codes are -10 .. 4).
-UNCONSTRAINED_OPTIMUM = 10
+from flexarm_drake.checks import check_control_period
+from flexarm_drake.control.mpc_qp import STATUS_UNCONSTRAINED as UNCONSTRAINED_OPTIMUM
+from flexarm_drake.control.tracking_problem import TrackingReference
+from flexarm_drake.model.dynamics import NUM_STATES
+from flexarm_drake.systems.signals import sample_index
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,3 +146,64 @@ def records_from_log(data: ArrayLike) -> MpcSolveRecords:
         qp_bound_violation=rows["qp_bound_violation"].copy(),
         u_command=rows["u_command"].copy(),
     )
+
+
+class MpcLawBase(LeafSystem):
+    """The sample step both MPC laws share; subclasses provide the solve and the plan.
+
+    Declares the inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m],
+    unbounded when not connected). A subclass implements ``_solve(k, x, plan, bounded,
+    u_bounds)``, returning the first five record fields and the new plan's du (None on
+    failure), and ``_planned_deviation(plan, k)``, the held plan's du at sample k (0
+    where it covers none).
+    """
+
+    def __init__(
+        self, reference: TrackingReference, control_period: float | None, name: str
+    ) -> None:
+        LeafSystem.__init__(self)
+        self._dt = reference.dt
+        self._num_samples = reference.num_steps
+        self._samples_per_solve = check_control_period(control_period, self._dt)
+        self._u_ref = np.ascontiguousarray(reference.u_ref[0])
+        self.set_name(name)
+        self._measured_state = self.DeclareVectorInputPort(
+            "measured_state", BasicVector(NUM_STATES)
+        )
+        self._u_bounds = self.DeclareVectorInputPort("u_bounds", BasicVector(2))
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    def input_bounds(self, context: Context) -> tuple[float, float]:
+        """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
+        if not self._u_bounds.HasValue(context):
+            return (-math.inf, math.inf)
+        values = self._u_bounds.Eval(context)
+        return float(values[0]), float(values[1])
+
+    def _law_step(self, context, plan: np.ndarray, planless: bool):
+        """(k, u, record, du of the new plan or None) of the sample current in ``context``."""
+        k = sample_index(context.get_time(), self._dt, self._num_samples)
+        x = self._measured_state.Eval(context)
+        u_min, u_max = self.input_bounds(context)
+        bounded = math.isfinite(u_min) or math.isfinite(u_max)
+        record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
+        du = None
+        if not np.all(np.isfinite(x)):
+            record[5] = 1.0  # a non-finite measurement cannot be fed to the QP: fall back
+        elif k % self._samples_per_solve == 0 or planless:
+            record[0:5], du = self._solve(k, x, plan, bounded, (u_min, u_max))
+            record[5] = du is None
+        if du is None:
+            u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
+        else:
+            u = float(self._u_ref[k] + du[0])
+            if bounded:
+                # The solver meets the bounds to its tolerance; record by how much it
+                # missed them (the output is their projection).
+                record[6] = max(u - u_max, u_min - u, 0.0)
+        u = min(max(u, u_min), u_max)
+        record[7] = u
+        return k, u, record, du
