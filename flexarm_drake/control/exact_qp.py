@@ -59,10 +59,9 @@ GAP_TOLERANCE = 1e-11  # Clarabel's absolute and relative duality-gap tolerances
 def default_solver_options() -> SolverOptions:
     """Clarabel options of the exact MPC: quiet, at most 100 iterations.
 
-    Duality-gap tolerances `GAP_TOLERANCE`: Clarabel's 1e-8 is relative to an objective
-    that is large in a saturated transient while the cost is nearly flat along the
-    inputs (R = 1e-4), which leaves the first input visibly off. Iterative refinement
-    off: most of the solve time, for no visible change in the first input.
+    Duality-gap tolerances `GAP_TOLERANCE`: the objective is large in a saturated
+    transient and nearly flat along the inputs (R = 1e-4), so Clarabel's 1e-8 leaves
+    the first input visibly off. Iterative refinement off: costly, for no visible gain.
     """
     options = SolverOptions()
     solver_id = ClarabelSolver.id()
@@ -175,8 +174,7 @@ class ExactTrackingQp:
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
     horizon, Q, R, terminal
-        As for `flexarm_drake.control.mpc_qp.condense_tracking_qp` (N >= 1 steps, the
-        report's MPC weights by default, the TVLQR terminal weight).
+        As for `flexarm_drake.control.mpc_qp.condense_tracking_qp`.
     x_bounds : (array_like (4,), array_like (4,)), optional
         State limits (x_min, x_max) on the predicted states dx_1 .. dx_N.
     solver_options : pydrake.solvers.SolverOptions, optional
@@ -192,9 +190,9 @@ class ExactTrackingQp:
 
     Notes
     -----
-    The program is scratch space: `solve` overwrites all its coefficients and bounds
-    first, so a result depends on its arguments alone, and fills and solves it under a
-    lock, so that `solve` may be called from several threads at once.
+    The program is scratch space: `solve` overwrites all its coefficients and bounds,
+    so a result depends on its arguments alone, under a lock, so that `solve` may be
+    called from several threads at once.
     """
 
     def __init__(
@@ -219,9 +217,7 @@ class ExactTrackingQp:
             )
         self._unconstrained_first = unconstrained_first
         self._solver = ClarabelSolver()
-        self._solver_options = (
-            default_solver_options() if solver_options is None else solver_options
-        )
+        self._solver_options = solver_options or default_solver_options()
         self._A, self._B, self._terminal_weights, _ = horizon_linearization(
             self._reference, self._horizon, self._Q, self._R, self._terminal, terminal_matrix
         )
@@ -246,17 +242,11 @@ class ExactTrackingQp:
         # Rows 0..3: dx_0 = dx_init; rows 4 (j + 1) + i: dx_{j+1} - A dx_j - B du_j = 0.
         # The entries in a fixed order (identity, then -A, then -B) and the permutation
         # of that order into CSC storage: a solve writes the new values through it.
-        rows, cols = [], []
-        eye_rows = np.arange(n * (N + 1))
-        rows.append(eye_rows)
-        cols.append(eye_rows)
+        eye = np.arange(n * (N + 1))
         j, i, c = np.meshgrid(np.arange(N), np.arange(n), np.arange(n), indexing="ij")
-        rows.append((n * (j + 1) + i).reshape(-1))
-        cols.append((n * j + c).reshape(-1))
         steps, states = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
-        rows.append((n * (steps + 1) + states).reshape(-1))
-        cols.append((n * (N + 1) + steps).reshape(-1))
-        row, col = np.concatenate(rows), np.concatenate(cols)
+        row = np.concatenate([eye, n * (j + 1) + i, n * (steps + 1) + states], axis=None)
+        col = np.concatenate([eye, n * j + c, n * (N + 1) + steps], axis=None)
         order = scipy.sparse.csc_matrix(
             (np.arange(1, row.size + 1, dtype=float), (row, col)),
             shape=(n * (N + 1), variables.size),
@@ -297,11 +287,7 @@ class ExactTrackingQp:
     def _dynamics_matrix(self, k: int) -> scipy.sparse.csc_matrix:
         N = self._horizon
         values = np.concatenate(
-            [
-                self._identity_values,
-                -self._A[k : k + N].reshape(-1),
-                -self._B[k : k + N].reshape(-1),
-            ]
+            [self._identity_values, -self._A[k : k + N], -self._B[k : k + N]], axis=None
         )
         return scipy.sparse.csc_matrix(
             (values[self._csc_permutation], self._csc_indices, self._csc_indptr),
@@ -401,27 +387,12 @@ class ExactTrackingQp:
     def solve(
         self, k: int, x: ArrayLike, u_bounds: tuple[float, float] | None = None
     ) -> ExactSolution:
-        """Solve the QP of start sample k for the measured state x.
+        """Solve the QP of start sample k (0 <= k < TT) for the measured state x (4,).
 
-        Parameters
-        ----------
-        k : int
-            Start sample, 0 <= k < TT.
-        x : array_like, shape (4,)
-            Measured state (finite).
-        u_bounds : (float, float), optional
-            Input bounds (u_min, u_max) [N m] at every step; None or infinite for none.
-
-        Returns
-        -------
-        ExactSolution
-            A failed solve (infeasible state bounds, iteration limit, ...) has
-            ``success`` False, its status and reason, and NaN plans.
-
-        Raises
-        ------
-        ValueError
-            On a bad k, x or u_bounds, naming it.
+        ``u_bounds`` (u_min, u_max) [N m] hold at every step (None or infinite: none).
+        A failed solve (infeasible state bounds, iteration limit, ...) returns
+        ``success`` False, its status and reason, and NaN plans. ValueError on a bad k,
+        x or u_bounds, naming it.
         """
         k, x = self.check_start(k, x)
         bounds = check_input_bounds(u_bounds)

@@ -36,8 +36,7 @@ from flexarm_drake.control.tracking_problem import (
 from flexarm_drake.model.dynamics import NUM_STATES
 
 DEFAULT_HORIZON = 400  # the report's: 400 steps at 1 kHz
-# Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
-DEFAULT_NUM_BLOCKS = 16
+DEFAULT_NUM_BLOCKS = 16  # move blocks (a horizon of at most this many steps: none)
 TERMINAL_CHOICES = ("lqr", "Q")
 # The status of a solve whose unconstrained minimizer met every bound, so that no QP
 # solver was called (OSQP's codes are -10 .. 4, Clarabel's are mapped into that range).
@@ -142,9 +141,7 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
     lam = np.zeros((4, nz))
     lam_next = np.zeros((4, nz))
     for k in range(T):
-        M[0, :, :] = 0.0
-        for i in range(4):
-            M[0, i, i] = 1.0
+        M[0, :, :] = np.eye(4, nz)
         active = 4  # columns of M that may be nonzero
         for j in range(N):
             a = A[k + j]
@@ -185,9 +182,7 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
                         + a[2, r] * lam[2, c]
                         + a[3, r] * lam[3, c]
                     )
-            for r in range(4):
-                for c in range(nz):
-                    lam[r, c] = lam_next[r, c]
+            lam, lam_next = lam_next, lam
         for p in range(num_blocks):
             for q in range(num_blocks):
                 H[k, p, q] = S[p, 4 + q] + S[q, 4 + p]  # 2 S_vv, symmetrized
@@ -212,10 +207,8 @@ def block_end_maps(
     Returns Phi (nb, 4, 4) and G (nb, 4, nb), the rows of M_j at j = end of each block.
     """
     nz = 4 + num_blocks
-    current = np.zeros((4, nz))
+    current = np.eye(4, nz)
     following = np.zeros((4, nz))
-    for i in range(4):
-        current[i, i] = 1.0
     Phi = np.empty((num_blocks, 4, 4))
     G = np.empty((num_blocks, 4, num_blocks))
     end = 0
@@ -227,9 +220,7 @@ def block_end_maps(
             for c in range(nz):
                 following[r, c] = _row_times(a, r, current, c)
             following[r, 4 + block_of_step[j]] += bj[r]
-        for r in range(4):
-            for c in range(nz):
-                current[r, c] = following[r, c]
+        current, following = following, current
         if j + 1 == end + np.int64(block_lengths[block]):
             end = j + 1
             for r in range(4):
@@ -253,29 +244,23 @@ class CondensedTrackingQp:
 
     Attributes
     ----------
-    reference : TrackingReference
     horizon, block_lengths, block_of_step : int, tuple of int, numpy.ndarray (N,)
-        N prediction steps, the move blocks (sum N, nb = len(block_lengths)) and the
-        block of each step.
-    hessians : numpy.ndarray, shape (TT, nb, nb)
-        D_k H_k D_k: the Hessian of the cost 0.5 w' (D H D) w + (D F dx_0)' w in the
-        scaled variables w = v / d_k (unit diagonal).
-    linear_maps : numpy.ndarray, shape (TT, nb, 4)
-        D_k F_k.
+        N prediction steps, the move blocks (sum N, nb of them) and the block of each step.
+    hessians, linear_maps : numpy.ndarray, shapes (TT, nb, nb) and (TT, nb, 4)
+        D_k H_k D_k and D_k F_k: the cost is 0.5 w' (D H D) w + (D F dx_0)' w in the
+        scaled variables w = v / d_k (unit Hessian diagonal).
     unconstrained_gains : numpy.ndarray, shape (TT, nb, 4)
-        -(D_k H_k D_k)^-1 D_k F_k: the scaled minimizer w* of the QP without bounds is
-        unconstrained_gains[k] @ dx_0.
+        -(D_k H_k D_k)^-1 D_k F_k: the scaled minimizer without bounds is its product
+        with dx_0.
     variable_scales : numpy.ndarray, shape (TT, nb)
-        d_k = 1 / sqrt(diag H_k): v = d_k * w.
-    Q, R, terminal : numpy.ndarray (4, 4), numpy.ndarray (1, 1), str
-        Stage weights and the terminal choice, "lqr", "Q" or "matrix".
-    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
-        P_T used for the horizon starting at k.
+        d_k = 1 / sqrt(diag H_k).
+    Q, R, terminal, terminal_weights
+        Stage weights (4, 4) and (1, 1), the terminal choice ("lqr", "Q" or "matrix")
+        and P_T (TT, 4, 4) of the horizon starting at each k.
     A, B, u_ref_extended : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4), (TT + N,)
-        The linearization and u_ref along the reference, the last sample repeated N
-        times.
+        The linearization and u_ref along the reference, the last sample repeated N times.
     tvlqr_gains : numpy.ndarray or None, shape (TT, 1, 4)
-        The TVLQR gains of the same weights when terminal is "lqr" (for comparisons).
+        The TVLQR gains of the same weights when terminal is "lqr".
     """
 
     reference: TrackingReference
@@ -378,8 +363,7 @@ def condense_tracking_qp(
     Q, R : array_like, shapes (4, 4) and (1, 1), optional
         Stage weights, symmetric PSD and positive; None means the study's MPC weights.
     terminal : {"lqr", "Q"} or array_like (4, 4)
-        The TVLQR cost-to-go of the same Q, R at the horizon's end, Q, or a symmetric
-        PSD matrix.
+        P_T: the TVLQR cost-to-go of the same Q, R, Q, or a symmetric PSD matrix.
     move_blocks : None, int or sequence of int
         See `check_move_blocks`.
 

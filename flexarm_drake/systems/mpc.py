@@ -1,43 +1,26 @@
 """Linear time-varying MPC tracking of a reference, solved by OSQP through Drake.
 
-At every control sample k the `MpcController` measures x, solves the move-blocked QP of
-`flexarm_drake.control.mpc_qp` (input bounds at every step, optional state bounds at
-the block ends) and applies u = u_ref[k] + du_0, projected onto the input bounds;
-samples beyond the last are held at it. With the default terminal weight (the TVLQR
-cost-to-go of the same Q and R) and without active constraints or blocking, the law is
-the TVLQR law; ``terminal="Q"`` is the report's choice.
-
-How it is made fast: the QP is condensed onto the nb block inputs, whose lengths grow
-geometrically along the horizon (a block's input bounds are the intersection of its
-steps', so they hold at every step); its Hessians and linear maps are precomputed for
-every k (`condense_tracking_qp`); the variables are scaled to a unit Hessian diagonal
-(with R = 1e-4 OSQP otherwise stalls); and without state bounds the unconstrained
-minimizer is tried first: when it meets the input box it is the QP's solution, exactly,
-and OSQP is not called. Otherwise a `MathematicalProgram` built once is updated and
-solved by `OsqpSolver`, warm-started with the previous plan.
-
-If a solve fails the controller applies the previous plan's input (u_ref where no plan
-covers it), clipped to the bounds, and keeps the plan; it never outputs NaN. Every
-solve is recorded on the "solve_record" output port (`records_from_log`).
+At every control sample k `MpcController` measures x, solves the move-blocked QP of
+`flexarm_drake.control.mpc_qp` and applies u = u_ref[k] + du_0, projected onto the
+input bounds. The QP is condensed onto the block inputs and precomputed for every k;
+its variables are scaled to a unit Hessian diagonal (with R = 1e-4 OSQP otherwise
+stalls); without state bounds the unconstrained minimizer is tried first, the exact
+solution when it meets the input box. Otherwise a `MathematicalProgram` built once is
+updated and solved by `OsqpSolver`, warm-started with the previous plan. With the
+default (TVLQR) terminal weight and no active constraint or blocking, the law is the
+TVLQR law. A failed solve falls back to the previous plan (`MpcLawBase`); every solve
+is recorded on the "solve_record" port (`records_from_log`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pydrake.solvers import (
-    BoundingBoxConstraint,
-    LinearConstraint,
-    MathematicalProgram,
-    OsqpSolver,
-    QuadraticCost,
-    SolverOptions,
-)
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 from pydrake.systems.framework import (
     BasicVector,
     Context,
@@ -125,9 +108,7 @@ class MpcLaw(MpcLawBase):
             self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
         )
         self._solver = OsqpSolver()
-        self._solver_options = (
-            default_solver_options() if solver_options is None else solver_options
-        )
+        self._solver_options = solver_options or default_solver_options()
         self._build_programs()
         num_blocks = self._data.num_blocks
         self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
@@ -157,7 +138,8 @@ class MpcLaw(MpcLawBase):
             )
 
     def _build_programs(self) -> None:
-        """The QPs, built once: without and with the input box; solves only update them."""
+        """The QPs without and with the input box, built once: (program, cost, box or None,
+        state constraint or None); solves only update them."""
         self._scratch_lock = threading.Lock()
         num_blocks = self._data.num_blocks
         self._programs = {}
@@ -181,7 +163,7 @@ class MpcLaw(MpcLawBase):
                     np.inf * np.ones(rows),
                     v,
                 ).evaluator()
-            self._programs[boxed] = _Program(prog, cost, box, state_constraint)
+            self._programs[boxed] = (prog, cost, box, state_constraint)
 
     @property
     def condensed(self) -> CondensedTrackingQp:
@@ -209,14 +191,9 @@ class MpcLaw(MpcLawBase):
         output.SetFromVector(np.concatenate([[u], record, new_plan]))
 
     def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounded: bool, bounds):
-        """(record fields 0..4, the block inputs or None) of the QP of sample k.
-
-        Without state bounds, the minimizer of the QP without bounds is tried first: when
-        it meets the input box it is the solution (the QP is convex), exactly, and OSQP
-        is not called (status `UNCONSTRAINED_OPTIMUM`).
-        """
+        """(record fields 0..4, the block inputs or None) of the QP of sample k."""
         data = self._data
-        program = self._programs[bounded]
+        prog, cost, box, state_constraint = self._programs[bounded]
         dx = x - self._x_ref[k]
         if bounded:
             # Block b's box is the intersection over its steps j of
@@ -224,8 +201,9 @@ class MpcLaw(MpcLawBase):
             lower = (bounds[0] - self._block_u_ref_min[k]) / data.variable_scales[k]
             upper = (bounds[1] - self._block_u_ref_max[k]) / data.variable_scales[k]
         start = time.perf_counter()
-        if program.state_constraint is None:
+        if state_constraint is None:
             free = data.unconstrained_gains[k] @ dx
+            # Within the input box it is the solution of the convex QP, exactly.
             if not bounded or ((lower <= free).all() and (free <= upper).all()):
                 elapsed = time.perf_counter() - start
                 record = (1.0, elapsed, 0.0, 0.0, float(UNCONSTRAINED_OPTIMUM))
@@ -233,14 +211,12 @@ class MpcLaw(MpcLawBase):
         # The program is scratch space shared by every Context: filled and solved
         # under the lock, so that Contexts simulated in other threads wait.
         with self._scratch_lock:
-            program.cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
-            if program.box is not None:  # the bounded program
-                program.box.set_bounds(lower, upper)
-            if program.state_constraint is not None:
-                self._update_state_constraint(program, k, dx)
-            result = self._solver.Solve(
-                program.prog, self._initial_guess(plan, k), self._solver_options
-            )
+            cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
+            if box is not None:  # the bounded program
+                box.set_bounds(lower, upper)
+            if state_constraint is not None:
+                self._update_state_constraint(state_constraint, k, dx)
+            result = self._solver.Solve(prog, self._initial_guess(plan, k), self._solver_options)
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
         # The block inputs are the program's only decision variables, in order.
@@ -248,16 +224,11 @@ class MpcLaw(MpcLawBase):
         record = (1.0, elapsed, details.run_time, details.iter, details.status_val)
         return record, solution if result.is_success() and np.isfinite(solution).all() else None
 
-    def _update_state_constraint(self, program, k: int, dx: np.ndarray) -> None:
+    def _update_state_constraint(self, constraint, k: int, dx: np.ndarray) -> None:
         data = self._data
+        lengths = self._block_lengths.astype(float)
         Phi, G = block_end_maps(
-            data.A,
-            data.B,
-            k,
-            data.block_of_step,
-            self._block_lengths.astype(float),
-            data.num_blocks,
-            data.horizon,
+            data.A, data.B, k, data.block_of_step, lengths, data.num_blocks, data.horizon
         )
         steps = np.minimum(k + self._block_end_steps, self._num_samples - 1)
         x_ref_ends = self._x_ref[steps]  # (nb, 4)
@@ -267,22 +238,7 @@ class MpcLaw(MpcLawBase):
         lower = (x_min - x_ref_ends - free).reshape(-1)
         upper = (x_max - x_ref_ends - free).reshape(-1)
         G = G.reshape(-1, data.num_blocks) * data.variable_scales[k]
-        program.state_constraint.UpdateCoefficients(G, lower, upper)
-
-
-def _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks):
-    """``condensed`` checked, or the QP data of the other arguments when it is None."""
-    if condensed is None:
-        if reference is None:
-            raise ValueError("MpcController needs a reference or condensed data")
-        return condense_tracking_qp(
-            reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
-        )
-    if not isinstance(condensed, CondensedTrackingQp):
-        raise ValueError(
-            f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
-        )
-    return condensed
+        constraint.UpdateCoefficients(G, lower, upper)
 
 
 class MpcController(Diagram):
@@ -291,7 +247,6 @@ class MpcController(Diagram):
     Parameters
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
-        Ignored when ``condensed`` is given (its reference is used).
     horizon, Q, R, terminal, move_blocks
         As for `condense_tracking_qp`.
     x_bounds : (array_like (4,), array_like (4,)), optional
@@ -300,8 +255,8 @@ class MpcController(Diagram):
         Period of the solves [s], a whole multiple of the reference's dt; None means dt.
         Between solves the plan's inputs are applied open loop.
     condensed : CondensedTrackingQp, optional
-        Precomputed data (shared between controllers of the same reference and
-        weights); then reference, horizon, Q, R, terminal and move_blocks are ignored.
+        Precomputed data, shared between controllers; then reference, horizon, Q, R,
+        terminal and move_blocks are ignored.
     solver_options : pydrake.solvers.SolverOptions, optional
         OSQP options; None means `default_solver_options()`.
 
@@ -312,18 +267,16 @@ class MpcController(Diagram):
 
     Notes
     -----
-    Ports: inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m], the
-    QP's input constraints; unbounded when not connected); outputs "torque" (1, direct
-    feedthrough) and "solve_record" (8, `RECORD_FIELDS`). `check_u_bounds` refuses
-    limits that a move block cannot meet.
+    Ports: inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m];
+    unbounded when not connected); outputs "torque" (1, direct feedthrough) and
+    "solve_record" (8, `RECORD_FIELDS`). `check_u_bounds` refuses limits that a move
+    block cannot meet.
 
-    Everything that changes during a run is in the Context. The diagram holds an
-    `MpcLaw` (no memory: its output "step" is [u, record, next plan] for the sample
-    k = round(t / dt)), a `Demultiplexer` into the ports above, and a `ZeroOrderHold`
-    of period dt (sampling at t_k like the plant) that holds the plan
-    [k + 1, v_0 .. v_{nb-1}] (0: none yet) as the warm start and the fallback. The
-    law's programs are scratch space, filled and solved under a lock, so Contexts of
-    one diagram may be simulated in several threads.
+    The diagram holds an `MpcLaw` (no memory: its output "step" is [u, record, next
+    plan]), a `Demultiplexer` into the ports above, and a `ZeroOrderHold` of period dt
+    that holds the plan [k + 1, v_0 .. v_{nb-1}] (0: none yet), the warm start and the
+    fallback. The law's programs are scratch space, filled and solved under a lock, so
+    Contexts of one diagram may be simulated in several threads.
     """
 
     def __init__(
@@ -342,8 +295,18 @@ class MpcController(Diagram):
     ):
         Diagram.__init__(self)
         x_bounds = check_bounds_pair(x_bounds, "x_bounds", NUM_STATES)
+        if condensed is None:
+            if reference is None:
+                raise ValueError("MpcController needs a reference or condensed data")
+            condensed = condense_tracking_qp(
+                reference, horizon=horizon, Q=Q, R=R, terminal=terminal, move_blocks=move_blocks
+            )
+        elif not isinstance(condensed, CondensedTrackingQp):
+            raise ValueError(
+                f"condensed must be a CondensedTrackingQp; got {type(condensed).__name__}"
+            )
         law = MpcLaw(
-            _condensed_data(condensed, reference, horizon, Q, R, terminal, move_blocks),
+            condensed,
             x_bounds=x_bounds,
             control_period=control_period,
             solver_options=solver_options,
@@ -401,13 +364,3 @@ class MpcController(Diagram):
         if state[0] < 1:
             return None
         return int(state[0]) - 1, np.repeat(state[1:], np.asarray(self.condensed.block_lengths))
-
-
-@dataclasses.dataclass(frozen=True)
-class _Program:
-    """One QP of the controller and the handles its solves update."""
-
-    prog: MathematicalProgram
-    cost: QuadraticCost
-    box: BoundingBoxConstraint | None
-    state_constraint: LinearConstraint | None

@@ -61,14 +61,13 @@ class ExactMpcController(MpcLawBase):
     Parameters
     ----------
     reference : TrackingReference or anything `as_tracking_reference` accepts
-        Ignored when ``qp`` is given (its reference is used).
     horizon, Q, R, terminal, x_bounds, solver_options, unconstrained_first
-        As for `ExactTrackingQp` (ignored when ``qp`` is given).
+        As for `ExactTrackingQp`.
     control_period : float, optional
         Period of the solves [s], a whole multiple of the reference's dt; None means dt.
         Between solves the plan's inputs are applied open loop.
     qp : ExactTrackingQp, optional
-        The problem, shared by controllers of the same reference and weights.
+        The problem, shared between controllers; then the arguments above are ignored.
 
     Raises
     ------
@@ -82,10 +81,8 @@ class ExactMpcController(MpcLawBase):
     `STATUS_UNCONSTRAINED`.
 
     The discrete state is the last successful plan [k, du_0 .. du_{N-1}] (k = -1: none
-    yet), the fallback when a solve fails; the sample k = round(t / dt) is solved once,
-    in a cache entry shared by the outputs, and a periodic discrete update every dt
-    stores the new plan. The outputs read only the Context; the program of
-    `ExactTrackingQp` is scratch space filled and solved under a lock.
+    yet), the fallback; each sample is solved once, in a cache entry shared by the
+    outputs, and a periodic update every dt stores the new plan.
     """
 
     def __init__(
@@ -137,12 +134,15 @@ class ExactMpcController(MpcLawBase):
         )
         step_ticket = {self._step.ticket()}
         self.DeclareVectorOutputPort(
-            "torque", BasicVector(NUM_INPUTS), self._calc_torque, prerequisites_of_calc=step_ticket
+            "torque",
+            BasicVector(NUM_INPUTS),
+            lambda context, output: output.SetAtIndex(0, self._step.Eval(context).u),
+            prerequisites_of_calc=step_ticket,
         )
         self.DeclareVectorOutputPort(
             "solve_record",
             BasicVector(len(RECORD_FIELDS)),
-            self._calc_record,
+            lambda context, output: output.SetFromVector(self._step.Eval(context).record),
             prerequisites_of_calc=step_ticket,
         )
         self.DeclarePeriodicDiscreteUpdateEvent(
@@ -178,15 +178,9 @@ class ExactMpcController(MpcLawBase):
         return float(plan[1 + offset])
 
     def _solve(self, k: int, x: np.ndarray, plan: np.ndarray, bounded: bool, bounds):
-        solution = self._qp._solve(k, x, bounds if bounded else None)
-        record = (
-            1.0,
-            solution.solve_time_s,
-            solution.solver_time_s,
-            solution.iterations,
-            solution.status,
-        )
-        return record, solution.du if solution.success else None
+        result = self._qp._solve(k, x, bounds if bounded else None)
+        record = (1.0, result.solve_time_s, result.solver_time_s, result.iterations, result.status)
+        return record, result.du if result.success else None
 
     def _calc_step(self, context, value) -> None:
         plan = context.get_discrete_state(self._plan_index).value()
@@ -194,12 +188,6 @@ class ExactMpcController(MpcLawBase):
         value.set_value(
             MpcStep(u, None if du is None else np.concatenate([[float(k)], du]), record)
         )
-
-    def _calc_torque(self, context, output) -> None:
-        output.SetAtIndex(0, self._step.Eval(context).u)
-
-    def _calc_record(self, context, output) -> None:
-        output.SetFromVector(self._step.Eval(context).record)
 
     def _store_plan(self, context, discrete_state) -> None:
         plan = self._step.Eval(context).plan

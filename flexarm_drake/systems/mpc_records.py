@@ -29,30 +29,23 @@ class MpcSolveRecords:
 
     Attributes
     ----------
-    solved : numpy.ndarray of bool
-        Whether the law was solved at sample k (every sample when the control period
-        is dt).
+    solved, fallback : numpy.ndarray of bool
+        Whether the law was solved at sample k, and whether the fallback was applied.
     solve_time_s : numpy.ndarray
-        Wall time of the solve: the unconstrained minimizer, and where it left the
-        bounds the coefficient update and the QP solver's `Solve` [s]; NaN if not solved.
+        Wall time of the solve, unconstrained minimizer and QP solver [s]; NaN if not
+        solved.
     solver_run_time_s : numpy.ndarray
-        The QP solver's own run time (OSQP's setup, solve and polish from
-        `OsqpSolverDetails`; Clarabel's solve time) [s]; 0 where the solver was not
-        called, NaN if not solved.
+        The QP solver's own run time (OSQP's setup, solve and polish; Clarabel's solve
+        time) [s]; 0 where the solver was not called, NaN if not solved.
     iterations : numpy.ndarray of int
         QP solver iterations; 0 where it was not called, -1 if not solved.
     status : numpy.ndarray of int
         The solver's status (OSQP's status_val: 1 solved, 2 solved inaccurate, -2
-        iteration limit, -3 primal infeasible, ...); `UNCONSTRAINED_OPTIMUM` (10) when
-        the minimizer without bounds met them and no QP solver was called; 0 if not
-        solved.
-    fallback : numpy.ndarray of bool
-        Whether the fallback input was applied.
+        iteration limit, -3 primal infeasible, ...); `UNCONSTRAINED_OPTIMUM` when no
+        QP solver was called; 0 if not solved.
     qp_bound_violation : numpy.ndarray
-        By how much the QP solution's first input u_ref[k] + du_0 left the input
-        bounds [N m], before the controller projects it onto them (the torque it
-        outputs is always within the bounds); 0 inside, NaN when not solved or
-        unbounded.
+        By how much u_ref[k] + du_0 of the QP's solution left the input bounds [N m]
+        before the projection onto them; 0 inside, NaN when not solved or unbounded.
     u_command : numpy.ndarray
         Torque the controller output at sample k [N m].
     """
@@ -149,13 +142,12 @@ def records_from_log(data: ArrayLike) -> MpcSolveRecords:
 
 
 class MpcLawBase(LeafSystem):
-    """The sample step both MPC laws share; subclasses provide the solve and the plan.
+    """The sample step both MPC laws share, and their inputs "measured_state" (4) and
+    "u_bounds" (2: (u_min, u_max) [N m], unbounded when not connected).
 
-    Declares the inputs "measured_state" (4) and "u_bounds" (2: (u_min, u_max) [N m],
-    unbounded when not connected). A subclass implements ``_solve(k, x, plan, bounded,
-    u_bounds)``, returning the first five record fields and the new plan's du (None on
-    failure), and ``_planned_deviation(plan, k)``, the held plan's du at sample k (0
-    where it covers none).
+    A subclass implements ``_solve(k, x, plan, bounded, u_bounds)``: the first five
+    record fields and the new plan (None on failure); and ``_planned_deviation(plan,
+    k)``: the held plan's du at sample k (0 where it covers none), the fallback.
     """
 
     def __init__(
