@@ -1,18 +1,15 @@
 """The MPC's tracking QP along a reference: move blocking and condensing.
 
-Over a horizon of N steps along the linearization (A_t, B_t) of the reference, the MPC
-of `flexarm_drake.systems.mpc` solves at every control sample k
+Over N steps of the linearization (A_t, B_t) of the reference, at every sample k,
 
     min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
     s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,
           du_j = v_b for every step j of move block b            (move blocking)
 
-with bounds on the inputs (and optionally the states at the block ends). This module
-holds what depends only on the reference: the move blocks, the condensed Hessians and
-linear maps for every start sample (`condense_tracking_qp`, compiled kernels), the
-block bounds and block-end state maps, and what the exact MPC of
-`flexarm_drake.systems.mpc_exact` shares (`check_tracking_weights`,
-`horizon_linearization`).
+with input bounds (and optionally state bounds at the block ends). This module holds
+what depends only on the reference: the move blocks, the condensed Hessians and linear
+maps of every start sample (`condense_tracking_qp`), the block-end state maps, and
+what the exact MPC (`exact_qp`) shares: the weights and the horizon's linearization.
 """
 
 from __future__ import annotations
@@ -39,14 +36,11 @@ from flexarm_drake.control.tracking_problem import (
 from flexarm_drake.model.dynamics import NUM_STATES
 
 DEFAULT_HORIZON = 400  # the report's: 400 steps at 1 kHz
-# Move blocks of the default blocking (a horizon of at most this many steps is not blocked).
-DEFAULT_NUM_BLOCKS = 16
+DEFAULT_NUM_BLOCKS = 16  # move blocks (a horizon of at most this many steps: none)
 TERMINAL_CHOICES = ("lqr", "Q")
-
-
-def check_horizon(horizon: Any) -> int:
-    """Return ``horizon`` (prediction steps) as an int; ValueError unless an integer >= 1."""
-    return check_int(horizon, "horizon", 1)
+# The status of a solve whose unconstrained minimizer met every bound, so that no QP
+# solver was called (OSQP's codes are -10 .. 4, Clarabel's are mapped into that range).
+STATUS_UNCONSTRAINED = 10
 
 
 def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
@@ -55,13 +49,9 @@ def geometric_move_blocks(horizon: int, num_blocks: int) -> tuple[int, ...]:
     The ratio r >= 1 is the one for which ``num_blocks`` geometric lengths starting at 1
     fill the horizon; the lengths are rounded to whole steps (at least one each) and
     stay non-decreasing. ``num_blocks >= horizon`` gives one block per step.
-
-    Raises
-    ------
-    ValueError
-        If horizon or num_blocks is not an integer >= 1.
+    ValueError unless both are integers >= 1.
     """
-    horizon = check_horizon(horizon)
+    horizon = check_int(horizon, "horizon", 1)
     num_blocks = check_int(num_blocks, "num_blocks", 1)
     if num_blocks >= horizon:
         return (1,) * horizon
@@ -151,9 +141,7 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
     lam = np.zeros((4, nz))
     lam_next = np.zeros((4, nz))
     for k in range(T):
-        M[0, :, :] = 0.0
-        for i in range(4):
-            M[0, i, i] = 1.0
+        M[0, :, :] = np.eye(4, nz)
         active = 4  # columns of M that may be nonzero
         for j in range(N):
             a = A[k + j]
@@ -194,9 +182,7 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
                         + a[2, r] * lam[2, c]
                         + a[3, r] * lam[3, c]
                     )
-            for r in range(4):
-                for c in range(nz):
-                    lam[r, c] = lam_next[r, c]
+            lam, lam_next = lam_next, lam
         for p in range(num_blocks):
             for q in range(num_blocks):
                 H[k, p, q] = S[p, 4 + q] + S[q, 4 + p]  # 2 S_vv, symmetrized
@@ -221,10 +207,8 @@ def block_end_maps(
     Returns Phi (nb, 4, 4) and G (nb, 4, nb), the rows of M_j at j = end of each block.
     """
     nz = 4 + num_blocks
-    current = np.zeros((4, nz))
+    current = np.eye(4, nz)
     following = np.zeros((4, nz))
-    for i in range(4):
-        current[i, i] = 1.0
     Phi = np.empty((num_blocks, 4, 4))
     G = np.empty((num_blocks, 4, num_blocks))
     end = 0
@@ -236,9 +220,7 @@ def block_end_maps(
             for c in range(nz):
                 following[r, c] = _row_times(a, r, current, c)
             following[r, 4 + block_of_step[j]] += bj[r]
-        for r in range(4):
-            for c in range(nz):
-                current[r, c] = following[r, c]
+        current, following = following, current
         if j + 1 == end + np.int64(block_lengths[block]):
             end = j + 1
             for r in range(4):
@@ -248,32 +230,6 @@ def block_end_maps(
                     G[block, r, c] = current[r, 4 + c]
             block += 1
     return Phi, G
-
-
-@njit(cache=True)
-def block_input_bounds(
-    u_ref_ext: np.ndarray,
-    u_min: float,
-    u_max: float,
-    block_of_step: np.ndarray,
-    num_blocks: int,
-    N: int,
-    T: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Box of the block inputs for every start k: the intersection over each block of
-    u_min - u_ref[k+j] <= v_b <= u_max - u_ref[k+j]."""
-    lower = np.full((T, num_blocks), -np.inf)
-    upper = np.full((T, num_blocks), np.inf)
-    for k in range(T):
-        for j in range(N):
-            b = block_of_step[j]
-            low = u_min - u_ref_ext[k + j]
-            high = u_max - u_ref_ext[k + j]
-            if low > lower[k, b]:
-                lower[k, b] = low
-            if high < upper[k, b]:
-                upper[k, b] = high
-    return lower, upper
 
 
 def extend_last(values: np.ndarray, extra: int) -> np.ndarray:
@@ -288,29 +244,23 @@ class CondensedTrackingQp:
 
     Attributes
     ----------
-    reference : TrackingReference
     horizon, block_lengths, block_of_step : int, tuple of int, numpy.ndarray (N,)
-        N prediction steps, the move blocks (sum N, nb = len(block_lengths)) and the
-        block of each step.
-    hessians : numpy.ndarray, shape (TT, nb, nb)
-        D_k H_k D_k: the Hessian of the cost 0.5 w' (D H D) w + (D F dx_0)' w in the
-        scaled variables w = v / d_k (unit diagonal).
-    linear_maps : numpy.ndarray, shape (TT, nb, 4)
-        D_k F_k.
+        N prediction steps, the move blocks (sum N, nb of them) and the block of each step.
+    hessians, linear_maps : numpy.ndarray, shapes (TT, nb, nb) and (TT, nb, 4)
+        D_k H_k D_k and D_k F_k: the cost is 0.5 w' (D H D) w + (D F dx_0)' w in the
+        scaled variables w = v / d_k (unit Hessian diagonal).
     unconstrained_gains : numpy.ndarray, shape (TT, nb, 4)
-        -(D_k H_k D_k)^-1 D_k F_k: the scaled minimizer w* of the QP without bounds is
-        unconstrained_gains[k] @ dx_0.
+        -(D_k H_k D_k)^-1 D_k F_k: the scaled minimizer without bounds is its product
+        with dx_0.
     variable_scales : numpy.ndarray, shape (TT, nb)
-        d_k = 1 / sqrt(diag H_k): v = d_k * w.
-    Q, R, terminal : numpy.ndarray (4, 4), numpy.ndarray (1, 1), str
-        Stage weights and the terminal choice, "lqr", "Q" or "matrix".
-    terminal_weights : numpy.ndarray, shape (TT, 4, 4)
-        P_T used for the horizon starting at k.
+        d_k = 1 / sqrt(diag H_k).
+    Q, R, terminal, terminal_weights
+        Stage weights (4, 4) and (1, 1), the terminal choice ("lqr", "Q" or "matrix")
+        and P_T (TT, 4, 4) of the horizon starting at each k.
     A, B, u_ref_extended : numpy.ndarray, shapes (TT + N, 4, 4), (TT + N, 4), (TT + N,)
-        The linearization and u_ref along the reference, the last sample repeated N
-        times.
+        The linearization and u_ref along the reference, the last sample repeated N times.
     tvlqr_gains : numpy.ndarray or None, shape (TT, 1, 4)
-        The TVLQR gains of the same weights when terminal is "lqr" (for comparisons).
+        The TVLQR gains of the same weights when terminal is "lqr".
     """
 
     reference: TrackingReference
@@ -344,7 +294,7 @@ class CondensedTrackingQp:
 def check_tracking_weights(
     Q: ArrayLike | None, R: ArrayLike | None, terminal: str | ArrayLike
 ) -> tuple[np.ndarray, np.ndarray, str, np.ndarray | None]:
-    """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None) of the MPC, checked.
+    """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None), checked.
 
     None for Q or R means the study's MPC weights; ``terminal`` as for `check_terminal`.
     """
@@ -363,14 +313,12 @@ def horizon_linearization(
     terminal: str,
     terminal_matrix: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """The linearization along ``reference`` and the terminal weight of every horizon.
+    """A (TT + N, 4, 4), B (TT + N, 4), P_T (TT, 4, 4) and the TVLQR gains or None.
 
-    ``Q``, ``R``, ``terminal`` and ``terminal_matrix`` are as `check_tracking_weights`
-    returns them. Returns A (TT + N, 4, 4) and B (TT + N, 4), the reference's Jacobians
-    with the last sample repeated N times; the terminal weights (TT, 4, 4) of the
-    horizons starting at each k: the TVLQR cost-to-go P_{k+N} of Q and R ("lqr", the
-    final DARE solution held beyond the end) or the matrix; and the TVLQR gains
-    (TT, 1, 4) for "lqr", else None.
+    The reference's Jacobians with the last sample repeated N times; the terminal
+    weight of the horizon starting at each k: the TVLQR cost-to-go P_{k+N} of Q and R
+    (``terminal_matrix`` None, i.e. "lqr": the final DARE solution held beyond the end)
+    or ``terminal_matrix``; the TVLQR gains (TT, 1, 4) for "lqr".
     """
     A, B = reference.jacobians
     gains = None
@@ -415,14 +363,9 @@ def condense_tracking_qp(
     Q, R : array_like, shapes (4, 4) and (1, 1), optional
         Stage weights, symmetric PSD and positive; None means the study's MPC weights.
     terminal : {"lqr", "Q"} or array_like (4, 4)
-        The TVLQR cost-to-go of the same Q, R at the horizon's end, Q, or a symmetric
-        PSD matrix.
+        P_T: the TVLQR cost-to-go of the same Q, R, Q, or a symmetric PSD matrix.
     move_blocks : None, int or sequence of int
         See `check_move_blocks`.
-
-    Returns
-    -------
-    CondensedTrackingQp
 
     Raises
     ------
@@ -430,11 +373,10 @@ def condense_tracking_qp(
         On a bad reference, horizon, weights, terminal or move blocks.
     """
     reference = as_tracking_reference(reference)
-    horizon = check_horizon(horizon)
+    horizon = check_int(horizon, "horizon", 1)
     Q, R, terminal_name, terminal_matrix = check_tracking_weights(Q, R, terminal)
     lengths = check_move_blocks(move_blocks, horizon)
     block_of_step = np.repeat(np.arange(len(lengths)), lengths).astype(np.int64)
-    steps = reference.num_steps
     A_ext, B_ext, terminal_weights, gains = horizon_linearization(
         reference, horizon, Q, R, terminal_name, terminal_matrix
     )
@@ -448,7 +390,7 @@ def condense_tracking_qp(
         np.asarray(lengths, dtype=float),
         len(lengths),
         horizon,
-        steps,
+        reference.num_steps,
     )
     scales = 1.0 / np.sqrt(np.einsum("kii->ki", hessians))
     hessians *= scales[:, :, None]
