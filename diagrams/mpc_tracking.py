@@ -124,18 +124,9 @@ def build_mpc_tracking_diagram(
 
 @dataclasses.dataclass(frozen=True)
 class WindowLog:
-    """The first samples of a closed-loop run (`simulate_mpc_window`).
-
-    Attributes
-    ----------
-    t : numpy.ndarray, shape (K,)
-    x, u, x_ref, u_ref : numpy.ndarray, shapes (4, K), (1, K), (4, K), (1, K)
-        As in `flexarm_drake.control.tracking_problem.TrackingLog`, for samples k = 0 .. K - 1.
-    records : MpcSolveRecords
-        The controller's solve records of those samples.
-    wall_time_s : float
-        Wall time of the simulation [s].
-    """
+    """The first K samples of a closed-loop run (`simulate_mpc_window`): t (K,), x (4, K),
+    u (1, K), x_ref, u_ref as in `TrackingLog`, the controller's `MpcSolveRecords` and
+    the simulation's wall time [s]."""
 
     t: np.ndarray
     x: np.ndarray
@@ -151,28 +142,10 @@ def simulate_mpc_window(
 ) -> WindowLog:
     """Simulate an MPC tracking diagram over its first ``num_samples`` samples only.
 
-    Parameters
-    ----------
-    tracking : TrackingDiagram
-        An MPC diagram (blocked or exact); its controller plans along the whole
-        reference, so the samples are those of a full run.
-    x0 : array_like, shape (4,)
-    num_samples : int
-        K, 1 <= K <= TT: samples k = 0 .. K - 1 are simulated and returned.
-    **conditions
-        ``measurement_noise``, ``noise_seed``, ``plant_params``, ``u_bounds`` as for
-        `flexarm_drake.diagrams.tracking.set_run_conditions`.
-
-    Returns
-    -------
-    WindowLog
-
-    Raises
-    ------
-    ValueError
-        On a bad ``num_samples`` or run condition.
-    FloatingPointError
-        If the state became non-finite.
+    The controller plans along the whole reference, so the samples are those of a full
+    run. ``num_samples`` is K, 1 <= K <= TT; ``conditions`` are as for
+    `flexarm_drake.diagrams.tracking.set_run_conditions`. Raises ValueError on a bad
+    ``num_samples`` or condition, FloatingPointError if the state became non-finite.
     """
     steps = tracking.reference.num_steps
     if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)):

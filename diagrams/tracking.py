@@ -4,14 +4,12 @@
                                "u_bounds" source --^ (and the controller's "u_bounds")
     Multiplexer [x; x_meas; u] -> VectorLogSink "signals"
 
-`add_tracking_loop` wires any tracking controller (see
-`flexarm_drake.systems.controllers`) to the plant, the sensor and the torque limits in
-a user's `DiagramBuilder`; `build_tracking_diagram` does so in a diagram of its own,
-with loggers sampled at the reference's t_k = k dt. Every Context is a valid run: the
-default one simulates the nominal plant with the diagram's bounds and no sensor noise.
-Everything a run changes is Context data, so a diagram is built once and simulated any
-number of times: `set_run_conditions` writes one run's initial state, sensor noise,
-plant parameters and bounds into a Context, `simulate_tracking` runs it.
+`add_tracking_loop` wires any tracking controller (`flexarm_drake.systems.controllers`)
+to the plant, the sensor and the torque limits in a user's `DiagramBuilder`;
+`build_tracking_diagram` does so in a diagram of its own, logged at t_k = k dt. A
+default Context is the nominal run (the diagram's bounds, no sensor noise); everything a
+run changes is Context data, written by `set_run_conditions`, so a diagram is built once
+and simulated any number of times (`simulate_tracking`).
 
 Timing. A discrete plant updates at t_k with the torque evaluated at t_k from x[k], so
 x[k+1] = f(x[k], u[k]) as in the discrete model; the loggers record x[k] and u[k]. A
@@ -64,8 +62,7 @@ from flexarm_drake.systems.plant import FlexibleArm, SymbolicFlexibleArm
 from flexarm_drake.systems.signals import centered_hold_trajectory
 from flexarm_drake.systems.visualization import ArmVisualization, add_arm_visualization
 
-# A continuous plant's integrator: its error stays far below forward Euler's, the model
-# the controller uses; its steps are cut at every control sample anyway.
+# A continuous plant's integrator: far more accurate than the controller's Euler model.
 CONTINUOUS_INTEGRATOR = "runge_kutta3"
 CONTINUOUS_ACCURACY = 1e-8
 # Meshcat's period for a live view [s]: an exact binary fraction, so that every publish
@@ -79,13 +76,11 @@ NO_BOUNDS = (-math.inf, math.inf)
 
 @dataclasses.dataclass(frozen=True)
 class TrackingLoop:
-    """The systems `add_tracking_loop` added to a builder, and the loop's signals.
+    """The systems `add_tracking_loop` added to a builder, and the loop's output ports.
 
-    ``noise`` is None for a perfect sensor. ``u_bounds_source`` holds (u_min, u_max)
-    [N m] of the run as a Context parameter (default ``default_u_bounds``, infinite
-    where unbounded). ``state``, ``measured_state`` and ``torque`` are output ports:
-    the plant's state, what the controller reads, and the limited torque (at t_k, the
-    torque applied over [t_k, t_{k+1})).
+    ``noise`` is None for a perfect sensor; ``u_bounds_source`` holds the run's (u_min,
+    u_max) [N m] (default ``default_u_bounds``, infinite where unbounded); ``torque`` is
+    the limited torque applied over [t_k, t_{k+1}).
     """
 
     reference: TrackingReference
@@ -101,12 +96,8 @@ class TrackingLoop:
 
 @dataclasses.dataclass(frozen=True)
 class TrackingDiagram:
-    """A built tracking diagram: the Diagram, its `TrackingLoop` and its loggers.
-
-    ``loggers["signals"]`` logs [x; x_meas; u]; every other output port of the
-    controller has a logger under its name. ``visualization`` is the Meshcat scene when
-    the diagram was built with a Meshcat.
-    """
+    """A built tracking diagram: the Diagram, its `TrackingLoop`, its loggers (``"signals"``
+    logs [x; x_meas; u], each other controller output its own) and the Meshcat scene."""
 
     diagram: Diagram
     loop: TrackingLoop
@@ -179,39 +170,32 @@ def add_tracking_loop(
     sensor_noise: bool = True,
     prefix: str = "",
 ) -> TrackingLoop:
-    """Add the closed loop around ``controller`` to ``builder`` (a user's DiagramBuilder).
-
-    Nothing is logged or exported: connect the returned ports to whatever you add.
+    """Add the closed loop around ``controller`` to ``builder``; nothing is logged.
 
     Parameters
     ----------
     builder : pydrake.systems.framework.DiagramBuilder
     reference : TrackingReference or anything `as_tracking_reference` accepts
     controller : System
-        A fresh tracking controller (see `flexarm_drake.systems.controllers`: input
-        "measured_state" (4), output "torque" (1), optional input "u_bounds" (2)).
+        A fresh tracking controller: input "measured_state" (4), output "torque" (1),
+        optional input "u_bounds" (2).
     plant : FlexibleArm or SymbolicFlexibleArm, optional
-        A fresh simulated plant; None means `default_plant(reference)`. A discrete
-        plant must step at the reference's dt; time_step 0 gives a continuous plant
-        behind a zero-order hold.
+        A fresh plant stepping at the reference's dt (time_step 0: continuous, behind a
+        zero-order hold); None means `default_plant(reference)`.
     u_bounds : (float, float), optional
         The default torque limits [N m] (a run may set others); None means none.
     sensor_noise : bool
         True: a `GaussianMeasurementNoise` whose level and seed each run sets (none in
         a default Context). False: a perfect sensor.
     prefix : str
-        Prepended to the names of the systems added ("arm", "u_bounds", ...), so that
-        several loops fit in one builder.
-
-    Returns
-    -------
-    TrackingLoop
+        Prepended to the names of the systems added, so that several loops fit in one
+        builder.
 
     Raises
     ------
     ValueError
-        Listing everything the controller lacks; on a bad plant, bounds the controller
-        refuses, or a sensor_noise that is not a bool.
+        Listing everything the controller lacks; on a bad plant or bounds the controller
+        refuses.
     """
     reference = as_tracking_reference(reference)
     if not isinstance(sensor_noise, bool):
@@ -381,8 +365,6 @@ def set_run_conditions(
 
     Parameters
     ----------
-    tracking : TrackingDiagram
-    context : pydrake.systems.framework.Context
     x0 : array_like, shape (4,)
         Initial state of the plant.
     measurement_noise : float
@@ -570,14 +552,10 @@ def run_tracking(
     x0_perturbation_level, x0_perturbation_gain : float
         The report's initial-state perturbation (levels 0, 0.2, 0.4; gain 2):
         x0 = x_ref[:, 0] + `initial_state_perturbation`.
-    measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none.
     seed : int
         Seed of both random streams.
-    plant_params : ArmParameters, optional
-        The simulated plant's parameters (a model mismatch); None: the plant's own.
-    on_progress : callable(t), optional
-        Called after every simulated second.
+    measurement_noise, plant_params, on_progress
+        As for `simulate_tracking`.
     **design
         Keyword arguments of ``build``.
 
