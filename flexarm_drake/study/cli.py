@@ -95,7 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _info(args) -> int:
+def _info(args: argparse.Namespace) -> int:
     from importlib import metadata
 
     from flexarm_drake import __version__
@@ -113,7 +113,7 @@ def _info(args) -> int:
     return 0
 
 
-def _run(args) -> int:
+def _run(args: argparse.Namespace) -> int:
     config = load_config(args.config, params_set=args.params_set, quick=args.quick)
     if args.scheduler is not None:
         config["task6"]["scheduler"] = args.scheduler
@@ -139,7 +139,7 @@ def _run(args) -> int:
     return 0
 
 
-def _raise_terminated(signum, frame):
+def _raise_terminated(signum: int, frame: object) -> None:
     raise Terminated()
 
 
@@ -157,12 +157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Terminated:
         print("flexarm: terminated (SIGTERM); outputs left unchanged", file=sys.stderr)
         return 128 + signal.SIGTERM
-    except ValueError as error:
+    except (ValueError, OSError) as error:  # OSError: an unwritable folder, a full disk
         print(f"flexarm: {error}", file=sys.stderr)
-        return 2
-    except OSError as error:  # an output folder that cannot be written, a full disk
-        print(f"flexarm: {error}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(error, ValueError) else 1
     finally:
         signal.signal(signal.SIGTERM, previous)
 

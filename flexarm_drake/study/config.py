@@ -1,17 +1,12 @@
 """The study's configuration: every number of Tasks 0-6 in one TOML file, checked up front.
 
-The tables are ``[study]`` (the parameter set), one per task and the designs that
-tasks share, ``[tvlqr]`` and ``[mpc]``; a task's sub-table (``[task6.mpc]``) overrides
-a design's keys for that task alone. `flexarm_drake.study.settings` declares them, the
-one source of every default and of what each key accepts; the shipped
-``default_study.toml`` holds the same defaults, commented (a test keeps them equal).
-`load_config` overlays the shipped ``quick_study.toml`` (``--quick``) and a user's file
-(``--config FILE``) on the defaults, then checks the whole configuration before any
-task runs: unknown tables and keys (a key of an older configuration with where it
-went), each value's type and limits, each table's rules across its keys, and
-(`check_study`) what involves several tables or the model: input bounds that must
-contain the reference torque, the memory of the MPC's precomputed QP data. Every error
-is a ValueError naming the key as ``table.key``.
+`flexarm_drake.study.settings` declares the tables (``[study]``, one per task, the
+shared designs ``[tvlqr]`` and ``[mpc]``, which a task's sub-table such as
+``[task6.mpc]`` overrides for that task); the shipped ``default_study.toml`` holds the
+same defaults, commented. `load_config` overlays ``quick_study.toml`` (``--quick``) and
+a user's file on the defaults and checks the whole configuration before any task runs:
+each table by its settings class, then (`check_study`) what involves several tables or
+the model. Every error is a ValueError naming ``table.key``.
 """
 
 from __future__ import annotations
@@ -21,7 +16,10 @@ import sys
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
+from flexarm_drake.io import StrPath
+from flexarm_drake.study.schema import SettingsTable
 from flexarm_drake.study.settings import MAX_MPC_PRECOMPUTE_BYTES, TABLES
 
 if sys.version_info >= (3, 11):
@@ -41,12 +39,12 @@ def task_defaults() -> dict:
     return {table: _own_keys(settings()) for table, settings in TABLES.items()}
 
 
-def _own_keys(settings) -> dict:
+def _own_keys(settings: SettingsTable) -> dict:
     values = settings.as_dict()
     return {key: values[key] for key in SCHEMA[settings.TABLE]}
 
 
-def read_toml(path) -> dict:
+def read_toml(path: StrPath) -> dict:
     """Parse a TOML file; a syntax error becomes a ValueError naming the file."""
     path = Path(path)
     try:
@@ -63,14 +61,16 @@ def shipped(name: str = DEFAULT_STUDY_FILE) -> dict:
     return tomllib.loads(resources.files("flexarm_drake.study").joinpath(name).read_text())
 
 
-def load_config(path=None, *, params_set: int | None = None, quick: bool = False) -> dict:
+def load_config(
+    path: StrPath | None = None, *, params_set: int | None = None, quick: bool = False
+) -> dict:
     """The study configuration: the defaults, the quick overlay when ``quick``, then the
     file at ``path``.
 
     Parameters
     ----------
     path : path, optional
-        A user's TOML file; None: none.
+        A user's TOML file.
     params_set : int, optional
         Overrides ``study.params_set`` (the command line's ``--params-set``).
     quick : bool
@@ -80,8 +80,8 @@ def load_config(path=None, *, params_set: int | None = None, quick: bool = False
     -------
     dict
         {"study": {...}, "task0": {...}, ...}, every key present and checked
-        (`check_config`), its values JSON values; a task's design overrides are a
-        nested dict (``config["task6"]["mpc"]``).
+        (`check_config`) as JSON values; a task's design overrides a nested dict
+        (``config["task6"]["mpc"]``).
 
     Raises
     ------
@@ -99,7 +99,7 @@ def load_config(path=None, *, params_set: int | None = None, quick: bool = False
     return check_config(config)
 
 
-def _overlay(config: dict, overrides: Mapping, source) -> None:
+def _overlay(config: dict, overrides: Mapping, source: object) -> None:
     for table, values in overrides.items():
         if table not in config:
             raise ValueError(
@@ -114,9 +114,9 @@ def _overlay(config: dict, overrides: Mapping, source) -> None:
                 config[table][key] = value
 
 
-def task_settings(config: Mapping, name: str):
-    """The settings of table ``name`` of a configuration: a task's designs resolved
-    (``[mpc]`` overridden by ``[<name>.mpc]``)."""
+def task_settings(config: Mapping, name: str) -> Any:
+    """The settings (an instance of ``TABLES[name]``) of table ``name`` of a
+    configuration, a task's designs resolved (``[mpc]`` overridden by ``[<name>.mpc]``)."""
     values = dict(config.get(name, {}))
     for design in TABLES[name].designs():
         values[design] = {**config.get(design, {}), **values.get(design, {})}
@@ -153,8 +153,7 @@ def reference_torque_range(config: Mapping) -> tuple[float, float]:
     return min(torques), max(torques)
 
 
-def _check_contains(name: str, bounds, torque_range) -> None:
-    """Bounds (in order: their table checked that) that contain ``torque_range``."""
+def _check_contains(name: str, bounds: list, torque_range: tuple[float, float]) -> None:
     if not bounds[0] < torque_range[0] or not torque_range[1] < bounds[1]:
         raise ValueError(
             f"{name} {list(bounds)} must contain the reference torque of the Task 2 "
@@ -168,8 +167,9 @@ def _design_key(config: Mapping, task: str, design: str, key: str) -> str:
 
 
 def check_study(config: Mapping) -> None:
-    """The checks that involve several tables or the model (see the module docstring) of
-    a configuration whose tables are checked; ValueError naming a key."""
+    """Check what involves several tables or the model in a configuration whose tables
+    are checked: input bounds that must contain the reference torque, the memory of the
+    MPC's precomputed QP data. ValueError naming a key."""
     torque_range = reference_torque_range(config)
     # Task 3 uses its bounds only in the saturated case; Task 4's tight bounds cut into
     # the reference torque on purpose; Task 6 draws its own around it.
@@ -217,7 +217,7 @@ def to_toml(config: Mapping) -> str:
     return "\n".join(lines)
 
 
-def _toml_value(value) -> str:
+def _toml_value(value: object) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (int, float)):

@@ -1,20 +1,19 @@
 """Graphviz text of a Drake diagram that is the same for every build of the diagram.
 
-`Diagram.GetGraphvizString` names each system by its `SystemId` (``s14``,
-``cluster15diagram``), a process-wide counter, and writes a diagram's edges in the order
-of a ``std::map`` keyed by the address of the input port's system, which changes from
-run to run. `canonical_graphviz` renames the systems in the order they are declared
-(the order they were added to their builders) and sorts each block of edges: the same
-graph, the same text. `diagram_graphviz` applies it to a diagram.
+`Diagram.GetGraphvizString` names each system by its `SystemId` (``s14``), a
+process-wide counter, and orders a diagram's edges by the addresses of systems, which
+change from run to run. `canonical_graphviz` renumbers the systems in declaration order
+and sorts each block of edges; `diagram_graphviz` applies it to a diagram.
 """
 
 from __future__ import annotations
 
+import itertools
+import re
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # a diagram's text needs no Drake import here
     from pydrake.systems.framework import Diagram
-import re
 
 # The lines of Drake's Graphviz output that name a system by its id; labels (system
 # and port names) are on other lines and are never rewritten.
@@ -25,7 +24,7 @@ _ENDPOINT = r"s(\d+)((?:in|out)?:[^\s:]+:[nsew])"
 _EDGE = re.compile(rf"^{_ENDPOINT} -> {_ENDPOINT}(.*)$")
 
 
-def _natural_key(line: str):
+def _natural_key(line: str) -> list[int | str]:
     """Sort key comparing the numbers in ``line`` by value (s2 before s10)."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", line)]
 
@@ -57,42 +56,35 @@ def canonical_graphviz(dot_text: str) -> str:
             f"got {lines[0][:40]!r}"
         )
     numbers: dict[str, int] = {}
-
-    def number(system_id: str) -> int:
-        return numbers.setdefault(system_id, len(numbers))
-
     for text in lines:
         for pattern, group in ((_DIGRAPH, 1), (_CLUSTER, 2), (_NODE, 1)):
-            match = pattern.match(text)
-            if match:
-                number(match.group(group))
+            if match := pattern.match(text):
+                numbers.setdefault(match.group(group), len(numbers))
 
     def renamed(system_id: str) -> int:
         if system_id not in numbers:
             raise ValueError(f"an edge refers to system s{system_id}, which is not declared")
         return numbers[system_id]
 
-    output, edges = [], []
-    for line in lines + [None]:
-        edge = _EDGE.match(line) if line is not None else None
-        if edge:
+    def renamed_line(line: str) -> str:
+        if edge := _EDGE.match(line):
             source, source_port, target, target_port, attributes = edge.groups()
-            edges.append(
+            return (
                 f"s{renamed(source)}{source_port} -> s{renamed(target)}{target_port}{attributes}"
             )
-            continue
-        output.extend(sorted(edges, key=_natural_key))
-        edges = []
-        if line is None:
-            break
         if match := _DIGRAPH.match(line):
-            line = f"digraph _{renamed(match.group(1))} {{"
-        elif match := _CLUSTER.match(line):
+            return f"digraph _{renamed(match.group(1))} {{"
+        if match := _CLUSTER.match(line):
             kind, system_id, part = match.groups()
-            line = f"subgraph {kind}{renamed(system_id)}{part} {{"
-        elif match := _NODE.match(line):
-            line = f"s{renamed(match.group(1))}{match.group(2) or ''} [" + line[match.end() :]
-        output.append(line)
+            return f"subgraph {kind}{renamed(system_id)}{part} {{"
+        if match := _NODE.match(line):
+            return f"s{renamed(match.group(1))}{match.group(2) or ''} [" + line[match.end() :]
+        return line
+
+    output = []
+    for is_edge, block in itertools.groupby(lines, key=lambda line: bool(_EDGE.match(line))):
+        block_lines = [renamed_line(line) for line in block]
+        output.extend(sorted(block_lines, key=_natural_key) if is_edge else block_lines)
     return "\n".join(output)
 
 

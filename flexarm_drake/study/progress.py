@@ -1,20 +1,20 @@
 """Progress of long work: bars on a terminal, plain log lines elsewhere (CI, files).
 
-The reporter is passed explicitly from the CLI down to the tasks; the numerical code
-only takes callbacks (``on_progress=bar.update``). On a terminal a bar redraws in place
-(at most 10 times a second); elsewhere it prints a line when it starts and one, with
-its wall time, when it ends.
+The reporter is passed from the CLI down to the tasks; the numerical code only takes
+callbacks (``on_progress=bar.update``). On a terminal a bar redraws in place (at most
+10 times a second); elsewhere it logs a line when it starts and one when it ends.
 """
 
 from __future__ import annotations
 
 import time
+from typing import TextIO
 
 
 class Bar:
     """One unit of long work with a known total; use as a context manager."""
 
-    def __init__(self, reporter: Progress, label: str, total: float, unit: str):
+    def __init__(self, reporter: Progress, label: str, total: float, unit: str) -> None:
         self._reporter, self.label, self.total, self.unit = reporter, label, float(total), unit
         self.done = self._start = self._last_draw = 0.0
 
@@ -28,6 +28,7 @@ class Bar:
 
     @property
     def elapsed_s(self) -> float:
+        """Wall time [s] since the bar started."""
         return time.perf_counter() - self._start
 
     def update(self, done: float) -> None:
@@ -52,7 +53,7 @@ class Progress:
 
     WIDTH = 28
 
-    def __init__(self, stream=None, interactive: bool | None = None):
+    def __init__(self, stream: TextIO | None = None, interactive: bool | None = None) -> None:
         self.stream = stream
         if interactive is None:
             interactive = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
@@ -73,8 +74,8 @@ class Progress:
         return Bar(self, label, total, unit)
 
     def _bar_started(self, bar: Bar) -> None:
-        if self.stream is not None and not self.interactive:
-            self.log(f"  {bar.label} ...")
+        if not self.interactive:
+            self.detail(f"{bar.label} ...")
 
     def _bar_updated(self, bar: Bar) -> None:
         if self.stream is None or not self.interactive:
@@ -89,12 +90,9 @@ class Progress:
         self.stream.flush()
 
     def _bar_finished(self, bar: Bar, failed: bool) -> None:
-        if self.stream is None:
-            return
-        outcome = "failed" if failed else "done"
-        if self.interactive:
+        if self.stream is not None and self.interactive:
             self.stream.write("\r\x1b[2K")
-        self.log(f"  {bar.label}: {outcome} in {bar.elapsed_s:.2f} s")
+        self.detail(f"{bar.label}: {'failed' if failed else 'done'} in {bar.elapsed_s:.2f} s")
 
 
 def silent() -> Progress:

@@ -1,23 +1,19 @@
 """Atomic publication of the output folder; flexarm deletes only files it wrote.
 
-A run builds its new output tree in a staging folder beside the output folder,
-``.<name>.staging-<pid>``: first the entries it keeps from the current folder (the
-tasks it does not run, the trajectory cache, files flexarm did not write), as hard
-links, then the files its tasks write. The new tree's manifest
-(``.flexarm-manifest.json``) lists every file flexarm wrote, with its size and SHA-256.
-One ``renameat2(RENAME_EXCHANGE)`` swaps the two folders, so the output folder is at
-every instant either the previous tree or the new one. The previous tree, now at the
-staging path, is emptied of the files its manifest proves flexarm wrote and of second
-links of files still in the output folder; anything else stays, and the log says so.
+A run builds its new tree in a staging folder beside the output folder,
+``.<name>.staging-<pid>``: hard links of the entries it keeps (the tasks it does not
+run, the trajectory cache, files flexarm did not write), then its tasks' files. The
+manifest (``.flexarm-manifest.json``) lists every file flexarm wrote with its size and
+SHA-256. One ``renameat2(RENAME_EXCHANGE)`` swaps the two folders, so the output folder
+is at every instant the previous tree or the new one. The previous tree, now at the
+staging path, loses the files its manifest proves flexarm's and second links of files
+still published; anything else stays, and the log says so. A user's file where a task
+writes is kept beside it as ``<name>.not-flexarm``. The next run empties the staging
+folders of runs that died (SIGKILL, power loss) the same way.
 
-A file flexarm did not write is never deleted or overwritten: if a task writes at its
-path, the user's file is kept beside it as ``<name>.not-flexarm``. Staging folders of
-runs that died (SIGKILL, power loss) are emptied the same way by the next run.
-
-Tests inject faults through the environment variable ``FLEXARM_TEST_FAULT``:
-``kill:N`` (SIGKILL before the N-th change to the file system, counting from 1),
-``oserror:N`` (an OSError there instead) or ``count:FILE`` (write the number of
-changes and the index of the swap to FILE as JSON).
+Tests inject faults through ``FLEXARM_TEST_FAULT``: ``kill:N`` (SIGKILL before the N-th
+change to the file system, from 1), ``oserror:N`` (an OSError there) or ``count:FILE``
+(write the number of changes and the index of the swap to FILE as JSON).
 """
 
 from __future__ import annotations
@@ -33,7 +29,7 @@ import re
 import shutil
 import signal
 import stat
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from flexarm_drake import __version__
@@ -89,16 +85,14 @@ def proven_flexarm_file(folder: Path, relative: str, manifest: dict) -> bool:
     entry = manifest.get(relative)
     if entry is None:
         return False
+    expected = {key: entry.get(key) for key in ("size", "sha256")}
     try:
-        return file_digest(folder / relative) == {
-            "size": entry.get("size"),
-            "sha256": entry.get("sha256"),
-        }
+        return file_digest(folder / relative) == expected
     except OSError:
         return False
 
 
-def _walk(folder: Path):
+def _walk(folder: Path) -> Iterator[str]:
     """Relative paths of every non-folder entry under ``folder`` (links not followed)."""
     for root, dirs, files in os.walk(folder, followlinks=False):
         base = Path(root)
@@ -109,7 +103,7 @@ def _walk(folder: Path):
 class FaultInjector:
     """Counts the changes publication makes to the file system (``FLEXARM_TEST_FAULT``)."""
 
-    def __init__(self, enabled: bool = True):
+    def __init__(self, enabled: bool = True) -> None:
         spec = os.environ.get(FAULT_VARIABLE, "") if enabled else ""
         kind, _, value = spec.partition(":")
         self.kind = kind
@@ -197,12 +191,14 @@ def clean_stale(out_dir: Path, faults: FaultInjector, log: Callable[[str], None]
             log(f"removed {entry.name}, left by an interrupted run")
 
 
-def _empty_folder(folder: Path, live: Path, faults: FaultInjector, log) -> bool:
+def _empty_folder(
+    folder: Path, live: Path, faults: FaultInjector, log: Callable[[str], None]
+) -> bool:
     """Delete what flexarm can prove it wrote in ``folder``; True if the folder is gone.
 
-    A file is flexarm's to remove if the folder is still being built (its marker is
-    there), if the folder's manifest lists it with this content, or if it is a second
-    link of a file in the live output folder ``live`` (which keeps it).
+    A file is flexarm's if the folder is still being built (its marker is there), if the
+    folder's manifest lists it with this content, or if it is a second link of a file in
+    the live output folder ``live``.
     """
     building = (folder / BUILDING_MARKER).exists()
     manifest = read_manifest(folder)
@@ -268,35 +264,28 @@ def prepare(
     return staging
 
 
-def _carry_over(staging: Staging, replaced) -> None:
+def _carry_over(staging: Staging, replaced: Callable[[str], bool]) -> None:
     out_dir, path = staging.out_dir, staging.path
     manifest = read_manifest(out_dir)
-    for root, dirs, files in os.walk(out_dir, followlinks=False):
-        base = Path(root)
-        relative_root = base.relative_to(out_dir)
-        (path / relative_root).mkdir(exist_ok=True)
-        for name in files + [d for d in dirs if (base / d).is_symlink()]:
-            relative = (relative_root / name).as_posix()
-            if relative == MANIFEST:
-                continue
-            ours = proven_flexarm_file(out_dir, relative, manifest)
-            if ours and replaced(relative):
-                continue
-            target = relative
-            if not ours and relative.count("/") == 0 and _is_flexarm_folder_name(name):
-                # A link or file where flexarm writes a folder: keep it, out of the way.
-                target = _free_name(path, relative)
-                staging.log(f"kept {relative} (not written by flexarm) as {target}")
-            staging.faults.step(f"link {relative}")
-            _link_or_copy(base / name, path / target)
-            if ours:
-                staging.own[relative] = manifest[relative]
-            else:
-                staging.foreign[target] = (base / name).lstat()
-
-
-def _is_flexarm_folder_name(name: str) -> bool:
-    return name == "trajectories" or re.fullmatch(r"task\d", name) is not None
+    for root, _, _ in os.walk(out_dir, followlinks=False):
+        (path / Path(root).relative_to(out_dir)).mkdir(exist_ok=True)
+    for relative in _walk(out_dir):
+        if relative == MANIFEST:
+            continue
+        ours = proven_flexarm_file(out_dir, relative, manifest)
+        if ours and replaced(relative):
+            continue
+        target = relative
+        if not ours and re.fullmatch(r"trajectories|task\d", relative):
+            # A link or file where flexarm writes a folder: keep it, out of the way.
+            target = _free_name(path, relative)
+            staging.log(f"kept {relative} (not written by flexarm) as {target}")
+        staging.faults.step(f"link {relative}")
+        _link_or_copy(out_dir / relative, path / target)
+        if ours:
+            staging.own[relative] = manifest[relative]
+        else:
+            staging.foreign[target] = (out_dir / relative).lstat()
 
 
 def _free_name(folder: Path, relative: str) -> str:
@@ -320,10 +309,8 @@ def _link_or_copy(source: Path, target: Path) -> None:
 
 
 def publish(staging: Staging) -> None:
-    """Write the manifest and swap the staging folder into place, then empty the old tree.
-
-    SIGINT and SIGTERM wait until the swap and the clean-up are done.
-    """
+    """Write the manifest, swap the staging folder into place, then empty the old tree.
+    SIGINT and SIGTERM wait until the swap and the clean-up are done."""
     faults = staging.faults
     _keep_overwritten_foreign_files(staging)
     files = {}

@@ -1,11 +1,9 @@
 """The study's report: ``report.html`` (one page, opens from disk) and ``metrics.json``.
 
-`write_report` gathers what the tasks wrote into the output folder: every figure per
-task, every markdown table (as an HTML table), the Meshcat animations (linked), each
-task's JSON files (gathered into ``metrics.json``), the configuration used, the software
-versions and the run time. The page never scrolls sideways: figures shrink to the text
-column, a wider table scrolls inside its own box (`TABLE_WRAPPER`), header names may
-break after underscores, and long words wrap.
+`write_report` gathers what the tasks wrote into the output folder (figures, markdown
+tables as HTML, linked Meshcat animations, JSON files into ``metrics.json``), the
+configuration, the software versions and the run time. The page never scrolls sideways:
+figures shrink to the column, a wide table scrolls in its own box (`TABLE_WRAPPER`).
 """
 
 from __future__ import annotations
@@ -14,12 +12,16 @@ import html
 import json
 import platform
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from flexarm_drake.io import write_json_atomic, write_text_atomic
+from flexarm_drake.io import StrPath, write_json_atomic, write_text_atomic
 from flexarm_drake.study.config import to_toml
+
+if TYPE_CHECKING:
+    from flexarm_drake.study.tasks import TaskResult
 
 FIGURE_SUFFIXES = (".png", ".svg", ".gif")
 TASK_TITLES = {
@@ -56,7 +58,6 @@ pre { background: #f6f6f6; padding: 1em; overflow-x: auto; font-size: 0.85em;
 
 
 def _software_versions() -> dict:
-    """Versions of Python and of the packages the study runs on."""
     versions = {"python": platform.python_version()}
     for package in ("flexarm-drake", "drake", "numpy", "control", "matplotlib", "numba"):
         try:
@@ -66,7 +67,7 @@ def _software_versions() -> dict:
     return versions
 
 
-def _collect_metrics(out_dir: Path, task_names) -> dict:
+def _collect_metrics(out_dir: Path, task_names: Iterable[str]) -> dict:
     """{task: {json file stem: content}} of every JSON file in the tasks' folders."""
     return {
         name: {
@@ -78,13 +79,11 @@ def _collect_metrics(out_dir: Path, task_names) -> dict:
 
 
 def _wrap_table(table_html: str) -> str:
-    """``table_html`` in the `TABLE_WRAPPER` box that scrolls it sideways if wide."""
     return f'<div class="{TABLE_WRAPPER}">{table_html}</div>'
 
 
 def _markdown_to_html(text: str) -> str:
-    """GitHub-style markdown tables (header, rule, rows) as HTML tables, each in a box
-    that scrolls it sideways when wider than the page; other lines become paragraphs."""
+    """GitHub-style markdown tables as wrapped HTML tables; other lines as paragraphs."""
     rows = [line.strip() for line in text.splitlines() if line.strip()]
     parts = []
     table = []
@@ -111,7 +110,7 @@ def _markdown_to_html(text: str) -> str:
     return "\n".join(parts)
 
 
-def _task_section(out_dir: Path, result) -> str:
+def _task_section(out_dir: Path, result: TaskResult) -> str:
     task_dir = out_dir / result.name
     title = TASK_TITLES.get(result.name, result.name)
     parts = [
@@ -146,8 +145,18 @@ def _task_section(out_dir: Path, result) -> str:
     return "\n".join(parts)
 
 
-def write_report(out_dir, results, config, *, wall_time_s: float, quick: bool) -> tuple:
-    """Write ``report.html`` and ``metrics.json`` into ``out_dir``; return both paths."""
+def write_report(
+    out_dir: StrPath,
+    results: Sequence[TaskResult],
+    config: Mapping,
+    *,
+    wall_time_s: float,
+    quick: bool,
+) -> tuple[Path, Path]:
+    """Write ``report.html`` and ``metrics.json`` into ``out_dir``; return both paths.
+
+    ``results`` are the tasks' outcomes, ``config`` the configuration used (written as
+    TOML), ``wall_time_s`` the run's wall time [s]; ``quick`` marks a quick study."""
     out_dir = Path(out_dir)
     versions = _software_versions()
     names = [result.name for result in results]

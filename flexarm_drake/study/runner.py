@@ -1,12 +1,10 @@
 """Running the study: tasks in order into a staging folder, published only on success.
 
 `run_study` runs the chosen tasks in a staging folder (`flexarm_drake.study.publish`)
-that already holds what the new tree keeps of the output folder: the other tasks'
-folders, the trajectory cache and every file flexarm did not write. Only when every
-task succeeded does one atomic swap make it the output folder; a failed or interrupted
-run leaves the output folder as it was. A whole run also writes ``report.html`` and
-``metrics.json``; a partial run drops those of an earlier whole run (they would no
-longer describe the folder).
+holding what the new tree keeps of the output folder; one atomic swap publishes it when
+every task succeeded, so a failed or interrupted run leaves the output folder as it was.
+A whole run also writes ``report.html`` and ``metrics.json``; a partial run drops those
+of an earlier whole run (they would no longer describe the folder).
 """
 
 from __future__ import annotations
@@ -15,8 +13,10 @@ import dataclasses
 import os
 import time
 import traceback
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study import progress, publish
 from flexarm_drake.study.config import task_settings
@@ -40,18 +40,19 @@ class StudyOutcome:
 
     @property
     def failure(self) -> TaskResult | None:
+        """The first task that failed, if any."""
         return next((result for result in self.results if not result.ok), None)
 
 
 def run_study(
-    names,
-    out_dir,
-    config,
+    names: Sequence[str],
+    out_dir: StrPath,
+    config: Mapping,
     *,
     quick: bool = False,
     whole: bool | None = None,
     reporter: progress.Progress | None = None,
-):
+) -> StudyOutcome:
     """Run the tasks ``names`` (in study order) and publish their outputs on success.
 
     Parameters
@@ -68,10 +69,6 @@ def run_study(
         Write the report; None means "when every task of the study runs".
     reporter : Progress, optional
         Receives progress (None: silent).
-
-    Returns
-    -------
-    StudyOutcome
 
     Raises
     ------
@@ -94,7 +91,7 @@ def run_study(
     start = time.perf_counter()
     dropped_report = []
 
-    def replaced(relative: str) -> bool:
+    def replaced(relative: str) -> bool:  # what this run rewrites or drops
         if relative in REPORT_FILES:
             dropped_report.append(relative)
             return True
@@ -111,12 +108,10 @@ def run_study(
             if not result.ok:
                 return StudyOutcome(False, tuple(results), None, time.perf_counter() - start)
         report = None
-        wall_time = time.perf_counter() - start
         if whole:
-            report, _ = write_report(
-                staging.path, results, config, wall_time_s=wall_time, quick=quick
-            )
-            report = out_dir / report.name
+            wall_time = time.perf_counter() - start
+            write_report(staging.path, results, config, wall_time_s=wall_time, quick=quick)
+            report = out_dir / "report.html"
         publish.publish(staging)
         if dropped_report and not whole:
             reporter.log(
@@ -156,8 +151,7 @@ def _run_one(name, staging, out_dir, params, config, reporter) -> TaskResult:
 
 
 class Terminated(BaseException):
-    """SIGTERM, raised like KeyboardInterrupt so that clean-up code runs (the CLI's
-    handler raises it)."""
+    """SIGTERM, raised (by the CLI's handler) like KeyboardInterrupt so clean-up runs."""
 
 
 def _interruption_behind(error: BaseException) -> BaseException | None:

@@ -1,11 +1,8 @@
 """The machinery of the study's settings (`flexarm_drake.study.settings`): a table is a
-frozen dataclass whose fields' annotations are their types and whose `Limits` hold the
-rest (range, unit, list length); `SettingsTable` checks an instance however it is made,
-with errors that name ``table.key``.
-
-Types: ``float``, ``int``, ``bool``, ``str``, ``Literal`` words, ``tuple[X, ...]`` for a
-list, a union for a key of two forms, and a `SettingsTable` subclass for a nested table
-(a task's copy of a shared design).
+frozen `SettingsTable` dataclass whose fields' annotations are their types (``float``,
+``int``, ``bool``, ``str``, ``Literal`` words, ``tuple[X, ...]`` for a list, a union, a
+nested table) and whose `Limits` hold range, unit and list length. An instance is
+checked however it is made, with errors that name ``table.key``.
 """
 
 from __future__ import annotations
@@ -38,11 +35,11 @@ class Limits:
 _UNIONS = (typing.Union, types.UnionType)
 
 
-def _format(number, integer: bool) -> str:
+def _format(number: float, integer: bool) -> str:
     return str(int(number)) if integer else f"{number:g}"
 
 
-def describe(kind, limits: Limits) -> str:
+def describe(kind: Any, limits: Limits) -> str:
     """The values of type ``kind`` within ``limits``, in words."""
     origin = typing.get_origin(kind)
     if origin in _UNIONS:
@@ -68,7 +65,7 @@ def describe(kind, limits: Limits) -> str:
     return text
 
 
-def check(kind, limits: Limits, name: str, value):
+def check(kind: Any, limits: Limits, name: str, value: Any) -> Any:
     """``value`` as a JSON value if it is of type ``kind`` within ``limits`` (an integer
     for a float becomes a float, a tuple a list); else ValueError naming ``name``."""
     origin = typing.get_origin(kind)
@@ -81,9 +78,8 @@ def check(kind, limits: Limits, name: str, value):
                 pass
         raise wrong
     if origin is tuple:
-        if not isinstance(value, (list, tuple)) or len(value) < limits.min_length:
-            raise wrong
-        if limits.length is not None and len(value) != limits.length:
+        count = len(value) if isinstance(value, (list, tuple)) else -1
+        if count < limits.min_length or limits.length not in (None, count):
             raise wrong
         item = typing.get_args(kind)[0]
         return [check(item, limits, f"{name}[{i}]", entry) for i, entry in enumerate(value)]
@@ -95,9 +91,7 @@ def check(kind, limits: Limits, name: str, value):
         if not isinstance(value, kind):
             raise wrong
         return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise wrong
-    if kind is int and not isinstance(value, int):
+    if isinstance(value, bool) or not isinstance(value, int if kind is int else (int, float)):
         raise wrong
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite; got {value!r}")
@@ -109,7 +103,7 @@ def check(kind, limits: Limits, name: str, value):
     return kind(value)
 
 
-def setting(default, limits: Limits = Limits()):
+def setting(default: Any, limits: Limits = Limits()) -> Any:
     """A dataclass field: its ``default`` (a tuple for a list) and its `Limits`
     (``metadata["limits"]``). What a key means is said in ``default_study.toml``."""
     return dataclasses.field(default=default, metadata={"limits": limits})
@@ -125,11 +119,11 @@ class Setting:
     def describe(self) -> str:
         return describe(self.kind, self.limits)
 
-    def check(self, name: str, value):
+    def check(self, name: str, value: Any) -> Any:
         return check(self.kind, self.limits, name, value)
 
 
-def _is_table(kind) -> bool:
+def _is_table(kind: Any) -> bool:
     return isinstance(kind, type) and issubclass(kind, SettingsTable)
 
 
@@ -139,8 +133,7 @@ _Table = TypeVar("_Table", bound="SettingsTable")
 class SettingsTable:
     """What every table's dataclass offers; the subclasses declare the fields."""
 
-    # The table's name in the configuration ("task4"): the ``table`` of ``table.key``.
-    TABLE: ClassVar[str] = ""
+    TABLE: ClassVar[str] = ""  # the ``table`` of ``table.key`` ("task4")
     # Keys of older configurations: {key: where it went}, the error's advice.
     RETIRED: ClassVar[dict[str, str]] = {}
     # Declared for the type checker: every subclass is a dataclass.
@@ -150,11 +143,10 @@ class SettingsTable:
     @classmethod
     @functools.cache
     def _kinds(cls) -> dict[str, Any]:
-        """{key: annotation} of the dataclass, its annotations evaluated."""
         hints = typing.get_type_hints(cls)
         return {field.name: hints[field.name] for field in dataclasses.fields(cls)}
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._validate(self.TABLE)
 
     def _validate(self, table: str) -> None:
@@ -195,19 +187,16 @@ class SettingsTable:
         Parameters
         ----------
         values : mapping, instance of the class or None
-            Overrides of any subset of the keys (a design's key by a nested mapping,
-            ``{"mpc": {"R": 1e-3}}``); an instance is returned as it is; None: the
-            defaults.
+            Overrides of any subset of the keys (a design's by a nested mapping,
+            ``{"mpc": {"R": 1e-3}}``); an instance is returned as it is; None: defaults.
         table : str, optional
             The name errors give the table (default: ``TABLE``).
 
         Raises
         ------
         ValueError
-            If ``values`` is not a mapping, names a key the table does not have
-            (``unknown key task4.horizon; [task4] has [...]``, or where an older key
-            went) or holds a value its key refuses (``mpc.R must be a number in (0,
-            1e+09]; got -1``).
+            If ``values`` is not a mapping, names a key the table lacks (or an older
+            key, with where it went) or holds a value its key refuses.
         """
         table = table or cls.TABLE
         if isinstance(values, cls):
@@ -228,8 +217,7 @@ class SettingsTable:
         return settings
 
     def as_dict(self) -> dict:
-        """{key: value} in the file's order, as JSON and TOML values (lists; a design as
-        a nested dict)."""
+        """{key: value} in the file's order as JSON values (lists; a design a nested dict)."""
         values = {}
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)

@@ -1,15 +1,10 @@
 """The study's settings: one frozen dataclass per table of the configuration.
 
-`StudySettings` (``[study]``), `Task0Settings` ... `Task6Settings` (``[task0]`` ...) and
-the designs that several tasks share, `TvlqrSettings` (``[tvlqr]``) and `MpcSettings`
-(``[mpc]``), declare every setting of the study: a field's default is the study's value,
-its type its annotation, and its `Limits` (`flexarm_drake.study.schema`) the range, unit
-and list length. A field whose type is a design (``mpc: MpcSettings``) is the task's
-copy of that table, resolved by `flexarm_drake.study.config` from ``[mpc]`` and the
-task's overrides (``[task6.mpc]``). Every instance is checked however it is made, with
-ValueErrors naming ``table.key``; a key of an older configuration names its new place.
-This module imports neither pydrake nor a task module: the command line checks a
-configuration before Drake loads.
+A field's default is the study's value, its annotation its type and its `Limits`
+(`flexarm_drake.study.schema`) its range, unit and list length. A field typed as a
+shared design (``mpc: MpcSettings``) is the task's copy of ``[mpc]`` with the task's
+overrides (``[task6.mpc]``), resolved by `flexarm_drake.study.config`. No pydrake
+import: the command line checks a configuration before Drake loads.
 """
 
 from __future__ import annotations
@@ -36,7 +31,6 @@ MAX_MPC_PRECOMPUTE_BYTES = 2 * 1024**3  # TT x blocks^2 doubles of condensed Hes
 # The report's initial perturbation and the study's random seed, shared by Tasks 3-6.
 SEED = 2828
 PERTURBATION_GAIN = 2.0
-# Where the quick_* keys of older configurations went (their tables' RETIRED say which).
 _QUICK = "moved to the --quick overlay, flexarm_drake/study/quick_study.toml"
 
 Method = Literal["euler", "rk4"]
@@ -50,9 +44,14 @@ def _check_time_steps(keys: str, duration_s: float, dt_s: float) -> None:
         raise ValueError(f"{keys} give {steps} time steps; at most {MAX_TIME_STEPS} are allowed")
 
 
-def _check_bounds_order(name: str, bounds) -> None:
+def _check_bounds_order(name: str, bounds: tuple[float, ...]) -> None:
     if not bounds[0] < bounds[1]:
         raise ValueError(f"{name} must be [u_min, u_max] with u_min < u_max; got {list(bounds)}")
+
+
+def _moved(design: str, keys: str, prefix: str = "") -> dict[str, str]:
+    """RETIRED entries of a table's keys that went to a shared design's table."""
+    return {prefix + key: f"use {design}.{key}" for key in keys.split()}
 
 
 ANGLE = Limits(-180.0, 180.0, unit="deg")
@@ -107,12 +106,11 @@ class Task0Settings(SettingsTable):
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TrajectorySettings(SettingsTable):
-    """What determines an optimal trajectory of Tasks 1 and 2: the desired curve, the
-    cost's weights and the Newton's-like method's settings. These fields, and only
-    these, are the stored trajectory's settings (`flexarm_drake.study.trajectories`).
-    The report's values, except the Armijo constant c = 1e-4 instead of 0.5 (see
-    `flexarm_drake.control.newton.ArmijoSettings`) and the exact Hessian near the optimum.
-    """
+    """What determines an optimal trajectory of Tasks 1 and 2 (the desired curve, the
+    cost's weights, the Newton's-like method): exactly the stored trajectory's settings
+    (`flexarm_drake.study.trajectories`). The report's values but for the Armijo
+    constant (1e-4, not 0.5; see `flexarm_drake.control.newton.ArmijoSettings`) and the
+    exact Hessian near the optimum."""
 
     theta1_knots_deg: tuple[float, ...] = setting(dataclasses.MISSING, KNOT_ANGLES)
     knot_times_s: tuple[float, ...] = setting(dataclasses.MISSING, KNOT_TIMES)
@@ -219,9 +217,7 @@ class Task3Settings(SettingsTable):
 
     TABLE = "task3"
     RETIRED = {
-        "Q_diagonal": "use tvlqr.Q_diagonal",
-        "R": "use tvlqr.R",
-        "QT": "use tvlqr.QT",
+        **_moved("tvlqr", "Q_diagonal R QT"),
         "x0_noise_levels": "renamed task3.x0_perturbation_levels",
         "x0_noise_gain": "renamed task3.x0_perturbation_gain",
     }
@@ -248,12 +244,7 @@ class Task4Settings(SettingsTable):
 
     TABLE = "task4"
     RETIRED = {
-        "Q_diagonal": "use mpc.Q_diagonal",
-        "R": "use mpc.R",
-        "horizon_steps": "use mpc.horizon_steps",
-        "move_blocks": "use mpc.move_blocks",
-        "terminal": "use mpc.terminal",
-        "u_bounds_nm": "use mpc.u_bounds_nm",
+        **_moved("mpc", "Q_diagonal R horizon_steps move_blocks terminal u_bounds_nm"),
         "x0_noise_levels": "renamed task4.x0_perturbation_levels",
         "x0_noise_gain": "renamed task4.x0_perturbation_gain",
         "quick_duration_s": _QUICK + " (task4.duration_s)",
@@ -280,9 +271,8 @@ class Task4Settings(SettingsTable):
 def gif_frame_delay_cs(fps: float, name: str = "preview_fps") -> int:
     """The GIF frame delay [1/100 s] that plays at ``fps`` frames per second.
 
-    GIF89a stores frame delays in whole centiseconds, so only 100 / n frames per second
-    (n = 2, 3, 4, ...: 50, 33.3, 25, 20, 12.5, 10, ...) play at the rate asked for;
-    browsers show delays under 2 cs as 10 cs.
+    GIF89a stores delays in whole centiseconds, so only 100 / n frames per second play at
+    the rate asked for; browsers show delays under 2 cs as 10 cs.
 
     Raises
     ------
@@ -305,11 +295,7 @@ class Task5Settings(SettingsTable):
 
     TABLE = "task5"
     RETIRED = {
-        "mpc_Q_diagonal": "use mpc.Q_diagonal",
-        "mpc_R": "use mpc.R",
-        "mpc_horizon_steps": "use mpc.horizon_steps",
-        "mpc_move_blocks": "use mpc.move_blocks",
-        "mpc_u_bounds_nm": "use mpc.u_bounds_nm",
+        **_moved("mpc", "Q_diagonal R horizon_steps move_blocks u_bounds_nm", prefix="mpc_"),
         "x0_noise_level": "renamed task5.x0_perturbation_level",
         "x0_noise_gain": "renamed task5.x0_perturbation_gain",
         "quick_duration_s": _QUICK + " (task5.duration_s)",
@@ -338,12 +324,8 @@ class Task6Settings(SettingsTable):
 
     TABLE = "task6"
     RETIRED = {
-        "Q_diagonal": "use tvlqr.Q_diagonal",
-        "R": "use tvlqr.R",
-        "mpc_Q_diagonal": "use mpc.Q_diagonal",
-        "mpc_R": "use mpc.R",
-        "mpc_horizon_steps": "use mpc.horizon_steps",
-        "mpc_move_blocks": "use mpc.move_blocks",
+        **_moved("tvlqr", "Q_diagonal R"),
+        **_moved("mpc", "Q_diagonal R horizon_steps move_blocks", prefix="mpc_"),
         "x0_noise_gain": "renamed task6.x0_perturbation_gain",
         "quick_draws": _QUICK + " (task6.draws)",
         "quick_mpc_draws": _QUICK + " (task6.mpc_draws)",
