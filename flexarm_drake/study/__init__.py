@@ -1,9 +1,6 @@
-"""The study's edge: the command line (`cli`), the settings (`settings`: one frozen
-dataclass per table of the configuration; `config` and `default_study.toml`), the
-tasks (`tasks`), the run of several tasks and its publication (`runner`, `publish`),
-the stored trajectories (`trajectories`), the report, figures and progress (`report`,
-`plotting`, `newton_plots`, `progress`, `graphviz`), and the Monte Carlo campaign's
-draws and runner (`campaign`, `campaign_runner`).
-
-The top layer: it may import every other one.
+"""The study's edge, the top layer (it may import every other one): the command line
+(`cli`), settings (`settings`, `schema`, `config`), tasks (`tasks`), runs and their
+publication (`runner`, `publish`), stored trajectories (`trajectories`), report, figures
+and progress (`report`, `plotting`, `newton_plots`, `progress`, `graphviz`, and
+`animation_preview`), the Monte Carlo campaign (`campaign`, `campaign_runner`).
 """

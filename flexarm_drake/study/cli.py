@@ -1,13 +1,9 @@
-"""The ``flexarm`` command line: run the study's tasks, print what is used.
+"""The ``flexarm`` command line: ``flexarm run [TASK]`` runs tasks of the study,
+``flexarm info`` prints the parameters, equilibria and versions used.
 
-flexarm run [all|task0|...|task6] [--config FILE] [--out DIR] [--params-set N] [--quick]
-            [--scheduler tcp://HOST:PORT]
-flexarm info [--params-set N]
-
-Exit codes: 0 success; 1 a task failed (previous outputs untouched); 2 bad arguments or
-configuration; 130 / 143 interrupted by SIGINT (Ctrl-C) / SIGTERM (previous outputs
-untouched, nothing left behind). A failure prints one line, "flexarm: <reason>", on
-stderr.
+Exit codes: 0 success; 1 a task failed; 2 bad arguments or configuration; 130 / 143
+interrupted by SIGINT (Ctrl-C) / SIGTERM. A failure leaves the previous outputs
+untouched, nothing behind, and prints one line, "flexarm: <reason>", on stderr.
 """
 
 from __future__ import annotations
@@ -28,8 +24,7 @@ from flexarm_drake.study.tasks import TASKS
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="flexarm",
-        description="Optimal control study of the flexible two-link arm, in Drake.",
+        prog="flexarm", description="Optimal control study of the flexible two-link arm, in Drake."
     )
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser(

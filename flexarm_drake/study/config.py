@@ -1,12 +1,11 @@
 """The study's configuration: every number of Tasks 0-6 in one TOML file, checked up front.
 
 `flexarm_drake.study.settings` declares the tables (``[study]``, one per task, the
-shared designs ``[tvlqr]`` and ``[mpc]``, which a task's sub-table such as
-``[task6.mpc]`` overrides for that task); the shipped ``default_study.toml`` holds the
-same defaults, commented. `load_config` overlays ``quick_study.toml`` (``--quick``) and
-a user's file on the defaults and checks the whole configuration before any task runs:
-each table by its settings class, then (`check_study`) what involves several tables or
-the model. Every error is a ValueError naming ``table.key``.
+shared designs ``[tvlqr]`` and ``[mpc]`` that a sub-table such as ``[task6.mpc]``
+overrides for one task); ``default_study.toml`` holds the same defaults, commented.
+`load_config` overlays ``quick_study.toml`` (``--quick``) and a user's file on the
+defaults, then checks every table and (`check_study`) what involves several tables or
+the model, raising ValueErrors that name ``table.key``.
 """
 
 from __future__ import annotations
@@ -79,15 +78,13 @@ def load_config(
     Returns
     -------
     dict
-        {"study": {...}, "task0": {...}, ...}, every key present and checked
-        (`check_config`) as JSON values; a task's design overrides a nested dict
-        (``config["task6"]["mpc"]``).
+        {"study": {...}, "task0": {...}, ...}, every key present and checked, as JSON
+        values; a task's design overrides a nested dict (``config["task6"]["mpc"]``).
 
     Raises
     ------
     ValueError
-        Naming the file or the ``table.key`` that is unknown, of the wrong type, out
-        of range or inconsistent with other keys.
+        Naming the file or the ``table.key`` that is unknown, wrong or inconsistent.
     """
     config = task_defaults()
     if quick:
@@ -175,8 +172,7 @@ def check_study(config: Mapping) -> None:
     # the reference torque on purpose; Task 6 draws its own around it.
     if config["task3"]["saturated_case"]:
         _check_contains("task3.u_bounds_nm", config["task3"]["u_bounds_nm"], torque_range)
-    reference_s = config["task2"]["knot_times_s"][-1]
-    dt = config["task2"]["dt_s"]
+    reference_s, dt = config["task2"]["knot_times_s"][-1], config["task2"]["dt_s"]
     for task in ("task4", "task5", "task6"):
         mpc = task_settings(config, task).mpc
         if task != "task6":

@@ -32,22 +32,10 @@ def _natural_key(line: str) -> list[int | str]:
 def canonical_graphviz(dot_text: str) -> str:
     """Drake's Graphviz text with systems renumbered in declaration order, edges sorted.
 
-    Parameters
-    ----------
-    dot_text : str
-        Output of `Diagram.GetGraphvizString`.
-
-    Returns
-    -------
-    str
-        The same graph, system ids replaced by 0, 1, 2, ... in declaration order and
-        each run of consecutive edge lines (one diagram's edges) sorted.
-
-    Raises
-    ------
-    ValueError
-        If ``dot_text`` is not a digraph written by Drake, or an edge refers to a
-        system that is never declared.
+    ``dot_text`` is the output of `Diagram.GetGraphvizString`; in the text returned
+    system ids are 0, 1, 2, ... in declaration order and each run of consecutive edge
+    lines (one diagram's edges) is sorted. Raises ValueError if ``dot_text`` is not a
+    digraph written by Drake, or an edge refers to a system that is never declared.
     """
     lines = dot_text.split("\n")
     if not lines or not _DIGRAPH.match(lines[0]):

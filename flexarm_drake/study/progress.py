@@ -20,11 +20,16 @@ class Bar:
 
     def __enter__(self) -> Bar:
         self._start = time.perf_counter()
-        self._reporter._bar_started(self)
+        if not self._reporter.interactive:
+            self._reporter.detail(f"{self.label} ...")
         return self
 
     def __exit__(self, kind, error, traceback) -> None:
-        self._reporter._bar_finished(self, failed=kind is not None)
+        reporter = self._reporter
+        if reporter.stream is not None and reporter.interactive:
+            reporter.stream.write("\r\x1b[2K")
+        outcome = "done" if kind is None else "failed"
+        reporter.detail(f"{self.label}: {outcome} in {self.elapsed_s:.2f} s")
 
     @property
     def elapsed_s(self) -> float:
@@ -34,22 +39,23 @@ class Bar:
     def update(self, done: float) -> None:
         """Set the amount done so far (in the bar's unit)."""
         self.done = min(float(done), self.total)
+        stream, width = self._reporter.stream, self._reporter.WIDTH
+        if stream is None or not self._reporter.interactive:
+            return
         now = time.perf_counter()
         if now - self._last_draw >= 0.1 or self.done >= self.total:
             self._last_draw = now
-            self._reporter._bar_updated(self)
+            filled = int(round((self.done / self.total if self.total > 0 else 1.0) * width))
+            stream.write(
+                f"\r  {self.label:<40.40} [{'#' * filled}{'.' * (width - filled)}] "
+                f"{self.done:8.2f}/{self.total:g} {self.unit} {self.elapsed_s:6.1f} s"
+            )
+            stream.flush()
 
 
 class Progress:
-    """A reporter writing to ``stream``.
-
-    Parameters
-    ----------
-    stream : text stream or None
-        Where to write; None is silent.
-    interactive : bool, optional
-        Draw bars in place; None means "if ``stream`` is a terminal".
-    """
+    """A reporter writing to ``stream`` (None: silent); bars drawn in place when
+    ``interactive`` (None: when ``stream`` is a terminal)."""
 
     WIDTH = 28
 
@@ -72,27 +78,6 @@ class Progress:
     def bar(self, label: str, total: float, unit: str = "") -> Bar:
         """A bar for ``total`` units of work (e.g. seconds of simulated time)."""
         return Bar(self, label, total, unit)
-
-    def _bar_started(self, bar: Bar) -> None:
-        if not self.interactive:
-            self.detail(f"{bar.label} ...")
-
-    def _bar_updated(self, bar: Bar) -> None:
-        if self.stream is None or not self.interactive:
-            return
-        fraction = bar.done / bar.total if bar.total > 0 else 1.0
-        filled = int(round(fraction * self.WIDTH))
-        line = (
-            f"\r  {bar.label:<40.40} [{'#' * filled}{'.' * (self.WIDTH - filled)}] "
-            f"{bar.done:8.2f}/{bar.total:g} {bar.unit} {bar.elapsed_s:6.1f} s"
-        )
-        self.stream.write(line)
-        self.stream.flush()
-
-    def _bar_finished(self, bar: Bar, failed: bool) -> None:
-        if self.stream is not None and self.interactive:
-            self.stream.write("\r\x1b[2K")
-        self.detail(f"{bar.label}: {'failed' if failed else 'done'} in {bar.elapsed_s:.2f} s")
 
 
 def silent() -> Progress:

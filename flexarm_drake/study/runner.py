@@ -66,7 +66,7 @@ def run_study(
     quick : bool
         Whether ``config`` is the quick study's (the report says so).
     whole : bool, optional
-        Write the report; None means "when every task of the study runs".
+        Write the report; None: when every task of the study runs.
     reporter : Progress, optional
         Receives progress (None: silent).
 
@@ -157,10 +157,9 @@ class Terminated(BaseException):
 def _interruption_behind(error: BaseException) -> BaseException | None:
     """The interruption (KeyboardInterrupt, `Terminated`) that ``error`` stands for.
 
-    A signal that lands while pydrake initializes comes back as ImportError caused by
-    the KeyboardInterrupt (pybind11). Other BaseExceptions in the chain are not
-    interruptions (asyncio's CancelledError behind a Dask connection timeout).
-    """
+    A signal that lands while pydrake initializes comes back as ImportError caused by the
+    KeyboardInterrupt (pybind11); asyncio's CancelledError behind a Dask connection
+    timeout is no interruption."""
     seen = set()
     cause: BaseException | None = error
     while cause is not None and id(cause) not in seen:

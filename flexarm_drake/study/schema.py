@@ -7,6 +7,7 @@ checked however it is made, with errors that name ``table.key``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
@@ -72,10 +73,8 @@ def check(kind: Any, limits: Limits, name: str, value: Any) -> Any:
     wrong = ValueError(f"{name} must be {describe(kind, limits)}; got {value!r}")
     if origin in _UNIONS:
         for option in typing.get_args(kind):
-            try:
+            with contextlib.suppress(ValueError):
                 return check(option, limits, name, value)
-            except ValueError:
-                pass
         raise wrong
     if origin is tuple:
         count = len(value) if isinstance(value, (list, tuple)) else -1
@@ -151,8 +150,7 @@ class SettingsTable:
 
     def _validate(self, table: str) -> None:
         for field in dataclasses.fields(self):
-            name = field.name
-            kind, value = self._kinds()[name], getattr(self, name)
+            name, kind, value = field.name, self._kinds()[field.name], getattr(self, field.name)
             if _is_table(kind):
                 value = kind.from_mapping(value, table=f"{table}.{name}")
             else:

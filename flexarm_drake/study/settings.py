@@ -13,10 +13,7 @@ import dataclasses
 import math
 from typing import Literal
 
-from flexarm_drake.control.tracking_problem import (
-    INPUT_WEIGHTS,
-    STATE_WEIGHT_DIAGONAL,
-)
+from flexarm_drake.control.tracking_problem import INPUT_WEIGHTS, STATE_WEIGHT_DIAGONAL
 from flexarm_drake.model import references
 from flexarm_drake.model.params import DEFAULT_PARAMETER_SET
 from flexarm_drake.study.schema import Limits, SettingsTable, setting
@@ -271,13 +268,8 @@ class Task4Settings(SettingsTable):
 def gif_frame_delay_cs(fps: float, name: str = "preview_fps") -> int:
     """The GIF frame delay [1/100 s] that plays at ``fps`` frames per second.
 
-    GIF89a stores delays in whole centiseconds, so only 100 / n frames per second play at
-    the rate asked for; browsers show delays under 2 cs as 10 cs.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, if 100 / ``fps`` is not a whole number of at least 2.
+    GIF89a stores delays in whole centiseconds (browsers show under 2 cs as 10 cs), so a
+    ValueError naming ``name`` is raised unless 100 / ``fps`` is a whole number >= 2.
     """
     delay = 100.0 / fps if math.isfinite(fps) and fps > 0.0 else 0.0
     if round(delay) < 2 or abs(delay - round(delay)) > 1e-9 * delay:
