@@ -168,10 +168,8 @@ def _fsync_folder(folder: Path) -> None:
 def clean_stale(out_dir: Path, faults: FaultInjector, log: Callable[[str], None]) -> None:
     """Empty the staging folders of dead runs of ``out_dir`` (of what is proven flexarm's).
 
-    A run killed in the middle of the two-rename swap (where RENAME_EXCHANGE is
-    missing) left the previous tree as ``<staging>.old`` and no output folder: it is
-    renamed back.
-    """
+    A run killed amid the two-rename swap (where RENAME_EXCHANGE is missing) left the
+    previous tree as ``<staging>.old`` and no output folder: it is renamed back."""
     pattern = re.compile(re.escape(f".{out_dir.name}.staging-") + r"(\d+)(\.old)?")
     if not out_dir.parent.is_dir():
         return
@@ -317,8 +315,7 @@ def publish(staging: Staging) -> None:
     for relative in sorted(_walk(staging.path)):
         if relative in (MANIFEST, BUILDING_MARKER) or relative in staging.foreign:
             continue
-        entry = staging.own.get(relative)
-        files[relative] = entry if entry is not None else file_digest(staging.path / relative)
+        files[relative] = staging.own.get(relative) or file_digest(staging.path / relative)
     faults.step("write manifest")
     write_json_atomic(
         staging.path / MANIFEST, {"written_by": f"flexarm-drake {__version__}", "files": files}
@@ -359,17 +356,12 @@ def _swap_by_two_renames(staging_path: Path, out_dir: Path) -> None:
 def _keep_overwritten_foreign_files(staging: Staging) -> None:
     """A task wrote where the user had a file: keep the user's as ``<name>.not-flexarm``."""
     for relative, original in list(staging.foreign.items()):
-        path = staging.path / relative
-        try:
-            same = os.path.samestat(path.lstat(), original)
-        except FileNotFoundError:
-            same = False
-        if same:
-            continue
-        source = staging.out_dir / relative
+        with contextlib.suppress(FileNotFoundError):
+            if os.path.samestat((staging.path / relative).lstat(), original):
+                continue
         target = _free_name(staging.path, relative)
         staging.faults.step(f"keep {relative}")
-        _link_or_copy(source, staging.path / target)
+        _link_or_copy(staging.out_dir / relative, staging.path / target)
         del staging.foreign[relative]
         staging.foreign[target] = original
         staging.log(f"kept {relative} (not written by flexarm) as {target}")
