@@ -1,13 +1,9 @@
-"""The ``flexarm`` command line: run the study's tasks, print what is used.
+"""The ``flexarm`` command line: ``flexarm run [TASK]`` runs tasks of the study,
+``flexarm info`` prints the parameters, equilibria and versions used.
 
-flexarm run [all|task0|...|task6] [--config FILE] [--out DIR] [--params-set N] [--quick]
-            [--scheduler tcp://HOST:PORT]
-flexarm info [--params-set N]
-
-Exit codes: 0 success; 1 a task failed (previous outputs untouched); 2 bad arguments or
-configuration; 130 / 143 interrupted by SIGINT (Ctrl-C) / SIGTERM (previous outputs
-untouched, nothing left behind). A failure prints one line, "flexarm: <reason>", on
-stderr.
+Exit codes: 0 success; 1 a task failed; 2 bad arguments or configuration; 130 / 143
+interrupted by SIGINT (Ctrl-C) / SIGTERM. A failure leaves the previous outputs
+untouched, nothing behind, and prints one line, "flexarm: <reason>", on stderr.
 """
 
 from __future__ import annotations
@@ -28,8 +24,7 @@ from flexarm_drake.study.tasks import TASKS
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="flexarm",
-        description="Optimal control study of the flexible two-link arm, in Drake.",
+        prog="flexarm", description="Optimal control study of the flexible two-link arm, in Drake."
     )
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser(
@@ -95,7 +90,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _info(args) -> int:
+def _info(args: argparse.Namespace) -> int:
     from importlib import metadata
 
     from flexarm_drake import __version__
@@ -113,7 +108,7 @@ def _info(args) -> int:
     return 0
 
 
-def _run(args) -> int:
+def _run(args: argparse.Namespace) -> int:
     config = load_config(args.config, params_set=args.params_set, quick=args.quick)
     if args.scheduler is not None:
         config["task6"]["scheduler"] = args.scheduler
@@ -139,7 +134,7 @@ def _run(args) -> int:
     return 0
 
 
-def _raise_terminated(signum, frame):
+def _raise_terminated(signum: int, frame: object) -> None:
     raise Terminated()
 
 
@@ -157,12 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Terminated:
         print("flexarm: terminated (SIGTERM); outputs left unchanged", file=sys.stderr)
         return 128 + signal.SIGTERM
-    except ValueError as error:
+    except (ValueError, OSError) as error:  # OSError: an unwritable folder, a full disk
         print(f"flexarm: {error}", file=sys.stderr)
-        return 2
-    except OSError as error:  # an output folder that cannot be written, a full disk
-        print(f"flexarm: {error}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(error, ValueError) else 1
     finally:
         signal.signal(signal.SIGTERM, previous)
 
