@@ -303,24 +303,16 @@ def tvlqr_closed_loop(
     reference: ReferenceLike,
     K: ArrayLike | None = None,
     *,
-    Q: ArrayLike | None = None,
-    R: ArrayLike | None = None,
-    QT: ArrayLike | None = None,
-    u_bounds: tuple[float, float] | None = None,
-    dt: float | None = None,
     name: str | None = "tvlqr_loop",
+    **law: Any,
 ) -> control.InterconnectedSystem:
     """The arm under the TVLQR law along ``reference``, by ``control.interconnect``.
 
     The arm is the reference's model (`arm_iosystem` of its params and method) with a
-    perfect sensor; simulate it with ``control.input_output_response(loop,
-    reference.t, X0=x0, params={...})``, the params changing the arm's.
-
-    Parameters
-    ----------
-    reference, K, Q, R, QT, u_bounds, dt
-        As for `tvlqr_iosystem`.
-    name : str, optional
+    perfect sensor; ``K`` and ``law`` (``Q``, ``R``, ``QT``, ``u_bounds``, ``dt``) are
+    as for `tvlqr_iosystem`, which raises. Simulate it with
+    ``control.input_output_response(loop, reference.t, X0=x0, params={...})``, the
+    params changing the arm's.
 
     Returns
     -------
@@ -328,15 +320,10 @@ def tvlqr_closed_loop(
         No inputs; states the arm's; outputs theta1, theta2, theta1_dot, theta2_dot,
         torque (the clipped u applied over [t_k, t_{k+1})), then theta1_ref,
         theta2_ref, theta1_dot_ref, theta2_dot_ref, u_ref.
-
-    Raises
-    ------
-    ValueError
-        As `tvlqr_iosystem`.
     """
-    reference = _reference_and_dt(reference, dt)
+    controller = tvlqr_iosystem(reference, K, **law)
+    reference = as_tracking_reference(reference)
     arm = arm_iosystem(reference.params, reference.dt, reference.method)
-    controller = tvlqr_iosystem(reference, K, Q=Q, R=R, QT=QT, u_bounds=u_bounds)
     source = reference_iosystem(reference)
     # Signals of the same name connect: the arm's outputs to the law's inputs, "torque".
     return control.interconnect(
