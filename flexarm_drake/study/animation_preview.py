@@ -1,11 +1,8 @@
 """Task 5's animation files: the Meshcat page and a lightweight matplotlib preview.
 
-`animate_log` writes, for a logged run, the Meshcat recording
-(`flexarm_drake.diagrams.animation.record_animation`) and its preview (`write_preview`):
-a looping GIF, ``speedup`` times faster than the simulation at ``preview_fps`` frames
-per second (100 / n: `flexarm_drake.study.settings.gif_frame_delay_cs`), its frames
-blitted (only the moving lines are drawn per frame), and a still PNG of three frames
-(the report's figures 6.1-6.3). When Meshcat cannot start it writes the preview alone.
+`animate_log` writes, for a logged run, the Meshcat recording (`record_animation`) and
+its preview (`write_preview`): a looping GIF with blitted frames and a still PNG of
+three frames (the report's figures 6.1-6.3); the preview alone when Meshcat cannot start.
 """
 
 from __future__ import annotations
@@ -14,11 +11,12 @@ import dataclasses
 import io
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from flexarm_drake.checks import check_positive
+from flexarm_drake.control.tracking_problem import TrackingLog
 from flexarm_drake.diagrams.animation import (
     DEFAULT_FPS,
     RecordingSummary,
@@ -26,7 +24,7 @@ from flexarm_drake.diagrams.animation import (
     interpolate_states,
     record_animation,
 )
-from flexarm_drake.io import save_figure_atomic, write_bytes_atomic
+from flexarm_drake.io import StrPath, save_figure_atomic, write_bytes_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.plotting import new_figure
 from flexarm_drake.study.settings import gif_frame_delay_cs
@@ -68,7 +66,7 @@ class AnimationOutputs:
     note: str
 
 
-def preview_frame_times(t, preview_fps: float, speedup: float) -> np.ndarray:
+def preview_frame_times(t: ArrayLike, preview_fps: float, speedup: float) -> np.ndarray:
     """Simulated times [s] of the GIF preview's frames for sample times ``t``: one every
     ``speedup / preview_fps`` seconds from ``t[0]`` to ``t[-1]``, so that the GIF,
     played at ``preview_fps``, runs ``speedup`` times faster than the simulation."""
@@ -99,13 +97,6 @@ def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
     return _layout(box, GIF_WIDTH_PX, GIF_MARGINS_PX, pixels=True)
 
 
-def _stills_layout(box: ViewBox, title: bool) -> tuple[tuple[float, float], dict]:
-    """Figure size [in] and margins of the three stills, each axes of ``box``'s aspect."""
-    left, right, bottom, top, top_with_title = STILLS_MARGINS_IN
-    margins = (left, right, bottom, top_with_title if title else top)
-    return _layout(box, STILLS_WIDTH_IN, margins, panels=3, gap=STILLS_GAP_IN)
-
-
 def _setup_preview_axis(axis, box: ViewBox) -> None:
     axis.set_xlim(box.xmin, box.xmax)
     axis.set_ylim(box.zmin, box.zmax)
@@ -116,12 +107,12 @@ def _setup_preview_axis(axis, box: ViewBox) -> None:
 
 
 def write_preview(
-    t,
-    x,
-    x_ref=None,
+    t: ArrayLike,
+    x: ArrayLike,
+    x_ref: ArrayLike | None = None,
     *,
-    gif_path,
-    frames_png_path,
+    gif_path: StrPath,
+    frames_png_path: StrPath,
     params: ArmParameters | None = None,
     preview_fps: float = DEFAULT_PREVIEW_FPS,
     speedup: float = DEFAULT_PREVIEW_SPEEDUP,
@@ -130,15 +121,15 @@ def write_preview(
     """Draw the motion with matplotlib: a looping GIF and a still PNG of three frames.
 
     The GIF has a frame per `preview_frame_times`, each with the clock, sized by
-    `gif_layout` for the framed `workspace_box`; the stills show the arm, its tip path
-    so far and the reference ghost at three times.
+    `gif_layout`; the stills show the arm, its tip path so far and the reference ghost
+    at three times.
 
     Parameters
     ----------
     t, x, x_ref
         As for `flexarm_drake.diagrams.animation.record_animation`.
     gif_path, frames_png_path : path
-        Output files (written atomically).
+        Output files (written atomically), returned.
     params : ArmParameters, optional
         Geometry; None means set 3.
     preview_fps : float
@@ -147,10 +138,6 @@ def write_preview(
         Playback speed of the GIF relative to simulated time.
     title : str
         Title drawn above the stills and the GIF.
-
-    Returns
-    -------
-    gif, frames_png : Path
 
     Raises
     ------
@@ -174,7 +161,9 @@ def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
     arms = arm_points(interpolate_states(x, t, still_times), p)
     ghosts = None if x_ref is None else arm_points(interpolate_states(x_ref, t, still_times), p)
     box = workspace_box(p, x, x_ref)
-    size, margins = _stills_layout(box, bool(title))
+    left, right, bottom, top, top_with_title = STILLS_MARGINS_IN
+    margins = (left, right, bottom, top_with_title if title else top)
+    size, adjust = _layout(box, STILLS_WIDTH_IN, margins, panels=3, gap=STILLS_GAP_IN)
     figure = new_figure(*size)
     axes = figure.subplots(1, 3)
     for index, (axis, time) in enumerate(zip(axes, still_times)):
@@ -191,7 +180,7 @@ def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
     if title:
         figure.suptitle(title)
     # Fixed margins and one draw: a tight layout or bbox_inches="tight" costs a draw more.
-    figure.subplots_adjust(**margins)
+    figure.subplots_adjust(**adjust)
     return save_figure_atomic(figure, path, bbox_inches=None)
 
 
@@ -269,8 +258,8 @@ def _encode_gif(frames, delay_cs: int) -> bytes:
 
 
 def animate_log(
-    log,
-    out_dir,
+    log: TrackingLog,
+    out_dir: StrPath,
     name: str,
     *,
     params: ArmParameters | None = None,
@@ -285,9 +274,8 @@ def animate_log(
 
     Parameters
     ----------
-    log
-        A TrackingLog, or any object with arrays ``t`` (TT,), ``x`` (4, TT) and
-        ``x_ref`` (4, TT).
+    log : TrackingLog
+        Or any object with arrays ``t`` (TT,), ``x`` (4, TT) and ``x_ref`` (4, TT).
     out_dir : path
         Folder for the files, named ``name`` + suffix.
     name : str
@@ -311,18 +299,19 @@ def animate_log(
         On bad arrays, frame rates or speedup.
     """
     out_dir = Path(out_dir)
-    paths: dict[str, Any] = {
-        "gif_path": out_dir / f"{name}.gif",
-        "frames_png_path": out_dir / f"{name}_frames.png",
-    }
-    options: dict[str, Any] = {
-        "preview_fps": preview_fps,
-        "speedup": preview_speedup,
-        "title": title,
-    }
 
-    def write_files():
-        return write_preview(log.t, log.x, log.x_ref, params=params, **paths, **options)
+    def write_files() -> tuple[Path, Path]:
+        return write_preview(
+            log.t,
+            log.x,
+            log.x_ref,
+            gif_path=out_dir / f"{name}.gif",
+            frames_png_path=out_dir / f"{name}_frames.png",
+            params=params,
+            preview_fps=preview_fps,
+            speedup=preview_speedup,
+            title=title,
+        )
 
     gif, frames_png = write_files() if preview else (None, None)
     note = ""

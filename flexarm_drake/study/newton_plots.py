@@ -1,29 +1,30 @@
 """Figures of an optimal trajectory solve (the report's Figures 2.1-2.10, 3.1-3.9).
 
-`write_figures` takes a `flexarm_drake.study.trajectories.StoredTrajectory` and writes, as
-PNG: the Armijo line search of selected iterations (the cost change along the
-closed-loop update against the step size, with the first-order line and the Armijo
-line), the desired and optimal states and input, the intermediate iterates, and the
-cost and ||grad J|| per iteration on log scales.
+`write_figures` draws, from a `StoredTrajectory`, the Armijo line search of selected
+iterations, the desired and optimal states and input, the intermediate iterates, and
+the cost and ||grad J|| per iteration on log scales.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from flexarm_drake.io import save_figure_atomic
+from flexarm_drake.io import StrPath, save_figure_atomic
 from flexarm_drake.study.plotting import STATE_LABELS, new_figure
+from flexarm_drake.study.trajectories import StoredTrajectory
 
 
 def _stride(count: int) -> slice:
-    # Lines of a few thousand points look the same and draw much faster.
+    """Every sample of a line of a few thousand points: it looks the same, drawn faster."""
     return slice(None, None, max(1, count // 4000))
 
 
-def plot_line_search(stored, row: int, path: Path) -> Path:
-    """The Armijo search of one iteration: J(gamma) - J(0) against gamma."""
+def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
+    """Plot the Armijo search ``row`` (its trials, J(gamma) - J(0) along the closed-loop
+    update, the first-order and the Armijo lines) against gamma; save it to ``path``."""
     h = stored.history
     iteration = int(h["armijo_iteration"][row])
     base, slope, c = (float(h[key][row]) for key in ("armijo_cost", "armijo_slope", "armijo_c"))
@@ -59,11 +60,8 @@ def plot_line_search(stored, row: int, path: Path) -> Path:
 
 
 def _plot_against_desired(stored, directory, names, titles, desired, series, legend, input_height):
-    """The states (one panel each) and the input of ``series`` against the desired ones.
-
-    ``desired`` is (line style, state label, input label); ``series`` lists
-    (x, u, such a triple) per line.
-    """
+    """The states and the input of ``series``, (x, u, (style, state label, input label))
+    per line, against the desired ones (``desired`` such a triple)."""
     every = _stride(stored.t.size)
     t = stored.t[every]
     lines = [(stored.x_des, stored.u_des, desired)] + series
@@ -92,7 +90,7 @@ def _plot_against_desired(stored, directory, names, titles, desired, series, leg
     return paths
 
 
-def plot_states_and_input(stored, directory: Path) -> list[Path]:
+def plot_states_and_input(stored: StoredTrajectory, directory: Path) -> list[Path]:
     """Desired and optimal states (one panel each) and input."""
     return _plot_against_desired(
         stored,
@@ -106,7 +104,7 @@ def plot_states_and_input(stored, directory: Path) -> list[Path]:
     )
 
 
-def plot_intermediate(stored, directory: Path) -> list[Path]:
+def plot_intermediate(stored: StoredTrajectory, directory: Path) -> list[Path]:
     """Every iterate of the states and of the input, coloured by iteration."""
     from matplotlib import colormaps
 
@@ -130,7 +128,7 @@ def plot_intermediate(stored, directory: Path) -> list[Path]:
     )
 
 
-def plot_convergence(stored, directory: Path) -> list[Path]:
+def plot_convergence(stored: StoredTrajectory, directory: Path) -> list[Path]:
     """Cost, ||grad J|| and ||delta u|| per iteration, log scales."""
     k = np.arange(len(stored.costs))
     figure = new_figure(7, 4)
@@ -163,7 +161,9 @@ def plot_convergence(stored, directory: Path) -> list[Path]:
     return paths
 
 
-def write_figures(stored, directory, armijo_iterations=(0, 1, 2)) -> list[Path]:
+def write_figures(
+    stored: StoredTrajectory, directory: StrPath, armijo_iterations: Sequence[int] = (0, 1, 2)
+) -> list[Path]:
     """Write every figure of a solve under ``directory``; return the paths.
 
     ``armijo_iterations`` lists the iterations whose line search is plotted (as
@@ -173,7 +173,7 @@ def write_figures(stored, directory, armijo_iterations=(0, 1, 2)) -> list[Path]:
     directory = Path(directory)
     available = [int(k) for k in stored.history["armijo_iteration"]]
     wanted = [int(k) for k in armijo_iterations if int(k) in available]
-    missing = min(len(list(armijo_iterations)), len(available)) - len(wanted)
+    missing = min(len(armijo_iterations), len(available)) - len(wanted)
     wanted += [k for k in reversed(available) if k not in wanted][: max(missing, 0)]
     paths = [
         plot_line_search(stored, available.index(k), directory / f"armijo_iteration_{k}.png")

@@ -1,10 +1,8 @@
 """Figures and tables of the tracking studies (TVLQR of Task 3, MPC of Task 4).
 
-`plot_tracking` draws one closed-loop run against its reference (angles [deg], rates
-[deg/s], torque [N m] with its limits); `plot_tracking_errors` compares scenarios by
-||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` of runs into
-table rows (angles in degrees) and `metrics_markdown` renders them. Figures are drawn
-on the Agg canvas (`new_figure`) without pyplot: no global figure state.
+`plot_tracking` draws one closed-loop run against its reference, `plot_tracking_errors`
+compares scenarios by ||x - x_ref||, `metrics_rows` and `metrics_markdown` tabulate
+their metrics. Figures are drawn on the Agg canvas (`new_figure`) without pyplot.
 """
 
 from __future__ import annotations
@@ -12,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,14 +31,13 @@ _ERROR_DECADES = 8
 ENVELOPE_BUCKETS = 1500
 
 
-def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
-    """The samples of the line (t, y) that a plot of it shows, for long signals.
-
-    Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
-    largest and the last (in time order; a run all NaN stays a gap). A long signal drawn
-    from its envelope looks the same at the figures' resolution and costs matplotlib far
-    less. Signals of at most 4 x ``buckets`` samples are returned unchanged.
-    """
+def envelope(
+    t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS
+) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of the line (t, y) that a plot of it shows: over each of ``buckets``
+    runs of samples, the first, the smallest, the largest and the last, in time order (a
+    run all NaN stays a gap). Drawn, it looks the same at the figures' resolution and
+    costs matplotlib far less. At most 4 x ``buckets`` samples are returned unchanged."""
     t = np.asarray(t)
     y = np.asarray(y, dtype=float)
     count = y.shape[-1]
@@ -63,9 +61,10 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
     return t[picks], y[picks]
 
 
-def new_figure(width: float, height: float, **options):
-    """A Figure of ``width`` x ``height`` inches (``options``: more `Figure` arguments)
-    with the Agg canvas attached: no pyplot, no backend switch, no leak."""
+def new_figure(width: float, height: float, **options: Any) -> Any:
+    """A `matplotlib.figure.Figure` of ``width`` x ``height`` inches (``options``: more
+    `Figure` arguments) with the Agg canvas attached: no pyplot, no backend switch, no
+    leak. Typed Any: matplotlib's stubs reject valid calls (``hist(bins=ndarray)``)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -98,20 +97,8 @@ def plot_tracking(
 ) -> Path:
     """Plot a run's states and torque against the reference and save it to ``path``.
 
-    Parameters
-    ----------
-    log : TrackingLog
-    path : path-like
-        Output file; the format follows the suffix (``.png``).
-    title : str
-    u_bounds : (float, float), optional
-        Torque limits [N m], drawn as dashed lines on the torque axis.
-    label : str
-        Legend name of the controlled run ("LQR", "MPC").
-
-    Returns
-    -------
-    pathlib.Path
+    Angles in degrees, rates in deg/s; ``u_bounds`` (torque limits [N m]) are drawn as
+    dashed lines, ``label`` names the controlled run ("LQR", "MPC") in the legend.
 
     Raises
     ------
@@ -158,19 +145,9 @@ def error_norm(log: TrackingLog) -> np.ndarray:
 def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, title: str) -> Path:
     """Plot ||x - x_ref|| of every scenario on a log scale and save it to ``path``.
 
-    A run that tracks exactly throughout (no positive error to draw on a log axis) is
-    noted in its legend entry. The axis spans at most 8 decades below the largest error.
-
-    Parameters
-    ----------
-    logs : Mapping[str, TrackingLog]
-        Runs by scenario name (legend entries, in the mapping's order).
-    path : path-like
-    title : str
-
-    Returns
-    -------
-    pathlib.Path
+    ``logs`` holds the runs by scenario name (legend entries, in order); a run that
+    tracks exactly throughout is noted in its legend entry. The axis spans at most 8
+    decades below the largest error.
 
     Raises
     ------

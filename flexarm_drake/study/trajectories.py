@@ -1,18 +1,11 @@
-"""The study's optimal trajectories, solved once and stored for the later tasks.
+"""The optimal trajectories of Tasks 1 and 2, solved once and stored for later tasks.
 
-Tasks 1 and 2 solve their trajectory problems and save the result as
-``<out_dir>/trajectories/<name>.npz``; Tasks 3-6 track the Task 2 trajectory.
-`load_or_compute` returns the stored result when the settings saved with it (everything
-that determines it: the fields of `flexarm_drake.study.settings.TrajectorySettings`,
-the parameters, the curves' constants, the package's version) equal the requested ones,
-and otherwise solves again and overwrites it.
-
-The archive holds plain numeric and string arrays only (loaded with
-``allow_pickle=False``), the settings as one JSON string and a SHA-256 checksum of its
-arrays. A stored file that is not a regular file, is too big, cannot be decoded, or has
-wrong shapes, non-finite numbers or a wrong checksum is recomputed, and the log says
-why; it is never an error. A solve that did not converge is not written over a
-converged trajectory.
+`load_or_compute` returns ``<out_dir>/trajectories/<name>.npz`` when the settings saved
+in it (everything that determines the solve, the package's version included) equal the
+requested ones, and otherwise solves again and overwrites it. The archive holds plain
+arrays only (no pickle), the settings as JSON and a SHA-256 checksum; a stored file
+that cannot be read or checked is recomputed (the log says why), and an unconverged
+solve is not written over a converged trajectory.
 """
 
 from __future__ import annotations
@@ -59,9 +52,7 @@ class StoredTrajectory:
     ----------
     x, u, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
         Optimal states (rad, rad/s), inputs [N m] (the last sample is the terminal
-        equilibrium input) and sample times [s].
-    x_des, u_des : numpy.ndarray, shapes (4, TT), (1, TT)
-        The desired curve.
+        equilibrium input) and sample times [s]; ``x_des``, ``u_des`` the desired curve.
     K : numpy.ndarray, shape (TT, 1, 4)
         LQ feedback gains at the optimum (u = u_opt + K (x - x_opt)).
     settings : dict
@@ -70,14 +61,9 @@ class StoredTrajectory:
         True when loaded from disk rather than solved now.
     path : Path or None
         The archive (None for an unconverged solve kept in memory only).
-    converged, status, iterations, params, method, dt
-        Of the solve (``method`` "euler" or "rk4", ``dt`` [s]).
     costs, grad_norms, descent_norms, step_sizes : numpy.ndarray
-        Per iteration (all but step_sizes include the initial guess).
-    hessians : tuple of str
-        The LQ Hessian each step used.
-    wall_time_s : float
-        Wall time of the solve that produced it [s].
+        Per iteration (all but step_sizes include the initial guess); ``hessians`` the
+        LQ Hessian each step used, ``wall_time_s`` the solve's wall time [s].
     history : dict of numpy.ndarray
         Armijo trials (``armijo_*``, one row per search, NaN padded) and the
         intermediate iterates (``iterate_x`` (k, 4, TT), ``iterate_u`` (k, 1, TT)).
@@ -113,12 +99,8 @@ class StoredTrajectory:
 
 
 def problem_settings(name: str, params: ArmParameters, settings: SettingsLike = None) -> dict:
-    """The settings that determine trajectory ``name``, as JSON values.
-
-    ``settings`` (a `Task1Settings` or `Task2Settings`, a mapping overriding their
-    defaults, or None) are checked as `load_or_compute`'s; the keys that only affect
-    figures are left out.
-    """
+    """The settings that determine trajectory ``name`` (figure-only keys left out), as
+    JSON values; ``settings`` as for `load_or_compute`."""
     if name not in SETTINGS:
         raise ValueError(f"name must be one of {sorted(SETTINGS)}; got {name!r}")
     if not isinstance(params, ArmParameters):
@@ -177,14 +159,14 @@ def build_problem(settings: dict) -> tuple[references.Reference, dict]:
 def solve_problem(
     settings: dict, log: Callable[[str], object]
 ) -> tuple[newton.NewtonResult, references.Reference]:
-    """Build and solve the problem of ``settings`` (from `problem_settings`); ``log``
-    (a callable(str)) is told each Newton iteration."""
+    """Solve the problem of ``settings`` (from `problem_settings`), telling ``log`` each
+    Newton iteration."""
     reference, arguments = build_problem(settings)
     # A few steps first, so that the recorded wall time is the solve's, not the
     # one-time loading (or compiling) of the numba kernels and python-control.
     newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
 
-    def iteration_done(iteration, cost, grad_norm):
+    def iteration_done(iteration: int, cost: float, grad_norm: float) -> None:
         log(f"Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
 
     result = newton.solve_trajectory(
@@ -221,9 +203,10 @@ def _line_search_arrays(result: newton.NewtonResult) -> dict:
     return arrays
 
 
-def _trajectory_arrays(result: newton.NewtonResult, reference, settings: dict) -> dict:
-    """The archive's arrays: the solved trajectory, its ``reference`` (x, u, t), its
-    JSON ``settings``, its history and their checksum."""
+def _trajectory_arrays(
+    result: newton.NewtonResult, reference: references.Reference, settings: dict
+) -> dict:
+    """The archive's arrays, their checksum included."""
     iterates = result.iterates
     arrays = dict(
         x=result.x,
@@ -275,37 +258,28 @@ _MAIN_KEYS = (
 )  # fmt: skip
 
 
-def _read_regular_file(path: Path) -> bytes:
-    """The bytes of ``path`` if it is a regular file no bigger than MAX_STORED_BYTES."""
-    descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
-    with os.fdopen(descriptor, "rb") as stream:
-        info = os.fstat(stream.fileno())
-        if not stat.S_ISREG(info.st_mode):
-            raise ValueError("it is not a regular file")
-        if info.st_size > MAX_STORED_BYTES:
-            raise ValueError(f"it is bigger than {MAX_STORED_BYTES} bytes")
-        return stream.read()
-
-
 def load_trajectory(path: StrPath, *, reused: bool = True) -> StoredTrajectory:
     """Load a stored trajectory (no pickle, links not followed).
 
     Raises
     ------
     ValueError
-        If the file is not a regular file, cannot be decoded, misses keys, has the
-        wrong shapes or non-finite values, or its checksum does not match; the
-        message says which.
+        If the file is not a regular file or is bigger than MAX_STORED_BYTES, cannot
+        be decoded, misses keys, has the wrong shapes or non-finite values, or its
+        checksum does not match; the message says which.
     """
     path = Path(path)
     try:
-        raw = _read_regular_file(path)
+        descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(descriptor, "rb") as stream:
+            info = os.fstat(stream.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                raise ValueError("it is not a regular file")
+            if info.st_size > MAX_STORED_BYTES:
+                raise ValueError(f"it is bigger than {MAX_STORED_BYTES} bytes")
+            raw = stream.read()
     except OSError as error:
         raise ValueError(f"it cannot be opened ({error.strerror or error})") from None
-    return _decode(raw, path, reused)
-
-
-def _decode(raw: bytes, path: Path | None, reused: bool) -> StoredTrajectory:
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as archive:
             data = {key: archive[key] for key in archive.files}
@@ -398,8 +372,7 @@ def load_or_compute(
         Output root; the archive is ``out_dir/trajectories/<name>.npz``.
     params : ArmParameters
     settings : Task1Settings or Task2Settings, mapping or None
-        The task's settings, or overrides of their defaults (figure-only keys are
-        ignored); None means the defaults.
+        The task's settings, or overrides of their defaults (None: the defaults).
     log : callable(str), optional
         Told "reusing ..." or "recomputing ... because ...", then each Newton
         iteration of a solve; None is silent.

@@ -1,13 +1,9 @@
 """The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
-each a module with a ``run`` function.
-
-A task's ``run(out_dir, *, params, settings=None, reporter=None) -> TaskResult`` writes
-its files under ``out_dir/<task name>/``; ``settings`` is its settings class of
-`flexarm_drake.study.settings` or a mapping overriding any subset of its defaults
-(None: the defaults), checked before any work. The tracking tasks (3-6) take the
-``[task2]`` settings of the trajectory they track too (``trajectory_settings``).
-`TASKS` lists them in study order; the CLI and the benchmarks call them through
-`run_task`.
+each a module whose ``run(out_dir, *, params, settings=None, reporter=None)`` writes its
+files under ``out_dir/<task name>/`` and returns a `TaskResult`; ``settings`` is its
+settings class of `flexarm_drake.study.settings` or a mapping overriding its defaults.
+The tracking tasks (3-6) also take the ``[task2]`` settings of the trajectory they
+track (``trajectory_settings``). The CLI and the benchmarks call them through `run_task`.
 """
 
 from __future__ import annotations

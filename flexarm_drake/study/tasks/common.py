@@ -7,15 +7,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flexarm_drake.io import StrPath
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.progress import Progress, silent
-from flexarm_drake.study.schema import SettingsTable
-from flexarm_drake.study.settings import MpcSettings, Task2Settings, TvlqrSettings
+from flexarm_drake.study.schema import SettingsLike, SettingsTable
+from flexarm_drake.study.settings import MpcSettings, Task2Settings, TvlqrSettings, WholeOrSeconds
+
+if TYPE_CHECKING:
+    from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference
+    from flexarm_drake.study.trajectories import StoredTrajectory
 
 # A closed loop that ends farther from the reference than it started, and farther than
 # this (norm of the state error, rad and rad/s), did not track: it diverged.
@@ -47,7 +53,7 @@ class Scenario:
     plant_time_step: float | None = None  # [s], 0: continuous time (None: the reference's)
     plant_label: str | None = None  # how a title names a plant that is not the model
 
-    def run_conditions(self, reference, *, seed: int, gain: float) -> dict:
+    def run_conditions(self, reference: TrackingReference, *, seed: int, gain: float) -> dict:
         """Keyword arguments of `flexarm_drake.diagrams.tracking.simulate_tracking`."""
         from flexarm_drake.diagrams.tracking import NO_BOUNDS, perturbed_initial_state
 
@@ -70,7 +76,9 @@ TITLE_WORDING = {
 }
 
 
-def scenario_title(controller: str, spec: Scenario, wording=TITLE_WORDING) -> str:
+def scenario_title(
+    controller: str, spec: Scenario, wording: Mapping[str, str] = TITLE_WORDING
+) -> str:
     """ "<controller> tracking of the Task 2 trajectory: <conditions>", in ``wording``."""
     parts = []
     if spec.x0_perturbation_level > 0.0:
@@ -90,7 +98,7 @@ def perturbation_scenario(level: float) -> str:
     return "no_disturbance" if level == 0.0 else f"x0_perturbation_{level:g}"
 
 
-def diverged_runs(logs: Mapping) -> dict[str, str]:
+def diverged_runs(logs: Mapping[str, TrackingLog]) -> dict[str, str]:
     """{scenario: reason} of the tracking runs (`TrackingLog` by scenario name) whose
     final error grew past `DIVERGENCE_FLOOR` and its initial error."""
     diverged = {}
@@ -118,28 +126,27 @@ def mpc_design(design: MpcSettings) -> dict:
     }
 
 
-def tracked_part(reference, duration_s):
+def tracked_part(reference: TrackingReference, duration_s: WholeOrSeconds) -> TrackingReference:
     """The first ``duration_s`` seconds of ``reference`` ("all": all of it)."""
     return reference if duration_s == "all" else reference.truncated(duration_s)
 
 
-def relative_path(path, out_dir):
+def relative_path(path: StrPath | None, out_dir: StrPath) -> str | None:
     """``path`` relative to ``out_dir``, as POSIX text (None: None)."""
     return None if path is None else Path(path).relative_to(out_dir).as_posix()
 
 
-def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
+def load_tracked_trajectory(
+    out_dir: StrPath,
+    *,
+    params: ArmParameters,
+    trajectory_settings: SettingsLike,
+    reporter: Progress,
+) -> tuple[StoredTrajectory, TrackingReference]:
     """The Task 2 trajectory that Tasks 3-6 track, stored or solved, and as a reference.
 
-    Parameters
-    ----------
-    trajectory_settings : Task2Settings, mapping or None
-        The ``[task2]`` settings, or overrides of their defaults (None: the defaults).
-
-    Returns
-    -------
-    stored : flexarm_drake.study.trajectories.StoredTrajectory
-    reference : flexarm_drake.control.tracking_problem.TrackingReference
+    ``trajectory_settings`` are the ``[task2]`` settings, or overrides of their defaults
+    (None: the defaults).
 
     Raises
     ------
@@ -163,7 +170,9 @@ def load_tracked_trajectory(out_dir, *, params, trajectory_settings, reporter):
     return stored, as_tracking_reference(stored)
 
 
-def study_task(name: str, settings_class: type[SettingsTable], *, tracking: bool = False):
+def study_task(
+    name: str, settings_class: type[SettingsTable], *, tracking: bool = False
+) -> Callable[[Callable[..., TaskResult]], Callable[..., TaskResult]]:
     """Decorator: the ``run`` of task ``name`` around its body.
 
     ``run(out_dir, *, params, settings=None, trajectory_settings=None, reporter=None)``
@@ -173,14 +182,14 @@ def study_task(name: str, settings_class: type[SettingsTable], *, tracking: bool
     ``stored`` and ``reference`` (`load_tracked_trajectory` of ``trajectory_settings``).
     """
 
-    def decorate(body):
+    def decorate(body: Callable[..., TaskResult]) -> Callable[..., TaskResult]:
         @functools.wraps(body, assigned=("__module__", "__name__", "__qualname__", "__doc__"))
         def run(
             out_dir: Path,
             *,
             params: ArmParameters,
-            settings=None,
-            trajectory_settings=None,
+            settings: SettingsLike = None,
+            trajectory_settings: SettingsLike = None,
             reporter: Progress | None = None,
         ) -> TaskResult:
             config = settings_class.from_mapping(settings)
@@ -206,7 +215,15 @@ class UnconvergedTrajectoryError(RuntimeError):
     """A tracking task was given a Task 2 trajectory that did not converge."""
 
 
-def write_tracking_figures(task_dir, logs, scenarios, *, title, errors_title, label="LQR"):
+def write_tracking_figures(
+    task_dir: Path,
+    logs: Mapping[str, TrackingLog],
+    scenarios: Mapping[str, Scenario],
+    *,
+    title: Callable[[Scenario], str],
+    errors_title: str,
+    label: str = "LQR",
+) -> list[Path]:
     """``tracking_<scenario>.png`` of every run (`plot_tracking`, titled
     ``title(scenario)``, its bounds drawn) and, if any, ``tracking_errors.png``."""
     from flexarm_drake.study.plotting import plot_tracking, plot_tracking_errors

@@ -1,12 +1,10 @@
 """Task 0: the model set up and running, shown by a free response in Drake.
 
-The arm starts from the equilibrium at theta1 = 30 deg (second link hanging down),
-perturbed by +10 deg on the second joint, and is held by the equilibrium torque while
-a Drake Simulator runs the discrete plant (forward Euler, the report's model) and the
-continuous plant (Drake's integrator) side by side for 10 s. The figure shows both
-responses oscillating about the equilibrium (the joint friction is light); the JSON
-summary gives the equilibrium, the eigenvalues of the discrete linearization there and
-the distance between the two responses (the discretization error of forward Euler).
+From the equilibrium at theta1 = 30 deg, the second joint perturbed by +10 deg and the
+equilibrium torque held, the discrete plant (the report's forward Euler model) and the
+continuous one (Drake's integrator) run side by side. The summary gives the
+equilibrium, the eigenvalues of the discrete linearization there and the largest gap
+between the two responses (the discretization error).
 """
 
 from __future__ import annotations
@@ -27,7 +25,9 @@ from flexarm_drake.study.tasks.common import TaskResult, study_task
 
 
 @study_task("task0", Task0Settings)
-def run(config: Task0Settings, task_dir: Path, params: ArmParameters, reporter: Progress):
+def run(
+    config: Task0Settings, task_dir: Path, params: ArmParameters, reporter: Progress
+) -> TaskResult:
     """Simulate the perturbed equilibrium and write ``task0/free_response.png``."""
     theta1_deg, perturbation_deg = config.theta1_deg, config.theta2_perturbation_deg
     duration, dt, method = config.duration_s, config.dt_s, config.method

@@ -1,14 +1,11 @@
 """Task 1: the optimal transition between two equilibria (report, Task 1).
 
-The desired curve holds theta1 at +60 deg for 5 s, moves to -60 deg along an
-exponential spline from 5 s to 11 s and holds it to 16 s, the second link hanging down
-and the desired input the equilibrium input of theta1(t)
-(`flexarm_drake.model.references.task1_reference`); Q = 12 I, R = 1e-3. The Newton's-like
-method (`flexarm_drake.control.newton.solve_trajectory`) computes the optimal trajectory,
-stored as ``trajectories/task1.npz`` (`flexarm_drake.study.trajectories`).
-`run_trajectory_task`, which Task 2 shares, writes under ``task1/`` the figures of
-`flexarm_drake.study.newton_plots` and ``summary.json`` (the convergence history, with
-the ratios of successive gradient norms, and timing).
+The desired curve (`flexarm_drake.model.references.task1_reference`) holds theta1 at
++60 deg for 5 s, moves to -60 deg along an exponential spline by 11 s and holds it to
+16 s; Q = 12 I, R = 1e-3. `run_trajectory_task`, which Task 2 shares, solves (or
+reuses, `flexarm_drake.study.trajectories`) the optimal trajectory and writes the
+figures of `flexarm_drake.study.newton_plots` and ``summary.json`` (the convergence
+history, with the ratios of successive gradient norms, and timing).
 """
 
 from __future__ import annotations
@@ -34,14 +31,14 @@ def run_trajectory_task(
     name, out_dir = task_dir.name, task_dir.parent
     messages = []
 
-    def log(message):
+    def log(message: str) -> None:
         messages.append(message)
         reporter.detail(message)
 
     # The quick study changes nothing in the problem (it solves in well under a second),
     # so the stored trajectory is shared with the full run and with Tasks 3-6.
     stored = load_or_compute(name, out_dir, params=params, settings=config, log=log)
-    files = list(newton_plots.write_figures(stored, task_dir, config.armijo_plot_iterations))
+    files = newton_plots.write_figures(stored, task_dir, config.armijo_plot_iterations)
     grad_norms = [float(g) for g in stored.grad_norms]
     summary = {
         "status": stored.status,

@@ -1,15 +1,12 @@
 """Task 3: tracking the Task 2 optimal trajectory with time-varying LQR, as a Drake diagram.
 
-TVLQR gains of the ``[tvlqr]`` design (the report's Q = diag(16, 16, 6, 6), R = 1e-3,
-the DARE solution as terminal weight) along the Task 2 trajectory; the closed-loop
-diagram (`flexarm_drake.diagrams.lqr_tracking`) runs the report's scenarios (no
-disturbance, the initial-state perturbations, measurement noise), two robustness
-cases (link masses off by ``mass_error_fraction``, the continuous-time plant behind a
-zero-order hold) and, with ``saturated_case``, the biggest perturbation under the
-torque limits ``u_bounds_nm``. Files under ``task3/``: a figure per scenario, the
+The closed-loop diagram (`flexarm_drake.diagrams.lqr_tracking`) with the gains of the
+``[tvlqr]`` design runs the report's scenarios (no disturbance, initial perturbations,
+measurement noise), two robustness cases (link masses off by ``mass_error_fraction``,
+the continuous-time plant) and, with ``saturated_case``, the biggest perturbation under
+the torque limits ``u_bounds_nm``. Files under ``task3/``: a figure per scenario, the
 tracking errors, ``metrics.md`` / ``.json``, ``runs.npz``, the diagram's Graphviz
-graph (``lqr_diagram.dot``, the same text on every run; ``.svg`` when Graphviz
-``dot`` is installed) and ``summary.json``.
+graph (``lqr_diagram.dot``; ``.svg`` when ``dot`` is installed) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -20,6 +17,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.io import (
@@ -31,6 +29,7 @@ from flexarm_drake.io import (
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.graphviz import diagram_graphviz
 from flexarm_drake.study.plotting import metrics_markdown, metrics_rows
+from flexarm_drake.study.progress import Progress
 from flexarm_drake.study.settings import Task3Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
@@ -42,6 +41,7 @@ from flexarm_drake.study.tasks.common import (
     tvlqr_design,
     write_tracking_figures,
 )
+from flexarm_drake.study.trajectories import StoredTrajectory
 from flexarm_drake.systems.plant import FlexibleArm
 
 # What an undisturbed run of the discrete model may deviate from a reference that is an
@@ -100,8 +100,8 @@ def _diagrams(reference, gains):
 
 
 def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
-    """The tracking diagram of the task (the same for every discrete-plant scenario), as
-    Graphviz text that is the same on every run (`canonical_graphviz`)."""
+    """The tracking diagram (that of every discrete-plant scenario) as Graphviz text, the
+    same on every run, and as SVG if Graphviz is installed."""
     dot_text = diagram_graphviz(tracking.diagram, max_depth=2)
     files = [write_text_atomic(task_dir / "lqr_diagram.dot", dot_text)]
     dot = shutil.which("dot")
@@ -115,7 +115,14 @@ def _write_diagram_graph(task_dir: Path, tracking) -> list[Path]:
 
 
 @study_task("task3", Task3Settings, tracking=True)
-def run(config: Task3Settings, task_dir: Path, params: ArmParameters, reporter, _, reference):
+def run(
+    config: Task3Settings,
+    task_dir: Path,
+    params: ArmParameters,
+    reporter: Progress,
+    _: StoredTrajectory,
+    reference: TrackingReference,
+) -> TaskResult:
     """Track the Task 2 trajectory with TVLQR in every scenario and write ``task3/``."""
     start = time.perf_counter()
     gains = lqr_tracking.compute_gains(reference, **tvlqr_design(config.tvlqr))
