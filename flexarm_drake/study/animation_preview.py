@@ -120,30 +120,16 @@ def write_preview(
 ) -> tuple[Path, Path]:
     """Draw the motion with matplotlib: a looping GIF and a still PNG of three frames.
 
-    The GIF has a frame per `preview_frame_times`, each with the clock, sized by
-    `gif_layout`; the stills show the arm, its tip path so far and the reference ghost
-    at three times.
-
-    Parameters
-    ----------
-    t, x, x_ref
-        As for `flexarm_drake.diagrams.animation.record_animation`.
-    gif_path, frames_png_path : path
-        Output files (written atomically), returned.
-    params : ArmParameters, optional
-        Geometry; None means set 3.
-    preview_fps : float
-        Frames per second of the GIF: 100 / n for a whole n >= 2.
-    speedup : float
-        Playback speed of the GIF relative to simulated time.
-    title : str
-        Title drawn above the stills and the GIF.
+    ``t``, ``x``, ``x_ref`` are as for `record_animation`, ``params`` the geometry (None:
+    set 3). The GIF, ``preview_fps`` frames per second (100 / n for a whole n >= 2),
+    plays ``speedup`` times faster than simulated time (`preview_frame_times`), each
+    frame with the clock; the stills show the arm, its tip path so far and the
+    reference ghost at three times; ``title`` is drawn above both. Returns their paths.
 
     Raises
     ------
     ValueError
-        On bad arrays (as `flexarm_drake.diagrams.animation.check_log_arrays`), frame
-        rate or speedup.
+        On bad arrays (as `check_log_arrays`), frame rate or speedup.
     """
     t, x, x_ref = check_log_arrays(t, x, x_ref)
     delay_cs = gif_frame_delay_cs(preview_fps)
@@ -272,26 +258,11 @@ def animate_log(
 ) -> AnimationOutputs:
     """Write ``{name}.html`` (Meshcat) and the preview ``{name}.gif``, ``{name}_frames.png``.
 
-    Parameters
-    ----------
-    log : TrackingLog
-        Or any object with arrays ``t`` (TT,), ``x`` (4, TT) and ``x_ref`` (4, TT).
-    out_dir : path
-        Folder for the files, named ``name`` + suffix.
-    name : str
-    params, fps, port
-        As for `flexarm_drake.diagrams.animation.record_animation`.
-    title : str
-        Title of the preview.
-    preview : bool
-        Also write the preview (written anyway when Meshcat cannot start).
-    preview_fps, preview_speedup : float
-        As for `write_preview`.
-
-    Returns
-    -------
-    AnimationOutputs
-        When Meshcat cannot start, ``html`` is None and ``note`` says why.
+    ``log`` is a TrackingLog (or any object with arrays ``t`` (TT,), ``x`` and ``x_ref``
+    (4, TT)); the files go to ``out_dir``. ``params``, ``fps`` and ``port`` are as for
+    `record_animation`; ``title``, ``preview_fps`` and ``preview_speedup`` as for
+    `write_preview`. The preview is written with ``preview`` or when Meshcat cannot
+    start; then ``html`` is None and ``note`` says why.
 
     Raises
     ------

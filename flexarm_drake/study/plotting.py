@@ -99,11 +99,7 @@ def plot_tracking(
 
     Angles in degrees, rates in deg/s; ``u_bounds`` (torque limits [N m]) are drawn as
     dashed lines, ``label`` names the controlled run ("LQR", "MPC") in the legend.
-
-    Raises
-    ------
-    ValueError
-        If ``log`` is not a TrackingLog.
+    Raises ValueError if ``log`` is not a TrackingLog.
     """
     log = _check_log(log)
     figure = new_figure(11.0, 8.5)
@@ -127,7 +123,7 @@ def plot_tracking(
     axis.plot(*envelope(t, log.u_ref[0]), "--", color="C1", lw=1.1, label="reference torque")
     finite = [float(value) for value in u_bounds or () if math.isfinite(value)]
     for number, value in enumerate(finite):
-        label_bound = "input bounds" if number == 0 else None
+        label_bound = None if number else "input bounds"
         axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
     axis.set_xlabel("time [s]")
     axis.set_ylabel("u [N m]")
@@ -147,12 +143,8 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, titl
 
     ``logs`` holds the runs by scenario name (legend entries, in order); a run that
     tracks exactly throughout is noted in its legend entry. The axis spans at most 8
-    decades below the largest error.
-
-    Raises
-    ------
-    ValueError
-        If ``logs`` is empty or holds something that is not a TrackingLog.
+    decades below the largest error. Raises ValueError if ``logs`` is empty or holds
+    something that is not a TrackingLog.
     """
     logs = _check_logs(logs)
     figure = new_figure(10.0, 5.0)
@@ -185,15 +177,9 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, titl
 
 
 def metrics_rows(logs: Mapping[str, TrackingLog]) -> list[dict]:
-    """One table row per run: its scenario name and its tracking metrics.
-
-    Angles and rates in degrees; norms in the code's units (rad and rad/s mixed).
-
-    Raises
-    ------
-    ValueError
-        If ``logs`` is empty or holds something that is not a TrackingLog.
-    """
+    """One table row per run: its scenario name and its tracking metrics (angles and
+    rates in degrees; norms in rad and rad/s mixed). Raises ValueError as
+    `plot_tracking_errors`."""
     logs = _check_logs(logs)
     rows = []
     for name, log in logs.items():
@@ -229,21 +215,15 @@ def _format_cell(value) -> str:
     if isinstance(value, (int, np.integer)):
         return str(int(value))
     value = float(value)
-    if value == 0.0:
-        return "0"
-    return f"{value:.3g}"
+    return "0" if value == 0.0 else f"{value:.3g}"
 
 
 def metrics_markdown(rows: Sequence[Mapping], columns: Sequence[str] | None = None) -> str:
     """Render table rows (from `metrics_rows`, possibly with extra keys) as markdown.
 
     ``columns`` defaults to the rows' keys in order of first appearance; a row without
-    a column shows an empty cell. Numbers with 3 significant digits.
-
-    Raises
-    ------
-    ValueError
-        If ``rows`` is empty or a row is not a mapping.
+    a column shows an empty cell. Numbers with 3 significant digits. Raises ValueError
+    if ``rows`` is empty or a row is not a mapping.
     """
     if not rows or any(not isinstance(row, Mapping) for row in rows):
         raise ValueError("rows must be a non-empty sequence of mappings")

@@ -46,50 +46,31 @@ SETTINGS: dict[str, type[Task1Settings] | type[Task2Settings]] = {
 
 @dataclasses.dataclass(frozen=True)
 class StoredTrajectory:
-    """An optimal trajectory with the settings that produced it and its history.
+    """An optimal trajectory with the settings that produced it and its history."""
 
-    Attributes
-    ----------
-    x, u, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
-        Optimal states (rad, rad/s), inputs [N m] (the last sample is the terminal
-        equilibrium input) and sample times [s]; ``x_des``, ``u_des`` the desired curve.
-    K : numpy.ndarray, shape (TT, 1, 4)
-        LQ feedback gains at the optimum (u = u_opt + K (x - x_opt)).
-    settings : dict
-        Everything that determined the result (JSON values).
-    reused : bool
-        True when loaded from disk rather than solved now.
-    path : Path or None
-        The archive (None for an unconverged solve kept in memory only).
-    costs, grad_norms, descent_norms, step_sizes : numpy.ndarray
-        Per iteration (all but step_sizes include the initial guess); ``hessians`` the
-        LQ Hessian each step used, ``wall_time_s`` the solve's wall time [s].
-    history : dict of numpy.ndarray
-        Armijo trials (``armijo_*``, one row per search, NaN padded) and the
-        intermediate iterates (``iterate_x`` (k, 4, TT), ``iterate_u`` (k, 1, TT)).
-    """
-
-    x: np.ndarray
-    u: np.ndarray
-    t: np.ndarray
-    x_des: np.ndarray
-    u_des: np.ndarray
-    K: np.ndarray
-    settings: dict
-    reused: bool
-    path: Path | None
+    x: np.ndarray  # (4, TT) optimal states [rad, rad/s]
+    u: np.ndarray  # (1, TT) inputs [N m]; the last is the terminal equilibrium input
+    t: np.ndarray  # (TT,) sample times [s]
+    x_des: np.ndarray  # (4, TT) the desired curve
+    u_des: np.ndarray  # (1, TT)
+    K: np.ndarray  # (TT, 1, 4) LQ gains at the optimum: u = u_opt + K (x - x_opt)
+    settings: dict  # everything that determined the result (JSON values)
+    reused: bool  # loaded from disk rather than solved now
+    path: Path | None  # the archive (None: an unconverged solve kept in memory only)
     converged: bool
     status: str
     iterations: int
     params: ArmParameters
-    method: str
-    dt: float
-    costs: np.ndarray
+    method: str  # "euler" or "rk4"
+    dt: float  # [s]
+    costs: np.ndarray  # per iteration, the initial guess included (as the two norms)
     grad_norms: np.ndarray
     descent_norms: np.ndarray
-    step_sizes: np.ndarray
-    hessians: tuple[str, ...]
-    wall_time_s: float
+    step_sizes: np.ndarray  # per step
+    hessians: tuple[str, ...]  # the LQ Hessian of each step
+    wall_time_s: float  # of the solve that produced it
+    # Armijo trials (armijo_*, a NaN-padded row per search) and the iterates
+    # (iterate_x (k, 4, TT), iterate_u (k, 1, TT)).
     history: dict
 
     @property
@@ -120,29 +101,22 @@ def build_problem(settings: dict) -> tuple[references.Reference, dict]:
     """The reference and the `flexarm_drake.control.newton.solve_trajectory` keyword
     arguments (all but x_des, u_des) of settings from `problem_settings`."""
     params = ArmParameters(**settings["params"])
-    weights = np.asarray(settings["state_weights"], dtype=float)
-    zero = settings["zero_desired_velocities"]
     reference = references.equilibrium_reference(
         settings["theta1_knots_deg"],
         settings["knot_times_s"],
         settings["curve_types"],
         params=params,
         dt=settings["dt_s"],
-        velocities="zero" if zero else "derivative",
+        velocities="zero" if settings["zero_desired_velocities"] else "derivative",
     )
     line_search: newton.FixedStep | newton.ArmijoSettings
     if settings["fixed_step"]:
         line_search = newton.FixedStep(settings["fixed_step"])
     else:
-        line_search = newton.ArmijoSettings(
-            c=settings["armijo_c"],
-            beta=settings["armijo_beta"],
-            max_trials=settings["armijo_max_trials"],
-            initial_step=settings["armijo_initial_step"],
-            cost_noise_relative=settings["armijo_cost_noise_relative"],
-        )
-    arguments = dict(
-        Q=np.diag(weights),
+        names = ("c", "beta", "max_trials", "initial_step", "cost_noise_relative")
+        line_search = newton.ArmijoSettings(**{n: settings[f"armijo_{n}"] for n in names})
+    return reference, dict(
+        Q=np.diag(np.asarray(settings["state_weights"], dtype=float)),
         R=np.array([[float(settings["input_weight"])]]),
         params=params,
         dt=settings["dt_s"],
@@ -153,7 +127,6 @@ def build_problem(settings: dict) -> tuple[references.Reference, dict]:
         hessian=settings["hessian"],
         line_search_curve_samples=settings["line_search_curve_samples"],
     )
-    return reference, arguments
 
 
 def solve_problem(
@@ -365,23 +338,11 @@ def load_or_compute(
 ) -> StoredTrajectory:
     """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
 
-    Parameters
-    ----------
-    name : {"task1", "task2"}
-    out_dir : path-like
-        Output root; the archive is ``out_dir/trajectories/<name>.npz``.
-    params : ArmParameters
-    settings : Task1Settings or Task2Settings, mapping or None
-        The task's settings, or overrides of their defaults (None: the defaults).
-    log : callable(str), optional
-        Told "reusing ..." or "recomputing ... because ...", then each Newton
-        iteration of a solve; None is silent.
-
-    Returns
-    -------
-    StoredTrajectory
-        ``reused`` True when it came from disk. A solve that did not converge is
-        returned too; check ``converged`` and ``status``.
+    The archive is ``out_dir/trajectories/<name>.npz``. ``settings`` are the task's
+    (`Task1Settings` or `Task2Settings`) or a mapping overriding their defaults (None:
+    the defaults). ``log`` (None: silent) is told "reusing ..." or "recomputing ...
+    because ...", then each Newton iteration of a solve. A solve that did not converge
+    is returned too; check ``converged`` and ``status``.
 
     Raises
     ------

@@ -22,23 +22,16 @@ from flexarm_drake.study.tasks.common import TaskResult
 
 # The task names, in the order `flexarm run all` runs them.
 TASKS = ("task0", "task1", "task2", "task3", "task4", "task5", "task6")
-# Tasks that track the Task 2 trajectory: they take the Task 2 settings too, so a
-# configured [task2] problem is the one they load (or solve) and track.
+# Tasks that track the Task 2 trajectory: they take the [task2] settings too.
 TRACKING_TASKS = ("task3", "task4", "task5", "task6")
-# Tasks that keep work in progress outside the staging folder (``resume_dir``), so an
-# interrupted run resumes from it.
+# Tasks that keep work in progress in ``resume_dir``, so an interrupted run resumes.
 RESUMABLE_TASKS = ("task6",)
 
 
 def task_module(name: str) -> types.ModuleType:
     """The module implementing task ``name``, imported on first use (a run of one task
     does not import the libraries of the others: Dask for Task 6, Meshcat for Task 5).
-
-    Raises
-    ------
-    ValueError
-        On an unknown task name.
-    """
+    Raises ValueError on an unknown name."""
     module: types.ModuleType
     if name == "task0":
         from flexarm_drake.study.tasks import task0 as module

@@ -146,13 +146,8 @@ def load_tracked_trajectory(
     """The Task 2 trajectory that Tasks 3-6 track, stored or solved, and as a reference.
 
     ``trajectory_settings`` are the ``[task2]`` settings, or overrides of their defaults
-    (None: the defaults).
-
-    Raises
-    ------
-    UnconvergedTrajectoryError
-        If the trajectory did not converge and ``trajectory_settings`` does not set
-        ``track_unconverged``.
+    (None: the defaults). Raises UnconvergedTrajectoryError if the trajectory did not
+    converge and they do not set ``track_unconverged``.
     """
     # Imported here: the trajectory solver's kernels are not needed to list the tasks.
     from flexarm_drake.control.tracking_problem import as_tracking_reference
