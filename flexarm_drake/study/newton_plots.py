@@ -179,7 +179,6 @@ def write_figures(
         plot_line_search(stored, available.index(k), directory / f"armijo_iteration_{k}.png")
         for k in sorted(wanted)
     ]
-    paths += plot_states_and_input(stored, directory)
-    paths += plot_intermediate(stored, directory)
-    paths += plot_convergence(stored, directory)
+    for plot in (plot_states_and_input, plot_intermediate, plot_convergence):
+        paths += plot(stored, directory)
     return paths
