@@ -1,9 +1,6 @@
-"""Figures of an optimal trajectory solve (the report's Figures 2.1-2.10, 3.1-3.9).
-
-`write_figures` draws, from a `StoredTrajectory`, the Armijo line search of selected
-iterations, the desired and optimal states and input, the intermediate iterates, and
-the cost and ||grad J|| per iteration on log scales.
-"""
+"""Figures of an optimal trajectory solve (the report's Figures 2.1-2.10, 3.1-3.9):
+Armijo line searches, states and input, intermediate iterates, cost and ||grad J||;
+`write_figures` draws them all from a `StoredTrajectory`."""
 
 from __future__ import annotations
 

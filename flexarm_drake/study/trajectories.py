@@ -150,9 +150,6 @@ def solve_problem(
 
 def _line_search_arrays(result: newton.NewtonResult) -> dict:
     searches = result.line_searches
-    count = len(searches)
-    trials = max((len(s.step_sizes) for s in searches), default=0)
-    samples = max((len(s.curve_step_sizes) for s in searches), default=0)
     arrays = {
         "armijo_iteration": np.array([s.iteration for s in searches], dtype=np.int64),
         "armijo_cost": np.array([s.cost for s in searches], dtype=float),
@@ -161,18 +158,15 @@ def _line_search_arrays(result: newton.NewtonResult) -> dict:
         "armijo_accepted": np.array([s.accepted for s in searches], dtype=bool),
         "armijo_rule": np.array([s.rule for s in searches], dtype="U16"),
     }
-    for key, attribute, width in (
-        ("armijo_step_sizes", "step_sizes", trials),
-        ("armijo_costs", "costs", trials),
-        ("armijo_changes", "changes", trials),
-        ("armijo_curve_step_sizes", "curve_step_sizes", samples),
-        ("armijo_curve_costs", "curve_costs", samples),
-    ):
-        table = np.full((count, width), np.nan)
-        for row, search in enumerate(searches):
-            values = getattr(search, attribute)
-            table[row, : len(values)] = values
-        arrays[key] = table
+    # One row per search, NaN padded to the most trials (or curve samples) of any.
+    for group in (("step_sizes", "costs", "changes"), ("curve_step_sizes", "curve_costs")):
+        width = max((len(getattr(s, group[0])) for s in searches), default=0)
+        for attribute in group:
+            table = np.full((len(searches), width), np.nan)
+            for row, search in enumerate(searches):
+                values = getattr(search, attribute)
+                table[row, : len(values)] = values
+            arrays[f"armijo_{attribute}"] = table
     return arrays
 
 

@@ -3,9 +3,8 @@
 The desired curve (`flexarm_drake.model.references.task1_reference`) holds theta1 at
 +60 deg for 5 s, moves to -60 deg along an exponential spline by 11 s and holds it to
 16 s; Q = 12 I, R = 1e-3. `run_trajectory_task`, which Task 2 shares, solves (or
-reuses, `flexarm_drake.study.trajectories`) the optimal trajectory and writes the
-figures of `flexarm_drake.study.newton_plots` and ``summary.json`` (the convergence
-history, with the ratios of successive gradient norms, and timing).
+reuses) the optimal trajectory and writes its figures (`newton_plots`) and
+``summary.json`` (the convergence history and timing).
 """
 
 from __future__ import annotations
