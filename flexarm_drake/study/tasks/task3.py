@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.diagrams import lqr_tracking
@@ -41,8 +42,10 @@ from flexarm_drake.study.tasks.common import (
     tvlqr_design,
     write_tracking_figures,
 )
-from flexarm_drake.study.trajectories import StoredTrajectory
 from flexarm_drake.systems.plant import FlexibleArm
+
+if TYPE_CHECKING:
+    from flexarm_drake.study.trajectories import StoredTrajectory
 
 # What an undisturbed run of the discrete model may deviate from a reference that is an
 # exact trajectory of that model (Newton's closed-loop rollout): rounding only.
