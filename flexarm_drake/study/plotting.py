@@ -1,10 +1,8 @@
 """Figures and tables of the tracking studies (TVLQR of Task 3, MPC of Task 4).
 
-`plot_tracking` draws one closed-loop run against its reference (angles [deg], rates
-[deg/s], torque [N m] with its limits); `plot_tracking_errors` compares scenarios by
-||x - x_ref|| on a log scale; `metrics_rows` flattens the `TrackingMetrics` of runs into
-table rows (angles in degrees) and `metrics_markdown` renders them. Figures are drawn
-on the Agg canvas (`new_figure`) without pyplot: no global figure state.
+`plot_tracking` draws one closed-loop run against its reference, `plot_tracking_errors`
+compares scenarios by ||x - x_ref||, `metrics_rows` and `metrics_markdown` tabulate
+their metrics. Figures are drawn on the Agg canvas (`new_figure`) without pyplot.
 """
 
 from __future__ import annotations
@@ -12,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,14 +31,13 @@ _ERROR_DECADES = 8
 ENVELOPE_BUCKETS = 1500
 
 
-def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
-    """The samples of the line (t, y) that a plot of it shows, for long signals.
-
-    Over each of ``buckets`` runs of consecutive samples, the first, the smallest, the
-    largest and the last (in time order; a run all NaN stays a gap). A long signal drawn
-    from its envelope looks the same at the figures' resolution and costs matplotlib far
-    less. Signals of at most 4 x ``buckets`` samples are returned unchanged.
-    """
+def envelope(
+    t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS
+) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of the line (t, y) that a plot of it shows: over each of ``buckets``
+    runs of samples, the first, the smallest, the largest and the last, in time order (a
+    run all NaN stays a gap). Drawn, it looks the same at the figures' resolution and
+    costs matplotlib far less. At most 4 x ``buckets`` samples are returned unchanged."""
     t = np.asarray(t)
     y = np.asarray(y, dtype=float)
     count = y.shape[-1]
@@ -63,9 +61,10 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS):
     return t[picks], y[picks]
 
 
-def new_figure(width: float, height: float, **options):
-    """A Figure of ``width`` x ``height`` inches (``options``: more `Figure` arguments)
-    with the Agg canvas attached: no pyplot, no backend switch, no leak."""
+def new_figure(width: float, height: float, **options: Any) -> Any:
+    """A `matplotlib.figure.Figure` of ``width`` x ``height`` inches (``options``: more
+    `Figure` arguments) with the Agg canvas attached: no pyplot, no backend switch, no
+    leak. Typed Any: matplotlib's stubs reject valid calls (``hist(bins=ndarray)``)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -98,25 +97,9 @@ def plot_tracking(
 ) -> Path:
     """Plot a run's states and torque against the reference and save it to ``path``.
 
-    Parameters
-    ----------
-    log : TrackingLog
-    path : path-like
-        Output file; the format follows the suffix (``.png``).
-    title : str
-    u_bounds : (float, float), optional
-        Torque limits [N m], drawn as dashed lines on the torque axis.
-    label : str
-        Legend name of the controlled run ("LQR", "MPC").
-
-    Returns
-    -------
-    pathlib.Path
-
-    Raises
-    ------
-    ValueError
-        If ``log`` is not a TrackingLog.
+    Angles in degrees, rates in deg/s; ``u_bounds`` (torque limits [N m]) are drawn as
+    dashed lines, ``label`` names the controlled run ("LQR", "MPC") in the legend.
+    Raises ValueError if ``log`` is not a TrackingLog.
     """
     log = _check_log(log)
     figure = new_figure(11.0, 8.5)
@@ -140,7 +123,7 @@ def plot_tracking(
     axis.plot(*envelope(t, log.u_ref[0]), "--", color="C1", lw=1.1, label="reference torque")
     finite = [float(value) for value in u_bounds or () if math.isfinite(value)]
     for number, value in enumerate(finite):
-        label_bound = "input bounds" if number == 0 else None
+        label_bound = None if number else "input bounds"
         axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
     axis.set_xlabel("time [s]")
     axis.set_ylabel("u [N m]")
@@ -158,24 +141,10 @@ def error_norm(log: TrackingLog) -> np.ndarray:
 def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, title: str) -> Path:
     """Plot ||x - x_ref|| of every scenario on a log scale and save it to ``path``.
 
-    A run that tracks exactly throughout (no positive error to draw on a log axis) is
-    noted in its legend entry. The axis spans at most 8 decades below the largest error.
-
-    Parameters
-    ----------
-    logs : Mapping[str, TrackingLog]
-        Runs by scenario name (legend entries, in the mapping's order).
-    path : path-like
-    title : str
-
-    Returns
-    -------
-    pathlib.Path
-
-    Raises
-    ------
-    ValueError
-        If ``logs`` is empty or holds something that is not a TrackingLog.
+    ``logs`` holds the runs by scenario name (legend entries, in order); a run that
+    tracks exactly throughout is noted in its legend entry. The axis spans at most 8
+    decades below the largest error. Raises ValueError if ``logs`` is empty or holds
+    something that is not a TrackingLog.
     """
     logs = _check_logs(logs)
     figure = new_figure(10.0, 5.0)
@@ -208,15 +177,9 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, titl
 
 
 def metrics_rows(logs: Mapping[str, TrackingLog]) -> list[dict]:
-    """One table row per run: its scenario name and its tracking metrics.
-
-    Angles and rates in degrees; norms in the code's units (rad and rad/s mixed).
-
-    Raises
-    ------
-    ValueError
-        If ``logs`` is empty or holds something that is not a TrackingLog.
-    """
+    """One table row per run: its scenario name and its tracking metrics (angles and
+    rates in degrees; norms in rad and rad/s mixed). Raises ValueError as
+    `plot_tracking_errors`."""
     logs = _check_logs(logs)
     rows = []
     for name, log in logs.items():
@@ -252,21 +215,15 @@ def _format_cell(value) -> str:
     if isinstance(value, (int, np.integer)):
         return str(int(value))
     value = float(value)
-    if value == 0.0:
-        return "0"
-    return f"{value:.3g}"
+    return "0" if value == 0.0 else f"{value:.3g}"
 
 
 def metrics_markdown(rows: Sequence[Mapping], columns: Sequence[str] | None = None) -> str:
     """Render table rows (from `metrics_rows`, possibly with extra keys) as markdown.
 
     ``columns`` defaults to the rows' keys in order of first appearance; a row without
-    a column shows an empty cell. Numbers with 3 significant digits.
-
-    Raises
-    ------
-    ValueError
-        If ``rows`` is empty or a row is not a mapping.
+    a column shows an empty cell. Numbers with 3 significant digits. Raises ValueError
+    if ``rows`` is empty or a row is not a mapping.
     """
     if not rows or any(not isinstance(row, Mapping) for row in rows):
         raise ValueError("rows must be a non-empty sequence of mappings")

@@ -1,18 +1,11 @@
-"""The study's optimal trajectories, solved once and stored for the later tasks.
+"""The optimal trajectories of Tasks 1 and 2, solved once and stored for later tasks.
 
-Tasks 1 and 2 solve their trajectory problems and save the result as
-``<out_dir>/trajectories/<name>.npz``; Tasks 3-6 track the Task 2 trajectory.
-`load_or_compute` returns the stored result when the settings saved with it (everything
-that determines it: the fields of `flexarm_drake.study.settings.TrajectorySettings`,
-the parameters, the curves' constants, the package's version) equal the requested ones,
-and otherwise solves again and overwrites it.
-
-The archive holds plain numeric and string arrays only (loaded with
-``allow_pickle=False``), the settings as one JSON string and a SHA-256 checksum of its
-arrays. A stored file that is not a regular file, is too big, cannot be decoded, or has
-wrong shapes, non-finite numbers or a wrong checksum is recomputed, and the log says
-why; it is never an error. A solve that did not converge is not written over a
-converged trajectory.
+`load_or_compute` returns ``<out_dir>/trajectories/<name>.npz`` when the settings saved
+in it (everything that determines the solve, the package's version included) equal the
+requested ones, and otherwise solves again and overwrites it. The archive holds plain
+arrays only (no pickle), the settings as JSON and a SHA-256 checksum; a stored file
+that cannot be read or checked is recomputed (the log says why), and an unconverged
+solve is not written over a converged trajectory.
 """
 
 from __future__ import annotations
@@ -53,57 +46,31 @@ SETTINGS: dict[str, type[Task1Settings] | type[Task2Settings]] = {
 
 @dataclasses.dataclass(frozen=True)
 class StoredTrajectory:
-    """An optimal trajectory with the settings that produced it and its history.
+    """An optimal trajectory with the settings that produced it and its history."""
 
-    Attributes
-    ----------
-    x, u, t : numpy.ndarray, shapes (4, TT), (1, TT), (TT,)
-        Optimal states (rad, rad/s), inputs [N m] (the last sample is the terminal
-        equilibrium input) and sample times [s].
-    x_des, u_des : numpy.ndarray, shapes (4, TT), (1, TT)
-        The desired curve.
-    K : numpy.ndarray, shape (TT, 1, 4)
-        LQ feedback gains at the optimum (u = u_opt + K (x - x_opt)).
-    settings : dict
-        Everything that determined the result (JSON values).
-    reused : bool
-        True when loaded from disk rather than solved now.
-    path : Path or None
-        The archive (None for an unconverged solve kept in memory only).
-    converged, status, iterations, params, method, dt
-        Of the solve (``method`` "euler" or "rk4", ``dt`` [s]).
-    costs, grad_norms, descent_norms, step_sizes : numpy.ndarray
-        Per iteration (all but step_sizes include the initial guess).
-    hessians : tuple of str
-        The LQ Hessian each step used.
-    wall_time_s : float
-        Wall time of the solve that produced it [s].
-    history : dict of numpy.ndarray
-        Armijo trials (``armijo_*``, one row per search, NaN padded) and the
-        intermediate iterates (``iterate_x`` (k, 4, TT), ``iterate_u`` (k, 1, TT)).
-    """
-
-    x: np.ndarray
-    u: np.ndarray
-    t: np.ndarray
-    x_des: np.ndarray
-    u_des: np.ndarray
-    K: np.ndarray
-    settings: dict
-    reused: bool
-    path: Path | None
+    x: np.ndarray  # (4, TT) optimal states [rad, rad/s]
+    u: np.ndarray  # (1, TT) inputs [N m]; the last is the terminal equilibrium input
+    t: np.ndarray  # (TT,) sample times [s]
+    x_des: np.ndarray  # (4, TT) the desired curve
+    u_des: np.ndarray  # (1, TT)
+    K: np.ndarray  # (TT, 1, 4) LQ gains at the optimum: u = u_opt + K (x - x_opt)
+    settings: dict  # everything that determined the result (JSON values)
+    reused: bool  # loaded from disk rather than solved now
+    path: Path | None  # the archive (None: an unconverged solve kept in memory only)
     converged: bool
     status: str
     iterations: int
     params: ArmParameters
-    method: str
-    dt: float
-    costs: np.ndarray
+    method: str  # "euler" or "rk4"
+    dt: float  # [s]
+    costs: np.ndarray  # per iteration, the initial guess included (as the two norms)
     grad_norms: np.ndarray
     descent_norms: np.ndarray
-    step_sizes: np.ndarray
-    hessians: tuple[str, ...]
-    wall_time_s: float
+    step_sizes: np.ndarray  # per step
+    hessians: tuple[str, ...]  # the LQ Hessian of each step
+    wall_time_s: float  # of the solve that produced it
+    # Armijo trials (armijo_*, a NaN-padded row per search) and the iterates
+    # (iterate_x (k, 4, TT), iterate_u (k, 1, TT)).
     history: dict
 
     @property
@@ -113,12 +80,8 @@ class StoredTrajectory:
 
 
 def problem_settings(name: str, params: ArmParameters, settings: SettingsLike = None) -> dict:
-    """The settings that determine trajectory ``name``, as JSON values.
-
-    ``settings`` (a `Task1Settings` or `Task2Settings`, a mapping overriding their
-    defaults, or None) are checked as `load_or_compute`'s; the keys that only affect
-    figures are left out.
-    """
+    """The settings that determine trajectory ``name`` (figure-only keys left out), as
+    JSON values; ``settings`` as for `load_or_compute`."""
     if name not in SETTINGS:
         raise ValueError(f"name must be one of {sorted(SETTINGS)}; got {name!r}")
     if not isinstance(params, ArmParameters):
@@ -138,29 +101,22 @@ def build_problem(settings: dict) -> tuple[references.Reference, dict]:
     """The reference and the `flexarm_drake.control.newton.solve_trajectory` keyword
     arguments (all but x_des, u_des) of settings from `problem_settings`."""
     params = ArmParameters(**settings["params"])
-    weights = np.asarray(settings["state_weights"], dtype=float)
-    zero = settings["zero_desired_velocities"]
     reference = references.equilibrium_reference(
         settings["theta1_knots_deg"],
         settings["knot_times_s"],
         settings["curve_types"],
         params=params,
         dt=settings["dt_s"],
-        velocities="zero" if zero else "derivative",
+        velocities="zero" if settings["zero_desired_velocities"] else "derivative",
     )
     line_search: newton.FixedStep | newton.ArmijoSettings
     if settings["fixed_step"]:
         line_search = newton.FixedStep(settings["fixed_step"])
     else:
-        line_search = newton.ArmijoSettings(
-            c=settings["armijo_c"],
-            beta=settings["armijo_beta"],
-            max_trials=settings["armijo_max_trials"],
-            initial_step=settings["armijo_initial_step"],
-            cost_noise_relative=settings["armijo_cost_noise_relative"],
-        )
-    arguments = dict(
-        Q=np.diag(weights),
+        names = ("c", "beta", "max_trials", "initial_step", "cost_noise_relative")
+        line_search = newton.ArmijoSettings(**{n: settings[f"armijo_{n}"] for n in names})
+    return reference, dict(
+        Q=np.diag(np.asarray(settings["state_weights"], dtype=float)),
         R=np.array([[float(settings["input_weight"])]]),
         params=params,
         dt=settings["dt_s"],
@@ -171,20 +127,19 @@ def build_problem(settings: dict) -> tuple[references.Reference, dict]:
         hessian=settings["hessian"],
         line_search_curve_samples=settings["line_search_curve_samples"],
     )
-    return reference, arguments
 
 
 def solve_problem(
     settings: dict, log: Callable[[str], object]
 ) -> tuple[newton.NewtonResult, references.Reference]:
-    """Build and solve the problem of ``settings`` (from `problem_settings`); ``log``
-    (a callable(str)) is told each Newton iteration."""
+    """Solve the problem of ``settings`` (from `problem_settings`), telling ``log`` each
+    Newton iteration."""
     reference, arguments = build_problem(settings)
     # A few steps first, so that the recorded wall time is the solve's, not the
     # one-time loading (or compiling) of the numba kernels and python-control.
     newton.solve_trajectory(reference.x[:, :20], reference.u[:, :20], **arguments)
 
-    def iteration_done(iteration, cost, grad_norm):
+    def iteration_done(iteration: int, cost: float, grad_norm: float) -> None:
         log(f"Newton iteration {iteration}: J = {cost:.10g}, ||grad J|| = {grad_norm:.3g}")
 
     result = newton.solve_trajectory(
@@ -195,9 +150,6 @@ def solve_problem(
 
 def _line_search_arrays(result: newton.NewtonResult) -> dict:
     searches = result.line_searches
-    count = len(searches)
-    trials = max((len(s.step_sizes) for s in searches), default=0)
-    samples = max((len(s.curve_step_sizes) for s in searches), default=0)
     arrays = {
         "armijo_iteration": np.array([s.iteration for s in searches], dtype=np.int64),
         "armijo_cost": np.array([s.cost for s in searches], dtype=float),
@@ -206,24 +158,22 @@ def _line_search_arrays(result: newton.NewtonResult) -> dict:
         "armijo_accepted": np.array([s.accepted for s in searches], dtype=bool),
         "armijo_rule": np.array([s.rule for s in searches], dtype="U16"),
     }
-    for key, attribute, width in (
-        ("armijo_step_sizes", "step_sizes", trials),
-        ("armijo_costs", "costs", trials),
-        ("armijo_changes", "changes", trials),
-        ("armijo_curve_step_sizes", "curve_step_sizes", samples),
-        ("armijo_curve_costs", "curve_costs", samples),
-    ):
-        table = np.full((count, width), np.nan)
-        for row, search in enumerate(searches):
-            values = getattr(search, attribute)
-            table[row, : len(values)] = values
-        arrays[key] = table
+    # One row per search, NaN padded to the most trials (or curve samples) of any.
+    for group in (("step_sizes", "costs", "changes"), ("curve_step_sizes", "curve_costs")):
+        width = max((len(getattr(s, group[0])) for s in searches), default=0)
+        for attribute in group:
+            table = np.full((len(searches), width), np.nan)
+            for row, search in enumerate(searches):
+                values = getattr(search, attribute)
+                table[row, : len(values)] = values
+            arrays[f"armijo_{attribute}"] = table
     return arrays
 
 
-def _trajectory_arrays(result: newton.NewtonResult, reference, settings: dict) -> dict:
-    """The archive's arrays: the solved trajectory, its ``reference`` (x, u, t), its
-    JSON ``settings``, its history and their checksum."""
+def _trajectory_arrays(
+    result: newton.NewtonResult, reference: references.Reference, settings: dict
+) -> dict:
+    """The archive's arrays, their checksum included."""
     iterates = result.iterates
     arrays = dict(
         x=result.x,
@@ -275,37 +225,28 @@ _MAIN_KEYS = (
 )  # fmt: skip
 
 
-def _read_regular_file(path: Path) -> bytes:
-    """The bytes of ``path`` if it is a regular file no bigger than MAX_STORED_BYTES."""
-    descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
-    with os.fdopen(descriptor, "rb") as stream:
-        info = os.fstat(stream.fileno())
-        if not stat.S_ISREG(info.st_mode):
-            raise ValueError("it is not a regular file")
-        if info.st_size > MAX_STORED_BYTES:
-            raise ValueError(f"it is bigger than {MAX_STORED_BYTES} bytes")
-        return stream.read()
-
-
 def load_trajectory(path: StrPath, *, reused: bool = True) -> StoredTrajectory:
     """Load a stored trajectory (no pickle, links not followed).
 
     Raises
     ------
     ValueError
-        If the file is not a regular file, cannot be decoded, misses keys, has the
-        wrong shapes or non-finite values, or its checksum does not match; the
-        message says which.
+        If the file is not a regular file or is bigger than MAX_STORED_BYTES, cannot
+        be decoded, misses keys, has the wrong shapes or non-finite values, or its
+        checksum does not match; the message says which.
     """
     path = Path(path)
     try:
-        raw = _read_regular_file(path)
+        descriptor = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(descriptor, "rb") as stream:
+            info = os.fstat(stream.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                raise ValueError("it is not a regular file")
+            if info.st_size > MAX_STORED_BYTES:
+                raise ValueError(f"it is bigger than {MAX_STORED_BYTES} bytes")
+            raw = stream.read()
     except OSError as error:
         raise ValueError(f"it cannot be opened ({error.strerror or error})") from None
-    return _decode(raw, path, reused)
-
-
-def _decode(raw: bytes, path: Path | None, reused: bool) -> StoredTrajectory:
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as archive:
             data = {key: archive[key] for key in archive.files}
@@ -391,24 +332,11 @@ def load_or_compute(
 ) -> StoredTrajectory:
     """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
 
-    Parameters
-    ----------
-    name : {"task1", "task2"}
-    out_dir : path-like
-        Output root; the archive is ``out_dir/trajectories/<name>.npz``.
-    params : ArmParameters
-    settings : Task1Settings or Task2Settings, mapping or None
-        The task's settings, or overrides of their defaults (figure-only keys are
-        ignored); None means the defaults.
-    log : callable(str), optional
-        Told "reusing ..." or "recomputing ... because ...", then each Newton
-        iteration of a solve; None is silent.
-
-    Returns
-    -------
-    StoredTrajectory
-        ``reused`` True when it came from disk. A solve that did not converge is
-        returned too; check ``converged`` and ``status``.
+    The archive is ``out_dir/trajectories/<name>.npz``. ``settings`` are the task's
+    (`Task1Settings` or `Task2Settings`) or a mapping overriding their defaults (None:
+    the defaults). ``log`` (None: silent) is told "reusing ..." or "recomputing ...
+    because ...", then each Newton iteration of a solve. A solve that did not converge
+    is returned too; check ``converged`` and ``status``.
 
     Raises
     ------

@@ -1,13 +1,9 @@
 """The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
-each a module with a ``run`` function.
-
-A task's ``run(out_dir, *, params, settings=None, reporter=None) -> TaskResult`` writes
-its files under ``out_dir/<task name>/``; ``settings`` is its settings class of
-`flexarm_drake.study.settings` or a mapping overriding any subset of its defaults
-(None: the defaults), checked before any work. The tracking tasks (3-6) take the
-``[task2]`` settings of the trajectory they track too (``trajectory_settings``).
-`TASKS` lists them in study order; the CLI and the benchmarks call them through
-`run_task`.
+each a module whose ``run(out_dir, *, params, settings=None, reporter=None)`` writes its
+files under ``out_dir/<task name>/`` and returns a `TaskResult`; ``settings`` is its
+settings class of `flexarm_drake.study.settings` or a mapping overriding its defaults.
+The tracking tasks (3-6) also take the ``[task2]`` settings of the trajectory they
+track (``trajectory_settings``). The CLI and the benchmarks call them through `run_task`.
 """
 
 from __future__ import annotations
@@ -26,23 +22,16 @@ from flexarm_drake.study.tasks.common import TaskResult
 
 # The task names, in the order `flexarm run all` runs them.
 TASKS = ("task0", "task1", "task2", "task3", "task4", "task5", "task6")
-# Tasks that track the Task 2 trajectory: they take the Task 2 settings too, so a
-# configured [task2] problem is the one they load (or solve) and track.
+# Tasks that track the Task 2 trajectory: they take the [task2] settings too.
 TRACKING_TASKS = ("task3", "task4", "task5", "task6")
-# Tasks that keep work in progress outside the staging folder (``resume_dir``), so an
-# interrupted run resumes from it.
+# Tasks that keep work in progress in ``resume_dir``, so an interrupted run resumes.
 RESUMABLE_TASKS = ("task6",)
 
 
 def task_module(name: str) -> types.ModuleType:
     """The module implementing task ``name``, imported on first use (a run of one task
     does not import the libraries of the others: Dask for Task 6, Meshcat for Task 5).
-
-    Raises
-    ------
-    ValueError
-        On an unknown task name.
-    """
+    Raises ValueError on an unknown name."""
     module: types.ModuleType
     if name == "task0":
         from flexarm_drake.study.tasks import task0 as module
