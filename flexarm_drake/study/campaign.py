@@ -1,26 +1,22 @@
 """A Monte Carlo robustness campaign of the tracking controllers: draws, outcomes, statistics.
 
-`CampaignSpec` holds everything that determines a campaign: the reference to track, the
-controllers' weights and the distributions of the uncertainty. `draw_scenario(spec, i)`
-gives draw i, a `Draw`, from ``numpy.random.SeedSequence([seed, i])`` alone, so a draw
-is the same whichever process computes it, in whatever order. For every draw:
+`CampaignSpec` determines a campaign; `draw_scenario(spec, i)` gives draw i, a `Draw`,
+from ``numpy.random.SeedSequence([seed, i])`` alone, so a draw is the same whichever
+process computes it, in whatever order. For every draw:
 
 - initial state: x0 = x_ref[:, 0] + a * g * std_t(x_ref) * d, with the level
   a ~ U(0, x0_level_max), the report's gain g, and the direction d uniform on the sphere of
-  radius 2 = sqrt(4) (the RMS length of the report's N(0, I) perturbation);
-- sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state
-  (`flexarm_drake.systems.noise.GaussianMeasurementNoise`), with a seed drawn from the stream;
-- plant parameters: each of m1, m2, l1, l2, r1, r2, I1, I2, f1, f2 is multiplied by
-  1 + s F u_j with u_j ~ U(-1, 1) independent, F = parameter_error_fraction and the
-  draw's scale s ~ U(0, 1) (so the mismatch size, max_j |s F u_j|, spreads over [0, F));
-  gravity is kept. The controllers keep the nominal model;
-- input bounds: [min u_ref - m, max u_ref + m] with the margin m interpolated from
+  radius 2 (the RMS length of the report's N(0, I) perturbation);
+- sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state, with
+  a seed drawn from the stream;
+- plant parameters: each of `PERTURBED_PARAMETERS` is multiplied by 1 + s F u_j with
+  u_j ~ U(-1, 1), F = parameter_error_fraction and the draw's scale s ~ U(0, 1); the
+  controllers keep the nominal model;
+- input bounds: [min u_ref - m, max u_ref + m], the margin m >= 0 interpolated from
   u_margin_loose_nm (tightness 0) to u_margin_tight_nm (tightness 1), tightness ~ U(0, 1).
-  The margins are >= 0, so the bounds always contain the reference torque.
 
-`run_outcome` turns a run's errors into an outcome (status, diverged, success; see
-`SuccessCriterion`), and `success_rate` / `error_quantiles` summarize a table of runs
-(Wilson 95 % intervals from scipy.stats).
+`run_outcome` turns a run's errors into its outcome columns; `success_rate` and
+`error_quantiles` summarize a table of runs (Wilson 95 % intervals from scipy.stats).
 """
 
 from __future__ import annotations
@@ -28,12 +24,17 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from flexarm_drake.control.tracking_problem import TrackingReference
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.settings import MpcSettings, TvlqrSettings
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # Bumped when the meaning of a draw or of a table column changes (then older partial
 # files are not resumed).
@@ -60,10 +61,9 @@ class SuccessCriterion:
 class CampaignSpec:
     """Everything that determines a campaign's table (checked by `Task6Settings`).
 
-    TVLQR runs every one of ``draws`` draws, the MPC draws 0 .. mpc_draws - 1 (paired
-    with TVLQR); draw i uses ``SeedSequence([seed, i])``. ``x0_level_max`` ...
-    ``u_margin_tight_nm`` define the distributions (see the module docstring), ``tvlqr``
-    and ``mpc`` the controllers' designs (the MPC's bounds are the draw's).
+    TVLQR runs all ``draws``, the MPC draws 0 .. mpc_draws - 1 (paired with TVLQR);
+    ``x0_level_max`` ... ``u_margin_tight_nm`` set the distributions (module docstring),
+    ``tvlqr`` and ``mpc`` the controllers' designs (the MPC's bounds are the draw's).
     """
 
     reference: TrackingReference
@@ -91,7 +91,7 @@ class CampaignSpec:
         The number of draws is left out (draw i does not depend on it), so a campaign
         grown to more draws resumes from the draws it has.
         """
-        tvlqr, mpc = self.tvlqr, self.mpc
+        reference, tvlqr, mpc = self.reference, self.tvlqr, self.mpc
         fields = {
             name: getattr(self, name)
             for name in ("seed", "x0_level_max", "x0_gain", "noise_fraction_max")
@@ -99,42 +99,37 @@ class CampaignSpec:
         }
         fields.update(lqr_Q_diagonal=tvlqr.Q_diagonal, lqr_R=tvlqr.R, mpc_R=mpc.R)
         fields.update(mpc_Q_diagonal=mpc.Q_diagonal, mpc_horizon_steps=mpc.horizon_steps)
-        fields["mpc_move_blocks"] = mpc.move_blocks
-        # Options at their defaults are left out: such keys stay those of the campaigns
-        # made before the options existed.
+        fields.update(mpc_move_blocks=mpc.move_blocks, success=dataclasses.asdict(self.success))
+        fields.update(params=reference.params.as_dict(), method=reference.method, dt=reference.dt)
+        fields["format"] = FORMAT_VERSION
+        # Options at their defaults are left out: the keys stay those of older campaigns.
         if tvlqr.QT != "dare":
             fields["lqr_QT"] = tvlqr.QT
         if mpc.terminal != "lqr":
             fields["mpc_terminal"] = mpc.terminal
-        fields["success"] = dataclasses.asdict(self.success)
-        fields["params"] = self.reference.params.as_dict()
-        fields["method"] = self.reference.method
-        fields["dt"] = self.reference.dt
-        fields["format"] = FORMAT_VERSION
         digest = hashlib.sha256(json.dumps(fields, sort_keys=True).encode())
-        for array in (self.reference.x_ref, self.reference.u_ref):
+        for array in (reference.x_ref, reference.u_ref):
             digest.update(np.ascontiguousarray(array).tobytes())
         return digest.hexdigest()[:16]
 
 
 @dataclasses.dataclass(frozen=True)
 class Draw:
-    """One random scenario (see the module docstring for the distributions).
+    """One random scenario (the module docstring gives the distributions).
 
     ``x0`` (4,) is the plant's initial state, ``x0_level`` the level a of its
-    perturbation, ``noise_fraction`` the sensor noise's standard deviation as a fraction
-    of max |x_ref,i|, ``parameter_scale`` the scale s of the ``parameter_errors``
-    (relative error per perturbed parameter), ``tightness`` 0 (loose) .. 1 (tight) and
-    ``u_bounds`` the torque bounds [N m].
+    perturbation, ``noise_fraction`` the noise's standard deviation / max |x_ref,i|,
+    ``parameter_scale`` the scale s of the ``parameter_errors`` (relative, by name),
+    ``tightness`` 0 (loose) .. 1 (tight) of the torque bounds ``u_bounds`` [N m].
     """
 
     index: int
-    x0: np.ndarray
+    x0: NDArray[np.float64]
     x0_level: float
     noise_fraction: float
     noise_seed: int
     parameter_scale: float
-    parameter_errors: dict
+    parameter_errors: dict[str, float]
     tightness: float
     u_bounds: tuple[float, float]
 
@@ -150,7 +145,7 @@ class Draw:
         changes = {name: values[name] * (1.0 + err) for name, err in self.parameter_errors.items()}
         return nominal.replace(**changes)
 
-    def columns(self) -> dict:
+    def columns(self) -> dict[str, float]:
         """The draw's columns of the campaign table (plain Python numbers)."""
         return {
             "draw": self.index,
@@ -232,7 +227,16 @@ OUTCOME_COLUMNS = (
 )
 
 
-def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criterion):
+def run_outcome(
+    x: NDArray[np.float64],
+    u: NDArray[np.float64],
+    x_ref: NDArray[np.float64],
+    dt: float,
+    u_bounds: tuple[float, float],
+    *,
+    fallback_count: int,
+    criterion: SuccessCriterion,
+) -> dict:
     """The outcome columns of a completed run: status "ok" or "diverged" (with a
     reason), success, the error norms, max |u|, the time at the bounds ``u_bounds``
     (within 1e-6 N m) and the MPC's ``fallback_count``.
@@ -246,13 +250,10 @@ def run_outcome(x, u, x_ref, dt: float, u_bounds, *, fallback_count: int, criter
     final_error = float(error_norm[-1])
     at_bound = (u[0] <= u_bounds[0] + 1e-6) | (u[0] >= u_bounds[1] - 1e-6)
     diverged = max_error > criterion.divergence_error_norm
+    reason = f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"
     return {
         "status": "diverged" if diverged else "ok",
-        "reason": (
-            f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"
-            if diverged
-            else ""
-        ),
+        "reason": reason if diverged else "",
         "success": not diverged
         and final_error <= criterion.final_error_norm
         and max_error <= criterion.max_error_norm,
@@ -277,7 +278,7 @@ def failed_outcome(status: str, reason: str, *, diverged: bool = False) -> dict:
     }
 
 
-def wilson_interval(successes: int, trials: int, confidence: float = 0.95):
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
     """The Wilson score interval of a success rate (scipy.stats.binomtest); (0, 1) at n = 0."""
     from scipy.stats import binomtest
 
@@ -289,7 +290,7 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95):
     return float(interval.low), float(interval.high)
 
 
-def success_rate(frame) -> dict:
+def success_rate(frame: pd.DataFrame) -> dict:
     """Success count, rate and 95 % Wilson interval of the runs in ``frame``."""
     trials = int(len(frame))
     successes = int(frame["success"].sum())
@@ -308,7 +309,7 @@ QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 ERROR_COLUMNS = ("max_error_norm", "rms_error_norm", "final_error_norm")
 
 
-def error_quantiles(frame) -> dict:
+def error_quantiles(frame: pd.DataFrame) -> dict:
     """{column: {"q05": ..., ...}} of the error columns over the completed runs."""
     out = {}
     for column in ERROR_COLUMNS:

@@ -1,15 +1,12 @@
 """Closed-loop runs of a robustness campaign's draws (`flexarm_drake.study.campaign`).
 
-A `DrawRunner` is made once per process (a Dask worker, or the main process of a serial
-campaign) and runs every draw given to it on the same two diagrams: the TVLQR gains and
-the MPC's condensed QP depend only on the reference and the designs, and what a draw
-changes (plant parameters, bounds, noise, initial state) is Context data of each run.
+A `DrawRunner` per process runs every draw on the same two diagrams: what a draw changes
+(plant parameters, bounds, noise, initial state) is Context data of each run.
 """
 
 from __future__ import annotations
 
 import threading
-from typing import Any
 
 import numpy as np
 
@@ -27,15 +24,11 @@ from flexarm_drake.study.campaign import (
 
 
 class DrawRunner:
-    """Runs the draws of one campaign on diagrams built once (the MPC's on its first draw).
+    """Runs the draws of ``spec`` on diagrams built once (the MPC's on its first draw).
 
     Draws may run in several threads at once, as everything a draw sets is Context data.
     Building a diagram per draw would leak it (pydrake never frees Python LeafSystems,
     drake#22515).
-
-    Parameters
-    ----------
-    spec : CampaignSpec
     """
 
     def __init__(self, spec: CampaignSpec):
@@ -78,20 +71,21 @@ class DrawRunner:
         FloatingPointError
             If the closed loop diverged to a non-finite state.
         """
-        conditions: dict[str, Any] = {
-            "measurement_noise": draw.noise_fraction,
-            "noise_seed": draw.noise_seed,
-            "plant_params": draw.plant_parameters(self.spec.reference.params),
-            "u_bounds": draw.u_bounds,
-        }
         simulate = mpc_tracking.simulate_mpc_tracking if controller == "mpc" else simulate_tracking
-        return simulate(self._diagram(controller), draw.x0, **conditions)
+        return simulate(
+            self._diagram(controller),
+            draw.x0,
+            measurement_noise=draw.noise_fraction,
+            noise_seed=draw.noise_seed,
+            plant_params=draw.plant_parameters(self.spec.reference.params),
+            u_bounds=draw.u_bounds,
+        )
 
     def outcome(self, controller: str, draw: Draw) -> tuple[dict, TrackingLog | None]:
         """The outcome columns of one run and its log (None when it raised).
 
-        A run that raises is a failed run with the exception as its reason; a
-        non-finite state is a diverged one. Neither stops the caller.
+        A run that raises is a failed run with the exception as its reason, a non-finite
+        state a diverged one; neither stops the caller.
         """
         try:
             log = self.simulate(controller, draw)

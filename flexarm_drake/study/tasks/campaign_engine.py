@@ -1,18 +1,15 @@
 """Running a robustness campaign's draws on Dask distributed, resumably.
 
-`run_campaign` runs every draw of a `CampaignSpec` not yet recorded in its partial file,
-in this process (``engine.kind == "serial"``), on a new `distributed.LocalCluster`
-(``"local"``, one thread per worker process) or on an existing cluster (``"remote"``, by
-its scheduler's address), and returns all rows sorted by draw and controller: the table
-does not depend on where or in which order the draws ran.
-
-Each worker gets the spec once, through a `distributed.WorkerPlugin` that builds one
-`flexarm_drake.study.campaign_runner.DrawRunner` for all its batches. Batches of
-``batch_draws`` draws (the long MPC draws first) stream back through ``as_completed``;
-the scheduler reruns the batches of a worker that dies. Every draw is appended to the
-partial file (JSON lines, fsynced) as its batch arrives, and a later call with the same
-spec resumes from it. Rows are JSON-normalized (exact float round trip), whether fresh
-or resumed.
+`run_campaign` runs the draws of a `CampaignSpec` not yet in its partial file in this
+process (``engine.kind == "serial"``), on a new `distributed.LocalCluster` (``"local"``,
+one thread per worker process) or on an existing cluster (``"remote"``, by its
+scheduler's address). A `distributed.WorkerPlugin` gives each worker the spec once and
+builds its `DrawRunner`; batches of draws (the long MPC draws first) stream back through
+``as_completed``, and the scheduler reruns the batches of a worker that dies. Each batch's
+draws are appended to the partial file (JSON lines, fsynced) as it arrives, so a later
+call with the same spec resumes from them. Rows are JSON-normalized (exact float round
+trip), fresh or resumed, and sorted by draw and controller: the table does not depend on
+where or in which order the draws ran.
 """
 
 from __future__ import annotations
@@ -24,7 +21,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
@@ -34,15 +31,17 @@ from flexarm_drake.io import StrPath
 from flexarm_drake.study.campaign import CampaignSpec, EngineSettings
 
 if TYPE_CHECKING:  # imported by the first batch: the drivers need no Drake
+    from distributed import Client
+
     from flexarm_drake.study.campaign_runner import DrawRunner
 
 
 @dataclasses.dataclass(frozen=True)
 class CampaignRun:
     """What `run_campaign` returns: every run's row, sorted by (draw, controller); the
-    number of draws taken from the partial file; the `BatchReport` of each batch run now,
-    in order of arrival; the processes that ran draws (1 when serial); the wall time to
-    start (or reach) the cluster and then to run the batches [s]."""
+    draws taken from the partial file; the `BatchReport` of each batch run now, in order
+    of arrival; the processes that ran draws; the wall times to start (or reach) the
+    cluster and then to run the batches [s]."""
 
     rows: list
     resumed_draws: int
@@ -65,8 +64,8 @@ class CampaignRun:
 
 @dataclasses.dataclass(frozen=True)
 class BatchReport:
-    """What a worker reports with a batch: its draws, the time spent on them [s], the
-    worker, its process id and resident memory (not in the table)."""
+    """A batch's draws, the time spent on them [s], the worker, its process id and its
+    resident memory (not in the table)."""
 
     indices: tuple[int, ...]
     busy_s: float
@@ -76,8 +75,8 @@ class BatchReport:
 
 
 class CampaignPlugin(WorkerPlugin):
-    """Gives a worker the campaign's spec; builds its `DrawRunner` once, lazily. The
-    scheduler hands it to every worker, including one that joins or restarts."""
+    """Gives every worker (one that joins or restarts too) the campaign's spec and builds
+    its `DrawRunner` once, lazily."""
 
     def __init__(self, spec: CampaignSpec):
         self.spec = spec
@@ -86,7 +85,8 @@ class CampaignPlugin(WorkerPlugin):
         self._runner_lock = threading.Lock()
 
     def runner(self) -> DrawRunner:
-        # Built on the first batch, in the task's thread (not the worker's event loop).
+        """The worker's runner, built on the first batch in the task's thread (not the
+        worker's event loop)."""
         with self._runner_lock:
             if self._runner is None:
                 from flexarm_drake.study.campaign_runner import DrawRunner
@@ -110,7 +110,7 @@ def _run_indices(plugin: CampaignPlugin, indices, worker: str) -> tuple[list, Ba
 
 
 def run_batch(plugin_name: str, indices: Sequence[int]) -> tuple[list, BatchReport]:
-    """On a Dask worker: run the draws ``indices``; return their records and report."""
+    """On a Dask worker: the records and report of the draws ``indices``."""
     from distributed import get_worker
 
     worker = get_worker()
@@ -133,11 +133,8 @@ def partial_path(folder: StrPath, spec: CampaignSpec) -> Path:
 
 
 def read_partial(path: StrPath, spec: CampaignSpec) -> dict[int, list]:
-    """{draw: rows} of the complete records in the partial file (none if missing).
-
-    A record counts when its draw is in the campaign and it has a row for exactly
-    the controllers that run that draw now; a torn last line is ignored.
-    """
+    """{draw: rows} of the complete records in the partial file (none if missing): those
+    of a draw of the campaign with a row for exactly the controllers that run it now."""
     path = Path(path)
     done: dict[int, list] = {}
     if not path.is_file():
@@ -170,7 +167,7 @@ class _PartialWriter:
             self.write([{"campaign": spec.key, "format": 1}])
 
     def write(self, records) -> list:
-        """Append ``records``; return them as read back from JSON (the table's form)."""
+        """Append ``records``; return them as read back (the table's form)."""
         lines = [json.dumps(record, allow_nan=False) for record in records]
         self._stream.write("".join(line + "\n" for line in lines))
         self._stream.flush()
@@ -182,7 +179,7 @@ class _PartialWriter:
 
 
 @contextlib.contextmanager
-def dask_client(engine: EngineSettings):
+def dask_client(engine: EngineSettings) -> Iterator[Client]:
     """A `distributed.Client` of a new LocalCluster or of the remote scheduler.
 
     Raises
@@ -222,18 +219,16 @@ def run_campaign(
     spec: CampaignSpec,
     *,
     engine: EngineSettings,
-    partial_file,
+    partial_file: StrPath,
     resume: bool = True,
     batch_draws: int = 5,
-    on_batch=None,
-    on_start=None,
+    on_batch: Callable[[int, int, BatchReport, Client | None], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
 ) -> CampaignRun:
     """Run the draws of ``spec`` not yet in ``partial_file``; return every row.
 
     Parameters
     ----------
-    spec : CampaignSpec
-    engine : EngineSettings
     partial_file : path
         The append-only record of completed draws (see `partial_path`).
     resume : bool
@@ -244,10 +239,6 @@ def run_campaign(
         Called after every batch is recorded (client None when serial).
     on_start : callable(total_runs, resumed_runs), optional
         Called once the pending work is known.
-
-    Returns
-    -------
-    CampaignRun
 
     Raises
     ------
@@ -296,7 +287,9 @@ def run_campaign(
         compute = time.perf_counter() - start - startup
     finally:
         writer.close()
-    return CampaignRun(_sorted_rows(done), resumed, tuple(reports), workers, startup, compute)
+    # A draw's rows are in the order of CONTROLLERS (`CampaignSpec.controllers_of`).
+    rows = [row for index in sorted(done) for row in done[index]]
+    return CampaignRun(rows, resumed, tuple(reports), workers, startup, compute)
 
 
 def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, record) -> None:
@@ -325,8 +318,3 @@ def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, recor
             record(*result, client)
     finally:
         client.cancel(futures)
-
-
-def _sorted_rows(done: dict) -> list:
-    # A draw's rows are in the order of CONTROLLERS (`CampaignSpec.controllers_of`).
-    return [row for index in sorted(done) for row in done[index]]

@@ -1,16 +1,12 @@
 """Task 4's price of move blocking: the exact, unblocked MPC beside the blocked one.
 
 Over the first ``exact_comparison_window_s`` seconds of Task 4's saturated
-initial-perturbation scenarios, the exact MPC (`flexarm_drake.systems.mpc_exact`: the
-sparse N-step QP with the input bounds at every step, Clarabel) runs in closed loop
-beside Task 4's blocked MPC and the blockings ``exact_comparison_move_blocks`` asks for;
-all plan along the whole reference, only the window is simulated. Compared per scenario
-and blocking: max_k |u_blocked[k] - u_exact[k]| of the applied inputs, and the tracking
-cost (`quadratic_tracking_cost` with the MPC's weights over the window, plus the TVLQR
-cost-to-go of the state the window ends in, so that no law looks cheaper by leaving its
-error for after the window) against the exact MPC's, in percent. The exact controller
-calls Clarabel only while a bound would be active within the horizon (it certifies the
-unconstrained optimum first), so a closed loop over the window is affordable.
+initial-perturbation scenarios, the exact MPC (`flexarm_drake.systems.mpc_exact`, Clarabel)
+runs in closed loop beside Task 4's blocked MPC and the ``exact_comparison_move_blocks``
+blockings; all plan along the whole reference. Compared per scenario and blocking: the
+largest difference of the applied inputs, and the tracking cost over the window plus the
+TVLQR cost-to-go of its last state (so that no law looks cheaper by leaving its error for
+after the window), in percent of the exact MPC's.
 """
 
 from __future__ import annotations
@@ -19,9 +15,10 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import mpc_tracking
@@ -31,14 +28,28 @@ from flexarm_drake.study.plotting import metrics_markdown, new_figure
 from flexarm_drake.study.tasks.common import mpc_design
 from flexarm_drake.systems.mpc_exact import STATUS_UNCONSTRAINED, ExactTrackingQp
 
+if TYPE_CHECKING:
+    from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference
+    from flexarm_drake.study.progress import Progress
+    from flexarm_drake.study.settings import Task4Settings
+    from flexarm_drake.study.tasks.common import Scenario
+    from flexarm_drake.study.tasks.task4 import _Logs, _Setup
+
 EXACT = "exact MPC"
 
 
-def quadratic_tracking_cost(x, u, x_ref, u_ref, Q, R, P_end=None) -> float:
-    """sum_k (dx_k' Q dx_k + du_k' R du_k) over the samples of x (4, K), u (1, K).
-
-    dx = x - x_ref, du = u - u_ref. With ``P_end`` (4, 4) and one more state sample in
-    x and x_ref (4, K + 1), the cost-to-go dx_K' P_end dx_K of the last state is added.
+def quadratic_tracking_cost(
+    x: ArrayLike,
+    u: ArrayLike,
+    x_ref: ArrayLike,
+    u_ref: ArrayLike,
+    Q: NDArray[np.float64],
+    R: NDArray[np.float64],
+    P_end: NDArray[np.float64] | None = None,
+) -> float:
+    """sum_k (dx_k' Q dx_k + du_k' R du_k) over the samples of x (4, K), u (1, K), with
+    dx = x - x_ref, du = u - u_ref; with ``P_end`` (4, 4) and x, x_ref (4, K + 1), plus
+    the cost-to-go dx_K' P_end dx_K of the last state.
 
     Raises
     ------
@@ -70,8 +81,8 @@ def quadratic_tracking_cost(x, u, x_ref, u_ref, Q, R, P_end=None) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class _Window:
-    """The compared stretch: samples k = 0 .. K - 1 of ``reference``, costed with the
-    MPC's ``weights`` (Q, R) and the TVLQR cost-to-go ``P_end`` of the state x[K]."""
+    """Samples k = 0 .. K - 1 of ``reference``, costed with the MPC's ``weights`` (Q, R)
+    and the TVLQR cost-to-go ``P_end`` of the state x[K]."""
 
     reference: Any
     samples: int
@@ -83,7 +94,7 @@ class _Window:
         return self.samples * self.reference.dt
 
     def cost(self, x, u) -> float:
-        """The tracking cost of a run over the window, its last state's cost-to-go added."""
+        """A run's tracking cost over the window, its last state's cost-to-go added."""
         K, reference = self.samples, self.reference
         x_ref, u_ref = reference.x_ref[:, : K + 1], reference.u_ref[:, :K]
         return quadratic_tracking_cost(
@@ -91,7 +102,7 @@ class _Window:
         )
 
     def row(self, scenario, controller, blocks, x, u, exact) -> dict:
-        """One row of the comparison table (``exact`` None: the exact MPC's own row)."""
+        """A row of the comparison table (``exact`` None: the exact MPC's own row)."""
         cost = self.cost(x, u)
         row = {
             "scenario": scenario,
@@ -137,21 +148,25 @@ def _solve_statistics(records, dt: float) -> dict:
     return stats
 
 
-def compare_exact_and_blocked(reference, config, scenarios: dict, mpc_logs: dict, P, reporter):
+def compare_exact_and_blocked(
+    reference: TrackingReference,
+    config: Task4Settings,
+    scenarios: dict[str, Scenario],
+    mpc_logs: dict[str, TrackingLog],
+    P: NDArray[np.float64],
+    reporter: Progress,
+) -> tuple[dict, dict]:
     """Run the comparison (see the module docstring).
 
     Parameters
     ----------
-    reference : TrackingReference
-        Task 4's reference (the quick one in a quick run).
-    config : flexarm_drake.study.settings.Task4Settings
-        Task 4's settings (its MPC design, seed, gain, the ``exact_comparison_*`` and
-        ``blocking_cost_tolerance_percent`` entries).
-    scenarios, mpc_logs : dict
-        Task 4's scenarios and the blocked MPC's logs, by scenario name.
+    reference, config, scenarios
+        Task 4's reference, settings (its MPC design, seed, gain, ``exact_comparison_*``
+        and ``blocking_cost_tolerance_percent``) and scenarios by name.
+    mpc_logs : dict
+        The blocked MPC's runs, by scenario name.
     P : numpy.ndarray, shape (TT, 4, 4)
         The TVLQR cost-to-go of the MPC's weights (the tail of the cost).
-    reporter : Progress
 
     Returns
     -------
@@ -315,24 +330,22 @@ def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
     return save_figure_atomic(figure, path)
 
 
-def write_exact_comparison(task_dir: Path, setup, logs, reporter):
-    """Run the comparison of Task 4's run (its setup and logs) and write its files;
-    returns (comparison, exact inputs, files)."""
+def write_exact_comparison(
+    task_dir: Path, setup: _Setup, logs: _Logs, reporter: Progress
+) -> tuple[dict, dict, list[Path]]:
+    """Run the comparison of Task 4's run and write its files; returns (comparison, exact
+    inputs, files)."""
     files = []
     start = time.perf_counter()
     exact: dict[str, Any]
-    exact_inputs = {}
+    exact_inputs: dict = {}
     try:
         exact, exact_inputs = compare_exact_and_blocked(
             setup.reference, setup.config, setup.scenarios, logs.mpc, setup.gains.P, reporter
         )
     except FloatingPointError as error:
         logs.failures["exact MPC comparison"] = str(error)
-        exact = {
-            "rows": [],
-            "exact": {},
-            "verdict": {"text": f"failed: {error}"},
-        }
+        exact = {"rows": [], "exact": {}, "verdict": {"text": f"failed: {error}"}}
     exact["wall_time_s"] = time.perf_counter() - start
     if exact["rows"]:
         files.append(write_text_atomic(task_dir / "exact_vs_blocked.md", _exact_markdown(exact)))

@@ -1,18 +1,14 @@
 """Task 4: tracking the Task 2 optimal trajectory with MPC (OSQP through Drake).
 
-The MPC of the ``[mpc]`` design (`flexarm_drake.diagrams.mpc_tracking`) solves at every
-control period the condensed, move-blocked tracking QP along the Task 2 trajectory, the
-QP data of all start samples computed once and shared by the scenarios: the report's
-(no disturbance, the initial-state perturbations, measurement noise), each within the
-input bounds ``mpc.u_bounds_nm`` too (``saturated_*``: they contain the reference torque,
-so only the disturbed transients saturate), and the biggest perturbation within
-``tight_u_bounds_nm``, which cut into the reference torque and bind for seconds. TVLQR
-of the MPC's weights, clipped to the same bounds, runs every scenario for comparison;
-one diagram per controller serves them all (bounds, initial state and noise are
-Context data). Files under ``task4/``: a figure per scenario, the tracking errors, MPC
-against LQR (``mpc_vs_lqr_*.png``), ``solve_times.png``, ``comparison.md`` / ``.json``,
-the exact against the blocked MPC (`flexarm_drake.study.tasks.exact_comparison`),
-``runs.npz`` and ``summary.json``.
+The ``[mpc]`` design's MPC (`flexarm_drake.diagrams.mpc_tracking`, its condensed QP data
+computed once) and TVLQR of the same weights, clipped to the same bounds, run the
+report's scenarios (no disturbance, the initial-state perturbations, measurement noise),
+each also within ``mpc.u_bounds_nm`` (``saturated_*``: bounds that contain the reference
+torque), and the biggest perturbation within ``tight_u_bounds_nm``, which cut into it.
+Files under ``task4/``: a figure per scenario, the tracking errors, MPC against LQR
+(``mpc_vs_lqr_*.png``), ``solve_times.png``, ``comparison.md`` / ``.json``, the exact
+against the blocked MPC (`flexarm_drake.study.tasks.exact_comparison`), ``runs.npz`` and
+``summary.json``.
 """
 
 from __future__ import annotations
@@ -20,12 +16,12 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from flexarm_drake.control.mpc_qp import CondensedTrackingQp, condense_tracking_qp
-from flexarm_drake.control.tracking_problem import TrackingReference
+from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import simulate_tracking
 from flexarm_drake.io import (
@@ -41,6 +37,7 @@ from flexarm_drake.study.plotting import (
     new_figure,
     plot_tracking_errors,
 )
+from flexarm_drake.study.progress import Progress
 from flexarm_drake.study.settings import Task4Settings
 from flexarm_drake.study.tasks.common import (
     Scenario,
@@ -58,10 +55,12 @@ from flexarm_drake.study.tasks.exact_comparison import (
     write_exact_comparison,
 )
 
+if TYPE_CHECKING:
+    from flexarm_drake.study.trajectories import StoredTrajectory
+
 # A sample counts as "at the bound" within this distance of it [N m].
 AT_BOUND_TOLERANCE = 1e-6
-# Per-solve time targets [ms] of benchmarks/bench_mpc.py (docs/benchmarks.md), drawn on
-# the histogram.
+# Per-solve time targets [ms] of benchmarks/bench_mpc.py, drawn on the histogram.
 SOLVE_TIME_TARGETS_MS = {"median": 0.5, "p99": 2.0}
 # Span of the torque plot of the saturated transient [s].
 TRANSIENT_WINDOW_S = 0.5
@@ -84,7 +83,6 @@ _TABLE_COLUMNS = (
 
 
 def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
-    """Scenario name -> its run conditions (bounded ones with the task's or their own bounds)."""
     bounds, noise = config.mpc.u_bounds_nm, config.measurement_noise_fraction
     scenarios = {}
     for prefix, levels, u_bounds in (
@@ -106,7 +104,9 @@ def _scenarios(config: Task4Settings) -> dict[str, Scenario]:
     return scenarios
 
 
-def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
+def bound_statistics(
+    u: np.ndarray, dt: float, u_bounds: tuple[float, ...] | None
+) -> dict[str, float | None]:
     """How often and how long the input ``u`` (TT,) sat at a bound (within 1e-6 N m);
     ``u_bounds`` None: never."""
     low, high = (-np.inf, np.inf) if u_bounds is None else u_bounds
@@ -124,9 +124,16 @@ def bound_statistics(u: np.ndarray, dt: float, u_bounds) -> dict:
     }
 
 
-def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds, weights) -> dict:
+def comparison_row(
+    scenario: str,
+    controller: str,
+    log: TrackingLog,
+    dt: float,
+    u_bounds: tuple[float, ...] | None,
+    weights: tuple[np.ndarray, np.ndarray],
+) -> dict:
     """One row of the LQR vs MPC table; ``tracking_cost`` is `quadratic_tracking_cost`
-    of the run with ``weights`` (Q, R): sum over the samples of dx' Q dx + du' R du."""
+    of the run with ``weights`` (Q, R)."""
     metrics = metrics_rows({scenario: log})[0]
     row: dict[str, Any] = {"scenario": scenario, "controller": controller}
     row |= {key: metrics[key] for key in _COMPARED_METRICS}
@@ -145,7 +152,7 @@ def comparison_row(scenario: str, controller: str, log, dt: float, u_bounds, wei
 
 
 def _solve_times(mpc_logs) -> np.ndarray:
-    """The wall times [s] of the solved QPs of every MPC run."""
+    """The wall times [s] of every MPC run's solved QPs."""
     return np.concatenate(
         [log.extras["solve_time_s"][log.extras["solved"]] for log in mpc_logs.values()]
     )
@@ -209,14 +216,13 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
 
 @dataclasses.dataclass(frozen=True)
 class _Setup:
-    """What every scenario of a run shares: the tracked reference (the first
-    ``duration_s``) and both controllers' data; ``full_range`` is the torque range of
-    the whole Task 2 reference [N m]."""
+    """What the scenarios share: the tracked reference and both controllers' data;
+    ``full_range`` is the torque range of the whole Task 2 reference [N m]."""
 
     config: Task4Settings
     reference: TrackingReference
     scenarios: dict
-    design: dict  # `mpc_design` of the task's MPC
+    design: dict  # `mpc_design`
     condensed: CondensedTrackingQp
     condense_time_s: float
     gains: lqr_tracking.LqrGains
@@ -226,15 +232,10 @@ class _Setup:
     def u_bounds(self) -> tuple:
         return self.config.mpc.u_bounds_nm
 
-    @property
-    def margins(self) -> tuple:
-        """How far the bounds lie outside the reference torque, below and above [N m]."""
-        return (self.full_range[0] - self.u_bounds[0], self.u_bounds[1] - self.full_range[1])
-
 
 @dataclasses.dataclass(frozen=True)
 class _Logs:
-    """The runs of both controllers by scenario name, and the failed runs' reasons."""
+    """Both controllers' runs by scenario name, and the failed runs' reasons."""
 
     mpc: dict
     lqr: dict
@@ -242,7 +243,14 @@ class _Logs:
 
 
 @study_task("task4", Task4Settings, tracking=True)
-def run(config: Task4Settings, task_dir: Path, params: ArmParameters, reporter, _, reference):
+def run(
+    config: Task4Settings,
+    task_dir: Path,
+    params: ArmParameters,
+    reporter: Progress,
+    _: StoredTrajectory,
+    reference: TrackingReference,
+) -> TaskResult:
     """Track the Task 2 trajectory with MPC and LQR in every scenario; write ``task4/``."""
     setup = _set_up(config, reference)
     logs = _simulate_scenarios(setup, reporter)
@@ -281,7 +289,6 @@ def run(config: Task4Settings, task_dir: Path, params: ArmParameters, reporter, 
 
 
 def _set_up(config: Task4Settings, reference) -> _Setup:
-    """The scenarios, the condensed QP data and the TVLQR gains of a run."""
     full_range = (float(reference.u_ref.min()), float(reference.u_ref.max()))
     reference = tracked_part(reference, config.duration_s)
     design = mpc_design(config.mpc)
@@ -296,7 +303,7 @@ def _set_up(config: Task4Settings, reference) -> _Setup:
 
 
 def _reference_summary(setup: _Setup) -> dict:
-    reference = setup.reference
+    reference, (low, high), (u_min, u_max) = setup.reference, setup.u_bounds, setup.full_range
     return {
         "source": "task2",
         "dt_s": reference.dt,
@@ -304,13 +311,13 @@ def _reference_summary(setup: _Setup) -> dict:
         "duration_s": reference.duration,
         "u_ref_range_nm": list(setup.full_range),
         "u_bounds_nm": list(setup.u_bounds),
-        "u_bounds_margins_nm": list(setup.margins),
+        "u_bounds_margins_nm": [u_min - low, high - u_max],
         "final_state": reference.x_ref[:, -1].tolist(),
     }
 
 
 def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
-    """Run every scenario with both controllers, on one diagram per controller."""
+    """Every scenario's runs, on one diagram per controller."""
     reference, config = setup.reference, setup.config
     mpc_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, precomputed=setup.condensed)
     lqr_diagram = lqr_tracking.build_lqr_tracking_diagram(reference, gains=setup.gains)
@@ -334,7 +341,7 @@ def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
 
 
 def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
-    """The tracking, error, solve-time and MPC-vs-LQR figures; returns (files, saturated)."""
+    """The tracking, error, solve-time and MPC-vs-LQR figures: (files, saturated names)."""
     scenarios, horizon = setup.scenarios, setup.config.mpc.horizon_steps
     files = write_tracking_figures(
         task_dir,
@@ -362,7 +369,7 @@ def _write_tracking_figures(task_dir, setup: _Setup, logs: _Logs):
 
 
 def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
-    """comparison.md and comparison.json: one row per scenario and controller."""
+    """comparison.md and comparison.json, a row per scenario and controller."""
     weights = (setup.design["Q"], setup.design["R"])
     rows = [
         comparison_row(name, controller, runs[name], setup.reference.dt, spec.u_bounds, weights)
@@ -381,7 +388,7 @@ def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
 
 
 def _save_runs(task_dir, reference, logs: _Logs, exact_inputs) -> Path:
-    """runs.npz: the reference and every run's states, torques and solve times."""
+    """runs.npz: the reference, every run's states, torques and solve times."""
     runs = {"t": reference.t, "x_ref": reference.x_ref, "u_ref": reference.u_ref}
     for name, log in logs.mpc.items():
         runs[f"mpc_x_{name}"] = log.x
