@@ -1,24 +1,24 @@
-"""Figures of a robustness campaign (Task 6), drawn from its table (a pandas DataFrame).
-
-- `plot_error_ecdfs`: empirical CDFs of the max, RMS and final error norms per
-  controller. Runs without metrics (failed) count as worse than every value, so a
-  curve that stops below 1 shows how many runs did not complete.
-- `plot_success_against`: the success rate with its Wilson 95 % interval in bins of a
-  draw column (the bound tightness, the mismatch size), per controller.
-
-Series: TVLQR on every draw, TVLQR on the draws MPC also ran (the paired comparison)
-and MPC.
+"""Figures of a robustness campaign (Task 6), drawn from its table (a pandas DataFrame):
+`plot_error_ecdfs` (empirical CDFs of the error norms) and `plot_success_against` (the
+success rate with its Wilson 95 % interval in bins of a draw column). Each shows the
+series of `campaign_series`: TVLQR on every draw, TVLQR on the draws MPC also ran (the
+paired comparison) and MPC.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from flexarm_drake.io import save_figure_atomic
-from flexarm_drake.study.campaign import ERROR_COLUMNS, wilson_interval
+from flexarm_drake.io import StrPath, save_figure_atomic
+from flexarm_drake.study.campaign import ERROR_COLUMNS, SuccessCriterion, wilson_interval
 from flexarm_drake.study.plotting import new_figure
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 ERROR_LABELS = {
     "max_error_norm": "max_t ||x - x_ref||",
@@ -27,7 +27,7 @@ ERROR_LABELS = {
 }
 
 
-def campaign_series(frame) -> dict:
+def campaign_series(frame: pd.DataFrame) -> dict[str, pd.DataFrame]:
     """{label: rows} of the series every figure shows (empty series left out)."""
     lqr = frame[frame["controller"] == "lqr"]
     mpc = frame[frame["controller"] == "mpc"]
@@ -39,8 +39,11 @@ def campaign_series(frame) -> dict:
     return series
 
 
-def plot_error_ecdfs(frame, path, *, title: str, criterion=None) -> Path:
-    """ECDFs of the error norms per series; the success thresholds drawn dashed."""
+def plot_error_ecdfs(
+    frame: pd.DataFrame, path: StrPath, *, title: str, criterion: SuccessCriterion | None = None
+) -> Path:
+    """ECDFs of the error norms per series, the success thresholds dashed. Runs without
+    metrics (failed) count as worse than every value: their curve stops below 1."""
     figure = new_figure(13.0, 4.6)
     figure.set_layout_engine("constrained")
     axes = figure.subplots(1, len(ERROR_COLUMNS))
@@ -68,7 +71,9 @@ def plot_error_ecdfs(frame, path, *, title: str, criterion=None) -> Path:
     return save_figure_atomic(figure, path)
 
 
-def plot_success_against(frame, column: str, edges, path, *, xlabel: str, title: str) -> Path:
+def plot_success_against(
+    frame: pd.DataFrame, column: str, edges: ArrayLike, path: StrPath, *, xlabel: str, title: str
+) -> Path:
     """Success rate (Wilson 95 % interval) per bin of the draw column ``column``
     ("tightness", "mismatch") of the campaign table ``frame``, per series; the last of
     the bins ``edges`` includes its right edge."""

@@ -1,20 +1,20 @@
 """Task 5: animations of the arm tracking the Task 2 trajectory, recorded in Meshcat.
 
-TVLQR (the ``[tvlqr]`` design, ``task5/lqr_tracking.*``) and the MPC within its input
-bounds (the ``[mpc]`` design, ``task5/mpc_tracking.*``), from the initial perturbation
-``x0_perturbation_level``, each as a self-contained Meshcat HTML page (the arm, a ghost
-of the reference and the tip paths, every frame at ``fps``) and a matplotlib preview (a
-GIF and a still of three frames, `flexarm_drake.study.animation_preview`). When Meshcat
-cannot start, the task writes the previews only and says so in its status.
+TVLQR (the ``[tvlqr]`` design, ``task5/lqr_tracking.*``) and the bounded MPC (``[mpc]``,
+``task5/mpc_tracking.*``) from the initial perturbation ``x0_perturbation_level``, each as
+a self-contained Meshcat HTML page (the arm, a ghost of the reference, the tip paths) and
+a matplotlib preview (`flexarm_drake.study.animation_preview`). When Meshcat cannot
+start, the task writes the previews only and says so in its status.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from flexarm_drake.io import write_json_atomic
 from flexarm_drake.model.params import ArmParameters
+from flexarm_drake.study.progress import Progress
 from flexarm_drake.study.settings import Task5Settings
 from flexarm_drake.study.tasks.common import (
     TaskResult,
@@ -25,9 +25,20 @@ from flexarm_drake.study.tasks.common import (
     tvlqr_design,
 )
 
+if TYPE_CHECKING:
+    from flexarm_drake.control.tracking_problem import TrackingReference
+    from flexarm_drake.study.trajectories import StoredTrajectory
+
 
 @study_task("task5", Task5Settings, tracking=True)
-def run(config: Task5Settings, task_dir: Path, params: ArmParameters, reporter, stored, reference):
+def run(
+    config: Task5Settings,
+    task_dir: Path,
+    params: ArmParameters,
+    reporter: Progress,
+    stored: StoredTrajectory,
+    reference: TrackingReference,
+) -> TaskResult:
     """Record both animations under ``out_dir/task5/`` and write ``summary.json``."""
     runs = _simulate_runs(tracked_part(reference, config.duration_s), config, reporter)
     files, notes, animations = _animate_runs(runs, task_dir, params, config, reporter)

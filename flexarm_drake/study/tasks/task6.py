@@ -1,17 +1,14 @@
 """Task 6: a Monte Carlo robustness campaign of TVLQR against MPC, on Dask.
 
-``draws`` random scenarios of the Task 2 tracking problem (initial-state perturbation,
-sensor noise, plant parameter errors, input bounds from loose to tight;
-`flexarm_drake.study.campaign` documents the distributions). TVLQR, clipped to the
-draw's bounds, runs every draw; the bounded MPC runs the first ``mpc_draws``, paired
-with TVLQR on the same draws (the ``[tvlqr]`` and ``[mpc]`` designs). The draws run on
-Dask (`flexarm_drake.study.tasks.campaign_engine`): a LocalCluster of one process per
-core by default, an existing cluster (``scheduler``, the CLI's ``--scheduler``), or
-this process (``engine = "serial"``). Completed draws are appended to a partial file
-beside the output folder, outside the published tree, so that a failed or interrupted
-run resumes from them; a completed campaign removes it.
+``draws`` random scenarios of the Task 2 tracking problem (`flexarm_drake.study.campaign`
+gives the distributions): TVLQR, clipped to the draw's bounds, runs every draw, the
+bounded MPC the first ``mpc_draws``. The draws run on Dask
+(`flexarm_drake.study.tasks.campaign_engine`): a LocalCluster of one process per core by
+default, an existing cluster (``scheduler``, the CLI's ``--scheduler``), or this process
+(``engine = "serial"``). Completed draws go to a partial file beside the output folder,
+outside the published tree, so that an interrupted run resumes from them.
 
-Files under ``task6/``: ``draws.parquet`` (one row per draw and controller),
+Files under ``task6/``: ``draws.parquet`` (a row per draw and controller),
 ``summary.json`` and ``summary.md`` (success rates with 95 % Wilson intervals, error
 quantiles, the paired comparison, the engine's timing and memory), ``error_ecdfs.png``,
 ``success_vs_tightness.png``, ``success_vs_mismatch.png``, and the worst run of each
@@ -115,11 +112,12 @@ def summarize(frame: pd.DataFrame) -> dict:
     for controller in ("lqr", "mpc"):
         rows = frame[frame["controller"] == controller]
         if len(rows):
+            at_bounds = rows["time_at_bounds_s"].dropna()
             controllers[controller] = {
                 **success_rate(rows),
                 "error_quantiles": error_quantiles(rows),
                 "fallback_count": int(rows["fallback_count"].fillna(0).sum()),
-                "time_at_bounds_s_median": _median(rows["time_at_bounds_s"]),
+                "time_at_bounds_s_median": float(at_bounds.median()) if len(at_bounds) else None,
             }
     mpc = frame[frame["controller"] == "mpc"].set_index("draw")
     paired = {}
@@ -138,11 +136,6 @@ def summarize(frame: pd.DataFrame) -> dict:
             ),
         }
     return {"controllers": controllers, "paired": paired}
-
-
-def _median(series):
-    values = series.dropna()
-    return float(values.median()) if len(values) else None
 
 
 def _summary_markdown(summary: dict) -> str:
@@ -287,15 +280,12 @@ def run(
     files.append(write_json_atomic(task_dir / "summary.json", summary))
     files.append(write_text_atomic(task_dir / "summary.md", _summary_markdown(summary)))
 
-    # Remove the finished campaign's partial file, and its folder if nothing else is in
-    # it (other campaigns' files, a user's): flexarm deletes only what it wrote.
+    # The finished campaign's partial file goes, and its folder if nothing else is in it.
     partial.unlink(missing_ok=True)
     with contextlib.suppress(OSError):
         partial.parent.rmdir()
     ok, status, key_metric = _outcome(frame, summary, campaign, engine)
-    return TaskResult(
-        name="task6", ok=ok, status=status, key_metric=key_metric, files=tuple(files)
-    )
+    return TaskResult("task6", ok, status, key_metric=key_metric, files=tuple(files))
 
 
 def _engine_summary(campaign, engine: EngineSettings) -> dict:
