@@ -178,7 +178,7 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
     x0_level = float(rng.uniform(0.0, spec.x0_level_max))
     z = rng.standard_normal(x_ref.shape[0])
     direction = _DIRECTION_RADIUS * z / np.linalg.norm(z)
-    noise_fraction = float(rng.uniform(0.0, spec.noise_fraction_max))
+    noise = float(rng.uniform(0.0, spec.noise_fraction_max))
     noise_seed = int(rng.integers(0, 2**32))
     scale = float(rng.uniform(0.0, 1.0))
     unit_errors = rng.uniform(-1.0, 1.0, size=len(PERTURBED_PARAMETERS))
@@ -190,13 +190,9 @@ def draw_scenario(spec: CampaignSpec, index: int) -> Draw:
         for name, value in zip(PERTURBED_PARAMETERS, unit_errors)
     }
     margin = spec.u_margin_loose_nm + tightness * (spec.u_margin_tight_nm - spec.u_margin_loose_nm)
-    u_bounds = (
-        float(spec.reference.u_ref.min() - margin),
-        float(spec.reference.u_ref.max() + margin),
-    )
-    return Draw(
-        index, x0, x0_level, noise_fraction, noise_seed, scale, errors, tightness, u_bounds
-    )
+    u_ref = spec.reference.u_ref
+    u_bounds = (float(u_ref.min() - margin), float(u_ref.max() + margin))
+    return Draw(index, x0, x0_level, noise, noise_seed, scale, errors, tightness, u_bounds)
 
 
 @dataclasses.dataclass(frozen=True)

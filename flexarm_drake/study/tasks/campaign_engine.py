@@ -153,29 +153,27 @@ def read_partial(path: StrPath, spec: CampaignSpec) -> dict[int, list]:
     return done
 
 
-class _PartialWriter:
-    """Appends records to the partial file, each flushed to disk before the next."""
+@contextlib.contextmanager
+def _partial_writer(path: Path, spec: CampaignSpec) -> Iterator[Callable[[list], list]]:
+    """A function appending records to the partial file, each on disk before the next,
+    and returning them as read back (the table's form)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fresh = not path.exists() or path.stat().st_size == 0
+    torn = not fresh and not path.read_bytes().endswith(b"\n")
+    with path.open("a", encoding="utf-8") as stream:
 
-    def __init__(self, path: Path, spec: CampaignSpec):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fresh = not path.exists() or path.stat().st_size == 0
-        torn = not fresh and not path.read_bytes().endswith(b"\n")
-        self._stream = path.open("a", encoding="utf-8")
+        def write(records: list) -> list:
+            lines = [json.dumps(record, allow_nan=False) for record in records]
+            stream.write("".join(line + "\n" for line in lines))
+            stream.flush()
+            os.fsync(stream.fileno())
+            return [json.loads(line) for line in lines]
+
         if torn:
-            self._stream.write("\n")  # end a torn line, so the next record parses
+            stream.write("\n")  # end a torn line, so the next record parses
         if fresh:
-            self.write([{"campaign": spec.key, "format": 1}])
-
-    def write(self, records) -> list:
-        """Append ``records``; return them as read back (the table's form)."""
-        lines = [json.dumps(record, allow_nan=False) for record in records]
-        self._stream.write("".join(line + "\n" for line in lines))
-        self._stream.flush()
-        os.fsync(self._stream.fileno())
-        return [json.loads(line) for line in lines]
-
-    def close(self) -> None:
-        self._stream.close()
+            write([{"campaign": spec.key, "format": 1}])
+        yield write
 
 
 @contextlib.contextmanager
@@ -258,35 +256,31 @@ def run_campaign(
     if on_start is not None:
         on_start(total_runs, done_runs)
     batches = _batches(spec, pending, batch_draws)
-    writer = _PartialWriter(partial_file, spec)
+    plugin = CampaignPlugin(spec)
     reports = []
+    with _partial_writer(partial_file, spec) as write:
 
-    def record(records, report, client=None):
-        nonlocal done_runs
-        for entry in writer.write(records):
-            done[entry["draw"]] = entry["rows"]
-            done_runs += len(entry["rows"])
-        reports.append(report)
-        if on_batch is not None:
-            on_batch(done_runs, total_runs, report, client)
+        def record(records, report, client=None):
+            nonlocal done_runs
+            for entry in write(records):
+                done[entry["draw"]] = entry["rows"]
+                done_runs += len(entry["rows"])
+            reports.append(report)
+            if on_batch is not None:
+                on_batch(done_runs, total_runs, report, client)
 
-    start = time.perf_counter()
-    try:
+        start = time.perf_counter()
         if engine.kind == "serial" or not batches:
             startup, workers = 0.0, 1 if batches else 0
-            plugin = CampaignPlugin(spec)
             for batch in batches:
                 record(*_run_indices(plugin, batch, "serial"))
         else:
             with dask_client(engine) as client:
-                plugin = CampaignPlugin(spec)
                 client.register_plugin(plugin, name=plugin.name)
                 workers = len(client.scheduler_info()["workers"])
                 startup = time.perf_counter() - start
                 _stream_batches(client, plugin.name, spec, batches, record)
         compute = time.perf_counter() - start - startup
-    finally:
-        writer.close()
     # A draw's rows are in the order of CONTROLLERS (`CampaignSpec.controllers_of`).
     rows = [row for index in sorted(done) for row in done[index]]
     return CampaignRun(rows, resumed, tuple(reports), workers, startup, compute)

@@ -60,12 +60,7 @@ def quadratic_tracking_cost(
     x_ref, u_ref = np.asarray(x_ref, dtype=float), np.asarray(u_ref, dtype=float)
     steps = u.shape[-1]
     expected = steps + (0 if P_end is None else 1)
-    if (
-        u.shape != (1, steps)
-        or u_ref.shape != u.shape
-        or x.shape != (4, expected)
-        or x_ref.shape != x.shape
-    ):
+    if (u.shape, u_ref.shape, x.shape, x_ref.shape) != ((1, steps),) * 2 + ((4, expected),) * 2:
         raise ValueError(
             f"x {x.shape}, x_ref {x_ref.shape} must be (4, {expected}) and u {u.shape}, "
             f"u_ref {u_ref.shape} (1, {steps})"
@@ -318,10 +313,8 @@ def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
                 right.plot(t, u - exact, lw=1.0, color=f"C{number}", label=controller)
         for value in u_bounds:
             left.axhline(value, ls=(0, (4, 3)), color="C3", lw=0.8)
-        left.set_title(f"{name}: applied torque")
-        left.set_ylabel("u [N m]")
-        right.set_title("blocked minus exact")
-        right.set_ylabel("Δu [N m]")
+        left.set(title=f"{name}: applied torque", ylabel="u [N m]")
+        right.set(title="blocked minus exact", ylabel="Δu [N m]")
         for axis in (left, right):
             axis.set_xlabel("time [s]")
             axis.grid(True, alpha=0.3)

@@ -173,10 +173,8 @@ def _plot_solve_times(logs: dict, path: Path) -> Path:
                      label=f"target {label} {value:g} ms")  # fmt: skip
     median = np.median(everything) * 1e3
     p99 = np.percentile(everything, 99) * 1e3
-    axis.set_xscale("log")
-    axis.set_yscale("log")
+    axis.set(xscale="log", yscale="log", ylabel="solves per bin")
     axis.set_xlabel("wall time per solve (coefficient update + OsqpSolver.Solve) [ms]")
-    axis.set_ylabel("solves per bin")
     axis.set_title(
         f"MPC solve times, all scenarios: median {median:.3f} ms, p99 {p99:.3f} ms "
         f"({everything.size} solves)"
@@ -197,17 +195,14 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
     for number, value in enumerate(u_bounds):
         top.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0,
                     label="input bounds" if number == 0 else None)  # fmt: skip
-    top.set_ylabel("u [N m]")
-    top.set_xlabel("time [s]")
+    top.set(ylabel="u [N m]", xlabel="time [s]")
     top.set_title(f"torque over the first {TRANSIENT_WINDOW_S:g} s")
     top.grid(True, alpha=0.3)
     top.legend(loc="best", fontsize="small")
     for name, log, color in (("LQR (clipped)", lqr_log, "C2"), ("MPC", mpc_log, "C0")):
         bottom.semilogy(t, np.maximum(np.linalg.norm(log.error, axis=0), 1e-12), color=color,
                         lw=1.2, label=name)  # fmt: skip
-    bottom.set_xlabel("time [s]")
-    bottom.set_ylabel("||x - x_ref||")
-    bottom.set_title("tracking error norm over the run")
+    bottom.set(xlabel="time [s]", ylabel="||x - x_ref||", title="tracking error norm over the run")
     bottom.grid(True, which="both", alpha=0.3)
     bottom.legend(loc="best", fontsize="small")
     figure.suptitle(title)
@@ -296,9 +291,8 @@ def _set_up(config: Task4Settings, reference) -> _Setup:
     condensed = condense_tracking_qp(reference, **design)
     condense_time = time.perf_counter() - start
     gains = lqr_tracking.compute_gains(reference, Q=design["Q"], R=design["R"])
-    scenarios = _scenarios(config)
     return _Setup(
-        config, reference, scenarios, design, condensed, condense_time, gains, full_range
+        config, reference, _scenarios(config), design, condensed, condense_time, gains, full_range
     )
 
 
