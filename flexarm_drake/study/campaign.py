@@ -1,22 +1,18 @@
 """A Monte Carlo robustness campaign of the tracking controllers: draws, outcomes, statistics.
 
-`CampaignSpec` determines a campaign; `draw_scenario(spec, i)` gives draw i, a `Draw`,
-from ``numpy.random.SeedSequence([seed, i])`` alone, so a draw is the same whichever
-process computes it, in whatever order. For every draw:
+`draw_scenario(spec, i)` gives draw i of a `CampaignSpec`, a `Draw`, from
+``numpy.random.SeedSequence([seed, i])`` alone, whichever process computes it:
 
-- initial state: x0 = x_ref[:, 0] + a * g * std_t(x_ref) * d, with the level
-  a ~ U(0, x0_level_max), the report's gain g, and the direction d uniform on the sphere of
-  radius 2 (the RMS length of the report's N(0, I) perturbation);
-- sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state, with
-  a seed drawn from the stream;
-- plant parameters: each of `PERTURBED_PARAMETERS` is multiplied by 1 + s F u_j with
-  u_j ~ U(-1, 1), F = parameter_error_fraction and the draw's scale s ~ U(0, 1); the
-  controllers keep the nominal model;
-- input bounds: [min u_ref - m, max u_ref + m], the margin m >= 0 interpolated from
-  u_margin_loose_nm (tightness 0) to u_margin_tight_nm (tightness 1), tightness ~ U(0, 1).
+- initial state x0 = x_ref[:, 0] + a g std_t(x_ref) d: level a ~ U(0, x0_level_max), the
+  report's gain g, d uniform on the sphere of radius 2 (the RMS length of N(0, I_4));
+- sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state;
+- plant parameters: each of `PERTURBED_PARAMETERS` times 1 + s F u_j, u_j ~ U(-1, 1),
+  F = parameter_error_fraction, s ~ U(0, 1); the controllers keep the nominal model;
+- input bounds: [min u_ref - m, max u_ref + m], the margin m >= 0 going from
+  u_margin_loose_nm to u_margin_tight_nm as the tightness ~ U(0, 1) goes from 0 to 1.
 
-`run_outcome` turns a run's errors into its outcome columns; `success_rate` and
-`error_quantiles` summarize a table of runs (Wilson 95 % intervals from scipy.stats).
+`run_outcome` turns a run into its outcome columns; `success_rate` and `error_quantiles`
+summarize a table of runs (Wilson 95 % intervals from scipy.stats).
 """
 
 from __future__ import annotations

@@ -1,15 +1,13 @@
 """Running a robustness campaign's draws on Dask distributed, resumably.
 
-`run_campaign` runs the draws of a `CampaignSpec` not yet in its partial file in this
-process (``engine.kind == "serial"``), on a new `distributed.LocalCluster` (``"local"``,
-one thread per worker process) or on an existing cluster (``"remote"``, by its
-scheduler's address). A `distributed.WorkerPlugin` gives each worker the spec once and
-builds its `DrawRunner`; batches of draws (the long MPC draws first) stream back through
-``as_completed``, and the scheduler reruns the batches of a worker that dies. Each batch's
-draws are appended to the partial file (JSON lines, fsynced) as it arrives, so a later
-call with the same spec resumes from them. Rows are JSON-normalized (exact float round
-trip), fresh or resumed, and sorted by draw and controller: the table does not depend on
-where or in which order the draws ran.
+`run_campaign` runs the draws not yet in the partial file in this process ("serial"), on a
+new `distributed.LocalCluster` ("local", one thread per worker process) or on the cluster
+of a scheduler's address ("remote"). A `distributed.WorkerPlugin` gives each worker the
+spec once; batches of draws (the long MPC ones first) stream back through
+``as_completed`` and are appended to the partial file (JSON lines, fsynced), from which
+a later call with the same spec resumes. The rows, JSON-normalized whether fresh or
+resumed and sorted by draw and controller, do not depend on where or in which order the
+draws ran.
 """
 
 from __future__ import annotations

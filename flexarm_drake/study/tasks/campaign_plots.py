@@ -7,6 +7,7 @@ paired comparison) and MPC.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -44,18 +45,15 @@ def plot_error_ecdfs(
 ) -> Path:
     """ECDFs of the error norms per series, the success thresholds dashed. Runs without
     metrics (failed) count as worse than every value: their curve stops below 1."""
-    figure = new_figure(13.0, 4.6)
-    figure.set_layout_engine("constrained")
+    figure = new_figure(13.0, 4.6, layout="constrained")
     axes = figure.subplots(1, len(ERROR_COLUMNS))
-    thresholds = {}
-    if criterion is not None:
-        thresholds["max_error_norm"] = criterion.max_error_norm
-        thresholds["final_error_norm"] = criterion.final_error_norm
+    # The criterion's fields are named after the columns they bound.
+    thresholds = dataclasses.asdict(criterion) if criterion is not None else {}
     for axis, column in zip(axes, ERROR_COLUMNS):
         for (label, rows), style in zip(campaign_series(frame).items(), ("-", ":", "-")):
-            values = np.sort(rows[column].dropna().to_numpy(dtype=float))
             if not len(rows):
                 continue
+            values = np.sort(rows[column].dropna().to_numpy(dtype=float))
             # y = rank / all runs: failed runs (no value) keep the curve below 1.
             fraction = np.arange(1, values.size + 1) / len(rows)
             axis.step(values, fraction, where="post", ls=style, lw=1.3, label=label)
@@ -78,8 +76,7 @@ def plot_success_against(
     edges = np.asarray(edges, dtype=float)
     centres = 0.5 * (edges[:-1] + edges[1:])
     width = np.diff(edges)
-    figure = new_figure(8.0, 4.8)
-    figure.set_layout_engine("constrained")
+    figure = new_figure(8.0, 4.8, layout="constrained")
     axis = figure.add_subplot(1, 1, 1)
     series = campaign_series(frame)
     offsets = np.linspace(-0.15, 0.15, len(series)) if len(series) > 1 else [0.0]

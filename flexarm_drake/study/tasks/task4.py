@@ -1,14 +1,12 @@
 """Task 4: tracking the Task 2 optimal trajectory with MPC (OSQP through Drake).
 
-The ``[mpc]`` design's MPC (`flexarm_drake.diagrams.mpc_tracking`, its condensed QP data
-computed once) and TVLQR of the same weights, clipped to the same bounds, run the
-report's scenarios (no disturbance, the initial-state perturbations, measurement noise),
-each also within ``mpc.u_bounds_nm`` (``saturated_*``: bounds that contain the reference
-torque), and the biggest perturbation within ``tight_u_bounds_nm``, which cut into it.
-Files under ``task4/``: a figure per scenario, the tracking errors, MPC against LQR
-(``mpc_vs_lqr_*.png``), ``solve_times.png``, ``comparison.md`` / ``.json``, the exact
-against the blocked MPC (`flexarm_drake.study.tasks.exact_comparison`), ``runs.npz`` and
-``summary.json``.
+The ``[mpc]`` design's MPC (`flexarm_drake.diagrams.mpc_tracking`) and TVLQR of its
+weights, clipped to the same bounds, run the report's scenarios, each also within
+``mpc.u_bounds_nm`` (``saturated_*``, bounds containing the reference torque), and the
+biggest perturbation within ``tight_u_bounds_nm``, which cut into it. Files under
+``task4/``: the figures per scenario, of the errors, of MPC against LQR and of the solve
+times, ``comparison.md`` / ``.json``, the exact against the blocked MPC
+(`flexarm_drake.study.tasks.exact_comparison`), ``runs.npz`` and ``summary.json``.
 """
 
 from __future__ import annotations

@@ -52,10 +52,9 @@ def run(
     }
     files.append(write_json_atomic(task_dir / "summary.json", summary))
     recorded = [entry for entry in animations.values() if "html" in entry]
+    status = f"recorded {len(recorded)} Meshcat animations at {config.fps:g} fps"
     if notes:
         status = "previews only: " + "; ".join(notes)
-    else:
-        status = f"recorded {len(recorded)} Meshcat animations at {config.fps:g} fps"
     frames = sum(entry["frames"] for entry in recorded)
     key_metric = f"{frames} frames in {len(recorded)} HTML files"
     return TaskResult("task5", not notes, status, key_metric=key_metric, files=tuple(files))

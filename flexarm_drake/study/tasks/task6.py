@@ -1,18 +1,17 @@
 """Task 6: a Monte Carlo robustness campaign of TVLQR against MPC, on Dask.
 
-``draws`` random scenarios of the Task 2 tracking problem (`flexarm_drake.study.campaign`
-gives the distributions): TVLQR, clipped to the draw's bounds, runs every draw, the
-bounded MPC the first ``mpc_draws``. The draws run on Dask
-(`flexarm_drake.study.tasks.campaign_engine`): a LocalCluster of one process per core by
-default, an existing cluster (``scheduler``, the CLI's ``--scheduler``), or this process
-(``engine = "serial"``). Completed draws go to a partial file beside the output folder,
-outside the published tree, so that an interrupted run resumes from them.
+``draws`` random scenarios of the Task 2 tracking problem (`flexarm_drake.study.campaign`):
+TVLQR, clipped to the draw's bounds, runs every draw, the bounded MPC the first
+``mpc_draws``. They run (`flexarm_drake.study.tasks.campaign_engine`) on a LocalCluster of
+a process per core by default, on the cluster of ``scheduler`` (the CLI's
+``--scheduler``), or in this process (``engine = "serial"``), and are recorded in a
+partial file beside the output folder, from which an interrupted run resumes.
 
 Files under ``task6/``: ``draws.parquet`` (a row per draw and controller),
-``summary.json`` and ``summary.md`` (success rates with 95 % Wilson intervals, error
-quantiles, the paired comparison, the engine's timing and memory), ``error_ecdfs.png``,
-``success_vs_tightness.png``, ``success_vs_mismatch.png``, and the worst run of each
-controller replayed: ``worst_<controller>.png`` and its animation (as in Task 5).
+``summary.json`` and ``summary.md`` (success rates, error quantiles, the paired
+comparison, the engine's timing and memory), the figures of
+`flexarm_drake.study.tasks.campaign_plots`, and the worst run of each controller
+replayed: ``worst_<controller>.png`` and its animation.
 """
 
 from __future__ import annotations
