@@ -261,13 +261,8 @@ def run_outcome(
 
 def failed_outcome(status: str, reason: str, *, diverged: bool = False) -> dict:
     """The outcome of a run that did not complete: no metrics (None), never a success."""
-    return {
-        **dict.fromkeys(OUTCOME_COLUMNS),
-        "status": status,
-        "reason": reason,
-        "success": False,
-        "diverged": bool(diverged),
-    }
+    columns = {"status": status, "reason": reason, "success": False, "diverged": bool(diverged)}
+    return dict.fromkeys(OUTCOME_COLUMNS) | columns
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -133,11 +133,9 @@ def partial_path(folder: StrPath, spec: CampaignSpec) -> Path:
 def read_partial(path: StrPath, spec: CampaignSpec) -> dict[int, list]:
     """{draw: rows} of the complete records in the partial file (none if missing): those
     of a draw of the campaign with a row for exactly the controllers that run it now."""
-    path = Path(path)
     done: dict[int, list] = {}
-    if not path.is_file():
-        return done
-    for line in path.read_text().splitlines():
+    lines = Path(path).read_text().splitlines() if Path(path).is_file() else []
+    for line in lines:
         try:
             record = json.loads(line)
         except json.JSONDecodeError:
