@@ -217,8 +217,7 @@ def compare_exact_and_blocked(
         x0 = perturbed_initial_state(
             reference, level, seed=config.seed, gain=config.x0_perturbation_gain
         )
-        bar = reporter.bar(f"exact MPC {name}", total=window.duration, unit="s")
-        with bar:
+        with reporter.bar(f"exact MPC {name}", total=window.duration, unit="s") as bar:
             run = closed_loop(exact_diagram, x0)
             bar.update(window.duration)
         exact = {"u": run.u, "cost": window.cost(run.x, run.u)}
@@ -230,12 +229,11 @@ def compare_exact_and_blocked(
         inputs[name] = {EXACT: run.u[0, :samples]}
         for blocks in blockings:
             blocked = closed_loop(diagrams[blocks], x0) if blocks in diagrams else mpc_logs[name]
+            x, u = blocked.x, blocked.u
             own = " (Task 4)" if blocks == config.mpc.move_blocks else ""
             controller = f"MPC {blocks} blocks{own}"
-            result["rows"].append(
-                window.row(name, controller, blocks, blocked.x, blocked.u, exact)
-            )
-            inputs[name][controller] = blocked.u[0, :samples]
+            result["rows"].append(window.row(name, controller, blocks, x, u, exact))
+            inputs[name][controller] = u[0, :samples]
     result["verdict"] = _verdict(
         result["rows"], config.mpc.move_blocks, config.blocking_cost_tolerance_percent
     )

@@ -317,9 +317,8 @@ def _simulate_scenarios(setup: _Setup, reporter) -> _Logs:
     for name, spec in setup.scenarios.items():
         common = spec.run_conditions(reference, seed=config.seed, gain=config.x0_perturbation_gain)
         x0 = common.pop("x0")
-        bar = reporter.bar(f"MPC {name}", total=reference.duration, unit="s")
         try:
-            with bar:
+            with reporter.bar(f"MPC {name}", total=reference.duration, unit="s") as bar:
                 logs.mpc[name] = mpc_tracking.simulate_mpc_tracking(
                     mpc_diagram, x0, on_progress=bar.update, **common
                 )
@@ -369,11 +368,8 @@ def _write_comparison_table(task_dir, setup: _Setup, logs: _Logs) -> list[Path]:
         for controller, runs in (("LQR", logs.lqr), ("MPC", logs.mpc))
         if name in runs
     ]
-    files = (
-        [write_text_atomic(task_dir / "comparison.md", metrics_markdown(rows, _TABLE_COLUMNS))]
-        if rows
-        else []
-    )
+    path = task_dir / "comparison.md"
+    files = [write_text_atomic(path, metrics_markdown(rows, _TABLE_COLUMNS))] if rows else []
     table = {"rows": rows, "failed": logs.failures}
     files.append(write_json_atomic(task_dir / "comparison.json", table))
     return files
@@ -430,7 +426,6 @@ def _key_metric(setup: _Setup, mpc_logs, saturated, exact):
         key_metric += (
             f"; {setup.config.mpc.move_blocks} blocks vs exact: cost "
             f"{max((row['cost_increase_percent'] for row in task_rows), key=abs):+.2g} %, "
-            "max |Δu| "
-            f"{max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"
+            f"max |Δu| {max(row['max_abs_du_nm'] for row in task_rows):.2g} N m"
         )
     return median_ms, p99_ms, key_metric
