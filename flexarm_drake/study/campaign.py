@@ -32,8 +32,7 @@ from flexarm_drake.study.settings import MpcSettings, TvlqrSettings
 if TYPE_CHECKING:
     import pandas as pd
 
-# Bumped when the meaning of a draw or of a table column changes (then older partial
-# files are not resumed).
+# Bumped when a draw's or a column's meaning changes: older partial files are not resumed.
 FORMAT_VERSION = 1
 CONTROLLERS = ("lqr", "mpc")
 PERTURBED_PARAMETERS = ("m1", "m2", "l1", "l2", "r1", "r2", "I1", "I2", "f1", "f2")

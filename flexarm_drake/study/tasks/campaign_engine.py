@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, cast
 from distributed import WorkerPlugin
 
 from flexarm_drake.io import StrPath
-from flexarm_drake.study.campaign import CampaignSpec, EngineSettings
+from flexarm_drake.study.campaign import FORMAT_VERSION, CampaignSpec, EngineSettings
 
 if TYPE_CHECKING:  # imported by the first batch: the drivers need no Drake
     from distributed import Client
@@ -168,7 +168,7 @@ def _partial_writer(path: Path, spec: CampaignSpec) -> Iterator[Callable[[list],
         if torn:
             stream.write("\n")  # end a torn line, so the next record parses
         if fresh:
-            write([{"campaign": spec.key, "format": 1}])
+            write([{"campaign": spec.key, "format": FORMAT_VERSION}])
         yield write
 
 

@@ -30,6 +30,7 @@ from flexarm_drake.io import (
 )
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.plotting import (
+    error_norm,
     metrics_markdown,
     metrics_rows,
     new_figure,
@@ -198,8 +199,7 @@ def _plot_input_comparison(mpc_log, lqr_log, u_bounds, path: Path, title: str) -
     top.grid(True, alpha=0.3)
     top.legend(loc="best", fontsize="small")
     for name, log, color in (("LQR (clipped)", lqr_log, "C2"), ("MPC", mpc_log, "C0")):
-        bottom.semilogy(t, np.maximum(np.linalg.norm(log.error, axis=0), 1e-12), color=color,
-                        lw=1.2, label=name)  # fmt: skip
+        bottom.semilogy(t, np.maximum(error_norm(log), 1e-12), color=color, lw=1.2, label=name)
     bottom.set(xlabel="time [s]", ylabel="||x - x_ref||", title="tracking error norm over the run")
     bottom.grid(True, which="both", alpha=0.3)
     bottom.legend(loc="best", fontsize="small")
