@@ -81,11 +81,8 @@ class CampaignSpec:
 
     @property
     def key(self) -> str:
-        """A hash of everything that determines the table (names the partial file).
-
-        The number of draws is left out (draw i does not depend on it), so a campaign
-        grown to more draws resumes from the draws it has.
-        """
+        """A hash of everything that determines the table (it names the partial file) but
+        the number of draws, on which draw i does not depend: a grown campaign resumes."""
         reference, tvlqr, mpc = self.reference, self.tvlqr, self.mpc
         fields = {
             name: getattr(self, name)

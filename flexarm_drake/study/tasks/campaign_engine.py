@@ -219,20 +219,13 @@ def run_campaign(
     on_batch: Callable[[int, int, BatchReport, Client | None], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
 ) -> CampaignRun:
-    """Run the draws of ``spec`` not yet in ``partial_file``; return every row.
+    """Run the draws of ``spec`` not yet in ``partial_file``, ``batch_draws`` per Dask
+    task; return every row.
 
-    Parameters
-    ----------
-    partial_file : path
-        The append-only record of completed draws (see `partial_path`).
-    resume : bool
-        Reuse the draws recorded there; False starts over (the file is rewritten).
-    batch_draws : int
-        Draws per Dask task.
-    on_batch : callable(done_runs, total_runs, BatchReport, client), optional
-        Called after every batch is recorded (client None when serial).
-    on_start : callable(total_runs, resumed_runs), optional
-        Called once the pending work is known.
+    ``partial_file`` is the append-only record of completed draws (`partial_path`);
+    ``resume`` False starts it over. ``on_start(total_runs, resumed_runs)`` is called once
+    the pending work is known, ``on_batch(done_runs, total_runs, BatchReport, client)``
+    after every batch is recorded (client None when serial).
 
     Raises
     ------

@@ -155,11 +155,8 @@ def compare_exact_and_blocked(
 
     Parameters
     ----------
-    reference, config, scenarios
-        Task 4's reference, settings (its MPC design, seed, gain, ``exact_comparison_*``
-        and ``blocking_cost_tolerance_percent``) and scenarios by name.
-    mpc_logs : dict
-        The blocked MPC's runs, by scenario name.
+    reference, config, scenarios, mpc_logs
+        Task 4's reference, settings, scenarios and blocked MPC runs by scenario name.
     P : numpy.ndarray, shape (TT, 4, 4)
         The TVLQR cost-to-go of the MPC's weights (the tail of the cost).
 

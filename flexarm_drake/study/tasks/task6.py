@@ -7,11 +7,10 @@ a process per core by default, on the cluster of ``scheduler`` (the CLI's
 ``--scheduler``), or in this process (``engine = "serial"``), and are recorded in a
 partial file beside the output folder, from which an interrupted run resumes.
 
-Files under ``task6/``: ``draws.parquet`` (a row per draw and controller),
-``summary.json`` and ``summary.md`` (success rates, error quantiles, the paired
-comparison, the engine's timing and memory), the figures of
-`flexarm_drake.study.tasks.campaign_plots`, and the worst run of each controller
-replayed: ``worst_<controller>.png`` and its animation.
+Files under ``task6/``: ``draws.parquet`` (a row per draw and controller), ``summary.json``
+and ``summary.md`` (success rates, error quantiles, the paired comparison, the engine's
+timing and memory), the figures of `flexarm_drake.study.tasks.campaign_plots` and the
+worst run of each controller replayed (``worst_<controller>.png``, its animation).
 """
 
 from __future__ import annotations
