@@ -1,6 +1,6 @@
 """The package's layering rule, checked on the source: model -> control -> systems ->
-diagrams -> study, each importing only from the layers below it (or its own), and
-nothing imported by a name computed at runtime.
+diagrams -> study, each importing only from the layers below it (or its own), nothing
+imported by a name computed at runtime, and every public function fully annotated.
 
 The layers are the subpackages of `flexarm_drake` (``diagrams`` is the repository's
 top-level ``diagrams/`` folder, installed as ``flexarm_drake.diagrams``). The modules at
@@ -114,3 +114,31 @@ def test_the_checker_sees_an_upward_import(tmp_path):
     assert found == [(1, "flexarm_drake.study.cli")]
     assert layer_of("flexarm_drake.study.cli") > LAYERS.index("model")
     assert layer_of("flexarm_drake.io") == -1 and layer_of("numpy") is None
+
+
+def unannotated_public_functions(path: Path):
+    """``name`` of every public function or method of ``path`` missing an annotation."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+
+    def visit(body, owner=""):
+        for node in body:
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                yield from visit(node.body, f"{node.name}.")
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if node.name.startswith("_") and node.name != "__init__":
+                    continue
+                arguments = node.args.posonlyargs + node.args.args + node.args.kwonlyargs
+                if owner and arguments and arguments[0].arg in ("self", "cls"):
+                    arguments = arguments[1:]
+                arguments += [a for a in (node.args.vararg, node.args.kwarg) if a]
+                returns = node.returns is not None or node.name == "__init__"
+                if not returns or any(a.annotation is None for a in arguments):
+                    yield f"{path.relative_to(ROOT)}:{node.lineno}: {owner}{node.name}"
+
+    yield from visit(tree.body)
+
+
+def test_the_public_api_is_annotated():
+    paths = [*BOTTOM, *(path for layer in LAYERS for path in modules_of(layer))]
+    missing = [name for path in paths for name in unannotated_public_functions(path)]
+    assert not missing, "public functions without full annotations:\n" + "\n".join(missing)

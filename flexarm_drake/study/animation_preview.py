@@ -178,12 +178,14 @@ def _write_gif(t, x, x_ref, path, p, frame_times, delay_cs: int, title: str) -> 
 def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):
     """The GIF's frames as RGB PIL images, drawn by blitting on an Agg canvas."""
     from matplotlib import font_manager
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image, ImageDraw, ImageFont
 
     box = workspace_box(p, x, x_ref)
     (width_px, height_px), margins = gif_layout(box)
     figure = new_figure(width_px / GIF_DPI, height_px / GIF_DPI, dpi=GIF_DPI)
     canvas = figure.canvas
+    assert isinstance(canvas, FigureCanvasAgg)  # new_figure's
     axis = figure.subplots()
     _setup_preview_axis(axis, box)
     if title:

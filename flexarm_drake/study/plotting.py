@@ -10,12 +10,15 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from flexarm_drake.control.tracking_problem import TrackingLog
 from flexarm_drake.io import StrPath, save_figure_atomic
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 STATE_LABELS = (
     (r"$\theta_1$", "deg"),
@@ -61,12 +64,11 @@ def envelope(
     return t[picks], y[picks]
 
 
-def new_figure(width: float, height: float, **options: Any) -> Any:
+def new_figure(width: float, height: float, **options: Any) -> Figure:
     """A `matplotlib.figure.Figure` of ``width`` x ``height`` inches (``options``: more
     `Figure` arguments) with the Agg canvas attached: no pyplot, no backend switch, no
-    leak. Typed Any: matplotlib's stubs reject valid calls (``hist(bins=ndarray)``)."""
+    leak."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
     figure = Figure(figsize=(width, height), **options)
     FigureCanvasAgg(figure)

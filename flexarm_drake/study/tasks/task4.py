@@ -166,7 +166,7 @@ def _plot_solve_times(logs: dict, path: Path) -> Path:
     )
     for name, log in logs.items():
         times_ms = log.extras["solve_time_s"][log.extras["solved"]] * 1e3
-        axis.hist(times_ms, bins=bins, histtype="step", lw=1.1, label=name)
+        axis.hist(times_ms, bins=list(bins), histtype="step", lw=1.1, label=name)
     for label, value in SOLVE_TIME_TARGETS_MS.items():
         axis.axvline(value, color="C3", ls="--" if label == "median" else ":", lw=1.0,
                      label=f"target {label} {value:g} ms")  # fmt: skip
