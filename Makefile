@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck format bench gallery clean
+.PHONY: run test lint typecheck format bench gallery notebook clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -52,6 +52,11 @@ GALLERY := task0/free_response.png task1/armijo_iteration_2.png task2/states.png
 gallery:
 	mkdir -p docs/gallery
 	for file in $(GALLERY); do cp outputs/$$file docs/gallery/$$(echo $$file | tr / _) || exit 1; done
+
+# Install the [notebook] extra (JupyterLab), then open the notebook tour in it.
+notebook: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,notebook]'
+	$(BIN)/jupyter lab notebooks/tour.ipynb
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
