@@ -26,6 +26,7 @@ COSTLY_FIRST = (
     "tests/test_browser.py",
     "tests/test_trajectories.py",
     "tests/test_docs.py",
+    "tests/test_notebook.py",
     "tests/test_mpc_tracking.py",
     "tests/test_newton.py",
     "tests/test_context_reuse.py",
