@@ -27,6 +27,7 @@ from flexarm_drake.checks import check_bounds_pair, check_input_bounds, check_in
 from flexarm_drake.control.mpc_qp import (
     DEFAULT_HORIZON,
     STATUS_UNCONSTRAINED,
+    _row_times,
     check_tracking_weights,
     extend_last,
     horizon_linearization,
@@ -90,18 +91,13 @@ def _unconstrained_plan(A, b, Q, r, P_T, k, N, dx0):
         a = A[k + j]
         bj = b[k + j]
         for i in range(4):
-            Pb[i] = P[i, 0] * bj[0] + P[i, 1] * bj[1] + P[i, 2] * bj[2] + P[i, 3] * bj[3]
+            Pb[i] = _row_times(P, i, b.T, k + j)
         scale = r + bj[0] * Pb[0] + bj[1] * Pb[1] + bj[2] * Pb[2] + bj[3] * Pb[3]
         for i in range(4):
             for c in range(4):
-                PA[i, c] = (
-                    P[i, 0] * a[0, c] + P[i, 1] * a[1, c] + P[i, 2] * a[2, c] + (P[i, 3] * a[3, c])
-                )
+                PA[i, c] = _row_times(P, i, a, c)
         for c in range(4):  # K = -(b' P A) / scale
-            gains[j, c] = (
-                -(bj[0] * PA[0, c] + bj[1] * PA[1, c] + bj[2] * PA[2, c] + (bj[3] * PA[3, c]))
-                / scale
-            )
+            gains[j, c] = -_row_times(b, k + j, PA, c) / scale
         # P <- Q + A' P (A + b K), symmetrized
         for i in range(4):
             for c in range(4):
@@ -117,24 +113,15 @@ def _unconstrained_plan(A, b, Q, r, P_T, k, N, dx0):
     dx = np.empty((N + 1, 4))
     dx[0] = dx0
     for j in range(N):
-        a = A[k + j]
-        bj = b[k + j]
-        v = (
-            gains[j, 0] * dx[j, 0]
-            + gains[j, 1] * dx[j, 1]
-            + gains[j, 2] * dx[j, 2]
-            + gains[j, 3] * dx[j, 3]
-        )
-        du[j] = v
+        du[j] = _row_times(gains, j, dx.T, j)
         for i in range(4):
-            dx[j + 1, i] = (
-                a[i, 0] * dx[j, 0]
-                + a[i, 1] * dx[j, 1]
-                + a[i, 2] * dx[j, 2]
-                + a[i, 3] * dx[j, 3]
-                + bj[i] * v
-            )
+            dx[j + 1, i] = _row_times(A[k + j], i, dx.T, j) + b[k + j, i] * du[j]
     return du, dx
+
+
+def _within(values: np.ndarray, limits: tuple[np.ndarray, np.ndarray] | None) -> bool:
+    """Whether ``values`` meet the limits (low, high) of their shape (None: no limits)."""
+    return limits is None or not (np.any(values < limits[0]) or np.any(values > limits[1]))
 
 
 class ExactSolution(typing.NamedTuple):
@@ -313,11 +300,6 @@ class ExactTrackingQp:
         return self._R.copy()
 
     @property
-    def x_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(x_min, x_max) on the predicted states, or None."""
-        return self._x_bounds
-
-    @property
     def terminal_weights(self) -> np.ndarray:
         """P_T of the horizon starting at k, shape (TT, 4, 4) (read-only)."""
         return self._terminal_weights
@@ -350,40 +332,6 @@ class ExactTrackingQp:
         stage = np.einsum("ji,ic,jc->", dx[:-1], Q, dx[:-1]) + r * float(du @ du)
         return float(stage + dx[-1] @ self._terminal_weights[k] @ dx[-1])
 
-    def _input_limits(self, k: int, u_bounds) -> tuple[np.ndarray, np.ndarray]:
-        u_ref = self._u_ref[k : k + self._horizon]
-        return u_bounds[0] - u_ref, u_bounds[1] - u_ref
-
-    def _state_limits(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        x_ref = self._x_ref[k + 1 : k + self._horizon + 1]
-        assert self._x_bounds is not None  # called for a QP with state bounds only
-        x_min, x_max = self._x_bounds
-        return (x_min - x_ref), (x_max - x_ref)
-
-    def _within_bounds(self, k: int, du, dx, u_bounds) -> bool:
-        if u_bounds is not None:
-            low, high = self._input_limits(k, u_bounds)
-            if np.any(du < low) or np.any(du > high):
-                return False
-        if self._x_bounds is not None:
-            low, high = self._state_limits(k)
-            if np.any(dx[1:] < low) or np.any(dx[1:] > high):
-                return False
-        return True
-
-    def check_start(self, k: int, x: ArrayLike) -> tuple[int, np.ndarray]:
-        """(k, x) checked: k an integer sample in [0, TT), x a finite (4,) state."""
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
-            raise ValueError(f"k must be an integer sample index; got {k!r}")
-        if not 0 <= k < self._reference.num_steps:
-            raise ValueError(
-                f"k must be a sample index in [0, {self._reference.num_steps}); got {k}"
-            )
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NUM_STATES,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be a finite state of shape (4,); got {x!r}")
-        return int(k), x
-
     def solve(
         self, k: int, x: ArrayLike, u_bounds: tuple[float, float] | None = None
     ) -> ExactSolution:
@@ -394,11 +342,19 @@ class ExactTrackingQp:
         ``success`` False, its status and reason, and NaN plans. ValueError on a bad k,
         x or u_bounds, naming it.
         """
-        k, x = self.check_start(k, x)
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ValueError(f"k must be an integer sample index; got {k!r}")
+        if not 0 <= k < self._reference.num_steps:
+            raise ValueError(
+                f"k must be a sample index in [0, {self._reference.num_steps}); got {k}"
+            )
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NUM_STATES,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be a finite state of shape (4,); got {x!r}")
         bounds = check_input_bounds(u_bounds)
         if bounds is not None and not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
             bounds = None
-        return self._solve(k, x, bounds)
+        return self._solve(int(k), x, bounds)
 
     def _solve(self, k: int, x: np.ndarray, u_bounds) -> ExactSolution:
         """`solve` after the checks (the controller's per-sample entry point)."""
@@ -406,11 +362,19 @@ class ExactTrackingQp:
         N, n = self._horizon, NUM_STATES
         dx0 = x - self._x_ref[k]
         P_T = self._terminal_weights[k]
+        # Limits (low, high) on du (N,) and on dx_1 .. dx_N (N, 4), or None.
+        u_limits = x_limits = None
+        if u_bounds is not None:
+            u_ref = self._u_ref[k : k + N]
+            u_limits = (u_bounds[0] - u_ref, u_bounds[1] - u_ref)
+        if self._x_bounds is not None:
+            x_ref = self._x_ref[k + 1 : k + N + 1]
+            x_limits = (self._x_bounds[0] - x_ref, self._x_bounds[1] - x_ref)
         if self._unconstrained_first:
             du, dx = _unconstrained_plan(
                 self._A, self._B, self._Q, float(self._R[0, 0]), P_T, k, N, dx0
             )
-            if self._within_bounds(k, du, dx, u_bounds):
+            if _within(du, u_limits) and _within(dx[1:], x_limits):
                 return ExactSolution(
                     True,
                     du,
@@ -428,13 +392,12 @@ class ExactTrackingQp:
             self._rhs[:n] = dx0
             self._dynamics.UpdateCoefficients(self._dynamics_matrix(k), self._rhs)
             self._terminal_cost.UpdateCoefficients(2.0 * P_T, np.zeros(n), 0.0, True)
-            if u_bounds is None:
+            if u_limits is None:
                 self._input_box.set_bounds(np.full(N, -np.inf), np.full(N, np.inf))
             else:
-                self._input_box.set_bounds(*self._input_limits(k, u_bounds))
-            if self._state_box is not None:
-                low, high = self._state_limits(k)
-                self._state_box.set_bounds(low.reshape(-1), high.reshape(-1))
+                self._input_box.set_bounds(*u_limits)
+            if self._state_box is not None and x_limits is not None:
+                self._state_box.set_bounds(x_limits[0].reshape(-1), x_limits[1].reshape(-1))
             result = self._solver.Solve(self._prog, None, self._solver_options)
         elapsed = time.perf_counter() - start
         details = result.get_solver_details()
@@ -443,15 +406,14 @@ class ExactTrackingQp:
         # Only "Solved": Drake counts Clarabel's "AlmostSolved" as a success too, and
         # here that status came with plans of 1e10 N m on an infeasible problem.
         success = result.is_success() and reason == "Solved"
+        values = result.get_x_val()  # dx and du, the program's only variables, in order
+        if success and not np.all(np.isfinite(values)):
+            success, reason = False, f"{reason} with a non-finite solution"
+            status = STATUS_OTHER
         if success:
-            # dx and du are the program's only variables, in this order.
-            values = result.get_x_val()
             dx = values[: n * (N + 1)].reshape(N + 1, n)
             du = values[n * (N + 1) :]
-            if not (np.all(np.isfinite(du)) and np.all(np.isfinite(dx))):
-                success, reason = False, f"{reason} with a non-finite solution"
-                status = STATUS_OTHER
-        if not success:
+        else:
             du, dx = np.full(N, np.nan), np.full((N + 1, n), np.nan)
         return ExactSolution(
             success,

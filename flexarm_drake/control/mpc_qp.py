@@ -296,13 +296,19 @@ def check_tracking_weights(
 ) -> tuple[np.ndarray, np.ndarray, str, np.ndarray | None]:
     """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None), checked.
 
-    None for Q or R means the study's MPC weights; ``terminal`` as for `check_terminal`.
+    None for Q or R means the study's MPC weights; ``terminal`` is "lqr" (matrix None),
+    "Q" or a 4x4 matrix (name "matrix").
     """
     default_Q, default_R = default_weights("mpc")
     Q = default_Q if Q is None else check_state_weight(Q, "Q")
     R = default_R if R is None else check_input_weight(R, "R")
-    terminal_name, terminal_matrix = check_terminal(terminal, Q)
-    return Q, R, terminal_name, terminal_matrix
+    if not isinstance(terminal, str):
+        return Q, R, "matrix", check_state_weight(terminal, "terminal")
+    if terminal not in TERMINAL_CHOICES:
+        raise ValueError(
+            f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
+        )
+    return Q, R, terminal, (Q.copy() if terminal == "Q" else None)
 
 
 def horizon_linearization(
@@ -331,17 +337,6 @@ def horizon_linearization(
         )
     terminal_weights = np.ascontiguousarray(terminal_weights)
     return extend_last(A, horizon), extend_last(B[:, :, 0], horizon), terminal_weights, gains
-
-
-def check_terminal(terminal: str | ArrayLike, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
-    """(name, matrix) of a terminal-weight choice: "lqr" (matrix None), "Q" or a 4x4 matrix."""
-    if isinstance(terminal, str):
-        if terminal not in TERMINAL_CHOICES:
-            raise ValueError(
-                f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
-            )
-        return terminal, (Q.copy() if terminal == "Q" else None)
-    return "matrix", check_state_weight(terminal, "terminal")
 
 
 def condense_tracking_qp(

@@ -109,16 +109,7 @@ class MpcSolveRecords:
 
 
 # Layout of the "solve_record" output port (one entry per control sample).
-RECORD_FIELDS = (
-    "solved",
-    "solve_time_s",
-    "solver_run_time_s",
-    "iterations",
-    "status",
-    "fallback",
-    "qp_bound_violation",
-    "u_command",
-)
+RECORD_FIELDS = tuple(field.name for field in dataclasses.fields(MpcSolveRecords))
 
 
 def records_from_log(data: ArrayLike) -> MpcSolveRecords:
@@ -128,16 +119,12 @@ def records_from_log(data: ArrayLike) -> MpcSolveRecords:
         raise ValueError(
             f"solve record data must have shape ({len(RECORD_FIELDS)}, TT); got {data.shape}"
         )
-    rows = dict(zip(RECORD_FIELDS, data))
+    flags, counts = ("solved", "fallback"), ("iterations", "status")
     return MpcSolveRecords(
-        solved=rows["solved"] > 0.5,
-        solve_time_s=rows["solve_time_s"].copy(),
-        solver_run_time_s=rows["solver_run_time_s"].copy(),
-        iterations=rows["iterations"].astype(np.int64),
-        status=rows["status"].astype(np.int64),
-        fallback=rows["fallback"] > 0.5,
-        qp_bound_violation=rows["qp_bound_violation"].copy(),
-        u_command=rows["u_command"].copy(),
+        **{
+            name: row > 0.5 if name in flags else row.astype(np.int64 if name in counts else float)
+            for name, row in zip(RECORD_FIELDS, data)
+        }
     )
 
 
@@ -168,18 +155,13 @@ class MpcLawBase(LeafSystem):
     def dt(self) -> float:
         return self._dt
 
-    def input_bounds(self, context: Context) -> tuple[float, float]:
-        """(u_min, u_max) at the "u_bounds" port (infinite when it is not connected)."""
-        if not self._u_bounds.HasValue(context):
-            return (-math.inf, math.inf)
-        values = self._u_bounds.Eval(context)
-        return float(values[0]), float(values[1])
-
-    def _law_step(self, context, plan: np.ndarray, planless: bool):
+    def _law_step(self, context: Context, plan: np.ndarray, planless: bool):
         """(k, u, record, du of the new plan or None) of the sample current in ``context``."""
         k = sample_index(context.get_time(), self._dt, self._num_samples)
         x = self._measured_state.Eval(context)
-        u_min, u_max = self.input_bounds(context)
+        u_min, u_max = -math.inf, math.inf  # when "u_bounds" is not connected
+        if self._u_bounds.HasValue(context):
+            u_min, u_max = map(float, self._u_bounds.Eval(context))
         bounded = math.isfinite(u_min) or math.isfinite(u_max)
         record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
         du = None
