@@ -342,9 +342,8 @@ class ExactTrackingQp:
         ``success`` False, its status and reason, and NaN plans. ValueError on a bad k,
         x or u_bounds, naming it.
         """
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
-            raise ValueError(f"k must be an integer sample index; got {k!r}")
-        if not 0 <= k < self._reference.num_steps:
+        k = check_int(k, "k")
+        if k >= self._reference.num_steps:
             raise ValueError(
                 f"k must be a sample index in [0, {self._reference.num_steps}); got {k}"
             )
@@ -354,7 +353,7 @@ class ExactTrackingQp:
         bounds = check_input_bounds(u_bounds)
         if bounds is not None and not (math.isfinite(bounds[0]) or math.isfinite(bounds[1])):
             bounds = None
-        return self._solve(int(k), x, bounds)
+        return self._solve(k, x, bounds)
 
     def _solve(self, k: int, x: np.ndarray, u_bounds) -> ExactSolution:
         """`solve` after the checks (the controller's per-sample entry point)."""
@@ -386,9 +385,7 @@ class ExactTrackingQp:
                     time.perf_counter() - start,
                     0.0,
                 )
-        # The program is scratch space shared by every caller: filled and solved under
-        # the lock, so that callers in other threads (Contexts of one diagram) wait.
-        with self._scratch_lock:
+        with self._scratch_lock:  # see the class Notes
             self._rhs[:n] = dx0
             self._dynamics.UpdateCoefficients(self._dynamics_matrix(k), self._rhs)
             self._terminal_cost.UpdateCoefficients(2.0 * P_T, np.zeros(n), 0.0, True)

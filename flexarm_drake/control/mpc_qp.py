@@ -132,10 +132,6 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
     nz = 4 + num_blocks
     H = np.empty((T, num_blocks, num_blocks))
     F = np.empty((T, num_blocks, 4))
-    # First step of each block; block b's column of M_j is zero for j <= start_b.
-    block_start = np.zeros(num_blocks, dtype=np.int64)
-    for b in range(1, num_blocks):
-        block_start[b] = block_start[b - 1] + np.int64(block_lengths[b - 1])
     M = np.zeros((N + 1, 4, nz))
     S = np.zeros((num_blocks, nz))
     lam = np.zeros((4, nz))
@@ -163,15 +159,12 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
                 lam[r, c] = _row_times(Pt, r, last, c)
         S[:, :] = 0.0
         for j in range(N - 1, -1, -1):
-            a = A[k + j]
-            bj = B[k + j]
             row = block_of_step[j]
             for c in range(nz):
-                S[row, c] += (
-                    bj[0] * lam[0, c] + bj[1] * lam[1, c] + bj[2] * lam[2, c] + (bj[3] * lam[3, c])
-                )
+                S[row, c] += _row_times(B, k + j, lam, c)
             if j == 0:
                 break  # Lambda_0 only feeds rows of dx_0, which are not needed
+            a = A[k + j]
             current = M[j]
             for r in range(4):
                 for c in range(nz):

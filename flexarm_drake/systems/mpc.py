@@ -149,19 +149,14 @@ class MpcLaw(MpcLawBase):
             cost = prog.AddQuadraticCost(
                 self._data.hessians[0], np.zeros(num_blocks), v, is_convex=True
             ).evaluator()
-            box = None
+            box = state_constraint = None
             if boxed:
-                box = prog.AddBoundingBoxConstraint(
-                    -np.inf * np.ones(num_blocks), np.inf * np.ones(num_blocks), v
-                ).evaluator()
-            state_constraint = None
+                unbounded = np.full(num_blocks, np.inf)
+                box = prog.AddBoundingBoxConstraint(-unbounded, unbounded, v).evaluator()
             if self._x_bounds is not None:
-                rows = NUM_STATES * num_blocks
+                unbounded = np.full(NUM_STATES * num_blocks, np.inf)
                 state_constraint = prog.AddLinearConstraint(
-                    np.zeros((rows, num_blocks)),
-                    -np.inf * np.ones(rows),
-                    np.inf * np.ones(rows),
-                    v,
+                    np.zeros((unbounded.size, num_blocks)), -unbounded, unbounded, v
                 ).evaluator()
             self._programs[boxed] = (prog, cost, box, state_constraint)
 
@@ -208,9 +203,7 @@ class MpcLaw(MpcLawBase):
                 elapsed = time.perf_counter() - start
                 record = (1.0, elapsed, 0.0, 0.0, float(UNCONSTRAINED_OPTIMUM))
                 return record, free * data.variable_scales[k]
-        # The program is scratch space shared by every Context: filled and solved
-        # under the lock, so that Contexts simulated in other threads wait.
-        with self._scratch_lock:
+        with self._scratch_lock:  # see the Notes of `MpcController`
             cost.UpdateCoefficients(data.hessians[k], data.linear_maps[k] @ dx, 0.0, True)
             if box is not None:  # the bounded program
                 box.set_bounds(lower, upper)
