@@ -113,15 +113,7 @@ class MpcLaw(MpcLawBase):
         num_blocks = self._data.num_blocks
         self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
         self.DeclareVectorOutputPort(
-            "step",
-            BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks),
-            self._calc_step,
-            prerequisites_of_calc={
-                self.time_ticket(),
-                self.input_port_ticket(self._measured_state.get_index()),
-                self.input_port_ticket(self._plan.get_index()),
-                self.input_port_ticket(self._u_bounds.get_index()),
-            },
+            "step", BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks), self._calc_step
         )
 
     def check_u_bounds(self, bounds: tuple[float, float]) -> None:

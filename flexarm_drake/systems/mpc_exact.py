@@ -125,12 +125,6 @@ class ExactMpcController(MpcLawBase):
             value_producer=ValueProducer(
                 allocate=lambda: AbstractValue.Make(None), calc=self._calc_step
             ),
-            prerequisites_of_calc={
-                self.time_ticket(),
-                self.input_port_ticket(self._measured_state.get_index()),
-                self.xd_ticket(),
-                self.input_port_ticket(self._u_bounds.get_index()),
-            },
         )
         step_ticket = {self._step.ticket()}
         self.DeclareVectorOutputPort(
