@@ -132,10 +132,6 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
     nz = 4 + num_blocks
     H = np.empty((T, num_blocks, num_blocks))
     F = np.empty((T, num_blocks, 4))
-    # First step of each block; block b's column of M_j is zero for j <= start_b.
-    block_start = np.zeros(num_blocks, dtype=np.int64)
-    for b in range(1, num_blocks):
-        block_start[b] = block_start[b - 1] + np.int64(block_lengths[b - 1])
     M = np.zeros((N + 1, 4, nz))
     S = np.zeros((num_blocks, nz))
     lam = np.zeros((4, nz))
@@ -163,15 +159,12 @@ def _condense_kernel(A, B, Q, terminal, R, block_of_step, block_lengths, num_blo
                 lam[r, c] = _row_times(Pt, r, last, c)
         S[:, :] = 0.0
         for j in range(N - 1, -1, -1):
-            a = A[k + j]
-            bj = B[k + j]
             row = block_of_step[j]
             for c in range(nz):
-                S[row, c] += (
-                    bj[0] * lam[0, c] + bj[1] * lam[1, c] + bj[2] * lam[2, c] + (bj[3] * lam[3, c])
-                )
+                S[row, c] += _row_times(B, k + j, lam, c)
             if j == 0:
                 break  # Lambda_0 only feeds rows of dx_0, which are not needed
+            a = A[k + j]
             current = M[j]
             for r in range(4):
                 for c in range(nz):
@@ -296,13 +289,19 @@ def check_tracking_weights(
 ) -> tuple[np.ndarray, np.ndarray, str, np.ndarray | None]:
     """(Q (4, 4), R (1, 1), terminal name, terminal matrix or None), checked.
 
-    None for Q or R means the study's MPC weights; ``terminal`` as for `check_terminal`.
+    None for Q or R means the study's MPC weights; ``terminal`` is "lqr" (matrix None),
+    "Q" or a 4x4 matrix (name "matrix").
     """
     default_Q, default_R = default_weights("mpc")
     Q = default_Q if Q is None else check_state_weight(Q, "Q")
     R = default_R if R is None else check_input_weight(R, "R")
-    terminal_name, terminal_matrix = check_terminal(terminal, Q)
-    return Q, R, terminal_name, terminal_matrix
+    if not isinstance(terminal, str):
+        return Q, R, "matrix", check_state_weight(terminal, "terminal")
+    if terminal not in TERMINAL_CHOICES:
+        raise ValueError(
+            f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
+        )
+    return Q, R, terminal, (Q.copy() if terminal == "Q" else None)
 
 
 def horizon_linearization(
@@ -331,17 +330,6 @@ def horizon_linearization(
         )
     terminal_weights = np.ascontiguousarray(terminal_weights)
     return extend_last(A, horizon), extend_last(B[:, :, 0], horizon), terminal_weights, gains
-
-
-def check_terminal(terminal: str | ArrayLike, Q: np.ndarray) -> tuple[str, np.ndarray | None]:
-    """(name, matrix) of a terminal-weight choice: "lqr" (matrix None), "Q" or a 4x4 matrix."""
-    if isinstance(terminal, str):
-        if terminal not in TERMINAL_CHOICES:
-            raise ValueError(
-                f"terminal must be one of {TERMINAL_CHOICES} or a 4x4 matrix; got {terminal!r}"
-            )
-        return terminal, (Q.copy() if terminal == "Q" else None)
-    return "matrix", check_state_weight(terminal, "terminal")
 
 
 def condense_tracking_qp(
