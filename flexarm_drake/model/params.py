@@ -74,14 +74,11 @@ class ArmParameters:
 
     def __post_init__(self):
         for name in PARAMETER_NAMES:
-            non_negative = name in ("f1", "f2", "r1", "r2")
-            value = check_number(
-                getattr(self, name),
-                f"ArmParameters.{name}",
-                above=None if non_negative else 0.0,
-                at_least=0.0 if non_negative else None,
-            )
-            object.__setattr__(self, name, value)
+            label, value = f"ArmParameters.{name}", getattr(self, name)
+            if name in ("f1", "f2", "r1", "r2"):
+                object.__setattr__(self, name, check_number(value, label, at_least=0.0))
+            else:
+                object.__setattr__(self, name, check_number(value, label, above=0.0))
         for r, l in (("r1", "l1"), ("r2", "l2")):
             if getattr(self, r) > getattr(self, l):
                 raise ValueError(

@@ -51,14 +51,13 @@ def check_tracking_controller(controller: System) -> None:
     for ports, (name, size), kind in (
         (inputs, REQUIRED_INPUT, "input"),
         (outputs, REQUIRED_OUTPUT, "output"),
+        (inputs, BOUNDS_INPUT, "input"),
     ):
         if name not in ports:
-            problems.append(f"no {kind} port named {name!r} (size {size})")
+            if name != BOUNDS_INPUT[0]:
+                problems.append(f"no {kind} port named {name!r} (size {size})")
         elif ports[name].size() != size:
             problems.append(f"{kind} port {name!r} has size {ports[name].size()}, not {size}")
-    name, size = BOUNDS_INPUT
-    if name in inputs and inputs[name].size() != size:
-        problems.append(f"input port {name!r} has size {inputs[name].size()}, not {size}")
     others = sorted(set(inputs) - {REQUIRED_INPUT[0], BOUNDS_INPUT[0]})
     if others:
         problems.append(
@@ -116,8 +115,7 @@ def as_tracking_controller(
         raise ValueError(f"system must be a Drake System; got {type(system).__name__}")
     measured_state = _port_index(system, "input", measured_state, "measured_state")
     torque = _port_index(system, "output", torque, "torque")
-    if u_bounds is not None:
-        u_bounds = _port_index(system, "input", u_bounds, "u_bounds")
+    u_bounds = None if u_bounds is None else _port_index(system, "input", u_bounds, "u_bounds")
     builder = DiagramBuilder()
     builder.AddSystem(system)
     builder.ExportInput(system.get_input_port(measured_state), REQUIRED_INPUT[0])
@@ -172,7 +170,9 @@ class TimeVaryingLqrController(Diagram):
     dt : float
         Sample period [s].
 
-    ValueError if the shapes disagree, a value is not finite, or dt is not positive.
+    ValueError if the shapes disagree, a value is not finite, or dt is not positive. The
+    attributes ``dt`` and ``gains`` (K as a read-only (TT, 4) array: the single input's
+    row of each gain) keep the arguments.
     """
 
     def __init__(self, K: np.ndarray, x_ref: ArrayLike, u_ref: ArrayLike, dt: float):
@@ -185,10 +185,10 @@ class TimeVaryingLqrController(Diagram):
                 f"K must be finite with shape ({steps}, 1, 4) to match x_ref {x_ref.shape}; "
                 f"got {K.shape}"
             )
-        self._dt = check_dt(dt)
-        self._gains = np.ascontiguousarray(K[:, 0, :])
-        self._gains.setflags(write=False)
-        offsets = u_ref[0] - np.einsum("ki,ik->k", self._gains, x_ref)
+        self.dt = check_dt(dt)
+        self.gains = np.ascontiguousarray(K[:, 0, :])
+        self.gains.setflags(write=False)
+        offsets = u_ref[0] - np.einsum("ki,ik->k", self.gains, x_ref)
         builder = DiagramBuilder()
         law = builder.AddNamedSystem(
             "tvlqr_law",
@@ -197,8 +197,8 @@ class TimeVaryingLqrController(Diagram):
                 PiecewisePolynomial(np.zeros((0, NUM_STATES))),
                 PiecewisePolynomial(np.zeros((0, 1))),
                 PiecewisePolynomial(np.zeros((NUM_INPUTS, 0))),
-                _held_matrices(K, self._dt),
-                _held_matrices(offsets[:, None, None], self._dt),
+                _held_matrices(K, self.dt),
+                _held_matrices(offsets[:, None, None], self.dt),
                 0.0,
             ),
         )
@@ -206,13 +206,3 @@ class TimeVaryingLqrController(Diagram):
         builder.ExportOutput(law.get_output_port(), REQUIRED_OUTPUT[0])
         builder.BuildInto(self)
         self.set_name("tvlqr_controller")
-
-    @property
-    def dt(self) -> float:
-        """Sample period [s]."""
-        return self._dt
-
-    @property
-    def gains(self) -> np.ndarray:
-        """K as a (TT, 4) array (the single input's row of each gain), read-only."""
-        return self._gains

@@ -1,12 +1,12 @@
-"""The flexible arm as a Drake system, with input port "torque" (1, N m on the first
-joint) and output port "state" (4, [theta1, theta2, theta1_dot, theta2_dot]).
+"""The flexible arm as a Drake system: input port "torque" (1, N m on the first joint),
+output port "state" (4, [theta1, theta2, theta1_dot, theta2_dot]).
 
-`FlexibleArm` is a Python `TemplateSystem` (float, AutoDiffXd, Expression): with
-``time_step > 0`` its periodic update is exactly `discrete_dynamics` (Euler or RK4),
-with ``time_step == 0`` Drake integrates `continuous_dynamics`. Its `ArmParameters` are
-a numeric parameter of the Context, so `set_parameters` makes one Context's plant another
-arm. `SymbolicFlexibleArm` is the same Euler plant in Drake's C++ blocks, no Python per
-step (the tracking diagrams' default); the two agree to rounding.
+`FlexibleArm` is a Python `TemplateSystem` (float, AutoDiffXd, Expression) whose periodic
+update is exactly `discrete_dynamics` (``time_step > 0``; Euler or RK4), or which Drake
+integrates by `continuous_dynamics` (``time_step == 0``). `SymbolicFlexibleArm` is the
+same Euler plant in Drake's C++ blocks, no Python per step (the tracking diagrams'
+default); the two agree to rounding. Either keeps its `ArmParameters` in the Context, so
+`set_parameters` makes one Context's plant another arm.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from flexarm_drake.model.dynamics import (
 from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
 
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
+_SYMBOLIC_TRIG = (symbolic.sin, symbolic.cos)
 
 
 class _ArmPorts:
@@ -69,10 +70,7 @@ class _ArmPorts:
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (4,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
-        if self.is_discrete:
-            context.SetDiscreteState(x)
-        else:
-            context.SetContinuousState(x)
+        (context.SetDiscreteState if self.is_discrete else context.SetContinuousState)(x)
 
 
 class _FlexibleArmMethods(_ArmPorts):
@@ -103,8 +101,7 @@ class _FlexibleArmMethods(_ArmPorts):
         derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
 
     def get_parameters(self, context: Context) -> ArmParameters:
-        """The parameters ``context`` holds (float plants); ValueError naming one out
-        of range."""
+        """The parameters ``context`` holds (float plants); ValueError naming one out of range."""
         values = context.get_numeric_parameter(self._parameter_index).value()
         return ArmParameters.from_vector(values)
 
@@ -145,10 +142,8 @@ def FlexibleArm_(T: type) -> type:
             self.method = check_method(method)
             self._is_float = T is float
             self._trig = (math.sin, math.cos) if T is float else (drake_math.sin, drake_math.cos)
-            defaults = [T(value) for value in params.as_vector()]
-            self._parameter_index = self.DeclareNumericParameter(
-                BasicVector_[T](np.array(defaults))
-            )
+            defaults = BasicVector_[T](np.array([T(value) for value in params.as_vector()]))
+            self._parameter_index = self.DeclareNumericParameter(defaults)
             self.DeclareVectorInputPort("torque", BasicVector_[T](1))
             if self.time_step > 0.0:
                 state_index = self.DeclareDiscreteState(4)
@@ -168,32 +163,15 @@ def FlexibleArm_(T: type) -> type:
 FlexibleArm = FlexibleArm_[None]
 
 
-def symbolic_discrete_update(
-    time_step: float = DEFAULT_DT, method: str = "euler"
-) -> tuple[list[symbolic.Variable], symbolic.Variable, list[symbolic.Variable], list[Any]]:
-    """`coefficient_discrete_step` (what `FlexibleArm` evaluates) on symbolic variables.
-
-    Returns the state variables (`STATE_NAMES`), the torque variable, one variable per
-    `ModelCoefficients` field in its order, and the expressions of x[k+1] in them.
-    """
-    state = [symbolic.Variable(name) for name in STATE_NAMES]
-    torque = symbolic.Variable("torque")
-    coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
-    dt, method = check_time_step(time_step), check_method(method)
-    next_state = coefficient_discrete_step(
-        state, torque, ModelCoefficients(*coefficients), dt, method, symbolic.sin, symbolic.cos
-    )
-    return state, torque, coefficients, list(next_state)
-
-
 class SymbolicFlexibleArm(_ArmPorts, Diagram):
     """The discrete `FlexibleArm` in Drake's C++ blocks: no Python per step.
 
-    `symbolic_discrete_update` in a `SymbolicVectorSystem` "equations" whose input is
-    [torque; the seven `ModelCoefficients`], supplied by a `ConstantVectorSource`
-    "coefficients": a Context value defaulting to ``model_coefficients(params)`` (a
-    `SymbolicVectorSystem` parameter would default to NaN), which `set_parameters`
-    changes. Ports as on `FlexibleArm`; Drake's scalar conversion applies.
+    `coefficient_discrete_step` (what `FlexibleArm` evaluates) on symbolic variables in a
+    `SymbolicVectorSystem` "equations" whose input is [torque; the seven
+    `ModelCoefficients`], supplied by a `ConstantVectorSource` "coefficients": a Context
+    value defaulting to ``model_coefficients(params)`` (a `SymbolicVectorSystem` parameter
+    would default to NaN), which `set_parameters` changes. Ports as on `FlexibleArm`;
+    Drake's scalar conversion applies.
 
     Parameters
     ----------
@@ -224,14 +202,19 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
             raise ValueError(
                 f"method must be 'euler' for SymbolicFlexibleArm; got {method!r} (use FlexibleArm)"
             )
-        state, torque, coefficients, next_state = symbolic_discrete_update(time_step, method)
+        state = [symbolic.Variable(name) for name in STATE_NAMES]
+        torque = symbolic.Variable("torque")
+        coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
+        next_state = coefficient_discrete_step(
+            state, torque, ModelCoefficients(*coefficients), time_step, "euler", *_SYMBOLIC_TRIG
+        )
         builder = DiagramBuilder()
         equations = builder.AddNamedSystem(
             "equations",
             SymbolicVectorSystem(
                 state=state,
                 input=[torque, *coefficients],
-                dynamics=next_state,
+                dynamics=list(next_state),
                 output=state,
                 time_period=time_step,
             ),

@@ -17,10 +17,7 @@ from flexarm_drake.checks import check_dt, check_signal
 
 def sample_index(t: float, dt: float, num_samples: int) -> int:
     """The sample k = round(t / dt) that is current at time t, clamped to [0, TT - 1]."""
-    k = int(t / dt + 0.5)
-    if k < 0:
-        return 0
-    return k if k < num_samples else num_samples - 1
+    return min(max(int(t / dt + 0.5), 0), num_samples - 1)
 
 
 def centered_hold_trajectory(samples: ArrayLike, dt: float) -> BsplineTrajectory:

@@ -53,12 +53,8 @@ class MeshcatUnavailableError(RuntimeError):
 def open_meshcat(port: int | None = None) -> Meshcat:
     """Start a Meshcat server on localhost (``port`` None: the first free one from 7000);
     `MeshcatUnavailableError`, with Drake's reason, if it cannot start."""
-    params = MeshcatParams()
-    params.host = "localhost"
-    if port is not None:
-        params.port = int(port)
     try:
-        return Meshcat(params)
+        return Meshcat(MeshcatParams(host="localhost", port=None if port is None else int(port)))
     except RuntimeError as error:
         where = f"port {port}" if port is not None else "any port from 7000"
         raise MeshcatUnavailableError(
@@ -68,11 +64,10 @@ def open_meshcat(port: int | None = None) -> Meshcat:
 
 @dataclasses.dataclass(frozen=True)
 class ArmVisualization:
-    """What `add_arm_visualization` added (``plant``: the geometry model, not part of
-    the diagram); keep it alive as long as the diagram."""
+    """What `add_arm_visualization` added: ``plant``, the geometry model outside the
+    diagram (keep it alive as long as the diagram), and the ``visualizer``."""
 
     plant: MultibodyPlant
-    scene_graph: SceneGraph
     visualizer: MeshcatVisualizer
 
 
@@ -102,29 +97,24 @@ def add_arm_visualization(
     plant.Finalize()
 
     to_pose = builder.AddNamedSystem("positions_to_poses", MultibodyPositionToGeometryPose(plant))
-    if reference_state_port is None:
-        selector = builder.AddNamedSystem(
-            "select_positions", MatrixGain(np.hstack([np.eye(2), np.zeros((2, 2))]))
-        )
-        builder.Connect(arm_state_port, selector.get_input_port())
-    else:
+    states, selection = arm_state_port, np.eye(4)[:2]
+    if reference_state_port is not None:
         # [x_arm; x_ref] (8) -> [q_arm; q_ghost] (4), in the plant's position order.
         stack = builder.AddNamedSystem("stack_states", Multiplexer([4, 4]))
         builder.Connect(arm_state_port, stack.get_input_port(0))
         builder.Connect(reference_state_port, stack.get_input_port(1))
-        selection = np.zeros((4, 8))
-        selection[0, 0] = selection[1, 1] = selection[2, 4] = selection[3, 5] = 1.0
-        selector = builder.AddNamedSystem("select_positions", MatrixGain(selection))
-        builder.Connect(stack.get_output_port(), selector.get_input_port())
+        states, selection = stack.get_output_port(), np.eye(8)[[0, 1, 4, 5]]
+    selector = builder.AddNamedSystem("select_positions", MatrixGain(selection))
+    builder.Connect(states, selector.get_input_port())
     builder.Connect(selector.get_output_port(), to_pose.get_input_port())
     pose_port = scene_graph.get_source_pose_port(plant.get_source_id())
     builder.Connect(to_pose.get_output_port(), pose_port)
 
-    visualizer_params = MeshcatVisualizerParams()
-    visualizer_params.publish_period = publish_period
-    visualizer_params.prefix = VISUALIZER_PREFIX
+    visualizer_params = MeshcatVisualizerParams(
+        publish_period=publish_period, prefix=VISUALIZER_PREFIX
+    )
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, visualizer_params)
-    return ArmVisualization(plant, scene_graph, visualizer)
+    return ArmVisualization(plant, visualizer)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,10 +183,9 @@ def set_side_view(
     The settings are part of the scene, so `Meshcat.StaticHtml` pages open this view."""
     box = box or workspace_box(params)
     distance = side_view_distance(box)
-    camera = Meshcat.PerspectiveCamera()
-    camera.fov = SIDE_VIEW_FOV_DEG
-    camera.near = 0.1 * distance
-    camera.far = 10.0 * distance
+    camera = Meshcat.PerspectiveCamera(
+        fov=SIDE_VIEW_FOV_DEG, near=0.1 * distance, far=10.0 * distance
+    )
     meshcat.SetCamera(camera, CAMERA_PATH)
     center_x, center_z = box.center
     meshcat.SetCameraPose(
