@@ -1,9 +1,8 @@
 """Equilibria of the arm and the stability of the discrete linearization there.
 
 At rest G(theta) = [u, 0]: the unactuated second joint needs sin(theta1 + theta2) = 0.
-With the second link hanging straight down (theta1 + theta2 = 0, the report's choice)
-u is the gravity torque on joint 1; `equilibrium` gives that point in closed form,
-`linearization_stability` the eigenvalues of the discrete linearization at a point.
+`equilibrium` gives the report's choice, the second link hanging straight down, in
+closed form; `linearization_stability` the eigenvalues of the linearization at a point.
 """
 
 from __future__ import annotations

@@ -1,15 +1,13 @@
 """The tracking controllers' interface, the torque limiter and the time-varying LQR block.
 
-A *tracking controller* is any Drake System with an input port ``"measured_state"`` (4),
-an output port ``"torque"`` (1, N m) and optionally an input port ``"u_bounds"`` (2,
-(u_min, u_max) of the run) if it plans with the limits; it may then have a method
-``check_u_bounds(u_bounds)`` that raises ValueError for limits it cannot work with. It
-has no other input ports; the tracking diagram logs its other output ports.
-`check_tracking_controller` lists in one message everything a system lacks;
-`as_tracking_controller` renames the ports of a stock Drake system (the "u0"/"y0" of
-`LinearQuadraticRegulator`'s `AffineSystem`). The tracking diagram holds the torque
-limits as Context data feeding "u_bounds" and the `torque_limiter` behind every
-controller. `TimeVaryingLqrController` is the TVLQR law in Drake's C++ blocks.
+A *tracking controller* is a Drake System with input port ``"measured_state"`` (4),
+output port ``"torque"`` (1, N m), no other input port but, if it plans with the limits,
+``"u_bounds"`` (2, the run's (u_min, u_max)); it may have a method
+``check_u_bounds(u_bounds)`` raising ValueError for limits it cannot work with. The
+tracking diagram feeds "u_bounds" from Context data, logs the other outputs and puts the
+`torque_limiter` behind every controller. `check_tracking_controller` lists everything a
+system lacks; `as_tracking_controller` renames a stock Drake system's ports (the
+"u0"/"y0" of `LinearQuadraticRegulator`'s `AffineSystem`).
 """
 
 from __future__ import annotations
@@ -18,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from pydrake import symbolic
 from pydrake.math import BsplineBasis
-from pydrake.systems.framework import Diagram, DiagramBuilder, System
+from pydrake.systems.framework import Diagram, DiagramBuilder, InputPort, OutputPort, System
 from pydrake.systems.primitives import SymbolicVectorSystem, TrajectoryAffineSystem
 from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 
@@ -53,11 +51,10 @@ def check_tracking_controller(controller: System) -> None:
         (outputs, REQUIRED_OUTPUT, "output"),
         (inputs, BOUNDS_INPUT, "input"),
     ):
-        if name not in ports:
-            if name != BOUNDS_INPUT[0]:
-                problems.append(f"no {kind} port named {name!r} (size {size})")
-        elif ports[name].size() != size:
+        if name in ports and ports[name].size() != size:
             problems.append(f"{kind} port {name!r} has size {ports[name].size()}, not {size}")
+        elif name not in ports and name != BOUNDS_INPUT[0]:
+            problems.append(f"no {kind} port named {name!r} (size {size})")
     others = sorted(set(inputs) - {REQUIRED_INPUT[0], BOUNDS_INPUT[0]})
     if others:
         problems.append(
@@ -90,9 +87,9 @@ def _port_index(system, kind: str, port, argument: str) -> int:
 def as_tracking_controller(
     system: System,
     *,
-    measured_state: int | str = 0,
-    torque: int | str = 0,
-    u_bounds: int | str | None = None,
+    measured_state: int | str | InputPort = 0,
+    torque: int | str | OutputPort = 0,
+    u_bounds: int | str | InputPort | None = None,
 ) -> Diagram:
     """``system`` as a tracking controller: its ports exported under the interface's names.
 
@@ -109,7 +106,7 @@ def as_tracking_controller(
         An input port that reads (u_min, u_max), if the system plans with the limits.
 
     Returns a Diagram with ports "measured_state", "torque" (and "u_bounds");
-    ValueError on a port that the system does not have.
+    ValueError on a port the system does not have.
     """
     if not isinstance(system, System):
         raise ValueError(f"system must be a Drake System; got {type(system).__name__}")
@@ -130,9 +127,8 @@ def as_tracking_controller(
 def torque_limiter(*, continuous: bool = False) -> SymbolicVectorSystem:
     """The actuator's saturation: input [u, u_min, u_max], output min(max(u, u_min), u_max).
 
-    A `SymbolicVectorSystem` without state for a discrete diagram. Drake's
-    `SymbolicVectorSystem` refuses to compute time derivatives without a state, so in a
-    diagram with continuous state (``continuous=True``) it gets one that never changes.
+    A stateless `SymbolicVectorSystem`; with ``continuous=True`` (a diagram with continuous
+    state) it gets a constant state, as Drake's refuses time derivatives without one.
     """
     u, u_min, u_max = (symbolic.Variable(name) for name in ("u", "u_min", "u_max"))
     clipped = [symbolic.min(symbolic.max(u, u_min), u_max)]
@@ -151,13 +147,11 @@ def _held_matrices(matrices: np.ndarray, dt: float) -> BsplineTrajectory:
 
 
 class TimeVaryingLqrController(Diagram):
-    """Time-varying LQR tracking law u = u_ref[k] + K[k] (x_meas - x_ref[k]).
+    """The tracking controller u = u_ref[k] + K[k] (x_meas - x_ref[k]) (time-varying LQR).
 
     Drake's stateless `TrajectoryAffineSystem` y = D(t) x + y0(t), D = K and y0 = u_ref
     - K x_ref held on [(k - 1/2) dt, (k + 1/2) dt) so floating-point times pick sample
-    k. The torque is direct feedthrough, evaluated at the plant's update at t_k, so
-    x[k+1] = f(x[k], u[k]) as in the discrete model. Ports: input "measured_state" (4),
-    output "torque" (1).
+    k; direct feedthrough at the plant's update at t_k gives x[k+1] = f(x[k], u[k]).
 
     Parameters
     ----------
@@ -170,12 +164,11 @@ class TimeVaryingLqrController(Diagram):
     dt : float
         Sample period [s].
 
-    ValueError if the shapes disagree, a value is not finite, or dt is not positive. The
-    attributes ``dt`` and ``gains`` (K as a read-only (TT, 4) array: the single input's
-    row of each gain) keep the arguments.
+    Attributes ``dt`` and ``gains`` (K as a read-only (TT, 4) array) keep the arguments.
+    ValueError if the shapes disagree, a value is not finite, or dt is not positive.
     """
 
-    def __init__(self, K: np.ndarray, x_ref: ArrayLike, u_ref: ArrayLike, dt: float):
+    def __init__(self, K: ArrayLike, x_ref: ArrayLike, u_ref: ArrayLike, dt: float):
         Diagram.__init__(self)
         x_ref, u_ref = check_reference(x_ref, u_ref)
         K = np.asarray(K, dtype=float)

@@ -1,12 +1,11 @@
 """The flexible arm as a Drake system: input port "torque" (1, N m on the first joint),
 output port "state" (4, [theta1, theta2, theta1_dot, theta2_dot]).
 
-`FlexibleArm` is a Python `TemplateSystem` (float, AutoDiffXd, Expression) whose periodic
-update is exactly `discrete_dynamics` (``time_step > 0``; Euler or RK4), or which Drake
-integrates by `continuous_dynamics` (``time_step == 0``). `SymbolicFlexibleArm` is the
-same Euler plant in Drake's C++ blocks, no Python per step (the tracking diagrams'
-default); the two agree to rounding. Either keeps its `ArmParameters` in the Context, so
-`set_parameters` makes one Context's plant another arm.
+`FlexibleArm`, a Python `TemplateSystem` (float, AutoDiffXd, Expression), updates by
+`discrete_dynamics` (``time_step > 0``; Euler or RK4) or Drake integrates its
+`continuous_dynamics` (``time_step == 0``). `SymbolicFlexibleArm`, the tracking diagrams'
+default, is the same Euler plant in Drake's C++ blocks (agreeing to rounding). Each keeps
+its `ArmParameters` in the Context: `set_parameters` makes a Context's plant another arm.
 """
 
 from __future__ import annotations
@@ -105,12 +104,10 @@ class _FlexibleArmMethods(_ArmPorts):
         values = context.get_numeric_parameter(self._parameter_index).value()
         return ArmParameters.from_vector(values)
 
-    def set_parameters(self, context: Context, params: ArmParameters) -> None:
-        """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
-        if not isinstance(params, ArmParameters):
-            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+    def set_parameters(self, context: Context, params: ArmParameters | None) -> None:
+        """Make the plant of ``context`` the arm with ``params`` (None: set 3)."""
         context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
-            np.array(params.as_vector())
+            np.array(check_params(params).as_vector())
         )
 
     def validate_parameters(self, context: Context) -> None:
@@ -192,13 +189,14 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         params: ArmParameters | None = None,
         time_step: float = DEFAULT_DT,
         method: str = "euler",
-    ):
+    ) -> None:
         Diagram.__init__(self)
-        params = check_params(params)
-        time_step = check_time_step(time_step)
+        self.params = params = check_params(params)
+        self.time_step = time_step = check_time_step(time_step)
         if time_step == 0.0:
             raise ValueError("time_step must be > 0 for SymbolicFlexibleArm (use FlexibleArm)")
-        if check_method(method) != "euler":
+        self.method = check_method(method)
+        if self.method != "euler":
             raise ValueError(
                 f"method must be 'euler' for SymbolicFlexibleArm; got {method!r} (use FlexibleArm)"
             )
@@ -229,17 +227,12 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         builder.ExportOutput(equations.get_output_port(), "state")
         builder.BuildInto(self)
         self.set_name("arm")
-        self.params = params
-        self.time_step = time_step
-        self.method = "euler"
 
-    def set_parameters(self, context: Context, params: ArmParameters) -> None:
-        """Make the plant of ``context`` (this system's) the arm with ``params``."""
-        if not isinstance(params, ArmParameters):
-            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+    def set_parameters(self, context: Context, params: ArmParameters | None) -> None:
+        """Make the plant of ``context`` (this system's) the arm with ``params`` (None: set 3)."""
         source = self.GetMutableSubsystemContext(self._coefficients, context)
         self._coefficients.get_mutable_source_value(source).SetFromVector(
-            np.array(model_coefficients(params), dtype=float)
+            np.array(model_coefficients(check_params(params)), dtype=float)
         )
 
     def get_coefficients(self, context: Context) -> ModelCoefficients:

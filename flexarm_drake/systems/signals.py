@@ -24,9 +24,8 @@ def centered_hold_trajectory(samples: ArrayLike, dt: float) -> BsplineTrajectory
     """A zero-order hold of ``samples`` (n, TT), values at t_k = k dt (dt > 0 [s]), with
     segments centred on the samples, clamped beyond both ends.
 
-    An order-1 B-spline: the values of `PiecewisePolynomial.ZeroOrderHold` on the same
-    breaks in under 1 MB for 4 x 26,000 samples (13 MB as a PiecewisePolynomial), which
-    matters because pydrake keeps every tracking diagram alive.
+    An order-1 B-spline: `PiecewisePolynomial.ZeroOrderHold`'s values on the same breaks
+    in under a tenth of its memory, which matters: pydrake keeps every tracking diagram alive.
     """
     samples = check_signal(samples, "samples", finite=False)
     breaks = (np.arange(samples.shape[1] + 1) - 0.5) * check_dt(dt)

@@ -1,8 +1,5 @@
-"""Showing the arm in Meshcat: geometry posed from a 4-vector state output.
-
-`add_arm_visualization` adds a SceneGraph with the arm of the project's URDF (and
-optionally a translucent "ghost" posed by a reference state) and a `MeshcatVisualizer`;
-its MultibodyPlant is only a geometry model, outside the diagram. `workspace_box` is the
+"""Showing the arm in Meshcat: `add_arm_visualization` poses the URDF arm (and a
+translucent "ghost" of a reference) from 4-vector state ports. `workspace_box` is the
 rectangle every view frames (Meshcat's and the matplotlib previews'); `arm_points` and
 `tip_positions` are the forward kinematics the views share.
 """
