@@ -1,12 +1,11 @@
-"""The flexible arm as a Drake system, with input port "torque" (1, N m on the first
-joint) and output port "state" (4, [theta1, theta2, theta1_dot, theta2_dot]).
+"""The flexible arm as a Drake system: input port "torque" (1, N m on the first joint),
+output port "state" (4, [theta1, theta2, theta1_dot, theta2_dot]).
 
-`FlexibleArm` is a Python `TemplateSystem` (float, AutoDiffXd, Expression): with
-``time_step > 0`` its periodic update is exactly `discrete_dynamics` (Euler or RK4),
-with ``time_step == 0`` Drake integrates `continuous_dynamics`. Its `ArmParameters` are
-a numeric parameter of the Context, so `set_parameters` makes one Context's plant another
-arm. `SymbolicFlexibleArm` is the same Euler plant in Drake's C++ blocks, no Python per
-step (the tracking diagrams' default); the two agree to rounding.
+`FlexibleArm`, a Python `TemplateSystem` (float, AutoDiffXd, Expression), updates by
+`discrete_dynamics` (``time_step > 0``; Euler or RK4) or Drake integrates its
+`continuous_dynamics` (``time_step == 0``). `SymbolicFlexibleArm`, the tracking diagrams'
+default, is the same Euler plant in Drake's C++ blocks (agreeing to rounding). Each keeps
+its `ArmParameters` in the Context: `set_parameters` makes a Context's plant another arm.
 """
 
 from __future__ import annotations
@@ -43,6 +42,7 @@ from flexarm_drake.model.dynamics import (
 from flexarm_drake.model.params import ArmParameters, ParameterValues, check_params
 
 STATE_NAMES = ("theta1", "theta2", "theta1_dot", "theta2_dot")
+_SYMBOLIC_TRIG = (symbolic.sin, symbolic.cos)
 
 
 class _ArmPorts:
@@ -69,10 +69,7 @@ class _ArmPorts:
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (4,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x must be a finite vector of shape (4,); got {x!r}")
-        if self.is_discrete:
-            context.SetDiscreteState(x)
-        else:
-            context.SetContinuousState(x)
+        (context.SetDiscreteState if self.is_discrete else context.SetContinuousState)(x)
 
 
 class _FlexibleArmMethods(_ArmPorts):
@@ -103,17 +100,14 @@ class _FlexibleArmMethods(_ArmPorts):
         derivatives.get_mutable_vector().SetFromVector(np.array(xdot))
 
     def get_parameters(self, context: Context) -> ArmParameters:
-        """The parameters ``context`` holds (float plants); ValueError naming one out
-        of range."""
+        """The parameters ``context`` holds (float plants); ValueError naming one out of range."""
         values = context.get_numeric_parameter(self._parameter_index).value()
         return ArmParameters.from_vector(values)
 
-    def set_parameters(self, context: Context, params: ArmParameters) -> None:
-        """Make the plant of ``context`` the arm with ``params`` (an ArmParameters)."""
-        if not isinstance(params, ArmParameters):
-            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+    def set_parameters(self, context: Context, params: ArmParameters | None) -> None:
+        """Make the plant of ``context`` the arm with ``params`` (None: set 3)."""
         context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
-            np.array(params.as_vector())
+            np.array(check_params(params).as_vector())
         )
 
     def validate_parameters(self, context: Context) -> None:
@@ -145,10 +139,8 @@ def FlexibleArm_(T: type) -> type:
             self.method = check_method(method)
             self._is_float = T is float
             self._trig = (math.sin, math.cos) if T is float else (drake_math.sin, drake_math.cos)
-            defaults = [T(value) for value in params.as_vector()]
-            self._parameter_index = self.DeclareNumericParameter(
-                BasicVector_[T](np.array(defaults))
-            )
+            defaults = BasicVector_[T](np.array([T(value) for value in params.as_vector()]))
+            self._parameter_index = self.DeclareNumericParameter(defaults)
             self.DeclareVectorInputPort("torque", BasicVector_[T](1))
             if self.time_step > 0.0:
                 state_index = self.DeclareDiscreteState(4)
@@ -168,32 +160,15 @@ def FlexibleArm_(T: type) -> type:
 FlexibleArm = FlexibleArm_[None]
 
 
-def symbolic_discrete_update(
-    time_step: float = DEFAULT_DT, method: str = "euler"
-) -> tuple[list[symbolic.Variable], symbolic.Variable, list[symbolic.Variable], list[Any]]:
-    """`coefficient_discrete_step` (what `FlexibleArm` evaluates) on symbolic variables.
-
-    Returns the state variables (`STATE_NAMES`), the torque variable, one variable per
-    `ModelCoefficients` field in its order, and the expressions of x[k+1] in them.
-    """
-    state = [symbolic.Variable(name) for name in STATE_NAMES]
-    torque = symbolic.Variable("torque")
-    coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
-    dt, method = check_time_step(time_step), check_method(method)
-    next_state = coefficient_discrete_step(
-        state, torque, ModelCoefficients(*coefficients), dt, method, symbolic.sin, symbolic.cos
-    )
-    return state, torque, coefficients, list(next_state)
-
-
 class SymbolicFlexibleArm(_ArmPorts, Diagram):
     """The discrete `FlexibleArm` in Drake's C++ blocks: no Python per step.
 
-    `symbolic_discrete_update` in a `SymbolicVectorSystem` "equations" whose input is
-    [torque; the seven `ModelCoefficients`], supplied by a `ConstantVectorSource`
-    "coefficients": a Context value defaulting to ``model_coefficients(params)`` (a
-    `SymbolicVectorSystem` parameter would default to NaN), which `set_parameters`
-    changes. Ports as on `FlexibleArm`; Drake's scalar conversion applies.
+    `coefficient_discrete_step` (what `FlexibleArm` evaluates) on symbolic variables in a
+    `SymbolicVectorSystem` "equations" whose input is [torque; the seven
+    `ModelCoefficients`], supplied by a `ConstantVectorSource` "coefficients": a Context
+    value defaulting to ``model_coefficients(params)`` (a `SymbolicVectorSystem` parameter
+    would default to NaN), which `set_parameters` changes. Ports as on `FlexibleArm`;
+    Drake's scalar conversion applies.
 
     Parameters
     ----------
@@ -214,24 +189,30 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         params: ArmParameters | None = None,
         time_step: float = DEFAULT_DT,
         method: str = "euler",
-    ):
+    ) -> None:
         Diagram.__init__(self)
-        params = check_params(params)
-        time_step = check_time_step(time_step)
+        self.params = params = check_params(params)
+        self.time_step = time_step = check_time_step(time_step)
         if time_step == 0.0:
             raise ValueError("time_step must be > 0 for SymbolicFlexibleArm (use FlexibleArm)")
-        if check_method(method) != "euler":
+        self.method = check_method(method)
+        if self.method != "euler":
             raise ValueError(
                 f"method must be 'euler' for SymbolicFlexibleArm; got {method!r} (use FlexibleArm)"
             )
-        state, torque, coefficients, next_state = symbolic_discrete_update(time_step, method)
+        state = [symbolic.Variable(name) for name in STATE_NAMES]
+        torque = symbolic.Variable("torque")
+        coefficients = [symbolic.Variable(name) for name in ModelCoefficients._fields]
+        next_state = coefficient_discrete_step(
+            state, torque, ModelCoefficients(*coefficients), time_step, "euler", *_SYMBOLIC_TRIG
+        )
         builder = DiagramBuilder()
         equations = builder.AddNamedSystem(
             "equations",
             SymbolicVectorSystem(
                 state=state,
                 input=[torque, *coefficients],
-                dynamics=next_state,
+                dynamics=list(next_state),
                 output=state,
                 time_period=time_step,
             ),
@@ -246,17 +227,12 @@ class SymbolicFlexibleArm(_ArmPorts, Diagram):
         builder.ExportOutput(equations.get_output_port(), "state")
         builder.BuildInto(self)
         self.set_name("arm")
-        self.params = params
-        self.time_step = time_step
-        self.method = "euler"
 
-    def set_parameters(self, context: Context, params: ArmParameters) -> None:
-        """Make the plant of ``context`` (this system's) the arm with ``params``."""
-        if not isinstance(params, ArmParameters):
-            raise ValueError(f"params must be an ArmParameters; got {type(params).__name__}")
+    def set_parameters(self, context: Context, params: ArmParameters | None) -> None:
+        """Make the plant of ``context`` (this system's) the arm with ``params`` (None: set 3)."""
         source = self.GetMutableSubsystemContext(self._coefficients, context)
         self._coefficients.get_mutable_source_value(source).SetFromVector(
-            np.array(model_coefficients(params), dtype=float)
+            np.array(model_coefficients(check_params(params)), dtype=float)
         )
 
     def get_coefficients(self, context: Context) -> ModelCoefficients:

@@ -17,19 +17,15 @@ from flexarm_drake.checks import check_dt, check_signal
 
 def sample_index(t: float, dt: float, num_samples: int) -> int:
     """The sample k = round(t / dt) that is current at time t, clamped to [0, TT - 1]."""
-    k = int(t / dt + 0.5)
-    if k < 0:
-        return 0
-    return k if k < num_samples else num_samples - 1
+    return min(max(int(t / dt + 0.5), 0), num_samples - 1)
 
 
 def centered_hold_trajectory(samples: ArrayLike, dt: float) -> BsplineTrajectory:
     """A zero-order hold of ``samples`` (n, TT), values at t_k = k dt (dt > 0 [s]), with
     segments centred on the samples, clamped beyond both ends.
 
-    An order-1 B-spline: the values of `PiecewisePolynomial.ZeroOrderHold` on the same
-    breaks in under 1 MB for 4 x 26,000 samples (13 MB as a PiecewisePolynomial), which
-    matters because pydrake keeps every tracking diagram alive.
+    An order-1 B-spline: `PiecewisePolynomial.ZeroOrderHold`'s values on the same breaks
+    in under a tenth of its memory, which matters: pydrake keeps every tracking diagram alive.
     """
     samples = check_signal(samples, "samples", finite=False)
     breaks = (np.arange(samples.shape[1] + 1) - 0.5) * check_dt(dt)
