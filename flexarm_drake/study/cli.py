@@ -116,8 +116,7 @@ def _run(args: argparse.Namespace) -> int:
     names = list(TASKS) if args.task == "all" else [args.task]
     reporter = progress.Progress(sys.stderr)
     outcome = run_study(names, args.out, config, quick=args.quick, reporter=reporter)
-    print()
-    print(f"{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")
+    print(f"\n{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")
     for result in outcome.results:
         flag = "ok" if result.ok else "FAILED"
         print(f"{result.name:<8} {flag:<7} {result.wall_time_s:>9.2f}  {result.key_metric}")

@@ -131,8 +131,7 @@ def check_config(config: Mapping) -> dict:
         settings = task_settings(config, table)
         checked[table] = _own_keys(settings)
         for design in settings.designs():
-            overrides = config[table].get(design, {})
-            if overrides:
+            if overrides := config[table].get(design, {}):
                 resolved = getattr(settings, design).as_dict()
                 checked[table][design] = {key: resolved[key] for key in overrides}
     check_study(checked)
@@ -183,9 +182,8 @@ def check_study(config: Mapping) -> None:
         duration = config[task]["duration_s"]
         steps = round((reference_s if duration == "all" else min(duration, reference_s)) / dt)
         blockings = [(_design_key(config, task, "mpc", "move_blocks"), mpc.move_blocks)]
-        if task == "task4":
-            blocks = config[task]["exact_comparison_move_blocks"]
-            blockings += [("task4.exact_comparison_move_blocks", value) for value in blocks]
+        for value in config[task].get("exact_comparison_move_blocks", ()):  # Task 4's only
+            blockings.append(("task4.exact_comparison_move_blocks", value))
         for key, value in blockings:
             blocks = min(value, mpc.horizon_steps)
             size = steps * blocks**2 * 8

@@ -43,30 +43,27 @@ def canonical_graphviz(dot_text: str) -> str:
             "dot_text must be Drake's Graphviz output, starting 'digraph _<id> {'; "
             f"got {lines[0][:40]!r}"
         )
+    # Each pattern with the groups that hold a system id; declarations first.
+    patterns = ((_DIGRAPH, (1,)), (_CLUSTER, (2,)), (_NODE, (1,)), (_EDGE, (1, 3)))
     numbers: dict[str, int] = {}
     for text in lines:
-        for pattern, group in ((_DIGRAPH, 1), (_CLUSTER, 2), (_NODE, 1)):
+        for pattern, groups in patterns[:3]:
             if match := pattern.match(text):
-                numbers.setdefault(match.group(group), len(numbers))
-
-    def renamed(system_id: str) -> int:
-        if system_id not in numbers:
-            raise ValueError(f"an edge refers to system s{system_id}, which is not declared")
-        return numbers[system_id]
+                numbers.setdefault(match.group(groups[0]), len(numbers))
 
     def renamed_line(line: str) -> str:
-        if edge := _EDGE.match(line):
-            source, source_port, target, target_port, attributes = edge.groups()
-            return (
-                f"s{renamed(source)}{source_port} -> s{renamed(target)}{target_port}{attributes}"
-            )
-        if match := _DIGRAPH.match(line):
-            return f"digraph _{renamed(match.group(1))} {{"
-        if match := _CLUSTER.match(line):
-            kind, system_id, part = match.groups()
-            return f"subgraph {kind}{renamed(system_id)}{part} {{"
-        if match := _NODE.match(line):
-            return f"s{renamed(match.group(1))}{match.group(2) or ''} [" + line[match.end() :]
+        for pattern, groups in patterns:
+            if match := pattern.match(line):
+                pieces, end = [], 0
+                for group in groups:
+                    system_id = match.group(group)
+                    if system_id not in numbers:
+                        raise ValueError(
+                            f"an edge refers to system s{system_id}, which is not declared"
+                        )
+                    pieces += [line[end : match.start(group)], str(numbers[system_id])]
+                    end = match.end(group)
+                return "".join(pieces) + line[end:]
         return line
 
     output = []

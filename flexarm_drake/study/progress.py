@@ -28,8 +28,7 @@ class Bar:
         reporter = self._reporter
         if reporter.stream is not None and reporter.interactive:
             reporter.stream.write("\r\x1b[2K")
-        outcome = "done" if kind is None else "failed"
-        reporter.detail(f"{self.label}: {outcome} in {self.elapsed_s:.2f} s")
+        reporter.detail(f"{self.label}: {'failed' if kind else 'done'} in {self.elapsed_s:.2f} s")
 
     @property
     def elapsed_s(self) -> float:

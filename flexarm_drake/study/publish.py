@@ -83,11 +83,10 @@ def read_manifest(folder: Path) -> dict:
 def proven_flexarm_file(folder: Path, relative: str, manifest: dict) -> bool:
     """True if ``folder/relative`` is a regular file the manifest lists with this content."""
     entry = manifest.get(relative)
-    if entry is None:
-        return False
-    expected = {key: entry.get(key) for key in ("size", "sha256")}
     try:
-        return file_digest(folder / relative) == expected
+        return entry is not None and file_digest(folder / relative) == {
+            key: entry.get(key) for key in ("size", "sha256")
+        }
     except OSError:
         return False
 
@@ -105,10 +104,9 @@ class FaultInjector:
 
     def __init__(self, enabled: bool = True) -> None:
         spec = os.environ.get(FAULT_VARIABLE, "") if enabled else ""
-        kind, _, value = spec.partition(":")
-        self.kind = kind
-        self.at = int(value) if kind in ("kill", "oserror") and value.isdigit() else None
-        self.count_file = value if kind == "count" else None
+        self.kind, _, value = spec.partition(":")
+        self.at = int(value) if self.kind in ("kill", "oserror") and value.isdigit() else None
+        self.count_file = value if self.kind == "count" else None
         self.steps = 0
         self.swap_step: int | None = None
 
@@ -142,8 +140,7 @@ class Staging:
 def _exchange(first: Path, second: Path) -> bool:
     """Swap two folders atomically (Linux renameat2); False where unsupported."""
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        renameat2 = libc.renameat2
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
     except (OSError, AttributeError):
         return False
     result = renameat2(

@@ -9,10 +9,11 @@ figures shrink to the column, a wide table scrolls in its own box (`TABLE_WRAPPE
 from __future__ import annotations
 
 import html
+import itertools
 import json
 import platform
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,46 +68,29 @@ def _software_versions() -> dict:
     return versions
 
 
-def _collect_metrics(out_dir: Path, task_names: Iterable[str]) -> dict:
-    """{task: {json file stem: content}} of every JSON file in the tasks' folders."""
-    return {
-        name: {
-            path.stem: json.loads(path.read_text())
-            for path in sorted((out_dir / name).glob("*.json"))
-        }
-        for name in task_names
-    }
-
-
-def _wrap_table(table_html: str) -> str:
-    return f'<div class="{TABLE_WRAPPER}">{table_html}</div>'
+def _table(head: str, rows: str) -> str:
+    """An HTML table (header cells ``head``, body rows ``rows``) in its scrolling box."""
+    table = f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
+    return f'<div class="{TABLE_WRAPPER}">{table}</div>'
 
 
 def _markdown_to_html(text: str) -> str:
     """GitHub-style markdown tables as wrapped HTML tables; other lines as paragraphs."""
-    rows = [line.strip() for line in text.splitlines() if line.strip()]
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
     parts = []
-    table = []
-    for line in rows + [""]:
-        if line.startswith("|"):
-            table.append([cell.strip() for cell in line.strip("|").split("|")])
+    for is_table, block in itertools.groupby(lines, key=lambda line: line.startswith("|")):
+        if not is_table:
+            parts += [f"<p>{html.escape(line.lstrip('# '))}</p>" for line in block]
             continue
-        if table:
-            header, body = table[0], [r for r in table[1:] if not set("".join(r)) <= set("-: ")]
-            # Header names may break after their underscores.
-            head = "".join(
-                f"<th>{html.escape(cell).replace('_', '_<wbr>')}</th>" for cell in header
-            )
-            cells = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(cell)}</td>" for cell in row) + "</tr>"
-                for row in body
-            )
-            parts.append(
-                _wrap_table(f"<table><thead><tr>{head}</tr></thead><tbody>{cells}</tbody></table>")
-            )
-            table = []
-        if line:
-            parts.append(f"<p>{html.escape(line.lstrip('# '))}</p>")
+        header, *body = ([cell.strip() for cell in line.strip("|").split("|")] for line in block)
+        # Header names may break after their underscores.
+        head = "".join(f"<th>{html.escape(cell).replace('_', '_<wbr>')}</th>" for cell in header)
+        cells = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(cell)}</td>" for cell in row) + "</tr>"
+            for row in body
+            if not set("".join(row)) <= set("-: ")
+        )
+        parts.append(_table(head, cells))
     return "\n".join(parts)
 
 
@@ -159,7 +143,6 @@ def write_report(
     TOML), ``wall_time_s`` the run's wall time [s]; ``quick`` marks a quick study."""
     out_dir = Path(out_dir)
     versions = _software_versions()
-    names = [result.name for result in results]
     metrics: dict[str, Any] = {
         "generated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "wall_time_s": wall_time_s,
@@ -167,14 +150,18 @@ def write_report(
         "versions": versions,
         "tasks": {
             result.name: {
-                "ok": result.ok,
-                "status": result.status,
-                "key_metric": result.key_metric,
-                "wall_time_s": result.wall_time_s,
+                key: getattr(result, key) for key in ("ok", "status", "key_metric", "wall_time_s")
             }
             for result in results
         },
-        "metrics": _collect_metrics(out_dir, names),
+        # {task: {JSON file stem: content}} of every JSON file in the tasks' folders.
+        "metrics": {
+            result.name: {
+                path.stem: json.loads(path.read_text())
+                for path in sorted((out_dir / result.name).glob("*.json"))
+            }
+            for result in results
+        },
     }
     rows = "".join(
         f'<tr class="{"" if r.ok else "failed"}"><td><a href="#{r.name}">{r.name}</a></td>'
@@ -182,10 +169,7 @@ def write_report(
         f"<td>{r.wall_time_s:.2f}</td></tr>"
         for r in results
     )
-    summary_table = (
-        "<table><thead><tr><th>task</th><th>status</th><th>key metric</th>"
-        f"<th>wall [s]</th></tr></thead><tbody>{rows}</tbody></table>"
-    )
+    head = "<th>task</th><th>status</th><th>key metric</th><th>wall [s]</th>"
     version_text = ", ".join(f"{name} {value}" for name, value in versions.items())
     sections = "\n".join(_task_section(out_dir, result) for result in results)
     page = f"""<!DOCTYPE html>
@@ -196,7 +180,7 @@ def write_report(
 <h1>Optimal control of a flexible two-link arm</h1>
 <p class="meta">Generated {html.escape(metrics["generated"])} in {wall_time_s:.1f} s
 {"(quick configuration) " if quick else ""}&middot; {html.escape(version_text)}</p>
-{_wrap_table(summary_table)}
+{_table(head, rows)}
 <p>Machine-readable metrics: <a href="metrics.json">metrics.json</a>.</p>
 {sections}
 <h2 id="configuration">Configuration used</h2>

@@ -107,17 +107,16 @@ def run_study(
             reporter.log(f"[{name}] {result.status} ({result.wall_time_s:.2f} s)")
             if not result.ok:
                 return StudyOutcome(False, tuple(results), None, time.perf_counter() - start)
-        report = None
         if whole:
             wall_time = time.perf_counter() - start
             write_report(staging.path, results, config, wall_time_s=wall_time, quick=quick)
-            report = out_dir / "report.html"
         publish.publish(staging)
         if dropped_report and not whole:
             reporter.log(
                 "removed report.html and metrics.json of the previous whole run (they no "
                 "longer match the outputs); `flexarm run all` writes new ones"
             )
+        report = out_dir / "report.html" if whole else None
         return StudyOutcome(True, tuple(results), report, time.perf_counter() - start)
     finally:
         publish.discard(staging)

@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from flexarm_drake import __version__
 from flexarm_drake.control import newton
@@ -150,13 +151,11 @@ def solve_problem(
 
 def _line_search_arrays(result: newton.NewtonResult) -> dict:
     searches = result.line_searches
+    scalars: dict[str, DTypeLike] = {"iteration": np.int64, "cost": float, "slope": float,
+                                     "c": float, "accepted": bool, "rule": "U16"}  # fmt: skip
     arrays = {
-        "armijo_iteration": np.array([s.iteration for s in searches], dtype=np.int64),
-        "armijo_cost": np.array([s.cost for s in searches], dtype=float),
-        "armijo_slope": np.array([s.slope for s in searches], dtype=float),
-        "armijo_c": np.array([s.c for s in searches], dtype=float),
-        "armijo_accepted": np.array([s.accepted for s in searches], dtype=bool),
-        "armijo_rule": np.array([s.rule for s in searches], dtype="U16"),
+        f"armijo_{name}": np.array([getattr(s, name) for s in searches], dtype=dtype)
+        for name, dtype in scalars.items()
     }
     # One row per search, NaN padded to the most trials (or curve samples) of any.
     for group in (("step_sizes", "costs", "changes"), ("curve_step_sizes", "curve_costs")):
@@ -295,19 +294,18 @@ def _stored(data: dict, path: Path | None, reused: bool) -> StoredTrajectory:
 
 
 def _check_shapes(data: dict) -> None:
-    x, t = data["x"], data["t"]
+    x = data["x"]
     if x.ndim != 2 or x.shape[0] != 4 or x.shape[1] < 2:
         raise ValueError(f"its x has shape {x.shape}, not (4, TT)")
     steps = x.shape[1]
-    expected = {"u": (1, steps), "t": (steps,), "x_des": (4, steps), "u_des": (1, steps),
-                "K": (steps, 1, 4)}  # fmt: skip
+    expected = {"x": x.shape, "u": (1, steps), "t": (steps,), "x_des": (4, steps),
+                "u_des": (1, steps), "K": (steps, 1, 4)}  # fmt: skip
     for key, shape in expected.items():
         if data[key].shape != shape:
             raise ValueError(f"its {key} has shape {data[key].shape}, not {shape}")
-    for key in ("x", "u", "t", "x_des", "u_des", "K"):
         if data[key].dtype.kind != "f" or not np.all(np.isfinite(data[key])):
             raise ValueError(f"its {key} is not all finite numbers")
-    if not np.all(np.diff(t) > 0.0):
+    if not np.all(np.diff(data["t"]) > 0.0):
         raise ValueError("its times do not increase")
 
 
