@@ -121,8 +121,7 @@ def _run(args: argparse.Namespace) -> int:
         flag = "ok" if result.ok else "FAILED"
         print(f"{result.name:<8} {flag:<7} {result.wall_time_s:>9.2f}  {result.key_metric}")
     print(f"{'total':<8} {'':<7} {outcome.wall_time_s:>9.2f}")
-    failure = outcome.failure
-    if failure is not None:
+    if (failure := outcome.failure) is not None:
         print(
             f"flexarm: {failure.name} failed: {failure.status}; {args.out} left unchanged",
             file=sys.stderr,

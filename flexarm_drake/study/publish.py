@@ -46,11 +46,10 @@ _AT_FDCWD = -100
 
 def _alive(pid: int) -> bool:
     try:
-        os.kill(pid, 0)
+        with contextlib.suppress(PermissionError):  # alive, another user's
+            os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # alive, another user's
-        pass
     return True
 
 
@@ -330,7 +329,11 @@ def publish(staging: Staging) -> None:
         if not os.path.lexists(out_dir):
             os.rename(staging.path, out_dir)
         elif not _exchange(staging.path, out_dir):
-            _swap_by_two_renames(staging.path, out_dir)
+            # Where RENAME_EXCHANGE is missing: not atomic (a moment without out_dir).
+            retired = staging.path.with_name(staging.path.name + ".old")
+            os.rename(out_dir, retired)
+            os.rename(staging.path, out_dir)
+            os.rename(retired, staging.path)
         staging.swapped = True
         _fsync_folder(out_dir.parent)
         try:
@@ -340,14 +343,6 @@ def publish(staging: Staging) -> None:
         faults.report()
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
-def _swap_by_two_renames(staging_path: Path, out_dir: Path) -> None:
-    """Where RENAME_EXCHANGE is missing: not atomic (a moment without ``out_dir``)."""
-    retired = staging_path.with_name(staging_path.name + ".old")
-    os.rename(out_dir, retired)
-    os.rename(staging_path, out_dir)
-    os.rename(retired, staging_path)
 
 
 def _keep_overwritten_foreign_files(staging: Staging) -> None:

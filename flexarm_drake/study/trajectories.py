@@ -29,7 +29,7 @@ from flexarm_drake.io import StrPath, save_npz_atomic
 from flexarm_drake.model import references
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.schema import SettingsLike
-from flexarm_drake.study.settings import Task1Settings, Task2Settings
+from flexarm_drake.study.settings import Task1Settings, Task2Settings, TrajectorySettings
 
 FORMAT_VERSION = 2
 # A stored trajectory bigger than this is not read (the default Task 2 file is ~20 MB).
@@ -39,10 +39,7 @@ MAX_STORED_BYTES = 1 << 30
 LINE_SEARCH_CURVE_SAMPLES = 41
 
 # The settings of each trajectory: `TrajectorySettings` holds what determines it.
-SETTINGS: dict[str, type[Task1Settings] | type[Task2Settings]] = {
-    "task1": Task1Settings,
-    "task2": Task2Settings,
-}
+SETTINGS: dict[str, type[TrajectorySettings]] = {"task1": Task1Settings, "task2": Task2Settings}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -330,11 +327,10 @@ def load_or_compute(
 ) -> StoredTrajectory:
     """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
 
-    The archive is ``out_dir/trajectories/<name>.npz``. ``settings`` are the task's
-    (`Task1Settings` or `Task2Settings`) or a mapping overriding their defaults (None:
-    the defaults). ``log`` (None: silent) is told "reusing ..." or "recomputing ...
-    because ...", then each Newton iteration of a solve. A solve that did not converge
-    is returned too; check ``converged`` and ``status``.
+    ``settings`` are the task's (`Task1Settings` or `Task2Settings`) or a mapping
+    overriding their defaults (None: the defaults). ``log`` (None: silent) is told
+    "reusing ..." or "recomputing ... because ...", then each Newton iteration of a solve.
+    A solve that did not converge is returned too; check ``converged`` and ``status``.
 
     Raises
     ------
