@@ -116,14 +116,12 @@ def _run(args: argparse.Namespace) -> int:
     names = list(TASKS) if args.task == "all" else [args.task]
     reporter = progress.Progress(sys.stderr)
     outcome = run_study(names, args.out, config, quick=args.quick, reporter=reporter)
-    print()
-    print(f"{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")
+    print(f"\n{'task':<8} {'status':<7} {'wall [s]':>9}  key metric")
     for result in outcome.results:
         flag = "ok" if result.ok else "FAILED"
         print(f"{result.name:<8} {flag:<7} {result.wall_time_s:>9.2f}  {result.key_metric}")
     print(f"{'total':<8} {'':<7} {outcome.wall_time_s:>9.2f}")
-    failure = outcome.failure
-    if failure is not None:
+    if (failure := outcome.failure) is not None:
         print(
             f"flexarm: {failure.name} failed: {failure.status}; {args.out} left unchanged",
             file=sys.stderr,

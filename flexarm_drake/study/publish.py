@@ -46,11 +46,10 @@ _AT_FDCWD = -100
 
 def _alive(pid: int) -> bool:
     try:
-        os.kill(pid, 0)
+        with contextlib.suppress(PermissionError):  # alive, another user's
+            os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # alive, another user's
-        pass
     return True
 
 
@@ -83,11 +82,10 @@ def read_manifest(folder: Path) -> dict:
 def proven_flexarm_file(folder: Path, relative: str, manifest: dict) -> bool:
     """True if ``folder/relative`` is a regular file the manifest lists with this content."""
     entry = manifest.get(relative)
-    if entry is None:
-        return False
-    expected = {key: entry.get(key) for key in ("size", "sha256")}
     try:
-        return file_digest(folder / relative) == expected
+        return entry is not None and file_digest(folder / relative) == {
+            key: entry.get(key) for key in ("size", "sha256")
+        }
     except OSError:
         return False
 
@@ -105,10 +103,9 @@ class FaultInjector:
 
     def __init__(self, enabled: bool = True) -> None:
         spec = os.environ.get(FAULT_VARIABLE, "") if enabled else ""
-        kind, _, value = spec.partition(":")
-        self.kind = kind
-        self.at = int(value) if kind in ("kill", "oserror") and value.isdigit() else None
-        self.count_file = value if kind == "count" else None
+        self.kind, _, value = spec.partition(":")
+        self.at = int(value) if self.kind in ("kill", "oserror") and value.isdigit() else None
+        self.count_file = value if self.kind == "count" else None
         self.steps = 0
         self.swap_step: int | None = None
 
@@ -142,8 +139,7 @@ class Staging:
 def _exchange(first: Path, second: Path) -> bool:
     """Swap two folders atomically (Linux renameat2); False where unsupported."""
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        renameat2 = libc.renameat2
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
     except (OSError, AttributeError):
         return False
     result = renameat2(
@@ -333,7 +329,11 @@ def publish(staging: Staging) -> None:
         if not os.path.lexists(out_dir):
             os.rename(staging.path, out_dir)
         elif not _exchange(staging.path, out_dir):
-            _swap_by_two_renames(staging.path, out_dir)
+            # Where RENAME_EXCHANGE is missing: not atomic (a moment without out_dir).
+            retired = staging.path.with_name(staging.path.name + ".old")
+            os.rename(out_dir, retired)
+            os.rename(staging.path, out_dir)
+            os.rename(retired, staging.path)
         staging.swapped = True
         _fsync_folder(out_dir.parent)
         try:
@@ -343,14 +343,6 @@ def publish(staging: Staging) -> None:
         faults.report()
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
-def _swap_by_two_renames(staging_path: Path, out_dir: Path) -> None:
-    """Where RENAME_EXCHANGE is missing: not atomic (a moment without ``out_dir``)."""
-    retired = staging_path.with_name(staging_path.name + ".old")
-    os.rename(out_dir, retired)
-    os.rename(staging_path, out_dir)
-    os.rename(retired, staging_path)
 
 
 def _keep_overwritten_foreign_files(staging: Staging) -> None:

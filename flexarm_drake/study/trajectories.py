@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from flexarm_drake import __version__
 from flexarm_drake.control import newton
@@ -28,7 +29,7 @@ from flexarm_drake.io import StrPath, save_npz_atomic
 from flexarm_drake.model import references
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.schema import SettingsLike
-from flexarm_drake.study.settings import Task1Settings, Task2Settings
+from flexarm_drake.study.settings import Task1Settings, Task2Settings, TrajectorySettings
 
 FORMAT_VERSION = 2
 # A stored trajectory bigger than this is not read (the default Task 2 file is ~20 MB).
@@ -38,10 +39,7 @@ MAX_STORED_BYTES = 1 << 30
 LINE_SEARCH_CURVE_SAMPLES = 41
 
 # The settings of each trajectory: `TrajectorySettings` holds what determines it.
-SETTINGS: dict[str, type[Task1Settings] | type[Task2Settings]] = {
-    "task1": Task1Settings,
-    "task2": Task2Settings,
-}
+SETTINGS: dict[str, type[TrajectorySettings]] = {"task1": Task1Settings, "task2": Task2Settings}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,13 +148,11 @@ def solve_problem(
 
 def _line_search_arrays(result: newton.NewtonResult) -> dict:
     searches = result.line_searches
+    scalars: dict[str, DTypeLike] = {"iteration": np.int64, "cost": float, "slope": float,
+                                     "c": float, "accepted": bool, "rule": "U16"}  # fmt: skip
     arrays = {
-        "armijo_iteration": np.array([s.iteration for s in searches], dtype=np.int64),
-        "armijo_cost": np.array([s.cost for s in searches], dtype=float),
-        "armijo_slope": np.array([s.slope for s in searches], dtype=float),
-        "armijo_c": np.array([s.c for s in searches], dtype=float),
-        "armijo_accepted": np.array([s.accepted for s in searches], dtype=bool),
-        "armijo_rule": np.array([s.rule for s in searches], dtype="U16"),
+        f"armijo_{name}": np.array([getattr(s, name) for s in searches], dtype=dtype)
+        for name, dtype in scalars.items()
     }
     # One row per search, NaN padded to the most trials (or curve samples) of any.
     for group in (("step_sizes", "costs", "changes"), ("curve_step_sizes", "curve_costs")):
@@ -295,19 +291,18 @@ def _stored(data: dict, path: Path | None, reused: bool) -> StoredTrajectory:
 
 
 def _check_shapes(data: dict) -> None:
-    x, t = data["x"], data["t"]
+    x = data["x"]
     if x.ndim != 2 or x.shape[0] != 4 or x.shape[1] < 2:
         raise ValueError(f"its x has shape {x.shape}, not (4, TT)")
     steps = x.shape[1]
-    expected = {"u": (1, steps), "t": (steps,), "x_des": (4, steps), "u_des": (1, steps),
-                "K": (steps, 1, 4)}  # fmt: skip
+    expected = {"x": x.shape, "u": (1, steps), "t": (steps,), "x_des": (4, steps),
+                "u_des": (1, steps), "K": (steps, 1, 4)}  # fmt: skip
     for key, shape in expected.items():
         if data[key].shape != shape:
             raise ValueError(f"its {key} has shape {data[key].shape}, not {shape}")
-    for key in ("x", "u", "t", "x_des", "u_des", "K"):
         if data[key].dtype.kind != "f" or not np.all(np.isfinite(data[key])):
             raise ValueError(f"its {key} is not all finite numbers")
-    if not np.all(np.diff(t) > 0.0):
+    if not np.all(np.diff(data["t"]) > 0.0):
         raise ValueError("its times do not increase")
 
 
@@ -332,11 +327,10 @@ def load_or_compute(
 ) -> StoredTrajectory:
     """The stored trajectory ``name`` ("task1" or "task2"), solved again when stale.
 
-    The archive is ``out_dir/trajectories/<name>.npz``. ``settings`` are the task's
-    (`Task1Settings` or `Task2Settings`) or a mapping overriding their defaults (None:
-    the defaults). ``log`` (None: silent) is told "reusing ..." or "recomputing ...
-    because ...", then each Newton iteration of a solve. A solve that did not converge
-    is returned too; check ``converged`` and ``status``.
+    ``settings`` are the task's (`Task1Settings` or `Task2Settings`) or a mapping
+    overriding their defaults (None: the defaults). ``log`` (None: silent) is told
+    "reusing ..." or "recomputing ... because ...", then each Newton iteration of a solve.
+    A solve that did not converge is returned too; check ``converged`` and ``status``.
 
     Raises
     ------
