@@ -189,7 +189,7 @@ def terminal_weight_from_dare(
         P, _, _ = control.dare(A, B, Q, R)
     except Exception as error:  # python-control raises several types here
         raise ValueError(
-            f"no stabilizing DARE solution at the final reference point: {error}"
+            f"no stabilizing DARE solution at the final point ({error}); pass QT explicitly"
         ) from error
     P = np.asarray(P, dtype=float)
     return 0.5 * (P + P.T)

@@ -44,13 +44,12 @@ HESSIANS = ("regularized", "exact")
 
 @dataclasses.dataclass(frozen=True)
 class Iterate:
-    """One iterate of the method: x (4, TT), u (1, TT), its cost and gradient norm."""
+    """One iterate of the method: x (4, TT), u (1, TT) (its J and ||grad J|| are
+    `NewtonResult`'s costs and grad_norms at index ``iteration``)."""
 
     iteration: int
     x: np.ndarray
     u: np.ndarray
-    cost: float
-    grad_norm: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,13 +150,7 @@ def check_problem(
     R = check_weight(R, "R", NUM_INPUTS, definite=True, length=n)
     if QT is None:  # the report's: the DARE solution at the final desired point
         A, B = discrete_jacobians_unchecked(x_des[:, -1:], u_des[:, -1:], params, dt, method)
-        try:
-            QT = terminal_weight_from_dare(A[0], B[0], Q[-1], R[-1])
-        except ValueError as error:
-            raise ValueError(
-                f"QT=None needs the DARE at the final desired point, which failed ({error}); "
-                "pass QT explicitly"
-            ) from None
+        QT = terminal_weight_from_dare(A[0], B[0], Q[-1], R[-1])
     QT = check_weight(QT, "QT", NUM_STATES)
     if x0 is None:
         x0 = x_des[:, 0].copy()
@@ -182,33 +175,6 @@ class Settings:
     line_search: ArmijoSettings | FixedStep
     line_search_curve_samples: int
     hessian: str
-
-
-def check_settings(
-    max_iterations: int,
-    tolerance: float,
-    line_search: ArmijoSettings | FixedStep | None,
-    line_search_curve_samples: int,
-    hessian: str,
-) -> Settings:
-    """The settings arguments of `solve_trajectory`, checked."""
-    line_search = ArmijoSettings() if line_search is None else line_search
-    if not isinstance(line_search, (ArmijoSettings, FixedStep)):
-        raise ValueError(
-            "line_search must be an ArmijoSettings, a FixedStep or None; got "
-            f"{type(line_search).__name__}"
-        )
-    if hessian not in HESSIANS:
-        raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
-    return Settings(
-        max_iterations=check_int(max_iterations, "max_iterations", 1),
-        tolerance=check_positive(tolerance, "tolerance"),
-        line_search=line_search,
-        line_search_curve_samples=check_int(
-            line_search_curve_samples, "line_search_curve_samples"
-        ),
-        hessian=hessian,
-    )
 
 
 class BackwardPass(typing.NamedTuple):
@@ -318,6 +284,7 @@ def _iterate(kernels: Kernels, settings: Settings, keep_iterates: bool, callback
     if not math.isfinite(cost):
         run.status = "non-finite values: the initial guess diverges in the rollout"
         run.grad_norms.append(math.nan)
+        run.descent_norms.append(math.nan)
     pending: BackwardPass | None = None  # the regularized pass of an accepted trial
     while not run.status:
         direction, used = _descent_direction(kernels, run.x, run.u, settings.hessian, pending)
@@ -328,35 +295,24 @@ def _iterate(kernels: Kernels, settings: Settings, keep_iterates: bool, callback
         if callback is not None:
             callback(run.iteration, run.cost, grad_norm)
         if keep_iterates:
-            run.iterates.append(
-                Iterate(run.iteration, run.x.copy(), run.u.copy(), run.cost, grad_norm)
-            )
+            run.iterates.append(Iterate(run.iteration, run.x.copy(), run.u.copy()))
         run.status, run.converged = _stop_status(
             grad_norm, direction.slope, run.iteration, settings
         )
         if run.status:
             break
         run.hessians.append(used)
-        outcome = line_search(
-            kernels,
-            run.x,
-            run.u,
-            direction,
-            run.cost,
-            grad_norm,
-            run.iteration,
-            settings.line_search,
-            settings.line_search_curve_samples,
+        record, accepted, pending, plot_time_s = line_search(
+            kernels, run.x, run.u, direction, run.cost, grad_norm, run.iteration, settings
         )
-        run.plot_time_s += outcome.plot_time_s
-        run.line_searches.append(outcome.record)
-        if outcome.accepted is None:
-            run.status = failed_search_status(outcome.record, settings.line_search, run.iteration)
+        run.plot_time_s += plot_time_s
+        run.line_searches.append(record)
+        if accepted is None:
+            run.status = failed_search_status(record, settings.line_search, run.iteration)
             break
-        pending = outcome.pending
-        run.cost, run.x, run.u = outcome.accepted
+        run.cost, run.x, run.u = accepted
         run.costs.append(run.cost)
-        run.step_sizes.append(float(outcome.record.step_sizes[-1]))
+        run.step_sizes.append(float(record.step_sizes[-1]))
         run.iteration += 1
     return run
 
@@ -431,8 +387,20 @@ def solve_trajectory(
     """
     start_time = time.perf_counter()
     problem = check_problem(x_des, u_des, Q, R, QT, params, dt, method, x0, u_init)
-    settings = check_settings(
-        max_iterations, tolerance, line_search, line_search_curve_samples, hessian
+    line_search = ArmijoSettings() if line_search is None else line_search
+    if not isinstance(line_search, (ArmijoSettings, FixedStep)):
+        raise ValueError(
+            "line_search must be an ArmijoSettings, a FixedStep or None; got "
+            f"{type(line_search).__name__}"
+        )
+    if hessian not in HESSIANS:
+        raise ValueError(f"hessian must be one of {HESSIANS}; got {hessian!r}")
+    settings = Settings(
+        check_int(max_iterations, "max_iterations", 1),
+        check_positive(tolerance, "tolerance"),
+        line_search,
+        check_int(line_search_curve_samples, "line_search_curve_samples"),
+        hessian,
     )
     kernels = Kernels(problem)
     run = _iterate(kernels, settings, keep_iterates, callback)
@@ -440,9 +408,6 @@ def solve_trajectory(
     if settings.hessian == "exact" and math.isfinite(run.cost):
         # Report the regularized gains (the tracking LQR of Q, R, QT) in either mode.
         K = kernels.linearize(run.x, run.u, False).K
-
-    def padded(values: list) -> np.ndarray:  # NaN for the iterates without a value
-        return np.array(values + [math.nan] * (len(run.costs) - len(values)))
 
     return NewtonResult(
         x=run.x,
@@ -454,8 +419,8 @@ def solve_trajectory(
         status=run.status,
         iterations=run.iteration,
         costs=np.array(run.costs),
-        grad_norms=padded(run.grad_norms),
-        descent_norms=padded(run.descent_norms),
+        grad_norms=np.array(run.grad_norms),
+        descent_norms=np.array(run.descent_norms),
         step_sizes=np.array(run.step_sizes),
         hessians=tuple(run.hessians),
         line_searches=tuple(run.line_searches),

@@ -106,10 +106,8 @@ def rollout_cost(
     for t in range(n):
         if not _store_state(x_out, t, s0, s1, s2, s3):
             return math.nan
-        e[0] = s0 - x_des[0, t]
-        e[1] = s1 - x_des[1, t]
-        e[2] = s2 - x_des[2, t]
-        e[3] = s3 - x_des[3, t]
+        for i in range(4):
+            e[i] = x_out[i, t] - x_des[i, t]
         if t == n - 1:
             cost += _stage_cost(e, 0.0, QT, 0.0)
             break
@@ -191,40 +189,36 @@ def _discrete_jacobian(z, c, dt, method, Jd):
     """Jacobian d x_next / d (x, u) (4, 5) of one step at z = (x, u), complex."""
     f, J = np.empty(4, dtype=np.complex128), np.empty((4, 5), dtype=np.complex128)
     _continuous_jacobian(z, c, f, J)
-    if method == EULER:
-        for i in range(4):
-            for j in range(5):
-                Jd[i, j] = dt * J[i, j]
-            Jd[i, i] += 1.0
-        return
-    # Runge-Kutta: stage k depends on (x, u) through its argument y_k = x + h k_{k-1}.
-    half = 0.5 * dt
-    total = J.copy()
-    dk = J.copy()
-    dy = np.zeros((5, 5), dtype=np.complex128)
-    dy[4, 4] = 1.0  # the input's row; rows 0-3 are set per stage
-    y = np.empty(5, dtype=np.complex128)
-    y[4] = z[4]
-    for stage in range(3):
-        weight = 2.0 if stage < 2 else 1.0
-        h = half if stage < 2 else dt
-        for i in range(4):
-            y[i] = z[i] + h * f[i]
-            for j in range(5):
-                dy[i, j] = h * dk[i, j]
-            dy[i, i] += 1.0
-        _continuous_jacobian(y, c, f, J)
-        for i in range(4):
-            for j in range(5):
-                acc = 0.0j
-                for k in range(5):
-                    acc += J[i, k] * dy[k, j]
-                dk[i, j] = acc
-                total[i, j] += weight * acc
-    sixth = dt / 6.0
+    total, scale = J, dt  # Euler: Jd = I + dt J
+    if method == RK4:
+        # Stage k depends on (x, u) through its argument y_k = x + h k_{k-1}.
+        half = 0.5 * dt
+        total = J.copy()
+        dk = J.copy()
+        dy = np.zeros((5, 5), dtype=np.complex128)
+        dy[4, 4] = 1.0  # the input's row; rows 0-3 are set per stage
+        y = np.empty(5, dtype=np.complex128)
+        y[4] = z[4]
+        for stage in range(3):
+            weight = 2.0 if stage < 2 else 1.0
+            h = half if stage < 2 else dt
+            for i in range(4):
+                y[i] = z[i] + h * f[i]
+                for j in range(5):
+                    dy[i, j] = h * dk[i, j]
+                dy[i, i] += 1.0
+            _continuous_jacobian(y, c, f, J)
+            for i in range(4):
+                for j in range(5):
+                    acc = 0.0j
+                    for k in range(5):
+                        acc += J[i, k] * dy[k, j]
+                    dk[i, j] = acc
+                    total[i, j] += weight * acc
+        scale = dt / 6.0
     for i in range(4):
         for j in range(5):
-            Jd[i, j] = sixth * total[i, j]
+            Jd[i, j] = scale * total[i, j]
         Jd[i, i] += 1.0
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from flexarm_drake.checks import check_int, check_number
 
 if TYPE_CHECKING:  # newton imports this module
-    from flexarm_drake.control.newton import BackwardPass, Kernels
+    from flexarm_drake.control.newton import BackwardPass, Kernels, Settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,10 +54,6 @@ class ArmijoSettings:
         check_number(
             self.cost_noise_relative, "ArmijoSettings.cost_noise_relative", at_least=0, below=1e-3
         )
-
-    def as_dict(self) -> dict:
-        """The settings as a plain dict (for saving and cache keys)."""
-        return dataclasses.asdict(self)
 
     @classmethod
     def report(cls) -> ArmijoSettings:
@@ -113,17 +109,6 @@ class LineSearchRecord:
     curve_costs: np.ndarray
 
 
-@dataclasses.dataclass
-class LineSearchOutcome:
-    """What one line search found: its record, the accepted (cost, x, u), the regularized
-    backward pass of a round-off step, the time spent on the plots' curve samples."""
-
-    record: LineSearchRecord
-    accepted: tuple | None
-    pending: BackwardPass | None
-    plot_time_s: float
-
-
 def line_search(
     kernels: Kernels,
     x: np.ndarray,
@@ -132,14 +117,16 @@ def line_search(
     cost: float,
     grad_norm: float,
     iteration: int,
-    settings: ArmijoSettings | FixedStep,
-    curve_samples: int,
-) -> LineSearchOutcome:
+    solve_settings: Settings,
+) -> tuple[LineSearchRecord, tuple | None, BackwardPass | None, float]:
     """Search along the closed-loop update of ``direction`` from the iterate (x, u).
 
-    ``kernels`` evaluates trials and, for the round-off rule, their gradient;
-    ``curve_samples`` > 0 also samples J(gamma) on a grid for plots.
+    ``kernels`` evaluates trials and, for the round-off rule, their gradient; with
+    ``solve_settings.line_search_curve_samples`` > 0 J(gamma) is also sampled on a grid
+    for plots. Returns the record, the accepted (cost, x, u) or None, the regularized
+    backward pass of a round-off step (else None) and the time spent on the curve [s].
     """
+    settings, curve_samples = solve_settings.line_search, solve_settings.line_search_curve_samples
     K, sigma, slope = direction.K, direction.sigma, direction.slope
     fixed = isinstance(settings, FixedStep)
     if isinstance(settings, FixedStep):  # isinstance, not `fixed`, for mypy
@@ -151,13 +138,11 @@ def line_search(
         noise = settings.cost_noise_relative * max(abs(cost), 1.0)
         step, max_trials = settings.initial_step, settings.max_trials
         c, beta, curve_end = settings.c, settings.beta, settings.initial_step
-    trial_steps, trial_costs, trial_changes = [], [], []
+    trials = []  # (step, cost, change)
     accepted, pending, rule = None, None, ""
     for trial in range(max_trials):
         trial_cost, change, x_trial, u_trial = kernels.closed_loop(x, u, K, sigma, step)
-        trial_steps.append(step)
-        trial_costs.append(trial_cost)
-        trial_changes.append(change)
+        trials.append((step, trial_cost, change))
         if not math.isfinite(trial_cost):
             step *= beta
             continue
@@ -175,20 +160,21 @@ def line_search(
     curve_steps = np.linspace(0.0, curve_end, curve_samples)
     curve_costs = np.array([kernels.closed_loop(x, u, K, sigma, s)[0] for s in curve_steps])
     plot_time = time.perf_counter() - curve_start
+    step_sizes, costs, changes = np.array(trials).T
     record = LineSearchRecord(
         iteration=iteration,
         cost=cost,
         slope=slope,
         c=c,
-        step_sizes=np.array(trial_steps),
-        costs=np.array(trial_costs),
-        changes=np.array(trial_changes),
+        step_sizes=step_sizes,
+        costs=costs,
+        changes=changes,
         accepted=accepted is not None,
         rule=rule,
         curve_step_sizes=curve_steps,
         curve_costs=curve_costs,
     )
-    return LineSearchOutcome(record, accepted, pending, plot_time)
+    return record, accepted, pending, plot_time
 
 
 def failed_search_status(

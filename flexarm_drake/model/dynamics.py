@@ -154,14 +154,11 @@ def coefficient_discrete_step(
     k1 = coefficient_state_derivative(x, u, c, sin, cos)
     if method == "euler":
         return tuple(xi + dt * ki for xi, ki in zip(x, k1))
-    half = 0.5 * dt
-    k2 = coefficient_state_derivative(
-        tuple(xi + half * ki for xi, ki in zip(x, k1)), u, c, sin, cos
-    )
-    k3 = coefficient_state_derivative(
-        tuple(xi + half * ki for xi, ki in zip(x, k2)), u, c, sin, cos
-    )
-    k4 = coefficient_state_derivative(tuple(xi + dt * ki for xi, ki in zip(x, k3)), u, c, sin, cos)
+    stages = [k1]
+    for h in (0.5 * dt, 0.5 * dt, dt):  # k2, k3, k4 at x + h k_{previous}
+        y = tuple(xi + h * ki for xi, ki in zip(x, stages[-1]))
+        stages.append(coefficient_state_derivative(y, u, c, sin, cos))
+    k2, k3, k4 = stages[1:]
     sixth = dt / 6.0
     return tuple(
         xi + sixth * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)
@@ -252,17 +249,12 @@ def discrete_dynamics(
 def _derivative_and_jacobians(x: np.ndarray, u: np.ndarray, c: ModelCoefficients):
     """f (4, TT), df/dx (TT, 4, 4) and df/du (TT, 4, 1) for x (4, TT), u (TT,)."""
     acc1, acc2, row1, row2 = acceleration_jacobian(x[0], x[1], x[2], x[3], u, c)
-    n = x.shape[1]
-    jac_x = np.zeros((n, 4, 4))
-    jac_x[:, 0, 2] = 1.0
-    jac_x[:, 1, 3] = 1.0
-    for j in range(4):
-        jac_x[:, 2, j] = row1[j]
-        jac_x[:, 3, j] = row2[j]
-    jac_u = np.zeros((n, 4, 1))
-    jac_u[:, 2, 0] = row1[4]
-    jac_u[:, 3, 0] = row2[4]
-    return np.array([x[2], x[3], acc1, acc2]), jac_x, jac_u
+    jac = np.zeros((x.shape[1], 4, 5))  # d f / d (x, u)
+    jac[:, 0, 2] = 1.0
+    jac[:, 1, 3] = 1.0
+    jac[:, 2] = np.transpose(row1)
+    jac[:, 3] = np.transpose(row2)
+    return np.array([x[2], x[3], acc1, acc2]), jac[:, :, :4].copy(), jac[:, :, 4:].copy()
 
 
 def discrete_jacobians_unchecked(

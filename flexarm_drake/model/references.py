@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from flexarm_drake.checks import check_dt
+from flexarm_drake.checks import check_dt, check_finite
 from flexarm_drake.model.dynamics import DEFAULT_DT
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.model.params import ArmParameters
@@ -86,9 +86,7 @@ def segment_shape(
 
 
 def _check_knots(knots, t_knots, curve_types, name: str):
-    values = np.array(knots, dtype=float)
-    if values.ndim == 1:
-        values = values[None, :]
+    values = np.atleast_2d(np.array(knots, dtype=float))
     times = np.array(t_knots, dtype=float)
     if times.ndim != 1 or times.size < 2:
         raise ValueError(f"t_knots must be a 1-D sequence of at least 2 times; got {t_knots!r}")
@@ -98,8 +96,7 @@ def _check_knots(knots, t_knots, curve_types, name: str):
         raise ValueError(
             f"{name} must have shape (n, {times.size}) to match t_knots; got {values.shape}"
         )
-    if not np.all(np.isfinite(values)):
-        raise ValueError(f"{name} must be finite")
+    check_finite(values, name)
     segments = times.size - 1
     types = (curve_types,) * segments if isinstance(curve_types, str) else tuple(curve_types)
     if len(types) != segments:
