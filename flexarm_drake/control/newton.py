@@ -152,12 +152,9 @@ def check_problem(
         A, B = discrete_jacobians_unchecked(x_des[:, -1:], u_des[:, -1:], params, dt, method)
         QT = terminal_weight_from_dare(A[0], B[0], Q[-1], R[-1])
     QT = check_weight(QT, "QT", NUM_STATES)
-    if x0 is None:
-        x0 = x_des[:, 0].copy()
-    else:
-        x0 = check_signal(x0, "x0", NUM_STATES, single=True, copy=True)
-        if x0.ndim != 1:
-            raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
+    x0 = check_signal(x_des[:, 0] if x0 is None else x0, "x0", NUM_STATES, single=True, copy=True)
+    if x0.ndim != 1:
+        raise ValueError(f"x0 must have shape (4,); got shape {x0.shape}")
     if u_init is None:
         u = np.full((1, n), u_des[0, 0])
     else:

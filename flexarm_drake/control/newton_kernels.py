@@ -146,14 +146,10 @@ def closed_loop_cost(
             cost += _stage_cost(e, 0.0, QT, 0.0)
             change += _bilinear(dx, both, QT)
             break
-        v = (
-            u[0, t]
-            + K[t, 0] * dx[0]
-            + K[t, 1] * dx[1]
-            + K[t, 2] * dx[2]
-            + K[t, 3] * dx[3]
-            + step * sigma[t]
-        )
+        v = u[0, t]
+        for i in range(4):
+            v += K[t, i] * dx[i]
+        v += step * sigma[t]
         u_out[0, t] = v
         du = v - u[0, t]
         cost += _stage_cost(e, v - u_des[0, t], Q[t], R[t])
@@ -227,12 +223,9 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
     """W (5, 5) = sum_i lam_i d^2 x_next,i / d(x, u)^2 at one sample: column j is
     Im(lam^T Jd(z + i h e_j)) / h, h = 1e-30, exact to round-off as Jd is analytic."""
     z, Jd = np.empty(5, dtype=np.complex128), np.empty((4, 5), dtype=np.complex128)
+    point = np.array((x0, x1, x2, x3, u))
     for j in range(5):
-        z[0] = x0
-        z[1] = x1
-        z[2] = x2
-        z[3] = x3
-        z[4] = u
+        z[:] = point
         z[j] += 1j * COMPLEX_STEP
         _discrete_jacobian(z, c, dt, method, Jd)
         for k in range(5):

@@ -349,8 +349,8 @@ def as_tracking_reference(reference: ReferenceLike) -> TrackingReference:
     """
     if isinstance(reference, TrackingReference):
         return reference
-    if isinstance(reference, Mapping) or hasattr(reference, "files"):
-        keys = set(reference.files if hasattr(reference, "files") else reference.keys())
+    if isinstance(reference, Mapping):  # a dict or an np.load archive (NpzFile)
+        keys = set(reference.keys())
         if {"x", "u", "t"} <= keys:
             return TrackingReference.from_arrays(reference["x"], reference["u"], reference["t"])
         raise ValueError(f"a reference mapping must have keys x, u and t; got {sorted(keys)}")

@@ -297,10 +297,8 @@ def discrete_jacobians(
     Raises ValueError on wrong shapes, non-finite values, dt <= 0 or an unknown method.
     """
     x, u, p, dt, method = _check_arguments(x, u, params, dt, method)
-    if x.ndim == 1:
-        A, B = discrete_jacobians_unchecked(x[:, None], u[:, None], p, dt, method)
-        return A[0], B[0]
-    return discrete_jacobians_unchecked(x, u, p, dt, method)
+    A, B = discrete_jacobians_unchecked(x.reshape(4, -1), u.reshape(1, -1), p, dt, method)
+    return (A[0], B[0]) if x.ndim == 1 else (A, B)
 
 
 def rollout(
@@ -337,9 +335,8 @@ def rollout(
         try:
             state = coefficient_discrete_step(state, inputs[t], c, dt, method, math.sin, math.cos)
         except (OverflowError, ValueError):  # math.sin of an angle that overflowed
-            raise FloatingPointError(
-                f"rollout diverged to a non-finite state by step {t + 1}"
-            ) from None
+            x[:, t + 1] = math.inf
+            break
         x[:, t + 1] = state
     if not np.all(np.isfinite(x)):
         bad = int(np.argmax(~np.all(np.isfinite(x), axis=0)))
