@@ -95,9 +95,7 @@ def _single_input_riccati(A, b, Q, r, QT):
                 P_t[i, j] = total
         for i in range(n):
             for j in range(i + 1, n):
-                mean = 0.5 * (P_t[i, j] + P_t[j, i])
-                P_t[i, j] = mean
-                P_t[j, i] = mean
+                P_t[i, j] = P_t[j, i] = 0.5 * (P_t[i, j] + P_t[j, i])
         P_next = P_t
     return K, P
 

@@ -140,9 +140,7 @@ def check_problem(
     u_init: ArrayLike | None,
 ) -> Problem:
     """The data arguments of `solve_trajectory`, checked (ValueError naming a bad one)."""
-    params = check_params(params)
-    dt = check_dt(dt)
-    method = check_method(method)
+    params, dt, method = check_params(params), check_dt(dt), check_method(method)
     x_des = check_signal(x_des, "x_des", NUM_STATES, min_length=2, copy=True)
     n = x_des.shape[1]
     u_des = check_signal(u_des, "u_des", NUM_INPUTS, length=n, copy=True)

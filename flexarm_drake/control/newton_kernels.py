@@ -235,9 +235,7 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
             W[k, j] = acc / COMPLEX_STEP
     for j in range(5):
         for k in range(j + 1, 5):
-            mean = 0.5 * (W[j, k] + W[k, j])
-            W[j, k] = mean
-            W[k, j] = mean
+            W[j, k] = W[k, j] = 0.5 * (W[j, k] + W[k, j])
 
 
 @njit(cache=True)
@@ -283,8 +281,7 @@ def backward_pass(
             lam[i] = lam_new[i]
             p[i] = p_new[i]
             for j in range(i, 4):
-                P[i, j] = P_new[i, j]
-                P[j, i] = P_new[i, j]
+                P[i, j] = P[j, i] = P_new[i, j]
     slope = _forward_direction(A, B, K, sigma, gradient, delta_u)
     return gradient, K, sigma, delta_u, slope, True
 
@@ -299,16 +296,13 @@ def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
         e[i] = x[i, T] - x_des[i, T]
     for i in range(4):
         acc = 0.0
+        pb = 0.0
         for j in range(4):
             acc += QT[i, j] * e[j]
+            pb += QT[i, j] * B_T[j]
             P[i, j] = QT[i, j]
-        lam[i] = acc
-        p[i] = acc
-    for i in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += QT[i, j] * B_T[j]
-        PB[i] = acc
+        lam[i] = p[i] = acc
+        PB[i] = pb
     H = R_T
     for i in range(4):
         H += B_T[i] * PB[i]
@@ -322,15 +316,13 @@ def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
 @njit(cache=True, inline="always")
 def _gradient_and_costate(At, Bt, Q_t, e, r, lam, lam_new):
     """Return dJ/du_t = r + B_t^T lam; lambda_t = Q_t e + A_t^T lam into lam_new."""
-    acc = r
+    gradient = r
     for i in range(4):
-        acc += Bt[i] * lam[i]
-    gradient = acc
+        gradient += Bt[i] * lam[i]
     for j in range(4):
-        qj = 0.0
+        acc = 0.0
         for i in range(4):
-            qj += Q_t[j, i] * e[i]
-        acc = qj
+            acc += Q_t[j, i] * e[i]
         for i in range(4):
             acc += At[i, j] * lam[i]
         lam_new[j] = acc
@@ -345,8 +337,6 @@ def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_ne
     for i in range(4):
         for j in range(4):
             Qt[i, j] = Q_t[i, j] + W[i, j]
-    for i in range(4):
-        for j in range(4):
             acc = 0.0
             for k in range(4):
                 acc += P[i, k] * At[k, j]
@@ -371,10 +361,10 @@ def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_ne
         K[t, j] = -G[j] / H
     sigma[t] = -h / H
     for i in range(4):
-        qi = 0.0
+        acc = 0.0
         for k in range(4):
-            qi += Q_t[i, k] * e[k]
-        acc = qi + G[i] * sigma[t]
+            acc += Q_t[i, k] * e[k]
+        acc += G[i] * sigma[t]
         for k in range(4):
             acc += At[k, i] * p[k]
         p_new[i] = acc

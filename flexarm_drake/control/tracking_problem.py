@@ -161,8 +161,7 @@ class TrackingReference:
         """
         x_ref, u_ref = check_reference(x_ref, u_ref)
         steps = x_ref.shape[1]
-        method = check_method(method)
-        params = check_params(params)
+        method, params = check_method(method), check_params(params)
         if t is None:
             dt = DEFAULT_DT if dt is None else check_dt(dt)
             t = np.arange(steps) * dt

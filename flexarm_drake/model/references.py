@@ -116,8 +116,6 @@ def _interpolate(values, times, types, t):
     segment = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.size - 2)
     for i, kind in enumerate(types):
         mask = segment == i
-        if not np.any(mask):
-            continue
         duration = times[i + 1] - times[i]
         s = (t[mask] - times[i]) / duration
         phi, dphi, _ = segment_shape(s, kind)
