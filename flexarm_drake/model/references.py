@@ -103,10 +103,7 @@ def _check_knots(knots, t_knots, curve_types, name: str):
         raise ValueError(
             f"curve_types must be one name or {segments} names (one per segment); got {len(types)}"
         )
-    for kind in types:
-        if kind not in CURVE_TYPES:
-            raise ValueError(f"curve type must be one of {CURVE_TYPES}; got {kind!r}")
-    return values, times, types
+    return values, times, types  # `segment_shape` rejects an unknown type in `_interpolate`
 
 
 def _interpolate(values, times, types, t):
