@@ -95,9 +95,7 @@ def _single_input_riccati(A, b, Q, r, QT):
                 P_t[i, j] = total
         for i in range(n):
             for j in range(i + 1, n):
-                mean = 0.5 * (P_t[i, j] + P_t[j, i])
-                P_t[i, j] = mean
-                P_t[j, i] = mean
+                P_t[i, j] = P_t[j, i] = 0.5 * (P_t[i, j] + P_t[j, i])
         P_next = P_t
     return K, P
 
@@ -189,7 +187,7 @@ def terminal_weight_from_dare(
         P, _, _ = control.dare(A, B, Q, R)
     except Exception as error:  # python-control raises several types here
         raise ValueError(
-            f"no stabilizing DARE solution at the final reference point: {error}"
+            f"no stabilizing DARE solution at the final point ({error}); pass QT explicitly"
         ) from error
     P = np.asarray(P, dtype=float)
     return 0.5 * (P + P.T)

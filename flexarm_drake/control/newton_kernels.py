@@ -106,10 +106,8 @@ def rollout_cost(
     for t in range(n):
         if not _store_state(x_out, t, s0, s1, s2, s3):
             return math.nan
-        e[0] = s0 - x_des[0, t]
-        e[1] = s1 - x_des[1, t]
-        e[2] = s2 - x_des[2, t]
-        e[3] = s3 - x_des[3, t]
+        for i in range(4):
+            e[i] = x_out[i, t] - x_des[i, t]
         if t == n - 1:
             cost += _stage_cost(e, 0.0, QT, 0.0)
             break
@@ -148,14 +146,10 @@ def closed_loop_cost(
             cost += _stage_cost(e, 0.0, QT, 0.0)
             change += _bilinear(dx, both, QT)
             break
-        v = (
-            u[0, t]
-            + K[t, 0] * dx[0]
-            + K[t, 1] * dx[1]
-            + K[t, 2] * dx[2]
-            + K[t, 3] * dx[3]
-            + step * sigma[t]
-        )
+        v = u[0, t]
+        for i in range(4):
+            v += K[t, i] * dx[i]
+        v += step * sigma[t]
         u_out[0, t] = v
         du = v - u[0, t]
         cost += _stage_cost(e, v - u_des[0, t], Q[t], R[t])
@@ -191,40 +185,36 @@ def _discrete_jacobian(z, c, dt, method, Jd):
     """Jacobian d x_next / d (x, u) (4, 5) of one step at z = (x, u), complex."""
     f, J = np.empty(4, dtype=np.complex128), np.empty((4, 5), dtype=np.complex128)
     _continuous_jacobian(z, c, f, J)
-    if method == EULER:
-        for i in range(4):
-            for j in range(5):
-                Jd[i, j] = dt * J[i, j]
-            Jd[i, i] += 1.0
-        return
-    # Runge-Kutta: stage k depends on (x, u) through its argument y_k = x + h k_{k-1}.
-    half = 0.5 * dt
-    total = J.copy()
-    dk = J.copy()
-    dy = np.zeros((5, 5), dtype=np.complex128)
-    dy[4, 4] = 1.0  # the input's row; rows 0-3 are set per stage
-    y = np.empty(5, dtype=np.complex128)
-    y[4] = z[4]
-    for stage in range(3):
-        weight = 2.0 if stage < 2 else 1.0
-        h = half if stage < 2 else dt
-        for i in range(4):
-            y[i] = z[i] + h * f[i]
-            for j in range(5):
-                dy[i, j] = h * dk[i, j]
-            dy[i, i] += 1.0
-        _continuous_jacobian(y, c, f, J)
-        for i in range(4):
-            for j in range(5):
-                acc = 0.0j
-                for k in range(5):
-                    acc += J[i, k] * dy[k, j]
-                dk[i, j] = acc
-                total[i, j] += weight * acc
-    sixth = dt / 6.0
+    total, scale = J, dt  # Euler: Jd = I + dt J
+    if method == RK4:
+        # Stage k depends on (x, u) through its argument y_k = x + h k_{k-1}.
+        half = 0.5 * dt
+        total = J.copy()
+        dk = J.copy()
+        dy = np.zeros((5, 5), dtype=np.complex128)
+        dy[4, 4] = 1.0  # the input's row; rows 0-3 are set per stage
+        y = np.empty(5, dtype=np.complex128)
+        y[4] = z[4]
+        for stage in range(3):
+            weight = 2.0 if stage < 2 else 1.0
+            h = half if stage < 2 else dt
+            for i in range(4):
+                y[i] = z[i] + h * f[i]
+                for j in range(5):
+                    dy[i, j] = h * dk[i, j]
+                dy[i, i] += 1.0
+            _continuous_jacobian(y, c, f, J)
+            for i in range(4):
+                for j in range(5):
+                    acc = 0.0j
+                    for k in range(5):
+                        acc += J[i, k] * dy[k, j]
+                    dk[i, j] = acc
+                    total[i, j] += weight * acc
+        scale = dt / 6.0
     for i in range(4):
         for j in range(5):
-            Jd[i, j] = sixth * total[i, j]
+            Jd[i, j] = scale * total[i, j]
         Jd[i, i] += 1.0
 
 
@@ -233,12 +223,9 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
     """W (5, 5) = sum_i lam_i d^2 x_next,i / d(x, u)^2 at one sample: column j is
     Im(lam^T Jd(z + i h e_j)) / h, h = 1e-30, exact to round-off as Jd is analytic."""
     z, Jd = np.empty(5, dtype=np.complex128), np.empty((4, 5), dtype=np.complex128)
+    point = np.array((x0, x1, x2, x3, u))
     for j in range(5):
-        z[0] = x0
-        z[1] = x1
-        z[2] = x2
-        z[3] = x3
-        z[4] = u
+        z[:] = point
         z[j] += 1j * COMPLEX_STEP
         _discrete_jacobian(z, c, dt, method, Jd)
         for k in range(5):
@@ -248,9 +235,7 @@ def _costate_weighted_hessian(x0, x1, x2, x3, u, lam, c, dt, method, W):
             W[k, j] = acc / COMPLEX_STEP
     for j in range(5):
         for k in range(j + 1, 5):
-            mean = 0.5 * (W[j, k] + W[k, j])
-            W[j, k] = mean
-            W[k, j] = mean
+            W[j, k] = W[k, j] = 0.5 * (W[j, k] + W[k, j])
 
 
 @njit(cache=True)
@@ -296,8 +281,7 @@ def backward_pass(
             lam[i] = lam_new[i]
             p[i] = p_new[i]
             for j in range(i, 4):
-                P[i, j] = P_new[i, j]
-                P[j, i] = P_new[i, j]
+                P[i, j] = P[j, i] = P_new[i, j]
     slope = _forward_direction(A, B, K, sigma, gradient, delta_u)
     return gradient, K, sigma, delta_u, slope, True
 
@@ -312,16 +296,13 @@ def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
         e[i] = x[i, T] - x_des[i, T]
     for i in range(4):
         acc = 0.0
+        pb = 0.0
         for j in range(4):
             acc += QT[i, j] * e[j]
+            pb += QT[i, j] * B_T[j]
             P[i, j] = QT[i, j]
-        lam[i] = acc
-        p[i] = acc
-    for i in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += QT[i, j] * B_T[j]
-        PB[i] = acc
+        lam[i] = p[i] = acc
+        PB[i] = pb
     H = R_T
     for i in range(4):
         H += B_T[i] * PB[i]
@@ -335,15 +316,13 @@ def _terminal_step(A_T, B_T, x, x_des, R_T, QT, e, lam, P, p, PB, K):
 @njit(cache=True, inline="always")
 def _gradient_and_costate(At, Bt, Q_t, e, r, lam, lam_new):
     """Return dJ/du_t = r + B_t^T lam; lambda_t = Q_t e + A_t^T lam into lam_new."""
-    acc = r
+    gradient = r
     for i in range(4):
-        acc += Bt[i] * lam[i]
-    gradient = acc
+        gradient += Bt[i] * lam[i]
     for j in range(4):
-        qj = 0.0
+        acc = 0.0
         for i in range(4):
-            qj += Q_t[j, i] * e[i]
-        acc = qj
+            acc += Q_t[j, i] * e[i]
         for i in range(4):
             acc += At[i, j] * lam[i]
         lam_new[j] = acc
@@ -358,8 +337,6 @@ def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_ne
     for i in range(4):
         for j in range(4):
             Qt[i, j] = Q_t[i, j] + W[i, j]
-    for i in range(4):
-        for j in range(4):
             acc = 0.0
             for k in range(4):
                 acc += P[i, k] * At[k, j]
@@ -384,10 +361,10 @@ def _riccati_step(t, At, Bt, Q_t, R_t, W, e, r, P, p, Qt, PA, PB, G, P_new, p_ne
         K[t, j] = -G[j] / H
     sigma[t] = -h / H
     for i in range(4):
-        qi = 0.0
+        acc = 0.0
         for k in range(4):
-            qi += Q_t[i, k] * e[k]
-        acc = qi + G[i] * sigma[t]
+            acc += Q_t[i, k] * e[k]
+        acc += G[i] * sigma[t]
         for k in range(4):
             acc += At[k, i] * p[k]
         p_new[i] = acc

@@ -161,8 +161,7 @@ class TrackingReference:
         """
         x_ref, u_ref = check_reference(x_ref, u_ref)
         steps = x_ref.shape[1]
-        method = check_method(method)
-        params = check_params(params)
+        method, params = check_method(method), check_params(params)
         if t is None:
             dt = DEFAULT_DT if dt is None else check_dt(dt)
             t = np.arange(steps) * dt
@@ -349,8 +348,8 @@ def as_tracking_reference(reference: ReferenceLike) -> TrackingReference:
     """
     if isinstance(reference, TrackingReference):
         return reference
-    if isinstance(reference, Mapping) or hasattr(reference, "files"):
-        keys = set(reference.files if hasattr(reference, "files") else reference.keys())
+    if isinstance(reference, Mapping):  # a dict or an np.load archive (NpzFile)
+        keys = set(reference.keys())
         if {"x", "u", "t"} <= keys:
             return TrackingReference.from_arrays(reference["x"], reference["u"], reference["t"])
         raise ValueError(f"a reference mapping must have keys x, u and t; got {sorted(keys)}")

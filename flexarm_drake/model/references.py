@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from flexarm_drake.checks import check_dt
+from flexarm_drake.checks import check_dt, check_finite
 from flexarm_drake.model.dynamics import DEFAULT_DT
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.model.params import ArmParameters
@@ -86,9 +86,7 @@ def segment_shape(
 
 
 def _check_knots(knots, t_knots, curve_types, name: str):
-    values = np.array(knots, dtype=float)
-    if values.ndim == 1:
-        values = values[None, :]
+    values = np.atleast_2d(np.array(knots, dtype=float))
     times = np.array(t_knots, dtype=float)
     if times.ndim != 1 or times.size < 2:
         raise ValueError(f"t_knots must be a 1-D sequence of at least 2 times; got {t_knots!r}")
@@ -98,18 +96,14 @@ def _check_knots(knots, t_knots, curve_types, name: str):
         raise ValueError(
             f"{name} must have shape (n, {times.size}) to match t_knots; got {values.shape}"
         )
-    if not np.all(np.isfinite(values)):
-        raise ValueError(f"{name} must be finite")
+    check_finite(values, name)
     segments = times.size - 1
     types = (curve_types,) * segments if isinstance(curve_types, str) else tuple(curve_types)
     if len(types) != segments:
         raise ValueError(
             f"curve_types must be one name or {segments} names (one per segment); got {len(types)}"
         )
-    for kind in types:
-        if kind not in CURVE_TYPES:
-            raise ValueError(f"curve type must be one of {CURVE_TYPES}; got {kind!r}")
-    return values, times, types
+    return values, times, types  # `segment_shape` rejects an unknown type in `_interpolate`
 
 
 def _interpolate(values, times, types, t):
@@ -119,8 +113,6 @@ def _interpolate(values, times, types, t):
     segment = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.size - 2)
     for i, kind in enumerate(types):
         mask = segment == i
-        if not np.any(mask):
-            continue
         duration = times[i + 1] - times[i]
         s = (t[mask] - times[i]) / duration
         phi, dphi, _ = segment_shape(s, kind)
