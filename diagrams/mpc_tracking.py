@@ -13,7 +13,6 @@ cost milliseconds; the law is that of the full run). `run` is the one-run shortc
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Any
 
 import numpy as np
@@ -22,13 +21,10 @@ from flexarm_drake.diagrams.tracking import (
     TrackingDiagram,
     build_tracking_diagram,
     run_tracking,
-    set_run_conditions,
     simulate_tracking,
-    validate_run_conditions,
 )
 from numpy.typing import ArrayLike
 from pydrake.geometry import Meshcat
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import System
 
 from flexarm_drake.control.exact_qp import ExactTrackingQp
@@ -38,7 +34,6 @@ from flexarm_drake.control.tracking_problem import (
     TrackingLog,
     as_tracking_reference,
 )
-from flexarm_drake.model.dynamics import NUM_STATES
 from flexarm_drake.systems.mpc import MpcController, records_from_log
 from flexarm_drake.systems.mpc_exact import ExactMpcController
 
@@ -143,41 +138,18 @@ def simulate_mpc_window(
     """Simulate an MPC tracking diagram over its first ``num_samples`` samples only.
 
     The controller plans along the whole reference, so the samples are those of a full
-    run. ``num_samples`` is K, 1 <= K <= TT; ``conditions`` are as for
-    `flexarm_drake.diagrams.tracking.set_run_conditions`. Raises ValueError on a bad
-    ``num_samples`` or condition, FloatingPointError if the state became non-finite.
+    run. ``num_samples`` and ``conditions`` are as for
+    `flexarm_drake.diagrams.tracking.simulate_tracking`, which raises.
     """
-    steps = tracking.reference.num_steps
-    if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)):
-        raise ValueError(f"num_samples must be an integer in [1, {steps}]; got {num_samples!r}")
-    if not 1 <= num_samples <= steps:
-        raise ValueError(f"num_samples must be in [1, {steps}]; got {num_samples}")
-    simulator = Simulator(tracking.diagram)
-    context = simulator.get_mutable_context()
-    set_run_conditions(tracking, context, x0, **conditions)
-    validate_run_conditions(tracking, context)
-    start = time.perf_counter()
-    simulator.Initialize()
-    simulator.AdvanceTo(tracking.reference.t[num_samples - 1])
-    wall_time = time.perf_counter() - start
-    data = {
-        name: logger.FindLog(context).data()[:, :num_samples].copy()
-        for name, logger in tracking.loggers.items()
-    }
-    signals = data["signals"]  # [x; x_meas; u], see build_tracking_diagram
-    if signals.shape[1] != num_samples:
-        raise RuntimeError(f"expected {num_samples} logged samples, got {signals.shape[1]}")
-    x = signals[:NUM_STATES]
-    if not np.all(np.isfinite(x)):
-        raise FloatingPointError("the closed loop diverged to a non-finite state")
+    log = simulate_tracking(tracking, x0, num_samples=num_samples, **conditions)
     return WindowLog(
-        t=tracking.reference.t[:num_samples].copy(),
-        x=x,
-        u=signals[2 * NUM_STATES :],
-        x_ref=tracking.reference.x_ref[:, :num_samples].copy(),
-        u_ref=tracking.reference.u_ref[:, :num_samples].copy(),
-        records=records_from_log(data["solve_record"]),
-        wall_time_s=wall_time,
+        t=log.t,
+        x=log.x,
+        u=log.u,
+        x_ref=log.x_ref,
+        u_ref=log.u_ref,
+        records=records_from_log(log.extras["solve_record"]),
+        wall_time_s=log.wall_time_s,
     )
 
 

@@ -40,7 +40,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from flexarm_drake.checks import check_input_bounds, check_non_negative, check_seed
+from flexarm_drake.checks import check_input_bounds, check_int, check_non_negative, check_seed
 from flexarm_drake.control.tracking_problem import (
     ReferenceLike,
     TrackingLog,
@@ -443,26 +443,34 @@ def validate_run_conditions(tracking: TrackingDiagram, context: Context) -> None
 
 
 def read_tracking_log(
-    tracking: TrackingDiagram, context: Context, *, wall_time_s: float = 0.0
+    tracking: TrackingDiagram,
+    context: Context,
+    *,
+    wall_time_s: float = 0.0,
+    num_samples: int | None = None,
 ) -> TrackingLog:
-    """The `TrackingLog` of the run recorded in ``context``; the controller's other
-    outputs are in ``extras`` by port name, (n, TT). Raises RuntimeError unless every
-    sample was logged, FloatingPointError if the state became non-finite."""
+    """The `TrackingLog` of the first ``num_samples`` samples (None: all TT) of the run
+    recorded in ``context``; the controller's other outputs are in ``extras`` by port
+    name, (n, K). Raises RuntimeError unless they were all logged, FloatingPointError if
+    the state became non-finite."""
     reference = tracking.reference
+    samples = reference.num_steps if num_samples is None else num_samples
     logs = {name: logger.FindLog(context) for name, logger in tracking.loggers.items()}
-    t = logs["signals"].sample_times().copy()
-    if t.shape != (reference.num_steps,):
-        raise RuntimeError(f"expected {reference.num_steps} logged samples, got {t.shape[0]}")
-    loop = logs["signals"].data()
+    t = logs["signals"].sample_times()[:samples].copy()
+    if t.shape != (samples,):
+        raise RuntimeError(f"expected {samples} logged samples, got {t.shape[0]}")
+    loop = logs["signals"].data()[:, :samples]
     x = loop[:NUM_STATES].copy()
     x_meas = loop[NUM_STATES : 2 * NUM_STATES].copy()
     u = loop[2 * NUM_STATES :].copy()
     if not np.all(np.isfinite(x)):
         raise FloatingPointError("the closed loop diverged to a non-finite state")
-    x_ref = reference.x_ref.copy()
-    u_ref = reference.u_ref.copy()
+    x_ref = reference.x_ref[:, :samples].copy()
+    u_ref = reference.u_ref[:, :samples].copy()
     metrics = tracking_metrics(x, u, x_ref, u_ref)
-    extras = {name: log.data().copy() for name, log in logs.items() if name != "signals"}
+    extras = {
+        name: log.data()[:, :samples].copy() for name, log in logs.items() if name != "signals"
+    }
     return TrackingLog(
         t=t,
         x=x,
@@ -486,15 +494,20 @@ def simulate_tracking(
     plant_params: ArmParameters | None = None,
     u_bounds: tuple[float, float] | None = None,
     on_progress: Callable[[float], object] | None = None,
+    num_samples: int | None = None,
 ) -> TrackingLog:
     """Simulate ``tracking`` from ``x0`` over the reference, in a new `Simulator`.
 
     The run conditions are as for `set_run_conditions` (which raises ValueError before
     anything is simulated); ``on_progress(t)`` is called after every simulated second.
-    Returns the `TrackingLog` of the samples t_k, k = 0 .. TT - 1 (`read_tracking_log`
-    raises on a diverged run).
+    Returns the `TrackingLog` of the samples t_k, k = 0 .. K - 1, K = ``num_samples``
+    (1 <= K <= TT; None: TT); `read_tracking_log` raises on a diverged run.
     """
     reference = tracking.reference
+    steps = reference.num_steps
+    if num_samples is not None and not 1 <= check_int(num_samples, "num_samples", 1) <= steps:
+        raise ValueError(f"num_samples must be in [1, {steps}]; got {num_samples}")
+    end_time = float(reference.t[-1 if num_samples is None else num_samples - 1])
     simulator = Simulator(tracking.diagram)
     context = simulator.get_mutable_context()
     set_run_conditions(
@@ -516,16 +529,16 @@ def simulate_tracking(
     start = time.perf_counter()
     simulator.Initialize()
     # Whole seconds are sample times: the chunked run equals one AdvanceTo.
-    chunks = math.ceil(reference.duration / PROGRESS_CHUNK_S)
+    chunks = math.ceil(end_time / PROGRESS_CHUNK_S)
     for chunk in range(1, chunks + 1):
-        simulator.AdvanceTo(min(chunk * PROGRESS_CHUNK_S, reference.duration))
+        simulator.AdvanceTo(min(chunk * PROGRESS_CHUNK_S, end_time))
         if on_progress is not None:
             on_progress(context.get_time())
     wall_time = time.perf_counter() - start
     if tracking.visualization is not None:
         tracking.visualization.visualizer.StopRecording()
         tracking.visualization.visualizer.PublishRecording()
-    return read_tracking_log(tracking, context, wall_time_s=wall_time)
+    return read_tracking_log(tracking, context, wall_time_s=wall_time, num_samples=num_samples)
 
 
 def run_tracking(
