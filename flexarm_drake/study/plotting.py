@@ -69,6 +69,7 @@ def new_figure(width: float, height: float, **options: Any) -> Figure:
     `Figure` arguments) with the Agg canvas attached: no pyplot, no backend switch, no
     leak."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     figure = Figure(figsize=(width, height), **options)
     FigureCanvasAgg(figure)
