@@ -137,7 +137,8 @@ def write_preview(
     p = params or ArmParameters()
     frames_png = _write_still(t, x, x_ref, frames_png_path, p, title)
     frame_times = preview_frame_times(t, preview_fps, speedup)
-    return _write_gif(t, x, x_ref, gif_path, p, frame_times, delay_cs, title), frames_png
+    frames = _render_gif_frames(t, x, x_ref, frame_times, p, title)
+    return write_bytes_atomic(gif_path, _encode_gif(frames, delay_cs)), frames_png
 
 
 def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
@@ -168,11 +169,6 @@ def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
     # Fixed margins and one draw: a tight layout or bbox_inches="tight" costs a draw more.
     figure.subplots_adjust(**adjust)
     return save_figure_atomic(figure, path, bbox_inches=None)
-
-
-def _write_gif(t, x, x_ref, path, p, frame_times, delay_cs: int, title: str) -> Path:
-    frames = _render_gif_frames(t, x, x_ref, frame_times, p, title)
-    return write_bytes_atomic(path, _encode_gif(frames, delay_cs))
 
 
 def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):

@@ -202,17 +202,9 @@ class EngineSettings:
 
 # The columns of a run's outcome (None where a failed run has no value).
 OUTCOME_COLUMNS = (
-    "status",
-    "reason",
-    "success",
-    "diverged",
-    "max_error_norm",
-    "rms_error_norm",
-    "final_error_norm",
-    "max_abs_u_nm",
-    "time_at_bounds_s",
-    "fallback_count",
-)
+    "status", "reason", "success", "diverged", "max_error_norm", "rms_error_norm",
+    "final_error_norm", "max_abs_u_nm", "time_at_bounds_s", "fallback_count",
+)  # fmt: skip
 
 
 def run_outcome(

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import threading
 
-import numpy as np
-
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import TrackingLog
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
@@ -21,6 +19,7 @@ from flexarm_drake.study.campaign import (
     failed_outcome,
     run_outcome,
 )
+from flexarm_drake.study.tasks.common import mpc_design, tvlqr_design
 
 
 class DrawRunner:
@@ -31,13 +30,9 @@ class DrawRunner:
     drake#22515).
     """
 
-    def __init__(self, spec: CampaignSpec):
+    def __init__(self, spec: CampaignSpec) -> None:
         self.spec = spec
-        tvlqr = spec.tvlqr
-        QT = None if tvlqr.QT == "dare" else np.diag(tvlqr.QT)
-        gains = lqr_tracking.compute_gains(
-            spec.reference, Q=np.diag(tvlqr.Q_diagonal), R=np.array([[tvlqr.R]]), QT=QT
-        )
+        gains = lqr_tracking.compute_gains(spec.reference, **tvlqr_design(spec.tvlqr))
         self._diagrams = {
             "lqr": lqr_tracking.build_lqr_tracking_diagram(spec.reference, gains=gains)
         }
@@ -47,17 +42,10 @@ class DrawRunner:
         with self._build_lock:  # built once, whatever the threads that run draws
             if controller == "mpc" and "mpc" not in self._diagrams:
                 # Built on the first MPC draw: most workers of a campaign run none.
-                reference, mpc = self.spec.reference, self.spec.mpc
-                condensed = condense_tracking_qp(
-                    reference,
-                    horizon=mpc.horizon_steps,
-                    Q=np.diag(mpc.Q_diagonal),
-                    R=mpc.R,
-                    terminal=mpc.terminal,
-                    move_blocks=mpc.move_blocks,
-                )
+                reference = self.spec.reference
+                condensed = condense_tracking_qp(reference, **mpc_design(self.spec.mpc))
                 self._diagrams["mpc"] = mpc_tracking.build_mpc_tracking_diagram(
-                    reference, horizon=mpc.horizon_steps, precomputed=condensed
+                    reference, precomputed=condensed
                 )
             return self._diagrams[controller]
 

@@ -187,28 +187,15 @@ def metrics_rows(logs: Mapping[str, TrackingLog]) -> list[dict]:
     rows = []
     for name, log in logs.items():
         m = log.metrics
+        row = {"scenario": str(name), "initial_error_norm": m.initial_error_norm}
+        row |= {"final_error_norm": m.final_error_norm, "max_error_norm": m.max_error_norm}
+        for kind in ("max", "rms", "final"):
+            degrees = np.degrees(getattr(m, f"state_{kind}_error"))
+            row |= {f"{kind}_error_theta{i + 1}_deg": float(degrees[i]) for i in (0, 1)}
         max_deg = np.degrees(m.state_max_error)
-        rms_deg = np.degrees(m.state_rms_error)
-        final_deg = np.degrees(m.state_final_error)
-        rows.append(
-            {
-                "scenario": str(name),
-                "initial_error_norm": m.initial_error_norm,
-                "final_error_norm": m.final_error_norm,
-                "max_error_norm": m.max_error_norm,
-                "max_error_theta1_deg": float(max_deg[0]),
-                "max_error_theta2_deg": float(max_deg[1]),
-                "rms_error_theta1_deg": float(rms_deg[0]),
-                "rms_error_theta2_deg": float(rms_deg[1]),
-                "final_error_theta1_deg": float(final_deg[0]),
-                "final_error_theta2_deg": float(final_deg[1]),
-                "max_error_theta1_dot_deg_s": float(max_deg[2]),
-                "max_error_theta2_dot_deg_s": float(max_deg[3]),
-                "input_rms_error_nm": m.input_rms_error,
-                "input_max_abs_nm": m.input_max_abs,
-                "wall_time_s": float(log.wall_time_s),
-            }
-        )
+        row |= {f"max_error_theta{i - 1}_dot_deg_s": float(max_deg[i]) for i in (2, 3)}
+        row |= {"input_rms_error_nm": m.input_rms_error, "input_max_abs_nm": m.input_max_abs}
+        rows.append(row | {"wall_time_s": float(log.wall_time_s)})
     return rows
 
 

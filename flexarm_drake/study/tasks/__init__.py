@@ -85,11 +85,4 @@ def run_task(
     return dataclasses.replace(result, wall_time_s=time.perf_counter() - start)
 
 
-__all__ = [
-    "RESUMABLE_TASKS",
-    "TASKS",
-    "TRACKING_TASKS",
-    "TaskResult",
-    "run_task",
-    "task_module",
-]
+__all__ = ["RESUMABLE_TASKS", "TASKS", "TRACKING_TASKS", "TaskResult", "run_task", "task_module"]

@@ -235,9 +235,9 @@ def run_campaign(
         If Dask gave up on a batch (its draws stay pending for a resumed run).
     """
     partial_file = Path(partial_file)
-    if not resume and partial_file.exists():
-        partial_file.unlink()  # ours: named by the spec's key in the task's folder
-    done = read_partial(partial_file, spec) if resume else {}
+    if not resume:
+        partial_file.unlink(missing_ok=True)  # ours: named by the spec's key
+    done = read_partial(partial_file, spec)
     resumed = len(done)
     pending = [index for index in range(spec.draws) if index not in done]
     total_runs = sum(len(spec.controllers_of(index)) for index in range(spec.draws))

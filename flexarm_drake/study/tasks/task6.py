@@ -232,9 +232,6 @@ def run(
     ``resume_dir`` holds the partial file of completed draws (the study passes a folder
     beside the output folder; None: ``out_dir/task6``).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     config = Task6Settings.from_mapping(settings)
     engine = engine_settings(config)
     reporter = reporter or silent()
