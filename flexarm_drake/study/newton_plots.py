@@ -14,11 +14,6 @@ from flexarm_drake.study.plotting import STATE_LABELS, new_figure
 from flexarm_drake.study.trajectories import StoredTrajectory
 
 
-def _stride(count: int) -> slice:
-    """Every sample of a line of a few thousand points: it looks the same, drawn faster."""
-    return slice(None, None, max(1, count // 4000))
-
-
 def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
     """Plot the Armijo search ``row`` (its trials, J(gamma) - J(0) along the closed-loop
     update, the first-order and the Armijo lines) against gamma; save it to ``path``."""
@@ -59,7 +54,8 @@ def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
 def _plot_against_desired(stored, directory, names, titles, desired, series, legend, input_height):
     """The states and the input of ``series``, (x, u, (style, state label, input label))
     per line, against the desired ones (``desired`` such a triple)."""
-    every = _stride(stored.t.size)
+    # Every sample of a line of a few thousand points: it looks the same, drawn faster.
+    every = slice(None, None, max(1, stored.t.size // 4000))
     t = stored.t[every]
     lines = [(stored.x_des, stored.u_des, desired)] + series
     figure = new_figure(9, 9)

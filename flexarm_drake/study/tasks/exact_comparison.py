@@ -22,7 +22,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import mpc_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.io import save_figure_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.study.plotting import metrics_markdown, new_figure
 from flexarm_drake.study.tasks.common import mpc_design
@@ -107,17 +106,15 @@ class _Window:
             "tracking_cost": cost,
         }
         if exact is None:
-            row |= {"cost_increase_percent": 0.0, "max_abs_du_nm": 0.0, "rms_du_nm": 0.0}
-            return row
+            return row | {"cost_increase_percent": 0.0, "max_abs_du_nm": 0.0, "rms_du_nm": 0.0}
         du = u[0, : self.samples] - exact["u"][0, : self.samples]
         worst = int(np.argmax(np.abs(du)))
-        row |= {
+        return row | {
             "cost_increase_percent": 100.0 * (cost - exact["cost"]) / exact["cost"],
             "max_abs_du_nm": float(abs(du[worst])),
             "time_of_max_du_s": worst * self.reference.dt,
             "rms_du_nm": float(np.sqrt(np.mean(du**2))),
         }
-        return row
 
 
 def _solve_statistics(records, dt: float) -> dict:
@@ -126,9 +123,7 @@ def _solve_statistics(records, dt: float) -> dict:
     times = records.solve_time_s[qp]
     stats = {
         "qp_solves": int(np.count_nonzero(qp)),
-        "unconstrained_certified": int(
-            np.count_nonzero(records.solved & (records.status == STATUS_UNCONSTRAINED))
-        ),
+        "unconstrained_certified": int(np.count_nonzero(records.solved) - times.size),
         "fallback_count": records.fallback_count,
         "last_qp_solve_s": None,
     }
@@ -190,8 +185,7 @@ def compare_exact_and_blocked(
     if not names or samples < 1:
         result["verdict"] = {"text": "no saturated perturbation scenario to compare"}
         return result, {}
-    exact_design = {key: design[key] for key in ("horizon", "Q", "R", "terminal")}
-    qp = ExactTrackingQp(reference, **exact_design)
+    qp = ExactTrackingQp(reference, **{k: v for k, v in design.items() if k != "move_blocks"})
     result["exact_memory_bytes"] = qp.memory_bytes()
     exact_diagram = mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, precomputed=qp)
     # The task's own blocking first (its logs are Task 4's), then the others asked for.
@@ -210,10 +204,7 @@ def compare_exact_and_blocked(
 
     inputs = {}
     for name in names:
-        level = scenarios[name].x0_perturbation_level
-        x0 = perturbed_initial_state(
-            reference, level, seed=config.seed, gain=config.x0_perturbation_gain
-        )
+        x0 = mpc_logs[name].x0  # the blocked MPC's run starts there too
         with reporter.bar(f"exact MPC {name}", total=window.duration, unit="s") as bar:
             run = closed_loop(exact_diagram, x0)
             bar.update(window.duration)

@@ -296,15 +296,11 @@ def _engine_summary(campaign, engine: EngineSettings) -> dict:
         entry["draws"] += len(report.indices)
         entry["rss_last_batch_mb"] = rss_mb
         entry["rss_peak_mb"] = max(entry.get("rss_peak_mb", rss_mb), rss_mb)
+    timing = ("workers", "startup_s", "compute_s", "busy_s", "overhead_fraction", "resumed_draws")
     return {
         "kind": engine.kind,
         "address": engine.address,
-        "workers": campaign.workers,
-        "startup_s": campaign.startup_s,
-        "compute_s": campaign.compute_s,
-        "busy_s": campaign.busy_s,
-        "overhead_fraction": campaign.overhead_fraction,
-        "resumed_draws": campaign.resumed_draws,
+        **{name: getattr(campaign, name) for name in timing},
         "batches_run": len(campaign.batches),
         "memory": memory,
     }
