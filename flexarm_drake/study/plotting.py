@@ -52,15 +52,9 @@ def envelope(
     low = np.pad(np.where(missing, np.inf, y), (0, pad), constant_values=np.inf)
     high = np.pad(np.where(missing, -np.inf, y), (0, pad), constant_values=-np.inf)
     starts = np.arange(buckets) * size
-    picks = np.concatenate(
-        [
-            starts,
-            starts + low.reshape(buckets, size).argmin(axis=1),
-            starts + high.reshape(buckets, size).argmax(axis=1),
-            starts + size - 1,
-        ]
-    )
-    picks = np.unique(np.minimum(picks, count - 1))
+    lowest = starts + low.reshape(buckets, size).argmin(axis=1)
+    highest = starts + high.reshape(buckets, size).argmax(axis=1)
+    picks = np.unique(np.minimum(np.r_[starts, lowest, highest, starts + size - 1], count - 1))
     return t[picks], y[picks]
 
 

@@ -1,9 +1,7 @@
-"""The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6),
-each a module whose ``run(out_dir, *, params, settings=None, reporter=None)`` writes its
-files under ``out_dir/<task name>/`` and returns a `TaskResult`; ``settings`` is its
-settings class of `flexarm_drake.study.settings` or a mapping overriding its defaults.
-The tracking tasks (3-6) also take the ``[task2]`` settings of the trajectory they
-track (``trajectory_settings``). The CLI and the benchmarks call them through `run_task`.
+"""The study's tasks (the report's Tasks 0-5 and the robustness campaign, Task 6), each a
+module whose ``run(out_dir, *, params, settings=None, reporter=None)`` (`common.study_task`)
+writes its files under ``out_dir/<task name>/`` and returns a `TaskResult`; the tracking
+tasks (3-6) also take ``trajectory_settings``. The CLI and the benchmarks call `run_task`.
 """
 
 from __future__ import annotations

@@ -84,19 +84,14 @@ def plot_success_against(
         bins = np.clip(
             np.digitize(rows[column].to_numpy(dtype=float), edges) - 1, 0, len(centres) - 1
         )
-        rates, lows, highs, xs = [], [], [], []
-        for number, centre in enumerate(centres):
-            chosen = rows[bins == number]
-            if not len(chosen):
-                continue
-            successes = int(chosen["success"].sum())
-            low, high = wilson_interval(successes, len(chosen))
-            rate = successes / len(chosen)
-            rates.append(rate)
-            lows.append(rate - low)
-            highs.append(high - rate)
-            xs.append(centre + offset * width[number])
-        axis.errorbar(xs, rates, yerr=[lows, highs], fmt="o-", capsize=3, lw=1.2, label=label)
+        runs = np.bincount(bins, minlength=len(centres))
+        successes = np.bincount(bins, rows["success"].to_numpy(dtype=float), len(centres))
+        kept = np.nonzero(runs)[0]  # the bins with runs
+        rates = successes[kept] / runs[kept]
+        intervals = [wilson_interval(int(successes[n]), int(runs[n])) for n in kept]
+        low, high = np.reshape(intervals, (-1, 2)).T
+        xs, errors = centres[kept] + offset * width[kept], [rates - low, high - rates]
+        axis.errorbar(xs, rates, yerr=errors, fmt="o-", capsize=3, lw=1.2, label=label)
     axis.set(ylim=(-0.02, 1.02), xlabel=xlabel, ylabel="success rate (95 % Wilson interval)")
     axis.grid(True, alpha=0.3)
     axis.legend(loc="best", fontsize="x-small")

@@ -117,15 +117,11 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
             "gif_fps": config.preview_fps,
             "frames_png": outputs.frames_png.name,
         }
-        if outputs.html is not None:
-            files.append(outputs.html.path)
-            entry |= {
-                "html": outputs.html.path.name,
-                "frames": outputs.html.frames,
-                "fps": outputs.html.fps,
-                "duration_s": outputs.html.duration_s,
-                "html_bytes": outputs.html.bytes,
-            }
+        html = outputs.html
+        if html is not None:
+            files.append(html.path)
+            entry |= {"html": html.path.name, "frames": html.frames, "fps": html.fps}
+            entry |= {"duration_s": html.duration_s, "html_bytes": html.bytes}
         else:
             notes.append(outputs.note)
             entry["note"] = outputs.note

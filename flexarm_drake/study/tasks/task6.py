@@ -2,10 +2,8 @@
 
 ``draws`` random scenarios of the Task 2 tracking problem (`flexarm_drake.study.campaign`):
 TVLQR, clipped to the draw's bounds, runs every draw, the bounded MPC the first
-``mpc_draws``. They run (`flexarm_drake.study.tasks.campaign_engine`) on a LocalCluster of
-a process per core by default, on the cluster of ``scheduler`` (the CLI's
-``--scheduler``), or in this process (``engine = "serial"``), and are recorded in a
-partial file beside the output folder, from which an interrupted run resumes.
+``mpc_draws``, on the engine of `engine_settings` (`flexarm_drake.study.tasks.campaign_engine`),
+recorded in a partial file beside the output folder, from which an interrupted run resumes.
 
 Files under ``task6/``: ``draws.parquet`` (a row per draw and controller), ``summary.json``
 and ``summary.md`` (success rates, error quantiles, the paired comparison, the engine's
@@ -55,8 +53,9 @@ TABLE_TYPES |= dict.fromkeys(("controller", "status", "reason"), str)
 
 
 def engine_settings(config: Task6Settings) -> EngineSettings:
-    """Where the campaign's draws run: the cluster of ``scheduler`` when one is set,
-    else ``engine`` ("local" or "serial")."""
+    """Where the campaign's draws run: the cluster of ``scheduler`` (the CLI's
+    ``--scheduler``) when one is set, else ``engine`` ("local": a LocalCluster of a
+    process per core by default, or "serial": this process)."""
     return EngineSettings(
         kind="remote" if config.scheduler else config.engine,
         workers=config.workers,
