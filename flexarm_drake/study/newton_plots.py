@@ -51,9 +51,10 @@ def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
     return save_figure_atomic(figure, path)
 
 
-def _plot_against_desired(stored, directory, names, titles, desired, series, legend, input_height):
-    """The states and the input of ``series``, (x, u, (style, state label, input label))
-    per line, against the desired ones (``desired`` such a triple)."""
+def _plot_against_desired(stored, directory, prefix, titles, desired, series, legend, u_height):
+    """``<prefix>states.png`` and ``<prefix>input.png`` (``u_height`` inches tall): the
+    states and input of ``series``, (x, u, (style, state label, input label)) per line,
+    against the desired ones (``desired`` such a triple)."""
     # Every sample of a line of a few thousand points: it looks the same, drawn faster.
     every = slice(None, None, max(1, stored.t.size // 4000))
     t = stored.t[every]
@@ -68,9 +69,9 @@ def _plot_against_desired(stored, directory, names, titles, desired, series, leg
     axes[0].legend(**legend)
     axes[0].set_title(titles[0])
     axes[-1].set_xlabel("time [s]")
-    paths = [save_figure_atomic(figure, directory / names[0])]
+    paths = [save_figure_atomic(figure, directory / f"{prefix}states.png")]
 
-    figure = new_figure(9, input_height)
+    figure = new_figure(9, u_height)
     axis = figure.subplots()
     for _, u, (style, _, label) in lines:
         axis.plot(t, u[0, every], **style, label=label)
@@ -79,21 +80,17 @@ def _plot_against_desired(stored, directory, names, titles, desired, series, leg
     axis.set_title(titles[1])
     axis.grid(True, alpha=0.3)
     axis.legend(**legend)
-    paths.append(save_figure_atomic(figure, directory / names[1]))
+    paths.append(save_figure_atomic(figure, directory / f"{prefix}input.png"))
     return paths
 
 
 def plot_states_and_input(stored: StoredTrajectory, directory: Path) -> list[Path]:
     """Desired and optimal states (one panel each) and input."""
+    titles = ("Desired and optimal state trajectories", "Desired and optimal input")
+    desired = (dict(ls="--", color="C1"), "desired", "desired (equilibrium torque)")
+    optimal = [(stored.x, stored.u, (dict(color="C0"), "optimal", "optimal"))]
     return _plot_against_desired(
-        stored,
-        directory,
-        ("states.png", "input.png"),
-        ("Desired and optimal state trajectories", "Desired and optimal input"),
-        (dict(ls="--", color="C1"), "desired", "desired (equilibrium torque)"),
-        [(stored.x, stored.u, (dict(color="C0"), "optimal", "optimal"))],
-        dict(loc="best"),
-        3.8,
+        stored, directory, "", titles, desired, optimal, dict(loc="best"), 3.8
     )
 
 
@@ -109,15 +106,11 @@ def plot_intermediate(stored: StoredTrajectory, directory: Path) -> list[Path]:
             index, stored.history["iterate_x"], stored.history["iterate_u"], colours
         )
     ]
+    titles = [f"Intermediate iterates of the {part}" for part in ("state trajectory", "input")]
+    desired = (dict(ls="--", color="C3", lw=1.2), "desired", "desired")
+    legend = dict(loc="upper right", fontsize=7, ncol=2)
     return _plot_against_desired(
-        stored,
-        directory,
-        ("intermediate_states.png", "intermediate_input.png"),
-        ("Intermediate iterates of the state trajectory", "Intermediate iterates of the input"),
-        (dict(ls="--", color="C3", lw=1.2), "desired", "desired"),
-        series,
-        dict(loc="upper right", fontsize=7, ncol=2),
-        4,
+        stored, directory, "intermediate_", titles, desired, series, legend, 4
     )
 
 

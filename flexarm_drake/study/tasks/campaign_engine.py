@@ -278,16 +278,10 @@ def run_campaign(
 def _stream_batches(client, plugin_name: str, spec: CampaignSpec, batches, record) -> None:
     from distributed import as_completed
 
+    keys = [f"task6-{spec.key}-draws-{batch[0]}-{batch[-1]}" for batch in batches]
     futures = [
-        client.submit(
-            run_batch,
-            plugin_name,
-            batch,
-            key=f"task6-{spec.key}-draws-{batch[0]}-{batch[-1]}",
-            pure=False,
-            retries=1,
-        )
-        for batch in batches
+        client.submit(run_batch, plugin_name, batch, key=key, pure=False, retries=1)
+        for batch, key in zip(batches, keys)
     ]
     try:
         for future in as_completed(futures):

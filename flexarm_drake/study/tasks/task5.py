@@ -76,14 +76,9 @@ def _simulate_runs(reference, config: Task5Settings, reporter) -> dict:
             reference, **tvlqr_design(config.tvlqr), **conditions, on_progress=bar.update
         )
     mpc_label = f"MPC ({horizon} steps, u in {list(u_bounds)} N m)"
+    design = mpc_design(config.mpc) | {"u_bounds": u_bounds}
     with reporter.bar(mpc_label, reference.duration, "s") as bar:
-        mpc_log = mpc_tracking.run(
-            reference,
-            **mpc_design(config.mpc),
-            u_bounds=u_bounds,
-            **conditions,
-            on_progress=bar.update,
-        )
+        mpc_log = mpc_tracking.run(reference, **design, **conditions, on_progress=bar.update)
     mpc_title = (
         f"MPC ({horizon} steps), |u| in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m, "
         f"initial disturbance {level:g}"

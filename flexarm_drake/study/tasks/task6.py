@@ -337,33 +337,23 @@ def _run_with_progress(spec, engine, partial, config: Task6Settings, reporter):
 
 def _write_figures(frame, spec: CampaignSpec, task_dir: Path) -> list:
     """The ECDFs of the errors and the success rates against tightness and mismatch."""
-    ecdfs = plot_error_ecdfs(
-        frame,
-        task_dir / "error_ecdfs.png",
-        criterion=spec.success,
-        title=f"Tracking errors over {spec.draws} random draws (MPC on the first "
-        f"{spec.mpc_draws})",
+    title = f"Tracking errors over {spec.draws} random draws (MPC on the first {spec.mpc_draws})"
+    path = task_dir / "error_ecdfs.png"
+    files = [plot_error_ecdfs(frame, path, criterion=spec.success, title=title)]
+    tightness = (
+        f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
+        f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
     )
-    tightness = plot_success_against(
-        frame,
-        "tightness",
-        np.linspace(0.0, 1.0, BINS + 1),
-        task_dir / "success_vs_tightness.png",
-        xlabel=(
-            f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
-            f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
-        ),
-        title="Success rate against the input bounds' tightness",
-    )
-    mismatch = plot_success_against(
-        frame,
-        "mismatch",
-        np.linspace(0.0, max(spec.parameter_error_fraction, 1e-9), BINS + 1),
-        task_dir / "success_vs_mismatch.png",
-        xlabel="mismatch size: largest relative error of a plant parameter",
-        title="Success rate against the model mismatch",
-    )
-    return [ecdfs, tightness, mismatch]
+    mismatch = "mismatch size: largest relative error of a plant parameter"
+    for column, top, xlabel, subject in (
+        ("tightness", 1.0, tightness, "input bounds' tightness"),
+        ("mismatch", max(spec.parameter_error_fraction, 1e-9), mismatch, "model mismatch"),
+    ):
+        edges = np.linspace(0.0, top, BINS + 1)
+        path = task_dir / f"success_vs_{column}.png"
+        title = f"Success rate against the {subject}"
+        files.append(plot_success_against(frame, column, edges, path, xlabel=xlabel, title=title))
+    return files
 
 
 def _outcome(frame, summary, campaign, engine):
