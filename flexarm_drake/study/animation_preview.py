@@ -98,11 +98,8 @@ def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
 
 
 def _setup_preview_axis(axis, box: ViewBox) -> None:
-    axis.set_xlim(box.xmin, box.xmax)
-    axis.set_ylim(box.zmin, box.zmax)
-    axis.set_aspect("equal")
-    axis.set_xlabel("x [m]")
-    axis.set_ylabel("z [m]")
+    axis.set(xlim=(box.xmin, box.xmax), ylim=(box.zmin, box.zmax), aspect="equal")
+    axis.set(xlabel="x [m]", ylabel="z [m]")
     axis.grid(True, alpha=0.3)
 
 

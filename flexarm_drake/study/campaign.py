@@ -230,13 +230,12 @@ def run_outcome(
     final_error = float(error_norm[-1])
     at_bound = (u[0] <= u_bounds[0] + 1e-6) | (u[0] >= u_bounds[1] - 1e-6)
     diverged = max_error > criterion.divergence_error_norm
+    within = final_error <= criterion.final_error_norm and max_error <= criterion.max_error_norm
     reason = f"error norm {max_error:.3g} exceeded {criterion.divergence_error_norm:g}"
     return {
         "status": "diverged" if diverged else "ok",
         "reason": reason if diverged else "",
-        "success": not diverged
-        and final_error <= criterion.final_error_norm
-        and max_error <= criterion.max_error_norm,
+        "success": not diverged and within,
         "diverged": diverged,
         "max_error_norm": max_error,
         "rms_error_norm": float(np.sqrt(np.mean(error_norm**2))),

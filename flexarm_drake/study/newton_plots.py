@@ -43,8 +43,7 @@ def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
             label = f"accepted step {steps[-1]:.3g} ({h['armijo_rule'][row]})"
             axis.plot(steps[-1:], changes[-1:], "o", color="C2", markersize=8, label=label)
     axis.axhline(0.0, color="gray", lw=0.6)
-    axis.set_xlabel(r"step size $\gamma$ [-]")
-    axis.set_ylabel(r"cost change $J(\gamma) - J(0)$ [-]")
+    axis.set(xlabel=r"step size $\gamma$ [-]", ylabel=r"cost change $J(\gamma) - J(0)$ [-]")
     axis.set_title(f"Armijo line search, iteration k = {iteration} (J(0) = {base:.6g})")
     axis.grid(True, alpha=0.3)
     axis.legend(loc="best", fontsize=8)
@@ -75,9 +74,7 @@ def _plot_against_desired(stored, directory, prefix, titles, desired, series, le
     axis = figure.subplots()
     for _, u, (style, _, label) in lines:
         axis.plot(t, u[0, every], **style, label=label)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("torque u [N·m]")
-    axis.set_title(titles[1])
+    axis.set(xlabel="time [s]", ylabel="torque u [N·m]", title=titles[1])
     axis.grid(True, alpha=0.3)
     axis.legend(**legend)
     paths.append(save_figure_atomic(figure, directory / f"{prefix}input.png"))
@@ -124,9 +121,7 @@ def plot_convergence(stored: StoredTrajectory, directory: Path) -> list[Path]:
     positive = excess > 0
     if np.any(positive):
         axis.semilogy(k[positive], excess[positive], "s--", label=r"$J(u^k) - J(u^{final})$")
-    axis.set_xlabel("iteration k")
-    axis.set_ylabel("cost [-]")
-    axis.set_title("Cost per iteration")
+    axis.set(xlabel="iteration k", ylabel="cost [-]", title="Cost per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")
     paths = [save_figure_atomic(figure, directory / "cost.png")]
@@ -138,8 +133,7 @@ def plot_convergence(stored: StoredTrajectory, directory: Path) -> list[Path]:
     tolerance = stored.settings.get("tolerance")
     if tolerance:
         axis.axhline(tolerance, color="gray", ls="--", label=f"tolerance {tolerance:g}")
-    axis.set_xlabel("iteration k")
-    axis.set_ylabel(r"$\|\nabla J\|$ [-], $\|\Delta u\|$ [N m]")
+    axis.set(xlabel="iteration k", ylabel=r"$\|\nabla J\|$ [-], $\|\Delta u\|$ [N m]")
     axis.set_title("Gradient and descent-direction norms per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")

@@ -122,8 +122,7 @@ def plot_tracking(
     for number, value in enumerate(finite):
         label_bound = None if number else "input bounds"
         axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("u [N m]")
+    axis.set(xlabel="time [s]", ylabel="u [N m]")
     axis.grid(True, alpha=0.3)
     axis.legend(loc="best", fontsize="small")
     figure.suptitle(title)
@@ -165,11 +164,9 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, titl
         # Rounding-level errors (a run that leaves the reference only later) would
         # stretch the axis over many empty decades; show at most _ERROR_DECADES.
         axis.set_ylim(bottom=max(smallest, largest * 10.0**-_ERROR_DECADES) / 2.0)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel(r"$\|x - x_{ref}\|$ [rad, rad/s]")
+    axis.set(xlabel="time [s]", ylabel=r"$\|x - x_{ref}\|$ [rad, rad/s]", title=title)
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best", fontsize="small")
-    axis.set_title(title)
     return save_figure_atomic(figure, path)
 
 
@@ -213,10 +210,7 @@ def metrics_markdown(rows: Sequence[Mapping], columns: Sequence[str] | None = No
         raise ValueError("rows must be a non-empty sequence of mappings")
     if columns is None:
         columns = list(dict.fromkeys(key for row in rows for key in row))
-    lines = [
-        "| " + " | ".join(columns) + " |",
-        "|" + "|".join("---" for _ in columns) + "|",
-    ]
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
     for row in rows:
         cells = [_format_cell(row[key]) if key in row else "" for key in columns]
         lines.append("| " + " | ".join(cells) + " |")

@@ -117,13 +117,9 @@ def tvlqr_design(design: TvlqrSettings) -> dict:
 
 def mpc_design(design: MpcSettings) -> dict:
     """horizon, Q, R, terminal and move_blocks of an MPC design, as keyword arguments."""
-    return {
-        "horizon": design.horizon_steps,
-        "Q": np.diag(design.Q_diagonal),
-        "R": np.array([[design.R]]),
-        "terminal": design.terminal,
-        "move_blocks": design.move_blocks,
-    }
+    weights = {"Q": np.diag(design.Q_diagonal), "R": np.array([[design.R]])}
+    options = {"terminal": design.terminal, "move_blocks": design.move_blocks}
+    return {"horizon": design.horizon_steps, **weights, **options}
 
 
 def tracked_part(reference: TrackingReference, duration_s: WholeOrSeconds) -> TrackingReference:

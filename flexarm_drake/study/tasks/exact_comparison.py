@@ -300,10 +300,9 @@ def _plot_exact_inputs(inputs: dict, dt: float, u_bounds, path: Path) -> Path:
                 right.plot(t, u - exact, lw=1.0, color=f"C{number}", label=controller)
         for value in u_bounds:
             left.axhline(value, ls=(0, (4, 3)), color="C3", lw=0.8)
-        left.set(title=f"{name}: applied torque", ylabel="u [N m]")
-        right.set(title="blocked minus exact", ylabel="Δu [N m]")
+        left.set(title=f"{name}: applied torque", ylabel="u [N m]", xlabel="time [s]")
+        right.set(title="blocked minus exact", ylabel="Δu [N m]", xlabel="time [s]")
         for axis in (left, right):
-            axis.set_xlabel("time [s]")
             axis.grid(True, alpha=0.3)
             axis.legend(loc="best", fontsize="x-small")
     figure.suptitle("The price of move blocking: exact (unblocked) vs blocked MPC")

@@ -175,9 +175,8 @@ def _simulate_scenarios(diagram_for, reference, scenarios, config: Task3Settings
         conditions = spec.run_conditions(
             reference, seed=config.seed, gain=config.x0_perturbation_gain
         )
-        bar = reporter.bar(f"LQR {name}", total=reference.duration, unit="s")
         try:
-            with bar:
+            with reporter.bar(f"LQR {name}", total=reference.duration, unit="s") as bar:
                 tracking = diagram_for(spec)
                 logs[name] = simulate_tracking(tracking, on_progress=bar.update, **conditions)
         except FloatingPointError as error:  # a diverged closed loop is a result
