@@ -98,11 +98,8 @@ def gif_layout(box: ViewBox) -> tuple[tuple[int, int], dict]:
 
 
 def _setup_preview_axis(axis, box: ViewBox) -> None:
-    axis.set_xlim(box.xmin, box.xmax)
-    axis.set_ylim(box.zmin, box.zmax)
-    axis.set_aspect("equal")
-    axis.set_xlabel("x [m]")
-    axis.set_ylabel("z [m]")
+    axis.set(xlim=(box.xmin, box.xmax), ylim=(box.zmin, box.zmax), aspect="equal")
+    axis.set(xlabel="x [m]", ylabel="z [m]")
     axis.grid(True, alpha=0.3)
 
 
@@ -137,7 +134,8 @@ def write_preview(
     p = params or ArmParameters()
     frames_png = _write_still(t, x, x_ref, frames_png_path, p, title)
     frame_times = preview_frame_times(t, preview_fps, speedup)
-    return _write_gif(t, x, x_ref, gif_path, p, frame_times, delay_cs, title), frames_png
+    frames = _render_gif_frames(t, x, x_ref, frame_times, p, title)
+    return write_bytes_atomic(gif_path, _encode_gif(frames, delay_cs)), frames_png
 
 
 def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
@@ -168,11 +166,6 @@ def _write_still(t, x, x_ref, path, p: ArmParameters, title: str) -> Path:
     # Fixed margins and one draw: a tight layout or bbox_inches="tight" costs a draw more.
     figure.subplots_adjust(**adjust)
     return save_figure_atomic(figure, path, bbox_inches=None)
-
-
-def _write_gif(t, x, x_ref, path, p, frame_times, delay_cs: int, title: str) -> Path:
-    frames = _render_gif_frames(t, x, x_ref, frame_times, p, title)
-    return write_bytes_atomic(path, _encode_gif(frames, delay_cs))
 
 
 def _render_gif_frames(t, x, x_ref, frame_times, p: ArmParameters, title: str):

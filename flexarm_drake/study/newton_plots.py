@@ -14,11 +14,6 @@ from flexarm_drake.study.plotting import STATE_LABELS, new_figure
 from flexarm_drake.study.trajectories import StoredTrajectory
 
 
-def _stride(count: int) -> slice:
-    """Every sample of a line of a few thousand points: it looks the same, drawn faster."""
-    return slice(None, None, max(1, count // 4000))
-
-
 def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
     """Plot the Armijo search ``row`` (its trials, J(gamma) - J(0) along the closed-loop
     update, the first-order and the Armijo lines) against gamma; save it to ``path``."""
@@ -48,18 +43,19 @@ def plot_line_search(stored: StoredTrajectory, row: int, path: StrPath) -> Path:
             label = f"accepted step {steps[-1]:.3g} ({h['armijo_rule'][row]})"
             axis.plot(steps[-1:], changes[-1:], "o", color="C2", markersize=8, label=label)
     axis.axhline(0.0, color="gray", lw=0.6)
-    axis.set_xlabel(r"step size $\gamma$ [-]")
-    axis.set_ylabel(r"cost change $J(\gamma) - J(0)$ [-]")
+    axis.set(xlabel=r"step size $\gamma$ [-]", ylabel=r"cost change $J(\gamma) - J(0)$ [-]")
     axis.set_title(f"Armijo line search, iteration k = {iteration} (J(0) = {base:.6g})")
     axis.grid(True, alpha=0.3)
     axis.legend(loc="best", fontsize=8)
     return save_figure_atomic(figure, path)
 
 
-def _plot_against_desired(stored, directory, names, titles, desired, series, legend, input_height):
-    """The states and the input of ``series``, (x, u, (style, state label, input label))
-    per line, against the desired ones (``desired`` such a triple)."""
-    every = _stride(stored.t.size)
+def _plot_against_desired(stored, directory, prefix, titles, desired, series, legend, u_height):
+    """``<prefix>states.png`` and ``<prefix>input.png`` (``u_height`` inches tall): the
+    states and input of ``series``, (x, u, (style, state label, input label)) per line,
+    against the desired ones (``desired`` such a triple)."""
+    # Every sample of a line of a few thousand points: it looks the same, drawn faster.
+    every = slice(None, None, max(1, stored.t.size // 4000))
     t = stored.t[every]
     lines = [(stored.x_des, stored.u_des, desired)] + series
     figure = new_figure(9, 9)
@@ -72,32 +68,26 @@ def _plot_against_desired(stored, directory, names, titles, desired, series, leg
     axes[0].legend(**legend)
     axes[0].set_title(titles[0])
     axes[-1].set_xlabel("time [s]")
-    paths = [save_figure_atomic(figure, directory / names[0])]
+    paths = [save_figure_atomic(figure, directory / f"{prefix}states.png")]
 
-    figure = new_figure(9, input_height)
+    figure = new_figure(9, u_height)
     axis = figure.subplots()
     for _, u, (style, _, label) in lines:
         axis.plot(t, u[0, every], **style, label=label)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("torque u [N·m]")
-    axis.set_title(titles[1])
+    axis.set(xlabel="time [s]", ylabel="torque u [N·m]", title=titles[1])
     axis.grid(True, alpha=0.3)
     axis.legend(**legend)
-    paths.append(save_figure_atomic(figure, directory / names[1]))
+    paths.append(save_figure_atomic(figure, directory / f"{prefix}input.png"))
     return paths
 
 
 def plot_states_and_input(stored: StoredTrajectory, directory: Path) -> list[Path]:
     """Desired and optimal states (one panel each) and input."""
+    titles = ("Desired and optimal state trajectories", "Desired and optimal input")
+    desired = (dict(ls="--", color="C1"), "desired", "desired (equilibrium torque)")
+    optimal = [(stored.x, stored.u, (dict(color="C0"), "optimal", "optimal"))]
     return _plot_against_desired(
-        stored,
-        directory,
-        ("states.png", "input.png"),
-        ("Desired and optimal state trajectories", "Desired and optimal input"),
-        (dict(ls="--", color="C1"), "desired", "desired (equilibrium torque)"),
-        [(stored.x, stored.u, (dict(color="C0"), "optimal", "optimal"))],
-        dict(loc="best"),
-        3.8,
+        stored, directory, "", titles, desired, optimal, dict(loc="best"), 3.8
     )
 
 
@@ -113,15 +103,11 @@ def plot_intermediate(stored: StoredTrajectory, directory: Path) -> list[Path]:
             index, stored.history["iterate_x"], stored.history["iterate_u"], colours
         )
     ]
+    titles = [f"Intermediate iterates of the {part}" for part in ("state trajectory", "input")]
+    desired = (dict(ls="--", color="C3", lw=1.2), "desired", "desired")
+    legend = dict(loc="upper right", fontsize=7, ncol=2)
     return _plot_against_desired(
-        stored,
-        directory,
-        ("intermediate_states.png", "intermediate_input.png"),
-        ("Intermediate iterates of the state trajectory", "Intermediate iterates of the input"),
-        (dict(ls="--", color="C3", lw=1.2), "desired", "desired"),
-        series,
-        dict(loc="upper right", fontsize=7, ncol=2),
-        4,
+        stored, directory, "intermediate_", titles, desired, series, legend, 4
     )
 
 
@@ -135,9 +121,7 @@ def plot_convergence(stored: StoredTrajectory, directory: Path) -> list[Path]:
     positive = excess > 0
     if np.any(positive):
         axis.semilogy(k[positive], excess[positive], "s--", label=r"$J(u^k) - J(u^{final})$")
-    axis.set_xlabel("iteration k")
-    axis.set_ylabel("cost [-]")
-    axis.set_title("Cost per iteration")
+    axis.set(xlabel="iteration k", ylabel="cost [-]", title="Cost per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")
     paths = [save_figure_atomic(figure, directory / "cost.png")]
@@ -149,8 +133,7 @@ def plot_convergence(stored: StoredTrajectory, directory: Path) -> list[Path]:
     tolerance = stored.settings.get("tolerance")
     if tolerance:
         axis.axhline(tolerance, color="gray", ls="--", label=f"tolerance {tolerance:g}")
-    axis.set_xlabel("iteration k")
-    axis.set_ylabel(r"$\|\nabla J\|$ [-], $\|\Delta u\|$ [N m]")
+    axis.set(xlabel="iteration k", ylabel=r"$\|\nabla J\|$ [-], $\|\Delta u\|$ [N m]")
     axis.set_title("Gradient and descent-direction norms per iteration")
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best")

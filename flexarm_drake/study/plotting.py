@@ -52,15 +52,9 @@ def envelope(
     low = np.pad(np.where(missing, np.inf, y), (0, pad), constant_values=np.inf)
     high = np.pad(np.where(missing, -np.inf, y), (0, pad), constant_values=-np.inf)
     starts = np.arange(buckets) * size
-    picks = np.concatenate(
-        [
-            starts,
-            starts + low.reshape(buckets, size).argmin(axis=1),
-            starts + high.reshape(buckets, size).argmax(axis=1),
-            starts + size - 1,
-        ]
-    )
-    picks = np.unique(np.minimum(picks, count - 1))
+    lowest = starts + low.reshape(buckets, size).argmin(axis=1)
+    highest = starts + high.reshape(buckets, size).argmax(axis=1)
+    picks = np.unique(np.minimum(np.r_[starts, lowest, highest, starts + size - 1], count - 1))
     return t[picks], y[picks]
 
 
@@ -128,8 +122,7 @@ def plot_tracking(
     for number, value in enumerate(finite):
         label_bound = None if number else "input bounds"
         axis.axhline(value, ls=(0, (4, 3)), color="C3", lw=1.0, label=label_bound)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("u [N m]")
+    axis.set(xlabel="time [s]", ylabel="u [N m]")
     axis.grid(True, alpha=0.3)
     axis.legend(loc="best", fontsize="small")
     figure.suptitle(title)
@@ -171,11 +164,9 @@ def plot_tracking_errors(logs: Mapping[str, TrackingLog], path: StrPath, *, titl
         # Rounding-level errors (a run that leaves the reference only later) would
         # stretch the axis over many empty decades; show at most _ERROR_DECADES.
         axis.set_ylim(bottom=max(smallest, largest * 10.0**-_ERROR_DECADES) / 2.0)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel(r"$\|x - x_{ref}\|$ [rad, rad/s]")
+    axis.set(xlabel="time [s]", ylabel=r"$\|x - x_{ref}\|$ [rad, rad/s]", title=title)
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="best", fontsize="small")
-    axis.set_title(title)
     return save_figure_atomic(figure, path)
 
 
@@ -187,28 +178,15 @@ def metrics_rows(logs: Mapping[str, TrackingLog]) -> list[dict]:
     rows = []
     for name, log in logs.items():
         m = log.metrics
+        row = {"scenario": str(name), "initial_error_norm": m.initial_error_norm}
+        row |= {"final_error_norm": m.final_error_norm, "max_error_norm": m.max_error_norm}
+        for kind in ("max", "rms", "final"):
+            degrees = np.degrees(getattr(m, f"state_{kind}_error"))
+            row |= {f"{kind}_error_theta{i + 1}_deg": float(degrees[i]) for i in (0, 1)}
         max_deg = np.degrees(m.state_max_error)
-        rms_deg = np.degrees(m.state_rms_error)
-        final_deg = np.degrees(m.state_final_error)
-        rows.append(
-            {
-                "scenario": str(name),
-                "initial_error_norm": m.initial_error_norm,
-                "final_error_norm": m.final_error_norm,
-                "max_error_norm": m.max_error_norm,
-                "max_error_theta1_deg": float(max_deg[0]),
-                "max_error_theta2_deg": float(max_deg[1]),
-                "rms_error_theta1_deg": float(rms_deg[0]),
-                "rms_error_theta2_deg": float(rms_deg[1]),
-                "final_error_theta1_deg": float(final_deg[0]),
-                "final_error_theta2_deg": float(final_deg[1]),
-                "max_error_theta1_dot_deg_s": float(max_deg[2]),
-                "max_error_theta2_dot_deg_s": float(max_deg[3]),
-                "input_rms_error_nm": m.input_rms_error,
-                "input_max_abs_nm": m.input_max_abs,
-                "wall_time_s": float(log.wall_time_s),
-            }
-        )
+        row |= {f"max_error_theta{i - 1}_dot_deg_s": float(max_deg[i]) for i in (2, 3)}
+        row |= {"input_rms_error_nm": m.input_rms_error, "input_max_abs_nm": m.input_max_abs}
+        rows.append(row | {"wall_time_s": float(log.wall_time_s)})
     return rows
 
 
@@ -232,10 +210,7 @@ def metrics_markdown(rows: Sequence[Mapping], columns: Sequence[str] | None = No
         raise ValueError("rows must be a non-empty sequence of mappings")
     if columns is None:
         columns = list(dict.fromkeys(key for row in rows for key in row))
-    lines = [
-        "| " + " | ".join(columns) + " |",
-        "|" + "|".join("---" for _ in columns) + "|",
-    ]
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
     for row in rows:
         cells = [_format_cell(row[key]) if key in row else "" for key in columns]
         lines.append("| " + " | ".join(cells) + " |")

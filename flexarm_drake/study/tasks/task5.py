@@ -76,14 +76,9 @@ def _simulate_runs(reference, config: Task5Settings, reporter) -> dict:
             reference, **tvlqr_design(config.tvlqr), **conditions, on_progress=bar.update
         )
     mpc_label = f"MPC ({horizon} steps, u in {list(u_bounds)} N m)"
+    design = mpc_design(config.mpc) | {"u_bounds": u_bounds}
     with reporter.bar(mpc_label, reference.duration, "s") as bar:
-        mpc_log = mpc_tracking.run(
-            reference,
-            **mpc_design(config.mpc),
-            u_bounds=u_bounds,
-            **conditions,
-            on_progress=bar.update,
-        )
+        mpc_log = mpc_tracking.run(reference, **design, **conditions, on_progress=bar.update)
     mpc_title = (
         f"MPC ({horizon} steps), |u| in [{u_bounds[0]:g}, {u_bounds[1]:g}] N·m, "
         f"initial disturbance {level:g}"
@@ -117,15 +112,11 @@ def _animate_runs(runs, task_dir, params, config: Task5Settings, reporter):
             "gif_fps": config.preview_fps,
             "frames_png": outputs.frames_png.name,
         }
-        if outputs.html is not None:
-            files.append(outputs.html.path)
-            entry |= {
-                "html": outputs.html.path.name,
-                "frames": outputs.html.frames,
-                "fps": outputs.html.fps,
-                "duration_s": outputs.html.duration_s,
-                "html_bytes": outputs.html.bytes,
-            }
+        html = outputs.html
+        if html is not None:
+            files.append(html.path)
+            entry |= {"html": html.path.name, "frames": html.frames, "fps": html.fps}
+            entry |= {"duration_s": html.duration_s, "html_bytes": html.bytes}
         else:
             notes.append(outputs.note)
             entry["note"] = outputs.note

@@ -2,10 +2,8 @@
 
 ``draws`` random scenarios of the Task 2 tracking problem (`flexarm_drake.study.campaign`):
 TVLQR, clipped to the draw's bounds, runs every draw, the bounded MPC the first
-``mpc_draws``. They run (`flexarm_drake.study.tasks.campaign_engine`) on a LocalCluster of
-a process per core by default, on the cluster of ``scheduler`` (the CLI's
-``--scheduler``), or in this process (``engine = "serial"``), and are recorded in a
-partial file beside the output folder, from which an interrupted run resumes.
+``mpc_draws``, on the engine of `engine_settings` (`flexarm_drake.study.tasks.campaign_engine`),
+recorded in a partial file beside the output folder, from which an interrupted run resumes.
 
 Files under ``task6/``: ``draws.parquet`` (a row per draw and controller), ``summary.json``
 and ``summary.md`` (success rates, error quantiles, the paired comparison, the engine's
@@ -55,8 +53,9 @@ TABLE_TYPES |= dict.fromkeys(("controller", "status", "reason"), str)
 
 
 def engine_settings(config: Task6Settings) -> EngineSettings:
-    """Where the campaign's draws run: the cluster of ``scheduler`` when one is set,
-    else ``engine`` ("local" or "serial")."""
+    """Where the campaign's draws run: the cluster of ``scheduler`` (the CLI's
+    ``--scheduler``) when one is set, else ``engine`` ("local": a LocalCluster of a
+    process per core by default, or "serial": this process)."""
     return EngineSettings(
         kind="remote" if config.scheduler else config.engine,
         workers=config.workers,
@@ -232,9 +231,6 @@ def run(
     ``resume_dir`` holds the partial file of completed draws (the study passes a folder
     beside the output folder; None: ``out_dir/task6``).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     config = Task6Settings.from_mapping(settings)
     engine = engine_settings(config)
     reporter = reporter or silent()
@@ -299,15 +295,11 @@ def _engine_summary(campaign, engine: EngineSettings) -> dict:
         entry["draws"] += len(report.indices)
         entry["rss_last_batch_mb"] = rss_mb
         entry["rss_peak_mb"] = max(entry.get("rss_peak_mb", rss_mb), rss_mb)
+    timing = ("workers", "startup_s", "compute_s", "busy_s", "overhead_fraction", "resumed_draws")
     return {
         "kind": engine.kind,
         "address": engine.address,
-        "workers": campaign.workers,
-        "startup_s": campaign.startup_s,
-        "compute_s": campaign.compute_s,
-        "busy_s": campaign.busy_s,
-        "overhead_fraction": campaign.overhead_fraction,
-        "resumed_draws": campaign.resumed_draws,
+        **{name: getattr(campaign, name) for name in timing},
         "batches_run": len(campaign.batches),
         "memory": memory,
     }
@@ -345,33 +337,23 @@ def _run_with_progress(spec, engine, partial, config: Task6Settings, reporter):
 
 def _write_figures(frame, spec: CampaignSpec, task_dir: Path) -> list:
     """The ECDFs of the errors and the success rates against tightness and mismatch."""
-    ecdfs = plot_error_ecdfs(
-        frame,
-        task_dir / "error_ecdfs.png",
-        criterion=spec.success,
-        title=f"Tracking errors over {spec.draws} random draws (MPC on the first "
-        f"{spec.mpc_draws})",
+    title = f"Tracking errors over {spec.draws} random draws (MPC on the first {spec.mpc_draws})"
+    path = task_dir / "error_ecdfs.png"
+    files = [plot_error_ecdfs(frame, path, criterion=spec.success, title=title)]
+    tightness = (
+        f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
+        f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
     )
-    tightness = plot_success_against(
-        frame,
-        "tightness",
-        np.linspace(0.0, 1.0, BINS + 1),
-        task_dir / "success_vs_tightness.png",
-        xlabel=(
-            f"bound tightness (0: margin {spec.u_margin_loose_nm:g} N·m around the "
-            f"reference torque, 1: {spec.u_margin_tight_nm:g} N·m)"
-        ),
-        title="Success rate against the input bounds' tightness",
-    )
-    mismatch = plot_success_against(
-        frame,
-        "mismatch",
-        np.linspace(0.0, max(spec.parameter_error_fraction, 1e-9), BINS + 1),
-        task_dir / "success_vs_mismatch.png",
-        xlabel="mismatch size: largest relative error of a plant parameter",
-        title="Success rate against the model mismatch",
-    )
-    return [ecdfs, tightness, mismatch]
+    mismatch = "mismatch size: largest relative error of a plant parameter"
+    for column, top, xlabel, subject in (
+        ("tightness", 1.0, tightness, "input bounds' tightness"),
+        ("mismatch", max(spec.parameter_error_fraction, 1e-9), mismatch, "model mismatch"),
+    ):
+        edges = np.linspace(0.0, top, BINS + 1)
+        path = task_dir / f"success_vs_{column}.png"
+        title = f"Success rate against the {subject}"
+        files.append(plot_success_against(frame, column, edges, path, xlabel=xlabel, title=title))
+    return files
 
 
 def _outcome(frame, summary, campaign, engine):
