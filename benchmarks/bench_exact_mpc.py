@@ -8,8 +8,8 @@ Printed:
   the blocked closed loop, beside the blocked condensed QP (`MpcController`, OSQP,
   16 blocks) at the same states: medians and p99 over the samples, Clarabel
   iterations;
-- the closed-loop window of each (`mpc_tracking.simulate_mpc_window`): wall time,
-  number of Clarabel solves (the rest certified unconstrained);
+- the closed-loop window of each (`mpc_tracking.simulate_mpc_tracking`, ``num_samples``):
+  wall time, number of Clarabel solves (the rest certified unconstrained);
 - memory: the exact program and its data along the reference against the condensed
   precompute (TT nb^2 Hessians), and what an unblocked condensed precompute would need.
 
@@ -80,8 +80,8 @@ def main() -> None:
     exact_diagram = mpc_tracking.build_mpc_tracking_diagram(
         reference, exact=True, precomputed=certified_qp, u_bounds=U_BOUNDS
     )
-    blocked = mpc_tracking.simulate_mpc_window(blocked_diagram, x0, samples)
-    exact = mpc_tracking.simulate_mpc_window(exact_diagram, x0, samples)
+    blocked = mpc_tracking.simulate_mpc_tracking(blocked_diagram, x0, num_samples=samples)
+    exact = mpc_tracking.simulate_mpc_tracking(exact_diagram, x0, num_samples=samples)
 
     controller = MpcController(condensed=condensed)
     exact_times, iterations, blocked_times = [], [], []
@@ -107,7 +107,7 @@ def main() -> None:
         f"{ms(blocked_times, 50):.3f} ms, p99 {ms(blocked_times, 99):.3f} ms"
     )
     print(f"\nclosed loop, first {samples} samples:")
-    qp_solves = int(np.count_nonzero(exact.records.iterations > 0))
+    qp_solves = int(np.count_nonzero(exact.extras["iterations"] > 0))
     du = np.abs(exact.u - blocked.u)
     print(
         f"  exact: {exact.wall_time_s:.2f} s wall, {qp_solves} Clarabel solves, "

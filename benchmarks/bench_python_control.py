@@ -269,8 +269,8 @@ def mpc_part(horizon: int, num_steps: int) -> dict:
         sensor_noise=False,
     )
     build_time = time.perf_counter() - start
-    mpc_tracking.simulate_mpc_window(tracking, x0, num_steps)  # warm-up
-    log = mpc_tracking.simulate_mpc_window(tracking, x0, num_steps)
+    mpc_tracking.simulate_mpc_tracking(tracking, x0, num_samples=num_steps)  # warm-up
+    log = mpc_tracking.simulate_mpc_tracking(tracking, x0, num_samples=num_steps)
 
     x_ref = reference.x_ref[:, :num_steps]
 
@@ -281,7 +281,7 @@ def mpc_part(horizon: int, num_steps: int) -> dict:
     def violation(u):
         return float(max(0.0, (u - U_BOUNDS[1]).max(), (U_BOUNDS[0] - u).max()))
 
-    qp_violation = np.nan_to_num(log.records.qp_bound_violation[:num_steps])
+    qp_violation = np.nan_to_num(log.extras["qp_bound_violation"][:num_steps])
     return {
         "horizon": horizon,
         "steps": num_steps,
@@ -300,7 +300,7 @@ def mpc_part(horizon: int, num_steps: int) -> dict:
             "violation": violation(log.u),
             "qp_violation": float(qp_violation.max()),
             "build": build_time,
-            "qp_solves": int(np.count_nonzero(log.records.iterations[:num_steps] > 0)),
+            "qp_solves": int(np.count_nonzero(log.extras["iterations"][:num_steps] > 0)),
         },
         "max_u": float(max(u_pc.max(), log.u.max())),
         "max_du": float(np.abs(u_pc - log.u).max()),

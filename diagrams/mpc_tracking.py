@@ -6,8 +6,7 @@ condensed, move-blocked QP solved by OSQP) or, with ``exact=True``, the exact on
 the tracking diagram. The diagram's torque limits are constraints of the QP. The
 controller's "solve_record" output is logged; `simulate_mpc_tracking` returns a
 `TrackingLog` whose extras hold the per-solve records (`MpcSolveRecords.as_mapping`),
-and `simulate_mpc_window` runs only the first samples of a reference (exact solves
-cost milliseconds; the law is that of the full run). `run` is the one-run shortcut.
+of the whole reference or of its first samples. `run` is the one-run shortcut.
 """
 
 from __future__ import annotations
@@ -15,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-import numpy as np
 from flexarm_drake.diagrams.tracking import (
     DEFAULT_VISUALIZATION_PERIOD,
     TrackingDiagram,
@@ -117,42 +115,6 @@ def build_mpc_tracking_diagram(
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class WindowLog:
-    """The first K samples of a closed-loop run (`simulate_mpc_window`): t (K,), x (4, K),
-    u (1, K), x_ref, u_ref as in `TrackingLog`, the controller's `MpcSolveRecords` and
-    the simulation's wall time [s]."""
-
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    x_ref: np.ndarray
-    u_ref: np.ndarray
-    records: object
-    wall_time_s: float
-
-
-def simulate_mpc_window(
-    tracking: TrackingDiagram, x0: ArrayLike, num_samples: int, **conditions: Any
-) -> WindowLog:
-    """Simulate an MPC tracking diagram over its first ``num_samples`` samples only.
-
-    The controller plans along the whole reference, so the samples are those of a full
-    run. ``num_samples`` and ``conditions`` are as for
-    `flexarm_drake.diagrams.tracking.simulate_tracking`, which raises.
-    """
-    log = simulate_tracking(tracking, x0, num_samples=num_samples, **conditions)
-    return WindowLog(
-        t=log.t,
-        x=log.x,
-        u=log.u,
-        x_ref=log.x_ref,
-        u_ref=log.u_ref,
-        records=records_from_log(log.extras["solve_record"]),
-        wall_time_s=log.wall_time_s,
-    )
-
-
 def mpc_run_log(log: TrackingLog) -> TrackingLog:
     """``log`` with its logged "solve_record" replaced by the `MpcSolveRecords` mapping."""
     records = records_from_log(log.extras["solve_record"])
@@ -163,7 +125,9 @@ def simulate_mpc_tracking(
     tracking: TrackingDiagram, x0: ArrayLike, **conditions: Any
 ) -> TrackingLog:
     """`flexarm_drake.diagrams.tracking.simulate_tracking` of an MPC diagram, records in
-    ``extras``."""
+    ``extras``. With ``num_samples`` K, only the first K samples are simulated: the
+    controller plans along the whole reference, so they are those of a full run (exact
+    solves cost milliseconds)."""
     return mpc_run_log(simulate_tracking(tracking, x0, **conditions))
 
 

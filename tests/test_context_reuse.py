@@ -156,7 +156,7 @@ def test_two_threads_simulating_one_diagram_get_their_own_runs(reference, gains,
 
     def simulate(run):
         if kind == "exact_mpc":  # Clarabel's solves cost milliseconds: the transient only
-            log = mpc_tracking.simulate_mpc_window(tracking, num_samples=300, **run)
+            log = mpc_tracking.simulate_mpc_tracking(tracking, num_samples=300, **run)
         else:
             log = simulate_tracking(tracking, **run)
         return log.x, log.u

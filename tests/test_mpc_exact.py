@@ -166,16 +166,17 @@ def test_one_diagram_two_simulations_are_equal(reference, qp):
         reference, exact=True, precomputed=qp, u_bounds=U_BOUNDS
     )
     x0 = reference.x_ref[:, 0] + np.array([0.2, -0.3, 1.0, 0.0])
-    first = mpc_tracking.simulate_mpc_window(tracking, x0, 120)
-    other = mpc_tracking.simulate_mpc_window(
-        tracking, reference.x_ref[:, 0], 50, u_bounds=(-100.0, 100.0)
+    first = mpc_tracking.simulate_mpc_tracking(tracking, x0, num_samples=120)
+    other = mpc_tracking.simulate_mpc_tracking(
+        tracking, reference.x_ref[:, 0], num_samples=50, u_bounds=(-100.0, 100.0)
     )
-    second = mpc_tracking.simulate_mpc_window(tracking, x0, 120)
+    second = mpc_tracking.simulate_mpc_tracking(tracking, x0, num_samples=120)
     assert np.array_equal(first.u, second.u) and np.array_equal(first.x, second.x)
     assert not np.array_equal(first.u[:, :50], other.u)
     assert np.all(first.u >= U_BOUNDS[0]) and np.all(first.u <= U_BOUNDS[1])
     assert np.any(first.u >= U_BOUNDS[1] - 1e-6) or np.any(first.u <= U_BOUNDS[0] + 1e-6)
-    assert first.records.num_solves == 120 and first.records.fallback_count == 0
+    assert first.extras["summary"]["num_solves"] == 120
+    assert first.extras["summary"]["fallback_count"] == 0
 
 
 def test_quadratic_tracking_cost_by_hand():
@@ -234,7 +235,9 @@ def test_bad_window_raises(reference, qp):
     tracking = mpc_tracking.build_mpc_tracking_diagram(reference, exact=True, precomputed=qp)
     for samples in (0, reference.num_steps + 1, 2.0):
         with pytest.raises(ValueError, match="num_samples"):
-            mpc_tracking.simulate_mpc_window(tracking, reference.x_ref[:, 0], samples)
+            mpc_tracking.simulate_mpc_tracking(
+                tracking, reference.x_ref[:, 0], num_samples=samples
+            )
 
 
 def test_comparison_finds_the_unblocked_condensed_mpc_equal_to_the_exact_one(reference):

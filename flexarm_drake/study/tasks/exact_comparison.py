@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -117,22 +118,23 @@ class _Window:
         }
 
 
-def _solve_statistics(records, dt: float) -> dict:
-    """Counts and times of the exact controller's Clarabel solves in a window."""
-    qp = records.solved & (records.status != STATUS_UNCONSTRAINED)
-    times = records.solve_time_s[qp]
+def _solve_statistics(records: Mapping, dt: float) -> dict:
+    """Counts and times of the exact controller's Clarabel solves in a window, from its
+    records (`MpcSolveRecords.as_mapping`)."""
+    qp = records["solved"] & (records["status"] != STATUS_UNCONSTRAINED)
+    times = records["solve_time_s"][qp]
     stats = {
         "qp_solves": int(np.count_nonzero(qp)),
-        "unconstrained_certified": int(np.count_nonzero(records.solved) - times.size),
-        "fallback_count": records.fallback_count,
+        "unconstrained_certified": int(np.count_nonzero(records["solved"]) - times.size),
+        "fallback_count": records["summary"]["fallback_count"],
         "last_qp_solve_s": None,
     }
     if times.size:
         stats |= {
             "solve_time_median_ms": float(np.median(times) * 1e3),
             "solve_time_p99_ms": float(np.percentile(times, 99) * 1e3),
-            "iterations_median": float(np.median(records.iterations[qp])),
-            "iterations_max": int(np.max(records.iterations[qp])),
+            "iterations_median": float(np.median(records["iterations"][qp])),
+            "iterations_max": int(np.max(records["iterations"][qp])),
             "last_qp_solve_s": float(np.nonzero(qp)[0].max() * dt),
         }
     return stats
@@ -200,7 +202,9 @@ def compare_exact_and_blocked(
     low, high = bounds = config.mpc.u_bounds_nm
 
     def closed_loop(diagram, x0):
-        return mpc_tracking.simulate_mpc_window(diagram, x0, samples + 1, u_bounds=bounds)
+        return mpc_tracking.simulate_mpc_tracking(
+            diagram, x0, num_samples=samples + 1, u_bounds=bounds
+        )
 
     inputs = {}
     for name in names:
@@ -209,7 +213,7 @@ def compare_exact_and_blocked(
             run = closed_loop(exact_diagram, x0)
             bar.update(window.duration)
         exact = {"u": run.u, "cost": window.cost(run.x, run.u)}
-        result["exact"][name] = _solve_statistics(run.records, reference.dt) | {
+        result["exact"][name] = _solve_statistics(run.extras, reference.dt) | {
             "simulation_wall_time_s": run.wall_time_s,
             "bounds_held": bool(np.all(run.u >= low) and np.all(run.u <= high)),
         }
