@@ -29,7 +29,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from flexarm_drake.checks import check_positive
+from flexarm_drake.checks import check_positive, check_signal
 from flexarm_drake.io import write_text_atomic
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.systems.visualization import (
@@ -55,27 +55,14 @@ class RecordingSummary:
 def check_log_arrays(
     t: ArrayLike, x: ArrayLike, x_ref: ArrayLike | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """``t`` (TT,), ``x`` (4, TT) and ``x_ref`` (4, TT) or None as float arrays.
-
-    Raises
-    ------
-    ValueError
-        If ``t`` is not at least two strictly increasing times, ``x`` or ``x_ref`` does
-        not have shape (4, TT), or they are not finite.
-    """
+    """``t`` (TT,), ``x`` (4, TT) and ``x_ref`` (4, TT) or None as finite float arrays;
+    ValueError unless ``t`` holds at least two strictly increasing times and the shapes
+    match."""
     t = np.asarray(t, dtype=float).reshape(-1)
-    x = np.asarray(x, dtype=float)
     if t.size < 2 or np.any(np.diff(t) <= 0.0):
         raise ValueError("t must hold at least two strictly increasing times")
-    if x.shape != (4, t.size):
-        raise ValueError(f"x must have shape (4, {t.size}) to match t; got {x.shape}")
-    if x_ref is not None:
-        x_ref = np.asarray(x_ref, dtype=float)
-        if x_ref.shape != x.shape:
-            raise ValueError(f"x_ref must have the shape of x, {x.shape}; got {x_ref.shape}")
-    if not np.all(np.isfinite(x)) or (x_ref is not None and not np.all(np.isfinite(x_ref))):
-        raise ValueError("x and x_ref must be finite")
-    return t, x, x_ref
+    x = check_signal(x, "x", 4, length=t.size)
+    return t, x, None if x_ref is None else check_signal(x_ref, "x_ref", 4, length=t.size)
 
 
 def interpolate_states(signal: np.ndarray, t: np.ndarray, times: np.ndarray) -> np.ndarray:

@@ -361,7 +361,8 @@ def set_run_conditions(
     plant_params: ArmParameters | None = None,
     u_bounds: tuple[float, float] | None = None,
 ) -> None:
-    """Reset ``context`` (a root context of the diagram) and write one run's conditions.
+    """Reset ``context`` (a root context of the diagram) and write one run's conditions;
+    ValueError, naming the value, before ``context`` is changed if one is bad.
 
     Parameters
     ----------
@@ -377,11 +378,6 @@ def set_run_conditions(
         nominal model); None means the plant's own.
     u_bounds : (float, float), optional
         Torque limits of this run [N m]; None means the diagram's, (-inf, inf) none.
-
-    Raises
-    ------
-    ValueError
-        On any bad value, naming it, before ``context`` is changed.
     """
     loop = tracking.loop
     x0 = np.asarray(x0, dtype=float).reshape(-1)
