@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck format bench gallery clean
+.PHONY: run test lint typecheck format docs bench gallery clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# The API reference and the pages of docs/ (docs/conf.py), offline, into site/; any
+# warning (a dangling reference in a docstring among them) fails it.
+docs: $(STAMP)
+	$(BIN)/sphinx-build -b html -E -W --keep-going -q -d build/doctrees docs site
+
 # Every benchmark script; docs/benchmarks.md says what each measures.
 bench: $(STAMP)
 	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
@@ -54,4 +59,4 @@ gallery:
 	for file in $(GALLERY); do cp outputs/$$file docs/gallery/$$(echo $$file | tr / _) || exit 1; done
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
+	rm -rf $(VENV) build site *.egg-info .pytest_cache .ruff_cache .mypy_cache

@@ -18,10 +18,11 @@ from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.study.cli import main
 
-# Groups by decreasing cost (about 50, 13, 10, 8 s, then 5-6 s); the others follow in
+# Groups by decreasing cost (about 50, 35, 13, 10, 8 s, then 5-6 s); the others follow in
 # file order. Only the order of work changes, never what a test does.
 COSTLY_FIRST = (
     "quick_study",
+    "tests/test_api_docs.py",
     "tests/test_task6.py",
     "tests/test_browser.py",
     "tests/test_trajectories.py",
