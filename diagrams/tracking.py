@@ -1,5 +1,7 @@
 """The closed-loop tracking diagram of the TVLQR and MPC studies.
 
+::
+
     plant "state" -> [sensor noise] -> controller -> torque limiter -> [hold] -> plant
                                "u_bounds" source --^ (and the controller's "u_bounds")
     Multiplexer [x; x_meas; u] -> VectorLogSink "signals"
@@ -368,7 +370,7 @@ def set_run_conditions(
     x0 : array_like, shape (4,)
         Initial state of the plant.
     measurement_noise : float
-        Sensor noise as a fraction of max |x_ref,i| (the report's 0.002); 0 for none
+        Sensor noise as a fraction of ``max |x_ref,i|`` (the report's 0.002); 0 for none
         (the only value a diagram with a perfect sensor takes).
     noise_seed : int
         Seed of the noise stream, in [0, 2**32).
@@ -547,7 +549,7 @@ def run_tracking(
 
     Parameters
     ----------
-    build : callable(reference, sensor_noise=..., **design) -> TrackingDiagram
+    build : callable(reference, sensor_noise=..., ``**design``) -> TrackingDiagram
     reference : TrackingReference or anything `as_tracking_reference` accepts
     x0_perturbation_level, x0_perturbation_gain : float
         The report's initial-state perturbation (levels 0, 0.2, 0.4; gain 2):

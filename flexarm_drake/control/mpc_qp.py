@@ -1,6 +1,6 @@
 """The MPC's tracking QP along a reference: move blocking and condensing.
 
-Over N steps of the linearization (A_t, B_t) of the reference, at every sample k,
+Over N steps of the linearization (A_t, B_t) of the reference, at every sample k::
 
     min   sum_{j=0}^{N-1} (dx_j' Q dx_j + du_j' R du_j) + dx_N' P_T dx_N
     s.t.  dx_0 = x - x_ref[k],   dx_{j+1} = A_{k+j} dx_j + B_{k+j} du_j,

@@ -23,7 +23,7 @@ class ArmijoSettings:
 
     A step gamma = initial_step * beta^k, k < max_trials, is accepted when J(gamma) <=
     J(0) + c gamma slope (slope < 0). The change J(gamma) - J(0), summed from the
-    trajectories' differences, is accurate to the rollout's round-off, about 1e-14 |J|:
+    trajectories' differences, is accurate to the rollout's round-off, about 1e-14 ``|J|``:
     near the optimum as large as a full step's decrease (||grad J||^2 / 2 at ||grad J||
     ~ 1e-6). So when -gamma slope and the change are both within ``cost_noise_relative
     |J|``, the first trial is accepted if it lowers ||grad J|| instead ("round-off").

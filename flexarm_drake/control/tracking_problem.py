@@ -216,9 +216,9 @@ class TrackingMetrics:
     Attributes
     ----------
     state_max_error, state_rms_error, state_final_error : numpy.ndarray, shape (4,)
-        Per state [rad, rad/s]: max_t |x_i - x_ref,i|, its RMS and its last value.
+        Per state [rad, rad/s]: ``max_t |x_i - x_ref,i|``, its RMS and its last value.
     input_rms_error, input_max_abs : float
-        RMS of u - u_ref and max_t |u| [N m].
+        RMS of u - u_ref and ``max_t |u|`` [N m].
     initial_error_norm, final_error_norm, max_error_norm : float
         ||x - x_ref|| at the first and the last sample, and its largest value.
     """

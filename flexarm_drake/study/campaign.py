@@ -5,7 +5,7 @@
 
 - initial state x0 = x_ref[:, 0] + a g std_t(x_ref) d: level a ~ U(0, x0_level_max), the
   report's gain g, d uniform on the sphere of radius 2 (the RMS length of N(0, I_4));
-- sensor noise: a fraction ~ U(0, noise_fraction_max) of max_t |x_ref,i| per state;
+- sensor noise: a fraction ~ U(0, noise_fraction_max) of ``max_t |x_ref,i|`` per state;
 - plant parameters: each of `PERTURBED_PARAMETERS` times 1 + s F u_j, u_j ~ U(-1, 1),
   F = parameter_error_fraction, s ~ U(0, 1); the controllers keep the nominal model;
 - input bounds: [min u_ref - m, max u_ref + m], the margin m >= 0 going from
@@ -110,7 +110,7 @@ class Draw:
     """One random scenario (the module docstring gives the distributions).
 
     ``x0`` (4,) is the plant's initial state, ``x0_level`` the level a of its
-    perturbation, ``noise_fraction`` the noise's standard deviation / max |x_ref,i|,
+    perturbation, ``noise_fraction`` the noise's standard deviation / ``max |x_ref,i|``,
     ``parameter_scale`` the scale s of the ``parameter_errors`` (relative, by name),
     ``tightness`` 0 (loose) .. 1 (tight) of the torque bounds ``u_bounds`` [N m].
     """
@@ -127,7 +127,7 @@ class Draw:
 
     @property
     def mismatch(self) -> float:
-        """The mismatch size, max_j |relative error of parameter j|."""
+        """The mismatch size, ``max_j |relative error of parameter j|``."""
         return max((abs(value) for value in self.parameter_errors.values()), default=0.0)
 
     def plant_parameters(self, nominal: ArmParameters) -> ArmParameters:
@@ -226,7 +226,7 @@ def run_outcome(
     criterion: SuccessCriterion,
 ) -> dict:
     """The outcome columns of a completed run: status "ok" or "diverged" (with a
-    reason), success, the error norms, max |u|, the time at the bounds ``u_bounds``
+    reason), success, the error norms, ``max |u|``, the time at the bounds ``u_bounds``
     (within 1e-6 N m) and the MPC's ``fallback_count``.
 
     ``x``, ``x_ref`` are (4, TT), the applied torque ``u`` (1, TT) [N m], ``dt`` [s].

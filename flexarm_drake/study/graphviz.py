@@ -1,6 +1,6 @@
 """Graphviz text of a Drake diagram that is the same for every build of the diagram.
 
-`Diagram.GetGraphvizString` names each system by its `SystemId` (``s14``), a
+`Diagram.GetGraphvizString` names each system by its ``SystemId`` (``s14``), a
 process-wide counter, and orders a diagram's edges by the addresses of systems, which
 change from run to run. `canonical_graphviz` renumbers the systems in declaration order
 and sorts each block of edges; `diagram_graphviz` applies it to a diagram.

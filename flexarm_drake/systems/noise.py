@@ -1,7 +1,7 @@
 """Disturbances of the tracking study, reproducible under a seed.
 
 `initial_state_perturbation` is the report's perturbation of the initial state; the
-sensor noise of each step, N(0, 1) * fraction * max_t |x_ref,i(t)|, is added by
+sensor noise of each step, ``N(0, 1) * fraction * max_t |x_ref,i(t)|``, is added by
 `GaussianMeasurementNoise` in Drake's C++ blocks, seeded through the Context: one built
 diagram runs any noise level and seed, bit-reproducibly, with no Python per step.
 """
@@ -60,8 +60,8 @@ def initial_state_perturbation(
 
 
 def measurement_noise_scale(x_ref: ArrayLike, fraction: float) -> np.ndarray:
-    """The standard deviation (n,) of each state's sensor noise, fraction *
-    max_t |x_ref,i|; ValueError on a negative or non-finite fraction."""
+    """The standard deviation (n,) of each state's sensor noise, ``fraction *
+    max_t |x_ref,i|``; ValueError on a negative or non-finite fraction."""
     fraction = check_noise_level(fraction, "measurement_noise")
     return fraction * np.max(np.abs(check_signal(x_ref, "x_ref", finite=False)), axis=1)
 
