@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck format bench gallery notebook clean
+.PHONY: run test lint typecheck format docs bench gallery notebook clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# The API reference and the pages of docs/ (docs/conf.py), offline, into site/; any
+# warning (a dangling reference in a docstring among them) fails it.
+docs: $(STAMP)
+	$(BIN)/sphinx-build -b html -E -W --keep-going -q -d build/doctrees docs site
+
 # Every benchmark script; docs/benchmarks.md says what each measures.
 bench: $(STAMP)
 	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
@@ -59,4 +64,4 @@ notebook: $(STAMP)
 	$(BIN)/jupyter lab $(if $(filter 0,$(shell id -u)),--allow-root) notebooks/tour.ipynb
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
+	rm -rf $(VENV) build site *.egg-info .pytest_cache .ruff_cache .mypy_cache
