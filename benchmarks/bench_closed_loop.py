@@ -34,10 +34,10 @@ NOISE = 0.002
 
 def _child(scratch, repeats: int) -> None:
     import tree_api
-    from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-    from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 
     from flexarm_drake.control.mpc_qp import condense_tracking_qp
+    from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+    from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 
     reference = tree_api.task2_reference(scratch)
     x0 = perturbed_initial_state(reference, LEVEL)

@@ -23,11 +23,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from flexarm_drake.diagrams import mpc_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from mpc_setting import HORIZON, LEVEL, U_BOUNDS, load_reference
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.diagrams import mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.systems.mpc import MpcController
 from flexarm_drake.systems.mpc_exact import ExactTrackingQp
 

@@ -29,10 +29,9 @@ CASES = {  # name: (initial perturbation level, sensor noise, plant time step or
 
 
 def _child(scratch, repeats: int) -> None:
+    from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
     from flexarm_drake.diagrams import lqr_tracking
     from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
-
-    from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
     from flexarm_drake.systems.plant import FlexibleArm
 
     reference = equilibrium_transition_reference()

@@ -23,11 +23,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 from mpc_setting import HORIZON, LEVEL, U_BOUNDS, load_reference  # this folder is on sys.path
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state, simulate_tracking
 
 NOISE = 0.002
 

@@ -29,17 +29,17 @@ import argparse
 import time
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.diagrams.tracking import (
     add_tracking_loop,
     perturbed_initial_state,
     simulate_tracking,
 )
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
-
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.systems.controllers import TimeVaryingLqrController
 from flexarm_drake.systems.plant import SymbolicFlexibleArm
 

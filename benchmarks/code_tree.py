@@ -122,9 +122,8 @@ def environment(tree: Path, scratch: Path) -> dict:
 
 def report(results: dict) -> None:
     """Print a child's ``results`` (JSON) for `run_child`, with where its code came from."""
-    import flexarm_drake.diagrams
-
     import flexarm_drake
+    import flexarm_drake.diagrams
 
     imported = [flexarm_drake.__file__, flexarm_drake.diagrams.__file__]
     print(RESULT_PREFIX + json.dumps({**results, "imported": imported}), flush=True)

@@ -15,10 +15,10 @@ from __future__ import annotations
 import inspect
 
 import numpy as np
-from flexarm_drake.diagrams import mpc_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state
 
 from flexarm_drake.control.tracking_problem import as_tracking_reference
+from flexarm_drake.diagrams import mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.systems.mpc import UNCONSTRAINED_OPTIMUM
 

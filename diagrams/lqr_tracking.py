@@ -14,7 +14,6 @@ import dataclasses
 from typing import Any
 
 import numpy as np
-from flexarm_drake.diagrams.tracking import TrackingDiagram, build_tracking_diagram, run_tracking
 from numpy.typing import ArrayLike
 
 from flexarm_drake.control.lqr import tvlqr_gains
@@ -23,6 +22,7 @@ from flexarm_drake.control.tracking_problem import (
     TrackingLog,
     as_tracking_reference,
 )
+from flexarm_drake.diagrams.tracking import TrackingDiagram, build_tracking_diagram, run_tracking
 from flexarm_drake.systems.controllers import TimeVaryingLqrController
 
 

@@ -14,13 +14,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from flexarm_drake.diagrams.tracking import (
-    DEFAULT_VISUALIZATION_PERIOD,
-    TrackingDiagram,
-    build_tracking_diagram,
-    run_tracking,
-    simulate_tracking,
-)
 from numpy.typing import ArrayLike
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import System
@@ -31,6 +24,13 @@ from flexarm_drake.control.tracking_problem import (
     ReferenceLike,
     TrackingLog,
     as_tracking_reference,
+)
+from flexarm_drake.diagrams.tracking import (
+    DEFAULT_VISUALIZATION_PERIOD,
+    TrackingDiagram,
+    build_tracking_diagram,
+    run_tracking,
+    simulate_tracking,
 )
 from flexarm_drake.systems.mpc import MpcController, records_from_log
 from flexarm_drake.systems.mpc_exact import ExactMpcController

@@ -13,9 +13,9 @@ import hashlib
 import shutil
 
 import pytest
-from flexarm_drake.diagrams import lqr_tracking
 
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.study.cli import main
 
 # Groups by decreasing cost (about 50, 35, 13, 10, 8 s, then 5-6 s); the others follow in

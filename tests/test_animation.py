@@ -10,14 +10,14 @@ import types
 import msgpack
 import numpy as np
 import pytest
+from PIL import Image
+
+from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.diagrams.animation import (
     RecordingSummary,
     expected_frame_count,
     record_animation,
 )
-from PIL import Image
-
-from flexarm_drake.control.tracking_problem import as_tracking_reference
 from flexarm_drake.model.dynamics import rollout
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.animation_preview import (
@@ -362,9 +362,8 @@ def record_tracking_run(run, reference, *, html_path, fps=32.0, **run_arguments)
 
 @pytest.fixture(scope="module")
 def live_recording(tmp_path_factory):
-    from flexarm_drake.diagrams import lqr_tracking
-
     from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+    from flexarm_drake.diagrams import lqr_tracking
 
     reference = equilibrium_transition_reference(duration=3.0, rest_before=0.5, rest_after=0.5)
     path = tmp_path_factory.mktemp("live") / "lqr.html"

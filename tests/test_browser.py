@@ -18,8 +18,8 @@ import types
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams.animation import record_animation
 
+from flexarm_drake.diagrams.animation import record_animation
 from flexarm_drake.model.dynamics import rollout
 from flexarm_drake.systems.visualization import (
     SIDE_VIEW_FOV_DEG,

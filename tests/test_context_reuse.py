@@ -10,15 +10,6 @@ import threading
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-from flexarm_drake.diagrams.tracking import (
-    NO_BOUNDS,
-    perturbed_initial_state,
-    read_tracking_log,
-    set_run_conditions,
-    simulate_tracking,
-    validate_run_conditions,
-)
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import (
     FiniteHorizonLinearQuadraticRegulator,
@@ -28,6 +19,15 @@ from pydrake.systems.primitives import Linearize
 from pydrake.trajectories import PiecewisePolynomial
 
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+from flexarm_drake.diagrams.tracking import (
+    NO_BOUNDS,
+    perturbed_initial_state,
+    read_tracking_log,
+    set_run_conditions,
+    simulate_tracking,
+    validate_run_conditions,
+)
 from flexarm_drake.model.dynamics import ModelCoefficients, discrete_jacobians
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.systems.mpc import RECORD_FIELDS, records_from_log

@@ -13,14 +13,6 @@ import warnings
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
-from flexarm_drake.diagrams.tracking import (
-    BoundsCutReferenceWarning,
-    add_tracking_loop,
-    build_tracking_diagram,
-    perturbed_initial_state,
-    simulate_tracking,
-)
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import (
     FiniteHorizonLinearQuadraticRegulator,
@@ -32,6 +24,14 @@ from pydrake.systems.primitives import Linearize, LogVectorOutput
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import TrackingReference, as_tracking_reference
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
+from flexarm_drake.diagrams.tracking import (
+    BoundsCutReferenceWarning,
+    add_tracking_loop,
+    build_tracking_diagram,
+    perturbed_initial_state,
+    simulate_tracking,
+)
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.systems.controllers import (

@@ -12,6 +12,10 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
 from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.diagrams.tracking import (
     build_tracking_diagram,
@@ -20,10 +24,6 @@ from flexarm_drake.diagrams.tracking import (
     simulate_tracking,
     validate_run_conditions,
 )
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
-
 from flexarm_drake.model.dynamics import discrete_dynamics, model_coefficients
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.systems.controllers import TimeVaryingLqrController, torque_limiter

@@ -5,9 +5,9 @@ import random
 import re
 
 import pytest
-from flexarm_drake.diagrams import lqr_tracking
 
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.study.graphviz import canonical_graphviz, diagram_graphviz
 
 EDGE = re.compile(r"^s(\d+)((?:in|out)?:\S+) -> s(\d+)((?:in|out)?:\S+)(.*)$")

@@ -9,13 +9,13 @@ import warnings
 import control
 import numpy as np
 import pytest
-from flexarm_drake.diagrams import lqr_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state
 
 from flexarm_drake.control import iosys
 from flexarm_drake.control.lqr import tvlqr_gains
 from flexarm_drake.control.newton import solve_trajectory
 from flexarm_drake.control.tracking_problem import STATE_NAMES, TrackingReference
+from flexarm_drake.diagrams import lqr_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.model.dynamics import discrete_jacobians, rollout
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.model.references import task2_reference

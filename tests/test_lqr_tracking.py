@@ -6,14 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.diagrams.tracking import (
     build_tracking_diagram,
     perturbed_initial_state,
     simulate_tracking,
 )
-
-from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
 from flexarm_drake.model.dynamics import discrete_dynamics
 from flexarm_drake.systems.controllers import TimeVaryingLqrController
 from flexarm_drake.systems.noise import initial_state_perturbation, measurement_noise_scale

@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from flexarm_drake.control.mpc_qp import (
@@ -20,6 +19,7 @@ from flexarm_drake.control.tracking_problem import (
     default_weights,
     equilibrium_transition_reference,
 )
+from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.systems.mpc import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM, MpcController
 

@@ -8,12 +8,12 @@ import math
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams import mpc_tracking
-from flexarm_drake.diagrams.tracking import perturbed_initial_state
 
 from flexarm_drake.control.lqr import tvlqr_gains
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.diagrams import mpc_tracking
+from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.model.dynamics import discrete_jacobians
 from flexarm_drake.study.progress import silent
 from flexarm_drake.study.settings import MpcSettings, Task4Settings

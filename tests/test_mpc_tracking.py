@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import (
     default_weights,
     equilibrium_transition_reference,
 )
+from flexarm_drake.diagrams import lqr_tracking, mpc_tracking
 from flexarm_drake.systems.mpc import UNCONSTRAINED_OPTIMUM
 
 # Input bounds of these tests: the reference input (within +-38.3 N m) with a 10 N m

@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams.open_loop import simulate_open_loop
 from pydrake.symbolic import Expression, Variable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -17,6 +16,7 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
+from flexarm_drake.diagrams.open_loop import simulate_open_loop
 from flexarm_drake.model.dynamics import discrete_jacobians, discrete_step_generic, rollout
 from flexarm_drake.model.equilibria import equilibrium
 from flexarm_drake.model.params import ArmParameters

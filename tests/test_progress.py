@@ -4,9 +4,9 @@ simulations that report their simulated time to a bar."""
 import io
 
 import pytest
-from flexarm_drake.diagrams import lqr_tracking
 
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
+from flexarm_drake.diagrams import lqr_tracking
 from flexarm_drake.study import progress
 
 

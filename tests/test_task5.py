@@ -5,9 +5,9 @@ import math
 
 import numpy as np
 import pytest
-from flexarm_drake.diagrams.animation import expected_frame_count
 from PIL import Image
 
+from flexarm_drake.diagrams.animation import expected_frame_count
 from flexarm_drake.model.params import ArmParameters
 from flexarm_drake.study.config import load_config, task_settings
 from flexarm_drake.study.tasks import run_task, task5
