@@ -112,16 +112,8 @@ def record_animation(
     port : int, optional
         Meshcat port; None takes the first free one from 7000.
 
-    Returns
-    -------
-    RecordingSummary
-
-    Raises
-    ------
-    MeshcatUnavailableError
-        If Meshcat's server cannot start.
-    ValueError
-        As `check_log_arrays`, or if ``fps`` is not positive.
+    Raises MeshcatUnavailableError if Meshcat's server cannot start, ValueError as
+    `check_log_arrays` or if ``fps`` is not positive.
     """
     t, x, x_ref = check_log_arrays(t, x, x_ref)
     check_positive(fps, "fps", "a positive frame rate")

@@ -69,10 +69,6 @@ def build_lqr_tracking_diagram(
         ``plant``, ``u_bounds`` (the default torque limits the law is clipped to),
         ``sensor_noise``, ``meshcat``, ``visualization_period``: as for
         `flexarm_drake.diagrams.tracking.build_tracking_diagram`.
-
-    Returns
-    -------
-    TrackingDiagram
     """
     reference = as_tracking_reference(reference)
     if gains is None:

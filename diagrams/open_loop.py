@@ -51,15 +51,8 @@ def simulate_open_loop(
         Logging period [s]; None logs the discrete plant's state once per step, and a
         continuous plant at every integrator step.
 
-    Returns
-    -------
-    OpenLoopLog
-        The logged times and states (the first sample is x0 at t = 0).
-
-    Raises
-    ------
-    ValueError
-        On a torque that is not one finite value, a bad duration or a bad plant argument.
+    Returns the `OpenLoopLog` (its first sample is x0 at t = 0); raises ValueError on a
+    torque that is not one finite value, a bad duration or a bad plant argument.
     """
     torque = np.asarray(torque, dtype=float).reshape(-1)
     if torque.shape != (1,) or not np.all(np.isfinite(torque)):

@@ -551,10 +551,8 @@ def run_tracking(
     on_progress: Callable[[float], object] | None = None,
     **design: Any,
 ) -> TrackingLog:
-    """Build a diagram with ``build`` and simulate one run under the report's disturbances.
-
-    The one-call form behind `lqr_tracking.run` and `mpc_tracking.run` (a diagram with a
-    perfect sensor when there is no sensor noise).
+    """Build a diagram with ``build`` and simulate one run under the report's disturbances:
+    `lqr_tracking.run` and `mpc_tracking.run` (a perfect sensor without sensor noise).
 
     Parameters
     ----------
