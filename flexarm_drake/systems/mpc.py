@@ -59,6 +59,9 @@ __all__ = [
     "records_from_log",
 ]
 
+# Input bounds whose block boxes an `MpcLaw` keeps (a run usually has one or two).
+BOX_MEMO = 4
+
 
 def default_solver_options() -> SolverOptions:
     """OSQP options: tolerances 1e-6, quiet, at most 4,000 iterations, no polishing."""
@@ -107,13 +110,17 @@ class MpcLaw(MpcLawBase):
         self._block_u_ref_max, self._block_u_ref_min = block_reference_extrema(
             self._data.u_ref_extended, self._block_starts, self._block_lengths, self._num_samples
         )
+        self._boxes: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
         self._solver = OsqpSolver()
         self._solver_options = solver_options or default_solver_options()
         self._build_programs()
         num_blocks = self._data.num_blocks
         self._plan = self.DeclareVectorInputPort("plan", BasicVector(1 + num_blocks))
         self.DeclareVectorOutputPort(
-            "step", BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks), self._calc_step
+            "step",
+            BasicVector(1 + len(RECORD_FIELDS) + 1 + num_blocks),
+            self._calc_step,
+            prerequisites_of_calc={self.time_ticket(), self.all_input_ports_ticket()},
         )
 
     def check_u_bounds(self, bounds: tuple[float, float]) -> None:
@@ -183,10 +190,8 @@ class MpcLaw(MpcLawBase):
         prog, cost, box, state_constraint = self._programs[bounded]
         dx = x - self._x_ref[k]
         if bounded:
-            # Block b's box is the intersection over its steps j of
-            # u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j], scaled.
-            lower = (bounds[0] - self._block_u_ref_min[k]) / data.variable_scales[k]
-            upper = (bounds[1] - self._block_u_ref_max[k]) / data.variable_scales[k]
+            limits = self._block_box(bounds)
+            lower, upper = limits[0][k], limits[1][k]
         start = time.perf_counter()
         if state_constraint is None:
             free = data.unconstrained_gains[k] @ dx
@@ -208,6 +213,22 @@ class MpcLaw(MpcLawBase):
         solution = result.get_x_val() * data.variable_scales[k]
         record = (1.0, elapsed, details.run_time, details.iter, details.status_val)
         return record, solution if result.is_success() and np.isfinite(solution).all() else None
+
+    def _block_box(self, bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """The scaled input box of every start k, (TT, nb) each: block b's is the
+        intersection over its steps j of u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j].
+
+        Memoized (`BOX_MEMO` bounds): the bounds reach the law through an input port,
+        which Drake evaluates every step, while a box costs O(TT nb) to compute.
+        """
+        box = self._boxes.get(bounds)
+        if box is None:
+            scales = self._data.variable_scales
+            low, high = bounds
+            box = ((low - self._block_u_ref_min) / scales, (high - self._block_u_ref_max) / scales)
+            if len(self._boxes) < BOX_MEMO:
+                self._boxes[bounds] = box
+        return box
 
     def _update_state_constraint(self, constraint, k: int, dx: np.ndarray) -> None:
         data = self._data

@@ -161,15 +161,21 @@ class MpcLawBase(LeafSystem):
         x = self._measured_state.Eval(context)
         u_min, u_max = -math.inf, math.inf  # when "u_bounds" is not connected
         if self._u_bounds.HasValue(context):
-            u_min, u_max = map(float, self._u_bounds.Eval(context))
+            values = self._u_bounds.Eval(context)
+            u_min, u_max = float(values[0]), float(values[1])
         bounded = math.isfinite(u_min) or math.isfinite(u_max)
-        record = np.array([0.0, np.nan, np.nan, -1.0, 0.0, 0.0, np.nan, np.nan])
+        record = [0.0, math.nan, math.nan, -1.0, 0.0, 0.0, math.nan, math.nan]
         du = None
-        if not np.all(np.isfinite(x)):
+        if not (
+            math.isfinite(x[0])
+            and math.isfinite(x[1])
+            and math.isfinite(x[2])
+            and math.isfinite(x[3])
+        ):
             record[5] = 1.0  # a non-finite measurement cannot be fed to the QP: fall back
         elif k % self._samples_per_solve == 0 or planless:
             record[0:5], du = self._solve(k, x, plan, bounded, (u_min, u_max))
-            record[5] = du is None
+            record[5] = float(du is None)
         if du is None:
             u = float(self._u_ref[k]) + self._planned_deviation(plan, k)
         else:
