@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 from mpc_setting import HORIZON, LEVEL, U_BOUNDS, load_reference
 
+from flexarm_drake.control.exact_qp import ExactTrackingQp
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import mpc_tracking
 from flexarm_drake.diagrams.tracking import perturbed_initial_state
 from flexarm_drake.systems.mpc import MpcController
-from flexarm_drake.systems.mpc_exact import ExactTrackingQp
 
 
 def blocked_solve_time(controller, k: int, x: np.ndarray) -> float:

@@ -6,11 +6,9 @@
     TrajectorySource(x_ref) -(ghost)-^
 
 records Meshcat's animation at a frame rate of simulated time and saves
-`Meshcat.StaticHtml()`, a page that plays offline. Replaying the log keeps the animation
-exactly the logged motion at one publish per frame; unlike a diagram holding Python
-systems (never freed: drake#22515), this one is freed with its Meshcat server as soon as
-the page is saved, so no port stays open. The matplotlib previews are
-`flexarm_drake.study.animation_preview`.
+`Meshcat.StaticHtml()`, a page that plays offline: exactly the logged motion, one publish
+per frame. Unlike a diagram holding Python systems (never freed: drake#22515), this one
+is freed with its Meshcat server once the page is saved, so no port stays open.
 """
 
 from __future__ import annotations

@@ -32,8 +32,9 @@ from flexarm_drake.diagrams.tracking import (
     run_tracking,
     simulate_tracking,
 )
-from flexarm_drake.systems.mpc import MpcController, records_from_log
+from flexarm_drake.systems.mpc import MpcController
 from flexarm_drake.systems.mpc_exact import ExactMpcController
+from flexarm_drake.systems.mpc_records import records_from_log
 
 
 def _check_same_reference(other, reference, what: str) -> None:

@@ -13,10 +13,9 @@ default Context is the nominal run (the diagram's bounds, no sensor noise); ever
 run changes is Context data, written by `set_run_conditions`, so a diagram is built once
 and simulated any number of times (`simulate_tracking`).
 
-Timing. A discrete plant updates at t_k with the torque evaluated at t_k from x[k], so
-x[k+1] = f(x[k], u[k]) as in the discrete model; the loggers record x[k] and u[k]. A
-continuous plant gets a `ZeroOrderHold` of period dt on its input, holding the torque
-of t_k over [t_k, t_{k+1}).
+Timing: a discrete plant steps at t_k with the torque of x[k], x[k+1] = f(x[k], u[k]) as
+in the discrete model, and x[k], u[k] are logged; a continuous plant's `ZeroOrderHold`
+holds the torque of t_k over [t_k, t_{k+1}).
 """
 
 from __future__ import annotations

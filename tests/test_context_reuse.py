@@ -30,7 +30,7 @@ from flexarm_drake.diagrams.tracking import (
 )
 from flexarm_drake.model.dynamics import ModelCoefficients, discrete_jacobians
 from flexarm_drake.model.params import ArmParameters
-from flexarm_drake.systems.mpc import RECORD_FIELDS, records_from_log
+from flexarm_drake.systems.mpc_records import RECORD_FIELDS, records_from_log
 from flexarm_drake.systems.plant import FlexibleArm
 
 HORIZON = 20

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from flexarm_drake.control.exact_qp import STATUS_CODES, STATUS_UNCONSTRAINED, ExactTrackingQp
 from flexarm_drake.control.lqr import tvlqr_gains
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.control.tracking_problem import equilibrium_transition_reference
@@ -22,13 +23,9 @@ from flexarm_drake.study.tasks.exact_comparison import (
     compare_exact_and_blocked,
     quadratic_tracking_cost,
 )
-from flexarm_drake.systems.mpc import MpcController, records_from_log
-from flexarm_drake.systems.mpc_exact import (
-    STATUS_CODES,
-    STATUS_UNCONSTRAINED,
-    ExactMpcController,
-    ExactTrackingQp,
-)
+from flexarm_drake.systems.mpc import MpcController
+from flexarm_drake.systems.mpc_exact import ExactMpcController
+from flexarm_drake.systems.mpc_records import records_from_log
 
 HORIZON = 24
 U_BOUNDS = (-45.0, 45.0)

@@ -45,19 +45,7 @@ from flexarm_drake.systems.mpc_records import (
     RECORD_FIELDS,
     UNCONSTRAINED_OPTIMUM,
     MpcLawBase,
-    MpcSolveRecords,
-    records_from_log,
 )
-
-__all__ = [
-    "RECORD_FIELDS",
-    "UNCONSTRAINED_OPTIMUM",
-    "MpcController",
-    "MpcLaw",
-    "MpcSolveRecords",
-    "default_solver_options",
-    "records_from_log",
-]
 
 # Input bounds whose block boxes an `MpcLaw` keeps (a run usually has one or two).
 BOX_MEMO = 4
@@ -215,12 +203,9 @@ class MpcLaw(MpcLawBase):
         return record, solution if result.is_success() and np.isfinite(solution).all() else None
 
     def _block_box(self, bounds: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-        """The scaled input box of every start k, (TT, nb) each: block b's is the
-        intersection over its steps j of u_min - u_ref[k + j] <= v_b <= u_max - u_ref[k + j].
-
-        Memoized (`BOX_MEMO` bounds): the bounds reach the law through an input port,
-        which Drake evaluates every step, while a box costs O(TT nb) to compute.
-        """
+        """The scaled input boxes of every start k, (TT, nb) each (block b's: u_min -
+        u_ref[k + j] <= v_b <= u_max - u_ref[k + j] at its steps j), memoized: the bounds
+        arrive on an input port, read every step, while the boxes cost O(TT nb)."""
         box = self._boxes.get(bounds)
         if box is None:
             scales = self._data.variable_scales

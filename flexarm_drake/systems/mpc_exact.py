@@ -21,26 +21,12 @@ from pydrake.systems.framework import (
 )
 
 from flexarm_drake.control.exact_qp import (
-    STATUS_CODES,
-    STATUS_UNCONSTRAINED,
-    ExactSolution,
     ExactTrackingQp,
-    default_solver_options,
 )
 from flexarm_drake.control.mpc_qp import DEFAULT_HORIZON
 from flexarm_drake.control.tracking_problem import ReferenceLike
 from flexarm_drake.model.dynamics import NUM_INPUTS
 from flexarm_drake.systems.mpc_records import RECORD_FIELDS, MpcLawBase
-
-__all__ = [
-    "STATUS_CODES",
-    "STATUS_UNCONSTRAINED",
-    "ExactMpcController",
-    "ExactSolution",
-    "ExactTrackingQp",
-    "MpcStep",
-    "default_solver_options",
-]
 
 
 class MpcStep(typing.NamedTuple):

@@ -21,12 +21,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flexarm_drake.control.exact_qp import STATUS_UNCONSTRAINED, ExactTrackingQp
 from flexarm_drake.control.mpc_qp import condense_tracking_qp
 from flexarm_drake.diagrams import mpc_tracking
 from flexarm_drake.io import save_figure_atomic, write_json_atomic, write_text_atomic
 from flexarm_drake.study.plotting import metrics_markdown, new_figure
 from flexarm_drake.study.tasks.common import mpc_design
-from flexarm_drake.systems.mpc_exact import STATUS_UNCONSTRAINED, ExactTrackingQp
 
 if TYPE_CHECKING:
     from flexarm_drake.control.tracking_problem import TrackingLog, TrackingReference
