@@ -8,8 +8,8 @@ so ``input_output_response(sys, ..., params={"m1": 1.65})`` simulates another ar
 the time-varying LQR law u = u_ref[k] + K[k] (x - x_ref[k]) (optionally clipped) along a
 `TrackingReference`, `reference_iosystem` the reference as a source of x_ref and u_ref,
 and `tvlqr_closed_loop` wires the three with ``control.interconnect``. The timing is
-the Drake diagrams': at t_k = k dt the torque comes from x[k] and
-x[k+1] = f(x[k], u[k]), so the loop's response equals `lqr_tracking.run`'s log.
+the Drake tracking diagrams': at t_k = k dt the torque comes from x[k] and
+x[k+1] = f(x[k], u[k]), so the loop's response equals their logged run.
 """
 
 from __future__ import annotations
