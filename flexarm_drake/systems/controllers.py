@@ -140,18 +140,29 @@ def torque_limiter(*, continuous: bool = False) -> SymbolicVectorSystem:
     return SymbolicVectorSystem(input=[u, u_min, u_max], output=clipped)
 
 
-def _held_matrices(matrices: np.ndarray, dt: float) -> BsplineTrajectory:
-    """`flexarm_drake.systems.signals.centered_hold_trajectory` of (TT, rows, cols)."""
-    breaks = (np.arange(matrices.shape[0] + 1) - 0.5) * dt
-    return BsplineTrajectory(BsplineBasis(1, breaks), list(matrices))
+def time_varying_gain(D: np.ndarray, y0: np.ndarray, dt: float) -> TrajectoryAffineSystem:
+    """Drake's stateless `TrajectoryAffineSystem` y = D(t) u + y0(t), D (TT, p, q) and y0
+    (TT, p, 1) held on [(k - 1/2) dt, (k + 1/2) dt) (as `flexarm_drake.systems.signals`
+    holds signals), so floating-point times pick sample k; both ends are held."""
+    breaks = (np.arange(D.shape[0] + 1) - 0.5) * dt
+    rows, columns = D.shape[1:]
+    return TrajectoryAffineSystem(
+        PiecewisePolynomial(np.zeros((0, 0))),
+        PiecewisePolynomial(np.zeros((0, columns))),
+        PiecewisePolynomial(np.zeros((0, 1))),
+        PiecewisePolynomial(np.zeros((rows, 0))),
+        BsplineTrajectory(BsplineBasis(1, breaks), list(D)),
+        BsplineTrajectory(BsplineBasis(1, breaks), list(y0)),
+        0.0,
+    )
 
 
 class TimeVaryingLqrController(Diagram):
     """The tracking controller u = u_ref[k] + K[k] (x_meas - x_ref[k]) (time-varying LQR).
 
     Drake's stateless `TrajectoryAffineSystem` y = D(t) x + y0(t), D = K and y0 = u_ref
-    - K x_ref held on [(k - 1/2) dt, (k + 1/2) dt) so floating-point times pick sample
-    k; direct feedthrough at the plant's update at t_k gives x[k+1] = f(x[k], u[k]).
+    - K x_ref (`time_varying_gain`); direct feedthrough at the plant's update at t_k
+    gives x[k+1] = f(x[k], u[k]).
 
     Parameters
     ----------
@@ -184,16 +195,7 @@ class TimeVaryingLqrController(Diagram):
         offsets = u_ref[0] - np.einsum("ki,ik->k", self.gains, x_ref)
         builder = DiagramBuilder()
         law = builder.AddNamedSystem(
-            "tvlqr_law",
-            TrajectoryAffineSystem(
-                PiecewisePolynomial(np.zeros((0, 0))),
-                PiecewisePolynomial(np.zeros((0, NUM_STATES))),
-                PiecewisePolynomial(np.zeros((0, 1))),
-                PiecewisePolynomial(np.zeros((NUM_INPUTS, 0))),
-                _held_matrices(K, self.dt),
-                _held_matrices(offsets[:, None, None], self.dt),
-                0.0,
-            ),
+            "tvlqr_law", time_varying_gain(K, offsets[:, None, None], self.dt)
         )
         builder.ExportInput(law.get_input_port(), REQUIRED_INPUT[0])
         builder.ExportOutput(law.get_output_port(), REQUIRED_OUTPUT[0])

@@ -1,0 +1,142 @@
+"""Time-varying Kalman filter gains along a reference trajectory of the discrete arm.
+
+The filter's model is the reference's linearization (`TrackingReference.jacobians`),
+x[k+1] = A_k x[k] + B_k u[k] + w[k], measured as y[k] = C x[k] + v[k] with w ~ N(0, W)
+and v ~ N(0, V). `tvkf_gains` checks its arguments and hands the covariance recursion to
+`kalman_recursion` (compiled). The sensors: the joint encoders measure the two angles,
+C = `encoder_measurement_matrix`, with `encoder_noise_covariance` (their Gaussian noise
+and the quantization's variance); the full-state sensor has C = I.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike
+
+from flexarm_drake.checks import check_int, check_non_negative, check_weight
+from flexarm_drake.control.tracking_problem import ReferenceLike, as_tracking_reference
+from flexarm_drake.model.dynamics import NUM_STATES
+
+
+def encoder_measurement_matrix() -> np.ndarray:
+    """C (2, 4) of the joint encoders: they measure θ1 and θ2."""
+    return np.eye(2, NUM_STATES)
+
+
+def encoder_noise_covariance(counts_per_revolution: int, sigma: float) -> np.ndarray:
+    """V (2, 2) of encoders with ``counts_per_revolution`` ticks and Gaussian noise of
+    standard deviation ``sigma`` [rad] before the quantization: (σ² + Δ²/12) I with the
+    tick Δ = 2π / counts (a rounding error uniform over one tick has variance Δ²/12).
+
+    ValueError unless counts is an integer >= 1 and sigma finite and >= 0.
+    """
+    counts = check_int(counts_per_revolution, "counts_per_revolution", 1)
+    sigma = check_non_negative(sigma, "sigma")
+    tick = 2.0 * math.pi / counts
+    return (sigma**2 + tick**2 / 12.0) * np.eye(2)
+
+
+def kalman_recursion(
+    A: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, P0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Kalman filter's covariance recursion on x[k+1] = A_k x[k] + w[k], y = C x + v.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (TT, n, n)
+    C, W, V, P0 : numpy.ndarray, shapes (m, n), (n, n), (m, m), (n, n)
+        Measurement matrix, process and measurement noise covariances, and the a priori
+        covariance P_0 of the initial estimate (unchecked).
+
+    Returns
+    -------
+    L : numpy.ndarray, shape (TT, n, m)
+        Filter gains of the correction x̂[k|k] = x̂[k|k-1] + L_k (y[k] - C x̂[k|k-1]),
+        L_k = P_k C' (C P_k C' + V)^-1.
+    prior, posterior : numpy.ndarray, shape (TT, n, n)
+        The a priori covariances P_k of x̂[k|k-1] and the a posteriori ones of x̂[k|k],
+        (I - L_k C) P_k (I - L_k C)' + L_k V L_k' (Joseph's form); P_{k+1} = A_k
+        posterior_k A_k' + W.
+    """
+    return _kalman_recursion(
+        np.ascontiguousarray(A, dtype=float),
+        np.ascontiguousarray(C, dtype=float),
+        np.ascontiguousarray(W, dtype=float),
+        np.ascontiguousarray(V, dtype=float),
+        np.ascontiguousarray(P0, dtype=float),
+    )
+
+
+@njit(cache=True)
+def _kalman_recursion(A, C, W, V, P0):
+    steps, n, _ = A.shape
+    m = C.shape[0]
+    gains = np.empty((steps, n, m))
+    prior = np.empty((steps, n, n))
+    posterior = np.empty((steps, n, n))
+    identity = np.eye(n)
+    Ct = np.ascontiguousarray(C.T)
+    P = P0.copy()
+    for k in range(steps):
+        prior[k] = P
+        PCt = P @ Ct
+        # L' = S^-1 (P C')', S = C P C' + V symmetric.
+        L = np.ascontiguousarray(np.linalg.solve(C @ PCt + V, PCt.T).T)
+        J = identity - L @ C
+        P = J @ P @ J.T + L @ V @ L.T
+        P = 0.5 * (P + P.T)
+        gains[k] = L
+        posterior[k] = P
+        P = A[k] @ P @ A[k].T + W
+        P = 0.5 * (P + P.T)
+    return gains, prior, posterior
+
+
+def tvkf_gains(
+    reference: ReferenceLike,
+    C: ArrayLike,
+    W: ArrayLike,
+    V: ArrayLike,
+    *,
+    P0: ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time-varying Kalman filter gains along ``reference``'s linearization.
+
+    Parameters
+    ----------
+    reference : TrackingReference or anything `as_tracking_reference` accepts
+    C : array_like, shape (m, 4)
+        Measurement matrix: `encoder_measurement_matrix` (m = 2) or the identity.
+    W : array_like, shape (4, 4)
+        Process-noise covariance, symmetric PSD [rad², rad²/s²].
+    V : array_like, shape (m, m) (or a number when m = 1)
+        Measurement-noise covariance, symmetric positive definite (for the encoders,
+        `encoder_noise_covariance`).
+    P0 : array_like, shape (4, 4), optional
+        Covariance of the initial estimate's error, symmetric PSD; None means W.
+
+    Returns
+    -------
+    L, prior, posterior : numpy.ndarray, shapes (TT, 4, m), (TT, 4, 4), (TT, 4, 4)
+        The gains and the a priori and a posteriori covariances of `kalman_recursion`.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: a bad reference, C not a finite (m, 4) array, a covariance
+        of the wrong shape or not symmetric positive (semi)definite.
+    """
+    reference = as_tracking_reference(reference)
+    C = np.array(C, dtype=float)
+    if C.ndim != 2 or C.shape[0] < 1 or C.shape[1] != NUM_STATES:
+        raise ValueError(f"C must be an (m, 4) matrix with m >= 1; got shape {C.shape}")
+    if not np.all(np.isfinite(C)):
+        raise ValueError("C must be finite; it contains NaN or inf")
+    W = check_weight(W, "W", NUM_STATES)
+    V = check_weight(V, "V", C.shape[0], definite=True)
+    P0 = W if P0 is None else check_weight(P0, "P0", NUM_STATES)
+    A, _ = reference.jacobians
+    return kalman_recursion(A, C, W, V, P0)
