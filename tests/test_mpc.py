@@ -21,7 +21,8 @@ from flexarm_drake.control.tracking_problem import (
 )
 from flexarm_drake.diagrams.tracking import build_tracking_diagram
 from flexarm_drake.model.dynamics import discrete_jacobians
-from flexarm_drake.systems.mpc import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM, MpcController
+from flexarm_drake.systems.mpc import BOX_MEMO, MpcController
+from flexarm_drake.systems.mpc_records import RECORD_FIELDS, UNCONSTRAINED_OPTIMUM
 
 OSQP_PRIMAL_INFEASIBLE = 3
 
@@ -308,3 +309,14 @@ def test_bad_bounds_are_refused_when_the_diagram_is_built(reference, u_bounds, h
         build_tracking_diagram(
             reference, MpcController(reference, horizon=horizon), u_bounds=u_bounds
         )
+
+
+def test_block_boxes_are_memoized_for_the_latest_bounds(reference):
+    # Every draw of a campaign brings its own bounds: the memo must keep the latest.
+    law = MpcController(reference, horizon=20).GetSubsystemByName("mpc_law")
+    bounds = [(-100.0 - i, 100.0 + i) for i in range(BOX_MEMO + 2)]
+    boxes = [law._block_box(pair) for pair in bounds]
+    assert law._block_box(bounds[-1]) is boxes[-1]
+    again = law._block_box(bounds[0])  # the oldest was dropped: computed anew, equal
+    assert again is not boxes[0]
+    assert np.array_equal(again[0], boxes[0][0]) and np.array_equal(again[1], boxes[0][1])

@@ -211,7 +211,9 @@ class MpcLaw(MpcLawBase):
             scales = self._data.variable_scales
             low, high = bounds
             box = ((low - self._block_u_ref_min) / scales, (high - self._block_u_ref_max) / scales)
-            if len(self._boxes) < BOX_MEMO:
+            with self._scratch_lock:  # Contexts may be simulated in several threads
+                if len(self._boxes) >= BOX_MEMO:
+                    self._boxes.pop(next(iter(self._boxes)))  # the oldest
                 self._boxes[bounds] = box
         return box
 
